@@ -1,0 +1,185 @@
+"""Decimation by quadric edge collapse (Garland & Heckbert 1997, "Surface Simplification
+Using Quadric Error Metrics"), as implemented by MeshLab and called through pymeshlab.
+
+Quality is measured, not assumed: the symmetric Hausdorff distance between hi and lo
+(sampled both ways by pymeshlab, max and mean as fractions of the bbox diagonal) and
+the number of lo faces whose normal points against the hi-poly surface nearby.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import constants as C
+from .errors import GeometryError
+from .mesh import Mesh, clean_mesh, is_watertight
+
+
+@dataclass(frozen=True)
+class DecimateOptions:
+    target_triangles: int | None = None  # absolute face budget
+    target_ratio: float | None = None  # budget as fraction of input faces
+    max_error: float | None = None  # search the budget so Hausdorff max <= this fraction of the diagonal
+    keep_watertight: bool = True  # preserve topology so a closed input stays closed
+    hausdorff_samples: int = C.HAUSDORFF_SAMPLES  # sample points per direction
+
+
+@dataclass(frozen=True)
+class DecimationReport:
+    input_triangles: int
+    output_triangles: int
+    hausdorff_max: float  # fraction of the hi-poly bbox diagonal, symmetric
+    hausdorff_mean: float  # fraction of the diagonal, mean of both directions
+    flipped_faces: int  # lo faces facing away from the nearby hi-poly surface
+    watertight_in: bool
+    watertight_out: bool
+    trials: int  # decimations run (more than 1 in max-error mode)
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def _meshlab_mesh(mesh: Mesh):
+    import pymeshlab
+
+    return pymeshlab.Mesh(
+        vertex_matrix=np.ascontiguousarray(mesh.positions, dtype=np.float64),
+        face_matrix=np.ascontiguousarray(mesh.faces, dtype=np.int32),
+    )
+
+
+def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True) -> Mesh:
+    """One pymeshlab quadric edge collapse to ``target_faces`` faces (input must be clean: no zero-area faces)."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(_meshlab_mesh(mesh))
+    ms.meshing_decimation_quadric_edge_collapse(
+        targetfacenum=int(target_faces),
+        qualitythr=0.3,  # penalise slivers: they break UV charts and tangent frames later
+        preserveboundary=True,
+        boundaryweight=1.0,
+        preservenormal=True,  # refuse collapses that flip a face
+        preservetopology=keep_topology,
+        optimalplacement=True,
+        planarquadric=True,  # keeps flat regions from collapsing into slivers
+        autoclean=True,
+    )
+    out = ms.current_mesh()
+    return Mesh(np.asarray(out.vertex_matrix(), dtype=np.float64), np.asarray(out.face_matrix(), dtype=np.int64))
+
+
+def hausdorff(hi: Mesh, lo: Mesh, samples: int = C.HAUSDORFF_SAMPLES) -> tuple[float, float]:
+    """Symmetric Hausdorff (max, mean) as fractions of hi's bbox diagonal, sampled both ways."""
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(_meshlab_mesh(hi))
+    ms.add_mesh(_meshlab_mesh(lo))
+    kw = dict(samplevert=True, sampleface=True, samplenum=int(samples))
+    a = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, **kw)
+    b = ms.get_hausdorff_distance(sampledmesh=1, targetmesh=0, **kw)
+    diagonal = hi.bbox_diagonal()
+    return max(a["max"], b["max"]) / diagonal, 0.5 * (a["mean"] + b["mean"]) / diagonal
+
+
+def face_normals(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """Unit face normals (m,3) and a validity mask (zero-area faces get (0,0,0), False)."""
+    p = mesh.positions - mesh.positions.mean(axis=0)
+    tri = p[mesh.faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(n, axis=1)
+    valid = length > 0
+    n[valid] /= length[valid, None]
+    n[~valid] = 0.0
+    return n, valid
+
+
+def count_flipped(hi: Mesh, lo: Mesh) -> int:
+    """Lo faces whose normal has a negative dot with the normal of the nearest hi face (by centroid).
+
+    Nearest-centroid is an approximation of the closest surface point; it is exact
+    enough to catch a collapse that turned a face inside out.
+    """
+    from scipy.spatial import cKDTree
+
+    centre = hi.positions.mean(axis=0)
+    hi_centroids = (hi.positions[hi.faces] - centre).mean(axis=1)
+    lo_centroids = (lo.positions[lo.faces] - centre).mean(axis=1)
+    _, nearest = cKDTree(hi_centroids).query(lo_centroids)
+    hi_n, _ = face_normals(hi)
+    lo_n, valid = face_normals(lo)
+    return int(((np.einsum("ij,ij->i", hi_n[nearest], lo_n) < 0) & valid).sum())
+
+
+def budget(n_input: int, options: DecimateOptions) -> int:
+    if options.target_triangles is not None:
+        return max(4, min(n_input, options.target_triangles))
+    if options.target_ratio is not None:
+        return max(4, min(n_input, round(n_input * options.target_ratio)))
+    return max(4, min(n_input, C.DEFAULT_TARGET_TRIANGLES))
+
+
+def _finish(mesh: Mesh) -> Mesh:
+    """Re-run hygiene on the collapse result: autoclean can leave unreferenced vertices."""
+    clean, _ = clean_mesh(mesh.positions, mesh.faces)
+    return clean
+
+
+def decimate(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = None) -> tuple[Mesh, DecimationReport]:
+    """Simplify ``hi`` to the budget (or the largest error-bounded budget) and measure the result.
+
+    Max-error mode runs a bisection over log(face count) between a 64-face floor and
+    the input count, keeping the smallest budget whose Hausdorff max meets the bound.
+    """
+    n_in = hi.n_triangles
+    if watertight_in is None:
+        watertight_in = is_watertight(hi.positions, hi.faces)
+    trials = 0
+
+    def attempt(target: int) -> tuple[Mesh, float, float]:
+        nonlocal trials
+        trials += 1
+        lo = hi if target >= n_in else _finish(quadric_collapse(hi, target, options.keep_watertight))
+        h_max, h_mean = hausdorff(hi, lo, options.hausdorff_samples)
+        return lo, h_max, h_mean
+
+    if options.max_error is None:
+        lo, h_max, h_mean = attempt(budget(n_in, options))
+    else:
+        lo_n, hi_n = min(64, n_in), n_in
+        best = None
+        first = attempt(lo_n)
+        if first[1] <= options.max_error:
+            best = first
+        else:
+            for _ in range(C.MAX_ERROR_SEARCH_STEPS):
+                if hi_n <= lo_n * 1.05:
+                    break
+                mid = int(round(math.sqrt(lo_n * hi_n)))
+                result = attempt(mid)
+                if result[1] <= options.max_error:
+                    best, hi_n = result, mid
+                else:
+                    lo_n = mid
+            if best is None:  # even the finest tried budget misses: the input itself meets any bound
+                best = attempt(n_in) if hi_n >= n_in else attempt(hi_n)
+        lo, h_max, h_mean = best
+    if lo.n_triangles == 0:
+        raise GeometryError("decimation removed every face")
+    watertight_out = is_watertight(lo.positions, lo.faces) if watertight_in else False
+    if watertight_in and options.keep_watertight and not watertight_out:
+        raise GeometryError("decimation opened a watertight mesh")
+    report = DecimationReport(
+        input_triangles=n_in,
+        output_triangles=lo.n_triangles,
+        hausdorff_max=float(h_max),
+        hausdorff_mean=float(h_mean),
+        flipped_faces=count_flipped(hi, lo),
+        watertight_in=bool(watertight_in),
+        watertight_out=bool(watertight_out),
+        trials=trials,
+    )
+    return lo, report

@@ -1,0 +1,262 @@
+"""Load a triangle mesh and make it clean enough for every later stage.
+
+Hygiene follows the order the native libraries need: reject non-finite input,
+weld duplicated vertices, then drop degenerate (repeated-index or zero-area) and
+duplicated faces — pymeshlab's quadric collapse segfaults on collapsed faces —
+and report what remains non-manifold or open. Edge valences are counted here
+directly because manifold3d may silently drop faces it cannot use; manifold3d is
+asked only the yes/no watertight question.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import constants as C
+from .errors import InputError
+
+SUPPORTED_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".gltf", ".glb")
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """An indexed triangle mesh.
+
+    positions: (n, 3) float64, object units, Y up.
+    faces: (m, 3) int64 indices into positions, counter-clockwise = front.
+    """
+
+    positions: np.ndarray
+    faces: np.ndarray
+
+    @property
+    def n_triangles(self) -> int:
+        return int(self.faces.shape[0])
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.positions.shape[0])
+
+    def bbox_diagonal(self) -> float:
+        if self.n_vertices == 0:
+            return 0.0
+        return float(np.linalg.norm(self.positions.max(0) - self.positions.min(0)))
+
+
+@dataclass(frozen=True)
+class HygieneReport:
+    """What load-time cleaning changed and what it found."""
+
+    input_vertices: int
+    input_triangles: int
+    welded_vertices: int
+    dropped_degenerate_faces: int
+    dropped_duplicate_faces: int
+    dropped_unreferenced_vertices: int
+    boundary_edges: int
+    non_manifold_edges: int
+    inconsistent_winding_edges: int
+    components: int
+    watertight: bool
+    warnings: tuple[str, ...] = field(default_factory=tuple)
+
+    def as_dict(self) -> dict:
+        d = dict(self.__dict__)
+        d["warnings"] = list(self.warnings)
+        return d
+
+
+# ---------------------------------------------------------------- loading
+def read_mesh_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read positions (n,3) and triangle faces (m,3) from any supported format.
+
+    Polygons are fan-triangulated by the reader; multi-mesh files (glTF scenes)
+    are flattened with their node transforms applied.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"file not found: {path}")
+    if path.suffix.lower() not in SUPPORTED_SUFFIXES:
+        raise InputError(f"unsupported format '{path.suffix}' (expected one of {', '.join(SUPPORTED_SUFFIXES)})")
+    if path.stat().st_size == 0:
+        raise InputError(f"file is empty: {path.name}")
+    import trimesh  # pure-Python readers: a corrupt file raises instead of crashing the process
+
+    try:
+        loaded = trimesh.load(str(path), force="mesh", process=False, skip_materials=True)
+    except Exception as exc:  # every reader has its own exception types
+        raise InputError(f"cannot read {path.name}: {type(exc).__name__}: {exc}".rstrip(": ")) from None
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if faces.ndim != 2 or (faces.size and faces.shape[1] != 3):
+        raise InputError(f"{path.name}: expected triangles, got faces of shape {faces.shape}")
+    return vertices.reshape(-1, 3), faces.reshape(-1, 3)
+
+
+def to_y_up(positions: np.ndarray, up_axis: str) -> np.ndarray:
+    """Rotate so that the input's up axis becomes +Y (right-handed, no mirroring)."""
+    if up_axis == "Y":
+        return positions
+    if up_axis == "Z":  # (x, y, z) -> (x, z, -y): a +90° rotation about X
+        return np.stack([positions[:, 0], positions[:, 2], -positions[:, 1]], axis=1)
+    raise InputError(f"unknown up axis '{up_axis}'")
+
+
+def validate_arrays(positions: np.ndarray, faces: np.ndarray) -> None:
+    """Raise InputError for input no stage can work with."""
+    if positions.shape[0] == 0 or faces.shape[0] == 0:
+        raise InputError(f"mesh is empty ({positions.shape[0]} vertices, {faces.shape[0]} faces)")
+    bad = ~np.isfinite(positions).all(axis=1)
+    if bad.any():
+        raise InputError(f"{int(bad.sum())} vertices have NaN/Inf coordinates (first: vertex {int(np.argmax(bad))})")
+    if faces.min() < 0 or faces.max() >= positions.shape[0]:
+        raise InputError(f"face indices out of range [0, {positions.shape[0]})")
+    if faces.shape[0] > C.MAX_INPUT_TRIANGLES:
+        raise InputError(f"{faces.shape[0]} triangles exceed the limit of {C.MAX_INPUT_TRIANGLES}")
+
+
+# ---------------------------------------------------------------- hygiene
+def weld_vertices(positions: np.ndarray, faces: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices that fall in the same cell of a grid of size ``tolerance``.
+
+    Returns (positions, faces) with the first vertex of each cell kept.
+    Two vertices closer than tolerance but on either side of a cell wall stay
+    apart; at 1e-7 of the diagonal that only happens for noise, not for seams.
+    """
+    if tolerance <= 0:
+        keys = positions
+    else:
+        origin = positions.min(axis=0)
+        keys = np.floor((positions - origin) / tolerance).astype(np.int64)
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    return positions[first], inverse[faces]
+
+
+def triangle_areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area of each face, (m,) float64; coordinates re-centred first so large offsets keep precision."""
+    p = positions - positions.mean(axis=0)
+    tri = p[faces]
+    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+
+
+def drop_bad_faces(positions: np.ndarray, faces: np.ndarray, min_area: float) -> tuple[np.ndarray, int, int]:
+    """Remove faces with a repeated index or area <= min_area, then duplicated faces.
+
+    Duplicates are the same vertex set in either winding; the first occurrence stays.
+    Returns (faces, n_degenerate, n_duplicate).
+    """
+    repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+    degenerate = repeated | (triangle_areas(positions, faces) <= min_area)
+    kept = faces[~degenerate]
+    _, first = np.unique(np.sort(kept, axis=1), axis=0, return_index=True)
+    first.sort()
+    return kept[first], int(degenerate.sum()), int(kept.shape[0] - first.shape[0])
+
+
+def drop_unreferenced(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    used = np.zeros(positions.shape[0], dtype=bool)
+    used[faces.reshape(-1)] = True
+    remap = np.cumsum(used) - 1
+    return positions[used], remap[faces], int((~used).sum())
+
+
+@dataclass(frozen=True)
+class EdgeTopology:
+    """Undirected edges of a triangle mesh with their valence.
+
+    edges: (e, 2) sorted vertex pairs; valence: (e,) faces per edge;
+    face_edges: (m, 3) edge index of each face's edge (corner i -> i+1);
+    same_direction: (e,) count of faces using the edge as (lo, hi) minus those using (hi, lo).
+    """
+
+    edges: np.ndarray
+    valence: np.ndarray
+    face_edges: np.ndarray
+    same_direction: np.ndarray
+
+
+def edge_topology(faces: np.ndarray) -> EdgeTopology:
+    directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
+    lo_hi = np.sort(directed, axis=1)
+    forward = (directed[:, 0] == lo_hi[:, 0]).astype(np.int64) * 2 - 1
+    edges, inverse, valence = np.unique(lo_hi, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    same_direction = np.bincount(inverse, weights=forward, minlength=edges.shape[0]).astype(np.int64)
+    return EdgeTopology(edges, valence, inverse.reshape(-1, 3), same_direction)
+
+
+def count_components(n_vertices: int, faces: np.ndarray) -> int:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    ring = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
+    graph = coo_matrix((np.ones(ring.shape[0]), (ring[:, 0], ring[:, 1])), shape=(n_vertices, n_vertices))
+    used = np.zeros(n_vertices, dtype=bool)
+    used[faces.reshape(-1)] = True
+    n, labels = connected_components(graph, directed=False)
+    return int(np.unique(labels[used]).shape[0])
+
+
+def is_watertight(positions: np.ndarray, faces: np.ndarray) -> bool:
+    """manifold3d's verdict: the mesh is a closed, oriented 2-manifold."""
+    import manifold3d
+
+    m = manifold3d.Mesh(
+        vert_properties=np.ascontiguousarray(positions - positions.mean(axis=0), dtype=np.float32),
+        tri_verts=np.ascontiguousarray(faces, dtype=np.uint32),
+    )
+    solid = manifold3d.Manifold(m)
+    return solid.status() == manifold3d.Error.NoError and solid.num_tri() == faces.shape[0]
+
+
+def clean_mesh(positions: np.ndarray, faces: np.ndarray) -> tuple[Mesh, HygieneReport]:
+    """Validate and clean raw arrays; return the clean mesh and what was done."""
+    positions = np.asarray(positions, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    validate_arrays(positions, faces)
+    diagonal = float(np.linalg.norm(positions.max(0) - positions.min(0)))
+    if diagonal == 0.0:
+        raise InputError("all vertices coincide (bounding box diagonal is 0)")
+    n_in_v, n_in_f = positions.shape[0], faces.shape[0]
+    welded_pos, welded_faces = weld_vertices(positions, faces, C.WELD_TOLERANCE_REL * diagonal)
+    good_faces, n_degenerate, n_duplicate = drop_bad_faces(welded_pos, welded_faces, (C.ZERO_AREA_REL * diagonal) ** 2)
+    if good_faces.shape[0] == 0:
+        raise InputError("no faces left after removing degenerate ones")
+    clean_pos, clean_faces, n_unref = drop_unreferenced(welded_pos, good_faces)
+    topo = edge_topology(clean_faces)
+    boundary = int((topo.valence == 1).sum())
+    non_manifold = int((topo.valence > 2).sum())
+    # A manifold interior edge used twice in the same direction means neighbouring faces disagree on winding.
+    inconsistent = int(((topo.valence == 2) & (topo.same_direction != 0)).sum())
+    watertight = boundary == 0 and non_manifold == 0 and inconsistent == 0 and is_watertight(clean_pos, clean_faces)
+    warnings = []
+    if boundary:
+        warnings.append(f"{boundary} open boundary edges")
+    if non_manifold:
+        warnings.append(f"{non_manifold} non-manifold edges")
+    if inconsistent:
+        warnings.append(f"{inconsistent} edges with inconsistent winding")
+    report = HygieneReport(
+        input_vertices=n_in_v,
+        input_triangles=n_in_f,
+        welded_vertices=n_in_v - welded_pos.shape[0],
+        dropped_degenerate_faces=n_degenerate,
+        dropped_duplicate_faces=n_duplicate,
+        dropped_unreferenced_vertices=n_unref,
+        boundary_edges=boundary,
+        non_manifold_edges=non_manifold,
+        inconsistent_winding_edges=inconsistent,
+        components=count_components(clean_pos.shape[0], clean_faces),
+        watertight=bool(watertight),
+        warnings=tuple(warnings),
+    )
+    return Mesh(clean_pos, clean_faces), report
+
+
+def load_mesh(path: Path, up_axis: str = "Y") -> tuple[Mesh, HygieneReport]:
+    """Read, convert to Y up, validate and clean one input file."""
+    positions, faces = read_mesh_file(Path(path))
+    return clean_mesh(to_y_up(positions, up_axis), faces)

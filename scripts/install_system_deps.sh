@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# Install the system libraries lopoly needs (Mesa EGL/llvmpipe for headless GL), only when missing.
+set -euo pipefail
+need=()
+for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libgomp1; do
+    dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || need+=("$pkg")
+done
+if [ ${#need[@]} -gt 0 ]; then
+    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need[@]}"
+fi

@@ -1,0 +1,1 @@
+"""lopoly validator: renders exported assets headlessly and judges them against the hi-poly reference."""
