@@ -24,8 +24,9 @@ class NormalsOptions:
 @dataclass(frozen=True)
 class CornerNormals:
     normals: np.ndarray  # (m,3,3) float64 unit normal of each triangle corner
-    hard_edges: np.ndarray  # (h,2) int64 sorted vertex pairs of hard edges
+    hard_edges: np.ndarray  # (h,2) int64 sorted vertex pairs of hard (crease or non-manifold) edges; boundaries excluded
     smooth_group: np.ndarray  # (m,3) int64 id of the smoothing group each corner belongs to
+    face_region: np.ndarray  # (m,) int64 id of the region of faces joined through smooth edges
 
 
 def face_normals_and_angles(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -114,5 +115,7 @@ def corner_normals(mesh: Mesh, options: NormalsOptions = NormalsOptions()) -> Co
     n[still_zero] = (0.0, 1.0, 0.0)
     length[still_zero] = 1.0
     n /= length[:, None]
-    hard = topo.edges[~smooth]
-    return CornerNormals(n.reshape(m, 3, 3), hard, group.reshape(m, 3))
+    hard = topo.edges[~smooth & (topo.valence >= 2)]  # boundaries are open, not hard
+    face_graph = coo_matrix((np.ones(e.shape[0]), (f1[e], f2[e])), shape=(m, m))
+    _, region = connected_components(face_graph, directed=False)
+    return CornerNormals(n.reshape(m, 3, 3), hard, group.reshape(m, 3), region.astype(np.int64))

@@ -1,0 +1,78 @@
+"""The `lopoly` command: argument parsing only; the work is in library functions."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import LopolyError
+
+EXIT_OK, EXIT_ASSET_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+def _build(args) -> int:
+    from .batch import BatchOptions, run_batch
+    from .config import discover_jobs, load_config
+    from .progress import BuildProgress, print_summary
+
+    config_path = args.config
+    if config_path is None and Path(args.input).is_dir() and (Path(args.input) / "assets.toml").is_file():
+        config_path = Path(args.input) / "assets.toml"
+    config = load_config(config_path)
+    jobs = discover_jobs(Path(args.input), config, args.only)
+    if not jobs:
+        raise LopolyError(f"no assets found in {args.input}")
+    out_root = Path(args.output)
+    with BuildProgress(jobs, enabled=not args.quiet) as progress:
+        manifest = run_batch(jobs, out_root, BatchOptions(jobs=args.jobs, timeout_s=args.timeout), progress.on_event)
+    entries = {j.name: manifest["assets"][j.name] for j in jobs}
+    failed = [name for name, e in entries.items() if e["status"] != "ok"]
+    for name in failed:
+        print(f"error: {entries[name]['error']['message']}", file=sys.stderr)
+    if not args.quiet:
+        print_summary(entries, out_root)
+    return EXIT_ASSET_FAILED if failed else EXIT_OK
+
+
+def make_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="lopoly",
+        description="Turn hi-poly meshes into render-ready lo-poly USD assets, and validate them by rendering.",
+    )
+    p.add_argument("--version", action="version", version=f"lopoly {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    b = sub.add_parser(
+        "build",
+        help="build lo-poly USD assets from a folder (or one file) of hi-poly meshes",
+        description="Load, clean, decimate, split normals, unwrap UVs, compute MikkTSpace tangents and write "
+        "OUT/<asset>/<asset>.usd plus OUT/manifest.json. Exit code 1 if any asset fails.",
+    )
+    b.add_argument("input", metavar="INPUT", help="folder of meshes (.obj .ply .off .stl .gltf .glb) or one mesh file")
+    b.add_argument("-o", "--output", metavar="OUT", required=True, help="output folder")
+    b.add_argument("--config", metavar="TOML", type=Path, help="assets.toml (default: INPUT/assets.toml if present)")
+    b.add_argument("--jobs", "-j", type=int, default=max(1, os.cpu_count() or 1), metavar="N",
+                   help="assets built in parallel, one worker process each (default: all cores)")
+    b.add_argument("--only", nargs="+", metavar="NAME", help="build only these assets")
+    b.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="per-asset time limit in seconds")
+    b.add_argument("--quiet", "-q", action="store_true", help="no progress display or summary table")
+    b.set_defaults(func=_build)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = make_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "jobs", 1) is not None and getattr(args, "jobs", 1) < 1:
+        parser.error("--jobs must be >= 1")
+    try:
+        return args.func(args)
+    except LopolyError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

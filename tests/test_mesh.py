@@ -1,0 +1,139 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from pipeline.errors import InputError
+from pipeline.mesh import clean_mesh, edge_topology, load_mesh, to_y_up, triangle_areas
+from tests.shapes import cube, grid, icosphere, write_obj
+
+
+def test_cube_is_watertight_and_unchanged():
+    m, r = clean_mesh(cube().positions, cube().faces)
+    assert (m.n_vertices, m.n_triangles) == (8, 12)
+    assert r.watertight and r.boundary_edges == 0 and r.non_manifold_edges == 0 and r.components == 1
+
+
+def test_weld_duplicates_and_drop_degenerate_and_duplicate_faces():
+    c = cube()
+    # every face gets its own three vertices (a "triangle soup"), plus noise below the weld tolerance
+    soup = c.positions[c.faces].reshape(-1, 3) + 1e-12
+    faces = np.arange(36).reshape(12, 3)
+    faces = np.concatenate([faces, faces[:2], faces[:1, ::-1], [[0, 0, 1]]])  # 2 duplicates, 1 reversed dup, 1 degenerate
+    m, r = clean_mesh(soup, faces)
+    assert (m.n_vertices, m.n_triangles) == (8, 12)
+    assert r.welded_vertices == 36 - 8
+    assert r.dropped_degenerate_faces == 1 and r.dropped_duplicate_faces == 3
+    assert r.watertight
+
+
+def test_zero_area_collinear_face_dropped():
+    p = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0]], float)
+    m, r = clean_mesh(p, np.array([[0, 1, 2], [0, 1, 3]]))
+    assert m.n_triangles == 1 and r.dropped_degenerate_faces == 1
+
+
+def test_open_grid_reports_boundary():
+    g = grid(4)
+    _, r = clean_mesh(g.positions, g.faces)
+    assert r.boundary_edges == 16 and not r.watertight
+
+
+def test_non_manifold_edge_counted_directly():
+    # three triangles sharing one edge
+    p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1]], float)
+    _, r = clean_mesh(p, np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]]))
+    assert r.non_manifold_edges == 1 and not r.watertight
+
+
+def test_inconsistent_winding_detected():
+    c = cube()
+    faces = c.faces.copy()
+    faces[0] = faces[0, ::-1]
+    _, r = clean_mesh(c.positions, faces)
+    assert r.inconsistent_winding_edges == 3 and not r.watertight
+
+
+def test_two_components():
+    a, b = cube(), cube(offset=(3, 0, 0))
+    m, r = clean_mesh(np.concatenate([a.positions, b.positions]), np.concatenate([a.faces, b.faces + 8]))
+    assert r.components == 2 and r.watertight
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_rejected(bad):
+    c = cube()
+    p = c.positions.copy()
+    p[3, 1] = bad
+    with pytest.raises(InputError, match="NaN/Inf"):
+        clean_mesh(p, c.faces)
+
+
+def test_empty_and_out_of_range_rejected():
+    with pytest.raises(InputError, match="empty"):
+        clean_mesh(np.zeros((0, 3)), np.zeros((0, 3), int))
+    with pytest.raises(InputError, match="out of range"):
+        clean_mesh(cube().positions, cube().faces + 5)
+    with pytest.raises(InputError, match="coincide"):
+        clean_mesh(np.ones((3, 3)), np.array([[0, 1, 2]]))
+
+
+def test_files_errors(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        load_mesh(tmp_path / "missing.obj")
+    (tmp_path / "empty.ply").write_bytes(b"")
+    with pytest.raises(InputError, match="empty"):
+        load_mesh(tmp_path / "empty.ply")
+    (tmp_path / "garbage.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 100\n")
+    with pytest.raises(InputError, match="garbage.ply"):
+        load_mesh(tmp_path / "garbage.ply")
+    (tmp_path / "x.dae").write_text("<xml/>")
+    with pytest.raises(InputError, match="unsupported"):
+        load_mesh(tmp_path / "x.dae")
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".ply", ".off", ".stl", ".glb", ".gltf"])
+def test_every_format_loads_the_same_sphere(tmp_path, suffix):
+    import trimesh
+
+    s = icosphere(2)
+    path = tmp_path / f"s{suffix}"
+    if suffix == ".obj":
+        write_obj(path, s)
+    else:
+        trimesh.Trimesh(s.positions, s.faces, process=False).export(path)
+    m, r = load_mesh(path)
+    assert m.n_triangles == s.n_triangles and r.watertight
+    assert np.allclose(np.sort(m.positions, axis=0), np.sort(s.positions, axis=0), atol=1e-6)
+
+
+def test_z_up_rotation_is_proper():
+    p = np.array([[0, 0, 1.0], [1, 0, 0], [0, 1, 0]])
+    q = to_y_up(p, "Z")
+    assert np.allclose(q[0], [0, 1, 0])  # +Z up becomes +Y up
+    assert np.isclose(np.linalg.det(q.T), np.linalg.det(p.T))  # no mirroring
+
+
+def test_large_offset_keeps_areas():
+    c = cube(offset=(1e5, -1e5, 1e5))
+    assert np.allclose(triangle_areas(c.positions, c.faces), 0.5, rtol=1e-9)
+
+
+def test_edge_topology_of_cube():
+    t = edge_topology(cube().faces)
+    assert t.edges.shape[0] == 18 and (t.valence == 2).all() and (t.same_direction == 0).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(1e-4, 1e4), st.floats(-1e5, 1e5))
+def test_random_soups_never_nan(seed, scale, offset):
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(30, 3)) * scale + offset
+    p[rng.integers(0, 30, 5)] = p[0]  # exact duplicates
+    f = rng.integers(0, 30, size=(40, 3))
+    try:
+        m, r = clean_mesh(p, f)
+    except InputError:
+        return  # everything degenerate is a valid outcome
+    assert np.isfinite(m.positions).all()
+    assert m.faces.max() < m.n_vertices
+    assert (triangle_areas(m.positions, m.faces) > 0).all()

@@ -1,0 +1,89 @@
+import numpy as np
+import pytest
+
+from pipeline.decimate import DecimateOptions, decimate
+from pipeline.errors import GeometryError
+from pipeline.mesh import load_mesh
+from pipeline.normals import NormalsOptions, corner_normals
+from pipeline.uv import UVOptions, unwrap
+from tests.shapes import cube, icosphere
+
+SHARED = __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "meshes"
+
+
+def uv_area(corner_uvs):
+    e1 = corner_uvs[:, 1] - corner_uvs[:, 0]
+    e2 = corner_uvs[:, 2] - corner_uvs[:, 0]
+    return 0.5 * (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+
+
+def hard_edges_on_chart_borders(mesh, cn, layout):
+    """For every hard edge, the two faces' uv corners at its endpoints differ (a seam) ."""
+    f = mesh.faces
+    hard = {tuple(e) for e in cn.hard_edges.tolist()}
+    seen = {}
+    bad = 0
+    for fi in range(f.shape[0]):
+        for i in range(3):
+            a, b = f[fi, i], f[fi, (i + 1) % 3]
+            key = (min(a, b), max(a, b))
+            if key not in hard:
+                continue
+            uv = {a: layout.corner_uvs[fi, i], b: layout.corner_uvs[fi, (i + 1) % 3]}
+            if key in seen:
+                other = seen[key]
+                same = all(np.allclose(uv[v], other[v]) for v in key)
+                bad += same
+            else:
+                seen[key] = uv
+    return bad
+
+
+def test_cube_charts_split_at_every_hard_edge():
+    c = cube()
+    cn = corner_normals(c, NormalsOptions(40))
+    layout = unwrap(c.positions, c.faces, cn.normals, UVOptions(256, 2), cn.face_region)
+    assert layout.n_charts == 6
+    assert hard_edges_on_chart_borders(c, cn, layout) == 0
+    assert (layout.corner_uvs >= 0).all() and (layout.corner_uvs <= 1).all()
+    # every triangle keeps a positive-area, non-overlapping footprint; 6 equal squares fill less than the atlas
+    assert (np.abs(uv_area(layout.corner_uvs)) > 1e-4).all()
+    assert 0.2 < layout.utilization <= 1.0
+
+
+def test_fandisk_hard_edges_on_borders():
+    hi, rep = load_mesh(SHARED / "fandisk.off")
+    lo, _ = decimate(hi, DecimateOptions(target_triangles=2000, hausdorff_samples=10_000), rep.watertight)
+    cn = corner_normals(lo, NormalsOptions(40))
+    assert cn.hard_edges.shape[0] > 50
+    layout = unwrap(lo.positions, lo.faces, cn.normals, UVOptions(512, 4), cn.face_region)
+    # Creases that separate smooth regions are always chart borders (regions are separate xatlas meshes);
+    # a crease that dies out inside a smooth region (a dart) may stay inside a chart: measured 4 of 300+ here.
+    assert hard_edges_on_chart_borders(lo, cn, layout) <= 0.02 * cn.hard_edges.shape[0]
+    assert (layout.chart >= 0).all()
+    assert np.isfinite(layout.corner_uvs).all()
+
+
+def test_padding_separates_charts_by_texels():
+    s = icosphere(2)
+    cn = corner_normals(s, NormalsOptions(40))
+    res, pad = 256, 4
+    layout = unwrap(s.positions, s.faces, cn.normals, UVOptions(res, pad))
+    # minimum distance between uv points of different charts, in texels
+    pts = layout.corner_uvs.reshape(-1, 2) * res
+    chart = np.repeat(layout.chart, 3)
+    from scipy.spatial import cKDTree
+
+    if layout.n_charts > 1:
+        d = np.inf
+        for c in range(layout.n_charts):
+            tree = cKDTree(pts[chart != c])
+            d = min(d, tree.query(pts[chart == c])[0].min())
+        assert d >= pad - 1  # xatlas pads charts' rasterised footprints; corner points keep >= pad - 1
+
+
+def test_limit_is_a_clear_error():
+    s = icosphere(2)
+    cn = corner_normals(s)
+    with pytest.raises(GeometryError, match="UV unwrap limit"):
+        unwrap(s.positions, s.faces, cn.normals, UVOptions(max_triangles=10))
