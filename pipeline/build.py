@@ -65,7 +65,7 @@ def replace_dir_atomically(staging: Path, final: Path) -> None:
 
 def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | None = None) -> dict:
     """Build one asset into out_root/<name>/ and return its manifest entry (never raises)."""
-    from .decimate import DecimateOptions, decimate
+    from .decimate import DecimateOptions, measure, simplify
     from .mesh import load_mesh
     from .normals import NormalsOptions, corner_normals
     from .tangents import mikktspace_tangents
@@ -86,12 +86,12 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
         with clock.stage("load"):
             hi, hygiene = load_mesh(job.input_path, s.up_axis)
         entry["hygiene"] = hygiene.as_dict()
+        dec_options = DecimateOptions(s.target_triangles, s.target_ratio, s.max_error)
         with clock.stage("decimate"):
-            lo, dec = decimate(
-                hi,
-                DecimateOptions(s.target_triangles, s.target_ratio, s.max_error),
-                watertight_in=hygiene.watertight,
-            )
+            simplified = simplify(hi, dec_options)
+        with clock.stage("decimate_metrics"):
+            dec = measure(hi, simplified, hygiene.watertight, dec_options)
+        lo = simplified.mesh
         with clock.stage("normals"):
             normals = corner_normals(lo, NormalsOptions(s.crease_angle))
         with clock.stage("uv"):

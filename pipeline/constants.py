@@ -71,3 +71,43 @@ USD_NORMAL_MAP_FALLBACK = (0.5, 0.5, 1.0, 1.0)
 USD_CUSTOM_NAMESPACE = "lopoly"
 # Tangent w must be exactly a bitangent sign (glTF/MikkTSpace convention).
 TANGENT_SIGN_VALUES = (-1.0, 1.0)
+# First bytes of a binary crate file (how read-back tells usdc from usda).
+USD_CRATE_MAGIC = b"PXR-USDC"
+
+# --- Bake ----------------------------------------------------------------
+# Supersampling patterns of the texel rasteriser: a regular n x n grid of
+# sub-cell centres inside each texel (n = 1, 2, 4), so the mean of a texel's
+# samples is its centre and the pattern is the same on every run.
+SAMPLES_PER_TEXEL_CHOICES = (1, 4, 16)
+# The vectorised rasteriser works on at most this many candidate samples at a
+# time: ~40 bytes of temporaries each keeps the peak near 0.3 GB at 2048^2 x 16.
+RASTER_CANDIDATE_CHUNK = 4_000_000
+# Rays are handed to Embree in chunks of this size (float32 copies made per
+# chunk, inside the worker thread, so the numpy work overlaps Embree's).
+RAY_CHUNK = 262_144
+# Below this many points a closest-point call stays in-process: pyembree2
+# rebuilds its BVH on every call and the worker processes cost a round trip.
+CLOSEST_PARALLEL_MIN_POINTS = 100_000
+# A triangle whose Gram determinant is below this fraction of |e0|^2 |e1|^2
+# (sin^2 of its smallest angle, ~1e-12 = angle 1e-6 rad) is treated as a segment
+# by the closest-point routine, so no division by ~0 can produce NaN.
+CLOSEST_DEGENERATE_REL = 1e-12
+
+# --- Tangents ------------------------------------------------------------
+# MikkTSpace's NotZero(x) is |x| > FLT_MIN. We keep the float32 constant (not a float64 epsilon)
+# so "zero uv area" / "zero derivative" are decided as in the reference wherever float32 can tell.
+MIKK_NOT_ZERO = 1.1754943508222875e-38  # FLT_MIN
+# Tangent frames must be unit and orthogonal to unit normals. float64 projection leaves ~1e-15;
+# 1e-6 leaves room for float32 normals, which are unit only to ~1e-7. A computed tangent further
+# than this from unit length (overflow, cancelled sum) is replaced by the perpendicular fallback.
+TANGENT_UNIT_TOL = 1e-6
+# Fallback tangent: the x axis made orthogonal to N, or the y axis when that leaves less than this
+# squared length (N within 45 deg of x), so the fallback is never ill-conditioned.
+TANGENT_FALLBACK_MIN_SQ = 0.5
+# Cross-check against Blender's calc_tangents (benchmarks/check_tangents_blender.py): a corner
+# agrees when its tangent is within this angle; float32 vs float64 arithmetic and Blender's
+# fast_acosf (max error 4.5e-5 rad) move directions by ~1e-4 deg, so 0.1 deg only fails on a real
+# difference in welding, grouping or orientation.
+TANGENT_BLENDER_MAX_ANGLE_DEG = 0.1
+# ... and this fraction of corners must agree (in direction and in sign) for the port to pass.
+TANGENT_BLENDER_MIN_FRACTION = 0.999

@@ -128,58 +128,76 @@ def _finish(mesh: Mesh) -> Mesh:
     return clean
 
 
-def decimate(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = None) -> tuple[Mesh, DecimationReport]:
-    """Simplify ``hi`` to the budget (or the largest error-bounded budget) and measure the result.
+@dataclass(frozen=True)
+class Simplified:
+    mesh: Mesh
+    trials: int  # decimations run (more than 1 in max-error mode)
+    hausdorff: tuple[float, float] | None  # (max, mean) already measured by the max-error search
 
-    Max-error mode runs a bisection over log(face count) between a 64-face floor and
-    the input count, keeping the smallest budget whose Hausdorff max meets the bound.
+
+def simplify(hi: Mesh, options: DecimateOptions) -> Simplified:
+    """Simplify ``hi`` to the budget, or to the smallest budget meeting ``max_error``.
+
+    Max-error mode bisects log(face count) between a 64-face floor and the input
+    count, keeping the smallest budget whose Hausdorff max meets the bound.
     """
     n_in = hi.n_triangles
-    if watertight_in is None:
-        watertight_in = is_watertight(hi.positions, hi.faces)
     trials = 0
 
-    def attempt(target: int) -> tuple[Mesh, float, float]:
+    def collapse(target: int) -> Mesh:
         nonlocal trials
         trials += 1
-        lo = hi if target >= n_in else _finish(quadric_collapse(hi, target, options.keep_watertight))
-        h_max, h_mean = hausdorff(hi, lo, options.hausdorff_samples)
-        return lo, h_max, h_mean
+        return hi if target >= n_in else _finish(quadric_collapse(hi, target, options.keep_watertight))
 
     if options.max_error is None:
-        lo, h_max, h_mean = attempt(budget(n_in, options))
-    else:
-        lo_n, hi_n = min(64, n_in), n_in
+        return Simplified(collapse(budget(n_in, options)), trials, None)
+
+    def attempt(target: int):
+        lo = collapse(target)
+        return lo, hausdorff(hi, lo, options.hausdorff_samples)
+
+    lo_n, hi_n = min(64, n_in), n_in
+    best = attempt(lo_n)
+    if best[1][0] > options.max_error:
         best = None
-        first = attempt(lo_n)
-        if first[1] <= options.max_error:
-            best = first
-        else:
-            for _ in range(C.MAX_ERROR_SEARCH_STEPS):
-                if hi_n <= lo_n * 1.05:
-                    break
-                mid = int(round(math.sqrt(lo_n * hi_n)))
-                result = attempt(mid)
-                if result[1] <= options.max_error:
-                    best, hi_n = result, mid
-                else:
-                    lo_n = mid
-            if best is None:  # even the finest tried budget misses: the input itself meets any bound
-                best = attempt(n_in) if hi_n >= n_in else attempt(hi_n)
-        lo, h_max, h_mean = best
+        for _ in range(C.MAX_ERROR_SEARCH_STEPS):
+            if hi_n <= lo_n * 1.05:
+                break
+            mid = int(round(math.sqrt(lo_n * hi_n)))
+            result = attempt(mid)
+            if result[1][0] <= options.max_error:
+                best, hi_n = result, mid
+            else:
+                lo_n = mid
+        if best is None:  # no tried budget met the bound: fall back to the finest one not yet tried
+            best = attempt(hi_n)
+    return Simplified(best[0], trials, best[1])
+
+
+def measure(hi: Mesh, simplified: Simplified, watertight_in: bool, options: DecimateOptions) -> DecimationReport:
+    """Quality of a simplification: Hausdorff (reused from the search when known), flips, watertightness."""
+    lo = simplified.mesh
     if lo.n_triangles == 0:
         raise GeometryError("decimation removed every face")
+    h_max, h_mean = simplified.hausdorff or hausdorff(hi, lo, options.hausdorff_samples)
     watertight_out = is_watertight(lo.positions, lo.faces) if watertight_in else False
     if watertight_in and options.keep_watertight and not watertight_out:
         raise GeometryError("decimation opened a watertight mesh")
-    report = DecimationReport(
-        input_triangles=n_in,
+    return DecimationReport(
+        input_triangles=hi.n_triangles,
         output_triangles=lo.n_triangles,
         hausdorff_max=float(h_max),
         hausdorff_mean=float(h_mean),
         flipped_faces=count_flipped(hi, lo),
         watertight_in=bool(watertight_in),
         watertight_out=bool(watertight_out),
-        trials=trials,
+        trials=simplified.trials,
     )
-    return lo, report
+
+
+def decimate(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = None) -> tuple[Mesh, DecimationReport]:
+    """simplify() then measure(): the lo-poly mesh and its quality report."""
+    if watertight_in is None:
+        watertight_in = is_watertight(hi.positions, hi.faces)
+    simplified = simplify(hi, options)
+    return simplified.mesh, measure(hi, simplified, watertight_in, options)
