@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import multiprocessing.connection as mp_connection
 import os
 import signal
 import tempfile
@@ -23,6 +24,15 @@ from .config import AssetJob
 
 MANIFEST = "manifest.json"
 DEFAULT_ASSET_TIMEOUT_S = 3600.0
+
+
+@dataclass
+class _Running:
+    proc: mp.Process
+    job: AssetJob
+    reader: object
+    started: float
+    stage: str = "start"
 
 
 @dataclass(frozen=True)
@@ -51,10 +61,15 @@ def read_manifest(out_root: Path) -> dict:
     return {"tool": "lopoly", "version": __version__, "assets": {}}
 
 
-def _worker(job: AssetJob, out_root: Path, events) -> None:
-    """Child process: build one asset, report stages and the final entry through ``events``."""
-    entry = run_asset(job, out_root, on_stage=lambda name: events.put(("stage", job.name, name)))
-    events.put(("done", job.name, entry))
+def _worker(job: AssetJob, out_root: Path, conn) -> None:
+    """Child process: build one asset, report stages and the final entry through a pipe.
+
+    Pipe sends are synchronous, so the last stage reported before a native crash
+    has reached the parent and the crash is blamed on the right stage.
+    """
+    entry = run_asset(job, out_root, on_stage=lambda name: conn.send(("stage", name)))
+    conn.send(("done", entry))
+    conn.close()
 
 
 def _crash_entry(job: AssetJob, exitcode: int | None, stage: str, why: str | None = None) -> dict:
@@ -90,11 +105,9 @@ def run_batch(
     out_root.mkdir(parents=True, exist_ok=True)
     manifest = read_manifest(out_root)
     manifest.update(tool="lopoly", version=__version__)
-    ctx = mp.get_context("fork")
-    events = ctx.Queue()
+    ctx = mp.get_context("fork")  # the parent holds no native state worth protecting; fork starts fast
     pending = list(jobs)
-    running: dict[str, tuple[mp.Process, AssetJob, float]] = {}
-    stage_of: dict[str, str] = {}
+    running: dict[str, _Running] = {}
     notify = on_event or (lambda *a: None)
 
     def finish(name: str, entry: dict) -> None:
@@ -106,34 +119,33 @@ def run_batch(
     while pending or running:
         while pending and len(running) < max(1, options.jobs):
             job = pending.pop(0)
-            proc = ctx.Process(target=_worker, args=(job, out_root, events), name=f"lopoly-{job.name}", daemon=True)
+            reader, writer = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_worker, args=(job, out_root, writer), name=f"lopoly-{job.name}", daemon=True)
             proc.start()
-            running[job.name] = (proc, job, time.monotonic())
-            stage_of[job.name] = "start"
+            writer.close()  # the child holds the only write end: EOF on the reader means it is gone
+            running[job.name] = _Running(proc, job, reader, time.monotonic())
             notify("start", job.name, None)
-        try:
-            kind, name, payload = events.get(timeout=0.2)
-        except Exception:  # queue.Empty: look after dead or overdue workers
-            for name, (proc, job, started) in list(running.items()):
-                if not proc.is_alive():
-                    proc.join()
-                    # drain a "done" that raced with the exit check before declaring a crash
-                    time.sleep(0.05)
-                    if events.empty():
-                        del running[name]
-                        finish(name, _crash_entry(job, proc.exitcode, stage_of.get(name, "start")))
-                elif time.monotonic() - started > options.timeout_s:
-                    proc.kill()
-                    proc.join()
+        ready = mp_connection.wait([r.reader for r in running.values()], timeout=0.5)
+        for name, r in list(running.items()):
+            if r.reader in ready:
+                try:
+                    kind, payload = r.reader.recv()
+                except EOFError:  # died without a result: a native crash or os._exit
+                    r.proc.join()
                     del running[name]
-                    finish(name, _crash_entry(job, None, stage_of[name], f"timed out after {options.timeout_s:.0f} s"))
-            continue
-        if kind == "stage":
-            stage_of[name] = payload
-            notify("stage", name, payload)
-        elif kind == "done" and name in running:
-            proc, job, _ = running.pop(name)
-            proc.join()
-            finish(name, payload)
+                    finish(name, _crash_entry(r.job, r.proc.exitcode, r.stage))
+                    continue
+                if kind == "stage":
+                    r.stage = payload
+                    notify("stage", name, payload)
+                else:
+                    r.proc.join()
+                    del running[name]
+                    finish(name, payload)
+            elif time.monotonic() - r.started > options.timeout_s:
+                r.proc.kill()
+                r.proc.join()
+                del running[name]
+                finish(name, _crash_entry(r.job, None, r.stage, f"timed out after {options.timeout_s:.0f} s"))
     write_json_atomically(out_root / MANIFEST, manifest)
     return manifest

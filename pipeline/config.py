@@ -271,7 +271,7 @@ def discover_jobs(input_path: Path, config: ProjectConfig, only: list[str] | Non
     if input_path.is_dir():
         for name, settings in config.assets.items():
             if name not in jobs:  # named in config but its file is missing: the build reports it per asset
-                jobs[name] = AssetJob(name, root / (settings.file or f"{name}.off"), settings)
+                jobs[name] = AssetJob(name, root / (settings.file or f"{name}.*"), settings)
     for name in jobs:
         check_asset_name(name)
     if only:

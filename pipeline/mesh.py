@@ -76,6 +76,8 @@ def read_mesh_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
     are flattened with their node transforms applied.
     """
     path = Path(path)
+    if path.name.endswith(".*"):
+        raise InputError(f"no input file {path.name[:-2]}.{{{','.join(s[1:] for s in SUPPORTED_SUFFIXES)}}} in {path.parent}")
     if not path.is_file():
         raise InputError(f"file not found: {path}")
     if path.suffix.lower() not in SUPPORTED_SUFFIXES:

@@ -1,0 +1,135 @@
+"""End to end: the CLI over a folder with good and bad inputs, worker isolation, atomic outputs."""
+import faulthandler
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+import pipeline.batch as batch
+from pipeline.cli import main
+from pipeline.config import AssetJob, AssetSettings, merge
+from pipeline.usd import read_asset_usd, validate_usd
+from tests.shapes import cube, icosphere, write_obj
+
+CONFIG = """
+[defaults]
+target_triangles = 300
+map_resolution = 256
+[assets.ball]
+crease_angle = 30
+"""
+
+
+@pytest.fixture()
+def library(tmp_path):
+    src = tmp_path / "in"
+    src.mkdir()
+    write_obj(src / "ball.obj", icosphere(4))
+    write_obj(src / "box.obj", cube())
+    nan_cube = cube()
+    p = nan_cube.positions.copy()
+    p[2, 0] = np.nan
+    write_obj(src / "nan.obj", type(nan_cube)(p, nan_cube.faces))
+    (src / "truncated.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 10\nproperty float x\n")
+    (src / "empty.stl").write_bytes(b"")
+    (src / "assets.toml").write_text(CONFIG)
+    return src
+
+
+def run_cli(args, capsys):
+    code = main(args)
+    return code, capsys.readouterr().err
+
+
+def test_folder_build_with_bad_inputs(library, tmp_path, capsys):
+    out = tmp_path / "out"
+    code, err = run_cli(["build", str(library), "-o", str(out), "--jobs", "2", "--quiet"], capsys)
+    assert code == 1
+    manifest = json.loads((out / "manifest.json").read_text())["assets"]
+    assert {n: e["status"] for n, e in manifest.items()} == {
+        "ball": "ok", "box": "ok", "nan": "failed", "truncated": "failed", "empty": "failed"}
+    lines = [l for l in err.splitlines() if l.startswith("error:")]
+    assert len(lines) == 3
+    assert any("asset 'nan' [load]" in l and "NaN/Inf" in l for l in lines)
+    assert any("asset 'truncated' [load]" in l and "cannot read truncated.ply" in l for l in lines)
+    assert any("asset 'empty' [load]" in l and "empty" in l for l in lines)
+    # good assets are complete, valid USD; failed ones leave nothing behind
+    for name in ("ball", "box"):
+        usd = out / name / f"{name}.usd"
+        assert validate_usd(usd) == []
+        assert manifest[name]["timings"].keys() >= {"load", "decimate", "normals", "uv", "tangents", "usd"}
+        assert all(isinstance(v, float) and v >= 0 for v in manifest[name]["timings"].values())
+    assert not (out / "nan").exists() and not (out / "truncated").exists()
+    assert not any((out / ".staging").iterdir()) if (out / ".staging").exists() else True
+    ball = read_asset_usd(out / "ball" / "ball.usd")
+    assert abs(ball["face_indices"].shape[0] - 300) <= 4
+    assert manifest["ball"]["settings"]["crease_angle"] == 30
+    box = read_asset_usd(out / "box" / "box.usd")
+    # the cube keeps its 24 split corner normals (8 positions x 3 faces)
+    n = box["corner_normals"].reshape(-1, 3)
+    pts = box["points"][box["face_indices"].reshape(-1)]
+    assert np.unique(np.round(np.hstack([pts, n]), 5), axis=0).shape[0] == 24
+
+
+def test_only_and_unknown_config_key(library, tmp_path, capsys):
+    out = tmp_path / "out"
+    code, _ = run_cli(["build", str(library), "-o", str(out), "--only", "box", "--quiet"], capsys)
+    assert code == 0 and list(json.loads((out / "manifest.json").read_text())["assets"]) == ["box"]
+    (library / "assets.toml").write_text("[defaults]\ntarget_tris = 3\n")
+    code, err = run_cli(["build", str(library), "-o", str(out), "--quiet"], capsys)
+    assert code == 2 and "unknown key 'defaults.target_tris'" in err
+
+
+def test_failed_rebuild_keeps_previous_output(library, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert run_cli(["build", str(library), "-o", str(out), "--only", "box", "-q"], capsys)[0] == 0
+    before = (out / "box" / "box.usd").read_bytes()
+    (library / "box.obj").write_text("v 0 0 0\nv nan 0 0\nv 0 1 0\nf 1 2 3\n")
+    code, err = run_cli(["build", str(library), "-o", str(out), "--only", "box", "-q"], capsys)
+    assert code == 1 and "asset 'box' [load]" in err
+    assert (out / "box" / "box.usd").read_bytes() == before
+
+
+def _job(name, tmp_path):
+    path = tmp_path / f"{name}.obj"
+    write_obj(path, cube())
+    return AssetJob(name, path, merge(AssetSettings(), {"target_triangles": 12, "map_resolution": 64}, {}))
+
+
+def test_segfault_in_worker_is_that_assets_error(tmp_path, monkeypatch):
+    real = batch.run_asset
+
+    def crashing(job, out_root, on_stage=None):
+        if job.name == "crashy":
+            on_stage("decimate")
+            faulthandler.disable()  # pytest's handler would print the child's stack
+            os.kill(os.getpid(), signal.SIGSEGV)
+        return real(job, out_root, on_stage)
+
+    monkeypatch.setattr(batch, "run_asset", crashing)
+    manifest = batch.run_batch([_job("crashy", tmp_path), _job("fine", tmp_path)], tmp_path / "out", batch.BatchOptions(jobs=2))
+    crash = manifest["assets"]["crashy"]
+    assert crash["status"] == "failed" and crash["error"]["kind"] == "crash"
+    assert crash["error"]["message"] == "asset 'crashy' [decimate]: worker process killed by SIGSEGV"
+    assert manifest["assets"]["fine"]["status"] == "ok"
+
+
+def test_hung_worker_times_out(tmp_path, monkeypatch):
+    monkeypatch.setattr(batch, "run_asset", lambda job, out_root, on_stage=None: time.sleep(60))
+    t = time.monotonic()
+    manifest = batch.run_batch([_job("slow", tmp_path)], tmp_path / "out", batch.BatchOptions(jobs=1, timeout_s=1.0))
+    assert time.monotonic() - t < 10
+    assert "timed out after 1 s" in manifest["assets"]["slow"]["error"]["message"]
+
+
+def test_help_lists_every_subcommand(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    assert "build" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["build", "--help"])
+    assert "--jobs" in capsys.readouterr().out
