@@ -36,6 +36,20 @@ def _build(args) -> int:
     return EXIT_ASSET_FAILED if failed else EXIT_OK
 
 
+def _bench(args) -> int:
+    """Run benchmarks/bench_NAME.py from the source tree (benchmarks are scripts, not library code)."""
+    import runpy
+
+    root = Path(__file__).resolve().parents[1] / "benchmarks"
+    script = root / f"bench_{args.name}.py"
+    if not script.is_file():
+        known = sorted(p.stem[len("bench_"):] for p in root.glob("bench_*.py"))
+        raise LopolyError(f"unknown benchmark '{args.name}' (known: {', '.join(known)})")
+    sys.argv = [str(script), *args.args]
+    runpy.run_path(str(script), run_name="__main__")
+    return EXIT_OK
+
+
 def make_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="lopoly",
@@ -59,6 +73,16 @@ def make_parser() -> argparse.ArgumentParser:
     b.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="per-asset time limit in seconds")
     b.add_argument("--quiet", "-q", action="store_true", help="no progress display or summary table")
     b.set_defaults(func=_build)
+
+    bench = sub.add_parser(
+        "bench",
+        help="run a benchmark script (build, embree, ...) and print its table",
+        description="Runs benchmarks/bench_NAME.py; each prints measured times and ratios against a baseline "
+        "measured in the same run.",
+    )
+    bench.add_argument("name", metavar="NAME", help="benchmark name, e.g. build, embree")
+    bench.add_argument("args", nargs=argparse.REMAINDER, help="arguments passed to the benchmark")
+    bench.set_defaults(func=_bench)
     return p
 
 
