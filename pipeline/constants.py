@@ -34,6 +34,12 @@ XATLAS_MAX_ITERATIONS = 1
 # --- Decimation ----------------------------------------------------------
 # Max-error mode searches the face budget; it stops after this many trials.
 MAX_ERROR_SEARCH_STEPS = 8
+# ... or when the smallest passing budget is within this factor of the largest failing one.
+MAX_ERROR_BUDGET_TOLERANCE = 1.10
+# First budget tried in max-error mode (the power-law model then predicts the next).
+MAX_ERROR_FIRST_GUESS = 2000
+# Inputs above this are first collapsed once to max(n/4, this) so search trials start smaller.
+MAX_ERROR_CASCADE_FACES = 40_000
 DEFAULT_TARGET_TRIANGLES = 5000
 # Hausdorff sampling: pymeshlab samples this many points on each surface.
 HAUSDORFF_SAMPLES = 200_000

@@ -136,42 +136,65 @@ class Simplified:
 
 
 def simplify(hi: Mesh, options: DecimateOptions) -> Simplified:
-    """Simplify ``hi`` to the budget, or to the smallest budget meeting ``max_error``.
+    """Simplify ``hi`` to the budget, or to the smallest budget found that meets ``max_error``.
 
-    Max-error mode bisects log(face count) between a 64-face floor and the input
-    count, keeping the smallest budget whose Hausdorff max meets the bound.
+    Max-error mode: Hausdorff error of quadric simplification falls roughly as
+    1/faces, so each trial predicts the next budget from a power law fitted in
+    log-log space (regula falsi between the best failing and passing budgets),
+    which converges in 3-5 trials where bisection needed 9. Every trial is
+    measured against ``hi`` itself; large inputs are first collapsed once to an
+    intermediate mesh (4x finer than any budget tried) so that each trial
+    collapses fewer edges.
     """
     n_in = hi.n_triangles
     trials = 0
 
-    def collapse(target: int) -> Mesh:
+    def collapse(source: Mesh, target: int) -> Mesh:
         nonlocal trials
         trials += 1
-        return hi if target >= n_in else _finish(quadric_collapse(hi, target, options.keep_watertight))
+        return source if target >= source.n_triangles else _finish(quadric_collapse(source, target, options.keep_watertight))
 
     if options.max_error is None:
-        return Simplified(collapse(budget(n_in, options)), trials, None)
+        return Simplified(collapse(hi, budget(n_in, options)), trials, None)
 
-    def attempt(target: int):
-        lo = collapse(target)
-        return lo, hausdorff(hi, lo, options.hausdorff_samples)
-
-    lo_n, hi_n = min(64, n_in), n_in
-    best = attempt(lo_n)
-    if best[1][0] > options.max_error:
-        best = None
-        for _ in range(C.MAX_ERROR_SEARCH_STEPS):
-            if hi_n <= lo_n * 1.05:
+    bound = options.max_error
+    source = hi
+    if n_in > C.MAX_ERROR_CASCADE_FACES:
+        source = collapse(hi, max(n_in // 4, C.MAX_ERROR_CASCADE_FACES))
+    n_src = source.n_triangles
+    passing: tuple[int, Mesh, tuple[float, float]] | None = None
+    failing: tuple[int, float] | None = None
+    target = min(n_src, C.MAX_ERROR_FIRST_GUESS)
+    for _ in range(C.MAX_ERROR_SEARCH_STEPS):
+        lo = collapse(source, target)
+        h = hausdorff(hi, lo, options.hausdorff_samples)
+        if h[0] <= bound:
+            if passing is None or target < passing[0]:
+                passing = (target, lo, h)
+        elif failing is None or target > failing[0]:
+            failing = (target, h[0])
+        if target >= n_src and h[0] > bound:
+            break  # even the finest source misses the bound
+        if passing and failing:
+            if passing[0] <= failing[0] * C.MAX_ERROR_BUDGET_TOLERANCE:
                 break
-            mid = int(round(math.sqrt(lo_n * hi_n)))
-            result = attempt(mid)
-            if result[1][0] <= options.max_error:
-                best, hi_n = result, mid
+            # interpolate log(n) at log(bound) between the bracketing trials
+            (n0, e0), (n1, e1) = failing, (passing[0], passing[2][0])
+            if e1 <= 0 or e0 <= e1:
+                nxt = math.sqrt(n0 * n1)
             else:
-                lo_n = mid
-        if best is None:  # no tried budget met the bound: fall back to the finest one not yet tried
-            best = attempt(hi_n)
-    return Simplified(best[0], trials, best[1])
+                frac = (math.log(e0) - math.log(bound)) / (math.log(e0) - math.log(e1))
+                nxt = math.exp(math.log(n0) + frac * (math.log(n1) - math.log(n0)))
+            nxt = min(max(nxt, n0 * 1.02), n1 / 1.02)  # stay strictly inside the bracket
+        else:
+            e = h[0]
+            nxt = target * (e / bound) * (1.1 if e > bound else 1.0) if e > 0 else target / 4
+            nxt = min(max(nxt, target / 8), target * 8)
+        target = int(min(n_src, max(4, round(nxt))))
+    if passing is None:
+        lo = collapse(hi, n_in) if n_src < n_in else source
+        return Simplified(lo, trials, hausdorff(hi, lo, options.hausdorff_samples))
+    return Simplified(passing[1], trials, passing[2])
 
 
 def measure(hi: Mesh, simplified: Simplified, watertight_in: bool, options: DecimateOptions) -> DecimationReport:

@@ -144,6 +144,20 @@ def triangle_areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
 
 
+def row_keys(rows: np.ndarray, base: int) -> np.ndarray:
+    """Encode rows of small non-negative ints as one int64 each (np.unique on 1-D keys is ~5x faster than axis=0).
+
+    Falls back to a void view when base ** width would overflow int64.
+    """
+    rows = np.ascontiguousarray(rows, dtype=np.int64)
+    if float(base) ** rows.shape[1] < 2.0**62:
+        key = np.zeros(rows.shape[0], dtype=np.int64)
+        for col in range(rows.shape[1]):
+            key = key * base + rows[:, col]
+        return key
+    return rows.view(np.dtype((np.void, rows.dtype.itemsize * rows.shape[1]))).ravel()
+
+
 def drop_bad_faces(positions: np.ndarray, faces: np.ndarray, min_area: float) -> tuple[np.ndarray, int, int]:
     """Remove faces with a repeated index or area <= min_area, then duplicated faces.
 
@@ -153,7 +167,7 @@ def drop_bad_faces(positions: np.ndarray, faces: np.ndarray, min_area: float) ->
     repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
     degenerate = repeated | (triangle_areas(positions, faces) <= min_area)
     kept = faces[~degenerate]
-    _, first = np.unique(np.sort(kept, axis=1), axis=0, return_index=True)
+    _, first = np.unique(row_keys(np.sort(kept, axis=1), int(positions.shape[0])), return_index=True)
     first.sort()
     return kept[first], int(degenerate.sum()), int(kept.shape[0] - first.shape[0])
 
@@ -184,7 +198,9 @@ def edge_topology(faces: np.ndarray) -> EdgeTopology:
     directed = np.stack([faces, np.roll(faces, -1, axis=1)], axis=2).reshape(-1, 2)
     lo_hi = np.sort(directed, axis=1)
     forward = (directed[:, 0] == lo_hi[:, 0]).astype(np.int64) * 2 - 1
-    edges, inverse, valence = np.unique(lo_hi, axis=0, return_inverse=True, return_counts=True)
+    n = int(faces.max()) + 1 if faces.size else 1
+    _, first, inverse, valence = np.unique(row_keys(lo_hi, n), return_index=True, return_inverse=True, return_counts=True)
+    edges = lo_hi[first]
     inverse = inverse.reshape(-1)
     same_direction = np.bincount(inverse, weights=forward, minlength=edges.shape[0]).astype(np.int64)
     return EdgeTopology(edges, valence, inverse.reshape(-1, 3), same_direction)
