@@ -7,10 +7,12 @@ killed build leaves a manifest that describes exactly what is on disk.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import multiprocessing as mp
 import multiprocessing.connection as mp_connection
 import os
+import shutil
 import signal
 import tempfile
 import time
@@ -19,7 +21,7 @@ from pathlib import Path
 from typing import Callable
 
 from . import __version__
-from .build import run_asset
+from .build import STAGING_DIR, run_asset
 from .config import AssetJob
 
 MANIFEST = "manifest.json"
@@ -39,6 +41,36 @@ class _Running:
 class BatchOptions:
     jobs: int = max(1, os.cpu_count() or 1)  # assets built at once, one process each
     timeout_s: float = DEFAULT_ASSET_TIMEOUT_S  # a worker running longer is killed and fails its asset
+    force: bool = False  # rebuild even when the asset's build key is unchanged
+
+
+def build_key(job: AssetJob) -> str | None:
+    """Content hash of what decides an asset's output: input bytes, effective settings, tool version.
+
+    None when the input cannot be read (the build then reports the error).
+    """
+    h = hashlib.sha256()
+    try:
+        with open(job.input_path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    except OSError:
+        return None
+    settings = job.settings.as_dict()
+    settings.pop("file", None)  # the name of the file is not its content
+    h.update(json.dumps(settings, sort_keys=True).encode())
+    h.update(__version__.encode())
+    return h.hexdigest()
+
+
+def is_up_to_date(entry: dict | None, key: str | None, out_root: Path, name: str) -> bool:
+    return (
+        key is not None
+        and entry is not None
+        and entry.get("status") == "ok"
+        and entry.get("build_key") == key
+        and (out_root / entry.get("output", f"{name}/{name}.usd")).is_file()
+    )
 
 
 def write_json_atomically(path: Path, data: dict) -> None:
@@ -59,6 +91,14 @@ def read_manifest(out_root: Path) -> dict:
         except (OSError, json.JSONDecodeError):
             pass
     return {"tool": "lopoly", "version": __version__, "assets": {}}
+
+
+def remove_stale_staging(out_root: Path) -> None:
+    """Staging folders left by a killed build are never finished assets: delete them."""
+    staging = out_root / STAGING_DIR
+    if staging.is_dir():
+        for child in staging.iterdir():
+            shutil.rmtree(child, ignore_errors=True)
 
 
 def _worker(job: AssetJob, out_root: Path, conn) -> None:
@@ -106,11 +146,19 @@ def run_batch(
     manifest = read_manifest(out_root)
     manifest.update(tool="lopoly", version=__version__)
     ctx = mp.get_context("fork")  # the parent holds no native state worth protecting; fork starts fast
-    pending = list(jobs)
     running: dict[str, _Running] = {}
     notify = on_event or (lambda *a: None)
+    remove_stale_staging(out_root)
+    keys = {job.name: build_key(job) for job in jobs}
+    pending = []
+    for job in jobs:
+        if not options.force and is_up_to_date(manifest["assets"].get(job.name), keys[job.name], out_root, job.name):
+            notify("skipped", job.name, manifest["assets"][job.name])
+        else:
+            pending.append(job)
 
     def finish(name: str, entry: dict) -> None:
+        entry["build_key"] = keys[name]
         manifest["assets"][name] = entry
         manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         write_json_atomically(out_root / MANIFEST, manifest)

@@ -43,6 +43,9 @@ class BuildProgress:
         elif kind == "stage" and asset in self.tasks:
             done = STAGES.index(payload) if payload in STAGES else 0
             self.progress.update(self.tasks[asset], completed=done, stage=payload)
+        elif kind == "skipped":
+            self.tasks[asset] = self.progress.add_task(f"  {asset}", total=len(STAGES), completed=len(STAGES), stage="up to date")
+            self.progress.advance(self.total)
         elif kind == "done":
             ok = payload.get("status") == "ok"
             if asset in self.tasks:

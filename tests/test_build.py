@@ -133,3 +133,43 @@ def test_help_lists_every_subcommand(capsys):
     with pytest.raises(SystemExit):
         main(["build", "--help"])
     assert "--jobs" in capsys.readouterr().out
+
+
+def test_second_run_is_a_no_op_and_touching_one_input_rebuilds_only_it(library, tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["build", str(library), "-o", str(out), "--only", "box", "ball", "-q"]
+    assert run_cli(args, capsys)[0] == 0
+    stamp = {n: (out / n / f"{n}.usd").stat().st_mtime_ns for n in ("box", "ball")}
+    t = time.monotonic()
+    assert run_cli(args, capsys)[0] == 0
+    assert time.monotonic() - t < 5
+    assert {n: (out / n / f"{n}.usd").stat().st_mtime_ns for n in ("box", "ball")} == stamp
+    write_obj(library / "box.obj", cube(2.0))
+    assert run_cli(args, capsys)[0] == 0
+    assert (out / "ball" / "ball.usd").stat().st_mtime_ns == stamp["ball"]
+    assert (out / "box" / "box.usd").stat().st_mtime_ns != stamp["box"]
+    assert run_cli(args + ["--force"], capsys)[0] == 0
+    assert (out / "ball" / "ball.usd").stat().st_mtime_ns != stamp["ball"]
+
+
+def test_killed_build_leaves_no_finished_looking_asset(library, tmp_path):
+    """SIGKILL the whole build mid-way, then run again: it completes and is consistent."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "pipeline.cli", "build", str(library), "-o", str(out), "-q", "--only", "ball", "box", "--jobs", "1"]
+    proc = subprocess.Popen(cmd, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (out / ".staging").exists():
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    # whatever is in OUT now: every asset folder holds a complete USD, or is absent
+    for folder in out.iterdir():
+        if folder.is_dir() and folder.name != ".staging":
+            assert validate_usd(folder / f"{folder.name}.usd") == []
+    assert subprocess.run(cmd).returncode == 0
+    manifest = json.loads((out / "manifest.json").read_text())["assets"]
+    assert manifest["ball"]["status"] == manifest["box"]["status"] == "ok"
+    assert not any((out / ".staging").iterdir())
