@@ -107,6 +107,7 @@ def _worker(job: AssetJob, out_root: Path, conn) -> None:
     Pipe sends are synchronous, so the last stage reported before a native crash
     has reached the parent and the crash is blamed on the right stage.
     """
+    os.setpgrp()  # own process group: a timeout kills the worker and any query processes it started
     entry = run_asset(job, out_root, on_stage=lambda name: conn.send(("stage", name)))
     conn.send(("done", entry))
     conn.close()
@@ -168,7 +169,7 @@ def run_batch(
         while pending and len(running) < max(1, options.jobs):
             job = pending.pop(0)
             reader, writer = ctx.Pipe(duplex=False)
-            proc = ctx.Process(target=_worker, args=(job, out_root, writer), name=f"lopoly-{job.name}", daemon=True)
+            proc = ctx.Process(target=_worker, args=(job, out_root, writer), name=f"lopoly-{job.name}")
             proc.start()
             writer.close()  # the child holds the only write end: EOF on the reader means it is gone
             running[job.name] = _Running(proc, job, reader, time.monotonic())
@@ -191,7 +192,10 @@ def run_batch(
                     del running[name]
                     finish(name, payload)
             elif time.monotonic() - r.started > options.timeout_s:
-                r.proc.kill()
+                try:
+                    os.killpg(r.proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
                 r.proc.join()
                 del running[name]
                 finish(name, _crash_entry(r.job, None, r.stage, f"timed out after {options.timeout_s:.0f} s"))

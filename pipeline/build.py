@@ -63,6 +63,66 @@ def replace_dir_atomically(staging: Path, final: Path) -> None:
         shutil.rmtree(trash, ignore_errors=True)
 
 
+def bake_asset_maps(hi, lo, corner_normals, corner_uvs, corner_tangents, s):
+    """Build the Embree scene of the hi-poly mesh and bake the maps the asset's settings ask for."""
+    from .bake import BakeOptions, LoPolySurface, bake_maps
+    from .normals import NormalsOptions, corner_normals as hi_corner_normals
+    from .queries import HiPolyScene
+
+    hi_normals = hi_corner_normals(hi, NormalsOptions(s.crease_angle)).normals
+    options = BakeOptions(
+        resolution=s.map_resolution,
+        samples_per_texel=s.samples_per_texel,
+        mode=s.bake_mode,
+        cage_distance=s.cage_distance * hi.bbox_diagonal(),
+        padding=s.uv_padding,
+        maps=s.maps,
+    )
+    surface = LoPolySurface(lo.positions[lo.faces], corner_normals, corner_uvs, corner_tangents)
+    with HiPolyScene(hi.positions, hi.faces) as scene:
+        return bake_maps(surface, scene, hi_normals, options)
+
+
+def write_maps(folder: Path, name: str, baked, lo, corner_normals, corner_uvs, corner_tangents, s) -> tuple[dict, dict]:
+    """Write the baked maps beside the USD; return (MaterialSpec texture fields, bake metrics).
+
+    The tangent/object consistency figure is computed from the files as written
+    (16-bit quantised), which is what an engine will decode.
+    """
+    from .bake import LoPolySurface, tangent_object_consistency
+    from .images import read_image, write_image
+
+    textures: dict = {}
+    metrics = dict(baked.stats)
+    if baked.normal_tangent is not None:
+        textures["normal_map"] = f"{name}_normal.png"
+        textures["normal_map_bits"] = 16
+        write_image(folder / textures["normal_map"], baked.normal_tangent, bits=16)
+    if baked.normal_object is not None:
+        textures["object_normal_map"] = f"{name}_normal_object.png"
+        write_image(folder / textures["object_normal_map"], baked.normal_object, bits=16)
+    if baked.height is not None:
+        h_min, h_max = metrics["height_min"], metrics["height_max"]
+        span = h_max - h_min
+        normalised = np.clip((baked.height - h_min) / span, 0.0, 1.0) if span > 0 else np.zeros_like(baked.height)
+        write_image(folder / f"{name}_height.exr", baked.height.astype(np.float32), bits=32)
+        textures["height_map"] = f"{name}_height.png"
+        textures["height_scale"] = float(span)
+        textures["height_bias"] = float(h_min)
+        write_image(folder / textures["height_map"], normalised, bits=16)
+    if s.bake_mode == "ray":
+        write_image(folder / f"{name}_bake_miss.png", baked.miss.astype(np.float64), bits=8)
+    if baked.normal_tangent is not None and baked.normal_object is not None:
+        surface = LoPolySurface(lo.positions[lo.faces], corner_normals, corner_uvs, corner_tangents)
+        metrics["tangent_vs_object"] = tangent_object_consistency(
+            read_image(folder / textures["normal_map"]),
+            read_image(folder / textures["object_normal_map"]),
+            surface,
+            s.map_resolution,
+        )
+    return textures, metrics
+
+
 def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | None = None) -> dict:
     """Build one asset into out_root/<name>/ and return its manifest entry (never raises)."""
     from .decimate import DecimateOptions, measure, simplify
@@ -98,20 +158,28 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
             layout = unwrap(lo.positions, lo.faces, normals.normals, UVOptions(s.map_resolution, s.uv_padding), normals.face_region)
         with clock.stage("tangents"):
             tangents = mikktspace_tangents(lo.positions[lo.faces], normals.normals, layout.corner_uvs)
+        staging.mkdir(parents=True)
+        material = dict(
+            diffuse=s.material.diffuse,
+            specular=s.material.specular,
+            shininess=s.material.shininess,
+            reflectivity=s.material.reflectivity,
+        )
+        if s.maps:
+            with clock.stage("bake"):
+                baked = bake_asset_maps(hi, lo, normals.normals, layout.corner_uvs, tangents, s)
+            with clock.stage("images"):
+                textures, bake_metrics = write_maps(staging, job.name, baked, lo, normals.normals, layout.corner_uvs, tangents, s)
+            material.update(textures)
+            entry["bake"] = bake_metrics
         with clock.stage("usd"):
-            staging.mkdir(parents=True)
             centre, points = recentre(lo.positions)
             usd_path = staging / f"{job.name}.usd"
             write_asset_usd(
                 usd_path,
                 job.name,
                 UsdMeshData(points, lo.faces, normals.normals, layout.corner_uvs, tangents, translate=tuple(centre)),
-                MaterialSpec(
-                    diffuse=s.material.diffuse,
-                    specular=s.material.specular,
-                    shininess=s.material.shininess,
-                    reflectivity=s.material.reflectivity,
-                ),
+                MaterialSpec(**material),
                 meters_per_unit=s.meters_per_unit,
             )
         with clock.stage("publish"):

@@ -117,3 +117,16 @@ TANGENT_FALLBACK_MIN_SQ = 0.5
 TANGENT_BLENDER_MAX_ANGLE_DEG = 0.1
 # ... and this fraction of corners must agree (in direction and in sign) for the port to pass.
 TANGENT_BLENDER_MIN_FRACTION = 0.999
+# UVs beyond this magnitude mark a triangle invalid for the rasteriser (it covers
+# nothing): edge-function products of larger sample-space coordinates could
+# overflow float64, and no real layout is a million maps wide.
+UV_MAX_ABS = 1e6
+
+# --- Bake (maps) -----------------------------------------------------------
+# Interpolated normals/tangents shorter than this are treated as undefined (opposite
+# corner vectors cancelling); the flat normal is used instead of dividing by ~0.
+BAKE_MIN_VECTOR_LENGTH = 1e-12
+# |det [T B N]| below this fraction of |T||B||N| is a singular frame (degenerate UVs).
+BAKE_MIN_BASIS_DET = 1e-8
+# Default cage: rays start this fraction of the bbox diagonal outside the lo-poly surface.
+DEFAULT_CAGE_DISTANCE_REL = 0.02

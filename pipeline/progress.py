@@ -9,7 +9,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 # Stage order of one asset, for the per-asset progress bar.
-STAGES = ("load", "decimate", "decimate_metrics", "normals", "uv", "tangents", "bake", "usd", "publish")
+STAGES = ("load", "decimate", "decimate_metrics", "normals", "uv", "tangents", "bake", "images", "usd", "publish")
 
 
 class BuildProgress:

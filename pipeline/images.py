@@ -1,0 +1,169 @@
+"""Baked-map image files (OpenImageIO) and bounded dilation of chart borders.
+
+PNG holds 8- or 16-bit unsigned data quantised as round(x * (2^bits - 1)) from
+[0, 1]; EXR holds half (bits=16) or float (bits=32) values unchanged.  Files are
+written to a temporary name beside the target and moved into place with
+``os.replace``, so a reader never sees a half-written map.
+
+Colour space (``oiio:ColorSpace``, OpenImageIO 3 names of its built-in OCIO
+config): ``"raw"`` -> ``"Raw"`` (non-colour data: normal and height maps),
+``"linear"`` -> ``"lin_rec709_scene"``, ``"srgb"`` -> ``"srgb_rec709_scene"``.
+What lands in the file, measured with OIIO 3.2:
+- PNG + Raw: no sRGB, gAMA, cHRM or iCCP chunk (PNG cannot say "data"; with no
+  colour chunk nothing tells a reader to linearise).  OIIO reads such a PNG back
+  as ``srgb_rec709_scene`` — PNG's default assumption, not what was written — so
+  the material must declare the texture raw (USD ``sourceColorSpace = "raw"``).
+- PNG + linear: gAMA 1.0.  PNG + sRGB: sRGB + gAMA + cHRM chunks.
+- EXR + Raw: ``colorInteropID = "data"`` (read back as ``oiio:ColorSpace = "data"``).
+
+Dilation: the map is extended from the covered texels outward by a bounded
+number of texel rings (8-neighbour rings, i.e. chessboard distance), each new
+texel taking the value of its nearest covered texel (Euclidean; Danielsson 1980
+distance transform via scipy).  OpenImageIO's ``ImageBufAlgo.fillholes_pushpull``
+fills every hole of the image with no radius bound, so it is not used.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ExportError
+
+COLORSPACES = {
+    "raw": "Raw",
+    "linear": "lin_rec709_scene",
+    "srgb": "srgb_rec709_scene",
+}
+PNG_BITS = (8, 16)
+EXR_BITS = {16: "half", 32: "float"}
+
+
+def _as_hwc(pixels: np.ndarray) -> np.ndarray:
+    a = np.asarray(pixels)
+    if a.ndim == 2:
+        a = a[..., None]
+    if a.ndim != 3 or a.shape[2] not in (1, 2, 3, 4) or a.shape[0] == 0 or a.shape[1] == 0:
+        raise ExportError(f"image must be (h,w) or (h,w,c) with c in 1..4, got {np.shape(pixels)}")
+    return a
+
+
+def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw") -> None:
+    """Write (h,w[,c]) float pixels, row 0 = top, to ``path`` (.png or .exr) atomically.
+
+    PNG: bits 8 or 16; values are clipped to [0, 1] and rounded to the nearest code.
+    EXR: bits 16 (half) or 32 (float); values are written as they are.
+    colorspace: "raw" (default: normal/height data), "linear" or "srgb" — stored as
+    ``oiio:ColorSpace`` (see the module comment for what each format keeps).
+    Raises ExportError on NaN/Inf, a bad shape, extension, bit depth or colour
+    space, or when OpenImageIO fails; the target is then left untouched.
+    """
+    import OpenImageIO as oiio
+
+    path = Path(path)
+    ext = path.suffix.lower()
+    a = _as_hwc(pixels)
+    if colorspace not in COLORSPACES:
+        raise ExportError(f"unknown colour space '{colorspace}' (expected one of {', '.join(COLORSPACES)})")
+    if not np.isfinite(a).all():
+        raise ExportError(f"{path.name}: image has NaN/Inf pixels")
+    h, w, c = a.shape
+    if ext == ".png":
+        if bits not in PNG_BITS:
+            raise ExportError(f"{path.name}: PNG bits must be 8 or 16, got {bits}")
+        scale = (1 << bits) - 1
+        dtype = np.uint8 if bits == 8 else np.uint16
+        data = np.rint(np.clip(a.astype(np.float64), 0.0, 1.0) * scale).astype(dtype)
+        fmt = "uint8" if bits == 8 else "uint16"
+    elif ext == ".exr":
+        if bits not in EXR_BITS:
+            raise ExportError(f"{path.name}: EXR bits must be 16 (half) or 32 (float), got {bits}")
+        fmt = EXR_BITS[bits]
+        data = a.astype(np.float16 if bits == 16 else np.float32)
+    else:
+        raise ExportError(f"{path.name}: unsupported image extension '{path.suffix}' (expected .png or .exr)")
+    data = np.ascontiguousarray(data)
+
+    spec = oiio.ImageSpec(w, h, c, fmt)
+    spec.attribute("oiio:ColorSpace", COLORSPACES[colorspace])
+    if ext == ".exr":
+        spec.attribute("compression", "zip")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=ext, dir=path.parent)
+    os.close(fd)
+    try:
+        out = oiio.ImageOutput.create(tmp)
+        if out is None:
+            raise ExportError(f"{path.name}: OpenImageIO has no writer: {oiio.geterror()}")
+        if not out.open(tmp, spec):
+            raise ExportError(f"{path.name}: cannot open for writing: {out.geterror()}")
+        ok = out.write_image(data)
+        err = out.geterror()
+        if not out.close() or not ok:
+            raise ExportError(f"{path.name}: write failed: {err or out.geterror()}")
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def read_image(path) -> np.ndarray:
+    """Read an image as float32 (h,w,c), row 0 = top: PNG/8-16-bit in [0,1], EXR as stored."""
+    import OpenImageIO as oiio
+
+    path = Path(path)
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise ExportError(f"cannot read {path}: {oiio.geterror()}")
+    try:
+        spec = inp.spec()
+        data = inp.read_image(0, 0, 0, spec.nchannels, "float")
+        if data is None:
+            raise ExportError(f"cannot read {path}: {inp.geterror()}")
+    finally:
+        inp.close()
+    return np.asarray(data, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+
+
+def image_colorspace(path) -> str | None:
+    """The ``oiio:ColorSpace`` OpenImageIO reports for a file (a PNG without colour chunks reads as sRGB)."""
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        raise ExportError(f"cannot read {path}: {oiio.geterror()}")
+    try:
+        return inp.spec().get_string_attribute("oiio:ColorSpace") or None
+    finally:
+        inp.close()
+
+
+def dilate(pixels: np.ndarray, mask: np.ndarray, texels: int) -> tuple[np.ndarray, np.ndarray]:
+    """Push covered values outward by up to ``texels`` rings of texels.
+
+    pixels: (h,w) or (h,w,c); mask: (h,w) bool, True = covered.  Every uncovered
+    texel within chessboard distance ``texels`` of a covered one (the union of
+    ``texels`` 8-neighbour rings) takes the value of its nearest covered texel
+    (Euclidean; ties as scipy resolves them).  Returns new (pixels, mask); the
+    inputs are not modified.  Nothing changes when the mask is empty or full or
+    ``texels`` <= 0.
+    """
+    from scipy import ndimage
+
+    px = np.asarray(pixels)
+    m = np.asarray(mask, dtype=bool)
+    if m.shape != px.shape[:2]:
+        raise ExportError(f"dilate: mask {m.shape} does not match pixels {px.shape}")
+    out = px.copy()
+    if texels <= 0 or m.all() or not m.any():
+        return out, m.copy()
+    ring = ndimage.distance_transform_cdt(~m, metric="chessboard")
+    grow = ~m & (ring <= texels)
+    _, (ri, ci) = ndimage.distance_transform_edt(~m, return_distances=True, return_indices=True)
+    out[grow] = px[ri[grow], ci[grow]]
+    return out, m | grow

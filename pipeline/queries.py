@@ -1,0 +1,475 @@
+"""Embree queries against the hi-poly mesh: nearest ray hits and closest points.
+
+Rays go through embreex (Embree 4, ``rtcIntersect1`` per ray inside a loop that
+releases the GIL), so chunks of rays run on threads.  Closest points go through
+pyembree2 (Embree 4 ``rtcPointQuery`` with an exact point-triangle callback,
+Ericson, *Real-Time Collision Detection* 2005, §5.1.5).  pyembree2 holds the GIL
+and builds a new BVH on every call, so large batches are split across worker
+processes that read the points from and write the answers into shared memory;
+each worker builds the BVH once per call for its whole share.
+
+Both libraries store geometry in float32.  The triangle pyembree2 picks is
+therefore re-evaluated here in float64 (same closest-point formula, robust to
+degenerate triangles), which gives the barycentrics pyembree2 does not return
+and distances exact to float64 for the chosen triangle.
+
+Barycentric convention everywhere: ``bary[:, i]`` is the weight of the
+triangle's corner ``i`` (Embree's ``u, v`` are the weights of corners 1 and 2,
+so ``bary = (1 - u - v, u, v)``).
+"""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing as mp
+import os
+import weakref
+from dataclasses import dataclass
+from multiprocessing import shared_memory
+
+import numpy as np
+
+from . import constants as C
+from .errors import BakeError
+
+
+# ------------------------------------------------------------------ results
+@dataclass(frozen=True)
+class RayHits:
+    """Nearest hit of each ray.
+
+    hit: (k,) bool — the ray met a triangle at 0 <= t <= tmax.
+    triangle: (k,) int32 hi-poly triangle id, -1 where ``hit`` is False.
+    bary: (k,3) float64 weights of the triangle's corners 0,1,2; zeros where no hit.
+    t: (k,) float64 distance from the origin along the *normalised* direction,
+       in object units; ``inf`` where no hit (never NaN).
+    """
+
+    hit: np.ndarray
+    triangle: np.ndarray
+    bary: np.ndarray
+    t: np.ndarray
+
+
+@dataclass(frozen=True)
+class ClosestHits:
+    """Closest point of the hi-poly surface to each query point.
+
+    valid: (k,) bool — False only for non-finite query points.
+    triangle: (k,) int32 triangle holding the closest point (-1 where not valid).
+    bary: (k,3) float64 weights of that triangle's corners (zeros where not valid).
+    point: (k,3) float64 closest point, object space (zeros where not valid).
+    distance: (k,) float64 Euclidean distance, object units (``inf`` where not valid).
+    """
+
+    valid: np.ndarray
+    triangle: np.ndarray
+    bary: np.ndarray
+    point: np.ndarray
+    distance: np.ndarray
+
+
+# ------------------------------------------------- exact closest point (numpy)
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.einsum("ij,ij->i", a, b)
+
+
+def _closest_on_segments(p, s0, s1):
+    """Closest point of segments s0-s1 to p (all (k,d)); returns (t, q, d2), q = s0 + t (s1 - s0)."""
+    e = s1 - s0
+    ee = _dot(e, e)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(ee > 0, _dot(p - s0, e) / np.where(ee > 0, ee, 1.0), 0.0)
+    t = np.clip(t, 0.0, 1.0)
+    q = s0 + t[:, None] * e
+    r = p - q
+    return t, q, _dot(r, r)
+
+
+def closest_point_on_triangles(points: np.ndarray, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact closest point of triangle ``corners[i]`` to ``points[i]``, in any dimension d >= 2.
+
+    points: (k,d) float64; corners: (k,3,d) float64.
+    Returns ``(closest (k,d), bary (k,3), distance (k,))``; bary are clamped
+    (non-negative, summing to 1).  Degenerate triangles (collinear or repeated
+    corners) are handled through their edges, so the result is never NaN for
+    finite input (whose squared extents do not overflow).  Vectorised: the edge candidates are only evaluated for points
+    whose projection falls outside the triangle.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    tri = np.asarray(corners, dtype=np.float64)
+    k = p.shape[0]
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d00 = _dot(ab, ab)
+    d01 = _dot(ab, ac)
+    d11 = _dot(ac, ac)
+    d20 = _dot(ap, ab)
+    d21 = _dot(ap, ac)
+    den = d00 * d11 - d01 * d01
+    nondeg = den > C.CLOSEST_DEGENERATE_REL * d00 * d11
+    safe = np.where(nondeg, den, 1.0)
+    v = (d11 * d20 - d01 * d21) / safe
+    w = (d00 * d21 - d01 * d20) / safe
+    inside = nondeg & (v >= 0.0) & (w >= 0.0) & (v + w <= 1.0)
+
+    bary = np.zeros((k, 3), dtype=np.float64)
+    closest = np.empty_like(p)
+    bary[inside, 0] = 1.0 - v[inside] - w[inside]
+    bary[inside, 1] = v[inside]
+    bary[inside, 2] = w[inside]
+    closest[inside] = a[inside] + v[inside, None] * ab[inside] + w[inside, None] * ac[inside]
+
+    out = np.flatnonzero(~inside)
+    if out.size:
+        po, ao, bo, co = p[out], a[out], b[out], c[out]
+        t0, q0, e0 = _closest_on_segments(po, ao, bo)
+        t1, q1, e1 = _closest_on_segments(po, bo, co)
+        t2, q2, e2 = _closest_on_segments(po, co, ao)
+        pick = np.argmin(np.stack([e0, e1, e2], axis=1), axis=1)
+        bo_ = np.zeros((out.size, 3))
+        qo = q0.copy()
+        m0, m1, m2 = pick == 0, pick == 1, pick == 2
+        bo_[m0, 0], bo_[m0, 1] = 1.0 - t0[m0], t0[m0]
+        bo_[m1, 1], bo_[m1, 2] = 1.0 - t1[m1], t1[m1]
+        bo_[m2, 2], bo_[m2, 0] = 1.0 - t2[m2], t2[m2]
+        qo[m1] = q1[m1]
+        qo[m2] = q2[m2]
+        bary[out] = bo_
+        closest[out] = qo
+    r = p - closest
+    return closest, bary, np.sqrt(_dot(r, r))
+
+
+# ---------------------------------------------------------- worker processes
+# Per-process state of a closest-point worker (set by _worker_init).
+_WORKER: dict = {}
+
+
+def _mesh_views(buf, n_vertices: int, n_faces: int):
+    pos = np.ndarray((n_vertices, 3), dtype=np.float64, buffer=buf)
+    faces = np.ndarray((n_faces, 3), dtype=np.uint32, buffer=buf, offset=pos.nbytes)
+    return pos, faces
+
+
+def _result_views(buf, k: int):
+    """Layout of the shared result block: triangle, bary, point, distance."""
+    tri = np.ndarray((k,), dtype=np.int32, buffer=buf)
+    off = _round8(tri.nbytes)
+    bary = np.ndarray((k, 3), dtype=np.float64, buffer=buf, offset=off)
+    off += bary.nbytes
+    point = np.ndarray((k, 3), dtype=np.float64, buffer=buf, offset=off)
+    off += point.nbytes
+    dist = np.ndarray((k,), dtype=np.float64, buffer=buf, offset=off)
+    return tri, bary, point, dist
+
+
+def _round8(n: int) -> int:
+    return (n + 7) // 8 * 8
+
+
+def _result_nbytes(k: int) -> int:
+    return _round8(4 * k) + 8 * k * 7
+
+
+def _make_p2_mesh(pos64: np.ndarray, faces_u32: np.ndarray):
+    import pyembree2
+
+    return pyembree2.triangle_mesh(np.ascontiguousarray(pos64, dtype=np.float32), np.ascontiguousarray(faces_u32))
+
+
+def _closest_local(p2_mesh, pos64, faces_u32, points_c):
+    """Closest points in this process: pyembree2 picks the triangle (float32), numpy refines it (float64).
+
+    points_c: (k,3) finite, re-centred.  Returns (triangle int32, bary, point_c, distance).
+    """
+    import pyembree2
+
+    pts = np.ascontiguousarray(points_c, dtype=np.float64)
+    _, tri_u32, _, _ = pyembree2.unsigned_distance([p2_mesh], pts)
+    tri = np.asarray(tri_u32).astype(np.int64)
+    bad = tri >= faces_u32.shape[0]  # UINT32_MAX: nothing found (cannot happen on a non-empty scene)
+    tri[bad] = 0
+    corners = pos64[faces_u32[tri]]
+    point, bary, dist = closest_point_on_triangles(pts, corners)
+    tri = tri.astype(np.int32)
+    tri[bad] = -1
+    if bad.any():
+        bary[bad] = 0.0
+        point[bad] = 0.0
+        dist[bad] = np.inf
+    return tri, bary, point, dist
+
+
+def _worker_init(mesh_name: str, n_vertices: int, n_faces: int) -> None:
+    shm = shared_memory.SharedMemory(name=mesh_name)
+    pos, faces = _mesh_views(shm.buf, n_vertices, n_faces)
+    _WORKER.clear()
+    _WORKER.update(shm=shm, pos=pos, faces=faces, mesh=_make_p2_mesh(pos, faces))
+
+
+def _worker_closest(points_name: str, results_name: str, k: int, start: int, stop: int) -> None:
+    pin = shared_memory.SharedMemory(name=points_name)
+    pout = shared_memory.SharedMemory(name=results_name)
+    try:
+        pts = np.ndarray((k, 3), dtype=np.float64, buffer=pin.buf)
+        tri, bary, point, dist = _result_views(pout.buf, k)
+        r = _closest_local(_WORKER["mesh"], _WORKER["pos"], _WORKER["faces"], pts[start:stop])
+        tri[start:stop], bary[start:stop], point[start:stop], dist[start:stop] = r
+        del pts, tri, bary, point, dist
+    finally:
+        pin.close()
+        pout.close()
+
+
+class _ClosestPool:
+    """Worker processes (spawned: no fork of a process holding TBB threads) sharing the mesh."""
+
+    def __init__(self, pos64: np.ndarray, faces_u32: np.ndarray, processes: int):
+        nbytes = pos64.nbytes + faces_u32.nbytes
+        self._mesh = shared_memory.SharedMemory(create=True, size=max(nbytes, 1))
+        pos, faces = _mesh_views(self._mesh.buf, pos64.shape[0], faces_u32.shape[0])
+        pos[:] = pos64
+        faces[:] = faces_u32
+        del pos, faces
+        self.processes = processes
+        self._executor = cf.ProcessPoolExecutor(
+            max_workers=processes,
+            mp_context=mp.get_context("spawn"),
+            initializer=_worker_init,
+            initargs=(self._mesh.name, pos64.shape[0], faces_u32.shape[0]),
+        )
+
+    def run(self, points_c: np.ndarray):
+        k = points_c.shape[0]
+        pin = shared_memory.SharedMemory(create=True, size=max(points_c.nbytes, 1))
+        pout = shared_memory.SharedMemory(create=True, size=_result_nbytes(k))
+        try:
+            np.ndarray((k, 3), dtype=np.float64, buffer=pin.buf)[:] = points_c
+            # One share per process: every pyembree2 call rebuilds the BVH.
+            bounds = np.linspace(0, k, self.processes + 1).astype(int)
+            futures = [
+                self._executor.submit(_worker_closest, pin.name, pout.name, k, int(a), int(b))
+                for a, b in zip(bounds[:-1], bounds[1:])
+                if b > a
+            ]
+            for f in futures:
+                f.result()
+            views = _result_views(pout.buf, k)
+            out = tuple(v.copy() for v in views)
+            del views
+            return out
+        finally:
+            pin.close()
+            pin.unlink()
+            pout.close()
+            pout.unlink()
+
+    def close(self) -> None:
+        self._executor.shutdown(wait=True, cancel_futures=True)
+        self._mesh.close()
+        try:
+            self._mesh.unlink()
+        except FileNotFoundError:
+            pass
+
+
+def default_workers() -> int:
+    """Cores this process may run on (2 on the build machines)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - non-Linux
+        return max(1, os.cpu_count() or 1)
+
+
+# ------------------------------------------------------------------- scene
+class HiPolyScene:
+    """Ray and closest-point queries against one hi-poly mesh, built once.
+
+    positions: (n,3) float64 object units; faces: (m,3) integer indices.
+    threads: worker threads for ``cast`` (default: available cores).
+    processes: worker processes for large ``closest`` batches (default: available
+    cores; 1 keeps everything in-process).
+
+    Coordinates are re-centred on the bounding-box centre before they are handed to
+    Embree, which stores float32: relative to the centre a float32 keeps ~7
+    significant digits of the object's own size, not of its distance from the
+    origin (a scan placed at x = 1000 m would otherwise lose millimetres).  All
+    inputs and outputs of the public methods are in the caller's object space.
+
+    Call ``close()`` (or use ``with``) to stop the closest-point worker processes
+    early; they are also stopped when the scene is garbage-collected.
+    """
+
+    def __init__(self, positions, faces, *, threads: int | None = None, processes: int | None = None, robust: bool = True):
+        import embreex.mesh_construction as emc
+        import embreex.rtcore_scene as ers
+
+        pos = np.asarray(positions, dtype=np.float64)
+        fac = np.asarray(faces)
+        if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] == 0:
+            raise BakeError(f"hi-poly positions must be (n,3) with n > 0, got {pos.shape}")
+        if fac.ndim != 2 or fac.shape[1] != 3 or fac.shape[0] == 0:
+            raise BakeError(f"hi-poly faces must be (m,3) with m > 0, got {fac.shape}")
+        if not np.isfinite(pos).all():
+            raise BakeError("hi-poly positions contain NaN/Inf")
+        if not np.issubdtype(fac.dtype, np.integer) or fac.min() < 0 or fac.max() >= pos.shape[0]:
+            raise BakeError(f"hi-poly face indices out of range [0, {pos.shape[0]})")
+        self.origin = 0.5 * (pos.min(axis=0) + pos.max(axis=0))
+        self._pos = np.ascontiguousarray(pos - self.origin)
+        self._faces = np.ascontiguousarray(fac, dtype=np.uint32)
+        self.n_triangles = int(fac.shape[0])
+        self.threads = int(threads or default_workers())
+        self.processes = int(processes or default_workers())
+
+        pos32 = self._pos.astype(np.float32)
+        # robust: Embree avoids the optimisations that let rays slip through the
+        # shared edge of two triangles (pinholes in a height map).
+        self._scene = ers.EmbreeScene(robust=robust)
+        self._mesh = emc.TriangleMesh(self._scene, pos32, self._faces.astype(np.int32))
+        # The first run() commits the scene (builds the BVH); do it now, on one
+        # thread, so concurrent casts never race on the commit.
+        self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), query="INTERSECT", output=1)
+        self._p2_mesh = _make_p2_mesh(self._pos, self._faces)
+        self._pool: _ClosestPool | None = None
+        self._pool_failed = False
+        self._finalizer = None
+
+    # -------------------------------------------------------------- rays
+    def cast(self, origins, directions, tmax=np.inf) -> RayHits:
+        """Nearest hit along each ray ``origins[i] + t * normalize(directions[i])``, 0 <= t <= tmax.
+
+        origins, directions: (k,3) float, object space (directions need not be
+        unit length).  tmax: scalar or (k,) in object units.  Rays with a
+        non-finite origin or direction, a zero direction, or tmax < 0 are misses.
+        Rays that graze a triangle (lie in its plane) miss it.
+        """
+        o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        d = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        k = o.shape[0]
+        if d.shape[0] != k:
+            raise BakeError(f"cast: {k} origins but {d.shape[0]} directions")
+        tm = np.broadcast_to(np.asarray(tmax, dtype=np.float64), (k,))
+        hit = np.zeros(k, dtype=bool)
+        tri = np.full(k, -1, dtype=np.int32)
+        bary = np.zeros((k, 3), dtype=np.float64)
+        t = np.full(k, np.inf, dtype=np.float64)
+        if k == 0:
+            return RayHits(hit, tri, bary, t)
+
+        def work(a: int, b: int) -> None:
+            n = b - a
+            dd = d[a:b]
+            length = np.sqrt(_dot(dd, dd))
+            tmx = tm[a:b]
+            o32 = np.empty((n, 3), dtype=np.float32)
+            np.subtract(o[a:b], self.origin, out=o32, casting="unsafe")  # float64 difference, then rounded
+            d32 = np.empty((n, 3), dtype=np.float32)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                np.divide(dd, length[:, None], out=d32, casting="unsafe")
+            # One pass for "every coordinate finite": inf or NaN anywhere makes the sum non-finite.
+            oo = o[a:b]
+            ok = np.isfinite(oo[:, 0] + oo[:, 1] + oo[:, 2] + length) & (length > 0) & (tmx >= 0)
+            tfar = tmx.astype(np.float32)
+            if not ok.all():
+                bad = ~ok
+                o32[bad] = 0.0
+                d32[bad] = (0.0, 0.0, 1.0)
+                tfar[bad] = -np.inf  # tfar < tnear: Embree skips the ray
+            r = self._scene.run(o32, d32, dists=tfar, query="INTERSECT", output=1)
+            prim = r["primID"]
+            h = prim >= 0
+            if not ok.all():
+                h &= ok
+            hit[a:b] = h
+            tri[a:b] = np.where(h, prim, -1)
+            # Embree's float32 u, v can step ~1e-8 outside the triangle: clamp so
+            # the weights are a convex combination.
+            u = np.clip(r["u"], 0.0, 1.0)
+            v = np.clip(r["v"], 0.0, 1.0)
+            over = np.flatnonzero(u + v > 1.0)
+            if over.size:
+                excess = (u[over] + v[over] - 1.0) * 0.5
+                u[over] -= excess
+                v[over] -= excess
+            bb = bary[a:b]
+            bb[:, 1] = u
+            bb[:, 2] = v
+            bb[:, 0] = 1.0 - bb[:, 1] - bb[:, 2]
+            tt = t[a:b]
+            tt[:] = r["tfar"]
+            miss = np.flatnonzero(~h)
+            if miss.size:
+                bb[miss] = 0.0
+                tt[miss] = np.inf
+
+        chunk = max(16_384, min(C.RAY_CHUNK, -(-k // (4 * self.threads))))
+        ranges = [(a, min(a + chunk, k)) for a in range(0, k, chunk)]
+        if self.threads == 1 or len(ranges) == 1:
+            for a, b in ranges:
+                work(a, b)
+        else:
+            with cf.ThreadPoolExecutor(max_workers=self.threads) as ex:
+                for f in [ex.submit(work, a, b) for a, b in ranges]:
+                    f.result()
+        return RayHits(hit, tri, bary, t)
+
+    # ---------------------------------------------------- closest points
+    def closest(self, points) -> ClosestHits:
+        """Closest point of the hi-poly surface to each of ``points`` (k,3), object space.
+
+        Non-finite points give ``valid = False`` (no NaN anywhere in the result).
+        Batches of at least ``CLOSEST_PARALLEL_MIN_POINTS`` are split across the
+        worker processes (pyembree2 holds the GIL); each call costs one BVH build
+        per process, so pass all points of a bake in one call.
+        """
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        k = p.shape[0]
+        valid = np.isfinite(p).all(axis=1)
+        pc = p - self.origin
+        pc[~valid] = 0.0
+        res = None
+        if k >= C.CLOSEST_PARALLEL_MIN_POINTS and self.processes > 1 and not self._pool_failed:
+            res = self._closest_parallel(pc)
+        if res is None:
+            res = _closest_local(self._p2_mesh, self._pos, self._faces, pc) if k else (
+                np.zeros(0, np.int32), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+        tri, bary, point, dist = res
+        point = point + self.origin
+        valid = valid & (tri >= 0)
+        tri = np.where(valid, tri, -1).astype(np.int32)
+        bary[~valid] = 0.0
+        point[~valid] = 0.0
+        dist = np.where(valid, dist, np.inf)
+        return ClosestHits(valid, tri, bary, point, dist)
+
+    def _closest_parallel(self, pc: np.ndarray):
+        try:
+            if self._pool is None:
+                self._pool = _ClosestPool(self._pos, self._faces, self.processes)
+                self._finalizer = weakref.finalize(self, _ClosestPool.close, self._pool)
+            return self._pool.run(pc)
+        except (AssertionError, OSError, cf.process.BrokenProcessPool) as exc:
+            # e.g. inside a daemonic worker ("daemonic processes are not allowed
+            # to have children") or without /dev/shm: answer in-process instead.
+            import warnings
+
+            warnings.warn(f"closest-point worker processes unavailable ({exc!r}); running in-process", RuntimeWarning)
+            self._pool_failed = True
+            self.close()
+            return None
+
+    # ---------------------------------------------------------- lifetime
+    def close(self) -> None:
+        """Stop the closest-point worker processes (the scene stays usable)."""
+        if self._finalizer is not None:
+            self._finalizer()
+            self._finalizer = None
+        self._pool = None
+
+    def __enter__(self) -> "HiPolyScene":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
