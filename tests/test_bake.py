@@ -1,0 +1,229 @@
+"""Baking accuracy against analytic ground truth, self-consistency, and hard cases."""
+import numpy as np
+import pytest
+
+from pipeline.bake import BakeOptions, LoPolySurface, bake_maps, decode_tangent_space, encode_tangent_space, tangent_basis
+from pipeline.mesh import Mesh
+from pipeline.normals import NormalsOptions, corner_normals
+from pipeline.queries import HiPolyScene
+from pipeline.tangents import mikktspace_tangents
+from pipeline.uv import UVOptions, unwrap
+from tests.shapes import icosphere
+
+AMP, FREQ = 0.02, 3.0  # sine relief: h = AMP sin(2 pi FREQ x) sin(2 pi FREQ z) on [0,1]^2
+
+
+def relief(x, z):
+    return AMP * np.sin(2 * np.pi * FREQ * x) * np.sin(2 * np.pi * FREQ * z)
+
+
+def relief_normal(x, z):
+    k = 2 * np.pi * FREQ
+    dhdx = AMP * k * np.cos(k * x) * np.sin(k * z)
+    dhdz = AMP * k * np.sin(k * x) * np.cos(k * z)
+    n = np.stack([-dhdx, np.ones_like(x), -dhdz], axis=-1)
+    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def grid_mesh(n, height=relief):
+    xs = np.linspace(0, 1, n + 1)
+    X, Z = np.meshgrid(xs, xs, indexing="ij")
+    p = np.stack([X.ravel(), height(X.ravel(), Z.ravel()), Z.ravel()], axis=1)
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    return Mesh(p, np.concatenate([np.stack([a, d, c], 1), np.stack([a, c, b], 1)]))
+
+
+@pytest.fixture(scope="module")
+def sine_scene():
+    hi = grid_mesh(300)
+    hi_n = corner_normals(hi, NormalsOptions(90)).normals
+    with HiPolyScene(hi.positions, hi.faces, processes=1) as scene:
+        yield scene, hi_n
+
+
+def flat_lo():
+    """The unit square at y=0 facing +Y, uv = (x, 1 - z) so that +v runs along -Z (right-handed frame)."""
+    m = grid_mesh(1, height=lambda x, z: 0 * x)
+    pos = m.positions[m.faces]
+    uv = np.stack([pos[..., 0], 1 - pos[..., 2]], -1)
+    nrm = np.broadcast_to([0.0, 1.0, 0.0], pos.shape).copy()
+    return LoPolySurface(pos, nrm, uv, mikktspace_tangents(pos, nrm, uv))
+
+
+def bilinear(img, uv):
+    """Sample an image (row 0 top) at uv like a GPU with clamp-to-edge."""
+    res = img.shape[0]
+    x = uv[:, 0] * res - 0.5
+    y = (1 - uv[:, 1]) * res - 0.5
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    c = lambda r, q: img[np.clip(r, 0, res - 1), np.clip(q, 0, res - 1)]
+    return (c(y0, x0) * (1 - fx) * (1 - fy) + c(y0, x0 + 1) * fx * (1 - fy)
+            + c(y0 + 1, x0) * (1 - fx) * fy + c(y0 + 1, x0 + 1) * fx * fy)
+
+
+def angle_deg(a, b):
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.einsum("...i,...i->...", a, b), -1, 1)))
+
+
+def reconstruction_error(maps, n_points=20000, seed=1):
+    """Angular error of the bilinearly sampled object-space map against the analytic normal."""
+    rng = np.random.default_rng(seed)
+    uv = rng.uniform(0.02, 0.98, size=(n_points, 2))
+    x, z = uv[:, 0], 1 - uv[:, 1]
+    baked = bilinear(maps.normal_object, uv) * 2 - 1
+    return angle_deg(baked, relief_normal(x, z))
+
+
+@pytest.mark.parametrize("mode", ["ray", "closest"])
+def test_sine_relief_error_falls_with_resolution(sine_scene, mode):
+    scene, hi_n = sine_scene
+    errs = []
+    for res in (32, 64, 128):
+        maps = bake_maps(flat_lo(), scene, hi_n, BakeOptions(res, 1, mode, 0.05, 2, ("normal_object",)))
+        e = reconstruction_error(maps)
+        errs.append((e.mean(), np.percentile(e, 99)))
+    if mode == "ray":
+        assert errs[0][0] > errs[1][0] > errs[2][0]
+        assert errs[0][1] > errs[2][1]
+    # closest point maps a texel to the hi point nearest to it, not the one above it: on slopes that
+    # is a resolution-independent offset, so only its bound is asserted
+    # stated bounds at 128^2 (ray: vertical rays hit exactly above the texel; closest point drifts on slopes)
+    assert errs[2][0] < (0.3 if mode == "ray" else 1.0)
+    assert errs[2][1] < (1.0 if mode == "ray" else 3.0)
+
+
+def test_supersampling_approaches_the_texel_average(sine_scene):
+    scene, hi_n = sine_scene
+    res = 32
+    # analytic texel-average normal, integrated on a fine grid inside every texel
+    f = 16
+    centres = (np.arange(res * f) + 0.5) / (res * f)
+    U, V = np.meshgrid(centres, centres, indexing="xy")
+    n = relief_normal(U, 1 - V).reshape(res, f, res, f, 3).mean(axis=(1, 3))  # row = top (v high)
+    truth = n[::-1]  # the grid rows above run with v increasing; image rows run with v decreasing
+    errs = []
+    for spp in (1, 4, 16):
+        maps = bake_maps(flat_lo(), scene, hi_n, BakeOptions(res, spp, "ray", 0.05, 2, ("normal_object",)))
+        errs.append(angle_deg(maps.normal_object * 2 - 1, truth).mean())
+    assert errs[0] > errs[1] > errs[2]
+    assert errs[2] < 0.25 * errs[0]
+
+
+def test_height_matches_relief(sine_scene):
+    scene, hi_n = sine_scene
+    res = 64
+    maps = bake_maps(flat_lo(), scene, hi_n, BakeOptions(res, 1, "ray", 0.05, 2, ("height",)))
+    c = (np.arange(res) + 0.5) / res
+    U, V = np.meshgrid(c, 1 - c, indexing="xy")  # image row r holds v = 1 - (r + 0.5)/res
+    truth = relief(U, 1 - V)
+    # a 300x300 grid deviates from the sine by at most AMP * (2 pi FREQ / 300)^2 / 4 ~ 2e-5
+    assert np.abs(maps.height - truth).max() < 5e-5
+    assert maps.stats["height_min"] == pytest.approx(-AMP, abs=1e-3)
+    assert maps.stats["ray_misses"] == 0
+
+
+def test_tangent_encoding_is_the_exact_inverse_of_the_decode():
+    rng = np.random.default_rng(3)
+    T = rng.normal(size=(1000, 3))
+    N = rng.normal(size=(1000, 3))
+    sign = np.where(rng.random(1000) < 0.5, -1.0, 1.0)
+    n_obj = rng.normal(size=(1000, 3))
+    n_obj /= np.linalg.norm(n_obj, axis=1, keepdims=True)
+    basis = tangent_basis(T, N, sign)
+    back = decode_tangent_space(encode_tangent_space(n_obj, *basis), *basis)
+    assert angle_deg(back, n_obj).max() < 1e-5  # arccos resolves ~1e-6 deg near 1 in float64
+
+
+@pytest.fixture(scope="module")
+def sphere_bake():
+    hi = icosphere(6, 1.0)
+    lo = icosphere(2, 1.0)
+    cn = corner_normals(lo, NormalsOptions(60)).normals
+    layout = unwrap(lo.positions, lo.faces, cn, UVOptions(256, 4))
+    tan = mikktspace_tangents(lo.positions[lo.faces], cn, layout.corner_uvs)
+    surface = LoPolySurface(lo.positions[lo.faces], cn, layout.corner_uvs, tan)
+    hi_n = corner_normals(hi, NormalsOptions(60)).normals
+    with HiPolyScene(hi.positions, hi.faces, processes=1) as scene:
+        maps = bake_maps(surface, scene, hi_n, BakeOptions(256, 1, "ray", 0.05, 4, ("normal_tangent", "normal_object", "height")))
+    return surface, maps
+
+
+def test_sphere_object_normals_are_radial_and_finite(sphere_bake):
+    surface, maps = sphere_bake
+    from pipeline.texels import interpolate, rasterize_uv
+
+    s = rasterize_uv(surface.corner_uvs, 256)
+    p = interpolate(surface.corner_positions, s)
+    baked = maps.normal_object[s.pixel[:, 0], s.pixel[:, 1]] * 2 - 1
+    # rays along the lo normal hit the true sphere near the radial direction of p
+    assert np.percentile(angle_deg(baked, p), 99) < 3.0
+    for img in (maps.normal_tangent, maps.normal_object, maps.height):
+        assert np.isfinite(img).all()
+    # no black (zero-vector) texels inside charts
+    assert (np.linalg.norm(maps.normal_tangent[maps.coverage] * 2 - 1, axis=1) > 0.99).all()
+    # height: hi sphere is outside the inscribed lo-poly everywhere
+    assert maps.height[maps.coverage].min() > -1e-3
+
+
+def test_sphere_tangent_map_agrees_with_object_map(sphere_bake):
+    from pipeline.bake import tangent_object_consistency
+
+    surface, maps = sphere_bake
+    q = lambda img: np.round(img * 65535) / 65535  # the 16-bit files
+    c = tangent_object_consistency(q(maps.normal_tangent), q(maps.normal_object), surface, 256)
+    assert c["mean_deg"] < 0.5 and c["p99_deg"] < 2.0
+
+
+def test_padding_fills_rings_around_charts(sphere_bake):
+    from scipy import ndimage
+
+    _, maps = sphere_bake
+    ring = ndimage.binary_dilation(maps.coverage, iterations=4) & ~maps.coverage
+    flat = np.array([0.5, 0.5, 1.0])
+    # inside the padding the map continues the chart (not the flat background)
+    assert (np.abs(maps.normal_tangent[ring] - flat).max(axis=1) > 1e-4).mean() > 0.5
+
+
+def test_degenerate_uv_triangles_do_not_poison_the_map(sine_scene):
+    scene, hi_n = sine_scene
+    lo = flat_lo()
+    # add a zero-uv-area sliver triangle
+    pos = np.concatenate([lo.corner_positions, [[[0.2, 0, 0.2], [0.3, 0, 0.3], [0.25, 0, 0.2]]]])
+    nrm = np.concatenate([lo.corner_normals, [[[0, 1.0, 0]] * 3]])
+    uv = np.concatenate([lo.corner_uvs, [[[0.5, 0.5]] * 3]])
+    surface = LoPolySurface(pos, nrm, uv, mikktspace_tangents(pos, nrm, uv))
+    maps = bake_maps(surface, scene, hi_n, BakeOptions(64, 4, "ray", 0.05, 2, ("normal_tangent", "normal_object", "height")))
+    for img in (maps.normal_tangent, maps.normal_object, maps.height):
+        assert np.isfinite(img).all()
+
+
+def test_thin_shell_ray_mode_picks_the_near_side():
+    # hi: a slab 0.004 thick; lo: its top face. The closest point is always the top, but a ray
+    # cage longer than the thickness must still stop at the first (top) hit.
+    top = grid_mesh(8, height=lambda x, z: 0.002 + 0 * x)
+    bottom = grid_mesh(8, height=lambda x, z: -0.002 + 0 * x)
+    faces = np.concatenate([top.faces, bottom.faces[:, ::-1] + top.positions.shape[0]])
+    hi = Mesh(np.concatenate([top.positions, bottom.positions]), faces)
+    hi_n = corner_normals(hi, NormalsOptions(40)).normals
+    with HiPolyScene(hi.positions, hi.faces, processes=1) as scene:
+        for mode in ("ray", "closest"):
+            maps = bake_maps(flat_lo(), scene, hi_n, BakeOptions(32, 1, mode, 0.01, 2, ("normal_object", "height")))
+            n = maps.normal_object[maps.coverage] * 2 - 1
+            assert (n[:, 1] > 0.999).all(), mode
+            assert np.allclose(maps.height[maps.coverage], 0.002, atol=1e-6)
+
+
+def test_grazing_and_missing_rays_fall_back_to_closest_point():
+    # hi is a small patch; most rays of a big lo quad miss it and must take the closest point
+    hi = grid_mesh(4, height=lambda x, z: 0.01 + 0 * x)
+    hi = Mesh(hi.positions * [0.3, 1, 0.3], hi.faces)
+    hi_n = corner_normals(hi, NormalsOptions(40)).normals
+    with HiPolyScene(hi.positions, hi.faces, processes=1) as scene:
+        maps = bake_maps(flat_lo(), scene, hi_n, BakeOptions(32, 1, "ray", 0.02, 2, ("normal_object", "height")))
+    assert maps.miss[maps.coverage].mean() > 0.8
+    assert maps.stats["ray_misses"] > 0
+    assert np.isfinite(maps.normal_object).all() and np.isfinite(maps.height).all()
