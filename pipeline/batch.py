@@ -12,14 +12,19 @@ import json
 import multiprocessing as mp
 import multiprocessing.connection as mp_connection
 import os
+import pickle
 import shutil
 import signal
+import subprocess
+import sys
 import tempfile
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from .fileutil import current_umask
 from . import __version__
 from .build import STAGING_DIR, run_asset
 from .config import AssetJob
@@ -80,6 +85,7 @@ def write_json_atomically(path: Path, data: dict) -> None:
         f.write("\n")
         f.flush()
         os.fsync(f.fileno())
+    os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes 0600; published files are world-readable
     os.replace(tmp, path)
 
 
@@ -131,23 +137,54 @@ def _crash_entry(job: AssetJob, exitcode: int | None, stage: str, why: str | Non
     }
 
 
+def run_isolated_subprocess(job: AssetJob, out_root: Path, timeout_s: float) -> dict:
+    """Build one asset in a fresh interpreter (``python -m pipeline.worker``) and return its entry.
+
+    Used for Dask tasks: dask worker processes are daemonic and may not fork
+    multiprocessing children, and a segfault must kill this child, not the worker.
+    """
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pipeline.worker"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        start_new_session=True,  # its own process group, killed whole on timeout
+    )
+    try:
+        out, _ = proc.communicate(pickle.dumps((job, str(out_root))), timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        return _crash_entry(job, None, _last_stage(out), f"timed out after {timeout_s:.0f} s")
+    for line in reversed(out.decode(errors="replace").splitlines()):
+        if line.startswith("done "):
+            return json.loads(line[5:])
+    return _crash_entry(job, proc.returncode, _last_stage(out))
+
+
+def _last_stage(out: bytes) -> str:
+    stages = [l[6:] for l in out.decode(errors="replace").splitlines() if l.startswith("stage ")]
+    return stages[-1] if stages else "start"
+
+
 def run_batch(
     jobs: list[AssetJob],
     out_root: Path,
     options: BatchOptions = BatchOptions(),
     on_event: Callable[[str, str, object], None] | None = None,
+    scheduler=None,
 ) -> dict:
     """Build every job; return the manifest (also written to out_root/manifest.json).
 
     on_event(kind, asset, payload) is called in this process for "start", "stage"
-    (payload: stage name) and "done" (payload: the asset's manifest entry).
+    (payload: stage name), "skipped" and "done" (payload: the asset's manifest entry).
+    scheduler: None for local worker processes, or a Dask scheduler address
+    ("tcp://host:8786") / ``distributed.Client``; out_root must then be on a file
+    system every Dask worker sees at the same path.
     """
-    out_root = Path(out_root)
+    out_root = Path(out_root).resolve()
     out_root.mkdir(parents=True, exist_ok=True)
     manifest = read_manifest(out_root)
     manifest.update(tool="lopoly", version=__version__)
-    ctx = mp.get_context("fork")  # the parent holds no native state worth protecting; fork starts fast
-    running: dict[str, _Running] = {}
     notify = on_event or (lambda *a: None)
     remove_stale_staging(out_root)
     keys = {job.name: build_key(job) for job in jobs}
@@ -165,6 +202,44 @@ def run_batch(
         write_json_atomically(out_root / MANIFEST, manifest)
         notify("done", name, entry)
 
+    if scheduler is not None:
+        _run_on_dask(pending, out_root, options, scheduler, notify, finish)
+    else:
+        _run_local(pending, out_root, options, notify, finish)
+    write_json_atomically(out_root / MANIFEST, manifest)
+    return manifest
+
+
+def _run_on_dask(pending, out_root, options, scheduler, notify, finish) -> None:
+    """One Dask task per asset; each task isolates its asset in a child interpreter."""
+    from distributed import Client, as_completed
+
+    own_client = not isinstance(scheduler, Client)
+    client = Client(scheduler) if own_client else scheduler
+    try:
+        submitted = []
+        for job in pending:
+            future = client.submit(run_isolated_subprocess, job, out_root, options.timeout_s, pure=False,
+                                   key=f"lopoly-{job.name}-{uuid.uuid4().hex[:8]}")
+            submitted.append((future, job))
+            notify("start", job.name, None)
+        job_of = {future.key: job for future, job in submitted}
+        for future in as_completed([future for future, _ in submitted]):
+            job = job_of[future.key]
+            try:
+                entry = future.result()
+            except Exception as exc:  # the task itself failed (worker lost, serialisation...)
+                entry = _crash_entry(job, None, "start", f"dask task failed: {type(exc).__name__}: {exc}")
+            finish(job.name, entry)
+    finally:
+        if own_client:
+            client.close()
+
+
+def _run_local(pending, out_root, options, notify, finish) -> None:
+    """N forked worker processes at a time, watched through their pipes."""
+    ctx = mp.get_context("fork")  # the parent holds no native state worth protecting; fork starts fast
+    running: dict[str, _Running] = {}
     while pending or running:
         while pending and len(running) < max(1, options.jobs):
             job = pending.pop(0)
@@ -199,5 +274,3 @@ def run_batch(
                 r.proc.join()
                 del running[name]
                 finish(name, _crash_entry(r.job, None, r.stage, f"timed out after {options.timeout_s:.0f} s"))
-    write_json_atomically(out_root / MANIFEST, manifest)
-    return manifest

@@ -26,7 +26,10 @@ def _build(args) -> int:
         raise LopolyError(f"no assets found in {args.input}")
     out_root = Path(args.output)
     with BuildProgress(jobs, enabled=not args.quiet) as progress:
-        manifest = run_batch(jobs, out_root, BatchOptions(jobs=args.jobs, timeout_s=args.timeout, force=args.force), progress.on_event)
+        manifest = run_batch(
+            jobs, out_root, BatchOptions(jobs=args.jobs, timeout_s=args.timeout, force=args.force), progress.on_event,
+            scheduler=args.scheduler,
+        )
     entries = {j.name: manifest["assets"][j.name] for j in jobs}
     failed = [name for name, e in entries.items() if e["status"] != "ok"]
     for name in failed:
@@ -71,6 +74,9 @@ def make_parser() -> argparse.ArgumentParser:
                    help="assets built in parallel, one worker process each (default: all cores)")
     b.add_argument("--only", nargs="+", metavar="NAME", help="build only these assets")
     b.add_argument("--timeout", type=float, default=3600.0, metavar="S", help="per-asset time limit in seconds")
+    b.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run assets as tasks on a Dask distributed cluster (e.g. tcp://host:8786); OUT must be "
+                   "a shared path every worker sees")
     b.add_argument("--force", action="store_true", help="rebuild assets whose inputs and settings are unchanged")
     b.add_argument("--quiet", "-q", action="store_true", help="no progress display or summary table")
     b.set_defaults(func=_build)

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ExportError
+from .fileutil import current_umask
 
 COLORSPACES = {
     "raw": "Raw",
@@ -38,6 +39,7 @@ COLORSPACES = {
     "srgb": "srgb_rec709_scene",
 }
 PNG_BITS = (8, 16)
+REPRODUCIBLE_DATETIME = "1970:01:01 00:00:00"
 EXR_BITS = {16: "half", 32: "float"}
 
 
@@ -90,6 +92,8 @@ def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw
     spec.attribute("oiio:ColorSpace", COLORSPACES[colorspace])
     if ext == ".exr":
         spec.attribute("compression", "zip")
+        # OpenEXR's writer stamps the wall-clock time otherwise; a fixed stamp keeps builds byte-reproducible.
+        spec.attribute("DateTime", REPRODUCIBLE_DATETIME)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=ext, dir=path.parent)
     os.close(fd)
@@ -103,6 +107,7 @@ def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw
         err = out.geterror()
         if not out.close() or not ok:
             raise ExportError(f"{path.name}: write failed: {err or out.geterror()}")
+        os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes 0600; published files are world-readable
         os.replace(tmp, path)
     except BaseException:
         try:

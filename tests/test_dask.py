@@ -1,0 +1,44 @@
+"""The same per-asset tasks on a Dask LocalCluster give the same outputs as a local build."""
+import json
+
+import pytest
+
+from pipeline.batch import BatchOptions, run_batch
+from pipeline.config import discover_jobs, parse_config
+from tests.shapes import cube, icosphere, write_obj
+
+CONFIG = """
+[defaults]
+target_triangles = 200
+map_resolution = 128
+maps = ["normal_tangent", "normal_object", "height"]
+effects = ["normal_map"]
+"""
+
+
+def files_of(folder):
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "manifest.json"}
+
+
+def test_local_cluster_matches_local_build(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    src = tmp_path / "in"
+    src.mkdir()
+    write_obj(src / "ball.obj", icosphere(4))
+    write_obj(src / "box.obj", cube())
+    (src / "broken.obj").write_text("v 0 0 0\n")
+    jobs = discover_jobs(src, parse_config(CONFIG))
+
+    local = run_batch(jobs, tmp_path / "local", BatchOptions(jobs=1))
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with distributed.Client(cluster) as client:
+            remote = run_batch(jobs, tmp_path / "dask", BatchOptions(jobs=2), scheduler=client)
+
+    assert {n: e["status"] for n, e in remote["assets"].items()} == {"ball": "ok", "box": "ok", "broken": "failed"}
+    assert remote["assets"]["broken"]["error"]["message"] == local["assets"]["broken"]["error"]["message"]
+    for name in ("ball", "box"):
+        assert remote["assets"][name]["metrics"] == local["assets"][name]["metrics"]
+    # byte-identical USD and textures
+    a, b = files_of(tmp_path / "local"), files_of(tmp_path / "dask")
+    assert a.keys() == b.keys() and len(a) >= 8
+    assert [k for k in a if a[k] != b[k]] == []
