@@ -85,12 +85,20 @@ USD_CRATE_MAGIC = b"PXR-USDC"
 # sub-cell centres inside each texel (n = 1, 2, 4), so the mean of a texel's
 # samples is its centre and the pattern is the same on every run.
 SAMPLES_PER_TEXEL_CHOICES = (1, 4, 16)
-# The vectorised rasteriser works on at most this many candidate samples at a
-# time: ~40 bytes of temporaries each keeps the peak near 0.3 GB at 2048^2 x 16.
+# The vectorised rasteriser works on triangles whose bounding boxes hold at most
+# this many samples at a time: ~60 bytes of temporaries per sample keep a chunk
+# near 0.25 GB whatever the map size (the output itself is ~40 bytes a sample).
 RASTER_CANDIDATE_CHUNK = 4_000_000
-# Rays are handed to Embree in chunks of this size (float32 copies made per
-# chunk, inside the worker thread, so the numpy work overlaps Embree's).
-RAY_CHUNK = 262_144
+# Samples are written in runs of at most this many: every temporary (<= 8 MB)
+# then stays below glibc's mmap threshold and reuses already-touched heap pages;
+# fresh pages cost ~1.8 s/GB to fault in on this machine (measured), more than
+# the arithmetic.
+RASTER_EMIT_CHUNK = 1 << 20
+# Rays are handed to Embree in chunks of at most this size (float32 copies made
+# per chunk, inside the worker thread, so the numpy work overlaps Embree's);
+# 64k rays keep a chunk's temporaries (~5 MB) near the cache, and measured as
+# fast as 16k-256k on the armadillo benchmark.
+RAY_CHUNK = 65_536
 # Below this many points a closest-point call stays in-process: pyembree2
 # rebuilds its BVH on every call and the worker processes cost a round trip.
 CLOSEST_PARALLEL_MIN_POINTS = 100_000
@@ -98,6 +106,10 @@ CLOSEST_PARALLEL_MIN_POINTS = 100_000
 # (sin^2 of its smallest angle, ~1e-12 = angle 1e-6 rad) is treated as a segment
 # by the closest-point routine, so no division by ~0 can produce NaN.
 CLOSEST_DEGENERATE_REL = 1e-12
+# UVs beyond this magnitude mark a triangle invalid for the rasteriser (it covers
+# nothing): edge-function products of larger sample-space coordinates could
+# overflow float64, and no real layout is a million maps wide.
+UV_MAX_ABS = 1e6
 
 # --- Tangents ------------------------------------------------------------
 # MikkTSpace's NotZero(x) is |x| > FLT_MIN. We keep the float32 constant (not a float64 epsilon)
@@ -117,10 +129,6 @@ TANGENT_FALLBACK_MIN_SQ = 0.5
 TANGENT_BLENDER_MAX_ANGLE_DEG = 0.1
 # ... and this fraction of corners must agree (in direction and in sign) for the port to pass.
 TANGENT_BLENDER_MIN_FRACTION = 0.999
-# UVs beyond this magnitude mark a triangle invalid for the rasteriser (it covers
-# nothing): edge-function products of larger sample-space coordinates could
-# overflow float64, and no real layout is a million maps wide.
-UV_MAX_ABS = 1e6
 
 # --- Bake (maps) -----------------------------------------------------------
 # Interpolated normals/tangents shorter than this are treated as undefined (opposite

@@ -3,10 +3,14 @@
 Rays go through embreex (Embree 4, ``rtcIntersect1`` per ray inside a loop that
 releases the GIL), so chunks of rays run on threads.  Closest points go through
 pyembree2 (Embree 4 ``rtcPointQuery`` with an exact point-triangle callback,
-Ericson, *Real-Time Collision Detection* 2005, §5.1.5).  pyembree2 holds the GIL
-and builds a new BVH on every call, so large batches are split across worker
-processes that read the points from and write the answers into shared memory;
-each worker builds the BVH once per call for its whole share.
+Ericson, *Real-Time Collision Detection* 2005, §5.1.5).  pyembree2 1.0 exposes no
+persistent scene: ``unsigned_distance(meshes, points)`` creates a device, builds
+the BVH, answers serially and holding the GIL (threads measured no faster), and
+releases everything.  So the scene keeps the pyembree2 ``triangle_mesh``
+(float32 buffers), small batches run in-process, and large ones are split across
+worker processes that read the points from and write the answers into shared
+memory (memory-mapped files in /dev/shm); each worker builds the BVH once per
+call for its whole share.
 
 Both libraries store geometry in float32.  The triangle pyembree2 picks is
 therefore re-evaluated here in float64 (same closest-point formula, robust to
@@ -20,11 +24,9 @@ so ``bary = (1 - u - v, u, v)``).
 from __future__ import annotations
 
 import concurrent.futures as cf
-import multiprocessing as mp
 import os
 import weakref
 from dataclasses import dataclass
-from multiprocessing import shared_memory
 
 import numpy as np
 
@@ -143,34 +145,62 @@ def closest_point_on_triangles(points: np.ndarray, corners: np.ndarray) -> tuple
 
 
 # ---------------------------------------------------------- worker processes
-# Per-process state of a closest-point worker (set by _worker_init).
-_WORKER: dict = {}
+# The closest-point workers are plain subprocesses (``python -c`` importing this
+# module), not multiprocessing children: they never re-import the caller's
+# ``__main__`` (an unguarded script would run again in every child), they may be
+# started from a daemonic batch worker, and they never fork a process that holds
+# TBB threads.  Arrays travel through memory-mapped files in /dev/shm (shared
+# memory on Linux; the temp dir elsewhere); one text line per job on the
+# worker's stdin, one reply line on its stdout.
+_REPLY = "LOPOLY-CLOSEST"
 
 
-def _mesh_views(buf, n_vertices: int, n_faces: int):
-    pos = np.ndarray((n_vertices, 3), dtype=np.float64, buffer=buf)
-    faces = np.ndarray((n_faces, 3), dtype=np.uint32, buffer=buf, offset=pos.nbytes)
-    return pos, faces
+def _shm_dir() -> str:
+    import tempfile
+
+    d = "/dev/shm"
+    return d if os.path.isdir(d) and os.access(d, os.W_OK) else tempfile.gettempdir()
 
 
-def _result_views(buf, k: int):
-    """Layout of the shared result block: triangle, bary, point, distance."""
-    tri = np.ndarray((k,), dtype=np.int32, buffer=buf)
-    off = _round8(tri.nbytes)
-    bary = np.ndarray((k, 3), dtype=np.float64, buffer=buf, offset=off)
-    off += bary.nbytes
-    point = np.ndarray((k, 3), dtype=np.float64, buffer=buf, offset=off)
-    off += point.nbytes
-    dist = np.ndarray((k,), dtype=np.float64, buffer=buf, offset=off)
-    return tri, bary, point, dist
+def _new_shared(nbytes: int) -> str:
+    import tempfile
+
+    fd, path = tempfile.mkstemp(prefix="lopoly-", suffix=".bin", dir=_shm_dir())
+    os.ftruncate(fd, max(int(nbytes), 8))
+    os.close(fd)
+    return path
+
+
+def _unlink(path: str) -> None:
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+
+
+def _map(path: str, dtype, shape, offset: int = 0, mode: str = "r+") -> np.ndarray:
+    return np.memmap(path, dtype=dtype, mode=mode, shape=shape, offset=offset)
 
 
 def _round8(n: int) -> int:
     return (n + 7) // 8 * 8
 
 
-def _result_nbytes(k: int) -> int:
-    return _round8(4 * k) + 8 * k * 7
+def _mesh_maps(path: str, n_vertices: int, n_faces: int, mode: str = "r+"):
+    pos = _map(path, np.float64, (n_vertices, 3), 0, mode)
+    faces = _map(path, np.uint32, (n_faces, 3), n_vertices * 24, mode)
+    return pos, faces
+
+
+def _result_maps(path: str, k: int):
+    """Layout of the shared result file: triangle int32, bary (k,3), point (k,3), distance (k,)."""
+    off = _round8(4 * k)
+    return (
+        _map(path, np.int32, (k,), 0),
+        _map(path, np.float64, (k, 3), off),
+        _map(path, np.float64, (k, 3), off + 24 * k),
+        _map(path, np.float64, (k,), off + 48 * k),
+    )
 
 
 def _make_p2_mesh(pos64: np.ndarray, faces_u32: np.ndarray):
@@ -202,77 +232,131 @@ def _closest_local(p2_mesh, pos64, faces_u32, points_c):
     return tri, bary, point, dist
 
 
-def _worker_init(mesh_name: str, n_vertices: int, n_faces: int) -> None:
-    shm = shared_memory.SharedMemory(name=mesh_name)
-    pos, faces = _mesh_views(shm.buf, n_vertices, n_faces)
-    _WORKER.clear()
-    _WORKER.update(shm=shm, pos=pos, faces=faces, mesh=_make_p2_mesh(pos, faces))
+def _worker_main(argv: list[str]) -> None:
+    """Entry point of a closest-point worker process: ``MESH_FILE N_VERTICES N_FACES``."""
+    import sys
 
-
-def _worker_closest(points_name: str, results_name: str, k: int, start: int, stop: int) -> None:
-    pin = shared_memory.SharedMemory(name=points_name)
-    pout = shared_memory.SharedMemory(name=results_name)
-    try:
-        pts = np.ndarray((k, 3), dtype=np.float64, buffer=pin.buf)
-        tri, bary, point, dist = _result_views(pout.buf, k)
-        r = _closest_local(_WORKER["mesh"], _WORKER["pos"], _WORKER["faces"], pts[start:stop])
-        tri[start:stop], bary[start:stop], point[start:stop], dist[start:stop] = r
-        del pts, tri, bary, point, dist
-    finally:
-        pin.close()
-        pout.close()
+    mesh_path, nv, nf = argv[0], int(argv[1]), int(argv[2])
+    pos, faces = _mesh_maps(mesh_path, nv, nf, mode="r")
+    pos, faces = np.array(pos), np.array(faces)
+    mesh = _make_p2_mesh(pos, faces)
+    print(_REPLY, "ready", flush=True)
+    for line in sys.stdin:
+        cmd = line.split()
+        if not cmd or cmd[0] == "quit":
+            break
+        try:
+            points_path, results_path, k, a, b = cmd[1], cmd[2], int(cmd[3]), int(cmd[4]), int(cmd[5])
+            pts = _map(points_path, np.float64, (k, 3), mode="r")
+            tri, bary, point, dist = _result_maps(results_path, k)
+            tri[a:b], bary[a:b], point[a:b], dist[a:b] = _closest_local(mesh, pos, faces, pts[a:b])
+            for m in (tri, bary, point, dist):
+                m.flush()
+            del pts, tri, bary, point, dist
+            print(_REPLY, "done", flush=True)
+        except Exception as exc:  # reported to the parent, which raises
+            print(_REPLY, "error", repr(exc).replace("\n", " "), flush=True)
 
 
 class _ClosestPool:
-    """Worker processes (spawned: no fork of a process holding TBB threads) sharing the mesh."""
+    """Closest-point worker processes sharing the re-centred mesh through a mapped file."""
 
     def __init__(self, pos64: np.ndarray, faces_u32: np.ndarray, processes: int):
-        nbytes = pos64.nbytes + faces_u32.nbytes
-        self._mesh = shared_memory.SharedMemory(create=True, size=max(nbytes, 1))
-        pos, faces = _mesh_views(self._mesh.buf, pos64.shape[0], faces_u32.shape[0])
+        import subprocess
+        import sys
+        from pathlib import Path
+
+        self._files: list[str] = []
+        self._procs: list = []
+        self._mesh = _new_shared(pos64.nbytes + faces_u32.nbytes)
+        pos, faces = _mesh_maps(self._mesh, pos64.shape[0], faces_u32.shape[0])
         pos[:] = pos64
         faces[:] = faces_u32
+        pos.flush()
+        faces.flush()
         del pos, faces
-        self.processes = processes
-        self._executor = cf.ProcessPoolExecutor(
-            max_workers=processes,
-            mp_context=mp.get_context("spawn"),
-            initializer=_worker_init,
-            initargs=(self._mesh.name, pos64.shape[0], faces_u32.shape[0]),
-        )
+        env = dict(os.environ)
+        root = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        code = "import sys; from pipeline.queries import _worker_main; _worker_main(sys.argv[1:])"
+        try:
+            for _ in range(processes):
+                self._procs.append(
+                    subprocess.Popen(
+                        [sys.executable, "-c", code, self._mesh, str(pos64.shape[0]), str(faces_u32.shape[0])],
+                        stdin=subprocess.PIPE,
+                        stdout=subprocess.PIPE,
+                        text=True,
+                        bufsize=1,
+                        env=env,
+                    )
+                )
+            for p in self._procs:
+                self._reply(p, "ready")
+        except BaseException:
+            self.close()
+            raise
+        # The workers hold private copies now: drop the file, so nothing is left
+        # in /dev/shm even if this process is killed.
+        _unlink(self._mesh)
+
+    @staticmethod
+    def _reply(proc, expected: str) -> None:
+        while True:
+            line = proc.stdout.readline()
+            if not line:
+                raise OSError(f"closest-point worker exited (code {proc.poll()})")
+            parts = line.split(maxsplit=2)
+            if parts[:1] != [_REPLY]:
+                continue  # something else printed to stdout
+            if parts[1] == expected:
+                return
+            raise BakeError(f"closest-point worker failed: {parts[2].strip() if len(parts) > 2 else line.strip()}")
 
     def run(self, points_c: np.ndarray):
         k = points_c.shape[0]
-        pin = shared_memory.SharedMemory(create=True, size=max(points_c.nbytes, 1))
-        pout = shared_memory.SharedMemory(create=True, size=_result_nbytes(k))
+        pin = _new_shared(points_c.nbytes)
+        pout = _new_shared(_round8(4 * k) + 56 * k)
         try:
-            np.ndarray((k, 3), dtype=np.float64, buffer=pin.buf)[:] = points_c
+            m = _map(pin, np.float64, (k, 3))
+            m[:] = points_c
+            m.flush()
+            del m
             # One share per process: every pyembree2 call rebuilds the BVH.
-            bounds = np.linspace(0, k, self.processes + 1).astype(int)
-            futures = [
-                self._executor.submit(_worker_closest, pin.name, pout.name, k, int(a), int(b))
-                for a, b in zip(bounds[:-1], bounds[1:])
-                if b > a
-            ]
-            for f in futures:
-                f.result()
-            views = _result_views(pout.buf, k)
-            out = tuple(v.copy() for v in views)
-            del views
+            bounds = np.linspace(0, k, len(self._procs) + 1).astype(int)
+            busy = []
+            for p, a, b in zip(self._procs, bounds[:-1], bounds[1:]):
+                if b > a:
+                    p.stdin.write(f"job {pin} {pout} {k} {a} {b}\n")
+                    p.stdin.flush()
+                    busy.append(p)
+            for p in busy:
+                self._reply(p, "done")
+            maps = _result_maps(pout, k)
+            out = tuple(np.array(x) for x in maps)
+            del maps
             return out
         finally:
-            pin.close()
-            pin.unlink()
-            pout.close()
-            pout.unlink()
+            _unlink(pin)
+            _unlink(pout)
 
     def close(self) -> None:
-        self._executor.shutdown(wait=True, cancel_futures=True)
-        self._mesh.close()
-        try:
-            self._mesh.unlink()
-        except FileNotFoundError:
-            pass
+        for p in self._procs:
+            try:
+                p.stdin.write("quit\n")
+                p.stdin.close()
+            except (OSError, ValueError):
+                pass
+        for p in self._procs:
+            try:
+                p.wait(timeout=10)
+            except Exception:
+                p.kill()
+                p.wait()
+            if p.stdout:
+                p.stdout.close()
+        self._procs = []
+        _unlink(self._mesh)
 
 
 def default_workers() -> int:
@@ -290,7 +374,10 @@ class HiPolyScene:
     positions: (n,3) float64 object units; faces: (m,3) integer indices.
     threads: worker threads for ``cast`` (default: available cores).
     processes: worker processes for large ``closest`` batches (default: available
-    cores; 1 keeps everything in-process).
+    cores; 1 keeps everything in-process).  They start on the first large call
+    (~0.3 s) and live until ``close()``; when a batch runs several assets in
+    parallel, pass threads=1, processes=1 per asset to avoid oversubscription.
+    robust: Embree's robust traversal (measured 5-20 % slower on the armadillo rays).
 
     Coordinates are re-centred on the bounding-box centre before they are handed to
     Embree, which stores float32: relative to the centre a float32 keeps ~7
@@ -404,7 +491,7 @@ class HiPolyScene:
                 bb[miss] = 0.0
                 tt[miss] = np.inf
 
-        chunk = max(16_384, min(C.RAY_CHUNK, -(-k // (4 * self.threads))))
+        chunk = max(1, min(C.RAY_CHUNK, -(-k // (4 * self.threads))))
         ranges = [(a, min(a + chunk, k)) for a in range(0, k, chunk)]
         if self.threads == 1 or len(ranges) == 1:
             for a, b in ranges:
@@ -450,9 +537,8 @@ class HiPolyScene:
                 self._pool = _ClosestPool(self._pos, self._faces, self.processes)
                 self._finalizer = weakref.finalize(self, _ClosestPool.close, self._pool)
             return self._pool.run(pc)
-        except (AssertionError, OSError, cf.process.BrokenProcessPool) as exc:
-            # e.g. inside a daemonic worker ("daemonic processes are not allowed
-            # to have children") or without /dev/shm: answer in-process instead.
+        except OSError as exc:
+            # e.g. no process can be started, or a worker died: answer in-process.
             import warnings
 
             warnings.warn(f"closest-point worker processes unavailable ({exc!r}); running in-process", RuntimeWarning)

@@ -7,12 +7,17 @@ belongs to the triangle for which that edge is a top or left edge, so on a UV
 layout whose charts do not overlap every sample belongs to at most one triangle
 and samples on shared edges to exactly one.
 
-Chosen by measurement over drawing the layout with moderngl (llvmpipe) into
-float render targets: 2048² from a 5k-triangle atlas takes about the same time
-(see ``benchmarks``), but this one is exact (float64 edge functions, identical
-bits on both sides of a shared edge), gives barycentrics rather than interpolated
-float32 attributes, supports 4 and 16 samples per texel without MSAA resolve
-rules, and needs no GL context.
+Chosen by measurement over drawing the layout with moderngl (llvmpipe, EGL) into
+float render targets.  2048² from a 5k-triangle xatlas layout of the decimated
+armadillo (52 % of texels covered), this 2-core machine, quiet: this rasteriser
+0.19 s (0.39 s with ``conservative``; 0.62 s at 4 spp, 0.16 s more to
+interpolate one float3 attribute); moderngl 0.20-0.30 s wall including context
+creation and read-back, but 247 of 2.18 M texels went to a different
+triangle (llvmpipe snaps vertices to 1/256 texel) and its barycentrics were off
+by up to 4e-5 (float32 interpolation).  So: exact (float64 edge functions with
+identical bits on both sides of a shared edge), barycentrics rather than
+interpolated attributes, 4 and 16 samples per texel without MSAA resolve rules,
+and no GL context.
 
 Conventions (one place, here):
 - UV origin lower-left; image row 0 is the top row: ``row = floor((1 - v) * res)``,
@@ -216,22 +221,32 @@ def _row_spans(pair_tri, y, bx0, bx1, A, B, Cc, incl):
     return Lp.astype(np.int64), Rp.astype(np.int64), hard.any(axis=1), Ap, G, inc
 
 
-def _emit(pair_tri, y, L, R, Ap, G, n):
-    """Samples of exact spans [L, R] with their barycentrics -> (triangle, pixel, sample_index, bary)."""
-    width = np.maximum(R - L + 1, 0)
+def _span_weights(L, R, Ap, G):
+    """Per-row sample count and the affine barycentric coefficients of each span.
+
+    F0 + F1 + F2 is twice the (oriented) area: constant along the row, so
+    bary_k = (A_k x + G_k) / total is an affine function of x.  A row whose
+    total rounds to <= 0 (a sliver at the limit of float64) emits nothing.
+    """
+    total = (Ap * L[:, None] + G).sum(axis=1)
+    good = total > 0
+    width = np.where(good, np.maximum(R - L + 1, 0), 0)
+    safe = np.where(good, total, 1.0)[:, None]
+    a = np.where(good[:, None], Ap / safe, 0.0)
+    g = np.where(good[:, None], G / safe, 0.0)
+    return width, a, g
+
+
+def _emit_into(out, start, pair_tri, y, L, width, a, g, n):
+    """Write the samples of spans [L, L + width) into ``out`` (tri, pixel, sample_index, bary) from ``start``."""
+    tri_o, pixel_o, si_o, bary_o = out
     k = int(width.sum())
+    sl = slice(start, start + k)
     starts = np.cumsum(width) - width
     x = np.repeat((L - starts).astype(np.int32), width)
     x += np.arange(k, dtype=np.int32)
-    # F0 + F1 + F2 is twice the (oriented) area: constant along the row, so
-    # bary_k = (A_k x + G_k) / total is an affine function of x.
-    total = (Ap * L[:, None] + G).sum(axis=1)
-    good = total > 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a = np.where(good[:, None], Ap / np.where(good, total, 1.0)[:, None], 0.0)
-        g = np.where(good[:, None], G / np.where(good, total, 1.0)[:, None], 0.0)
     xf = x.astype(np.float64)
-    bary = np.empty((k, 3))
+    bary = bary_o[sl]
     for j in range(3):
         col = np.repeat(a[:, j], width)
         col *= xf
@@ -239,15 +254,16 @@ def _emit(pair_tri, y, L, R, Ap, G, n):
         bary[:, j] = col
     np.maximum(bary, 0.0, out=bary)  # rounding can give -1e-17 on an edge
     shift = n.bit_length() - 1
-    pixel = np.empty((k, 2), dtype=np.int32)
-    pixel[:, 0] = np.repeat((y >> shift).astype(np.int32), width)
-    pixel[:, 1] = x >> shift
+    pixel_o[sl, 0] = np.repeat((y >> shift).astype(np.int32), width)
+    pixel_o[sl, 1] = x >> shift
     if n == 1:
-        sample_index = np.zeros(k, dtype=np.int32)
+        si_o[sl] = 0
     else:
-        sample_index = np.repeat(((y & (n - 1)) * n).astype(np.int32), width)
-        sample_index += x & (n - 1)
-    return np.repeat(pair_tri.astype(np.int32), width), pixel, sample_index, bary
+        si = np.repeat(((y & (n - 1)) * n).astype(np.int32), width)
+        si += x & (n - 1)
+        si_o[sl] = si
+    tri_o[sl] = np.repeat(pair_tri.astype(np.int32), width)
+    return start + k
 
 
 def _scan_hard(pair_tri, y, bx0, bx1, Ap, G, inc, n):
@@ -315,22 +331,35 @@ def rasterize_uv(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int
     )
     est = np.maximum(est, 1)
     bounds = _chunk_bounds(est, C.RASTER_CANDIDATE_CHUNK)
-    parts = []
+    # Pass 1: exact spans of every (triangle, row) -- small, per row.  Pass 2:
+    # write the samples straight into arrays allocated once at the final size
+    # (concatenating chunk results cost more than the rasterising at 16 spp).
+    spans, hard_parts, total = [], [], 0
     for s, e in zip(bounds[:-1], bounds[1:]):
         pair_tri, y, bx0, bx1 = _row_pairs(ids[s:e], P, N)
         L, R, hard, Ap, G, inc = _row_spans(pair_tri, y, bx0, bx1, A, B, Cc, incl)
-        easy = ~hard
-        if easy.all():
-            parts.append(_emit(pair_tri, y, L, R, Ap, G, n))
-        else:
-            parts.append(_emit(pair_tri[easy], y[easy], L[easy], R[easy], Ap[easy], G[easy], n))
-            parts.append(_scan_hard(pair_tri[hard], y[hard], bx0[hard], bx1[hard], Ap[hard], G[hard], inc[hard], n))
-    if not parts:
-        parts = [(np.zeros(0, np.int32), np.zeros((0, 2), np.int32), np.zeros(0, np.int32), np.zeros((0, 3)))]
-    if len(parts) == 1:
-        tri, pixel, sample_index, bary = parts[0]
-    else:
-        tri, pixel, sample_index, bary = (np.concatenate([p[i] for p in parts]) for i in range(4))
+        if hard.any():
+            hard_parts.append(_scan_hard(pair_tri[hard], y[hard], bx0[hard], bx1[hard], Ap[hard], G[hard], inc[hard], n))
+            easy = ~hard
+            pair_tri, y, L, R, Ap, G = pair_tri[easy], y[easy], L[easy], R[easy], Ap[easy], G[easy]
+        width, a, g = _span_weights(L, R, Ap, G)
+        spans.append((pair_tri, y, L, width, a, g))
+        total += int(width.sum())
+    total += sum(int(h[0].size) for h in hard_parts)
+    out = (np.empty(total, np.int32), np.empty((total, 2), np.int32), np.empty(total, np.int32), np.empty((total, 3)))
+    pos = 0
+    for pair_tri, y, L, width, a, g in spans:
+        # sub-chunks keep the per-sample temporaries within the budget
+        csum = np.cumsum(width)
+        cuts = np.unique(np.concatenate([[0], np.searchsorted(csum, np.arange(C.RASTER_EMIT_CHUNK, csum[-1] if csum.size else 0, C.RASTER_EMIT_CHUNK)), [width.size]]))
+        for c0, c1 in zip(cuts[:-1], cuts[1:]):
+            pos = _emit_into(out, pos, pair_tri[c0:c1], y[c0:c1], L[c0:c1], width[c0:c1], a[c0:c1], g[c0:c1], n)
+    for h in hard_parts:
+        k = h[0].size
+        for dst, src in zip(out, h):
+            dst[pos : pos + k] = src
+        pos += k
+    tri, pixel, sample_index, bary = out
     samples = TexelSamples(pixel, tri, bary, sample_index, res, n * n)
     if conservative:
         samples = _add_conservative(samples, uv, valid_uv=usable)
@@ -358,7 +387,8 @@ def _add_conservative(samples: TexelSamples, uv: np.ndarray, valid_uv: np.ndarra
     r0 = np.clip(np.floor(ymin), 0, res).astype(np.int64)
     r1 = np.clip(np.ceil(ymax) - 1, -1, res - 1).astype(np.int64)
     nrows = np.maximum(r1 - r0 + 1, 0)
-    bounds = _chunk_bounds(np.maximum(nrows, 1) * 8, C.RASTER_CANDIDATE_CHUNK)
+    width = np.ceil(T[ids, :, 0].max(axis=1)) - np.floor(T[ids, :, 0].min(axis=1)) + 1
+    bounds = _chunk_bounds(np.maximum(nrows * np.clip(width, 1, res), 1), C.RASTER_CANDIDATE_CHUNK)
     for s, e in zip(bounds[:-1], bounds[1:]):
         t_pair, rows_pair, c0, ncols = _strip_spans(T, ids[s:e], r0[s:e], nrows[s:e], res)
         starts = np.cumsum(ncols) - ncols

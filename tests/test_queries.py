@@ -1,0 +1,240 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from pipeline import constants as C
+from pipeline.errors import BakeError
+from pipeline.queries import HiPolyScene, closest_point_on_triangles
+from tests.shapes import icosphere
+
+FAR = np.array([1000.0, -2000.0, 500.0])  # exercises the re-centring
+
+
+def sphere():
+    m = icosphere(2)
+    return m.positions * 3.0 + FAR, m.faces
+
+
+def brute_rays(V, F, o, d):
+    """Nearest Möller–Trumbore hit in float64 over all triangles: (hit, tri, bary, t, min |det|)."""
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    tri = V[F]
+    e1 = tri[:, 1] - tri[:, 0]
+    e2 = tri[:, 2] - tri[:, 0]
+    P = np.cross(d[:, None, :], e2[None])
+    det = np.einsum("ijk,jk->ij", P, e1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / det
+        T = o[:, None, :] - tri[None, :, 0]
+        u = np.einsum("ijk,ijk->ij", T, P) * inv
+        Q = np.cross(T, e1[None])
+        v = np.einsum("ik,ijk->ij", d, Q) * inv
+        t = np.einsum("jk,ijk->ij", e2, Q) * inv
+    ok = (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= 0) & np.isfinite(t)
+    t = np.where(ok, t, np.inf)
+    best = t.argmin(axis=1)
+    i = np.arange(o.shape[0])
+    hit = np.isfinite(t[i, best])
+    bary = np.stack([1 - u[i, best] - v[i, best], u[i, best], v[i, best]], axis=1)
+    # distance of the hit to the nearest edge of its triangle, in barycentric units
+    margin = np.min(bary, axis=1)
+    return hit, best, bary, t[i, best], margin
+
+
+def brute_closest(V, F, p):
+    from trimesh.triangles import closest_point
+
+    tri = V[F]
+    k, m = p.shape[0], F.shape[0]
+    q = closest_point(np.tile(tri, (k, 1, 1)), np.repeat(p, m, axis=0)).reshape(k, m, 3)
+    dist = np.linalg.norm(q - p[:, None], axis=2)
+    return dist.min(axis=1), dist
+
+
+def test_one_triangle_ray_straight_down():
+    V = np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0]]) + FAR
+    s = HiPolyScene(V, np.array([[0, 1, 2]]))
+    o = np.array([[0.5, 0.5, 3.0], [0.5, 0.5, -3.0], [5.0, 5.0, 3.0]]) + FAR
+    h = s.cast(o, np.array([[0, 0, -2.0], [0, 0, 1], [0, 0, -1]]))
+    assert h.hit.tolist() == [True, True, False]
+    assert h.triangle.tolist() == [0, 0, -1]
+    assert np.allclose(h.t[:2], 3.0, rtol=1e-6)
+    assert h.t[2] == np.inf
+    # weights of corners 0, 1, 2 at (0.5, 0.5): 0.5, 0.25, 0.25
+    assert np.allclose(h.bary[0], [0.5, 0.25, 0.25], atol=1e-6)
+    assert (h.bary[2] == 0).all()
+
+
+def test_rays_agree_with_brute_force():
+    V, F = sphere()
+    rng = np.random.default_rng(0)
+    o = FAR + rng.normal(size=(3000, 3)) * 2.5
+    d = rng.normal(size=(3000, 3))
+    s = HiPolyScene(V, F)
+    h = s.cast(o, d)
+    hit, tri, bary, t, margin = brute_rays(V, F, o, d)
+    clear = margin > 1e-5  # away from edges, where float32 may pick the neighbour
+    sure = ~hit | clear
+    assert (h.hit[sure] == hit[sure]).all()
+    both = h.hit & hit & clear
+    assert both.sum() > 1000
+    assert (h.triangle[both] == tri[both]).all()
+    assert np.allclose(h.t[both], t[both], rtol=0, atol=1e-5)
+    assert np.allclose(h.bary[both], bary[both], atol=1e-5)
+    assert (h.bary >= 0).all() and np.allclose(h.bary[h.hit].sum(axis=1), 1.0)
+
+
+def test_threads_and_chunks_do_not_change_rays(monkeypatch):
+    V, F = sphere()
+    rng = np.random.default_rng(1)
+    o = FAR + rng.normal(size=(50_000, 3)) * 2.5
+    d = rng.normal(size=(50_000, 3))
+    one = HiPolyScene(V, F, threads=1).cast(o, d)
+    monkeypatch.setattr(C, "RAY_CHUNK", 1000)
+    two = HiPolyScene(V, F, threads=2).cast(o, d)
+    assert np.array_equal(one.triangle, two.triangle)
+    assert np.array_equal(one.t, two.t)
+
+
+def test_tmax_limits_the_hit():
+    V = np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0]])
+    s = HiPolyScene(V, np.array([[0, 1, 2]]))
+    o = np.array([[0.5, 0.5, 1.0]] * 3)
+    d = np.array([[0, 0, -1.0]] * 3)
+    h = s.cast(o, d, tmax=np.array([0.5, 1.5, np.inf]))
+    assert h.hit.tolist() == [False, True, True]
+
+
+def test_grazing_zero_and_nan_rays_miss_without_nan():
+    V = np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0]])
+    s = HiPolyScene(V, np.array([[0, 1, 2]]))
+    o = np.array([[-1.0, 0.5, 0.0], [0.5, 0.5, 1.0], [0.5, 0.5, 1.0], [np.nan, 0, 1], [0.5, 0.5, 1.0], [0.5, 0.5, 1]])
+    d = np.array([[1.0, 0, 0], [0, 0, 0], [np.nan, 0, -1], [0, 0, -1], [np.inf, 0, -1], [0, 0, -1]])
+    h = s.cast(o, d, tmax=np.array([np.inf] * 5 + [-1.0]))
+    assert h.hit.tolist() == [False] * 6
+    assert (h.triangle == -1).all()
+    for a in (h.bary, h.t):
+        assert not np.isnan(a).any()
+    assert s.cast(np.zeros((0, 3)), np.zeros((0, 3))).hit.shape == (0,)
+
+
+def test_closest_agrees_with_brute_force():
+    V, F = sphere()
+    rng = np.random.default_rng(2)
+    p = FAR + rng.normal(size=(400, 3)) * 3.0
+    s = HiPolyScene(V, F, processes=1)
+    c = s.closest(p)
+    best, dist = brute_closest(V, F, p)
+    assert c.valid.all()
+    assert np.allclose(c.distance, best, rtol=1e-6, atol=0)
+    # the returned triangle is a closest one (ties at shared edges are fine)
+    assert np.allclose(dist[np.arange(400), c.triangle], best, rtol=1e-6)
+    # point = barycentric combination of the triangle's corners, at the reported distance
+    recon = np.einsum("ij,ijk->ik", c.bary, V[F[c.triangle]])
+    assert np.allclose(recon, c.point, atol=1e-9)
+    assert np.allclose(np.linalg.norm(c.point - p, axis=1), c.distance, rtol=1e-12)
+    assert (c.bary >= 0).all() and np.allclose(c.bary.sum(axis=1), 1.0)
+
+
+def test_closest_on_a_thin_blade_with_ambiguous_sides():
+    # Two parallel triangles 1e-3 apart: the closest one flips with the side of the point.
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1e-3], [1, 0, 1e-3], [0, 1, 1e-3]], float) + FAR
+    F = np.array([[0, 1, 2], [3, 5, 4]])
+    s = HiPolyScene(V, F)
+    p = np.array([[0.2, 0.2, -0.5], [0.2, 0.2, 0.5], [0.2, 0.2, 0.0004], [0.2, 0.2, 0.0006]]) + FAR
+    c = s.closest(p)
+    assert c.triangle.tolist() == [0, 1, 0, 1]
+    assert np.allclose(c.distance, [0.5, 0.499, 0.0004, 0.0004], rtol=1e-6)
+
+
+def test_worker_processes_give_the_in_process_answer(monkeypatch):
+    V, F = sphere()
+    rng = np.random.default_rng(3)
+    p = FAR + rng.normal(size=(3000, 3)) * 3.0
+    local = HiPolyScene(V, F, processes=1).closest(p)
+    monkeypatch.setattr(C, "CLOSEST_PARALLEL_MIN_POINTS", 100)
+    with HiPolyScene(V, F, processes=2) as s:
+        par = s.closest(p)
+        assert s._pool is not None  # the parallel path ran
+        again = s.closest(p[:500])  # pool is reused
+    assert np.array_equal(par.triangle, local.triangle)
+    assert np.allclose(par.distance, local.distance, rtol=0, atol=0)
+    assert np.array_equal(again.triangle, local.triangle[:500])
+
+
+def test_non_finite_points_are_invalid_without_nan():
+    V, F = sphere()
+    s = HiPolyScene(V, F)
+    c = s.closest(np.array([[np.nan, 0, 0], [np.inf, 0, 0], FAR]))
+    assert c.valid.tolist() == [False, False, True]
+    assert c.triangle[:2].tolist() == [-1, -1]
+    assert not np.isnan(c.point).any() and not np.isnan(c.bary).any() and not np.isnan(c.distance).any()
+    assert np.allclose(c.distance[2], 3.0, rtol=0.02)  # centre of a radius-3 icosphere
+    assert s.closest(np.zeros((0, 3))).triangle.shape == (0,)
+
+
+def test_bad_meshes_raise_bake_error():
+    with pytest.raises(BakeError):
+        HiPolyScene(np.zeros((0, 3)), np.zeros((0, 3), int))
+    with pytest.raises(BakeError):
+        HiPolyScene(np.zeros((3, 3)), np.array([[0, 1, 3]]))
+    with pytest.raises(BakeError):
+        HiPolyScene(np.array([[np.nan, 0, 0], [1, 0, 0], [0, 1, 0]]), np.array([[0, 1, 2]]))
+
+
+coord = st.floats(-10, 10, allow_nan=False, allow_infinity=False)
+point3 = st.tuples(coord, coord, coord)
+
+
+@settings(max_examples=200, deadline=None)
+@given(point3, point3, point3, point3, st.sampled_from(["none", "repeat", "collinear", "point"]))
+def test_closest_point_on_degenerate_triangles_is_finite_and_closest(p, a, b, c, kind):
+    a, b, c, p = map(np.array, (a, b, c, p))
+    if kind == "repeat":
+        c = b
+    elif kind == "collinear":
+        c = a + 0.37 * (b - a)
+    elif kind == "point":
+        b = c = a
+    q, bary, dist = closest_point_on_triangles(p[None], np.stack([a, b, c])[None])
+    assert np.isfinite(q).all() and np.isfinite(bary).all() and np.isfinite(dist).all()
+    assert (bary >= 0).all() and np.isclose(bary.sum(), 1.0)
+    assert np.allclose(bary @ np.stack([a, b, c]), q, atol=1e-9)
+    # no farther than any corner or the centroid, and on the closed triangle
+    for x in (a, b, c, (a + b + c) / 3):
+        assert dist[0] <= np.linalg.norm(p - x) + 1e-9
+
+
+def test_closest_point_in_2d_is_clamped():
+    tri = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]] * 3)
+    p = np.array([[2.0, 2.0], [0.25, 0.25], [-1.0, 0.5]])
+    q, bary, dist = closest_point_on_triangles(p, tri)
+    assert np.allclose(q, [[0.5, 0.5], [0.25, 0.25], [0.0, 0.5]])
+    assert np.allclose(bary, [[0, 0.5, 0.5], [0.5, 0.25, 0.25], [0.5, 0, 0.5]])
+    assert np.allclose(dist, [np.sqrt(4.5), 0.0, 1.0])
+
+
+def _degenerate_mesh():
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [2, 0, 0], [3, 0, 0], [5, 5, 5]], float)
+    F = np.array([[0, 1, 2], [1, 3, 4], [5, 5, 5], [0, 0, 1]])  # good, collinear, point, repeated
+    return V, F
+
+
+ray_coord = st.one_of(st.floats(-4, 4, allow_nan=False), st.sampled_from([0.0, 1.0, np.nan, np.inf]))
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(*[ray_coord] * 6), min_size=1, max_size=20))
+def test_rays_and_points_on_degenerate_meshes_never_give_nan(rays):
+    V, F = _degenerate_mesh()
+    s = HiPolyScene(V, F, threads=1)
+    r = np.array(rays, dtype=float)
+    h = s.cast(r[:, :3], r[:, 3:])
+    assert not np.isnan(h.t).any() and not np.isnan(h.bary).any()
+    assert set(h.triangle[h.hit].tolist()) <= {0}  # only the proper triangle can be hit
+    assert (h.t[h.hit] >= 0).all() and np.isinf(h.t[~h.hit]).all()
+    c = s.closest(r[:, :3])
+    for a in (c.point, c.bary, c.distance):
+        assert not np.isnan(a).any()
+    finite = np.isfinite(r[:, :3]).all(axis=1)
+    assert (c.valid == finite).all()
