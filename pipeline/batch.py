@@ -107,14 +107,19 @@ def remove_stale_staging(out_root: Path) -> None:
             shutil.rmtree(child, ignore_errors=True)
 
 
-def _worker(job: AssetJob, out_root: Path, conn) -> None:
+def cores_per_asset(jobs: int) -> int:
+    """Cores each of ``jobs`` concurrent assets may use, so the machine is not oversubscribed."""
+    return max(1, (os.cpu_count() or 1) // max(1, jobs))
+
+
+def _worker(job: AssetJob, out_root: Path, conn, cores: int) -> None:
     """Child process: build one asset, report stages and the final entry through a pipe.
 
     Pipe sends are synchronous, so the last stage reported before a native crash
     has reached the parent and the crash is blamed on the right stage.
     """
     os.setpgrp()  # own process group: a timeout kills the worker and any query processes it started
-    entry = run_asset(job, out_root, on_stage=lambda name: conn.send(("stage", name)))
+    entry = run_asset(job, out_root, on_stage=lambda name: conn.send(("stage", name)), cores=cores)
     conn.send(("done", entry))
     conn.close()
 
@@ -240,11 +245,12 @@ def _run_local(pending, out_root, options, notify, finish) -> None:
     """N forked worker processes at a time, watched through their pipes."""
     ctx = mp.get_context("fork")  # the parent holds no native state worth protecting; fork starts fast
     running: dict[str, _Running] = {}
+    cores = cores_per_asset(min(options.jobs, len(pending)))
     while pending or running:
         while pending and len(running) < max(1, options.jobs):
             job = pending.pop(0)
             reader, writer = ctx.Pipe(duplex=False)
-            proc = ctx.Process(target=_worker, args=(job, out_root, writer), name=f"lopoly-{job.name}")
+            proc = ctx.Process(target=_worker, args=(job, out_root, writer, cores), name=f"lopoly-{job.name}")
             proc.start()
             writer.close()  # the child holds the only write end: EOF on the reader means it is gone
             running[job.name] = _Running(proc, job, reader, time.monotonic())

@@ -63,7 +63,7 @@ def replace_dir_atomically(staging: Path, final: Path) -> None:
         shutil.rmtree(trash, ignore_errors=True)
 
 
-def bake_asset_maps(hi, lo, corner_normals, corner_uvs, corner_tangents, s):
+def bake_asset_maps(hi, lo, corner_normals, corner_uvs, corner_tangents, s, cores: int | None = None):
     """Build the Embree scene of the hi-poly mesh and bake the maps the asset's settings ask for."""
     from .bake import BakeOptions, LoPolySurface, bake_maps
     from .normals import NormalsOptions, corner_normals as hi_corner_normals
@@ -79,7 +79,7 @@ def bake_asset_maps(hi, lo, corner_normals, corner_uvs, corner_tangents, s):
         maps=s.maps,
     )
     surface = LoPolySurface(lo.positions[lo.faces], corner_normals, corner_uvs, corner_tangents)
-    with HiPolyScene(hi.positions, hi.faces) as scene:
+    with HiPolyScene(hi.positions, hi.faces, threads=cores, processes=cores) as scene:
         return bake_maps(surface, scene, hi_normals, options)
 
 
@@ -123,8 +123,12 @@ def write_maps(folder: Path, name: str, baked, lo, corner_normals, corner_uvs, c
     return textures, metrics
 
 
-def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | None = None) -> dict:
-    """Build one asset into out_root/<name>/ and return its manifest entry (never raises)."""
+def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | None = None, cores: int | None = None) -> dict:
+    """Build one asset into out_root/<name>/ and return its manifest entry (never raises).
+
+    cores: how many cores this asset may use inside its stages (Embree threads and
+    query processes); the batch divides the machine between concurrent assets.
+    """
     from .decimate import DecimateOptions, measure, simplify
     from .mesh import load_mesh
     from .normals import NormalsOptions, corner_normals
@@ -144,7 +148,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
     staging = out_root / STAGING_DIR / f"{job.name}-{uuid.uuid4().hex[:8]}"
     try:
         with clock.stage("load"):
-            hi, hygiene = load_mesh(job.input_path, s.up_axis)
+            hi, hygiene = load_mesh(job.input_path, s.up_axis, s.max_input_triangles)
         entry["hygiene"] = hygiene.as_dict()
         dec_options = DecimateOptions(s.target_triangles, s.target_ratio, s.max_error)
         with clock.stage("decimate"):
@@ -167,7 +171,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
         )
         if s.maps:
             with clock.stage("bake"):
-                baked = bake_asset_maps(hi, lo, normals.normals, layout.corner_uvs, tangents, s)
+                baked = bake_asset_maps(hi, lo, normals.normals, layout.corner_uvs, tangents, s, cores)
             with clock.stage("images"):
                 textures, bake_metrics = write_maps(staging, job.name, baked, lo, normals.normals, layout.corner_uvs, tangents, s)
             material.update(textures)

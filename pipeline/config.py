@@ -55,6 +55,7 @@ class AssetSettings:
     bake_mode: str = "ray"  # "ray" (cage rays, closest-point fallback) or "closest"
     samples_per_texel: int = 1  # 1, 4 or 16 (anti-aliasing)
     cage_distance: float = 0.02  # ray start offset along the lo normal, fraction of bbox diagonal
+    max_input_triangles: int = C.MAX_INPUT_TRIANGLES  # larger inputs are refused before they are loaded
     material: MaterialSettings = field(default_factory=MaterialSettings)
 
     def target_kind(self) -> str:
@@ -179,6 +180,8 @@ def _check_settings(where: str, table) -> tuple[dict, dict]:
             out[key] = value
         elif key == "cage_distance":
             out[key] = _number(w, value, float, 0.0, 1.0, lo_open=True)
+        elif key == "max_input_triangles":
+            out[key] = _number(w, value, int, 1, 100_000_000)
     targets = [k for k in TARGET_KEYS if k in out]
     if len(targets) > 1:
         raise ConfigError(f"{where}: give only one of {', '.join(TARGET_KEYS)} (got {', '.join(targets)})")

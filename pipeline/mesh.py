@@ -106,7 +106,37 @@ def to_y_up(positions: np.ndarray, up_axis: str) -> np.ndarray:
     raise InputError(f"unknown up axis '{up_axis}'")
 
 
-def validate_arrays(positions: np.ndarray, faces: np.ndarray) -> None:
+def peek_triangle_count(path: Path) -> int | None:
+    """Face count from the file header (PLY, OFF, binary STL) without reading the body; None if unknown.
+
+    Lets an absurd input be refused before it is loaded into memory.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+    except OSError:
+        return None
+    if suffix == ".ply" and head.startswith(b"ply"):
+        for line in head.split(b"\n"):
+            parts = line.split()
+            if len(parts) == 3 and parts[0] == b"element" and parts[1] == b"face" and parts[2].isdigit():
+                return int(parts[2])
+            if line.strip() == b"end_header":
+                break
+    elif suffix == ".off":
+        lines = [l for l in head.split(b"\n") if l.strip() and not l.lstrip().startswith(b"#")]
+        first = lines[0].split() if lines else []
+        counts = first[1:] if first and first[0].endswith(b"OFF") and len(first) > 1 else (lines[1].split() if len(lines) > 1 else [])
+        if len(counts) >= 2 and counts[1].isdigit():
+            return int(counts[1])
+    elif suffix == ".stl" and len(head) >= 84 and not head[:5].lower() == b"solid":
+        return int(np.frombuffer(head[80:84], dtype="<u4")[0])
+    return None
+
+
+def validate_arrays(positions: np.ndarray, faces: np.ndarray, max_triangles: int = C.MAX_INPUT_TRIANGLES) -> None:
     """Raise InputError for input no stage can work with."""
     if positions.shape[0] == 0 or faces.shape[0] == 0:
         raise InputError(f"mesh is empty ({positions.shape[0]} vertices, {faces.shape[0]} faces)")
@@ -115,8 +145,8 @@ def validate_arrays(positions: np.ndarray, faces: np.ndarray) -> None:
         raise InputError(f"{int(bad.sum())} vertices have NaN/Inf coordinates (first: vertex {int(np.argmax(bad))})")
     if faces.min() < 0 or faces.max() >= positions.shape[0]:
         raise InputError(f"face indices out of range [0, {positions.shape[0]})")
-    if faces.shape[0] > C.MAX_INPUT_TRIANGLES:
-        raise InputError(f"{faces.shape[0]} triangles exceed the limit of {C.MAX_INPUT_TRIANGLES}")
+    if faces.shape[0] > max_triangles:
+        raise InputError(f"{faces.shape[0]} triangles exceed the limit of {max_triangles} (max_input_triangles)")
 
 
 # ---------------------------------------------------------------- hygiene
@@ -230,11 +260,11 @@ def is_watertight(positions: np.ndarray, faces: np.ndarray) -> bool:
     return solid.status() == manifold3d.Error.NoError and solid.num_tri() == faces.shape[0]
 
 
-def clean_mesh(positions: np.ndarray, faces: np.ndarray) -> tuple[Mesh, HygieneReport]:
+def clean_mesh(positions: np.ndarray, faces: np.ndarray, max_triangles: int = C.MAX_INPUT_TRIANGLES) -> tuple[Mesh, HygieneReport]:
     """Validate and clean raw arrays; return the clean mesh and what was done."""
     positions = np.asarray(positions, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
-    validate_arrays(positions, faces)
+    validate_arrays(positions, faces, max_triangles)
     diagonal = float(np.linalg.norm(positions.max(0) - positions.min(0)))
     if diagonal == 0.0:
         raise InputError("all vertices coincide (bounding box diagonal is 0)")
@@ -274,7 +304,10 @@ def clean_mesh(positions: np.ndarray, faces: np.ndarray) -> tuple[Mesh, HygieneR
     return Mesh(clean_pos, clean_faces), report
 
 
-def load_mesh(path: Path, up_axis: str = "Y") -> tuple[Mesh, HygieneReport]:
-    """Read, convert to Y up, validate and clean one input file."""
+def load_mesh(path: Path, up_axis: str = "Y", max_triangles: int = C.MAX_INPUT_TRIANGLES) -> tuple[Mesh, HygieneReport]:
+    """Read, convert to Y up, validate and clean one input file (refusing more than max_triangles)."""
+    declared = peek_triangle_count(Path(path))
+    if declared is not None and declared > max_triangles:
+        raise InputError(f"{Path(path).name} declares {declared} faces, over the limit of {max_triangles} (max_input_triangles)")
     positions, faces = read_mesh_file(Path(path))
-    return clean_mesh(to_y_up(positions, up_axis), faces)
+    return clean_mesh(to_y_up(positions, up_axis), faces, max_triangles)

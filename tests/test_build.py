@@ -102,12 +102,12 @@ def _job(name, tmp_path):
 def test_segfault_in_worker_is_that_assets_error(tmp_path, monkeypatch):
     real = batch.run_asset
 
-    def crashing(job, out_root, on_stage=None):
+    def crashing(job, out_root, on_stage=None, cores=None):
         if job.name == "crashy":
             on_stage("decimate")
             faulthandler.disable()  # pytest's handler would print the child's stack
             os.kill(os.getpid(), signal.SIGSEGV)
-        return real(job, out_root, on_stage)
+        return real(job, out_root, on_stage, cores)
 
     monkeypatch.setattr(batch, "run_asset", crashing)
     manifest = batch.run_batch([_job("crashy", tmp_path), _job("fine", tmp_path)], tmp_path / "out", batch.BatchOptions(jobs=2))
@@ -118,7 +118,7 @@ def test_segfault_in_worker_is_that_assets_error(tmp_path, monkeypatch):
 
 
 def test_hung_worker_times_out(tmp_path, monkeypatch):
-    monkeypatch.setattr(batch, "run_asset", lambda job, out_root, on_stage=None: time.sleep(60))
+    monkeypatch.setattr(batch, "run_asset", lambda job, out_root, on_stage=None, cores=None: time.sleep(60))
     t = time.monotonic()
     manifest = batch.run_batch([_job("slow", tmp_path)], tmp_path / "out", batch.BatchOptions(jobs=1, timeout_s=1.0))
     assert time.monotonic() - t < 10

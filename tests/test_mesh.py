@@ -137,3 +137,23 @@ def test_random_soups_never_nan(seed, scale, offset):
     assert np.isfinite(m.positions).all()
     assert m.faces.max() < m.n_vertices
     assert (triangle_areas(m.positions, m.faces) > 0).all()
+
+
+def test_header_declared_size_is_refused_before_loading(tmp_path):
+    import trimesh
+
+    from pipeline.mesh import peek_triangle_count
+
+    s = icosphere(2)
+    for suffix in (".ply", ".off", ".stl"):
+        path = tmp_path / f"s{suffix}"
+        trimesh.Trimesh(s.positions, s.faces, process=False).export(path)
+        assert peek_triangle_count(path) == s.n_triangles
+        with pytest.raises(InputError, match="over the limit of 100"):
+            load_mesh(path, max_triangles=100)
+    # a header that lies about a huge size is refused without allocating it
+    (tmp_path / "huge.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+                                        b"property float y\nproperty float z\nelement face 4000000000\n"
+                                        b"property list uchar int vertex_indices\nend_header\n")
+    with pytest.raises(InputError, match="declares 4000000000 faces"):
+        load_mesh(tmp_path / "huge.ply")
