@@ -8,7 +8,7 @@ from pipeline.normals import NormalsOptions, corner_normals
 from pipeline.uv import UVOptions, unwrap
 from tests.shapes import cube, icosphere
 
-SHARED = __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "meshes"
+ASSETS = __import__("pathlib").Path(__file__).resolve().parents[1] / "assets_in"  # fandisk.off is a copy of the CGAL mesh
 
 
 def uv_area(corner_uvs):
@@ -52,7 +52,7 @@ def test_cube_charts_split_at_every_hard_edge():
 
 
 def test_fandisk_hard_edges_on_borders():
-    hi, rep = load_mesh(SHARED / "fandisk.off")
+    hi, rep = load_mesh(ASSETS / "fandisk.off")
     lo, _ = decimate(hi, DecimateOptions(target_triangles=2000, hausdorff_samples=10_000), rep.watertight)
     cn = corner_normals(lo, NormalsOptions(40))
     assert cn.hard_edges.shape[0] > 50
