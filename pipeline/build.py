@@ -21,7 +21,7 @@ import numpy as np
 
 from . import __version__
 from .config import AssetJob
-from .errors import LopolyError
+from .errors import ConfigError, LopolyError
 
 STAGING_DIR = ".staging"  # OUT/.staging/<asset>-<id>/: never read as a finished asset
 
@@ -123,6 +123,128 @@ def write_maps(folder: Path, name: str, baked, lo, corner_normals, corner_uvs, c
     return textures, metrics
 
 
+def environment_inputs(hi, s) -> dict:
+    """What the cube-map bake of an asset traces: {geometry, background, probe, placed, warnings}.
+
+    geometry: cubemap.SceneGeometry of the ground quad (if enabled) and, for a "scene"
+    environment, the other library assets' input meshes placed by scene.layout_library
+    (a library asset that cannot be read is left out with a warning: its own build reports
+    it); background: the sky gradient or the latlong image (cubemap.LatlongEnvironment);
+    probe: (3,) object units; placed: the library placements (or None).
+    """
+    from .cubemap import LatlongEnvironment, SceneGeometry, SkyGradient
+    from .images import read_image
+    from .mesh import read_mesh_file, to_y_up
+    from .scene import ground_height, ground_quad, layout_library, probe_point
+
+    sc, env = s.scene, s.scene.environment
+    lo, up = hi.positions.min(axis=0), hi.positions.max(axis=0)
+    warnings: list[str] = []
+    meshes = []
+    if sc.ground.enabled:
+        meshes.append((*ground_quad(lo, up, sc.ground), sc.ground.albedo))
+    placed = None
+    if env.type == "scene":
+        loaded = []
+        for other in sc.library:
+            try:
+                p, f = read_mesh_file(Path(other.path))
+                p = to_y_up(p, other.up_axis)
+            except LopolyError as exc:
+                warnings.append(f"library asset '{other.name}' left out: {exc}")
+                continue
+            if f.size and (f.min() < 0 or f.max() >= p.shape[0]):
+                warnings.append(f"library asset '{other.name}' left out: face indices out of range")
+                continue
+            f = f[np.isfinite(p).all(axis=1)[f].all(axis=1)] if f.size else f  # drop faces on NaN vertices
+            if f.size:
+                used = p[np.unique(f)]
+                loaded.append((other, p, f, used.min(axis=0), used.max(axis=0)))
+        placed = layout_library(lo, up, ground_height(lo, up, sc.ground),
+                                [(o.name, olo, ohi, o.meters_per_unit / s.meters_per_unit) for o, _, _, olo, ohi in loaded],
+                                env.layout_gap)
+        meshes += [(np.nan_to_num(p) * at["scale"] + np.asarray(at["translate"]), f, o.albedo)
+                   for (o, p, f, _, _), at in zip(loaded, placed)]
+    if env.type == "latlong":
+        background = LatlongEnvironment(read_image(env.path)[..., :3].astype(np.float64), env.intensity)
+    else:
+        background = SkyGradient(env.zenith, env.horizon, env.ground, env.intensity)
+    return {"geometry": SceneGeometry.from_meshes(meshes), "background": background,
+            "probe": probe_point(lo, up, sc), "placed": placed, "warnings": warnings}
+
+
+def bake_asset_environment(folder: Path, name: str, hi, s) -> tuple[str | None, dict, dict]:
+    """The ``cubemap`` stage: decide whether the asset needs a cube map, and bake and write it if so.
+
+    Returns (latlong file name for MaterialSpec.environment_map or None, the manifest's
+    "environment" entry, its "scene" entry). A cube map is baked only for a reflective
+    material (reflectivity > 0) or scene.reflections = "always", never for "never"; the
+    entry says which, either way. The surroundings (environment_inputs) are traced with
+    Embree from the probe; the asset itself only casts shadows. Files (float EXR, linear,
+    face rows = GL t): ``<name>_env_<face>.exr`` (level 0), ``<name>_env_mip<L>_<face>.exr``
+    (glossy levels, pipeline/cubemap.py) and ``<name>_env_latlong.exr``.
+    """
+    from .cubemap import FACE_NAMES, bake_cubemap, cube_to_latlong, level_table, prefilter_glossy
+    from .images import write_image
+    from .queries import HiPolyScene
+    from .scene import reflection_decision, scene_record
+
+    sc = s.scene
+    lo, up = hi.positions.min(axis=0), hi.positions.max(axis=0)
+    baked, reason = reflection_decision(s.material.reflectivity, sc.reflections)
+    if not baked:
+        return None, {"baked": False, "reason": reason}, scene_record(sc, lo, up)
+    inputs = environment_inputs(hi, s)
+    geometry, background, probe = inputs["geometry"], inputs["background"], inputs["probe"]
+    n = sc.cubemap_resolution
+    t0 = time.perf_counter()
+    if geometry.n_triangles:
+        with HiPolyScene(geometry.positions, geometry.faces) as around, HiPolyScene(hi.positions, hi.faces) as own:
+            t1 = time.perf_counter()
+            cube = bake_cubemap(around, probe, n, background, geometry=geometry, lights=sc.lights,
+                                occluders=(around, own))
+    else:
+        t1 = time.perf_counter()
+        cube = bake_cubemap(None, probe, n, background)
+    t2 = time.perf_counter()
+    levels = prefilter_glossy(cube.faces)
+    latlong = cube_to_latlong(levels[0])
+    t3 = time.perf_counter()
+    files: list[dict] = []
+    for level, faces in enumerate(levels):
+        stem = f"{name}_env" if level == 0 else f"{name}_env_mip{level}"
+        names = {face: f"{stem}_{face}.exr" for face in FACE_NAMES}
+        for i, face in enumerate(FACE_NAMES):
+            write_image(folder / names[face], faces[i].astype(np.float32), bits=32, colorspace="linear")
+        files.append(names)
+    latlong_name = f"{name}_env_latlong.exr"
+    write_image(folder / latlong_name, latlong.astype(np.float32), bits=32, colorspace="linear")
+    table = level_table(n, len(levels))
+    for row, names in zip(table, files):
+        row["files"] = names
+    entry = {
+        "baked": True,
+        "reason": reason,
+        "type": sc.environment.type,
+        "resolution": n,
+        "probe": [float(x) for x in probe],
+        "face_order": list(FACE_NAMES),
+        "face_layout": "OpenGL cube map: row = t (row 0 = t 0), column = s, texel centres",
+        "faces": files[0],
+        "levels": table,
+        "shininess_to_level": "validator.scene.environment_lod: level = log2(sqrt(2 / (s + 2)) / ((pi / 2) / N))",
+        "latlong": latlong_name,
+        "latlong_size": [int(latlong.shape[1]), int(latlong.shape[0])],
+        "triangles": geometry.n_triangles,
+        "rays": cube.rays,
+        "shadow_rays": cube.shadow_rays,
+        "hit_fraction": cube.hit_fraction,
+        "seconds": {"bvh": round(t1 - t0, 4), "trace": round(t2 - t1, 4), "prefilter": round(t3 - t2, 4)},
+        "rays_per_s": (cube.rays + cube.shadow_rays) / max(t2 - t1, 1e-9),
+        "warnings": inputs["warnings"],
+    }
+    return latlong_name, entry, scene_record(sc, lo, up, inputs["placed"])
+
 def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | None = None, cores: int | None = None) -> dict:
     """Build one asset into out_root/<name>/ and return its manifest entry (never raises).
 
@@ -147,6 +269,9 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
     }
     staging = out_root / STAGING_DIR / f"{job.name}-{uuid.uuid4().hex[:8]}"
     try:
+        if job.error is not None:  # refused by discover_jobs (pipeline/config.py): nothing is read or written
+            with clock.stage("config"):
+                raise ConfigError(job.error)
         with clock.stage("load"):
             hi, hygiene = load_mesh(job.input_path, s.up_axis, s.max_input_triangles)
         entry["hygiene"] = hygiene.as_dict()
@@ -176,6 +301,10 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
                 textures, bake_metrics = write_maps(staging, job.name, baked, lo, normals.normals, layout.corner_uvs, tangents, s)
             material.update(textures)
             entry["bake"] = bake_metrics
+        with clock.stage("cubemap"):
+            env_map, entry["environment"], entry["scene"] = bake_asset_environment(staging, job.name, hi, s)
+        if env_map is not None:
+            material["environment_map"] = env_map
         with clock.stage("usd"):
             centre, points = recentre(lo.positions)
             usd_path = staging / f"{job.name}.usd"

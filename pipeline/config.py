@@ -7,6 +7,8 @@ Layout::
     [defaults.material]        # any MaterialSettings field
     [assets.NAME]              # overrides for one asset; `file` names its input (default NAME.<ext>)
     [assets.NAME.material]
+    [scene]                    # the scene every asset is seen in (pipeline/scene.py documents it)
+    [assets.NAME.scene]        # per-asset scene overrides
 
 Unknown keys and bad values raise ConfigError naming the key; nothing is ignored silently.
 """
@@ -15,11 +17,12 @@ from __future__ import annotations
 import re
 import tomllib
 from dataclasses import dataclass, field, fields, replace
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 
 from . import constants as C
 from .errors import ConfigError
 from .mesh import SUPPORTED_SUFFIXES
+from .scene import SceneSettings, check_scene_table, merge_scene, resolve_scenes
 
 ASSET_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$")
 KNOWN_MAPS = ("normal_tangent", "normal_object", "height")
@@ -57,6 +60,7 @@ class AssetSettings:
     cage_distance: float = 0.02  # ray start offset along the lo normal, fraction of bbox diagonal
     max_input_triangles: int = C.MAX_INPUT_TRIANGLES  # larger inputs are refused before they are loaded
     material: MaterialSettings = field(default_factory=MaterialSettings)
+    scene: SceneSettings = field(default_factory=SceneSettings)  # lights, ground, environment, probe
 
     def target_kind(self) -> str:
         for key in TARGET_KEYS:
@@ -65,11 +69,12 @@ class AssetSettings:
         return "target_triangles"
 
     def as_dict(self) -> dict:
-        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "material"}
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("material", "scene")}
         d["maps"], d["effects"] = list(self.maps), list(self.effects)
         d["material"] = {f.name: getattr(self.material, f.name) for f in fields(self.material)}
         d["material"]["diffuse"] = list(self.material.diffuse)
         d["material"]["specular"] = list(self.material.specular)
+        d["scene"] = self.scene.as_dict()
         return d
 
 
@@ -80,6 +85,10 @@ class AssetJob:
     name: str
     input_path: Path
     settings: AssetSettings
+    # Why this asset cannot be built (a `file` that leaves the input folder, an input file name
+    # that is no safe asset name, two input files for one name): the build fails it at stage
+    # "config" without reading anything; the other assets still build.
+    error: str | None = None
 
 
 # ------------------------------------------------------------ value checks
@@ -142,6 +151,10 @@ def _check_settings(where: str, table) -> tuple[dict, dict]:
             raise ConfigError(f"unknown key '{w}' (expected one of {', '.join(sorted(known))})")
         if key == "material":
             material = _check_material(w, value)
+        elif key == "scene":
+            if where == "defaults":
+                raise ConfigError("defaults.scene is not allowed: put project scene defaults in [scene]")
+            out[key] = check_scene_table(w, value)
         elif key == "file":
             if not isinstance(value, str) or not value:
                 raise ConfigError(f"{w} must be a non-empty string")
@@ -192,6 +205,8 @@ def merge(base: AssetSettings, overrides: dict, material: dict) -> AssetSettings
     """Apply overrides; a target key in the overrides replaces the base's target."""
     if any(k in overrides for k in TARGET_KEYS):
         base = replace(base, **{k: None for k in TARGET_KEYS})
+    if "scene" in overrides:
+        overrides = {**overrides, "scene": merge_scene(base.scene, overrides["scene"])}
     merged = replace(base, **overrides, material=replace(base.material, **material))
     if merged.target_kind() == "target_triangles" and merged.target_triangles is None:
         merged = replace(merged, target_triangles=C.DEFAULT_TARGET_TRIANGLES)
@@ -206,6 +221,9 @@ def merge(base: AssetSettings, overrides: dict, material: dict) -> AssetSettings
 class ProjectConfig:
     defaults: AssetSettings
     assets: dict[str, AssetSettings]  # only the assets named in the file
+    # Assets whose `file` leaves the input folder: NAME -> message. They fail alone (discover_jobs
+    # gives their jobs this error); a bad value anywhere in the file refuses the whole run.
+    errors: dict[str, str] = field(default_factory=dict)
 
 
 def parse_config(text: str, source: str = "assets.toml") -> ProjectConfig:
@@ -214,16 +232,19 @@ def parse_config(text: str, source: str = "assets.toml") -> ProjectConfig:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{source}: invalid TOML: {exc}") from None
     for key in doc:
-        if key not in ("defaults", "assets"):
-            raise ConfigError(f"{source}: unknown top-level key '{key}' (expected 'defaults', 'assets')")
+        if key not in ("defaults", "assets", "scene"):
+            raise ConfigError(f"{source}: unknown top-level key '{key}' (expected 'defaults', 'assets', 'scene')")
     d_over, d_mat = _check_settings("defaults", doc.get("defaults", {}))
     if "file" in d_over:
         raise ConfigError("defaults.file is not allowed: name files per asset")
+    if "scene" in doc:
+        d_over["scene"] = check_scene_table("scene", doc["scene"])
     defaults = merge(AssetSettings(), d_over, d_mat)
     assets = {}
     table = doc.get("assets", {})
     if not isinstance(table, dict):
         raise ConfigError("assets must be a table of [assets.NAME] tables")
+    errors = {}
     for name, sub in table.items():
         check_asset_name(name)
         over, mat = _check_settings(f"assets.{name}", sub)
@@ -231,7 +252,13 @@ def parse_config(text: str, source: str = "assets.toml") -> ProjectConfig:
             assets[name] = merge(defaults, over, mat)
         except ConfigError as exc:
             raise ConfigError(f"assets.{name}: {exc.cause}") from None
-    return ProjectConfig(defaults, assets)
+        # A file outside the input folder is, like a missing one, that asset's failure (reported
+        # by discover_jobs and the build); it is never read, and the other assets still build.
+        problem = file_escapes(assets[name].file)
+        if problem:
+            errors[name] = f"assets.{name}.file = {assets[name].file!r} {problem}"
+            del assets[name]
+    return ProjectConfig(defaults, assets, errors)
 
 
 def load_config(path: Path | None) -> ProjectConfig:
@@ -243,6 +270,18 @@ def load_config(path: Path | None) -> ProjectConfig:
     except OSError as exc:
         raise ConfigError(f"cannot read config {path}: {exc.strerror}") from None
     return parse_config(text, path.name)
+
+
+def file_escapes(file: str) -> str | None:
+    """Why a configured ``file`` would read outside the input folder (absolute, or a '..' part), else None."""
+    if not file:
+        return None
+    posix = PurePosixPath(file.replace("\\", "/"))
+    if posix.is_absolute() or PureWindowsPath(file).drive:
+        return "is an absolute path: files are named relative to the input folder"
+    if ".." in posix.parts:
+        return "leaves the input folder ('..')"
+    return None
 
 
 def check_asset_name(name: str) -> str:
@@ -267,16 +306,35 @@ def discover_jobs(input_path: Path, config: ProjectConfig, only: list[str] | Non
     for name, settings in config.assets.items():
         if settings.file:
             claimed[(root / settings.file).resolve()] = name
+    # A problem confined to one asset becomes that asset's error (it fails at stage "config",
+    # reading nothing); the others still build. Its input_path is never opened.
+    failed: dict[str, AssetJob] = {
+        name: AssetJob(name, root / f"{name}.*", config.defaults, error=msg) for name, msg in config.errors.items()}
     for f in files:
         name = claimed.get(f.resolve(), f.stem)
+        if name in failed:
+            if failed[name].input_path.name == f"{name}.*":
+                failed[name] = replace(failed[name], input_path=f)
+            continue
+        try:
+            check_asset_name(name)
+        except ConfigError as exc:
+            failed[name] = AssetJob(name, f, config.defaults, error=f"input file {f.name!r}: {exc.cause}")
+            continue
+        if name in jobs:  # rock.obj and rock.ply: neither may win silently
+            failed[name] = AssetJob(name, f, config.defaults, error=(
+                f"two input files for one asset: {jobs.pop(name).input_path.name}, {f.name} "
+                f"(give one a name with [assets.OTHER] file = ...)"))
+            continue
         settings = config.assets.get(name, config.defaults)
         jobs[name] = AssetJob(name, f, replace(settings, file=f.name))
     if input_path.is_dir():
         for name, settings in config.assets.items():
-            if name not in jobs:  # named in config but its file is missing: the build reports it per asset
+            if name not in jobs and name not in failed:  # named in config but its file is missing: the build reports it per asset
                 jobs[name] = AssetJob(name, root / (settings.file or f"{name}.*"), settings)
-    for name in jobs:
-        check_asset_name(name)
+    jobs.update(failed)
+    # Latlong paths and the library a "scene" environment shows, from the whole library.
+    jobs = {j.name: j for j in resolve_scenes([jobs[n] for n in sorted(jobs)], root)}
     if only:
         unknown = [n for n in only if n not in jobs]
         if unknown:

@@ -138,3 +138,40 @@ BAKE_MIN_VECTOR_LENGTH = 1e-12
 BAKE_MIN_BASIS_DET = 1e-8
 # Default cage: rays start this fraction of the bbox diagonal outside the lo-poly surface.
 DEFAULT_CAGE_DISTANCE_REL = 0.02
+
+# --- Scene and environment cube maps (pipeline/scene.py, pipeline/cubemap.py) ---
+# Lights per scene: the validator's renderer draws at most 4 directional lights and
+# 4 shadow maps per draw (validator/scene.py MAX_LIGHTS, MAX_SHADOW_MAPS).
+SCENE_MAX_LIGHTS = 4
+# Cube face side in texels. 128 gives a level-0 texel of (pi/2)/128 = 0.7 deg at the
+# face centre, finer than the mirror reflection of a ~0.5 m asset needs on a 512^2
+# validation render; 8 keeps at least two glossy levels; 2048 bounds the bake (25 M rays).
+DEFAULT_CUBEMAP_RESOLUTION = 128
+CUBEMAP_MIN_RESOLUTION = 8
+CUBEMAP_MAX_RESOLUTION = 2048
+# Level 0 is traced on an n x n grid of sub-texel centres per texel and box-averaged:
+# 2 x 2 removes most stair-stepping on silhouettes of the surrounding assets for 4x the
+# rays (0.4 M rays at 128^2: 0.03-0.05 s in Embree on the demo vase's 0.96 M-triangle scene).
+CUBEMAP_SUPERSAMPLE = 2
+# Shadow rays start this fraction of the scene's bbox diagonal off the hit surface, along
+# its normal: float32 Embree positions are good to ~1e-7 of the extent, so 1e-5 clears
+# self-intersection ("shadow acne") with a gap no bake texel can resolve.
+SHADOW_RAY_OFFSET_REL = 1e-5
+# Glossy prefiltering quadrature per output texel: rings equally spaced in the Phong
+# lobe's cumulative distribution (each ring carries the same weight) x spokes per ring.
+# 12 x 24 = 288 samples keeps ~3 samples per source texel inside the lobe (the lobe's
+# radius is ~2 source texels at every level), so the result is smooth; the level-1 pass
+# at 128^2 is 7 M bilinear lookups (~1.5 s).
+GLOSSY_RINGS = 12
+GLOSSY_SPOKES = 24
+# A glossy level L exists while its Phong exponent 2 / theta_L^2 - 2 stays >= 0, i.e. its
+# lobe radius theta_L = (pi/2) 2^L / N <= 1 rad (sqrt(2 / (s + 2)) never exceeds 1): the
+# last level is 2 x 2 per face for power-of-two N.
+GLOSSY_MAX_LOBE_RADIUS = 1.0
+# Latlong images get height = LATLONG_HEIGHT_PER_FACE * face size (width = 2 x height,
+# OpenEXR latlong): pi / (2N) per pixel equals a cube texel at the face centre.
+LATLONG_HEIGHT_PER_FACE = 2
+# Ambient term of the bake's shading: the cosine-weighted mean of the environment over the
+# upper hemisphere, from this many Fibonacci-spiral directions (deterministic; the mean of a
+# smooth sky converges to < 1e-3 relative at 1024).
+AMBIENT_SAMPLES = 1024

@@ -1,0 +1,561 @@
+"""The scene an asset is seen in: lights, ground plane, environment, reflection probe.
+
+``assets.toml`` layout (project defaults in ``[scene]``, per-asset overrides in
+``[assets.NAME.scene]`` with the same keys; ``[defaults.scene]`` is refused so there is
+one place for project defaults)::
+
+    [scene]
+    cubemap_resolution = 128        # texels per cube face side, power of two, 8..2048
+    reflections = "auto"            # "auto": bake a cube map iff material.reflectivity > 0;
+                                    # "always": bake it anyway; "never": never bake it
+    probe = "bbox_centre"           # or [x, y, z]: object units, Y up (the asset's USD space)
+
+    [[scene.lights]]                # 0..4 lights; an override's list replaces the whole list
+    type = "directional"            # or "point"
+    direction = [0.32, 0.77, 0.56]  # directional only: world direction *towards* the light
+    # position = [x, y, z]          # point only: object units, Y up
+    color = [1.0, 0.97, 0.92]       # linear RGB in [0, 1]
+    intensity = 1.0                 # >= 0; directional: radiance scale at n.l = 1 (validator's
+                                    # Light.color * intensity); point: the same at 1 object unit,
+                                    # falling off as 1 / d^2
+    casts_shadows = true
+
+    [scene.ground]                  # merged key by key over the project's ground
+    enabled = true
+    height_offset = 0.0             # ground y = asset bbox min y + height_offset * bbox diagonal
+    albedo = [0.5, 0.5, 0.5]        # linear RGB
+    half_size = 3.0                 # bbox diagonals from the asset centre to each edge
+                                    # (validator GROUND_HALF_SIZE_DIAGONALS)
+
+    [scene.environment]             # merged key by key, unless it changes `type` (then it starts
+                                    # from the defaults of the new type)
+    type = "sky"                    # "sky" | "latlong" | "scene"
+    zenith = [0.18, 0.32, 0.60]     # sky / scene: radiance straight up (linear RGB in [0, 1])
+    horizon = [0.62, 0.70, 0.80]    # sky / scene: radiance at the horizon
+    ground = [0.22, 0.20, 0.18]     # sky / scene: radiance straight down (beyond the ground quad)
+    intensity = 1.0                 # scale of the whole environment (HDR headroom)
+    # file = "studio.exr"           # latlong only: OpenEXR-convention latlong image (.exr/.hdr),
+                                    # relative to the input folder
+    # assets = ["rock", "bracket"]  # scene only: which other assets (default: every other one)
+    # layout_gap = 0.25             # scene only: gap between neighbours, asset bbox diagonals
+
+The sky gradient (``sky`` and the background of ``scene``) is linear in sin(elevation):
+``horizon + (zenith - horizon) * y`` for y >= 0 and ``horizon + (ground - horizon) * -y``
+below, for a unit direction (x, y, z) — continuous at the horizon, deterministic.
+
+``scene``: the other assets of the library (their hi-poly input meshes, at their own
+``meters_per_unit`` converted into this asset's units, resting on the ground) stand on a
+ring around the asset, in name order, evenly spaced in azimuth starting at
+azimuth 180/n degrees (azimuth 0 = +Z, 90 = +X, as ``validator.scene.Camera.frame_bbox``);
+each one's distance from the asset centre is this asset's XZ half-diagonal + gap + its own.
+The asset itself is never in its own environment (the probe is inside it); it still casts
+shadows onto the ground of the bake.
+
+Every check raises ConfigError naming the key; unknown keys are errors.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+
+from . import constants as C
+from .errors import ConfigError
+
+LIGHT_TYPES = ("directional", "point")
+ENVIRONMENT_TYPES = ("sky", "latlong", "scene")
+REFLECTIONS = ("auto", "always", "never")
+PROBE_BBOX_CENTRE = "bbox_centre"
+LATLONG_SUFFIXES = (".exr", ".hdr")
+
+
+def _unit(v) -> tuple[float, float, float]:
+    n = math.sqrt(sum(x * x for x in v))
+    return tuple(float(x) / n for x in v)
+
+
+# A key light above-front: azimuth 30 deg (towards +X from the +Z front), elevation 50 deg.
+DEFAULT_KEY_DIRECTION = _unit((math.cos(math.radians(50)) * math.sin(math.radians(30)),
+                               math.sin(math.radians(50)),
+                               math.cos(math.radians(50)) * math.cos(math.radians(30))))
+
+
+@dataclass(frozen=True)
+class Light:
+    """One light of the scene (the manifest's ``scene.lights[i]``)."""
+
+    type: str = "directional"  # "directional" or "point"
+    direction: tuple[float, float, float] | None = None  # unit, towards the light (directional; default key light)
+    position: tuple[float, float, float] | None = None  # object units, Y up (point)
+    color: tuple[float, float, float] = (1.0, 0.97, 0.92)  # linear RGB
+    intensity: float = 1.0  # radiance scale (point: at 1 object unit, 1/d^2 falloff)
+    casts_shadows: bool = True  # the bake traces shadow rays; the validator renders a shadow map
+
+    def __post_init__(self):
+        if self.type == "directional" and self.direction is None:
+            object.__setattr__(self, "direction", DEFAULT_KEY_DIRECTION)
+
+    def as_dict(self) -> dict:
+        return {
+            "type": self.type,
+            "direction": None if self.direction is None else list(self.direction),
+            "position": None if self.position is None else list(self.position),
+            "color": list(self.color),
+            "intensity": self.intensity,
+            "casts_shadows": self.casts_shadows,
+        }
+
+
+@dataclass(frozen=True)
+class Ground:
+    """The receiver plane under the asset (a quad in the bake; the validator's ground)."""
+
+    enabled: bool = True  # False: no ground quad (rays below the horizon see the sky's ground colour)
+    height_offset: float = 0.0  # ground y = bbox min y + height_offset * bbox diagonal
+    albedo: tuple[float, float, float] = (0.5, 0.5, 0.5)  # linear RGB
+    half_size: float = 3.0  # bbox diagonals from the asset centre to each edge of the quad
+
+
+@dataclass(frozen=True)
+class Environment:
+    """What the probe sees beyond the geometry, and which geometry there is."""
+
+    type: str = "sky"  # "sky" | "latlong" | "scene"
+    zenith: tuple[float, float, float] = (0.18, 0.32, 0.60)  # sky radiance straight up
+    horizon: tuple[float, float, float] = (0.62, 0.70, 0.80)  # sky radiance at the horizon
+    ground: tuple[float, float, float] = (0.22, 0.20, 0.18)  # sky radiance straight down
+    intensity: float = 1.0  # scale of the environment's radiance
+    file: str | None = None  # latlong: image relative to the input folder
+    assets: tuple[str, ...] | None = None  # scene: which other assets (None = all)
+    layout_gap: float = 0.25  # scene: gap between neighbours, in asset bbox diagonals
+    path: str = ""  # resolved by resolve_scenes(): absolute latlong path
+    sha256: str = ""  # resolved: content hash of the latlong file (part of the build key)
+
+    def as_dict(self) -> dict:
+        return {
+            "type": self.type,
+            "zenith": list(self.zenith),
+            "horizon": list(self.horizon),
+            "ground": list(self.ground),
+            "intensity": self.intensity,
+            "file": self.file,
+            "assets": None if self.assets is None else list(self.assets),
+            "layout_gap": self.layout_gap,
+            "sha256": self.sha256 or None,
+        }
+
+
+@dataclass(frozen=True)
+class LibraryAsset:
+    """Another asset of the library as the ``scene`` environment places it (resolved at discovery)."""
+
+    name: str
+    path: str  # absolute input path
+    up_axis: str  # the input's up axis
+    meters_per_unit: float  # its own units
+    albedo: tuple[float, float, float]  # its material's diffuse colour
+    sha256: str  # content hash of its input (part of this asset's build key)
+
+    def as_dict(self) -> dict:
+        return {"name": self.name, "file": Path(self.path).name, "up_axis": self.up_axis,
+                "meters_per_unit": self.meters_per_unit, "albedo": list(self.albedo), "sha256": self.sha256}
+
+
+def _default_lights() -> tuple[Light, ...]:
+    return (Light(),)
+
+
+@dataclass(frozen=True)
+class SceneSettings:
+    """Effective scene of one asset (defaults < [scene] < [assets.NAME.scene])."""
+
+    lights: tuple[Light, ...] = field(default_factory=_default_lights)  # at most SCENE_MAX_LIGHTS
+    ground: Ground = field(default_factory=Ground)
+    environment: Environment = field(default_factory=Environment)
+    probe: tuple[float, float, float] | None = None  # None = asset bbox centre; object units, Y up
+    cubemap_resolution: int = C.DEFAULT_CUBEMAP_RESOLUTION  # texels per face side (power of two)
+    reflections: str = "auto"  # "auto" | "always" | "never"
+    library: tuple[LibraryAsset, ...] = ()  # resolved: the assets a "scene" environment shows
+
+    def as_dict(self) -> dict:
+        """Plain form (settings in the manifest and the build key)."""
+        return {
+            "lights": [light.as_dict() for light in self.lights],
+            "ground": {f.name: (list(v) if isinstance(v, tuple) else v)
+                       for f in fields(self.ground) for v in [getattr(self.ground, f.name)]},
+            "environment": self.environment.as_dict(),
+            "probe": None if self.probe is None else list(self.probe),
+            "cubemap_resolution": self.cubemap_resolution,
+            "reflections": self.reflections,
+            "library": [a.as_dict() for a in self.library],
+        }
+
+
+# ------------------------------------------------------------ value checks
+def _number(where: str, value, lo=None, hi=None, lo_open=False, kind=float):
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where} must be a number, got {value!r}")
+    if kind is int and not isinstance(value, int):
+        raise ConfigError(f"{where} must be an integer, got {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(f"{where} must be finite, got {value!r}")
+    if lo is not None and (value < lo or (lo_open and value == lo)):
+        raise ConfigError(f"{where} must be {'>' if lo_open else '>='} {lo}, got {value!r}")
+    if hi is not None and value > hi:
+        raise ConfigError(f"{where} must be <= {hi}, got {value!r}")
+    return kind(value)
+
+
+def _vec3(where: str, value, lo=None, hi=None) -> tuple[float, float, float]:
+    if not isinstance(value, list) or len(value) != 3:
+        raise ConfigError(f"{where} must be a list of 3 numbers, got {value!r}")
+    return tuple(_number(f"{where}[{i}]", v, lo, hi) for i, v in enumerate(value))
+
+
+def _bool(where: str, value) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(f"{where} must be true or false, got {value!r}")
+    return value
+
+
+def _choice(where: str, value, allowed) -> str:
+    if value not in allowed:
+        raise ConfigError(f"{where} must be one of {', '.join(repr(a) for a in allowed)}, got {value!r}")
+    return value
+
+
+def _table(where: str, value, known) -> dict:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where} must be a table")
+    for key in value:
+        if key not in known:
+            raise ConfigError(f"unknown key '{where}.{key}' (expected one of {', '.join(sorted(known))})")
+    return value
+
+
+def _check_light(where: str, table) -> Light:
+    t = _table(where, table, {"type", "direction", "position", "color", "intensity", "casts_shadows"})
+    kind = _choice(f"{where}.type", t.get("type", "directional"), LIGHT_TYPES)
+    out: dict = {"type": kind}
+    if kind == "directional":
+        if "position" in t:
+            raise ConfigError(f"{where}: a directional light has no 'position' (give 'direction')")
+        if "direction" in t:
+            d = _vec3(f"{where}.direction", t["direction"])
+            if not math.sqrt(sum(x * x for x in d)) > 0:
+                raise ConfigError(f"{where}.direction must not be the zero vector")
+            out["direction"] = _unit(d)
+    else:
+        if "direction" in t:
+            raise ConfigError(f"{where}: a point light has no 'direction' (give 'position')")
+        if "position" not in t:
+            raise ConfigError(f"{where}: a point light needs 'position' = [x, y, z]")
+        out["position"] = _vec3(f"{where}.position", t["position"])
+    if "color" in t:
+        out["color"] = _vec3(f"{where}.color", t["color"], 0.0, 1.0)
+    if "intensity" in t:
+        out["intensity"] = _number(f"{where}.intensity", t["intensity"], 0.0, 1e6)
+    if "casts_shadows" in t:
+        out["casts_shadows"] = _bool(f"{where}.casts_shadows", t["casts_shadows"])
+    return Light(**out)
+
+
+def _check_ground(where: str, table) -> dict:
+    t = _table(where, table, {f.name for f in fields(Ground)})
+    out = {}
+    for key, value in t.items():
+        w = f"{where}.{key}"
+        if key == "enabled":
+            out[key] = _bool(w, value)
+        elif key == "height_offset":
+            out[key] = _number(w, value, -10.0, 10.0)
+        elif key == "albedo":
+            out[key] = _vec3(w, value, 0.0, 1.0)
+        elif key == "half_size":
+            out[key] = _number(w, value, 0.0, 1000.0, lo_open=True)
+    return out
+
+
+_ENV_KEYS = ("type", "zenith", "horizon", "ground", "intensity", "file", "assets", "layout_gap")
+_ENV_ONLY_FOR = {"file": ("latlong",), "assets": ("scene",), "layout_gap": ("scene",),
+                 "zenith": ("sky", "scene"), "horizon": ("sky", "scene"), "ground": ("sky", "scene")}
+
+
+def _check_environment(where: str, table) -> dict:
+    t = _table(where, table, set(_ENV_KEYS))
+    out = {}
+    for key, value in t.items():
+        w = f"{where}.{key}"
+        if key == "type":
+            out[key] = _choice(w, value, ENVIRONMENT_TYPES)
+        elif key in ("zenith", "horizon", "ground"):
+            out[key] = _vec3(w, value, 0.0, 1.0)
+        elif key == "intensity":
+            out[key] = _number(w, value, 0.0, 1e6)
+        elif key == "file":
+            if not isinstance(value, str) or not value:
+                raise ConfigError(f"{w} must be a non-empty string")
+            p = Path(value)
+            if p.is_absolute() or ".." in p.parts:
+                raise ConfigError(f"{w} must be relative to the input folder and stay inside it, got {value!r}")
+            if p.suffix.lower() not in LATLONG_SUFFIXES:
+                raise ConfigError(f"{w} must be an .exr or .hdr latlong image, got {value!r}")
+            out[key] = value
+        elif key == "assets":
+            if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+                raise ConfigError(f"{w} must be a list of asset names, got {value!r}")
+            out[key] = tuple(dict.fromkeys(value))
+        elif key == "layout_gap":
+            out[key] = _number(w, value, 0.0, 100.0)
+    return out
+
+
+def check_scene_table(where: str, table) -> dict:
+    """Check one ``[scene]`` / ``[assets.NAME.scene]`` table; return its normalised overrides.
+
+    The result is merged over a base scene with merge_scene(). Raises ConfigError naming
+    the key for unknown keys and bad values.
+    """
+    known = {"lights", "ground", "environment", "probe", "cubemap_resolution", "reflections"}
+    t = _table(where, table, known)
+    out: dict = {}
+    for key, value in t.items():
+        w = f"{where}.{key}"
+        if key == "lights":
+            if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+                raise ConfigError(f"{w} must be an array of tables ([[{w}]])")
+            if len(value) > C.SCENE_MAX_LIGHTS:
+                raise ConfigError(f"{w}: at most {C.SCENE_MAX_LIGHTS} lights, got {len(value)}")
+            out[key] = tuple(_check_light(f"{w}[{i}]", v) for i, v in enumerate(value))
+        elif key == "ground":
+            out[key] = _check_ground(w, value)
+        elif key == "environment":
+            out[key] = _check_environment(w, value)
+        elif key == "probe":
+            if value == PROBE_BBOX_CENTRE:
+                out[key] = None
+            elif isinstance(value, list):
+                out[key] = _vec3(w, value)
+            else:
+                raise ConfigError(f"{w} must be \"{PROBE_BBOX_CENTRE}\" or [x, y, z], got {value!r}")
+        elif key == "cubemap_resolution":
+            n = _number(w, value, C.CUBEMAP_MIN_RESOLUTION, C.CUBEMAP_MAX_RESOLUTION, kind=int)
+            if n & (n - 1):
+                raise ConfigError(f"{w} must be a power of two, got {value}")
+            out[key] = n
+        elif key == "reflections":
+            out[key] = _choice(w, value, REFLECTIONS)
+    return out
+
+
+def merge_scene(base: SceneSettings, overrides: dict) -> SceneSettings:
+    """Apply check_scene_table() overrides to ``base``; check the combination.
+
+    lights: replaced as a whole. ground: key by key. environment: key by key, unless the
+    override names a different ``type`` — then it starts from Environment() defaults.
+    Raises ConfigError for keys that do not belong to the environment type, a latlong
+    without a file, or a "scene" environment naming no assets.
+    """
+    env = base.environment
+    new: dict = {}
+    if "lights" in overrides:
+        new["lights"] = overrides["lights"]
+    if "ground" in overrides:
+        new["ground"] = replace(base.ground, **overrides["ground"])
+    if "environment" in overrides:
+        e = overrides["environment"]
+        if "type" in e and e["type"] != env.type:
+            env = Environment()
+        for key in e:
+            allowed = _ENV_ONLY_FOR.get(key)
+            if allowed and e.get("type", env.type) not in allowed:
+                raise ConfigError(f"scene.environment.{key} is only for type "
+                                  f"{' or '.join(repr(a) for a in allowed)}, not {e.get('type', env.type)!r}")
+        new["environment"] = replace(env, **e)
+    for key in ("probe", "cubemap_resolution", "reflections"):
+        if key in overrides:
+            new[key] = overrides[key]
+    merged = replace(base, **new)
+    env = merged.environment
+    if env.type == "latlong" and not env.file:
+        raise ConfigError("scene.environment: type 'latlong' needs 'file' (a latlong .exr/.hdr in the input folder)")
+    if env.type == "scene" and env.assets is not None and not env.assets:
+        raise ConfigError("scene.environment.assets is empty: name at least one asset or leave it out")
+    return merged
+
+
+# ------------------------------------------------------------ decisions
+def reflection_decision(reflectivity: float, reflections: str) -> tuple[bool, str]:
+    """Whether an asset gets a cube map, and why (the manifest's ``environment.reason``)."""
+    if reflections == "never":
+        return False, "scene.reflections = 'never'"
+    if reflections == "always":
+        return True, f"scene.reflections = 'always' (material reflectivity {reflectivity:g})"
+    if reflectivity > 0:
+        return True, f"material reflectivity {reflectivity:g} > 0 (scene.reflections = 'auto')"
+    return False, "material is not reflective (reflectivity 0) and scene.reflections = 'auto'"
+
+
+def _sha256(path: Path, cache: dict) -> str:
+    key = str(path)
+    if key not in cache:
+        h = hashlib.sha256()
+        with open(path, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+        cache[key] = h.hexdigest()
+    return cache[key]
+
+
+def resolve_scenes(jobs: list, root: Path) -> list:
+    """Fill in what a scene needs from the input folder, for jobs that will bake a cube map.
+
+    jobs: AssetJob list of the whole library (before any --only filter); root: the input
+    folder. A latlong environment gets its absolute path and content hash; a "scene"
+    environment gets the other assets (LibraryAsset, with content hashes so a changed
+    neighbour rebuilds the reflective asset). A missing latlong file or a named asset that
+    is not in the library is a ConfigError naming the asset — recorded as that job's
+    ``error`` when AssetJob has one (the asset fails alone, the others build), raised
+    otherwise. Jobs that already carry an error, and jobs that bake nothing, are returned
+    unchanged; jobs with an error are never part of another asset's library.
+    """
+    root = Path(root)
+    cache: dict = {}
+    out = []
+
+    def failed(job, message: str):
+        if any(f.name == "error" for f in fields(job)):
+            return replace(job, error=message)
+        raise ConfigError(message)
+
+    usable = [j for j in jobs if not getattr(j, "error", None)]
+    for job in jobs:
+        if getattr(job, "error", None):
+            out.append(job)
+            continue
+        sc = job.settings.scene
+        bakes, _ = reflection_decision(job.settings.material.reflectivity, sc.reflections)
+        env = sc.environment
+        if not bakes or env.type == "sky":
+            out.append(job)
+            continue
+        where = f"assets.{job.name}: scene.environment"
+        if env.type == "latlong":
+            p = (root / env.file).resolve()
+            if not p.is_file():
+                out.append(failed(job, f"{where}.file: {env.file!r} not found in {root}"))
+                continue
+            sc = replace(sc, environment=replace(env, path=str(p), sha256=_sha256(p, cache)))
+        else:
+            others = {j.name: j for j in usable if j.name != job.name and Path(j.input_path).is_file()}
+            names = sorted(others) if env.assets is None else list(env.assets)
+            missing = [n for n in names if n not in others]
+            if missing:
+                out.append(failed(job, f"{where}.assets names {', '.join(missing)}, not in the library "
+                                       f"(known: {', '.join(sorted(others)) or 'none'})"))
+                continue
+            library = tuple(
+                LibraryAsset(n, str(Path(others[n].input_path).resolve()), others[n].settings.up_axis,
+                             others[n].settings.meters_per_unit, others[n].settings.material.diffuse,
+                             _sha256(Path(others[n].input_path).resolve(), cache))
+                for n in sorted(names))
+            sc = replace(sc, library=library)
+        out.append(replace(job, settings=replace(job.settings, scene=sc)))
+    return out
+
+
+# ------------------------------------------------------------ geometry (pure)
+def ground_height(bbox_lo, bbox_hi, ground: Ground) -> float:
+    """y of the ground plane: the asset's lowest point + height_offset bbox diagonals."""
+    diag = math.dist(tuple(bbox_lo), tuple(bbox_hi))
+    return float(bbox_lo[1]) + ground.height_offset * diag
+
+
+def probe_point(bbox_lo, bbox_hi, scene: SceneSettings) -> tuple[float, float, float]:
+    """The cube map's centre: the configured point or the asset's bbox centre."""
+    if scene.probe is not None:
+        return tuple(float(x) for x in scene.probe)
+    return tuple(0.5 * (float(a) + float(b)) for a, b in zip(bbox_lo, bbox_hi))
+
+
+def ground_quad(bbox_lo, bbox_hi, ground: Ground):
+    """(positions (4,3) float64, faces (2,3) int64) of the ground quad, normal +Y (counter-clockwise from above).
+
+    Centred under the asset's bbox centre, ``half_size`` bbox diagonals to each edge.
+    """
+    import numpy as np
+
+    lo, hi = np.asarray(bbox_lo, np.float64), np.asarray(bbox_hi, np.float64)
+    c = 0.5 * (lo + hi)
+    h = ground.half_size * float(np.linalg.norm(hi - lo))
+    y = ground_height(lo, hi, ground)
+    p = np.array([[c[0] - h, y, c[2] - h], [c[0] - h, y, c[2] + h],
+                  [c[0] + h, y, c[2] + h], [c[0] + h, y, c[2] - h]])
+    return p, np.array([[0, 1, 2], [0, 2, 3]], dtype=np.int64)
+
+
+def layout_library(bbox_lo, bbox_hi, ground_y: float, others: list, gap: float) -> list[dict]:
+    """Place other assets on a ring around this one (see the module comment).
+
+    others: list of (name, lo (3,), hi (3,), scale) — each one's bbox in its own units and
+    the factor to this asset's units. Returns, per asset in the given order, a dict
+    {name, scale, translate (3,), azimuth_deg, distance} so that ``p * scale + translate``
+    places a point of that asset.
+    """
+    import numpy as np
+
+    lo, hi = np.asarray(bbox_lo, np.float64), np.asarray(bbox_hi, np.float64)
+    c = 0.5 * (lo + hi)
+    diag = float(np.linalg.norm(hi - lo))
+    r_self = 0.5 * float(np.hypot(hi[0] - lo[0], hi[2] - lo[2]))
+    n = len(others)
+    placed = []
+    for i, (name, olo, ohi, scale) in enumerate(others):
+        olo, ohi = np.asarray(olo, np.float64) * scale, np.asarray(ohi, np.float64) * scale
+        r_other = 0.5 * float(np.hypot(ohi[0] - olo[0], ohi[2] - olo[2]))
+        az = 2.0 * math.pi * (i + 0.5) / n
+        dist = r_self + gap * diag + r_other
+        centre_xz = 0.5 * (olo + ohi)
+        t = np.array([c[0] + dist * math.sin(az) - centre_xz[0], ground_y - olo[1],
+                      c[2] + dist * math.cos(az) - centre_xz[2]])
+        placed.append({"name": name, "scale": float(scale), "translate": [float(x) for x in t],
+                       "azimuth_deg": math.degrees(az), "distance": dist})
+    return placed
+
+
+def scene_record(scene: SceneSettings, bbox_lo, bbox_hi, placed: list[dict] | None = None) -> dict:
+    """The manifest's ``scene`` entry: what the validator lights its renders with.
+
+    Keys: lights [{type, direction, position, color, intensity, casts_shadows}], ground
+    {enabled, height (absolute y, object units), height_offset, albedo, half_size, centre},
+    environment {type, zenith, horizon, ground, intensity, file, assets (placements of a
+    "scene" environment)}, probe, cubemap_resolution, reflections.
+    """
+    lo = [float(x) for x in bbox_lo]
+    hi = [float(x) for x in bbox_hi]
+    env = scene.environment
+    g = scene.ground
+    return {
+        "lights": [light.as_dict() for light in scene.lights],
+        "ground": {
+            "enabled": g.enabled,
+            "height": ground_height(lo, hi, g),
+            "height_offset": g.height_offset,
+            "albedo": list(g.albedo),
+            "half_size": g.half_size,
+            "centre": [0.5 * (lo[0] + hi[0]), ground_height(lo, hi, g), 0.5 * (lo[2] + hi[2])],
+        },
+        "environment": {
+            "type": env.type,
+            "zenith": list(env.zenith),
+            "horizon": list(env.horizon),
+            "ground": list(env.ground),
+            "intensity": env.intensity,
+            "file": env.file,
+            "assets": placed if env.type == "scene" else None,
+        },
+        "probe": list(probe_point(lo, hi, scene)),
+        "cubemap_resolution": scene.cubemap_resolution,
+        "reflections": scene.reflections,
+    }
