@@ -507,6 +507,11 @@ def mikktspace_tangents_and_mask(
         tf, nf, ff = tangent.reshape(-1, 3), n.reshape(-1, 3), found.reshape(-1)
         length = np.sqrt(np.einsum("ij,ij->i", tf, tf))
         ff &= np.isfinite(length) & (np.abs(length - 1.0) <= C.TANGENT_UNIT_TOL)
+        # A projection that cancelled to rounding noise (vOs parallel to the normal) normalises to a
+        # direction that is not in the tangent plane: treat it as "no tangent" too.
+        n_len = np.sqrt(np.einsum("ij,ij->i", nf, nf))
+        off_plane = np.abs(np.einsum("ij,ij->i", tf, nf)) > C.TANGENT_UNIT_TOL * np.maximum(n_len, 1e-300)
+        ff &= ~(off_plane & (n_len > 0))
         if not ff.all():
             tf[~ff] = perpendicular_unit(nf[~ff])
     out[..., :3] = tangent
