@@ -59,6 +59,7 @@ class AssetSettings:
     samples_per_texel: int = 1  # 1, 4 or 16 (anti-aliasing)
     cage_distance: float = 0.02  # ray start offset along the lo normal, fraction of bbox diagonal
     max_input_triangles: int = C.MAX_INPUT_TRIANGLES  # larger inputs are refused before they are loaded
+    preset: str | None = None  # "draft" | "default" | "final" (pipeline/presets.py), applied under the asset's own keys
     material: MaterialSettings = field(default_factory=MaterialSettings)
     scene: SceneSettings = field(default_factory=SceneSettings)  # lights, ground, environment, probe
 
@@ -193,6 +194,12 @@ def _check_settings(where: str, table) -> tuple[dict, dict]:
             out[key] = value
         elif key == "cage_distance":
             out[key] = _number(w, value, float, 0.0, 1.0, lo_open=True)
+        elif key == "preset":
+            from .presets import PRESET_NAMES
+
+            if value not in PRESET_NAMES:
+                raise ConfigError(f"{w} must be one of {', '.join(PRESET_NAMES)}, got {value!r}")
+            out[key] = value
         elif key == "max_input_triangles":
             out[key] = _number(w, value, int, 1, 100_000_000)
     targets = [k for k in TARGET_KEYS if k in out]
@@ -226,6 +233,23 @@ class ProjectConfig:
     errors: dict[str, str] = field(default_factory=dict)
 
 
+def with_preset(base: AssetSettings, name: str | None) -> AssetSettings:
+    """``base`` with preset ``name`` applied (None: unchanged).
+
+    Layering: built-in defaults < [defaults] and [scene] < preset < [assets.NAME]; the
+    preset's values go through the same checks as a hand-written table.
+    """
+    if name is None:
+        return base
+    from .presets import preset, scene_preset
+
+    over, _ = _check_settings(f"preset '{name}'", preset(name))
+    scene = scene_preset(name)
+    if scene:
+        over["scene"] = check_scene_table(f"preset '{name}' scene", scene)
+    return merge(base, {**over, "preset": name}, {})
+
+
 def parse_config(text: str, source: str = "assets.toml") -> ProjectConfig:
     try:
         doc = tomllib.loads(text)
@@ -239,7 +263,8 @@ def parse_config(text: str, source: str = "assets.toml") -> ProjectConfig:
         raise ConfigError("defaults.file is not allowed: name files per asset")
     if "scene" in doc:
         d_over["scene"] = check_scene_table("scene", doc["scene"])
-    defaults = merge(AssetSettings(), d_over, d_mat)
+    plain_defaults = merge(AssetSettings(), d_over, d_mat)
+    defaults = with_preset(plain_defaults, plain_defaults.preset)
     assets = {}
     table = doc.get("assets", {})
     if not isinstance(table, dict):
@@ -249,7 +274,7 @@ def parse_config(text: str, source: str = "assets.toml") -> ProjectConfig:
         check_asset_name(name)
         over, mat = _check_settings(f"assets.{name}", sub)
         try:
-            assets[name] = merge(defaults, over, mat)
+            assets[name] = merge(with_preset(plain_defaults, over.get("preset", plain_defaults.preset)), over, mat)
         except ConfigError as exc:
             raise ConfigError(f"assets.{name}: {exc.cause}") from None
         # A file outside the input folder is, like a missing one, that asset's failure (reported

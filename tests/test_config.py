@@ -68,3 +68,17 @@ def test_discovery(tmp_path):
     assert [j.name for j in discover_jobs(tmp_path, c, only=["a"])] == ["a"]
     with pytest.raises(ConfigError, match="unknown assets: zzz"):
         discover_jobs(tmp_path, c, only=["zzz"])
+
+
+def test_presets_layer_under_asset_keys():
+    from pipeline.presets import PRESETS, check_presets
+
+    check_presets()  # every preset value passes the hand-written-table checks
+    c = parse_config("[defaults]\npreset = 'draft'\nmap_resolution = 4096\n[assets.a]\n[assets.b]\npreset = 'final'\n"
+                     "[assets.c]\npreset = 'final'\nmap_resolution = 256\n")
+    assert c.defaults.map_resolution == PRESETS["draft"]["map_resolution"]  # the preset wins over [defaults]
+    assert c.assets["a"].preset == "draft"
+    assert c.assets["b"].map_resolution == PRESETS["final"]["map_resolution"]
+    assert c.assets["c"].map_resolution == 256 and c.assets["c"].preset == "final"  # the asset's own key wins
+    with pytest.raises(ConfigError, match="preset must be one of draft, default, final"):
+        parse_config("[defaults]\npreset = 'ultra'\n")
