@@ -52,8 +52,11 @@ class BatchOptions:
 def build_key(job: AssetJob) -> str | None:
     """Content hash of what decides an asset's output: input bytes, effective settings, tool version.
 
-    None when the input cannot be read (the build then reports the error).
+    None when the input cannot be read (the build then reports the error), and for a job
+    discover_jobs refused (its input may lie outside the input folder: never read it).
     """
+    if job.error is not None or not Path(job.input_path).is_file():
+        return None  # not a regular file: hashing a FIFO or a link to /dev/zero would never return
     h = hashlib.sha256()
     try:
         with open(job.input_path, "rb") as f:

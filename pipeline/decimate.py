@@ -17,6 +17,10 @@ from .errors import GeometryError
 from .mesh import Mesh, clean_mesh, is_watertight
 
 
+# Max-error search: a measured error below this fraction of the bound is treated as exact (zero).
+NOISE_FLOOR = 1e-3
+
+
 @dataclass(frozen=True)
 class DecimateOptions:
     target_triangles: int | None = None  # absolute face budget
@@ -54,8 +58,15 @@ def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True) 
     """One pymeshlab quadric edge collapse to ``target_faces`` faces (input must be clean: no zero-area faces)."""
     import pymeshlab
 
+    # MeshLab's collapse is not scale-invariant (absolute epsilons in its quadrics): the same
+    # sphere decimated 1280 -> 300 had a Hausdorff error of 0.5 % of its diagonal at unit size
+    # but 1.4 % at 1e-2, 15 % at 1e-3 and 26 % at 1e-4 (tests/test_stability.py scale_1e-4).
+    # Collapse a copy scaled by the power of two that brings the diagonal into [0.7, 1.4]:
+    # exact in float64 both ways, and a no-op for inputs already near unit size.
+    diagonal = mesh.bbox_diagonal()
+    scale = 2.0 ** -round(math.log2(diagonal)) if diagonal > 0 and math.isfinite(diagonal) else 1.0
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(_meshlab_mesh(mesh))
+    ms.add_mesh(_meshlab_mesh(Mesh(mesh.positions * scale, mesh.faces)))
     ms.meshing_decimation_quadric_edge_collapse(
         targetfacenum=int(target_faces),
         qualitythr=0.3,  # penalise slivers: they break UV charts and tangent frames later
@@ -68,21 +79,43 @@ def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True) 
         autoclean=True,
     )
     out = ms.current_mesh()
-    return Mesh(np.asarray(out.vertex_matrix(), dtype=np.float64), np.asarray(out.face_matrix(), dtype=np.int64))
+    return Mesh(np.asarray(out.vertex_matrix(), dtype=np.float64) / scale, np.asarray(out.face_matrix(), dtype=np.int64))
+
+
+def surface_samples(mesh: Mesh, samples: int, seed: int = 0) -> np.ndarray:
+    """(k,3) points on ``mesh``: its vertices (an even stride of them beyond ``samples``) plus
+    ``samples`` area-weighted uniform points on its faces, from a fixed seed."""
+    stride = max(1, -(-mesh.n_vertices // max(int(samples), 1)))
+    tri = mesh.positions[mesh.faces]
+    cdf = np.cumsum(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1))
+    rng = np.random.default_rng(seed)
+    face = np.minimum(np.searchsorted(cdf, rng.random(int(samples)) * cdf[-1], side="right"), len(cdf) - 1)
+    r1, r2 = np.sqrt(rng.random(int(samples))), rng.random(int(samples))
+    t = tri[face]
+    points = t[:, 0] + (t[:, 1] - t[:, 0]) * (r1 * (1 - r2))[:, None] + (t[:, 2] - t[:, 0]) * (r1 * r2)[:, None]
+    return np.concatenate([mesh.positions[::stride], points])
 
 
 def hausdorff(hi: Mesh, lo: Mesh, samples: int = C.HAUSDORFF_SAMPLES) -> tuple[float, float]:
-    """Symmetric Hausdorff (max, mean) as fractions of hi's bbox diagonal, sampled both ways."""
+    """Symmetric Hausdorff (max, mean) as fractions of hi's bbox diagonal, sampled both ways.
+
+    The sample points are ours (surface_samples, fixed seed) and pymeshlab measures only their
+    distances: its own face sampling draws from an unseedable generator, so two calls in one
+    process gave different results (hausdorff_max 0.011495 then 0.011507 for the same needles
+    mesh, tests/test_stability.py), and the max-error search could pick a different budget.
+    """
     import pymeshlab
 
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(_meshlab_mesh(hi))
-    ms.add_mesh(_meshlab_mesh(lo))
-    kw = dict(samplevert=True, sampleface=True, samplenum=int(samples))
-    a = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, **kw)
-    b = ms.get_hausdorff_distance(sampledmesh=1, targetmesh=0, **kw)
+    out = []
+    for a, b in ((hi, lo), (lo, hi)):
+        points = surface_samples(a, samples)
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(points, dtype=np.float64)))
+        ms.add_mesh(_meshlab_mesh(b))
+        out.append(ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True, sampleedge=False,
+                                             sampleface=False, samplenum=points.shape[0]))
     diagonal = hi.bbox_diagonal()
-    return max(a["max"], b["max"]) / diagonal, 0.5 * (a["mean"] + b["mean"]) / diagonal
+    return max(out[0]["max"], out[1]["max"]) / diagonal, 0.5 * (out[0]["mean"] + out[1]["mean"]) / diagonal
 
 
 def face_normals(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -180,7 +213,11 @@ def simplify(hi: Mesh, options: DecimateOptions) -> Simplified:
                 break
             # interpolate log(n) at log(bound) between the bracketing trials
             (n0, e0), (n1, e1) = failing, (passing[0], passing[2][0])
-            if e1 <= 0 or e0 <= e1:
+            # An error that is only sampling noise (the uncollapsed mesh measures ~1e-16, not 0)
+            # has no power law: interpolating towards log(1e-16) moved 2 % per trial and ended
+            # with no decimation at all (bumpy sphere of 1280 faces, max_error 0.006: 8 trials
+            # 160..186 failing, result 1280, where 300 faces meet the bound). Bisect instead.
+            if e1 <= NOISE_FLOOR * bound or e0 <= e1:
                 nxt = math.sqrt(n0 * n1)
             else:
                 frac = (math.log(e0) - math.log(bound)) / (math.log(e0) - math.log(e1))
@@ -188,7 +225,7 @@ def simplify(hi: Mesh, options: DecimateOptions) -> Simplified:
             nxt = min(max(nxt, n0 * 1.02), n1 / 1.02)  # stay strictly inside the bracket
         else:
             e = h[0]
-            nxt = target * (e / bound) * (1.1 if e > bound else 1.0) if e > 0 else target / 4
+            nxt = target * (e / bound) * (1.1 if e > bound else 1.0) if e > NOISE_FLOOR * bound else target / 4
             nxt = min(max(nxt, target / 8), target * 8)
         target = int(min(n_src, max(4, round(nxt))))
     if passing is None:

@@ -41,6 +41,26 @@ COLORSPACES = {
 PNG_BITS = (8, 16)
 REPRODUCIBLE_DATETIME = "1970:01:01 00:00:00"
 EXR_BITS = {16: "half", 32: "float"}
+_OIIO_CONFIGURED_PID: int | None = None
+
+
+def _oiio():
+    """OpenImageIO, with OpenEXR's worker-thread pool switched off in this process (exr_threads = -1).
+
+    That pool, started by a process's first EXR, does not survive fork(): a batch worker forked
+    (pipeline/batch.py) from a process that had written an EXR hung forever in its first
+    write_image (futex wait inside libOpenImageIO) — e.g. tests/test_bad_input.py run after
+    tests/test_stability.py in one pytest process, or any script calling run_asset and then
+    run_batch. Setting it in the child before its first image I/O is enough, hence the pid check.
+    Measured no slower for 2048^2 float EXRs on this 2-core machine.
+    """
+    global _OIIO_CONFIGURED_PID
+    import OpenImageIO as oiio
+
+    if _OIIO_CONFIGURED_PID != os.getpid():
+        oiio.attribute("exr_threads", -1)
+        _OIIO_CONFIGURED_PID = os.getpid()
+    return oiio
 
 
 def _as_hwc(pixels: np.ndarray) -> np.ndarray:
@@ -62,7 +82,7 @@ def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw
     Raises ExportError on NaN/Inf, a bad shape, extension, bit depth or colour
     space, or when OpenImageIO fails; the target is then left untouched.
     """
-    import OpenImageIO as oiio
+    oiio = _oiio()
 
     path = Path(path)
     ext = path.suffix.lower()
@@ -119,7 +139,7 @@ def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw
 
 def read_image(path) -> np.ndarray:
     """Read an image as float32 (h,w,c), row 0 = top: PNG/8-16-bit in [0,1], EXR as stored."""
-    import OpenImageIO as oiio
+    oiio = _oiio()
 
     path = Path(path)
     inp = oiio.ImageInput.open(str(path))
@@ -137,7 +157,7 @@ def read_image(path) -> np.ndarray:
 
 def image_colorspace(path) -> str | None:
     """The ``oiio:ColorSpace`` OpenImageIO reports for a file (a PNG without colour chunks reads as sRGB)."""
-    import OpenImageIO as oiio
+    oiio = _oiio()
 
     inp = oiio.ImageInput.open(str(path))
     if inp is None:

@@ -9,6 +9,7 @@ asked only the yes/no watertight question.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,6 +19,11 @@ from . import constants as C
 from .errors import InputError
 
 SUPPORTED_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".gltf", ".glb")
+# Supported bbox diagonal of an input, object units. Every stage scales to unit size where its
+# library is not scale-invariant, so a mesh scaled by 2^-100 .. 2^100 bakes bit-identical maps
+# (tests/test_stability.py); far beyond (~1e+-150) float64 squared lengths leave their range,
+# every face looks degenerate or the height map overflows, so such input is refused up front.
+MIN_EXTENT, MAX_EXTENT = 1e-30, 1e30
 
 
 @dataclass(frozen=True)
@@ -78,12 +84,21 @@ def read_mesh_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
     path = Path(path)
     if path.name.endswith(".*"):
         raise InputError(f"no input file {path.name[:-2]}.{{{','.join(s[1:] for s in SUPPORTED_SUFFIXES)}}} in {path.parent}")
+    if path.exists() and not path.is_file():
+        kind = "a folder" if path.is_dir() else "a pipe, socket or device"
+        raise InputError(f"not a regular file: {path} is {kind}")
     if not path.is_file():
         raise InputError(f"file not found: {path}")
     if path.suffix.lower() not in SUPPORTED_SUFFIXES:
         raise InputError(f"unsupported format '{path.suffix}' (expected one of {', '.join(SUPPORTED_SUFFIXES)})")
-    if path.stat().st_size == 0:
+    size = path.stat().st_size
+    if size == 0:
         raise InputError(f"file is empty: {path.name}")
+    declared = peek_triangle_count(path) if path.suffix.lower() == ".stl" else None
+    if declared is not None and size < 84 + 50 * declared:
+        # trimesh would retry it as ASCII STL and fail with an unrelated error (a missing text-encoding module)
+        raise InputError(f"{path.name} is truncated: its binary STL header declares {declared} triangles "
+                         f"({84 + 50 * declared} bytes), the file has {size}")
     import trimesh  # pure-Python readers: a corrupt file raises instead of crashing the process
 
     try:
@@ -113,6 +128,8 @@ def peek_triangle_count(path: Path) -> int | None:
     """
     path = Path(path)
     suffix = path.suffix.lower()
+    if not path.is_file():  # a FIFO named like a mesh would block open() forever; read_mesh_file reports it
+        return None
     try:
         with open(path, "rb") as f:
             head = f.read(4096)
@@ -151,11 +168,16 @@ def validate_arrays(positions: np.ndarray, faces: np.ndarray, max_triangles: int
 
 # ---------------------------------------------------------------- hygiene
 def weld_vertices(positions: np.ndarray, faces: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
-    """Merge vertices that fall in the same cell of a grid of size ``tolerance``.
+    """Merge vertices that fall in the same cell of a grid of size ``tolerance``, and
+    cells whose first vertices are closer than ``tolerance``.
 
-    Returns (positions, faces) with the first vertex of each cell kept.
-    Two vertices closer than tolerance but on either side of a cell wall stay
-    apart; at 1e-7 of the diagonal that only happens for noise, not for seams.
+    Returns (positions, faces) with the first vertex of each merged group of cells kept.
+    The second step matters: copies of one seam vertex carrying float noise (1e-9 apart,
+    far below the tolerance) land on both sides of a cell wall for a fraction ~noise /
+    tolerance of the vertices, which left cracks in a welded soup (tests/hard_cases.py
+    ``near_duplicate_vertices``: 1 of 162 vertices stayed split, 4 open edges, not
+    watertight). At most one first vertex per cell means at most 26 neighbours each,
+    so the pair search stays linear even when millions of vertices coincide.
     """
     if tolerance <= 0:
         keys = positions
@@ -164,6 +186,19 @@ def weld_vertices(positions: np.ndarray, faces: np.ndarray, tolerance: float) ->
         keys = np.floor((positions - origin) / tolerance).astype(np.int64)
     _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
     inverse = inverse.reshape(-1)
+    if tolerance > 0 and first.shape[0] > 1:
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+        from scipy.spatial import cKDTree
+
+        pairs = cKDTree(positions[first] - origin).query_pairs(tolerance, output_type="ndarray")
+        if pairs.shape[0]:
+            n = first.shape[0]
+            graph = coo_matrix((np.ones(pairs.shape[0], np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+            _, label = connected_components(graph, directed=False)
+            # labels are numbered in order of first appearance, so each group keeps its first cell
+            _, group_first = np.unique(label, return_index=True)
+            first, inverse = first[group_first], label[inverse]
     return positions[first], inverse[faces]
 
 
@@ -265,9 +300,12 @@ def clean_mesh(positions: np.ndarray, faces: np.ndarray, max_triangles: int = C.
     positions = np.asarray(positions, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
     validate_arrays(positions, faces, max_triangles)
-    diagonal = float(np.linalg.norm(positions.max(0) - positions.min(0)))
+    diagonal = math.hypot(*(positions.max(0) - positions.min(0)))  # no overflow / underflow on the way
     if diagonal == 0.0:
         raise InputError("all vertices coincide (bounding box diagonal is 0)")
+    if not MIN_EXTENT <= diagonal <= MAX_EXTENT:
+        raise InputError(f"the mesh spans {diagonal:.3g} units (bounding box diagonal), outside the supported "
+                         f"{MIN_EXTENT:g} .. {MAX_EXTENT:g}: rescale the input")
     n_in_v, n_in_f = positions.shape[0], faces.shape[0]
     welded_pos, welded_faces = weld_vertices(positions, faces, C.WELD_TOLERANCE_REL * diagonal)
     good_faces, n_degenerate, n_duplicate = drop_bad_faces(welded_pos, welded_faces, (C.ZERO_AREA_REL * diagonal) ** 2)

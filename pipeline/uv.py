@@ -16,6 +16,10 @@ from .errors import GeometryError
 from .weld import weld_corners
 
 
+# Bbox diagonal of the copy of the mesh handed to xatlas (see unwrap), so UVs do not depend on units.
+XATLAS_DIAGONAL = 1000.0
+
+
 @dataclass(frozen=True)
 class UVOptions:
     resolution: int = C.DEFAULT_MAP_RESOLUTION  # map size the packing is made for
@@ -53,7 +57,15 @@ def unwrap(
     if face_region is None:
         face_region = np.zeros(m, dtype=np.int64)
     centre = positions.mean(axis=0)
-    corner_pos = (positions - centre)[faces]
+    # xatlas works in float32 with absolute epsilons (xatlas.cpp kEpsilon = 1e-4, kAreaEpsilon =
+    # FLT_EPSILON), so the layout depended on the input's units: a bumpy sphere 1e-4 units across
+    # unwrapped to nothing ("xatlas produced 0 atlases", tests/test_stability.py scale_1e-4), at
+    # 1e-3 to 2 degenerate charts. It gets a copy scaled to a fixed diagonal (XATLAS_DIAGONAL):
+    # measured, layouts are identical for diagonals 1 .. 3000, and the 1e-2 sphere on a 1e2
+    # triangle (hard_cases.huge_and_tiny) keeps its charts from a diagonal of ~30 up.
+    extent = float(np.linalg.norm(positions.max(axis=0) - positions.min(axis=0))) if m else 0.0
+    scale = XATLAS_DIAGONAL / extent if extent > 0 else 1.0
+    corner_pos = ((positions - centre) * scale)[faces]
     hint = seam_hint_normals(positions, faces, corner_normals)
     atlas = xatlas.Atlas()
     region_faces = [np.nonzero(face_region == r)[0] for r in np.unique(face_region)]
