@@ -53,6 +53,20 @@ def _bench(args) -> int:
     return EXIT_OK
 
 
+def _validate(args) -> int:
+    """Render and judge every built asset (validator/validate.py); one stdout line per failure."""
+    from validator.validate import validate_build
+
+    report = validate_build(Path(args.output), report_dir=args.report, config=args.config, only=args.only)
+    for failure in report.failures():
+        print(failure.line())
+    if not args.quiet:
+        n_fail = sum(a.verdict != "pass" for a in report.assets.values())
+        print(f"{len(report.assets) - n_fail} of {len(report.assets)} assets pass"
+              + (f"; report: {Path(args.report) / 'index.html'}" if args.report else ""), file=sys.stderr)
+    return EXIT_OK if report.passed else EXIT_ASSET_FAILED
+
+
 def make_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="lopoly",
@@ -80,6 +94,20 @@ def make_parser() -> argparse.ArgumentParser:
     b.add_argument("--force", action="store_true", help="rebuild assets whose inputs and settings are unchanged")
     b.add_argument("--quiet", "-q", action="store_true", help="no progress display or summary table")
     b.set_defaults(func=_build)
+
+    v = sub.add_parser(
+        "validate",
+        help="render every built asset against its hi-poly and judge it (FLIP, silhouettes, artifact detectors)",
+        description="Reads OUT/manifest.json and every OUT/<asset>/<asset>.usd with its textures, renders reference "
+        "(hi-poly) and candidate (lo-poly + maps) headlessly from several views, runs the artifact detectors and "
+        "prints one line per failure (asset, view, artifact). Exit code 1 if any asset fails.",
+    )
+    v.add_argument("output", metavar="OUT", help="a build output folder (with manifest.json)")
+    v.add_argument("--report", metavar="DIR", help="write DIR/index.html, DIR/report.json and the images")
+    v.add_argument("--config", metavar="TOML", type=Path, help="thresholds: the [validate] table of this TOML file")
+    v.add_argument("--only", nargs="+", metavar="NAME", help="validate only these assets")
+    v.add_argument("--quiet", "-q", action="store_true", help="no summary line")
+    v.set_defaults(func=_validate)
 
     bench = sub.add_parser(
         "bench",

@@ -1,0 +1,112 @@
+"""Per-asset validation time on llvmpipe at 512² with each asset's effects, and what effect selection saves.
+
+Run: .venv/bin/lopoly bench validate OUT [--size 512] [--only NAME ...] [--no-cold]
+     (or .venv/bin/python benchmarks/bench_validate.py OUT ...)
+
+For every asset of the build OUT, in one process with one Renderer:
+
+- cold: the first validation, with an empty reference cache (the hi-poly is loaded and its
+  crease-split normals computed) and shaders compiled on first use;
+- warm: validated again (reference from the cache, every shader variant compiled) — the
+  steady-state cost per asset, which is what the 3 s goal is about;
+- all-on: validated again (warm) with ``effect_selection = "all"``: every effect the data
+  supports, in every render — the cost of not choosing effects.
+
+warm and all-on runs alternate ``--repeat`` times (default 2) and the best of each is reported:
+other processes on a shared machine slow both alike.
+
+Per asset the table gives those three wall times, the effects used / supported, the per-frame
+cost measured by the validator itself (chosen vs all on one view) and the whole-validation time
+the selection saved (all-on minus warm). Breakdown columns: reference, render, FLIP, the rest.
+No report images are written (report writing is separate: ~0.05 s per image).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from validator.render import Renderer  # noqa: E402
+from validator.thresholds import ValidateConfig  # noqa: E402
+from validator.validate import validate_asset  # noqa: E402
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out", type=Path, help="a build output folder")
+    ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--only", nargs="+", metavar="NAME")
+    ap.add_argument("--no-cold", action="store_true", help="skip the cold run (use the existing reference cache)")
+    ap.add_argument("--repeat", type=int, default=2, help="warm and all-on runs, alternated; the best of each")
+    ap.add_argument("--json", type=Path, help="also write the figures here")
+    a = ap.parse_args(argv)
+
+    manifest = json.loads((a.out / "manifest.json").read_text())["assets"]
+    names = sorted(n for n, e in manifest.items() if e.get("status") == "ok" and (not a.only or n in a.only))
+    rows = []
+    with tempfile.TemporaryDirectory() as cache, Renderer() as r:
+        r.ctx.__enter__()
+        base = ValidateConfig(size=a.size, cache_dir="" if a.no_cold else cache)
+        info = r.info
+        print(f"renderer: {info.get('GL_RENDERER')} | size {a.size}² | views "
+              f"{', '.join(f'{v.name} ({v.elevation:g} deg)' for v in base.views)}")
+        for name in names:
+            entry = manifest[name]
+            runs = {}
+            if not a.no_cold:
+                runs["cold"] = validate_asset(a.out, name, entry, r, base)
+            for _ in range(max(1, a.repeat)):  # alternated, so load from other processes hits both alike
+                for key, cfg in (("warm", base), ("all", replace(base, effect_selection="all"))):
+                    rep = validate_asset(a.out, name, entry, r, cfg)
+                    if key not in runs or rep.timings["total"] < runs[key].timings["total"]:
+                        runs[key] = rep
+            w = runs["warm"]
+            t = w.timings
+            row = {
+                "asset": name,
+                "triangles": entry.get("triangles", {}),
+                "verdict": w.verdict,
+                "cold_s": runs["cold"].timings["total"] if "cold" in runs else None,
+                "warm_s": t["total"],
+                "all_on_s": runs["all"].timings["total"],
+                "saved_s": round(runs["all"].timings["total"] - t["total"], 3),
+                "used": w.effects.get("used", []),
+                "supported": w.effects.get("supported", []),
+                "frame_ms": w.effects.get("cost_ms", {}),
+                "reference_s": t.get("reference", 0.0),
+                "cold_reference_s": runs["cold"].timings.get("reference", 0.0) if "cold" in runs else None,
+                "render_s": t.get("render", 0.0),
+                "flip_s": t.get("flip", 0.0),
+            }
+            row["other_s"] = round(row["warm_s"] - row["reference_s"] - row["render_s"] - row["flip_s"], 3)
+            rows.append(row)
+        r.ctx.__exit__(None, None, None)
+
+    hdr = (f"{'asset':11s} {'tris in/out':>15s} {'cold s':>7s} {'warm s':>7s} {'all-on s':>8s} {'saved s':>7s} "
+           f"{'frame ms chosen/all':>20s}  {'ref':>5s} {'render':>6s} {'flip':>5s} {'other':>5s}  effects used (supported)")
+    print(hdr)
+    print("-" * len(hdr))
+    for row in rows:
+        tri = row["triangles"]
+        fm = row["frame_ms"]
+        frame = (f"{fm.get('chosen_ms'):.0f}/{fm.get('all_ms'):.0f}" if fm.get("all_ms") is not None else "= (all used)")
+        cold = f"{row['cold_s']:.2f}" if row["cold_s"] is not None else "-"
+        print(f"{row['asset']:11s} {str(tri.get('input', '?')) + '/' + str(tri.get('output', '?')):>15s} {cold:>7s} "
+              f"{row['warm_s']:7.2f} {row['all_on_s']:8.2f} {row['saved_s']:7.2f} {frame:>20s}  "
+              f"{row['reference_s']:5.2f} {row['render_s']:6.2f} {row['flip_s']:5.2f} {row['other_s']:5.2f}  "
+              f"{', '.join(row['used'])} ({', '.join(row['supported'])})")
+    warm = [row["warm_s"] for row in rows]
+    print(f"\nwarm per asset: max {max(warm):.2f} s, mean {sum(warm) / len(warm):.2f} s (goal <= 3 s); "
+          f"effect selection saved {sum(r_['saved_s'] for r_ in rows):.2f} s over {len(rows)} assets")
+    if a.json:
+        a.json.write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()

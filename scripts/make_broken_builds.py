@@ -1,0 +1,448 @@
+#!/usr/bin/env python3
+"""Make broken copies of a good lopoly build, one per corruption, to prove the validator catches them.
+
+    python scripts/make_broken_builds.py GOOD_OUT DEST [--only NAME ...] [--assets NAME ...]
+
+For every corruption C this writes ``DEST/C/``: a copy of GOOD_OUT in which every asset the
+corruption applies to (or the ``--assets`` given) has had its *files* damaged the way a buggy
+exporter / baker / texture tool would damage them — nothing is rebuilt. ``DEST/C/broken.json``
+says what was done to which asset and which validator artifacts must be reported for it;
+``DEST/index.json`` lists them all. Importable: ``make_broken_builds(good, dest, ...)``.
+
+Corruptions (name: what is done -> artifact the validator must name):
+
+- green_flipped: tangent-space normal map G -> 1 - G -> inverted_green_channel
+- tangent_sign_charts: bitangent sign w negated on every third UV chart -> tangent_handedness
+- crease_removed: corner normals averaged over each vertex (hard edges smoothed; only assets with
+  hard edges: >= 2 % of the corners move by > 20 degrees) -> missing_crease_split
+- faceted: corner normals replaced by face normals -> extra_crease_split
+- padding_removed: every texel the uv triangles do not touch reset to the unbaked background
+  (tangent (0.5, 0.5, 1), object 0.5, height of 0 displacement) -> missing_padding
+- nan_texels: tangent map re-saved as float EXR with NaN in 1 % of its chart texels, the USD
+  re-pointed at it -> nan_texels
+- faces_flipped: winding reversed (corner data kept with its vertex) on the UV charts facing the
+  front-top, up to ~5 % of the faces -> flipped_faces
+- faces_deleted: a connected patch of ~4 % of the faces removed -> missing_faces
+- height_scaled: the height map's scale and bias (USD material + texture) multiplied by 2.5 -> height_scale
+- uv_flipped_v: v -> 1 - v on every uv (the top-left origin convention bug) -> normal_map_mismatch
+- texture_missing: the tangent-space normal map file deleted -> missing_texture
+- normal_srgb: tangent-space map texels passed through the sRGB encoding (saved as colour) -> normal_map_encoding
+- cubemap_face_rotated: +X face of the environment cube map rotated 90 degrees (only when the
+  build has one) -> cubemap_face_orientation
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+
+# --------------------------------------------------------------------------- file helpers
+
+
+def read_image(path: Path) -> np.ndarray:
+    from pipeline.images import read_image as _read
+
+    return _read(path)
+
+
+def write_image(path: Path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw") -> None:
+    from pipeline.images import write_image as _write
+
+    _write(path, pixels, bits=bits, colorspace=colorspace)
+
+
+def write_float_exr(path: Path, pixels: np.ndarray) -> None:
+    """A float EXR written as it is — NaN included (pipeline.images refuses non-finite pixels)."""
+    import OpenImageIO as oiio
+
+    a = np.ascontiguousarray(pixels, dtype=np.float32)
+    out = oiio.ImageOutput.create(str(path))
+    out.open(str(path), oiio.ImageSpec(a.shape[1], a.shape[0], a.shape[2], oiio.FLOAT))
+    out.write_image(a)
+    out.close()
+
+
+class UsdEdit:
+    """Open an asset's USD for editing its mesh / material attributes; save() writes it back in place."""
+
+    def __init__(self, usd_path: Path):
+        from pxr import Sdf, Usd, UsdGeom
+
+        layer = Sdf.Layer.Find(str(usd_path))
+        if layer is not None:
+            layer.Reload(force=True)
+        self.path = usd_path
+        self.stage = Usd.Stage.Open(str(usd_path))
+        top = self.stage.GetDefaultPrim()
+        self.mesh = next(UsdGeom.Mesh(p) for p in Usd.PrimRange(top) if p.IsA(UsdGeom.Mesh))
+        self.pv = UsdGeom.PrimvarsAPI(self.mesh)
+
+    # per-corner arrays (faceVarying, as lopoly writes them)
+    def get(self, what: str) -> np.ndarray:
+        if what == "faces":
+            return np.asarray(self.mesh.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)
+        if what == "points":
+            return np.asarray(self.mesh.GetPointsAttr().Get(), np.float64)
+        if what == "normals":
+            return np.asarray(self.mesh.GetNormalsAttr().Get(), np.float64).reshape(-1, 3, 3)
+        if what == "st":
+            return np.asarray(self.pv.GetPrimvar("st").Get(), np.float64).reshape(-1, 3, 2)
+        if what == "tangents":
+            return np.asarray(self.pv.GetPrimvar("tangents").Get(), np.float64).reshape(-1, 3, 4)
+        raise KeyError(what)
+
+    def set(self, what: str, value: np.ndarray) -> None:
+        from pxr import Vt
+
+        a = np.asarray(value)
+        if what == "faces":
+            self.mesh.GetFaceVertexIndicesAttr().Set(Vt.IntArray.FromNumpy(a.reshape(-1).astype(np.int32)))
+            self.mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(np.full(a.shape[0], 3, np.int32)))
+        elif what == "normals":
+            self.mesh.GetNormalsAttr().Set(Vt.Vec3fArray.FromNumpy(a.reshape(-1, 3).astype(np.float32)))
+        elif what == "st":
+            self.pv.GetPrimvar("st").Set(Vt.Vec2fArray.FromNumpy(a.reshape(-1, 2).astype(np.float32)))
+        elif what == "tangents":
+            self.pv.GetPrimvar("tangents").Set(Vt.Vec4fArray.FromNumpy(a.reshape(-1, 4).astype(np.float32)))
+        else:
+            raise KeyError(what)
+
+    def shader(self, name: str):
+        from pxr import Usd, UsdShade
+
+        for p in Usd.PrimRange(self.stage.GetDefaultPrim()):
+            if p.GetName() == name and p.IsA(UsdShade.Shader):
+                return UsdShade.Shader(p)
+        return None
+
+    def material_prim(self):
+        from pxr import UsdShade
+
+        mat, _ = UsdShade.MaterialBindingAPI(self.mesh.GetPrim()).ComputeBoundMaterial()
+        return mat.GetPrim()
+
+    def save(self) -> None:
+        self.stage.GetRootLayer().Save()
+        del self.stage
+
+
+def texture_file(asset_dir: Path, usd: dict, kind: str) -> Path | None:
+    info = usd["textures"].get(kind)
+    if not info or not info.get("resolved"):
+        return None
+    return Path(info["resolved"])
+
+
+def uv_charts(faces: np.ndarray, st: np.ndarray) -> np.ndarray:
+    from validator.geometry import uv_charts as _charts
+
+    return _charts(faces, st)
+
+
+def conservative_coverage(st: np.ndarray, res: int) -> np.ndarray:
+    from pipeline.texels import coverage_mask, rasterize_uv
+
+    return coverage_mask(rasterize_uv(st, res, 1, conservative=True))
+
+
+# --------------------------------------------------------------------------- corruptions
+# Each takes (asset_dir, name, usd dict, entry, rng) and returns a description, or None when it
+# does not apply to the asset.
+
+
+def green_flipped(d, name, usd, entry, rng):
+    p = texture_file(d, usd, "normal")
+    if p is None:
+        return None
+    img = read_image(p)
+    img[..., 1] = 1.0 - img[..., 1]
+    write_image(p, img, bits=16)
+    return f"{p.name}: green channel inverted"
+
+
+def tangent_sign_charts(d, name, usd, entry, rng):
+    e = UsdEdit(d / f"{name}.usd")
+    faces, st, tan = e.get("faces"), e.get("st"), e.get("tangents")
+    charts = uv_charts(faces, st)
+    ids = np.unique(charts)
+    if ids.size < 3:
+        return None
+    chosen = ids[1::3]
+    m = np.isin(charts, chosen)
+    tan[m, :, 3] *= -1.0
+    e.set("tangents", tan)
+    e.save()
+    return f"bitangent sign negated on {chosen.size} of {ids.size} charts ({int(m.sum())} triangles)"
+
+
+def crease_removed(d, name, usd, entry, rng):
+    e = UsdEdit(d / f"{name}.usd")
+    faces, n = e.get("faces"), e.get("normals")
+    acc = np.zeros((int(faces.max()) + 1, 3))
+    np.add.at(acc, faces.reshape(-1), n.reshape(-1, 3))
+    avg = acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-12)
+    new = avg[faces]
+    changed = np.degrees(np.arccos(np.clip((new * n).sum(-1), -1, 1))) > 20
+    if changed.sum() < 0.02 * changed.size:  # no real hard edges: nothing visible to remove
+        return None
+    e.set("normals", new)
+    e.save()
+    return f"corner normals averaged per vertex ({int(changed.sum())} corners moved > 20 deg)"
+
+
+def faceted(d, name, usd, entry, rng):
+    e = UsdEdit(d / f"{name}.usd")
+    faces, p = e.get("faces"), e.get("points")
+    tri = p[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)
+    e.set("normals", np.repeat(fn[:, None], 3, axis=1))
+    e.save()
+    return "corner normals replaced by face normals (flat shading)"
+
+
+def padding_removed(d, name, usd, entry, rng):
+    done = []
+    st = np.asarray(usd["corner_uvs"], np.float64)
+    for kind in ("normal", "object_normal", "height"):
+        p = texture_file(d, usd, kind)
+        if p is None:
+            continue
+        img = read_image(p)
+        cov = conservative_coverage(st, img.shape[0])
+        if kind == "normal":
+            img[~cov] = (0.5, 0.5, 1.0)[: img.shape[2]]
+        elif kind == "object_normal":
+            img[~cov] = 0.5
+        else:
+            scale = float(usd.get("height_scale") or 1.0)
+            bias = float(usd.get("height_bias") or 0.0)
+            img[~cov] = np.clip((0.0 - bias) / scale, 0.0, 1.0) if scale else 0.0
+        write_image(p, img, bits=16)
+        done.append(p.name)
+    return f"texels outside the conservative chart coverage reset to background in {', '.join(done)}" if done else None
+
+
+def nan_texels(d, name, usd, entry, rng):
+    p = texture_file(d, usd, "normal")
+    if p is None:
+        return None
+    img = read_image(p)
+    st = np.asarray(usd["corner_uvs"], np.float64)
+    cov = conservative_coverage(st, img.shape[0])
+    rows, cols = np.nonzero(cov)
+    k = max(1, rows.size // 100)
+    pick = rng.choice(rows.size, size=k, replace=False)
+    img[rows[pick], cols[pick]] = np.nan
+    exr = p.with_suffix(".exr")
+    write_float_exr(exr, img)
+    p.unlink()
+    e = UsdEdit(d / f"{name}.usd")
+    from pxr import Sdf
+
+    tex = e.shader("NormalTexture")
+    tex.GetInput("file").Set(Sdf.AssetPath(f"./{exr.name}"))
+    e.save()
+    return f"{exr.name}: float EXR with NaN in {k} chart texels (USD re-pointed)"
+
+
+def faces_flipped(d, name, usd, entry, rng):
+    e = UsdEdit(d / f"{name}.usd")
+    faces, n, st, tan = e.get("faces"), e.get("normals"), e.get("st"), e.get("tangents")
+    charts = uv_charts(faces, st)
+    # charts facing the front-top (where the validator's views look from), until ~5 % of the faces
+    p = e.get("points")
+    tri = p[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    ids = np.unique(charts)
+    facing = np.array([fn[charts == c].sum(0) @ np.array([0.3, 0.6, 0.75]) / max(np.linalg.norm(fn[charts == c].sum(0)), 1e-30)
+                       for c in ids])
+    sizes = np.bincount(charts)
+    chosen, count = [], 0
+    for c in ids[np.argsort(-facing)]:
+        if sizes[c] > 0.3 * faces.shape[0]:
+            continue
+        chosen.append(c)
+        count += sizes[c]
+        if count >= 0.05 * faces.shape[0]:
+            break
+    m = np.isin(charts, chosen)
+    perm = [0, 2, 1]
+    faces[m] = faces[m][:, perm]
+    for arr in (n, st, tan):
+        arr[m] = arr[m][:, perm]
+    e.set("faces", faces)
+    e.set("normals", n)
+    e.set("st", st)
+    e.set("tangents", tan)
+    e.save()
+    return f"winding reversed on {int(m.sum())} faces ({len(chosen)} charts)"
+
+
+def faces_deleted(d, name, usd, entry, rng):
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order
+
+    e = UsdEdit(d / f"{name}.usd")
+    faces, n, st, tan = e.get("faces"), e.get("normals"), e.get("st"), e.get("tangents")
+    m = faces.shape[0]
+    # face adjacency through shared vertices; grow a patch from the face nearest the front-top
+    rows = np.repeat(np.arange(m), 3)
+    inc = coo_matrix((np.ones(3 * m), (rows, faces.reshape(-1))), shape=(m, int(faces.max()) + 1)).tocsr()
+    adj = (inc @ inc.T).tocsr()
+    p = e.get("points")
+    c = p[faces].mean(axis=1)
+    lo, hi = p.min(0), p.max(0)
+    seed = int(np.argmin(np.linalg.norm(c - ((lo + hi) / 2 + np.array([0, 0.3, 0.5]) * (hi - lo)), axis=1)))
+    order = breadth_first_order(adj, seed, directed=False, return_predecessors=False)
+    drop = order[: max(1, int(0.04 * m))]
+    keep = np.setdiff1d(np.arange(m), drop)
+    e.set("faces", faces[keep])
+    e.set("normals", n[keep])
+    e.set("st", st[keep])
+    e.set("tangents", tan[keep])
+    e.save()
+    return f"{drop.size} connected faces removed"
+
+
+def height_scaled(d, name, usd, entry, rng, factor: float = 2.5):
+    if "height" not in usd["textures"]:
+        return None
+    from pxr import Gf
+
+    e = UsdEdit(d / f"{name}.usd")
+    mat = e.material_prim()
+    for attr_name in ("lopoly:heightScale", "lopoly:heightBias"):
+        a = mat.GetAttribute(attr_name)
+        if a and a.HasAuthoredValue():
+            a.Set(float(a.Get()) * factor)
+    tex = e.shader("HeightTexture")
+    for inp in ("scale", "bias"):
+        i = tex.GetInput(inp)
+        v = i.Get()
+        i.Set(Gf.Vec4f(v[0] * factor, v[1] * factor, v[2] * factor, v[3]))
+    e.save()
+    return f"height scale and bias multiplied by {factor}"
+
+
+def uv_flipped_v(d, name, usd, entry, rng):
+    if not usd["textures"]:
+        return None
+    e = UsdEdit(d / f"{name}.usd")
+    st = e.get("st")
+    st[..., 1] = 1.0 - st[..., 1]
+    e.set("st", st)
+    e.save()
+    return "uvs flipped in v (top-left origin convention)"
+
+
+def texture_missing(d, name, usd, entry, rng):
+    p = texture_file(d, usd, "normal")
+    if p is None:
+        return None
+    p.unlink()
+    return f"{p.name} deleted"
+
+
+def normal_srgb(d, name, usd, entry, rng):
+    p = texture_file(d, usd, "normal")
+    if p is None:
+        return None
+    img = read_image(p)
+    x = np.clip(img, 0, 1)
+    img = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+    write_image(p, img, bits=16)
+    return f"{p.name}: texels sRGB-encoded (as if saved as colour)"
+
+
+def cubemap_face_rotated(d, name, usd, entry, rng):
+    faces = sorted(d.glob(f"{name}_env*px*.exr"))
+    if not faces:
+        return None
+    level0 = min(faces, key=lambda f: len(f.name))
+    img = read_image(level0)
+    write_image(level0, np.ascontiguousarray(np.rot90(img, 1)).astype(np.float32), bits=32)
+    return f"{level0.name}: rotated 90 degrees"
+
+
+CORRUPTIONS = {
+    "green_flipped": (green_flipped, ["inverted_green_channel"]),
+    "tangent_sign_charts": (tangent_sign_charts, ["tangent_handedness"]),
+    "crease_removed": (crease_removed, ["missing_crease_split"]),
+    "faceted": (faceted, ["extra_crease_split"]),
+    "padding_removed": (padding_removed, ["missing_padding"]),
+    "nan_texels": (nan_texels, ["nan_texels"]),
+    "faces_flipped": (faces_flipped, ["flipped_faces"]),
+    "faces_deleted": (faces_deleted, ["missing_faces"]),
+    "height_scaled": (height_scaled, ["height_scale"]),
+    "uv_flipped_v": (uv_flipped_v, ["normal_map_mismatch"]),
+    "texture_missing": (texture_missing, ["missing_texture"]),
+    "normal_srgb": (normal_srgb, ["normal_map_encoding"]),
+    "cubemap_face_rotated": (cubemap_face_rotated, ["cubemap_face_orientation"]),
+}
+
+
+def make_broken_builds(good: Path, dest: Path, corruptions=None, assets=None, seed: int = 1) -> dict:
+    """Write DEST/<corruption>/ copies of the GOOD build; returns the index {corruption: broken.json dict}.
+
+    corruptions: names (default all); assets: asset names to corrupt (default every asset the
+    corruption applies to). A corruption that applies to no asset is left out of the index.
+    """
+    from pipeline.usd import read_asset_usd
+
+    good, dest = Path(good), Path(dest)
+    manifest = json.loads((good / "manifest.json").read_text())
+    names = sorted(n for n, e in manifest["assets"].items() if e.get("status") == "ok")
+    if assets:
+        names = [n for n in names if n in assets]
+    index = {}
+    for cname in corruptions or CORRUPTIONS:
+        fn, expected = CORRUPTIONS[cname]
+        out = dest / cname
+        if out.exists():
+            shutil.rmtree(out)
+        shutil.copytree(good, out, ignore=shutil.ignore_patterns(".staging"))
+        done = {}
+        for n in names:
+            entry = manifest["assets"][n]
+            folder = out / Path(entry.get("output", f"{n}/{n}.usd")).parent
+            usd = read_asset_usd(folder / f"{n}.usd")
+            rng = np.random.default_rng(seed)
+            what = fn(folder, n, usd, entry, rng)
+            if what:
+                done[n] = what
+        if not done:
+            shutil.rmtree(out)
+            continue
+        info = {"corruption": cname, "expected": expected, "assets": done, "doc": fn.__name__}
+        (out / "broken.json").write_text(json.dumps(info, indent=1) + "\n")
+        index[cname] = info
+    dest.mkdir(parents=True, exist_ok=True)
+    (dest / "index.json").write_text(json.dumps(index, indent=1) + "\n")
+    return index
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("good", type=Path, help="a good build output folder (with manifest.json)")
+    ap.add_argument("dest", type=Path, help="where to write one broken copy per corruption")
+    ap.add_argument("--only", nargs="+", choices=sorted(CORRUPTIONS), help="these corruptions only")
+    ap.add_argument("--assets", nargs="+", help="corrupt only these assets")
+    a = ap.parse_args(argv)
+    index = make_broken_builds(a.good, a.dest, a.only, a.assets)
+    for cname, info in index.items():
+        print(f"{cname:22s} -> {', '.join(info['expected'])}: {', '.join(sorted(info['assets']))}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

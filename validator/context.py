@@ -1,0 +1,450 @@
+"""One asset under validation: its inputs plus everything derived from them, computed once on demand.
+
+Detectors ask the context for what they need — renders of a view, the hi-poly reference, the
+UV raster, the texel probe — and each is computed the first time it is asked for and shared
+after that, so a detector that is switched off costs nothing and no two detectors render the
+same image twice. ``timings`` records the seconds spent per kind of work.
+"""
+from __future__ import annotations
+
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
+from functools import cached_property
+
+import numpy as np
+
+from . import geometry as G
+from .inputs import (AssetInputs, Reference, bbox_diagonal, candidate_material, load_reference, reference_material,
+                     render_mesh)
+from .scene import Camera, Effects, Light, Material, RenderMesh
+from .selection import EffectSelection, measure_cost, select_effects
+from .thresholds import ValidateConfig, ViewSpec
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One measurement of a detector against its threshold."""
+
+    detector: str  # the detector's name
+    artifact: str  # stable short name of the artifact this measurement targets
+    view: str | None  # the view it was measured in; None for files / texels / geometry
+    measure: str  # what ``value`` is
+    value: float
+    threshold: float
+    op: str  # "<=" passes when value <= threshold, ">=" when value >= threshold
+    message: str = ""
+    details: dict | None = None
+
+    @property
+    def failed(self) -> bool:
+        v = float(self.value)
+        if not np.isfinite(v):
+            return True
+        return not (v <= self.threshold if self.op == "<=" else v >= self.threshold)
+
+    def as_dict(self) -> dict:
+        return {"detector": self.detector, "artifact": self.artifact, "view": self.view, "measure": self.measure,
+                "value": _plain(self.value), "threshold": _plain(self.threshold), "op": self.op,
+                "failed": self.failed, "message": self.message, "details": _plain(self.details or {})}
+
+
+def _plain(v):
+    """JSON-safe copy (numpy scalars / arrays -> Python, NaN/Inf -> strings)."""
+    if isinstance(v, dict):
+        return {str(k): _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _plain(v.tolist())
+    if isinstance(v, (np.bool_, bool)):
+        return bool(v)
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        return f if np.isfinite(f) else str(f)
+    return v
+
+
+class AssetContext:
+    """Lazily derived data of one asset (see the module docstring). Not thread-safe."""
+
+    def __init__(self, inputs: AssetInputs, config: ValidateConfig, renderer, reference: Reference | None = None):
+        self.inputs = inputs
+        self.config = config
+        self.renderer = renderer
+        self.timings: dict[str, float] = {}
+        self.notes: list[str] = []
+        self._renders: dict = {}
+        self._reference = reference
+        self._reference_error: str | None = None
+        self.gl_stale: list = []  # GL error flags left set before a render (drained)
+
+    # ---- bookkeeping
+    @contextmanager
+    def timed(self, key: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[key] = round(self.timings.get(key, 0.0) + time.perf_counter() - t0, 4)
+
+    @property
+    def name(self) -> str:
+        return self.inputs.name
+
+    @property
+    def settings(self) -> dict:
+        return self.inputs.settings
+
+    # ---- the lo-poly as exported
+    @cached_property
+    def mesh(self) -> RenderMesh:
+        with self.timed("load"):
+            m, notes = render_mesh(self.inputs)
+        self.notes += notes
+        return m
+
+    @cached_property
+    def material(self) -> Material:
+        with self.timed("load"):
+            mat, notes = candidate_material(self.inputs, "tangent")
+        self.notes += notes
+        return mat
+
+    @cached_property
+    def ref_material(self) -> Material:
+        return reference_material(self.inputs)
+
+    @cached_property
+    def plain_material(self) -> Material:
+        """The surface without maps or environment (shadow / geometry debug renders)."""
+        return reference_material(self.inputs, with_environment=False)
+
+    @cached_property
+    def points(self) -> np.ndarray:
+        return np.nan_to_num(self.inputs.points)
+
+    @cached_property
+    def faces(self) -> np.ndarray:
+        return self.inputs.faces
+
+    @cached_property
+    def corner_positions(self) -> np.ndarray:
+        return self.points[self.faces]
+
+    def corner(self, key: str) -> np.ndarray | None:
+        a = self.inputs.usd.get(key)
+        return None if a is None else np.nan_to_num(np.asarray(a, np.float64))
+
+    @cached_property
+    def diagonal(self) -> float:
+        return bbox_diagonal(self.points)
+
+    @cached_property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.mesh.bounds()
+
+    @cached_property
+    def edges(self) -> G.Edges:
+        return G.manifold_edges(self.faces)
+
+    @cached_property
+    def charts(self) -> np.ndarray | None:
+        uv = self.corner("corner_uvs")
+        return None if uv is None else G.uv_charts(self.faces, uv, self.edges)
+
+    # ---- scene and effects
+    @property
+    def lights(self) -> tuple[Light, ...]:
+        return self.inputs.scene.lights
+
+    @cached_property
+    def selection(self) -> EffectSelection:
+        return select_effects(self.settings, self.mesh, self.material, self.lights, self.inputs.scene.source,
+                              self.config)
+
+    @cached_property
+    def cameras(self) -> dict[str, Camera]:
+        lo, hi = self.bounds
+        return {v.name: Camera.frame_bbox(lo, hi, v.azimuth, v.elevation, ground=self.inputs.scene.ground)
+                for v in self.config.views}
+
+    @property
+    def views(self) -> tuple[ViewSpec, ...]:
+        return self.config.views
+
+    @cached_property
+    def grazing_view(self) -> ViewSpec:
+        return min(self.config.views, key=lambda v: abs(v.elevation))
+
+    @cached_property
+    def ground_y(self) -> float:
+        y = self.inputs.scene.ground_y
+        return float(self.bounds[0][1]) if y is None else float(y)
+
+    # ---- the hi-poly reference
+    @property
+    def reference(self) -> Reference | None:
+        """The hi-poly (None when it cannot be loaded: reference_error says why)."""
+        if self._reference is None and self._reference_error is None:
+            if self.inputs.hi_path is None:
+                self._reference_error = self.inputs.hi_path_note or "no hi-poly input"
+            else:
+                with self.timed("reference"):
+                    try:
+                        self._reference = load_reference(self.inputs.hi_path, self.settings.get("up_axis", "Y"),
+                                                         float(self.settings.get("crease_angle", 40.0)),
+                                                         self.config.cache_dir)
+                    except Exception as exc:  # InputError and friends: judged as a missing reference
+                        self._reference_error = f"cannot load the hi-poly {self.inputs.hi_path}: {exc}"
+                if self.inputs.hi_path_note:
+                    self.notes.append(self.inputs.hi_path_note)
+        return self._reference
+
+    @property
+    def reference_error(self) -> str | None:
+        _ = self.reference
+        return self._reference_error
+
+    @cached_property
+    def hi_scene(self):
+        from pipeline.queries import HiPolyScene
+
+        ref = self.reference
+        with self.timed("embree"):
+            return HiPolyScene(ref.positions, ref.faces, processes=1)
+
+    @cached_property
+    def lo_scene(self):
+        from pipeline.queries import HiPolyScene
+
+        with self.timed("embree"):
+            return HiPolyScene(self.points, self.faces, processes=1)
+
+    def close(self) -> None:
+        for key in ("hi_scene", "lo_scene"):
+            s = self.__dict__.pop(key, None)
+            if s is not None:
+                s.close()
+        for obj in (self.__dict__.get("mesh"), self.__dict__.get("material")):
+            if obj is not None:
+                self.renderer.forget(obj)
+        if self._reference is not None:
+            self.renderer.forget(self._reference.render)
+        self._renders.clear()
+
+    # ---- renders
+    def _ground_offset(self, mesh: RenderMesh) -> float:
+        return float(mesh.bounds()[0][1]) - self.ground_y
+
+    def draw(self, mesh: RenderMesh, material: Material, view: str, effects: Effects, lights=None):
+        """One render of ``view`` with the scene's ground; not memoised."""
+        lights = self.lights if lights is None else lights
+        size = (self.config.size, self.config.size)
+        stale = G.drain_gl_errors()  # render.py's cube-map upload reads glGetError (see geometry.drain_gl_errors)
+        if stale:
+            self.gl_stale.append((view, [hex(c) for c in stale]))
+        with self.timed("render"):
+            return self.renderer.render(mesh, material, self.cameras[view], lights, effects, size=size,
+                                        ground=self.inputs.scene.ground, ground_offset=self._ground_offset(mesh))
+
+    def render(self, view: str, kind: str):
+        """Memoised renders: "cand", "ref", "cand_normals", "ref_normals", "cand_shadow<i>", "cand_uv<layers>"."""
+        key = (view, kind)
+        if key in self._renders:
+            return self._renders[key]
+        sel = self.selection
+        no_light = dict(shadows=False, parallax_self_shadow=False, reflection=False)
+        if kind == "cand":
+            res = self.draw(self.mesh, self.material, view, sel.chosen)
+        elif kind == "ref":
+            res = self.draw(self.reference.render, self.ref_material, view, sel.reference)
+        elif kind == "cand_normals":
+            res = self.draw(self.mesh, self.material, view, replace(sel.chosen, debug_view="normals", **no_light))
+        elif kind == "ref_normals":
+            res = self.draw(self.reference.render, self.ref_material, view,
+                            replace(sel.reference, debug_view="normals", **no_light))
+        elif kind.startswith("cand_shadow"):
+            i = int(kind[len("cand_shadow"):])
+            lights = list(self.lights)
+            lights.insert(0, lights.pop(i))  # debug_view "shadow" shows light 0
+            eff = Effects(shading="phong", shadows=True, debug_view="shadow", **self.config.effects_kwargs())
+            res = self.draw(self.mesh, self.plain_material, view, eff, lights=lights)
+        elif kind.startswith("cand_uv"):
+            layers = int(kind[len("cand_uv"):])
+            eff = replace(sel.chosen, debug_view="uv", parallax_layers=layers, **no_light)
+            res = self.draw(self.mesh, self.material, view, eff)
+        else:
+            raise KeyError(kind)
+        self._renders[key] = res
+        return res
+
+    def effect_cost(self) -> dict:
+        """Measured per-frame cost of the supported effects the selection skips (first view)."""
+        if not self.selection.cost:
+            view = self.config.views[0].name
+            with self.timed("effects_cost"):
+                self.selection.cost = measure_cost(
+                    self.renderer, self.mesh, self.material, self.cameras[view], self.lights, self.selection,
+                    (self.config.size, self.config.size), view, ground=self.inputs.scene.ground,
+                    ground_offset=self._ground_offset(self.mesh))
+        return self.selection.cost
+
+    # ---- texel space
+    @cached_property
+    def uv_ids(self) -> np.ndarray | None:
+        """(res, res) triangle id per texel centre at the maps' resolution (-1 outside the charts)."""
+        res = self.inputs.map_resolution
+        uv = self.corner("corner_uvs")
+        if res is None or uv is None:
+            return None
+        with self.timed("uv_raster"):
+            return G.uv_triangle_ids(self.renderer.ctx, uv, res)
+
+    @cached_property
+    def uv_touched(self) -> np.ndarray | None:
+        """(res, res) bool texels any uv triangle touches (the baker's conservative coverage, approx.)."""
+        if self.uv_ids is None:
+            return None
+        with self.timed("uv_raster"):
+            return G.uv_coverage_touched(self.renderer.ctx, self.corner("corner_uvs"), self.uv_ids.shape[0])
+
+    @cached_property
+    def texel_world(self) -> float:
+        """World length of one map texel on the surface: sqrt(surface area / covered texels)."""
+        _, area2 = G.face_normals(self.corner_positions)
+        n = max(int((self.uv_ids >= 0).sum()), 1) if self.uv_ids is not None else 1
+        return float(np.sqrt(area2.sum() / 2.0 / n))
+
+    def uv_to_surface(self, uv: np.ndarray, displaced: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """(points (n, 3), ok): the lo-poly surface point each uv maps to (nearest texel's triangle).
+
+        With ``displaced`` the point is moved along the interpolated normal by the height map's
+        displacement at that uv. ok is False for uvs outside every chart.
+        """
+        ids = self.uv_ids
+        res = ids.shape[0]
+        uv = np.asarray(uv, np.float64)
+        col = np.clip(np.floor(uv[:, 0] * res).astype(np.int64), 0, res - 1)
+        row = np.clip(np.floor((1.0 - uv[:, 1]) * res).astype(np.int64), 0, res - 1)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] <= 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= 1)
+        tri = np.where(inside, ids[row, col], -1)
+        ok = tri >= 0
+        p = np.zeros((uv.shape[0], 3))
+        if ok.any():
+            bary, _ = G.uv_barycentrics(self.corner("corner_uvs"), tri[ok], uv[ok])
+            q = G.interpolate(self.corner_positions, tri[ok], bary)
+            if displaced and self.material.height_map is not None:
+                n, _ = G.unit(G.interpolate(self.corner("corner_normals"), tri[ok], bary))
+                h = G.bilinear(self.material.height_map, uv[ok]) * self.material.height_scale + self.material.height_bias
+                q = q + n * h[:, None]
+            p[ok] = q
+        return p, ok
+
+    @cached_property
+    def probe(self) -> "TexelProbe | None":
+        if self.uv_ids is None:
+            return None
+        with self.timed("probe"):
+            return TexelProbe.build(self)
+
+
+@dataclass
+class TexelProbe:
+    """Random texel centres inside the charts (uniform over mapped area) and what lies there.
+
+    tri, bary: the lo-poly triangle and barycentrics of each texel centre; rows, cols: the texel;
+    p, n_interp (unnormalised), n (unit), t_interp, sign: the lo-poly surface and frame there;
+    chart: chart id. Hi-poly truth (``truth``): the point the baker's ray / closest point finds,
+    its interpolated crease-split normal and the signed height along n.
+    """
+
+    tri: np.ndarray
+    bary: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
+    p: np.ndarray
+    n_interp: np.ndarray
+    n: np.ndarray
+    t_interp: np.ndarray | None
+    sign: np.ndarray | None
+    chart: np.ndarray
+    _truth: dict | None = None
+
+    @classmethod
+    def build(cls, ctx: AssetContext) -> "TexelProbe":
+        ids = ctx.uv_ids
+        res = ids.shape[0]
+        r_all, c_all = np.nonzero(ids >= 0)
+        rng = np.random.default_rng(12345)
+        k = min(ctx.config.probe_texels, r_all.size)
+        pick = rng.choice(r_all.size, size=k, replace=False) if k < r_all.size else np.arange(r_all.size)
+        rows, cols = r_all[pick], c_all[pick]
+        tri = ids[rows, cols]
+        uv = G.texel_uv(rows, cols, res, res)
+        bary, _ = G.uv_barycentrics(ctx.corner("corner_uvs"), tri, uv)
+        p = G.interpolate(ctx.corner_positions, tri, bary)
+        n_interp = G.interpolate(ctx.corner("corner_normals") if ctx.corner("corner_normals") is not None
+                                 else np.repeat(G.face_normals(ctx.corner_positions)[0][:, None], 3, 1), tri, bary)
+        n, _ = G.unit(n_interp)
+        tan = ctx.corner("corner_tangents")
+        t_interp = sign = None
+        if tan is not None:
+            t_interp = G.interpolate(tan[..., :3], tri, bary)
+            sign = np.where(G.interpolate(tan[..., 3:], tri, bary)[:, 0] >= 0, 1.0, -1.0)
+        chart = ctx.charts[tri] if ctx.charts is not None else np.zeros_like(tri)
+        return cls(tri, bary, rows, cols, p, n_interp, n, t_interp, sign, chart)
+
+    def truth(self, ctx: AssetContext) -> dict | None:
+        """Hi-poly point / normal / height at each probe, found as the baker finds it (settings)."""
+        if self._truth is not None:
+            return self._truth
+        ref = ctx.reference
+        if ref is None:
+            return None
+        with ctx.timed("probe_rays"):
+            scene = ctx.hi_scene
+            hi_diag = bbox_diagonal(ref.positions)
+            cage = float(ctx.settings.get("cage_distance", 0.02)) * hi_diag
+            mode = ctx.settings.get("bake_mode", "ray")
+            tri = np.full(len(self.p), -1, np.int64)
+            bary = np.zeros((len(self.p), 3))
+            height = np.zeros(len(self.p))
+            missed = np.ones(len(self.p), bool)
+            if mode == "ray":
+                hits = scene.cast(self.p + self.n * cage, -self.n, 2.0 * cage)
+                tri = hits.triangle.astype(np.int64)
+                bary = hits.bary.copy()
+                height = cage - hits.t
+                missed = ~hits.hit
+            if missed.any():  # beyond the cage: the nearest surface along the normal within 4 cages ...
+                idx = np.flatnonzero(missed)
+                o, d = self.p[idx], self.n[idx]
+                up = scene.cast(o, d, 4.0 * cage)
+                down = scene.cast(o, -d, 4.0 * cage)
+                use_up = up.hit & (~down.hit | (up.t <= down.t))
+                use_down = down.hit & ~use_up
+                for sel_, hits, sgn in ((use_up, up, 1.0), (use_down, down, -1.0)):
+                    k = idx[sel_]
+                    tri[k], bary[k], height[k] = hits.triangle[sel_], hits.bary[sel_], sgn * hits.t[sel_]
+                missed[idx[use_up | use_down]] = False
+            # ... else the closest point, as the baker falls back — unless there are only a few such
+            # texels: they are then left unjudged (pyembree2 rebuilds its BVH per call: ~0.3 s on 500k).
+            if missed.sum() > 0.002 * len(missed):
+                close = scene.closest(self.p[missed])
+                tri[missed] = close.triangle
+                bary[missed] = close.bary
+                height[missed] = np.einsum("ij,ij->i", close.point - self.p[missed], self.n[missed])
+            else:
+                tri[missed] = -1
+            ok = tri >= 0
+            n_hi = np.zeros_like(self.p)
+            n_hi[ok] = G.unit(G.interpolate(ref.corner_normals, tri[ok], bary[ok]))[0]
+            self._truth = {"tri": tri, "ok": ok, "normal": n_hi, "height": height, "missed": missed,
+                           "cage": cage}
+        return self._truth
+
+
+__all__ = ["AssetContext", "Finding", "TexelProbe"]

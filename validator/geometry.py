@@ -1,0 +1,370 @@
+"""Small vectorised helpers over the exported lo-poly: edges, UV charts, texel lookups, decoding.
+
+Conventions (the same as validator/scene.py, written once there): UV origin lower-left, image
+row 0 = top, ``row = (1 - v) * h``; texel (r, c) has its centre at
+``u = (c + 0.5) / w, v = 1 - (r + 0.5) / h``; bilinear filtering as GL does it (texel centres,
+clamp-to-edge); tangent-space decode ``normalize(t.x T + t.y B + t.z N)`` with the unnormalised
+interpolated T and N and ``B = sign * cross(N, T)`` (MikkTSpace).
+
+This module deliberately re-implements the decode instead of importing the baker's: the
+validator checks the files against an independent reading of the convention.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+# --------------------------------------------------------------------------- vectors
+
+
+def unit(v: np.ndarray, eps: float = 1e-20) -> tuple[np.ndarray, np.ndarray]:
+    """(unit rows, ok mask); rows shorter than sqrt(eps) become zero with ok False."""
+    v = np.asarray(v, np.float64)
+    n2 = np.einsum("...i,...i->...", v, v)
+    ok = n2 > eps
+    out = np.zeros_like(v)
+    out[ok] = v[ok] / np.sqrt(n2[ok])[..., None]
+    return out, ok
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle between rows of a and b in degrees (180 where either is zero / non-finite)."""
+    ua, oka = unit(np.nan_to_num(a, nan=0.0, posinf=0.0, neginf=0.0))
+    ub, okb = unit(np.nan_to_num(b, nan=0.0, posinf=0.0, neginf=0.0))
+    d = np.clip(np.einsum("...i,...i->...", ua, ub), -1.0, 1.0)
+    out = np.degrees(np.arccos(d))
+    out[~(oka & okb)] = 180.0
+    return out
+
+
+def face_normals(corner_positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(unit face normals from the winding (m, 3), doubled areas (m,))."""
+    p = np.asarray(corner_positions, np.float64)
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    area2 = np.linalg.norm(n, axis=1)
+    return unit(n)[0], area2
+
+
+def interpolate(corner_values: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """Barycentric interpolation of (m, 3, k) corner values at (tri, bary) -> (n, k)."""
+    cv = np.asarray(corner_values, np.float64)[tri]
+    return np.einsum("nj,njk->nk", bary, cv)
+
+
+def decode_tangent_space(t: np.ndarray, T: np.ndarray, sign: np.ndarray, N: np.ndarray) -> np.ndarray:
+    """World normal a MikkTSpace shader computes from decoded tangent-space t (n, 3)."""
+    B = np.sign(sign)[:, None] * np.cross(N, T)
+    return unit(t[:, :1] * T + t[:, 1:2] * B + t[:, 2:3] * N)[0]
+
+
+# --------------------------------------------------------------------------- topology
+
+
+@dataclass(frozen=True)
+class Edges:
+    """Interior manifold edges of a triangle mesh (exactly two faces, opposite directions).
+
+    verts: (e, 2) vertex ids (sorted); faces: (e, 2) the two faces; slots: (e, 2, 2) the
+    corner slot of verts[:, 0] / verts[:, 1] in each face (slots[i, f, k]); boundary: number of
+    boundary edges; other: non-manifold or inconsistently wound edges.
+    """
+
+    verts: np.ndarray
+    faces: np.ndarray
+    slots: np.ndarray
+    boundary: int
+    other: int
+
+
+def manifold_edges(faces: np.ndarray) -> Edges:
+    f = np.asarray(faces, np.int64)
+    m = f.shape[0]
+    a = f.reshape(-1)
+    b = f[:, [1, 2, 0]].reshape(-1)
+    face_of = np.repeat(np.arange(m), 3)
+    slot_a = np.tile(np.arange(3), m)
+    slot_b = (slot_a + 1) % 3
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = lo * (int(f.max()) + 1) + hi
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
+    counts = np.diff(np.r_[starts, ks.size])
+    two = starts[counts == 2]
+    e0, e1 = order[two], order[two + 1]
+    consistent = a[e0] != a[e1]  # opposite directions
+    e0, e1 = e0[consistent], e1[consistent]
+    verts = np.stack([lo[e0], hi[e0]], 1)
+    fcs = np.stack([face_of[e0], face_of[e1]], 1)
+
+    def slot_of(e, v):
+        return np.where(a[e] == v, slot_a[e], slot_b[e])
+
+    slots = np.stack([np.stack([slot_of(e0, verts[:, 0]), slot_of(e0, verts[:, 1])], 1),
+                      np.stack([slot_of(e1, verts[:, 0]), slot_of(e1, verts[:, 1])], 1)], 1)
+    return Edges(verts, fcs, slots, int((counts == 1).sum()), int((counts > 2).sum() + (~consistent).sum()))
+
+
+def uv_charts(faces: np.ndarray, corner_uvs: np.ndarray, edges: Edges | None = None, tol: float = 1e-7
+              ) -> np.ndarray:
+    """(m,) chart id per face: faces joined across edges whose two corners have the same uvs on both sides."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    e = edges if edges is not None else manifold_edges(faces)
+    uv = np.asarray(corner_uvs, np.float64)
+    f0, f1 = e.faces[:, 0], e.faces[:, 1]
+    same = np.ones(len(f0), bool)
+    for k in range(2):
+        d = uv[f0, e.slots[:, 0, k]] - uv[f1, e.slots[:, 1, k]]
+        same &= np.abs(d).max(axis=1) <= tol
+    m = np.asarray(faces).shape[0]
+    g = coo_matrix((np.ones(int(same.sum())), (f0[same], f1[same])), shape=(m, m))
+    return connected_components(g, directed=False)[1].astype(np.int64)
+
+
+# --------------------------------------------------------------------------- texels
+
+
+def texel_uv(rows: np.ndarray, cols: np.ndarray, h: int, w: int) -> np.ndarray:
+    """uv of texel centres."""
+    return np.stack([(np.asarray(cols) + 0.5) / w, 1.0 - (np.asarray(rows) + 0.5) / h], -1)
+
+
+def uv_barycentrics(corner_uvs: np.ndarray, tri: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(bary (n, 3), ok): barycentrics of uv points in their triangles' uv corners (clamped, renormalised)."""
+    t = np.asarray(corner_uvs, np.float64)[tri]
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    v0, v1, v2 = b - a, c - a, np.asarray(uv, np.float64) - a
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    ok = np.abs(den) > 1e-18
+    den = np.where(ok, den, 1.0)
+    l1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+    l2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+    bary = np.stack([1.0 - l1 - l2, l1, l2], 1)
+    bary = np.clip(bary, 0.0, None)
+    s = bary.sum(1, keepdims=True)
+    bary = np.where(s > 0, bary / np.where(s > 0, s, 1.0), 1.0 / 3.0)
+    return bary, ok
+
+
+def bilinear(image: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """GL_LINEAR lookup (level 0, clamp-to-edge) of a top-row-first (h, w[, c]) image at uv (n, 2)."""
+    img = np.asarray(image)
+    h, w = img.shape[:2]
+    x = np.asarray(uv[:, 0], np.float64) * w - 0.5
+    y = (1.0 - np.asarray(uv[:, 1], np.float64)) * h - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = x - x0, y - y0
+    x0 = x0.astype(np.int64)
+    y0 = y0.astype(np.int64)
+    xs = np.clip([x0, x0 + 1], 0, w - 1)
+    ys = np.clip([y0, y0 + 1], 0, h - 1)
+    if img.ndim == 3:
+        fx, fy = fx[:, None], fy[:, None]
+    top = img[ys[0], xs[0]] * (1 - fx) + img[ys[0], xs[1]] * fx
+    bot = img[ys[1], xs[0]] * (1 - fx) + img[ys[1], xs[1]] * fx
+    return top * (1 - fy) + bot * fy
+
+
+# --------------------------------------------------------------------------- UV raster (GL)
+
+_UV_VS = """
+#version 330 core
+in vec2 in_uv;
+in float in_id;
+flat out float v_id;
+void main() { v_id = in_id; gl_Position = vec4(in_uv * 2.0 - 1.0, 0.0, 1.0); }
+"""
+_UV_FS = """
+#version 330 core
+flat in float v_id;
+out float o_id;
+void main() { o_id = v_id; }
+"""
+
+
+def drain_gl_errors() -> list[int]:
+    """Read and clear the GL error flags (returns the codes).
+
+    render.py's cube-map upload checks glGetError, so a flag left set by anything before it
+    would be blamed on the upload. The UV rasters below leave none (see _rebind);
+    AssetContext.draw drains before every render anyway and notes what it found.
+    """
+    import ctypes
+
+    global _GL_LIB
+    if _GL_LIB is None:
+        _GL_LIB = ctypes.CDLL("libGL.so.1")
+        _GL_LIB.glGetError.restype = ctypes.c_uint
+    codes = []
+    for _ in range(16):
+        e = _GL_LIB.glGetError()
+        if not e:
+            break
+        codes.append(int(e))
+    return codes
+
+
+_GL_LIB = None
+
+
+def _rebind(ctx, prev) -> None:
+    """Make ``prev`` (the framebuffer bound before a helper drew) current again.
+
+    moderngl's C layer remembers the last framebuffer ``use()``d and re-binds it inside later
+    calls; if that framebuffer has been released it binds a deleted GL name
+    (GL_INVALID_OPERATION, which render.py's cube-map upload then reports as its own failure).
+    So before a helper releases its framebuffer, ``prev`` — or, when it is gone, framebuffer 0 —
+    is bound again.
+    """
+    import moderngl
+
+    if prev is not None and not isinstance(getattr(prev, "mglo", None), moderngl.InvalidObject):
+        prev.use()
+    else:
+        ctx.detect_framebuffer(0).use()
+        ctx.fbo = None
+
+
+def uv_triangle_ids(ctx, corner_uvs: np.ndarray, resolution: int) -> np.ndarray:
+    """(res, res) int64 lo-poly triangle id whose uv triangle holds each texel centre, -1 elsewhere.
+
+    Drawn with the renderer's GL context (``gl_Position = uv * 2 - 1``, GL's top-left rule at
+    texel centres), read back top row first. Overlapping charts: the last triangle drawn wins.
+    """
+    uv = np.ascontiguousarray(np.asarray(corner_uvs, np.float32).reshape(-1, 2))
+    m = uv.shape[0] // 3
+    ids = np.repeat(np.arange(m, dtype=np.float32) + 1.0, 3)  # exact in float32 below 2^24
+    prog = ctx.program(vertex_shader=_UV_VS, fragment_shader=_UV_FS)
+    vbo = ctx.buffer(uv.tobytes())
+    ibo = ctx.buffer(ids.tobytes())
+    vao = ctx.vertex_array(prog, [(vbo, "2f", "in_uv"), (ibo, "1f", "in_id")])
+    tex = ctx.texture((resolution, resolution), 1, dtype="f4")
+    fbo = ctx.framebuffer([tex])
+    prev = ctx.fbo  # re-bound before ours is released: a released current framebuffer breaks the next draw
+    try:
+        fbo.use()
+        fbo.clear(0.0)
+        ctx.disable(ctx.CULL_FACE | ctx.DEPTH_TEST)
+        vao.render()
+        ctx.finish()
+        a = np.frombuffer(fbo.read(components=1, dtype="f4"), np.float32).reshape(resolution, resolution)
+    finally:
+        _rebind(ctx, prev)
+        for o in (vao, vbo, ibo, fbo, tex, prog):
+            o.release()
+        drain_gl_errors()
+    return np.ascontiguousarray(a[::-1]).astype(np.int64) - 1
+
+
+_COV_VS = """
+#version 330 core
+in vec2 in_uv;
+void main() { gl_Position = vec4(in_uv * 2.0 - 1.0, 0.0, 1.0); }
+"""
+_COV_FS = """
+#version 330 core
+out float o_cov;
+void main() { o_cov = 1.0; }  // R32F target
+"""
+
+
+def grow_uv_triangles(corner_uvs: np.ndarray, resolution: int, max_grow_texels: float = 2.0) -> np.ndarray:
+    """(m, 3, 2) uv triangles grown so their texel-centre raster covers every texel they touch.
+
+    Each edge moves outward by the support of the texel square along its normal
+    (0.5 (|nx| + |ny|) texels, plus 1e-3); the grown corners are the offset edges'
+    intersections, each limited to ``max_grow_texels`` from the original corner (needles).
+    Degenerate triangles are returned unchanged.
+    """
+    t = np.asarray(corner_uvs, np.float64) * resolution  # texel units
+    a, b, c = t[:, 0], t[:, 1], t[:, 2]
+    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
+    orient = np.where(area >= 0, 1.0, -1.0)[:, None]
+    lines = []
+    for p0, p1 in ((a, b), (b, c), (c, a)):
+        e = p1 - p0
+        n = np.stack([e[:, 1], -e[:, 0]], 1) * orient  # outward for a counter-clockwise triangle
+        ln = np.linalg.norm(n, axis=1, keepdims=True)
+        n = np.where(ln > 0, n / np.where(ln > 0, ln, 1.0), 0.0)
+        d = 0.5 * (np.abs(n[:, 0]) + np.abs(n[:, 1])) + 1e-3
+        lines.append((n, (n * p0).sum(1) + d))  # n . x = off
+    out = t.copy()
+    for k, (i, j) in enumerate(((2, 0), (0, 1), (1, 2))):  # corner k lies on edges i and j
+        (n1, o1), (n2, o2) = lines[i], lines[j]
+        det = n1[:, 0] * n2[:, 1] - n1[:, 1] * n2[:, 0]
+        ok = np.abs(det) > 1e-12
+        det = np.where(ok, det, 1.0)
+        x = (o1 * n2[:, 1] - o2 * n1[:, 1]) / det
+        y = (n1[:, 0] * o2 - n2[:, 0] * o1) / det
+        q = np.stack([x, y], 1)
+        move = q - t[:, k]
+        ml = np.linalg.norm(move, axis=1, keepdims=True)
+        q = np.where(ml > max_grow_texels, t[:, k] + move / np.maximum(ml, 1e-30) * max_grow_texels, q)
+        out[:, k] = np.where(ok[:, None] & (np.abs(area) > 1e-12)[:, None], q, t[:, k])
+    return out / resolution
+
+
+def uv_coverage_touched(ctx, corner_uvs: np.ndarray, resolution: int) -> np.ndarray:
+    """(res, res) bool: texels whose square a uv triangle touches (conservative coverage).
+
+    The uv triangles grown by grow_uv_triangles are drawn at texel centres (a superset of the
+    exact conservative coverage: needle corners can over-cover by up to 2 texels). Row 0 = top.
+    """
+    uv = np.ascontiguousarray(grow_uv_triangles(corner_uvs, resolution).astype(np.float32).reshape(-1, 2))
+    prog = ctx.program(vertex_shader=_COV_VS, fragment_shader=_COV_FS)
+    vbo = ctx.buffer(uv.tobytes())
+    vao = ctx.vertex_array(prog, [(vbo, "2f", "in_uv")])
+    tex = ctx.texture((resolution, resolution), 1, dtype="f4")  # (an R8 target's read-back left GL_INVALID_OPERATION)
+    fbo = ctx.framebuffer([tex])
+    prev = ctx.fbo  # re-bound before ours is released: a released current framebuffer breaks the next draw
+    try:
+        fbo.use()
+        fbo.clear(0.0)
+        ctx.disable(ctx.CULL_FACE | ctx.DEPTH_TEST)
+        vao.render()
+        ctx.finish()
+        a = np.frombuffer(fbo.read(components=1, dtype="f4"), np.float32).reshape(resolution, resolution)
+    finally:
+        _rebind(ctx, prev)
+        for o in (vao, vbo, fbo, tex, prog):
+            o.release()
+        drain_gl_errors()
+    return np.ascontiguousarray(a[::-1] > 0)
+
+
+# --------------------------------------------------------------------------- displaced tessellation
+
+
+def tessellate(corner_arrays: list[np.ndarray], level: int) -> tuple[list[np.ndarray], np.ndarray]:
+    """Split every triangle into level² triangles; corner attributes interpolated linearly.
+
+    corner_arrays: list of (m, 3, k) arrays. Returns (list of (v, k) vertex arrays, (m * level², 3)
+    indices). Vertices are per original triangle (no welding across triangles).
+    """
+    n = int(level)
+    ij = [(i, j) for i in range(n + 1) for j in range(n + 1 - i)]
+    index = {p: k for k, p in enumerate(ij)}
+    bary = np.array([[1.0 - (i + j) / n, i / n, j / n] for i, j in ij])  # (q, 3)
+    tris = []
+    for i in range(n):
+        for j in range(n - i):
+            tris.append((index[(i, j)], index[(i + 1, j)], index[(i, j + 1)]))
+            if i + j < n - 1:
+                tris.append((index[(i + 1, j)], index[(i + 1, j + 1)], index[(i, j + 1)]))
+    tris = np.array(tris, np.int64)
+    q = len(ij)
+    out = []
+    for a in corner_arrays:
+        a = np.asarray(a, np.float64)
+        out.append(np.einsum("qj,mjk->mqk", bary, a).reshape(-1, a.shape[2]))
+    m = corner_arrays[0].shape[0]
+    idx = (np.arange(m)[:, None, None] * q + tris[None]).reshape(-1, 3)
+    return out, idx
+
+
+__all__ = ["unit", "angle_deg", "face_normals", "interpolate", "decode_tangent_space", "Edges", "manifold_edges",
+           "uv_charts", "texel_uv", "uv_barycentrics", "bilinear", "uv_triangle_ids", "uv_coverage_touched", "grow_uv_triangles", "tessellate"]

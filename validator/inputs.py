@@ -1,0 +1,526 @@
+"""Read one built asset back from OUT as an engine would: the USD, its textures, its scene.
+
+Everything comes from files — ``OUT/manifest.json`` (settings, scene, environment record),
+``OUT/<asset>/<asset>.usd`` (through ``pipeline.usd.read_asset_usd``), the textures it
+references, the cube-map faces beside it — and from the hi-poly input the manifest names
+(``pipeline.mesh.load_mesh`` with the asset's up axis). Nothing is taken from the pipeline's
+in-memory objects.
+
+Raw data is kept as read, NaN and all (the detectors judge it); the renderer gets sanitised
+copies (``Material`` / ``RenderMesh`` refuse non-finite values), and each sanitisation is noted.
+
+Scene: the manifest's ``scene`` record when present (``pipeline/scene.py``'s scene_record:
+lights, ground, environment), else a default one — the key light of pipeline/scene.py
+(directional, azimuth 30, elevation 50, casting shadows) over a ground plane at the asset's
+lowest point. Point lights become directional lights from the asset's bbox centre towards
+them (the renderer has directional lights only), with their 1/d² intensity at that centre.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .scene import Light, Material, RenderMesh, read_image
+
+CUBE_FACES = ("px", "nx", "py", "ny", "pz", "nz")  # OpenGL order +X -X +Y -Y +Z -Z
+_FACE_RE = re.compile(r"_env(?:[_-].*?)?[_-](px|nx|py|ny|pz|nz)(?:[_-].*)?\.(?:exr|hdr|png)$", re.I)
+_LEVEL_RE = re.compile(r"(?:mip|lod|level|glossy|m)[_-]?(\d+)", re.I)
+# Default scene key light: pipeline/scene.py DEFAULT_KEY_DIRECTION (azimuth 30, elevation 50) and colour.
+DEFAULT_KEY = dict(azimuth=30.0, elevation=50.0, color=(1.0, 0.97, 0.92))
+REFERENCE_CACHE_VERSION = 2
+
+
+@dataclass
+class SceneSpec:
+    """Lights and ground the validator renders an asset with (reference and candidate alike)."""
+
+    lights: tuple[Light, ...]
+    ground: bool
+    ground_y: float | None  # absolute y of the ground plane (None = the lo-poly's lowest point)
+    source: str  # "manifest" or "default"
+    notes: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {"source": self.source, "ground": self.ground, "ground_y": self.ground_y, "notes": list(self.notes),
+                "lights": [{"direction": list(l.direction), "color": list(l.color), "casts_shadows": l.casts_shadows}
+                           for l in self.lights]}
+
+
+@dataclass
+class TextureFile:
+    """One texture the material references: where it is and its raw texels (top row first)."""
+
+    kind: str  # "normal" | "object_normal" | "height"
+    authored: str | None  # the asset path as authored in the USD
+    path: Path | None  # resolved file, None when it does not resolve
+    data: np.ndarray | None  # (h, w, c) float32 raw texels, None when unreadable
+    error: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.data is not None
+
+
+@dataclass
+class AssetInputs:
+    """Everything the validator knows about one asset, read from files."""
+
+    name: str
+    folder: Path
+    entry: dict
+    settings: dict
+    usd_path: Path
+    usd: dict | None = None
+    usd_error: str | None = None
+    textures: dict = field(default_factory=dict)  # kind -> TextureFile
+    environment: tuple | None = None  # cube-map levels (6, s, s, 3), raw (may hold NaN)
+    environment_files: list = field(default_factory=list)
+    environment_note: str = ""
+    scene: SceneSpec | None = None
+    hi_path: Path | None = None
+    hi_path_note: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    # ---- geometry of the lo-poly as authored (asset space = points + translate)
+    @property
+    def points(self) -> np.ndarray:
+        return np.asarray(self.usd["points"], np.float64) + np.asarray(self.usd.get("translate", (0, 0, 0)))
+
+    @property
+    def faces(self) -> np.ndarray:
+        return np.asarray(self.usd["face_indices"], np.int64)
+
+    @property
+    def corner_positions(self) -> np.ndarray:
+        return self.points[self.faces]
+
+    @property
+    def map_resolution(self) -> int | None:
+        for kind in ("normal", "object_normal", "height"):
+            t = self.textures.get(kind)
+            if t is not None and t.ok:
+                return int(t.data.shape[0])
+        return None
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def resolve_input(entry_input: str, out_dir: Path) -> tuple[Path | None, str]:
+    """The hi-poly file the manifest names: absolute, else relative to the cwd, OUT's parent or OUT."""
+    p = Path(entry_input)
+    if p.is_absolute():
+        return (p, "") if p.is_file() else (None, f"hi-poly input {p} not found")
+    for base, label in ((Path.cwd(), "cwd"), (out_dir.parent, "OUT/.."), (out_dir, "OUT")):
+        q = base / p
+        if q.is_file():
+            note = "" if label == "cwd" else f"manifest input path {entry_input!r} is relative; found it relative to {label}"
+            return q, note
+    return None, (f"hi-poly input {entry_input!r} not found (relative manifest paths are tried against the cwd, "
+                  f"{out_dir.parent} and {out_dir})")
+
+
+def _read_texture(kind: str, info: dict | None) -> TextureFile | None:
+    if info is None:
+        return None
+    authored = info.get("file")
+    resolved = info.get("resolved")
+    if not resolved:
+        return TextureFile(kind, authored, None, None, f"texture {authored!r} does not resolve")
+    path = Path(resolved)
+    try:
+        data = read_image(path)
+    except OSError as exc:
+        return TextureFile(kind, authored, path, None, f"cannot read {path.name}: {exc}")
+    return TextureFile(kind, authored, path, np.asarray(data, np.float32))
+
+
+def _environment_files(folder: Path, name: str, record: dict | None) -> dict[int, dict[str, Path]]:
+    """{level: {face: path}} of the cube-map faces beside the asset (explicit names first, then a glob)."""
+    candidates: list[Path] = []
+
+    def walk(v):
+        if isinstance(v, str) and _FACE_RE.search(Path(v).name):
+            p = Path(v)
+            candidates.append(p if p.is_absolute() else folder / p)
+        elif isinstance(v, dict):
+            for x in v.values():
+                walk(x)
+        elif isinstance(v, (list, tuple)):
+            for x in v:
+                walk(x)
+
+    walk(record or {})
+    if not candidates and folder.is_dir():
+        candidates = sorted(p for p in folder.iterdir() if p.name.startswith(f"{name}_env") and _FACE_RE.search(p.name))
+    by_key: dict[tuple, dict[str, Path]] = {}
+    for p in candidates:
+        if not p.is_file():
+            continue
+        m = _FACE_RE.search(p.name)
+        face = m.group(1).lower()
+        rest = p.name[: m.start(1)] + p.name[m.end(1):]
+        lm = _LEVEL_RE.search(rest[len(name) + 4:]) if rest.startswith(f"{name}_env") else _LEVEL_RE.search(rest)
+        key = int(lm.group(1)) if lm else -1
+        by_key.setdefault(key, {})[face] = p
+    # key -1 (no level tag) is level 0 unless a tagged level 0 exists
+    levels: dict[int, dict[str, Path]] = {}
+    if -1 in by_key:
+        levels[0] = by_key.pop(-1)
+        by_key = {k + (1 if 0 in by_key else 0): v for k, v in by_key.items()}
+    levels.update(by_key)
+    return dict(sorted(levels.items()))
+
+
+def load_environment(folder: Path, name: str, record: dict | None) -> tuple[tuple | None, list[str], str]:
+    """(levels, files, note): the cube map as (6, s, s, 3) float32 levels (raw), complete levels only.
+
+    Levels are ordered by size (largest first) and kept while each is half the previous one —
+    what the renderer's mip chain needs; anything else is noted and left out.
+    """
+    if record is not None and record.get("baked") is False:
+        return None, [], f"environment not baked: {record.get('reason', 'no reason given')}"
+    files = _environment_files(folder, name, record)
+    if not files:
+        if record is not None and record.get("baked"):
+            return None, [], "manifest says the environment is baked but no <asset>_env_<face> files were found"
+        return None, [], "no environment (no cube-map faces beside the asset)"
+    levels, used, notes = [], [], []
+    for lvl, faces in files.items():
+        if set(faces) != set(CUBE_FACES):
+            notes.append(f"level {lvl} incomplete ({', '.join(sorted(faces))})")
+            continue
+        arrays = []
+        for f in CUBE_FACES:
+            a = read_image(faces[f])
+            if a.shape[2] == 1:
+                a = np.repeat(a, 3, axis=2)
+            arrays.append(a[..., :3])
+            used.append(str(faces[f]))
+        shapes = {a.shape for a in arrays}
+        if len(shapes) != 1 or arrays[0].shape[0] != arrays[0].shape[1]:
+            notes.append(f"level {lvl} faces differ in size or are not square: {sorted(shapes)}")
+            continue
+        levels.append(np.stack(arrays))
+    levels.sort(key=lambda a: -a.shape[1])
+    chain = levels[:1]
+    for a in levels[1:]:
+        if a.shape[1] == max(chain[-1].shape[1] // 2, 1):
+            chain.append(a)
+        else:
+            notes.append(f"level of size {a.shape[1]} does not halve {chain[-1].shape[1]}: not used")
+    if not chain:
+        return None, used, "; ".join(notes) or "no complete cube-map level"
+    return tuple(chain), used, "; ".join(notes)
+
+
+def _light_from_record(rec: dict, centre: np.ndarray, notes: list[str], i: int) -> Light | None:
+    color = np.asarray(rec.get("color") or (1.0, 1.0, 1.0), np.float64) * float(rec.get("intensity", 1.0) or 0.0)
+    kind = rec.get("type", "directional")
+    if kind == "directional" and rec.get("direction") is not None:
+        d = np.asarray(rec["direction"], np.float64)
+    elif rec.get("position") is not None:
+        d = np.asarray(rec["position"], np.float64) - centre
+        dist = float(np.linalg.norm(d))
+        if dist <= 0:
+            notes.append(f"light {i}: point light at the asset centre: ignored")
+            return None
+        color = color / dist ** 2
+        notes.append(f"light {i}: point light approximated as directional from the bbox centre "
+                     f"(distance {dist:.3g}, intensity / d^2)")
+    else:
+        notes.append(f"light {i}: neither direction nor position: ignored")
+        return None
+    if not np.isfinite(d).all() or not np.linalg.norm(d) > 0:
+        notes.append(f"light {i}: bad direction {d.tolist()}: ignored")
+        return None
+    return Light(direction=tuple(d), color=tuple(color), casts_shadows=bool(rec.get("casts_shadows", False)))
+
+
+def scene_from_entry(entry: dict, lo: np.ndarray, hi: np.ndarray) -> SceneSpec:
+    """The validator's scene for one manifest entry (see the module docstring)."""
+    rec = entry.get("scene")
+    centre = (np.asarray(lo) + np.asarray(hi)) / 2.0
+    if not isinstance(rec, dict):
+        key = Light.from_angles(DEFAULT_KEY["azimuth"], DEFAULT_KEY["elevation"], color=DEFAULT_KEY["color"],
+                                casts_shadows=True)
+        return SceneSpec((key,), True, None, "default",
+                         ["no scene in the manifest: default key light (azimuth 30, elevation 50, casts shadows) "
+                          "and a ground plane at the asset's lowest point"])
+    notes: list[str] = []
+    lights = []
+    for i, lr in enumerate(rec.get("lights") or []):
+        light = _light_from_record(lr, centre, notes, i)
+        if light is not None:
+            lights.append(light)
+    if len(lights) > 4:
+        notes.append(f"{len(lights)} lights: only the first 4 are rendered")
+        lights = lights[:4]
+    g = rec.get("ground") or {}
+    enabled = bool(g.get("enabled", True))
+    gy = g.get("height")
+    return SceneSpec(tuple(lights), enabled, float(gy) if gy is not None else None, "manifest", notes)
+
+
+def load_asset(out_dir: Path, name: str, entry: dict) -> AssetInputs:
+    """Read everything of one built asset (never raises for a broken asset: errors are recorded)."""
+    from pipeline.usd import read_asset_usd
+
+    out_dir = Path(out_dir)
+    rel = entry.get("output") or f"{name}/{name}.usd"
+    usd_path = out_dir / rel
+    inputs = AssetInputs(name=name, folder=usd_path.parent, entry=entry, settings=dict(entry.get("settings") or {}),
+                         usd_path=usd_path)
+    if entry.get("input"):
+        inputs.hi_path, inputs.hi_path_note = resolve_input(entry["input"], out_dir)
+    else:
+        inputs.hi_path_note = "the manifest names no input"
+    if not usd_path.is_file():
+        inputs.usd_error = f"{rel} not found"
+        return inputs
+    try:
+        inputs.usd = read_asset_usd(usd_path)
+    except Exception as exc:  # ExportError, pxr errors: the asset is unreadable
+        inputs.usd_error = f"cannot read {rel}: {exc}"
+        return inputs
+    for kind in ("normal", "object_normal", "height"):
+        t = _read_texture(kind, inputs.usd["textures"].get(kind))
+        if t is not None:
+            inputs.textures[kind] = t
+    env_record = entry.get("environment") if isinstance(entry.get("environment"), dict) else None
+    try:
+        inputs.environment, inputs.environment_files, inputs.environment_note = load_environment(
+            inputs.folder, name, env_record)
+    except OSError as exc:
+        inputs.environment, inputs.environment_note = None, f"cannot read the cube map: {exc}"
+    pts = inputs.points
+    finite = np.isfinite(pts).all(axis=1)
+    lo = pts[finite].min(axis=0) if finite.any() else np.zeros(3)
+    hi = pts[finite].max(axis=0) if finite.any() else np.ones(3)
+    inputs.scene = scene_from_entry(entry, lo, hi)
+    return inputs
+
+
+# --------------------------------------------------------------------------- sanitised render data
+
+
+def _finite_or(a: np.ndarray, fill) -> tuple[np.ndarray, int]:
+    a = np.asarray(a, np.float32)
+    bad = ~np.isfinite(a)
+    if not bad.any():
+        return a, 0
+    out = a.copy()
+    out[bad] = np.broadcast_to(np.asarray(fill, np.float32), out.shape)[bad] if np.ndim(fill) else fill
+    return out, int(bad.any(axis=-1).sum() if out.ndim == 3 else bad.sum())
+
+
+def render_mesh(inputs: AssetInputs) -> tuple[RenderMesh, list[str]]:
+    """The lo-poly as the renderer needs it (non-finite values replaced, each replacement noted)."""
+    d = inputs.usd
+    notes = []
+    points, n = _finite_or(d["points"], 0.0)
+    if n:
+        notes.append(f"{n} non-finite point coordinates replaced by 0 for rendering")
+    normals = d.get("corner_normals")
+    if normals is None:
+        fp = points.astype(np.float64)[inputs.faces]
+        fn = np.cross(fp[:, 1] - fp[:, 0], fp[:, 2] - fp[:, 0])
+        fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)
+        normals = np.repeat(fn[:, None], 3, axis=1)
+        notes.append("the USD mesh has no normals: face normals used for rendering")
+    normals, n = _finite_or(normals, (0.0, 1.0, 0.0))
+    if n:
+        notes.append(f"{n} non-finite corner normals replaced for rendering")
+    uvs, tangents = d.get("corner_uvs"), d.get("corner_tangents")
+    if uvs is not None:
+        uvs, n = _finite_or(uvs, 0.0)
+        if n:
+            notes.append(f"{n} non-finite corner uvs replaced for rendering")
+    if tangents is not None:
+        tangents, n = _finite_or(tangents, (1.0, 0.0, 0.0, 1.0))
+        if n:
+            notes.append(f"{n} non-finite corner tangents replaced for rendering")
+        if uvs is None:
+            tangents = None
+    mesh = RenderMesh.from_corners(points, inputs.faces, normals, uvs, tangents,
+                                   translate=d.get("translate", (0.0, 0.0, 0.0)))
+    return mesh, notes
+
+
+def material_params(inputs: AssetInputs) -> dict:
+    """Blinn-Phong parameters of the bound material (USD values; the same for reference and candidate)."""
+    d = inputs.usd
+    surface = (d.get("material") or {}).get("surface", {})
+    shininess = d.get("shininess")
+    if shininess is None:
+        r = surface.get("roughness")
+        shininess = 2.0 / max(r, 1e-3) ** 2 - 2.0 if r is not None else 32.0
+    reflectivity = d.get("reflectivity")
+    if reflectivity is None:
+        reflectivity = surface.get("metallic") or 0.0
+    return dict(diffuse=tuple(surface.get("diffuseColor") or (0.7, 0.7, 0.7)),
+                specular=tuple(surface.get("specularColor") or (0.04, 0.04, 0.04)),
+                shininess=float(max(shininess, 0.0)), reflectivity=float(np.clip(reflectivity, 0.0, 1.0)))
+
+
+def sanitised_environment(env) -> tuple[tuple | None, int]:
+    if env is None:
+        return None, 0
+    out, bad = [], 0
+    for lvl in env:
+        a, n = _finite_or(lvl, 0.0)
+        out.append(np.maximum(a, 0.0))
+        bad += n
+    return tuple(out), bad
+
+
+def candidate_material(inputs: AssetInputs, space: str = "tangent", with_environment: bool = True
+                       ) -> tuple[Material, list[str]]:
+    """The lo-poly's material with its maps (non-finite texels replaced: 0.5 normals, 0 height)."""
+    notes = []
+    params = material_params(inputs)
+    key = "normal" if space == "tangent" else "object_normal"
+    normal = height = None
+    t = inputs.textures.get(key)
+    if t is not None and t.ok:
+        normal, n = _finite_or(t.data[..., :3] if t.data.shape[2] >= 3 else np.repeat(t.data[..., :1], 3, 2), 0.5)
+        if n:
+            notes.append(f"{n} non-finite {key} texels replaced by 0.5 for rendering")
+    h = inputs.textures.get("height")
+    if h is not None and h.ok:
+        height, n = _finite_or(h.data[..., 0], 0.0)
+        if n:
+            notes.append(f"{n} non-finite height texels replaced by 0 for rendering")
+    env = None
+    if with_environment:
+        env, n = sanitised_environment(inputs.environment)
+        if n:
+            notes.append(f"{n} non-finite cube-map texels replaced by 0 for rendering")
+    d = inputs.usd
+    mat = Material(normal_map=normal, normal_map_space=space, height_map=height,
+                   height_scale=float(d["height_scale"]) if d.get("height_scale") is not None else 1.0,
+                   height_bias=float(d["height_bias"]) if d.get("height_bias") is not None else 0.0,
+                   environment=env, **params)
+    return mat, notes
+
+
+def reference_material(inputs: AssetInputs, with_environment: bool = True) -> Material:
+    """The same surface without maps (the hi-poly's geometry carries the detail)."""
+    env = sanitised_environment(inputs.environment)[0] if with_environment else None
+    return Material(environment=env, **material_params(inputs))
+
+
+# --------------------------------------------------------------------------- hi-poly reference
+
+
+@dataclass
+class Reference:
+    """The hi-poly input as loaded by the pipeline, with crease-split corner normals."""
+
+    positions: np.ndarray  # (n, 3) float64, Y up
+    faces: np.ndarray  # (m, 3) int64
+    corner_normals: np.ndarray  # (m, 3, 3) float32 (settings.crease_angle, as the baker used)
+    render: RenderMesh
+    load_s: float
+    cached: bool
+    boundary_length: float = 0.0  # total length of its open boundary edges
+    non_manifold: int = 0  # edges with more than two faces or two faces wound the same way
+
+
+def _cache_root(cache_dir: str) -> Path | None:
+    if cache_dir.lower() == "none":
+        return None
+    if cache_dir:
+        return Path(cache_dir)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "lopoly" / "validate"
+
+
+def _file_hash(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals: np.ndarray,
+                       smooth_group: np.ndarray) -> RenderMesh:
+    """RenderMesh of a mesh whose corners are grouped: one GPU vertex per smoothing group.
+
+    (pipeline/normals.py's groups are sets of corners of one vertex joined through smooth
+    edges, sharing one normal — a far cheaper weld than comparing every attribute's bits.)
+    """
+    p = np.asarray(positions, np.float64)
+    used = p[np.unique(faces)]
+    centre = (used.min(axis=0) + used.max(axis=0)) / 2.0
+    group = np.asarray(smooth_group).reshape(-1)
+    uniq, first, inverse = np.unique(group, return_index=True, return_inverse=True)
+    verts = (p - centre)[np.asarray(faces).reshape(-1)[first]]
+    normals = np.asarray(corner_normals, np.float64).reshape(-1, 3)[first]
+    return RenderMesh(positions=verts, normals=normals, uvs=None, tangents=None,
+                      indices=inverse.reshape(-1, 3), translate=tuple(centre))
+
+
+def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str = "") -> Reference:
+    """The hi-poly mesh (pipeline.mesh.load_mesh) with crease-split normals, cached by content hash.
+
+    The cache key is sha256(input bytes) + up axis + crease angle + REFERENCE_CACHE_VERSION;
+    an unreadable or stale cache entry is rebuilt.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    root = _cache_root(cache_dir)
+    key = None
+    if root is not None:
+        key = hashlib.sha256(f"{_file_hash(path)}|{up_axis}|{crease_angle!r}|{REFERENCE_CACHE_VERSION}".encode()).hexdigest()
+        f = root / f"{key[:32]}.npz"
+        if f.is_file():
+            try:
+                with np.load(f) as z:
+                    render = RenderMesh(positions=z["r_pos"], normals=z["r_nrm"], uvs=None, tangents=None,
+                                        indices=z["r_idx"], translate=tuple(z["r_tr"]))
+                    return Reference(z["positions"], z["faces"], z["corner_normals"], render,
+                                     time.perf_counter() - t0, True, float(z["boundary_length"]),
+                                     int(z["non_manifold"]))
+            except Exception:  # a truncated or foreign file: rebuild it
+                pass
+    from pipeline.mesh import load_mesh
+    from pipeline.normals import NormalsOptions, corner_normals
+
+    mesh, _ = load_mesh(Path(path), up_axis)
+    cn = corner_normals(mesh, NormalsOptions(float(crease_angle)))
+    normals32 = cn.normals.astype(np.float32)
+    render = welded_render_mesh(mesh.positions, mesh.faces, cn.normals, cn.smooth_group)
+    from .detectors import Topology
+
+    boundary, non_manifold, _ = Topology.boundary_length(mesh.positions, mesh.faces)
+    if root is not None:
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            tmp = root / f".{key[:32]}.{os.getpid()}.npz"
+            np.savez(tmp, positions=mesh.positions, faces=mesh.faces, corner_normals=normals32,
+                     r_pos=render.positions, r_nrm=render.normals, r_idx=render.indices.astype(np.int64),
+                     r_tr=np.asarray(render.translate), boundary_length=boundary, non_manifold=non_manifold)
+            os.replace(tmp, root / f"{key[:32]}.npz")
+        except OSError:
+            pass
+    return Reference(mesh.positions, mesh.faces, normals32, render, time.perf_counter() - t0, False, boundary,
+                     non_manifold)
+
+
+def bbox_diagonal(points: np.ndarray) -> float:
+    p = np.asarray(points, np.float64)
+    p = p[np.isfinite(p).all(axis=1)]
+    return float(np.linalg.norm(p.max(axis=0) - p.min(axis=0))) if len(p) else 1.0
+
+
+__all__ = ["AssetInputs", "SceneSpec", "TextureFile", "Reference", "load_asset", "load_reference", "render_mesh",
+           "candidate_material", "reference_material", "material_params", "scene_from_entry", "load_environment",
+           "resolve_input", "welded_render_mesh", "bbox_diagonal", "CUBE_FACES"]

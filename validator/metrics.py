@@ -1,0 +1,117 @@
+"""Per-view image metrics: NVIDIA FLIP, silhouette IoU, NaN / Inf pixel counts.
+
+FLIP (Andersson et al. 2020, "FLIP: A Difference Evaluator for Alternating Images") is run in
+its LDR mode, which expects sRGB-encoded images in [0, 1] — what a display shows. The renders
+are linear radiance, so they are tone mapped first: clamped to [0, 1] (the scenes are lit to
+stay below 1 except specular highlights, which saturate on a display too) and sRGB-encoded
+(IEC 61966-2-1). FLIP's spatial filters depend on the viewing condition: 67 pixels per degree
+(FLIP's default: a 0.7 m viewing distance from a 4K 31" monitor).
+
+The mean is taken over the asset's pixels (the union of both silhouettes, grown by a few
+pixels): the background and most of the ground are identical in both images and would only
+dilute it. To save time (FLIP costs ~2 µs per pixel on this machine) it is evaluated on the
+bounding box of every pixel where the images differ, plus a margin wider than FLIP's filters;
+outside it both images are equal and the error is 0.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# FLIP's widest filter at 67 ppd (the edge/point detector's 3-sigma support) is ~10 px; 24 px margin.
+FLIP_MARGIN_PX = 24
+# Asset mask growth for the mean (pixels whose FLIP value includes the silhouette edge).
+MASK_GROW_PX = 2
+# Two pixels "differ" when any linear channel differs by more than this (float noise is ~1e-7).
+DIFF_EPS = 1e-4
+
+
+def srgb_encode(linear: np.ndarray) -> np.ndarray:
+    """IEC 61966-2-1 sRGB OETF of linear values clamped to [0, 1] (float32)."""
+    x = np.clip(np.nan_to_num(np.asarray(linear, np.float32), nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055).astype(np.float32)
+
+
+def tonemap(linear: np.ndarray) -> np.ndarray:
+    """What the report shows and FLIP compares: clamp + sRGB."""
+    return srgb_encode(linear)
+
+
+def grow(mask: np.ndarray, px: int) -> np.ndarray:
+    if px <= 0:
+        return mask.copy()
+    from scipy import ndimage
+
+    return ndimage.binary_dilation(mask, iterations=int(px))
+
+
+def erode(mask: np.ndarray, px: int) -> np.ndarray:
+    if px <= 0:
+        return mask.copy()
+    from scipy import ndimage
+
+    return ndimage.binary_erosion(mask, iterations=int(px), border_value=0)
+
+
+def nan_pixels(color: np.ndarray) -> int:
+    """Pixels with any non-finite channel."""
+    return int((~np.isfinite(np.asarray(color))).any(axis=-1).sum())
+
+
+def silhouette_iou(ref_mask: np.ndarray, cand_mask: np.ndarray) -> float:
+    union = np.logical_or(ref_mask, cand_mask).sum()
+    if union == 0:
+        return 1.0
+    return float(np.logical_and(ref_mask, cand_mask).sum() / union)
+
+
+def flip(ref_linear: np.ndarray, cand_linear: np.ndarray, asset_mask: np.ndarray,
+         ignore: np.ndarray | None = None) -> dict:
+    """FLIP of tone-mapped images: {"mean_asset", "mean_frame", "p95_asset", "map" (h, w) float32, "crop"}.
+
+    ignore: (h, w) bool pixels taken from the reference in both images (e.g. where only one
+    render has ground: the receiver quad's extent follows the drawn mesh's bbox).
+    """
+    import flip_evaluator
+
+    ref = tonemap(ref_linear)
+    cand = tonemap(cand_linear)
+    if ignore is not None and ignore.any():
+        cand = cand.copy()
+        cand[ignore] = ref[ignore]
+    h, w = asset_mask.shape
+    err_map = np.zeros((h, w), np.float32)
+    diff = np.abs(ref - cand).max(axis=-1) > DIFF_EPS
+    area = grow(asset_mask, MASK_GROW_PX)
+    if diff.any():
+        rows, cols = np.nonzero(diff)
+        r0, r1 = max(rows.min() - FLIP_MARGIN_PX, 0), min(rows.max() + FLIP_MARGIN_PX + 1, h)
+        c0, c1 = max(cols.min() - FLIP_MARGIN_PX, 0), min(cols.max() + FLIP_MARGIN_PX + 1, w)
+        m, _, _ = flip_evaluator.evaluate(np.ascontiguousarray(ref[r0:r1, c0:c1]),
+                                          np.ascontiguousarray(cand[r0:r1, c0:c1]), "LDR",
+                                          inputsRGB=True, applyMagma=False, computeMeanError=False)
+        err_map[r0:r1, c0:c1] = np.asarray(m, np.float32).reshape(r1 - r0, c1 - c0)
+        crop = [int(r0), int(r1), int(c0), int(c1)]
+    else:
+        crop = None
+    vals = err_map[area]
+    return {
+        "mean_asset": float(vals.mean()) if vals.size else 0.0,
+        "p95_asset": float(np.percentile(vals, 95)) if vals.size else 0.0,
+        "mean_frame": float(err_map.mean()),
+        "map": err_map,
+        "crop": crop,
+    }
+
+
+def magma(values: np.ndarray) -> np.ndarray:
+    """(h, w) in [0, 1] -> (h, w, 3) sRGB magma colours (FLIP's error-map palette)."""
+    try:
+        from matplotlib import colormaps
+
+        return colormaps["magma"](np.clip(values, 0.0, 1.0))[..., :3].astype(np.float32)
+    except Exception:  # matplotlib missing: a grey ramp
+        v = np.clip(values, 0.0, 1.0).astype(np.float32)
+        return np.repeat(v[..., None], 3, axis=-1)
+
+
+__all__ = ["srgb_encode", "tonemap", "flip", "silhouette_iou", "nan_pixels", "magma", "grow", "erode"]
