@@ -1,4 +1,4 @@
-"""The same per-asset tasks on a Dask LocalCluster give the same outputs as a local build."""
+"""Serial, parallel and Dask LocalCluster builds of the same inputs give byte-identical outputs."""
 import json
 
 import pytest
@@ -18,6 +18,19 @@ effects = ["normal_map"]
 
 def files_of(folder):
     return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file() and p.name != "manifest.json"}
+
+
+def test_parallel_and_serial_builds_are_byte_identical(tmp_path):
+    src = tmp_path / "in"
+    src.mkdir()
+    write_obj(src / "ball.obj", icosphere(4))
+    write_obj(src / "box.obj", cube())
+    jobs = discover_jobs(src, parse_config(CONFIG))
+    run_batch(jobs, tmp_path / "serial", BatchOptions(jobs=1))
+    run_batch(jobs, tmp_path / "parallel", BatchOptions(jobs=2))
+    a, b = files_of(tmp_path / "serial"), files_of(tmp_path / "parallel")
+    assert a.keys() == b.keys() and len(a) >= 8
+    assert [k for k in a if a[k] != b[k]] == []
 
 
 def test_local_cluster_matches_local_build(tmp_path):
