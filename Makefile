@@ -21,6 +21,7 @@ setup: system-deps $(STAMP)
 
 demo: setup
 	$(VENV)/bin/lopoly build assets_in -o $(OUT) --config assets_in/assets.toml
+	$(VENV)/bin/lopoly validate $(OUT) --report $(OUT)/report
 
 test: setup
 	$(VENV)/bin/pytest -q tests
