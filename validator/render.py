@@ -544,16 +544,7 @@ class Renderer:
         return maps[slot]
 
     # ---- drawing
-    def render(self, *args, **kwargs) -> RenderResult:
-        """Draw a frame with this renderer's context current (see ``_render`` for the arguments).
-
-        Another Renderer created and released in the same thread leaves no context current,
-        and draws would then silently come back empty; entering the context makes it explicit.
-        """
-        with self.ctx:
-            return self._render(*args, **kwargs)
-
-    def _render(self, mesh: RenderMesh, material: Material, camera: Camera, lights=(),
+    def render(self, mesh: RenderMesh, material: Material, camera: Camera, lights=(),
                effects: Effects = Effects(), size: tuple[int, int] = (512, 512), ground: bool = True, *,
                ambient=DEFAULT_AMBIENT, background=(0.0, 0.0, 0.0), samples: int = 0,
                ground_offset: float = 0.0) -> RenderResult:
