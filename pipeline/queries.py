@@ -382,8 +382,14 @@ class HiPolyScene:
     Coordinates are re-centred on the bounding-box centre before they are handed to
     Embree, which stores float32: relative to the centre a float32 keeps ~7
     significant digits of the object's own size, not of its distance from the
-    origin (a scan placed at x = 1000 m would otherwise lose millimetres).  All
-    inputs and outputs of the public methods are in the caller's object space.
+    origin (a scan placed at x = 1000 m would otherwise lose millimetres).  They are
+    also scaled by the power of two (``scale``, exact both ways) that brings the bbox
+    diagonal near 1: Embree's float32 arithmetic multiplies up to three coordinates, which
+    flushes to zero below ~1e-12 units (wrong barycentrics) and overflows above ~1e16 (every
+    ray misses), and pyembree2 picked wrong closest triangles at 1e-12 — a bumpy sphere
+    baked at 2^-40 or 2^55 units gave a normal map 8-12 degrees off the same bake at unit
+    size (tests/test_stability.py).  All inputs and outputs of the public methods are in the
+    caller's object space.
 
     Call ``close()`` (or use ``with``) to stop the closest-point worker processes
     early; they are also stopped when the scene is garbage-collected.
@@ -404,7 +410,9 @@ class HiPolyScene:
         if not np.issubdtype(fac.dtype, np.integer) or fac.min() < 0 or fac.max() >= pos.shape[0]:
             raise BakeError(f"hi-poly face indices out of range [0, {pos.shape[0]})")
         self.origin = 0.5 * (pos.min(axis=0) + pos.max(axis=0))
-        self._pos = np.ascontiguousarray(pos - self.origin)
+        diagonal = float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0)))
+        self.scale = 2.0 ** -round(np.log2(diagonal)) if 0.0 < diagonal < np.inf else 1.0
+        self._pos = np.ascontiguousarray((pos - self.origin) * self.scale)
         self._faces = np.ascontiguousarray(fac, dtype=np.uint32)
         self.n_triangles = int(fac.shape[0])
         self.threads = int(threads or default_workers())
@@ -450,15 +458,14 @@ class HiPolyScene:
             dd = d[a:b]
             length = np.sqrt(_dot(dd, dd))
             tmx = tm[a:b]
-            o32 = np.empty((n, 3), dtype=np.float32)
-            np.subtract(o[a:b], self.origin, out=o32, casting="unsafe")  # float64 difference, then rounded
+            o32 = ((o[a:b] - self.origin) * self.scale).astype(np.float32)  # float64 difference, then rounded
             d32 = np.empty((n, 3), dtype=np.float32)
             with np.errstate(divide="ignore", invalid="ignore"):
                 np.divide(dd, length[:, None], out=d32, casting="unsafe")
             # One pass for "every coordinate finite": inf or NaN anywhere makes the sum non-finite.
             oo = o[a:b]
             ok = np.isfinite(oo[:, 0] + oo[:, 1] + oo[:, 2] + length) & (length > 0) & (tmx >= 0)
-            tfar = tmx.astype(np.float32)
+            tfar = (tmx * self.scale).astype(np.float32)
             if not ok.all():
                 bad = ~ok
                 o32[bad] = 0.0
@@ -485,7 +492,7 @@ class HiPolyScene:
             bb[:, 2] = v
             bb[:, 0] = 1.0 - bb[:, 1] - bb[:, 2]
             tt = t[a:b]
-            tt[:] = r["tfar"]
+            tt[:] = r["tfar"] / self.scale
             miss = np.flatnonzero(~h)
             if miss.size:
                 bb[miss] = 0.0
@@ -514,7 +521,7 @@ class HiPolyScene:
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         k = p.shape[0]
         valid = np.isfinite(p).all(axis=1)
-        pc = p - self.origin
+        pc = (p - self.origin) * self.scale
         pc[~valid] = 0.0
         res = None
         if k >= C.CLOSEST_PARALLEL_MIN_POINTS and self.processes > 1 and not self._pool_failed:
@@ -523,7 +530,8 @@ class HiPolyScene:
             res = _closest_local(self._p2_mesh, self._pos, self._faces, pc) if k else (
                 np.zeros(0, np.int32), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
         tri, bary, point, dist = res
-        point = point + self.origin
+        point = point / self.scale + self.origin
+        dist = dist / self.scale
         valid = valid & (tri >= 0)
         tri = np.where(valid, tri, -1).astype(np.int32)
         bary[~valid] = 0.0
