@@ -229,19 +229,15 @@ def _rebind(ctx, prev) -> None:
         ctx.fbo = None
 
 
-def uv_triangle_ids(ctx, corner_uvs: np.ndarray, resolution: int) -> np.ndarray:
-    """(res, res) int64 lo-poly triangle id whose uv triangle holds each texel centre, -1 elsewhere.
+def _draw_uv_layout(ctx, vertex_shader: str, fragment_shader: str, resolution: int, attributes) -> np.ndarray:
+    """Draw triangles in uv space into a (res, res) float32 target and read it back (row 0 = bottom).
 
-    Drawn with the renderer's GL context (``gl_Position = uv * 2 - 1``, GL's top-left rule at
-    texel centres), read back top row first. Overlapping charts: the last triangle drawn wins.
+    attributes: [(array, moderngl format, attribute name)], one row per corner. The target is
+    float (an R8 target's read-back left GL_INVALID_OPERATION on llvmpipe).
     """
-    uv = np.ascontiguousarray(np.asarray(corner_uvs, np.float32).reshape(-1, 2))
-    m = uv.shape[0] // 3
-    ids = np.repeat(np.arange(m, dtype=np.float32) + 1.0, 3)  # exact in float32 below 2^24
-    prog = ctx.program(vertex_shader=_UV_VS, fragment_shader=_UV_FS)
-    vbo = ctx.buffer(uv.tobytes())
-    ibo = ctx.buffer(ids.tobytes())
-    vao = ctx.vertex_array(prog, [(vbo, "2f", "in_uv"), (ibo, "1f", "in_id")])
+    prog = ctx.program(vertex_shader=vertex_shader, fragment_shader=fragment_shader)
+    buffers = [ctx.buffer(np.ascontiguousarray(a).tobytes()) for a, _, _ in attributes]
+    vao = ctx.vertex_array(prog, [(b, fmt, name) for b, (_, fmt, name) in zip(buffers, attributes)])
     tex = ctx.texture((resolution, resolution), 1, dtype="f4")
     fbo = ctx.framebuffer([tex])
     prev = ctx.fbo  # re-bound before ours is released: a released current framebuffer breaks the next draw
@@ -251,12 +247,24 @@ def uv_triangle_ids(ctx, corner_uvs: np.ndarray, resolution: int) -> np.ndarray:
         ctx.disable(ctx.CULL_FACE | ctx.DEPTH_TEST)
         vao.render()
         ctx.finish()
-        a = np.frombuffer(fbo.read(components=1, dtype="f4"), np.float32).reshape(resolution, resolution)
+        return np.frombuffer(fbo.read(components=1, dtype="f4"), np.float32).reshape(resolution, resolution)
     finally:
         _rebind(ctx, prev)
-        for o in (vao, vbo, ibo, fbo, tex, prog):
+        for o in (vao, *buffers, fbo, tex, prog):
             o.release()
         drain_gl_errors()
+
+
+def uv_triangle_ids(ctx, corner_uvs: np.ndarray, resolution: int) -> np.ndarray:
+    """(res, res) int64 lo-poly triangle id whose uv triangle holds each texel centre, -1 elsewhere.
+
+    Drawn with the renderer's GL context (``gl_Position = uv * 2 - 1``, GL's top-left rule at
+    texel centres), read back top row first. Overlapping charts: the last triangle drawn wins.
+    """
+    uv = np.ascontiguousarray(np.asarray(corner_uvs, np.float32).reshape(-1, 2))
+    m = uv.shape[0] // 3
+    ids = np.repeat(np.arange(m, dtype=np.float32) + 1.0, 3)  # exact in float32 below 2^24
+    a = _draw_uv_layout(ctx, _UV_VS, _UV_FS, resolution, [(uv, "2f", "in_uv"), (ids, "1f", "in_id")])
     return np.ascontiguousarray(a[::-1]).astype(np.int64) - 1
 
 
@@ -315,24 +323,7 @@ def uv_coverage_touched(ctx, corner_uvs: np.ndarray, resolution: int) -> np.ndar
     exact conservative coverage: needle corners can over-cover by up to 2 texels). Row 0 = top.
     """
     uv = np.ascontiguousarray(grow_uv_triangles(corner_uvs, resolution).astype(np.float32).reshape(-1, 2))
-    prog = ctx.program(vertex_shader=_COV_VS, fragment_shader=_COV_FS)
-    vbo = ctx.buffer(uv.tobytes())
-    vao = ctx.vertex_array(prog, [(vbo, "2f", "in_uv")])
-    tex = ctx.texture((resolution, resolution), 1, dtype="f4")  # (an R8 target's read-back left GL_INVALID_OPERATION)
-    fbo = ctx.framebuffer([tex])
-    prev = ctx.fbo  # re-bound before ours is released: a released current framebuffer breaks the next draw
-    try:
-        fbo.use()
-        fbo.clear(0.0)
-        ctx.disable(ctx.CULL_FACE | ctx.DEPTH_TEST)
-        vao.render()
-        ctx.finish()
-        a = np.frombuffer(fbo.read(components=1, dtype="f4"), np.float32).reshape(resolution, resolution)
-    finally:
-        _rebind(ctx, prev)
-        for o in (vao, vbo, fbo, tex, prog):
-            o.release()
-        drain_gl_errors()
+    a = _draw_uv_layout(ctx, _COV_VS, _COV_FS, resolution, [(uv, "2f", "in_uv")])
     return np.ascontiguousarray(a[::-1] > 0)
 
 

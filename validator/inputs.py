@@ -354,15 +354,11 @@ def render_mesh(inputs: AssetInputs) -> tuple[RenderMesh, list[str]]:
 
 def material_params(inputs: AssetInputs) -> dict:
     """Blinn-Phong parameters of the bound material (USD values; the same for reference and candidate)."""
+    from .scene import phong_exponent_and_reflectivity
+
     d = inputs.usd
     surface = (d.get("material") or {}).get("surface", {})
-    shininess = d.get("shininess")
-    if shininess is None:
-        r = surface.get("roughness")
-        shininess = 2.0 / max(r, 1e-3) ** 2 - 2.0 if r is not None else 32.0
-    reflectivity = d.get("reflectivity")
-    if reflectivity is None:
-        reflectivity = surface.get("metallic") or 0.0
+    shininess, reflectivity = phong_exponent_and_reflectivity(d)
     return dict(diffuse=tuple(surface.get("diffuseColor") or (0.7, 0.7, 0.7)),
                 specular=tuple(surface.get("specularColor") or (0.04, 0.04, 0.04)),
                 shininess=float(max(shininess, 0.0)), reflectivity=float(np.clip(reflectivity, 0.0, 1.0)))

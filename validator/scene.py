@@ -519,6 +519,20 @@ def read_image(path) -> np.ndarray:
     return np.asarray(pixels, dtype=np.float32)
 
 
+def phong_exponent_and_reflectivity(d: dict) -> tuple[float, float]:
+    """(shininess, reflectivity) of a read_asset_usd dict: lopoly:shininess / lopoly:reflectivity,
+    else inverted from UsdPreviewSurface roughness (s = 2 / r^2 - 2) and metallic."""
+    surface = (d.get("material") or {}).get("surface", {})
+    shininess = d.get("shininess")
+    if shininess is None:
+        r = surface.get("roughness")
+        shininess = 2.0 / max(r, 1e-3) ** 2 - 2.0 if r is not None else 32.0
+    reflectivity = d.get("reflectivity")
+    if reflectivity is None:
+        reflectivity = surface.get("metallic") or 0.0
+    return float(shininess), float(reflectivity)
+
+
 @dataclass(frozen=True, eq=False)
 class Material:
     """Blinn-Phong surface + optional maps (identity-hashed: the renderer caches textures per object)."""
@@ -570,13 +584,7 @@ class Material:
         latlong DomeLight, converting it is pipeline/cubemap.py's job.
         """
         surface = (d.get("material") or {}).get("surface", {})
-        shininess = d.get("shininess")
-        if shininess is None:
-            r = surface.get("roughness")
-            shininess = 2.0 / max(r, 1e-3) ** 2 - 2.0 if r is not None else 32.0
-        reflectivity = d.get("reflectivity")
-        if reflectivity is None:
-            reflectivity = surface.get("metallic") or 0.0
+        shininess, reflectivity = phong_exponent_and_reflectivity(d)
         textures = d.get("textures") or {}
         key = "normal" if normal_map_space == "tangent" else "object_normal"
         normal = height = None
