@@ -12,9 +12,17 @@ n = normalize(t.x * T + t.y * B + t.z * N) with the *unnormalised* interpolated
 T and N and B = sign * cross(N, T). The baker stores t = normalize(M^-1 n_hi)
 with M = [T B N], the exact inverse of that decode, so a MikkTSpace engine
 reproduces n_hi up to quantisation.
+
+Speed: the per-sample arithmetic (interpolation, normalisation, the
+tangent-space encode) runs in blocks of ``SHADE_BLOCK`` samples so that each
+block's temporaries stay in the L2 cache; the dilation's nearest-texel map
+depends only on the coverage, so it is computed once for all maps, on a second
+thread while the queries and the shading run.  Measured by
+``benchmarks/bench_bake.py``.
 """
 from __future__ import annotations
 
+import concurrent.futures as cf
 import time
 from dataclasses import dataclass, field
 
@@ -33,6 +41,18 @@ class BakeOptions:
     cage_distance: float = 0.01  # object units: rays start this far out along the lo normal, reach 2x inward
     padding: int = C.DEFAULT_UV_PADDING_TEXELS  # dilation rings beyond chart borders
     maps: tuple[str, ...] = ("normal_tangent", "normal_object")  # which maps to produce
+    threads: int | None = None  # > 1: dilation map on a second thread; None: the scene's ``threads`` (1 if it has none)
+
+
+# Samples are shaded in blocks of this many: a block's ~25 float64 temporaries
+# (~3 MB) stay in the per-core L2 cache, where a chain of numpy operations runs
+# several times faster than on whole-map arrays streamed through memory (2048^2
+# armadillo bake, 2.5 M samples, this 2-core machine: shading 4.8 s -> 0.3 s;
+# 4k-64k blocks measured within 20 %).  Blocks run on one thread: on this VM two
+# threads shading alternate blocks were no faster (the GIL changes hands around
+# every ~10 us numpy call), while the dilation map (one long scipy call that
+# releases the GIL) overlaps well.
+SHADE_BLOCK = 16384
 
 
 @dataclass(frozen=True)
@@ -59,17 +79,32 @@ class BakedMaps:
 
 def normalize_rows(v: np.ndarray, fallback=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
     """Unit rows and a mask of rows that had a usable length (others get ``fallback``)."""
-    length = np.linalg.norm(v, axis=-1)
+    length = np.sqrt(np.einsum("...i,...i->...", v, v))
     ok = length > C.BAKE_MIN_VECTOR_LENGTH
-    out = np.empty_like(v)
-    out[ok] = v[ok] / length[ok, None]
+    if ok.all():
+        return v / length[..., None], ok
+    out = v / np.where(ok, length, 1.0)[..., None]
     out[~ok] = fallback
     return out, ok
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (k,3) arrays (np.cross with less temporary traffic)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
+    np.multiply(a1, b2, out=out[..., 0])
+    out[..., 0] -= a2 * b1
+    np.multiply(a2, b0, out=out[..., 1])
+    out[..., 1] -= a0 * b2
+    np.multiply(a0, b1, out=out[..., 2])
+    out[..., 2] -= a1 * b0
+    return out
+
+
 def tangent_basis(t_interp: np.ndarray, n_interp: np.ndarray, sign: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(T, B, N) exactly as the shader builds them: unnormalised T and N, B = sign * cross(N, T)."""
-    return t_interp, sign[:, None] * np.cross(n_interp, t_interp), n_interp
+    return t_interp, sign[:, None] * _cross(n_interp, t_interp), n_interp
 
 
 def encode_tangent_space(n_obj: np.ndarray, T: np.ndarray, B: np.ndarray, N: np.ndarray) -> np.ndarray:
@@ -78,7 +113,7 @@ def encode_tangent_space(n_obj: np.ndarray, T: np.ndarray, B: np.ndarray, N: np.
     Inverse of M = [T B N] by cross products: M^-1 has rows (B x N, N x T, T x B) / det.
     A singular basis (degenerate UVs) keeps the flat normal (0,0,1).
     """
-    bxn, nxt, txb = np.cross(B, N), np.cross(N, T), np.cross(T, B)
+    bxn, nxt, txb = _cross(B, N), _cross(N, T), _cross(T, B)
     det = np.einsum("ij,ij->i", T, bxn)
     t = np.stack([np.einsum("ij,ij->i", bxn, n_obj), np.einsum("ij,ij->i", nxt, n_obj), np.einsum("ij,ij->i", txb, n_obj)], 1)
     scale = np.linalg.norm(T, axis=1) * np.linalg.norm(B, axis=1) * np.linalg.norm(N, axis=1)
@@ -106,7 +141,10 @@ def find_hi_points(scene, p: np.ndarray, n_unit: np.ndarray, options: BakeOption
     missed = np.zeros(k, dtype=bool)
     if options.mode == "ray":
         cage = float(options.cage_distance)
-        hits = scene.cast(p + n_unit * cage, -n_unit, 2.0 * cage)
+        origins = n_unit * cage
+        origins += p
+        hits = scene.cast(origins, np.negative(n_unit), 2.0 * cage)
+        del origins
         tri = hits.triangle.astype(np.int64)
         bary = hits.bary
         height = cage - hits.t
@@ -138,10 +176,106 @@ def texel_average(samples: TexelSamples, values: np.ndarray) -> tuple[np.ndarray
     return sums, np.bincount(flat, minlength=res * res)
 
 
-def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, options: BakeOptions) -> BakedMaps:
-    """Bake the requested maps. hi_corner_normals: (M,3,3) per-corner normals of the hi-poly mesh."""
+# ------------------------------------------------------------ block shading
+def _corner_table(corner_values: np.ndarray) -> np.ndarray:
+    """(m,3,c) per-corner values -> (c,3,m) contiguous float64, one row per (component, corner)."""
+    return np.ascontiguousarray(np.asarray(corner_values, dtype=np.float64).transpose(2, 1, 0))
+
+
+def _interp_block(table: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """Barycentric interpolation for one block: table (c,3,m), tri (n,), bary (n,3) -> (c,n).
+
+    The same arithmetic, in the same order, as ``texels.interpolate``.
+    """
+    b0, b1, b2 = bary[:, 0], bary[:, 1], bary[:, 2]
+    out = np.empty((table.shape[0], tri.shape[0]))
+    for j in range(table.shape[0]):
+        o = out[j]
+        np.multiply(b0, table[j, 0].take(tri), out=o)
+        o += b1 * table[j, 1].take(tri)
+        o += b2 * table[j, 2].take(tri)
+    return out
+
+
+def _normalize_block(v: np.ndarray, fallback=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Unit columns of v (3,n), in place; columns no longer than BAKE_MIN_VECTOR_LENGTH get ``fallback``."""
+    length = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    ok = length > C.BAKE_MIN_VECTOR_LENGTH
+    if ok.all():
+        v /= length
+    else:
+        v /= np.where(ok, length, 1.0)
+        v[:, ~ok] = np.asarray(fallback, dtype=np.float64)[:, None]
+    return v
+
+
+def _encode_block(n: np.ndarray, T: np.ndarray, N: np.ndarray, sign: np.ndarray) -> np.ndarray:
+    """``encode_tangent_space`` for the basis of ``tangent_basis`` (B = sign * N x T), on (3,n) columns.
+
+    With C = N x T the rows of adj(M) are sign (|N|^2 T - (N.T) N), C, sign (|T|^2 N - (N.T) T)
+    and det M = sign |C|^2, so t = M^-1 n is parallel to
+    (|N|^2 (T.n) - (N.T)(N.n),  sign (C.n),  |T|^2 (N.n) - (N.T)(T.n)).
+    The singular-basis test |det| > BAKE_MIN_BASIS_DET |T||B||N| reads
+    |C| > BAKE_MIN_BASIS_DET |T||N| since |B| = |C|.
+    """
+    c0 = N[1] * T[2] - N[2] * T[1]
+    c1 = N[2] * T[0] - N[0] * T[2]
+    c2 = N[0] * T[1] - N[1] * T[0]
+    cc = c0 * c0 + c1 * c1 + c2 * c2
+    nn = N[0] * N[0] + N[1] * N[1] + N[2] * N[2]
+    tt = T[0] * T[0] + T[1] * T[1] + T[2] * T[2]
+    nt = N[0] * T[0] + N[1] * T[1] + N[2] * T[2]
+    tn = T[0] * n[0] + T[1] * n[1] + T[2] * n[2]
+    nn_ = N[0] * n[0] + N[1] * n[1] + N[2] * n[2]
+    out = np.empty_like(n)
+    np.multiply(nn, tn, out=out[0])
+    out[0] -= nt * nn_
+    np.multiply(c0, n[0], out=out[1])
+    out[1] += c1 * n[1]
+    out[1] += c2 * n[2]
+    out[1] *= sign
+    np.multiply(tt, nn_, out=out[2])
+    out[2] -= nt * tn
+    length = np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
+    # |M^-1 n| = length / |C|^2 must exceed BAKE_MIN_VECTOR_LENGTH, as in normalize_rows.
+    ok = (cc > (C.BAKE_MIN_BASIS_DET * C.BAKE_MIN_BASIS_DET) * tt * nn) & (length > C.BAKE_MIN_VECTOR_LENGTH * cc)
+    if ok.all():
+        out /= length
+    else:
+        out /= np.where(ok, length, 1.0)
+        out[:, ~ok] = np.array([0.0, 0.0, 1.0])[:, None]
+    return out
+
+
+def _run_blocks(fn, k: int) -> None:
+    """fn(a, b) over [0, k) in SHADE_BLOCK pieces."""
+    for a in range(0, k, SHADE_BLOCK):
+        fn(a, min(a + SHADE_BLOCK, k))
+
+
+def _dilation_source(coverage: np.ndarray, padding: int) -> tuple[np.ndarray, np.ndarray]:
+    """What ``images.dilate(map, coverage, padding)`` does to any map, as indices.
+
+    Returns (grow, source): flat indices of the texels the dilation fills and of
+    the covered texel each one copies.  Dilating an image of texel indices gives
+    exactly the nearest-texel choice (ties included) that dilating each map would.
+    """
     from .images import dilate
 
+    res = coverage.shape[0]
+    index = np.arange(res * res, dtype=np.float64).reshape(coverage.shape)  # exact below 2^53
+    out, grown = dilate(index, coverage, padding)
+    grow = np.flatnonzero(grown.ravel() & ~coverage.ravel())
+    return grow, out.ravel()[grow].astype(np.int64)
+
+
+def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, options: BakeOptions) -> BakedMaps:
+    """Bake the requested maps. hi_corner_normals: (M,3,3) per-corner normals of the hi-poly mesh.
+
+    Threads: with ``options.threads`` (default: ``hi_scene.threads``) above 1 the
+    dilation map is computed on a second thread while the queries and the shading
+    run (the queries use the scene's own threads).  Results do not depend on it.
+    """
     timings = {}
     t0 = time.perf_counter()
     samples = rasterize_uv(lo.corner_uvs, options.resolution, options.samples_per_texel, conservative=True)
@@ -149,55 +283,114 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         raise BakeError("the UV layout covers no texel")
     timings["rasterize"] = time.perf_counter() - t0
 
-    t0 = time.perf_counter()
-    p = interpolate(lo.corner_positions, samples)
-    n_interp = interpolate(lo.corner_normals, samples)
-    n_unit, _ = normalize_rows(n_interp)
-    tri, bary, height, missed = find_hi_points(hi_scene, p, n_unit, options)
-    timings["queries"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    hn = hi_corner_normals[tri]
-    n_hi, _ = normalize_rows(bary[:, 0, None] * hn[:, 0] + bary[:, 1, None] * hn[:, 1] + bary[:, 2, None] * hn[:, 2])
     res = options.resolution
+    k = samples.count
+    threads = max(1, int(options.threads or getattr(hi_scene, "threads", 1) or 1))
     coverage = coverage_mask(samples)
-    columns = [n_hi, height[:, None], missed[:, None].astype(np.float64)]
     want_tangent = "normal_tangent" in options.maps
-    if want_tangent:
-        t_interp = interpolate(lo.corner_tangents[..., :3], samples)
-        sign = np.where(interpolate(lo.corner_tangents[..., 3], samples) >= 0, 1.0, -1.0)
-        T, B, N = tangent_basis(t_interp, n_interp, sign)
-        columns.append(encode_tangent_space(n_hi, T, B, N))
-    sums, counts = texel_average(samples, np.concatenate(columns, axis=1))
-    covered = counts > 0
-    counts = np.maximum(counts, 1)[:, None]
-    timings["shade"] = time.perf_counter() - t0
+    want_object = "normal_object" in options.maps
+    background = None
+    if threads > 1:
+        background = cf.ThreadPoolExecutor(max_workers=1)
+        dilation = background.submit(_dilation_source, coverage, options.padding)
+    try:
+        t0 = time.perf_counter()
+        lo_tri, lo_bary = samples.triangle, samples.bary
+        pos_nrm = _corner_table(np.concatenate([lo.corner_positions, lo.corner_normals], axis=2))
+        p = np.empty((k, 3))
+        n_unit = np.empty((k, 3))
 
-    t0 = time.perf_counter()
-    flat_normal = np.array([0.5, 0.5, 1.0])
-    maps = {}
-    stats = {"samples": samples.count, "texels": int(covered.sum()), "coverage": float(covered.mean())}
-    obj_unit, _ = normalize_rows(sums[:, 0:3])
-    if "normal_object" in options.maps:
-        img = np.where(covered[:, None], obj_unit * 0.5 + 0.5, 0.5).reshape(res, res, 3)
-        maps["normal_object"], _ = dilate(img, coverage, options.padding)
-    if want_tangent:
-        tan_unit, _ = normalize_rows(sums[:, 5:8])
-        img = np.where(covered[:, None], tan_unit * 0.5 + 0.5, flat_normal).reshape(res, res, 3)
-        img, grown = dilate(img, coverage, options.padding)
-        img[~grown] = flat_normal  # beyond the padding: a flat normal, never a zero vector
-        maps["normal_tangent"] = img
-    h = (sums[:, 3] / counts[:, 0]).reshape(res, res)
-    if "height" in options.maps:
-        hmap, _ = dilate(np.where(coverage, h, 0.0), coverage, options.padding)
-        maps["height"] = hmap
-    stats["height_min"] = float(h[coverage].min())
-    stats["height_max"] = float(h[coverage].max())
-    miss = (sums[:, 4] > 0).reshape(res, res)
-    stats["ray_misses"] = int(missed.sum())
-    stats["miss_fraction"] = float(missed.mean())
-    timings["images"] = time.perf_counter() - t0
-    stats["timings"] = {k: round(v, 6) for k, v in timings.items()}
+        def lo_points(a: int, b: int) -> None:
+            v = _interp_block(pos_nrm, lo_tri[a:b], lo_bary[a:b])
+            p[a:b] = v[:3].T
+            n_unit[a:b] = _normalize_block(v[3:]).T
+
+        _run_blocks(lo_points, k)
+        tri, bary, height, missed = find_hi_points(hi_scene, p, n_unit, options)
+        del p, n_unit
+        timings["queries"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        hn = np.asarray(hi_corner_normals, dtype=np.float64)
+        hn = hn.reshape(hn.shape[0], 9)
+        n_obj = np.empty((3, k)) if want_object else None
+        n_tan = np.empty((3, k)) if want_tangent else None
+        if want_tangent:
+            frame = _corner_table(np.concatenate([lo.corner_tangents, lo.corner_normals], axis=2))  # T xyz, sign, N xyz
+
+        def shade(a: int, b: int) -> None:
+            rows = hn.take(tri[a:b], axis=0)  # (n,9): corner-major normals of the hit triangles
+            bb = bary[a:b]
+            nh = np.empty((3, b - a))
+            for j in range(3):
+                o = nh[j]
+                np.multiply(bb[:, 0], rows[:, j], out=o)
+                o += bb[:, 1] * rows[:, 3 + j]
+                o += bb[:, 2] * rows[:, 6 + j]
+            _normalize_block(nh)
+            if n_obj is not None:
+                n_obj[:, a:b] = nh
+            if n_tan is not None:
+                f = _interp_block(frame, lo_tri[a:b], lo_bary[a:b])
+                sign = np.where(f[3] >= 0, 1.0, -1.0)
+                n_tan[:, a:b] = _encode_block(nh, f[:3], f[4:], sign)
+
+        _run_blocks(shade, k)
+        flat = samples.pixel[:, 0].astype(np.int64) * res + samples.pixel[:, 1]
+        counts = np.bincount(flat, minlength=res * res)
+        covered = counts > 0
+        one_each = int(counts.max()) <= 1  # one sample per covered texel (1 spp, charts do not overlap)
+        timings["shade"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        cov_idx = None if one_each else np.flatnonzero(covered)
+
+        def per_texel_unit(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            """(texel flat indices, (t,3) unit vectors): samples as they are, or their normalised sum."""
+            if one_each:
+                return flat, values.T
+            sums = np.stack([np.bincount(flat, weights=values[c], minlength=res * res)[cov_idx] for c in range(3)], 1)
+            return cov_idx, normalize_rows(sums)[0]
+
+        if background is not None:
+            grow, source = dilation.result()
+        else:
+            grow, source = _dilation_source(coverage, options.padding)
+
+        def image(fill, idx, values) -> np.ndarray:
+            c = 1 if values.ndim == 1 else values.shape[1]
+            img = np.empty((res * res, c))
+            img[:] = fill
+            img[idx] = values.reshape(-1, c)
+            img[grow] = img[source]
+            return img.reshape((res, res, c)) if values.ndim > 1 else img.reshape(res, res)
+
+        maps = {}
+        stats = {"samples": k, "texels": int(covered.sum()), "coverage": float(covered.mean())}
+        if want_object:
+            idx, unit = per_texel_unit(n_obj)
+            maps["normal_object"] = image(0.5, idx, unit * 0.5 + 0.5)  # outside the padding: 0.5 (zero vector)
+        if want_tangent:
+            idx, unit = per_texel_unit(n_tan)
+            maps["normal_tangent"] = image((0.5, 0.5, 1.0), idx, unit * 0.5 + 0.5)  # beyond: flat, never zero
+        if one_each:
+            h_cov = height
+        else:
+            h_cov = np.bincount(flat, weights=height, minlength=res * res)[cov_idx] / counts[cov_idx]
+        if "height" in options.maps:
+            maps["height"] = image(0.0, flat if one_each else cov_idx, h_cov)
+        stats["height_min"] = float(h_cov.min())
+        stats["height_max"] = float(h_cov.max())
+        miss = np.zeros(res * res, dtype=bool)
+        miss[flat[missed]] = True
+        miss = miss.reshape(res, res)
+        stats["ray_misses"] = int(missed.sum())
+        stats["miss_fraction"] = float(missed.mean())
+        timings["images"] = time.perf_counter() - t0
+    finally:
+        if background is not None:
+            background.shutdown(wait=True)
+    stats["timings"] = {key: round(v, 6) for key, v in timings.items()}
     for name, img in maps.items():
         if not np.isfinite(img).all():
             raise BakeError(f"{name} map has non-finite texels")
