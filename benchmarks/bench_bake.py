@@ -949,6 +949,12 @@ def main(argv=None) -> int:
         f"{len(timer.contended)} of {timer.figures} timed figures had no clean run (other processes used >= {args.max_foreign} "
         f"cores during every attempt): {', '.join(timer.contended) or 'none'}",
         "memory 'met' counts the bake process plus every closest-point worker, each at its own peak",
+        "phases (bake_maps stats['timings']): rasterize = texels.rasterize_uv with the conservative border pass; "
+        "queries = lo-poly interpolation + HiPolyScene.cast (ray) or .closest (closest) + the closest-point fallback for "
+        "ray misses; shade = hi-poly normals, tangent-space encode, one sample per texel; images = map assembly and "
+        "dilation, whose nearest-texel map is computed on a second thread from the end of rasterize on (so it shares "
+        "the 2 cores with the queries)",
+        "bare rays are cast without tfar (the issue's call); HiPolyScene.cast and our bake pass tfar = 2 x cage",
     ]
     text = table.render(markdown=False)
     print()

@@ -47,11 +47,11 @@ class BakeOptions:
 # Samples are shaded in blocks of this many: a block's ~25 float64 temporaries
 # (~3 MB) stay in the per-core L2 cache, where a chain of numpy operations runs
 # several times faster than on whole-map arrays streamed through memory (2048^2
-# armadillo bake, 2.5 M samples, this 2-core machine: shading 4.8 s -> 0.3 s;
-# 4k-64k blocks measured within 20 %).  Blocks run on one thread: on this VM two
-# threads shading alternate blocks were no faster (the GIL changes hands around
-# every ~10 us numpy call), while the dilation map (one long scipy call that
-# releases the GIL) overlaps well.
+# armadillo tangent map, 2.5 M samples, this 2-core machine: "shade" + "images"
+# 6.5 s -> 0.45 s; 4k-64k blocks within 20 % of each other).  Blocks run on one
+# thread: two threads shading alternate blocks were no faster on this VM (the
+# GIL changes hands around every ~10 us numpy call), whereas the dilation map,
+# one long scipy call that releases the GIL, overlaps well.
 SHADE_BLOCK = 16384
 
 
