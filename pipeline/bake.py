@@ -166,16 +166,6 @@ def find_hi_points(scene, p: np.ndarray, n_unit: np.ndarray, options: BakeOption
     return tri, bary, height, missed
 
 
-def texel_average(samples: TexelSamples, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sum samples per texel: (res*res, c) sums and (res*res,) counts (flat pixel index)."""
-    res = samples.resolution
-    flat = samples.pixel[:, 0].astype(np.int64) * res + samples.pixel[:, 1]
-    sums = np.zeros((res * res, values.shape[1]))
-    for c in range(values.shape[1]):
-        sums[:, c] = np.bincount(flat, weights=values[:, c], minlength=res * res)
-    return sums, np.bincount(flat, minlength=res * res)
-
-
 # ------------------------------------------------------------ block shading
 def _corner_table(corner_values: np.ndarray) -> np.ndarray:
     """(m,3,c) per-corner values -> (c,3,m) contiguous float64, one row per (component, corner)."""

@@ -63,9 +63,9 @@ def replace_dir_atomically(staging: Path, final: Path) -> None:
         shutil.rmtree(trash, ignore_errors=True)
 
 
-def bake_asset_maps(hi, lo, corner_normals, corner_uvs, corner_tangents, s, cores: int | None = None):
+def bake_asset_maps(hi, surface, s, cores: int | None = None):
     """Build the Embree scene of the hi-poly mesh and bake the maps the asset's settings ask for."""
-    from .bake import BakeOptions, LoPolySurface, bake_maps
+    from .bake import BakeOptions, bake_maps
     from .normals import NormalsOptions, corner_normals as hi_corner_normals
     from .queries import HiPolyScene
 
@@ -78,18 +78,17 @@ def bake_asset_maps(hi, lo, corner_normals, corner_uvs, corner_tangents, s, core
         padding=s.uv_padding,
         maps=s.maps,
     )
-    surface = LoPolySurface(lo.positions[lo.faces], corner_normals, corner_uvs, corner_tangents)
     with HiPolyScene(hi.positions, hi.faces, threads=cores, processes=cores) as scene:
         return bake_maps(surface, scene, hi_normals, options)
 
 
-def write_maps(folder: Path, name: str, baked, lo, corner_normals, corner_uvs, corner_tangents, s) -> tuple[dict, dict]:
+def write_maps(folder: Path, name: str, baked, surface, s) -> tuple[dict, dict]:
     """Write the baked maps beside the USD; return (MaterialSpec texture fields, bake metrics).
 
     The tangent/object consistency figure is computed from the files as written
     (16-bit quantised), which is what an engine will decode.
     """
-    from .bake import LoPolySurface, tangent_object_consistency
+    from .bake import tangent_object_consistency
     from .images import read_image, write_image
 
     textures: dict = {}
@@ -113,7 +112,6 @@ def write_maps(folder: Path, name: str, baked, lo, corner_normals, corner_uvs, c
     if s.bake_mode == "ray":
         write_image(folder / f"{name}_bake_miss.png", baked.miss.astype(np.float64), bits=8)
     if baked.normal_tangent is not None and baked.normal_object is not None:
-        surface = LoPolySurface(lo.positions[lo.faces], corner_normals, corner_uvs, corner_tangents)
         metrics["tangent_vs_object"] = tangent_object_consistency(
             read_image(folder / textures["normal_map"]),
             read_image(folder / textures["object_normal_map"]),
@@ -251,6 +249,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
     cores: how many cores this asset may use inside its stages (Embree threads and
     query processes); the batch divides the machine between concurrent assets.
     """
+    from .bake import LoPolySurface
     from .decimate import DecimateOptions, measure, simplify
     from .mesh import load_mesh
     from .normals import NormalsOptions, corner_normals
@@ -296,9 +295,10 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
         )
         if s.maps:
             with clock.stage("bake"):
-                baked = bake_asset_maps(hi, lo, normals.normals, layout.corner_uvs, tangents, s, cores)
+                surface = LoPolySurface(lo.positions[lo.faces], normals.normals, layout.corner_uvs, tangents)
+                baked = bake_asset_maps(hi, surface, s, cores)
             with clock.stage("images"):
-                textures, bake_metrics = write_maps(staging, job.name, baked, lo, normals.normals, layout.corner_uvs, tangents, s)
+                textures, bake_metrics = write_maps(staging, job.name, baked, surface, s)
             material.update(textures)
             entry["bake"] = bake_metrics
         with clock.stage("cubemap"):

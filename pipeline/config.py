@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path, PurePosixPath, PureWindowsPath
 
 from . import constants as C
+from .checks import check_number
 from .errors import ConfigError
 from .mesh import SUPPORTED_SUFFIXES
 from .scene import SceneSettings, check_scene_table, merge_scene, resolve_scenes
@@ -94,17 +95,7 @@ class AssetJob:
 
 # ------------------------------------------------------------ value checks
 def _number(where: str, value, kind=float, lo=None, hi=None, lo_open=False):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where} must be a number, got {value!r}")
-    if kind is int and not isinstance(value, int):
-        raise ConfigError(f"{where} must be an integer, got {value!r}")
-    if value != value or value in (float("inf"), float("-inf")):
-        raise ConfigError(f"{where} must be finite, got {value!r}")
-    if lo is not None and (value < lo or (lo_open and value == lo)):
-        raise ConfigError(f"{where} must be {'>' if lo_open else '>='} {lo}, got {value!r}")
-    if hi is not None and value > hi:
-        raise ConfigError(f"{where} must be <= {hi}, got {value!r}")
-    return kind(value)
+    return check_number(where, value, lo, hi, lo_open, kind)
 
 
 def _rgb(where: str, value) -> tuple[float, float, float]:

@@ -61,6 +61,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 from . import constants as C
+from .checks import check_number
 from .errors import ConfigError
 
 LIGHT_TYPES = ("directional", "point")
@@ -193,18 +194,7 @@ class SceneSettings:
 
 
 # ------------------------------------------------------------ value checks
-def _number(where: str, value, lo=None, hi=None, lo_open=False, kind=float):
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where} must be a number, got {value!r}")
-    if kind is int and not isinstance(value, int):
-        raise ConfigError(f"{where} must be an integer, got {value!r}")
-    if not math.isfinite(value):
-        raise ConfigError(f"{where} must be finite, got {value!r}")
-    if lo is not None and (value < lo or (lo_open and value == lo)):
-        raise ConfigError(f"{where} must be {'>' if lo_open else '>='} {lo}, got {value!r}")
-    if hi is not None and value > hi:
-        raise ConfigError(f"{where} must be <= {hi}, got {value!r}")
-    return kind(value)
+_number = check_number  # (where, value, lo, hi, lo_open, kind)
 
 
 def _vec3(where: str, value, lo=None, hi=None) -> tuple[float, float, float]:

@@ -482,7 +482,7 @@ def test_flat_height_map_has_scale_zero_and_no_division_by_zero(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with np.errstate(all="raise"):
-            textures, _ = write_maps(tmp_path, "flat", _flat_baked(np.full((16, 16), 0.25)), None, None, None, None, s)
+            textures, _ = write_maps(tmp_path, "flat", _flat_baked(np.full((16, 16), 0.25)), None, s)
     assert textures["height_scale"] == 0.0 and textures["height_bias"] == 0.25
     png = read_image(tmp_path / textures["height_map"])
     assert np.isfinite(png).all() and (png == 0.0).all()
@@ -494,7 +494,7 @@ def test_full_range_height_map_uses_every_code_and_round_trips(tmp_path):
 
     h = np.linspace(-0.3, 0.7, 64 * 64).reshape(64, 64)
     s = settings_for(case("single_triangle"), bake_mode="closest", maps=("height",), effects=())
-    textures, _ = write_maps(tmp_path, "ramp", _flat_baked(h), None, None, None, None, s)
+    textures, _ = write_maps(tmp_path, "ramp", _flat_baked(h), None, s)
     png = read_image(tmp_path / textures["height_map"])[..., 0].astype(np.float64)
     assert png.min() == 0.0 and png.max() == 1.0
     decoded = png * textures["height_scale"] + textures["height_bias"]
