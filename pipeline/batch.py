@@ -58,14 +58,20 @@ def build_key(job: AssetJob) -> str | None:
     if job.error is not None or not Path(job.input_path).is_file():
         return None  # not a regular file: hashing a FIFO or a link to /dev/zero would never return
     h = hashlib.sha256()
+    low_poly = job.low_poly_path()
+    if low_poly is not None and not low_poly.is_file():
+        return None
     try:
-        with open(job.input_path, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
+        for path in (job.input_path,) if low_poly is None else (job.input_path, low_poly):
+            with open(path, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+            h.update(b"\0end-of-file\0")
     except OSError:
         return None
     settings = job.settings.as_dict()
-    settings.pop("file", None)  # the name of the file is not its content
+    settings.pop("file", None)  # the name of a file is not its content
+    settings.pop("low_poly", None)
     h.update(json.dumps(settings, sort_keys=True).encode())
     h.update(__version__.encode())
     return h.hexdigest()

@@ -13,7 +13,7 @@ import time
 import traceback
 import uuid
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -250,7 +250,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
     query processes); the batch divides the machine between concurrent assets.
     """
     from .bake import LoPolySurface
-    from .decimate import DecimateOptions, measure, simplify
+    from .decimate import DecimateOptions, Simplified, measure, simplify
     from .mesh import load_mesh
     from .normals import NormalsOptions, corner_normals
     from .tangents import mikktspace_tangents
@@ -275,8 +275,14 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
             hi, hygiene = load_mesh(job.input_path, s.up_axis, s.max_input_triangles)
         entry["hygiene"] = hygiene.as_dict()
         dec_options = DecimateOptions(s.target_triangles, s.target_ratio, s.max_error)
-        with clock.stage("decimate"):
-            simplified = simplify(hi, dec_options)
+        low_poly = job.low_poly_path()
+        if low_poly is None:
+            with clock.stage("decimate"):
+                simplified = simplify(hi, dec_options)
+        else:  # a hand-made lo-poly: read and cleaned like the input, measured like a decimation
+            with clock.stage("load_low_poly"):
+                simplified = Simplified(load_mesh(low_poly, s.up_axis, s.max_input_triangles)[0], 0, None)
+            dec_options = replace(dec_options, keep_watertight=False)  # its topology is the artist's choice
         with clock.stage("decimate_metrics"):
             dec = measure(hi, simplified, hygiene.watertight, dec_options)
         lo = simplified.mesh

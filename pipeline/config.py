@@ -6,6 +6,7 @@ Layout::
     target_triangles = 5000    # exactly one target: target_triangles | target_ratio | max_error
     [defaults.material]        # any MaterialSettings field
     [assets.NAME]              # overrides for one asset; `file` names its input (default NAME.<ext>)
+                               # `low_poly` names a lo-poly mesh to bake onto instead of decimating
     [assets.NAME.material]
     [scene]                    # the scene every asset is seen in (pipeline/scene.py documents it)
     [assets.NAME.scene]        # per-asset scene overrides
@@ -46,6 +47,9 @@ class AssetSettings:
     """Effective settings of one asset after defaults and overrides are merged."""
 
     file: str = ""  # input file, relative to the input folder
+    # A lo-poly mesh made by hand (relative to the input folder) to bake onto instead of decimating
+    # the input: a parallax carrier, a game-ready retopology. Same units and up axis as `file`.
+    low_poly: str = ""
     target_triangles: int | None = None  # absolute lo-poly triangle budget
     target_ratio: float | None = None  # budget as a fraction of the input triangles
     max_error: float | None = None  # max symmetric Hausdorff distance, fraction of bbox diagonal
@@ -91,6 +95,10 @@ class AssetJob:
     # that is no safe asset name, two input files for one name): the build fails it at stage
     # "config" without reading anything; the other assets still build.
     error: str | None = None
+
+    def low_poly_path(self) -> Path | None:
+        """The hand-made lo-poly mesh (settings.low_poly beside the input), or None to decimate."""
+        return self.input_path.parent / self.settings.low_poly if self.settings.low_poly else None
 
 
 # ------------------------------------------------------------ value checks
@@ -147,7 +155,9 @@ def _check_settings(where: str, table) -> tuple[dict, dict]:
             if where == "defaults":
                 raise ConfigError("defaults.scene is not allowed: put project scene defaults in [scene]")
             out[key] = check_scene_table(w, value)
-        elif key == "file":
+        elif key in ("file", "low_poly"):
+            if where == "defaults" and key == "low_poly":
+                raise ConfigError("defaults.low_poly is not allowed: name lo-poly meshes per asset")
             if not isinstance(value, str) or not value:
                 raise ConfigError(f"{w} must be a non-empty string")
             out[key] = value
@@ -270,10 +280,12 @@ def parse_config(text: str, source: str = "assets.toml") -> ProjectConfig:
             raise ConfigError(f"assets.{name}: {exc.cause}") from None
         # A file outside the input folder is, like a missing one, that asset's failure (reported
         # by discover_jobs and the build); it is never read, and the other assets still build.
-        problem = file_escapes(assets[name].file)
-        if problem:
-            errors[name] = f"assets.{name}.file = {assets[name].file!r} {problem}"
-            del assets[name]
+        for key in ("file", "low_poly"):
+            problem = file_escapes(getattr(assets[name], key))
+            if problem:
+                errors[name] = f"assets.{name}.{key} = {getattr(assets[name], key)!r} {problem}"
+                del assets[name]
+                break
     return ProjectConfig(defaults, assets, errors)
 
 
@@ -319,9 +331,13 @@ def discover_jobs(input_path: Path, config: ProjectConfig, only: list[str] | Non
     else:
         raise ConfigError(f"input {input_path} does not exist")
     claimed = {}
+    low_polys = set()  # lo-poly meshes named by assets are their inputs, not assets of their own
     for name, settings in config.assets.items():
         if settings.file:
             claimed[(root / settings.file).resolve()] = name
+        if settings.low_poly:
+            low_polys.add((root / settings.low_poly).resolve())
+    files = [f for f in files if f.resolve() not in low_polys or f.resolve() in claimed]
     # A problem confined to one asset becomes that asset's error (it fails at stage "config",
     # reading nothing); the others still build. Its input_path is never opened.
     failed: dict[str, AssetJob] = {

@@ -457,6 +457,52 @@ def make_brick_wall(path: Path) -> None:
     write_ply(path, positions, faces, "lopoly demo asset: brick_wall (make_demo_assets.make_brick_wall)")
 
 
+def brick_wall_top_height() -> float:
+    """Highest point of brick_wall's top grid (the same 513² samples make_brick_wall writes)."""
+    g = np.linspace(-1.0, 1.0, 513)
+    X, Z = np.meshgrid(g, g, indexing="xy")
+    return float(0.15 + brick_height(X.ravel(), Z.ravel(), seed=1234).max())
+
+
+def make_brick_wall_carrier(path: Path) -> None:
+    """The hand-made lo-poly of brick_wall: a box over the same 2 x 2 footprint, top at the relief's peak.
+
+    Parallax occlusion mapping assumes a flat carrier with the relief carved into it (heights
+    <= 0): a decimated lo-poly follows the bricks with tilted triangles, and a grazing march
+    across them reads the height field in the wrong frame (validator: parallax_swimming). Every
+    box face is an 8 x 8 (top, bottom) or 8 x 2 (sides) grid, so no triangle is a sliver and
+    the cage rays start close to the surface they bake.
+    """
+    top, k, ks = brick_wall_top_height(), 8, 2
+    g, gy = np.linspace(-1.0, 1.0, k + 1), np.linspace(0.0, top, ks + 1)
+    quads = []  # (rows, cols, 3) vertex grids, one per box face
+    A, B = np.meshgrid(g, g, indexing="ij")
+    quads.append(np.stack([A, np.full_like(A, top), B], -1))   # top
+    quads.append(np.stack([A, np.zeros_like(A), B], -1))       # bottom
+    U, Y = np.meshgrid(g, gy, indexing="ij")
+    for fixed in (-1.0, 1.0):
+        quads.append(np.stack([np.full_like(U, fixed), Y, U], -1))  # x = ±1
+        quads.append(np.stack([U, Y, np.full_like(U, fixed)], -1))  # z = ±1
+    positions, faces, base = [], [], 0
+    for q in quads:
+        r, c = q.shape[:2]
+        vid = base + np.arange(r * c).reshape(r, c)
+        a, b, cc, d = vid[:-1, :-1].ravel(), vid[:-1, 1:].ravel(), vid[1:, :-1].ravel(), vid[1:, 1:].ravel()
+        faces += [np.stack([a, cc, b], 1), np.stack([b, cc, d], 1)]
+        positions.append(q.reshape(-1, 3))
+        base += r * c
+    positions, faces = np.concatenate(positions), np.concatenate(faces)
+    # weld the box faces' shared rims: grid values are bit-identical where faces meet
+    positions, inverse = np.unique(positions, axis=0, return_inverse=True)
+    faces = inverse.reshape(-1)[faces]
+    # the box is convex: each triangle faces away from its centre (the grids' windings differ)
+    tri = positions[faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    inward = np.einsum("ij,ij->i", normal, tri.mean(axis=1) - positions.mean(axis=0)) < 0
+    faces[inward] = faces[inward][:, ::-1]
+    write_ply(path, positions, faces, "lopoly demo asset: brick_wall carrier (make_demo_assets.make_brick_wall_carrier)")
+
+
 def orient_outward(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Flip all faces if the signed volume of a closed, consistently wound mesh is negative."""
     tri = positions[faces] - positions.mean(axis=0)
@@ -676,6 +722,7 @@ ASSETS: dict[str, tuple[str, Callable[[Path], None]]] = {
     "fandisk": ("fandisk.off", copy_shared("fandisk.off")),
     "bracket": ("bracket.ply", make_bracket),
     "brick_wall": ("brick_wall.ply", make_brick_wall),
+    "brick_wall_carrier": ("low_poly/brick_wall.ply", make_brick_wall_carrier),
     "rock": ("rock.ply", make_rock),
     "vase": ("vase.ply", make_vase),
 }
@@ -697,6 +744,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         filename, build = ASSETS[name]
         path = args.out / filename
+        path.parent.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
         build(path)
         seconds = time.perf_counter() - t0

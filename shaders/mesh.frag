@@ -30,9 +30,15 @@ uniform sampler2D u_height_map;          // normalised t in [0, 1]
 uniform float u_height_scale;            // displacement = t * scale + bias, object units
 uniform float u_height_bias;
 uniform int u_parallax_layers;
-// The eye / light ray's tangent-space z is clamped to this (about 84 degrees from the normal)
-// so grazing views cannot push the march across the whole atlas.
-const float PARALLAX_MIN_COS = 0.1;
+// The eye / light ray's tangent-space z is clamped to this (about 88.9 degrees from the normal)
+// so a ray along the surface cannot push the march across the whole atlas. It was 0.1 (84 deg):
+// at the validator's 5-degree grazing view that shortened every offset by 13 %, 60 texels of
+// "swimming" on the brick wall's 0.11-unit height range.
+const float PARALLAX_MIN_COS = 0.02;
+// Grazing rays travel far across the map, so they get more layers (Tatarchuk 2006 varies the
+// count with the view angle): u_parallax_layers per height range of sideways travel, that is
+// u_parallax_layers * ceil(tan(view angle)), at most PARALLAX_MAX_LAYERS.
+const int PARALLAX_MAX_LAYERS = 1024;
 // Self-shadow: an occluder this fraction of the height range above the light ray is full shadow.
 const float PARALLAX_SHADOW_SOFTNESS = 0.05;
 #endif
@@ -95,10 +101,17 @@ vec3 g_N;
 vec2 g_uv_per_unit;    // uv change per object unit along T and B (from screen derivatives)
 vec2 g_duvdx;          // uv derivatives of the rasterised point (for textureGrad in loops)
 vec2 g_duvdy;
+float g_view_slope;
+vec2 g_hgrad;          // the shorter of g_duvdx, g_duvdy in height-map texels (see heightAt)    // sideways travel of the eye ray per unit of height (tan of its angle, clamped)
 
 #if PARALLAX_MODE > 0
+// The march reads heights at the mip level of the pixel footprint's SHORT axis. The usual choice
+// (the long axis) blurs the relief at grazing views, and a height error is multiplied by
+// cot(view angle) in the offset: brick_wall at 5 degrees swam p90 70 texels that way, 8.5 with
+// this. (Hardware anisotropic filtering did as well on heights but llvmpipe's is noisy: stippled
+// self-shadows.) The long axis then aliases a little, which the layer march averages anyway.
 float heightAt(vec2 uv) {
-    return textureGrad(u_height_map, uv, g_duvdx, g_duvdy).r * u_height_scale + u_height_bias;
+    return textureGrad(u_height_map, uv, g_hgrad, g_hgrad).r * u_height_scale + u_height_bias;
 }
 float heightMax() { return max(u_height_bias, u_height_bias + u_height_scale); }
 float heightMin() { return min(u_height_bias, u_height_bias + u_height_scale); }
@@ -112,16 +125,18 @@ vec2 parallaxUV(vec2 uv0, vec2 dir, out float z_hit) {
     z_hit = h;
     return uv0 + h * dir;
 #else
-    // March from the top of the height range down in u_parallax_layers equal steps until the ray
+    // March from the top of the height range down in equal steps (layers, above) until the ray
     // is below the height field (steep parallax), then (POM) intersect the last segment linearly.
     float hmax = heightMax();
-    float layer = (hmax - heightMin()) / float(u_parallax_layers);
+    float range = hmax - heightMin();
+    int layers = min(u_parallax_layers * max(1, int(ceil(g_view_slope))), max(u_parallax_layers, PARALLAX_MAX_LAYERS));
+    float layer = range / float(layers);
     float z = hmax;
     vec2 uv = uv0 + z * dir;
     float h = heightAt(uv);
     float z_prev = z;
     float h_prev = h;
-    for (int i = 1; i <= u_parallax_layers && h < z; ++i) {
+    for (int i = 1; i <= layers && h < z; ++i) {
         z_prev = z;
         h_prev = h;
         z = hmax - float(i) * layer;
@@ -174,6 +189,10 @@ void main() {
     vec3 dpdy = dFdy(p);
     g_duvdx = dFdx(v_uv);
     g_duvdy = dFdy(v_uv);
+#if PARALLAX_MODE > 0
+    vec2 hsize = vec2(textureSize(u_height_map, 0));
+    g_hgrad = length(g_duvdx * hsize) < length(g_duvdy * hsize) ? g_duvdx : g_duvdy;
+#endif
 
     // Geometric normal: the face normal for flat shading, else the interpolated vertex normal.
 #if SHADING_MODEL == SHADING_FLAT
@@ -208,6 +227,7 @@ void main() {
     vec2 dir = vts.xy * g_uv_per_unit;
 #else
     vec2 dir = vts.xy / max(vts.z, PARALLAX_MIN_COS) * g_uv_per_unit;
+    g_view_slope = length(vts.xy) / max(vts.z, PARALLAX_MIN_COS);
 #endif
     uv = parallaxUV(v_uv, dir, z_hit);
 #endif

@@ -173,3 +173,33 @@ def test_killed_build_leaves_no_finished_looking_asset(library, tmp_path):
     manifest = json.loads((out / "manifest.json").read_text())["assets"]
     assert manifest["ball"]["status"] == manifest["box"]["status"] == "ok"
     assert not any((out / ".staging").iterdir())
+
+
+def test_hand_made_low_poly_is_baked_onto_unchanged_and_rebuilt_when_it_changes(tmp_path, capsys):
+    src = tmp_path / "in"
+    (src / "carriers").mkdir(parents=True)
+    write_obj(src / "ball.obj", icosphere(4))
+    carrier = icosphere(1, radius=1.02)  # 80 triangles: a decimation to 300 could never give this
+    write_obj(src / "carriers" / "ball.obj", carrier)
+    (src / "assets.toml").write_text(CONFIG + "low_poly = 'carriers/ball.obj'\n")
+    out = tmp_path / "out"
+    assert run_cli(["build", str(src), "-o", str(out), "-q"], capsys)[0] == 0
+    entry = json.loads((out / "manifest.json").read_text())["assets"]["ball"]
+    assert entry["status"] == "ok"
+    assert entry["triangles"]["output"] == 80 and "decimate" not in entry["timings"]
+    assert entry["timings"]["load_low_poly"] >= 0.0
+    # measured like a decimation: the carrier is 2 % of the radius off the ball (diagonal 2 sqrt 3)
+    h = entry["metrics"]["decimation"]["hausdorff_max"]
+    assert 0.02 / (2 * 3 ** 0.5) * 0.5 < h < 0.2
+    mesh = read_asset_usd(out / "ball" / "ball.usd")
+    assert mesh["face_indices"].shape[0] == 80
+    stamp = (out / "ball" / "ball.usd").stat().st_mtime_ns
+    assert run_cli(["build", str(src), "-o", str(out), "-q"], capsys)[0] == 0
+    assert (out / "ball" / "ball.usd").stat().st_mtime_ns == stamp  # unchanged: no-op
+    write_obj(src / "carriers" / "ball.obj", icosphere(1, radius=1.05))
+    assert run_cli(["build", str(src), "-o", str(out), "-q"], capsys)[0] == 0
+    assert (out / "ball" / "ball.usd").stat().st_mtime_ns != stamp  # the lo-poly is part of the build key
+    (src / "carriers" / "ball.obj").unlink()
+    code, err = run_cli(["build", str(src), "-o", str(out), "-q"], capsys)
+    assert code == 1 and "asset 'ball' [load_low_poly]" in err
+    assert (out / "ball" / "ball.usd").is_file()  # the previous good build is kept

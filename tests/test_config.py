@@ -82,3 +82,18 @@ def test_presets_layer_under_asset_keys():
     assert c.assets["c"].map_resolution == 256 and c.assets["c"].preset == "final"  # the asset's own key wins
     with pytest.raises(ConfigError, match="preset must be one of draft, default, final"):
         parse_config("[defaults]\npreset = 'ultra'\n")
+
+
+def test_low_poly_is_per_asset_inside_the_input_folder_and_not_an_asset(tmp_path):
+    for n in ("wall.ply", "wall_lo.ply"):
+        (tmp_path / n).write_text("x")
+    c = parse_config("[assets.wall]\nlow_poly = 'wall_lo.ply'\n[assets.bad]\nlow_poly = '../../etc/passwd'\n")
+    jobs = {j.name: j for j in discover_jobs(tmp_path, c)}
+    # the hand-made lo-poly is the wall's input, not an asset "wall_lo" of its own
+    assert sorted(jobs) == ["bad", "wall"]
+    assert jobs["wall"].low_poly_path() == tmp_path / "wall_lo.ply"
+    assert "assets.bad.low_poly" in jobs["bad"].error and "leaves the input folder" in jobs["bad"].error
+    with pytest.raises(ConfigError, match="defaults.low_poly is not allowed"):
+        parse_config("[defaults]\nlow_poly = 'x.ply'\n")
+    with pytest.raises(ConfigError, match="must be a non-empty string"):
+        parse_config("[assets.wall]\nlow_poly = 3\n")

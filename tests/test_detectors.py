@@ -228,8 +228,10 @@ def test_shadows_acne_and_peter_panning(good_build, renderer):  # noqa: F811
 
 
 def test_parallax(good_build, renderer):  # noqa: F811
+    # Steep parallax with 1 layer per height range of sideways travel (the shader multiplies the
+    # count by ceil(tan(view angle)), so at the grazing view this is a dozen layers, not one).
     check_pair(D.Parallax(), context(good_build, "tile", renderer),
-               context(good_build, "tile", renderer, parallax_mode="steep", parallax_layers=4),
+               context(good_build, "tile", renderer, parallax_mode="steep", parallax_layers=1),
                "parallax_stair_stepping")
 
     def flip_top_handedness(inputs):

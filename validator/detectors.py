@@ -917,12 +917,30 @@ class Silhouette(_NeedsReference):
         return out
 
 
+def shifted_min_angle(cand: np.ndarray, ref: np.ndarray, ref_mask: np.ndarray, judged: np.ndarray, shift: int) -> np.ndarray:
+    """Degrees from each judged candidate normal to the nearest reference normal within ``shift`` pixels.
+
+    cand, ref: (h, w, 3) normals; ref_mask: (h, w) where the reference has surface; judged: (h, w)
+    pixels to report. Returns the angles at the judged pixels (row-major order).
+    """
+    h, w = judged.shape
+    ys, xs = np.nonzero(judged)
+    c = cand[ys, xs].reshape(-1, 3)
+    best = np.full(ys.shape, np.inf)
+    for dy in range(-shift, shift + 1):
+        for dx in range(-shift, shift + 1):
+            y2, x2 = np.clip(ys + dy, 0, h - 1), np.clip(xs + dx, 0, w - 1)
+            ang = G.angle_deg(c, ref[y2, x2].reshape(-1, 3))
+            best = np.minimum(best, np.where(ref_mask[y2, x2], ang, np.inf))
+    return best
+
+
 class ShadingNormals(_NeedsReference):
     name = "shading_normals"
     description = ("Per view, the shading normal the candidate's shader ends up with (debug view: normal map, "
                    "parallax, frames all applied) against the hi-poly's, at pixels where both show the same "
                    "surface (depths within normal_depth_rel diagonals, silhouettes eroded): the fraction off "
-                   "by more than normal_bad_deg. Catches what the texel checks cannot see in isolation: a "
+                   "by more than normal_bad_deg from every reference normal within normal_shift_px pixels. Catches what the texel checks cannot see in isolation: a "
                    "frame/map mismatch, averaged creases, inverted faces, wrong normal-map space.")
     artifacts = ("shading_normal_mismatch",)
 
@@ -934,8 +952,7 @@ class ShadingNormals(_NeedsReference):
             both = erode(c.mask, 2) & erode(r.mask, 2)
             with np.errstate(invalid="ignore"):
                 both &= np.abs(c.depth - r.depth) < cfg.normal_depth_rel * ctx.diagonal
-            ang = G.angle_deg(c.color.reshape(-1, 3) * 2.0 - 1.0, r.color.reshape(-1, 3) * 2.0 - 1.0).reshape(both.shape)
-            a = ang[both]
+            a = shifted_min_angle(c.color * 2.0 - 1.0, r.color * 2.0 - 1.0, r.mask, both, cfg.normal_shift_px)
             frac = float((a > cfg.normal_bad_deg).mean()) if a.size else 0.0
             out.append(self.finding("shading_normal_mismatch", v.name,
                                     f"fraction of pixels with normals > {cfg.normal_bad_deg:g} deg apart", frac,

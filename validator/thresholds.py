@@ -135,9 +135,12 @@ class ValidateConfig:
     boundary_extra_max: float = 0.02
     non_manifold_extra_max: int = 0
     # Shading normals (debug view): pixels where candidate and reference see the same surface
-    # (depths within normal_depth_rel diagonals) and the normals differ by > normal_bad_deg.
-    # Clean: <= 0.5 % (brick_wall's POM: 7 %); averaged creases, sRGB-encoded maps: > 6 %.
+    # (depths within normal_depth_rel diagonals) and the normals differ by > normal_bad_deg from
+    # every reference normal within normal_shift_px pixels (sub-pixel relief such as brick_wall's
+    # 5-texel bevels lands a pixel off in either render: 7.9 % of its pixels without the shift).
+    # Clean: <= 0.5 %; averaged creases, sRGB-encoded maps: > 6 %.
     normal_depth_rel: float = 0.01
+    normal_shift_px: int = 1
     normal_bad_deg: float = 35.0
     normal_bad_fraction: float = 0.06
     # Shadows vs Embree shadow rays from the reconstructed positions (against the candidate's own
@@ -221,6 +224,7 @@ _RANGES = {
     "hole_fraction": (float, 0.0, 1.0),
     "normal_depth_rel": (float, 0.0, 10.0),
     "normal_bad_deg": (float, 0.0, 180.0),
+    "normal_shift_px": (int, 0, 4),
     "normal_bad_fraction": (float, 0.0, 1.0),
     "shadow_edge_band_px": (int, 0, 64),
     "shadow_min_cos": (float, 0.0, 1.0),
