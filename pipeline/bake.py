@@ -14,10 +14,10 @@ with M = [T B N], the exact inverse of that decode, so a MikkTSpace engine
 reproduces n_hi up to quantisation.
 
 Speed: the per-sample arithmetic (interpolation, normalisation, the
-tangent-space encode) runs in blocks of ``SHADE_BLOCK`` samples so that each
-block's temporaries stay in the L2 cache; the dilation's nearest-texel map
-depends only on the coverage, so it is computed once for all maps, on a second
-thread while the queries and the shading run.  Measured by
+tangent-space encode) runs in compiled kernels (pipeline/kernels.py, numba),
+one pass per sample, on the scene's threads over equal parts; the dilation's
+nearest-texel map depends only on the coverage, so it is computed once for all
+maps, on a second thread while the queries and the shading run.  Measured by
 ``benchmarks/bench_bake.py``.
 """
 from __future__ import annotations
@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import constants as C
+from . import kernels
 from .errors import BakeError
 from .texels import TexelSamples, coverage_mask, interpolate, rasterize_uv
 
@@ -52,7 +53,7 @@ class BakeOptions:
 # thread: two threads shading alternate blocks were no faster on this VM (the
 # GIL changes hands around every ~10 us numpy call), whereas the dilation map,
 # one long scipy call that releases the GIL, overlaps well.
-SHADE_BLOCK = 16384
+MIN_SPLIT_SAMPLES = 32768  # fewer samples run on one thread (a thread start costs more)
 
 
 @dataclass(frozen=True)
@@ -166,97 +167,33 @@ def find_hi_points(scene, p: np.ndarray, n_unit: np.ndarray, options: BakeOption
     return tri, bary, height, missed
 
 
-# ------------------------------------------------------------ block shading
+# ------------------------------------------------------------ per-sample shading (pipeline/kernels.py)
 def _corner_table(corner_values: np.ndarray) -> np.ndarray:
     """(m,3,c) per-corner values -> (c,3,m) contiguous float64, one row per (component, corner)."""
     return np.ascontiguousarray(np.asarray(corner_values, dtype=np.float64).transpose(2, 1, 0))
 
 
-def _interp_block(table: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
-    """Barycentric interpolation for one block: table (c,3,m), tri (n,), bary (n,3) -> (c,n).
-
-    The same arithmetic, in the same order, as ``texels.interpolate``.
-    """
-    b0, b1, b2 = bary[:, 0], bary[:, 1], bary[:, 2]
-    out = np.empty((table.shape[0], tri.shape[0]))
-    for j in range(table.shape[0]):
-        o = out[j]
-        np.multiply(b0, table[j, 0].take(tri), out=o)
-        o += b1 * table[j, 1].take(tri)
-        o += b2 * table[j, 2].take(tri)
-    return out
-
-
-def _normalize_block(v: np.ndarray, fallback=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """Unit columns of v (3,n), in place; columns no longer than BAKE_MIN_VECTOR_LENGTH get ``fallback``."""
-    length = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    ok = length > C.BAKE_MIN_VECTOR_LENGTH
-    if ok.all():
-        v /= length
-    else:
-        v /= np.where(ok, length, 1.0)
-        v[:, ~ok] = np.asarray(fallback, dtype=np.float64)[:, None]
-    return v
-
-
-def _encode_block(n: np.ndarray, T: np.ndarray, N: np.ndarray, sign: np.ndarray) -> np.ndarray:
-    """``encode_tangent_space`` for the basis of ``tangent_basis`` (B = sign * N x T), on (3,n) columns.
-
-    With C = N x T the rows of adj(M) are sign (|N|^2 T - (N.T) N), C, sign (|T|^2 N - (N.T) T)
-    and det M = sign |C|^2, so t = M^-1 n is parallel to
-    (|N|^2 (T.n) - (N.T)(N.n),  sign (C.n),  |T|^2 (N.n) - (N.T)(T.n)).
-    The singular-basis test |det| > BAKE_MIN_BASIS_DET |T||B||N| reads
-    |C| > BAKE_MIN_BASIS_DET |T||N| since |B| = |C|.
-    """
-    c0 = N[1] * T[2] - N[2] * T[1]
-    c1 = N[2] * T[0] - N[0] * T[2]
-    c2 = N[0] * T[1] - N[1] * T[0]
-    cc = c0 * c0 + c1 * c1 + c2 * c2
-    nn = N[0] * N[0] + N[1] * N[1] + N[2] * N[2]
-    tt = T[0] * T[0] + T[1] * T[1] + T[2] * T[2]
-    nt = N[0] * T[0] + N[1] * T[1] + N[2] * T[2]
-    tn = T[0] * n[0] + T[1] * n[1] + T[2] * n[2]
-    nn_ = N[0] * n[0] + N[1] * n[1] + N[2] * n[2]
-    out = np.empty_like(n)
-    np.multiply(nn, tn, out=out[0])
-    out[0] -= nt * nn_
-    np.multiply(c0, n[0], out=out[1])
-    out[1] += c1 * n[1]
-    out[1] += c2 * n[2]
-    out[1] *= sign
-    np.multiply(tt, nn_, out=out[2])
-    out[2] -= nt * tn
-    length = np.sqrt(out[0] * out[0] + out[1] * out[1] + out[2] * out[2])
-    # |M^-1 n| = length / |C|^2 must exceed BAKE_MIN_VECTOR_LENGTH, as in normalize_rows.
-    ok = (cc > (C.BAKE_MIN_BASIS_DET * C.BAKE_MIN_BASIS_DET) * tt * nn) & (length > C.BAKE_MIN_VECTOR_LENGTH * cc)
-    if ok.all():
-        out /= length
-    else:
-        out /= np.where(ok, length, 1.0)
-        out[:, ~ok] = np.array([0.0, 0.0, 1.0])[:, None]
-    return out
-
-
-def _run_blocks(fn, k: int) -> None:
-    """fn(a, b) over [0, k) in SHADE_BLOCK pieces."""
-    for a in range(0, k, SHADE_BLOCK):
-        fn(a, min(a + SHADE_BLOCK, k))
+def _run_split(fn, k: int, threads: int) -> None:
+    """fn(a, b) over [0, k) in ``threads`` equal parts on threads (fn is a nogil kernel call)."""
+    edges = np.linspace(0, k, max(1, threads) + 1).astype(np.int64)
+    if threads <= 1 or k < MIN_SPLIT_SAMPLES:
+        fn(0, k)
+        return
+    with cf.ThreadPoolExecutor(max_workers=threads) as pool:
+        for f in [pool.submit(fn, int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]:
+            f.result()
 
 
 def _dilation_source(coverage: np.ndarray, padding: int) -> tuple[np.ndarray, np.ndarray]:
     """What ``images.dilate(map, coverage, padding)`` does to any map, as indices.
 
     Returns (grow, source): flat indices of the texels the dilation fills and of
-    the covered texel each one copies.  Dilating an image of texel indices gives
-    exactly the nearest-texel choice (ties included) that dilating each map would.
+    the covered texel each one copies (pipeline.kernels.nearest_covered, which
+    images.dilate applies too), so it is computed once for all maps.
     """
-    from .images import dilate
+    from .kernels import nearest_covered
 
-    res = coverage.shape[0]
-    index = np.arange(res * res, dtype=np.float64).reshape(coverage.shape)  # exact below 2^53
-    out, grown = dilate(index, coverage, padding)
-    grow = np.flatnonzero(grown.ravel() & ~coverage.ravel())
-    return grow, out.ravel()[grow].astype(np.int64)
+    return nearest_covered(coverage, padding)
 
 
 def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, options: BakeOptions) -> BakedMaps:
@@ -290,12 +227,10 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         p = np.empty((k, 3))
         n_unit = np.empty((k, 3))
 
-        def lo_points(a: int, b: int) -> None:
-            v = _interp_block(pos_nrm, lo_tri[a:b], lo_bary[a:b])
-            p[a:b] = v[:3].T
-            n_unit[a:b] = _normalize_block(v[3:]).T
-
-        _run_blocks(lo_points, k)
+        lo_tri = np.ascontiguousarray(lo_tri, dtype=np.int64)
+        lo_bary = np.ascontiguousarray(lo_bary, dtype=np.float64)
+        _run_split(lambda a, b: kernels.lo_points(pos_nrm, lo_tri, lo_bary, a, b, p, n_unit,
+                                                  C.BAKE_MIN_VECTOR_LENGTH), k, threads)
         tri, bary, height, missed = find_hi_points(hi_scene, p, n_unit, options)
         del p, n_unit
         timings["queries"] = time.perf_counter() - t0
@@ -305,27 +240,16 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         hn = hn.reshape(hn.shape[0], 9)
         n_obj = np.empty((3, k)) if want_object else None
         n_tan = np.empty((3, k)) if want_tangent else None
-        if want_tangent:
-            frame = _corner_table(np.concatenate([lo.corner_tangents, lo.corner_normals], axis=2))  # T xyz, sign, N xyz
-
-        def shade(a: int, b: int) -> None:
-            rows = hn.take(tri[a:b], axis=0)  # (n,9): corner-major normals of the hit triangles
-            bb = bary[a:b]
-            nh = np.empty((3, b - a))
-            for j in range(3):
-                o = nh[j]
-                np.multiply(bb[:, 0], rows[:, j], out=o)
-                o += bb[:, 1] * rows[:, 3 + j]
-                o += bb[:, 2] * rows[:, 6 + j]
-            _normalize_block(nh)
-            if n_obj is not None:
-                n_obj[:, a:b] = nh
-            if n_tan is not None:
-                f = _interp_block(frame, lo_tri[a:b], lo_bary[a:b])
-                sign = np.where(f[3] >= 0, 1.0, -1.0)
-                n_tan[:, a:b] = _encode_block(nh, f[:3], f[4:], sign)
-
-        _run_blocks(shade, k)
+        frame = (_corner_table(np.concatenate([lo.corner_tangents, lo.corner_normals], axis=2))  # T xyz, sign, N xyz
+                 if want_tangent else np.zeros((8, 3, 1)))
+        hn = np.ascontiguousarray(hn)
+        tri = np.ascontiguousarray(tri, dtype=np.int64)
+        bary = np.ascontiguousarray(bary, dtype=np.float64)
+        unused = np.empty((3, 0))
+        _run_split(lambda a, b: kernels.shade(
+            hn, tri, bary, frame, lo_tri, lo_bary, a, b,
+            n_obj if want_object else unused, n_tan if want_tangent else unused, want_object, want_tangent,
+            C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET), k, threads)
         flat = samples.pixel[:, 0].astype(np.int64) * res + samples.pixel[:, 1]
         counts = np.bincount(flat, minlength=res * res)
         covered = counts > 0

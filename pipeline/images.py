@@ -18,8 +18,9 @@ What lands in the file, measured with OIIO 3.2:
 
 Dilation: the map is extended from the covered texels outward by a bounded
 number of texel rings (8-neighbour rings, i.e. chessboard distance), each new
-texel taking the value of its nearest covered texel (Euclidean; Danielsson 1980
-distance transform via scipy).  OpenImageIO's ``ImageBufAlgo.fillholes_pushpull``
+texel taking the value of its nearest covered texel (Euclidean), searched in a
+window around chart borders only by a compiled kernel (pipeline/kernels.py; a
+whole-image scipy distance transform took 0.5 s at 2048²).  OpenImageIO's ``ImageBufAlgo.fillholes_pushpull``
 fills every hole of the image with no radius bound, so it is not used.
 """
 from __future__ import annotations
@@ -174,21 +175,20 @@ def dilate(pixels: np.ndarray, mask: np.ndarray, texels: int) -> tuple[np.ndarra
     pixels: (h,w) or (h,w,c); mask: (h,w) bool, True = covered.  Every uncovered
     texel within chessboard distance ``texels`` of a covered one (the union of
     ``texels`` 8-neighbour rings) takes the value of its nearest covered texel
-    (Euclidean; ties as scipy resolves them).  Returns new (pixels, mask); the
-    inputs are not modified.  Nothing changes when the mask is empty or full or
-    ``texels`` <= 0.
+    (Euclidean; ties by (dy, dx), pipeline.kernels.nearest_covered).  Returns new
+    (pixels, mask); the inputs are not modified.  Nothing changes when the mask is
+    empty or full or ``texels`` <= 0.
     """
-    from scipy import ndimage
+    from .kernels import nearest_covered
 
     px = np.asarray(pixels)
     m = np.asarray(mask, dtype=bool)
     if m.shape != px.shape[:2]:
         raise ExportError(f"dilate: mask {m.shape} does not match pixels {px.shape}")
     out = px.copy()
-    if texels <= 0 or m.all() or not m.any():
-        return out, m.copy()
-    ring = ndimage.distance_transform_cdt(~m, metric="chessboard")
-    grow = ~m & (ring <= texels)
-    _, (ri, ci) = ndimage.distance_transform_edt(~m, return_distances=True, return_indices=True)
-    out[grow] = px[ri[grow], ci[grow]]
-    return out, m | grow
+    grow, source = nearest_covered(m, int(texels))
+    flat = out.reshape((-1,) + px.shape[2:])
+    flat[grow] = px.reshape((-1,) + px.shape[2:])[source]
+    grown = m.copy()
+    grown.reshape(-1)[grow] = True
+    return out, grown

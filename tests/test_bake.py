@@ -227,3 +227,44 @@ def test_grazing_and_missing_rays_fall_back_to_closest_point():
     assert maps.miss[maps.coverage].mean() > 0.8
     assert maps.stats["ray_misses"] > 0
     assert np.isfinite(maps.normal_object).all() and np.isfinite(maps.height).all()
+
+
+def test_compiled_shading_kernels_match_the_numpy_reference_including_degenerate_frames():
+    """kernels.lo_points / kernels.shade against normalize_rows + tangent_basis + encode_tangent_space."""
+    from pipeline import constants as C
+    from pipeline import kernels
+    from pipeline.bake import normalize_rows
+
+    rng = np.random.default_rng(7)
+    m_lo, m_hi, k = 50, 80, 4000
+    hi_n = rng.normal(size=(m_hi, 3, 3))
+    hi_n[0] = 0.0  # a hi triangle with zero normals: falls back to +Z
+    lo_pos, lo_n = rng.normal(size=(m_lo, 3, 3)), rng.normal(size=(m_lo, 3, 3))
+    lo_t = np.concatenate([rng.normal(size=(m_lo, 3, 3)), rng.choice([-1.0, 1.0], size=(m_lo, 3, 1))], axis=2)
+    lo_t[1, :, :3] = lo_n[1]  # T parallel to N: singular basis, encodes +Z
+    lo_n[2] = 0.0  # zero lo normal
+    tri, lo_tri = rng.integers(0, m_hi, k), rng.integers(0, m_lo, k)
+    tri[:50], lo_tri[50:100], lo_tri[100:150] = 0, 1, 2
+    bary, lo_bary = rng.dirichlet([1, 1, 1], k), rng.dirichlet([1, 1, 1], k)
+
+    def interp(corner, t, b):
+        return np.einsum("kc,kcj->kj", b, corner[t])
+
+    table = lambda v: np.ascontiguousarray(v.transpose(2, 1, 0))  # noqa: E731
+    p, n = np.empty((k, 3)), np.empty((k, 3))
+    kernels.lo_points(table(np.concatenate([lo_pos, lo_n], 2)), lo_tri, lo_bary, 0, k, p, n, C.BAKE_MIN_VECTOR_LENGTH)
+    assert np.allclose(p, interp(lo_pos, lo_tri, lo_bary), rtol=0, atol=1e-14)
+    assert np.allclose(n, normalize_rows(interp(lo_n, lo_tri, lo_bary))[0], rtol=0, atol=1e-14)
+    assert (n[100:150] == (0.0, 0.0, 1.0)).all()
+
+    n_obj, n_tan = np.empty((3, k)), np.empty((3, k))
+    frame = table(np.concatenate([lo_t, lo_n], 2))
+    kernels.shade(np.ascontiguousarray(hi_n.reshape(m_hi, 9)), tri, bary, frame, lo_tri, lo_bary, 0, k, n_obj, n_tan,
+                  True, True, C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET)
+    ref_obj = normalize_rows(interp(hi_n, tri, bary))[0]
+    assert np.allclose(n_obj.T, ref_obj, rtol=0, atol=1e-14) and (n_obj.T[:50] == (0.0, 0.0, 1.0)).all()
+    t_i = interp(lo_t, lo_tri, lo_bary)
+    basis = tangent_basis(t_i[:, :3], interp(lo_n, lo_tri, lo_bary), np.where(t_i[:, 3] >= 0, 1.0, -1.0))
+    ref_tan = encode_tangent_space(ref_obj, *basis)
+    assert np.allclose(n_tan.T, ref_tan, rtol=0, atol=1e-12)
+    assert (n_tan.T[50:150] == (0.0, 0.0, 1.0)).all() and np.isfinite(n_tan).all()

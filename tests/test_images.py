@@ -158,3 +158,25 @@ def test_dilation_never_reaches_farther_than_n(h, w, n, seed):
         assert not m.any()
     # every filled value is some covered value
     assert np.isin(out[m & ~mask], px[mask]).all()
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(2, 40), st.integers(2, 40), st.integers(1, 6), st.floats(0.01, 0.6), st.integers(0, 2**32 - 1))
+def test_dilation_copies_a_nearest_covered_texel_as_scipys_distance_transform_finds_it(h, w, n, density, seed):
+    """The windowed kernel against scipy's exact Euclidean distance transform (Danielsson) over the whole image."""
+    from scipy import ndimage
+
+    from pipeline.kernels import nearest_covered
+
+    mask = np.random.default_rng(seed).random((h, w)) < density
+    grow, source = nearest_covered(mask, n)
+    if not mask.any() or mask.all():
+        assert grow.size == 0
+        return
+    ring = ndimage.distance_transform_cdt(~mask, metric="chessboard")
+    assert np.array_equal(grow, np.flatnonzero((~mask & (ring <= n)).ravel()))
+    assert mask.ravel()[source].all()
+    dist = ndimage.distance_transform_edt(~mask).ravel()[grow]
+    gy, gx = np.divmod(grow, w)
+    sy, sx = np.divmod(source, w)
+    assert np.allclose(np.hypot(gy - sy, gx - sx), dist, rtol=0, atol=1e-12)

@@ -1,0 +1,159 @@
+"""Compiled inner loops (numba), for the steps numpy cannot express without whole-image passes.
+
+Each kernel is a plain function over numpy arrays, compiled once and cached on disk
+(``cache=True``: the first build on a machine pays ~1 s per kernel, later processes load
+it), and ``nogil=True`` so that it runs beside Embree's threads instead of holding the
+interpreter.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+def window_offsets(radius: int) -> np.ndarray:
+    """(k, 3) int64 rows (d², dy, dx) of every offset with |dy|, |dx| <= radius, nearest first.
+
+    Equal distances are ordered by (dy, dx): this order is the dilation's tie rule.
+    """
+    r = np.arange(-radius, radius + 1)
+    dy, dx = np.meshgrid(r, r, indexing="ij")
+    rows = np.stack([dy * dy + dx * dx, dy, dx], axis=-1).reshape(-1, 3)
+    order = np.lexsort((rows[:, 2], rows[:, 1], rows[:, 0]))
+    return np.ascontiguousarray(rows[order], dtype=np.int64)
+
+
+@njit(cache=True, nogil=True)
+def _nearest_covered(mask, texels, offsets):
+    h, w = mask.shape
+    grow = np.zeros((h, w), dtype=np.bool_)
+    # 1. the uncovered texels within chessboard distance `texels` of a covered one: stamp a
+    #    window around each covered texel that has an uncovered 8-neighbour (chart borders only)
+    for y in range(h):
+        for x in range(w):
+            if not mask[y, x]:
+                continue
+            border = False
+            for j in range(max(y - 1, 0), min(y + 2, h)):
+                for i in range(max(x - 1, 0), min(x + 2, w)):
+                    if not mask[j, i]:
+                        border = True
+            if not border:
+                continue
+            for j in range(max(y - texels, 0), min(y + texels + 1, h)):
+                for i in range(max(x - texels, 0), min(x + texels + 1, w)):
+                    if not mask[j, i]:
+                        grow[j, i] = True
+    n = 0
+    for y in range(h):
+        for x in range(w):
+            if grow[y, x]:
+                n += 1
+    target = np.empty(n, dtype=np.int64)
+    source = np.empty(n, dtype=np.int64)
+    # 2. each grown texel copies the first covered texel in (distance, dy, dx) order
+    k = 0
+    for y in range(h):
+        for x in range(w):
+            if not grow[y, x]:
+                continue
+            target[k] = y * w + x
+            source[k] = -1
+            for o in range(offsets.shape[0]):
+                j = y + offsets[o, 1]
+                i = x + offsets[o, 2]
+                if 0 <= j < h and 0 <= i < w and mask[j, i]:
+                    source[k] = j * w + i
+                    break
+            k += 1
+    return target, source
+
+
+def nearest_covered(mask: np.ndarray, texels: int) -> tuple[np.ndarray, np.ndarray]:
+    """Dilation as indices: (grow, source) flat indices into the (h, w) image.
+
+    grow: every uncovered texel within chessboard distance ``texels`` of a covered one
+    (``texels`` 8-neighbour rings), in row-major order; source: the covered texel nearest to
+    it (Euclidean), ties broken by (dy, dx). The search window is ceil(texels * sqrt 2) wide
+    because a texel ``texels`` rings out may have its nearest covered texel off the diagonal.
+    """
+    m = np.ascontiguousarray(mask, dtype=np.bool_)
+    if texels <= 0 or m.all() or not m.any():
+        empty = np.empty(0, dtype=np.int64)
+        return empty, empty
+    offsets = window_offsets(int(math.ceil(texels * math.sqrt(2.0))))
+    return _nearest_covered(m, int(texels), offsets)
+
+
+# ------------------------------------------------------------ bake: per-sample arithmetic
+# The same operations in the same order as the numpy block code they replace (bake.py
+# _interp_block / _normalize_block / _encode_block), without fastmath, so results are
+# bit-identical; one pass per sample instead of one array pass per term.
+
+
+@njit(cache=True, nogil=True)
+def _unit3(x, y, z, min_length):
+    length = math.sqrt(x * x + y * y + z * z)
+    if length > min_length:
+        return x / length, y / length, z / length
+    return 0.0, 0.0, 1.0
+
+
+@njit(cache=True, nogil=True)
+def lo_points(table, tri, bary, a, b, p_out, n_out, min_length):
+    """Samples [a, b): lo-poly position and unit normal. table: (6, 3, m) corner-major xyz|normal."""
+    for s in range(a, b):
+        t = tri[s]
+        b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
+        v = np.empty(6)
+        for j in range(6):
+            v[j] = b0 * table[j, 0, t] + b1 * table[j, 1, t] + b2 * table[j, 2, t]
+        p_out[s, 0], p_out[s, 1], p_out[s, 2] = v[0], v[1], v[2]
+        n_out[s, 0], n_out[s, 1], n_out[s, 2] = _unit3(v[3], v[4], v[5], min_length)
+
+
+@njit(cache=True, nogil=True)
+def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, want_tan, min_length, min_det):
+    """Samples [a, b): hi-poly unit normal (object space) and its MikkTSpace tangent-space encoding.
+
+    hn: (M, 9) hi-poly corner normals; frame: (8, 3, m) lo-poly corner T xyz, sign, N xyz;
+    n_obj, n_tan: (3, k) outputs (written when want_obj / want_tan).
+    """
+    for s in range(a, b):
+        h = tri[s]
+        b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
+        x = b0 * hn[h, 0] + b1 * hn[h, 3] + b2 * hn[h, 6]
+        y = b0 * hn[h, 1] + b1 * hn[h, 4] + b2 * hn[h, 7]
+        z = b0 * hn[h, 2] + b1 * hn[h, 5] + b2 * hn[h, 8]
+        x, y, z = _unit3(x, y, z, min_length)
+        if want_obj:
+            n_obj[0, s], n_obj[1, s], n_obj[2, s] = x, y, z
+        if not want_tan:
+            continue
+        t = lo_tri[s]
+        c0, c1, c2 = lo_bary[s, 0], lo_bary[s, 1], lo_bary[s, 2]
+        f = np.empty(8)
+        for j in range(8):
+            f[j] = c0 * frame[j, 0, t] + c1 * frame[j, 1, t] + c2 * frame[j, 2, t]
+        sign = 1.0 if f[3] >= 0 else -1.0
+        T0, T1, T2, N0, N1, N2 = f[0], f[1], f[2], f[4], f[5], f[6]
+        # t = M^-1 n for M = [T, sign N x T, N]: see bake._encode_block for the algebra
+        k0 = N1 * T2 - N2 * T1
+        k1 = N2 * T0 - N0 * T2
+        k2 = N0 * T1 - N1 * T0
+        cc = k0 * k0 + k1 * k1 + k2 * k2
+        nn = N0 * N0 + N1 * N1 + N2 * N2
+        tt = T0 * T0 + T1 * T1 + T2 * T2
+        nt = N0 * T0 + N1 * T1 + N2 * T2
+        tn = T0 * x + T1 * y + T2 * z
+        nn_ = N0 * x + N1 * y + N2 * z
+        e0 = nn * tn - nt * nn_
+        e1 = (k0 * x + k1 * y + k2 * z) * sign
+        e2 = tt * nn_ - nt * tn
+        length = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        if cc > (min_det * min_det) * tt * nn and length > min_length * cc:
+            n_tan[0, s], n_tan[1, s], n_tan[2, s] = e0 / length, e1 / length, e2 / length
+        else:
+            n_tan[0, s], n_tan[1, s], n_tan[2, s] = 0.0, 0.0, 1.0
