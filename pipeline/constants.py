@@ -85,15 +85,6 @@ USD_CRATE_MAGIC = b"PXR-USDC"
 # sub-cell centres inside each texel (n = 1, 2, 4), so the mean of a texel's
 # samples is its centre and the pattern is the same on every run.
 SAMPLES_PER_TEXEL_CHOICES = (1, 4, 16)
-# The vectorised rasteriser works on triangles whose bounding boxes hold at most
-# this many samples at a time: ~60 bytes of temporaries per sample keep a chunk
-# near 0.25 GB whatever the map size (the output itself is ~40 bytes a sample).
-RASTER_CANDIDATE_CHUNK = 4_000_000
-# Samples are written in runs of at most this many: every temporary (<= 8 MB)
-# then stays below glibc's mmap threshold and reuses already-touched heap pages;
-# fresh pages cost ~1.8 s/GB to fault in on this machine (measured), more than
-# the arithmetic.
-RASTER_EMIT_CHUNK = 1 << 20
 # Rays are handed to Embree in chunks of at most this size (float32 copies made
 # per chunk, inside the worker thread, so the numpy work overlaps Embree's);
 # 64k rays keep a chunk's temporaries (~5 MB) near the cache, and measured as

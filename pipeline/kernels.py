@@ -157,3 +157,131 @@ def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, w
             n_tan[0, s], n_tan[1, s], n_tan[2, s] = e0 / length, e1 / length, e2 / length
         else:
             n_tan[0, s], n_tan[1, s], n_tan[2, s] = 0.0, 0.0, 1.0
+
+
+# ------------------------------------------------------------ UV rasteriser (texels.py)
+@njit(cache=True, nogil=True)
+def _triangle_samples(t, P, A, B, Cc, incl, N, n, write, start, tri_o, pixel_o, si_o, bary_o, covered):
+    """Samples of triangle t: count them (write False; marks ``covered`` texels) or write them from
+    ``start``; returns the count.
+
+    Row by row over the clipped bounding box, the exact predicate of texels._pred on every
+    candidate (F = A x + (B y + C), the top-left rule on F == 0): the same expressions as the
+    numpy rasteriser, so coverage is identical; barycentrics are F / (F0 + F1 + F2).
+    """
+    y0 = max(math.ceil(min(P[t, 0, 1], P[t, 1, 1], P[t, 2, 1])), 0.0)
+    y1 = min(math.floor(max(P[t, 0, 1], P[t, 1, 1], P[t, 2, 1])), N - 1.0)
+    x0 = max(math.ceil(min(P[t, 0, 0], P[t, 1, 0], P[t, 2, 0])), 0.0)
+    x1 = min(math.floor(max(P[t, 0, 0], P[t, 1, 0], P[t, 2, 0])), N - 1.0)
+    if y1 < y0 or x1 < x0:
+        return 0
+    shift = 0
+    while (1 << (shift + 1)) <= n:
+        shift += 1
+    k = 0
+    g = np.empty(3)
+    f = np.empty(3)
+    for yi in range(int(y0), int(y1) + 1):
+        yf = float(yi)
+        for j in range(3):
+            g[j] = B[t, j] * yf + Cc[t, j]
+        seen = False
+        for xi in range(int(x0), int(x1) + 1):
+            xf = float(xi)
+            inside = True
+            for j in range(3):
+                f[j] = A[t, j] * xf + g[j]
+                if not (f[j] > 0 or (f[j] == 0 and incl[t, j])):
+                    inside = False
+            if not inside:
+                if seen:
+                    break  # the inside set of a row is one interval (monotone edge functions)
+                continue
+            seen = True
+            total = f[0] + f[1] + f[2]
+            if not total > 0:
+                continue
+            if not write:
+                covered[yi >> shift, xi >> shift] = True
+            else:
+                s = start + k
+                tri_o[s] = t
+                pixel_o[s, 0] = yi >> shift
+                pixel_o[s, 1] = xi >> shift
+                si_o[s] = (yi & (n - 1)) * n + (xi & (n - 1))
+                for j in range(3):
+                    bary_o[s, j] = max(f[j] / total, 0.0)
+            k += 1
+    return k
+
+
+@njit(cache=True, nogil=True)
+def raster_count(ids, P, A, B, Cc, incl, N, n, counts, covered):
+    """counts[i] = number of samples of triangle ids[i]; covered (res, res) marks their texels."""
+    dummy_i = np.empty(0, np.int32)
+    dummy_p = np.empty((0, 2), np.int32)
+    dummy_b = np.empty((0, 3))
+    for i in range(ids.shape[0]):
+        counts[i] = _triangle_samples(ids[i], P, A, B, Cc, incl, N, n, False, 0, dummy_i, dummy_p, dummy_i, dummy_b,
+                                      covered)
+
+
+@njit(cache=True, nogil=True)
+def raster_fill(ids, offsets, P, A, B, Cc, incl, N, n, tri_o, pixel_o, si_o, bary_o):
+    """Write the samples of triangle ids[i] from offsets[i] (raster_count's running sum)."""
+    no_cover = np.zeros((1, 1), np.bool_)
+    for i in range(ids.shape[0]):
+        _triangle_samples(ids[i], P, A, B, Cc, incl, N, n, True, offsets[i], tri_o, pixel_o, si_o, bary_o, no_cover)
+
+
+@njit(cache=True, nogil=True)
+def border_candidates(T, ids, covered, res):
+    """(triangle, row, col) of every uncovered texel whose open square meets triangle ids[i]'s.
+
+    T: (m, 3, 2) corners as (x = col, y = row) in texel units. The strip clipping of
+    texels._strip_spans, one (triangle, row) at a time; order: triangle, row, column.
+    """
+    cap = 1024
+    tri = np.empty(cap, np.int64)
+    rows = np.empty(cap, np.int64)
+    cols = np.empty(cap, np.int64)
+    k = 0
+    for i in range(ids.shape[0]):
+        t = ids[i]
+        ymin = min(T[t, 0, 1], T[t, 1, 1], T[t, 2, 1])
+        ymax = max(T[t, 0, 1], T[t, 1, 1], T[t, 2, 1])
+        r0 = int(min(max(math.floor(ymin), 0.0), float(res)))
+        r1 = int(min(max(math.ceil(ymax) - 1.0, -1.0), res - 1.0))
+        for r in range(r0, r1 + 1):
+            xmin, xmax = np.inf, -np.inf
+            for e in range(3):
+                px, py = T[t, e, 0], T[t, e, 1]
+                qx, qy = T[t, (e + 1) % 3, 0], T[t, (e + 1) % 3, 1]
+                ylo = max(min(py, qy), float(r))
+                yhi = min(max(py, qy), r + 1.0)
+                if not ylo <= yhi:
+                    continue
+                dy = qy - py
+                if dy == 0:
+                    xa, xb = px, qx
+                else:
+                    slope = (qx - px) / dy
+                    xa = px + (ylo - py) * slope
+                    xb = px + (yhi - py) * slope
+                xmin = min(xmin, min(xa, xb))
+                xmax = max(xmax, max(xa, xb))
+            if not (math.isfinite(xmin) and math.isfinite(xmax)):
+                continue
+            c0 = int(min(max(math.floor(xmin), 0.0), float(res)))
+            c1 = int(min(max(math.ceil(xmax) - 1.0, -1.0), res - 1.0))
+            for c in range(c0, c1 + 1):
+                if covered[r, c]:
+                    continue
+                if k == cap:
+                    cap *= 2
+                    tri2, rows2, cols2 = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
+                    tri2[:k], rows2[:k], cols2[:k] = tri[:k], rows[:k], cols[:k]
+                    tri, rows, cols = tri2, rows2, cols2
+                tri[k], rows[k], cols[k] = t, r, c
+                k += 1
+    return tri[:k], rows[:k], cols[:k]

@@ -2,7 +2,6 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from pipeline import constants as C
 from pipeline import texels as T
 from pipeline.errors import BakeError
 from pipeline.texels import coverage_mask, interpolate, rasterize_uv, sample_offsets, sample_uv, uv_to_image
@@ -141,17 +140,16 @@ def test_random_layout_agrees_with_brute_force_and_each_sample_is_unique():
     assert (owner[outside_all] == -1).all()
 
 
-def test_chunking_does_not_change_the_result(monkeypatch):
+def test_threads_do_not_change_the_result():
     rng = np.random.default_rng(1)
     tri = rng.random((200, 3, 2))
-    full = rasterize_uv(tri, 64, 4, conservative=True)
-    monkeypatch.setattr(C, "RASTER_CANDIDATE_CHUNK", 500)
-    small = rasterize_uv(tri, 64, 4, conservative=True)
-    a = np.lexsort((full.triangle, keys(full)))
-    b = np.lexsort((small.triangle, keys(small)))
-    assert np.array_equal(keys(full)[a], keys(small)[b])
-    assert np.array_equal(full.triangle[a], small.triangle[b])
-    assert np.allclose(full.bary[a], small.bary[b])
+    for spp in (1, 4):
+        one = rasterize_uv(tri, 64, spp, conservative=True, threads=1)
+        for threads in (2, 3):
+            many = rasterize_uv(tri, 64, spp, conservative=True, threads=threads)
+            for a, b in ((one.pixel, many.pixel), (one.triangle, many.triangle), (one.bary, many.bary),
+                         (one.sample_index, many.sample_index), (one.snapped, many.snapped)):
+                assert np.array_equal(a, b)
 
 
 def test_nearly_horizontal_edges_take_the_exact_path():
