@@ -31,7 +31,7 @@ import numpy as np
 from . import constants as C
 from . import kernels
 from .errors import BakeError
-from .texels import TexelSamples, coverage_mask, interpolate, rasterize_uv
+from .texels import coverage_mask, interpolate, rasterize_uv
 
 
 @dataclass(frozen=True)
@@ -151,20 +151,51 @@ def find_hi_points(scene, p: np.ndarray, n_unit: np.ndarray, options: BakeOption
         height = cage - hits.t
         missed = ~hits.hit
         if missed.any():
-            close = scene.closest(p[missed])
-            tri[missed] = close.triangle
-            bary[missed] = close.bary
-            height[missed] = np.einsum("ij,ij->i", close.point - p[missed], n_unit[missed])
+            _closest_fallback(scene, p[missed], n_unit[missed], np.flatnonzero(missed), tri, bary, height)
     elif options.mode == "closest":
         close = scene.closest(p)
         tri, bary = close.triangle.astype(np.int64), close.bary
         height = np.einsum("ij,ij->i", close.point - p, n_unit)
     else:
         raise BakeError(f"unknown bake mode '{options.mode}'")
+    _check_found(tri)
+    return tri, bary, height, missed
+
+
+def find_cage_hits(scene, corner_table: np.ndarray, lo_tri: np.ndarray, lo_bary: np.ndarray, options: "BakeOptions"):
+    """Ray mode of ``find_hi_points`` for lo-poly samples, without (k,3) arrays of points or rays.
+
+    corner_table: (6,3,m) lo-poly corner positions | normals (``_corner_table``); lo_tri (k,)
+    int64, lo_bary (k,3) the samples. The scene makes each chunk's cage rays itself
+    (``HiPolyScene.cast_cage``); only the misses are interpolated here, for their fallback.
+    """
+    cage = float(options.cage_distance)
+    hits = scene.cast_cage(corner_table, lo_tri, lo_bary, cage)
+    tri = hits.triangle.astype(np.int64)
+    bary = hits.bary
+    height = cage - hits.t
+    missed = ~hits.hit
+    if missed.any():
+        idx = np.flatnonzero(missed)
+        p, n_unit = np.empty((idx.size, 3)), np.empty((idx.size, 3))
+        kernels.lo_points(corner_table, lo_tri[idx], lo_bary[idx], 0, idx.size, p, n_unit, C.BAKE_MIN_VECTOR_LENGTH)
+        _closest_fallback(scene, p, n_unit, idx, tri, bary, height)
+    _check_found(tri)
+    return tri, bary, height, missed
+
+
+def _closest_fallback(scene, p: np.ndarray, n_unit: np.ndarray, idx: np.ndarray, tri, bary, height) -> None:
+    """Ray misses idx (points p, unit normals n_unit) take the closest hi-poly point, in place."""
+    close = scene.closest(p)
+    tri[idx] = close.triangle
+    bary[idx] = close.bary
+    height[idx] = np.einsum("ij,ij->i", close.point - p, n_unit)
+
+
+def _check_found(tri: np.ndarray) -> None:
     bad = tri < 0
     if bad.any():
         raise BakeError(f"{int(bad.sum())} texels found no hi-poly surface (non-finite lo-poly positions?)")
-    return tri, bary, height, missed
 
 
 # ------------------------------------------------------------ per-sample shading (pipeline/kernels.py)
@@ -224,15 +255,16 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         t0 = time.perf_counter()
         lo_tri, lo_bary = samples.triangle, samples.bary
         pos_nrm = _corner_table(np.concatenate([lo.corner_positions, lo.corner_normals], axis=2))
-        p = np.empty((k, 3))
-        n_unit = np.empty((k, 3))
-
         lo_tri = np.ascontiguousarray(lo_tri, dtype=np.int64)
         lo_bary = np.ascontiguousarray(lo_bary, dtype=np.float64)
-        _run_split(lambda a, b: kernels.lo_points(pos_nrm, lo_tri, lo_bary, a, b, p, n_unit,
-                                                  C.BAKE_MIN_VECTOR_LENGTH), k, threads)
-        tri, bary, height, missed = find_hi_points(hi_scene, p, n_unit, options)
-        del p, n_unit
+        if options.mode == "ray" and hasattr(hi_scene, "cast_cage"):
+            tri, bary, height, missed = find_cage_hits(hi_scene, pos_nrm, lo_tri, lo_bary, options)
+        else:
+            p, n_unit = np.empty((k, 3)), np.empty((k, 3))
+            _run_split(lambda a, b: kernels.lo_points(pos_nrm, lo_tri, lo_bary, a, b, p, n_unit,
+                                                      C.BAKE_MIN_VECTOR_LENGTH), k, threads)
+            tri, bary, height, missed = find_hi_points(hi_scene, p, n_unit, options)
+            del p, n_unit
         timings["queries"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -250,54 +282,51 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             hn, tri, bary, frame, lo_tri, lo_bary, a, b,
             n_obj if want_object else unused, n_tan if want_tangent else unused, want_object, want_tangent,
             C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET), k, threads)
-        flat = samples.pixel[:, 0].astype(np.int64) * res + samples.pixel[:, 1]
-        counts = np.bincount(flat, minlength=res * res)
-        covered = counts > 0
-        one_each = int(counts.max()) <= 1  # one sample per covered texel (1 spp, charts do not overlap)
+        texels = int(coverage.sum())
+        one_each = texels == k  # one sample per covered texel (1 spp, charts do not overlap)
         timings["shade"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        cov_idx = None if one_each else np.flatnonzero(covered)
-
-        def per_texel_unit(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            """(texel flat indices, (t,3) unit vectors): samples as they are, or their normalised sum."""
-            if one_each:
-                return flat, values.T
-            sums = np.stack([np.bincount(flat, weights=values[c], minlength=res * res)[cov_idx] for c in range(3)], 1)
-            return cov_idx, normalize_rows(sums)[0]
-
         if background is not None:
             grow, source = dilation.result()
         else:
             grow, source = _dilation_source(coverage, options.padding)
+        if not one_each:
+            flat = samples.pixel[:, 0].astype(np.int64) * res + samples.pixel[:, 1]
+            counts = np.bincount(flat, minlength=res * res)
+            cov_idx = np.flatnonzero(counts > 0)
 
-        def image(fill, idx, values) -> np.ndarray:
-            c = 1 if values.ndim == 1 else values.shape[1]
+        def image(fill, values: np.ndarray, unit: bool) -> np.ndarray:
+            """(res, res, c) map of per-sample values (c, k): unit vectors stored as v * 0.5 + 0.5
+            (several samples per texel: their normalised sum), or scalars stored as they are
+            (several: their mean); ``fill`` beyond the dilation."""
+            c = values.shape[0]
             img = np.empty((res * res, c))
-            img[:] = fill
-            img[idx] = values.reshape(-1, c)
-            img[grow] = img[source]
-            return img.reshape((res, res, c)) if values.ndim > 1 else img.reshape(res, res)
+            fill = np.broadcast_to(np.asarray(fill, dtype=np.float64), (c,))
+            scale, offset = (0.5, 0.5) if unit else (1.0, 0.0)
+            if one_each:
+                kernels.scatter_map(img, res, np.ascontiguousarray(fill), samples.pixel, values, scale, offset, grow, source)
+            else:
+                sums = np.stack([np.bincount(flat, weights=values[j], minlength=res * res)[cov_idx] for j in range(c)], 1)
+                per_texel = normalize_rows(sums)[0] if unit else sums / counts[cov_idx, None]
+                img[:] = fill
+                img[cov_idx] = per_texel * scale + offset
+                img[grow] = img[source]
+            return img.reshape((res, res, c)) if c > 1 else img.reshape(res, res)
 
         maps = {}
-        stats = {"samples": k, "texels": int(covered.sum()), "coverage": float(covered.mean())}
+        stats = {"samples": k, "texels": texels, "coverage": texels / float(res * res)}
         if want_object:
-            idx, unit = per_texel_unit(n_obj)
-            maps["normal_object"] = image(0.5, idx, unit * 0.5 + 0.5)  # outside the padding: 0.5 (zero vector)
+            maps["normal_object"] = image(0.5, n_obj, unit=True)  # outside the padding: 0.5 (zero vector)
         if want_tangent:
-            idx, unit = per_texel_unit(n_tan)
-            maps["normal_tangent"] = image((0.5, 0.5, 1.0), idx, unit * 0.5 + 0.5)  # beyond: flat, never zero
-        if one_each:
-            h_cov = height
-        else:
-            h_cov = np.bincount(flat, weights=height, minlength=res * res)[cov_idx] / counts[cov_idx]
+            maps["normal_tangent"] = image((0.5, 0.5, 1.0), n_tan, unit=True)  # beyond: flat, never zero
+        h_cov = height if one_each else np.bincount(flat, weights=height, minlength=res * res)[cov_idx] / counts[cov_idx]
         if "height" in options.maps:
-            maps["height"] = image(0.0, flat if one_each else cov_idx, h_cov)
+            maps["height"] = image(0.0, height[None, :], unit=False)
         stats["height_min"] = float(h_cov.min())
         stats["height_max"] = float(h_cov.max())
-        miss = np.zeros(res * res, dtype=bool)
-        miss[flat[missed]] = True
-        miss = miss.reshape(res, res)
+        miss = np.zeros((res, res), dtype=bool)
+        miss[samples.pixel[missed, 0], samples.pixel[missed, 1]] = True
         stats["ray_misses"] = int(missed.sum())
         stats["miss_fraction"] = float(missed.mean())
         timings["images"] = time.perf_counter() - t0

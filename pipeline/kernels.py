@@ -285,3 +285,107 @@ def border_candidates(T, ids, covered, res):
                 tri[k], rows[k], cols[k] = t, r, c
                 k += 1
     return tri[:k], rows[:k], cols[:k]
+
+
+# ------------------------------------------------------------ Embree ray batches (queries.py)
+@njit(cache=True, nogil=True)
+def ray_prep(o, d, tmax, origin, scale, o32, d32, tfar):
+    """Embree's float32 inputs for rays o + t d (object space): re-centred and scaled origins,
+    unit directions, tfar = tmax * scale. Returns a bool mask of usable rays; the others get a
+    zero origin, +Z and tfar = -inf (Embree skips a ray whose tfar < tnear)."""
+    k = o.shape[0]
+    ok = np.empty(k, np.bool_)
+    for i in range(k):
+        length = math.sqrt(d[i, 0] * d[i, 0] + d[i, 1] * d[i, 1] + d[i, 2] * d[i, 2])
+        good = math.isfinite(o[i, 0] + o[i, 1] + o[i, 2] + length) and length > 0 and tmax[i] >= 0
+        ok[i] = good
+        if good:
+            for j in range(3):
+                o32[i, j] = np.float32((o[i, j] - origin[j]) * scale)
+                d32[i, j] = np.float32(d[i, j] / length)
+            tfar[i] = np.float32(tmax[i] * scale)
+        else:
+            for j in range(3):
+                o32[i, j] = 0.0
+                d32[i, j] = 0.0
+            d32[i, 2] = 1.0
+            tfar[i] = -np.inf
+    return ok
+
+
+@njit(cache=True, nogil=True)
+def ray_post(prim, u, v, tfar, ok, scale, hit, tri, bary, t):
+    """Embree's results as hit mask, triangle (-1 on a miss), convex barycentrics and object-space t.
+
+    Embree's float32 u, v can step ~1e-8 outside the triangle: they are clamped, and an excess
+    of u + v over 1 is taken half from each (in float32, as Embree gave them)."""
+    one, half = np.float32(1.0), np.float32(0.5)
+    for i in range(prim.shape[0]):
+        h = prim[i] >= 0 and ok[i]
+        hit[i] = h
+        if not h:
+            tri[i] = -1
+            bary[i, 0] = bary[i, 1] = bary[i, 2] = 0.0
+            t[i] = np.inf
+            continue
+        tri[i] = prim[i]
+        uu = min(max(u[i], np.float32(0.0)), one)
+        vv = min(max(v[i], np.float32(0.0)), one)
+        if uu + vv > one:
+            excess = (uu + vv - one) * half
+            uu -= excess
+            vv -= excess
+        bary[i, 1] = uu
+        bary[i, 2] = vv
+        bary[i, 0] = 1.0 - bary[i, 1] - bary[i, 2]
+        t[i] = tfar[i] / scale
+
+
+@njit(cache=True, nogil=True)
+def cage_rays(table, tri, bary, a, b, cage, origin, scale, min_length, o32, d32, tfar):
+    """Rays [a, b) of the bake's cage in Embree space: from p + cage n along -n, tfar 2 cage.
+
+    p, n: position and unit normal interpolated like lo_points (table (6, 3, m)); the origin
+    is summed in float64 as p + n * cage, then re-centred and scaled like ray_prep."""
+    ok = np.empty(b - a, np.bool_)
+    for s in range(a, b):
+        t = tri[s]
+        b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
+        v = np.empty(6)
+        for j in range(6):
+            v[j] = b0 * table[j, 0, t] + b1 * table[j, 1, t] + b2 * table[j, 2, t]
+        nx, ny, nz = _unit3(v[3], v[4], v[5], min_length)
+        i = s - a
+        o0, o1, o2 = nx * cage + v[0], ny * cage + v[1], nz * cage + v[2]
+        good = math.isfinite(o0 + o1 + o2)
+        ok[i] = good
+        if good:
+            o32[i, 0] = np.float32((o0 - origin[0]) * scale)
+            o32[i, 1] = np.float32((o1 - origin[1]) * scale)
+            o32[i, 2] = np.float32((o2 - origin[2]) * scale)
+            d32[i, 0], d32[i, 1], d32[i, 2] = np.float32(-nx), np.float32(-ny), np.float32(-nz)
+            tfar[i] = np.float32(2.0 * cage * scale)
+        else:
+            o32[i, 0] = o32[i, 1] = o32[i, 2] = 0.0
+            d32[i, 0] = d32[i, 1] = 0.0
+            d32[i, 2] = 1.0
+            tfar[i] = -np.inf
+    return ok
+
+
+# ------------------------------------------------------------ map assembly (bake.py)
+@njit(cache=True, nogil=True)
+def scatter_map(img, res, fill, pixel, values, scale, offset, grow, source):
+    """One map of a one-sample-per-texel bake, in place: img (res*res, c) = fill, then texel
+    pixel[i] (row, col) = values[:, i] * scale + offset, then the dilation img[grow] = img[source]."""
+    c = img.shape[1]
+    for i in range(img.shape[0]):
+        for j in range(c):
+            img[i, j] = fill[j]
+    for i in range(pixel.shape[0]):
+        f = pixel[i, 0] * res + pixel[i, 1]
+        for j in range(c):
+            img[f, j] = values[j, i] * scale + offset
+    for i in range(grow.shape[0]):
+        for j in range(c):
+            img[grow[i], j] = img[source[i], j]

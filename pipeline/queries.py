@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import constants as C
+from . import kernels
 from .errors import BakeError
 
 
@@ -446,57 +447,40 @@ class HiPolyScene:
         if d.shape[0] != k:
             raise BakeError(f"cast: {k} origins but {d.shape[0]} directions")
         tm = np.broadcast_to(np.asarray(tmax, dtype=np.float64), (k,))
-        hit = np.zeros(k, dtype=bool)
-        tri = np.full(k, -1, dtype=np.int32)
-        bary = np.zeros((k, 3), dtype=np.float64)
-        t = np.full(k, np.inf, dtype=np.float64)
+        return self._cast_chunks(k, lambda a, b, o32, d32, tfar: kernels.ray_prep(
+            o[a:b], d[a:b], tm[a:b], self.origin, self.scale, o32, d32, tfar))
+
+    def cast_cage(self, corner_table, tri, bary, cage: float) -> RayHits:
+        """Cage rays of lo-poly surface samples, made chunk by chunk (no (k,3) arrays of rays).
+
+        corner_table: (6, 3, m) per-corner lo-poly position xyz | normal xyz, component-major
+        (bake._corner_table); tri (k,) int64 and bary (k,3) the samples. Ray i starts at
+        p_i + cage n_i and runs along -n_i for up to 2 cage, with p_i, n_i the interpolated
+        position and unit normal (a zero normal becomes +Z, as in kernels.lo_points): the same
+        rays as ``cast(p + cage n, -n, 2 cage)``, in the caller's object space.
+        """
+        k = int(tri.shape[0])
+        return self._cast_chunks(k, lambda a, b, o32, d32, tfar: kernels.cage_rays(
+            corner_table, tri, bary, a, b, float(cage), self.origin, self.scale, C.BAKE_MIN_VECTOR_LENGTH,
+            o32, d32, tfar))
+
+    def _cast_chunks(self, k: int, fill) -> RayHits:
+        """Cast k rays in chunks on the scene's threads; fill(a, b, o32, d32, tfar) writes the
+        Embree-space float32 rays [a, b) and returns their usable mask."""
+        # every entry is written by kernels.ray_post
+        hit, tri = np.empty(k, dtype=bool), np.empty(k, dtype=np.int32)
+        bary, t = np.empty((k, 3), dtype=np.float64), np.empty(k, dtype=np.float64)
         if k == 0:
             return RayHits(hit, tri, bary, t)
 
         def work(a: int, b: int) -> None:
             n = b - a
-            dd = d[a:b]
-            length = np.sqrt(_dot(dd, dd))
-            tmx = tm[a:b]
-            o32 = ((o[a:b] - self.origin) * self.scale).astype(np.float32)  # float64 difference, then rounded
+            o32 = np.empty((n, 3), dtype=np.float32)
             d32 = np.empty((n, 3), dtype=np.float32)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                np.divide(dd, length[:, None], out=d32, casting="unsafe")
-            # One pass for "every coordinate finite": inf or NaN anywhere makes the sum non-finite.
-            oo = o[a:b]
-            ok = np.isfinite(oo[:, 0] + oo[:, 1] + oo[:, 2] + length) & (length > 0) & (tmx >= 0)
-            tfar = (tmx * self.scale).astype(np.float32)
-            if not ok.all():
-                bad = ~ok
-                o32[bad] = 0.0
-                d32[bad] = (0.0, 0.0, 1.0)
-                tfar[bad] = -np.inf  # tfar < tnear: Embree skips the ray
+            tfar = np.empty(n, dtype=np.float32)
+            ok = fill(a, b, o32, d32, tfar)
             r = self._scene.run(o32, d32, dists=tfar, query="INTERSECT", output=1)
-            prim = r["primID"]
-            h = prim >= 0
-            if not ok.all():
-                h &= ok
-            hit[a:b] = h
-            tri[a:b] = np.where(h, prim, -1)
-            # Embree's float32 u, v can step ~1e-8 outside the triangle: clamp so
-            # the weights are a convex combination.
-            u = np.clip(r["u"], 0.0, 1.0)
-            v = np.clip(r["v"], 0.0, 1.0)
-            over = np.flatnonzero(u + v > 1.0)
-            if over.size:
-                excess = (u[over] + v[over] - 1.0) * 0.5
-                u[over] -= excess
-                v[over] -= excess
-            bb = bary[a:b]
-            bb[:, 1] = u
-            bb[:, 2] = v
-            bb[:, 0] = 1.0 - bb[:, 1] - bb[:, 2]
-            tt = t[a:b]
-            tt[:] = r["tfar"] / self.scale
-            miss = np.flatnonzero(~h)
-            if miss.size:
-                bb[miss] = 0.0
-                tt[miss] = np.inf
+            kernels.ray_post(r["primID"], r["u"], r["v"], r["tfar"], ok, self.scale, hit[a:b], tri[a:b], bary[a:b], t[a:b])
 
         chunk = max(1, min(C.RAY_CHUNK, -(-k // (4 * self.threads))))
         ranges = [(a, min(a + chunk, k)) for a in range(0, k, chunk)]

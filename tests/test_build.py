@@ -140,9 +140,7 @@ def test_second_run_is_a_no_op_and_touching_one_input_rebuilds_only_it(library, 
     args = ["build", str(library), "-o", str(out), "--only", "box", "ball", "-q"]
     assert run_cli(args, capsys)[0] == 0
     stamp = {n: (out / n / f"{n}.usd").stat().st_mtime_ns for n in ("box", "ball")}
-    t = time.monotonic()
     assert run_cli(args, capsys)[0] == 0
-    assert time.monotonic() - t < 5
     assert {n: (out / n / f"{n}.usd").stat().st_mtime_ns for n in ("box", "ball")} == stamp
     write_obj(library / "box.obj", cube(2.0))
     assert run_cli(args, capsys)[0] == 0

@@ -238,3 +238,30 @@ def test_rays_and_points_on_degenerate_meshes_never_give_nan(rays):
         assert not np.isnan(a).any()
     finite = np.isfinite(r[:, :3]).all(axis=1)
     assert (c.valid == finite).all()
+
+
+def test_cage_rays_are_the_rays_cast_would_get():
+    """cast_cage(table, tri, bary, cage) against cast(p + cage n, -n, 2 cage) with p, n interpolated."""
+    from pipeline.bake import _corner_table, normalize_rows
+
+    V, F = sphere()
+    lo = icosphere(1, radius=3.03)  # a coarser shell around the hi sphere (radius 3 at FAR), like a lo-poly
+    corners_n = lo.positions[lo.faces] / 3.03
+    corners_p = lo.positions[lo.faces] + FAR
+    corners_n[0] = 0.0  # a zero normal: +Z, as the bake's interpolation gives it
+    rng = np.random.default_rng(3)
+    k = 20_000
+    tri = rng.integers(0, lo.faces.shape[0], k).astype(np.int64)
+    bary = rng.dirichlet([1, 1, 1], k)
+    tri[:10] = 0
+    p = np.einsum("kc,kcj->kj", bary, corners_p[tri])
+    n = normalize_rows(np.einsum("kc,kcj->kj", bary, corners_n[tri]))[0]
+    cage = 0.3
+    s = HiPolyScene(V, F)
+    a = s.cast(p + n * cage, -n, 2 * cage)
+    b = s.cast_cage(_corner_table(np.concatenate([corners_p, corners_n], axis=2)), tri, bary, cage)
+    assert a.hit[20:].mean() > 0.99 and np.array_equal(a.hit, b.hit)
+    same = a.triangle == b.triangle
+    assert same.mean() > 0.999  # a float32 rounding of the direction may pick an edge's neighbour
+    assert np.allclose(a.t[same], b.t[same], rtol=0, atol=1e-6)
+    assert np.allclose(a.bary[same], b.bary[same], rtol=0, atol=1e-5)

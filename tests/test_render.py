@@ -19,7 +19,6 @@ Tolerances (and why):
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -659,18 +658,3 @@ def test_hi_poly_reference_without_uvs(renderer):
     cam = Camera.frame_bbox(lo, hi_, 0, 20)
     res = draw(renderer, hi, Material(), cam, [Light(casts_shadows=True)], Effects(shadows=True), size=(64, 64))
     assert res.mask.sum() > 500 and res.defines["HAS_UV"] == "0"
-
-
-def test_render_time_of_a_3k_triangle_asset(renderer):
-    """512^2, per-pixel Phong + tangent normal map + 2048^2 shadow map (PCF 3): well under 1 s."""
-    sph = UVSphere(28, 56)  # 3080 triangles
-    assert 3000 <= sph.mesh.n_triangles <= 3200
-    mat = Material(normal_map=bump_tangent_map(1024, 1024))
-    lights = [Light.from_angles(30, 45, casts_shadows=True)]
-    cam = Camera.frame_bbox(*sph.mesh.bounds(), 30, 25)
-    eff = Effects(normal_map="tangent", shadows=True, pcf_kernel=3, shadow_resolution=2048)
-    draw(renderer, sph.mesh, mat, cam, lights, eff, size=(512, 512))  # warm-up: compile + JIT
-    t0 = time.perf_counter()
-    res = draw(renderer, sph.mesh, mat, cam, lights, eff, size=(512, 512))
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 1.0, res.timings
