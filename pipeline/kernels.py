@@ -102,14 +102,19 @@ def _unit3(x, y, z, min_length):
 
 
 @njit(cache=True, nogil=True)
+def _lerp_corners(table, t, bary, s, out):
+    """out[j] = barycentric blend of table[j, :, t] (c, 3, m) with sample s's weights, c = len(out)."""
+    b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
+    for j in range(out.shape[0]):
+        out[j] = b0 * table[j, 0, t] + b1 * table[j, 1, t] + b2 * table[j, 2, t]
+
+
+@njit(cache=True, nogil=True)
 def lo_points(table, tri, bary, a, b, p_out, n_out, min_length):
     """Samples [a, b): lo-poly position and unit normal. table: (6, 3, m) corner-major xyz|normal."""
+    v = np.empty(6)
     for s in range(a, b):
-        t = tri[s]
-        b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
-        v = np.empty(6)
-        for j in range(6):
-            v[j] = b0 * table[j, 0, t] + b1 * table[j, 1, t] + b2 * table[j, 2, t]
+        _lerp_corners(table, tri[s], bary, s, v)
         p_out[s, 0], p_out[s, 1], p_out[s, 2] = v[0], v[1], v[2]
         n_out[s, 0], n_out[s, 1], n_out[s, 2] = _unit3(v[3], v[4], v[5], min_length)
 
@@ -121,6 +126,7 @@ def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, w
     hn: (M, 9) hi-poly corner normals; frame: (8, 3, m) lo-poly corner T xyz, sign, N xyz;
     n_obj, n_tan: (3, k) outputs (written when want_obj / want_tan).
     """
+    f = np.empty(8)
     for s in range(a, b):
         h = tri[s]
         b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
@@ -132,11 +138,7 @@ def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, w
             n_obj[0, s], n_obj[1, s], n_obj[2, s] = x, y, z
         if not want_tan:
             continue
-        t = lo_tri[s]
-        c0, c1, c2 = lo_bary[s, 0], lo_bary[s, 1], lo_bary[s, 2]
-        f = np.empty(8)
-        for j in range(8):
-            f[j] = c0 * frame[j, 0, t] + c1 * frame[j, 1, t] + c2 * frame[j, 2, t]
+        _lerp_corners(frame, lo_tri[s], lo_bary, s, f)
         sign = 1.0 if f[3] >= 0 else -1.0
         T0, T1, T2, N0, N1, N2 = f[0], f[1], f[2], f[4], f[5], f[6]
         # t = M^-1 n for M = [T, sign N x T, N]: see bake._encode_block for the algebra
@@ -348,12 +350,9 @@ def cage_rays(table, tri, bary, a, b, cage, origin, scale, min_length, o32, d32,
     p, n: position and unit normal interpolated like lo_points (table (6, 3, m)); the origin
     is summed in float64 as p + n * cage, then re-centred and scaled like ray_prep."""
     ok = np.empty(b - a, np.bool_)
+    v = np.empty(6)
     for s in range(a, b):
-        t = tri[s]
-        b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
-        v = np.empty(6)
-        for j in range(6):
-            v[j] = b0 * table[j, 0, t] + b1 * table[j, 1, t] + b2 * table[j, 2, t]
+        _lerp_corners(table, tri[s], bary, s, v)
         nx, ny, nz = _unit3(v[3], v[4], v[5], min_length)
         i = s - a
         o0, o1, o2 = nx * cage + v[0], ny * cage + v[1], nz * cage + v[2]
