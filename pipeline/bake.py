@@ -68,7 +68,7 @@ class LoPolySurface:
 
 @dataclass(frozen=True)
 class BakedMaps:
-    """Maps as (res,res[,3]) arrays, row 0 = top. Normal maps are encoded n*0.5+0.5 in [0,1]."""
+    """Maps as (res,res[,3]) float32 arrays, row 0 = top. Normal maps are encoded n*0.5+0.5 in [0,1]."""
 
     normal_tangent: np.ndarray | None
     normal_object: np.ndarray | None
@@ -301,7 +301,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             (several samples per texel: their normalised sum), or scalars stored as they are
             (several: their mean); ``fill`` beyond the dilation."""
             c = values.shape[0]
-            img = np.empty((res * res, c))
+            img = np.empty((res * res, c), dtype=np.float32)  # maps are written as 16-bit PNG or float EXR
             fill = np.broadcast_to(np.asarray(fill, dtype=np.float64), (c,))
             scale, offset = (0.5, 0.5) if unit else (1.0, 0.0)
             if one_each:

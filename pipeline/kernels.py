@@ -388,3 +388,73 @@ def scatter_map(img, res, fill, pixel, values, scale, offset, grow, source):
     for i in range(grow.shape[0]):
         for j in range(c):
             img[grow[i], j] = img[source[i], j]
+
+
+# ------------------------------------------------------------ closest point on a triangle (queries.py)
+@njit(cache=True, nogil=True)
+def _segment(p, s0, s1, d, q):
+    """Closest point q of segment s0-s1 to p (length-d vectors); returns (t, squared distance)."""
+    ee = 0.0
+    pe = 0.0
+    for c in range(d):
+        e = s1[c] - s0[c]
+        ee += e * e
+        pe += (p[c] - s0[c]) * e
+    t = min(max(pe / ee, 0.0), 1.0) if ee > 0 else 0.0
+    d2 = 0.0
+    for c in range(d):
+        q[c] = s0[c] + t * (s1[c] - s0[c])
+        r = p[c] - q[c]
+        d2 += r * r
+    return t, d2
+
+
+@njit(cache=True, nogil=True)
+def closest_on_triangles(points, corners, degenerate_rel, closest, bary, dist):
+    """queries.closest_point_on_triangles, one point at a time (see there for the contract).
+
+    points (k, d), corners (k, 3, d); outputs closest (k, d), bary (k, 3), dist (k,)."""
+    k, d = points.shape
+    ab = np.empty(d)
+    ac = np.empty(d)
+    ap = np.empty(d)
+    q = np.empty((3, d))
+    for i in range(k):
+        d00 = d01 = d11 = d20 = d21 = 0.0
+        for c in range(d):
+            ab[c] = corners[i, 1, c] - corners[i, 0, c]
+            ac[c] = corners[i, 2, c] - corners[i, 0, c]
+            ap[c] = points[i, c] - corners[i, 0, c]
+            d00 += ab[c] * ab[c]
+            d01 += ab[c] * ac[c]
+            d11 += ac[c] * ac[c]
+            d20 += ap[c] * ab[c]
+            d21 += ap[c] * ac[c]
+        den = d00 * d11 - d01 * d01
+        inside = False
+        v = w = 0.0
+        if den > degenerate_rel * d00 * d11:
+            v = (d11 * d20 - d01 * d21) / den
+            w = (d00 * d21 - d01 * d20) / den
+            inside = v >= 0.0 and w >= 0.0 and v + w <= 1.0
+        if inside:
+            bary[i, 0], bary[i, 1], bary[i, 2] = 1.0 - v - w, v, w
+            for c in range(d):
+                closest[i, c] = corners[i, 0, c] + v * ab[c] + w * ac[c]
+        else:
+            # nearest of the three edges (first on ties), a -> b, b -> c, c -> a
+            best, pick, t_pick = np.inf, 0, 0.0
+            for e in range(3):
+                t, d2 = _segment(points[i], corners[i, e], corners[i, (e + 1) % 3], d, q[e])
+                if d2 < best:
+                    best, pick, t_pick = d2, e, t
+            bary[i, 0] = bary[i, 1] = bary[i, 2] = 0.0
+            bary[i, pick] = 1.0 - t_pick
+            bary[i, (pick + 1) % 3] = t_pick
+            for c in range(d):
+                closest[i, c] = q[pick, c]
+        r2 = 0.0
+        for c in range(d):
+            r = points[i, c] - closest[i, c]
+            r2 += r * r
+        dist[i] = math.sqrt(r2)

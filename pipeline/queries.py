@@ -72,22 +72,6 @@ class ClosestHits:
 
 
 # ------------------------------------------------- exact closest point (numpy)
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.einsum("ij,ij->i", a, b)
-
-
-def _closest_on_segments(p, s0, s1):
-    """Closest point of segments s0-s1 to p (all (k,d)); returns (t, q, d2), q = s0 + t (s1 - s0)."""
-    e = s1 - s0
-    ee = _dot(e, e)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(ee > 0, _dot(p - s0, e) / np.where(ee > 0, ee, 1.0), 0.0)
-    t = np.clip(t, 0.0, 1.0)
-    q = s0 + t[:, None] * e
-    r = p - q
-    return t, q, _dot(r, r)
-
-
 def closest_point_on_triangles(points: np.ndarray, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact closest point of triangle ``corners[i]`` to ``points[i]``, in any dimension d >= 2.
 
@@ -95,54 +79,15 @@ def closest_point_on_triangles(points: np.ndarray, corners: np.ndarray) -> tuple
     Returns ``(closest (k,d), bary (k,3), distance (k,))``; bary are clamped
     (non-negative, summing to 1).  Degenerate triangles (collinear or repeated
     corners) are handled through their edges, so the result is never NaN for
-    finite input (whose squared extents do not overflow).  Vectorised: the edge candidates are only evaluated for points
-    whose projection falls outside the triangle.
+    finite input (whose squared extents do not overflow).  The projection onto the plane
+    first (barycentrics from the Gram matrix), the three edges only when it falls outside;
+    compiled, one point at a time (pipeline/kernels.closest_on_triangles).
     """
-    p = np.asarray(points, dtype=np.float64)
-    tri = np.asarray(corners, dtype=np.float64)
-    k = p.shape[0]
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d00 = _dot(ab, ab)
-    d01 = _dot(ab, ac)
-    d11 = _dot(ac, ac)
-    d20 = _dot(ap, ab)
-    d21 = _dot(ap, ac)
-    den = d00 * d11 - d01 * d01
-    nondeg = den > C.CLOSEST_DEGENERATE_REL * d00 * d11
-    safe = np.where(nondeg, den, 1.0)
-    v = (d11 * d20 - d01 * d21) / safe
-    w = (d00 * d21 - d01 * d20) / safe
-    inside = nondeg & (v >= 0.0) & (w >= 0.0) & (v + w <= 1.0)
-
-    bary = np.zeros((k, 3), dtype=np.float64)
-    closest = np.empty_like(p)
-    bary[inside, 0] = 1.0 - v[inside] - w[inside]
-    bary[inside, 1] = v[inside]
-    bary[inside, 2] = w[inside]
-    closest[inside] = a[inside] + v[inside, None] * ab[inside] + w[inside, None] * ac[inside]
-
-    out = np.flatnonzero(~inside)
-    if out.size:
-        po, ao, bo, co = p[out], a[out], b[out], c[out]
-        t0, q0, e0 = _closest_on_segments(po, ao, bo)
-        t1, q1, e1 = _closest_on_segments(po, bo, co)
-        t2, q2, e2 = _closest_on_segments(po, co, ao)
-        pick = np.argmin(np.stack([e0, e1, e2], axis=1), axis=1)
-        bo_ = np.zeros((out.size, 3))
-        qo = q0.copy()
-        m0, m1, m2 = pick == 0, pick == 1, pick == 2
-        bo_[m0, 0], bo_[m0, 1] = 1.0 - t0[m0], t0[m0]
-        bo_[m1, 1], bo_[m1, 2] = 1.0 - t1[m1], t1[m1]
-        bo_[m2, 2], bo_[m2, 0] = 1.0 - t2[m2], t2[m2]
-        qo[m1] = q1[m1]
-        qo[m2] = q2[m2]
-        bary[out] = bo_
-        closest[out] = qo
-    r = p - closest
-    return closest, bary, np.sqrt(_dot(r, r))
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    tri = np.ascontiguousarray(corners, dtype=np.float64)
+    closest, bary, dist = np.empty_like(p), np.empty((p.shape[0], 3)), np.empty(p.shape[0])
+    kernels.closest_on_triangles(p, tri, C.CLOSEST_DEGENERATE_REL, closest, bary, dist)
+    return closest, bary, dist
 
 
 # ---------------------------------------------------------- worker processes

@@ -9,7 +9,7 @@ view and light angles, and cube-map lookups on face edges and corners.
 Bounds (and why):
 - UNIT_TOL_F64 = 1e-12: float64 stage outputs are divided by their own length (~1e-16 left).
 - UNIT_TOL_F32 = 1e-6: what USD stores is float32 (unit to ~1.2e-7 after rounding three
-  components); also the tangent contract of pipeline/tangents.py (C.TANGENT_UNIT_TOL) for
+  components), and so are the baked map arrays (BakedMaps, written as 16-bit PNG); also the tangent contract of pipeline/tangents.py (C.TANGENT_UNIT_TOL) for
   |T| = 1 and T.N = 0.
 - PNG16_UNIT_TOL = 1e-4: a 16-bit texel decodes to 2 q / 65535 - 1; rounding moves each
   component by <= 1 / 65535, the length by <= sqrt(3) / 65535 = 2.6e-5.
@@ -221,8 +221,8 @@ def bake_both_modes(lo_corners, normals, uvs, tangents, hi, hi_normals):
 
 
 def check_baked(maps: BakedMaps):
-    check_encoded_normal_map(maps.normal_tangent, UNIT_TOL_F64)  # flat (0, 0, 1) beyond the padding
-    check_encoded_normal_map(maps.normal_object, UNIT_TOL_F64, allow_zero=True)
+    check_encoded_normal_map(maps.normal_tangent, UNIT_TOL_F32)  # flat (0, 0, 1) beyond the padding
+    check_encoded_normal_map(maps.normal_object, UNIT_TOL_F32, allow_zero=True)
     assert np.isfinite(maps.height).all()
     assert maps.coverage.any()
     assert all(math.isfinite(maps.stats[k]) for k in ("height_min", "height_max", "coverage", "miss_fraction"))
