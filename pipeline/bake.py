@@ -31,7 +31,7 @@ import numpy as np
 from . import constants as C
 from . import kernels
 from .errors import BakeError
-from .texels import coverage_mask, interpolate, rasterize_uv
+from .texels import coverage_mask, rasterize_uv
 
 
 @dataclass(frozen=True)
@@ -348,12 +348,8 @@ def tangent_object_consistency(tangent_map: np.ndarray, object_map: np.ndarray, 
     frame is extrapolated). Returns mean, p99 and max angle in degrees.
     """
     samples = rasterize_uv(lo.corner_uvs, resolution, 1, conservative=False)
-    r, c = samples.pixel[:, 0], samples.pixel[:, 1]
-    t = tangent_map[r, c] * 2.0 - 1.0
-    o, _ = normalize_rows(object_map[r, c] * 2.0 - 1.0)
-    t_interp = interpolate(lo.corner_tangents[..., :3], samples)
-    n_interp = interpolate(lo.corner_normals, samples)
-    sign = np.where(interpolate(lo.corner_tangents[..., 3], samples) >= 0, 1.0, -1.0)
-    decoded = decode_tangent_space(t, *tangent_basis(t_interp, n_interp, sign))
-    angle = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", decoded, o), -1.0, 1.0)))
+    frame = _corner_table(np.concatenate([lo.corner_tangents, lo.corner_normals], axis=2))  # T xyz, sign, N xyz
+    angle = np.empty(samples.count)
+    kernels.decode_angles(np.ascontiguousarray(tangent_map), np.ascontiguousarray(object_map),
+                          samples.pixel, frame, samples.triangle, samples.bary, C.BAKE_MIN_VECTOR_LENGTH, angle)
     return {"mean_deg": float(angle.mean()), "p99_deg": float(np.percentile(angle, 99)), "max_deg": float(angle.max())}

@@ -458,3 +458,29 @@ def closest_on_triangles(points, corners, degenerate_rel, closest, bary, dist):
             r = points[i, c] - closest[i, c]
             r2 += r * r
         dist[i] = math.sqrt(r2)
+
+
+# ------------------------------------------------------------ tangent vs object map check (bake.py)
+@njit(cache=True, nogil=True)
+def decode_angles(tangent_map, object_map, pixel, frame, tri, bary, min_length, out):
+    """out[i]: degrees between the object-space map and the tangent-space map decoded as a
+    MikkTSpace shader does (normalize(t.x T + t.y B + t.z N), unnormalised interpolated T, N,
+    B = sign N x T; bake.decode_tangent_space) at sample i. Maps (res, res, 3) encoded [0, 1];
+    frame (8, 3, m): T xyz, sign, N xyz per corner."""
+    f = np.empty(8)
+    for i in range(pixel.shape[0]):
+        r, c = pixel[i, 0], pixel[i, 1]
+        _lerp_corners(frame, tri[i], bary, i, f)
+        sign = 1.0 if f[3] >= 0 else -1.0
+        T0, T1, T2, N0, N1, N2 = f[0], f[1], f[2], f[4], f[5], f[6]
+        B0 = sign * (N1 * T2 - N2 * T1)
+        B1 = sign * (N2 * T0 - N0 * T2)
+        B2 = sign * (N0 * T1 - N1 * T0)
+        tx = tangent_map[r, c, 0] * 2.0 - 1.0
+        ty = tangent_map[r, c, 1] * 2.0 - 1.0
+        tz = tangent_map[r, c, 2] * 2.0 - 1.0
+        dx, dy, dz = _unit3(tx * T0 + ty * B0 + tz * N0, tx * T1 + ty * B1 + tz * N1, tx * T2 + ty * B2 + tz * N2,
+                            min_length)
+        ox, oy, oz = _unit3(object_map[r, c, 0] * 2.0 - 1.0, object_map[r, c, 1] * 2.0 - 1.0,
+                            object_map[r, c, 2] * 2.0 - 1.0, min_length)
+        out[i] = math.degrees(math.acos(min(max(dx * ox + dy * oy + dz * oz, -1.0), 1.0)))

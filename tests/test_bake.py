@@ -268,3 +268,29 @@ def test_compiled_shading_kernels_match_the_numpy_reference_including_degenerate
     ref_tan = encode_tangent_space(ref_obj, *basis)
     assert np.allclose(n_tan.T, ref_tan, rtol=0, atol=1e-12)
     assert (n_tan.T[50:150] == (0.0, 0.0, 1.0)).all() and np.isfinite(n_tan).all()
+
+
+def test_compiled_consistency_angles_match_the_numpy_decode():
+    """kernels.decode_angles against decode_tangent_space + tangent_basis on random maps and frames."""
+    from pipeline import constants as C
+    from pipeline import kernels
+    from pipeline.bake import _corner_table, normalize_rows
+
+    rng = np.random.default_rng(11)
+    m, k, res = 40, 5000, 32
+    lo_t = np.concatenate([rng.normal(size=(m, 3, 3)), rng.choice([-1.0, 1.0], size=(m, 3, 1))], axis=2)
+    lo_n = rng.normal(size=(m, 3, 3))
+    tmap, omap = rng.random((res, res, 3)), rng.random((res, res, 3))
+    pixel = rng.integers(0, res, (k, 2)).astype(np.int32)
+    tri = rng.integers(0, m, k).astype(np.int64)
+    bary = rng.dirichlet([1, 1, 1], k)
+    got = np.empty(k)
+    kernels.decode_angles(tmap, omap, pixel, _corner_table(np.concatenate([lo_t, lo_n], 2)), tri, bary,
+                          C.BAKE_MIN_VECTOR_LENGTH, got)
+    t_i = np.einsum("kc,kcj->kj", bary, lo_t[tri])
+    n_i = np.einsum("kc,kcj->kj", bary, lo_n[tri])
+    decoded = decode_tangent_space(tmap[pixel[:, 0], pixel[:, 1]] * 2 - 1,
+                                   *tangent_basis(t_i[:, :3], n_i, np.where(t_i[:, 3] >= 0, 1.0, -1.0)))
+    o = normalize_rows(omap[pixel[:, 0], pixel[:, 1]] * 2 - 1)[0]
+    want = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", decoded, o), -1, 1)))
+    assert np.allclose(got, want, rtol=0, atol=1e-9) and want.max() > 90  # angles of every size
