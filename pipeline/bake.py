@@ -268,22 +268,27 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         timings["queries"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        hn = np.asarray(hi_corner_normals, dtype=np.float64)
-        hn = hn.reshape(hn.shape[0], 9)
-        n_obj = np.empty((3, k)) if want_object else None
-        n_tan = np.empty((3, k)) if want_tangent else None
+        hn = np.ascontiguousarray(np.asarray(hi_corner_normals, dtype=np.float64).reshape(-1, 9))
         frame = (_corner_table(np.concatenate([lo.corner_tangents, lo.corner_normals], axis=2))  # T xyz, sign, N xyz
                  if want_tangent else np.zeros((8, 3, 1)))
-        hn = np.ascontiguousarray(hn)
         tri = np.ascontiguousarray(tri, dtype=np.int64)
         bary = np.ascontiguousarray(bary, dtype=np.float64)
-        unused = np.empty((3, 0))
-        _run_split(lambda a, b: kernels.shade(
-            hn, tri, bary, frame, lo_tri, lo_bary, a, b,
-            n_obj if want_object else unused, n_tan if want_tangent else unused, want_object, want_tangent,
-            C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET), k, threads)
         texels = int(coverage.sum())
         one_each = texels == k  # one sample per covered texel (1 spp, charts do not overlap)
+        consts = (C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET)
+        if one_each:  # shaded straight into the maps (float32: they are written as 16-bit PNG)
+            unused = np.empty((0, 3), dtype=np.float32)
+            img_obj = np.empty((res * res, 3), dtype=np.float32) if want_object else unused
+            img_tan = np.empty((res * res, 3), dtype=np.float32) if want_tangent else unused
+            _run_split(lambda a, b: kernels.shade_into_maps(
+                hn, tri, bary, frame, lo_tri, lo_bary, samples.pixel, res, a, b, img_obj, img_tan,
+                want_object, want_tangent, *consts), k, threads)
+        else:
+            unused = np.empty((3, 0))
+            n_obj = np.empty((3, k)) if want_object else unused
+            n_tan = np.empty((3, k)) if want_tangent else unused
+            _run_split(lambda a, b: kernels.shade(
+                hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_object, want_tangent, *consts), k, threads)
         timings["shade"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -296,30 +301,34 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             counts = np.bincount(flat, minlength=res * res)
             cov_idx = np.flatnonzero(counts > 0)
 
+        def finish(img: np.ndarray, fill) -> np.ndarray:
+            """Background ``fill`` and the dilation on a map whose covered texels are written."""
+            c = img.shape[1]
+            fill = np.ascontiguousarray(np.broadcast_to(np.asarray(fill, dtype=np.float64), (c,)))
+            kernels.fill_and_dilate(img, coverage.reshape(-1), fill, grow, source)
+            return img.reshape((res, res, c)) if c > 1 else img.reshape(res, res)
+
         def image(fill, values: np.ndarray, unit: bool) -> np.ndarray:
             """(res, res, c) map of per-sample values (c, k): unit vectors stored as v * 0.5 + 0.5
             (several samples per texel: their normalised sum), or scalars stored as they are
             (several: their mean); ``fill`` beyond the dilation."""
             c = values.shape[0]
-            img = np.empty((res * res, c), dtype=np.float32)  # maps are written as 16-bit PNG or float EXR
-            fill = np.broadcast_to(np.asarray(fill, dtype=np.float64), (c,))
+            img = np.empty((res * res, c), dtype=np.float32)
             scale, offset = (0.5, 0.5) if unit else (1.0, 0.0)
             if one_each:
-                kernels.scatter_map(img, res, np.ascontiguousarray(fill), samples.pixel, values, scale, offset, grow, source)
+                kernels.scatter_map(img, res, samples.pixel, values, scale, offset)
             else:
                 sums = np.stack([np.bincount(flat, weights=values[j], minlength=res * res)[cov_idx] for j in range(c)], 1)
-                per_texel = normalize_rows(sums)[0] if unit else sums / counts[cov_idx, None]
-                img[:] = fill
-                img[cov_idx] = per_texel * scale + offset
-                img[grow] = img[source]
-            return img.reshape((res, res, c)) if c > 1 else img.reshape(res, res)
+                img[cov_idx] = (normalize_rows(sums)[0] if unit else sums / counts[cov_idx, None]) * scale + offset
+            return finish(img, fill)
 
         maps = {}
         stats = {"samples": k, "texels": texels, "coverage": texels / float(res * res)}
+        # beyond the padding: object map 0.5 (the zero vector), tangent map flat (never zero)
         if want_object:
-            maps["normal_object"] = image(0.5, n_obj, unit=True)  # outside the padding: 0.5 (zero vector)
+            maps["normal_object"] = finish(img_obj, 0.5) if one_each else image(0.5, n_obj, unit=True)
         if want_tangent:
-            maps["normal_tangent"] = image((0.5, 0.5, 1.0), n_tan, unit=True)  # beyond: flat, never zero
+            maps["normal_tangent"] = finish(img_tan, (0.5, 0.5, 1.0)) if one_each else image((0.5, 0.5, 1.0), n_tan, unit=True)
         h_cov = height if one_each else np.bincount(flat, weights=height, minlength=res * res)[cov_idx] / counts[cov_idx]
         if "height" in options.maps:
             maps["height"] = image(0.0, height[None, :], unit=False)

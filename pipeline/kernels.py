@@ -88,9 +88,9 @@ def nearest_covered(mask: np.ndarray, texels: int) -> tuple[np.ndarray, np.ndarr
 
 
 # ------------------------------------------------------------ bake: per-sample arithmetic
-# The same operations in the same order as the numpy block code they replace (bake.py
-# _interp_block / _normalize_block / _encode_block), without fastmath, so results are
-# bit-identical; one pass per sample instead of one array pass per term.
+# One pass per sample instead of one numpy pass per arithmetic term, without fastmath (no
+# reassociation or fused multiply-add); tests/test_bake.py checks them against the numpy
+# reference functions of bake.py (normalize_rows, tangent_basis, encode_tangent_space).
 
 
 @njit(cache=True, nogil=True)
@@ -120,6 +120,42 @@ def lo_points(table, tri, bary, a, b, p_out, n_out, min_length):
 
 
 @njit(cache=True, nogil=True)
+def _hi_normal(hn, tri, bary, s, min_length):
+    """Unit hi-poly normal at sample s: barycentric blend of hn[tri[s]] (9 = 3 corners x xyz)."""
+    h = tri[s]
+    b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
+    x = b0 * hn[h, 0] + b1 * hn[h, 3] + b2 * hn[h, 6]
+    y = b0 * hn[h, 1] + b1 * hn[h, 4] + b2 * hn[h, 7]
+    z = b0 * hn[h, 2] + b1 * hn[h, 5] + b2 * hn[h, 8]
+    return _unit3(x, y, z, min_length)
+
+
+@njit(cache=True, nogil=True)
+def _encode_tangent(f, x, y, z, min_length, min_det):
+    """t = normalize(M^-1 n) for M = [T, sign N x T, N], f = lo frame (T xyz, sign, N xyz); a
+    singular basis (or a vector too short) gives +Z. See bake.encode_tangent_space."""
+    sign = 1.0 if f[3] >= 0 else -1.0
+    T0, T1, T2, N0, N1, N2 = f[0], f[1], f[2], f[4], f[5], f[6]
+    # with C = N x T: rows of adj(M) are sign(|N|^2 T - (N.T) N), C, sign(|T|^2 N - (N.T) T)
+    k0 = N1 * T2 - N2 * T1
+    k1 = N2 * T0 - N0 * T2
+    k2 = N0 * T1 - N1 * T0
+    cc = k0 * k0 + k1 * k1 + k2 * k2
+    nn = N0 * N0 + N1 * N1 + N2 * N2
+    tt = T0 * T0 + T1 * T1 + T2 * T2
+    nt = N0 * T0 + N1 * T1 + N2 * T2
+    tn = T0 * x + T1 * y + T2 * z
+    nn_ = N0 * x + N1 * y + N2 * z
+    e0 = nn * tn - nt * nn_
+    e1 = (k0 * x + k1 * y + k2 * z) * sign
+    e2 = tt * nn_ - nt * tn
+    length = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    if cc > (min_det * min_det) * tt * nn and length > min_length * cc:
+        return e0 / length, e1 / length, e2 / length
+    return 0.0, 0.0, 1.0
+
+
+@njit(cache=True, nogil=True)
 def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, want_tan, min_length, min_det):
     """Samples [a, b): hi-poly unit normal (object space) and its MikkTSpace tangent-space encoding.
 
@@ -128,37 +164,41 @@ def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, w
     """
     f = np.empty(8)
     for s in range(a, b):
-        h = tri[s]
-        b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
-        x = b0 * hn[h, 0] + b1 * hn[h, 3] + b2 * hn[h, 6]
-        y = b0 * hn[h, 1] + b1 * hn[h, 4] + b2 * hn[h, 7]
-        z = b0 * hn[h, 2] + b1 * hn[h, 5] + b2 * hn[h, 8]
-        x, y, z = _unit3(x, y, z, min_length)
+        x, y, z = _hi_normal(hn, tri, bary, s, min_length)
         if want_obj:
             n_obj[0, s], n_obj[1, s], n_obj[2, s] = x, y, z
-        if not want_tan:
-            continue
-        _lerp_corners(frame, lo_tri[s], lo_bary, s, f)
-        sign = 1.0 if f[3] >= 0 else -1.0
-        T0, T1, T2, N0, N1, N2 = f[0], f[1], f[2], f[4], f[5], f[6]
-        # t = M^-1 n for M = [T, sign N x T, N]: see bake._encode_block for the algebra
-        k0 = N1 * T2 - N2 * T1
-        k1 = N2 * T0 - N0 * T2
-        k2 = N0 * T1 - N1 * T0
-        cc = k0 * k0 + k1 * k1 + k2 * k2
-        nn = N0 * N0 + N1 * N1 + N2 * N2
-        tt = T0 * T0 + T1 * T1 + T2 * T2
-        nt = N0 * T0 + N1 * T1 + N2 * T2
-        tn = T0 * x + T1 * y + T2 * z
-        nn_ = N0 * x + N1 * y + N2 * z
-        e0 = nn * tn - nt * nn_
-        e1 = (k0 * x + k1 * y + k2 * z) * sign
-        e2 = tt * nn_ - nt * tn
-        length = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-        if cc > (min_det * min_det) * tt * nn and length > min_length * cc:
-            n_tan[0, s], n_tan[1, s], n_tan[2, s] = e0 / length, e1 / length, e2 / length
-        else:
-            n_tan[0, s], n_tan[1, s], n_tan[2, s] = 0.0, 0.0, 1.0
+        if want_tan:
+            _lerp_corners(frame, lo_tri[s], lo_bary, s, f)
+            n_tan[0, s], n_tan[1, s], n_tan[2, s] = _encode_tangent(f, x, y, z, min_length, min_det)
+
+
+@njit(cache=True, nogil=True)
+def shade_into_maps(hn, tri, bary, frame, lo_tri, lo_bary, pixel, res, a, b, img_obj, img_tan, want_obj, want_tan,
+                    min_length, min_det):
+    """``shade`` for one sample per texel, written straight into the encoded maps (v * 0.5 + 0.5)
+    at texel pixel[s] of img_obj / img_tan ((res*res, 3)): no per-sample arrays."""
+    f = np.empty(8)
+    for s in range(a, b):
+        x, y, z = _hi_normal(hn, tri, bary, s, min_length)
+        texel = pixel[s, 0] * res + pixel[s, 1]
+        if want_obj:
+            img_obj[texel, 0], img_obj[texel, 1], img_obj[texel, 2] = x * 0.5 + 0.5, y * 0.5 + 0.5, z * 0.5 + 0.5
+        if want_tan:
+            _lerp_corners(frame, lo_tri[s], lo_bary, s, f)
+            u, v, w = _encode_tangent(f, x, y, z, min_length, min_det)
+            img_tan[texel, 0], img_tan[texel, 1], img_tan[texel, 2] = u * 0.5 + 0.5, v * 0.5 + 0.5, w * 0.5 + 0.5
+
+
+@njit(cache=True, nogil=True)
+def fill_and_dilate(img, covered, fill, grow, source):
+    """Texels outside ``covered`` (flat (res*res,)) get ``fill``, then the dilation img[grow] = img[source]."""
+    for i in range(img.shape[0]):
+        if not covered[i]:
+            for j in range(img.shape[1]):
+                img[i, j] = fill[j]
+    for i in range(grow.shape[0]):
+        for j in range(img.shape[1]):
+            img[grow[i], j] = img[source[i], j]
 
 
 # ------------------------------------------------------------ UV rasteriser (texels.py)
@@ -374,20 +414,13 @@ def cage_rays(table, tri, bary, a, b, cage, origin, scale, min_length, o32, d32,
 
 # ------------------------------------------------------------ map assembly (bake.py)
 @njit(cache=True, nogil=True)
-def scatter_map(img, res, fill, pixel, values, scale, offset, grow, source):
-    """One map of a one-sample-per-texel bake, in place: img (res*res, c) = fill, then texel
-    pixel[i] (row, col) = values[:, i] * scale + offset, then the dilation img[grow] = img[source]."""
+def scatter_map(img, res, pixel, values, scale, offset):
+    """img (res*res, c): texel pixel[i] (row, col) = values[:, i] * scale + offset (one sample per texel)."""
     c = img.shape[1]
-    for i in range(img.shape[0]):
-        for j in range(c):
-            img[i, j] = fill[j]
     for i in range(pixel.shape[0]):
         f = pixel[i, 0] * res + pixel[i, 1]
         for j in range(c):
             img[f, j] = values[j, i] * scale + offset
-    for i in range(grow.shape[0]):
-        for j in range(c):
-            img[grow[i], j] = img[source[i], j]
 
 
 # ------------------------------------------------------------ closest point on a triangle (queries.py)

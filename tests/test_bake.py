@@ -269,6 +269,19 @@ def test_compiled_shading_kernels_match_the_numpy_reference_including_degenerate
     assert np.allclose(n_tan.T, ref_tan, rtol=0, atol=1e-12)
     assert (n_tan.T[50:150] == (0.0, 0.0, 1.0)).all() and np.isfinite(n_tan).all()
 
+    # the same samples shaded straight into encoded maps, one texel each
+    res = 64
+    pixel = np.stack(np.divmod(rng.permutation(res * res)[:k], res), axis=1).astype(np.int32)
+    img_obj, img_tan = np.full((res * res, 3), -1.0, np.float32), np.full((res * res, 3), -1.0, np.float32)
+    kernels.shade_into_maps(np.ascontiguousarray(hi_n.reshape(m_hi, 9)), tri, bary, frame, lo_tri, lo_bary, pixel, res,
+                            0, k, img_obj, img_tan, True, True, C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET)
+    at = pixel[:, 0] * res + pixel[:, 1]
+    assert np.allclose(img_obj[at], (n_obj.T * 0.5 + 0.5).astype(np.float32), rtol=0, atol=0)
+    assert np.allclose(img_tan[at], (n_tan.T * 0.5 + 0.5).astype(np.float32), rtol=0, atol=0)
+    untouched = np.ones(res * res, bool)
+    untouched[at] = False
+    assert (img_obj[untouched] == -1).all()
+
 
 def test_compiled_consistency_angles_match_the_numpy_decode():
     """kernels.decode_angles against decode_tangent_space + tangent_basis on random maps and frames."""
