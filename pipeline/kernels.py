@@ -443,54 +443,72 @@ def _segment(p, s0, s1, d, q):
 
 
 @njit(cache=True, nogil=True)
+def _closest_one(p, tri, degenerate_rel, closest, bary, ab, ac, q):
+    """Closest point of triangle tri (3, d) to p (d,) into closest (d,), bary (3,); returns the distance.
+    ab, ac (d,) and q (3, d) are scratch."""
+    d = p.shape[0]
+    d00 = d01 = d11 = d20 = d21 = 0.0
+    for c in range(d):
+        ab[c] = tri[1, c] - tri[0, c]
+        ac[c] = tri[2, c] - tri[0, c]
+        ap = p[c] - tri[0, c]
+        d00 += ab[c] * ab[c]
+        d01 += ab[c] * ac[c]
+        d11 += ac[c] * ac[c]
+        d20 += ap * ab[c]
+        d21 += ap * ac[c]
+    den = d00 * d11 - d01 * d01
+    inside = False
+    v = w = 0.0
+    if den > degenerate_rel * d00 * d11:
+        v = (d11 * d20 - d01 * d21) / den
+        w = (d00 * d21 - d01 * d20) / den
+        inside = v >= 0.0 and w >= 0.0 and v + w <= 1.0
+    if inside:
+        bary[0], bary[1], bary[2] = 1.0 - v - w, v, w
+        for c in range(d):
+            closest[c] = tri[0, c] + v * ab[c] + w * ac[c]
+    else:
+        # nearest of the three edges (first on ties), a -> b, b -> c, c -> a
+        best, pick, t_pick = np.inf, 0, 0.0
+        for e in range(3):
+            t, d2 = _segment(p, tri[e], tri[(e + 1) % 3], d, q[e])
+            if d2 < best:
+                best, pick, t_pick = d2, e, t
+        bary[0] = bary[1] = bary[2] = 0.0
+        bary[pick] = 1.0 - t_pick
+        bary[(pick + 1) % 3] = t_pick
+        for c in range(d):
+            closest[c] = q[pick, c]
+    r2 = 0.0
+    for c in range(d):
+        r = p[c] - closest[c]
+        r2 += r * r
+    return math.sqrt(r2)
+
+
+@njit(cache=True, nogil=True)
 def closest_on_triangles(points, corners, degenerate_rel, closest, bary, dist):
     """queries.closest_point_on_triangles, one point at a time (see there for the contract).
 
     points (k, d), corners (k, 3, d); outputs closest (k, d), bary (k, 3), dist (k,)."""
-    k, d = points.shape
-    ab = np.empty(d)
-    ac = np.empty(d)
-    ap = np.empty(d)
-    q = np.empty((3, d))
-    for i in range(k):
-        d00 = d01 = d11 = d20 = d21 = 0.0
-        for c in range(d):
-            ab[c] = corners[i, 1, c] - corners[i, 0, c]
-            ac[c] = corners[i, 2, c] - corners[i, 0, c]
-            ap[c] = points[i, c] - corners[i, 0, c]
-            d00 += ab[c] * ab[c]
-            d01 += ab[c] * ac[c]
-            d11 += ac[c] * ac[c]
-            d20 += ap[c] * ab[c]
-            d21 += ap[c] * ac[c]
-        den = d00 * d11 - d01 * d01
-        inside = False
-        v = w = 0.0
-        if den > degenerate_rel * d00 * d11:
-            v = (d11 * d20 - d01 * d21) / den
-            w = (d00 * d21 - d01 * d20) / den
-            inside = v >= 0.0 and w >= 0.0 and v + w <= 1.0
-        if inside:
-            bary[i, 0], bary[i, 1], bary[i, 2] = 1.0 - v - w, v, w
+    d = points.shape[1]
+    ab, ac, q = np.empty(d), np.empty(d), np.empty((3, d))
+    for i in range(points.shape[0]):
+        dist[i] = _closest_one(points[i], corners[i], degenerate_rel, closest[i], bary[i], ab, ac, q)
+
+
+@njit(cache=True, nogil=True)
+def closest_on_mesh(points, pos, faces, tri, degenerate_rel, closest, bary, dist):
+    """closest_on_triangles with the triangles given as mesh face ids: tri (k,) into faces (m, 3)
+    of pos (n, d); no (k, 3, d) array of corners."""
+    d = points.shape[1]
+    ab, ac, q, corners = np.empty(d), np.empty(d), np.empty((3, d)), np.empty((3, d))
+    for i in range(points.shape[0]):
+        for j in range(3):
             for c in range(d):
-                closest[i, c] = corners[i, 0, c] + v * ab[c] + w * ac[c]
-        else:
-            # nearest of the three edges (first on ties), a -> b, b -> c, c -> a
-            best, pick, t_pick = np.inf, 0, 0.0
-            for e in range(3):
-                t, d2 = _segment(points[i], corners[i, e], corners[i, (e + 1) % 3], d, q[e])
-                if d2 < best:
-                    best, pick, t_pick = d2, e, t
-            bary[i, 0] = bary[i, 1] = bary[i, 2] = 0.0
-            bary[i, pick] = 1.0 - t_pick
-            bary[i, (pick + 1) % 3] = t_pick
-            for c in range(d):
-                closest[i, c] = q[pick, c]
-        r2 = 0.0
-        for c in range(d):
-            r = points[i, c] - closest[i, c]
-            r2 += r * r
-        dist[i] = math.sqrt(r2)
+                corners[j, c] = pos[faces[tri[i], j], c]
+        dist[i] = _closest_one(points[i], corners, degenerate_rel, closest[i], bary[i], ab, ac, q)
 
 
 # ------------------------------------------------------------ tangent vs object map check (bake.py)

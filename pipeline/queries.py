@@ -155,27 +155,31 @@ def _make_p2_mesh(pos64: np.ndarray, faces_u32: np.ndarray):
     return pyembree2.triangle_mesh(np.ascontiguousarray(pos64, dtype=np.float32), np.ascontiguousarray(faces_u32))
 
 
-def _closest_local(p2_mesh, pos64, faces_u32, points_c):
-    """Closest points in this process: pyembree2 picks the triangle (float32), numpy refines it (float64).
+def _closest_local(p2_mesh, pos64, faces_u32, points_c, out=None):
+    """Closest points in this process: pyembree2 picks the triangle (float32), a compiled exact
+    closest point refines it (float64).
 
-    points_c: (k,3) finite, re-centred.  Returns (triangle int32, bary, point_c, distance).
+    points_c: (k,3) finite, re-centred.  Returns (triangle int32, bary, point_c, distance),
+    written into ``out`` (arrays of those shapes, e.g. the shared result file) when given.
     """
     import pyembree2
 
     pts = np.ascontiguousarray(points_c, dtype=np.float64)
+    k = pts.shape[0]
+    tri_o, bary, point, dist = out if out is not None else (
+        np.empty(k, np.int32), np.empty((k, 3)), np.empty((k, 3)), np.empty(k))
     _, tri_u32, _, _ = pyembree2.unsigned_distance([p2_mesh], pts)
     tri = np.asarray(tri_u32).astype(np.int64)
     bad = tri >= faces_u32.shape[0]  # UINT32_MAX: nothing found (cannot happen on a non-empty scene)
     tri[bad] = 0
-    corners = pos64[faces_u32[tri]]
-    point, bary, dist = closest_point_on_triangles(pts, corners)
-    tri = tri.astype(np.int32)
-    tri[bad] = -1
+    kernels.closest_on_mesh(pts, pos64, faces_u32, tri, C.CLOSEST_DEGENERATE_REL, point, bary, dist)
+    tri_o[:] = tri
     if bad.any():
+        tri_o[bad] = -1
         bary[bad] = 0.0
         point[bad] = 0.0
         dist[bad] = np.inf
-    return tri, bary, point, dist
+    return tri_o, bary, point, dist
 
 
 def _worker_main(argv: list[str]) -> None:
@@ -195,7 +199,7 @@ def _worker_main(argv: list[str]) -> None:
             points_path, results_path, k, a, b = cmd[1], cmd[2], int(cmd[3]), int(cmd[4]), int(cmd[5])
             pts = _map(points_path, np.float64, (k, 3), mode="r")
             tri, bary, point, dist = _result_maps(results_path, k)
-            tri[a:b], bary[a:b], point[a:b], dist[a:b] = _closest_local(mesh, pos, faces, pts[a:b])
+            _closest_local(mesh, pos, faces, pts[a:b], out=(tri[a:b], bary[a:b], point[a:b], dist[a:b]))
             for m in (tri, bary, point, dist):
                 m.flush()
             del pts, tri, bary, point, dist
