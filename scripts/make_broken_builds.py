@@ -15,7 +15,8 @@ Corruptions (name: what is done -> artifact the validator must name):
 - tangent_sign_charts: bitangent sign w negated on every third UV chart -> tangent_handedness
 - crease_removed: corner normals averaged over each vertex (hard edges smoothed; only assets with
   hard edges: >= 2 % of the corners move by > 20 degrees) -> missing_crease_split
-- faceted: corner normals replaced by face normals -> extra_crease_split
+- faceted: corner normals replaced by face normals -> extra_crease_split (skipped where that moves
+  fewer than 2 % of the corners by > 5 degrees: an already flat asset does not change)
 - padding_removed: every texel the uv triangles do not touch reset to the unbaked background
   (tangent (0.5, 0.5, 1), object 0.5, height of 0 displacement) -> missing_padding
 - nan_texels: tangent map re-saved as float EXR with NaN in 1 % of its chart texels, the USD
@@ -205,9 +206,15 @@ def faceted(d, name, usd, entry, rng):
     tri = p[faces]
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)
-    e.set("normals", np.repeat(fn[:, None], 3, axis=1))
+    new = np.repeat(fn[:, None], 3, axis=1)
+    n = np.asarray(e.get("normals"), np.float64).reshape(new.shape)
+    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-30)
+    changed = np.degrees(np.arccos(np.clip((new * n).sum(-1), -1, 1))) > 5
+    if changed.sum() < 0.02 * changed.size:  # already flat (a box-like carrier): nothing visible changes
+        return None
+    e.set("normals", new)
     e.save()
-    return "corner normals replaced by face normals (flat shading)"
+    return f"corner normals replaced by face normals (flat shading; {int(changed.sum())} corners moved > 5 deg)"
 
 
 def padding_removed(d, name, usd, entry, rng):

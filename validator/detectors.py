@@ -917,21 +917,29 @@ class Silhouette(_NeedsReference):
         return out
 
 
-def shifted_min_angle(cand: np.ndarray, ref: np.ndarray, ref_mask: np.ndarray, judged: np.ndarray, shift: int) -> np.ndarray:
+def shifted_min_angle(cand: np.ndarray, ref: np.ndarray, ref_mask: np.ndarray, judged: np.ndarray, shift: int,
+                      good_deg: float = 0.0) -> np.ndarray:
     """Degrees from each judged candidate normal to the nearest reference normal within ``shift`` pixels.
 
     cand, ref: (h, w, 3) normals; ref_mask: (h, w) where the reference has surface; judged: (h, w)
-    pixels to report. Returns the angles at the judged pixels (row-major order).
+    pixels to report. Returns the angles at the judged pixels (row-major order). Pixels whose
+    unshifted angle is already <= good_deg keep it (the shifts are searched for the others only).
     """
     h, w = judged.shape
     ys, xs = np.nonzero(judged)
+    best = G.angle_deg(cand[ys, xs].reshape(-1, 3), ref[ys, xs].reshape(-1, 3))
+    todo = np.flatnonzero(best > good_deg)
+    if todo.size == 0 or shift <= 0:
+        return best
+    ys, xs = ys[todo], xs[todo]
     c = cand[ys, xs].reshape(-1, 3)
-    best = np.full(ys.shape, np.inf)
     for dy in range(-shift, shift + 1):
         for dx in range(-shift, shift + 1):
+            if dy == 0 and dx == 0:
+                continue
             y2, x2 = np.clip(ys + dy, 0, h - 1), np.clip(xs + dx, 0, w - 1)
             ang = G.angle_deg(c, ref[y2, x2].reshape(-1, 3))
-            best = np.minimum(best, np.where(ref_mask[y2, x2], ang, np.inf))
+            best[todo] = np.minimum(best[todo], np.where(ref_mask[y2, x2], ang, np.inf))
     return best
 
 
@@ -952,7 +960,8 @@ class ShadingNormals(_NeedsReference):
             both = erode(c.mask, 2) & erode(r.mask, 2)
             with np.errstate(invalid="ignore"):
                 both &= np.abs(c.depth - r.depth) < cfg.normal_depth_rel * ctx.diagonal
-            a = shifted_min_angle(c.color * 2.0 - 1.0, r.color * 2.0 - 1.0, r.mask, both, cfg.normal_shift_px)
+            a = shifted_min_angle(c.color * 2.0 - 1.0, r.color * 2.0 - 1.0, r.mask, both, cfg.normal_shift_px,
+                                  good_deg=cfg.normal_bad_deg)
             frac = float((a > cfg.normal_bad_deg).mean()) if a.size else 0.0
             out.append(self.finding("shading_normal_mismatch", v.name,
                                     f"fraction of pixels with normals > {cfg.normal_bad_deg:g} deg apart", frac,
