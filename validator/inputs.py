@@ -288,8 +288,13 @@ def load_asset(out_dir: Path, name: str, entry: dict) -> AssetInputs:
     except Exception as exc:  # ExportError, pxr errors: the asset is unreadable
         inputs.usd_error = f"cannot read {rel}: {exc}"
         return inputs
-    for kind in ("normal", "object_normal", "height"):
-        t = _read_texture(kind, inputs.usd["textures"].get(kind))
+    # decoded on threads at once: OpenImageIO releases the GIL (three 2048² 16-bit PNGs: 0.47 s in turn)
+    import concurrent.futures as cf
+
+    kinds = ("normal", "object_normal", "height")
+    with cf.ThreadPoolExecutor(max_workers=len(kinds)) as pool:
+        read = list(pool.map(lambda kind: _read_texture(kind, inputs.usd["textures"].get(kind)), kinds))
+    for kind, t in zip(kinds, read):
         if t is not None:
             inputs.textures[kind] = t
     env_record = entry.get("environment") if isinstance(entry.get("environment"), dict) else None

@@ -275,7 +275,10 @@ def _ground_mesh() -> RenderMesh:
 
 
 class _MeshGPU:
+    _serials = iter(range(1, 1 << 62))  # never reused, unlike id() of a released object
+
     def __init__(self, ctx, mesh: RenderMesh):
+        self.serial = next(_MeshGPU._serials)
         self.buffers = {"in_position": (ctx.buffer(mesh.positions.tobytes()), "3f"),
                         "in_normal": (ctx.buffer(mesh.normals.tobytes()), "3f")}
         if mesh.uvs is not None:
@@ -416,6 +419,7 @@ class Renderer:
         self._materials: "weakref.WeakKeyDictionary[Material, _MaterialGPU]" = weakref.WeakKeyDictionary()
         self._targets: dict[tuple, tuple] = {}
         self._shadow_targets: dict[int, list] = {}
+        self._shadow_contents: dict[tuple[int, int], tuple] = {}  # (resolution, slot) -> key of the map it holds
         self._ground = _ground_mesh()
         self._released = False
         # Programs compiled by this renderer (each define set once: equals len(cache_stats)).
@@ -609,10 +613,15 @@ class Renderer:
                 slot = len(shadow_maps)
                 vp = light_view_projection(light.direction, casters_lo, casters_hi, scene_lo, scene_hi)
                 tex, fbo = self._shadow_target(res, slot)
-                fbo.use()
-                fbo.clear(depth=1.0)
-                sprog["u_light_mvp"].write(_mat4_bytes(vp @ model))
-                mesh_gpu.vao(sprog).render(mgl.TRIANGLES)
+                # A shadow map does not depend on the camera: the views of one mesh under one light
+                # reuse it while nothing else has been drawn into that target.
+                key = (mesh_gpu.serial, (vp @ model).tobytes(), ctx.polygon_offset)
+                if self._shadow_contents.get((res, slot)) != key:
+                    fbo.use()
+                    fbo.clear(depth=1.0)
+                    sprog["u_light_mvp"].write(_mat4_bytes(vp @ model))
+                    mesh_gpu.vao(sprog).render(mgl.TRIANGLES)
+                    self._shadow_contents[(res, slot)] = key
                 # texel size in world units (the ortho box is square-ish: take the larger side)
                 texel_world = 2.0 / min(np.linalg.norm(vp[0, :3]), np.linalg.norm(vp[1, :3])) / res
                 shadow_slots[i] = slot

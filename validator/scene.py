@@ -387,7 +387,9 @@ class RenderMesh:
 
     @cached_property
     def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        p = self.positions[np.unique(self.indices)].astype(np.float64) + np.asarray(self.translate)
+        used = np.zeros(self.positions.shape[0], dtype=bool)
+        used[self.indices.reshape(-1)] = True  # a mark per vertex: cheaper than np.unique's sort
+        p = (self.positions if used.all() else self.positions[used]).astype(np.float64) + np.asarray(self.translate)
         return p.min(axis=0), p.max(axis=0)
 
     @classmethod
