@@ -121,6 +121,12 @@ def test_height_map(good_build, broken_builds, renderer):  # noqa: F811
                context(broken(broken_builds, "height_scaled"), "tile", renderer), "height_scale")
 
 
+def test_bump_vs_normal_map(good_build, broken_builds, renderer):  # noqa: F811
+    """Bump normals from the height map agree with the normal map; a green channel flipped breaks that."""
+    check_pair(D.BumpVsNormalMap(), context(good_build, "tile", renderer),
+               context(broken(broken_builds, "green_flipped"), "tile", renderer), "bump_normal_mismatch")
+
+
 def test_padding(good_build, broken_builds, renderer):  # noqa: F811
     check_pair(D.Padding(), context(good_build, "tile", renderer),
                context(broken(broken_builds, "padding_removed"), "tile", renderer), "missing_padding")

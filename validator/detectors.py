@@ -12,7 +12,8 @@ still moves some figure:
 
 - files:      TextureFiles, NonFiniteData, UsdContract
 - texels:     NormalMapTexels (tangent map vs object map vs hi-poly at texel centres), HeightMap,
-              Padding, UVSeams, Cubemap
+              BumpVsNormalMap (bump normals from the height map vs the normal map), Padding,
+              UVSeams, Cubemap
 - geometry:   TangentFrames, CreaseSplits, Topology, FaceWinding
 - renders:    ImageMetrics (FLIP, NaN pixels), Silhouette (IoU, holes), ShadingNormals,
               Shadows (shadow map vs Embree shadow rays), Parallax (layer convergence, real displacement)
@@ -339,6 +340,89 @@ class HeightMap(Detector):
                              cfg.height_rel_median_max, message=msg, **det),
                 self.finding("height_scale", None, "p90 |h_file - h_true| / height range", np.percentile(rel, 90),
                              cfg.height_rel_p90_max, message=msg)]
+
+
+def uv_jacobians(corner_positions: np.ndarray, corner_uvs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per triangle J = [dP/du dP/dv] (m, 3, 2) of the affine uv -> surface map, and ok (m,) where
+    the uv triangle is not degenerate."""
+    e = np.stack([corner_positions[:, 1] - corner_positions[:, 0], corner_positions[:, 2] - corner_positions[:, 0]], 2)
+    w = np.stack([corner_uvs[:, 1] - corner_uvs[:, 0], corner_uvs[:, 2] - corner_uvs[:, 0]], 2)  # (m, 2, 2)
+    det = w[:, 0, 0] * w[:, 1, 1] - w[:, 0, 1] * w[:, 1, 0]
+    ok = np.abs(det) > 1e-14
+    inv = np.zeros_like(w)
+    d = np.where(ok, det, 1.0)
+    inv[:, 0, 0], inv[:, 0, 1] = w[:, 1, 1] / d, -w[:, 0, 1] / d
+    inv[:, 1, 0], inv[:, 1, 1] = -w[:, 1, 0] / d, w[:, 0, 0] / d
+    return np.einsum("mij,mjk->mik", e, inv), ok
+
+
+class BumpVsNormalMap(Detector):
+    name = "bump_vs_normal_map"
+    description = ("Classic bump mapping as a cross-check: at the probe texels whose 4 neighbours lie in the same "
+                   "chart, the normal of the lo-poly displaced by the height map, n - grad h (central differences "
+                   "of texel * scale + bias, mapped to the surface through each triangle's uv Jacobian), against "
+                   "the tangent-space map decoded with the exported frames. Where both maps exist they describe "
+                   "one relief, so they must agree: the median angle and the fraction of texels more than "
+                   "bump_bad_deg apart. Catches a height map and a normal map that disagree (scale, sign, green "
+                   "channel, maps of different bakes).")
+    artifacts = ("bump_normal_mismatch",)
+
+    def applies(self, ctx):
+        tex = ctx.inputs.textures
+        h, t = tex.get("height"), tex.get("normal")
+        if h is None or not h.ok or t is None or not t.ok:
+            return "needs both a height map and a tangent-space normal map"
+        if ctx.probe is None or ctx.probe.t_interp is None or h.data.shape[:2] != ctx.uv_ids.shape:
+            return "no uvs, no tangents, or a height map at another resolution than the uv raster"
+        return None
+
+    def check(self, ctx):
+        cfg, probe, ids = ctx.config, ctx.probe, ctx.uv_ids
+        res = ids.shape[0]
+        d = ctx.inputs.usd
+        scale = float(d.get("height_scale") if d.get("height_scale") is not None else 1.0)
+        bias = float(d.get("height_bias") if d.get("height_bias") is not None else 0.0)
+        H = np.nan_to_num(ctx.inputs.textures["height"].data[..., 0].astype(np.float64)) * scale + bias
+        chart_img = np.where(ids >= 0, ctx.charts[np.maximum(ids, 0)] if ctx.charts is not None else 0, -1)
+        r, c = probe.rows, probe.cols
+        inner = (r > 0) & (r < res - 1) & (c > 0) & (c < res - 1)
+        r, c, sel = r[inner], c[inner], np.flatnonzero(inner)
+        same = np.ones(r.size, bool)
+        for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+            same &= chart_img[r + dr, c + dc] == chart_img[r, c]
+        r, c, sel = r[same], c[same], sel[same]
+        J, ok_uv = uv_jacobians(ctx.corner_positions, ctx.corner("corner_uvs"))
+        tri = probe.tri[sel]
+        keep = ok_uv[tri]
+        r, c, sel, tri = r[keep], c[keep], sel[keep], tri[keep]
+        if sel.size < 100:
+            return [self.finding("bump_normal_mismatch", None, "texels judged", 0, 0, message="too few interior texels")]
+        # height gradient in uv (row 0 is the top: v decreases with the row)
+        dh = np.stack([(H[r, c + 1] - H[r, c - 1]) * (res / 2.0), (H[r - 1, c] - H[r + 1, c]) * (res / 2.0)], 1)
+        Jt = J[tri]
+        g = np.einsum("kai,kaj->kij", Jt, Jt)  # metric J^T J (2 x 2)
+        det = g[:, 0, 0] * g[:, 1, 1] - g[:, 0, 1] * g[:, 1, 0]
+        ginv_dh = np.stack([g[:, 1, 1] * dh[:, 0] - g[:, 0, 1] * dh[:, 1],
+                            -g[:, 1, 0] * dh[:, 0] + g[:, 0, 0] * dh[:, 1]], 1) / det[:, None]
+        grad = np.einsum("kij,kj->ki", Jt, ginv_dh)  # surface gradient of h (object units per unit)
+        n = probe.n[sel]
+        grad -= np.einsum("ki,ki->k", grad, n)[:, None] * n  # in the tangent plane
+        bump, _ = G.unit(n - grad)
+        decoded = _decoded_maps(ctx, probe)["tangent"][sel]
+        # judged where there is relief: either normal tilted > bump_relief_deg from the surface's
+        # (on flat texels both maps say "flat" whatever is wrong with their slopes)
+        relief = np.maximum(G.angle_deg(bump, n), G.angle_deg(decoded, n)) > cfg.bump_relief_deg
+        ang = G.angle_deg(bump[relief], decoded[relief])
+        if ang.size < 100:
+            return [self.finding("bump_normal_mismatch", None, "texels with relief judged", 0, 0,
+                                 message=f"only {ang.size} of {sel.size} interior texels have relief")]
+        frac = float((ang > cfg.bump_bad_deg).mean())
+        med = float(np.median(ang))
+        msg = f"{frac:.1%} of {ang.size} relief texels (of {sel.size} interior) > {cfg.bump_bad_deg:g} deg"
+        return [self.finding("bump_normal_mismatch", None, "median angle at relief, height-map bump normal vs normal "
+                             "map (deg)", med, cfg.bump_median_deg, message=msg, texels=int(ang.size)),
+                self.finding("bump_normal_mismatch", None, f"fraction of relief texels > {cfg.bump_bad_deg:g} deg apart",
+                             frac, cfg.bump_bad_fraction, message=msg, texels=int(ang.size))]
 
 
 class Padding(Detector):
@@ -1048,23 +1132,13 @@ class Shadows(Detector):
         return out
 
 
-class Parallax(Detector):
-    name = "parallax"
-    description = ("At the grazing view, the uv the parallax march ends at (debug view) with the configured "
-                   "layer count vs four times as many (stair-stepping: the march has not converged), and vs the "
-                   "uv of the lo-poly really tessellated and displaced by the height map along its normals "
-                   "(swimming: the march does not follow the displacement it encodes — wrong frame, direction "
-                   "or scale in the shader's reading). 90th percentiles, in texels of the height map.")
-    artifacts = ("parallax_stair_stepping", "parallax_swimming")
+def displaced_lo_mesh(ctx):
+    """(RenderMesh, level): the lo-poly tessellated ``level`` times per edge (about
+    parallax_max_triangles) and displaced along each corner's interpolated normal by the height
+    map (what parallax mapping assumes)."""
+    from .scene import RenderMesh
 
-    def applies(self, ctx):
-        if ctx.selection.chosen.parallax is None:
-            return f"parallax not used ({ctx.selection.reasons.get('parallax')})"
-        return None
-
-    def displaced_mesh(self, ctx):
-        from .scene import RenderMesh
-
+    with ctx.timed("parallax_mesh"):
         d = ctx.inputs.usd
         m = ctx.faces.shape[0]
         level = max(1, int(np.sqrt(ctx.config.parallax_max_triangles / max(m, 1))))
@@ -1078,6 +1152,21 @@ class Parallax(Detector):
         t[:, 3] = np.where(t[:, 3] >= 0, 1.0, -1.0)
         return RenderMesh(positions=p, normals=nu, uvs=uv, tangents=t, indices=idx,
                           translate=d.get("translate", (0.0, 0.0, 0.0))), level
+
+
+class Parallax(Detector):
+    name = "parallax"
+    description = ("At the grazing view, the uv the parallax march ends at (debug view) with the configured "
+                   "layer count vs four times as many (stair-stepping: the march has not converged), and vs the "
+                   "uv of the lo-poly really tessellated and displaced by the height map along its normals "
+                   "(swimming: the march does not follow the displacement it encodes — wrong frame, direction "
+                   "or scale in the shader's reading). 90th percentiles, in texels of the height map.")
+    artifacts = ("parallax_stair_stepping", "parallax_swimming")
+
+    def applies(self, ctx):
+        if ctx.selection.chosen.parallax is None:
+            return f"parallax not used ({ctx.selection.reasons.get('parallax')})"
+        return None
 
     def check(self, ctx):
         from dataclasses import replace
@@ -1099,8 +1188,7 @@ class Parallax(Detector):
         out = [self.finding("parallax_stair_stepping", v, f"p90 distance between the points seen with {L} and "
                             f"{L4} layers (texels)", np.percentile(d, 90) if d.size else 0.0,
                             cfg.parallax_step_texels, pixels=int(d.size), texel_world=tw)]
-        with ctx.timed("parallax_mesh"):
-            mesh, level = self.displaced_mesh(ctx)
+        mesh, level = displaced_lo_mesh(ctx)
         eff = replace(ctx.selection.chosen, debug_view="uv", normal_map=None, parallax=None, parallax_self_shadow=False,
                       shadows=False, reflection=False)
         real = ctx.draw(mesh, ctx.material, v, eff)
@@ -1123,7 +1211,7 @@ class Parallax(Detector):
 
 DETECTORS: tuple[type[Detector], ...] = (
     TextureFiles, NonFiniteData, UsdContract,
-    NormalMapTexels, HeightMap, Padding, UVSeams, Cubemap,
+    NormalMapTexels, HeightMap, BumpVsNormalMap, Padding, UVSeams, Cubemap,
     TangentFrames, CreaseSplits, Topology, FaceWinding,
     ImageMetrics, Silhouette, ShadingNormals, Shadows, Parallax,
 )

@@ -83,6 +83,15 @@ class ValidateConfig:
     # Tangent-space map decoded with the USD frames vs the object-space map and vs the hi-poly
     # normal at texel centres: a texel is wrong beyond this angle...
     normal_texel_bad_deg: float = 12.0
+    # Bump mapping from the height map vs the normal map at interior texels with relief (either
+    # normal > bump_relief_deg off the surface's): median angle and the fraction beyond
+    # bump_bad_deg. Clean brick_wall: median 3.4 deg, 10 % > 25 deg (2-texel central differences
+    # against point samples at the bevels); green channel flipped 10.4 deg / 30 %, uv v flipped
+    # 11.1 deg / 33 %, height map scaled 2.5x 8.1 deg.
+    bump_relief_deg: float = 5.0
+    bump_median_deg: float = 6.0
+    bump_bad_deg: float = 25.0
+    bump_bad_fraction: float = 0.2
     # ... and the map fails when more than this fraction of the probed texels (area-uniform) is
     # wrong. Clean: <= 0.003 % (the probe finds the hi-poly as the baker does, at the baked texel
     # centres); green inverted 18-43 %, uvs flipped in v: most.
@@ -201,6 +210,10 @@ _RANGES = {
     "silhouette_iou_min": (float, 0.0, 1.0),
     "nan_pixels_max": (int, 0, 1 << 40),
     "normal_texel_bad_deg": (float, 0.0, 180.0),
+    "bump_relief_deg": (float, 0.0, 90.0),
+    "bump_median_deg": (float, 0.0, 180.0),
+    "bump_bad_deg": (float, 0.0, 180.0),
+    "bump_bad_fraction": (float, 0.0, 1.0),
     "normal_texel_bad_fraction": (float, 0.0, 1.0),
     "probe_texels": (int, 100, 10_000_000),
     "green_prefer_share_max": (float, 0.0, 1.0),
