@@ -465,7 +465,7 @@ def _closest_one(p, tri, degenerate_rel, closest, bary, ab, ac, q):
         w = (d00 * d21 - d01 * d20) / den
         inside = v >= 0.0 and w >= 0.0 and v + w <= 1.0
     if inside:
-        bary[0], bary[1], bary[2] = 1.0 - v - w, v, w
+        bary[0], bary[1], bary[2] = max(1.0 - v - w, 0.0), v, w  # v + w <= 1 may still round 1 - v - w below 0
         for c in range(d):
             closest[c] = tri[0, c] + v * ab[c] + w * ac[c]
     else:

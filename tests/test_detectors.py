@@ -127,6 +127,11 @@ def test_bump_vs_normal_map(good_build, broken_builds, renderer):  # noqa: F811
                context(broken(broken_builds, "green_flipped"), "tile", renderer), "bump_normal_mismatch")
 
 
+def test_displacement_approaches_the_hi_poly_silhouette(good_build, broken_builds, renderer):  # noqa: F811
+    check_pair(D.Displacement(), context(good_build, "tile", renderer),
+               context(broken(broken_builds, "height_scaled"), "tile", renderer), "displacement_silhouette")
+
+
 def test_padding(good_build, broken_builds, renderer):  # noqa: F811
     check_pair(D.Padding(), context(good_build, "tile", renderer),
                context(broken(broken_builds, "padding_removed"), "tile", renderer), "missing_padding")

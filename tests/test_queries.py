@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import example, given, settings, strategies as st
 
 from pipeline import constants as C
 from pipeline.errors import BakeError
@@ -188,6 +188,8 @@ point3 = st.tuples(coord, coord, coord)
 
 @settings(max_examples=200, deadline=None)
 @given(point3, point3, point3, point3, st.sampled_from(["none", "repeat", "collinear", "point"]))
+# found by hypothesis: inside, v + w <= 1 but 1 - v - w rounded to -1.1e-16
+@example((0.0, -1.0, -1.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.25, -1.0), "none")
 def test_closest_point_on_degenerate_triangles_is_finite_and_closest(p, a, b, c, kind):
     a, b, c, p = map(np.array, (a, b, c, p))
     if kind == "repeat":

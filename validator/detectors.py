@@ -16,7 +16,8 @@ still moves some figure:
               UVSeams, Cubemap
 - geometry:   TangentFrames, CreaseSplits, Topology, FaceWinding
 - renders:    ImageMetrics (FLIP, NaN pixels), Silhouette (IoU, holes), ShadingNormals,
-              Shadows (shadow map vs Embree shadow rays), Parallax (layer convergence, real displacement)
+              Shadows (shadow map vs Embree shadow rays), Parallax (layer convergence, real displacement),
+              Displacement (the displaced lo-poly's outline vs the hi-poly's)
 
 Texel conventions and the decode are in validator/geometry.py.
 """
@@ -1154,6 +1155,54 @@ def displaced_lo_mesh(ctx):
                           translate=d.get("translate", (0.0, 0.0, 0.0))), level
 
 
+class Displacement(_NeedsReference):
+    name = "displacement"
+    description = ("Displacement mapping as a cross-check of the height map: the lo-poly tessellated and displaced "
+                   "along its normals by the height map (texel * scale + bias) must approach the hi-poly's "
+                   "silhouette. Per view, the mean distance (pixels) from each pixel of the reference's silhouette "
+                   "boundary to the nearest boundary pixel of the displaced render may be at most "
+                   "displacement_fraction of the bare lo-poly's, or displacement_floor_px. Measured from the "
+                   "reference's side only, so the thin cracks that split normals tear at hard edges (extra "
+                   "boundary inside the surface) cannot count against it; a wrong scale, sign or bias moves the "
+                   "whole outline.")
+    artifacts = ("displacement_silhouette",)
+
+    def applies(self, ctx):
+        why = super().applies(ctx)
+        if why:
+            return why
+        if ctx.material.height_map is None or ctx.corner("corner_uvs") is None or ctx.corner("corner_normals") is None:
+            return "no height map (or no uvs / normals)"
+        return None
+
+    def check(self, ctx):
+        from scipy import ndimage
+
+        from .scene import Effects
+
+        def boundary(mask):
+            return mask & ~ndimage.binary_erosion(mask)
+
+        cfg = ctx.config
+        mesh, level = displaced_lo_mesh(ctx)
+        out = []
+        for v in ctx.views:
+            ref, lo = ctx.render(v.name, "ref").mask, ctx.render(v.name, "cand").mask
+            disp = ctx.draw(mesh, ctx.plain_material, v.name, Effects(shading="constant")).mask
+            edge = boundary(ref)
+            if not edge.any():
+                continue
+            d_lo = float(ndimage.distance_transform_edt(~boundary(lo))[edge].mean())
+            d_disp = float(ndimage.distance_transform_edt(~boundary(disp))[edge].mean())
+            allowed = max(cfg.displacement_fraction * d_lo, cfg.displacement_floor_px)
+            out.append(self.finding("displacement_silhouette", v.name, "mean distance from the reference outline to "
+                                    "the displaced lo-poly's (px)", d_disp, allowed,
+                                    message=f"bare lo-poly {d_lo:.2f} px; tessellation level {level} "
+                                    f"({mesh.n_triangles} triangles)", bare_lo_px=d_lo))
+        ctx.renderer.forget(mesh)
+        return out
+
+
 class Parallax(Detector):
     name = "parallax"
     description = ("At the grazing view, the uv the parallax march ends at (debug view) with the configured "
@@ -1213,7 +1262,7 @@ DETECTORS: tuple[type[Detector], ...] = (
     TextureFiles, NonFiniteData, UsdContract,
     NormalMapTexels, HeightMap, BumpVsNormalMap, Padding, UVSeams, Cubemap,
     TangentFrames, CreaseSplits, Topology, FaceWinding,
-    ImageMetrics, Silhouette, ShadingNormals, Shadows, Parallax,
+    ImageMetrics, Silhouette, ShadingNormals, Shadows, Parallax, Displacement,
 )
 
 

@@ -164,6 +164,12 @@ class ValidateConfig:
     # (stair-stepping) and vs the lo-poly tessellated and really displaced by the height map
     # (swimming), distances in texels, 90th percentile. Clean tile: 0.02 / 1.8; steep with 4
     # layers: 7 / 9; brick_wall (POM marching across its 78 charts): 1.2 / 60.
+    # Displaced lo-poly outline vs the hi-poly's (mean px from the reference boundary). Measured:
+    # brick_wall carrier 1.20 / 1.39 / 0.78 px bare -> 0.13 / 0.06 / 0.11 displaced (front, high,
+    # grazing), height map scaled 2.5x 0.61 / 0.29 / 0.58; test tile 0.41 / 0.54 / 0.23 bare ->
+    # 0.27 / 0.21 / 0.17, scaled 0.40 / 0.62 / 0.39.
+    displacement_fraction: float = 0.5
+    displacement_floor_px: float = 0.35
     parallax_step_texels: float = 1.5
     parallax_swim_texels: float = 4.0
     parallax_max_triangles: int = 400000  # budget of the displaced reference mesh
@@ -244,6 +250,8 @@ _RANGES = {
     "shadow_acne_fraction": (float, 0.0, 1.0),
     "shadow_leak_fraction": (float, 0.0, 1.0),
     "parallax_step_texels": (float, 0.0, 1e6),
+    "displacement_fraction": (float, 0.0, 10.0),
+    "displacement_floor_px": (float, 0.0, 1e3),
     "parallax_swim_texels": (float, 0.0, 1e6),
     "parallax_max_triangles": (int, 1000, 50_000_000),
     "cubemap_seam_ratio": (float, 1.0, 1e6),
