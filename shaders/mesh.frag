@@ -101,15 +101,15 @@ vec3 g_N;
 vec2 g_uv_per_unit;    // uv change per object unit along T and B (from screen derivatives)
 vec2 g_duvdx;          // uv derivatives of the rasterised point (for textureGrad in loops)
 vec2 g_duvdy;
-float g_view_slope;
-vec2 g_hgrad;          // the shorter of g_duvdx, g_duvdy in height-map texels (see heightAt)    // sideways travel of the eye ray per unit of height (tan of its angle, clamped)
+float g_view_slope;    // sideways travel of the eye ray per unit of height (tan of its angle, clamped)
+vec2 g_hgrad;          // the shorter of g_duvdx, g_duvdy in height-map texels (see heightAt)
 
 #if PARALLAX_MODE > 0
 // The march reads heights at the mip level of the pixel footprint's SHORT axis. The usual choice
 // (the long axis) blurs the relief at grazing views, and a height error is multiplied by
-// cot(view angle) in the offset: brick_wall at 5 degrees swam p90 70 texels that way, 8.5 with
-// this. (Hardware anisotropic filtering did as well on heights but llvmpipe's is noisy: stippled
-// self-shadows.) The long axis then aliases a little, which the layer march averages anyway.
+// cot(view angle) in the offset: brick_wall at 5 degrees swam p90 70 texels that way, 1.4 with
+// this (hardware anisotropic filtering: 8.5, and llvmpipe's stippled the self-shadows). The long
+// axis then aliases a little, which the layer march averages anyway.
 float heightAt(vec2 uv) {
     return textureGrad(u_height_map, uv, g_hgrad, g_hgrad).r * u_height_scale + u_height_bias;
 }
