@@ -40,15 +40,7 @@ from pipeline.config import discover_jobs, load_config  # noqa: E402
 from pipeline.cubemap import bake_cubemap, cube_to_latlong, prefilter_glossy, texel_directions  # noqa: E402
 from pipeline.mesh import load_mesh  # noqa: E402
 from pipeline.queries import HiPolyScene  # noqa: E402
-
-
-def best_of(fn, repeat):
-    best, out = np.inf, None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
+from benchmarks.bench_embree import best_of  # noqa: E402
 
 
 def main(argv=None) -> int:

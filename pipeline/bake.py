@@ -255,7 +255,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         t0 = time.perf_counter()
         lo_tri, lo_bary = samples.triangle, samples.bary
         pos_nrm = _corner_table(np.concatenate([lo.corner_positions, lo.corner_normals], axis=2))
-        lo_tri = np.ascontiguousarray(lo_tri, dtype=np.int64)
+        lo_tri = np.ascontiguousarray(lo_tri)  # int32 as rasterised: the kernels take any integer
         lo_bary = np.ascontiguousarray(lo_bary, dtype=np.float64)
         if options.mode == "ray" and hasattr(hi_scene, "cast_cage"):
             tri, bary, height, missed = find_cage_hits(hi_scene, pos_nrm, lo_tri, lo_bary, options)

@@ -185,19 +185,27 @@ def tangent_sign_charts(d, name, usd, entry, rng):
     return f"bitangent sign negated on {chosen.size} of {ids.size} charts ({int(m.sum())} triangles)"
 
 
+def _replace_normals(e, old, new, min_deg: float) -> int | None:
+    """Save ``new`` corner normals (m,3,3) in place of ``old`` unless fewer than 2 % of the corners
+    turn by more than min_deg (the corruption would change nothing visible: return None)."""
+    old = np.asarray(old, np.float64).reshape(new.shape)
+    old = old / np.maximum(np.linalg.norm(old, axis=-1, keepdims=True), 1e-30)
+    changed = np.degrees(np.arccos(np.clip((new * old).sum(-1), -1, 1))) > min_deg
+    if changed.sum() < 0.02 * changed.size:
+        return None
+    e.set("normals", new)
+    e.save()
+    return int(changed.sum())
+
+
 def crease_removed(d, name, usd, entry, rng):
     e = UsdEdit(d / f"{name}.usd")
     faces, n = e.get("faces"), e.get("normals")
     acc = np.zeros((int(faces.max()) + 1, 3))
     np.add.at(acc, faces.reshape(-1), n.reshape(-1, 3))
     avg = acc / np.maximum(np.linalg.norm(acc, axis=1, keepdims=True), 1e-12)
-    new = avg[faces]
-    changed = np.degrees(np.arccos(np.clip((new * n).sum(-1), -1, 1))) > 20
-    if changed.sum() < 0.02 * changed.size:  # no real hard edges: nothing visible to remove
-        return None
-    e.set("normals", new)
-    e.save()
-    return f"corner normals averaged per vertex ({int(changed.sum())} corners moved > 20 deg)"
+    moved = _replace_normals(e, n, avg[faces], 20.0)  # None: no real hard edges, nothing visible to remove
+    return None if moved is None else f"corner normals averaged per vertex ({moved} corners moved > 20 deg)"
 
 
 def faceted(d, name, usd, entry, rng):
@@ -207,14 +215,8 @@ def faceted(d, name, usd, entry, rng):
     fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     fn /= np.maximum(np.linalg.norm(fn, axis=1, keepdims=True), 1e-30)
     new = np.repeat(fn[:, None], 3, axis=1)
-    n = np.asarray(e.get("normals"), np.float64).reshape(new.shape)
-    n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-30)
-    changed = np.degrees(np.arccos(np.clip((new * n).sum(-1), -1, 1))) > 5
-    if changed.sum() < 0.02 * changed.size:  # already flat (a box-like carrier): nothing visible changes
-        return None
-    e.set("normals", new)
-    e.save()
-    return f"corner normals replaced by face normals (flat shading; {int(changed.sum())} corners moved > 5 deg)"
+    moved = _replace_normals(e, e.get("normals"), new, 5.0)  # None: already flat (a box-like carrier)
+    return None if moved is None else f"corner normals replaced by face normals (flat shading; {moved} corners moved > 5 deg)"
 
 
 def padding_removed(d, name, usd, entry, rng):

@@ -343,20 +343,6 @@ class HeightMap(Detector):
                              cfg.height_rel_p90_max, message=msg)]
 
 
-def uv_jacobians(corner_positions: np.ndarray, corner_uvs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per triangle J = [dP/du dP/dv] (m, 3, 2) of the affine uv -> surface map, and ok (m,) where
-    the uv triangle is not degenerate."""
-    e = np.stack([corner_positions[:, 1] - corner_positions[:, 0], corner_positions[:, 2] - corner_positions[:, 0]], 2)
-    w = np.stack([corner_uvs[:, 1] - corner_uvs[:, 0], corner_uvs[:, 2] - corner_uvs[:, 0]], 2)  # (m, 2, 2)
-    det = w[:, 0, 0] * w[:, 1, 1] - w[:, 0, 1] * w[:, 1, 0]
-    ok = np.abs(det) > 1e-14
-    inv = np.zeros_like(w)
-    d = np.where(ok, det, 1.0)
-    inv[:, 0, 0], inv[:, 0, 1] = w[:, 1, 1] / d, -w[:, 0, 1] / d
-    inv[:, 1, 0], inv[:, 1, 1] = -w[:, 1, 0] / d, w[:, 0, 0] / d
-    return np.einsum("mij,mjk->mik", e, inv), ok
-
-
 class BumpVsNormalMap(Detector):
     name = "bump_vs_normal_map"
     description = ("Classic bump mapping as a cross-check: at the probe texels whose 4 neighbours lie in the same "
@@ -392,7 +378,7 @@ class BumpVsNormalMap(Detector):
         for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
             same &= chart_img[r + dr, c + dc] == chart_img[r, c]
         r, c, sel = r[same], c[same], sel[same]
-        J, ok_uv = uv_jacobians(ctx.corner_positions, ctx.corner("corner_uvs"))
+        J, ok_uv = G.uv_jacobians(ctx.corner_positions, ctx.corner("corner_uvs"))
         tri = probe.tri[sel]
         keep = ok_uv[tri]
         r, c, sel, tri = r[keep], c[keep], sel[keep], tri[keep]
@@ -749,13 +735,8 @@ class TangentFrames(Detector):
         uv = ctx.corner("corner_uvs")
         tan = ctx.corner("corner_tangents")
         N = ctx.corner("corner_normals")
-        e1, e2 = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
-        d1, d2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
-        r = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
-        good = np.abs(r) > 1e-14
-        r = np.where(good, r, 1.0)
-        dpdu = (e1 * d2[:, 1:2] - e2 * d1[:, 1:2]) / r[:, None]
-        dpdv = (e2 * d1[:, 0:1] - e1 * d2[:, 0:1]) / r[:, None]
+        J, good = G.uv_jacobians(P, uv)
+        dpdu, dpdv = J[..., 0], J[..., 1]
         _, area2 = G.face_normals(P)
         T = tan[..., :3]
         w = tan[..., 3]

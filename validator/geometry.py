@@ -128,6 +128,20 @@ def uv_charts(faces: np.ndarray, corner_uvs: np.ndarray, edges: Edges | None = N
 # --------------------------------------------------------------------------- texels
 
 
+def uv_jacobians(corner_positions: np.ndarray, corner_uvs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per triangle J = [dP/du dP/dv] (m, 3, 2) of the affine uv -> surface map, and ok (m,) where
+    the uv triangle is not degenerate."""
+    e = np.stack([corner_positions[:, 1] - corner_positions[:, 0], corner_positions[:, 2] - corner_positions[:, 0]], 2)
+    w = np.stack([corner_uvs[:, 1] - corner_uvs[:, 0], corner_uvs[:, 2] - corner_uvs[:, 0]], 2)  # (m, 2, 2)
+    det = w[:, 0, 0] * w[:, 1, 1] - w[:, 0, 1] * w[:, 1, 0]
+    ok = np.abs(det) > 1e-14
+    inv = np.zeros_like(w)
+    d = np.where(ok, det, 1.0)
+    inv[:, 0, 0], inv[:, 0, 1] = w[:, 1, 1] / d, -w[:, 0, 1] / d
+    inv[:, 1, 0], inv[:, 1, 1] = -w[:, 1, 0] / d, w[:, 0, 0] / d
+    return np.einsum("mij,mjk->mik", e, inv), ok
+
+
 def texel_uv(rows: np.ndarray, cols: np.ndarray, h: int, w: int) -> np.ndarray:
     """uv of texel centres."""
     return np.stack([(np.asarray(cols) + 0.5) / w, 1.0 - (np.asarray(rows) + 0.5) / h], -1)

@@ -21,11 +21,11 @@ the broken builds of scripts/make_broken_builds.py well outside.
 """
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 
+from pipeline.checks import check_number
 from pipeline.errors import ConfigError
 
 
@@ -273,12 +273,7 @@ def _check_value(where: str, value, spec):
         if not isinstance(value, str):
             raise ConfigError(f"{where} must be a string, got {value!r}")
         return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where} must be a number, got {value!r}")
-    if kind is int and not isinstance(value, int):
-        raise ConfigError(f"{where} must be an integer, got {value!r}")
-    if not math.isfinite(value):
-        raise ConfigError(f"{where} must be finite, got {value!r}")
+    check_number(where, value, kind=kind)  # a finite number (an integer for int); the range below
     lo, hi = spec[1], spec[2]
     if value < lo or value > hi:
         raise ConfigError(f"{where} must be in [{lo}, {hi}], got {value!r}")
