@@ -166,3 +166,20 @@ LATLONG_HEIGHT_PER_FACE = 2
 # upper hemisphere, from this many Fibonacci-spiral directions (deterministic; the mean of a
 # smooth sky converges to < 1e-3 relative at 1024).
 AMBIENT_SAMPLES = 1024
+
+# HiPolyScene(persistent_rays=False) casts each ray from this far behind its origin (in Embree
+# space, where the bbox diagonal is 0.7-1.4): pyembree2 ignores a surface at t = 0, embreex
+# reports it. A surface up to ~1e-6 diagonals behind the origin then counts as t = 0.
+RAY_REWIND = 2.0 ** -20
+
+# Closest points of at most CLOSEST_NEAR_MAX_POINTS points on a mesh of at least
+# CLOSEST_NEAR_MIN_TRIANGLES: pyembree2 builds its BVH (it does on every call) over the triangles
+# within a reach of the points only (queries._closest_near): 0.08 s for the whole of a 532k mesh.
+# The reach starts at CLOSEST_NEAR_REACH (Embree space: the bbox diagonal is 0.7-1.4) and grows
+# 4x per round; past CLOSEST_NEAR_MAX_SHARE of the triangles the whole mesh is used. The points'
+# grid has at most CLOSEST_NEAR_GRID cells per side.
+CLOSEST_NEAR_MAX_POINTS = 20_000
+CLOSEST_NEAR_MIN_TRIANGLES = 20_000
+CLOSEST_NEAR_REACH = 2.0 ** -7
+CLOSEST_NEAR_MAX_SHARE = 0.5
+CLOSEST_NEAR_GRID = 256

@@ -535,3 +535,56 @@ def decode_angles(tangent_map, object_map, pixel, frame, tri, bary, min_length, 
         ox, oy, oz = _unit3(object_map[r, c, 0] * 2.0 - 1.0, object_map[r, c, 1] * 2.0 - 1.0,
                             object_map[r, c, 2] * 2.0 - 1.0, min_length)
         out[i] = math.degrees(math.acos(min(max(dx * ox + dy * oy + dz * oz, -1.0), 1.0)))
+
+
+# ------------------------------------------------------------------ closest-point candidates
+
+
+@njit(cache=True, nogil=True)
+def _cell(x, lo, cell, n):
+    return min(max(int(math.floor((x - lo) / cell)), 0), n - 1)
+
+
+@njit(cache=True, nogil=True)
+def mark_point_cells(points, lo, cell, reach, dims, grid):
+    """grid[i, j, k] = 1 for every cell (size ``cell``, from ``lo``) within the box of half-size
+    ``reach`` around some point: a triangle within ``reach`` of a point has a point in such a cell."""
+    for i in range(points.shape[0]):
+        a0, a1 = _cell(points[i, 0] - reach, lo[0], cell, dims[0]), _cell(points[i, 0] + reach, lo[0], cell, dims[0])
+        b0, b1 = _cell(points[i, 1] - reach, lo[1], cell, dims[1]), _cell(points[i, 1] + reach, lo[1], cell, dims[1])
+        c0, c1 = _cell(points[i, 2] - reach, lo[2], cell, dims[2]), _cell(points[i, 2] + reach, lo[2], cell, dims[2])
+        for a in range(a0, a1 + 1):
+            for b in range(b0, b1 + 1):
+                for c in range(c0, c1 + 1):
+                    grid[a, b, c] = 1
+
+
+@njit(cache=True, nogil=True)
+def _cell_range(x0, x1, lo, cell, n):
+    """Cells [a, b] of the interval [x0, x1] on one axis (a > b: outside the grid)."""
+    f0 = math.floor((x0 - lo) / cell)
+    f1 = math.floor((x1 - lo) / cell)
+    if f1 < 0 or f0 > n - 1:
+        return 1, 0
+    return max(int(f0), 0), min(int(f1), n - 1)
+
+
+@njit(cache=True, nogil=True)
+def triangles_near_cells(pos, faces, lo, cell, dims, grid, near):
+    """near[t] = True for the triangles whose bounding box overlaps a marked cell (all those within
+    the marking reach of a point; boxes outside the grid are never near)."""
+    for t in range(faces.shape[0]):
+        v0, v1, v2 = faces[t, 0], faces[t, 1], faces[t, 2]
+        a0, a1 = _cell_range(min(pos[v0, 0], pos[v1, 0], pos[v2, 0]), max(pos[v0, 0], pos[v1, 0], pos[v2, 0]),
+                             lo[0], cell, dims[0])
+        b0, b1 = _cell_range(min(pos[v0, 1], pos[v1, 1], pos[v2, 1]), max(pos[v0, 1], pos[v1, 1], pos[v2, 1]),
+                             lo[1], cell, dims[1])
+        c0, c1 = _cell_range(min(pos[v0, 2], pos[v1, 2], pos[v2, 2]), max(pos[v0, 2], pos[v1, 2], pos[v2, 2]),
+                             lo[2], cell, dims[2])
+        hit = False
+        for a in range(a0, a1 + 1):
+            for b in range(b0, b1 + 1):
+                for c in range(c0, c1 + 1):
+                    if grid[a, b, c]:
+                        hit = True
+        near[t] = hit

@@ -52,6 +52,10 @@ class RayHits:
     bary: np.ndarray
     t: np.ndarray
 
+    def take(self, rows) -> "RayHits":
+        """The hits of some rays (a slice, an index array or a bool mask)."""
+        return RayHits(self.hit[rows], self.triangle[rows], self.bary[rows], self.t[rows])
+
 
 @dataclass(frozen=True)
 class ClosestHits:
@@ -180,6 +184,46 @@ def _closest_local(p2_mesh, pos64, faces_u32, points_c, out=None):
         point[bad] = 0.0
         dist[bad] = np.inf
     return tri_o, bary, point, dist
+
+
+def _closest_near(pos64, faces_u32, points_c):
+    """``_closest_local`` for a few points on a big mesh: pyembree2 builds its BVH (per call) over
+    only the triangles within ``reach`` of some query point (a grid of the points' cells, compiled
+    pass over the triangles' boxes), and a point whose closest triangle there lies within
+    ``reach`` has its answer: every triangle nearer than ``reach`` is in that set. The others go
+    round again with 4 x the reach, or over the whole mesh once the set would hold more than
+    CLOSEST_NEAR_MAX_SHARE of it. Same answers as the whole-mesh query: the set only leaves out
+    triangles farther than the one found.
+    """
+    pts_all = np.ascontiguousarray(points_c, dtype=np.float64)
+    k, m = pts_all.shape[0], faces_u32.shape[0]
+    tri_o, bary_o, point_o, dist_o = np.empty(k, np.int32), np.empty((k, 3)), np.empty((k, 3)), np.empty(k)
+    todo = np.arange(k)
+    reach = C.CLOSEST_NEAR_REACH
+    while todo.size:
+        pts = pts_all[todo]
+        lo = pts.min(axis=0) - reach
+        extent = pts.max(axis=0) - pts.min(axis=0) + 2.0 * reach
+        cell = max(0.5 * reach, float(extent.max()) / C.CLOSEST_NEAR_GRID)
+        dims = np.ceil(extent / cell).astype(np.int64) + 1
+        grid = np.zeros(tuple(dims), np.uint8)
+        kernels.mark_point_cells(pts, lo, cell, reach, dims, grid)
+        near = np.empty(m, np.bool_)
+        kernels.triangles_near_cells(pos64, faces_u32, lo, cell, dims, grid, near)
+        subset = np.flatnonzero(near)
+        whole = subset.size > C.CLOSEST_NEAR_MAX_SHARE * m
+        if whole:
+            subset = np.arange(m)
+        if subset.size:
+            faces_sub = np.ascontiguousarray(faces_u32[subset])
+            tri, bary, point, dist = _closest_local(_make_p2_mesh(pos64, faces_sub), pos64, faces_sub, pts)
+            done = np.ones(todo.size, bool) if whole else dist <= reach
+            sel = todo[done]
+            tri_o[sel] = np.where(tri[done] >= 0, subset[np.maximum(tri[done], 0)], -1)
+            bary_o[sel], point_o[sel], dist_o[sel] = bary[done], point[done], dist[done]
+            todo = todo[~done]
+        reach *= 4.0
+    return tri_o, bary_o, point_o, dist_o
 
 
 def _worker_main(argv: list[str]) -> None:
@@ -328,6 +372,11 @@ class HiPolyScene:
     (~0.3 s) and live until ``close()``; when a batch runs several assets in
     parallel, pass threads=1, processes=1 per asset to avoid oversubscription.
     robust: Embree's robust traversal (measured 5-20 % slower on the armadillo rays).
+    persistent_rays: build embreex's scene once for many ``cast`` calls (the bake). With False
+    every ``cast`` builds its own BVH through pyembree2 instead: for a few batched calls (the
+    validator's) that is cheaper — at 532k triangles embreex takes 0.37 s to set up (0.27 s of it
+    copying the vertices and indices element by element), pyembree2 0.08 s per call; its ray
+    rate is about half embreex's (6 vs 11 M rays/s), and ``cast_cage`` needs the persistent scene.
 
     Coordinates are re-centred on the bounding-box centre before they are handed to
     Embree, which stores float32: relative to the centre a float32 keeps ~7
@@ -345,10 +394,8 @@ class HiPolyScene:
     early; they are also stopped when the scene is garbage-collected.
     """
 
-    def __init__(self, positions, faces, *, threads: int | None = None, processes: int | None = None, robust: bool = True):
-        import embreex.mesh_construction as emc
-        import embreex.rtcore_scene as ers
-
+    def __init__(self, positions, faces, *, threads: int | None = None, processes: int | None = None, robust: bool = True,
+                 persistent_rays: bool = True):
         pos = np.asarray(positions, dtype=np.float64)
         fac = np.asarray(faces)
         if pos.ndim != 2 or pos.shape[1] != 3 or pos.shape[0] == 0:
@@ -368,14 +415,18 @@ class HiPolyScene:
         self.threads = int(threads or default_workers())
         self.processes = int(processes or default_workers())
 
-        pos32 = self._pos.astype(np.float32)
-        # robust: Embree avoids the optimisations that let rays slip through the
-        # shared edge of two triangles (pinholes in a height map).
-        self._scene = ers.EmbreeScene(robust=robust)
-        self._mesh = emc.TriangleMesh(self._scene, pos32, self._faces.astype(np.int32))
-        # The first run() commits the scene (builds the BVH); do it now, on one
-        # thread, so concurrent casts never race on the commit.
-        self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), query="INTERSECT", output=1)
+        self._scene = None
+        if persistent_rays:
+            import embreex.mesh_construction as emc
+            import embreex.rtcore_scene as ers
+
+            # robust: Embree avoids the optimisations that let rays slip through the
+            # shared edge of two triangles (pinholes in a height map).
+            self._scene = ers.EmbreeScene(robust=robust)
+            self._mesh = emc.TriangleMesh(self._scene, self._pos.astype(np.float32), self._faces.astype(np.int32))
+            # The first run() commits the scene (builds the BVH); do it now, on one
+            # thread, so concurrent casts never race on the commit.
+            self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), query="INTERSECT", output=1)
         self._p2_mesh = _make_p2_mesh(self._pos, self._faces)
         self._pool: _ClosestPool | None = None
         self._pool_failed = False
@@ -396,8 +447,35 @@ class HiPolyScene:
         if d.shape[0] != k:
             raise BakeError(f"cast: {k} origins but {d.shape[0]} directions")
         tm = np.broadcast_to(np.asarray(tmax, dtype=np.float64), (k,))
+        if self._scene is None:
+            return self._cast_rebuilding(o, d, tm)
         return self._cast_chunks(k, lambda a, b, o32, d32, tfar: kernels.ray_prep(
             o[a:b], d[a:b], tm[a:b], self.origin, self.scale, o32, d32, tfar))
+
+    def _cast_rebuilding(self, o, d, tm) -> RayHits:
+        """``cast`` through pyembree2 (one BVH build per call; see persistent_rays)."""
+        import pyembree2
+
+        k = o.shape[0]
+        o32, d32, tfar = np.empty((k, 3), np.float32), np.empty((k, 3), np.float32), np.empty(k, np.float32)
+        ok = kernels.ray_prep(o, d, tm, self.origin, self.scale, o32, d32, tfar)
+        hit, tri = np.empty(k, dtype=bool), np.empty(k, dtype=np.int32)
+        bary, t = np.empty((k, 3), dtype=np.float64), np.empty(k, dtype=np.float64)
+        if k == 0:
+            return RayHits(hit, tri, bary, t)
+        # pyembree2 has no tfar (its nearest hit is within tfar or there is none) and skips a
+        # surface at t = 0, which embreex reports (a lo-poly face lying on the hi-poly's): the rays
+        # start REWIND (Embree-space units, the diagonal is ~1) behind their origin instead.
+        o64 = o32.astype(np.float64) - C.RAY_REWIND * d32
+        _, prim, t_hit, u, v = pyembree2.ray_trace([self._p2_mesh], o64, d32.astype(np.float64))
+        prim, t_hit = np.asarray(prim), np.asarray(t_hit) - C.RAY_REWIND
+        with np.errstate(invalid="ignore"):
+            found = ok & (prim < self.n_triangles) & (t_hit <= tfar)
+        prim32 = np.where(found, prim, -1).astype(np.int32)
+        t_found = np.where(found, np.maximum(t_hit, 0.0), 0.0).astype(np.float32)
+        kernels.ray_post(prim32, np.asarray(u, np.float32), np.asarray(v, np.float32), t_found, found, self.scale,
+                         hit, tri, bary, t)
+        return RayHits(hit, tri, bary, t)
 
     def cast_cage(self, corner_table, tri, bary, cage: float) -> RayHits:
         """Cage rays of lo-poly surface samples, made chunk by chunk (no (k,3) arrays of rays).
@@ -409,6 +487,8 @@ class HiPolyScene:
         rays as ``cast(p + cage n, -n, 2 cage)``, in the caller's object space.
         """
         k = int(tri.shape[0])
+        if self._scene is None:
+            raise BakeError("cast_cage needs a HiPolyScene built with persistent_rays=True")
         return self._cast_chunks(k, lambda a, b, o32, d32, tfar: kernels.cage_rays(
             corner_table, tri, bary, a, b, float(cage), self.origin, self.scale, C.BAKE_MIN_VECTOR_LENGTH,
             o32, d32, tfar))
@@ -459,6 +539,8 @@ class HiPolyScene:
         res = None
         if k >= C.CLOSEST_PARALLEL_MIN_POINTS and self.processes > 1 and not self._pool_failed:
             res = self._closest_parallel(pc)
+        if res is None and k and k <= C.CLOSEST_NEAR_MAX_POINTS and self.n_triangles >= C.CLOSEST_NEAR_MIN_TRIANGLES:
+            res = _closest_near(self._pos, self._faces, pc)
         if res is None:
             res = _closest_local(self._p2_mesh, self._pos, self._faces, pc) if k else (
                 np.zeros(0, np.int32), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))

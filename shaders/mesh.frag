@@ -20,6 +20,7 @@ uniform float u_reflectivity;   // mix towards the environment
 
 layout(location = 0) out vec4 o_color;   // linear RGB, alpha 1
 layout(location = 1) out vec2 o_id;      // (asset coverage, ground coverage)
+layout(location = 2) out vec4 o_normal;  // world shading normal (xyz), read back on request
 
 #if HAS_NORMAL_MAP
 uniform sampler2D u_normal_map;          // encoded n * 0.5 + 0.5, raw
@@ -295,4 +296,5 @@ void main() {
 
     o_color = vec4(color, 1.0);
     o_id = u_object_id;
+    o_normal = vec4(n, 1.0);
 }

@@ -51,9 +51,14 @@ def brute_closest(V, F, p):
     return dist.min(axis=1), dist
 
 
-def test_one_triangle_ray_straight_down():
+# persistent_rays=False: each cast builds its own BVH through pyembree2 (the validator's way).
+BOTH_RAY_PATHS = pytest.mark.parametrize("persistent", [True, False], ids=["embreex", "pyembree2"])
+
+
+@BOTH_RAY_PATHS
+def test_one_triangle_ray_straight_down(persistent):
     V = np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0]]) + FAR
-    s = HiPolyScene(V, np.array([[0, 1, 2]]))
+    s = HiPolyScene(V, np.array([[0, 1, 2]]), persistent_rays=persistent)
     o = np.array([[0.5, 0.5, 3.0], [0.5, 0.5, -3.0], [5.0, 5.0, 3.0]]) + FAR
     h = s.cast(o, np.array([[0, 0, -2.0], [0, 0, 1], [0, 0, -1]]))
     assert h.hit.tolist() == [True, True, False]
@@ -65,12 +70,13 @@ def test_one_triangle_ray_straight_down():
     assert (h.bary[2] == 0).all()
 
 
-def test_rays_agree_with_brute_force():
+@BOTH_RAY_PATHS
+def test_rays_agree_with_brute_force(persistent):
     V, F = sphere()
     rng = np.random.default_rng(0)
     o = FAR + rng.normal(size=(3000, 3)) * 2.5
     d = rng.normal(size=(3000, 3))
-    s = HiPolyScene(V, F)
+    s = HiPolyScene(V, F, persistent_rays=persistent)
     h = s.cast(o, d)
     hit, tri, bary, t, margin = brute_rays(V, F, o, d)
     clear = margin > 1e-5  # away from edges, where float32 may pick the neighbour
@@ -82,6 +88,34 @@ def test_rays_agree_with_brute_force():
     assert np.allclose(h.t[both], t[both], rtol=0, atol=1e-5)
     assert np.allclose(h.bary[both], bary[both], atol=1e-5)
     assert (h.bary >= 0).all() and np.allclose(h.bary[h.hit].sum(axis=1), 1.0)
+
+
+def test_one_shot_rays_match_the_persistent_scene():
+    V, F = sphere()
+    rng = np.random.default_rng(7)
+    o = FAR + rng.normal(size=(20_000, 3)) * 2.5
+    d = rng.normal(size=(20_000, 3))
+    tmax = rng.uniform(0.0, 6.0, 20_000)
+    a = HiPolyScene(V, F).cast(o, d, tmax)
+    b = HiPolyScene(V, F, persistent_rays=False).cast(o, d, tmax)
+    assert a.hit.sum() > 2000
+    assert np.array_equal(a.hit, b.hit) and np.array_equal(a.triangle, b.triangle)
+    assert np.abs(a.t[a.hit] - b.t[a.hit]).max() < 1e-5
+    assert np.abs(a.bary - b.bary).max() < 1e-3  # robust (embreex) vs pyembree2's own u, v
+    with pytest.raises(BakeError, match="persistent_rays"):
+        HiPolyScene(V, F, persistent_rays=False).cast_cage(np.zeros((6, 3, 1)), np.zeros(1, np.int64),
+                                                           np.ones((1, 3)) / 3, 0.1)
+
+
+@BOTH_RAY_PATHS
+def test_a_ray_starting_on_the_surface_hits_it_at_zero(persistent):
+    # The validator's face-winding rays start on lo-poly faces that often lie on the hi-poly's.
+    V = np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0], [0.0, 0, 1], [2, 0, 1], [0, 2, 1]]) + FAR
+    s = HiPolyScene(V, np.array([[0, 1, 2], [3, 4, 5]]), persistent_rays=persistent)
+    o = np.array([[0.5, 0.5, 0.0], [0.5, 0.5, 0.0], [0.3, 0.2, 1.0]]) + FAR
+    h = s.cast(o, np.array([[0, 0, 1.0], [0, 0, -1], [0, 0, -1]]), 0.5)
+    assert h.hit.all() and h.triangle.tolist() == [0, 0, 1]
+    assert np.abs(h.t).max() < 1e-6
 
 
 def test_threads_and_chunks_do_not_change_rays(monkeypatch):
@@ -96,18 +130,20 @@ def test_threads_and_chunks_do_not_change_rays(monkeypatch):
     assert np.array_equal(one.t, two.t)
 
 
-def test_tmax_limits_the_hit():
+@BOTH_RAY_PATHS
+def test_tmax_limits_the_hit(persistent):
     V = np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0]])
-    s = HiPolyScene(V, np.array([[0, 1, 2]]))
+    s = HiPolyScene(V, np.array([[0, 1, 2]]), persistent_rays=persistent)
     o = np.array([[0.5, 0.5, 1.0]] * 3)
     d = np.array([[0, 0, -1.0]] * 3)
     h = s.cast(o, d, tmax=np.array([0.5, 1.5, np.inf]))
     assert h.hit.tolist() == [False, True, True]
 
 
-def test_grazing_zero_and_nan_rays_miss_without_nan():
+@BOTH_RAY_PATHS
+def test_grazing_zero_and_nan_rays_miss_without_nan(persistent):
     V = np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0]])
-    s = HiPolyScene(V, np.array([[0, 1, 2]]))
+    s = HiPolyScene(V, np.array([[0, 1, 2]]), persistent_rays=persistent)
     o = np.array([[-1.0, 0.5, 0.0], [0.5, 0.5, 1.0], [0.5, 0.5, 1.0], [np.nan, 0, 1], [0.5, 0.5, 1.0], [0.5, 0.5, 1]])
     d = np.array([[1.0, 0, 0], [0, 0, 0], [np.nan, 0, -1], [0, 0, -1], [np.inf, 0, -1], [0, 0, -1]])
     h = s.cast(o, d, tmax=np.array([np.inf] * 5 + [-1.0]))
@@ -134,6 +170,51 @@ def test_closest_agrees_with_brute_force():
     assert np.allclose(recon, c.point, atol=1e-9)
     assert np.allclose(np.linalg.norm(c.point - p, axis=1), c.distance, rtol=1e-12)
     assert (c.bary >= 0).all() and np.allclose(c.bary.sum(axis=1), 1.0)
+
+
+@pytest.mark.parametrize("spread", [0.02, 0.3, 3.0])
+def test_closest_near_few_points_is_the_whole_mesh_answer(monkeypatch, spread):
+    # Few points on a big mesh: pyembree2 over the triangles near them (growing reach, then the
+    # whole mesh). Forced on a small sphere; spreads from on-surface to far outside.
+    V, F = icosphere(4).positions * 3.0 + FAR, icosphere(4).faces
+    rng = np.random.default_rng(11)
+    dirs = rng.normal(size=(300, 3))
+    p = FAR + dirs / np.linalg.norm(dirs, axis=1, keepdims=True) * 3.0 * (1 + rng.normal(size=(300, 1)) * spread)
+    p[:5] = V[F[:5]].mean(axis=1)  # exactly on the surface
+    best, dist = brute_closest(V, F, p)
+    monkeypatch.setattr(C, "CLOSEST_NEAR_MIN_TRIANGLES", 0)
+    near = HiPolyScene(V, F, processes=1).closest(p)
+    monkeypatch.setattr(C, "CLOSEST_NEAR_MAX_POINTS", 0)
+    whole = HiPolyScene(V, F, processes=1).closest(p)
+    assert near.valid.all()
+    assert np.allclose(near.distance, best, rtol=1e-6, atol=1e-9)
+    assert np.allclose(dist[np.arange(len(p)), near.triangle], best, rtol=1e-6, atol=1e-9)
+    assert np.abs(near.distance - whole.distance).max() <= 1e-9 * 3.0
+    recon = np.einsum("ij,ijk->ik", near.bary, V[F[near.triangle]])
+    assert np.allclose(recon, near.point, atol=1e-9)
+
+
+def test_triangles_near_cells_keeps_every_triangle_within_reach():
+    from pipeline import kernels
+
+    m = icosphere(3)
+    V, F = m.positions, m.faces.astype(np.uint32)
+    rng = np.random.default_rng(5)
+    pts = rng.normal(size=(40, 3)) * 0.8
+    for reach in (0.01, 0.1, 0.4):
+        lo = pts.min(axis=0) - reach
+        extent = pts.max(axis=0) - pts.min(axis=0) + 2 * reach
+        cell = 0.5 * reach
+        dims = np.ceil(extent / cell).astype(np.int64) + 1
+        grid = np.zeros(tuple(dims), np.uint8)
+        kernels.mark_point_cells(pts, lo, cell, reach, dims, grid)
+        near = np.empty(len(F), np.bool_)
+        kernels.triangles_near_cells(V, F, lo, cell, dims, grid, near)
+        _, dist = brute_closest(V, F.astype(np.int64), pts)  # (points, triangles)
+        within = (dist <= reach).any(axis=0)
+        assert within.any() or reach < 0.05
+        assert not (within & ~near).any()  # never drops a triangle within reach
+        assert near.sum() < len(F) or reach > 0.3  # and does cull
 
 
 def test_closest_on_a_thin_blade_with_ambiguous_sides():

@@ -383,6 +383,14 @@ def test_debug_views(renderer):
     inner = hit & (-(n * d).sum(-1) > 0.3)
     res = draw(renderer, sph.mesh, Material(), cam, [], Effects(debug_view="normals"), size=(w, h), ground=False)
     assert np.abs(res.color - (n * 0.5 + 0.5))[inner & res.mask].max() < 0.01
+    assert res.normals is None  # only read back on request
+    # The normals read back from a lit pass's second colour target are the debug view's, exactly.
+    lit = draw(renderer, sph.mesh, Material(), cam, [Light(direction=(0.4, 0.6, 1.0))], Effects(), size=(w, h),
+               ground=False, normals=True)
+    assert np.array_equal(lit.coverage, res.coverage)
+    m = res.mask
+    assert np.abs(lit.normals[m] * 0.5 + 0.5 - res.color[m]).max() < 1e-6
+    assert np.abs(np.linalg.norm(lit.normals[inner & m], axis=-1) - 1.0).max() < 1e-4
     res = draw(renderer, sph.mesh, Material(), cam, [], Effects(debug_view="uv"), size=(w, h), ground=False)
     lon = np.arctan2(n[..., 0], n[..., 2]) % (2 * math.pi)
     raw = np.stack([lon / (2 * math.pi), np.arcsin(np.clip(n[..., 1], -1, 1)) / math.pi + 0.5], -1)

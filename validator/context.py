@@ -214,7 +214,9 @@ class AssetContext:
 
         ref = self.reference
         with self.timed("embree"):
-            return HiPolyScene(ref.positions, ref.faces, processes=1)
+            # A few batched casts per asset: one pyembree2 BVH per call beats building embreex's
+            # persistent scene (0.08 s per call vs 0.37 s once at 532k triangles; see HiPolyScene).
+            return HiPolyScene(ref.positions, ref.faces, processes=1, persistent_rays=False)
 
     @cached_property
     def lo_scene(self):
@@ -223,12 +225,32 @@ class AssetContext:
         with self.timed("embree"):
             return HiPolyScene(self.points, self.faces, processes=1)
 
+    @cached_property
+    def displaced_mesh(self) -> tuple[RenderMesh, int]:
+        """(RenderMesh, level): the lo-poly tessellated ``level`` times per edge (about
+        parallax_max_triangles) and displaced along each corner's interpolated normal by the height
+        map (what parallax mapping assumes); the parallax and displacement checks share it."""
+        with self.timed("parallax_mesh"):
+            d = self.inputs.usd
+            level = max(1, int(np.sqrt(self.config.parallax_max_triangles / max(self.faces.shape[0], 1))))
+            (p, n, uv, t), idx = G.tessellate([self.corner_positions - np.asarray(d.get("translate", (0, 0, 0))),
+                                               self.corner("corner_normals"), self.corner("corner_uvs"),
+                                               self.corner("corner_tangents")], level)
+            mat = self.material
+            h = G.bilinear(mat.height_map, uv) * mat.height_scale + mat.height_bias
+            nu = G.unit(n)[0]
+            p = p + nu * h[:, None]
+            t[:, 3] = np.where(t[:, 3] >= 0, 1.0, -1.0)
+            return RenderMesh(positions=p, normals=nu, uvs=uv, tangents=t, indices=idx,
+                              translate=d.get("translate", (0.0, 0.0, 0.0))), level
+
     def close(self) -> None:
         for key in ("hi_scene", "lo_scene"):
             s = self.__dict__.pop(key, None)
             if s is not None:
                 s.close()
-        for obj in (self.__dict__.get("mesh"), self.__dict__.get("material")):
+        displaced = self.__dict__.pop("displaced_mesh", None)
+        for obj in (self.__dict__.get("mesh"), self.__dict__.get("material"), displaced and displaced[0]):
             if obj is not None:
                 self.renderer.forget(obj)
         if self._reference is not None:
@@ -239,7 +261,8 @@ class AssetContext:
     def _ground_offset(self, mesh: RenderMesh) -> float:
         return float(mesh.bounds()[0][1]) - self.ground_y
 
-    def draw(self, mesh: RenderMesh, material: Material, view: str, effects: Effects, lights=None):
+    def draw(self, mesh: RenderMesh, material: Material, view: str, effects: Effects, lights=None,
+             normals: bool = False):
         """One render of ``view`` with the scene's ground; not memoised."""
         lights = self.lights if lights is None else lights
         size = (self.config.size, self.config.size)
@@ -248,24 +271,21 @@ class AssetContext:
             self.gl_stale.append((view, [hex(c) for c in stale]))
         with self.timed("render"):
             return self.renderer.render(mesh, material, self.cameras[view], lights, effects, size=size,
-                                        ground=self.inputs.scene.ground, ground_offset=self._ground_offset(mesh))
+                                        ground=self.inputs.scene.ground, ground_offset=self._ground_offset(mesh),
+                                        normals=normals)
 
     def render(self, view: str, kind: str):
-        """Memoised renders: "cand", "ref", "cand_normals", "ref_normals", "cand_shadow<i>", "cand_uv<layers>"."""
+        """Memoised renders: "cand", "ref" (both with .normals, the shading normals of the same
+        pass), "cand_shadow<i>", "cand_uv<layers>"."""
         key = (view, kind)
         if key in self._renders:
             return self._renders[key]
         sel = self.selection
         no_light = dict(shadows=False, parallax_self_shadow=False, reflection=False)
         if kind == "cand":
-            res = self.draw(self.mesh, self.material, view, sel.chosen)
+            res = self.draw(self.mesh, self.material, view, sel.chosen, normals=True)
         elif kind == "ref":
-            res = self.draw(self.reference.render, self.ref_material, view, sel.reference)
-        elif kind == "cand_normals":
-            res = self.draw(self.mesh, self.material, view, replace(sel.chosen, debug_view="normals", **no_light))
-        elif kind == "ref_normals":
-            res = self.draw(self.reference.render, self.ref_material, view,
-                            replace(sel.reference, debug_view="normals", **no_light))
+            res = self.draw(self.reference.render, self.ref_material, view, sel.reference, normals=True)
         elif kind.startswith("cand_shadow"):
             i = int(kind[len("cand_shadow"):])
             lights = list(self.lights)
@@ -413,17 +433,24 @@ class TexelProbe:
             bary = np.zeros((len(self.p), 3))
             height = np.zeros(len(self.p))
             missed = np.ones(len(self.p), bool)
+            n_probe = len(self.p)
+            # One cast for every ray set (each cast builds a BVH): the baker's cage ray (ray mode) and,
+            # for texels it misses (beyond the cage), the nearest surface along +n / -n within 4 cages ...
+            sets = [(self.p, self.n, 4.0 * cage), (self.p, -self.n, 4.0 * cage)]
             if mode == "ray":
-                hits = scene.cast(self.p + self.n * cage, -self.n, 2.0 * cage)
+                sets.insert(0, (self.p + self.n * cage, -self.n, 2.0 * cage))
+            every = scene.cast(np.concatenate([o for o, _, _ in sets]), np.concatenate([d for _, d, _ in sets]),
+                               np.repeat([t for _, _, t in sets], n_probe))
+            parts = [every.take(slice(i * n_probe, (i + 1) * n_probe)) for i in range(len(sets))]
+            if mode == "ray":
+                hits = parts[0]
                 tri = hits.triangle.astype(np.int64)
                 bary = hits.bary.copy()
                 height = cage - hits.t
                 missed = ~hits.hit
-            if missed.any():  # beyond the cage: the nearest surface along the normal within 4 cages ...
+            if missed.any():
                 idx = np.flatnonzero(missed)
-                o, d = self.p[idx], self.n[idx]
-                up = scene.cast(o, d, 4.0 * cage)
-                down = scene.cast(o, -d, 4.0 * cage)
+                up, down = parts[-2].take(idx), parts[-1].take(idx)
                 use_up = up.hit & (~down.hit | (up.t <= down.t))
                 use_down = down.hit & ~use_up
                 for sel_, hits, sgn in ((use_up, up, 1.0), (use_down, down, -1.0)):
@@ -431,7 +458,7 @@ class TexelProbe:
                     tri[k], bary[k], height[k] = hits.triangle[sel_], hits.bary[sel_], sgn * hits.t[sel_]
                 missed[idx[use_up | use_down]] = False
             # ... else the closest point, as the baker falls back — unless there are only a few such
-            # texels: they are then left unjudged (pyembree2 rebuilds its BVH per call: ~0.3 s on 500k).
+            # texels: they are then left unjudged (pyembree2 builds a BVH per call: ~0.1-0.2 s at 500k).
             if missed.sum() > 0.002 * len(missed):
                 close = scene.closest(self.p[missed])
                 tri[missed] = close.triangle

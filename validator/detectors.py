@@ -110,9 +110,9 @@ class NonFiniteData(Detector):
         out.append(self.finding("nan_geometry", None, "non-finite USD values", sum(counts.values()), 0,
                                 message=", ".join(f"{k}: {v}" for k, v in counts.items() if v) or "all finite",
                                 per_array=counts))
-        tex = {k: int((~np.isfinite(t.data)).any(axis=-1).sum()) for k, t in ctx.inputs.textures.items() if t.ok}
+        tex = {k: nan_pixels(t.data) for k, t in ctx.inputs.textures.items() if t.ok}
         if ctx.inputs.environment is not None:
-            tex["environment"] = int(sum((~np.isfinite(l)).any(axis=-1).sum() for l in ctx.inputs.environment))
+            tex["environment"] = sum(nan_pixels(lvl) for lvl in ctx.inputs.environment)
         out.append(self.finding("nan_texels", None, "non-finite texels", sum(tex.values()), 0,
                                 message=", ".join(f"{k}: {v}" for k, v in tex.items() if v) or "all finite",
                                 per_texture=tex))
@@ -895,8 +895,8 @@ class FaceWinding(Detector):
             d, ok = G.unit(N.mean(axis=1))
             reach = 0.05 * ctx.diagonal
             with ctx.timed("embree"):
-                up = ctx.hi_scene.cast(c, d, reach)
-                down = ctx.hi_scene.cast(c, -d, reach)
+                both = ctx.hi_scene.cast(np.concatenate([c, c]), np.concatenate([d, -d]), reach)
+                up, down = both.take(slice(0, len(c))), both.take(slice(len(c), None))
             pick_up = up.hit & (~down.hit | (up.t <= down.t))
             tri = np.where(pick_up, up.triangle, np.where(down.hit, down.triangle, -1))
             tri = np.where(ok, tri, -1)
@@ -1022,11 +1022,11 @@ class ShadingNormals(_NeedsReference):
         cfg = ctx.config
         out = []
         for v in ctx.views:
-            c, r = ctx.render(v.name, "cand_normals"), ctx.render(v.name, "ref_normals")
+            c, r = ctx.render(v.name, "cand"), ctx.render(v.name, "ref")
             both = erode(c.mask, 2) & erode(r.mask, 2)
             with np.errstate(invalid="ignore"):
                 both &= np.abs(c.depth - r.depth) < cfg.normal_depth_rel * ctx.diagonal
-            a = shifted_min_angle(c.color * 2.0 - 1.0, r.color * 2.0 - 1.0, r.mask, both, cfg.normal_shift_px,
+            a = shifted_min_angle(c.normals, r.normals, r.mask, both, cfg.normal_shift_px,
                                   good_deg=cfg.normal_bad_deg)
             frac = float((a > cfg.normal_bad_deg).mean()) if a.size else 0.0
             out.append(self.finding("shading_normal_mismatch", v.name,
@@ -1114,28 +1114,6 @@ class Shadows(Detector):
         return out
 
 
-def displaced_lo_mesh(ctx):
-    """(RenderMesh, level): the lo-poly tessellated ``level`` times per edge (about
-    parallax_max_triangles) and displaced along each corner's interpolated normal by the height
-    map (what parallax mapping assumes)."""
-    from .scene import RenderMesh
-
-    with ctx.timed("parallax_mesh"):
-        d = ctx.inputs.usd
-        m = ctx.faces.shape[0]
-        level = max(1, int(np.sqrt(ctx.config.parallax_max_triangles / max(m, 1))))
-        (p, n, uv, t), idx = G.tessellate([ctx.corner_positions - np.asarray(d.get("translate", (0, 0, 0))),
-                                           ctx.corner("corner_normals"), ctx.corner("corner_uvs"),
-                                           ctx.corner("corner_tangents")], level)
-        mat = ctx.material
-        h = G.bilinear(mat.height_map, uv) * mat.height_scale + mat.height_bias
-        nu = G.unit(n)[0]
-        p = p + nu * h[:, None]
-        t[:, 3] = np.where(t[:, 3] >= 0, 1.0, -1.0)
-        return RenderMesh(positions=p, normals=nu, uvs=uv, tangents=t, indices=idx,
-                          translate=d.get("translate", (0.0, 0.0, 0.0))), level
-
-
 class Displacement(_NeedsReference):
     name = "displacement"
     description = ("Displacement mapping as a cross-check of the height map: the lo-poly tessellated and displaced "
@@ -1165,7 +1143,7 @@ class Displacement(_NeedsReference):
             return mask & ~ndimage.binary_erosion(mask)
 
         cfg = ctx.config
-        mesh, level = displaced_lo_mesh(ctx)
+        mesh, level = ctx.displaced_mesh
         out = []
         for v in ctx.views:
             ref, lo = ctx.render(v.name, "ref").mask, ctx.render(v.name, "cand").mask
@@ -1180,7 +1158,6 @@ class Displacement(_NeedsReference):
                                     "the displaced lo-poly's (px)", d_disp, allowed,
                                     message=f"bare lo-poly {d_lo:.2f} px; tessellation level {level} "
                                     f"({mesh.n_triangles} triangles)", bare_lo_px=d_lo))
-        ctx.renderer.forget(mesh)
         return out
 
 
@@ -1218,11 +1195,10 @@ class Parallax(Detector):
         out = [self.finding("parallax_stair_stepping", v, f"p90 distance between the points seen with {L} and "
                             f"{L4} layers (texels)", np.percentile(d, 90) if d.size else 0.0,
                             cfg.parallax_step_texels, pixels=int(d.size), texel_world=tw)]
-        mesh, level = displaced_lo_mesh(ctx)
+        mesh, level = ctx.displaced_mesh
         eff = replace(ctx.selection.chosen, debug_view="uv", normal_map=None, parallax=None, parallax_self_shadow=False,
                       shadows=False, reflection=False)
         real = ctx.draw(mesh, ctx.material, v, eff)
-        ctx.renderer.forget(mesh)
         both = erode(a.mask, 3) & erode(real.mask, 3)
         seen_real = world_positions(real.depth, ctx.cameras[v])[both]
         seen_pom, ok = ctx.uv_to_surface(a.color[both][:, :2], displaced=True)

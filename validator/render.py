@@ -81,6 +81,8 @@ _UNIT_NORMAL, _UNIT_HEIGHT, _UNIT_ENV, _UNIT_SHADOW0 = 0, 1, 2, 3
 _SHADOW_DEPTH_MARGIN = 0.02
 # x/y margin of the light box around the casters, as a fraction of their extent.
 _SHADOW_XY_MARGIN = 0.02
+# Shadow maps kept per resolution for reuse (a reference and a candidate under two lights).
+SHADOW_MAPS_KEPT = 4
 # Ground receiver material: mid grey, matte.
 GROUND_DIFFUSE = (0.5, 0.5, 0.5)
 DEFAULT_AMBIENT = (0.05, 0.05, 0.05)
@@ -113,6 +115,7 @@ class RenderResult:
     ground: np.ndarray     # (h, w) float32 ground-plane coverage
     timings: dict          # milliseconds: upload, shadow, main, readback, total
     defines: dict          # the asset draw's #define set
+    normals: np.ndarray | None = None  # (h, w, 3) float32 world shading normal (render(normals=True))
 
     @property
     def mask(self) -> np.ndarray:
@@ -418,8 +421,11 @@ class Renderer:
         self._meshes: "weakref.WeakKeyDictionary[RenderMesh, _MeshGPU]" = weakref.WeakKeyDictionary()
         self._materials: "weakref.WeakKeyDictionary[Material, _MaterialGPU]" = weakref.WeakKeyDictionary()
         self._targets: dict[tuple, tuple] = {}
+        # Shadow maps per resolution: [tex, fbo, key of the map it holds, last use]. A few per
+        # resolution, so the reference and the candidate (drawn alternately, view by view) each
+        # keep theirs: a 532k-triangle reference's map costs ~0.1 s to redraw on llvmpipe.
         self._shadow_targets: dict[int, list] = {}
-        self._shadow_contents: dict[tuple[int, int], tuple] = {}  # (resolution, slot) -> key of the map it holds
+        self._shadow_clock = 0
         self._ground = _ground_mesh()
         self._released = False
         # Programs compiled by this renderer (each define set once: equals len(cache_stats)).
@@ -448,7 +454,7 @@ class Renderer:
             for o in target[-1]:
                 o.release()
         for maps in self._shadow_targets.values():
-            for tex, fbo in maps:
+            for tex, fbo, *_ in maps:
                 fbo.release()
                 tex.release()
         self._targets.clear()
@@ -524,40 +530,57 @@ class Renderer:
             ctx = self.ctx
             color = ctx.texture(size, 4, dtype="f4")
             ids = ctx.texture(size, 2, dtype="f4")
+            normal = ctx.texture(size, 4, dtype="f4")
             depth = ctx.depth_texture(size)
-            resolved = ctx.framebuffer([color, ids], depth)
-            objs = [resolved, color, ids, depth]
+            resolved = ctx.framebuffer([color, ids, normal], depth)
+            objs = [resolved, color, ids, normal, depth]
             draw = resolved
             if samples:
                 c = ctx.renderbuffer(size, 4, samples=samples, dtype="f4")
                 i = ctx.renderbuffer(size, 2, samples=samples, dtype="f4")
+                nb = ctx.renderbuffer(size, 4, samples=samples, dtype="f4")
                 d = ctx.depth_renderbuffer(size, samples=samples)
-                draw = ctx.framebuffer([c, i], d)
-                objs += [draw, c, i, d]
+                draw = ctx.framebuffer([c, i, nb], d)
+                objs += [draw, c, i, nb, d]
             self._targets[key] = (draw, resolved, color, ids, depth, objs)
         return self._targets[key]
 
-    def _shadow_target(self, resolution: int, slot: int):
+    def _shadow_target(self, resolution: int, key: tuple, busy: set[int]):
+        """(tex, fbo, fresh) of a shadow map for ``key``: the map that already holds it (fresh False),
+        else the least recently used one not in ``busy`` (this render's other maps), emptied."""
         maps = self._shadow_targets.setdefault(resolution, [])
-        while len(maps) <= slot:
+        self._shadow_clock += 1
+        for k, entry in enumerate(maps):
+            if entry[2] == key and k not in busy:
+                entry[3] = self._shadow_clock
+                busy.add(k)
+                return entry[0], entry[1], False
+        free = [k for k in range(len(maps)) if k not in busy]
+        if not free or len(maps) < SHADOW_MAPS_KEPT:  # at most max(KEPT, MAX_SHADOW_MAPS) maps
             tex = self.ctx.depth_texture((resolution, resolution))
             tex.compare_func = "<="
             tex.filter = (self._mgl.LINEAR, self._mgl.LINEAR)
             tex.repeat_x = tex.repeat_y = False
-            maps.append((tex, self.ctx.framebuffer(depth_attachment=tex)))
-        return maps[slot]
+            maps.append([tex, self.ctx.framebuffer(depth_attachment=tex), None, 0])
+            free = [len(maps) - 1]
+        k = min(free, key=lambda k: maps[k][3])
+        maps[k][2], maps[k][3] = key, self._shadow_clock
+        busy.add(k)
+        return maps[k][0], maps[k][1], True
 
     # ---- drawing
     def render(self, mesh: RenderMesh, material: Material, camera: Camera, lights=(),
                effects: Effects = Effects(), size: tuple[int, int] = (512, 512), ground: bool = True, *,
                ambient=DEFAULT_AMBIENT, background=(0.0, 0.0, 0.0), samples: int = 0,
-               ground_offset: float = 0.0) -> RenderResult:
+               ground_offset: float = 0.0, normals: bool = False) -> RenderResult:
         """Draw ``mesh`` with ``material`` (and the ground receiver when ``ground``) from ``camera``.
 
         lights: sequence of Light (<= MAX_LIGHTS, <= MAX_SHADOW_MAPS casting). size: (width, height).
         ambient: RGB ambient radiance (times albedo). background: RGB of uncovered pixels.
         samples: MSAA samples (0 = off, deterministic; 4 / 8 supported by llvmpipe).
         ground_offset: the ground plane's distance below the bbox minimum (0 = the asset stands on it).
+        normals: also read back the world shading normal of every pixel (RenderResult.normals), the
+        same vector the "normals" debug view shows, from the same pass (a second colour target).
         Raises RenderError when effects need data the mesh / material lack (see variant_defines).
         """
         t_start = time.perf_counter()
@@ -607,21 +630,21 @@ class Renderer:
             ctx.disable(mgl.CULL_FACE)
             ctx.enable(mgl.DEPTH_TEST)
             ctx.polygon_offset = (effects.shadow_slope_bias * (1 + radius), effects.shadow_constant_bias)
+            busy: set[int] = set()
             for i, light in enumerate(lights):
                 if not light.casts_shadows:
                     continue
                 slot = len(shadow_maps)
                 vp = light_view_projection(light.direction, casters_lo, casters_hi, scene_lo, scene_hi)
-                tex, fbo = self._shadow_target(res, slot)
                 # A shadow map does not depend on the camera: the views of one mesh under one light
-                # reuse it while nothing else has been drawn into that target.
+                # reuse it while it is kept (see _shadow_target).
                 key = (mesh_gpu.serial, (vp @ model).tobytes(), ctx.polygon_offset)
-                if self._shadow_contents.get((res, slot)) != key:
+                tex, fbo, fresh = self._shadow_target(res, key, busy)
+                if fresh:
                     fbo.use()
                     fbo.clear(depth=1.0)
                     sprog["u_light_mvp"].write(_mat4_bytes(vp @ model))
                     mesh_gpu.vao(sprog).render(mgl.TRIANGLES)
-                    self._shadow_contents[(res, slot)] = key
                 # texel size in world units (the ortho box is square-ish: take the larger side)
                 texel_world = 2.0 / min(np.linalg.norm(vp[0, :3]), np.linalg.norm(vp[1, :3])) / res
                 shadow_slots[i] = slot
@@ -703,6 +726,10 @@ class Renderer:
         t0 = time.perf_counter()
         rgba = np.frombuffer(resolved.read(components=4, attachment=0, dtype="f4"), np.float32)
         ids = np.frombuffer(resolved.read(components=2, attachment=1, dtype="f4"), np.float32)
+        nrm = None
+        if normals:
+            nrm = np.frombuffer(resolved.read(components=3, attachment=2, dtype="f4"), np.float32)
+            nrm = gl_rows(nrm.reshape(height, width, 3)).copy()
         zbuf = np.frombuffer(depth_tex.read(), np.float32)
         rgba = gl_rows(rgba.reshape(height, width, 4))
         ids = gl_rows(ids.reshape(height, width, 2))
@@ -721,7 +748,7 @@ class Renderer:
         timings["readback"] = (time.perf_counter() - t0) * 1e3
         timings["total"] = (time.perf_counter() - t_start) * 1e3
         return RenderResult(color=color, depth=depth, coverage=coverage, ground=ground_cov, timings=timings,
-                            defines=dict(defines))
+                            defines=dict(defines), normals=nrm)
 
 
 def world_positions(depth: np.ndarray, camera: Camera) -> np.ndarray:
