@@ -32,6 +32,21 @@ def test_png16_round_trip_within_one_code(tmp_path):
     assert np.array_equal(np.rint(read_image(tmp_path / "c.png") * 65535), np.rint(codes * 65535))
 
 
+@pytest.mark.parametrize("bits", [8, 16])
+def test_integer_files_read_as_openimageio_converts_them(tmp_path, bits):
+    # read_image scales 8/16-bit files itself: every code must give OpenImageIO's float, bit for bit.
+    import OpenImageIO as oiio
+
+    top = (1 << bits) - 1
+    codes = np.arange(top + 1).reshape(-1, 256 if bits == 16 else 16, 1) / top
+    write_image(tmp_path / "all.png", codes, bits=bits)
+    inp = oiio.ImageInput.open(str(tmp_path / "all.png"))
+    theirs = np.asarray(inp.read_image(0, 0, 0, 1, "float"), np.float32).reshape(codes.shape)
+    inp.close()
+    ours = read_image(tmp_path / "all.png")
+    assert ours.dtype == np.float32 and np.array_equal(ours.view(np.uint32), theirs.view(np.uint32))
+
+
 def test_png8_and_clipping(tmp_path):
     a = np.array([[[-0.5], [0.0], [0.5], [1.0], [7.0]]])
     write_image(tmp_path / "g.png", a, bits=8)

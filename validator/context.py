@@ -11,6 +11,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,6 +21,9 @@ from .inputs import (AssetInputs, Reference, bbox_diagonal, candidate_material, 
 from .scene import Camera, Effects, Light, Material, RenderMesh
 from .selection import EffectSelection, measure_cost, select_effects
 from .thresholds import ValidateConfig, ViewSpec
+
+if TYPE_CHECKING:  # pipeline.queries loads the compiled kernels: imported where they are used
+    from pipeline.queries import RayHits
 
 
 @dataclass(frozen=True)
@@ -217,6 +221,26 @@ class AssetContext:
             # A few batched casts per asset: one pyembree2 BVH per call beats building embreex's
             # persistent scene (0.08 s per call vs 0.37 s once at 532k triangles; see HiPolyScene).
             return HiPolyScene(ref.positions, ref.faces, processes=1, persistent_rays=False)
+
+    @cached_property
+    def face_rays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
+        """(centres, unit mean corner normals, ok, reach) of the lo-poly faces: the face-winding
+        check's rays to the hi-poly along +-n (what a face claims is its outside; never its
+        winding). None without corner normals."""
+        N = self.corner("corner_normals")
+        if N is None:
+            return None
+        d, ok = G.unit(N.mean(axis=1))
+        return self.corner_positions.mean(axis=1), d, ok, 0.05 * self.diagonal
+
+    @cached_property
+    def face_hits(self) -> tuple[RayHits, RayHits]:
+        """(along +n, along -n): the nearest hi-poly hits of face_rays within their reach. Cast
+        with the probe's rays when it runs first (TexelProbe.truth: each cast builds a BVH)."""
+        c, d, _, reach = self.face_rays
+        with self.timed("embree"):
+            both = self.hi_scene.cast(np.concatenate([c, c]), np.concatenate([d, -d]), reach)
+        return both.take(slice(0, len(c))), both.take(slice(len(c), None))
 
     @cached_property
     def lo_scene(self):
@@ -433,15 +457,21 @@ class TexelProbe:
             bary = np.zeros((len(self.p), 3))
             height = np.zeros(len(self.p))
             missed = np.ones(len(self.p), bool)
-            n_probe = len(self.p)
             # One cast for every ray set (each cast builds a BVH): the baker's cage ray (ray mode) and,
-            # for texels it misses (beyond the cage), the nearest surface along +n / -n within 4 cages ...
+            # for texels it misses (beyond the cage), the nearest surface along +n / -n within 4 cages
+            # (and the face-winding check's rays, ctx.face_hits) ...
             sets = [(self.p, self.n, 4.0 * cage), (self.p, -self.n, 4.0 * cage)]
             if mode == "ray":
                 sets.insert(0, (self.p + self.n * cage, -self.n, 2.0 * cage))
+            faces = ctx.face_rays if "face_hits" not in ctx.__dict__ else None
+            if faces is not None:
+                sets += [(faces[0], faces[1], faces[3]), (faces[0], -faces[1], faces[3])]
             every = scene.cast(np.concatenate([o for o, _, _ in sets]), np.concatenate([d for _, d, _ in sets]),
-                               np.repeat([t for _, _, t in sets], n_probe))
-            parts = [every.take(slice(i * n_probe, (i + 1) * n_probe)) for i in range(len(sets))]
+                               np.concatenate([np.full(len(o), t) for o, _, t in sets]))
+            ends = np.cumsum([0] + [len(o) for o, _, _ in sets])
+            parts = [every.take(slice(a, b)) for a, b in zip(ends[:-1], ends[1:])]
+            if faces is not None:
+                ctx.__dict__["face_hits"] = (parts.pop(-2), parts.pop(-1))
             if mode == "ray":
                 hits = parts[0]
                 tri = hits.triangle.astype(np.int64)

@@ -890,13 +890,9 @@ class FaceWinding(Detector):
         ref = ctx.reference
         if ref is not None and N is not None:
             # the hi-poly triangle under each face: the nearer hit of rays from the centroid along
-            # +-(mean corner normal) (what the face claims to be its outside; never its winding)
-            c = ctx.corner_positions.mean(axis=1)
-            d, ok = G.unit(N.mean(axis=1))
-            reach = 0.05 * ctx.diagonal
-            with ctx.timed("embree"):
-                both = ctx.hi_scene.cast(np.concatenate([c, c]), np.concatenate([d, -d]), reach)
-                up, down = both.take(slice(0, len(c))), both.take(slice(len(c), None))
+            # +-(mean corner normal) (ctx.face_rays)
+            ok = ctx.face_rays[2]
+            up, down = ctx.face_hits
             pick_up = up.hit & (~down.hit | (up.t <= down.t))
             tri = np.where(pick_up, up.triangle, np.where(down.hit, down.triangle, -1))
             tri = np.where(ok, tri, -1)
