@@ -279,6 +279,19 @@ def test_cli_validate_prints_one_line_per_failure(broken_builds, good_build, cap
     assert capsys.readouterr().out == ""
 
 
+def test_unreadable_map_files_are_findings_not_crashes(good_build, renderer, tmp_path):
+    from validator.validate import validate_build
+
+    out = tmp_path / "out"
+    shutil.copytree(good_build, out)
+    png = out / "tile" / "tile_normal.png"
+    png.write_bytes(png.read_bytes()[:2000])  # truncated
+    report = validate_build(out, only=["tile"], renderer=renderer)
+    arts = {f.artifact for f in report.assets["tile"].failed_findings}
+    assert arts and not report.passed
+    assert report.assets["tile"].error is None or "Traceback" not in report.assets["tile"].error
+
+
 def test_unbuilt_and_unreadable_assets_fail(good_build, renderer, tmp_path):
     from validator.validate import validate_build
 

@@ -506,19 +506,16 @@ def _environment(env):
 
 
 def read_image(path) -> np.ndarray:
-    """(h, w, c) float32 texels of an image file, top row first, raw (no colour conversion)."""
-    import OpenImageIO as oiio
+    """(h, w, c) float32 texels of an image file, top row first, raw (no colour conversion):
+    pipeline.images.read_image (8/16-bit files scaled as OpenImageIO does, at half its cost);
+    OSError when the file cannot be read."""
+    from pipeline.errors import ExportError
+    from pipeline.images import read_image as read
 
-    inp = oiio.ImageInput.open(str(path))
-    if inp is None:
-        raise OSError(f"cannot open {path}: {oiio.geterror()}")
     try:
-        pixels = inp.read_image(format=oiio.FLOAT)
-    finally:
-        inp.close()
-    if pixels is None:
-        raise OSError(f"cannot read {path}: {oiio.geterror()}")
-    return np.asarray(pixels, dtype=np.float32)
+        return read(path)
+    except ExportError as exc:
+        raise OSError(str(exc)) from exc
 
 
 def phong_exponent_and_reflectivity(d: dict) -> tuple[float, float]:
