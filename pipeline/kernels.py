@@ -28,24 +28,34 @@ def window_offsets(radius: int) -> np.ndarray:
 @njit(cache=True, nogil=True)
 def _nearest_covered(mask, texels, offsets):
     h, w = mask.shape
+    # 1. the uncovered texels within chessboard distance `texels` of a covered one: the mask
+    #    dilated by a (2 texels + 1)² square — separable, as running counts along each row, then
+    #    over a sliding window of rows — minus the mask
+    near_row = np.zeros((h, w), dtype=np.bool_)  # a covered texel within `texels` along the row
+    for y in range(h):
+        count = 0
+        for x in range(min(texels, w - 1) + 1):
+            count += mask[y, x]
+        for x in range(w):
+            near_row[y, x] = count > 0
+            if x + texels + 1 < w:
+                count += mask[y, x + texels + 1]
+            if x - texels >= 0:
+                count -= mask[y, x - texels]
     grow = np.zeros((h, w), dtype=np.bool_)
-    # 1. the uncovered texels within chessboard distance `texels` of a covered one: stamp a
-    #    window around each covered texel that has an uncovered 8-neighbour (chart borders only)
+    window = np.zeros(w, dtype=np.int32)  # covered texels in rows [y - texels, y + texels], per column span
+    for j in range(min(texels, h - 1) + 1):
+        for x in range(w):
+            window[x] += near_row[j, x]
     for y in range(h):
         for x in range(w):
-            if not mask[y, x]:
-                continue
-            border = False
-            for j in range(max(y - 1, 0), min(y + 2, h)):
-                for i in range(max(x - 1, 0), min(x + 2, w)):
-                    if not mask[j, i]:
-                        border = True
-            if not border:
-                continue
-            for j in range(max(y - texels, 0), min(y + texels + 1, h)):
-                for i in range(max(x - texels, 0), min(x + texels + 1, w)):
-                    if not mask[j, i]:
-                        grow[j, i] = True
+            grow[y, x] = window[x] > 0 and not mask[y, x]
+        if y + texels + 1 < h:
+            for x in range(w):
+                window[x] += near_row[y + texels + 1, x]
+        if y - texels >= 0:
+            for x in range(w):
+                window[x] -= near_row[y - texels, x]
     n = 0
     for y in range(h):
         for x in range(w):
@@ -277,11 +287,14 @@ def raster_fill(ids, offsets, P, A, B, Cc, incl, N, n, tri_o, pixel_o, si_o, bar
 
 
 @njit(cache=True, nogil=True)
-def border_candidates(T, ids, covered, res):
+def border_candidates(T, ids, uncovered_bits, res):
     """(triangle, row, col) of every uncovered texel whose open square meets triangle ids[i]'s.
 
-    T: (m, 3, 2) corners as (x = col, y = row) in texel units. The strip clipping of
-    texels._strip_spans, one (triangle, row) at a time; order: triangle, row, column.
+    T: (m, 3, 2) corners as (x = col, y = row) in texel units. uncovered_bits: (res, ceil(res / 8))
+    uint8, bit c % 8 of byte c // 8 set where texel (row, c) has no sample
+    (``np.packbits(~covered, axis=1, bitorder="little")``): a span's covered texels — nearly all
+    of them — are skipped eight at a time. The strip clipping of texels._strip_spans, one
+    (triangle, row) at a time; order: triangle, row, column.
     """
     cap = 1024
     tri = np.empty(cap, np.int64)
@@ -316,16 +329,23 @@ def border_candidates(T, ids, covered, res):
                 continue
             c0 = int(min(max(math.floor(xmin), 0.0), float(res)))
             c1 = int(min(max(math.ceil(xmax) - 1.0, -1.0), res - 1.0))
-            for c in range(c0, c1 + 1):
-                if covered[r, c]:
+            if c1 < c0:
+                continue
+            for byte_index in range(c0 >> 3, (c1 >> 3) + 1):
+                byte = uncovered_bits[r, byte_index]
+                if byte == 0:
                     continue
-                if k == cap:
-                    cap *= 2
-                    tri2, rows2, cols2 = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
-                    tri2[:k], rows2[:k], cols2[:k] = tri[:k], rows[:k], cols[:k]
-                    tri, rows, cols = tri2, rows2, cols2
-                tri[k], rows[k], cols[k] = t, r, c
-                k += 1
+                for bit in range(8):
+                    c = byte_index * 8 + bit
+                    if c < c0 or c > c1 or not (byte >> bit) & 1:
+                        continue
+                    if k == cap:
+                        cap *= 2
+                        tri2, rows2, cols2 = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
+                        tri2[:k], rows2[:k], cols2[:k] = tri[:k], rows[:k], cols[:k]
+                        tri, rows, cols = tri2, rows2, cols2
+                    tri[k], rows[k], cols[k] = t, r, c
+                    k += 1
     return tri[:k], rows[:k], cols[:k]
 
 

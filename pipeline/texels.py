@@ -66,6 +66,8 @@ class TexelSamples:
     resolution: int
     samples_per_texel: int
     snapped: np.ndarray = field(default=None)  # type: ignore[assignment]
+    # (res, res) bool texels with a sample, when the rasteriser already has it (coverage_mask)
+    covered: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self):
         if self.snapped is None:
@@ -203,7 +205,9 @@ def rasterize_uv(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int
             dst[main:] = src
         snapped[main:] = True
     tri, pixel, sample_index, bary = out
-    return TexelSamples(pixel, tri, bary, sample_index, res, n * n, snapped)
+    if extra is not None:
+        covered[extra[1][:, 0], extra[1][:, 1]] = True  # the count pass marked the main samples' texels
+    return TexelSamples(pixel, tri, bary, sample_index, res, n * n, snapped, covered)
 
 
 def _split_by_cost(cost: np.ndarray, parts: int) -> np.ndarray:
@@ -237,15 +241,20 @@ def _conservative_extras(covered: np.ndarray, uv: np.ndarray, valid_uv: np.ndarr
     ids = np.flatnonzero(valid_uv)
     if ids.size == 0:
         return empty
-    tri, rows, cols = kernels.border_candidates(np.ascontiguousarray(T), ids, covered, res)
+    uncovered_bits = np.packbits(~covered, axis=1, bitorder="little")
+    tri, rows, cols = kernels.border_candidates(np.ascontiguousarray(T), ids, uncovered_bits, res)
     if tri.size == 0:
         return empty
     centre = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float64)
-    _, _, dist = closest_point_on_triangles(centre, T[tri])
+    _, bary_centre, dist = closest_point_on_triangles(centre, T[tri])
     key = rows * res + cols
     order = np.lexsort((tri, dist, key))
     key_o = key[order]
     first = order[np.concatenate([[True], key_o[1:] != key_o[:-1]])]
+    if spp == 1:  # the one sample is the centre: its clamped point is known; candidates come in order
+        first.sort()
+        return (tri[first].astype(np.int32), np.stack([rows[first], cols[first]], axis=1).astype(np.int32),
+                np.zeros(first.size, np.int32), bary_centre[first])
     tri, rows, cols = tri[first], rows[first], cols[first]
     offs = sample_offsets(spp)  # (spp,2) (row, col)
     k = tri.size
@@ -263,6 +272,8 @@ def _conservative_extras(covered: np.ndarray, uv: np.ndarray, valid_uv: np.ndarr
 # ------------------------------------------------------------------ helpers
 def coverage_mask(samples: TexelSamples) -> np.ndarray:
     """(res, res) bool, row 0 top: texels with at least one sample."""
+    if samples.covered is not None:
+        return samples.covered.copy()
     mask = np.zeros((samples.resolution, samples.resolution), dtype=bool)
     if samples.count:
         mask[samples.pixel[:, 0], samples.pixel[:, 1]] = True

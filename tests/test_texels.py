@@ -256,6 +256,10 @@ def test_any_input_gives_finite_convex_barycentrics_in_range(tris, spp, conserva
     assert ((s.pixel >= 0) & (s.pixel < 8)).all()
     assert ((s.sample_index >= 0) & (s.sample_index < spp)).all()
     assert s.pixel.dtype == np.int32 and s.triangle.dtype == np.int32 and s.sample_index.dtype == np.int32
+    # the coverage the rasteriser keeps is exactly the texels its samples fall in
+    from dataclasses import replace
+
+    assert np.array_equal(coverage_mask(s), coverage_mask(replace(s, covered=None)))
 
 
 def test_samples_of_one_triangle_are_grouped_and_ordered():
