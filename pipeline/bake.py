@@ -31,6 +31,7 @@ import numpy as np
 from . import constants as C
 from . import kernels
 from .errors import BakeError
+from .parallel import even_bounds, run_ranges
 from .texels import coverage_mask, rasterize_uv
 
 
@@ -206,13 +207,7 @@ def _corner_table(corner_values: np.ndarray) -> np.ndarray:
 
 def _run_split(fn, k: int, threads: int) -> None:
     """fn(a, b) over [0, k) in ``threads`` equal parts on threads (fn is a nogil kernel call)."""
-    edges = np.linspace(0, k, max(1, threads) + 1).astype(np.int64)
-    if threads <= 1 or k < MIN_SPLIT_SAMPLES:
-        fn(0, k)
-        return
-    with cf.ThreadPoolExecutor(max_workers=threads) as pool:
-        for f in [pool.submit(fn, int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]:
-            f.result()
+    run_ranges(fn, even_bounds(k, threads if k >= MIN_SPLIT_SAMPLES else 1))
 
 
 def _dilation_source(coverage: np.ndarray, padding: int) -> tuple[np.ndarray, np.ndarray]:

@@ -342,6 +342,32 @@ def clean_mesh(positions: np.ndarray, faces: np.ndarray, max_triangles: int = C.
     return Mesh(clean_pos, clean_faces), report
 
 
+def _spread_bits_3d(x: np.ndarray) -> np.ndarray:
+    """10-bit integers -> their bits spread three apart (x9 . . x8 . . ... x0): one Morton axis."""
+    x = x.astype(np.int64) & 0x3FF
+    x = (x | (x << 16)) & 0x030000FF
+    x = (x | (x << 8)) & 0x0300F00F
+    x = (x | (x << 4)) & 0x030C30C3
+    return (x | (x << 2)) & 0x09249249
+
+
+def spatial_face_order(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Permutation of the faces along a Morton (Z-order) curve of their centroids on a 1024³ grid
+    of the bbox (stable: ties keep the input order). The bake gathers hi-poly normals by hit
+    triangle id texel after texel: neighbouring texels hit neighbouring triangles, which are then
+    close in memory too (832k-triangle Loop-subdivided armadillo, 2048²: shading 0.16 -> 0.08 s,
+    Embree queries 0.51 -> 0.41 s)."""
+    f = np.asarray(faces, np.int64)
+    if f.shape[0] < 2:
+        return np.arange(f.shape[0])
+    c = np.asarray(positions, np.float64)[f].mean(axis=1)
+    lo, hi = c.min(axis=0), c.max(axis=0)
+    span = float((hi - lo).max())
+    q = np.zeros_like(c, dtype=np.int64) if not span > 0 else np.floor((c - lo) / span * 1023.0).astype(np.int64)
+    code = _spread_bits_3d(q[:, 0]) | (_spread_bits_3d(q[:, 1]) << 1) | (_spread_bits_3d(q[:, 2]) << 2)
+    return np.argsort(code, kind="stable")
+
+
 def load_mesh(path: Path, up_axis: str = "Y", max_triangles: int = C.MAX_INPUT_TRIANGLES) -> tuple[Mesh, HygieneReport]:
     """Read, convert to Y up, validate and clean one input file (refusing more than max_triangles)."""
     declared = peek_triangle_count(Path(path))

@@ -32,6 +32,7 @@ import numpy as np
 
 from . import constants as C
 from . import kernels
+from .parallel import even_bounds, run_ranges
 from .errors import BakeError
 
 
@@ -186,7 +187,7 @@ def _closest_local(p2_mesh, pos64, faces_u32, points_c, out=None):
     return tri_o, bary, point, dist
 
 
-def _closest_near(pos64, faces_u32, points_c):
+def _closest_near(pos64, faces_u32, points_c, threads: int = 1):
     """``_closest_local`` for a few points on a big mesh: pyembree2 builds its BVH (per call) over
     only the triangles within ``reach`` of some query point (a grid of the points' cells, compiled
     pass over the triangles' boxes), and a point whose closest triangle there lies within
@@ -209,7 +210,8 @@ def _closest_near(pos64, faces_u32, points_c):
         grid = np.zeros(tuple(dims), np.uint8)
         kernels.mark_point_cells(pts, lo, cell, reach, dims, grid)
         near = np.empty(m, np.bool_)
-        kernels.triangles_near_cells(pos64, faces_u32, lo, cell, dims, grid, near)
+        run_ranges(lambda a, b: kernels.triangles_near_cells(pos64, faces_u32[a:b], lo, cell, dims, grid, near[a:b]),
+                   even_bounds(m, threads))
         subset = np.flatnonzero(near)
         whole = subset.size > C.CLOSEST_NEAR_MAX_SHARE * m
         if whole:
@@ -540,7 +542,7 @@ class HiPolyScene:
         if k >= C.CLOSEST_PARALLEL_MIN_POINTS and self.processes > 1 and not self._pool_failed:
             res = self._closest_parallel(pc)
         if res is None and k and k <= C.CLOSEST_NEAR_MAX_POINTS and self.n_triangles >= C.CLOSEST_NEAR_MIN_TRIANGLES:
-            res = _closest_near(self._pos, self._faces, pc)
+            res = _closest_near(self._pos, self._faces, pc, self.threads)
         if res is None:
             res = _closest_local(self._p2_mesh, self._pos, self._faces, pc) if k else (
                 np.zeros(0, np.int32), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))

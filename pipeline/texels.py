@@ -29,7 +29,6 @@ Conventions (one place, here):
 """
 from __future__ import annotations
 
-import concurrent.futures as cf
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +36,7 @@ import numpy as np
 from . import constants as C
 from . import kernels
 from .errors import BakeError
+from .parallel import run_ranges
 from .queries import closest_point_on_triangles
 
 
@@ -192,13 +192,13 @@ def rasterize_uv(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int
     counts = np.zeros(ids.size, dtype=np.int64)
     covered = np.zeros((res, res), dtype=bool)
     args = (P, A, B, Cc, incl, float(N), n)
-    _run_parts(lambda i, j: kernels.raster_count(ids[i:j], *args, counts[i:j], covered), parts)
+    run_ranges(lambda i, j: kernels.raster_count(ids[i:j], *args, counts[i:j], covered), parts)
     offsets = np.cumsum(counts) - counts
     main = int(counts.sum())
     extra = _conservative_extras(covered, uv, usable, res, n * n) if conservative else None
     total = main + (extra[0].size if extra is not None else 0)
     out = (np.empty(total, np.int32), np.empty((total, 2), np.int32), np.empty(total, np.int32), np.empty((total, 3)))
-    _run_parts(lambda i, j: kernels.raster_fill(ids[i:j], offsets[i:j], *args, *out), parts)
+    run_ranges(lambda i, j: kernels.raster_fill(ids[i:j], offsets[i:j], *args, *out), parts)
     snapped = np.zeros(total, dtype=bool)
     if extra is not None:
         for dst, src in zip(out, extra):
@@ -217,18 +217,6 @@ def _split_by_cost(cost: np.ndarray, parts: int) -> np.ndarray:
     csum = np.cumsum(cost)
     cuts = np.searchsorted(csum, csum[-1] * np.arange(1, parts) / parts)
     return np.unique(np.concatenate([[0], cuts, [cost.size]])).astype(np.int64)
-
-
-def _run_parts(fn, bounds: np.ndarray) -> None:
-    """fn(i, j) for consecutive ranges of ``bounds``, on threads when there is more than one."""
-    ranges = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
-    if len(ranges) <= 1:
-        for i, j in ranges:
-            fn(i, j)
-        return
-    with cf.ThreadPoolExecutor(max_workers=len(ranges)) as pool:
-        for f in [pool.submit(fn, i, j) for i, j in ranges]:
-            f.result()
 
 
 # ------------------------------------------------------------- conservative

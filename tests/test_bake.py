@@ -307,3 +307,34 @@ def test_compiled_consistency_angles_match_the_numpy_decode():
     o = normalize_rows(omap[pixel[:, 0], pixel[:, 1]] * 2 - 1)[0]
     want = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", decoded, o), -1, 1)))
     assert np.allclose(got, want, rtol=0, atol=1e-9) and want.max() > 90  # angles of every size
+
+
+def test_spatial_face_order_bakes_the_same_maps():
+    # build.bake_asset_maps bakes the hi-poly with its triangles in Morton order (memory locality):
+    # the surface is the same, so the maps must be too (up to float ties on shared edges).
+    from pipeline.mesh import spatial_face_order
+
+    hi = icosphere(5, 1.0)
+    rng = np.random.default_rng(3)
+    hi = Mesh(hi.positions, hi.faces[rng.permutation(hi.faces.shape[0])])  # scrambled input order
+    order = spatial_face_order(hi.positions, hi.faces)
+    assert np.array_equal(np.sort(order), np.arange(hi.faces.shape[0]))
+    lo = icosphere(2, 1.0)
+    cn = corner_normals(lo, NormalsOptions(60)).normals
+    layout = unwrap(lo.positions, lo.faces, cn, UVOptions(128, 4))
+    surface = LoPolySurface(lo.positions[lo.faces], cn, layout.corner_uvs,
+                            mikktspace_tangents(lo.positions[lo.faces], cn, layout.corner_uvs))
+    opts = BakeOptions(128, 1, "ray", 0.05, 4, ("normal_tangent", "normal_object", "height"))
+    maps = []
+    for faces in (hi.faces, hi.faces[order]):
+        m = Mesh(hi.positions, faces)
+        with HiPolyScene(m.positions, m.faces, processes=1) as scene:
+            maps.append(bake_maps(surface, scene, corner_normals(m, NormalsOptions(60)).normals, opts))
+    a, b = maps
+    for x, y in ((a.normal_tangent, b.normal_tangent), (a.normal_object, b.normal_object), (a.height, b.height)):
+        assert np.abs(x - y).max() < 1e-5
+    # neighbouring triangles end up near each other in the order
+    c = hi.positions[hi.faces[order]].mean(axis=1)
+    scrambled = hi.positions[hi.faces].mean(axis=1)
+    step = lambda p: np.linalg.norm(np.diff(p, axis=0), axis=1).mean()
+    assert step(c) < 0.2 * step(scrambled)

@@ -157,3 +157,15 @@ def test_header_declared_size_is_refused_before_loading(tmp_path):
                                         b"property list uchar int vertex_indices\nend_header\n")
     with pytest.raises(InputError, match="declares 4000000000 faces"):
         load_mesh(tmp_path / "huge.ply")
+
+
+def test_spatial_face_order_is_a_stable_permutation_on_degenerate_inputs():
+    from pipeline.mesh import spatial_face_order
+
+    p = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    assert spatial_face_order(p, np.zeros((0, 3), np.int64)).tolist() == []
+    assert spatial_face_order(p, np.array([[0, 1, 2]])).tolist() == [0]
+    same = np.array([[0, 1, 2]] * 5)  # one centroid: the input order is kept
+    assert spatial_face_order(p, same).tolist() == [0, 1, 2, 3, 4]
+    far = p * 1e30 + 1e300  # extreme coordinates stay finite and ordered
+    assert sorted(spatial_face_order(far, np.array([[0, 1, 2], [2, 1, 0]])).tolist()) == [0, 1]
