@@ -10,6 +10,7 @@
 //   PARALLAX_MODE            0 none | 1 offset | 2 steep | 3 occlusion (POM),  PARALLAX_SELF_SHADOW 0 | 1
 //   HAS_REFLECTION           0 | 1
 //   DEBUG_VIEW               0 off | 1 normals | 2 tangents | 3 uv | 4 shadow
+//   DEFERRED_PASS            0 forward | 1 surface (G-buffer) | 2 lighting (see mesh.frag)
 //   MAX_LIGHTS               size of the light uniform arrays
 //
 // Spaces: "render space" = world minus a per-draw origin (the asset's bbox centre, subtracted in

@@ -22,6 +22,17 @@ layout(location = 0) out vec4 o_color;   // linear RGB, alpha 1
 layout(location = 1) out vec2 o_id;      // (asset coverage, ground coverage)
 layout(location = 2) out vec4 o_normal;  // world shading normal (xyz), read back on request
 
+// Deferred shading of dense meshes without maps (the hi-poly reference): DEFERRED_PASS 1 writes
+// the surface (render-space position, shading normal, coverage) per pixel, 2 lights those pixels
+// with the same code as the forward pass (0): a 532k-triangle mesh covering 512² pixels is then
+// shaded once per pixel instead of once per tiny triangle's fragment quad.
+#if DEFERRED_PASS == 2
+uniform sampler2D u_gbuf_position;
+uniform sampler2D u_gbuf_id;
+uniform sampler2D u_gbuf_normal;
+uniform int u_gbuf_object;               // 0: light the asset's pixels, 1: the ground's
+#endif
+
 #if HAS_NORMAL_MAP
 uniform sampler2D u_normal_map;          // encoded n * 0.5 + 0.5, raw
 #endif
@@ -183,6 +194,15 @@ float parallaxSelfShadow(vec3 l, vec2 uv_hit, float z_hit) {
 #endif
 
 void main() {
+#if DEFERRED_PASS == 2
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    vec2 gid = texelFetch(u_gbuf_id, px, 0).xy;
+    if ((u_gbuf_object == 0 ? gid.x : gid.y) < 0.5) discard;
+    vec3 p = texelFetch(u_gbuf_position, px, 0).xyz;
+    vec3 n = texelFetch(u_gbuf_normal, px, 0).xyz;
+    vec3 ng = n;  // no normal map in a deferred variant: the shading normal is the geometric one
+    vec3 v = safeNormalize(u_camera_pos - p, vec3(0.0, 0.0, 1.0));
+#else
     vec3 p = v_position;
     vec3 v = safeNormalize(u_camera_pos - p, vec3(0.0, 0.0, 1.0));
     // Screen derivatives first, in uniform control flow.
@@ -243,7 +263,13 @@ void main() {
     n = safeNormalize(t.x * T + t.y * B + t.z * N, ng);
 #endif
 #endif
+#endif  // DEFERRED_PASS == 2
 
+#if DEFERRED_PASS == 1
+    o_color = vec4(p, 1.0);
+    o_id = u_object_id;
+    o_normal = vec4(n, 1.0);
+#else
     // Lighting.
     vec3 color;
     float visibility0 = 1.0;
@@ -295,6 +321,11 @@ void main() {
 #endif
 
     o_color = vec4(color, 1.0);
+#if DEFERRED_PASS == 2
+    o_id = gid;
+#else
     o_id = u_object_id;
+#endif
     o_normal = vec4(n, 1.0);
+#endif  // DEFERRED_PASS != 1
 }

@@ -666,3 +666,35 @@ def test_hi_poly_reference_without_uvs(renderer):
     cam = Camera.frame_bbox(lo, hi_, 0, 20)
     res = draw(renderer, hi, Material(), cam, [Light(casts_shadows=True)], Effects(shadows=True), size=(64, 64))
     assert res.mask.sum() > 500 and res.defines["HAS_UV"] == "0"
+
+
+@pytest.mark.parametrize("case", ["shadows", "two_lights", "reflection", "no_ground"])
+def test_deferred_shading_gives_the_forward_image(renderer, case):
+    # Dense meshes without maps (the hi-poly reference) are lit per pixel after a surface pass:
+    # the same inputs reach the same lighting code, so the images must agree to float rounding.
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=4)
+    mesh = RenderMesh.from_mesh(s.vertices * [1.0, 0.6, 1.0] + [0.3, 1.0, -0.2], s.faces)
+    lo, hi = mesh.bounds()
+    cam = Camera.frame_bbox(lo, hi, 30.0, 35.0)
+    lights = [Light.from_angles(40, 50, casts_shadows=True)]
+    mat, eff, ground = Material(specular=(0.4,) * 3, shininess=24.0), Effects(shadows=True), True
+    if case == "two_lights":
+        lights += [Light.from_angles(-70, 30, casts_shadows=True, color=(0.3, 0.4, 0.5))]
+    elif case == "reflection":
+        env = np.random.default_rng(0).uniform(0, 1, (6, 16, 16, 3)).astype(np.float32)
+        mat = Material(shininess=50.0, reflectivity=0.6, environment=(env, env[:, ::2, ::2]))
+        eff = Effects(shadows=True, reflection=True)
+    elif case == "no_ground":
+        ground = False
+    fwd = draw(renderer, mesh, mat, cam, lights, eff, size=(160, 128), ground=ground, normals=True, deferred=False)
+    dfr = draw(renderer, mesh, mat, cam, lights, eff, size=(160, 128), ground=ground, normals=True, deferred=True)
+    assert fwd.mask.sum() > 2000 and (fwd.ground > 0.5).sum() > (1000 if ground else -1)
+    for a, b in ((fwd.coverage, dfr.coverage), (fwd.ground, dfr.ground), (fwd.depth, dfr.depth), (fwd.normals, dfr.normals)):
+        assert np.array_equal(a, b)
+    assert np.abs(fwd.color - dfr.color).max() < 1e-5
+    # not deferrable: a debug view or a normal map is always drawn forward
+    from validator.render import deferrable
+
+    assert not deferrable(Effects(debug_view="normals")) and deferrable(Effects(shadows=True))

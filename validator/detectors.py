@@ -369,14 +369,22 @@ class BumpVsNormalMap(Detector):
         d = ctx.inputs.usd
         scale = float(d.get("height_scale") if d.get("height_scale") is not None else 1.0)
         bias = float(d.get("height_bias") if d.get("height_bias") is not None else 0.0)
-        H = np.nan_to_num(ctx.inputs.textures["height"].data[..., 0].astype(np.float64)) * scale + bias
-        chart_img = np.where(ids >= 0, ctx.charts[np.maximum(ids, 0)] if ctx.charts is not None else 0, -1)
+        height = ctx.inputs.textures["height"].data[..., 0]
+
+        def H(rr, cc):  # displacement at texels (looked up where needed, not over the whole map)
+            return np.nan_to_num(height[rr, cc].astype(np.float64)) * scale + bias
+
+        def chart_at(rr, cc):
+            t = ids[rr, cc]
+            return np.where(t >= 0, ctx.charts[np.maximum(t, 0)] if ctx.charts is not None else 0, -1)
+
         r, c = probe.rows, probe.cols
         inner = (r > 0) & (r < res - 1) & (c > 0) & (c < res - 1)
         r, c, sel = r[inner], c[inner], np.flatnonzero(inner)
         same = np.ones(r.size, bool)
+        own = chart_at(r, c)
         for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):
-            same &= chart_img[r + dr, c + dc] == chart_img[r, c]
+            same &= chart_at(r + dr, c + dc) == own
         r, c, sel = r[same], c[same], sel[same]
         J, ok_uv = G.uv_jacobians(ctx.corner_positions, ctx.corner("corner_uvs"))
         tri = probe.tri[sel]
@@ -385,7 +393,7 @@ class BumpVsNormalMap(Detector):
         if sel.size < 100:
             return [self.finding("bump_normal_mismatch", None, "texels judged", 0, 0, message="too few interior texels")]
         # height gradient in uv (row 0 is the top: v decreases with the row)
-        dh = np.stack([(H[r, c + 1] - H[r, c - 1]) * (res / 2.0), (H[r - 1, c] - H[r + 1, c]) * (res / 2.0)], 1)
+        dh = np.stack([(H(r, c + 1) - H(r, c - 1)) * (res / 2.0), (H(r - 1, c) - H(r + 1, c)) * (res / 2.0)], 1)
         Jt = J[tri]
         g = np.einsum("kai,kaj->kij", Jt, Jt)  # metric J^T J (2 x 2)
         det = g[:, 0, 0] * g[:, 1, 1] - g[:, 0, 1] * g[:, 1, 0]

@@ -76,6 +76,11 @@ _INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$')
 
 # Texture units.
 _UNIT_NORMAL, _UNIT_HEIGHT, _UNIT_ENV, _UNIT_SHADOW0 = 0, 1, 2, 3
+_UNIT_GBUF_POSITION, _UNIT_GBUF_ID, _UNIT_GBUF_NORMAL = 8, 9, 10
+# Meshes of at least this many triangles are shaded deferred when the effects allow it
+# (deferrable): brick_wall's 532k-triangle reference at 512², forward Phong + 3x3 PCF 100-160 ms
+# per view, surface pass ~70-90 ms + lighting ~15-25 ms.
+DEFERRED_MIN_TRIANGLES = 100_000
 
 # Depth of the ortho light box beyond the scene on both ends, as a fraction of its depth extent.
 _SHADOW_DEPTH_MARGIN = 0.02
@@ -203,8 +208,16 @@ def variant_defines(effects: Effects, mesh: RenderMesh, material: Material | Non
         "HAS_TANGENTS": str(int(mesh.tangents is not None)),
         "SHADOW_MAP_COUNT": str(n_shadow),
         "MAX_LIGHTS": str(MAX_LIGHTS),
+        "DEFERRED_PASS": "0",
     })
     return d
+
+
+def deferrable(effects: Effects) -> bool:
+    """Whether a draw can be shaded per pixel after a surface pass (mesh.frag DEFERRED_PASS): per-pixel
+    Phong without maps or debug views, whose lighting needs only position and shading normal."""
+    return (effects.shading == "phong" and effects.normal_map is None and effects.parallax is None
+            and effects.debug_view is None)
 
 
 # --------------------------------------------------------------------------- matrices
@@ -427,6 +440,10 @@ class Renderer:
         self._shadow_targets: dict[int, list] = {}
         self._shadow_clock = 0
         self._ground = _ground_mesh()
+        # the deferred lighting pass's full-screen triangle, in clip space
+        self._screen = RenderMesh(positions=np.array([[-1.0, -1.0, 0.0], [3.0, -1.0, 0.0], [-1.0, 3.0, 0.0]]),
+                                  normals=np.tile([0.0, 0.0, 1.0], (3, 1)), uvs=None, tangents=None,
+                                  indices=np.array([[0, 1, 2]]))
         self._released = False
         # Programs compiled by this renderer (each define set once: equals len(cache_stats)).
         self.compile_count = 0
@@ -545,6 +562,22 @@ class Renderer:
             self._targets[key] = (draw, resolved, color, ids, depth, objs)
         return self._targets[key]
 
+    def _gbuffer_target(self, size: tuple[int, int]):
+        """(surface fbo, lighting fbo, position, id, normal textures) of deferred shading: the
+        surface pass writes the textures with the main target's depth; the lighting pass writes
+        the main target's colour attachments (no depth: the surface pass's depth stays)."""
+        key = ("gbuffer", size)
+        if key not in self._targets:
+            ctx = self.ctx
+            _, _, color, ids, _, _ = self._main_target(size, 0)
+            normal = self._targets[(size, 0)][-1][3]
+            depth = self._targets[(size, 0)][4]
+            gpos, gid, gnrm = ctx.texture(size, 4, dtype="f4"), ctx.texture(size, 2, dtype="f4"), ctx.texture(size, 4, dtype="f4")
+            surface = ctx.framebuffer([gpos, gid, gnrm], depth)
+            lighting = ctx.framebuffer([color, ids, normal])
+            self._targets[key] = (surface, lighting, gpos, gid, gnrm, [surface, lighting, gpos, gid, gnrm])
+        return self._targets[key]
+
     def _shadow_target(self, resolution: int, key: tuple, busy: set[int]):
         """(tex, fbo, fresh) of a shadow map for ``key``: the map that already holds it (fresh False),
         else the least recently used one not in ``busy`` (this render's other maps), emptied."""
@@ -572,7 +605,7 @@ class Renderer:
     def render(self, mesh: RenderMesh, material: Material, camera: Camera, lights=(),
                effects: Effects = Effects(), size: tuple[int, int] = (512, 512), ground: bool = True, *,
                ambient=DEFAULT_AMBIENT, background=(0.0, 0.0, 0.0), samples: int = 0,
-               ground_offset: float = 0.0, normals: bool = False) -> RenderResult:
+               ground_offset: float = 0.0, normals: bool = False, deferred: bool | None = None) -> RenderResult:
         """Draw ``mesh`` with ``material`` (and the ground receiver when ``ground``) from ``camera``.
 
         lights: sequence of Light (<= MAX_LIGHTS, <= MAX_SHADOW_MAPS casting). size: (width, height).
@@ -581,6 +614,8 @@ class Renderer:
         ground_offset: the ground plane's distance below the bbox minimum (0 = the asset stands on it).
         normals: also read back the world shading normal of every pixel (RenderResult.normals), the
         same vector the "normals" debug view shows, from the same pass (a second colour target).
+        deferred: shade per pixel after a surface pass (same result; see ``deferrable``); None =
+        for meshes of at least DEFERRED_MIN_TRIANGLES triangles. Never with MSAA.
         Raises RenderError when effects need data the mesh / material lack (see variant_defines).
         """
         t_start = time.perf_counter()
@@ -592,6 +627,9 @@ class Renderer:
         if width < 1 or height < 1:
             raise RenderError(f"bad size {size}")
         defines = variant_defines(effects, mesh, material, lights)
+        if deferred is None:
+            deferred = mesh.n_triangles >= DEFERRED_MIN_TRIANGLES
+        deferred = bool(deferred) and not samples and deferrable(effects)
         ground_effects = effects.for_ground()
         ground_defines = variant_defines(ground_effects, self._ground, None, lights)
         prog = self.program("mesh.vert", "mesh.frag", defines)
@@ -693,30 +731,68 @@ class Renderer:
                 for i in range(len(shadow_maps)):
                     _set(p, f"u_shadow_map{i}", np.int32(_UNIT_SHADOW0 + i).tobytes())
 
-        common(prog, model, material.diffuse, material.specular, material.shininess)
-        _set(prog, "u_object_id", np.array([1.0, 0.0], np.float32).tobytes())
-        _set(prog, "u_reflectivity", np.float32(material.reflectivity).tobytes())
-        if effects.normal_map is not None:
-            mat_gpu.normal.use(location=_UNIT_NORMAL)
-            _set(prog, "u_normal_map", np.int32(_UNIT_NORMAL).tobytes())
-        if effects.parallax is not None:
-            mat_gpu.height.use(location=_UNIT_HEIGHT)
-            _set(prog, "u_height_map", np.int32(_UNIT_HEIGHT).tobytes())
-            _set(prog, "u_height_scale", np.float32(material.height_scale).tobytes())
-            _set(prog, "u_height_bias", np.float32(material.height_bias).tobytes())
-            _set(prog, "u_parallax_layers", np.int32(effects.parallax_layers).tobytes())
-        if effects.reflection:
-            mat_gpu.env.use(location=_UNIT_ENV)
-            _set(prog, "u_environment", np.int32(_UNIT_ENV).tobytes())
-            env = material.environment
-            lod = environment_lod(material.shininess, env[0].shape[1], len(env))
-            _set(prog, "u_env_lod", np.float32(lod).tobytes())
-        mesh_gpu.vao(prog).render(mgl.TRIANGLES)
-        if ground:
-            common(gprog, ground_model, GROUND_DIFFUSE, (0.0, 0.0, 0.0), 1.0)
-            _set(gprog, "u_object_id", np.array([0.0, 1.0], np.float32).tobytes())
-            _set(gprog, "u_reflectivity", np.float32(0.0).tobytes())
-            ground_gpu.vao(gprog).render(mgl.TRIANGLES)
+        def set_asset(p):
+            common(p, model, material.diffuse, material.specular, material.shininess)
+            _set(p, "u_object_id", np.array([1.0, 0.0], np.float32).tobytes())
+            _set(p, "u_reflectivity", np.float32(material.reflectivity).tobytes())
+            if effects.normal_map is not None:
+                mat_gpu.normal.use(location=_UNIT_NORMAL)
+                _set(p, "u_normal_map", np.int32(_UNIT_NORMAL).tobytes())
+            if effects.parallax is not None:
+                mat_gpu.height.use(location=_UNIT_HEIGHT)
+                _set(p, "u_height_map", np.int32(_UNIT_HEIGHT).tobytes())
+                _set(p, "u_height_scale", np.float32(material.height_scale).tobytes())
+                _set(p, "u_height_bias", np.float32(material.height_bias).tobytes())
+                _set(p, "u_parallax_layers", np.int32(effects.parallax_layers).tobytes())
+            if effects.reflection:
+                mat_gpu.env.use(location=_UNIT_ENV)
+                _set(p, "u_environment", np.int32(_UNIT_ENV).tobytes())
+                env = material.environment
+                lod = environment_lod(material.shininess, env[0].shape[1], len(env))
+                _set(p, "u_env_lod", np.float32(lod).tobytes())
+
+        def set_ground(p):
+            common(p, ground_model, GROUND_DIFFUSE, (0.0, 0.0, 0.0), 1.0)
+            _set(p, "u_object_id", np.array([0.0, 1.0], np.float32).tobytes())
+            _set(p, "u_reflectivity", np.float32(0.0).tobytes())
+
+        if not deferred:
+            set_asset(prog)
+            mesh_gpu.vao(prog).render(mgl.TRIANGLES)
+            if ground:
+                set_ground(gprog)
+                ground_gpu.vao(gprog).render(mgl.TRIANGLES)
+        else:
+            # surface pass into the G-buffer (with the main target's depth), then one lighting
+            # pass per object over a full-screen triangle, into the main target's colours
+            surface, lighting, gpos, gid, gnrm, _ = self._gbuffer_target((width, height))
+            surface.use()
+            surface.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            p1 = self.program("mesh.vert", "mesh.frag", dict(defines, DEFERRED_PASS="1"))
+            set_asset(p1)
+            mesh_gpu.vao(p1).render(mgl.TRIANGLES)
+            if ground:
+                g1 = self.program("mesh.vert", "mesh.frag", dict(ground_defines, DEFERRED_PASS="1"))
+                set_ground(g1)
+                ground_gpu.vao(g1).render(mgl.TRIANGLES)
+            lighting.use()
+            lighting.clear(0.0, 0.0, 0.0, 0.0)
+            ctx.disable(mgl.DEPTH_TEST | mgl.CULL_FACE)
+            for unit, tex in ((_UNIT_GBUF_POSITION, gpos), (_UNIT_GBUF_ID, gid), (_UNIT_GBUF_NORMAL, gnrm)):
+                tex.use(location=unit)
+            screen = self._mesh_gpu(self._screen)
+            passes = [(defines, set_asset, 0)] + ([(ground_defines, set_ground, 1)] if ground else [])
+            for defs, set_object, index in passes:
+                p2 = self.program("mesh.vert", "mesh.frag", dict(defs, DEFERRED_PASS="2", HAS_UV="0", HAS_TANGENTS="0"))
+                set_object(p2)
+                _set(p2, "u_model", _mat4_bytes(np.eye(4)))  # the triangle is in clip space
+                _set(p2, "u_view_proj", _mat4_bytes(np.eye(4)))
+                _set(p2, "u_gbuf_position", np.int32(_UNIT_GBUF_POSITION).tobytes())
+                _set(p2, "u_gbuf_id", np.int32(_UNIT_GBUF_ID).tobytes())
+                _set(p2, "u_gbuf_normal", np.int32(_UNIT_GBUF_NORMAL).tobytes())
+                _set(p2, "u_gbuf_object", np.int32(index).tobytes())
+                screen.vao(p2).render(mgl.TRIANGLES)
+            ctx.enable(mgl.DEPTH_TEST | mgl.CULL_FACE)
         if samples:
             ctx.copy_framebuffer(resolved, draw)
         ctx.finish()
