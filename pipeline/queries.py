@@ -32,8 +32,8 @@ import numpy as np
 
 from . import constants as C
 from . import kernels
-from .parallel import even_bounds, run_ranges
 from .errors import BakeError
+from .parallel import even_bounds, run_ranges
 
 
 # ------------------------------------------------------------------ results
