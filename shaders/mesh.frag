@@ -20,7 +20,8 @@ uniform float u_reflectivity;   // mix towards the environment
 
 layout(location = 0) out vec4 o_color;   // linear RGB, alpha 1
 layout(location = 1) out vec2 o_id;      // (asset coverage, ground coverage)
-layout(location = 2) out vec4 o_normal;  // world shading normal (xyz), read back on request
+layout(location = 2) out vec4 o_normal;  // world shading normal (xyz) and light 0's shadow-map
+                                          // visibility (w; 1 for constant shading), read back on request
 
 // Deferred shading of dense meshes without maps (the hi-poly reference): DEFERRED_PASS 1 writes
 // the surface (render-space position, shading normal, coverage) per pixel, 2 lights those pixels
@@ -273,6 +274,7 @@ void main() {
     // Lighting.
     vec3 color;
     float visibility0 = 1.0;
+    float shadow0 = 1.0;  // light 0's shadow-map visibility alone (without parallax self-shadowing)
 #if SHADING_MODEL == SHADING_CONSTANT
     color = u_diffuse;
 #else
@@ -289,6 +291,7 @@ void main() {
         int slot = u_light_shadow_slot[i];
         if (slot >= 0) vis *= shadowVisibility(slot, p, ng, l);
 #endif
+        if (i == 0) shadow0 = vis;
 #if PARALLAX_MODE > 0 && PARALLAX_SELF_SHADOW
         vis *= parallaxSelfShadow(l, uv, z_hit);
 #endif
@@ -326,6 +329,6 @@ void main() {
 #else
     o_id = u_object_id;
 #endif
-    o_normal = vec4(n, 1.0);
+    o_normal = vec4(n, shadow0);
 #endif  // DEFERRED_PASS != 1
 }

@@ -698,3 +698,20 @@ def test_deferred_shading_gives_the_forward_image(renderer, case):
     from validator.render import deferrable
 
     assert not deferrable(Effects(debug_view="normals")) and deferrable(Effects(shadows=True))
+
+
+def test_shadow0_of_a_lit_render_is_the_shadow_debug_view(renderer):
+    # The shadow check reads light 0's shadow-map visibility from the candidate's own render
+    # instead of drawing the "shadow" debug view: the two must agree texel for texel.
+    cube = flat_cube(1.0)
+    lo, hi = cube.bounds()
+    cam = Camera.frame_bbox(lo, hi, 25.0, 40.0)
+    lights = [Light.from_angles(50, 35, casts_shadows=True), Light.from_angles(-60, 60, casts_shadows=True, color=(0.4,) * 3)]
+    lit = draw(renderer, cube, Material(), cam, lights, Effects(shadows=True), size=(128, 128), normals=True)
+    dbg = draw(renderer, cube, Material(), cam, lights, Effects(shadows=True, debug_view="shadow"), size=(128, 128))
+    assert np.array_equal(lit.coverage, dbg.coverage) and np.array_equal(lit.ground, dbg.ground)
+    seen = (lit.coverage + lit.ground) > 0.5
+    assert np.abs(lit.shadow0[seen] - dbg.color[..., 0][seen]).max() < 1e-6
+    assert (lit.shadow0[seen] < 0.5).sum() > 200  # the cube's shadow is in it
+    unshadowed = draw(renderer, cube, Material(), cam, lights, Effects(), size=(128, 128), normals=True)
+    assert (unshadowed.shadow0[seen] == 1.0).all()

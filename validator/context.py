@@ -299,8 +299,8 @@ class AssetContext:
                                         normals=normals)
 
     def render(self, view: str, kind: str):
-        """Memoised renders: "cand", "ref" (both with .normals, the shading normals of the same
-        pass), "cand_shadow<i>", "cand_uv<layers>"."""
+        """Memoised renders: "cand", "ref" (both with .normals and .shadow0 of the same pass),
+        "cand_shadow<i>", "cand_uv<layers>", "displaced_uv"."""
         key = (view, kind)
         if key in self._renders:
             return self._renders[key]
@@ -310,12 +310,21 @@ class AssetContext:
             res = self.draw(self.mesh, self.material, view, sel.chosen, normals=True)
         elif kind == "ref":
             res = self.draw(self.reference.render, self.ref_material, view, sel.reference, normals=True)
+        elif kind == "cand_shadow0" and self.lights and self.lights[0].casts_shadows and sel.chosen.shadows:
+            # light 0's shadow-map visibility comes with the candidate's own render (RenderResult.shadow0)
+            cand = self.render(view, "cand")
+            res = replace(cand, color=np.repeat(cand.shadow0[..., None], 3, axis=2))
         elif kind.startswith("cand_shadow"):
             i = int(kind[len("cand_shadow"):])
             lights = list(self.lights)
             lights.insert(0, lights.pop(i))  # debug_view "shadow" shows light 0
             eff = Effects(shading="phong", shadows=True, debug_view="shadow", **self.config.effects_kwargs())
             res = self.draw(self.mesh, self.plain_material, view, eff, lights=lights)
+        elif kind == "displaced_uv":
+            # the lo-poly really displaced by its height map (displaced_mesh), uv debug view: the
+            # parallax check reads its uv and depth, the displacement check its outline
+            eff = replace(sel.chosen, debug_view="uv", normal_map=None, parallax=None, **no_light)
+            res = self.draw(self.displaced_mesh[0], self.material, view, eff)
         elif kind.startswith("cand_uv"):
             layers = int(kind[len("cand_uv"):])
             eff = replace(sel.chosen, debug_view="uv", parallax_layers=layers, **no_light)

@@ -1141,8 +1141,6 @@ class Displacement(_NeedsReference):
     def check(self, ctx):
         from scipy import ndimage
 
-        from .scene import Effects
-
         def boundary(mask):
             return mask & ~ndimage.binary_erosion(mask)
 
@@ -1151,7 +1149,7 @@ class Displacement(_NeedsReference):
         out = []
         for v in ctx.views:
             ref, lo = ctx.render(v.name, "ref").mask, ctx.render(v.name, "cand").mask
-            disp = ctx.draw(mesh, ctx.plain_material, v.name, Effects(shading="constant")).mask
+            disp = ctx.render(v.name, "displaced_uv").mask
             edge = boundary(ref)
             if not edge.any():
                 continue
@@ -1180,8 +1178,6 @@ class Parallax(Detector):
         return None
 
     def check(self, ctx):
-        from dataclasses import replace
-
         from .render import world_positions
 
         cfg = ctx.config
@@ -1200,9 +1196,7 @@ class Parallax(Detector):
                             f"{L4} layers (texels)", np.percentile(d, 90) if d.size else 0.0,
                             cfg.parallax_step_texels, pixels=int(d.size), texel_world=tw)]
         mesh, level = ctx.displaced_mesh
-        eff = replace(ctx.selection.chosen, debug_view="uv", normal_map=None, parallax=None, parallax_self_shadow=False,
-                      shadows=False, reflection=False)
-        real = ctx.draw(mesh, ctx.material, v, eff)
+        real = ctx.render(v, "displaced_uv")
         both = erode(a.mask, 3) & erode(real.mask, 3)
         seen_real = world_positions(real.depth, ctx.cameras[v])[both]
         seen_pom, ok = ctx.uv_to_surface(a.color[both][:, :2], displaced=True)

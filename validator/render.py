@@ -121,6 +121,8 @@ class RenderResult:
     timings: dict          # milliseconds: upload, shadow, main, readback, total
     defines: dict          # the asset draw's #define set
     normals: np.ndarray | None = None  # (h, w, 3) float32 world shading normal (render(normals=True))
+    shadow0: np.ndarray | None = None  # (h, w) float32 light 0's shadow-map visibility, as the "shadow"
+    #                                    debug view shows it (render(normals=True); 1 without shadows)
 
     @property
     def mask(self) -> np.ndarray:
@@ -613,7 +615,9 @@ class Renderer:
         samples: MSAA samples (0 = off, deterministic; 4 / 8 supported by llvmpipe).
         ground_offset: the ground plane's distance below the bbox minimum (0 = the asset stands on it).
         normals: also read back the world shading normal of every pixel (RenderResult.normals), the
-        same vector the "normals" debug view shows, from the same pass (a second colour target).
+        same vector the "normals" debug view shows, and light 0's shadow-map visibility
+        (RenderResult.shadow0, the "shadow" debug view's value), from the same pass (a third colour
+        target).
         deferred: shade per pixel after a surface pass (same result; see ``deferrable``); None =
         for meshes of at least DEFERRED_MIN_TRIANGLES triangles. Never with MSAA.
         Raises RenderError when effects need data the mesh / material lack (see variant_defines).
@@ -802,10 +806,11 @@ class Renderer:
         t0 = time.perf_counter()
         rgba = np.frombuffer(resolved.read(components=4, attachment=0, dtype="f4"), np.float32)
         ids = np.frombuffer(resolved.read(components=2, attachment=1, dtype="f4"), np.float32)
-        nrm = None
+        nrm = shadow0 = None
         if normals:
-            nrm = np.frombuffer(resolved.read(components=3, attachment=2, dtype="f4"), np.float32)
-            nrm = gl_rows(nrm.reshape(height, width, 3)).copy()
+            aux = np.frombuffer(resolved.read(components=4, attachment=2, dtype="f4"), np.float32)
+            aux = gl_rows(aux.reshape(height, width, 4))
+            nrm, shadow0 = aux[..., :3].copy(), aux[..., 3].copy()
         zbuf = np.frombuffer(depth_tex.read(), np.float32)
         rgba = gl_rows(rgba.reshape(height, width, 4))
         ids = gl_rows(ids.reshape(height, width, 2))
@@ -824,7 +829,7 @@ class Renderer:
         timings["readback"] = (time.perf_counter() - t0) * 1e3
         timings["total"] = (time.perf_counter() - t_start) * 1e3
         return RenderResult(color=color, depth=depth, coverage=coverage, ground=ground_cov, timings=timings,
-                            defines=dict(defines), normals=nrm)
+                            defines=dict(defines), normals=nrm, shadow0=shadow0)
 
 
 def world_positions(depth: np.ndarray, camera: Camera) -> np.ndarray:
