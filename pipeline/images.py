@@ -42,6 +42,8 @@ COLORSPACES = {
 PNG_BITS = (8, 16)
 REPRODUCIBLE_DATETIME = "1970:01:01 00:00:00"
 EXR_BITS = {16: "half", 32: "float"}
+# libpng's PNG_FILTER_SUB (OpenImageIO's png:filter takes libpng's filter bit mask)
+PNG_FILTER_SUB = 0x10
 _OIIO_CONFIGURED_PID: int | None = None
 
 
@@ -111,6 +113,11 @@ def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw
 
     spec = oiio.ImageSpec(w, h, c, fmt)
     spec.attribute("oiio:ColorSpace", COLORSPACES[colorspace])
+    if ext == ".png":
+        # One row filter (SUB) instead of libpng's adaptive choice among all five: measured on the
+        # demo's 16-bit maps, 2048² encodes in 0.42-0.48 s instead of 0.87-1.00 s and decodes in
+        # 0.11-0.13 s instead of 0.20-0.22 s, for files 0-11 % larger.
+        spec.attribute("png:filter", PNG_FILTER_SUB)
     if ext == ".exr":
         spec.attribute("compression", "zip")
         # OpenEXR's writer stamps the wall-clock time otherwise; a fixed stamp keeps builds byte-reproducible.
