@@ -229,17 +229,11 @@ def lo_layouts(lo, lo_cn, resolutions, padding):
     return out
 
 
-def baked_order(mesh):
-    """The hi-poly as build.bake_asset_maps bakes it: triangles in spatial order."""
-    from pipeline.mesh import Mesh, spatial_face_order
-
-    return Mesh(mesh.positions, mesh.faces[spatial_face_order(mesh.positions, mesh.faces)])
-
-
 def prepare_armadillo(args, log):
+    """Cases of the hi-poly as build.bake_asset_maps bakes it (mesh.spatially_ordered)."""
     from pipeline.config import AssetSettings
     from pipeline.decimate import DecimateOptions, simplify
-    from pipeline.mesh import load_mesh
+    from pipeline.mesh import load_mesh, spatially_ordered
     from pipeline.normals import NormalsOptions, corner_normals
 
     s = AssetSettings()
@@ -248,14 +242,14 @@ def prepare_armadillo(args, log):
     lo = simplify(hi, DecimateOptions(target_triangles=args.target)).mesh
     lo_cn = corner_normals(lo, NormalsOptions(s.crease_angle))
     layouts = lo_layouts(lo, lo_cn, args.resolutions, s.uv_padding)
-    hi_bake = baked_order(hi)
+    hi_bake = spatially_ordered(hi)
     cases = [Case(f"{hi.n_triangles // 1000}k", hi_bake, corner_normals(hi_bake, NormalsOptions(s.crease_angle)).normals,
                   lo, lo_cn.normals, layouts, s.cage_distance * hi.bbox_diagonal())]
     log(f"armadillo {hi.n_triangles} -> lo {lo.n_triangles} triangles ({lo_cn.hard_edges.shape[0]} hard edges), "
         f"layouts {list(layouts)}: {now() - t:.1f} s")
     if not args.skip_big:
         t = now()
-        big = baked_order(loop_subdivide(hi, 2))
+        big = spatially_ordered(loop_subdivide(hi, 2))
         cases.append(Case(f"{big.n_triangles // 1000}k", big, corner_normals(big, NormalsOptions(s.crease_angle)).normals,
                           lo, lo_cn.normals, layouts, s.cage_distance * big.bbox_diagonal()))
         log(f"Loop x2: {big.n_triangles} triangles: {now() - t:.1f} s")
@@ -625,7 +619,7 @@ def rss_child(npz: str, res: int, mode: str) -> None:
     import threading
 
     from pipeline.bake import BakeOptions, LoPolySurface, bake_maps
-    from pipeline.mesh import Mesh
+    from pipeline.mesh import Mesh, spatially_ordered
     from pipeline.normals import NormalsOptions, corner_normals
     from pipeline.queries import HiPolyScene
 
@@ -648,7 +642,7 @@ def rss_child(npz: str, res: int, mode: str) -> None:
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
     t = now()
-    hi = baked_order(hi)
+    hi = spatially_ordered(hi)
     hi_n = corner_normals(hi, NormalsOptions(float(d["crease"]))).normals
     opts = BakeOptions(resolution=res, samples_per_texel=1, mode=mode, cage_distance=float(d["cage"]), padding=int(d["padding"]))
     with HiPolyScene(hi.positions, hi.faces) as scene:

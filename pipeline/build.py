@@ -66,15 +66,15 @@ def replace_dir_atomically(staging: Path, final: Path) -> None:
 def bake_asset_maps(hi, surface, s, cores: int | None = None):
     """Build the Embree scene of the hi-poly mesh and bake the maps the asset's settings ask for.
 
-    The hi-poly's triangles are first put in spatial order (mesh.spatial_face_order): the same
+    The hi-poly's triangles are first put in spatial order (mesh.spatially_ordered): the same
     surface, with hits and their normals close in memory for neighbouring texels.
     """
     from .bake import BakeOptions, bake_maps
-    from .mesh import Mesh, spatial_face_order
+    from .mesh import spatially_ordered
     from .normals import NormalsOptions, corner_normals as hi_corner_normals
     from .queries import HiPolyScene
 
-    hi = Mesh(hi.positions, hi.faces[spatial_face_order(hi.positions, hi.faces)])
+    hi = spatially_ordered(hi)
     hi_normals = hi_corner_normals(hi, NormalsOptions(s.crease_angle)).normals
     options = BakeOptions(
         resolution=s.map_resolution,

@@ -561,18 +561,13 @@ def decode_angles(tangent_map, object_map, pixel, frame, tri, bary, min_length, 
 
 
 @njit(cache=True, nogil=True)
-def _cell(x, lo, cell, n):
-    return min(max(int(math.floor((x - lo) / cell)), 0), n - 1)
-
-
-@njit(cache=True, nogil=True)
 def mark_point_cells(points, lo, cell, reach, dims, grid):
     """grid[i, j, k] = 1 for every cell (size ``cell``, from ``lo``) within the box of half-size
     ``reach`` around some point: a triangle within ``reach`` of a point has a point in such a cell."""
     for i in range(points.shape[0]):
-        a0, a1 = _cell(points[i, 0] - reach, lo[0], cell, dims[0]), _cell(points[i, 0] + reach, lo[0], cell, dims[0])
-        b0, b1 = _cell(points[i, 1] - reach, lo[1], cell, dims[1]), _cell(points[i, 1] + reach, lo[1], cell, dims[1])
-        c0, c1 = _cell(points[i, 2] - reach, lo[2], cell, dims[2]), _cell(points[i, 2] + reach, lo[2], cell, dims[2])
+        a0, a1 = _cell_range(points[i, 0] - reach, points[i, 0] + reach, lo[0], cell, dims[0])
+        b0, b1 = _cell_range(points[i, 1] - reach, points[i, 1] + reach, lo[1], cell, dims[1])
+        c0, c1 = _cell_range(points[i, 2] - reach, points[i, 2] + reach, lo[2], cell, dims[2])
         for a in range(a0, a1 + 1):
             for b in range(b0, b1 + 1):
                 for c in range(c0, c1 + 1):

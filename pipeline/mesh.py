@@ -368,6 +368,11 @@ def spatial_face_order(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.argsort(code, kind="stable")
 
 
+def spatially_ordered(mesh: Mesh) -> Mesh:
+    """The same mesh with its faces in spatial_face_order (the bake's hi-poly)."""
+    return Mesh(mesh.positions, mesh.faces[spatial_face_order(mesh.positions, mesh.faces)])
+
+
 def load_mesh(path: Path, up_axis: str = "Y", max_triangles: int = C.MAX_INPUT_TRIANGLES) -> tuple[Mesh, HygieneReport]:
     """Read, convert to Y up, validate and clean one input file (refusing more than max_triangles)."""
     declared = peek_triangle_count(Path(path))

@@ -561,7 +561,7 @@ class Renderer:
                 d = ctx.depth_renderbuffer(size, samples=samples)
                 draw = ctx.framebuffer([c, i, nb], d)
                 objs += [draw, c, i, nb, d]
-            self._targets[key] = (draw, resolved, color, ids, depth, objs)
+            self._targets[key] = (draw, resolved, color, ids, normal, depth, objs)
         return self._targets[key]
 
     def _gbuffer_target(self, size: tuple[int, int]):
@@ -571,9 +571,7 @@ class Renderer:
         key = ("gbuffer", size)
         if key not in self._targets:
             ctx = self.ctx
-            _, _, color, ids, _, _ = self._main_target(size, 0)
-            normal = self._targets[(size, 0)][-1][3]
-            depth = self._targets[(size, 0)][4]
+            _, _, color, ids, normal, depth, _ = self._main_target(size, 0)
             gpos, gid, gnrm = ctx.texture(size, 4, dtype="f4"), ctx.texture(size, 2, dtype="f4"), ctx.texture(size, 4, dtype="f4")
             surface = ctx.framebuffer([gpos, gid, gnrm], depth)
             lighting = ctx.framebuffer([color, ids, normal])
@@ -699,7 +697,7 @@ class Renderer:
 
         # ---- main pass
         t0 = time.perf_counter()
-        draw, resolved, color_tex, id_tex, depth_tex, _ = self._main_target((width, height), int(samples))
+        draw, resolved, _, _, _, depth_tex, _ = self._main_target((width, height), int(samples))
         draw.use()
         draw.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
         ctx.enable(mgl.DEPTH_TEST | mgl.CULL_FACE)
