@@ -15,7 +15,9 @@ reproduces n_hi up to quantisation.
 
 Speed: the per-sample arithmetic (interpolation, normalisation, the
 tangent-space encode) runs in compiled kernels (pipeline/kernels.py, numba),
-one pass per sample, on the scene's threads over equal parts; the dilation's
+one pass per sample, on the scene's threads over equal parts — in ray mode at one
+sample per texel inside the cast itself, each ray chunk shaded by the thread that
+cast it while its hits are in cache (``_cast_and_shade``); the dilation's
 nearest-texel map depends only on the coverage, so it is computed once for all
 maps, on a second thread while the queries and the shading run.  Measured by
 ``benchmarks/bench_bake.py``.
@@ -222,6 +224,40 @@ def _dilation_source(coverage: np.ndarray, padding: int) -> tuple[np.ndarray, np
     return nearest_covered(coverage, padding)
 
 
+def _cast_and_shade(scene, pos_nrm, lo_tri, lo_bary, cage: float, shade_args) -> tuple[np.ndarray, np.ndarray]:
+    """Ray mode at one sample per texel: cast the cage rays and shade each chunk's hits into the
+    maps on its casting thread (``HiPolyScene.cast_cage`` with a consumer), so no (k,)-sized hit
+    arrays are made and the hits are shaded while in cache. Returns (height, missed): per-sample
+    signed lo-to-hi distance (unset where missed) and the ray-miss mask; misses stay unshaded."""
+    k = lo_tri.shape[0]
+    height, missed = np.empty(k), np.empty(k, dtype=bool)
+    hn, frame, pixel, res, *rest = shade_args
+
+    def consume(a: int, b: int, hits) -> None:
+        np.subtract(cage, hits.t, out=height[a:b])
+        np.logical_not(hits.hit, out=missed[a:b])
+        kernels.shade_into_maps(hn, hits.triangle, hits.bary, a, frame, lo_tri, lo_bary, pixel, res, a, b, *rest)
+
+    scene.cast_cage(pos_nrm, lo_tri, lo_bary, cage, consume)
+    return height, missed
+
+
+def _fallback_and_shade(scene, pos_nrm, lo_tri, lo_bary, height, missed, shade_args) -> None:
+    """The ray misses of ``_cast_and_shade`` take the closest hi-poly point (height in place) and
+    are shaded into the maps."""
+    idx = np.flatnonzero(missed)
+    if idx.size == 0:
+        return
+    hn, frame, pixel, res, *rest = shade_args
+    p, n_unit = np.empty((idx.size, 3)), np.empty((idx.size, 3))
+    kernels.lo_points(pos_nrm, lo_tri[idx], lo_bary[idx], 0, idx.size, p, n_unit, C.BAKE_MIN_VECTOR_LENGTH)
+    close = scene.closest(p)
+    _check_found(close.triangle)
+    height[idx] = np.einsum("ij,ij->i", close.point - p, n_unit)
+    kernels.shade_into_maps(hn, close.triangle, close.bary, 0, frame, lo_tri[idx], lo_bary[idx], pixel[idx], res, 0,
+                            idx.size, *rest)
+
+
 def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, options: BakeOptions) -> BakedMaps:
     """Bake the requested maps. hi_corner_normals: (M,3,3) per-corner normals of the hi-poly mesh.
 
@@ -252,22 +288,9 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         pos_nrm = _corner_table(np.concatenate([lo.corner_positions, lo.corner_normals], axis=2))
         lo_tri = np.ascontiguousarray(lo_tri)  # int32 as rasterised: the kernels take any integer
         lo_bary = np.ascontiguousarray(lo_bary, dtype=np.float64)
-        if options.mode == "ray" and hasattr(hi_scene, "cast_cage"):
-            tri, bary, height, missed = find_cage_hits(hi_scene, pos_nrm, lo_tri, lo_bary, options)
-        else:
-            p, n_unit = np.empty((k, 3)), np.empty((k, 3))
-            _run_split(lambda a, b: kernels.lo_points(pos_nrm, lo_tri, lo_bary, a, b, p, n_unit,
-                                                      C.BAKE_MIN_VECTOR_LENGTH), k, threads)
-            tri, bary, height, missed = find_hi_points(hi_scene, p, n_unit, options)
-            del p, n_unit
-        timings["queries"] = time.perf_counter() - t0
-
-        t0 = time.perf_counter()
         hn = np.ascontiguousarray(np.asarray(hi_corner_normals, dtype=np.float64).reshape(-1, 9))
         frame = (_corner_table(np.concatenate([lo.corner_tangents, lo.corner_normals], axis=2))  # T xyz, sign, N xyz
                  if want_tangent else np.zeros((8, 3, 1)))
-        tri = np.ascontiguousarray(tri, dtype=np.int64)
-        bary = np.ascontiguousarray(bary, dtype=np.float64)
         texels = int(coverage.sum())
         one_each = texels == k  # one sample per covered texel (1 spp, charts do not overlap)
         consts = (C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET)
@@ -275,15 +298,35 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             unused = np.empty((0, 3), dtype=np.float32)
             img_obj = np.empty((res * res, 3), dtype=np.float32) if want_object else unused
             img_tan = np.empty((res * res, 3), dtype=np.float32) if want_tangent else unused
-            _run_split(lambda a, b: kernels.shade_into_maps(
-                hn, tri, bary, frame, lo_tri, lo_bary, samples.pixel, res, a, b, img_obj, img_tan,
-                want_object, want_tangent, *consts), k, threads)
+            shade_args = (hn, frame, samples.pixel, res, img_obj, img_tan, want_object, want_tangent, *consts)
+        if one_each and options.mode == "ray" and hasattr(hi_scene, "cast_cage"):
+            # each ray chunk is shaded on its casting thread right after its cast
+            height, missed = _cast_and_shade(hi_scene, pos_nrm, lo_tri, lo_bary, float(options.cage_distance), shade_args)
+            timings["queries"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            _fallback_and_shade(hi_scene, pos_nrm, lo_tri, lo_bary, height, missed, shade_args)
         else:
-            unused = np.empty((3, 0))
-            n_obj = np.empty((3, k)) if want_object else unused
-            n_tan = np.empty((3, k)) if want_tangent else unused
-            _run_split(lambda a, b: kernels.shade(
-                hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_object, want_tangent, *consts), k, threads)
+            if options.mode == "ray" and hasattr(hi_scene, "cast_cage"):
+                tri, bary, height, missed = find_cage_hits(hi_scene, pos_nrm, lo_tri, lo_bary, options)
+            else:
+                p, n_unit = np.empty((k, 3)), np.empty((k, 3))
+                _run_split(lambda a, b: kernels.lo_points(pos_nrm, lo_tri, lo_bary, a, b, p, n_unit,
+                                                          C.BAKE_MIN_VECTOR_LENGTH), k, threads)
+                tri, bary, height, missed = find_hi_points(hi_scene, p, n_unit, options)
+                del p, n_unit
+            timings["queries"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            tri = np.ascontiguousarray(tri, dtype=np.int64)
+            bary = np.ascontiguousarray(bary, dtype=np.float64)
+            if one_each:
+                _run_split(lambda a, b: kernels.shade_into_maps(hn, tri, bary, 0, frame, lo_tri, lo_bary, samples.pixel,
+                                                                res, a, b, *shade_args[4:]), k, threads)
+            else:
+                unused = np.empty((3, 0))
+                n_obj = np.empty((3, k)) if want_object else unused
+                n_tan = np.empty((3, k)) if want_tangent else unused
+                _run_split(lambda a, b: kernels.shade(
+                    hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_object, want_tangent, *consts), k, threads)
         timings["shade"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()

@@ -183,13 +183,20 @@ def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, w
 
 
 @njit(cache=True, nogil=True)
-def shade_into_maps(hn, tri, bary, frame, lo_tri, lo_bary, pixel, res, a, b, img_obj, img_tan, want_obj, want_tan,
-                    min_length, min_det):
+def shade_into_maps(hn, tri, bary, first, frame, lo_tri, lo_bary, pixel, res, a, b, img_obj, img_tan, want_obj,
+                    want_tan, min_length, min_det):
     """``shade`` for one sample per texel, written straight into the encoded maps (v * 0.5 + 0.5)
-    at texel pixel[s] of img_obj / img_tan ((res*res, 3)): no per-sample arrays."""
+    at texel pixel[s] of img_obj / img_tan ((res*res, 3)): no per-sample arrays.
+
+    Samples [a, b) of lo_tri / lo_bary / pixel; their hi-poly hits are tri / bary[s - first]
+    (first = a for the hits of one ray chunk, 0 for whole arrays). A sample without a hit
+    (tri < 0, a ray miss whose fallback comes later) is left unwritten."""
     f = np.empty(8)
     for s in range(a, b):
-        x, y, z = _hi_normal(hn, tri, bary, s, min_length)
+        i = s - first
+        if tri[i] < 0:
+            continue
+        x, y, z = _hi_normal(hn, tri, bary, i, min_length)
         texel = pixel[s, 0] * res + pixel[s, 1]
         if want_obj:
             img_obj[texel, 0], img_obj[texel, 1], img_obj[texel, 2] = x * 0.5 + 0.5, y * 0.5 + 0.5, z * 0.5 + 0.5

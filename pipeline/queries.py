@@ -479,7 +479,7 @@ class HiPolyScene:
                          hit, tri, bary, t)
         return RayHits(hit, tri, bary, t)
 
-    def cast_cage(self, corner_table, tri, bary, cage: float) -> RayHits:
+    def cast_cage(self, corner_table, tri, bary, cage: float, consume=None) -> RayHits | None:
         """Cage rays of lo-poly surface samples, made chunk by chunk (no (k,3) arrays of rays).
 
         corner_table: (6, 3, m) per-corner lo-poly position xyz | normal xyz, component-major
@@ -487,22 +487,28 @@ class HiPolyScene:
         p_i + cage n_i and runs along -n_i for up to 2 cage, with p_i, n_i the interpolated
         position and unit normal (a zero normal becomes +Z, as in kernels.lo_points): the same
         rays as ``cast(p + cage n, -n, 2 cage)``, in the caller's object space.
+
+        consume: if given, ``consume(a, b, hits)`` receives the RayHits of rays [a, b) chunk by
+        chunk on the casting threads (concurrently: it must release the GIL to overlap, e.g. a
+        compiled kernel, and write only its own rows), and nothing is returned — the bake
+        shades each chunk while it is in cache, without (k,)-sized hit arrays.
         """
         k = int(tri.shape[0])
         if self._scene is None:
             raise BakeError("cast_cage needs a HiPolyScene built with persistent_rays=True")
         return self._cast_chunks(k, lambda a, b, o32, d32, tfar: kernels.cage_rays(
             corner_table, tri, bary, a, b, float(cage), self.origin, self.scale, C.BAKE_MIN_VECTOR_LENGTH,
-            o32, d32, tfar))
+            o32, d32, tfar), consume)
 
-    def _cast_chunks(self, k: int, fill) -> RayHits:
+    def _cast_chunks(self, k: int, fill, consume=None) -> RayHits | None:
         """Cast k rays in chunks on the scene's threads; fill(a, b, o32, d32, tfar) writes the
-        Embree-space float32 rays [a, b) and returns their usable mask."""
-        # every entry is written by kernels.ray_post
-        hit, tri = np.empty(k, dtype=bool), np.empty(k, dtype=np.int32)
-        bary, t = np.empty((k, 3), dtype=np.float64), np.empty(k, dtype=np.float64)
-        if k == 0:
-            return RayHits(hit, tri, bary, t)
+        Embree-space float32 rays [a, b) and returns their usable mask. Without ``consume`` the
+        hits are gathered into one RayHits; with it each chunk's go to consume(a, b, hits)."""
+        if consume is None:  # every entry is written by kernels.ray_post
+            hit, tri = np.empty(k, dtype=bool), np.empty(k, dtype=np.int32)
+            bary, t = np.empty((k, 3), dtype=np.float64), np.empty(k, dtype=np.float64)
+            if k == 0:
+                return RayHits(hit, tri, bary, t)
 
         def work(a: int, b: int) -> None:
             n = b - a
@@ -511,18 +517,26 @@ class HiPolyScene:
             tfar = np.empty(n, dtype=np.float32)
             ok = fill(a, b, o32, d32, tfar)
             r = self._scene.run(o32, d32, dists=tfar, query="INTERSECT", output=1)
-            kernels.ray_post(r["primID"], r["u"], r["v"], r["tfar"], ok, self.scale, hit[a:b], tri[a:b], bary[a:b], t[a:b])
+            if consume is None:
+                kernels.ray_post(r["primID"], r["u"], r["v"], r["tfar"], ok, self.scale, hit[a:b], tri[a:b], bary[a:b], t[a:b])
+                return
+            h = RayHits(np.empty(n, dtype=bool), np.empty(n, dtype=np.int32), np.empty((n, 3)), np.empty(n))
+            kernels.ray_post(r["primID"], r["u"], r["v"], r["tfar"], ok, self.scale, h.hit, h.triangle, h.bary, h.t)
+            consume(a, b, h)
 
-        chunk = max(1, min(C.RAY_CHUNK, -(-k // (4 * self.threads))))
+        # equal chunks, a multiple of the thread count (at least 4 each, at most RAY_CHUNK rays):
+        # a last odd chunk would leave a core idle while it runs
+        per_thread = max(4, -(-k // (self.threads * C.RAY_CHUNK)))
+        chunk = max(1, -(-k // (self.threads * per_thread)))
         ranges = [(a, min(a + chunk, k)) for a in range(0, k, chunk)]
-        if self.threads == 1 or len(ranges) == 1:
+        if self.threads == 1 or len(ranges) <= 1:
             for a, b in ranges:
                 work(a, b)
         else:
             with cf.ThreadPoolExecutor(max_workers=self.threads) as ex:
                 for f in [ex.submit(work, a, b) for a, b in ranges]:
                     f.result()
-        return RayHits(hit, tri, bary, t)
+        return None if consume is not None else RayHits(hit, tri, bary, t)
 
     # ---------------------------------------------------- closest points
     def closest(self, points) -> ClosestHits:

@@ -273,7 +273,8 @@ def test_compiled_shading_kernels_match_the_numpy_reference_including_degenerate
     res = 64
     pixel = np.stack(np.divmod(rng.permutation(res * res)[:k], res), axis=1).astype(np.int32)
     img_obj, img_tan = np.full((res * res, 3), -1.0, np.float32), np.full((res * res, 3), -1.0, np.float32)
-    kernels.shade_into_maps(np.ascontiguousarray(hi_n.reshape(m_hi, 9)), tri, bary, frame, lo_tri, lo_bary, pixel, res,
+    hn9 = np.ascontiguousarray(hi_n.reshape(m_hi, 9))
+    kernels.shade_into_maps(hn9, tri, bary, 0, frame, lo_tri, lo_bary, pixel, res,
                             0, k, img_obj, img_tan, True, True, C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET)
     at = pixel[:, 0] * res + pixel[:, 1]
     assert np.allclose(img_obj[at], (n_obj.T * 0.5 + 0.5).astype(np.float32), rtol=0, atol=0)
@@ -281,6 +282,19 @@ def test_compiled_shading_kernels_match_the_numpy_reference_including_degenerate
     untouched = np.ones(res * res, bool)
     untouched[at] = False
     assert (img_obj[untouched] == -1).all()
+
+    # one ray chunk's hits [a, b) indexed from 0 (first = a), a miss (tri -1) left unwritten
+    a, b = 40, 90
+    chunk_tri, chunk_bary = tri[a:b].copy(), bary[a:b].copy()
+    chunk_tri[7] = -1
+    part_obj, part_tan = np.full_like(img_obj, -1.0), np.full_like(img_tan, -1.0)
+    kernels.shade_into_maps(hn9, chunk_tri, chunk_bary, a, frame, lo_tri, lo_bary, pixel, res,
+                            a, b, part_obj, part_tan, True, True, C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET)
+    written = np.zeros(res * res, bool)
+    written[at[a:b]] = True
+    written[at[a + 7]] = False
+    assert (part_obj[written] == img_obj[written]).all() and (part_tan[written] == img_tan[written]).all()
+    assert (part_obj[~written] == -1).all() and (part_tan[~written] == -1).all()
 
 
 def test_compiled_consistency_angles_match_the_numpy_decode():

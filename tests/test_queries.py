@@ -348,3 +348,16 @@ def test_cage_rays_are_the_rays_cast_would_get():
     assert same.mean() > 0.999  # a float32 rounding of the direction may pick an edge's neighbour
     assert np.allclose(a.t[same], b.t[same], rtol=0, atol=1e-6)
     assert np.allclose(a.bary[same], b.bary[same], rtol=0, atol=1e-5)
+
+    # with a consumer: the same hits, chunk by chunk, each row exactly once
+    got = {"hit": np.zeros(k, bool), "tri": np.full(k, -2, np.int32), "t": np.full(k, np.nan), "rows": np.zeros(k, int)}
+
+    def consume(lo_row, hi_row, hits):
+        got["hit"][lo_row:hi_row] = hits.hit
+        got["tri"][lo_row:hi_row] = hits.triangle
+        got["t"][lo_row:hi_row] = hits.t
+        got["rows"][lo_row:hi_row] += 1
+
+    assert s.cast_cage(_corner_table(np.concatenate([corners_p, corners_n], axis=2)), tri, bary, cage, consume) is None
+    assert (got["rows"] == 1).all()
+    assert np.array_equal(got["hit"], b.hit) and np.array_equal(got["tri"], b.triangle) and np.array_equal(got["t"], b.t)
