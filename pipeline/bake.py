@@ -308,6 +308,10 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         else:
             if options.mode == "ray" and hasattr(hi_scene, "cast_cage"):
                 tri, bary, height, missed = find_cage_hits(hi_scene, pos_nrm, lo_tri, lo_bary, options)
+            elif options.mode == "closest" and hasattr(hi_scene, "closest_samples"):
+                tri, bary, height = hi_scene.closest_samples(pos_nrm, lo_tri, lo_bary)
+                _check_found(tri)
+                missed = np.zeros(k, dtype=bool)
             else:
                 p, n_unit = np.empty((k, 3)), np.empty((k, 3))
                 _run_split(lambda a, b: kernels.lo_points(pos_nrm, lo_tri, lo_bary, a, b, p, n_unit,
@@ -316,7 +320,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
                 del p, n_unit
             timings["queries"] = time.perf_counter() - t0
             t0 = time.perf_counter()
-            tri = np.ascontiguousarray(tri, dtype=np.int64)
+            tri = np.ascontiguousarray(tri)  # int32 or int64: the kernels take either
             bary = np.ascontiguousarray(bary, dtype=np.float64)
             if one_each:
                 _run_split(lambda a, b: kernels.shade_into_maps(hn, tri, bary, 0, frame, lo_tri, lo_bary, samples.pixel,

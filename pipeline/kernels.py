@@ -130,6 +130,44 @@ def lo_points(table, tri, bary, a, b, p_out, n_out, min_length):
 
 
 @njit(cache=True, nogil=True)
+def lo_points_scene(table, tri, bary, a, b, origin, scale, out, valid):
+    """Samples [a, b): lo-poly position as lo_points gives it, re-centred and scaled into the
+    scene's frame ((p - origin) * scale, float64) for the closest-point queries; a non-finite
+    position gets valid False and the point 0."""
+    v = np.empty(3)  # the table's first three rows: position xyz
+    for s in range(a, b):
+        _lerp_corners(table, tri[s], bary, s, v)
+        x, y, z = (v[0] - origin[0]) * scale, (v[1] - origin[1]) * scale, (v[2] - origin[2]) * scale
+        ok = math.isfinite(x + y + z)
+        valid[s] = ok
+        if ok:
+            out[s, 0], out[s, 1], out[s, 2] = x, y, z
+        else:
+            out[s, 0] = out[s, 1] = out[s, 2] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def sample_heights(table, lo_tri, lo_bary, a, b, pos_c, faces, hi_tri, hi_bary, origin, scale, min_length, height):
+    """Samples [a, b): signed distance (q - p) . n from the lo-poly point p along its unit normal n
+    (as lo_points) to the hi-poly point q = sum_j hi_bary[s, j] * corner j of face hi_tri[s] of
+    pos_c (scene frame, mapped back to object space); 0 where hi_tri < 0."""
+    v = np.empty(6)
+    for s in range(a, b):
+        h = hi_tri[s]
+        if h < 0:
+            height[s] = 0.0
+            continue
+        _lerp_corners(table, lo_tri[s], lo_bary, s, v)
+        nx, ny, nz = _unit3(v[3], v[4], v[5], min_length)
+        acc = 0.0
+        for c in range(3):
+            q = (hi_bary[s, 0] * pos_c[faces[h, 0], c] + hi_bary[s, 1] * pos_c[faces[h, 1], c]
+                 + hi_bary[s, 2] * pos_c[faces[h, 2], c]) / scale + origin[c]
+            acc += (q - v[c]) * (nx if c == 0 else (ny if c == 1 else nz))
+        height[s] = acc
+
+
+@njit(cache=True, nogil=True)
 def _hi_normal(hn, tri, bary, s, min_length):
     """Unit hi-poly normal at sample s: barycentric blend of hn[tri[s]] (9 = 3 corners x xyz)."""
     h = tri[s]

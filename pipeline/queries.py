@@ -143,15 +143,18 @@ def _mesh_maps(path: str, n_vertices: int, n_faces: int, mode: str = "r+"):
     return pos, faces
 
 
-def _result_maps(path: str, k: int):
-    """Layout of the shared result file: triangle int32, bary (k,3), point (k,3), distance (k,)."""
+def _result_maps(path: str, k: int, full: bool = True):
+    """Layout of the shared result file: triangle int32, bary (k,3), and with ``full`` also
+    point (k,3) and distance (k,)."""
     off = _round8(4 * k)
-    return (
-        _map(path, np.int32, (k,), 0),
-        _map(path, np.float64, (k, 3), off),
-        _map(path, np.float64, (k, 3), off + 24 * k),
-        _map(path, np.float64, (k,), off + 48 * k),
-    )
+    maps = (_map(path, np.int32, (k,), 0), _map(path, np.float64, (k, 3), off))
+    if full:
+        maps += (_map(path, np.float64, (k, 3), off + 24 * k), _map(path, np.float64, (k,), off + 48 * k))
+    return maps
+
+
+def _result_bytes(k: int, full: bool) -> int:
+    return _round8(4 * k) + (56 if full else 24) * k
 
 
 def _make_p2_mesh(pos64: np.ndarray, faces_u32: np.ndarray):
@@ -177,13 +180,22 @@ def _closest_local(p2_mesh, pos64, faces_u32, points_c, out=None):
     tri = np.asarray(tri_u32).astype(np.int64)
     bad = tri >= faces_u32.shape[0]  # UINT32_MAX: nothing found (cannot happen on a non-empty scene)
     tri[bad] = 0
-    kernels.closest_on_mesh(pts, pos64, faces_u32, tri, C.CLOSEST_DEGENERATE_REL, point, bary, dist)
+    if point is not None:
+        kernels.closest_on_mesh(pts, pos64, faces_u32, tri, C.CLOSEST_DEGENERATE_REL, point, bary, dist)
+    else:  # only triangle and barycentrics wanted: points and distances go to a small scratch
+        block = C.RAY_CHUNK
+        point_s, dist_s = np.empty((min(block, k), 3)), np.empty(min(block, k))
+        for a in range(0, k, block):
+            b = min(a + block, k)
+            kernels.closest_on_mesh(pts[a:b], pos64, faces_u32, tri[a:b], C.CLOSEST_DEGENERATE_REL,
+                                    point_s[: b - a], bary[a:b], dist_s[: b - a])
     tri_o[:] = tri
     if bad.any():
         tri_o[bad] = -1
         bary[bad] = 0.0
-        point[bad] = 0.0
-        dist[bad] = np.inf
+        if point is not None:
+            point[bad] = 0.0
+            dist[bad] = np.inf
     return tri_o, bary, point, dist
 
 
@@ -243,12 +255,13 @@ def _worker_main(argv: list[str]) -> None:
             break
         try:
             points_path, results_path, k, a, b = cmd[1], cmd[2], int(cmd[3]), int(cmd[4]), int(cmd[5])
+            full = cmd[0] == "job"  # "job": triangle, bary, point, distance; "job-tb": triangle, bary
             pts = _map(points_path, np.float64, (k, 3), mode="r")
-            tri, bary, point, dist = _result_maps(results_path, k)
-            _closest_local(mesh, pos, faces, pts[a:b], out=(tri[a:b], bary[a:b], point[a:b], dist[a:b]))
-            for m in (tri, bary, point, dist):
+            maps = _result_maps(results_path, k, full)
+            _closest_local(mesh, pos, faces, pts[a:b], out=tuple(m[a:b] for m in maps) + ((None, None) if not full else ()))
+            for m in maps:
                 m.flush()
-            del pts, tri, bary, point, dist
+            del pts, maps
             print(_REPLY, "done", flush=True)
         except Exception as exc:  # reported to the parent, which raises
             print(_REPLY, "error", repr(exc).replace("\n", " "), flush=True)
@@ -309,13 +322,16 @@ class _ClosestPool:
                 return
             raise BakeError(f"closest-point worker failed: {parts[2].strip() if len(parts) > 2 else line.strip()}")
 
-    def run(self, points_c: np.ndarray):
-        k = points_c.shape[0]
-        pin = _new_shared(points_c.nbytes)
-        pout = _new_shared(_round8(4 * k) + 56 * k)
+    def run(self, k: int, write_points, full: bool = True):
+        """Closest points of k scene-frame points that ``write_points(out)`` writes into the shared
+        (k,3) float64 input. Returns the result arrays (``_result_maps`` with ``full``) as views of
+        the shared result file, no copies: the file is unlinked here, its memory lives as long as
+        the arrays do."""
+        pin = _new_shared(24 * k)
+        pout = _new_shared(_result_bytes(k, full))
         try:
             m = _map(pin, np.float64, (k, 3))
-            m[:] = points_c
+            write_points(np.asarray(m))
             m.flush()
             del m
             # One share per process: every pyembree2 call rebuilds the BVH.
@@ -323,15 +339,12 @@ class _ClosestPool:
             busy = []
             for p, a, b in zip(self._procs, bounds[:-1], bounds[1:]):
                 if b > a:
-                    p.stdin.write(f"job {pin} {pout} {k} {a} {b}\n")
+                    p.stdin.write(f"{'job' if full else 'job-tb'} {pin} {pout} {k} {a} {b}\n")
                     p.stdin.flush()
                     busy.append(p)
             for p in busy:
                 self._reply(p, "done")
-            maps = _result_maps(pout, k)
-            out = tuple(np.array(x) for x in maps)
-            del maps
-            return out
+            return tuple(np.asarray(x) for x in _result_maps(pout, k, full))
         finally:
             _unlink(pin)
             _unlink(pout)
@@ -550,16 +563,24 @@ class HiPolyScene:
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         k = p.shape[0]
         valid = np.isfinite(p).all(axis=1)
-        pc = (p - self.origin) * self.scale
-        pc[~valid] = 0.0
+
+        def to_scene(out: np.ndarray) -> None:
+            np.subtract(p, self.origin, out=out)
+            out *= self.scale
+            if not valid.all():
+                out[~valid] = 0.0
+
         res = None
         if k >= C.CLOSEST_PARALLEL_MIN_POINTS and self.processes > 1 and not self._pool_failed:
-            res = self._closest_parallel(pc)
-        if res is None and k and k <= C.CLOSEST_NEAR_MAX_POINTS and self.n_triangles >= C.CLOSEST_NEAR_MIN_TRIANGLES:
-            res = _closest_near(self._pos, self._faces, pc, self.threads)
+            res = self._closest_parallel(k, to_scene, full=True)
         if res is None:
-            res = _closest_local(self._p2_mesh, self._pos, self._faces, pc) if k else (
-                np.zeros(0, np.int32), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
+            pc = np.empty((k, 3))
+            to_scene(pc)
+            if k and k <= C.CLOSEST_NEAR_MAX_POINTS and self.n_triangles >= C.CLOSEST_NEAR_MIN_TRIANGLES:
+                res = _closest_near(self._pos, self._faces, pc, self.threads)
+            else:
+                res = _closest_local(self._p2_mesh, self._pos, self._faces, pc) if k else (
+                    np.zeros(0, np.int32), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
         tri, bary, point, dist = res
         point = point / self.scale + self.origin
         dist = dist / self.scale
@@ -570,12 +591,47 @@ class HiPolyScene:
         dist = np.where(valid, dist, np.inf)
         return ClosestHits(valid, tri, bary, point, dist)
 
-    def _closest_parallel(self, pc: np.ndarray):
+    def closest_samples(self, corner_table, tri, bary) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Closest hi-poly point of each lo-poly surface sample: the bake's closest mode.
+
+        corner_table (6, 3, m), tri (k,) and bary (k,3) as for ``cast_cage``; each sample's point
+        p and unit normal n are interpolated the same way. Returns (triangle (k,) int32, -1 where
+        p is not finite; bary (k,3) of the closest point q; height (k,) = (q - p) . n, 0 where no
+        q). Large batches make no (k,3) arrays of points: the samples' points are written
+        straight into the worker processes' shared input, triangle and barycentrics come back
+        as views of their shared output (no points or distances), and the heights are computed
+        from them.
+        """
+        k = int(tri.shape[0])
+        parts = even_bounds(k, self.threads)
+        res = None
+        if k >= C.CLOSEST_PARALLEL_MIN_POINTS and self.processes > 1 and not self._pool_failed:
+            valid = np.empty(k, dtype=bool)
+            res = self._closest_parallel(k, lambda out: run_ranges(lambda a, b: kernels.lo_points_scene(
+                corner_table, tri, bary, a, b, self.origin, self.scale, out, valid), parts), full=False)
+        if res is None:
+            p, n_unit = np.empty((k, 3)), np.empty((k, 3))
+            run_ranges(lambda a, b: kernels.lo_points(corner_table, tri, bary, a, b, p, n_unit,
+                                                      C.BAKE_MIN_VECTOR_LENGTH), parts)
+            close = self.closest(p)
+            height = np.where(close.valid, np.einsum("ij,ij->i", close.point - p, n_unit), 0.0)
+            return close.triangle, close.bary, height
+        hi_tri, hi_bary = res
+        if not valid.all():
+            hi_tri[~valid] = -1
+            hi_bary[~valid] = 0.0
+        height = np.empty(k)
+        run_ranges(lambda a, b: kernels.sample_heights(corner_table, tri, bary, a, b, self._pos, self._faces, hi_tri,
+                                                       hi_bary, self.origin, self.scale, C.BAKE_MIN_VECTOR_LENGTH,
+                                                       height), parts)
+        return hi_tri, hi_bary, height
+
+    def _closest_parallel(self, k: int, write_points, full: bool):
         try:
             if self._pool is None:
                 self._pool = _ClosestPool(self._pos, self._faces, self.processes)
                 self._finalizer = weakref.finalize(self, _ClosestPool.close, self._pool)
-            return self._pool.run(pc)
+            return self._pool.run(k, write_points, full)
         except OSError as exc:
             # e.g. no process can be started, or a worker died: answer in-process.
             import warnings

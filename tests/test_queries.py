@@ -361,3 +361,47 @@ def test_cage_rays_are_the_rays_cast_would_get():
     assert s.cast_cage(_corner_table(np.concatenate([corners_p, corners_n], axis=2)), tri, bary, cage, consume) is None
     assert (got["rows"] == 1).all()
     assert np.array_equal(got["hit"], b.hit) and np.array_equal(got["tri"], b.triangle) and np.array_equal(got["t"], b.t)
+
+
+def test_closest_samples_match_closest_of_the_interpolated_points(monkeypatch):
+    """closest_samples (worker path: points written into shared memory, triangle + bary back, heights
+    computed from them; and the in-process path) against closest(p) of the same interpolated points."""
+    from pipeline.bake import _corner_table
+    import pipeline.queries as Q
+
+    V, F = sphere()
+    lo = icosphere(1, radius=3.03)
+    corners_p = lo.positions[lo.faces] + FAR
+    corners_n = lo.positions[lo.faces] / 3.03
+    corners_p[5, 1] = np.nan  # samples of triangle 5 have no finite position
+    rng = np.random.default_rng(5)
+    k = 3000
+    tri = rng.integers(0, lo.faces.shape[0], k).astype(np.int64)
+    tri[:4] = 5
+    bary = rng.dirichlet([1, 1, 1], k)
+    table = _corner_table(np.concatenate([corners_p, corners_n], axis=2))
+    p = np.einsum("kc,kcj->kj", bary, corners_p[tri])
+    n = np.einsum("kc,kcj->kj", bary, corners_n[tri])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    ref = HiPolyScene(V, F, processes=1).closest(p)
+    ref_height = np.where(ref.valid, np.einsum("ij,ij->i", ref.point - p, n), 0.0)
+    bad = tri == 5
+    assert np.array_equal(~ref.valid, bad) and bad[:4].all()
+
+    local = HiPolyScene(V, F, processes=1).closest_samples(table, tri, bary)
+    monkeypatch.setattr(C, "CLOSEST_PARALLEL_MIN_POINTS", 100)
+    with HiPolyScene(V, F, processes=2) as s:
+        shared = s.closest_samples(table, tri, bary)
+        assert s._pool is not None  # the worker path ran
+    for got_tri, got_bary, got_height in (local, shared):
+        assert np.array_equal(got_tri, ref.triangle) and (got_tri[bad] == -1).all()
+        assert np.allclose(got_bary, ref.bary, rtol=0, atol=1e-12)
+        assert np.allclose(got_height, ref_height, rtol=0, atol=1e-12) and (got_height[bad] == 0).all()
+
+    # the workers' triangle + bary job refines in blocks: same answers with blocks smaller than k
+    monkeypatch.setattr(C, "RAY_CHUNK", 700)
+    pc = np.ascontiguousarray((p[~bad] - s.origin) * s.scale)
+    full = Q._closest_local(s._p2_mesh, s._pos, s._faces, pc)
+    t_out, b_out = np.empty(pc.shape[0], np.int32), np.empty((pc.shape[0], 3))
+    Q._closest_local(s._p2_mesh, s._pos, s._faces, pc, out=(t_out, b_out, None, None))
+    assert np.array_equal(t_out, full[0]) and np.array_equal(b_out, full[1])
