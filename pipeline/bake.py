@@ -290,7 +290,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         lo_bary = np.ascontiguousarray(lo_bary, dtype=np.float64)
         hn = np.ascontiguousarray(np.asarray(hi_corner_normals, dtype=np.float64).reshape(-1, 9))
         frame = (_corner_table(np.concatenate([lo.corner_tangents, lo.corner_normals], axis=2))  # T xyz, sign, N xyz
-                 if want_tangent else np.zeros((8, 3, 1)))
+                 if want_tangent else np.zeros((7, 3, 1)))
         texels = int(coverage.sum())
         one_each = texels == k  # one sample per covered texel (1 spp, charts do not overlap)
         consts = (C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET)

@@ -207,10 +207,10 @@ def _encode_tangent(f, x, y, z, min_length, min_det):
 def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, want_tan, min_length, min_det):
     """Samples [a, b): hi-poly unit normal (object space) and its MikkTSpace tangent-space encoding.
 
-    hn: (M, 9) hi-poly corner normals; frame: (8, 3, m) lo-poly corner T xyz, sign, N xyz;
+    hn: (M, 9) hi-poly corner normals; frame: (7, 3, m) lo-poly corner T xyz, sign, N xyz;
     n_obj, n_tan: (3, k) outputs (written when want_obj / want_tan).
     """
-    f = np.empty(8)
+    f = np.empty(7)
     for s in range(a, b):
         x, y, z = _hi_normal(hn, tri, bary, s, min_length)
         if want_obj:
@@ -229,7 +229,7 @@ def shade_into_maps(hn, tri, bary, first, frame, lo_tri, lo_bary, pixel, res, a,
     Samples [a, b) of lo_tri / lo_bary / pixel; their hi-poly hits are tri / bary[s - first]
     (first = a for the hits of one ray chunk, 0 for whole arrays). A sample without a hit
     (tri < 0, a ray miss whose fallback comes later) is left unwritten."""
-    f = np.empty(8)
+    f = np.empty(7)
     for s in range(a, b):
         i = s - first
         if tri[i] < 0:
@@ -582,8 +582,8 @@ def decode_angles(tangent_map, object_map, pixel, frame, tri, bary, min_length, 
     """out[i]: degrees between the object-space map and the tangent-space map decoded as a
     MikkTSpace shader does (normalize(t.x T + t.y B + t.z N), unnormalised interpolated T, N,
     B = sign N x T; bake.decode_tangent_space) at sample i. Maps (res, res, 3) encoded [0, 1];
-    frame (8, 3, m): T xyz, sign, N xyz per corner."""
-    f = np.empty(8)
+    frame (7, 3, m): T xyz, sign, N xyz per corner."""
+    f = np.empty(7)
     for i in range(pixel.shape[0]):
         r, c = pixel[i, 0], pixel[i, 1]
         _lerp_corners(frame, tri[i], bary, i, f)
