@@ -168,7 +168,7 @@ def find_hi_points(scene, p: np.ndarray, n_unit: np.ndarray, options: BakeOption
 def find_cage_hits(scene, corner_table: np.ndarray, lo_tri: np.ndarray, lo_bary: np.ndarray, options: "BakeOptions"):
     """Ray mode of ``find_hi_points`` for lo-poly samples, without (k,3) arrays of points or rays.
 
-    corner_table: (6,3,m) lo-poly corner positions | normals (``_corner_table``); lo_tri (k,)
+    corner_table: (m,3,6) lo-poly corner positions | normals (``_corner_table``); lo_tri (k,)
     int64, lo_bary (k,3) the samples. The scene makes each chunk's cage rays itself
     (``HiPolyScene.cast_cage``); only the misses are interpolated here, for their fallback.
     """
@@ -203,8 +203,9 @@ def _check_found(tri: np.ndarray) -> None:
 
 # ------------------------------------------------------------ per-sample shading (pipeline/kernels.py)
 def _corner_table(corner_values: np.ndarray) -> np.ndarray:
-    """(m,3,c) per-corner values -> (c,3,m) contiguous float64, one row per (component, corner)."""
-    return np.ascontiguousarray(np.asarray(corner_values, dtype=np.float64).transpose(2, 1, 0))
+    """(m,3,c) per-corner values as the kernels read them: contiguous float64, a triangle's 3 x c
+    values adjacent (measured 16 -> 5-10 ns per 7-value lerp against a (c,3,m) layout)."""
+    return np.ascontiguousarray(corner_values, dtype=np.float64)
 
 
 def _run_split(fn, k: int, threads: int) -> None:
@@ -290,7 +291,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         lo_bary = np.ascontiguousarray(lo_bary, dtype=np.float64)
         hn = np.ascontiguousarray(np.asarray(hi_corner_normals, dtype=np.float64).reshape(-1, 9))
         frame = (_corner_table(np.concatenate([lo.corner_tangents, lo.corner_normals], axis=2))  # T xyz, sign, N xyz
-                 if want_tangent else np.zeros((7, 3, 1)))
+                 if want_tangent else np.zeros((1, 3, 7)))
         texels = int(coverage.sum())
         one_each = texels == k  # one sample per covered texel (1 spp, charts do not overlap)
         consts = (C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET)

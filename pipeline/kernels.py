@@ -113,15 +113,17 @@ def _unit3(x, y, z, min_length):
 
 @njit(cache=True, nogil=True)
 def _lerp_corners(table, t, bary, s, out):
-    """out[j] = barycentric blend of table[j, :, t] (c, 3, m) with sample s's weights, c = len(out)."""
+    """out[j] = barycentric blend of table[t, :, j] (m, 3, c) with sample s's weights, j < len(out).
+
+    Triangle-major: the c values of a triangle's three corners are adjacent (a few cache lines)."""
     b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
     for j in range(out.shape[0]):
-        out[j] = b0 * table[j, 0, t] + b1 * table[j, 1, t] + b2 * table[j, 2, t]
+        out[j] = b0 * table[t, 0, j] + b1 * table[t, 1, j] + b2 * table[t, 2, j]
 
 
 @njit(cache=True, nogil=True)
 def lo_points(table, tri, bary, a, b, p_out, n_out, min_length):
-    """Samples [a, b): lo-poly position and unit normal. table: (6, 3, m) corner-major xyz|normal."""
+    """Samples [a, b): lo-poly position and unit normal. table: (m, 3, 6) per corner xyz | normal."""
     v = np.empty(6)
     for s in range(a, b):
         _lerp_corners(table, tri[s], bary, s, v)
@@ -207,7 +209,7 @@ def _encode_tangent(f, x, y, z, min_length, min_det):
 def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, want_tan, min_length, min_det):
     """Samples [a, b): hi-poly unit normal (object space) and its MikkTSpace tangent-space encoding.
 
-    hn: (M, 9) hi-poly corner normals; frame: (7, 3, m) lo-poly corner T xyz, sign, N xyz;
+    hn: (M, 9) hi-poly corner normals; frame: (m, 3, 7) lo-poly corner T xyz, sign, N xyz;
     n_obj, n_tan: (3, k) outputs (written when want_obj / want_tan).
     """
     f = np.empty(7)
@@ -452,7 +454,7 @@ def ray_post(prim, u, v, tfar, ok, scale, hit, tri, bary, t):
 def cage_rays(table, tri, bary, a, b, cage, origin, scale, min_length, o32, d32, tfar):
     """Rays [a, b) of the bake's cage in Embree space: from p + cage n along -n, tfar 2 cage.
 
-    p, n: position and unit normal interpolated like lo_points (table (6, 3, m)); the origin
+    p, n: position and unit normal interpolated like lo_points (table (m, 3, 6)); the origin
     is summed in float64 as p + n * cage, then re-centred and scaled like ray_prep."""
     ok = np.empty(b - a, np.bool_)
     v = np.empty(6)
@@ -582,7 +584,7 @@ def decode_angles(tangent_map, object_map, pixel, frame, tri, bary, min_length, 
     """out[i]: degrees between the object-space map and the tangent-space map decoded as a
     MikkTSpace shader does (normalize(t.x T + t.y B + t.z N), unnormalised interpolated T, N,
     B = sign N x T; bake.decode_tangent_space) at sample i. Maps (res, res, 3) encoded [0, 1];
-    frame (7, 3, m): T xyz, sign, N xyz per corner."""
+    frame (m, 3, 7): T xyz, sign, N xyz per corner."""
     f = np.empty(7)
     for i in range(pixel.shape[0]):
         r, c = pixel[i, 0], pixel[i, 1]

@@ -495,7 +495,7 @@ class HiPolyScene:
     def cast_cage(self, corner_table, tri, bary, cage: float, consume=None) -> RayHits | None:
         """Cage rays of lo-poly surface samples, made chunk by chunk (no (k,3) arrays of rays).
 
-        corner_table: (6, 3, m) per-corner lo-poly position xyz | normal xyz, component-major
+        corner_table: (m, 3, 6) per-corner lo-poly position xyz | normal xyz
         (bake._corner_table); tri (k,) int64 and bary (k,3) the samples. Ray i starts at
         p_i + cage n_i and runs along -n_i for up to 2 cage, with p_i, n_i the interpolated
         position and unit normal (a zero normal becomes +Z, as in kernels.lo_points): the same
@@ -594,7 +594,7 @@ class HiPolyScene:
     def closest_samples(self, corner_table, tri, bary) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest hi-poly point of each lo-poly surface sample: the bake's closest mode.
 
-        corner_table (6, 3, m), tri (k,) and bary (k,3) as for ``cast_cage``; each sample's point
+        corner_table (m, 3, 6), tri (k,) and bary (k,3) as for ``cast_cage``; each sample's point
         p and unit normal n are interpolated the same way. Returns (triangle (k,) int32, -1 where
         p is not finite; bary (k,3) of the closest point q; height (k,) = (q - p) . n, 0 where no
         q). Large batches make no (k,3) arrays of points: the samples' points are written

@@ -250,7 +250,7 @@ def test_compiled_shading_kernels_match_the_numpy_reference_including_degenerate
     def interp(corner, t, b):
         return np.einsum("kc,kcj->kj", b, corner[t])
 
-    table = lambda v: np.ascontiguousarray(v.transpose(2, 1, 0))  # noqa: E731
+    table = np.ascontiguousarray  # (m,3,c) per corner, as bake._corner_table
     p, n = np.empty((k, 3)), np.empty((k, 3))
     kernels.lo_points(table(np.concatenate([lo_pos, lo_n], 2)), lo_tri, lo_bary, 0, k, p, n, C.BAKE_MIN_VECTOR_LENGTH)
     assert np.allclose(p, interp(lo_pos, lo_tri, lo_bary), rtol=0, atol=1e-14)
