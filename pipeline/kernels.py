@@ -643,10 +643,55 @@ def triangles_near_cells(pos, faces, lo, cell, dims, grid, near):
                              lo[1], cell, dims[1])
         c0, c1 = _cell_range(min(pos[v0, 2], pos[v1, 2], pos[v2, 2]), max(pos[v0, 2], pos[v1, 2], pos[v2, 2]),
                              lo[2], cell, dims[2])
-        hit = False
-        for a in range(a0, a1 + 1):
-            for b in range(b0, b1 + 1):
-                for c in range(c0, c1 + 1):
-                    if grid[a, b, c]:
-                        hit = True
-        near[t] = hit
+        near[t] = _any_marked(grid, a0, a1, b0, b1, c0, c1)
+
+
+@njit(cache=True, nogil=True)
+def _any_marked(grid, a0, a1, b0, b1, c0, c1):
+    """Some cell of the box [a0, a1] x [b0, b1] x [c0, c1] is marked (an empty range: False)."""
+    for a in range(a0, a1 + 1):
+        for b in range(b0, b1 + 1):
+            for c in range(c0, c1 + 1):
+                if grid[a, b, c]:
+                    return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def block_boxes(pos, faces, block):
+    """(ceil(m / block), 6) bounding boxes (min xyz, max xyz) of consecutive runs of ``block``
+    triangles: where the triangles are in spatial (Morton) order, each box is small."""
+    m = faces.shape[0]
+    n = (m + block - 1) // block
+    out = np.empty((n, 6))
+    for i in range(n):
+        for c in range(3):
+            out[i, c] = np.inf
+            out[i, 3 + c] = -np.inf
+        for t in range(i * block, min((i + 1) * block, m)):
+            for j in range(3):
+                v = faces[t, j]
+                for c in range(3):
+                    out[i, c] = min(out[i, c], pos[v, c])
+                    out[i, 3 + c] = max(out[i, 3 + c], pos[v, c])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def triangles_near_cells_blocked(pos, faces, boxes, block, max_cells, a, b, lo, cell, dims, grid, near):
+    """triangles_near_cells for the triangles of blocks [a, b) (``block_boxes``), skipping every
+    block whose box meets no marked cell (none of its triangles can) — unless the box spans more
+    than ``max_cells`` cells, whose scan could cost more than its triangles'. near is written for
+    every triangle of blocks [a, b)."""
+    m = faces.shape[0]
+    for i in range(a, b):
+        t0, t1 = i * block, min((i + 1) * block, m)
+        a0, a1 = _cell_range(boxes[i, 0], boxes[i, 3], lo[0], cell, dims[0])
+        b0, b1 = _cell_range(boxes[i, 1], boxes[i, 4], lo[1], cell, dims[1])
+        c0, c1 = _cell_range(boxes[i, 2], boxes[i, 5], lo[2], cell, dims[2])
+        cells = max(a1 - a0 + 1, 0) * max(b1 - b0 + 1, 0) * max(c1 - c0 + 1, 0)
+        # a box over many cells (triangles not in spatial order) is not scanned: its triangles are
+        if cells > max_cells or _any_marked(grid, a0, a1, b0, b1, c0, c1):
+            triangles_near_cells(pos, faces[t0:t1], lo, cell, dims, grid, near[t0:t1])
+        else:
+            near[t0:t1] = False

@@ -199,14 +199,15 @@ def _closest_local(p2_mesh, pos64, faces_u32, points_c, out=None):
     return tri_o, bary, point, dist
 
 
-def _closest_near(pos64, faces_u32, points_c, threads: int = 1):
+def _closest_near(pos64, faces_u32, points_c, threads: int = 1, boxes=None):
     """``_closest_local`` for a few points on a big mesh: pyembree2 builds its BVH (per call) over
     only the triangles within ``reach`` of some query point (a grid of the points' cells, compiled
     pass over the triangles' boxes), and a point whose closest triangle there lies within
     ``reach`` has its answer: every triangle nearer than ``reach`` is in that set. The others go
     round again with 4 x the reach, or over the whole mesh once the set would hold more than
     CLOSEST_NEAR_MAX_SHARE of it. Same answers as the whole-mesh query: the set only leaves out
-    triangles farther than the one found.
+    triangles farther than the one found. boxes: ``kernels.block_boxes`` of the faces in blocks of
+    CLOSEST_NEAR_BLOCK (HiPolyScene keeps them), to skip whole blocks; same set either way.
     """
     pts_all = np.ascontiguousarray(points_c, dtype=np.float64)
     k, m = pts_all.shape[0], faces_u32.shape[0]
@@ -222,8 +223,13 @@ def _closest_near(pos64, faces_u32, points_c, threads: int = 1):
         grid = np.zeros(tuple(dims), np.uint8)
         kernels.mark_point_cells(pts, lo, cell, reach, dims, grid)
         near = np.empty(m, np.bool_)
-        run_ranges(lambda a, b: kernels.triangles_near_cells(pos64, faces_u32[a:b], lo, cell, dims, grid, near[a:b]),
-                   even_bounds(m, threads))
+        if boxes is None:
+            run_ranges(lambda a, b: kernels.triangles_near_cells(pos64, faces_u32[a:b], lo, cell, dims, grid, near[a:b]),
+                       even_bounds(m, threads))
+        else:  # whole blocks of triangles are skipped by their box
+            run_ranges(lambda a, b: kernels.triangles_near_cells_blocked(
+                pos64, faces_u32, boxes, C.CLOSEST_NEAR_BLOCK, C.CLOSEST_NEAR_BLOCK_CELLS, a, b, lo, cell, dims, grid, near),
+                even_bounds(boxes.shape[0], threads))
         subset = np.flatnonzero(near)
         whole = subset.size > C.CLOSEST_NEAR_MAX_SHARE * m
         if whole:
@@ -443,6 +449,9 @@ class HiPolyScene:
             # thread, so concurrent casts never race on the commit.
             self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), query="INTERSECT", output=1)
         self._p2_mesh = _make_p2_mesh(self._pos, self._faces)
+        # for _closest_near (one pass over the faces, ~10 ms at 832k triangles)
+        self._near_boxes = (kernels.block_boxes(self._pos, self._faces, C.CLOSEST_NEAR_BLOCK)
+                            if self.n_triangles >= C.CLOSEST_NEAR_MIN_TRIANGLES else None)
         self._pool: _ClosestPool | None = None
         self._pool_failed = False
         self._finalizer = None
@@ -577,7 +586,7 @@ class HiPolyScene:
             pc = np.empty((k, 3))
             to_scene(pc)
             if k and k <= C.CLOSEST_NEAR_MAX_POINTS and self.n_triangles >= C.CLOSEST_NEAR_MIN_TRIANGLES:
-                res = _closest_near(self._pos, self._faces, pc, self.threads)
+                res = _closest_near(self._pos, self._faces, pc, self.threads, self._near_boxes)
             else:
                 res = _closest_local(self._p2_mesh, self._pos, self._faces, pc) if k else (
                     np.zeros(0, np.int32), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))

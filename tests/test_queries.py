@@ -4,6 +4,7 @@ from hypothesis import example, given, settings, strategies as st
 
 from pipeline import constants as C
 from pipeline.errors import BakeError
+from pipeline.mesh import Mesh, spatially_ordered
 from pipeline.queries import HiPolyScene, closest_point_on_triangles
 from tests.shapes import icosphere
 
@@ -215,6 +216,16 @@ def test_triangles_near_cells_keeps_every_triangle_within_reach():
         assert within.any() or reach < 0.05
         assert not (within & ~near).any()  # never drops a triangle within reach
         assert near.sum() < len(F) or reach > 0.3  # and does cull
+        # by blocks of triangles (in spatial order and not): exactly the same set
+        for faces in (spatially_ordered(Mesh(V, F)).faces.astype(np.uint32), F):
+            plain = np.empty(len(F), np.bool_)
+            kernels.triangles_near_cells(V, faces, lo, cell, dims, grid, plain)
+            for block, max_cells in ((16, 512), (7, 4), (64, 10**9)):
+                boxes = kernels.block_boxes(V, faces, block)
+                blocked = np.empty(len(F), np.bool_)
+                kernels.triangles_near_cells_blocked(V, faces, boxes, block, max_cells, 0, len(boxes), lo, cell, dims,
+                                                     grid, blocked)
+                assert np.array_equal(blocked, plain)
 
 
 def test_closest_on_a_thin_blade_with_ambiguous_sides():
