@@ -34,7 +34,7 @@ from . import constants as C
 from . import kernels
 from .errors import BakeError
 from .parallel import even_bounds, run_ranges
-from .texels import coverage_mask, rasterize_uv
+from .texels import coverage_mask, rasterize_uv, scan_first
 
 
 @dataclass(frozen=True)
@@ -225,14 +225,13 @@ def _dilation_source(coverage: np.ndarray, padding: int) -> tuple[np.ndarray, np
     return nearest_covered(coverage, padding)
 
 
-def _cast_and_shade(scene, pos_nrm, lo_tri, lo_bary, cage: float, shade_args) -> tuple[np.ndarray, np.ndarray]:
-    """Ray mode at one sample per texel: cast the cage rays and shade each chunk's hits into the
-    maps on its casting thread (``HiPolyScene.cast_cage`` with a consumer), so no (k,)-sized hit
-    arrays are made and the hits are shaded while in cache. Returns (height, missed): per-sample
-    signed lo-to-hi distance (unset where missed) and the ray-miss mask; misses stay unshaded."""
-    k = lo_tri.shape[0]
-    height, missed = np.empty(k), np.empty(k, dtype=bool)
-    hn, frame, pixel, res, *rest = shade_args
+def _cast_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, cage: float, height, missed, shade_args) -> None:
+    """Ray mode at one sample per texel: cast the cage rays of samples (lo_tri, lo_bary, pixel)
+    and shade each chunk's hits into the maps on its casting thread (``HiPolyScene.cast_cage``
+    with a consumer), so no (k,)-sized hit arrays are made and the hits are shaded while in
+    cache. Writes height (signed lo-to-hi distance, unset where missed) and missed (the ray
+    misses, which stay unshaded) in place."""
+    hn, frame, res, *rest = shade_args
 
     def consume(a: int, b: int, hits) -> None:
         np.subtract(cage, hits.t, out=height[a:b])
@@ -240,16 +239,15 @@ def _cast_and_shade(scene, pos_nrm, lo_tri, lo_bary, cage: float, shade_args) ->
         kernels.shade_into_maps(hn, hits.triangle, hits.bary, a, frame, lo_tri, lo_bary, pixel, res, a, b, *rest)
 
     scene.cast_cage(pos_nrm, lo_tri, lo_bary, cage, consume)
-    return height, missed
 
 
-def _fallback_and_shade(scene, pos_nrm, lo_tri, lo_bary, height, missed, shade_args) -> None:
+def _fallback_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, height, missed, shade_args) -> None:
     """The ray misses of ``_cast_and_shade`` take the closest hi-poly point (height in place) and
     are shaded into the maps."""
     idx = np.flatnonzero(missed)
     if idx.size == 0:
         return
-    hn, frame, pixel, res, *rest = shade_args
+    hn, frame, res, *rest = shade_args
     p, n_unit = np.empty((idx.size, 3)), np.empty((idx.size, 3))
     kernels.lo_points(pos_nrm, lo_tri[idx], lo_bary[idx], 0, idx.size, p, n_unit, C.BAKE_MIN_VECTOR_LENGTH)
     close = scene.closest(p)
@@ -259,54 +257,86 @@ def _fallback_and_shade(scene, pos_nrm, lo_tri, lo_bary, height, missed, shade_a
                             idx.size, *rest)
 
 
+def _coverage_and_dilation(samples, padding: int):
+    """(coverage, grow, source) of finished samples: ``coverage_mask`` and ``_dilation_source``."""
+    coverage = coverage_mask(samples)
+    return (coverage, *_dilation_source(coverage, padding))
+
+
 def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, options: BakeOptions) -> BakedMaps:
     """Bake the requested maps. hi_corner_normals: (M,3,3) per-corner normals of the hi-poly mesh.
 
     Threads: with ``options.threads`` (default: ``hi_scene.threads``) above 1 the
-    dilation map is computed on a second thread while the queries and the shading
-    run (the queries use the scene's own threads).  Results do not depend on it.
+    dilation map — in ray mode at one sample per texel also the rasteriser's border pass,
+    whose rays are cast after the scan's — is computed on a second thread while the queries
+    and the shading run (the queries use the scene's own threads).  Results do not depend on
+    it (tests/test_bake.py).  ``stats['timings']['rasterize']`` is then the scan alone.
     """
     timings = {}
     t0 = time.perf_counter()
-    samples = rasterize_uv(lo.corner_uvs, options.resolution, options.samples_per_texel, conservative=True)
-    if samples.count == 0:
-        raise BakeError("the UV layout covers no texel")
-    timings["rasterize"] = time.perf_counter() - t0
-
     res = options.resolution
-    k = samples.count
     threads = max(1, int(options.threads or getattr(hi_scene, "threads", 1) or 1))
-    coverage = coverage_mask(samples)
     want_tangent = "normal_tangent" in options.maps
     want_object = "normal_object" in options.maps
-    background = None
-    if threads > 1:
-        background = cf.ThreadPoolExecutor(max_workers=1)
-        dilation = background.submit(_dilation_source, coverage, options.padding)
+    scan = scan_first(lo.corner_uvs, res, options.samples_per_texel, conservative=True)
+    main = scan.main
+    # ray mode, one sample per texel: each ray chunk is shaded as it is cast (``_cast_and_shade``);
+    # with threads to spare the border pass (and the dilation map after it) runs on a second
+    # thread meanwhile, its rays cast after the scan's
+    fused = (options.mode == "ray" and hasattr(hi_scene, "cast_cage") and options.samples_per_texel == 1
+             and int(main.covered.sum()) == main.count)
+    background = cf.ThreadPoolExecutor(max_workers=1) if threads > 1 else None
+    overlap = fused and background is not None
     try:
+        if overlap:
+            pending = background.submit(scan.finish)
+            dilation = background.submit(lambda: _coverage_and_dilation(pending.result(), options.padding))
+        else:
+            samples = scan.finish()
+            if samples.count == 0:
+                raise BakeError("the UV layout covers no texel")
+            coverage = coverage_mask(samples)
+            if background is not None:
+                dilation = background.submit(_dilation_source, coverage, options.padding)
+        timings["rasterize"] = time.perf_counter() - t0
+
         t0 = time.perf_counter()
-        lo_tri, lo_bary = samples.triangle, samples.bary
         pos_nrm = _corner_table(np.concatenate([lo.corner_positions, lo.corner_normals], axis=2))
-        lo_tri = np.ascontiguousarray(lo_tri)  # int32 as rasterised: the kernels take any integer
-        lo_bary = np.ascontiguousarray(lo_bary, dtype=np.float64)
         hn = np.ascontiguousarray(np.asarray(hi_corner_normals, dtype=np.float64).reshape(-1, 9))
         frame = (_corner_table(np.concatenate([lo.corner_tangents, lo.corner_normals], axis=2))  # T xyz, sign, N xyz
                  if want_tangent else np.zeros((1, 3, 7)))
-        texels = int(coverage.sum())
-        one_each = texels == k  # one sample per covered texel (1 spp, charts do not overlap)
         consts = (C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET)
-        if one_each:  # shaded straight into the maps (float32: they are written as 16-bit PNG)
+        if not overlap:
+            k = samples.count
+            texels = int(coverage.sum())
+            one_each = texels == k  # one sample per covered texel (1 spp, charts do not overlap)
+        if overlap or one_each:  # shaded straight into the maps (float32: they are written as 16-bit PNG)
             unused = np.empty((0, 3), dtype=np.float32)
             img_obj = np.empty((res * res, 3), dtype=np.float32) if want_object else unused
             img_tan = np.empty((res * res, 3), dtype=np.float32) if want_tangent else unused
-            shade_args = (hn, frame, samples.pixel, res, img_obj, img_tan, want_object, want_tangent, *consts)
-        if one_each and options.mode == "ray" and hasattr(hi_scene, "cast_cage"):
-            # each ray chunk is shaded on its casting thread right after its cast
-            height, missed = _cast_and_shade(hi_scene, pos_nrm, lo_tri, lo_bary, float(options.cage_distance), shade_args)
+            shade_args = (hn, frame, res, img_obj, img_tan, want_object, want_tangent, *consts)
+        if fused:
+            cage = float(options.cage_distance)
+            height, missed = np.empty(scan.capacity), np.empty(scan.capacity, dtype=bool)
+            m0 = main.count if overlap else 0
+            if overlap:
+                _cast_and_shade(hi_scene, pos_nrm, main.triangle, main.bary, main.pixel, cage, height[:m0],
+                                missed[:m0], shade_args)
+                samples = pending.result()  # the border pass's samples follow the scan's
+                k = samples.count
+                if k == 0:
+                    raise BakeError("the UV layout covers no texel")
+            _cast_and_shade(hi_scene, pos_nrm, samples.triangle[m0:], samples.bary[m0:], samples.pixel[m0:], cage,
+                            height[m0:k], missed[m0:k], shade_args)
+            height, missed = height[:k], missed[:k]
+            texels, one_each = k, True  # each texel once: the scan's (checked above) and the border pass's
             timings["queries"] = time.perf_counter() - t0
             t0 = time.perf_counter()
-            _fallback_and_shade(hi_scene, pos_nrm, lo_tri, lo_bary, height, missed, shade_args)
+            _fallback_and_shade(hi_scene, pos_nrm, samples.triangle, samples.bary, samples.pixel, height, missed,
+                                shade_args)
         else:
+            lo_tri = np.ascontiguousarray(samples.triangle)  # int32 as rasterised: the kernels take any integer
+            lo_bary = np.ascontiguousarray(samples.bary, dtype=np.float64)
             if options.mode == "ray" and hasattr(hi_scene, "cast_cage"):
                 tri, bary, height, missed = find_cage_hits(hi_scene, pos_nrm, lo_tri, lo_bary, options)
             elif options.mode == "closest" and hasattr(hi_scene, "closest_samples"):
@@ -325,7 +355,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             bary = np.ascontiguousarray(bary, dtype=np.float64)
             if one_each:
                 _run_split(lambda a, b: kernels.shade_into_maps(hn, tri, bary, 0, frame, lo_tri, lo_bary, samples.pixel,
-                                                                res, a, b, *shade_args[4:]), k, threads)
+                                                                res, a, b, *shade_args[3:]), k, threads)
             else:
                 unused = np.empty((3, 0))
                 n_obj = np.empty((3, k)) if want_object else unused
@@ -335,7 +365,9 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         timings["shade"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        if background is not None:
+        if overlap:
+            coverage, grow, source = dilation.result()
+        elif background is not None:
             grow, source = dilation.result()
         else:
             grow, source = _dilation_source(coverage, options.padding)

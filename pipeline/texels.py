@@ -30,6 +30,7 @@ Conventions (one place, here):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -166,6 +167,28 @@ def rasterize_uv(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int
 
     threads: the scan runs on this many threads; the result does not depend on it.
     """
+    return scan_first(corner_uvs, resolution, samples_per_texel, conservative, threads).finish()
+
+
+@dataclass(frozen=True)
+class ScanFirst:
+    """``rasterize_uv`` in two steps, so that a caller can use the scan's samples while the
+    conservative border pass is still to run (the bake casts their rays meanwhile).
+
+    main: the scan's samples (views of the final arrays; ``covered`` = their texels).
+    capacity: the most samples there can be in all (the final arrays' allocation).
+    finish(): runs the border pass, writes its samples after the main ones and returns the
+    complete TexelSamples, identical to ``rasterize_uv``'s; call it once.
+    """
+
+    main: TexelSamples
+    capacity: int
+    finish: Callable[[], TexelSamples]
+
+
+def scan_first(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int = 1, conservative: bool = False,
+               threads: int = 2) -> ScanFirst:
+    """The scan of ``rasterize_uv`` (same arguments) now, its border pass on ``finish()``."""
     uv = np.asarray(corner_uvs, dtype=np.float64)
     if uv.ndim != 3 or uv.shape[1:] != (3, 2):
         raise BakeError(f"corner_uvs must be (m,3,2), got {uv.shape}")
@@ -184,7 +207,8 @@ def rasterize_uv(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int
 
     ids = np.flatnonzero(valid)
     # Compiled scan (pipeline/kernels.py): count each triangle's samples, then write them at
-    # their offsets, so the arrays are allocated once at the final size; triangles are split
+    # their offsets, so the arrays are allocated once (the scan's count plus the most the border
+    # pass can add: its candidates, known from the count pass's coverage); triangles are split
     # into ``threads`` parts of about equal bounding-box area (the kernels release the GIL).
     bb = P[ids]
     area = np.maximum(np.ptp(bb[..., 0], axis=1) + 1.0, 1.0) * np.maximum(np.ptp(bb[..., 1], axis=1) + 1.0, 1.0)
@@ -195,19 +219,30 @@ def rasterize_uv(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int
     run_ranges(lambda i, j: kernels.raster_count(ids[i:j], *args, counts[i:j], covered), parts)
     offsets = np.cumsum(counts) - counts
     main = int(counts.sum())
-    extra = _conservative_extras(covered, uv, usable, res, n * n) if conservative else None
-    total = main + (extra[0].size if extra is not None else 0)
-    out = (np.empty(total, np.int32), np.empty((total, 2), np.int32), np.empty(total, np.int32), np.empty((total, 3)))
+    # the border pass's candidates bound its samples (one texel may have several candidates)
+    candidates = _border_candidates(covered, uv, usable, res) if conservative else None
+    capacity = main + (candidates[0].size * n * n if candidates is not None else 0)
+    out = (np.empty(capacity, np.int32), np.empty((capacity, 2), np.int32), np.empty(capacity, np.int32),
+           np.empty((capacity, 3)))
+    snapped = np.zeros(capacity, dtype=bool)
     run_ranges(lambda i, j: kernels.raster_fill(ids[i:j], offsets[i:j], *args, *out), parts)
-    snapped = np.zeros(total, dtype=bool)
-    if extra is not None:
+
+    def samples(total: int, cov) -> TexelSamples:
+        tri, pixel, sample_index, bary = (a[:total] for a in out)
+        return TexelSamples(pixel, tri, bary, sample_index, res, n * n, snapped[:total], cov)
+
+    def finish() -> TexelSamples:
+        extra = _extras_from_candidates(candidates, uv, res, n * n) if candidates is not None else None
+        if extra is None or extra[0].size == 0:
+            return samples(main, covered)
+        total = main + extra[0].size
         for dst, src in zip(out, extra):
-            dst[main:] = src
-        snapped[main:] = True
-    tri, pixel, sample_index, bary = out
-    if extra is not None:
+            dst[main:total] = src
+        snapped[main:total] = True
         covered[extra[1][:, 0], extra[1][:, 1]] = True  # the count pass marked the main samples' texels
-    return TexelSamples(pixel, tri, bary, sample_index, res, n * n, snapped, covered)
+        return samples(total, covered)
+
+    return ScanFirst(samples(main, covered.copy()), capacity, finish)
 
 
 def _split_by_cost(cost: np.ndarray, parts: int) -> np.ndarray:
@@ -220,19 +255,27 @@ def _split_by_cost(cost: np.ndarray, parts: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------- conservative
-def _conservative_extras(covered: np.ndarray, uv: np.ndarray, valid_uv: np.ndarray, res: int, spp: int):
-    """The conservative pass's samples as (triangle, pixel, sample_index, bary), ordered by triangle,
-    row, column, sample: a full set for every uncovered texel whose square a triangle touches, on
-    the touching triangle nearest to the texel centre (ties: lowest id), clamped onto it."""
-    empty = (np.empty(0, np.int32), np.empty((0, 2), np.int32), np.empty(0, np.int32), np.empty((0, 3)))
-    T = uv_to_image(uv, res)[..., ::-1]  # (m,3,2) as (x = col, y = row), texel units
+def _border_candidates(covered: np.ndarray, uv: np.ndarray, valid_uv: np.ndarray, res: int):
+    """(triangle, row, col) of every uncovered texel whose square a triangle touches, in order of
+    triangle, row, column (kernels.border_candidates)."""
+    T = np.ascontiguousarray(uv_to_image(uv, res)[..., ::-1])  # (m,3,2) as (x = col, y = row), texel units
     ids = np.flatnonzero(valid_uv)
     if ids.size == 0:
-        return empty
+        return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.int64)
     uncovered_bits = np.packbits(~covered, axis=1, bitorder="little")
-    tri, rows, cols = kernels.border_candidates(np.ascontiguousarray(T), ids, uncovered_bits, res)
+    return kernels.border_candidates(T, ids, uncovered_bits, res)
+
+
+def _extras_from_candidates(candidates, uv: np.ndarray, res: int, spp: int):
+    """The conservative pass's samples as (triangle, pixel, sample_index, bary), ordered by triangle,
+    row, column, sample: a full set for every uncovered texel whose square a triangle touches
+    (``_border_candidates``), on the touching triangle nearest to the texel centre (ties: lowest
+    id), clamped onto it."""
+    empty = (np.empty(0, np.int32), np.empty((0, 2), np.int32), np.empty(0, np.int32), np.empty((0, 3)))
+    tri, rows, cols = candidates
     if tri.size == 0:
         return empty
+    T = uv_to_image(uv, res)[..., ::-1]  # (m,3,2) as (x = col, y = row), texel units
     centre = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float64)
     _, bary_centre, dist = closest_point_on_triangles(centre, T[tri])
     key = rows * res + cols

@@ -152,6 +152,22 @@ def sphere_bake():
     return surface, maps
 
 
+def test_one_thread_bakes_what_two_do(sphere_bake):
+    """Two threads overlap the border pass and the dilation map with the cast; one runs them in
+    turn: the same maps, bit for bit (ray mode at 1 spp and 4 spp, closest mode)."""
+    surface, _ = sphere_bake
+    hi = icosphere(6, 1.0)
+    hi_n = corner_normals(hi, NormalsOptions(60)).normals
+    with HiPolyScene(hi.positions, hi.faces, processes=1) as scene:
+        for spp, mode, cage in ((1, "ray", 0.05), (1, "ray", 0.004), (4, "ray", 0.05), (1, "closest", 0.05)):
+            got = [bake_maps(surface, scene, hi_n, BakeOptions(256, spp, mode, cage, 4, ("normal_tangent", "normal_object", "height"),
+                                                               threads=threads)) for threads in (1, 2)]
+            for name in ("normal_tangent", "normal_object", "height", "coverage", "miss"):
+                assert np.array_equal(getattr(got[0], name), getattr(got[1], name)), (spp, mode, name)
+            assert got[0].stats["ray_misses"] == got[1].stats["ray_misses"]
+            assert cage > 0.01 or got[0].stats["ray_misses"] > 0  # the short cage misses: the fallback ran
+
+
 def test_sphere_object_normals_are_radial_and_finite(sphere_bake):
     surface, maps = sphere_bake
     from pipeline.texels import interpolate, rasterize_uv
