@@ -40,6 +40,9 @@ One run, the same inputs for every figure:
    ~1M-triangle hi-poly (the armadillo decimated to 16,250 triangles then Loop-subdivided 3 times:
    1,040,000), in ray and in closest mode; the closest-point workers' peak is reported apart.
 
+Every process of the benchmark (ours, the bare Embree ones, the memory child) runs with the
+pipeline's worker malloc settings (pipeline/allocator.py), as the asset workers do.
+
 The machine is shared and noisy: every timed figure is the best of --repeat *clean* runs, a run
 being clean when other processes used less than --max-foreign cores meanwhile (machine busy ticks
 from /proc/stat minus this process tree's; up to 3 x --repeat attempts, each started when no other
@@ -761,6 +764,9 @@ def main(argv=None) -> int:
     ap.add_argument("--raw-closest-worker", help=argparse.SUPPRESS)
     ap.add_argument("--rss-child", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    from pipeline.allocator import keep_freed_memory
+
+    keep_freed_memory()  # every process here, ours and the bare Embree ones, as the asset workers run
     if args.raw_closest_worker:
         raw_closest_worker(args.raw_closest_worker)
         return 0
@@ -952,11 +958,12 @@ def main(argv=None) -> int:
         f"{len(timer.contended)} of {timer.figures} timed figures had no clean run (other processes used >= {args.max_foreign} "
         f"cores during every attempt): {', '.join(timer.contended) or 'none'}",
         "memory 'met' counts the bake process plus every closest-point worker, each at its own peak",
-        "phases (bake_maps stats['timings']): rasterize = texels.rasterize_uv with the conservative border pass; "
-        "queries = lo-poly interpolation + HiPolyScene.cast (ray) or .closest (closest) + the closest-point fallback for "
-        "ray misses; shade = hi-poly normals, tangent-space encode, one sample per texel; images = map assembly and "
-        "dilation, whose nearest-texel map is computed on a second thread from the end of rasterize on (so it shares "
-        "the 2 cores with the queries)",
+        "phases (bake_maps stats['timings']): ray mode: rasterize = the UV scan (texels.scan_first); queries = the "
+        "cage rays cast and each chunk shaded on its casting thread (hi-poly normal, tangent-space encode), while a "
+        "second thread runs the conservative border pass and then the dilation's nearest-texel map, the border "
+        "texels' rays cast last; shade = the closest-point fallback of the ray misses and their shading; closest "
+        "mode: rasterize = the scan with its border pass; queries = HiPolyScene.closest_samples (worker processes); "
+        "shade = hi-poly normals and the encode; both: images = background fill, dilation, miss mask, statistics",
         "bare rays are cast without tfar (the issue's call); HiPolyScene.cast and our bake pass tfar = 2 x cage",
     ]
     text = table.render(markdown=False)

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from .allocator import keep_freed_memory
 from .fileutil import current_umask
 from . import __version__
 from .build import STAGING_DIR, run_asset
@@ -128,6 +129,7 @@ def _worker(job: AssetJob, out_root: Path, conn, cores: int) -> None:
     has reached the parent and the crash is blamed on the right stage.
     """
     os.setpgrp()  # own process group: a timeout kills the worker and any query processes it started
+    keep_freed_memory()
     entry = run_asset(job, out_root, on_stage=lambda name: conn.send(("stage", name)), cores=cores)
     conn.send(("done", entry))
     conn.close()

@@ -188,3 +188,9 @@ CLOSEST_NEAR_GRID = 256
 # 1024^2 bake, candidate pass 53 ms of thread time -> see the commit.
 CLOSEST_NEAR_BLOCK = 64
 CLOSEST_NEAR_BLOCK_CELLS = 512  # a block box over more cells is not scanned; its triangles are tested
+
+# glibc malloc in the asset worker processes (pipeline/allocator.py): allocations up to this
+# size come from the heap, and up to twice that of freed heap is kept instead of returned to
+# the OS, so that one stage's temporaries reuse the pages of the previous one's.
+MALLOC_MMAP_THRESHOLD = 64 << 20
+MALLOC_TRIM_THRESHOLD = 128 << 20

@@ -250,6 +250,9 @@ def _worker_main(argv: list[str]) -> None:
     """Entry point of a closest-point worker process: ``MESH_FILE N_VERTICES N_FACES``."""
     import sys
 
+    from .allocator import keep_freed_memory
+
+    keep_freed_memory()
     mesh_path, nv, nf = argv[0], int(argv[1]), int(argv[2])
     pos, faces = _mesh_maps(mesh_path, nv, nf, mode="r")
     pos, faces = np.array(pos), np.array(faces)

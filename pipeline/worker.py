@@ -17,7 +17,10 @@ def main() -> None:
     out = os.fdopen(os.dup(sys.stdout.fileno()), "w", buffering=1)  # line-buffered: a crash keeps the last stage
     sys.stdout = sys.stderr  # library chatter must not corrupt the protocol
 
+    from .allocator import keep_freed_memory
     from .build import run_asset
+
+    keep_freed_memory()
 
     entry = run_asset(job, Path(out_root), on_stage=lambda name: print(f"stage {name}", file=out, flush=True))
     print("done " + json.dumps(entry), file=out, flush=True)

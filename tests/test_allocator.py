@@ -1,0 +1,37 @@
+"""The asset workers' malloc settings (pipeline/allocator.py) make freed arrays' pages come back."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# The rasteriser of a 1024^2 bake, run twice: the second run's page faults. With glibc's defaults
+# its per-sample arrays (a few MB each, allocated on several threads) come back as fresh pages;
+# with the workers' settings the first run's pages are reused.
+PROBE = """
+import resource, sys
+import numpy as np
+from pipeline.allocator import keep_freed_memory
+from pipeline.texels import rasterize_uv
+applied = keep_freed_memory() if sys.argv[1] == "tuned" else None
+rng = np.random.default_rng(0)
+uv = rng.random((3000, 1, 2)) * 0.98 + rng.random((3000, 3, 2)) * 0.02  # small triangles all over the map
+rasterize_uv(uv, 1024, 1, conservative=True)
+f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+s = rasterize_uv(uv, 1024, 1, conservative=True)
+print(applied, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0, s.count)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc mallopt")
+def test_worker_settings_reuse_freed_pages():
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    out = {mode: subprocess.run([sys.executable, "-c", PROBE, mode], env=env, capture_output=True, text=True,
+                                check=True).stdout.split() for mode in ("default", "tuned")}
+    assert out["tuned"][0] == "True"
+    default_faults, tuned_faults = int(out["default"][1]), int(out["tuned"][1])
+    assert default_faults > 1000, out  # ~3,500: the arrays' pages faulted in again
+    assert tuned_faults < default_faults / 10, out
