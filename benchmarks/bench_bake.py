@@ -12,7 +12,7 @@ One run, the same inputs for every figure:
   xatlas unwrap per map resolution, MikkTSpace tangents), shared by both hi-polys.  Cage: the
   pipeline default (``AssetSettings.cage_distance`` x the hi-poly's bbox diagonal).
 1. ours: ``bake_maps`` (tangent-space map only, 1 sample/texel) in ray and closest mode at each
-   resolution; best of --repeat, its ``stats['timings']`` phases, texels/s = covered texels / wall
+   resolution; best of --repeat consecutive runs (as the raw figures are measured), its ``stats['timings']`` phases, texels/s = covered texels / wall
    time of the whole call (scene built beforehand, closest-point workers already started, one
    untimed warm-up bake per mode; the scene build and the workers' start are printed apart).
 2. raw: on exactly the rays our ray mode casts (origins p + cage n, directions -n), a bare embreex
@@ -839,7 +839,11 @@ def main(argv=None) -> int:
                             bl_runs.append((sec, None, foreign, timer.clean(sec, foreign)))
                             if sum(o[3] and b_[3] for o, b_ in zip(ours_runs, bl_runs)) >= args.repeat:
                                 break
-                        best, med, baked, note = timer.pick(ours_runs, f"ours ray {label}")
+                        # Section 1 (and the ratio to raw rays, whose bare runs follow one another) takes
+                        # its own consecutive runs, as the raw figures do; each alternated run of ours
+                        # starts right after a Blender bake (52k 1024^2, one run: 0.19-0.28 s against
+                        # 0.12-0.14 s for consecutive runs), which only the Blender ratio's pairs carry.
+                        best, med, baked, note = timer.measure(ours_fn, f"ours ray {label}")
                         pairs = [(o[0], b_[0]) for o, b_ in zip(ours_runs, bl_runs) if o[3] and b_[3]] or \
                                 [(o[0], b_[0]) for o, b_ in zip(ours_runs, bl_runs)]
                         t_bl, t_bl_med, _, bl_note = timer.pick(bl_runs, f"Blender {label}")
@@ -887,7 +891,8 @@ def main(argv=None) -> int:
                     sp2 = float(np.median(pr[:, 1] / (pr[:, 0] + t_scene)))
                     rb["speedup"], rb["speedup_with_scene"], rb["speedup_best"] = sp1, sp2, rb["s"] / r["ray"]["s"]
                     table.add("3 Blender", "Cycles bake, bpy.ops.object.bake only (alternating with ours ray)", label,
-                              f"{rb['s']:.2f} s (median {rb['median_s']:.2f}; {rb['runs']})")
+                              f"{rb['s']:.2f} s (median {rb['median_s']:.2f}; {rb['runs']}); ours in those pairs: "
+                              f"best {pr[:, 0].min():.2f} s, median {np.median(pr[:, 0]):.2f} s")
                     table.add("3 ratio", f"Blender / ours ray (bake_maps), median of {len(pr)} alternated pairs", label,
                               f"{sp1:.2f} (best / best {rb['speedup_best']:.2f})", f">= {GOAL_BLENDER_SPEEDUP}", ok(sp1 >= GOAL_BLENDER_SPEEDUP))
                     table.add("3 ratio", "Blender / ours ray (HiPolyScene build + bake_maps)", label, f"{sp2:.2f}",
