@@ -241,6 +241,20 @@ def _cast_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, cage: float, height,
     scene.cast_cage(pos_nrm, lo_tri, lo_bary, cage, consume)
 
 
+def _cast_scan_then_border(scene, scan, finished, pos_nrm, cage: float, shade_args):
+    """``_cast_and_shade`` over the scan's samples, then — once ``finished()`` returns the
+    complete samples (the border pass, running meanwhile on another thread, or done before) —
+    over the border pass's samples after them. Returns (samples, height, missed)."""
+    main, m0 = scan.main, scan.main.count
+    height, missed = np.empty(scan.capacity), np.empty(scan.capacity, dtype=bool)
+    _cast_and_shade(scene, pos_nrm, main.triangle, main.bary, main.pixel, cage, height[:m0], missed[:m0], shade_args)
+    samples = finished()
+    k = samples.count
+    _cast_and_shade(scene, pos_nrm, samples.triangle[m0:], samples.bary[m0:], samples.pixel[m0:], cage, height[m0:k],
+                    missed[m0:k], shade_args)
+    return samples, height[:k], missed[:k]
+
+
 def _fallback_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, height, missed, shade_args) -> None:
     """The ray misses of ``_cast_and_shade`` take the closest hi-poly point (height in place) and
     are shaded into the maps."""
@@ -316,19 +330,12 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             img_tan = np.empty((res * res, 3), dtype=np.float32) if want_tangent else unused
             shade_args = (hn, frame, res, img_obj, img_tan, want_object, want_tangent, *consts)
         if fused:
-            cage = float(options.cage_distance)
-            height, missed = np.empty(scan.capacity), np.empty(scan.capacity, dtype=bool)
-            m0 = main.count if overlap else 0
-            if overlap:
-                _cast_and_shade(hi_scene, pos_nrm, main.triangle, main.bary, main.pixel, cage, height[:m0],
-                                missed[:m0], shade_args)
-                samples = pending.result()  # the border pass's samples follow the scan's
-                k = samples.count
-                if k == 0:
-                    raise BakeError("the UV layout covers no texel")
-            _cast_and_shade(hi_scene, pos_nrm, samples.triangle[m0:], samples.bary[m0:], samples.pixel[m0:], cage,
-                            height[m0:k], missed[m0:k], shade_args)
-            height, missed = height[:k], missed[:k]
+            samples, height, missed = _cast_scan_then_border(
+                hi_scene, scan, pending.result if overlap else (lambda: samples), pos_nrm,
+                float(options.cage_distance), shade_args)
+            k = samples.count
+            if k == 0:
+                raise BakeError("the UV layout covers no texel")
             texels, one_each = k, True  # each texel once: the scan's (checked above) and the border pass's
             timings["queries"] = time.perf_counter() - t0
             t0 = time.perf_counter()

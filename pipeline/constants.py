@@ -97,6 +97,9 @@ CLOSEST_PARALLEL_MIN_POINTS = 100_000
 # (sin^2 of its smallest angle, ~1e-12 = angle 1e-6 rad) is treated as a segment
 # by the closest-point routine, so no division by ~0 can produce NaN.
 CLOSEST_DEGENERATE_REL = 1e-12
+# A closest-point worker asked for triangles and barycentrics only refines its points in blocks
+# of this many, with block-sized scratch for the points and distances it does not return.
+CLOSEST_REFINE_BLOCK = 65_536
 # UVs beyond this magnitude mark a triangle invalid for the rasteriser (it covers
 # nothing): edge-function products of larger sample-space coordinates could
 # overflow float64, and no real layout is a million maps wide.

@@ -154,6 +154,7 @@ def sample_heights(table, lo_tri, lo_bary, a, b, pos_c, faces, hi_tri, hi_bary, 
     (as lo_points) to the hi-poly point q = sum_j hi_bary[s, j] * corner j of face hi_tri[s] of
     pos_c (scene frame, mapped back to object space); 0 where hi_tri < 0."""
     v = np.empty(6)
+    q = np.empty(3)
     for s in range(a, b):
         h = hi_tri[s]
         if h < 0:
@@ -161,12 +162,10 @@ def sample_heights(table, lo_tri, lo_bary, a, b, pos_c, faces, hi_tri, hi_bary, 
             continue
         _lerp_corners(table, lo_tri[s], lo_bary, s, v)
         nx, ny, nz = _unit3(v[3], v[4], v[5], min_length)
-        acc = 0.0
         for c in range(3):
-            q = (hi_bary[s, 0] * pos_c[faces[h, 0], c] + hi_bary[s, 1] * pos_c[faces[h, 1], c]
-                 + hi_bary[s, 2] * pos_c[faces[h, 2], c]) / scale + origin[c]
-            acc += (q - v[c]) * (nx if c == 0 else (ny if c == 1 else nz))
-        height[s] = acc
+            q[c] = (hi_bary[s, 0] * pos_c[faces[h, 0], c] + hi_bary[s, 1] * pos_c[faces[h, 1], c]
+                    + hi_bary[s, 2] * pos_c[faces[h, 2], c]) / scale + origin[c]
+        height[s] = (q[0] - v[0]) * nx + (q[1] - v[1]) * ny + (q[2] - v[2]) * nz
 
 
 @njit(cache=True, nogil=True)

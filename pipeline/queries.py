@@ -183,7 +183,7 @@ def _closest_local(p2_mesh, pos64, faces_u32, points_c, out=None):
     if point is not None:
         kernels.closest_on_mesh(pts, pos64, faces_u32, tri, C.CLOSEST_DEGENERATE_REL, point, bary, dist)
     else:  # only triangle and barycentrics wanted: points and distances go to a small scratch
-        block = C.RAY_CHUNK
+        block = C.CLOSEST_REFINE_BLOCK
         point_s, dist_s = np.empty((min(block, k), 3)), np.empty(min(block, k))
         for a in range(0, k, block):
             b = min(a + block, k)

@@ -410,7 +410,7 @@ def test_closest_samples_match_closest_of_the_interpolated_points(monkeypatch):
         assert np.allclose(got_height, ref_height, rtol=0, atol=1e-12) and (got_height[bad] == 0).all()
 
     # the workers' triangle + bary job refines in blocks: same answers with blocks smaller than k
-    monkeypatch.setattr(C, "RAY_CHUNK", 700)
+    monkeypatch.setattr(C, "CLOSEST_REFINE_BLOCK", 700)
     pc = np.ascontiguousarray((p[~bad] - s.origin) * s.scale)
     full = Q._closest_local(s._p2_mesh, s._pos, s._faces, pc)
     t_out, b_out = np.empty(pc.shape[0], np.int32), np.empty((pc.shape[0], 3))
