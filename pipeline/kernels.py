@@ -490,7 +490,7 @@ def scatter_map(img, res, pixel, values, scale, offset):
 
 
 # ------------------------------------------------------------ closest point on a triangle (queries.py)
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _segment(p, s0, s1, d, q):
     """Closest point q of segment s0-s1 to p (length-d vectors); returns (t, squared distance)."""
     ee = 0.0
@@ -508,7 +508,7 @@ def _segment(p, s0, s1, d, q):
     return t, d2
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _closest_one(p, tri, degenerate_rel, closest, bary, ab, ac, q):
     """Closest point of triangle tri (3, d) to p (d,) into closest (d,), bary (3,); returns the distance.
     ab, ac (d,) and q (3, d) are scratch."""
