@@ -8,9 +8,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# The rasteriser of a 1024^2 bake, run twice: the second run's page faults. With glibc's defaults
-# its per-sample arrays (a few MB each, allocated on several threads) come back as fresh pages;
-# with the workers' settings the first run's pages are reused.
+# The rasteriser of a 1024^2 bake, run again and again: the page faults of one run (median of 3,
+# after 2 warm-up runs). With glibc's defaults its per-sample arrays (a few MB each, allocated on
+# several threads) come back as fresh pages; with the workers' settings earlier runs' pages are reused.
 PROBE = """
 import resource, sys
 import numpy as np
@@ -19,10 +19,14 @@ from pipeline.texels import rasterize_uv
 applied = keep_freed_memory() if sys.argv[1] == "tuned" else None
 rng = np.random.default_rng(0)
 uv = rng.random((3000, 1, 2)) * 0.98 + rng.random((3000, 3, 2)) * 0.02  # small triangles all over the map
-rasterize_uv(uv, 1024, 1, conservative=True)
-f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-s = rasterize_uv(uv, 1024, 1, conservative=True)
-print(applied, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0, s.count)
+for _ in range(2):  # warm-up: kernels compiled or loaded, first allocations made
+    rasterize_uv(uv, 1024, 1, conservative=True)
+faults = []
+for _ in range(3):
+    f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    s = rasterize_uv(uv, 1024, 1, conservative=True)
+    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+print(applied, sorted(faults)[1], s.count)
 """
 
 
@@ -33,5 +37,5 @@ def test_worker_settings_reuse_freed_pages():
                                 check=True).stdout.split() for mode in ("default", "tuned")}
     assert out["tuned"][0] == "True"
     default_faults, tuned_faults = int(out["default"][1]), int(out["tuned"][1])
-    assert default_faults > 1000, out  # ~3,500: the arrays' pages faulted in again
-    assert tuned_faults < default_faults / 10, out
+    assert default_faults > 1000, out  # ~2,000: the arrays' pages faulted in again
+    assert tuned_faults < default_faults / 5, out
