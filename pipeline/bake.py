@@ -45,17 +45,13 @@ class BakeOptions:
     cage_distance: float = 0.01  # object units: rays start this far out along the lo normal, reach 2x inward
     padding: int = C.DEFAULT_UV_PADDING_TEXELS  # dilation rings beyond chart borders
     maps: tuple[str, ...] = ("normal_tangent", "normal_object")  # which maps to produce
-    threads: int | None = None  # > 1: dilation map on a second thread; None: the scene's ``threads`` (1 if it has none)
+    # > 1: the dilation map (ray mode at 1 spp: also the border pass) on a second thread;
+    # None: the scene's ``threads`` (1 if it has none)
+    threads: int | None = None
 
 
-# Samples are shaded in blocks of this many: a block's ~25 float64 temporaries
-# (~3 MB) stay in the per-core L2 cache, where a chain of numpy operations runs
-# several times faster than on whole-map arrays streamed through memory (2048^2
-# armadillo tangent map, 2.5 M samples, this 2-core machine: "shade" + "images"
-# 6.5 s -> 0.45 s; 4k-64k blocks within 20 % of each other).  Blocks run on one
-# thread: two threads shading alternate blocks were no faster on this VM (the
-# GIL changes hands around every ~10 us numpy call), whereas the dilation map,
-# one long scipy call that releases the GIL, overlaps well.
+# Passes of the compiled kernels over the samples (interpolation, shading outside the ray
+# cast) run on ``threads`` threads over equal ranges, except for small counts.
 MIN_SPLIT_SAMPLES = 32768  # fewer samples run on one thread (a thread start costs more)
 
 
