@@ -412,10 +412,12 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             maps["height"] = image(0.0, height[None, :], unit=False)
         stats["height_min"] = float(h_cov.min())
         stats["height_max"] = float(h_cov.max())
-        miss = np.zeros((res, res), dtype=bool)
-        miss[samples.pixel[missed, 0], samples.pixel[missed, 1]] = True
-        stats["ray_misses"] = int(missed.sum())
-        stats["miss_fraction"] = float(missed.mean())
+        miss_rows = samples.pixel[np.flatnonzero(missed)]  # (a boolean index per column took 10 ms at 2048^2)
+        miss = np.zeros(res * res, dtype=bool)
+        miss[miss_rows[:, 0].astype(np.int64) * res + miss_rows[:, 1]] = True
+        miss = miss.reshape(res, res)
+        stats["ray_misses"] = int(miss_rows.shape[0])
+        stats["miss_fraction"] = miss_rows.shape[0] / k
         timings["images"] = time.perf_counter() - t0
     finally:
         if background is not None:
