@@ -188,7 +188,7 @@ CLOSEST_NEAR_MAX_SHARE = 0.5
 CLOSEST_NEAR_GRID = 256
 # Triangles per block whose bounding box lets the candidate pass skip them all at once (the bake's
 # hi-poly is in Morton order, so a block's box is small): 832k armadillo, 1,174 ray misses of a
-# 1024^2 bake, candidate pass 53 ms of thread time -> see the commit.
+# 1024^2 bake: candidate pass 53 -> 8 ms of thread time, closest() 47-54 -> 25 ms.
 CLOSEST_NEAR_BLOCK = 64
 CLOSEST_NEAR_BLOCK_CELLS = 512  # a block box over more cells is not scanned; its triangles are tested
 
