@@ -176,11 +176,18 @@ def find_cage_hits(scene, corner_table: np.ndarray, lo_tri: np.ndarray, lo_bary:
     missed = ~hits.hit
     if missed.any():
         idx = np.flatnonzero(missed)
-        p, n_unit = np.empty((idx.size, 3)), np.empty((idx.size, 3))
-        kernels.lo_points(corner_table, lo_tri[idx], lo_bary[idx], 0, idx.size, p, n_unit, C.BAKE_MIN_VECTOR_LENGTH)
-        _closest_fallback(scene, p, n_unit, idx, tri, bary, height)
+        tri[idx], bary[idx], height[idx] = _closest_of_samples(scene, corner_table, lo_tri, lo_bary, idx)
     _check_found(tri)
     return tri, bary, height, missed
+
+
+def _closest_of_samples(scene, corner_table, lo_tri, lo_bary, idx: np.ndarray):
+    """(triangle, bary, height) of the closest hi-poly point to lo-poly samples idx (the ray
+    misses' fallback): their points and unit normals interpolated, height along the normal."""
+    p, n_unit = np.empty((idx.size, 3)), np.empty((idx.size, 3))
+    kernels.lo_points(corner_table, lo_tri[idx], lo_bary[idx], 0, idx.size, p, n_unit, C.BAKE_MIN_VECTOR_LENGTH)
+    close = scene.closest(p)
+    return close.triangle, close.bary, np.einsum("ij,ij->i", close.point - p, n_unit)
 
 
 def _closest_fallback(scene, p: np.ndarray, n_unit: np.ndarray, idx: np.ndarray, tri, bary, height) -> None:
@@ -258,13 +265,9 @@ def _fallback_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, height, missed, 
     if idx.size == 0:
         return
     hn, frame, res, *rest = shade_args
-    p, n_unit = np.empty((idx.size, 3)), np.empty((idx.size, 3))
-    kernels.lo_points(pos_nrm, lo_tri[idx], lo_bary[idx], 0, idx.size, p, n_unit, C.BAKE_MIN_VECTOR_LENGTH)
-    close = scene.closest(p)
-    _check_found(close.triangle)
-    height[idx] = np.einsum("ij,ij->i", close.point - p, n_unit)
-    kernels.shade_into_maps(hn, close.triangle, close.bary, 0, frame, lo_tri[idx], lo_bary[idx], pixel[idx], res, 0,
-                            idx.size, *rest)
+    tri, bary, height[idx] = _closest_of_samples(scene, pos_nrm, lo_tri, lo_bary, idx)
+    _check_found(tri)
+    kernels.shade_into_maps(hn, tri, bary, 0, frame, lo_tri[idx], lo_bary[idx], pixel[idx], res, 0, idx.size, *rest)
 
 
 def _coverage_and_dilation(samples, padding: int):

@@ -583,7 +583,7 @@ class HiPolyScene:
                 out[~valid] = 0.0
 
         res = None
-        if k >= C.CLOSEST_PARALLEL_MIN_POINTS and self.processes > 1 and not self._pool_failed:
+        if self._pooled(k):
             res = self._closest_parallel(k, to_scene, full=True)
         if res is None:
             pc = np.empty((k, 3))
@@ -617,7 +617,7 @@ class HiPolyScene:
         k = int(tri.shape[0])
         parts = even_bounds(k, self.threads)
         res = None
-        if k >= C.CLOSEST_PARALLEL_MIN_POINTS and self.processes > 1 and not self._pool_failed:
+        if self._pooled(k):
             valid = np.empty(k, dtype=bool)
             res = self._closest_parallel(k, lambda out: run_ranges(lambda a, b: kernels.lo_points_scene(
                 corner_table, tri, bary, a, b, self.origin, self.scale, out, valid), parts), full=False)
@@ -637,6 +637,10 @@ class HiPolyScene:
                                                        hi_bary, self.origin, self.scale, C.BAKE_MIN_VECTOR_LENGTH,
                                                        height), parts)
         return hi_tri, hi_bary, height
+
+    def _pooled(self, k: int) -> bool:
+        """Whether k closest points go to the worker processes (large batches, while they work)."""
+        return k >= C.CLOSEST_PARALLEL_MIN_POINTS and self.processes > 1 and not self._pool_failed
 
     def _closest_parallel(self, k: int, write_points, full: bool):
         try:
