@@ -111,24 +111,40 @@ def _unit3(x, y, z, min_length):
     return 0.0, 0.0, 1.0
 
 
-@njit(cache=True, nogil=True)
-def _lerp_corners(table, t, bary, s, out):
-    """out[j] = barycentric blend of table[t, :, j] (m, 3, c) with sample s's weights, j < len(out).
+@njit(cache=True, nogil=True, inline="always")
+def _lerp(table, t, b0, b1, b2, j):
+    """Barycentric blend of value j of triangle t's three corners in a (m, 3, c) corner table.
 
-    Triangle-major: the c values of a triangle's three corners are adjacent (a few cache lines)."""
+    Triangle-major: the c values of a triangle's three corners are adjacent (a few cache lines).
+    The callers unpack scalars rather than fill a small array: numba keeps scalars in
+    registers, a scratch array goes through memory (the tangent encode ran 55 -> 30 ns/texel)."""
+    return b0 * table[t, 0, j] + b1 * table[t, 1, j] + b2 * table[t, 2, j]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lerp_position_normal(table, t, bary, s):
+    """Sample s's interpolated position xyz and (unnormalised) normal xyz, table (m, 3, 6)."""
     b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
-    for j in range(out.shape[0]):
-        out[j] = b0 * table[t, 0, j] + b1 * table[t, 1, j] + b2 * table[t, 2, j]
+    return (_lerp(table, t, b0, b1, b2, 0), _lerp(table, t, b0, b1, b2, 1), _lerp(table, t, b0, b1, b2, 2),
+            _lerp(table, t, b0, b1, b2, 3), _lerp(table, t, b0, b1, b2, 4), _lerp(table, t, b0, b1, b2, 5))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lerp_frame(frame, t, bary, s):
+    """Sample s's interpolated tangent xyz, sign and normal xyz, frame (m, 3, 7)."""
+    b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
+    return (_lerp(frame, t, b0, b1, b2, 0), _lerp(frame, t, b0, b1, b2, 1), _lerp(frame, t, b0, b1, b2, 2),
+            _lerp(frame, t, b0, b1, b2, 3), _lerp(frame, t, b0, b1, b2, 4), _lerp(frame, t, b0, b1, b2, 5),
+            _lerp(frame, t, b0, b1, b2, 6))
 
 
 @njit(cache=True, nogil=True)
 def lo_points(table, tri, bary, a, b, p_out, n_out, min_length):
     """Samples [a, b): lo-poly position and unit normal. table: (m, 3, 6) per corner xyz | normal."""
-    v = np.empty(6)
     for s in range(a, b):
-        _lerp_corners(table, tri[s], bary, s, v)
-        p_out[s, 0], p_out[s, 1], p_out[s, 2] = v[0], v[1], v[2]
-        n_out[s, 0], n_out[s, 1], n_out[s, 2] = _unit3(v[3], v[4], v[5], min_length)
+        x, y, z, nx, ny, nz = _lerp_position_normal(table, tri[s], bary, s)
+        p_out[s, 0], p_out[s, 1], p_out[s, 2] = x, y, z
+        n_out[s, 0], n_out[s, 1], n_out[s, 2] = _unit3(nx, ny, nz, min_length)
 
 
 @njit(cache=True, nogil=True)
@@ -136,10 +152,12 @@ def lo_points_scene(table, tri, bary, a, b, origin, scale, out, valid):
     """Samples [a, b): lo-poly position as lo_points gives it, re-centred and scaled into the
     scene's frame ((p - origin) * scale, float64) for the closest-point queries; a non-finite
     position gets valid False and the point 0."""
-    v = np.empty(3)  # the table's first three rows: position xyz
     for s in range(a, b):
-        _lerp_corners(table, tri[s], bary, s, v)
-        x, y, z = (v[0] - origin[0]) * scale, (v[1] - origin[1]) * scale, (v[2] - origin[2]) * scale
+        b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
+        t = tri[s]
+        x = (_lerp(table, t, b0, b1, b2, 0) - origin[0]) * scale
+        y = (_lerp(table, t, b0, b1, b2, 1) - origin[1]) * scale
+        z = (_lerp(table, t, b0, b1, b2, 2) - origin[2]) * scale
         ok = math.isfinite(x + y + z)
         valid[s] = ok
         if ok:
@@ -153,19 +171,18 @@ def sample_heights(table, lo_tri, lo_bary, a, b, pos_c, faces, hi_tri, hi_bary, 
     """Samples [a, b): signed distance (q - p) . n from the lo-poly point p along its unit normal n
     (as lo_points) to the hi-poly point q = sum_j hi_bary[s, j] * corner j of face hi_tri[s] of
     pos_c (scene frame, mapped back to object space); 0 where hi_tri < 0."""
-    v = np.empty(6)
     q = np.empty(3)
     for s in range(a, b):
         h = hi_tri[s]
         if h < 0:
             height[s] = 0.0
             continue
-        _lerp_corners(table, lo_tri[s], lo_bary, s, v)
-        nx, ny, nz = _unit3(v[3], v[4], v[5], min_length)
+        px, py, pz, mx, my, mz = _lerp_position_normal(table, lo_tri[s], lo_bary, s)
+        nx, ny, nz = _unit3(mx, my, mz, min_length)
         for c in range(3):
             q[c] = (hi_bary[s, 0] * pos_c[faces[h, 0], c] + hi_bary[s, 1] * pos_c[faces[h, 1], c]
                     + hi_bary[s, 2] * pos_c[faces[h, 2], c]) / scale + origin[c]
-        height[s] = (q[0] - v[0]) * nx + (q[1] - v[1]) * ny + (q[2] - v[2]) * nz
+        height[s] = (q[0] - px) * nx + (q[1] - py) * ny + (q[2] - pz) * nz
 
 
 @njit(cache=True, nogil=True)
@@ -180,11 +197,10 @@ def _hi_normal(hn, tri, bary, s, min_length):
 
 
 @njit(cache=True, nogil=True)
-def _encode_tangent(f, x, y, z, min_length, min_det):
+def _encode_tangent(T0, T1, T2, sg, N0, N1, N2, x, y, z, min_length, min_det):
     """t = normalize(M^-1 n) for M = [T, sign N x T, N], f = lo frame (T xyz, sign, N xyz); a
     singular basis (or a vector too short) gives +Z. See bake.encode_tangent_space."""
-    sign = 1.0 if f[3] >= 0 else -1.0
-    T0, T1, T2, N0, N1, N2 = f[0], f[1], f[2], f[4], f[5], f[6]
+    sign = 1.0 if sg >= 0 else -1.0
     # with C = N x T: rows of adj(M) are sign(|N|^2 T - (N.T) N), C, sign(|T|^2 N - (N.T) T)
     k0 = N1 * T2 - N2 * T1
     k1 = N2 * T0 - N0 * T2
@@ -211,14 +227,14 @@ def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, w
     hn: (M, 9) hi-poly corner normals; frame: (m, 3, 7) lo-poly corner T xyz, sign, N xyz;
     n_obj, n_tan: (3, k) outputs (written when want_obj / want_tan).
     """
-    f = np.empty(7)
     for s in range(a, b):
         x, y, z = _hi_normal(hn, tri, bary, s, min_length)
         if want_obj:
             n_obj[0, s], n_obj[1, s], n_obj[2, s] = x, y, z
         if want_tan:
-            _lerp_corners(frame, lo_tri[s], lo_bary, s, f)
-            n_tan[0, s], n_tan[1, s], n_tan[2, s] = _encode_tangent(f, x, y, z, min_length, min_det)
+            T0, T1, T2, sg, N0, N1, N2 = _lerp_frame(frame, lo_tri[s], lo_bary, s)
+            n_tan[0, s], n_tan[1, s], n_tan[2, s] = _encode_tangent(T0, T1, T2, sg, N0, N1, N2, x, y, z, min_length,
+                                                                    min_det)
 
 
 @njit(cache=True, nogil=True)
@@ -230,7 +246,6 @@ def shade_into_maps(hn, tri, bary, first, frame, lo_tri, lo_bary, pixel, res, a,
     Samples [a, b) of lo_tri / lo_bary / pixel; their hi-poly hits are tri / bary[s - first]
     (first = a for the hits of one ray chunk, 0 for whole arrays). A sample without a hit
     (tri < 0, a ray miss whose fallback comes later) is left unwritten."""
-    f = np.empty(7)
     for s in range(a, b):
         i = s - first
         if tri[i] < 0:
@@ -240,8 +255,8 @@ def shade_into_maps(hn, tri, bary, first, frame, lo_tri, lo_bary, pixel, res, a,
         if want_obj:
             img_obj[texel, 0], img_obj[texel, 1], img_obj[texel, 2] = x * 0.5 + 0.5, y * 0.5 + 0.5, z * 0.5 + 0.5
         if want_tan:
-            _lerp_corners(frame, lo_tri[s], lo_bary, s, f)
-            u, v, w = _encode_tangent(f, x, y, z, min_length, min_det)
+            T0, T1, T2, sg, N0, N1, N2 = _lerp_frame(frame, lo_tri[s], lo_bary, s)
+            u, v, w = _encode_tangent(T0, T1, T2, sg, N0, N1, N2, x, y, z, min_length, min_det)
             img_tan[texel, 0], img_tan[texel, 1], img_tan[texel, 2] = u * 0.5 + 0.5, v * 0.5 + 0.5, w * 0.5 + 0.5
 
 
@@ -456,12 +471,11 @@ def cage_rays(table, tri, bary, a, b, cage, origin, scale, min_length, o32, d32,
     p, n: position and unit normal interpolated like lo_points (table (m, 3, 6)); the origin
     is summed in float64 as p + n * cage, then re-centred and scaled like ray_prep."""
     ok = np.empty(b - a, np.bool_)
-    v = np.empty(6)
     for s in range(a, b):
-        _lerp_corners(table, tri[s], bary, s, v)
-        nx, ny, nz = _unit3(v[3], v[4], v[5], min_length)
+        px, py, pz, mx, my, mz = _lerp_position_normal(table, tri[s], bary, s)
+        nx, ny, nz = _unit3(mx, my, mz, min_length)
         i = s - a
-        o0, o1, o2 = nx * cage + v[0], ny * cage + v[1], nz * cage + v[2]
+        o0, o1, o2 = nx * cage + px, ny * cage + py, nz * cage + pz
         good = math.isfinite(o0 + o1 + o2)
         ok[i] = good
         if good:
@@ -584,12 +598,10 @@ def decode_angles(tangent_map, object_map, pixel, frame, tri, bary, min_length, 
     MikkTSpace shader does (normalize(t.x T + t.y B + t.z N), unnormalised interpolated T, N,
     B = sign N x T; bake.decode_tangent_space) at sample i. Maps (res, res, 3) encoded [0, 1];
     frame (m, 3, 7): T xyz, sign, N xyz per corner."""
-    f = np.empty(7)
     for i in range(pixel.shape[0]):
         r, c = pixel[i, 0], pixel[i, 1]
-        _lerp_corners(frame, tri[i], bary, i, f)
-        sign = 1.0 if f[3] >= 0 else -1.0
-        T0, T1, T2, N0, N1, N2 = f[0], f[1], f[2], f[4], f[5], f[6]
+        T0, T1, T2, sg, N0, N1, N2 = _lerp_frame(frame, tri[i], bary, i)
+        sign = 1.0 if sg >= 0 else -1.0
         B0 = sign * (N1 * T2 - N2 * T1)
         B1 = sign * (N2 * T0 - N0 * T2)
         B2 = sign * (N0 * T1 - N1 * T0)
