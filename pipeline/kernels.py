@@ -292,26 +292,21 @@ def _triangle_samples(t, P, A, B, Cc, incl, N, n, write, start, tri_o, pixel_o, 
     while (1 << (shift + 1)) <= n:
         shift += 1
     k = 0
-    g = np.empty(3)
-    f = np.empty(3)
+    a0, a1, a2 = A[t, 0], A[t, 1], A[t, 2]
+    i0, i1, i2 = incl[t, 0], incl[t, 1], incl[t, 2]
     for yi in range(int(y0), int(y1) + 1):
         yf = float(yi)
-        for j in range(3):
-            g[j] = B[t, j] * yf + Cc[t, j]
+        g0, g1, g2 = B[t, 0] * yf + Cc[t, 0], B[t, 1] * yf + Cc[t, 1], B[t, 2] * yf + Cc[t, 2]
         seen = False
         for xi in range(int(x0), int(x1) + 1):
             xf = float(xi)
-            inside = True
-            for j in range(3):
-                f[j] = A[t, j] * xf + g[j]
-                if not (f[j] > 0 or (f[j] == 0 and incl[t, j])):
-                    inside = False
-            if not inside:
+            f0, f1, f2 = a0 * xf + g0, a1 * xf + g1, a2 * xf + g2
+            if not ((f0 > 0 or (f0 == 0 and i0)) and (f1 > 0 or (f1 == 0 and i1)) and (f2 > 0 or (f2 == 0 and i2))):
                 if seen:
                     break  # the inside set of a row is one interval (monotone edge functions)
                 continue
             seen = True
-            total = f[0] + f[1] + f[2]
+            total = f0 + f1 + f2
             if not total > 0:
                 continue
             if not write:
@@ -322,8 +317,9 @@ def _triangle_samples(t, P, A, B, Cc, incl, N, n, write, start, tri_o, pixel_o, 
                 pixel_o[s, 0] = yi >> shift
                 pixel_o[s, 1] = xi >> shift
                 si_o[s] = (yi & (n - 1)) * n + (xi & (n - 1))
-                for j in range(3):
-                    bary_o[s, j] = max(f[j] / total, 0.0)
+                bary_o[s, 0] = max(f0 / total, 0.0)
+                bary_o[s, 1] = max(f1 / total, 0.0)
+                bary_o[s, 2] = max(f2 / total, 0.0)
             k += 1
     return k
 
@@ -408,6 +404,70 @@ def border_candidates(T, ids, uncovered_bits, res):
                     tri[k], rows[k], cols[k] = t, r, c
                     k += 1
     return tri[:k], rows[:k], cols[:k]
+
+
+@njit(cache=True, nogil=True)
+def border_samples(T, tri, rows, cols, res, offsets, degenerate_rel):
+    """The conservative pass's samples from border_candidates' (triangle, row, col): each texel
+    takes the candidate triangle nearest to its centre (ties: lower triangle id, then the
+    earlier candidate) and gets one sample per row of offsets ((spp, 2) (row, col) in the texel),
+    each moved to its closest point on that triangle (clamped barycentrics).
+
+    T: (m, 3, 2) corners as (x = col, y = row) in texel units. Returns (triangle int32,
+    pixel (k, 2) int32, sample_index int32, bary (k, 3)) in candidate order (triangle, row,
+    column), then sample index."""
+    k = tri.shape[0]
+    spp = offsets.shape[0]
+    dist = np.empty(k)
+    bary_centre = np.empty((k, 3))
+    for i in range(k):
+        t = tri[i]
+        b0, b1, b2, _, _, _, dist[i] = _closest_point(cols[i] + 0.5, rows[i] + 0.5, 0.0, T[t, 0, 0], T[t, 0, 1], 0.0,
+                                                    T[t, 1, 0], T[t, 1, 1], 0.0, T[t, 2, 0], T[t, 2, 1], 0.0,
+                                                    degenerate_rel)
+        bary_centre[i, 0], bary_centre[i, 1], bary_centre[i, 2] = b0, b1, b2
+    # each texel's winner (a candidate index) in an open-addressing table keyed by texel: a
+    # (res, res) slot image would touch pages all over the map for a few border texels
+    size = 1
+    while size < 2 * k:
+        size *= 2
+    slot_key = np.full(size, -1, np.int64)
+    slot_best = np.empty(size, np.int64)
+    slot = np.empty(k, np.int64)  # candidate i's slot
+    for i in range(k):
+        key = rows[i] * res + cols[i]
+        h = (key * 0x9E3779B1) & (size - 1)
+        while slot_key[h] >= 0 and slot_key[h] != key:
+            h = (h + 1) & (size - 1)
+        slot[i] = h
+        if slot_key[h] < 0:
+            slot_key[h], slot_best[h] = key, i
+            continue
+        j = slot_best[h]
+        if dist[i] < dist[j] or (dist[i] == dist[j] and tri[i] < tri[j]):
+            slot_best[h] = i
+    n = 0
+    for i in range(k):
+        if slot_best[slot[i]] == i:
+            n += 1
+    tri_o, pixel_o = np.empty(n * spp, np.int32), np.empty((n * spp, 2), np.int32)
+    si_o, bary_o = np.empty(n * spp, np.int32), np.empty((n * spp, 3))
+    o = 0
+    for i in range(k):
+        if slot_best[slot[i]] != i:
+            continue
+        for s in range(spp):
+            tri_o[o], pixel_o[o, 0], pixel_o[o, 1], si_o[o] = tri[i], rows[i], cols[i], s
+            if spp == 1:  # the one sample is the centre, whose closest point is known
+                bary_o[o, 0], bary_o[o, 1], bary_o[o, 2] = bary_centre[i, 0], bary_centre[i, 1], bary_centre[i, 2]
+            else:
+                t = tri[i]
+                b0, b1, b2, _, _, _, _ = _closest_point(cols[i] + offsets[s, 1], rows[i] + offsets[s, 0], 0.0,
+                                                        T[t, 0, 0], T[t, 0, 1], 0.0, T[t, 1, 0], T[t, 1, 1], 0.0,
+                                                        T[t, 2, 0], T[t, 2, 1], 0.0, degenerate_rel)
+                bary_o[o, 0], bary_o[o, 1], bary_o[o, 2] = b0, b1, b2
+            o += 1
+    return tri_o, pixel_o, si_o, bary_o
 
 
 # ------------------------------------------------------------ Embree ray batches (queries.py)
@@ -505,90 +565,84 @@ def scatter_map(img, res, pixel, values, scale, offset):
 
 # ------------------------------------------------------------ closest point on a triangle (queries.py)
 @njit(cache=True, nogil=True, inline="always")
-def _segment(p, s0, s1, d, q):
-    """Closest point q of segment s0-s1 to p (length-d vectors); returns (t, squared distance)."""
-    ee = 0.0
-    pe = 0.0
-    for c in range(d):
-        e = s1[c] - s0[c]
-        ee += e * e
-        pe += (p[c] - s0[c]) * e
+def _segment(px, py, pz, ax, ay, az, bx, by, bz):
+    """Closest point of segment a-b to p: (t, qx, qy, qz, squared distance)."""
+    ex, ey, ez = bx - ax, by - ay, bz - az
+    ee = 0.0 + ex * ex + ey * ey + ez * ez
+    pe = 0.0 + (px - ax) * ex + (py - ay) * ey + (pz - az) * ez
     t = min(max(pe / ee, 0.0), 1.0) if ee > 0 else 0.0
-    d2 = 0.0
-    for c in range(d):
-        q[c] = s0[c] + t * (s1[c] - s0[c])
-        r = p[c] - q[c]
-        d2 += r * r
-    return t, d2
+    qx, qy, qz = ax + t * ex, ay + t * ey, az + t * ez
+    rx, ry, rz = px - qx, py - qy, pz - qz
+    return t, qx, qy, qz, 0.0 + rx * rx + ry * ry + rz * rz
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _closest_one(p, tri, degenerate_rel, closest, bary, ab, ac, q):
-    """Closest point of triangle tri (3, d) to p (d,) into closest (d,), bary (3,); returns the distance.
-    ab, ac (d,) and q (3, d) are scratch."""
-    d = p.shape[0]
-    d00 = d01 = d11 = d20 = d21 = 0.0
-    for c in range(d):
-        ab[c] = tri[1, c] - tri[0, c]
-        ac[c] = tri[2, c] - tri[0, c]
-        ap = p[c] - tri[0, c]
-        d00 += ab[c] * ab[c]
-        d01 += ab[c] * ac[c]
-        d11 += ac[c] * ac[c]
-        d20 += ap * ab[c]
-        d21 += ap * ac[c]
+def _closest_point(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz, degenerate_rel):
+    """Closest point q of triangle abc to p, in scalars (2-D callers pass z = 0, which changes
+    no bit): returns (bary0, bary1, bary2, qx, qy, qz, distance). The projection onto the plane
+    (barycentrics from the Gram matrix) when it falls inside, else the nearest of the edges
+    a -> b, b -> c, c -> a (the first on ties); a degenerate triangle goes to its edges.
+    Scalars rather than scratch arrays: numba keeps them in registers (139 -> 35 ns/point)."""
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d00 = 0.0 + abx * abx + aby * aby + abz * abz
+    d01 = 0.0 + abx * acx + aby * acy + abz * acz
+    d11 = 0.0 + acx * acx + acy * acy + acz * acz
+    d20 = 0.0 + apx * abx + apy * aby + apz * abz
+    d21 = 0.0 + apx * acx + apy * acy + apz * acz
     den = d00 * d11 - d01 * d01
-    inside = False
-    v = w = 0.0
     if den > degenerate_rel * d00 * d11:
         v = (d11 * d20 - d01 * d21) / den
         w = (d00 * d21 - d01 * d20) / den
-        inside = v >= 0.0 and w >= 0.0 and v + w <= 1.0
-    if inside:
-        bary[0], bary[1], bary[2] = max(1.0 - v - w, 0.0), v, w  # v + w <= 1 may still round 1 - v - w below 0
-        for c in range(d):
-            closest[c] = tri[0, c] + v * ab[c] + w * ac[c]
-    else:
-        # nearest of the three edges (first on ties), a -> b, b -> c, c -> a
-        best, pick, t_pick = np.inf, 0, 0.0
-        for e in range(3):
-            t, d2 = _segment(p, tri[e], tri[(e + 1) % 3], d, q[e])
-            if d2 < best:
-                best, pick, t_pick = d2, e, t
-        bary[0] = bary[1] = bary[2] = 0.0
-        bary[pick] = 1.0 - t_pick
-        bary[(pick + 1) % 3] = t_pick
-        for c in range(d):
-            closest[c] = q[pick, c]
-    r2 = 0.0
-    for c in range(d):
-        r = p[c] - closest[c]
-        r2 += r * r
-    return math.sqrt(r2)
+        if v >= 0.0 and w >= 0.0 and v + w <= 1.0:
+            qx, qy, qz = ax + v * abx + w * acx, ay + v * aby + w * acy, az + v * abz + w * acz
+            rx, ry, rz = px - qx, py - qy, pz - qz
+            # v + w <= 1 may still round 1 - v - w below 0
+            return max(1.0 - v - w, 0.0), v, w, qx, qy, qz, math.sqrt(0.0 + rx * rx + ry * ry + rz * rz)
+    t0, x0, y0, z0, e0 = _segment(px, py, pz, ax, ay, az, bx, by, bz)
+    t1, x1, y1, z1, e1 = _segment(px, py, pz, bx, by, bz, cx, cy, cz)
+    t2, x2, y2, z2, e2 = _segment(px, py, pz, cx, cy, cz, ax, ay, az)
+    # corner a unless an edge is nearer than infinity (squares that overflow)
+    b0, b1, b2, qx, qy, qz, best = 1.0, 0.0, 0.0, ax, ay, az, np.inf
+    if e0 < best:
+        b0, b1, b2, qx, qy, qz, best = 1.0 - t0, t0, 0.0, x0, y0, z0, e0
+    if e1 < best:
+        b0, b1, b2, qx, qy, qz, best = 0.0, 1.0 - t1, t1, x1, y1, z1, e1
+    if e2 < best:
+        b0, b1, b2, qx, qy, qz, best = t2, 0.0, 1.0 - t2, x2, y2, z2, e2
+    rx, ry, rz = px - qx, py - qy, pz - qz
+    return b0, b1, b2, qx, qy, qz, math.sqrt(0.0 + rx * rx + ry * ry + rz * rz)
 
 
 @njit(cache=True, nogil=True)
 def closest_on_triangles(points, corners, degenerate_rel, closest, bary, dist):
     """queries.closest_point_on_triangles, one point at a time (see there for the contract).
 
-    points (k, d), corners (k, 3, d); outputs closest (k, d), bary (k, 3), dist (k,)."""
-    d = points.shape[1]
-    ab, ac, q = np.empty(d), np.empty(d), np.empty((3, d))
+    points (k, d), corners (k, 3, d), d = 2 or 3; outputs closest (k, d), bary (k, 3), dist (k,)."""
+    z = points.shape[1] == 3
     for i in range(points.shape[0]):
-        dist[i] = _closest_one(points[i], corners[i], degenerate_rel, closest[i], bary[i], ab, ac, q)
+        P, T = points[i], corners[i]
+        b0, b1, b2, qx, qy, qz, dist[i] = _closest_point(
+            P[0], P[1], P[2] if z else 0.0, T[0, 0], T[0, 1], T[0, 2] if z else 0.0,
+            T[1, 0], T[1, 1], T[1, 2] if z else 0.0, T[2, 0], T[2, 1], T[2, 2] if z else 0.0, degenerate_rel)
+        bary[i, 0], bary[i, 1], bary[i, 2] = b0, b1, b2
+        closest[i, 0], closest[i, 1] = qx, qy
+        if z:
+            closest[i, 2] = qz
 
 
 @njit(cache=True, nogil=True)
 def closest_on_mesh(points, pos, faces, tri, degenerate_rel, closest, bary, dist):
     """closest_on_triangles with the triangles given as mesh face ids: tri (k,) into faces (m, 3)
-    of pos (n, d); no (k, 3, d) array of corners."""
-    d = points.shape[1]
-    ab, ac, q, corners = np.empty(d), np.empty(d), np.empty((3, d)), np.empty((3, d))
+    of pos (n, 3); no (k, 3, 3) array of corners."""
     for i in range(points.shape[0]):
-        for j in range(3):
-            for c in range(d):
-                corners[j, c] = pos[faces[tri[i], j], c]
-        dist[i] = _closest_one(points[i], corners, degenerate_rel, closest[i], bary[i], ab, ac, q)
+        a, b, c = faces[tri[i], 0], faces[tri[i], 1], faces[tri[i], 2]
+        b0, b1, b2, qx, qy, qz, dist[i] = _closest_point(
+            points[i, 0], points[i, 1], points[i, 2], pos[a, 0], pos[a, 1], pos[a, 2],
+            pos[b, 0], pos[b, 1], pos[b, 2], pos[c, 0], pos[c, 1], pos[c, 2], degenerate_rel)
+        bary[i, 0], bary[i, 1], bary[i, 2] = b0, b1, b2
+        closest[i, 0], closest[i, 1], closest[i, 2] = qx, qy, qz
 
 
 # ------------------------------------------------------------ tangent vs object map check (bake.py)

@@ -78,9 +78,9 @@ class ClosestHits:
 
 # ------------------------------------------------- exact closest point (numpy)
 def closest_point_on_triangles(points: np.ndarray, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Exact closest point of triangle ``corners[i]`` to ``points[i]``, in any dimension d >= 2.
+    """Exact closest point of triangle ``corners[i]`` to ``points[i]``, in 2-D or 3-D.
 
-    points: (k,d) float64; corners: (k,3,d) float64.
+    points: (k,d) float64; corners: (k,3,d) float64; d = 2 or 3.
     Returns ``(closest (k,d), bary (k,3), distance (k,))``; bary are clamped
     (non-negative, summing to 1).  Degenerate triangles (collinear or repeated
     corners) are handled through their edges, so the result is never NaN for
@@ -90,6 +90,8 @@ def closest_point_on_triangles(points: np.ndarray, corners: np.ndarray) -> tuple
     """
     p = np.ascontiguousarray(points, dtype=np.float64)
     tri = np.ascontiguousarray(corners, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] not in (2, 3) or tri.shape != (p.shape[0], 3, p.shape[1]):
+        raise ValueError(f"closest_point_on_triangles: points (k,2|3) and corners (k,3,d), got {p.shape}, {tri.shape}")
     closest, bary, dist = np.empty_like(p), np.empty((p.shape[0], 3)), np.empty(p.shape[0])
     kernels.closest_on_triangles(p, tri, C.CLOSEST_DEGENERATE_REL, closest, bary, dist)
     return closest, bary, dist

@@ -38,7 +38,6 @@ from . import constants as C
 from . import kernels
 from .errors import BakeError
 from .parallel import run_ranges
-from .queries import closest_point_on_triangles
 
 
 @dataclass(frozen=True)
@@ -270,34 +269,12 @@ def _extras_from_candidates(candidates, uv: np.ndarray, res: int, spp: int):
     """The conservative pass's samples as (triangle, pixel, sample_index, bary), ordered by triangle,
     row, column, sample: a full set for every uncovered texel whose square a triangle touches
     (``_border_candidates``), on the touching triangle nearest to the texel centre (ties: lowest
-    id), clamped onto it."""
-    empty = (np.empty(0, np.int32), np.empty((0, 2), np.int32), np.empty(0, np.int32), np.empty((0, 3)))
+    id), clamped onto it (kernels.border_samples)."""
     tri, rows, cols = candidates
     if tri.size == 0:
-        return empty
-    T = uv_to_image(uv, res)[..., ::-1]  # (m,3,2) as (x = col, y = row), texel units
-    centre = np.stack([cols + 0.5, rows + 0.5], axis=1).astype(np.float64)
-    _, bary_centre, dist = closest_point_on_triangles(centre, T[tri])
-    key = rows * res + cols
-    order = np.lexsort((tri, dist, key))
-    key_o = key[order]
-    first = order[np.concatenate([[True], key_o[1:] != key_o[:-1]])]
-    if spp == 1:  # the one sample is the centre: its clamped point is known; candidates come in order
-        first.sort()
-        return (tri[first].astype(np.int32), np.stack([rows[first], cols[first]], axis=1).astype(np.int32),
-                np.zeros(first.size, np.int32), bary_centre[first])
-    tri, rows, cols = tri[first], rows[first], cols[first]
-    offs = sample_offsets(spp)  # (spp,2) (row, col)
-    k = tri.size
-    t_all = np.repeat(tri, spp)
-    r_all = np.repeat(rows, spp)
-    c_all = np.repeat(cols, spp)
-    s_all = np.tile(np.arange(spp, dtype=np.int32), k)
-    pos = np.stack([c_all + offs[s_all, 1], r_all + offs[s_all, 0]], axis=1)
-    _, bary, _ = closest_point_on_triangles(pos, T[t_all])
-    order = np.lexsort((s_all, c_all, r_all, t_all))
-    return (t_all[order].astype(np.int32), np.stack([r_all, c_all], axis=1)[order].astype(np.int32),
-            s_all[order], bary[order])
+        return np.empty(0, np.int32), np.empty((0, 2), np.int32), np.empty(0, np.int32), np.empty((0, 3))
+    T = np.ascontiguousarray(uv_to_image(uv, res)[..., ::-1])  # (m,3,2) as (x = col, y = row), texel units
+    return kernels.border_samples(T, tri, rows, cols, res, sample_offsets(spp), C.CLOSEST_DEGENERATE_REL)
 
 
 # ------------------------------------------------------------------ helpers
