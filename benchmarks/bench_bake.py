@@ -963,12 +963,12 @@ def main(argv=None) -> int:
         f"{len(timer.contended)} of {timer.figures} timed figures had no clean run (other processes used >= {args.max_foreign} "
         f"cores during every attempt): {', '.join(timer.contended) or 'none'}",
         "memory 'met' counts the bake process plus every closest-point worker, each at its own peak",
-        "phases (bake_maps stats['timings']): ray mode: rasterize = the UV scan (texels.scan_first); queries = the "
-        "cage rays cast and each chunk shaded on its casting thread (hi-poly normal, tangent-space encode), while a "
-        "second thread runs the conservative border pass and then the dilation's nearest-texel map, the border "
-        "texels' rays cast last; shade = the closest-point fallback of the ray misses and their shading; closest "
-        "mode: rasterize = the scan with its border pass; queries = HiPolyScene.closest_samples (worker processes); "
-        "shade = hi-poly normals and the encode; both: images = background fill, dilation, miss mask, statistics",
+        "phases (bake_maps stats['timings']): rasterize = the UV scan with its conservative border pass; ray mode: "
+        "queries = the cage rays cast and each chunk shaded on its casting thread (hi-poly normal, tangent-space "
+        "encode), while a second thread makes the dilation's nearest-texel map and fills the maps' background; "
+        "shade = the closest-point fallback of the ray misses and their shading; closest mode: queries = "
+        "HiPolyScene.closest_samples (worker processes); shade = hi-poly normals and the encode; both: images = "
+        "dilation, miss mask, statistics",
         "bare rays are cast without tfar (the issue's call); HiPolyScene.cast and our bake pass tfar = 2 x cage",
     ]
     text = table.render(markdown=False)

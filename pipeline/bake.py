@@ -19,8 +19,8 @@ one pass per sample, on the scene's threads over equal parts — in ray mode at 
 sample per texel inside the cast itself, each ray chunk shaded by the thread that
 cast it while its hits are in cache (``_cast_and_shade``); the dilation's
 nearest-texel map depends only on the coverage, so it is computed once for all
-maps, on a second thread while the queries and the shading run.  Measured by
-``benchmarks/bench_bake.py``.
+maps, on a second thread while the queries and the shading run, and so is the
+background of the texels outside the charts.  Measured by ``benchmarks/bench_bake.py``.
 """
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ from . import constants as C
 from . import kernels
 from .errors import BakeError
 from .parallel import even_bounds, run_ranges
-from .texels import coverage_mask, rasterize_uv, scan_first
+from .texels import coverage_mask, rasterize_uv
 
 
 @dataclass(frozen=True)
@@ -45,8 +45,8 @@ class BakeOptions:
     cage_distance: float = 0.01  # object units: rays start this far out along the lo normal, reach 2x inward
     padding: int = C.DEFAULT_UV_PADDING_TEXELS  # dilation rings beyond chart borders
     maps: tuple[str, ...] = ("normal_tangent", "normal_object")  # which maps to produce
-    # > 1: the dilation map (ray mode at 1 spp: also the border pass) on a second thread;
-    # None: the scene's ``threads`` (1 if it has none)
+    # > 1: the dilation map and the maps' background on a second thread, the rasteriser and the
+    # map dilation on this many; None: the scene's ``threads`` (1 if it has none)
     threads: int | None = None
 
 
@@ -244,18 +244,18 @@ def _cast_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, cage: float, height,
     scene.cast_cage(pos_nrm, lo_tri, lo_bary, cage, consume)
 
 
-def _cast_scan_then_border(scene, scan, finished, pos_nrm, cage: float, shade_args):
-    """``_cast_and_shade`` over the scan's samples, then — once ``finished()`` returns the
-    complete samples (the border pass, running meanwhile on another thread, or done before) —
-    over the border pass's samples after them. Returns (samples, height, missed)."""
-    main, m0 = scan.main, scan.main.count
-    height, missed = np.empty(scan.capacity), np.empty(scan.capacity, dtype=bool)
-    _cast_and_shade(scene, pos_nrm, main.triangle, main.bary, main.pixel, cage, height[:m0], missed[:m0], shade_args)
-    samples = finished()
-    k = samples.count
-    _cast_and_shade(scene, pos_nrm, samples.triangle[m0:], samples.bary[m0:], samples.pixel[m0:], cage, height[m0:k],
-                    missed[m0:k], shade_args)
-    return samples, height[:k], missed[:k]
+def _fill_outside(img: np.ndarray, coverage: np.ndarray, value) -> None:
+    """Texels of img ((res*res, c)) outside the charts (not ``coverage``) take ``value`` (c,)."""
+    kernels.fill_outside(img, coverage.reshape(-1), np.asarray(value, dtype=np.float64))
+
+
+def _submit_or_run(pool, fn):
+    """fn on the pool's thread (a future), or now without one (a done future)."""
+    if pool is not None:
+        return pool.submit(fn)
+    done = cf.Future()
+    done.set_result(fn())
+    return done
 
 
 def _fallback_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, height, missed, shade_args) -> None:
@@ -270,20 +270,13 @@ def _fallback_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, height, missed, 
     kernels.shade_into_maps(hn, tri, bary, 0, frame, lo_tri[idx], lo_bary[idx], pixel[idx], res, 0, idx.size, *rest)
 
 
-def _coverage_and_dilation(samples, padding: int):
-    """(coverage, grow, source) of finished samples: ``coverage_mask`` and ``_dilation_source``."""
-    coverage = coverage_mask(samples)
-    return (coverage, *_dilation_source(coverage, padding))
-
-
 def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, options: BakeOptions) -> BakedMaps:
     """Bake the requested maps. hi_corner_normals: (M,3,3) per-corner normals of the hi-poly mesh.
 
     Threads: with ``options.threads`` (default: ``hi_scene.threads``) above 1 the
-    dilation map — in ray mode at one sample per texel also the rasteriser's border pass,
-    whose rays are cast after the scan's — is computed on a second thread while the queries
-    and the shading run (the queries use the scene's own threads).  Results do not depend on
-    it (tests/test_bake.py).  ``stats['timings']['rasterize']`` is then the scan alone.
+    dilation map (and, at one sample per texel, the background of the texels outside the
+    charts) is made on a second thread while the queries and the shading run (the queries use
+    the scene's own threads).  Results do not depend on it (tests/test_bake.py).
     """
     timings = {}
     t0 = time.perf_counter()
@@ -291,26 +284,18 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
     threads = max(1, int(options.threads or getattr(hi_scene, "threads", 1) or 1))
     want_tangent = "normal_tangent" in options.maps
     want_object = "normal_object" in options.maps
-    scan = scan_first(lo.corner_uvs, res, options.samples_per_texel, conservative=True)
-    main = scan.main
-    # ray mode, one sample per texel: each ray chunk is shaded as it is cast (``_cast_and_shade``);
-    # with threads to spare the border pass (and the dilation map after it) runs on a second
-    # thread meanwhile, its rays cast after the scan's
-    fused = (options.mode == "ray" and hasattr(hi_scene, "cast_cage") and options.samples_per_texel == 1
-             and int(main.covered.sum()) == main.count)
+    samples = rasterize_uv(lo.corner_uvs, res, options.samples_per_texel, conservative=True)
+    k = samples.count
+    if k == 0:
+        raise BakeError("the UV layout covers no texel")
+    coverage = coverage_mask(samples)
+    texels = int(coverage.sum())
+    one_each = texels == k  # one sample per covered texel (1 spp, charts do not overlap)
+    # the dilation map depends only on the coverage: with threads to spare it is made meanwhile
     background = cf.ThreadPoolExecutor(max_workers=1) if threads > 1 else None
-    overlap = fused and background is not None
     try:
-        if overlap:
-            pending = background.submit(scan.finish)
-            dilation = background.submit(lambda: _coverage_and_dilation(pending.result(), options.padding))
-        else:
-            samples = scan.finish()
-            if samples.count == 0:
-                raise BakeError("the UV layout covers no texel")
-            coverage = coverage_mask(samples)
-            if background is not None:
-                dilation = background.submit(_dilation_source, coverage, options.padding)
+        if background is not None:
+            dilation = background.submit(_dilation_source, coverage, options.padding)
         timings["rasterize"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -319,23 +304,25 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         frame = (_corner_table(np.concatenate([lo.corner_tangents, lo.corner_normals], axis=2))  # T xyz, sign, N xyz
                  if want_tangent else np.zeros((1, 3, 7)))
         consts = (C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET)
-        if not overlap:
-            k = samples.count
-            texels = int(coverage.sum())
-            one_each = texels == k  # one sample per covered texel (1 spp, charts do not overlap)
-        if overlap or one_each:  # shaded straight into the maps (float32: they are written as 16-bit PNG)
+        fills = {}  # map -> background value beyond the padding
+        if one_each:  # shaded straight into the maps (float32: they are written as 16-bit PNG)
             unused = np.empty((0, 3), dtype=np.float32)
             img_obj = np.empty((res * res, 3), dtype=np.float32) if want_object else unused
             img_tan = np.empty((res * res, 3), dtype=np.float32) if want_tangent else unused
             shade_args = (hn, frame, res, img_obj, img_tan, want_object, want_tangent, *consts)
-        if fused:
-            samples, height, missed = _cast_scan_then_border(
-                hi_scene, scan, pending.result if overlap else (lambda: samples), pos_nrm,
-                float(options.cage_distance), shade_args)
-            k = samples.count
-            if k == 0:
-                raise BakeError("the UV layout covers no texel")
-            texels, one_each = k, True  # each texel once: the scan's (checked above) and the border pass's
+            # beyond the padding: object map 0.5 (the zero vector), tangent map flat (never zero)
+            if want_object:
+                fills["normal_object"] = (img_obj, (0.5, 0.5, 0.5))
+            if want_tangent:
+                fills["normal_tangent"] = (img_tan, (0.5, 0.5, 1.0))
+            # the texels outside the charts take their background while the covered ones are shaded
+            filled = _submit_or_run(background, lambda: [_fill_outside(img, coverage, value)
+                                                         for img, value in fills.values()])
+        if options.mode == "ray" and hasattr(hi_scene, "cast_cage") and one_each:
+            # each ray chunk is shaded into the maps on its casting thread as it is cast
+            height, missed = np.empty(k), np.empty(k, dtype=bool)
+            _cast_and_shade(hi_scene, pos_nrm, samples.triangle, samples.bary, samples.pixel,
+                            float(options.cage_distance), height, missed, shade_args)
             timings["queries"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             _fallback_and_shade(hi_scene, pos_nrm, samples.triangle, samples.bary, samples.pixel, height, missed,
@@ -371,22 +358,21 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         timings["shade"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        if overlap:
-            coverage, grow, source = dilation.result()
-        elif background is not None:
-            grow, source = dilation.result()
-        else:
-            grow, source = _dilation_source(coverage, options.padding)
+        grow, source = dilation.result() if background is not None else _dilation_source(coverage, options.padding)
+        if one_each:
+            filled.result()
         if not one_each:
             flat = samples.pixel[:, 0].astype(np.int64) * res + samples.pixel[:, 1]
             counts = np.bincount(flat, minlength=res * res)
             cov_idx = np.flatnonzero(counts > 0)
 
-        def finish(img: np.ndarray, fill) -> np.ndarray:
-            """Background ``fill`` and the dilation on a map whose covered texels are written."""
+        def finish(img: np.ndarray, fill=None) -> np.ndarray:
+            """The dilation on a map whose covered texels are written, after the background ``fill``
+            of the others (None: done already)."""
             c = img.shape[1]
-            fill = np.ascontiguousarray(np.broadcast_to(np.asarray(fill, dtype=np.float64), (c,)))
-            kernels.fill_and_dilate(img, coverage.reshape(-1), fill, grow, source)
+            if fill is not None:
+                _fill_outside(img, coverage, fill)
+            kernels.dilate_from(img, grow, source)
             return img.reshape((res, res, c)) if c > 1 else img.reshape(res, res)
 
         def image(fill, values: np.ndarray, unit: bool) -> np.ndarray:
@@ -405,14 +391,22 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
 
         maps = {}
         stats = {"samples": k, "texels": texels, "coverage": texels / float(res * res)}
-        # beyond the padding: object map 0.5 (the zero vector), tangent map flat (never zero)
-        if want_object:
-            maps["normal_object"] = finish(img_obj, 0.5) if one_each else image(0.5, n_obj, unit=True)
-        if want_tangent:
-            maps["normal_tangent"] = finish(img_tan, (0.5, 0.5, 1.0)) if one_each else image((0.5, 0.5, 1.0), n_tan, unit=True)
+        if one_each:  # the normal maps, filled already, are dilated side by side
+            names = list(fills)
+
+            def dilate_maps(i: int, j: int) -> None:
+                for name in names[i:j]:
+                    maps[name] = finish(fills[name][0])
+
+            run_ranges(dilate_maps, even_bounds(len(names), threads))
+        else:
+            if want_object:
+                maps["normal_object"] = image((0.5, 0.5, 0.5), n_obj, unit=True)
+            if want_tangent:
+                maps["normal_tangent"] = image((0.5, 0.5, 1.0), n_tan, unit=True)
         h_cov = height if one_each else np.bincount(flat, weights=height, minlength=res * res)[cov_idx] / counts[cov_idx]
         if "height" in options.maps:
-            maps["height"] = image(0.0, height[None, :], unit=False)
+            maps["height"] = image((0.0,), height[None, :], unit=False)
         stats["height_min"] = float(h_cov.min())
         stats["height_max"] = float(h_cov.max())
         miss_rows = samples.pixel[np.flatnonzero(missed)]  # (a boolean index per column took 10 ms at 2048^2)

@@ -261,12 +261,17 @@ def shade_into_maps(hn, tri, bary, first, frame, lo_tri, lo_bary, pixel, res, a,
 
 
 @njit(cache=True, nogil=True)
-def fill_and_dilate(img, covered, fill, grow, source):
-    """Texels outside ``covered`` (flat (res*res,)) get ``fill``, then the dilation img[grow] = img[source]."""
+def fill_outside(img, covered, fill):
+    """Texels outside ``covered`` (flat (res*res,)) of img (res*res, c) get ``fill`` (c,)."""
     for i in range(img.shape[0]):
         if not covered[i]:
             for j in range(img.shape[1]):
                 img[i, j] = fill[j]
+
+
+@njit(cache=True, nogil=True)
+def dilate_from(img, grow, source):
+    """The dilation as indices (nearest_covered): img[grow] = img[source], row by row."""
     for i in range(grow.shape[0]):
         for j in range(img.shape[1]):
             img[grow[i], j] = img[source[i], j]

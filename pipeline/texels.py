@@ -30,14 +30,12 @@ Conventions (one place, here):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
-
 import numpy as np
 
 from . import constants as C
 from . import kernels
 from .errors import BakeError
-from .parallel import run_ranges
+from .parallel import even_bounds, run_ranges
 
 
 @dataclass(frozen=True)
@@ -163,31 +161,10 @@ def rasterize_uv(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int
     square a triangle's interior touches (chart borders) a full set of samples,
     each moved to the nearest point of the touching triangle nearest to the texel
     centre (clamped barycentrics; ``snapped`` marks them) — so borders have no holes.
+    They come after the scan's samples.
 
     threads: the scan runs on this many threads; the result does not depend on it.
     """
-    return scan_first(corner_uvs, resolution, samples_per_texel, conservative, threads).finish()
-
-
-@dataclass(frozen=True)
-class ScanFirst:
-    """``rasterize_uv`` in two steps, so that a caller can use the scan's samples while the
-    conservative border pass is still to run (the bake casts their rays meanwhile).
-
-    main: the scan's samples (views of the final arrays; ``covered`` = their texels).
-    capacity: the most samples there can be in all (the final arrays' allocation).
-    finish(): runs the border pass, writes its samples after the main ones and returns the
-    complete TexelSamples, identical to ``rasterize_uv``'s; call it once.
-    """
-
-    main: TexelSamples
-    capacity: int
-    finish: Callable[[], TexelSamples]
-
-
-def scan_first(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int = 1, conservative: bool = False,
-               threads: int = 2) -> ScanFirst:
-    """The scan of ``rasterize_uv`` (same arguments) now, its border pass on ``finish()``."""
     uv = np.asarray(corner_uvs, dtype=np.float64)
     if uv.ndim != 3 or uv.shape[1:] != (3, 2):
         raise BakeError(f"corner_uvs must be (m,3,2), got {uv.shape}")
@@ -205,10 +182,10 @@ def scan_first(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int =
     valid &= usable
 
     ids = np.flatnonzero(valid)
-    # Compiled scan (pipeline/kernels.py): count each triangle's samples, then write them at
-    # their offsets, so the arrays are allocated once (the scan's count plus the most the border
-    # pass can add: its candidates, known from the count pass's coverage); triangles are split
-    # into ``threads`` parts of about equal bounding-box area (the kernels release the GIL).
+    # Compiled scan (pipeline/kernels.py): count each triangle's samples (and mark their
+    # texels), then write them at their offsets, so the arrays are allocated once, with room for
+    # the border pass's samples (which need the count pass's coverage); triangles are split into
+    # ``threads`` parts of about equal bounding-box area (the kernels release the GIL).
     bb = P[ids]
     area = np.maximum(np.ptp(bb[..., 0], axis=1) + 1.0, 1.0) * np.maximum(np.ptp(bb[..., 1], axis=1) + 1.0, 1.0)
     parts = _split_by_cost(np.minimum(area, float(N) * N), threads)
@@ -218,30 +195,18 @@ def scan_first(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int =
     run_ranges(lambda i, j: kernels.raster_count(ids[i:j], *args, counts[i:j], covered), parts)
     offsets = np.cumsum(counts) - counts
     main = int(counts.sum())
-    # the border pass's candidates bound its samples (one texel may have several candidates)
-    candidates = _border_candidates(covered, uv, usable, res) if conservative else None
-    capacity = main + (candidates[0].size * n * n if candidates is not None else 0)
-    out = (np.empty(capacity, np.int32), np.empty((capacity, 2), np.int32), np.empty(capacity, np.int32),
-           np.empty((capacity, 3)))
-    snapped = np.zeros(capacity, dtype=bool)
+    extra = _border_samples(covered, uv, usable, res, n * n, threads) if conservative else None
+    total = main + (extra[0].size if extra is not None else 0)
+    out = (np.empty(total, np.int32), np.empty((total, 2), np.int32), np.empty(total, np.int32), np.empty((total, 3)))
     run_ranges(lambda i, j: kernels.raster_fill(ids[i:j], offsets[i:j], *args, *out), parts)
-
-    def samples(total: int, cov) -> TexelSamples:
-        tri, pixel, sample_index, bary = (a[:total] for a in out)
-        return TexelSamples(pixel, tri, bary, sample_index, res, n * n, snapped[:total], cov)
-
-    def finish() -> TexelSamples:
-        extra = _extras_from_candidates(candidates, uv, res, n * n) if candidates is not None else None
-        if extra is None or extra[0].size == 0:
-            return samples(main, covered)
-        total = main + extra[0].size
+    snapped = np.zeros(total, dtype=bool)
+    if total > main:
         for dst, src in zip(out, extra):
-            dst[main:total] = src
-        snapped[main:total] = True
-        covered[extra[1][:, 0], extra[1][:, 1]] = True  # the count pass marked the main samples' texels
-        return samples(total, covered)
-
-    return ScanFirst(samples(main, covered.copy()), capacity, finish)
+            dst[main:] = src
+        snapped[main:] = True
+        covered[extra[1][:, 0], extra[1][:, 1]] = True  # the count pass marked the scan's texels
+    tri, pixel, sample_index, bary = out
+    return TexelSamples(pixel, tri, bary, sample_index, res, n * n, snapped, covered)
 
 
 def _split_by_cost(cost: np.ndarray, parts: int) -> np.ndarray:
@@ -254,26 +219,24 @@ def _split_by_cost(cost: np.ndarray, parts: int) -> np.ndarray:
 
 
 # ------------------------------------------------------------- conservative
-def _border_candidates(covered: np.ndarray, uv: np.ndarray, valid_uv: np.ndarray, res: int):
-    """(triangle, row, col) of every uncovered texel whose square a triangle touches, in order of
-    triangle, row, column (kernels.border_candidates)."""
-    T = np.ascontiguousarray(uv_to_image(uv, res)[..., ::-1])  # (m,3,2) as (x = col, y = row), texel units
-    ids = np.flatnonzero(valid_uv)
-    if ids.size == 0:
-        return np.empty(0, np.int64), np.empty(0, np.int64), np.empty(0, np.int64)
-    uncovered_bits = np.packbits(~covered, axis=1, bitorder="little")
-    return kernels.border_candidates(T, ids, uncovered_bits, res)
-
-
-def _extras_from_candidates(candidates, uv: np.ndarray, res: int, spp: int):
+def _border_samples(covered: np.ndarray, uv: np.ndarray, valid_uv: np.ndarray, res: int, spp: int, threads: int = 1):
     """The conservative pass's samples as (triangle, pixel, sample_index, bary), ordered by triangle,
     row, column, sample: a full set for every uncovered texel whose square a triangle touches
-    (``_border_candidates``), on the touching triangle nearest to the texel centre (ties: lowest
-    id), clamped onto it (kernels.border_samples)."""
-    tri, rows, cols = candidates
-    if tri.size == 0:
-        return np.empty(0, np.int32), np.empty((0, 2), np.int32), np.empty(0, np.int32), np.empty((0, 3))
+    (kernels.border_candidates, over ``threads`` parts of the triangles), on the touching
+    triangle nearest to the texel centre (ties: lowest id), clamped onto it
+    (kernels.border_samples)."""
     T = np.ascontiguousarray(uv_to_image(uv, res)[..., ::-1])  # (m,3,2) as (x = col, y = row), texel units
+    ids = np.flatnonzero(valid_uv)
+    uncovered_bits = np.packbits(~covered, axis=1, bitorder="little")
+    parts = {}  # first triangle index -> that part's candidates (triangle, row, col), in order
+
+    def candidates(i: int, j: int) -> None:
+        parts[i] = kernels.border_candidates(T, ids[i:j], uncovered_bits, res)
+
+    run_ranges(candidates, even_bounds(ids.size, threads))
+    if not parts:
+        return np.empty(0, np.int32), np.empty((0, 2), np.int32), np.empty(0, np.int32), np.empty((0, 3))
+    tri, rows, cols = (np.concatenate(c) for c in zip(*(parts[i] for i in sorted(parts))))
     return kernels.border_samples(T, tri, rows, cols, res, sample_offsets(spp), C.CLOSEST_DEGENERATE_REL)
 
 

@@ -153,8 +153,9 @@ def sphere_bake():
 
 
 def test_one_thread_bakes_what_two_do(sphere_bake):
-    """Two threads overlap the border pass and the dilation map with the cast; one runs them in
-    turn: the same maps, bit for bit (ray mode at 1 spp and 4 spp, closest mode)."""
+    """Two threads make the dilation map and the maps' background beside the cast (and split the
+    rasteriser and the dilation); one runs them in turn: the same maps, bit for bit (ray mode at
+    1 spp and 4 spp, closest mode)."""
     surface, _ = sphere_bake
     hi = icosphere(6, 1.0)
     hi_n = corner_normals(hi, NormalsOptions(60)).normals

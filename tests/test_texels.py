@@ -270,23 +270,23 @@ def test_samples_of_one_triangle_are_grouped_and_ordered():
     assert T.TexelSamples is type(s)
 
 
-def test_scan_first_then_finish_is_rasterize_uv():
-    """The bake's two-step rasterisation: the scan's samples first (a prefix of the final arrays,
-    their own coverage), the border pass on finish() — together exactly rasterize_uv's."""
-    from pipeline.texels import coverage_mask, scan_first
+def test_border_pass_follows_the_scan_and_threads_change_nothing():
+    """The conservative pass's samples come after the scan's (which are exactly the plain
+    rasteriser's), all snapped; the scan and the border pass split over threads give identical
+    samples."""
+    from pipeline.texels import coverage_mask
 
     rng = np.random.default_rng(2)
     tri = rng.random((200, 3, 2)) * 0.5 + rng.random((200, 1, 2)) * 0.5
     for spp in (1, 4):
-        whole = rasterize_uv(tri, 64, spp, conservative=True)
-        scan = scan_first(tri, 64, spp, conservative=True)
-        main = scan.main
-        main_cov = main.covered.copy()
-        done = scan.finish()
-        assert main.count < done.count <= scan.capacity and not main.snapped.any()
-        assert np.array_equal(main_cov, coverage_mask(rasterize_uv(tri, 64, spp, conservative=False)))
-        for a, b, m in ((whole.pixel, done.pixel, main.pixel), (whole.triangle, done.triangle, main.triangle),
-                        (whole.bary, done.bary, main.bary), (whole.sample_index, done.sample_index, main.sample_index),
-                        (whole.snapped, done.snapped, main.snapped)):
-            assert np.array_equal(a, b) and np.array_equal(b[: main.count], m)
-        assert np.array_equal(coverage_mask(whole), coverage_mask(done))
+        plain = rasterize_uv(tri, 64, spp, conservative=False)
+        one, two, three = (rasterize_uv(tri, 64, spp, conservative=True, threads=t) for t in (1, 2, 3))
+        k = plain.count
+        assert one.count > k and not one.snapped[:k].any() and one.snapped[k:].all()
+        for name in ("pixel", "triangle", "bary", "sample_index", "snapped"):
+            assert np.array_equal(getattr(one, name)[:k], getattr(plain, name))
+            assert np.array_equal(getattr(one, name), getattr(two, name))
+            assert np.array_equal(getattr(one, name), getattr(three, name))
+        border = one.pixel[k:]
+        assert not coverage_mask(plain)[border[:, 0], border[:, 1]].any()
+        assert np.array_equal(coverage_mask(one), coverage_mask(two))
