@@ -33,7 +33,7 @@ import numpy as np
 from . import constants as C
 from . import kernels
 from .errors import BakeError
-from .parallel import even_bounds, run_ranges
+from .parallel import even_bounds, run_ranges, start_beside
 from .texels import coverage_mask, rasterize_uv
 
 
@@ -249,15 +249,6 @@ def _fill_outside(img: np.ndarray, coverage: np.ndarray, value) -> None:
     kernels.fill_outside(img, coverage.reshape(-1), np.asarray(value, dtype=np.float64))
 
 
-def _submit_or_run(pool, fn):
-    """fn on the pool's thread (a future), or now without one (a done future)."""
-    if pool is not None:
-        return pool.submit(fn)
-    done = cf.Future()
-    done.set_result(fn())
-    return done
-
-
 def _fallback_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, height, missed, shade_args) -> None:
     """The ray misses of ``_cast_and_shade`` take the closest hi-poly point (height in place) and
     are shaded into the maps."""
@@ -291,11 +282,28 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
     coverage = coverage_mask(samples)
     texels = int(coverage.sum())
     one_each = texels == k  # one sample per covered texel (1 spp, charts do not overlap)
-    # the dilation map depends only on the coverage: with threads to spare it is made meanwhile
-    background = cf.ThreadPoolExecutor(max_workers=1) if threads > 1 else None
+    fills = {}  # map name -> (its image, its value outside the charts)
+    if one_each:  # shaded straight into the maps (float32: they are written as 16-bit PNG)
+        unused = np.empty((0, 3), dtype=np.float32)
+        img_obj = np.empty((res * res, 3), dtype=np.float32) if want_object else unused
+        img_tan = np.empty((res * res, 3), dtype=np.float32) if want_tangent else unused
+        # beyond the padding: object map 0.5 (the zero vector), tangent map flat (never zero)
+        if want_object:
+            fills["normal_object"] = (img_obj, (0.5, 0.5, 0.5))
+        if want_tangent:
+            fills["normal_tangent"] = (img_tan, (0.5, 0.5, 1.0))
+
+    def from_coverage():
+        """What depends only on the coverage: the dilation map (grow, source), and the background
+        of the maps' texels outside the charts (they are not shaded)."""
+        grow_source = _dilation_source(coverage, options.padding)
+        for img, value in fills.values():
+            _fill_outside(img, coverage, value)
+        return grow_source
+
+    # with threads to spare, made beside the queries and the shading
+    beside = start_beside(from_coverage) if threads > 1 else None
     try:
-        if background is not None:
-            dilation = background.submit(_dilation_source, coverage, options.padding)
         timings["rasterize"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -304,20 +312,8 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         frame = (_corner_table(np.concatenate([lo.corner_tangents, lo.corner_normals], axis=2))  # T xyz, sign, N xyz
                  if want_tangent else np.zeros((1, 3, 7)))
         consts = (C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET)
-        fills = {}  # map -> background value beyond the padding
-        if one_each:  # shaded straight into the maps (float32: they are written as 16-bit PNG)
-            unused = np.empty((0, 3), dtype=np.float32)
-            img_obj = np.empty((res * res, 3), dtype=np.float32) if want_object else unused
-            img_tan = np.empty((res * res, 3), dtype=np.float32) if want_tangent else unused
+        if one_each:
             shade_args = (hn, frame, res, img_obj, img_tan, want_object, want_tangent, *consts)
-            # beyond the padding: object map 0.5 (the zero vector), tangent map flat (never zero)
-            if want_object:
-                fills["normal_object"] = (img_obj, (0.5, 0.5, 0.5))
-            if want_tangent:
-                fills["normal_tangent"] = (img_tan, (0.5, 0.5, 1.0))
-            # the texels outside the charts take their background while the covered ones are shaded
-            filled = _submit_or_run(background, lambda: [_fill_outside(img, coverage, value)
-                                                         for img, value in fills.values()])
         if options.mode == "ray" and hasattr(hi_scene, "cast_cage") and one_each:
             # each ray chunk is shaded into the maps on its casting thread as it is cast
             height, missed = np.empty(k), np.empty(k, dtype=bool)
@@ -358,9 +354,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         timings["shade"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        grow, source = dilation.result() if background is not None else _dilation_source(coverage, options.padding)
-        if one_each:
-            filled.result()
+        grow, source = beside.result() if beside is not None else from_coverage()
         if not one_each:
             flat = samples.pixel[:, 0].astype(np.int64) * res + samples.pixel[:, 1]
             counts = np.bincount(flat, minlength=res * res)
@@ -417,8 +411,8 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         stats["miss_fraction"] = miss_rows.shape[0] / k
         timings["images"] = time.perf_counter() - t0
     finally:
-        if background is not None:
-            background.shutdown(wait=True)
+        if beside is not None:  # never return (or raise) while it still writes into the maps
+            cf.wait([beside])
     stats["timings"] = {key: round(v, 6) for key, v in timings.items()}
     for name, img in maps.items():
         if not np.isfinite(img).all():

@@ -1,27 +1,120 @@
-"""Run a GIL-releasing kernel over consecutive index ranges, one thread per range.
+"""Run GIL-releasing kernels on threads: over consecutive index ranges, over a queue of items,
+or as one task beside the caller.
 
 The compiled kernels (pipeline/kernels.py, nogil) and Embree release the GIL, so plain threads
-scale on them; every caller splits its work into ranges and hands them here.
+scale on them; every caller splits its work into ranges or items and hands them here.
+
+The threads are one process-wide pool, started on first use and kept: a bake makes about a
+dozen parallel sections, and starting their threads anew cost ~0.1-0.4 ms each on this
+2-core machine while its cores were busy. The caller always works on the first range itself.
+A section started from a pool thread runs sequentially on that thread (a pool thread that
+waited for others could deadlock a full pool), and a forked child starts its own pool.
 """
 from __future__ import annotations
 
 import concurrent.futures as cf
+import os
+import threading
 
 import numpy as np
 
+POOL_THREADS = 8  # at most this many sections' threads run at once (idle ones cost nothing)
+
+_pool: cf.ThreadPoolExecutor | None = None
+_pool_lock = threading.Lock()
+_local = threading.local()
+
+
+def _mark_pool_thread() -> None:
+    _local.in_pool = True
+
+
+def _shared_pool() -> cf.ThreadPoolExecutor:
+    global _pool
+    with _pool_lock:
+        if _pool is None:
+            _pool = cf.ThreadPoolExecutor(max_workers=POOL_THREADS, thread_name_prefix="lopoly",
+                                          initializer=_mark_pool_thread)
+        return _pool
+
+
+def _forget_pool_in_child() -> None:  # the parent's threads do not exist in a forked child
+    global _pool, _pool_lock
+    _pool, _pool_lock = None, threading.Lock()
+
+
+os.register_at_fork(after_in_child=_forget_pool_in_child)
+
+
+def in_pool_thread() -> bool:
+    """Whether the calling thread is one of the pool's (its sections run sequentially)."""
+    return bool(getattr(_local, "in_pool", False))
+
+
+def _run_all(tasks) -> None:
+    """Run the callables: all but the first on pool threads, the first on this one; wait for
+    every one (so none still writes when this returns), then raise the first error."""
+    if len(tasks) == 1 or in_pool_thread():
+        for task in tasks:
+            task()
+        return
+    pool = _shared_pool()
+    futures = [pool.submit(task) for task in tasks[1:]]
+    error = None
+    try:
+        tasks[0]()
+    except BaseException as exc:  # the others still run into shared arrays: wait first
+        error = exc
+    for f in futures:
+        try:
+            f.result()
+        except BaseException as exc:
+            error = error or exc
+    if error is not None:
+        raise error
+
 
 def run_ranges(fn, bounds) -> None:
-    """fn(a, b) for the consecutive non-empty ranges [bounds[i], bounds[i+1]), on threads when
-    there is more than one (exceptions propagate)."""
+    """fn(a, b) for the consecutive non-empty ranges [bounds[i], bounds[i+1]), concurrently when
+    there is more than one (exceptions propagate once all have ended)."""
     b = np.asarray(bounds, dtype=np.int64)
     ranges = [(int(x), int(y)) for x, y in zip(b[:-1], b[1:]) if y > x]
-    if len(ranges) <= 1:
-        for x, y in ranges:
-            fn(x, y)
+    if ranges:
+        _run_all([lambda x=x, y=y: fn(x, y) for x, y in ranges])
+
+
+def run_queue(fn, items, workers: int) -> None:
+    """fn(*item) for every item, on ``workers`` threads that take the next item as they finish
+    one (in order; exceptions propagate once all have ended, after the queue is drained)."""
+    items = list(items)
+    if not items:
         return
-    with cf.ThreadPoolExecutor(max_workers=len(ranges)) as pool:
-        for f in [pool.submit(fn, x, y) for x, y in ranges]:
-            f.result()
+    lock = threading.Lock()
+    position = [0]
+
+    def worker() -> None:
+        while True:
+            with lock:
+                i = position[0]
+                position[0] += 1
+            if i >= len(items):
+                return
+            fn(*items[i])
+
+    _run_all([worker] * max(1, min(int(workers), len(items))))
+
+
+def start_beside(fn) -> cf.Future:
+    """fn() on a pool thread while the caller goes on (from a pool thread: run now); the
+    caller must take ``.result()`` before it returns."""
+    if in_pool_thread():
+        done = cf.Future()
+        try:
+            done.set_result(fn())
+        except BaseException as exc:
+            done.set_exception(exc)
+        return done
+    return _shared_pool().submit(fn)
 
 
 def even_bounds(k: int, parts: int) -> np.ndarray:

@@ -23,7 +23,6 @@ so ``bary = (1 - u - v, u, v)``).
 """
 from __future__ import annotations
 
-import concurrent.futures as cf
 import os
 import weakref
 from dataclasses import dataclass
@@ -33,7 +32,7 @@ import numpy as np
 from . import constants as C
 from . import kernels
 from .errors import BakeError
-from .parallel import even_bounds, run_ranges
+from .parallel import even_bounds, run_queue, run_ranges
 
 
 # ------------------------------------------------------------------ results
@@ -556,13 +555,7 @@ class HiPolyScene:
         per_thread = max(4, -(-k // (self.threads * C.RAY_CHUNK)))
         chunk = max(1, -(-k // (self.threads * per_thread)))
         ranges = [(a, min(a + chunk, k)) for a in range(0, k, chunk)]
-        if self.threads == 1 or len(ranges) <= 1:
-            for a, b in ranges:
-                work(a, b)
-        else:
-            with cf.ThreadPoolExecutor(max_workers=self.threads) as ex:
-                for f in [ex.submit(work, a, b) for a, b in ranges]:
-                    f.result()
+        run_queue(work, ranges, self.threads)
         return None if consume is not None else RayHits(hit, tri, bary, t)
 
     # ---------------------------------------------------- closest points

@@ -1,0 +1,88 @@
+"""The shared thread pool of pipeline/parallel.py: every range once, errors after all ranges have
+ended, nested sections without deadlock, a usable pool in a forked child."""
+import multiprocessing
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from pipeline import parallel
+from pipeline.parallel import even_bounds, in_pool_thread, run_queue, run_ranges, start_beside
+
+
+def test_run_ranges_covers_each_index_once_on_several_threads():
+    hits = np.zeros(1000, np.int64)
+    threads = set()
+    lock = threading.Lock()
+
+    def fn(a, b):
+        time.sleep(0.01)  # long enough that the ranges overlap in time
+        with lock:
+            hits[a:b] += 1
+            threads.add(threading.get_ident())
+
+    run_ranges(fn, even_bounds(1000, 4))
+    assert (hits == 1).all()
+    assert len(threads) == 4 and threading.get_ident() in threads  # the caller takes the first range
+
+
+def test_an_error_propagates_only_after_every_range_has_ended():
+    ended = []
+
+    def fn(a, b):
+        if a == 0:
+            raise ValueError("first range")
+        time.sleep(0.05)
+        ended.append(a)
+
+    with pytest.raises(ValueError, match="first range"):
+        run_ranges(fn, even_bounds(40, 4))
+    assert sorted(ended) == [10, 20, 30]
+
+
+def test_run_queue_takes_every_item_once_on_the_given_threads():
+    taken, running, peak = [], [0], [0]
+    lock = threading.Lock()
+
+    def fn(i):
+        with lock:
+            taken.append(i)
+            running[0] += 1
+            peak[0] = max(peak[0], running[0])
+        time.sleep(0.005)
+        with lock:
+            running[0] -= 1
+
+    run_queue(fn, [(i,) for i in range(30)], workers=3)
+    assert sorted(taken) == list(range(30)) and peak[0] == 3
+
+
+def test_sections_nested_in_pool_threads_run_there_and_never_deadlock():
+    """More background tasks than pool threads, each starting its own parallel section: the
+    nested sections run sequentially on their pool thread, and all finish."""
+    def task(i):
+        assert in_pool_thread()
+        out = np.zeros(100)
+        run_ranges(lambda a, b: out.__setitem__(slice(a, b), i), even_bounds(100, 4))
+        return float(out.sum())
+
+    futures = [start_beside(lambda i=i: task(i)) for i in range(parallel.POOL_THREADS + 4)]
+    assert [f.result(timeout=30) for f in futures] == [100.0 * i for i in range(parallel.POOL_THREADS + 4)]
+    assert not in_pool_thread()
+
+
+def _child_sums(queue):
+    out = np.zeros(64)
+    run_ranges(lambda a, b: out.__setitem__(slice(a, b), 1.0), even_bounds(64, 4))
+    queue.put(float(out.sum()))
+
+
+def test_a_forked_child_starts_its_own_pool():
+    run_ranges(lambda a, b: None, even_bounds(8, 2))  # the parent's pool exists
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_child_sums, args=(queue,))
+    child.start()
+    child.join(timeout=60)
+    assert child.exitcode == 0 and queue.get(timeout=5) == 64.0
