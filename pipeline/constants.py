@@ -90,6 +90,10 @@ SAMPLES_PER_TEXEL_CHOICES = (1, 4, 16)
 # 64k rays keep a chunk's temporaries (~5 MB) near the cache, and measured as
 # fast as 16k-256k on the armadillo benchmark.
 RAY_CHUNK = 65_536
+# Chunks shrink towards the end of a cast (parallel.guided_chunks), down to this many rays, so
+# that the threads finish together even when another thread (the bake's dilation map) took
+# one of the cores for a while: equal chunks had left a core idle for up to one chunk (~14 ms).
+RAY_CHUNK_MIN = 8_192
 # Below this many points a closest-point call stays in-process: pyembree2
 # rebuilds its BVH on every call and the worker processes cost a round trip.
 CLOSEST_PARALLEL_MIN_POINTS = 100_000

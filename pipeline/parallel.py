@@ -117,6 +117,18 @@ def start_beside(fn) -> cf.Future:
     return _shared_pool().submit(fn)
 
 
+def guided_chunks(k: int, workers: int, largest: int, smallest: int) -> list[tuple[int, int]]:
+    """Consecutive ranges covering [0, k) for ``run_queue``: each a 1 / (2 workers) share of
+    what remains, within [smallest, largest] (OpenMP's "guided" schedule), so the last ones are
+    small and the workers end close together."""
+    ranges, a = [], 0
+    while a < k:
+        size = max(int(smallest), min(int(largest), -(-(k - a) // (2 * max(1, int(workers))))))
+        ranges.append((a, min(a + size, k)))
+        a += size
+    return ranges
+
+
 def even_bounds(k: int, parts: int) -> np.ndarray:
     """Boundaries of ``parts`` ranges of [0, k) of (nearly) equal length."""
     return np.linspace(0, k, max(1, int(parts)) + 1).astype(np.int64)

@@ -32,7 +32,7 @@ import numpy as np
 from . import constants as C
 from . import kernels
 from .errors import BakeError
-from .parallel import even_bounds, run_queue, run_ranges
+from .parallel import even_bounds, guided_chunks, run_queue, run_ranges
 
 
 # ------------------------------------------------------------------ results
@@ -550,12 +550,7 @@ class HiPolyScene:
             kernels.ray_post(r["primID"], r["u"], r["v"], r["tfar"], ok, self.scale, h.hit, h.triangle, h.bary, h.t)
             consume(a, b, h)
 
-        # equal chunks, a multiple of the thread count (at least 4 each, at most RAY_CHUNK rays):
-        # a last odd chunk would leave a core idle while it runs
-        per_thread = max(4, -(-k // (self.threads * C.RAY_CHUNK)))
-        chunk = max(1, -(-k // (self.threads * per_thread)))
-        ranges = [(a, min(a + chunk, k)) for a in range(0, k, chunk)]
-        run_queue(work, ranges, self.threads)
+        run_queue(work, guided_chunks(k, self.threads, C.RAY_CHUNK, C.RAY_CHUNK_MIN), self.threads)
         return None if consume is not None else RayHits(hit, tri, bary, t)
 
     # ---------------------------------------------------- closest points
