@@ -13,20 +13,8 @@ import numpy as np
 from numba import njit
 
 
-def window_offsets(radius: int) -> np.ndarray:
-    """(k, 3) int64 rows (d², dy, dx) of every offset with |dy|, |dx| <= radius, nearest first.
-
-    Equal distances are ordered by (dy, dx): this order is the dilation's tie rule.
-    """
-    r = np.arange(-radius, radius + 1)
-    dy, dx = np.meshgrid(r, r, indexing="ij")
-    rows = np.stack([dy * dy + dx * dx, dy, dx], axis=-1).reshape(-1, 3)
-    order = np.lexsort((rows[:, 2], rows[:, 1], rows[:, 0]))
-    return np.ascontiguousarray(rows[order], dtype=np.int64)
-
-
 @njit(cache=True, nogil=True)
-def _nearest_covered(mask, texels, offsets):
+def _nearest_covered(mask, texels, radius):
     h, w = mask.shape
     # 1. the uncovered texels within chessboard distance `texels` of a covered one: the mask
     #    dilated by a (2 texels + 1)² square — separable, as running counts along each row, then
@@ -56,6 +44,23 @@ def _nearest_covered(mask, texels, offsets):
         if y - texels >= 0:
             for x in range(w):
                 window[x] -= near_row[y - texels, x]
+    # 2. each grown texel copies the covered texel first in (distance², dy, dx) order within the
+    #    window |dy|, |dx| <= radius. In one row that is the nearest covered column (the left one
+    #    on a tie), so per row a signed offset is kept (row_dx) and a grown texel compares rows
+    #    y + dy by increasing |dy| until dy² exceeds the best distance² found (~12 loads instead
+    #    of testing ~25 window texels in distance order: 15 -> 7 ms at 1024²).
+    none = radius + 1  # no covered texel of the row within the window
+    row_dx = np.empty((h, w), np.int16)
+    for y in range(h):
+        d = none
+        for x in range(w - 1, -1, -1):
+            d = 0 if mask[y, x] else min(d + 1, none)
+            row_dx[y, x] = d
+        d = none
+        for x in range(w):
+            d = 0 if mask[y, x] else min(d + 1, none)
+            if d <= row_dx[y, x]:
+                row_dx[y, x] = -d if d <= radius else none
     n = 0
     for y in range(h):
         for x in range(w):
@@ -63,20 +68,28 @@ def _nearest_covered(mask, texels, offsets):
                 n += 1
     target = np.empty(n, dtype=np.int64)
     source = np.empty(n, dtype=np.int64)
-    # 2. each grown texel copies the first covered texel in (distance, dy, dx) order
     k = 0
     for y in range(h):
         for x in range(w):
             if not grow[y, x]:
                 continue
-            target[k] = y * w + x
-            source[k] = -1
-            for o in range(offsets.shape[0]):
-                j = y + offsets[o, 1]
-                i = x + offsets[o, 2]
-                if 0 <= j < h and 0 <= i < w and mask[j, i]:
-                    source[k] = j * w + i
+            best_d2, best_dy, best_dx = 1 << 30, 0, 0
+            dx = row_dx[y, x]
+            if dx != none:
+                best_d2, best_dx = dx * dx, dx
+            for ady in range(1, radius + 1):
+                if ady * ady > best_d2:
                     break
+                for dy in (-ady, ady):
+                    j = y + dy
+                    if 0 <= j < h:
+                        dx = row_dx[j, x]
+                        if dx != none:
+                            d2 = ady * ady + dx * dx
+                            if d2 < best_d2 or (d2 == best_d2 and (dy < best_dy or (dy == best_dy and dx < best_dx))):
+                                best_d2, best_dy, best_dx = d2, dy, dx
+            target[k] = y * w + x
+            source[k] = (y + best_dy) * w + x + best_dx if best_d2 < (1 << 30) else -1
             k += 1
     return target, source
 
@@ -93,8 +106,7 @@ def nearest_covered(mask: np.ndarray, texels: int) -> tuple[np.ndarray, np.ndarr
     if texels <= 0 or m.all() or not m.any():
         empty = np.empty(0, dtype=np.int64)
         return empty, empty
-    offsets = window_offsets(int(math.ceil(texels * math.sqrt(2.0))))
-    return _nearest_covered(m, int(texels), offsets)
+    return _nearest_covered(m, int(texels), int(math.ceil(texels * math.sqrt(2.0))))
 
 
 # ------------------------------------------------------------ bake: per-sample arithmetic

@@ -195,3 +195,20 @@ def test_dilation_copies_a_nearest_covered_texel_as_scipys_distance_transform_fi
     gy, gx = np.divmod(grow, w)
     sy, sx = np.divmod(source, w)
     assert np.allclose(np.hypot(gy - sy, gx - sx), dist, rtol=0, atol=1e-12)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 30), st.integers(1, 30), st.integers(1, 6), st.floats(0.005, 0.5), st.integers(0, 2**32 - 1))
+def test_dilation_source_is_the_first_covered_texel_in_distance_dy_dx_order(h, w, n, density, seed):
+    """The tie rule, against brute force: among the covered texels nearest to a grown texel the
+    one with the smallest dy, then the smallest dx (row and column offsets, signed)."""
+    from pipeline.kernels import nearest_covered
+
+    mask = np.random.default_rng(seed).random((h, w)) < density
+    grow, source = nearest_covered(mask, n)
+    cy, cx = np.nonzero(mask)
+    for g, s in zip(grow, source):
+        y, x = divmod(int(g), w)
+        dy, dx = cy - y, cx - x
+        first = np.lexsort((dx, dy, dy * dy + dx * dx))[0]
+        assert s == cy[first] * w + cx[first]

@@ -86,3 +86,18 @@ def test_a_forked_child_starts_its_own_pool():
     child.start()
     child.join(timeout=60)
     assert child.exitcode == 0 and queue.get(timeout=5) == 64.0
+
+
+def test_guided_chunks_cover_the_range_and_shrink_to_the_smallest():
+    from pipeline.parallel import guided_chunks
+
+    for k, workers in ((612_152, 2), (100, 2), (65_536 * 3, 4), (1, 1)):
+        chunks = guided_chunks(k, workers, 65_536, 8_192)
+        assert chunks[0][0] == 0 and chunks[-1][1] == k
+        assert all(b0 == a1 for (_, a1), (b0, _) in zip(chunks[:-1], chunks[1:]))  # contiguous
+        sizes = [b - a for a, b in chunks]
+        assert all(s <= 65_536 for s in sizes) and all(s >= 8_192 for s in sizes[:-1])
+        assert sizes == sorted(sizes, reverse=True)  # never growing: the last ones are the small ones
+    assert guided_chunks(0, 2, 65_536, 8_192) == []
+    # a 1 / (2 workers) share of what remains: 612k rays on 2 threads end in chunks of at most 8k
+    assert [b - a for a, b in guided_chunks(612_152, 2, 65_536, 8_192)][-4:] == [8_192, 8_192, 8_192, 4_647]
