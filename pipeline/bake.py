@@ -366,7 +366,9 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             c = img.shape[1]
             if fill is not None:
                 _fill_outside(img, coverage, fill)
-            kernels.dilate_from(img, grow, source)
+            # grown texels are never sources (those are covered): parts of them copy side by side
+            run_ranges(lambda a, b: kernels.dilate_from(img, grow[a:b], source[a:b]),
+                       even_bounds(grow.size, threads if grow.size >= MIN_SPLIT_SAMPLES else 1))
             return img.reshape((res, res, c)) if c > 1 else img.reshape(res, res)
 
         def image(fill, values: np.ndarray, unit: bool) -> np.ndarray:
@@ -385,14 +387,9 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
 
         maps = {}
         stats = {"samples": k, "texels": texels, "coverage": texels / float(res * res)}
-        if one_each:  # the normal maps, filled already, are dilated side by side
-            names = list(fills)
-
-            def dilate_maps(i: int, j: int) -> None:
-                for name in names[i:j]:
-                    maps[name] = finish(fills[name][0])
-
-            run_ranges(dilate_maps, even_bounds(len(names), threads))
+        if one_each:  # the normal maps' background is filled already
+            for name, (img, _) in fills.items():
+                maps[name] = finish(img)
         else:
             if want_object:
                 maps["normal_object"] = image((0.5, 0.5, 0.5), n_obj, unit=True)
