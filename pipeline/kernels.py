@@ -232,6 +232,25 @@ def _encode_tangent(T0, T1, T2, sg, N0, N1, N2, x, y, z, min_length, min_det):
     return 0.0, 0.0, 1.0
 
 
+# The shading loops go through their samples in blocks, and first read each block's hi-poly
+# normals in a short loop of its own: those loads (one ~72-byte row of hn per hit, nearly all
+# cache misses on an 832k-triangle mesh, whose hn is 60 MB) then overlap, where in the long
+# shading loop only a few could be in flight. Measured 74 -> 41 ns per texel at 832k (52k: 34 -> 32).
+SHADE_BLOCK = 1024
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _touch_normals(hn, tri, a, b):
+    """Read hn's rows for hits tri[a:b] (skipping tri < 0) so they are in cache; returns a value
+    that depends on them, so that the reads are kept."""
+    touched = 0.0
+    for i in range(a, b):
+        h = tri[i]
+        if h >= 0:
+            touched += hn[h, 0] + hn[h, 8]
+    return touched
+
+
 @njit(cache=True, nogil=True)
 def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, want_tan, min_length, min_det):
     """Samples [a, b): hi-poly unit normal (object space) and its MikkTSpace tangent-space encoding.
@@ -239,14 +258,19 @@ def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, w
     hn: (M, 9) hi-poly corner normals; frame: (m, 3, 7) lo-poly corner T xyz, sign, N xyz;
     n_obj, n_tan: (3, k) outputs (written when want_obj / want_tan).
     """
-    for s in range(a, b):
-        x, y, z = _hi_normal(hn, tri, bary, s, min_length)
-        if want_obj:
-            n_obj[0, s], n_obj[1, s], n_obj[2, s] = x, y, z
-        if want_tan:
-            T0, T1, T2, sg, N0, N1, N2 = _lerp_frame(frame, lo_tri[s], lo_bary, s)
-            n_tan[0, s], n_tan[1, s], n_tan[2, s] = _encode_tangent(T0, T1, T2, sg, N0, N1, N2, x, y, z, min_length,
-                                                                    min_det)
+    touched = 0.0
+    for s0 in range(a, b, SHADE_BLOCK):
+        s1 = min(s0 + SHADE_BLOCK, b)
+        touched += _touch_normals(hn, tri, s0, s1)
+        for s in range(s0, s1):
+            x, y, z = _hi_normal(hn, tri, bary, s, min_length)
+            if want_obj:
+                n_obj[0, s], n_obj[1, s], n_obj[2, s] = x, y, z
+            if want_tan:
+                T0, T1, T2, sg, N0, N1, N2 = _lerp_frame(frame, lo_tri[s], lo_bary, s)
+                n_tan[0, s], n_tan[1, s], n_tan[2, s] = _encode_tangent(T0, T1, T2, sg, N0, N1, N2, x, y, z,
+                                                                        min_length, min_det)
+    return touched
 
 
 @njit(cache=True, nogil=True)
@@ -258,18 +282,23 @@ def shade_into_maps(hn, tri, bary, first, frame, lo_tri, lo_bary, pixel, res, a,
     Samples [a, b) of lo_tri / lo_bary / pixel; their hi-poly hits are tri / bary[s - first]
     (first = a for the hits of one ray chunk, 0 for whole arrays). A sample without a hit
     (tri < 0, a ray miss whose fallback comes later) is left unwritten."""
-    for s in range(a, b):
-        i = s - first
-        if tri[i] < 0:
-            continue
-        x, y, z = _hi_normal(hn, tri, bary, i, min_length)
-        texel = pixel[s, 0] * res + pixel[s, 1]
-        if want_obj:
-            img_obj[texel, 0], img_obj[texel, 1], img_obj[texel, 2] = x * 0.5 + 0.5, y * 0.5 + 0.5, z * 0.5 + 0.5
-        if want_tan:
-            T0, T1, T2, sg, N0, N1, N2 = _lerp_frame(frame, lo_tri[s], lo_bary, s)
-            u, v, w = _encode_tangent(T0, T1, T2, sg, N0, N1, N2, x, y, z, min_length, min_det)
-            img_tan[texel, 0], img_tan[texel, 1], img_tan[texel, 2] = u * 0.5 + 0.5, v * 0.5 + 0.5, w * 0.5 + 0.5
+    touched = 0.0
+    for s0 in range(a, b, SHADE_BLOCK):
+        s1 = min(s0 + SHADE_BLOCK, b)
+        touched += _touch_normals(hn, tri, s0 - first, s1 - first)
+        for s in range(s0, s1):
+            i = s - first
+            if tri[i] < 0:
+                continue
+            x, y, z = _hi_normal(hn, tri, bary, i, min_length)
+            texel = pixel[s, 0] * res + pixel[s, 1]
+            if want_obj:
+                img_obj[texel, 0], img_obj[texel, 1], img_obj[texel, 2] = x * 0.5 + 0.5, y * 0.5 + 0.5, z * 0.5 + 0.5
+            if want_tan:
+                T0, T1, T2, sg, N0, N1, N2 = _lerp_frame(frame, lo_tri[s], lo_bary, s)
+                u, v, w = _encode_tangent(T0, T1, T2, sg, N0, N1, N2, x, y, z, min_length, min_det)
+                img_tan[texel, 0], img_tan[texel, 1], img_tan[texel, 2] = u * 0.5 + 0.5, v * 0.5 + 0.5, w * 0.5 + 0.5
+    return touched
 
 
 @njit(cache=True, nogil=True)
