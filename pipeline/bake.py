@@ -275,7 +275,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
     threads = max(1, int(options.threads or getattr(hi_scene, "threads", 1) or 1))
     want_tangent = "normal_tangent" in options.maps
     want_object = "normal_object" in options.maps
-    samples = rasterize_uv(lo.corner_uvs, res, options.samples_per_texel, conservative=True)
+    samples = rasterize_uv(lo.corner_uvs, res, options.samples_per_texel, conservative=True, threads=threads)
     k = samples.count
     if k == 0:
         raise BakeError("the UV layout covers no texel")
