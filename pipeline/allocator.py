@@ -7,8 +7,11 @@ arrays come back as untouched pages, each costing a page fault on first write (m
 (16 MB of medium arrays: the rasteriser's per-sample arrays, per-chunk buffers, masks);
 with allocations up to MALLOC_MMAP_THRESHOLD served from the heap and up to
 MALLOC_TRIM_THRESHOLD of free heap kept, 11 — bake_maps 0.138 -> 0.121 s (best of 8).
-Larger arrays keep their own mapping (numpy asks for transparent huge pages on those).
-The cost: a worker keeps up to MALLOC_TRIM_THRESHOLD of freed memory mapped.
+A 2048^2 bake frees ~200 MB of temporaries: with 128 MB kept it faulted ~5,400 pages per
+bake and spent 20-1,400 ms in the kernel (sys time); with 1 GB kept, none (0.38-0.81 ->
+0.36-0.39 s wall). Larger arrays keep their own mapping (numpy asks for transparent huge
+pages on those). The cost: a worker keeps up to MALLOC_TRIM_THRESHOLD of freed memory
+mapped (its resident size stays near its peak, which it does not raise).
 
 Applied by the per-asset worker processes, the closest-point workers and the bake
 benchmark (which measures the bake as the workers run it); a library caller's own

@@ -197,7 +197,8 @@ CLOSEST_NEAR_BLOCK = 64
 CLOSEST_NEAR_BLOCK_CELLS = 512  # a block box over more cells is not scanned; its triangles are tested
 
 # glibc malloc in the asset worker processes (pipeline/allocator.py): allocations up to this
-# size come from the heap, and up to twice that of freed heap is kept instead of returned to
-# the OS, so that one stage's temporaries reuse the pages of the previous one's.
+# size come from the heap, and up to MALLOC_TRIM_THRESHOLD of freed heap is kept instead of
+# returned to the OS, so that one stage's temporaries reuse the pages of the previous one's
+# (a 2048^2 bake frees ~200 MB: with 128 MB kept it faulted ~5,400 pages per bake).
 MALLOC_MMAP_THRESHOLD = 64 << 20
-MALLOC_TRIM_THRESHOLD = 128 << 20
+MALLOC_TRIM_THRESHOLD = 1 << 30

@@ -8,25 +8,24 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# The rasteriser of a 1024^2 bake, run again and again: the page faults of one run (median of 3,
-# after 2 warm-up runs). With glibc's defaults its per-sample arrays (a few MB each, allocated on
-# several threads) come back as fresh pages; with the workers' settings earlier runs' pages are reused.
+# A stage's temporaries, as a 2048^2 bake makes them: ~200 MB of arrays (each under the mmap
+# threshold), written, freed, made again. The page faults of the third round: with glibc's
+# defaults the freed top of the heap goes back to the OS (its trim threshold follows the largest
+# freed block, ~50 MB here) and every round faults its pages in again; with the workers'
+# settings (1 GB kept) the third round reuses the first round's pages. (A persistent thread pool
+# made the rasteriser's own arrays a poor probe: after a few runs glibc's dynamic thresholds
+# reuse them too.)
 PROBE = """
 import resource, sys
 import numpy as np
 from pipeline.allocator import keep_freed_memory
-from pipeline.texels import rasterize_uv
 applied = keep_freed_memory() if sys.argv[1] == "tuned" else None
-rng = np.random.default_rng(0)
-uv = rng.random((3000, 1, 2)) * 0.98 + rng.random((3000, 3, 2)) * 0.02  # small triangles all over the map
-for _ in range(2):  # warm-up: kernels compiled or loaded, first allocations made
-    rasterize_uv(uv, 1024, 1, conservative=True)
-faults = []
-for _ in range(3):
+for round in range(3):
     f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    s = rasterize_uv(uv, 1024, 1, conservative=True)
-    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
-print(applied, sorted(faults)[1], s.count)
+    arrays = [np.ones(25 << 17) for _ in range(8)]  # 8 x 25 MB of float64, every page written
+    del arrays
+    faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
+print(applied, faults)
 """
 
 
@@ -37,5 +36,7 @@ def test_worker_settings_reuse_freed_pages():
                                 check=True).stdout.split() for mode in ("default", "tuned")}
     assert out["tuned"][0] == "True"
     default_faults, tuned_faults = int(out["default"][1]), int(out["tuned"][1])
-    assert default_faults > 1000, out  # ~2,000: the arrays' pages faulted in again
-    assert tuned_faults < default_faults / 5, out
+    # measured on this VM: 4,157 faults with glibc's defaults (part of the pages come as huge
+    # pages: numpy asks for them), 0 with the workers' settings, 3,109 with 128 MB kept
+    assert default_faults >= 90, out
+    assert tuned_faults < default_faults / 10, out
