@@ -33,8 +33,16 @@ def _shared_pool() -> cf.ThreadPoolExecutor:
     global _pool
     with _pool_lock:
         if _pool is None:
-            _pool = cf.ThreadPoolExecutor(max_workers=POOL_THREADS, thread_name_prefix="lopoly",
-                                          initializer=_mark_pool_thread)
+            pool = cf.ThreadPoolExecutor(max_workers=POOL_THREADS, thread_name_prefix="lopoly",
+                                         initializer=_mark_pool_thread)
+            # start every thread now: the executor starts them lazily, and can count an idle
+            # thread twice (one that ran two items in turn), then leave a task queued behind busy
+            # threads instead of starting one
+            started = threading.Barrier(POOL_THREADS + 1)
+            for _ in range(POOL_THREADS):
+                pool.submit(started.wait)
+            started.wait()
+            _pool = pool
         return _pool
 
 

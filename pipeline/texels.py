@@ -30,6 +30,7 @@ Conventions (one place, here):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
 import numpy as np
 
 from . import constants as C
