@@ -103,6 +103,8 @@ def nearest_covered(mask: np.ndarray, texels: int) -> tuple[np.ndarray, np.ndarr
     because a texel ``texels`` rings out may have its nearest covered texel off the diagonal.
     """
     m = np.ascontiguousarray(mask, dtype=np.bool_)
+    if texels > 20_000:  # the row offsets are int16 (the bake's padding is at most 64)
+        raise ValueError(f"nearest_covered: at most 20000 texels of dilation, got {texels}")
     if texels <= 0 or m.all() or not m.any():
         empty = np.empty(0, dtype=np.int64)
         return empty, empty
