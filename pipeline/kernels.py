@@ -771,6 +771,29 @@ def _any_marked(grid, a0, a1, b0, b1, c0, c1):
 
 
 @njit(cache=True, nogil=True)
+def compact_vertices(pos, faces):
+    """(positions, faces) of the triangles ``faces`` (m, 3) with only the vertices they use, in
+    the order of first use, the faces renumbered (same dtype)."""
+    new = np.full(pos.shape[0], -1, np.int64)
+    n = 0
+    for t in range(faces.shape[0]):
+        for j in range(3):
+            v = faces[t, j]
+            if new[v] < 0:
+                new[v] = n
+                n += 1
+    pos_out = np.empty((n, pos.shape[1]), pos.dtype)
+    faces_out = np.empty_like(faces)
+    for t in range(faces.shape[0]):
+        for j in range(3):
+            v = faces[t, j]
+            faces_out[t, j] = new[v]
+            for c in range(pos.shape[1]):
+                pos_out[new[v], c] = pos[v, c]
+    return pos_out, faces_out
+
+
+@njit(cache=True, nogil=True)
 def block_boxes(pos, faces, block):
     """(ceil(m / block), 6) bounding boxes (min xyz, max xyz) of consecutive runs of ``block``
     triangles: where the triangles are in spatial (Morton) order, each box is small."""

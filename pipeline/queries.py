@@ -236,8 +236,11 @@ def _closest_near(pos64, faces_u32, points_c, threads: int = 1, boxes=None):
         if whole:
             subset = np.arange(m)
         if subset.size:
-            faces_sub = np.ascontiguousarray(faces_u32[subset])
-            tri, bary, point, dist = _closest_local(_make_p2_mesh(pos64, faces_sub), pos64, faces_sub, pts)
+            # pyembree2 copies every vertex it is given: only the subset's go (832k triangles,
+            # 72k near 1,174 points: 16 -> 13 ms), renumbered; same triangles and barycentrics
+            pos_sub, faces_sub = ((pos64, faces_u32) if whole else
+                                  kernels.compact_vertices(pos64, np.ascontiguousarray(faces_u32[subset])))
+            tri, bary, point, dist = _closest_local(_make_p2_mesh(pos_sub, faces_sub), pos_sub, faces_sub, pts)
             done = np.ones(todo.size, bool) if whole else dist <= reach
             sel = todo[done]
             tri_o[sel] = np.where(tri[done] >= 0, subset[np.maximum(tri[done], 0)], -1)

@@ -416,3 +416,14 @@ def test_closest_samples_match_closest_of_the_interpolated_points(monkeypatch):
     t_out, b_out = np.empty(pc.shape[0], np.int32), np.empty((pc.shape[0], 3))
     Q._closest_local(s._p2_mesh, s._pos, s._faces, pc, out=(t_out, b_out, None, None))
     assert np.array_equal(t_out, full[0]) and np.array_equal(b_out, full[1])
+
+
+def test_compact_vertices_keeps_the_used_ones_in_order_of_first_use():
+    from pipeline import kernels
+
+    V = np.arange(30, dtype=float).reshape(10, 3)
+    F = np.array([[7, 2, 9], [2, 7, 4]], np.uint32)
+    pos, faces = kernels.compact_vertices(V, F)
+    assert faces.dtype == F.dtype and faces.tolist() == [[0, 1, 2], [1, 0, 3]]
+    assert np.array_equal(pos, V[[7, 2, 9, 4]])
+    assert np.array_equal(pos[faces], V[F])  # the same triangles
