@@ -600,6 +600,16 @@ def _status_kb(pid, key: str) -> int:
     return 0
 
 
+def _is_closest_worker(pid) -> bool:
+    """Whether child pid runs the closest-point worker already: between fork and exec a child
+    still shows its parent's memory (a sample there had put the bake's 0.84 GB on a worker)."""
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as f:
+            return b"_worker_main" in f.read()
+    except OSError:
+        return False
+
+
 def _children(pid="self") -> list[int]:
     out = []
     try:
@@ -617,7 +627,7 @@ def rss_child(npz: str, res: int, mode: str) -> None:
     ru_maxrss is only this process's own peak when the process that started it was small:
     Linux carries the parent's resident size over fork + exec into ru_maxrss, hence the
     small spawner process in main().  The closest-point workers are sampled every 20 ms
-    (their VmHWM, and the sum of every process's VmRSS).
+    (their VmHWM, and the sum of every process's VmRSS), once they run the worker's code.
     """
     import threading
 
@@ -636,7 +646,7 @@ def rss_child(npz: str, res: int, mode: str) -> None:
 
     def sample():
         while not stop.is_set():
-            kids = _children()
+            kids = [pid for pid in _children() if _is_closest_worker(pid)]
             for pid in kids:
                 workers[pid] = max(workers.get(pid, 0), _status_kb(pid, "VmHWM"))
             total[0] = max(total[0], _status_kb("self", "VmRSS") + sum(_status_kb(pid, "VmRSS") for pid in kids))
