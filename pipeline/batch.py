@@ -252,9 +252,41 @@ def _run_on_dask(pending, out_root, options, scheduler, notify, finish) -> None:
             client.close()
 
 
+# What every asset worker imports, imported once in the parent before it forks them: each worker
+# then inherits the modules instead of importing them anew. Measured in a fresh interpreter:
+# 2.3 s per worker (trimesh 0.66 s, pxr 0.45, numba 0.40 and its first compiled call 0.34,
+# pymeshlab 0.20), against a bake of 0.1-0.5 s for the demo's assets.
+_WORKER_MODULES = ("pipeline.mesh", "pipeline.decimate", "pipeline.normals", "pipeline.uv", "pipeline.tangents",
+                   "pipeline.texels", "pipeline.queries", "pipeline.bake", "pipeline.images", "pipeline.usd",
+                   "pipeline.cubemap", "pipeline.scene")
+
+
+def preload_worker_modules() -> list[str]:
+    """Import the stage modules and start numba (one cached kernel) in this process; returns
+    the modules that failed to import (a worker then fails its asset with its own error).
+    Nothing here starts a thread or an Embree device, so forking afterwards stays safe."""
+    import importlib
+
+    failed = []
+    for name in _WORKER_MODULES:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            failed.append(name)
+    if "pipeline.bake" not in failed:  # numba's CPU target loads on its first compiled call (~0.3 s)
+        import numpy as np
+
+        from .kernels import fill_outside
+
+        fill_outside(np.zeros((1, 3), np.float32), np.zeros(1, np.bool_), np.zeros(3))
+    return failed
+
+
 def _run_local(pending, out_root, options, notify, finish) -> None:
     """N forked worker processes at a time, watched through their pipes."""
     ctx = mp.get_context("fork")  # the parent holds no native state worth protecting; fork starts fast
+    if pending:
+        preload_worker_modules()
     running: dict[str, _Running] = {}
     cores = cores_per_asset(min(options.jobs, len(pending)))
     while pending or running:
