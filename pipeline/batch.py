@@ -253,9 +253,10 @@ def _run_on_dask(pending, out_root, options, scheduler, notify, finish) -> None:
 
 
 # What every asset worker imports, imported once in the parent before it forks them: each worker
-# then inherits the modules instead of importing them anew. Measured in a fresh interpreter:
-# 2.3 s per worker (trimesh 0.66 s, pxr 0.45, numba 0.40 and its first compiled call 0.34,
-# pymeshlab 0.20), against a bake of 0.1-0.5 s for the demo's assets.
+# then inherits the modules instead of importing them anew (in a fresh interpreter: pxr 0.45 s,
+# numba 0.40 s and its first compiled call 0.34 s). Demo build, 6 assets, against not preloading:
+# bake stage 6.7-7.0 vs 8.3-8.4 s in all, wall 32.6-32.9 vs 33.5-34.8 s. The readers' trimesh and
+# pymeshlab are imported inside pipeline.mesh's functions, so they still load in each worker.
 _WORKER_MODULES = ("pipeline.mesh", "pipeline.decimate", "pipeline.normals", "pipeline.uv", "pipeline.tangents",
                    "pipeline.texels", "pipeline.queries", "pipeline.bake", "pipeline.images", "pipeline.usd",
                    "pipeline.cubemap", "pipeline.scene")
@@ -264,7 +265,8 @@ _WORKER_MODULES = ("pipeline.mesh", "pipeline.decimate", "pipeline.normals", "pi
 def preload_worker_modules() -> list[str]:
     """Import the stage modules and start numba (one cached kernel) in this process; returns
     the modules that failed to import (a worker then fails its asset with its own error).
-    Nothing here starts a thread or an Embree device, so forking afterwards stays safe."""
+    No Embree device and none of our thread pools is started here; numba's first call leaves
+    one helper thread of its own, with which forked workers run as before (the builds of tests/test_build.py, the demo).
     import importlib
 
     failed = []
