@@ -266,7 +266,8 @@ def preload_worker_modules() -> list[str]:
     """Import the stage modules and start numba (one cached kernel) in this process; returns
     the modules that failed to import (a worker then fails its asset with its own error).
     No Embree device and none of our thread pools is started here; numba's first call leaves
-    one helper thread of its own, with which forked workers run as before (the builds of tests/test_build.py, the demo).
+    one helper thread of its own, with which forked workers run as before (the builds of
+    tests/test_build.py, the demo)."""
     import importlib
 
     failed = []
