@@ -253,13 +253,13 @@ def _run_on_dask(pending, out_root, options, scheduler, notify, finish) -> None:
 
 
 # What every asset worker imports, imported once in the parent before it forks them: each worker
-# then inherits the modules instead of importing them anew (in a fresh interpreter: pxr 0.45 s,
-# numba 0.40 s and its first compiled call 0.34 s). Demo build, 6 assets, against not preloading:
-# bake stage 6.7-7.0 vs 8.3-8.4 s in all, wall 32.6-32.9 vs 33.5-34.8 s. The readers' trimesh and
-# pymeshlab are imported inside pipeline.mesh's functions, so they still load in each worker.
+# then inherits the modules instead of importing them anew (in a fresh interpreter: trimesh 0.62 s,
+# pxr 0.45 s, numba 0.40 s and its first compiled call 0.34 s, pymeshlab 0.25 s). The libraries
+# that our modules import inside their functions are listed too.
 _WORKER_MODULES = ("pipeline.mesh", "pipeline.decimate", "pipeline.normals", "pipeline.uv", "pipeline.tangents",
                    "pipeline.texels", "pipeline.queries", "pipeline.bake", "pipeline.images", "pipeline.usd",
-                   "pipeline.cubemap", "pipeline.scene")
+                   "pipeline.cubemap", "pipeline.scene",
+                   "trimesh", "pymeshlab", "manifold3d", "xatlas", "OpenImageIO", "scipy.sparse.csgraph", "scipy.spatial")
 
 
 def preload_worker_modules() -> list[str]:
