@@ -274,20 +274,25 @@ def preload_worker_modules() -> list[str]:
     for name in _WORKER_MODULES:
         try:
             importlib.import_module(name)
-        except ImportError:
+        except Exception:  # not fatal here: the worker that needs it reports its asset's stage and cause
             failed.append(name)
     if "pipeline.bake" not in failed:  # numba's CPU target loads on its first compiled call (~0.3 s)
         import numpy as np
 
         from .kernels import fill_outside
 
-        fill_outside(np.zeros((1, 3), np.float32), np.zeros(1, np.bool_), np.zeros(3))
+        try:
+            fill_outside(np.zeros((1, 3), np.float32), np.zeros(1, np.bool_), np.zeros(3))
+        except Exception:
+            failed.append("pipeline.kernels")
     return failed
 
 
 def _run_local(pending, out_root, options, notify, finish) -> None:
     """N forked worker processes at a time, watched through their pipes."""
-    ctx = mp.get_context("fork")  # the parent holds no native state worth protecting; fork starts fast
+    # fork starts fast and shares the preloaded modules; the parent starts no Embree device and
+    # none of our thread pools, so there is no native state a child could inherit half-held
+    ctx = mp.get_context("fork")
     if pending:
         preload_worker_modules()
     running: dict[str, _Running] = {}
