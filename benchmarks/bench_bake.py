@@ -828,9 +828,20 @@ def main(argv=None) -> int:
                     blender.bake(j)  # warm-up, as ours
                 log(f"{case.name}: Blender scene + warm-up bakes {now() - t_bl0:.1f} s")
             log(f"{case.name}: scene {t_scene:.2f} s, closest workers {t_pool:.2f} s, warm-up bakes {now() - t:.1f} s")
-            crow = results["cases"][case.name] = {"scene_build_s": t_scene, "pool_start_s": t_pool, "cage": case.cage, "res": {}}
+
+            def build_again():
+                with HiPolyScene(case.hi.positions, case.hi.faces):
+                    pass
+
+            # a second scene, in a process that has loaded its kernels (as every asset's worker
+            # after the first, and each one forked from a preloaded parent): what an asset pays
+            t_scene_warm, _, _, note_scene = timer.measure(build_again, f"scene build {case.name}")
+            crow = results["cases"][case.name] = {"scene_build_s": t_scene, "scene_build_warm_s": t_scene_warm,
+                                                  "pool_start_s": t_pool, "cage": case.cage, "res": {}}
             label_case = f"{case.name}->{case.lo.n_triangles // 1000}k"
-            table.add("setup", "HiPolyScene build (embreex BVH + pyembree2 mesh)", label_case, f"{t_scene:.3f} s")
+            table.add("setup", "HiPolyScene build, first in the process (with numba's start-up)", label_case, f"{t_scene:.3f} s")
+            table.add("setup", "HiPolyScene build again (embreex BVH + pyembree2 mesh)", label_case,
+                      f"{t_scene_warm:.3f} s ({note_scene})")
             table.add("setup", "closest-point workers start (first large call)", label_case, f"{t_pool:.2f} s")
             for j, res in enumerate(args.resolutions):
                 surface = case.surface(res)
@@ -898,14 +909,14 @@ def main(argv=None) -> int:
                     rb = r["blender"]
                     pr = np.array(rb["pairs"])
                     sp1 = float(np.median(pr[:, 1] / pr[:, 0]))
-                    sp2 = float(np.median(pr[:, 1] / (pr[:, 0] + t_scene)))
+                    sp2 = float(np.median(pr[:, 1] / (pr[:, 0] + t_scene_warm)))
                     rb["speedup"], rb["speedup_with_scene"], rb["speedup_best"] = sp1, sp2, rb["s"] / r["ray"]["s"]
                     table.add("3 Blender", "Cycles bake, bpy.ops.object.bake only (alternating with ours ray)", label,
                               f"{rb['s']:.2f} s (median {rb['median_s']:.2f}; {rb['runs']}); ours in those pairs: "
                               f"best {pr[:, 0].min():.2f} s, median {np.median(pr[:, 0]):.2f} s")
                     table.add("3 ratio", f"Blender / ours ray (bake_maps), median of {len(pr)} alternated pairs", label,
                               f"{sp1:.2f} (best / best {rb['speedup_best']:.2f})", f">= {GOAL_BLENDER_SPEEDUP}", ok(sp1 >= GOAL_BLENDER_SPEEDUP))
-                    table.add("3 ratio", "Blender / ours ray (HiPolyScene build + bake_maps)", label, f"{sp2:.2f}",
+                    table.add("3 ratio", "Blender / ours ray (HiPolyScene build again + bake_maps)", label, f"{sp2:.2f}",
                               f">= {GOAL_BLENDER_SPEEDUP}", ok(sp2 >= GOAL_BLENDER_SPEEDUP))
             if args.profile and case is cases[0]:
                 profile_bakes(case, scene, max(args.resolutions), padding, log)
