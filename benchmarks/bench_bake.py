@@ -833,8 +833,8 @@ def main(argv=None) -> int:
                 with HiPolyScene(case.hi.positions, case.hi.faces):
                     pass
 
-            # a second scene, in a process that has loaded its kernels (as every asset's worker
-            # after the first, and each one forked from a preloaded parent): what an asset pays
+            # a second scene, in a process that has built one before (numba started, kernels loaded):
+            # the scene's own cost, without the process's one-off start-up
             t_scene_warm, _, _, note_scene = timer.measure(build_again, f"scene build {case.name}")
             crow = results["cases"][case.name] = {"scene_build_s": t_scene, "scene_build_warm_s": t_scene_warm,
                                                   "pool_start_s": t_pool, "cage": case.cage, "res": {}}

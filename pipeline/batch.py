@@ -279,10 +279,10 @@ def preload_worker_modules() -> list[str]:
     if "pipeline.bake" not in failed:  # numba's CPU target loads on its first compiled call (~0.3 s)
         import numpy as np
 
-        from .kernels import fill_outside
+        from .bake import _fill_outside  # the bake's own call, so the overload it loads is the bake's
 
         try:
-            fill_outside(np.zeros((1, 3), np.float32), np.zeros(1, np.bool_), np.zeros(3))
+            _fill_outside(np.zeros((1, 3), np.float32), np.zeros(1, np.bool_), (0.5, 0.5, 1.0))
         except Exception:
             failed.append("pipeline.kernels")
     return failed
@@ -291,7 +291,7 @@ def preload_worker_modules() -> list[str]:
 def _run_local(pending, out_root, options, notify, finish) -> None:
     """N forked worker processes at a time, watched through their pipes."""
     # fork starts fast and shares the preloaded modules; the parent starts no Embree device and
-    # none of our thread pools, so there is no native state a child could inherit half-held
+    # none of our thread pools before it forks (numba's helper thread is its only extra one)
     ctx = mp.get_context("fork")
     if pending:
         preload_worker_modules()
