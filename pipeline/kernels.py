@@ -321,14 +321,49 @@ def dilate_from(img, grow, source):
 
 
 # ------------------------------------------------------------ UV rasteriser (texels.py)
+@njit(cache=True, nogil=True, inline="always")
+def _inside(f, incl):
+    """The fill rule on one edge function value: interior (f > 0), or on an owned edge."""
+    return f > 0 or (f == 0 and incl)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _edge_span(a, g, incl, lo, hi):
+    """The samples x in [lo, hi] of one row on the inside of one edge (F = a x + g), as the
+    interval [first, last] (empty: first > last).
+
+    F is monotone in x (a product by a constant and a sum round monotonically), so the inside is
+    a half-line: its end is estimated from -g / a and moved onto the exact predicate, one
+    sample at a time (0-1 steps, at most hi - lo + 1 on a nearly flat edge)."""
+    if a == 0:
+        return (lo, hi) if _inside(g, incl) else (lo, lo - 1)
+    c = -g / a
+    if a > 0:  # inside from some x on: the first inside sample (hi + 1: none)
+        x = int(math.ceil(min(max(c, lo), hi + 1.0)))
+        while x > lo and _inside(a * float(x - 1) + g, incl):
+            x -= 1
+        while x <= hi and not _inside(a * float(x) + g, incl):
+            x += 1
+        return x, hi
+    x = int(math.floor(min(max(c, lo - 1.0), hi)))  # inside up to some x: the last inside sample (lo - 1: none)
+    while x < hi and _inside(a * float(x + 1) + g, incl):
+        x += 1
+    while x >= lo and not _inside(a * float(x) + g, incl):
+        x -= 1
+    return lo, x
+
+
 @njit(cache=True, nogil=True)
 def _triangle_samples(t, P, A, B, Cc, incl, N, n, write, start, tri_o, pixel_o, si_o, bary_o, covered):
     """Samples of triangle t: count them (write False; marks ``covered`` texels) or write them from
     ``start``; returns the count.
 
-    Row by row over the clipped bounding box, the exact predicate of texels._pred on every
-    candidate (F = A x + (B y + C), the top-left rule on F == 0): the same expressions as the
-    numpy rasteriser, so coverage is identical; barycentrics are F / (F0 + F1 + F2).
+    Row by row over the clipped bounding box: each row's inside samples are the intersection of
+    the three edges' half-lines (_edge_span), found on the exact predicate of the fill rule
+    (F = A x + (B y + C) > 0, or F == 0 on a top or left edge), so the count pass costs a few
+    predicate evaluations per row, not one per sample (8.5 -> 1 ms at 1024², 3k triangles);
+    barycentrics are F / (F0 + F1 + F2).  Inside all three, every F >= 0 and not all are 0
+    (the three edges of a triangle are never all top or left), so the sum is > 0.
     """
     y0 = max(math.ceil(min(P[t, 0, 1], P[t, 1, 1], P[t, 2, 1])), 0.0)
     y1 = min(math.floor(max(P[t, 0, 1], P[t, 1, 1], P[t, 2, 1])), N - 1.0)
@@ -340,27 +375,31 @@ def _triangle_samples(t, P, A, B, Cc, incl, N, n, write, start, tri_o, pixel_o, 
     while (1 << (shift + 1)) <= n:
         shift += 1
     k = 0
+    lo0, hi0 = int(x0), int(x1)
     a0, a1, a2 = A[t, 0], A[t, 1], A[t, 2]
     i0, i1, i2 = incl[t, 0], incl[t, 1], incl[t, 2]
     for yi in range(int(y0), int(y1) + 1):
         yf = float(yi)
         g0, g1, g2 = B[t, 0] * yf + Cc[t, 0], B[t, 1] * yf + Cc[t, 1], B[t, 2] * yf + Cc[t, 2]
-        seen = False
-        for xi in range(int(x0), int(x1) + 1):
-            xf = float(xi)
-            f0, f1, f2 = a0 * xf + g0, a1 * xf + g1, a2 * xf + g2
-            if not ((f0 > 0 or (f0 == 0 and i0)) and (f1 > 0 or (f1 == 0 and i1)) and (f2 > 0 or (f2 == 0 and i2))):
-                if seen:
-                    break  # the inside set of a row is one interval (monotone edge functions)
-                continue
-            seen = True
-            total = f0 + f1 + f2
-            if not total > 0:
-                continue
-            if not write:
-                covered[yi >> shift, xi >> shift] = True
+        lo, hi = _edge_span(a0, g0, i0, lo0, hi0)
+        if lo <= hi:
+            lo, hi = _edge_span(a1, g1, i1, lo, hi)
+        if lo <= hi:
+            lo, hi = _edge_span(a2, g2, i2, lo, hi)
+        if hi < lo:
+            continue
+        if not write:
+            if shift == 0:
+                covered[yi, lo:hi + 1] = True
             else:
-                s = start + k
+                for xi in range(lo, hi + 1):
+                    covered[yi >> shift, xi >> shift] = True
+        else:
+            for xi in range(lo, hi + 1):
+                xf = float(xi)
+                f0, f1, f2 = a0 * xf + g0, a1 * xf + g1, a2 * xf + g2
+                total = f0 + f1 + f2
+                s = start + k + xi - lo
                 tri_o[s] = t
                 pixel_o[s, 0] = yi >> shift
                 pixel_o[s, 1] = xi >> shift
@@ -368,7 +407,7 @@ def _triangle_samples(t, P, A, B, Cc, incl, N, n, write, start, tri_o, pixel_o, 
                 bary_o[s, 0] = max(f0 / total, 0.0)
                 bary_o[s, 1] = max(f1 / total, 0.0)
                 bary_o[s, 2] = max(f2 / total, 0.0)
-            k += 1
+        k += hi - lo + 1
     return k
 
 

@@ -290,3 +290,48 @@ def test_border_pass_follows_the_scan_and_threads_change_nothing():
         border = one.pixel[k:]
         assert not coverage_mask(plain)[border[:, 0], border[:, 1]].any()
         assert np.array_equal(coverage_mask(one), coverage_mask(two))
+
+
+def _brute_force_samples(uv, res, spp):
+    """Every (triangle, sample key) whose sample passes the fill rule on all three edges, each
+    sample of the map tested with the rasteriser's own edge coefficients and expression
+    F = A x + (B y + C) (texels._edge_setup), in numpy; only samples in the triangle's
+    bounding box count (rounding can put F >= 0 on a sample just beyond a corner)."""
+    n = int(round(np.sqrt(spp)))
+    N = res * n
+    P = np.empty_like(uv)
+    P[..., 0] = uv[..., 0] * N - 0.5
+    P[..., 1] = (1.0 - uv[..., 1]) * N - 0.5
+    A, B, Cc, incl, valid = T._edge_setup(P)
+    found = set()
+    ys, xs = np.meshgrid(np.arange(N, dtype=np.float64), np.arange(N, dtype=np.float64), indexing="ij")
+    for t in np.flatnonzero(valid):
+        inside = ((ys >= np.ceil(P[t, :, 1].min())) & (ys <= np.floor(P[t, :, 1].max()))
+                  & (xs >= np.ceil(P[t, :, 0].min())) & (xs <= np.floor(P[t, :, 0].max())))
+        for e in range(3):
+            f = A[t, e] * xs + (B[t, e] * ys + Cc[t, e])
+            inside &= (f > 0) | ((f == 0) & incl[t, e])
+        yi, xi = np.nonzero(inside)
+        key = ((yi // n) * res + xi // n) * spp + (yi % n) * n + xi % n
+        found.update(zip([int(t)] * key.size, key.tolist()))
+    return found
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.integers(0, 2**32 - 1), st.sampled_from([1, 4, 16]), st.sampled_from([5, 16, 37]), st.booleans())
+def test_row_spans_match_the_fill_rule_on_every_sample(seed, spp, res, on_grid):
+    """The scan finds each row's span from the edges' half-lines (kernels._edge_span): it must
+    give exactly the samples the fill rule accepts, one by one — including corners on sample
+    centres (on_grid) and nearly horizontal or vertical edges."""
+    rng = np.random.default_rng(seed)
+    m = int(rng.integers(1, 12))
+    uv = rng.random((m, 3, 2)) * rng.uniform(0.05, 1.2) + rng.uniform(-0.1, 0.5, (m, 1, 2))
+    side = res * int(round(np.sqrt(spp)))
+    if on_grid:  # corners on sample centres: edges run through samples, F == 0 there
+        uv = (np.round(uv * side - 0.5) + 0.5) / side
+    uv[::3, 1] = uv[::3, 0] + rng.choice([0.0, 1e-13, -1e-15]) * np.array([1.0, 0.0]) + np.array([0.3, 1e-14])
+    uv[1::3, 1, 0] = uv[1::3, 0, 0] + 1e-14  # nearly vertical
+    s = rasterize_uv(uv, res, spp)
+    got = set(zip(s.triangle.tolist(), keys(s).tolist()))
+    assert len(got) == s.count
+    assert got == _brute_force_samples(uv, res, spp)
