@@ -13,7 +13,15 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, nogil=True)
+def kernel(**options):
+    """numba's njit as every kernel here uses it: cached, GIL released, and numpy's error model:
+    a float division by zero gives inf or NaN (as in numpy) instead of a check and a raise on
+    every division. The kernels guard their divisions themselves; the checks cost the tangent
+    shading 52 -> 40 ns per sample, with bit-identical maps (/tmp/s7/shadev.py)."""
+    return njit(cache=True, nogil=True, error_model="numpy", **options)
+
+
+@kernel()
 def _nearest_covered(mask, texels, radius):
     h, w = mask.shape
     # 1. the uncovered texels within chessboard distance `texels` of a covered one: the mask
@@ -117,7 +125,7 @@ def nearest_covered(mask: np.ndarray, texels: int) -> tuple[np.ndarray, np.ndarr
 # reference functions of bake.py (normalize_rows, tangent_basis, encode_tangent_space).
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _unit3(x, y, z, min_length):
     length = math.sqrt(x * x + y * y + z * z)
     if length > min_length:
@@ -125,7 +133,7 @@ def _unit3(x, y, z, min_length):
     return 0.0, 0.0, 1.0
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _lerp(table, t, b0, b1, b2, j):
     """Barycentric blend of value j of triangle t's three corners in a (m, 3, c) corner table.
 
@@ -135,7 +143,7 @@ def _lerp(table, t, b0, b1, b2, j):
     return b0 * table[t, 0, j] + b1 * table[t, 1, j] + b2 * table[t, 2, j]
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _lerp_position_normal(table, t, bary, s):
     """Sample s's interpolated position xyz and (unnormalised) normal xyz, table (m, 3, 6)."""
     b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
@@ -143,7 +151,7 @@ def _lerp_position_normal(table, t, bary, s):
             _lerp(table, t, b0, b1, b2, 3), _lerp(table, t, b0, b1, b2, 4), _lerp(table, t, b0, b1, b2, 5))
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _lerp_frame(frame, t, bary, s):
     """Sample s's interpolated tangent xyz, sign and normal xyz, frame (m, 3, 7)."""
     b0, b1, b2 = bary[s, 0], bary[s, 1], bary[s, 2]
@@ -152,7 +160,7 @@ def _lerp_frame(frame, t, bary, s):
             _lerp(frame, t, b0, b1, b2, 6))
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def lo_points(table, tri, bary, a, b, p_out, n_out, min_length):
     """Samples [a, b): lo-poly position and unit normal. table: (m, 3, 6) per corner xyz | normal."""
     for s in range(a, b):
@@ -161,7 +169,7 @@ def lo_points(table, tri, bary, a, b, p_out, n_out, min_length):
         n_out[s, 0], n_out[s, 1], n_out[s, 2] = _unit3(nx, ny, nz, min_length)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def lo_points_scene(table, tri, bary, a, b, origin, scale, out, valid):
     """Samples [a, b): lo-poly position as lo_points gives it, re-centred and scaled into the
     scene's frame ((p - origin) * scale, float64) for the closest-point queries; a non-finite
@@ -180,7 +188,7 @@ def lo_points_scene(table, tri, bary, a, b, origin, scale, out, valid):
             out[s, 0] = out[s, 1] = out[s, 2] = 0.0
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def sample_heights(table, lo_tri, lo_bary, a, b, pos_c, faces, hi_tri, hi_bary, origin, scale, min_length, height):
     """Samples [a, b): signed distance (q - p) . n from the lo-poly point p along its unit normal n
     (as lo_points) to the hi-poly point q = sum_j hi_bary[s, j] * corner j of face hi_tri[s] of
@@ -199,7 +207,7 @@ def sample_heights(table, lo_tri, lo_bary, a, b, pos_c, faces, hi_tri, hi_bary, 
         height[s] = (q[0] - px) * nx + (q[1] - py) * ny + (q[2] - pz) * nz
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _hi_normal(hn, tri, bary, s, min_length):
     """Unit hi-poly normal at sample s: barycentric blend of hn[tri[s]] (9 = 3 corners x xyz)."""
     h = tri[s]
@@ -210,7 +218,7 @@ def _hi_normal(hn, tri, bary, s, min_length):
     return _unit3(x, y, z, min_length)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _encode_tangent(T0, T1, T2, sg, N0, N1, N2, x, y, z, min_length, min_det):
     """t = normalize(M^-1 n) for M = [T, sign N x T, N], f = lo frame (T xyz, sign, N xyz); a
     singular basis (or a vector too short) gives +Z. See bake.encode_tangent_space."""
@@ -241,7 +249,7 @@ def _encode_tangent(T0, T1, T2, sg, N0, N1, N2, x, y, z, min_length, min_det):
 SHADE_BLOCK = 1024
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _touch_normals(hn, tri, a, b):
     """Read hn's rows for hits tri[a:b] (skipping tri < 0) so they are in cache; returns a value
     that depends on them, so that the reads are kept."""
@@ -253,7 +261,7 @@ def _touch_normals(hn, tri, a, b):
     return touched
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, want_tan, min_length, min_det):
     """Samples [a, b): hi-poly unit normal (object space) and its MikkTSpace tangent-space encoding.
 
@@ -275,7 +283,7 @@ def shade(hn, tri, bary, frame, lo_tri, lo_bary, a, b, n_obj, n_tan, want_obj, w
     return touched
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def shade_into_maps(hn, tri, bary, first, frame, lo_tri, lo_bary, pixel, res, a, b, img_obj, img_tan, want_obj,
                     want_tan, min_length, min_det):
     """``shade`` for one sample per texel, written straight into the encoded maps (v * 0.5 + 0.5)
@@ -303,7 +311,7 @@ def shade_into_maps(hn, tri, bary, first, frame, lo_tri, lo_bary, pixel, res, a,
     return touched
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def fill_outside(img, covered, fill):
     """Texels outside ``covered`` (flat (res*res,)) of img (res*res, c) get ``fill`` (c,)."""
     for i in range(img.shape[0]):
@@ -312,7 +320,7 @@ def fill_outside(img, covered, fill):
                 img[i, j] = fill[j]
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def dilate_from(img, grow, source):
     """The dilation as indices (nearest_covered): img[grow] = img[source], row by row."""
     for i in range(grow.shape[0]):
@@ -321,13 +329,13 @@ def dilate_from(img, grow, source):
 
 
 # ------------------------------------------------------------ UV rasteriser (texels.py)
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _inside(f, incl):
     """The fill rule on one edge function value: interior (f > 0), or on an owned edge."""
     return f > 0 or (f == 0 and incl)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _edge_span(a, g, incl, lo, hi):
     """The samples x in [lo, hi] of one row on the inside of one edge (F = a x + g), as the
     interval [first, last] (empty: first > last).
@@ -353,7 +361,7 @@ def _edge_span(a, g, incl, lo, hi):
     return lo, x
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _triangle_samples(t, P, A, B, Cc, incl, N, n, write, start, tri_o, pixel_o, si_o, bary_o, covered):
     """Samples of triangle t: count them (write False; marks ``covered`` texels) or write them from
     ``start``; returns the count.
@@ -411,7 +419,7 @@ def _triangle_samples(t, P, A, B, Cc, incl, N, n, write, start, tri_o, pixel_o, 
     return k
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def raster_count(ids, P, A, B, Cc, incl, N, n, counts, covered):
     """counts[i] = number of samples of triangle ids[i]; covered (res, res) marks their texels."""
     dummy_i = np.empty(0, np.int32)
@@ -422,7 +430,7 @@ def raster_count(ids, P, A, B, Cc, incl, N, n, counts, covered):
                                       covered)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def raster_fill(ids, offsets, P, A, B, Cc, incl, N, n, tri_o, pixel_o, si_o, bary_o):
     """Write the samples of triangle ids[i] from offsets[i] (raster_count's running sum)."""
     no_cover = np.zeros((1, 1), np.bool_)
@@ -430,7 +438,7 @@ def raster_fill(ids, offsets, P, A, B, Cc, incl, N, n, tri_o, pixel_o, si_o, bar
         _triangle_samples(ids[i], P, A, B, Cc, incl, N, n, True, offsets[i], tri_o, pixel_o, si_o, bary_o, no_cover)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def border_candidates(T, ids, uncovered_bits, res):
     """(triangle, row, col) of every uncovered texel whose open square meets triangle ids[i]'s.
 
@@ -493,7 +501,7 @@ def border_candidates(T, ids, uncovered_bits, res):
     return tri[:k], rows[:k], cols[:k]
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def border_samples(T, tri, rows, cols, res, offsets, degenerate_rel):
     """The conservative pass's samples from border_candidates' (triangle, row, col): each texel
     takes the candidate triangle nearest to its centre (ties: lower triangle id, then the
@@ -558,7 +566,7 @@ def border_samples(T, tri, rows, cols, res, offsets, degenerate_rel):
 
 
 # ------------------------------------------------------------ Embree ray batches (queries.py)
-@njit(cache=True, nogil=True)
+@kernel()
 def ray_prep(o, d, tmax, origin, scale, o32, d32, tfar):
     """Embree's float32 inputs for rays o + t d (object space): re-centred and scaled origins,
     unit directions, tfar = tmax * scale. Returns a bool mask of usable rays; the others get a
@@ -583,7 +591,7 @@ def ray_prep(o, d, tmax, origin, scale, o32, d32, tfar):
     return ok
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def ray_post(prim, u, v, tfar, ok, scale, hit, tri, bary, t):
     """Embree's results as hit mask, triangle (-1 on a miss), convex barycentrics and object-space t.
 
@@ -611,7 +619,7 @@ def ray_post(prim, u, v, tfar, ok, scale, hit, tri, bary, t):
         t[i] = tfar[i] / scale
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def cage_rays(table, tri, bary, a, b, cage, origin, scale, min_length, o32, d32, tfar):
     """Rays [a, b) of the bake's cage in Embree space: from p + cage n along -n, tfar 2 cage.
 
@@ -640,7 +648,7 @@ def cage_rays(table, tri, bary, a, b, cage, origin, scale, min_length, o32, d32,
 
 
 # ------------------------------------------------------------ map assembly (bake.py)
-@njit(cache=True, nogil=True)
+@kernel()
 def scatter_map(img, res, pixel, values, scale, offset):
     """img (res*res, c): texel pixel[i] (row, col) = values[:, i] * scale + offset (one sample per texel)."""
     c = img.shape[1]
@@ -651,7 +659,7 @@ def scatter_map(img, res, pixel, values, scale, offset):
 
 
 # ------------------------------------------------------------ closest point on a triangle (queries.py)
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _segment(px, py, pz, ax, ay, az, bx, by, bz):
     """Closest point of segment a-b to p: (t, qx, qy, qz, squared distance)."""
     ex, ey, ez = bx - ax, by - ay, bz - az
@@ -663,7 +671,7 @@ def _segment(px, py, pz, ax, ay, az, bx, by, bz):
     return t, qx, qy, qz, 0.0 + rx * rx + ry * ry + rz * rz
 
 
-@njit(cache=True, nogil=True, inline="always")
+@kernel(inline="always")
 def _closest_point(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz, degenerate_rel):
     """Closest point q of triangle abc to p, in scalars (2-D callers pass z = 0, which changes
     no bit): returns (bary0, bary1, bary2, qx, qy, qz, distance). The projection onto the plane
@@ -702,7 +710,7 @@ def _closest_point(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz, degenerate_re
     return b0, b1, b2, qx, qy, qz, math.sqrt(0.0 + rx * rx + ry * ry + rz * rz)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def closest_on_triangles(points, corners, degenerate_rel, closest, bary, dist):
     """queries.closest_point_on_triangles, one point at a time (see there for the contract).
 
@@ -719,7 +727,7 @@ def closest_on_triangles(points, corners, degenerate_rel, closest, bary, dist):
             closest[i, 2] = qz
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def closest_on_mesh(points, pos, faces, tri, degenerate_rel, closest, bary, dist):
     """closest_on_triangles with the triangles given as mesh face ids: tri (k,) into faces (m, 3)
     of pos (n, 3); no (k, 3, 3) array of corners."""
@@ -733,7 +741,7 @@ def closest_on_mesh(points, pos, faces, tri, degenerate_rel, closest, bary, dist
 
 
 # ------------------------------------------------------------ tangent vs object map check (bake.py)
-@njit(cache=True, nogil=True)
+@kernel()
 def decode_angles(tangent_map, object_map, pixel, frame, tri, bary, min_length, out):
     """out[i]: degrees between the object-space map and the tangent-space map decoded as a
     MikkTSpace shader does (normalize(t.x T + t.y B + t.z N), unnormalised interpolated T, N,
@@ -759,7 +767,7 @@ def decode_angles(tangent_map, object_map, pixel, frame, tri, bary, min_length, 
 # ------------------------------------------------------------------ closest-point candidates
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def mark_point_cells(points, lo, cell, reach, dims, grid):
     """grid[i, j, k] = 1 for every cell (size ``cell``, from ``lo``) within the box of half-size
     ``reach`` around some point: a triangle within ``reach`` of a point has a point in such a cell."""
@@ -773,7 +781,7 @@ def mark_point_cells(points, lo, cell, reach, dims, grid):
                     grid[a, b, c] = 1
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _cell_range(x0, x1, lo, cell, n):
     """Cells [a, b] of the interval [x0, x1] on one axis (a > b: outside the grid)."""
     f0 = math.floor((x0 - lo) / cell)
@@ -783,7 +791,7 @@ def _cell_range(x0, x1, lo, cell, n):
     return max(int(f0), 0), min(int(f1), n - 1)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def triangles_near_cells(pos, faces, lo, cell, dims, grid, near):
     """near[t] = True for the triangles whose bounding box overlaps a marked cell (all those within
     the marking reach of a point; boxes outside the grid are never near)."""
@@ -798,7 +806,7 @@ def triangles_near_cells(pos, faces, lo, cell, dims, grid, near):
         near[t] = _any_marked(grid, a0, a1, b0, b1, c0, c1)
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def _any_marked(grid, a0, a1, b0, b1, c0, c1):
     """Some cell of the box [a0, a1] x [b0, b1] x [c0, c1] is marked (an empty range: False)."""
     for a in range(a0, a1 + 1):
@@ -809,7 +817,7 @@ def _any_marked(grid, a0, a1, b0, b1, c0, c1):
     return False
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def compact_vertices(pos, faces):
     """(positions, faces) of the triangles ``faces`` (m, 3) with only the vertices they use, in
     the order of first use, the faces renumbered (same dtype)."""
@@ -832,7 +840,7 @@ def compact_vertices(pos, faces):
     return pos_out, faces_out
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def block_boxes(pos, faces, block):
     """(ceil(m / block), 6) bounding boxes (min xyz, max xyz) of consecutive runs of ``block``
     triangles: where the triangles are in spatial (Morton) order, each box is small."""
@@ -852,7 +860,7 @@ def block_boxes(pos, faces, block):
     return out
 
 
-@njit(cache=True, nogil=True)
+@kernel()
 def triangles_near_cells_blocked(pos, faces, boxes, block, max_cells, a, b, lo, cell, dims, grid, near):
     """triangles_near_cells for the triangles of blocks [a, b) (``block_boxes``), skipping every
     block whose box meets no marked cell (none of its triangles can) — unless the box spans more
