@@ -369,8 +369,18 @@ def spatial_face_order(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def spatially_ordered(mesh: Mesh) -> Mesh:
-    """The same mesh with its faces in spatial_face_order (the bake's hi-poly)."""
-    return Mesh(mesh.positions, mesh.faces[spatial_face_order(mesh.positions, mesh.faces)])
+    """The same surface with its faces in spatial_face_order and its vertices renumbered in the
+    order those faces first use them (vertices no face uses are left out): the bake's hi-poly.
+
+    With the vertices in face order too, the passes that read a run of triangles' corners read
+    nearby memory: the ray misses' closest points at 832k triangles (Loop-subdivided armadillo,
+    1,174 points) 42 -> 34 ms, its candidate pass 15 -> 8 ms and vertex compaction 6.9 -> 2.6 ms
+    (medians of 12; /tmp/s7/vorder2.py), with the same triangles and barycentrics."""
+    from .kernels import compact_vertices
+
+    faces = np.ascontiguousarray(mesh.faces[spatial_face_order(mesh.positions, mesh.faces)], dtype=np.int64)
+    positions, faces = compact_vertices(np.ascontiguousarray(mesh.positions, dtype=np.float64), faces)
+    return Mesh(positions, faces)
 
 
 def load_mesh(path: Path, up_axis: str = "Y", max_triangles: int = C.MAX_INPUT_TRIANGLES) -> tuple[Mesh, HygieneReport]:

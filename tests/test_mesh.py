@@ -169,3 +169,18 @@ def test_spatial_face_order_is_a_stable_permutation_on_degenerate_inputs():
     assert spatial_face_order(p, same).tolist() == [0, 1, 2, 3, 4]
     far = p * 1e30 + 1e300  # extreme coordinates stay finite and ordered
     assert sorted(spatial_face_order(far, np.array([[0, 1, 2], [2, 1, 0]])).tolist()) == [0, 1]
+
+
+def test_spatially_ordered_keeps_the_triangles_and_numbers_vertices_by_first_use():
+    from pipeline.mesh import Mesh, spatial_face_order, spatially_ordered
+
+    rng = np.random.default_rng(4)
+    p = rng.random((60, 3))
+    f = np.array([rng.choice(50, 3, replace=False) for _ in range(80)])  # vertices 50..59 unused
+    m = spatially_ordered(Mesh(p, f))
+    order = spatial_face_order(p, f)
+    assert np.array_equal(m.positions[m.faces], p[f[order]])  # the same corners, bit for bit
+    flat = m.faces.ravel()
+    _, first = np.unique(flat, return_index=True)
+    assert np.array_equal(flat[np.sort(first)], np.arange(m.n_vertices))  # numbered by first use
+    assert m.n_vertices == np.unique(f).size and m.faces.dtype == np.int64

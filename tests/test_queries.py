@@ -217,13 +217,15 @@ def test_triangles_near_cells_keeps_every_triangle_within_reach():
         assert not (within & ~near).any()  # never drops a triangle within reach
         assert near.sum() < len(F) or reach > 0.3  # and does cull
         # by blocks of triangles (in spatial order and not): exactly the same set
-        for faces in (spatially_ordered(Mesh(V, F)).faces.astype(np.uint32), F):
+        ordered = spatially_ordered(Mesh(V, F))
+        for pos, faces in ((ordered.positions, ordered.faces.astype(np.uint32)), (V, F)):
             plain = np.empty(len(F), np.bool_)
-            kernels.triangles_near_cells(V, faces, lo, cell, dims, grid, plain)
+            kernels.triangles_near_cells(pos, faces, lo, cell, dims, grid, plain)
+            assert plain.sum() == near.sum()  # the same surface: as many triangles near
             for block, max_cells in ((16, 512), (7, 4), (64, 10**9)):
-                boxes = kernels.block_boxes(V, faces, block)
+                boxes = kernels.block_boxes(pos, faces, block)
                 blocked = np.empty(len(F), np.bool_)
-                kernels.triangles_near_cells_blocked(V, faces, boxes, block, max_cells, 0, len(boxes), lo, cell, dims,
+                kernels.triangles_near_cells_blocked(pos, faces, boxes, block, max_cells, 0, len(boxes), lo, cell, dims,
                                                      grid, blocked)
                 assert np.array_equal(blocked, plain)
 
