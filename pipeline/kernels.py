@@ -17,7 +17,8 @@ def kernel(**options):
     """numba's njit as every kernel here uses it: cached, GIL released, and numpy's error model:
     a float division by zero gives inf or NaN (as in numpy) instead of a check and a raise on
     every division. The kernels guard their divisions themselves; the checks cost the tangent
-    shading 52 -> 40 ns per sample, with bit-identical maps (/tmp/s7/shadev.py)."""
+    shading 52 -> 40 ns per sample (medians of 15 runs, alternated in one process, over the 583k
+    samples of the 52k armadillo at 1024²), with bit-identical maps."""
     return njit(cache=True, nogil=True, error_model="numpy", **options)
 
 
@@ -369,7 +370,7 @@ def _triangle_samples(t, P, A, B, Cc, incl, N, n, write, start, tri_o, pixel_o, 
     Row by row over the clipped bounding box: each row's inside samples are the intersection of
     the three edges' half-lines (_edge_span), found on the exact predicate of the fill rule
     (F = A x + (B y + C) > 0, or F == 0 on a top or left edge), so the count pass costs a few
-    predicate evaluations per row, not one per sample (8.5 -> 1 ms at 1024², 3k triangles);
+    predicate evaluations per row, not one per sample (8.5 -> 3 ms at 1024², 3k triangles);
     barycentrics are F / (F0 + F1 + F2).  Inside all three, every F >= 0 and not all are 0
     (the three edges of a triangle are never all top or left), so the sum is > 0.
     """

@@ -375,7 +375,7 @@ def spatially_ordered(mesh: Mesh) -> Mesh:
     With the vertices in face order too, the passes that read a run of triangles' corners read
     nearby memory: the ray misses' closest points at 832k triangles (Loop-subdivided armadillo,
     1,174 points) 42 -> 34 ms, its candidate pass 15 -> 8 ms and vertex compaction 6.9 -> 2.6 ms
-    (medians of 12; /tmp/s7/vorder2.py), with the same triangles and barycentrics."""
+    (medians of 12 alternated runs), with the same triangles and barycentrics."""
     from .kernels import compact_vertices
 
     faces = np.ascontiguousarray(mesh.faces[spatial_face_order(mesh.positions, mesh.faces)], dtype=np.int64)

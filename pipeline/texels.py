@@ -17,7 +17,9 @@ triangle (llvmpipe snaps vertices to 1/256 texel) and its barycentrics were off
 by up to 4e-5 (float32 interpolation).  So: exact (float64 edge functions with
 identical bits on both sides of a shared edge), barycentrics rather than
 interpolated attributes, 4 and 16 samples per texel without MSAA resolve rules,
-and no GL context.
+and no GL context.  (Those were the first, numpy rasteriser's times; the compiled row-span
+scan now rasterises the bench's 3k-triangle layout at 2048², 2.5 M samples, in 0.03-0.05 s with
+``conservative``, on 2 threads.)
 
 Conventions (one place, here):
 - UV origin lower-left; image row 0 is the top row: ``row = floor((1 - v) * res)``,
