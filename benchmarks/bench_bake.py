@@ -25,7 +25,9 @@ One run, the same inputs for every figure:
    uvs and our corner normals as custom split normals, hi-poly with our corner normals, CPU,
    1 sample, tangent space, selected to active, cage extrusion = our cage, max ray distance =
    2 x cage (our ray length), margin = our padding; only ``bpy.ops.object.bake`` is timed.
-   Blender / ours against bake_maps alone and against HiPolyScene build + bake_maps.
+   Blender / ours against bake_maps alone and against HiPolyScene build + bake_maps; Blender's
+   bake call carries its scene sync and BVH build, timed apart as a 16^2 bake call (next to no
+   rays), so a third ratio takes that off Blender's side as bake_maps has none.
 4. accuracy: a sphere with an analytic relief r(u) = 1 + A sin(K u_x) sin(K u_y) sin(K u_z)
    (u the unit direction: smooth everywhere, unlike a sin(k theta) sin(k phi) field, whose normal
    is discontinuous at the poles), icosphere level 7 (328k triangles) carrying its exact vertex
@@ -81,6 +83,9 @@ RELIEF_AMP, RELIEF_FREQ, SPHERE_LEVEL = 0.02, 12.0, 7
 GOAL_RAY_FRACTION = 0.5
 GOAL_CLOSEST_FRACTION = 0.5
 GOAL_BLENDER_SPEEDUP = 5.0
+# Blender's bake call also syncs the scene and builds its BVH: a bake this small casts next to no
+# rays, so its time is that per-call cost, which the third Blender ratio takes off.
+BLENDER_PROBE_RES = 16
 GOAL_RSS_GB = 3.0
 
 
@@ -397,7 +402,9 @@ def blender_inputs(case, resolutions, padding, repeat, path: Path) -> None:
         threads=0,
     )
     for j, res in enumerate(resolutions):
-        arrays[f"lo_uvs_{j}"] = case.layouts[res][0].reshape(-1, 2).astype(np.float32)
+        # a resolution without its own layout (the fixed-cost probe) takes the finest one's
+        uv = case.layouts[res][0] if res in case.layouts else case.layouts[max(case.layouts)][0]
+        arrays[f"lo_uvs_{j}"] = uv.reshape(-1, 2).astype(np.float32)
     np.savez(path, **arrays)
 
 
@@ -823,10 +830,12 @@ def main(argv=None) -> int:
             blender = None
             if not args.skip_blender:
                 t_bl0 = now()
-                blender = BlenderServer(case, args.resolutions, padding, args.bpy_python, tmp)
-                for j in range(len(args.resolutions)):
+                blender = BlenderServer(case, list(args.resolutions) + [BLENDER_PROBE_RES], padding, args.bpy_python, tmp)
+                for j in range(len(args.resolutions) + 1):
                     blender.bake(j)  # warm-up, as ours
-                log(f"{case.name}: Blender scene + warm-up bakes {now() - t_bl0:.1f} s")
+                probe = [blender.bake(len(args.resolutions))[0] for _ in range(args.repeat)]
+                log(f"{case.name}: Blender scene + warm-up bakes {now() - t_bl0:.1f} s; "
+                    f"{BLENDER_PROBE_RES}^2 bake calls {np.round(probe, 3).tolist()} s")
             log(f"{case.name}: scene {t_scene:.2f} s, closest workers {t_pool:.2f} s, warm-up bakes {now() - t:.1f} s")
 
             def build_again():
@@ -843,6 +852,10 @@ def main(argv=None) -> int:
             table.add("setup", "HiPolyScene build again (embreex BVH + pyembree2 mesh)", label_case,
                       f"{t_scene_warm:.3f} s ({note_scene})")
             table.add("setup", "closest-point workers start (first large call)", label_case, f"{t_pool:.2f} s")
+            if blender is not None:
+                crow["blender_probe_s"] = probe
+                table.add("setup", f"Blender bake call at {BLENDER_PROBE_RES}^2 (its scene sync + BVH build)", label_case,
+                          f"{min(probe):.3f} s (median {np.median(probe):.3f} of {len(probe)})")
             for j, res in enumerate(args.resolutions):
                 surface = case.surface(res)
                 label = f"{label_case} {res}^2"
@@ -918,6 +931,10 @@ def main(argv=None) -> int:
                               f"{sp1:.2f} (best / best {rb['speedup_best']:.2f})", f">= {GOAL_BLENDER_SPEEDUP}", ok(sp1 >= GOAL_BLENDER_SPEEDUP))
                     table.add("3 ratio", "Blender / ours ray (HiPolyScene build again + bake_maps)", label, f"{sp2:.2f}",
                               f">= {GOAL_BLENDER_SPEEDUP}", ok(sp2 >= GOAL_BLENDER_SPEEDUP))
+                    sp3 = float(np.median((pr[:, 1] - np.median(probe)) / pr[:, 0]))
+                    rb["speedup_without_scene"] = sp3
+                    table.add("3 ratio", f"(Blender - its {BLENDER_PROBE_RES}^2 call) / ours ray (bake_maps): neither side's scene",
+                              label, f"{sp3:.2f}")
             if args.profile and case is cases[0]:
                 profile_bakes(case, scene, max(args.resolutions), padding, log)
             raw_cl.close()
