@@ -110,6 +110,16 @@ def _grid_side(spp: int) -> int:
 
 
 # ---------------------------------------------------------------- rasteriser
+def sample_space(uv: np.ndarray, samples_per_side: int) -> np.ndarray:
+    """uv points (..., 2) in the rasteriser's sample space (x = column, y = row, y down): the
+    integer point (x, y) is the sample in sample-column x, sample-row y of a map with
+    ``samples_per_side`` samples per side."""
+    P = np.empty_like(uv)
+    P[..., 0] = uv[..., 0] * samples_per_side - 0.5
+    P[..., 1] = (1.0 - uv[..., 1]) * samples_per_side - 0.5
+    return P
+
+
 def _edge_setup(P: np.ndarray):
     """Edge functions of triangles P (m,3,2) in sample space (x = column, y = row, y down).
 
@@ -178,9 +188,7 @@ def rasterize_uv(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int
     N = res * n
     usable = (np.abs(uv) <= C.UV_MAX_ABS).all(axis=(1, 2))  # False for NaN too
     uv = np.where(usable[:, None, None], uv, 0.0)
-    P = np.empty_like(uv)  # sample space: integer (x, y) is the sample in sample-column x, sample-row y
-    P[..., 0] = uv[..., 0] * N - 0.5
-    P[..., 1] = (1.0 - uv[..., 1]) * N - 0.5
+    P = sample_space(uv, N)
     A, B, Cc, incl, valid = _edge_setup(P)
     valid &= usable
 
