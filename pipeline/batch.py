@@ -31,6 +31,9 @@ from .build import STAGING_DIR, run_asset
 from .config import AssetJob
 
 MANIFEST = "manifest.json"
+# Manifest statuses of an asset whose output folder is complete ("warning": built, but its own
+# metrics show a defect; see build.run_asset). Anything else is "failed".
+BUILT_STATUSES = ("ok", "warning")
 DEFAULT_ASSET_TIMEOUT_S = 3600.0
 
 
@@ -82,7 +85,7 @@ def is_up_to_date(entry: dict | None, key: str | None, out_root: Path, name: str
     return (
         key is not None
         and entry is not None
-        and entry.get("status") == "ok"
+        and entry.get("status") in BUILT_STATUSES
         and entry.get("build_key") == key
         and (out_root / entry.get("output", f"{name}/{name}.usd")).is_file()
     )

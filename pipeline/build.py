@@ -260,6 +260,9 @@ def bake_asset_environment(folder: Path, name: str, hi, s) -> tuple[str | None, 
 def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | None = None, cores: int | None = None) -> dict:
     """Build one asset into out_root/<name>/ and return its manifest entry (never raises).
 
+    status: "ok"; "warning" when the asset was built but its own metrics show it broken
+    (``warnings`` lists why: decimate.DecimationReport.warnings); "failed" with ``error``.
+
     cores: how many cores this asset may use inside its stages (Embree threads and
     query processes); the batch divides the machine between concurrent assets.
     """
@@ -292,7 +295,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
         low_poly = job.low_poly_path()
         if low_poly is None:
             with clock.stage("decimate"):
-                simplified = simplify(hi, dec_options)
+                simplified = simplify(hi, dec_options, hygiene.watertight)
         else:  # a hand-made lo-poly: read and cleaned like the input, measured like a decimation
             with clock.stage("load_low_poly"):
                 simplified = Simplified(load_mesh(low_poly, s.up_axis, s.max_input_triangles)[0], 0, None)
@@ -338,12 +341,14 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
         with clock.stage("publish"):
             final = out_root / job.name
             replace_dir_atomically(staging, final)
+        warnings = dec.warnings()
         entry.update(
-            status="ok",
+            status="warning" if warnings else "ok",
+            warnings=warnings,
             output=f"{job.name}/{job.name}.usd",
             triangles={"input": hi.n_triangles, "output": lo.n_triangles},
             metrics={
-                "decimation": dec.as_dict(),
+                "decimation": {**dec.as_dict(), "cascade_triangles": simplified.cascade},
                 "hard_edges": int(normals.hard_edges.shape[0]),
                 "uv_charts": layout.n_charts,
                 "uv_utilization": layout.utilization,

@@ -31,12 +31,17 @@ def _build(args) -> int:
             scheduler=args.scheduler,
         )
     entries = {j.name: manifest["assets"][j.name] for j in jobs}
-    failed = [name for name, e in entries.items() if e["status"] != "ok"]
+    failed = [name for name, e in entries.items() if e["status"] == "failed"]
     for name in failed:
         print(f"error: {entries[name]['error']['message']}", file=sys.stderr)
+    warned = [name for name, e in entries.items() if e["status"] == "warning"]
+    for name in warned:
+        level = "error" if args.strict else "warning"
+        print(f"{level}: asset '{name}' [decimate_metrics]: {'; '.join(entries[name].get('warnings', []))}",
+              file=sys.stderr)
     if not args.quiet:
         print_summary(entries, out_root)
-    return EXIT_ASSET_FAILED if failed else EXIT_OK
+    return EXIT_ASSET_FAILED if failed or (args.strict and warned) else EXIT_OK
 
 
 def _bench(args) -> int:
@@ -92,6 +97,8 @@ def make_parser() -> argparse.ArgumentParser:
                    help="run assets as tasks on a Dask distributed cluster (e.g. tcp://host:8786); OUT must be "
                    "a shared path every worker sees")
     b.add_argument("--force", action="store_true", help="rebuild assets whose inputs and settings are unchanged")
+    b.add_argument("--strict", action="store_true",
+                   help="exit 1 also when an asset was built with status 'warning' (its own metrics show a defect)")
     b.add_argument("--quiet", "-q", action="store_true", help="no progress display or summary table")
     b.set_defaults(func=_build)
 

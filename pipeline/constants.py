@@ -38,11 +38,39 @@ MAX_ERROR_SEARCH_STEPS = 8
 MAX_ERROR_BUDGET_TOLERANCE = 1.10
 # First budget tried in max-error mode (the power-law model then predicts the next).
 MAX_ERROR_FIRST_GUESS = 2000
-# Inputs above this are first collapsed once to max(n/4, this) so search trials start smaller.
+# Inputs above this are first simplified once to max(n/4, this) so search trials start smaller.
 MAX_ERROR_CASCADE_FACES = 40_000
 DEFAULT_TARGET_TRIANGLES = 5000
-# Hausdorff sampling: pymeshlab samples this many points on each surface.
+# Quadric collapse runs on a copy centred on its bbox and scaled to exactly this bbox diagonal.
+# MeshLab's collapse (vcglib TriEdgeCollapseQuadric) weights each face plane by its area, so a
+# vertex quadric grows as length^6; its priority is rescaled by 1e8 / diagonal^6, but the guard
+# that decides whether to use the quadric's optimal position compares the *raw* quadric with an
+# absolute QuadricEpsilon of 1e-15. Near unit size that guard fails for most collapses of a
+# dense mesh, which then land on edge midpoints (the scale dependence of decimation quality).
+# At a diagonal of 1024 the raw quadrics of a 20M-triangle scan are still far above 1e-15 and far
+# below float64 trouble, and a fixed diagonal (not a power of two near the input's) makes the
+# result the same whatever the input's units, up to rounding.
+QUADRIC_DIAGONAL = 1024.0
+# ... and with its coordinates rounded to this grid (about 1e-9 of that diagonal, far below any
+# decimation error). A shape given in other units differs from the unit-size copy by rounding
+# (1 ulp); the collapse breaks its many equal-priority ties on flat CAD regions by such bits, so
+# without the grid the same part gave a 7 % different Hausdorff max at 0.01x.
+QUADRIC_GRID = 2.0 ** -20
+# Cascade: inputs larger than max(CASCADE_RATIO x the budget, CASCADE_MIN_FACES) are first simplified by meshoptimizer
+# (almeshopt.simplify: quadric error, vertices kept in place, linear-time, releases the GIL) to
+# that size, and the quadric collapse (optimal placement) finishes from there.
+CASCADE_RATIO = 4
+# ... but never to fewer than this many faces: below it the collapse alone is fast, and from an
+# intermediate this fine its result matches the collapse of the whole input.
+CASCADE_MIN_FACES = 100_000
+# Hausdorff sampling: this many area-weighted points on each surface, plus its vertices (an even
+# stride of them beyond this count); distances are exact closest points through Embree.
 HAUSDORFF_SAMPLES = 200_000
+# A decimation whose own metrics show it broken is built with status "warning" (and fails the
+# build under --strict): more than this fraction of its faces facing away from the hi-poly ...
+WARN_FLIPPED_FRACTION = 0.01
+# ... or a symmetric Hausdorff max above this fraction of the hi-poly's bbox diagonal.
+WARN_HAUSDORFF_MAX = 0.02
 
 # --- USD -----------------------------------------------------------------
 # The root layer is binary crate: smaller and faster to open than usda, and the

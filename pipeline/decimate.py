@@ -1,9 +1,17 @@
-"""Decimation by quadric edge collapse (Garland & Heckbert 1997, "Surface Simplification
-Using Quadric Error Metrics"), as implemented by MeshLab and called through pymeshlab.
+"""Decimation: a meshoptimizer pass to an intermediate size, then quadric edge collapse.
+
+The collapse is Garland & Heckbert 1997 ("Surface Simplification Using Quadric Error
+Metrics") as implemented by MeshLab (vcglib) and called through pymeshlab, run on a copy
+normalised to a fixed bbox diagonal (constants.QUADRIC_DIAGONAL says why). Inputs much larger
+than the budget first go through meshoptimizer's simplifier (Kapoulkine, meshoptimizer; the
+same quadric error with vertices kept in place, linear time) down to CASCADE_RATIO x the
+budget: the usual cascade, so the slow collapse with optimal placement only sees a few times
+the budget.
 
 Quality is measured, not assumed: the symmetric Hausdorff distance between hi and lo
-(sampled both ways by pymeshlab, max and mean as fractions of the bbox diagonal) and
-the number of lo faces whose normal points against the hi-poly surface nearby.
+(exact closest points through Embree from area-weighted samples of each surface, max and
+mean as fractions of the hi-poly bbox diagonal) and the number of lo faces whose normal
+points against the hi-poly surface at its closest point.
 """
 from __future__ import annotations
 
@@ -14,7 +22,7 @@ import numpy as np
 
 from . import constants as C
 from .errors import GeometryError
-from .mesh import Mesh, clean_mesh, is_watertight
+from .mesh import Mesh, drop_bad_faces, drop_unreferenced, is_watertight
 
 
 # Max-error search: a measured error below this fraction of the bound is treated as exact (zero).
@@ -28,6 +36,7 @@ class DecimateOptions:
     max_error: float | None = None  # search the budget so Hausdorff max <= this fraction of the diagonal
     keep_watertight: bool = True  # preserve topology so a closed input stays closed
     hausdorff_samples: int = C.HAUSDORFF_SAMPLES  # sample points per direction
+    cascade_ratio: float = C.CASCADE_RATIO  # meshoptimizer first, down to this x the budget (0: collapse only)
 
 
 @dataclass(frozen=True)
@@ -36,7 +45,7 @@ class DecimationReport:
     output_triangles: int
     hausdorff_max: float  # fraction of the hi-poly bbox diagonal, symmetric
     hausdorff_mean: float  # fraction of the diagonal, mean of both directions
-    flipped_faces: int  # lo faces facing away from the nearby hi-poly surface
+    flipped_faces: int  # lo faces facing away from the hi-poly surface at their centroid's closest point
     watertight_in: bool
     watertight_out: bool
     trials: int  # decimations run (more than 1 in max-error mode)
@@ -44,29 +53,36 @@ class DecimationReport:
     def as_dict(self) -> dict:
         return dict(self.__dict__)
 
-
-def _meshlab_mesh(mesh: Mesh):
-    import pymeshlab
-
-    return pymeshlab.Mesh(
-        vertex_matrix=np.ascontiguousarray(mesh.positions, dtype=np.float64),
-        face_matrix=np.ascontiguousarray(mesh.faces, dtype=np.int32),
-    )
+    def warnings(self) -> list[str]:
+        """What in this report shows a broken lo-poly (constants.WARN_*); empty when it looks sound."""
+        out = []
+        if self.flipped_faces > C.WARN_FLIPPED_FRACTION * max(self.output_triangles, 1):
+            out.append(f"{self.flipped_faces} of {self.output_triangles} lo-poly faces face away from the hi-poly "
+                       f"(over {C.WARN_FLIPPED_FRACTION:.0%})")
+        if self.hausdorff_max > C.WARN_HAUSDORFF_MAX:
+            out.append(f"Hausdorff max {self.hausdorff_max:.2%} of the diagonal (over {C.WARN_HAUSDORFF_MAX:.0%})")
+        return out
 
 
 def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True) -> Mesh:
-    """One pymeshlab quadric edge collapse to ``target_faces`` faces (input must be clean: no zero-area faces)."""
+    """One pymeshlab quadric edge collapse to ``target_faces`` faces.
+
+    The input must be clean (no zero-area faces: MeshLab's collapse can crash on them). The
+    collapse runs on a copy centred on its bbox centre, scaled to a bbox diagonal of exactly
+    constants.QUADRIC_DIAGONAL and snapped to a grid of constants.QUADRIC_GRID, so the same
+    shape in other units or at another position gives the same collapse (see the constants);
+    the output is mapped back to the input's frame.
+    """
     import pymeshlab
 
-    # MeshLab's collapse is not scale-invariant (absolute epsilons in its quadrics): the same
-    # sphere decimated 1280 -> 300 had a Hausdorff error of 0.5 % of its diagonal at unit size
-    # but 1.4 % at 1e-2, 15 % at 1e-3 and 26 % at 1e-4 (tests/test_stability.py scale_1e-4).
-    # Collapse a copy scaled by the power of two that brings the diagonal into [0.7, 1.4]:
-    # exact in float64 both ways, and a no-op for inputs already near unit size.
-    diagonal = mesh.bbox_diagonal()
-    scale = 2.0 ** -round(math.log2(diagonal)) if diagonal > 0 and math.isfinite(diagonal) else 1.0
+    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    diagonal = float(np.linalg.norm(hi - lo))
+    scale = C.QUADRIC_DIAGONAL / diagonal if diagonal > 0 and math.isfinite(diagonal) else 1.0
     ms = pymeshlab.MeshSet()
-    ms.add_mesh(_meshlab_mesh(Mesh(mesh.positions * scale, mesh.faces)))
+    normalised = np.round((mesh.positions - centre) * (scale / C.QUADRIC_GRID)) * C.QUADRIC_GRID
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(normalised, dtype=np.float64),
+                               face_matrix=np.ascontiguousarray(mesh.faces, dtype=np.int32)))
     ms.meshing_decimation_quadric_edge_collapse(
         targetfacenum=int(target_faces),
         qualitythr=0.3,  # penalise slivers: they break UV charts and tangent frames later
@@ -79,7 +95,30 @@ def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True) 
         autoclean=True,
     )
     out = ms.current_mesh()
-    return Mesh(np.asarray(out.vertex_matrix(), dtype=np.float64) / scale, np.asarray(out.face_matrix(), dtype=np.int64))
+    return Mesh(np.asarray(out.vertex_matrix(), dtype=np.float64) / scale + centre,
+                np.asarray(out.face_matrix(), dtype=np.int64))
+
+
+def fast_simplify(mesh: Mesh, target_faces: int) -> Mesh:
+    """meshoptimizer's simplifier (almeshopt.simplify) to about ``target_faces`` faces.
+
+    Vertices stay where they are (a subset of the input's, float64 kept); the collapse order is
+    decided in float32 on a copy centred and scaled to a unit diagonal, so it does not depend on
+    units. No error bound: it stops at the face count (or where no collapse is left). Faces left
+    with zero area are dropped, so the result is fit for quadric_collapse.
+    """
+    import almeshopt
+
+    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
+    diagonal = float(np.linalg.norm(hi - lo))
+    scale = 1.0 / diagonal if diagonal > 0 and math.isfinite(diagonal) else 1.0
+    vertices = np.ascontiguousarray((mesh.positions - 0.5 * (lo + hi)) * scale, dtype=np.float32)
+    indices = np.ascontiguousarray(mesh.faces, dtype=np.uint32).reshape(-1)
+    kept, _ = almeshopt.simplify(indices, vertices, int(target_faces) * 3, target_error=1.0)
+    faces = np.asarray(kept, dtype=np.int64).reshape(-1, 3)
+    faces, _, _ = drop_bad_faces(mesh.positions, faces, (C.ZERO_AREA_REL * diagonal) ** 2)
+    positions, faces, _ = drop_unreferenced(mesh.positions, faces)
+    return Mesh(positions, faces)
 
 
 def surface_samples(mesh: Mesh, samples: int, seed: int = 0) -> np.ndarray:
@@ -96,26 +135,33 @@ def surface_samples(mesh: Mesh, samples: int, seed: int = 0) -> np.ndarray:
     return np.concatenate([mesh.positions[::stride], points])
 
 
-def hausdorff(hi: Mesh, lo: Mesh, samples: int = C.HAUSDORFF_SAMPLES) -> tuple[float, float]:
+def _scene(mesh: Mesh):
+    """A closest-point scene of ``mesh`` in this process (no ray scene, no worker processes)."""
+    from .queries import HiPolyScene
+
+    return HiPolyScene(mesh.positions, mesh.faces, threads=1, processes=1, persistent_rays=False)
+
+
+def _closest(scene_or_mesh, points: np.ndarray):
+    if isinstance(scene_or_mesh, Mesh):
+        with _scene(scene_or_mesh) as scene:
+            return scene.closest(points)
+    return scene_or_mesh.closest(points)
+
+
+def hausdorff(hi: Mesh, lo: Mesh, samples: int = C.HAUSDORFF_SAMPLES, hi_scene=None) -> tuple[float, float]:
     """Symmetric Hausdorff (max, mean) as fractions of hi's bbox diagonal, sampled both ways.
 
-    The sample points are ours (surface_samples, fixed seed) and pymeshlab measures only their
-    distances: its own face sampling draws from an unseedable generator, so two calls in one
-    process gave different results (hausdorff_max 0.011495 then 0.011507 for the same needles
-    mesh, tests/test_stability.py), and the max-error search could pick a different budget.
+    Each direction measures the exact distance (Embree closest point, re-evaluated in float64)
+    from surface_samples of one mesh (fixed seed: the same call gives the same figures) to the
+    other surface. max: the larger of the two directions' maxima; mean: the mean of their means.
+    hi_scene: a queries.HiPolyScene of ``hi`` to reuse (built here when None).
     """
-    import pymeshlab
-
-    out = []
-    for a, b in ((hi, lo), (lo, hi)):
-        points = surface_samples(a, samples)
-        ms = pymeshlab.MeshSet()
-        ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(points, dtype=np.float64)))
-        ms.add_mesh(_meshlab_mesh(b))
-        out.append(ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True, sampleedge=False,
-                                             sampleface=False, samplenum=points.shape[0]))
+    d_hi_lo = _closest(lo, surface_samples(hi, samples)).distance
+    d_lo_hi = _closest(hi if hi_scene is None else hi_scene, surface_samples(lo, samples)).distance
     diagonal = hi.bbox_diagonal()
-    return max(out[0]["max"], out[1]["max"]) / diagonal, 0.5 * (out[0]["mean"] + out[1]["mean"]) / diagonal
+    return (max(float(d_hi_lo.max()), float(d_lo_hi.max())) / diagonal,
+            0.5 * (float(d_hi_lo.mean()) + float(d_lo_hi.mean())) / diagonal)
 
 
 def face_normals(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
@@ -130,21 +176,23 @@ def face_normals(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
     return n, valid
 
 
-def count_flipped(hi: Mesh, lo: Mesh) -> int:
-    """Lo faces whose normal has a negative dot with the normal of the nearest hi face (by centroid).
+def count_flipped(hi: Mesh, lo: Mesh, hi_scene=None) -> int:
+    """Lo faces whose normal has a negative dot with the normal of the hi face holding the
+    closest hi-poly point to the lo face's centroid (zero-area lo faces are not counted).
 
-    Nearest-centroid is an approximation of the closest surface point; it is exact
-    enough to catch a collapse that turned a face inside out.
+    hi_scene: a queries.HiPolyScene of ``hi`` to reuse (built here when None).
     """
-    from scipy.spatial import cKDTree
-
-    centre = hi.positions.mean(axis=0)
-    hi_centroids = (hi.positions[hi.faces] - centre).mean(axis=1)
-    lo_centroids = (lo.positions[lo.faces] - centre).mean(axis=1)
-    _, nearest = cKDTree(hi_centroids).query(lo_centroids)
-    hi_n, _ = face_normals(hi)
+    hits = _closest(hi if hi_scene is None else hi_scene, lo.positions[lo.faces].mean(axis=1))
+    hi_n = _unit_normals(hi.positions[hi.faces[np.maximum(hits.triangle, 0)]])
     lo_n, valid = face_normals(lo)
-    return int(((np.einsum("ij,ij->i", hi_n[nearest], lo_n) < 0) & valid).sum())
+    return int(((np.einsum("ij,ij->i", hi_n, lo_n) < 0) & valid & hits.valid).sum())
+
+
+def _unit_normals(tri: np.ndarray) -> np.ndarray:
+    """Unit normals of (k,3,3) triangles, each re-centred on its first corner (zero for zero area)."""
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(n, axis=1)
+    return np.divide(n, length[:, None], out=np.zeros_like(n), where=length[:, None] > 0)
 
 
 def budget(n_input: int, options: DecimateOptions) -> int:
@@ -156,9 +204,10 @@ def budget(n_input: int, options: DecimateOptions) -> int:
 
 
 def _finish(mesh: Mesh) -> Mesh:
-    """Re-run hygiene on the collapse result: autoclean can leave unreferenced vertices."""
-    clean, _ = clean_mesh(mesh.positions, mesh.faces)
-    return clean
+    """Drop what a collapse can leave behind: unreferenced vertices, zero-area and duplicated faces."""
+    faces, _, _ = drop_bad_faces(mesh.positions, mesh.faces, (C.ZERO_AREA_REL * mesh.bbox_diagonal()) ** 2)
+    positions, faces, _ = drop_unreferenced(mesh.positions, faces)
+    return Mesh(positions, faces)
 
 
 @dataclass(frozen=True)
@@ -166,41 +215,74 @@ class Simplified:
     mesh: Mesh
     trials: int  # decimations run (more than 1 in max-error mode)
     hausdorff: tuple[float, float] | None  # (max, mean) already measured by the max-error search
+    cascade: int | None = None  # faces of the meshoptimizer intermediate, None when there was none
 
 
-def simplify(hi: Mesh, options: DecimateOptions) -> Simplified:
+def cascade_size(n_input: int, target: int, options: DecimateOptions) -> int | None:
+    """Faces of the meshoptimizer intermediate for a collapse to ``target``, None for no cascade."""
+    if options.cascade_ratio <= 0:
+        return None
+    size = max(int(math.ceil(options.cascade_ratio * target)), C.CASCADE_MIN_FACES)
+    return size if n_input > size else None
+
+
+def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = None) -> Simplified:
     """Simplify ``hi`` to the budget, or to the smallest budget found that meets ``max_error``.
+
+    Budget mode: meshoptimizer to cascade_size() faces when the input is larger, then one
+    quadric collapse to the budget. When ``watertight_in`` is True and the cascade opened the
+    mesh (meshoptimizer does not promise to keep a closed manifold closed), the collapse runs
+    from ``hi`` itself instead, so a watertight input stays watertight whenever MeshLab's
+    topology-preserving collapse alone would keep it so.
 
     Max-error mode: Hausdorff error of quadric simplification falls roughly as
     1/faces, so each trial predicts the next budget from a power law fitted in
     log-log space (regula falsi between the best failing and passing budgets),
     which converges in 3-5 trials where bisection needed 9. Every trial is
-    measured against ``hi`` itself; large inputs are first collapsed once to an
-    intermediate mesh (4x finer than any budget tried) so that each trial
+    measured against ``hi`` itself; large inputs are first simplified once (meshoptimizer)
+    to an intermediate mesh (4x finer than any budget tried) so that each trial
     collapses fewer edges.
     """
     n_in = hi.n_triangles
-    trials = 0
+    trials = [0]
 
     def collapse(source: Mesh, target: int) -> Mesh:
-        nonlocal trials
-        trials += 1
+        trials[0] += 1
         return source if target >= source.n_triangles else _finish(quadric_collapse(source, target, options.keep_watertight))
 
-    if options.max_error is None:
-        return Simplified(collapse(hi, budget(n_in, options)), trials, None)
+    def intermediate(target: int) -> Mesh:
+        mid = fast_simplify(hi, target)
+        if watertight_in and options.keep_watertight and not is_watertight(mid.positions, mid.faces):
+            return hi
+        return mid
 
-    bound = options.max_error
+    if options.max_error is None:
+        target = budget(n_in, options)
+        size = cascade_size(n_in, target, options)
+        source = hi if size is None else intermediate(size)
+        lo = collapse(source, target)
+        return Simplified(lo, trials[0], None, None if source is hi else source.n_triangles)
+
+    with _scene(hi) as hi_scene:
+        lo, h, source = _search_budget(hi, hi_scene, options, collapse, intermediate)
+    return Simplified(lo, trials[0], h, None if source is hi else source.n_triangles)
+
+
+def _search_budget(hi: Mesh, hi_scene, options: DecimateOptions, collapse, intermediate):
+    """simplify()'s max-error mode (see there): (lo, its (max, mean) Hausdorff, the source it was collapsed from)."""
+    n_in = hi.n_triangles
     source = hi
     if n_in > C.MAX_ERROR_CASCADE_FACES:
-        source = collapse(hi, max(n_in // 4, C.MAX_ERROR_CASCADE_FACES))
+        size = max(n_in // 4, C.MAX_ERROR_CASCADE_FACES)
+        source = intermediate(size) if options.cascade_ratio > 0 else collapse(hi, size)
+    bound = options.max_error
     n_src = source.n_triangles
     passing: tuple[int, Mesh, tuple[float, float]] | None = None
     failing: tuple[int, float] | None = None
     target = min(n_src, C.MAX_ERROR_FIRST_GUESS)
     for _ in range(C.MAX_ERROR_SEARCH_STEPS):
         lo = collapse(source, target)
-        h = hausdorff(hi, lo, options.hausdorff_samples)
+        h = hausdorff(hi, lo, options.hausdorff_samples, hi_scene)
         if h[0] <= bound:
             if passing is None or target < passing[0]:
                 passing = (target, lo, h)
@@ -229,17 +311,25 @@ def simplify(hi: Mesh, options: DecimateOptions) -> Simplified:
             nxt = min(max(nxt, target / 8), target * 8)
         target = int(min(n_src, max(4, round(nxt))))
     if passing is None:
-        lo = collapse(hi, n_in) if n_src < n_in else source
-        return Simplified(lo, trials, hausdorff(hi, lo, options.hausdorff_samples))
-    return Simplified(passing[1], trials, passing[2])
+        lo = hi if n_src < n_in else source  # even the finest source misses the bound: no decimation
+        return lo, hausdorff(hi, lo, options.hausdorff_samples, hi_scene), source
+    return passing[1], passing[2], source
 
 
-def measure(hi: Mesh, simplified: Simplified, watertight_in: bool, options: DecimateOptions) -> DecimationReport:
-    """Quality of a simplification: Hausdorff (reused from the search when known), flips, watertightness."""
+def measure(hi: Mesh, simplified: Simplified, watertight_in: bool, options: DecimateOptions,
+            hi_scene=None) -> DecimationReport:
+    """Quality of a simplification: Hausdorff (reused from the search when known), flips, watertightness.
+
+    hi_scene: a queries.HiPolyScene of ``hi`` to reuse for the closest points (one is built
+    here, and closed again, when None).
+    """
     lo = simplified.mesh
     if lo.n_triangles == 0:
         raise GeometryError("decimation removed every face")
-    h_max, h_mean = simplified.hausdorff or hausdorff(hi, lo, options.hausdorff_samples)
+    if hi_scene is None:
+        with _scene(hi) as own:
+            return measure(hi, simplified, watertight_in, options, own)
+    h_max, h_mean = simplified.hausdorff or hausdorff(hi, lo, options.hausdorff_samples, hi_scene)
     watertight_out = is_watertight(lo.positions, lo.faces) if watertight_in else False
     if watertight_in and options.keep_watertight and not watertight_out:
         raise GeometryError("decimation opened a watertight mesh")
@@ -248,7 +338,7 @@ def measure(hi: Mesh, simplified: Simplified, watertight_in: bool, options: Deci
         output_triangles=lo.n_triangles,
         hausdorff_max=float(h_max),
         hausdorff_mean=float(h_mean),
-        flipped_faces=count_flipped(hi, lo),
+        flipped_faces=count_flipped(hi, lo, hi_scene),
         watertight_in=bool(watertight_in),
         watertight_out=bool(watertight_out),
         trials=simplified.trials,
@@ -259,5 +349,5 @@ def decimate(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
     """simplify() then measure(): the lo-poly mesh and its quality report."""
     if watertight_in is None:
         watertight_in = is_watertight(hi.positions, hi.faces)
-    simplified = simplify(hi, options)
+    simplified = simplify(hi, options, watertight_in)
     return simplified.mesh, measure(hi, simplified, watertight_in, options)

@@ -291,7 +291,10 @@ def is_watertight(positions: np.ndarray, faces: np.ndarray) -> bool:
         vert_properties=np.ascontiguousarray(positions - positions.mean(axis=0), dtype=np.float32),
         tri_verts=np.ascontiguousarray(faces, dtype=np.uint32),
     )
-    solid = manifold3d.Manifold(m)
+    try:
+        solid = manifold3d.Manifold(m)
+    except manifold3d.ManifoldError:  # raised instead of an error status by some manifold3d versions
+        return False
     return solid.status() == manifold3d.Error.NoError and solid.num_tri() == faces.shape[0]
 
 

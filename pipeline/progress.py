@@ -47,9 +47,9 @@ class BuildProgress:
             self.tasks[asset] = self.progress.add_task(f"  {asset}", total=len(STAGES), completed=len(STAGES), stage="up to date")
             self.progress.advance(self.total)
         elif kind == "done":
-            ok = payload.get("status") == "ok"
+            status = {"ok": "ok", "warning": "WARNING"}.get(payload.get("status"), "FAILED")
             if asset in self.tasks:
-                self.progress.update(self.tasks[asset], completed=len(STAGES), stage="ok" if ok else "FAILED")
+                self.progress.update(self.tasks[asset], completed=len(STAGES), stage=status)
             self.progress.advance(self.total)
 
 
@@ -62,7 +62,7 @@ def print_summary(entries: dict, out_root: Path) -> None:
         h = e.get("metrics", {}).get("decimation", {}).get("hausdorff_max")
         table.add_row(
             name,
-            "ok" if e["status"] == "ok" else f"FAILED [{e['error']['stage']}]",
+            {"ok": "ok", "warning": "WARNING"}.get(e["status"]) or f"FAILED [{e['error']['stage']}]",
             str(tri.get("input", "")),
             str(tri.get("output", "")),
             f"{h:.2e}" if h is not None else "",

@@ -201,3 +201,27 @@ def test_hand_made_low_poly_is_baked_onto_unchanged_and_rebuilt_when_it_changes(
     code, err = run_cli(["build", str(src), "-o", str(out), "-q"], capsys)
     assert code == 1 and "asset 'ball' [load_low_poly]" in err
     assert (out / "ball" / "ball.usd").is_file()  # the previous good build is kept
+
+
+def test_broken_decimation_warns_and_fails_under_strict(tmp_path, capsys):
+    """An asset whose own metrics show it broken is built with status 'warning', listed on stderr,
+    and makes the build exit 1 only under --strict."""
+    from tests.test_decimate import cube_grid
+
+    src = tmp_path / "in"
+    src.mkdir()
+    write_obj(src / "cubes.obj", cube_grid())
+    write_obj(src / "ball.obj", icosphere(3))
+    (src / "assets.toml").write_text("[defaults]\ntarget_triangles = 100\nmap_resolution = 64\n")
+    out = tmp_path / "out"
+    code, err = run_cli(["build", str(src), "-o", str(out), "--quiet"], capsys)
+    assert code == 0
+    manifest = json.loads((out / "manifest.json").read_text())["assets"]
+    assert manifest["ball"]["status"] == "ok" and manifest["ball"]["warnings"] == []
+    assert manifest["cubes"]["status"] == "warning"
+    assert any("Hausdorff max" in w for w in manifest["cubes"]["warnings"])
+    assert (out / "cubes" / "cubes.usd").is_file()
+    assert any(l.startswith("warning: asset 'cubes' [decimate_metrics]") for l in err.splitlines())
+    code, err = run_cli(["build", str(src), "-o", str(out), "--quiet", "--strict"], capsys)
+    assert code == 1  # up to date, not rebuilt, and still a warning
+    assert any(l.startswith("error: asset 'cubes' [decimate_metrics]") for l in err.splitlines())

@@ -61,3 +61,87 @@ def test_large_offset_decimates_the_same(sphere):
     assert rep.watertight_out and rep.flipped_faces == 0 and rep.hausdorff_max < 0.01
     r = np.linalg.norm(lo.positions - 1e5, axis=1)
     assert np.all(np.abs(r - 1.0) < 0.02)
+
+
+SHARED = __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "meshes"
+
+
+def _off(name):
+    from pipeline.mesh import load_mesh
+
+    return load_mesh(SHARED / f"{name}.off")[0]
+
+
+@pytest.mark.parametrize("name, bound", [("fandisk", 1.5e-4), ("blade", 5e-5)])
+def test_decimation_does_not_depend_on_units(name, bound):
+    """The same CAD part in other units decimates to the same error (it did not: fandisk at unit
+    size lost MeshLab's optimal placement and measured 1.4e-3, 28x its error at 100x)."""
+    hi = _off(name)
+    errors = []
+    for scale in (0.01, 1.0, 100.0):
+        scaled = Mesh(hi.positions * scale, hi.faces)
+        lo = decimate(scaled, DecimateOptions(target_triangles=5000, hausdorff_samples=30_000))[1]
+        errors.append((lo.hausdorff_max, lo.hausdorff_mean))
+    maxes = [e[0] for e in errors]
+    assert max(maxes) < bound
+    assert max(maxes) / min(maxes) - 1 < 0.01
+    assert max(e[1] for e in errors) / min(e[1] for e in errors) - 1 < 0.01
+
+
+def test_cascade_keeps_a_closed_mesh_closed_and_close(sphere, monkeypatch):
+    import pipeline.constants as C
+    from pipeline.decimate import simplify
+
+    monkeypatch.setattr(C, "CASCADE_MIN_FACES", 2000)
+    options = DecimateOptions(target_triangles=800, hausdorff_samples=30_000)
+    cascaded = simplify(sphere, options, watertight_in=True)
+    assert cascaded.cascade is not None and 3000 <= cascaded.cascade <= 3300  # 4 x 800, meshoptimizer's count
+    direct = simplify(sphere, DecimateOptions(target_triangles=800, cascade_ratio=0), watertight_in=True)
+    assert direct.cascade is None
+    assert abs(cascaded.mesh.n_triangles - 800) <= 4
+    h_cascade, h_direct = hausdorff(sphere, cascaded.mesh, 30_000), hausdorff(sphere, direct.mesh, 30_000)
+    assert h_cascade[0] < 1.25 * h_direct[0] and h_cascade[1] < 1.25 * h_direct[1]
+    lo, rep = decimate(sphere, options)
+    assert rep.watertight_out and rep.flipped_faces == 0
+
+
+def cube_grid(n: int = 4, spacing: float = 1.5) -> Mesh:
+    """n^3 disjoint closed unit cubes: a budget below 4 faces a cube can only be met by tearing them."""
+    from tests.shapes import cube
+
+    parts = [cube(1.0, (spacing * i, spacing * j, spacing * k)) for i in range(n) for j in range(n) for k in range(n)]
+    offsets = np.cumsum([0] + [p.positions.shape[0] for p in parts[:-1]])
+    m, _ = clean_mesh(np.concatenate([p.positions for p in parts]),
+                      np.concatenate([p.faces + o for p, o in zip(parts, offsets)]))
+    return m
+
+
+def test_broken_decimation_is_reported_by_its_own_metrics():
+    lo, rep = decimate(cube_grid(), DecimateOptions(target_triangles=100, hausdorff_samples=20_000))
+    warnings = rep.warnings()
+    assert rep.hausdorff_max > 0.02 and any("Hausdorff max" in w for w in warnings)
+    assert rep.flipped_faces > 0.01 * rep.output_triangles and any("face away" in w for w in warnings)
+
+
+def test_sound_decimation_has_no_warnings(sphere):
+    _, rep = decimate(sphere, DecimateOptions(target_triangles=800, hausdorff_samples=20_000))
+    assert rep.warnings() == []
+
+
+def test_hausdorff_matches_an_independent_measure(sphere):
+    """Embree closest points give the distances pymeshlab measures from the same sample points."""
+    import pymeshlab
+    from pipeline.decimate import surface_samples
+
+    lo, _ = decimate(sphere, DecimateOptions(target_triangles=300, hausdorff_samples=5000))
+    points = surface_samples(sphere, 20_000)
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=points))
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=lo.positions, face_matrix=lo.faces.astype(np.int32)))
+    ref = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True, sampleedge=False, sampleface=False,
+                                    samplenum=points.shape[0])
+    from pipeline.decimate import _closest
+
+    d = _closest(lo, points).distance
+    assert d.max() == pytest.approx(ref["max"], rel=1e-6)
+    assert d.mean() == pytest.approx(ref["mean"], rel=1e-5)

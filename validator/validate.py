@@ -115,7 +115,7 @@ def validate_asset(out_dir: Path, name: str, entry: dict, renderer, config: Vali
     """Judge one manifest entry (never raises: problems become failed findings)."""
     rep = AssetReport(name)
     t0 = time.perf_counter()
-    if entry.get("status") != "ok":
+    if entry.get("status") not in ("ok", "warning"):
         err = (entry.get("error") or {}).get("message", "build failed")
         rep.findings.append(_fail_finding("not_built", f"the build failed: {err}"))
         rep.error = err
