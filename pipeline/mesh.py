@@ -167,39 +167,82 @@ def validate_arrays(positions: np.ndarray, faces: np.ndarray, max_triangles: int
 
 
 # ---------------------------------------------------------------- hygiene
+def lexicographic_order(keys: np.ndarray) -> np.ndarray:
+    """The stable permutation sorting the rows of ``keys`` ((n, 3) non-negative int64)
+    lexicographically: np.lexsort((keys[:, 2], keys[:, 1], keys[:, 0])), computed as one 1-D
+    sort of the rows' leading bits with the row number in the low bits, then each run of equal
+    leading bits (rare: points in one thin slab) put in order by a compiled pass."""
+    from .mesh_kernels import fix_prefix_runs
+
+    n = keys.shape[0]
+    if n == 0 or keys.min() < 0:  # (a cell index beyond int64 wrapped around)
+        return np.lexsort((keys[:, 2], keys[:, 1], keys[:, 0])) if n else np.zeros(0, np.int64)
+    bits = [int(s).bit_length() for s in keys.max(axis=0)]
+    index_bits = max(1, (n - 1).bit_length())
+    shift = max(0, sum(bits) + index_bits - 63)  # leading bits of the concatenated key dropped
+    prefix = np.zeros(n, np.int64)
+    low = 0  # bit position of this axis' lowest bit in the concatenated key
+    for c in (2, 1, 0):
+        if low >= shift:
+            prefix |= keys[:, c] << (low - shift)
+        elif shift - low < 63:
+            prefix |= keys[:, c] >> (shift - low)
+        low += bits[c]
+    composite = np.sort((prefix << index_bits) | np.arange(n, dtype=np.int64))
+    order = composite & ((1 << index_bits) - 1)
+    if shift:
+        long_runs = fix_prefix_runs(order, composite >> index_bits, keys)
+        for a, b in long_runs:
+            run = order[a:b]  # in index order already: lexsort's stability keeps it for ties
+            order[a:b] = run[np.lexsort((keys[run, 2], keys[run, 1], keys[run, 0]))]
+    return order
+
+
 def weld_vertices(positions: np.ndarray, faces: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
     """Merge vertices that fall in the same cell of a grid of size ``tolerance``, and
     cells whose first vertices are closer than ``tolerance``.
 
-    Returns (positions, faces) with the first vertex of each merged group of cells kept.
+    Returns (positions, faces) with the first vertex of each merged group of cells kept, the
+    cells in lexicographic order of their integer coordinates (as np.unique(axis=0) orders them).
     The second step matters: copies of one seam vertex carrying float noise (1e-9 apart,
     far below the tolerance) land on both sides of a cell wall for a fraction ~noise /
     tolerance of the vertices, which left cracks in a welded soup (tests/hard_cases.py
     ``near_duplicate_vertices``: 1 of 162 vertices stayed split, 4 open edges, not
-    watertight). At most one first vertex per cell means at most 26 neighbours each,
-    so the pair search stays linear even when millions of vertices coincide.
+    watertight). Two points within ``tolerance`` lie in neighbouring cells (each axis within 1),
+    and at most one first vertex per cell means at most 26 neighbours each, so the pair search
+    (mesh_kernels.neighbour_pairs, the distance test of cKDTree.query_pairs) stays linear even
+    when millions of vertices coincide.
     """
-    if tolerance <= 0:
-        keys = positions
-    else:
-        origin = positions.min(axis=0)
-        keys = np.floor((positions - origin) / tolerance).astype(np.int64)
-    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    if tolerance > 0 and first.shape[0] > 1:
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
-        from scipy.spatial import cKDTree
+    first, inverse = weld_map(positions, tolerance)
+    return positions[first], inverse[faces]
 
-        pairs = cKDTree(positions[first] - origin).query_pairs(tolerance, output_type="ndarray")
+
+def weld_map(positions: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
+    """weld_vertices as indices: (first, inverse), the kept vertex of each group and each
+    vertex's group, so that the welded mesh is (positions[first], inverse[faces])."""
+    if tolerance <= 0:
+        _, first, inverse = np.unique(positions, axis=0, return_index=True, return_inverse=True)
+        return first, inverse.reshape(-1)
+    from .mesh_kernels import cell_runs, grid_cells, neighbour_pairs
+
+    origin = positions.min(axis=0)
+    keys = grid_cells(np.ascontiguousarray(positions, dtype=np.float64), origin, float(tolerance))
+    order = lexicographic_order(keys)
+    inverse = np.empty(keys.shape[0], np.int64)
+    first = cell_runs(order, keys, inverse)
+    if first.shape[0] > 1:
+        pairs = neighbour_pairs(keys[first], positions[first] - origin, tolerance ** 2)
         if pairs.shape[0]:
+            from scipy.sparse import coo_matrix
+            from scipy.sparse.csgraph import connected_components
+
             n = first.shape[0]
             graph = coo_matrix((np.ones(pairs.shape[0], np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
             _, label = connected_components(graph, directed=False)
             # labels are numbered in order of first appearance, so each group keeps its first cell
             _, group_first = np.unique(label, return_index=True)
             first, inverse = first[group_first], label[inverse]
-    return positions[first], inverse[faces]
+    return first, inverse
 
 
 def triangle_areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -224,17 +267,43 @@ def row_keys(rows: np.ndarray, base: int) -> np.ndarray:
 
 
 def drop_bad_faces(positions: np.ndarray, faces: np.ndarray, min_area: float) -> tuple[np.ndarray, int, int]:
-    """Remove faces with a repeated index or area <= min_area, then duplicated faces.
+    """Remove faces with a repeated index or area <= min_area (``triangle_areas``), then
+    duplicated faces.
 
-    Duplicates are the same vertex set in either winding; the first occurrence stays.
-    Returns (faces, n_degenerate, n_duplicate).
+    Duplicates are the same vertex set in either winding; the first occurrence stays, and the
+    faces keep their order. Returns (faces, n_degenerate, n_duplicate).
     """
-    repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
-    degenerate = repeated | (triangle_areas(positions, faces) <= min_area)
-    kept = faces[~degenerate]
-    _, first = np.unique(row_keys(np.sort(kept, axis=1), int(positions.shape[0])), return_index=True)
-    first.sort()
-    return kept[first], int(degenerate.sum()), int(kept.shape[0] - first.shape[0])
+    from .mesh_kernels import welded_faces
+
+    identity = np.arange(positions.shape[0], dtype=np.int64)
+    faces, degenerate = welded_faces(identity, np.ascontiguousarray(faces, dtype=np.int64),
+                                     _recentred(positions), float(min_area))
+    return _drop_flagged_and_duplicates(faces, degenerate, positions.shape[0])
+
+
+def _recentred(positions: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(positions - positions.mean(axis=0), dtype=np.float64)  # as triangle_areas
+
+
+def _drop_flagged_and_duplicates(faces: np.ndarray, degenerate: np.ndarray, n_vertices: int) -> tuple[np.ndarray, int, int]:
+    from .mesh_kernels import face_hashes, repeated_values
+
+    kept = faces[~degenerate] if degenerate.any() else faces
+    hashes = face_hashes(kept, int(n_vertices))
+    shared = repeated_values(np.sort(hashes))  # equal hashes: the only candidates for duplicates
+    n_duplicate = 0
+    if shared.shape[0]:
+        candidates = np.flatnonzero(np.isin(hashes, shared))
+        sub = np.sort(kept[candidates], axis=1)
+        _, first = np.unique(row_keys(sub, int(n_vertices)), return_index=True)
+        duplicate = np.ones(candidates.shape[0], dtype=bool)
+        duplicate[first] = False  # np.unique's first index is the earliest occurrence
+        n_duplicate = int(duplicate.sum())
+        if n_duplicate:
+            keep = np.ones(kept.shape[0], dtype=bool)
+            keep[candidates[duplicate]] = False
+            kept = kept[keep]
+    return kept, int(degenerate.sum()), n_duplicate
 
 
 def drop_unreferenced(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -298,7 +367,7 @@ def is_watertight(positions: np.ndarray, faces: np.ndarray) -> bool:
 def clean_mesh(positions: np.ndarray, faces: np.ndarray, max_triangles: int = C.MAX_INPUT_TRIANGLES) -> tuple[Mesh, HygieneReport]:
     """Validate and clean raw arrays; return the clean mesh and what was done."""
     positions = np.asarray(positions, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
     validate_arrays(positions, faces, max_triangles)
     diagonal = math.hypot(*(positions.max(0) - positions.min(0)))  # no overflow / underflow on the way
     if diagonal == 0.0:
@@ -306,18 +375,34 @@ def clean_mesh(positions: np.ndarray, faces: np.ndarray, max_triangles: int = C.
     if not MIN_EXTENT <= diagonal <= MAX_EXTENT:
         raise InputError(f"the mesh spans {diagonal:.3g} units (bounding box diagonal), outside the supported "
                          f"{MIN_EXTENT:g} .. {MAX_EXTENT:g}: rescale the input")
+    from .mesh_kernels import edge_scan, halfedge_keys, welded_faces
+
     n_in_v, n_in_f = positions.shape[0], faces.shape[0]
-    welded_pos, welded_faces = weld_vertices(positions, faces, C.WELD_TOLERANCE_REL * diagonal)
-    good_faces, n_degenerate, n_duplicate = drop_bad_faces(welded_pos, welded_faces, (C.ZERO_AREA_REL * diagonal) ** 2)
+    first, inverse = weld_map(positions, C.WELD_TOLERANCE_REL * diagonal)
+    welded_pos = positions[first]
+    welded, degenerate = welded_faces(inverse, faces, _recentred(welded_pos), (C.ZERO_AREA_REL * diagonal) ** 2)
+    good_faces, n_degenerate, n_duplicate = _drop_flagged_and_duplicates(welded, degenerate, welded_pos.shape[0])
+    del welded, degenerate, inverse
     if good_faces.shape[0] == 0:
         raise InputError("no faces left after removing degenerate ones")
-    clean_pos, clean_faces, n_unref = drop_unreferenced(welded_pos, good_faces)
-    topo = edge_topology(clean_faces)
-    boundary = int((topo.valence == 1).sum())
-    non_manifold = int((topo.valence > 2).sum())
-    # A manifold interior edge used twice in the same direction means neighbouring faces disagree on winding.
-    inconsistent = int(((topo.valence == 2) & (topo.same_direction != 0)).sum())
-    watertight = boundary == 0 and non_manifold == 0 and inconsistent == 0 and is_watertight(clean_pos, clean_faces)
+    bits = max(1, (welded_pos.shape[0] - 1).bit_length())
+    if 2 * bits + 1 > 63:
+        raise InputError(f"{welded_pos.shape[0]} vertices: more than the hygiene's 2^31")
+    boundary, non_manifold, inconsistent, components, used = edge_scan(
+        np.sort(halfedge_keys(good_faces, bits)), bits, welded_pos.shape[0])
+    boundary, non_manifold, inconsistent, components = int(boundary), int(non_manifold), int(inconsistent), int(components)
+    if used.all():
+        clean_pos, clean_faces, n_unref = welded_pos, good_faces, 0
+    else:
+        clean_pos, clean_faces, n_unref = drop_unreferenced(welded_pos, good_faces)
+    # Closed: every edge has exactly two faces, using it in opposite directions (an edge used
+    # twice in the same direction means neighbouring faces disagree on winding). On a mesh
+    # cleaned as above (no repeated-index, no duplicated faces, every vertex used) that is
+    # manifold3d's verdict too (is_watertight; tests/test_mesh_fast.py compares them on open,
+    # pinched, non-manifold, mis-wound, sliver and real meshes): its constructor fails only on
+    # an unpaired half-edge and, in the version pinned, does not collapse short edges or
+    # slivers, and building a Manifold is far slower than the whole hygiene.
+    watertight = boundary == 0 and non_manifold == 0 and inconsistent == 0
     warnings = []
     if boundary:
         warnings.append(f"{boundary} open boundary edges")
@@ -335,7 +420,7 @@ def clean_mesh(positions: np.ndarray, faces: np.ndarray, max_triangles: int = C.
         boundary_edges=boundary,
         non_manifold_edges=non_manifold,
         inconsistent_winding_edges=inconsistent,
-        components=count_components(clean_pos.shape[0], clean_faces),
+        components=components,
         watertight=bool(watertight),
         warnings=tuple(warnings),
     )
