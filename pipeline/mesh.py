@@ -99,6 +99,11 @@ def read_mesh_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
         # trimesh would retry it as ASCII STL and fail with an unrelated error (a missing text-encoding module)
         raise InputError(f"{path.name} is truncated: its binary STL header declares {declared} triangles "
                          f"({84 + 50 * declared} bytes), the file has {size}")
+    from .readers import read_fast
+
+    fast = read_fast(path)  # binary PLY / STL with numpy; None: trimesh reads it
+    if fast is not None:
+        return fast
     import trimesh  # pure-Python readers: a corrupt file raises instead of crashing the process
 
     try:
