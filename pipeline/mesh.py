@@ -225,18 +225,28 @@ def weld_vertices(positions: np.ndarray, faces: np.ndarray, tolerance: float) ->
 def weld_map(positions: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray]:
     """weld_vertices as indices: (first, inverse), the kept vertex of each group and each
     vertex's group, so that the welded mesh is (positions[first], inverse[faces])."""
+    first, inverse, _ = _weld(positions, tolerance)
+    return first, inverse
+
+
+def _weld(positions: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(first, inverse, positions[first])."""
     if tolerance <= 0:
         _, first, inverse = np.unique(positions, axis=0, return_index=True, return_inverse=True)
-        return first, inverse.reshape(-1)
+        return first, inverse.reshape(-1), positions[first]
     from .mesh_kernels import cell_runs, grid_cells, neighbour_pairs
 
+    positions = np.ascontiguousarray(positions, dtype=np.float64)
     origin = positions.min(axis=0)
-    keys = grid_cells(np.ascontiguousarray(positions, dtype=np.float64), origin, float(tolerance))
+    keys = grid_cells(positions, origin, float(tolerance))
     order = lexicographic_order(keys)
     inverse = np.empty(keys.shape[0], np.int64)
     first = cell_runs(order, keys, inverse)
+    del keys, order
+    welded = positions[first]
     if first.shape[0] > 1:
-        pairs = neighbour_pairs(keys[first], positions[first] - origin, tolerance ** 2)
+        # the first vertices' cells again, from their positions (the same arithmetic, read in order)
+        pairs = neighbour_pairs(grid_cells(welded, origin, float(tolerance)), welded - origin, tolerance ** 2)
         if pairs.shape[0]:
             from scipy.sparse import coo_matrix
             from scipy.sparse.csgraph import connected_components
@@ -246,8 +256,8 @@ def weld_map(positions: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.nd
             _, label = connected_components(graph, directed=False)
             # labels are numbered in order of first appearance, so each group keeps its first cell
             _, group_first = np.unique(label, return_index=True)
-            first, inverse = first[group_first], label[inverse]
-    return first, inverse
+            first, inverse, welded = first[group_first], label[inverse], welded[group_first]
+    return first, inverse, welded
 
 
 def triangle_areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -383,9 +393,13 @@ def clean_mesh(positions: np.ndarray, faces: np.ndarray, max_triangles: int = C.
     from .mesh_kernels import edge_scan, halfedge_keys, welded_faces
 
     n_in_v, n_in_f = positions.shape[0], faces.shape[0]
-    first, inverse = weld_map(positions, C.WELD_TOLERANCE_REL * diagonal)
-    welded_pos = positions[first]
-    welded, degenerate = welded_faces(inverse, faces, _recentred(welded_pos), (C.ZERO_AREA_REL * diagonal) ** 2)
+    first, inverse, welded_pos = _weld(positions, C.WELD_TOLERANCE_REL * diagonal)
+    if welded_pos.shape[0] == n_in_v:  # nothing merged: input vertex v is welded vertex inverse[v]
+        recentred = np.ascontiguousarray(positions - welded_pos.mean(axis=0))
+    else:
+        recentred = _recentred(welded_pos)[inverse]
+    welded, degenerate = welded_faces(inverse, faces, recentred, (C.ZERO_AREA_REL * diagonal) ** 2)
+    del recentred
     good_faces, n_degenerate, n_duplicate = _drop_flagged_and_duplicates(welded, degenerate, welded_pos.shape[0])
     del welded, degenerate, inverse
     if good_faces.shape[0] == 0:

@@ -161,17 +161,20 @@ def grid_cells(p, origin, tolerance):
 @kernel()
 def welded_faces(inverse, faces, p, min_area):
     """(inverse[faces], degenerate): degenerate marks faces with a repeated index or
-    0.5 |e1 x e2| <= min_area over p (welded positions, re-centred), in numpy's operation order
-    (np.cross, then np.linalg.norm), so the decision is triangle_areas' bit for bit."""
+    0.5 |e1 x e2| <= min_area, in numpy's operation order (np.cross, then np.linalg.norm), so
+    the decision is triangle_areas' bit for bit. p[v] is the welded, re-centred position of
+    input vertex v (numbered as the faces are: their corners are read close together)."""
     m = faces.shape[0]
     out = np.empty((m, 3), np.int64)
     degenerate = np.empty(m, np.bool_)
     for f in range(m):
-        a, b, c = inverse[faces[f, 0]], inverse[faces[f, 1]], inverse[faces[f, 2]]
+        i, j, k = faces[f, 0], faces[f, 1], faces[f, 2]
+        a, b, c = inverse[i], inverse[j], inverse[k]
         out[f, 0], out[f, 1], out[f, 2] = a, b, c
         if a == b or b == c or a == c:
             degenerate[f] = True
             continue
+        a, b, c = i, j, k
         u0, u1, u2 = p[b, 0] - p[a, 0], p[b, 1] - p[a, 1], p[b, 2] - p[a, 2]
         v0, v1, v2 = p[c, 0] - p[a, 0], p[c, 1] - p[a, 1], p[c, 2] - p[a, 2]
         x = u1 * v2 - u2 * v1
