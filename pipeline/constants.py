@@ -14,8 +14,18 @@ WELD_TOLERANCE_REL = 1e-7
 # pymeshlab segfaults on such faces, so they are removed before decimation.
 ZERO_AREA_REL = 1e-12
 # Inputs above this triangle count are refused before loading the rest of the
-# pipeline, so a corrupt or absurd file cannot exhaust memory.
-MAX_INPUT_TRIANGLES = 5_000_000
+# pipeline, so a corrupt or absurd file cannot exhaust memory. Set above the largest input
+# measured to load (20,971,520 triangles, benchmarks/inputs.bumpy_sphere(10)); what decides on a
+# given machine is the memory estimate below.
+MAX_INPUT_TRIANGLES = 25_000_000
+# Memory estimate of load_mesh (mesh.load_memory_estimate): peak resident bytes per input
+# triangle and a fixed part (interpreter, numpy/scipy/numba/trimesh imports, compiled kernels),
+# from the peak RSS of loading binary PLY bumpy spheres (5.24M: 1,061 MB, 20.97M: 2,702 MB in a
+# fresh process, ~180 MB of it before the first mesh): rounded up from the larger per-triangle
+# figure so the estimate errs towards refusing. An input whose estimate exceeds the memory
+# available (/proc/meminfo MemAvailable) is refused before it is read.
+LOAD_BYTES_PER_TRIANGLE = 200
+LOAD_BYTES_FIXED = 256 << 20
 
 # --- Normals -------------------------------------------------------------
 # Below this squared length an accumulated normal is considered cancelled

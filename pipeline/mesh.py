@@ -10,6 +10,7 @@ asked only the yes/no watertight question.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -487,10 +488,47 @@ def spatially_ordered(mesh: Mesh) -> Mesh:
     return Mesh(positions, faces)
 
 
+def available_memory() -> int | None:
+    """Bytes the kernel says can be allocated without swapping (MemAvailable), or None if unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def load_memory_estimate(n_triangles: int) -> int:
+    """Peak resident bytes load_mesh is expected to need for an input of n_triangles
+    (constants.LOAD_BYTES_PER_TRIANGLE, LOAD_BYTES_FIXED: measured, rounded up)."""
+    return C.LOAD_BYTES_FIXED + C.LOAD_BYTES_PER_TRIANGLE * int(n_triangles)
+
+
+def check_memory(name: str, n_triangles: int, available: int | None = None) -> None:
+    """Raise InputError (one line) when loading n_triangles is estimated not to fit in memory."""
+    available = available_memory() if available is None else available
+    need = load_memory_estimate(n_triangles)
+    if available is not None and need > available:
+        raise InputError(f"{name}: {n_triangles} triangles need an estimated {need / 2**30:.1f} GiB to load, "
+                         f"{available / 2**30:.1f} GiB of memory is available")
+
+
 def load_mesh(path: Path, up_axis: str = "Y", max_triangles: int = C.MAX_INPUT_TRIANGLES) -> tuple[Mesh, HygieneReport]:
-    """Read, convert to Y up, validate and clean one input file (refusing more than max_triangles)."""
-    declared = peek_triangle_count(Path(path))
+    """Read, convert to Y up, validate and clean one input file (refusing more than max_triangles,
+    and inputs whose memory estimate exceeds the available memory: from the header's count
+    before reading when the format has one, else after reading)."""
+    path = Path(path)
+    declared = peek_triangle_count(path)
     if declared is not None and declared > max_triangles:
-        raise InputError(f"{Path(path).name} declares {declared} faces, over the limit of {max_triangles} (max_input_triangles)")
-    positions, faces = read_mesh_file(Path(path))
+        raise InputError(f"{path.name} declares {declared} faces, over the limit of {max_triangles} (max_input_triangles)")
+    if declared is not None:
+        check_memory(path.name, declared)
+    positions, faces = read_mesh_file(path)
+    if declared is None and faces.shape[0] <= max_triangles:
+        check_memory(path.name, faces.shape[0])
     return clean_mesh(to_y_up(positions, up_axis), faces, max_triangles)
