@@ -79,8 +79,9 @@ HAUSDORFF_SAMPLES = 200_000
 # A decimation whose own metrics show it broken is built with status "warning" (and fails the
 # build under --strict): more than this fraction of its faces facing away from the hi-poly ...
 WARN_FLIPPED_FRACTION = 0.01
-# ... or a symmetric Hausdorff max above this fraction of the hi-poly's bbox diagonal.
-WARN_HAUSDORFF_MAX = 0.02
+# ... or a symmetric Hausdorff max above this fraction of the hi-poly's bbox diagonal (an 80-face sphere
+# halved to 40 faces deviates 3 %: coarse, as asked, not broken; torn parts and shards go far past it).
+WARN_HAUSDORFF_MAX = 0.05
 
 # --- USD -----------------------------------------------------------------
 # The root layer is binary crate: smaller and faster to open than usda, and the

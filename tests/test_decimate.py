@@ -119,7 +119,7 @@ def cube_grid(n: int = 4, spacing: float = 1.5) -> Mesh:
 def test_broken_decimation_is_reported_by_its_own_metrics():
     lo, rep = decimate(cube_grid(), DecimateOptions(target_triangles=100, hausdorff_samples=20_000))
     warnings = rep.warnings()
-    assert rep.hausdorff_max > 0.02 and any("Hausdorff max" in w for w in warnings)
+    assert rep.hausdorff_max > 0.05 and any("Hausdorff max" in w for w in warnings)
     assert rep.flipped_faces > 0.01 * rep.output_triangles and any("face away" in w for w in warnings)
 
 

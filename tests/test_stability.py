@@ -136,11 +136,18 @@ def builds(tmp_path_factory):
     return get
 
 
+WARNED_CASES = {"cancelling_normals", "inconsistent_winding", "thin_shell"}
+
+
 @pytest.mark.parametrize("hc", CASES, ids=[c.name for c in CASES])
 def test_full_build_is_valid_and_finite(hc, builds):
     """run_asset on the case: a valid USD whose frames, UVs and maps are finite and well-formed."""
     (entry, folder), _ = builds(hc.name)
-    assert entry["status"] == "ok", entry.get("error")
+    # Built with a warning where the lo-poly's own metrics show a defect: faces facing away from the
+    # hi-poly (inconsistent input winding; collapses across the thin shell's sheets) or, for the
+    # zero-thickness envelope, also a Hausdorff max of ~15 % of the diagonal at 40 faces.
+    expected = "warning" if hc.name in WARNED_CASES else "ok"
+    assert entry["status"] == expected, (entry.get("error"), entry.get("warnings"))
     for key, value in hc.hygiene.items():
         assert entry["hygiene"][key] == value, (key, entry["hygiene"])
     dec = entry["metrics"]["decimation"]
@@ -175,17 +182,12 @@ def test_full_build_is_valid_and_finite(hc, builds):
 @pytest.mark.parametrize("hc", CASES, ids=[c.name for c in CASES])
 def test_two_builds_are_byte_identical(hc, builds):
     (e1, f1), (e2, f2) = builds(hc.name)
-    assert e1["status"] == e2["status"] == "ok"
+    assert e1["status"] == e2["status"] == ("warning" if hc.name in WARNED_CASES else "ok")
     assert asset_files(f1) == asset_files(f2)
     for name in asset_files(f1):
         assert (f1 / name).read_bytes() == (f2 / name).read_bytes(), name
     assert e1["hygiene"] == e2["hygiene"] and e1["triangles"] == e2["triangles"]
-    m1, m2 = dict(e1["metrics"]), dict(e2["metrics"])
-    # pymeshlab's Hausdorff samples faces at random with no seed parameter: its mean differs between
-    # two calls in one process (each batch worker is a fresh process, so the CLI's manifest does not)
-    d1, d2 = dict(m1.pop("decimation")), dict(m2.pop("decimation"))
-    d1.pop("hausdorff_mean"), d2.pop("hausdorff_mean")
-    assert m1 == m2 and d1 == d2
+    assert e1["metrics"] == e2["metrics"]  # the Hausdorff samples come from a fixed seed
 
 
 @pytest.mark.parametrize("name", sorted(UNPROCESSABLE))
