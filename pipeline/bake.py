@@ -77,6 +77,50 @@ class BakedMaps:
     stats: dict = field(default_factory=dict)
 
 
+def spatially_ordered_hi(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """mesh.spatially_ordered's (positions, faces) (the same faces in the same Morton order, the
+    vertices in order of first use), compiled: the Morton codes and the vertex compaction in
+    kernels, the stable sort of the codes as a sort of unique ``code << shift | face`` keys."""
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    fac = np.ascontiguousarray(faces, dtype=np.int64)
+    m = fac.shape[0]
+    if m < 2:
+        return kernels.compact_vertices(pos, fac)
+    shift = max(1, int(m - 1).bit_length())
+    if 30 + shift > 62:
+        raise BakeError(f"spatially_ordered_hi: {m} faces are too many for 64-bit sort keys")
+    keys = kernels.morton_face_keys(pos, fac, shift)
+    keys.sort()
+    order = keys & ((1 << shift) - 1)
+    return kernels.compact_vertices(pos, np.ascontiguousarray(fac[order]))
+
+
+def hi_corner_normals(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: float, threads: int = 1) -> np.ndarray:
+    """normals.corner_normals(Mesh(positions, faces), NormalsOptions(crease_angle_deg)).normals,
+    (m,3,3), compiled and on ``threads`` threads: the same groups (corners around a vertex joined
+    through smooth edges) and each group's sum taken in the same order; the face normals and
+    angles agree with numpy's to rounding (a few ulps). Faces must not repeat a vertex (as
+    mesh.clean_mesh leaves them); such meshes go to normals.corner_normals."""
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    fac = np.ascontiguousarray(faces, dtype=np.int64)
+    m, n = fac.shape[0], pos.shape[0]
+    if m == 0 or ((fac[:, 0] == fac[:, 1]) | (fac[:, 1] == fac[:, 2]) | (fac[:, 0] == fac[:, 2])).any():
+        from .mesh import Mesh
+        from .normals import NormalsOptions, corner_normals
+
+        return corner_normals(Mesh(pos, fac), NormalsOptions(crease_angle_deg)).normals
+    center = pos.mean(axis=0)
+    unit, angles = np.empty((m, 3)), np.empty((m, 3))
+    threads = max(1, int(threads))
+    run_ranges(lambda a, b: kernels.face_normals_angles(pos, center, fac, a, b, unit, angles), even_bounds(m, threads))
+    off, corners = kernels.vertex_corners(fac, n)
+    out = np.empty((m, 3, 3))
+    cos_limit = float(np.cos(np.radians(crease_angle_deg)))
+    run_ranges(lambda a, b: kernels.fan_corner_normals(fac, unit, angles, off, corners, cos_limit, C.NORMAL_EPS_SQ,
+                                                       a, b, out), even_bounds(n, threads))
+    return out
+
+
 def normalize_rows(v: np.ndarray, fallback=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
     """Unit rows and a mask of rows that had a usable length (others get ``fallback``)."""
     length = np.sqrt(np.einsum("...i,...i->...", v, v))

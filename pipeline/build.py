@@ -66,25 +66,31 @@ def replace_dir_atomically(staging: Path, final: Path) -> None:
 def bake_asset_maps(hi, surface, s, cores: int | None = None):
     """Build the Embree scene of the hi-poly mesh and bake the maps the asset's settings ask for.
 
-    The hi-poly's triangles are first put in spatial order (mesh.spatially_ordered): the same
-    surface, with hits and their normals close in memory for neighbouring texels.
+    The hi-poly's triangles are first put in spatial order (bake.spatially_ordered_hi, the same
+    result as mesh.spatially_ordered): the same surface, with hits and their normals close in
+    memory for neighbouring texels. Its corner normals (bake.hi_corner_normals) are computed on a
+    second thread while the scene's BVH is built (which releases the GIL).
     """
-    from .bake import BakeOptions, bake_maps
-    from .mesh import spatially_ordered
-    from .normals import NormalsOptions, corner_normals as hi_corner_normals
-    from .queries import HiPolyScene
+    import concurrent.futures as cf
 
-    hi = spatially_ordered(hi)
-    hi_normals = hi_corner_normals(hi, NormalsOptions(s.crease_angle)).normals
+    from .bake import BakeOptions, bake_maps, hi_corner_normals, spatially_ordered_hi
+    from .queries import HiPolyScene, default_workers
+
+    positions, faces = spatially_ordered_hi(hi.positions, hi.faces)
     options = BakeOptions(
         resolution=s.map_resolution,
         samples_per_texel=s.samples_per_texel,
         mode=s.bake_mode,
-        cage_distance=s.cage_distance * hi.bbox_diagonal(),
+        cage_distance=s.cage_distance * float(np.linalg.norm(positions.max(axis=0) - positions.min(axis=0))),
         padding=s.uv_padding,
         maps=s.maps,
     )
-    with HiPolyScene(hi.positions, hi.faces, threads=cores, processes=cores) as scene:
+    with cf.ThreadPoolExecutor(max_workers=1) as pool:
+        normals = pool.submit(hi_corner_normals, positions, faces, s.crease_angle,
+                              max(1, int(cores or default_workers()) - 1))
+        scene = HiPolyScene(positions, faces, threads=cores, processes=cores)
+        hi_normals = normals.result()
+    with scene:
         return bake_maps(surface, scene, hi_normals, options)
 
 

@@ -823,21 +823,20 @@ def compact_vertices(pos, faces):
     """(positions, faces) of the triangles ``faces`` (m, 3) with only the vertices they use, in
     the order of first use, the faces renumbered (same dtype)."""
     new = np.full(pos.shape[0], -1, np.int64)
+    pos_out = np.empty((min(pos.shape[0], 3 * faces.shape[0]), pos.shape[1]), pos.dtype)
+    faces_out = np.empty_like(faces)
     n = 0
     for t in range(faces.shape[0]):
         for j in range(3):
             v = faces[t, j]
             if new[v] < 0:
                 new[v] = n
+                for c in range(pos.shape[1]):
+                    pos_out[n, c] = pos[v, c]
                 n += 1
-    pos_out = np.empty((n, pos.shape[1]), pos.dtype)
-    faces_out = np.empty_like(faces)
-    for t in range(faces.shape[0]):
-        for j in range(3):
-            v = faces[t, j]
             faces_out[t, j] = new[v]
-            for c in range(pos.shape[1]):
-                pos_out[new[v], c] = pos[v, c]
+    if n < pos_out.shape[0]:
+        pos_out = pos_out[:n].copy()
     return pos_out, faces_out
 
 
@@ -879,3 +878,154 @@ def triangles_near_cells_blocked(pos, faces, boxes, block, max_cells, a, b, lo, 
             triangles_near_cells(pos, faces[t0:t1], lo, cell, dims, grid, near[t0:t1])
         else:
             near[t0:t1] = False
+
+
+# ------------------------------------------------------ the bake's hi-poly preparation
+@kernel()
+def morton_face_keys(pos, faces, shift):
+    """Keys ``code << shift | face`` of mesh.spatial_face_order's Morton codes (centroids on a
+    1024^3 grid of their bbox, the same float64 operations): sorting them (unique, so any sort)
+    gives the stable order of the codes. shift: bits of the face index (2**shift > m)."""
+    m = faces.shape[0]
+    c = np.empty((m, 3))
+    for t in range(m):
+        for k in range(3):
+            c[t, k] = (pos[faces[t, 0], k] + pos[faces[t, 1], k] + pos[faces[t, 2], k]) / 3.0
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for k in range(3):
+        lo[k] = c[0, k]
+        hi[k] = c[0, k]
+    for t in range(m):
+        for k in range(3):
+            lo[k] = min(lo[k], c[t, k])
+            hi[k] = max(hi[k], c[t, k])
+    span = max(hi[0] - lo[0], max(hi[1] - lo[1], hi[2] - lo[2]))
+    keys = np.empty(m, np.int64)
+    for t in range(m):
+        code = 0
+        for k in range(3):
+            q = np.int64(np.floor((c[t, k] - lo[k]) / span * 1023.0)) if span > 0 else np.int64(0)
+            x = q & 0x3FF
+            x = (x | (x << 16)) & 0x030000FF
+            x = (x | (x << 8)) & 0x0300F00F
+            x = (x | (x << 4)) & 0x030C30C3
+            x = (x | (x << 2)) & 0x09249249
+            code |= x << k
+        keys[t] = (code << shift) | t
+    return keys
+
+
+@kernel()
+def face_normals_angles(p, center, faces, a, b, unit, angles):
+    """normals.face_normals_and_angles of faces [a, b) (p re-centred on ``center`` first): unit
+    face normals (zero where the cross product is) and corner angles atan2(|e1 x e2|, e1 . e2)."""
+    q = np.empty((3, 3))
+    for t in range(a, b):
+        for j in range(3):
+            for k in range(3):
+                q[j, k] = p[faces[t, j], k] - center[k]
+        ux, uy, uz = q[1, 0] - q[0, 0], q[1, 1] - q[0, 1], q[1, 2] - q[0, 2]
+        vx, vy, vz = q[2, 0] - q[0, 0], q[2, 1] - q[0, 1], q[2, 2] - q[0, 2]
+        nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        length = np.sqrt(nx * nx + ny * ny + nz * nz)
+        if length > 0:
+            unit[t, 0], unit[t, 1], unit[t, 2] = nx / length, ny / length, nz / length
+        else:
+            unit[t, 0], unit[t, 1], unit[t, 2] = 0.0, 0.0, 0.0
+        for i in range(3):
+            i1, i2 = (i + 1) % 3, (i + 2) % 3
+            ax, ay, az = q[i1, 0] - q[i, 0], q[i1, 1] - q[i, 1], q[i1, 2] - q[i, 2]
+            bx, by, bz = q[i2, 0] - q[i, 0], q[i2, 1] - q[i, 1], q[i2, 2] - q[i, 2]
+            cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+            angles[t, i] = np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
+
+
+@kernel()
+def vertex_corners(faces, n_vertices):
+    """CSR of the corners (face * 3 + slot) around each vertex, in ascending corner order:
+    (offsets (n+1,), corners (3m,))."""
+    m = faces.shape[0]
+    off = np.zeros(n_vertices + 1, np.int64)
+    for t in range(m):
+        for j in range(3):
+            off[faces[t, j] + 1] += 1
+    for v in range(n_vertices):
+        off[v + 1] += off[v]
+    fill = off[:-1].copy()
+    corners = np.empty(3 * m, np.int64)
+    for t in range(m):
+        for j in range(3):
+            v = faces[t, j]
+            corners[fill[v]] = 3 * t + j
+            fill[v] += 1
+    return off, corners
+
+
+@kernel()
+def fan_corner_normals(faces, unit, angles, off, corners, cos_limit, eps_sq, v0, v1, out):
+    """normals.corner_normals' normals for the corners around vertices [v0, v1), written into
+    out (m,3,3). Around a vertex v, two corners are in one smoothing group when joined through
+    edges {v, w} that are smooth: two faces (valence 2) winding it oppositely, their unit normals'
+    dot >= cos_limit - 1e-12 (faces must not repeat a vertex). A group's normal is the sum of its
+    corners' angle-weighted face normals in ascending corner order (as np.add.at sums them), its
+    own face normal where that sum's squared length <= eps_sq, +Y where that is zero too."""
+    k_max = 0
+    for v in range(v0, v1):
+        k_max = max(k_max, off[v + 1] - off[v])
+    nxt = np.empty(k_max, np.int64)
+    prv = np.empty(k_max, np.int64)
+    root = np.empty(k_max, np.int64)
+    sums = np.empty((k_max, 3))
+    for v in range(v0, v1):
+        a, b = off[v], off[v + 1]
+        k = b - a
+        for i in range(k):
+            c = corners[a + i]
+            t, j = c // 3, c % 3
+            nxt[i] = faces[t, (j + 1) % 3]
+            prv[i] = faces[t, (j + 2) % 3]
+            root[i] = i
+        for i in range(k):
+            w = nxt[i]  # edge v -> w of corner i's face; its partner runs w -> v
+            valence = 0
+            partner = -1
+            for q in range(k):
+                if nxt[q] == w or prv[q] == w:
+                    valence += 1
+                    if prv[q] == w:
+                        partner = q
+            if valence != 2 or partner < 0:
+                continue
+            fi, fq = corners[a + i] // 3, corners[a + partner] // 3
+            dot = unit[fi, 0] * unit[fq, 0] + unit[fi, 1] * unit[fq, 1] + unit[fi, 2] * unit[fq, 2]
+            if dot >= cos_limit - 1e-12:
+                ri, rq = i, partner
+                while root[ri] != ri:
+                    ri = root[ri]
+                while root[rq] != rq:
+                    rq = root[rq]
+                if ri != rq:
+                    root[max(ri, rq)] = min(ri, rq)
+        for i in range(k):
+            sums[i, 0], sums[i, 1], sums[i, 2] = 0.0, 0.0, 0.0
+        for i in range(k):
+            r = i
+            while root[r] != r:
+                r = root[r]
+            root[i] = r
+            c = corners[a + i]
+            t, j = c // 3, c % 3
+            for d in range(3):
+                sums[r, d] += unit[t, d] * angles[t, j]
+        for i in range(k):
+            c = corners[a + i]
+            t, j = c // 3, c % 3
+            r = root[i]
+            x, y, z = sums[r, 0], sums[r, 1], sums[r, 2]
+            if x * x + y * y + z * z <= eps_sq:
+                x, y, z = unit[t, 0], unit[t, 1], unit[t, 2]
+            length = np.sqrt(x * x + y * y + z * z)
+            if length == 0:
+                x, y, z, length = 0.0, 1.0, 0.0, 1.0
+            out[t, j, 0], out[t, j, 1], out[t, j, 2] = x / length, y / length, z / length

@@ -381,6 +381,147 @@ class _ClosestPool:
         _unlink(self._mesh)
 
 
+# ------------------------------------------------- embreex scene, buffers by numpy
+# embreex 4.4's TriangleMesh copies the arrays into Embree's buffers through Python indexing
+# (one ``indices[i][j]`` per corner). Instead the geometry is made here through Embree's C API
+# (the libembree4 embreex ships and has loaded, called through ctypes) with the scene handle
+# embreex's EmbreeScene holds, its buffers filled by numpy copies; embreex then commits and
+# traces that scene as its own. The handle is read from the EmbreeScene object's memory (a Cython
+# object: head, scene pointer, is_committed, device object) only after that layout is confirmed
+# on the live object: the public is_committed field at its offset, the device object at its own,
+# and Embree naming that device as the scene's. Anything else found, and ``_EmbreeC.attach``
+# declines (returns None): the caller builds the mesh through TriangleMesh.
+_RTC_GEOMETRY_TYPE_TRIANGLE = 0
+_RTC_BUFFER_TYPE_INDEX, _RTC_BUFFER_TYPE_VERTEX = 0, 1
+_RTC_FORMAT_UINT3, _RTC_FORMAT_FLOAT3 = 0x5003, 0x9003
+_RTC_BUILD_QUALITY = {"low": 0, "medium": 1, "high": 2}
+
+
+class _EmbreeC:
+    """The Embree 4 C functions the scene build needs, from embreex's own libembree4."""
+
+    _lib = None
+    _failed = False
+
+    @classmethod
+    def lib(cls):
+        if cls._lib is None and not cls._failed:
+            try:
+                cls._lib = cls._load()
+            except (OSError, AttributeError, ImportError):
+                cls._failed = True
+        return cls._lib
+
+    @staticmethod
+    def _load():
+        import ctypes
+        import glob
+
+        import embreex.rtcore_scene  # noqa: F401 - loads embreex's libembree4 into the process
+
+        loaded = set()
+        with open("/proc/self/maps") as maps:
+            for line in maps:
+                path = line.split()[-1] if len(line.split()) >= 6 else ""
+                if "/embreex" in path and "libembree4" in os.path.basename(path):
+                    loaded.add(path)
+        if len(loaded) != 1:  # not Linux, or not one library: decline
+            raise OSError(f"embreex's libembree4 not found once in the process maps: {sorted(loaded)}")
+        lib = ctypes.CDLL(loaded.pop())  # the library already loaded: same handle, same state
+        vp, u32, sz = ctypes.c_void_p, ctypes.c_uint, ctypes.c_size_t
+        for name, res, args in (
+            ("rtcGetSceneDevice", vp, [vp]), ("rtcReleaseDevice", None, [vp]), ("rtcGetDeviceError", ctypes.c_int, [vp]),
+            ("rtcNewGeometry", vp, [vp, ctypes.c_int]),
+            ("rtcSetNewGeometryBuffer", vp, [vp, ctypes.c_int, u32, ctypes.c_int, sz, sz]),
+            ("rtcCommitGeometry", None, [vp]), ("rtcAttachGeometry", u32, [vp, vp]), ("rtcReleaseGeometry", None, [vp]),
+            ("rtcSetSceneBuildQuality", None, [vp, ctypes.c_int]), ("rtcCommitScene", None, [vp]),
+        ):
+            f = getattr(lib, name)
+            f.restype, f.argtypes = res, args
+        del glob
+        return lib
+
+    @staticmethod
+    def scene_handles(scene):
+        """(RTCScene, RTCDevice) of an embreex EmbreeScene, or None if its layout is not the one
+        expected (see the comment above)."""
+        import ctypes
+        import gc
+
+        import embreex.rtcore as rtc
+
+        lib = _EmbreeC.lib()
+        ptr = ctypes.sizeof(ctypes.c_void_p)
+        if lib is None or ptr != 8 or type(scene).__basicsize__ != 40 or rtc.EmbreeDevice.__basicsize__ != 24:
+            return None
+        base = id(scene)
+        was = scene.is_committed
+        if ctypes.c_int.from_address(base + 24).value != was:
+            return None
+        scene.is_committed = 0x5A5A5A
+        same = ctypes.c_int.from_address(base + 24).value == 0x5A5A5A
+        scene.is_committed = was
+        devices = [r for r in gc.get_referents(scene) if type(r) is rtc.EmbreeDevice]
+        if not same or len(devices) != 1 or ctypes.c_void_p.from_address(base + 32).value != id(devices[0]):
+            return None
+        handle = ctypes.c_void_p.from_address(base + 16).value
+        device = ctypes.c_void_p.from_address(id(devices[0]) + 16).value
+        if not handle or not device:
+            return None
+        own = lib.rtcGetSceneDevice(handle)  # retains the device
+        if own:
+            lib.rtcReleaseDevice(own)
+        return (handle, device) if own == device else None
+
+    @staticmethod
+    def attach(scene, pos32: np.ndarray, faces_u32: np.ndarray, quality: str | None = None) -> bool | None:
+        """Attach the triangles (pos32 (n,3) float32, faces_u32 (m,3) uint32) to an uncommitted
+        embreex EmbreeScene through Embree's API, the buffers filled by numpy; optionally set the
+        scene's BVH build quality. True when attached; None when declined (nothing attached)."""
+        import ctypes
+
+        handles = _EmbreeC.scene_handles(scene)
+        if handles is None or scene.is_committed:
+            return None
+        lib, (handle, device) = _EmbreeC.lib(), handles
+        n, m = pos32.shape[0], faces_u32.shape[0]
+        geom = lib.rtcNewGeometry(device, _RTC_GEOMETRY_TYPE_TRIANGLE)
+        if not geom:
+            return None
+        try:
+            # vertices with a 16-byte stride, as embreex lays them out (Embree reads 16 bytes per vertex)
+            vb = lib.rtcSetNewGeometryBuffer(geom, _RTC_BUFFER_TYPE_VERTEX, 0, _RTC_FORMAT_FLOAT3, 16, n)
+            ib = lib.rtcSetNewGeometryBuffer(geom, _RTC_BUFFER_TYPE_INDEX, 0, _RTC_FORMAT_UINT3, 12, m)
+            if not vb or not ib or lib.rtcGetDeviceError(device) != 0:
+                return None
+            verts = np.ctypeslib.as_array((ctypes.c_float * (4 * n)).from_address(vb)).reshape(n, 4)
+            verts[:, :3] = pos32
+            verts[:, 3] = 0.0
+            np.ctypeslib.as_array((ctypes.c_uint32 * (3 * m)).from_address(ib)).reshape(m, 3)[:] = faces_u32
+            del verts
+            lib.rtcCommitGeometry(geom)
+            if lib.rtcGetDeviceError(device) != 0:
+                return None
+            lib.rtcAttachGeometry(handle, geom)
+            if quality is not None:
+                lib.rtcSetSceneBuildQuality(handle, _RTC_BUILD_QUALITY[quality])
+            return lib.rtcGetDeviceError(device) == 0 or None
+        finally:
+            lib.rtcReleaseGeometry(geom)  # the scene holds its own reference
+
+    @staticmethod
+    def commit(scene) -> bool:
+        """Commit (build the BVH of) an embreex EmbreeScene through Embree's API, the GIL
+        released meanwhile; False (nothing done) if its handle cannot be read."""
+        handles = _EmbreeC.scene_handles(scene)
+        if handles is None:
+            return False
+        if not scene.is_committed:
+            _EmbreeC.lib().rtcCommitScene(handles[0])
+            scene.is_committed = 1
+        return True
+
+
 def default_workers() -> int:
     """Cores this process may run on (2 on the build machines)."""
     try:
@@ -400,11 +541,11 @@ class HiPolyScene:
     (~0.3 s) and live until ``close()``; when a batch runs several assets in
     parallel, pass threads=1, processes=1 per asset to avoid oversubscription.
     robust: Embree's robust traversal (measured 5-20 % slower on the armadillo rays).
-    persistent_rays: build embreex's scene once for many ``cast`` calls (the bake). With False
-    every ``cast`` builds its own BVH through pyembree2 instead: for a few batched calls (the
-    validator's) that is cheaper — at 532k triangles embreex takes 0.37 s to set up (0.27 s of it
-    copying the vertices and indices element by element), pyembree2 0.08 s per call; its ray
-    rate is about half embreex's (6 vs 11 M rays/s), and ``cast_cage`` needs the persistent scene.
+    persistent_rays: build embreex's scene once for many ``cast`` calls (the bake, the cube map),
+    its geometry handed to Embree as numpy copies (``_EmbreeC``; embreex's own TriangleMesh copy
+    if that is declined) and its BVH built here. With False every ``cast`` builds its own BVH
+    through pyembree2 instead (a ray rate about half embreex's, on one thread); ``cast_cage``
+    needs the persistent scene.
 
     Coordinates are re-centred on the bounding-box centre before they are handed to
     Embree, which stores float32: relative to the centre a float32 keeps ~7
@@ -444,24 +585,43 @@ class HiPolyScene:
         self.processes = int(processes or default_workers())
 
         self._scene = None
+        pos32 = self._pos.astype(np.float32)
         if persistent_rays:
-            import embreex.mesh_construction as emc
             import embreex.rtcore_scene as ers
 
             # robust: Embree avoids the optimisations that let rays slip through the
             # shared edge of two triangles (pinholes in a height map).
             self._scene = ers.EmbreeScene(robust=robust)
-            self._mesh = emc.TriangleMesh(self._scene, self._pos.astype(np.float32), self._faces.astype(np.int32))
-            # The first run() commits the scene (builds the BVH); do it now, on one
-            # thread, so concurrent casts never race on the commit.
-            self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), query="INTERSECT", output=1)
-        self._p2_mesh = _make_p2_mesh(self._pos, self._faces)
-        # for _closest_near (one pass over the faces, ~10 ms at 832k triangles)
-        self._near_boxes = (kernels.block_boxes(self._pos, self._faces, C.CLOSEST_NEAR_BLOCK)
-                            if self.n_triangles >= C.CLOSEST_NEAR_MIN_TRIANGLES else None)
+            if _EmbreeC.attach(self._scene, pos32, self._faces) is None:  # embreex's own (slow) copy
+                import embreex.mesh_construction as emc
+
+                self._mesh = emc.TriangleMesh(self._scene, pos32, self._faces.astype(np.int32))
+            # Commit (build the BVH) now, so concurrent casts never race on it: through Embree's
+            # API with the GIL released (other threads run meanwhile), else by embreex's first run.
+            if not _EmbreeC.commit(self._scene):
+                self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), query="INTERSECT", output=1)
+        self._pos32 = pos32
+        self._p2 = None
+        self._boxes = None
         self._pool: _ClosestPool | None = None
         self._pool_failed = False
         self._finalizer = None
+
+    @property
+    def _p2_mesh(self):
+        """pyembree2's mesh of the scene-frame geometry (made on first use; it copies nothing)."""
+        if self._p2 is None:
+            import pyembree2
+
+            self._p2 = pyembree2.triangle_mesh(self._pos32, self._faces)
+        return self._p2
+
+    @property
+    def _near_boxes(self):
+        """kernels.block_boxes for _closest_near (made on first use), None on small meshes."""
+        if self._boxes is None and self.n_triangles >= C.CLOSEST_NEAR_MIN_TRIANGLES:
+            self._boxes = kernels.block_boxes(self._pos, self._faces, C.CLOSEST_NEAR_BLOCK)
+        return self._boxes
 
     # -------------------------------------------------------------- rays
     def cast(self, origins, directions, tmax=np.inf) -> RayHits:

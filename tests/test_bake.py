@@ -369,3 +369,42 @@ def test_spatial_face_order_bakes_the_same_maps():
     scrambled = hi.positions[hi.faces].mean(axis=1)
     step = lambda p: np.linalg.norm(np.diff(p, axis=0), axis=1).mean()
     assert step(c) < 0.2 * step(scrambled)
+
+
+@pytest.mark.parametrize("name", ["bumpy", "cancelling_normals", "non_manifold", "open_boundary", "inconsistent_winding",
+                                  "disconnected_parts", "thin_shell", "zero_area_triangles", "needle_triangles", "cube"])
+@pytest.mark.parametrize("crease", [0.0, 35.0, 60.0, 90.0, 180.0])
+def test_compiled_hi_preparation_matches_the_mesh_and_normals_modules(name, crease):
+    # build.bake_asset_maps prepares the hi-poly with bake.spatially_ordered_hi and
+    # bake.hi_corner_normals: the same faces and vertices as mesh.spatially_ordered, the same
+    # corner normals as normals.corner_normals up to the rounding of the face normals and angles.
+    from pipeline.bake import hi_corner_normals, spatially_ordered_hi
+    from pipeline.mesh import spatially_ordered
+    from tests import hard_cases as H
+    from tests.shapes import cube
+
+    if name == "bumpy":
+        p, f = H.bumpy_sphere(3)
+    elif name == "cube":
+        c = cube()
+        p, f = c.positions, c.faces
+    else:
+        p, f = getattr(H, name)()
+    f = np.asarray(f, np.int64)
+    f = f[np.random.default_rng(1).permutation(f.shape[0])]  # scrambled input order
+    want = spatially_ordered(Mesh(np.asarray(p, np.float64), f))
+    pos, faces = spatially_ordered_hi(p, f)
+    assert np.array_equal(pos, want.positions) and np.array_equal(faces, want.faces)
+    ref = corner_normals(want, NormalsOptions(crease)).normals
+    for threads in (1, 3):
+        got = hi_corner_normals(pos, faces, crease, threads)
+        assert got.shape == ref.shape and np.isfinite(got).all()
+        assert np.abs(got - ref).max() <= 1e-14, (name, crease, np.abs(got - ref).max())
+
+
+def test_hi_corner_normals_of_faces_repeating_a_vertex_go_to_the_normals_module():
+    from pipeline.bake import hi_corner_normals
+
+    p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], np.float64)
+    f = np.array([[0, 1, 2], [1, 3, 2], [1, 1, 3]])
+    assert np.array_equal(hi_corner_normals(p, f, 40.0), corner_normals(Mesh(p, f), NormalsOptions(40.0)).normals)

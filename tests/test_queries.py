@@ -429,3 +429,40 @@ def test_compact_vertices_keeps_the_used_ones_in_order_of_first_use():
     assert faces.dtype == F.dtype and faces.tolist() == [[0, 1, 2], [1, 0, 3]]
     assert np.array_equal(pos, V[[7, 2, 9, 4]])
     assert np.array_equal(pos[faces], V[F])  # the same triangles
+
+
+def test_scene_geometry_through_embrees_api_is_embreex_own(monkeypatch):
+    # HiPolyScene hands Embree the geometry through its C API (queries._EmbreeC, numpy copies
+    # into Embree's buffers); declined, embreex's TriangleMesh copies it. Both scenes give the
+    # same hits, bit for bit, robust or not.
+    from pipeline import queries as Q
+
+    V, F = spatially_ordered(Mesh(*sphere())).positions, spatially_ordered(Mesh(*sphere())).faces
+    rng = np.random.default_rng(7)
+    o = FAR + rng.normal(size=(5000, 3)) * 1.0  # mostly inside the radius-3 sphere: most rays hit
+    d = rng.normal(size=(5000, 3))
+    for robust in (True, False):
+        fast = HiPolyScene(V, F, processes=1, robust=robust)
+        assert Q._EmbreeC.scene_handles(fast._scene) is not None and not hasattr(fast, "_mesh")
+        with monkeypatch.context() as mp:
+            mp.setattr(Q._EmbreeC, "attach", staticmethod(lambda *a, **k: None))
+            slow = HiPolyScene(V, F, processes=1, robust=robust)
+        assert hasattr(slow, "_mesh")
+        a, b = fast.cast(o, d), slow.cast(o, d)
+        assert a.hit.sum() > 4500
+        for x, y in ((a.hit, b.hit), (a.triangle, b.triangle), (a.bary, b.bary), (a.t, b.t)):
+            assert np.array_equal(x, y)
+
+
+def test_embree_handles_are_declined_for_anything_but_an_embreex_scene():
+    import embreex.rtcore_scene as ers
+
+    from pipeline import queries as Q
+
+    class NotAScene:
+        is_committed = 0
+
+    assert Q._EmbreeC.scene_handles(NotAScene()) is None
+    s = ers.EmbreeScene()
+    s.is_committed = 1
+    assert Q._EmbreeC.attach(s, np.zeros((3, 3), np.float32), np.array([[0, 1, 2]], np.uint32)) is None
