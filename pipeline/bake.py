@@ -77,22 +77,35 @@ class BakedMaps:
     stats: dict = field(default_factory=dict)
 
 
-def spatially_ordered_hi(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def spatially_ordered_hi(positions: np.ndarray, faces: np.ndarray, threads: int = 1,
+                         dtype=np.int64) -> tuple[np.ndarray, np.ndarray]:
     """mesh.spatially_ordered's (positions, faces) (the same faces in the same Morton order, the
-    vertices in order of first use), compiled: the Morton codes and the vertex compaction in
-    kernels, the stable sort of the codes as a sort of unique ``code << shift | face`` keys."""
+    vertices in order of first use), compiled and partly on ``threads`` threads: the centroids
+    and Morton codes, the stable sort of the codes as a sort of unique ``code << shift | face``
+    keys, the reordered faces (of integer ``dtype``: uint32 is what the Embree scene keeps), the
+    vertex compaction."""
     pos = np.ascontiguousarray(positions, dtype=np.float64)
     fac = np.ascontiguousarray(faces, dtype=np.int64)
     m = fac.shape[0]
     if m < 2:
-        return kernels.compact_vertices(pos, fac)
+        p, f = kernels.compact_vertices(pos, fac)
+        return p, f.astype(dtype)
     shift = max(1, int(m - 1).bit_length())
-    if 30 + shift > 62:
-        raise BakeError(f"spatially_ordered_hi: {m} faces are too many for 64-bit sort keys")
-    keys = kernels.morton_face_keys(pos, fac, shift)
+    if 30 + shift > 62 or (np.iinfo(dtype).max < pos.shape[0]):
+        raise BakeError(f"spatially_ordered_hi: {m} faces, {pos.shape[0]} vertices are too many")
+    parts = even_bounds(m, max(1, int(threads)) if m >= MIN_SPLIT_SAMPLES else 1)
+    c = np.empty((m, 3))
+    boxes = np.empty((len(parts) - 1, 6))
+    run_ranges(lambda a, b: kernels.face_centroids(pos, fac, a, b, c, boxes[np.searchsorted(parts, a)]), parts)
+    lo, hi = boxes[:, :3].min(axis=0), boxes[:, 3:].max(axis=0)
+    span = float((hi - lo).max())
+    keys = np.empty(m, np.int64)
+    run_ranges(lambda a, b: kernels.morton_face_keys(c, lo, span, shift, a, b, keys), parts)
+    del c
     keys.sort()
-    order = keys & ((1 << shift) - 1)
-    return kernels.compact_vertices(pos, np.ascontiguousarray(fac[order]))
+    ordered = np.empty((m, 3), dtype)
+    run_ranges(lambda a, b: kernels.gather_faces(fac, keys, (1 << shift) - 1, a, b, ordered), parts)
+    return kernels.compact_vertices(pos, ordered)
 
 
 def hi_corner_normals(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: float, threads: int = 1) -> np.ndarray:
@@ -102,13 +115,15 @@ def hi_corner_normals(positions: np.ndarray, faces: np.ndarray, crease_angle_deg
     angles agree with numpy's to rounding (a few ulps). Faces must not repeat a vertex (as
     mesh.clean_mesh leaves them); such meshes go to normals.corner_normals."""
     pos = np.ascontiguousarray(positions, dtype=np.float64)
-    fac = np.ascontiguousarray(faces, dtype=np.int64)
+    fac = np.ascontiguousarray(faces)
+    if not np.issubdtype(fac.dtype, np.integer):
+        fac = fac.astype(np.int64)
     m, n = fac.shape[0], pos.shape[0]
     if m == 0 or ((fac[:, 0] == fac[:, 1]) | (fac[:, 1] == fac[:, 2]) | (fac[:, 0] == fac[:, 2])).any():
         from .mesh import Mesh
         from .normals import NormalsOptions, corner_normals
 
-        return corner_normals(Mesh(pos, fac), NormalsOptions(crease_angle_deg)).normals
+        return corner_normals(Mesh(pos, fac.astype(np.int64)), NormalsOptions(crease_angle_deg)).normals
     center = pos.mean(axis=0)
     unit, angles = np.empty((m, 3)), np.empty((m, 3))
     threads = max(1, int(threads))

@@ -76,7 +76,8 @@ def bake_asset_maps(hi, surface, s, cores: int | None = None):
     from .bake import BakeOptions, bake_maps, hi_corner_normals, spatially_ordered_hi
     from .queries import HiPolyScene, default_workers
 
-    positions, faces = spatially_ordered_hi(hi.positions, hi.faces)
+    threads = int(cores or default_workers())
+    positions, faces = spatially_ordered_hi(hi.positions, hi.faces, threads, np.uint32)  # uint32: the scene's own
     options = BakeOptions(
         resolution=s.map_resolution,
         samples_per_texel=s.samples_per_texel,
@@ -86,8 +87,7 @@ def bake_asset_maps(hi, surface, s, cores: int | None = None):
         maps=s.maps,
     )
     with cf.ThreadPoolExecutor(max_workers=1) as pool:
-        normals = pool.submit(hi_corner_normals, positions, faces, s.crease_angle,
-                              max(1, int(cores or default_workers()) - 1))
+        normals = pool.submit(hi_corner_normals, positions, faces, s.crease_angle, max(1, threads - 1))
         scene = HiPolyScene(positions, faces, threads=cores, processes=cores)
         hi_normals = normals.result()
     with scene:

@@ -882,27 +882,26 @@ def triangles_near_cells_blocked(pos, faces, boxes, block, max_cells, a, b, lo, 
 
 # ------------------------------------------------------ the bake's hi-poly preparation
 @kernel()
-def morton_face_keys(pos, faces, shift):
-    """Keys ``code << shift | face`` of mesh.spatial_face_order's Morton codes (centroids on a
-    1024^3 grid of their bbox, the same float64 operations): sorting them (unique, so any sort)
-    gives the stable order of the codes. shift: bits of the face index (2**shift > m)."""
-    m = faces.shape[0]
-    c = np.empty((m, 3))
-    for t in range(m):
-        for k in range(3):
-            c[t, k] = (pos[faces[t, 0], k] + pos[faces[t, 1], k] + pos[faces[t, 2], k]) / 3.0
-    lo = np.empty(3)
-    hi = np.empty(3)
+def face_centroids(pos, faces, a, b, c, box):
+    """Centroids (p0 + p1 + p2) / 3 of faces [a, b) into c, and their bbox (min xyz, max xyz)
+    into box (6,)."""
     for k in range(3):
-        lo[k] = c[0, k]
-        hi[k] = c[0, k]
-    for t in range(m):
+        box[k], box[3 + k] = np.inf, -np.inf
+    for t in range(a, b):
         for k in range(3):
-            lo[k] = min(lo[k], c[t, k])
-            hi[k] = max(hi[k], c[t, k])
-    span = max(hi[0] - lo[0], max(hi[1] - lo[1], hi[2] - lo[2]))
-    keys = np.empty(m, np.int64)
-    for t in range(m):
+            x = (pos[faces[t, 0], k] + pos[faces[t, 1], k] + pos[faces[t, 2], k]) / 3.0
+            c[t, k] = x
+            box[k] = min(box[k], x)
+            box[3 + k] = max(box[3 + k], x)
+
+
+@kernel()
+def morton_face_keys(c, lo, span, shift, a, b, keys):
+    """Keys ``code << shift | face`` of faces [a, b) from their centroids c: mesh.spatial_face_order's
+    Morton codes (a 1024^3 grid of the centroids' bbox, min corner lo, side span; the same float64
+    operations), so that sorting the keys (unique: any sort) gives the stable order of the codes.
+    shift: bits of the face index (2**shift > m)."""
+    for t in range(a, b):
         code = 0
         for k in range(3):
             q = np.int64(np.floor((c[t, k] - lo[k]) / span * 1023.0)) if span > 0 else np.int64(0)
@@ -913,7 +912,15 @@ def morton_face_keys(pos, faces, shift):
             x = (x | (x << 2)) & 0x09249249
             code |= x << k
         keys[t] = (code << shift) | t
-    return keys
+
+
+@kernel()
+def gather_faces(faces, keys, mask, a, b, out):
+    """out[t] = faces[keys[t] & mask] for t in [a, b) (out may be of another integer dtype)."""
+    for t in range(a, b):
+        r = keys[t] & mask
+        for j in range(3):
+            out[t, j] = faces[r, j]
 
 
 @kernel()

@@ -374,7 +374,7 @@ def test_spatial_face_order_bakes_the_same_maps():
 @pytest.mark.parametrize("name", ["bumpy", "cancelling_normals", "non_manifold", "open_boundary", "inconsistent_winding",
                                   "disconnected_parts", "thin_shell", "zero_area_triangles", "needle_triangles", "cube"])
 @pytest.mark.parametrize("crease", [0.0, 35.0, 60.0, 90.0, 180.0])
-def test_compiled_hi_preparation_matches_the_mesh_and_normals_modules(name, crease):
+def test_compiled_hi_preparation_matches_the_mesh_and_normals_modules(name, crease, monkeypatch):
     # build.bake_asset_maps prepares the hi-poly with bake.spatially_ordered_hi and
     # bake.hi_corner_normals: the same faces and vertices as mesh.spatially_ordered, the same
     # corner normals as normals.corner_normals up to the rounding of the face normals and angles.
@@ -393,8 +393,12 @@ def test_compiled_hi_preparation_matches_the_mesh_and_normals_modules(name, crea
     f = np.asarray(f, np.int64)
     f = f[np.random.default_rng(1).permutation(f.shape[0])]  # scrambled input order
     want = spatially_ordered(Mesh(np.asarray(p, np.float64), f))
-    pos, faces = spatially_ordered_hi(p, f)
-    assert np.array_equal(pos, want.positions) and np.array_equal(faces, want.faces)
+    import pipeline.bake as B
+
+    monkeypatch.setattr(B, "MIN_SPLIT_SAMPLES", 1)  # these meshes are small: split them anyway
+    for threads, dtype in ((1, np.int64), (3, np.uint32)):
+        pos, faces = spatially_ordered_hi(p, f, threads, dtype)
+        assert faces.dtype == dtype and np.array_equal(pos, want.positions) and np.array_equal(faces, want.faces)
     ref = corner_normals(want, NormalsOptions(crease)).normals
     for threads in (1, 3):
         got = hi_corner_normals(pos, faces, crease, threads)
