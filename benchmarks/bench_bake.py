@@ -27,7 +27,10 @@ One run, the same inputs for every figure:
    2 x cage (our ray length), margin = our padding; only ``bpy.ops.object.bake`` is timed.
    Blender / ours against bake_maps alone and against HiPolyScene build + bake_maps; Blender's
    bake call carries its scene sync and BVH build, timed apart as a 16^2 bake call (next to no
-   rays), so a third ratio takes that off Blender's side as bake_maps has none.
+   rays), so a third ratio takes that off Blender's side as bake_maps has none. The bake stage
+   as a build runs it (``build.bake_asset_maps`` on the hi-poly as loaded: spatial ordering, hi
+   corner normals, HiPolyScene build, bake_maps; tangent map only, as Blender's) alternates with
+   Blender's bake call too, and Blender / stage is the goal's ratio counting both sides' scenes.
 4. accuracy: a sphere with an analytic relief r(u) = 1 + A sin(K u_x) sin(K u_y) sin(K u_z)
    (u the unit direction: smooth everywhere, unlike a sin(k theta) sin(k phi) field, whose normal
    is discontinuous at the poles), icosphere level 7 (328k triangles) carrying its exact vertex
@@ -252,14 +255,15 @@ def prepare_armadillo(args, log):
     layouts = lo_layouts(lo, lo_cn, args.resolutions, s.uv_padding)
     hi_bake = spatially_ordered(hi)
     cases = [Case(f"{hi.n_triangles // 1000}k", hi_bake, corner_normals(hi_bake, NormalsOptions(s.crease_angle)).normals,
-                  lo, lo_cn.normals, layouts, s.cage_distance * hi.bbox_diagonal())]
+                  lo, lo_cn.normals, layouts, s.cage_distance * hi.bbox_diagonal(), {"raw_hi": hi})]
     log(f"armadillo {hi.n_triangles} -> lo {lo.n_triangles} triangles ({lo_cn.hard_edges.shape[0]} hard edges), "
         f"layouts {list(layouts)}: {now() - t:.1f} s")
     if not args.skip_big:
         t = now()
-        big = spatially_ordered(loop_subdivide(hi, 2))
+        big_raw = loop_subdivide(hi, 2)
+        big = spatially_ordered(big_raw)
         cases.append(Case(f"{big.n_triangles // 1000}k", big, corner_normals(big, NormalsOptions(s.crease_angle)).normals,
-                          lo, lo_cn.normals, layouts, s.cage_distance * big.bbox_diagonal()))
+                          lo, lo_cn.normals, layouts, s.cage_distance * big.bbox_diagonal(), {"raw_hi": big_raw}))
         log(f"Loop x2: {big.n_triangles} triangles: {now() - t:.1f} s")
     return cases, s
 
@@ -795,7 +799,10 @@ def main(argv=None) -> int:
                          "/tmp/bpyvenv/bin/pip install bpy==5.0.1, or pass --skip-blender")
 
     spawner = Spawner()  # before this process grows (see rss_child)
+    import dataclasses
+
     from pipeline.bake import bake_maps
+    from pipeline.build import bake_asset_maps
     from pipeline.queries import HiPolyScene, default_workers
 
     t_start = now()
@@ -864,14 +871,22 @@ def main(argv=None) -> int:
                     opts = bake_options(res, mode, case.cage, padding)
                     ours_fn = lambda: bake_maps(surface, scene, case.hi_normals, opts)  # noqa: E731
                     if mode == "ray" and blender is not None:
-                        # Ours and Blender's bake alternate, so that both see the same machine.
-                        ours_runs, bl_runs = [], []
+                        # Ours, Blender's bake and our whole bake stage alternate, so that all see the
+                        # same machine. The stage is what a build runs (build.bake_asset_maps): the
+                        # loaded hi-poly put in spatial order, its corner normals, the HiPolyScene
+                        # built, bake_maps, the scene closed; same map, resolution, samples and cage.
+                        stage_settings = dataclasses.replace(settings, map_resolution=res, maps=("normal_tangent",),
+                                                             samples_per_texel=1, bake_mode="ray")
+                        stage_fn = lambda: bake_asset_maps(case.extra["raw_hi"], surface, stage_settings)  # noqa: E731
+                        stage_fn()  # warm-up (its kernels' first calls)
+                        ours_runs, bl_runs, stage_runs = [], [], []
                         for _ in range(3 * args.repeat):
                             ours_runs.append(timer.run_once(ours_fn))
                             timer._wait()
                             sec, foreign = blender.bake(j)
                             bl_runs.append((sec, None, foreign, timer.clean(sec, foreign)))
-                            if sum(o[3] and b_[3] for o, b_ in zip(ours_runs, bl_runs)) >= args.repeat:
+                            stage_runs.append(timer.run_once(stage_fn))
+                            if sum(o[3] and b_[3] and g[3] for o, b_, g in zip(ours_runs, bl_runs, stage_runs)) >= args.repeat:
                                 break
                         # Section 1 (and the ratio to raw rays, whose bare runs follow one another) takes
                         # its own consecutive runs, as the raw figures do; each alternated run of ours
@@ -881,6 +896,11 @@ def main(argv=None) -> int:
                         pairs = [(o[0], b_[0]) for o, b_ in zip(ours_runs, bl_runs) if o[3] and b_[3]] or \
                                 [(o[0], b_[0]) for o, b_ in zip(ours_runs, bl_runs)]
                         t_bl, t_bl_med, _, bl_note = timer.pick(bl_runs, f"Blender {label}")
+                        stage_pairs = [(g[0], b_[0]) for g, b_ in zip(stage_runs, bl_runs) if g[3] and b_[3]] or \
+                                      [(g[0], b_[0]) for g, b_ in zip(stage_runs, bl_runs)]
+                        t_stage, t_stage_med, stage_baked, stage_note = timer.pick(stage_runs, f"bake stage {label}")
+                        r["stage"] = {"s": t_stage, "median_s": t_stage_med, "runs": stage_note, "pairs": stage_pairs,
+                                      "all_s": [g[0] for g in stage_runs], "timings": stage_baked.stats["timings"]}
                         r["blender"] = {"s": t_bl, "median_s": t_bl_med, "runs": bl_note, "pairs": pairs,
                                         "all_s": [b_[0] for b_ in bl_runs], "foreign_cores": [b_[2] for b_ in bl_runs]}
                     else:
@@ -931,6 +951,17 @@ def main(argv=None) -> int:
                               f"{sp1:.2f} (best / best {rb['speedup_best']:.2f})", f">= {GOAL_BLENDER_SPEEDUP}", ok(sp1 >= GOAL_BLENDER_SPEEDUP))
                     table.add("3 ratio", "Blender / ours ray (HiPolyScene build again + bake_maps)", label, f"{sp2:.2f}",
                               f">= {GOAL_BLENDER_SPEEDUP}", ok(sp2 >= GOAL_BLENDER_SPEEDUP))
+                    rs = r["stage"]
+                    sg = np.array(rs["pairs"])
+                    sp4 = float(np.median(sg[:, 1] / sg[:, 0]))
+                    rs["speedup"], rs["speedup_best"] = sp4, rb["s"] / rs["s"]
+                    table.add("3 ours", "bake stage as a build runs it (build.bake_asset_maps: ordering + hi normals + "
+                              "scene build + bake_maps), alternating with Blender", label,
+                              f"{rs['s']:.3f} s (median {rs['median_s']:.3f}; {rs['runs']}; in the pairs best "
+                              f"{sg[:, 0].min():.3f}, median {np.median(sg[:, 0]):.3f})")
+                    table.add("3 ratio", f"Blender / ours bake stage, median of {len(sg)} alternated pairs", label,
+                              f"{sp4:.2f} (best / best {rs['speedup_best']:.2f})", f">= {GOAL_BLENDER_SPEEDUP}",
+                              ok(sp4 >= GOAL_BLENDER_SPEEDUP))
                     sp3 = float(np.median((pr[:, 1] - np.median(probe)) / pr[:, 0]))
                     rb["speedup_without_scene"] = sp3
                     table.add("3 ratio", f"(Blender - its {BLENDER_PROBE_RES}^2 call) / ours ray (bake_maps): neither side's scene",
