@@ -530,6 +530,12 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+# Closest-point batches go to the worker processes only from this many points per hi-poly
+# triangle up (see HiPolyScene._pooled): 200k points on the 5.24M bumpy sphere answer in-process
+# sooner, the bake's closest mode (0.7 texels per triangle at 832k 1024^2 and more) in the workers.
+CLOSEST_PARALLEL_MIN_SHARE = 0.15
+
+
 # ------------------------------------------------------------------- scene
 class HiPolyScene:
     """Ray and closest-point queries against one hi-poly mesh, built once.
@@ -792,8 +798,12 @@ class HiPolyScene:
         return hi_tri, hi_bary, height
 
     def _pooled(self, k: int) -> bool:
-        """Whether k closest points go to the worker processes (large batches, while they work)."""
-        return k >= C.CLOSEST_PARALLEL_MIN_POINTS and self.processes > 1 and not self._pool_failed
+        """Whether k closest points go to the worker processes: large batches (while they work)
+        that are also large against the mesh. Every worker builds its own BVH of the whole mesh
+        per call (the builds of both compete for the same cores), so a batch of few points per
+        triangle (the Hausdorff samples of a big scan) answers sooner in this process, one build."""
+        return (k >= C.CLOSEST_PARALLEL_MIN_POINTS and k >= CLOSEST_PARALLEL_MIN_SHARE * self.n_triangles
+                and self.processes > 1 and not self._pool_failed)
 
     def _closest_parallel(self, k: int, write_points, full: bool):
         try:

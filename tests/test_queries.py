@@ -466,3 +466,23 @@ def test_embree_handles_are_declined_for_anything_but_an_embreex_scene():
     s = ers.EmbreeScene()
     s.is_committed = 1
     assert Q._EmbreeC.attach(s, np.zeros((3, 3), np.float32), np.array([[0, 1, 2]], np.uint32)) is None
+
+
+def test_few_points_per_triangle_stay_in_process(monkeypatch):
+    # every worker builds a BVH of the whole mesh: a batch with few points per triangle is
+    # answered in-process (one build), with the same answer
+    from pipeline import queries as Q
+
+    V, F = sphere()
+    rng = np.random.default_rng(5)
+    p = FAR + rng.normal(size=(300, 3)) * 3.0
+    monkeypatch.setattr(C, "CLOSEST_PARALLEL_MIN_POINTS", 10)
+    monkeypatch.setattr(Q, "CLOSEST_PARALLEL_MIN_SHARE", 2.0)  # 300 points < 2 x 320 triangles
+    with HiPolyScene(V, F, processes=2) as s:
+        few = s.closest(p)
+        assert s._pool is None
+    monkeypatch.setattr(Q, "CLOSEST_PARALLEL_MIN_SHARE", 0.5)
+    with HiPolyScene(V, F, processes=2) as s:
+        pooled = s.closest(p)
+        assert s._pool is not None
+    assert np.array_equal(few.triangle, pooled.triangle) and np.array_equal(few.distance, pooled.distance)
