@@ -136,6 +136,48 @@ def hi_corner_normals(positions: np.ndarray, faces: np.ndarray, crease_angle_deg
     return out
 
 
+@dataclass
+class BakeHiPoly:
+    """The hi-poly as the bake uses it, built once per asset and shareable (the Hausdorff
+    measurement's ``scene.closest``, the cube map's occluder): the surface in spatial order
+    (spatially_ordered_hi), its Embree scene and its corner normals. Triangle ids of the scene's
+    answers refer to ``faces``, not to the input's; distances and points are the same surface's.
+    Whoever made it closes the scene (``close()`` or ``with``)."""
+
+    positions: np.ndarray  # (n,3) float64
+    faces: np.ndarray  # (m,3) uint32
+    scene: object  # queries.HiPolyScene of positions, faces
+    normals: np.ndarray  # (m,3,3) corner normals (hi_corner_normals)
+    bbox_diagonal: float
+
+    def close(self) -> None:
+        self.scene.close()
+
+    def __enter__(self) -> "BakeHiPoly":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def prepare_hi_poly(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: float, threads: int | None = None,
+                    processes: int | None = None) -> BakeHiPoly:
+    """Spatial order, the HiPolyScene (threads, processes as its own) and the corner normals of a
+    hi-poly, the normals computed on a second thread while the scene's BVH is built (the build
+    releases the GIL)."""
+    from .queries import HiPolyScene, default_workers
+
+    threads = int(threads or default_workers())
+    pos, fac = spatially_ordered_hi(positions, faces, threads, np.uint32)  # uint32: the scene keeps these
+    with cf.ThreadPoolExecutor(max_workers=1) as pool:
+        normals = pool.submit(hi_corner_normals, pos, fac, crease_angle_deg, max(1, threads - 1))
+        try:
+            scene = HiPolyScene(pos, fac, threads=threads, processes=processes)
+        finally:
+            normals_value = normals.result()
+    return BakeHiPoly(pos, fac, scene, normals_value, float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0))))
+
+
 def normalize_rows(v: np.ndarray, fallback=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
     """Unit rows and a mask of rows that had a usable length (others get ``fallback``)."""
     length = np.sqrt(np.einsum("...i,...i->...", v, v))

@@ -63,35 +63,32 @@ def replace_dir_atomically(staging: Path, final: Path) -> None:
         shutil.rmtree(trash, ignore_errors=True)
 
 
-def bake_asset_maps(hi, surface, s, cores: int | None = None):
-    """Build the Embree scene of the hi-poly mesh and bake the maps the asset's settings ask for.
+def bake_asset_maps(hi, surface, s, cores: int | None = None, hi_bake=None):
+    """Bake the maps the asset's settings ask for from the hi-poly mesh.
 
-    The hi-poly's triangles are first put in spatial order (bake.spatially_ordered_hi, the same
-    result as mesh.spatially_ordered): the same surface, with hits and their normals close in
-    memory for neighbouring texels. Its corner normals (bake.hi_corner_normals) are computed on a
-    second thread while the scene's BVH is built (which releases the GIL).
+    hi_bake: a bake.BakeHiPoly of ``hi`` (bake.prepare_hi_poly with s.crease_angle) to bake from,
+    shared with other consumers and left open; without it one is made here and closed: the
+    hi-poly's triangles put in spatial order (the same result as mesh.spatially_ordered: hits and
+    their normals close in memory for neighbouring texels), its Embree scene, its corner normals.
     """
-    import concurrent.futures as cf
+    from .bake import BakeOptions, bake_maps, prepare_hi_poly
 
-    from .bake import BakeOptions, bake_maps, hi_corner_normals, spatially_ordered_hi
-    from .queries import HiPolyScene, default_workers
-
-    threads = int(cores or default_workers())
-    positions, faces = spatially_ordered_hi(hi.positions, hi.faces, threads, np.uint32)  # uint32: the scene's own
-    options = BakeOptions(
-        resolution=s.map_resolution,
-        samples_per_texel=s.samples_per_texel,
-        mode=s.bake_mode,
-        cage_distance=s.cage_distance * float(np.linalg.norm(positions.max(axis=0) - positions.min(axis=0))),
-        padding=s.uv_padding,
-        maps=s.maps,
-    )
-    with cf.ThreadPoolExecutor(max_workers=1) as pool:
-        normals = pool.submit(hi_corner_normals, positions, faces, s.crease_angle, max(1, threads - 1))
-        scene = HiPolyScene(positions, faces, threads=cores, processes=cores)
-        hi_normals = normals.result()
-    with scene:
-        return bake_maps(surface, scene, hi_normals, options)
+    own = hi_bake is None
+    if own:
+        hi_bake = prepare_hi_poly(hi.positions, hi.faces, s.crease_angle, cores, cores)
+    try:
+        options = BakeOptions(
+            resolution=s.map_resolution,
+            samples_per_texel=s.samples_per_texel,
+            mode=s.bake_mode,
+            cage_distance=s.cage_distance * hi_bake.bbox_diagonal,
+            padding=s.uv_padding,
+            maps=s.maps,
+        )
+        return bake_maps(surface, hi_bake.scene, hi_bake.normals, options)
+    finally:
+        if own:
+            hi_bake.close()
 
 
 def write_maps(folder: Path, name: str, baked, surface, s, threads: int | None = None) -> tuple[dict, dict]:
@@ -191,7 +188,7 @@ def environment_inputs(hi, s) -> dict:
             "probe": probe_point(lo, up, sc), "placed": placed, "warnings": warnings}
 
 
-def bake_asset_environment(folder: Path, name: str, hi, s) -> tuple[str | None, dict, dict]:
+def bake_asset_environment(folder: Path, name: str, hi, s, hi_scene=None) -> tuple[str | None, dict, dict]:
     """The ``cubemap`` stage: decide whether the asset needs a cube map, and bake and write it if so.
 
     Returns (latlong file name for MaterialSpec.environment_map or None, the manifest's
@@ -200,7 +197,9 @@ def bake_asset_environment(folder: Path, name: str, hi, s) -> tuple[str | None, 
     entry says which, either way. The surroundings (environment_inputs) are traced with
     Embree from the probe; the asset itself only casts shadows. Files (float EXR, linear,
     face rows = GL t): ``<name>_env_<face>.exr`` (level 0), ``<name>_env_mip<L>_<face>.exr``
-    (glossy levels, pipeline/cubemap.py) and ``<name>_env_latlong.exr``.
+    (glossy levels, pipeline/cubemap.py) and ``<name>_env_latlong.exr``. hi_scene: a HiPolyScene
+    of ``hi``'s surface (e.g. a bake.BakeHiPoly's, shared) to shadow with, left open; without it
+    one is built here.
     """
     from .cubemap import FACE_NAMES, bake_cubemap, cube_to_latlong, level_table, prefilter_glossy
     from .images import write_image
@@ -217,7 +216,11 @@ def bake_asset_environment(folder: Path, name: str, hi, s) -> tuple[str | None, 
     n = sc.cubemap_resolution
     t0 = time.perf_counter()
     if geometry.n_triangles:
-        with HiPolyScene(geometry.positions, geometry.faces) as around, HiPolyScene(hi.positions, hi.faces) as own:
+        import contextlib
+
+        with contextlib.ExitStack() as stack:
+            around = stack.enter_context(HiPolyScene(geometry.positions, geometry.faces))
+            own = hi_scene if hi_scene is not None else stack.enter_context(HiPolyScene(hi.positions, hi.faces))
             t1 = time.perf_counter()
             cube = bake_cubemap(around, probe, n, background, geometry=geometry, lights=sc.lights,
                                 occluders=(around, own))

@@ -412,3 +412,29 @@ def test_hi_corner_normals_of_faces_repeating_a_vertex_go_to_the_normals_module(
     p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], np.float64)
     f = np.array([[0, 1, 2], [1, 3, 2], [1, 1, 3]])
     assert np.array_equal(hi_corner_normals(p, f, 40.0), corner_normals(Mesh(p, f), NormalsOptions(40.0)).normals)
+
+
+def test_a_shared_hi_poly_bakes_what_bake_asset_maps_builds_itself():
+    # the lead builds the hi-poly's scene once per asset (bake.prepare_hi_poly) and shares it: the
+    # bake from it is the bake bake_asset_maps makes with its own, and the scene stays usable
+    from pipeline.bake import prepare_hi_poly
+    from pipeline.build import bake_asset_maps
+    from pipeline.config import AssetSettings
+    from tests import hard_cases as H
+
+    p, f = H.bumpy_sphere(4)
+    hi = Mesh(np.asarray(p, np.float64), np.asarray(f, np.int64))
+    lo = icosphere(2, 1.0)
+    cn = corner_normals(lo, NormalsOptions(60)).normals
+    layout = unwrap(lo.positions, lo.faces, cn, UVOptions(128, 4))
+    surface = LoPolySurface(lo.positions[lo.faces], cn, layout.corner_uvs,
+                            mikktspace_tangents(lo.positions[lo.faces], cn, layout.corner_uvs))
+    s = AssetSettings(map_resolution=128, uv_padding=4)
+    alone = bake_asset_maps(hi, surface, s, 2)
+    with prepare_hi_poly(hi.positions, hi.faces, s.crease_angle, 2, 1) as shared:
+        baked = bake_asset_maps(hi, surface, s, 2, hi_bake=shared)
+        near = shared.scene.closest(hi.positions[:50])
+        assert near.valid.all() and near.distance.max() < 1e-9
+    assert np.array_equal(alone.normal_tangent, baked.normal_tangent)
+    assert np.array_equal(alone.normal_object, baked.normal_object)
+    assert np.array_equal(alone.miss, baked.miss)

@@ -343,3 +343,22 @@ def test_run_asset_writes_the_dome_light_and_records_the_scene(tmp_path):
     assert validate_usd(usd) == []
     env = read_asset_usd(usd)["environment"]
     assert env["format"] == "latlong" and env["file"] == "./ball_env_latlong.exr" and env["resolved"]
+
+
+def test_cubemap_with_the_assets_shared_scene_is_the_same(tmp_path, ball):
+    # run_asset may hand bake_asset_environment the hi-poly's scene it built once (bake.BakeHiPoly):
+    # the same surface in another face order casts the same shadows
+    from pipeline.bake import prepare_hi_poly
+    from pipeline.build import bake_asset_environment
+    from pipeline.images import read_image
+
+    s = settings_for(0.5, "auto")
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    bake_asset_environment(tmp_path / "a", "ball", ball, s)
+    with prepare_hi_poly(ball.positions, ball.faces, 40.0, 2, 1) as shared:
+        bake_asset_environment(tmp_path / "b", "ball", ball, s, hi_scene=shared.scene)
+        shared.scene.cast(np.zeros((1, 3)), np.array([[1.0, 0, 0]]))  # left open, still usable
+    for name in sorted(p.name for p in (tmp_path / "a").iterdir()):
+        a, b = read_image(tmp_path / "a" / name), read_image(tmp_path / "b" / name)
+        assert np.allclose(a, b, rtol=0, atol=1e-6), name
