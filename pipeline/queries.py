@@ -415,7 +415,6 @@ class _EmbreeC:
     @staticmethod
     def _load():
         import ctypes
-        import glob
 
         import embreex.rtcore_scene  # noqa: F401 - loads embreex's libembree4 into the process
 
@@ -438,7 +437,6 @@ class _EmbreeC:
         ):
             f = getattr(lib, name)
             f.restype, f.argtypes = res, args
-        del glob
         return lib
 
     @staticmethod
@@ -543,8 +541,9 @@ class HiPolyScene:
     positions: (n,3) float64 object units; faces: (m,3) integer indices.
     threads: worker threads for ``cast`` (default: available cores).
     processes: worker processes for large ``closest`` batches (default: available
-    cores; 1 keeps everything in-process).  They start on the first large call
-    (~0.3 s) and live until ``close()``; when a batch runs several assets in
+    cores; 1 keeps everything in-process): batches of at least CLOSEST_PARALLEL_MIN_POINTS
+    points and CLOSEST_PARALLEL_MIN_SHARE points per triangle. They start on the first such
+    call and live until ``close()``; when a batch runs several assets in
     parallel, pass threads=1, processes=1 per asset to avoid oversubscription.
     robust: Embree's robust traversal (measured 5-20 % slower on the armadillo rays).
     persistent_rays: build embreex's scene once for many ``cast`` calls (the bake, the cube map),
