@@ -77,6 +77,107 @@ class BakedMaps:
     stats: dict = field(default_factory=dict)
 
 
+def spatially_ordered_hi(positions: np.ndarray, faces: np.ndarray, threads: int = 1,
+                         dtype=np.int64) -> tuple[np.ndarray, np.ndarray]:
+    """mesh.spatially_ordered's (positions, faces) (the same faces in the same Morton order, the
+    vertices in order of first use), compiled and partly on ``threads`` threads: the centroids
+    and Morton codes, the stable sort of the codes as a sort of unique ``code << shift | face``
+    keys, the reordered faces (of integer ``dtype``: uint32 is what the Embree scene keeps), the
+    vertex compaction."""
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    fac = np.ascontiguousarray(faces, dtype=np.int64)
+    m = fac.shape[0]
+    if m < 2:
+        p, f = kernels.compact_vertices(pos, fac)
+        return p, f.astype(dtype)
+    shift = max(1, int(m - 1).bit_length())
+    if 30 + shift > 62 or (np.iinfo(dtype).max < pos.shape[0]):
+        raise BakeError(f"spatially_ordered_hi: {m} faces, {pos.shape[0]} vertices are too many")
+    parts = even_bounds(m, max(1, int(threads)) if m >= MIN_SPLIT_SAMPLES else 1)
+    c = np.empty((m, 3))
+    boxes = np.empty((len(parts) - 1, 6))
+    run_ranges(lambda a, b: kernels.face_centroids(pos, fac, a, b, c, boxes[np.searchsorted(parts, a)]), parts)
+    lo, hi = boxes[:, :3].min(axis=0), boxes[:, 3:].max(axis=0)
+    span = float((hi - lo).max())
+    keys = np.empty(m, np.int64)
+    run_ranges(lambda a, b: kernels.morton_face_keys(c, lo, span, shift, a, b, keys), parts)
+    del c
+    keys.sort()
+    ordered = np.empty((m, 3), dtype)
+    run_ranges(lambda a, b: kernels.gather_faces(fac, keys, (1 << shift) - 1, a, b, ordered), parts)
+    return kernels.compact_vertices(pos, ordered)
+
+
+def hi_corner_normals(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: float, threads: int = 1) -> np.ndarray:
+    """normals.corner_normals(Mesh(positions, faces), NormalsOptions(crease_angle_deg)).normals,
+    (m,3,3), compiled and on ``threads`` threads: the same groups (corners around a vertex joined
+    through smooth edges) and each group's sum taken in the same order; the face normals and
+    angles agree with numpy's to rounding (a few ulps). Faces must not repeat a vertex (as
+    mesh.clean_mesh leaves them); such meshes go to normals.corner_normals."""
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    fac = np.ascontiguousarray(faces)
+    if not np.issubdtype(fac.dtype, np.integer):
+        fac = fac.astype(np.int64)
+    m, n = fac.shape[0], pos.shape[0]
+    if m == 0 or ((fac[:, 0] == fac[:, 1]) | (fac[:, 1] == fac[:, 2]) | (fac[:, 0] == fac[:, 2])).any():
+        from .mesh import Mesh
+        from .normals import NormalsOptions, corner_normals
+
+        return corner_normals(Mesh(pos, fac.astype(np.int64)), NormalsOptions(crease_angle_deg)).normals
+    center = pos.mean(axis=0)
+    unit, angles = np.empty((m, 3)), np.empty((m, 3))
+    threads = max(1, int(threads))
+    run_ranges(lambda a, b: kernels.face_normals_angles(pos, center, fac, a, b, unit, angles), even_bounds(m, threads))
+    off, corners = kernels.vertex_corners(fac, n)
+    out = np.empty((m, 3, 3))
+    cos_limit = float(np.cos(np.radians(crease_angle_deg)))
+    run_ranges(lambda a, b: kernels.fan_corner_normals(fac, unit, angles, off, corners, cos_limit, C.NORMAL_EPS_SQ,
+                                                       a, b, out), even_bounds(n, threads))
+    return out
+
+
+@dataclass
+class BakeHiPoly:
+    """The hi-poly as the bake uses it, built once per asset and shareable (the Hausdorff
+    measurement's ``scene.closest``, the cube map's occluder): the surface in spatial order
+    (spatially_ordered_hi), its Embree scene and its corner normals. Triangle ids of the scene's
+    answers refer to ``faces``, not to the input's; distances and points are the same surface's.
+    Whoever made it closes the scene (``close()`` or ``with``)."""
+
+    positions: np.ndarray  # (n,3) float64
+    faces: np.ndarray  # (m,3) uint32
+    scene: object  # queries.HiPolyScene of positions, faces
+    normals: np.ndarray  # (m,3,3) corner normals (hi_corner_normals)
+    bbox_diagonal: float
+
+    def close(self) -> None:
+        self.scene.close()
+
+    def __enter__(self) -> "BakeHiPoly":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def prepare_hi_poly(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: float, threads: int | None = None,
+                    processes: int | None = None) -> BakeHiPoly:
+    """Spatial order, the HiPolyScene (threads, processes as its own) and the corner normals of a
+    hi-poly, the normals computed on a second thread while the scene's BVH is built (the build
+    releases the GIL)."""
+    from .queries import HiPolyScene, default_workers
+
+    threads = int(threads or default_workers())
+    pos, fac = spatially_ordered_hi(positions, faces, threads, np.uint32)  # uint32: the scene keeps these
+    with cf.ThreadPoolExecutor(max_workers=1) as pool:
+        normals = pool.submit(hi_corner_normals, pos, fac, crease_angle_deg, max(1, threads - 1))
+        try:
+            scene = HiPolyScene(pos, fac, threads=threads, processes=processes)
+        finally:
+            normals_value = normals.result()
+    return BakeHiPoly(pos, fac, scene, normals_value, float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0))))
+
+
 def normalize_rows(v: np.ndarray, fallback=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
     """Unit rows and a mask of rows that had a usable length (others get ``fallback``)."""
     length = np.sqrt(np.einsum("...i,...i->...", v, v))
