@@ -157,8 +157,13 @@ def hausdorff(hi: Mesh, lo: Mesh, samples: int = C.HAUSDORFF_SAMPLES, hi_scene=N
     other surface. max: the larger of the two directions' maxima; mean: the mean of their means.
     hi_scene: a queries.HiPolyScene of ``hi`` to reuse (built here when None).
     """
-    d_hi_lo = _closest(lo, surface_samples(hi, samples)).distance
     d_lo_hi = _closest(hi if hi_scene is None else hi_scene, surface_samples(lo, samples)).distance
+    return _symmetric(hi, lo, samples, d_lo_hi)
+
+
+def _symmetric(hi: Mesh, lo: Mesh, samples: int, d_lo_hi: np.ndarray) -> tuple[float, float]:
+    """hausdorff() from the lo -> hi distances already measured: adds the hi -> lo direction."""
+    d_hi_lo = _closest(lo, surface_samples(hi, samples)).distance
     diagonal = hi.bbox_diagonal()
     return (max(float(d_hi_lo.max()), float(d_lo_hi.max())) / diagonal,
             0.5 * (float(d_hi_lo.mean()) + float(d_lo_hi.mean())) / diagonal)
@@ -182,7 +187,11 @@ def count_flipped(hi: Mesh, lo: Mesh, hi_scene=None) -> int:
 
     hi_scene: a queries.HiPolyScene of ``hi`` to reuse (built here when None).
     """
-    hits = _closest(hi if hi_scene is None else hi_scene, lo.positions[lo.faces].mean(axis=1))
+    return _flipped(hi, lo, _closest(hi if hi_scene is None else hi_scene, lo.positions[lo.faces].mean(axis=1)))
+
+
+def _flipped(hi: Mesh, lo: Mesh, hits) -> int:
+    """count_flipped() from the closest hi-poly points of the lo centroids (queries.ClosestHits)."""
     hi_n = _unit_normals(hi.positions[hi.faces[np.maximum(hits.triangle, 0)]])
     lo_n, valid = face_normals(lo)
     return int(((np.einsum("ij,ij->i", hi_n, lo_n) < 0) & valid & hits.valid).sum())
@@ -329,7 +338,14 @@ def measure(hi: Mesh, simplified: Simplified, watertight_in: bool, options: Deci
     if hi_scene is None:
         with _scene(hi) as own:
             return measure(hi, simplified, watertight_in, options, own)
-    h_max, h_mean = simplified.hausdorff or hausdorff(hi, lo, options.hausdorff_samples, hi_scene)
+    # One closest-point call on the hi-poly for the lo samples and the lo centroids: each call of a
+    # scene without worker processes builds its BVH, the cost that grows with the hi-poly.
+    centroids = lo.positions[lo.faces].mean(axis=1)
+    lo_samples = surface_samples(lo, options.hausdorff_samples) if simplified.hausdorff is None else np.zeros((0, 3))
+    hits = hi_scene.closest(np.concatenate([lo_samples, centroids]))
+    k = lo_samples.shape[0]
+    at_centroids = type(hits)(*(getattr(hits, f)[k:] for f in ("valid", "triangle", "bary", "point", "distance")))
+    h_max, h_mean = simplified.hausdorff or _symmetric(hi, lo, options.hausdorff_samples, hits.distance[:k])
     watertight_out = is_watertight(lo.positions, lo.faces) if watertight_in else False
     if watertight_in and options.keep_watertight and not watertight_out:
         raise GeometryError("decimation opened a watertight mesh")
@@ -338,7 +354,7 @@ def measure(hi: Mesh, simplified: Simplified, watertight_in: bool, options: Deci
         output_triangles=lo.n_triangles,
         hausdorff_max=float(h_max),
         hausdorff_mean=float(h_mean),
-        flipped_faces=count_flipped(hi, lo, hi_scene),
+        flipped_faces=_flipped(hi, lo, at_centroids),
         watertight_in=bool(watertight_in),
         watertight_out=bool(watertight_out),
         trials=simplified.trials,
