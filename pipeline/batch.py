@@ -123,15 +123,32 @@ def cores_per_asset(jobs: int) -> int:
 
 
 def _worker(job: AssetJob, out_root: Path, conn, cores: int) -> None:
-    """Child process: build one asset, report stages and the final entry through a pipe.
+    """Child process: build one asset, report stages, stage progress and the final entry
+    through a pipe.
 
     Pipe sends are synchronous, so the last stage reported before a native crash
     has reached the parent and the crash is blamed on the right stage.
     """
+    import threading
+
+    from . import stage_progress
+
     os.setpgrp()  # own process group: a timeout kills the worker and any query processes it started
     keep_freed_memory()
-    entry = run_asset(job, out_root, on_stage=lambda name: conn.send(("stage", name)), cores=cores)
-    conn.send(("done", entry))
+    lock = threading.Lock()  # a stage may report progress from its own threads
+
+    def send(message) -> None:
+        with lock:
+            conn.send(message)
+
+    def on_stage(name: str) -> None:
+        stage_progress.stage_started()
+        send(("stage", name))
+
+    stage_progress.connect(lambda fraction: send(("progress", fraction)))
+    entry = run_asset(job, out_root, on_stage=on_stage, cores=cores)
+    stage_progress.connect(None)
+    send(("done", entry))
     conn.close()
 
 
@@ -192,7 +209,9 @@ def run_batch(
     """Build every job; return the manifest (also written to out_root/manifest.json).
 
     on_event(kind, asset, payload) is called in this process for "start", "stage"
-    (payload: stage name), "skipped" and "done" (payload: the asset's manifest entry).
+    (payload: stage name), "progress" (payload: the running stage's fraction done, 0..1, from
+    a stage that reports it; local workers only), "skipped" and "done" (payload: the asset's
+    manifest entry).
     scheduler: None for local worker processes, or a Dask scheduler address
     ("tcp://host:8786") / ``distributed.Client``; out_root must then be on a file
     system every Dask worker sees at the same path.
@@ -262,6 +281,14 @@ _WORKER_MODULES = ("pipeline.mesh", "pipeline.decimate", "pipeline.normals", "pi
                    "trimesh", "pymeshlab", "manifold3d", "xatlas", "OpenImageIO", "scipy.sparse.csgraph", "scipy.spatial")
 
 
+def should_preload(n_pending: int, jobs: int) -> bool:
+    """Whether the parent preloads the worker modules before forking (preload_worker_modules):
+    only when more assets are pending than run at once, so that some worker starts after the
+    first ones and inherits the modules. The first ``jobs`` workers import the same libraries
+    either way, in parallel instead of in the parent one after another."""
+    return n_pending > max(1, jobs)
+
+
 def preload_worker_modules() -> list[str]:
     """Import the stage modules and start numba (one cached kernel) in this process; returns
     the modules that failed to import (a worker then fails its asset with its own error).
@@ -293,7 +320,7 @@ def _run_local(pending, out_root, options, notify, finish) -> None:
     # fork starts fast and shares the preloaded modules; the parent starts no Embree device and
     # none of our thread pools before it forks (numba's helper thread is its only extra one)
     ctx = mp.get_context("fork")
-    if pending:
+    if should_preload(len(pending), options.jobs):
         preload_worker_modules()
     running: dict[str, _Running] = {}
     cores = cores_per_asset(min(options.jobs, len(pending)))
@@ -319,6 +346,8 @@ def _run_local(pending, out_root, options, notify, finish) -> None:
                 if kind == "stage":
                     r.stage = payload
                     notify("stage", name, payload)
+                elif kind == "progress":
+                    notify("progress", name, payload)
                 else:
                     r.proc.join()
                     del running[name]

@@ -261,14 +261,14 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
     """Build one asset into out_root/<name>/ and return its manifest entry (never raises).
 
     cores: how many cores this asset may use inside its stages (Embree threads and
-    query processes); the batch divides the machine between concurrent assets.
+    query processes); the batch divides the machine between concurrent assets. Each stage
+    imports the modules only it needs (numba for the bake, pxr for usd) when it runs, so they
+    are timed as part of that stage and an asset's first stage starts without them.
     """
-    from .bake import LoPolySurface
     from .decimate import DecimateOptions, Simplified, measure, simplify
     from .mesh import load_mesh
     from .normals import NormalsOptions, corner_normals
     from .tangents import mikktspace_tangents
-    from .usd import MaterialSpec, UsdMeshData, write_asset_usd
     from .uv import UVOptions, unwrap
 
     s = job.settings
@@ -315,6 +315,8 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
         )
         if s.maps:
             with clock.stage("bake"):
+                from .bake import LoPolySurface  # numba: imported by the stage that needs it
+
                 surface = LoPolySurface(lo.positions[lo.faces], normals.normals, layout.corner_uvs, tangents)
                 baked = bake_asset_maps(hi, surface, s, cores)
             with clock.stage("images"):
@@ -326,6 +328,8 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
         if env_map is not None:
             material["environment_map"] = env_map
         with clock.stage("usd"):
+            from .usd import MaterialSpec, UsdMeshData, write_asset_usd  # pxr: imported by the stage that needs it
+
             centre, points = recentre(lo.positions)
             usd_path = staging / f"{job.name}.usd"
             write_asset_usd(

@@ -15,6 +15,7 @@ EXIT_OK, EXIT_ASSET_FAILED, EXIT_USAGE = 0, 1, 2
 def _build(args) -> int:
     from .batch import BatchOptions, run_batch
     from .config import discover_jobs, load_config
+    from .events import EventLog, chain
     from .progress import BuildProgress, print_summary
 
     config_path = args.config
@@ -25,10 +26,11 @@ def _build(args) -> int:
     if not jobs:
         raise LopolyError(f"no assets found in {args.input}")
     out_root = Path(args.output)
+    event_log = EventLog.from_env()  # LOPOLY_EVENT_LOG: one JSON line per event, for measuring
     with BuildProgress(jobs, enabled=not args.quiet) as progress:
         manifest = run_batch(
-            jobs, out_root, BatchOptions(jobs=args.jobs, timeout_s=args.timeout, force=args.force), progress.on_event,
-            scheduler=args.scheduler,
+            jobs, out_root, BatchOptions(jobs=args.jobs, timeout_s=args.timeout, force=args.force),
+            chain(progress.on_event, event_log and event_log.on_event), scheduler=args.scheduler,
         )
     entries = {j.name: manifest["assets"][j.name] for j in jobs}
     failed = [name for name, e in entries.items() if e["status"] != "ok"]

@@ -202,3 +202,21 @@ CLOSEST_NEAR_BLOCK_CELLS = 512  # a block box over more cells is not scanned; it
 # (a 2048^2 bake frees ~200 MB: with 128 MB kept it faulted ~5,400 pages per bake).
 MALLOC_MMAP_THRESHOLD = 64 << 20
 MALLOC_TRIM_THRESHOLD = 1 << 30
+
+# --- Build runner (pipeline/batch.py, pipeline/progress.py, pipeline/events.py) ---
+# The parent imports every stage module before forking workers only when some worker starts
+# after the first ones (more pending assets than --jobs): those inherit the modules instead of
+# importing them again. With at most --jobs assets, each worker imports what its stages need
+# when they run, so a single asset's first stage is not held back by the others' libraries.
+# When set, this environment variable names a file the build appends one JSON line per batch
+# event to (kind, asset, stage, wall time, seconds since the lopoly process was launched):
+# how "time to first stage" and stage start times are measured.
+EVENT_LOG_ENV = "LOPOLY_EVENT_LOG"
+# Non-terminal output (CI logs): once an asset has run this long, each stage it starts is
+# printed on one line, and a stage still running prints a line again every STAGE_HEARTBEAT_S.
+# Shorter assets print nothing until the summary, as before.
+STAGE_LOG_AFTER_S = 5.0
+STAGE_HEARTBEAT_S = 30.0
+# A stage's fractional progress (pipeline/stage_progress.py) goes from the worker to the
+# display at most this often: a loop may report on every step without flooding the pipe.
+STAGE_PROGRESS_INTERVAL_S = 0.25
