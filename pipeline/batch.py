@@ -271,8 +271,8 @@ def _run_on_dask(pending, out_root, options, scheduler, notify, finish) -> None:
             client.close()
 
 
-# What every asset worker imports, imported once in the parent before it forks them: each worker
-# then inherits the modules instead of importing them anew (in a fresh interpreter: trimesh 0.62 s,
+# What every asset worker imports, imported once in the parent before it forks them when
+# should_preload says so: each worker then inherits the modules instead of importing them anew (in a fresh interpreter: trimesh 0.62 s,
 # pxr 0.45 s, numba 0.40 s and its first compiled call 0.34 s, pymeshlab 0.25 s). The libraries
 # that our modules import inside their functions are listed too.
 _WORKER_MODULES = ("pipeline.mesh", "pipeline.decimate", "pipeline.normals", "pipeline.uv", "pipeline.tangents",

@@ -1,9 +1,11 @@
 """Progress display and end-of-build summary (rich), fed by batch events."""
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from rich.console import Console
@@ -43,6 +45,17 @@ class StageColumn(ProgressColumn):
         return text
 
 
+@dataclass
+class _Running:
+    """A running asset, for the non-terminal log lines (monotonic times)."""
+
+    started: float
+    stage: str
+    stage_started: float
+    announced: bool = False  # it has run STAGE_LOG_AFTER_S and printed a line
+    last_line: float = 0.0
+
+
 class BuildProgress:
     """One overall bar plus one line per running asset: its stages done, the current stage and
     the time in it (refreshed live), and that stage's own bar when it reports a fraction.
@@ -67,9 +80,8 @@ class BuildProgress:
         )
         self.total = self.progress.add_task("assets", total=len(jobs), stage="")
         self.tasks: dict[str, int] = {}
-        # non-terminal log lines: per running asset [asset started, stage, stage started, announced, last line]
-        self._log_lines = enabled and not self.console.is_terminal
-        self._running: dict[str, list] = {}
+        self._log_lines = enabled and not self.console.is_terminal  # non-terminal: log lines instead
+        self._running: dict[str, _Running] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._ticker: threading.Thread | None = None
@@ -93,16 +105,16 @@ class BuildProgress:
             self.tasks[asset] = self.progress.add_task(f"  {asset}", total=len(STAGES), stage="start",
                                                        stage_started=now, fraction=None)
             with self._lock:
-                self._running[asset] = [now, "start", now, False, now]
+                self._running[asset] = _Running(now, "start", now)
         elif kind == "stage" and asset in self.tasks:
             done = STAGES.index(payload) if payload in STAGES else 0
             self.progress.update(self.tasks[asset], completed=done, stage=payload, stage_started=now, fraction=None)
             with self._lock:
                 r = self._running.get(asset)
                 if r is not None:
-                    r[1:3] = [payload, now]
-                    if now - r[0] >= C.STAGE_LOG_AFTER_S:
-                        self._line(asset, r, now, f"{payload}")
+                    r.stage, r.stage_started = payload, now
+                    if now - r.started >= C.STAGE_LOG_AFTER_S:
+                        self._line(asset, r, now, payload)
         elif kind == "progress" and asset in self.tasks:
             self.progress.update(self.tasks[asset], fraction=float(payload))
         elif kind == "skipped":
@@ -117,26 +129,32 @@ class BuildProgress:
             self.progress.advance(self.total)
             with self._lock:
                 r = self._running.pop(asset, None)
-                if r is not None and r[3]:
+                if r is not None and r.announced:
                     self._line(asset, r, now, "ok" if ok else f"FAILED [{payload.get('error', {}).get('stage')}]")
 
-    def _line(self, asset: str, r: list, now: float, what: str) -> None:
+    def _line(self, asset: str, r: _Running, now: float, what: str) -> None:
         """One log line (non-terminal output only); caller holds the lock."""
         if not self._log_lines:
             return
-        r[3], r[4] = True, now
-        self.console.file.write(f"lopoly: {asset}: {what} (asset {_seconds(now - r[0])})\n")
-        self.console.file.flush()
+        r.announced, r.last_line = True, now
+        line = f"lopoly: {asset}: {what} (asset {_seconds(now - r.started)})\n"
+        try:  # straight to the descriptor: the ticker thread then never holds the stream's lock,
+            fd = self.console.file.fileno()  # which a worker forked at that moment would inherit held
+        except (AttributeError, OSError, ValueError):
+            self.console.file.write(line)
+            self.console.file.flush()
+            return
+        os.write(fd, line.encode())
 
     def _tick_loop(self) -> None:
         while not self._stop.wait(0.5):
             now = time.monotonic()
             with self._lock:
                 for asset, r in self._running.items():
-                    if not r[3] and now - r[0] >= C.STAGE_LOG_AFTER_S:
-                        self._line(asset, r, now, f"{r[1]}")
-                    elif r[3] and now - r[4] >= C.STAGE_HEARTBEAT_S:
-                        self._line(asset, r, now, f"{r[1]}, {_seconds(now - r[2])} in this stage")
+                    if not r.announced and now - r.started >= C.STAGE_LOG_AFTER_S:
+                        self._line(asset, r, now, r.stage)
+                    elif r.announced and now - r.last_line >= C.STAGE_HEARTBEAT_S:
+                        self._line(asset, r, now, f"{r.stage}, {_seconds(now - r.stage_started)} in this stage")
 
 
 def print_summary(entries: dict, out_root: Path) -> None:

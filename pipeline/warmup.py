@@ -6,8 +6,8 @@ warm-up builds a few generated assets for real, into a temporary folder, with se
 so that every kernel signature a build reaches is compiled: hi-polys above and below
 ``constants.CLOSEST_NEAR_MIN_TRIANGLES``, closed and open (ray misses, their closest-point
 fallback), ray and closest modes with point counts on both sides of
-``constants.CLOSEST_NEAR_MAX_POINTS``, 1, 4 and 16 samples per texel, every map, and a
-hand-made lo-poly. The signatures are the ones real builds use because these are real builds.
+``constants.CLOSEST_NEAR_MAX_POINTS``, 1, 4 and 16 samples per texel, every map, a reflective
+material (the cube-map bake's rays), and a hand-made lo-poly. The signatures are the ones real builds use because these are real builds.
 
 Where the caches go is numba's choice: ``__pycache__`` beside pipeline/kernels.py when that is
 writable (an editable install, a root install), else numba's per-user cache directory
@@ -28,8 +28,10 @@ from . import constants as C
 
 # (asset name, mesh, settings table lines); the meshes are made by _meshes()
 _WARMUP_ASSETS = {
-    # closed hi-poly above CLOSEST_NEAR_MIN_TRIANGLES: rays, block boxes, every map
-    "sphere_ray": ("bumpy_sphere", 'bake_mode = "ray"\nsamples_per_texel = 1\nmap_resolution = 128\n'),
+    # closed hi-poly above CLOSEST_NEAR_MIN_TRIANGLES: rays, block boxes, every map; reflective, so
+    # the cubemap stage traces its scene (HiPolyScene.rays)
+    "sphere_ray": ("bumpy_sphere", 'bake_mode = "ray"\nsamples_per_texel = 1\nmap_resolution = 128\n'
+                   '[assets.sphere_ray.material]\nreflectivity = 0.6\n'),
     # closest mode with at most CLOSEST_NEAR_MAX_POINTS points (the near-triangle subset) at 4 spp
     "sphere_closest_near": ("bumpy_sphere", 'bake_mode = "closest"\nsamples_per_texel = 4\nmap_resolution = 64\n'),
     # closest mode with more points than CLOSEST_NEAR_MAX_POINTS (the whole mesh)

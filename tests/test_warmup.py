@@ -21,3 +21,4 @@ def test_warm_up_builds_assets_that_reach_every_bake_path(tmp_path):
     # closest mode on both sides of the near-subset point limit
     assert m["sphere_closest_near"]["bake"]["samples"] <= C.CLOSEST_NEAR_MAX_POINTS < m["sphere_closest_all"]["bake"]["samples"]
     assert "load_low_poly" in m["small_low_poly"]["timings"]
+    assert m["sphere_ray"]["environment"]["baked"] and m["sphere_ray"]["environment"]["rays"] > 0
