@@ -152,7 +152,7 @@ class BuildProgress:
             with self._lock:
                 for asset, r in self._running.items():
                     if not r.announced and now - r.started >= C.STAGE_LOG_AFTER_S:
-                        self._line(asset, r, now, r.stage)
+                        self._line(asset, r, now, f"{r.stage}, {_seconds(now - r.stage_started)} in this stage")
                     elif r.announced and now - r.last_line >= C.STAGE_HEARTBEAT_S:
                         self._line(asset, r, now, f"{r.stage}, {_seconds(now - r.stage_started)} in this stage")
 

@@ -58,7 +58,8 @@ def test_non_terminal_output_prints_a_line_per_stage_of_a_long_asset_in_a_real_b
     for job in jobs:
         entry = manifest["assets"][job.name]
         assert entry["status"] == "ok"
-        stages = [m.group(1) for l in lines for m in [re.fullmatch(rf"lopoly: {job.name}: (\w+) \(asset \d+\.\d s\)", l)] if m]
+        stages = [m.group(1) for l in lines
+                  for m in [re.fullmatch(rf"lopoly: {job.name}: (\w+)(, \d+\.\d s in this stage)? \(asset \d+\.\d s\)", l)] if m]
         assert stages[-1] == "ok"
         assert [s for s in stages if s not in ("start", "ok")] == list(entry["timings"])  # each stage, in order
 
@@ -79,7 +80,7 @@ def test_non_terminal_output_prints_nothing_for_a_short_asset_and_a_heartbeat_fo
         p.on_event("done", "slow", {"status": "failed", "error": {"stage": "decimate"}})
     lines = [l for l in buf.getvalue().splitlines() if l.startswith("lopoly: ")]
     assert not any("quick" in l for l in lines)
-    assert lines[0].startswith("lopoly: slow: decimate (asset ")  # the stage it was in at 0.6 s
+    assert re.match(r"lopoly: slow: decimate, \d\.\d s in this stage \(asset \d\.\d s\)", lines[0])  # past 0.6 s
     assert any(re.match(r"lopoly: slow: decimate, \d\.\d s in this stage", l) for l in lines[1:-1])
     assert lines[-1].startswith("lopoly: slow: FAILED [decimate] (asset 2.")
 
