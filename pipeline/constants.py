@@ -64,7 +64,7 @@ QUADRIC_DIAGONAL = 1024.0
 # ... and with its coordinates rounded to this grid (about 1e-9 of that diagonal, far below any
 # decimation error). A shape given in other units differs from the unit-size copy by rounding
 # (1 ulp); the collapse breaks its many equal-priority ties on flat CAD regions by such bits, so
-# without the grid the same part gave a 7 % different Hausdorff max at 0.01x.
+# without the grid the same part collapsed differently in other units.
 QUADRIC_GRID = 2.0 ** -20
 # Cascade: inputs larger than max(CASCADE_RATIO x the budget, CASCADE_MIN_FACES) are first simplified by meshoptimizer
 # (almeshopt.simplify: quadric error, vertices kept in place, linear-time, releases the GIL) to
@@ -74,13 +74,20 @@ CASCADE_RATIO = 4
 # intermediate this fine its result matches the collapse of the whole input.
 CASCADE_MIN_FACES = 100_000
 # Hausdorff sampling: this many area-weighted points on each surface, plus its vertices (an even
-# stride of them beyond this count); distances are exact closest points through Embree.
-HAUSDORFF_SAMPLES = 200_000
+# stride of them beyond this count); distances are exact closest points through Embree. The cost
+# is linear in this count; the sampled max converges slowly (it is one point's distance), but far
+# faster than the gap between a good lo-poly and a broken one (WARN_* below). `lopoly bench
+# decimate` compares tools with its own, denser sampling.
+HAUSDORFF_SAMPLES = 50_000
 # A decimation whose own metrics show it broken is built with status "warning" (and fails the
 # build under --strict): more than this fraction of its faces facing away from the hi-poly ...
 WARN_FLIPPED_FRACTION = 0.01
-# ... or a symmetric Hausdorff max above this fraction of the hi-poly's bbox diagonal (an 80-face sphere
-# halved to 40 faces deviates 3 %: coarse, as asked, not broken; torn parts and shards go far past it).
+# A lo face counts as flipped when its normal is more than 120 degrees from the normal of the hi face
+# at its centroid's closest hi-poly point (cosine below this). Faces at about 90 degrees are no
+# flips: the rim faces of a hand-made carrier box, whose closest hi-poly point is on the relief above.
+FLIPPED_COSINE = -0.5
+# ... or a symmetric Hausdorff max above this fraction of the hi-poly's bbox diagonal: a coarse
+# sphere halved is coarse, as asked, not broken, and stays below it; torn parts and shards go past it.
 WARN_HAUSDORFF_MAX = 0.05
 
 # --- USD -----------------------------------------------------------------

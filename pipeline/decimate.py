@@ -45,7 +45,7 @@ class DecimationReport:
     output_triangles: int
     hausdorff_max: float  # fraction of the hi-poly bbox diagonal, symmetric
     hausdorff_mean: float  # fraction of the diagonal, mean of both directions
-    flipped_faces: int  # lo faces facing away from the hi-poly surface at their centroid's closest point
+    flipped_faces: int  # lo faces facing away (constants.FLIPPED_COSINE) from the hi-poly at their centroid's closest point
     watertight_in: bool
     watertight_out: bool
     trials: int  # decimations run (more than 1 in max-error mode)
@@ -182,8 +182,9 @@ def face_normals(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
 
 
 def count_flipped(hi: Mesh, lo: Mesh, hi_scene=None) -> int:
-    """Lo faces whose normal has a negative dot with the normal of the hi face holding the
-    closest hi-poly point to the lo face's centroid (zero-area lo faces are not counted).
+    """Lo faces whose normal points away from the normal of the hi face holding the closest
+    hi-poly point to the lo face's centroid (cosine below constants.FLIPPED_COSINE; zero-area lo
+    faces are not counted).
 
     hi_scene: a queries.HiPolyScene of ``hi`` to reuse (built here when None).
     """
@@ -194,7 +195,7 @@ def _flipped(hi: Mesh, lo: Mesh, hits) -> int:
     """count_flipped() from the closest hi-poly points of the lo centroids (queries.ClosestHits)."""
     hi_n = _unit_normals(hi.positions[hi.faces[np.maximum(hits.triangle, 0)]])
     lo_n, valid = face_normals(lo)
-    return int(((np.einsum("ij,ij->i", hi_n, lo_n) < 0) & valid & hits.valid).sum())
+    return int(((np.einsum("ij,ij->i", hi_n, lo_n) < C.FLIPPED_COSINE) & valid & hits.valid).sum())
 
 
 def _unit_normals(tri: np.ndarray) -> np.ndarray:

@@ -118,9 +118,20 @@ def cube_grid(n: int = 4, spacing: float = 1.5) -> Mesh:
 
 def test_broken_decimation_is_reported_by_its_own_metrics():
     lo, rep = decimate(cube_grid(), DecimateOptions(target_triangles=100, hausdorff_samples=20_000))
-    warnings = rep.warnings()
-    assert rep.hausdorff_max > 0.05 and any("Hausdorff max" in w for w in warnings)
-    assert rep.flipped_faces > 0.01 * rep.output_triangles and any("face away" in w for w in warnings)
+    assert rep.hausdorff_max > 0.05 and any("Hausdorff max" in w for w in rep.warnings())
+
+
+def test_flipped_lo_poly_is_reported_by_its_own_metrics(sphere):
+    """A lo-poly with 5 % of its faces wound backwards (a hand-made lo-poly gone wrong) warns."""
+    from pipeline.decimate import Simplified, measure
+
+    lo, _ = decimate(sphere, DecimateOptions(target_triangles=400, hausdorff_samples=10_000))
+    faces = lo.faces.copy()
+    faces[::20] = faces[::20, ::-1]
+    rep = measure(sphere, Simplified(Mesh(lo.positions, faces), 0, None), True,
+                  DecimateOptions(keep_watertight=False, hausdorff_samples=10_000))
+    assert rep.flipped_faces == faces[::20].shape[0]
+    assert any("face away" in w for w in rep.warnings()) and not any("Hausdorff" in w for w in rep.warnings())
 
 
 def test_sound_decimation_has_no_warnings(sphere):
