@@ -121,6 +121,25 @@ def fast_simplify(mesh: Mesh, target_faces: int) -> Mesh:
     return Mesh(positions, faces)
 
 
+def close_manifold(mesh: Mesh) -> Mesh:
+    """Make a mesh that should be closed closed again, with MeshLab's repair filters: remove the
+    faces on non-manifold edges and vertices, then fill the small holes left (at most 30 edges).
+
+    meshoptimizer's collapses do not test the link condition, so a few of them leave a
+    non-manifold edge in an intermediate that must stay watertight; this touches only those.
+    """
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(mesh.positions, dtype=np.float64),
+                               face_matrix=np.ascontiguousarray(mesh.faces, dtype=np.int32)))
+    ms.meshing_repair_non_manifold_edges(method="Remove Faces")
+    ms.meshing_repair_non_manifold_vertices()
+    ms.meshing_close_holes(maxholesize=30, selfintersection=False)
+    out = ms.current_mesh()
+    return _finish(Mesh(np.asarray(out.vertex_matrix(), dtype=np.float64), np.asarray(out.face_matrix(), dtype=np.int64)))
+
+
 def surface_samples(mesh: Mesh, samples: int, seed: int = 0) -> np.ndarray:
     """(k,3) points on ``mesh``: its vertices (an even stride of them beyond ``samples``) plus
     ``samples`` area-weighted uniform points on its faces, from a fixed seed."""
@@ -242,8 +261,8 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
     Budget mode: meshoptimizer to cascade_size() faces when the input is larger, then one
     quadric collapse to the budget. When ``watertight_in`` is True and the cascade opened the
     mesh (meshoptimizer does not promise to keep a closed manifold closed), the collapse runs
-    from ``hi`` itself instead, so a watertight input stays watertight whenever MeshLab's
-    topology-preserving collapse alone would keep it so.
+    from ``hi`` itself instead (after close_manifold could not mend it), so a watertight input
+    stays watertight whenever MeshLab's topology-preserving collapse alone would keep it so.
 
     Max-error mode: Hausdorff error of quadric simplification falls roughly as
     1/faces, so each trial predicts the next budget from a power law fitted in
@@ -263,7 +282,9 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
     def intermediate(target: int) -> Mesh:
         mid = fast_simplify(hi, target)
         if watertight_in and options.keep_watertight and not is_watertight(mid.positions, mid.faces):
-            return hi
+            mid = close_manifold(mid)
+            if not is_watertight(mid.positions, mid.faces):
+                return hi
         return mid
 
     if options.max_error is None:

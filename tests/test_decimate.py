@@ -156,3 +156,20 @@ def test_hausdorff_matches_an_independent_measure(sphere):
     d = _closest(lo, points).distance
     assert d.max() == pytest.approx(ref["max"], rel=1e-6)
     assert d.mean() == pytest.approx(ref["mean"], rel=1e-5)
+
+
+def test_cascade_mends_the_non_manifold_edges_meshoptimizer_leaves(monkeypatch):
+    """meshoptimizer leaves a few non-manifold edges in a closed scan (armadillo at 10k faces);
+    the cascade mends them (close_manifold) instead of collapsing the whole input."""
+    import pipeline.constants as C
+    from pipeline.decimate import fast_simplify, simplify
+    from pipeline.mesh import is_watertight
+
+    hi = _off("armadillo")
+    mid = fast_simplify(hi, 10_000)
+    assert not is_watertight(mid.positions, mid.faces)
+    monkeypatch.setattr(C, "CASCADE_MIN_FACES", 10_000)
+    result = simplify(hi, DecimateOptions(target_triangles=2000), watertight_in=True)
+    assert result.cascade is not None and abs(result.cascade - mid.n_triangles) <= 8  # mended, not dropped
+    assert is_watertight(result.mesh.positions, result.mesh.faces)
+    assert hausdorff(hi, result.mesh, 20_000)[0] < 0.01
