@@ -92,6 +92,8 @@ def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True) 
         preservetopology=keep_topology,
         optimalplacement=True,
         planarquadric=True,  # keeps flat regions from collapsing into slivers
+        planarweight=0.001,  # pymeshlab keeps a value left out from its previous call: always pass both
+        qualityweight=False,
         autoclean=True,
     )
     out = ms.current_mesh()

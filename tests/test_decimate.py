@@ -63,20 +63,23 @@ def test_large_offset_decimates_the_same(sphere):
     assert np.all(np.abs(r - 1.0) < 0.02)
 
 
-SHARED = __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "meshes"
+ASSETS = __import__("pathlib").Path(__file__).resolve().parents[1] / "assets_in"  # CGAL's fandisk and armadillo
 
 
-def _off(name):
+BRACKET_BOUND = 4e-4  # the 164k-triangle CAD bracket goes through the meshoptimizer cascade: measured 1.86e-4
+
+
+def _asset(name):
     from pipeline.mesh import load_mesh
 
-    return load_mesh(SHARED / f"{name}.off")[0]
+    return load_mesh(next(ASSETS.glob(f"{name}.*")))[0]
 
 
-@pytest.mark.parametrize("name, bound", [("fandisk", 1.5e-4), ("blade", 5e-5)])
+@pytest.mark.parametrize("name, bound", [("fandisk", 1.5e-4), ("bracket", BRACKET_BOUND)])
 def test_decimation_does_not_depend_on_units(name, bound):
     """The same CAD part in other units decimates to the same error (it did not: fandisk at unit
     size lost MeshLab's optimal placement and measured 1.4e-3, 28x its error at 100x)."""
-    hi = _off(name)
+    hi = _asset(name)
     errors = []
     for scale in (0.01, 1.0, 100.0):
         scaled = Mesh(hi.positions * scale, hi.faces)
@@ -165,7 +168,7 @@ def test_cascade_mends_the_non_manifold_edges_meshoptimizer_leaves(monkeypatch):
     from pipeline.decimate import fast_simplify, simplify
     from pipeline.mesh import is_watertight
 
-    hi = _off("armadillo")
+    hi = _asset("armadillo")
     mid = fast_simplify(hi, 10_000)
     assert not is_watertight(mid.positions, mid.faces)
     monkeypatch.setattr(C, "CASCADE_MIN_FACES", 10_000)
