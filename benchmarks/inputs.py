@@ -14,7 +14,18 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("LOPOLY_SHARED", ROOT.parent / "shared")) / "meshes"
+
+
+def _shared_meshes() -> Path:
+    """$LOPOLY_SHARED/meshes, else the nearest shared/meshes beside the checkout or one of its parents
+    (a worktree lives one level deeper than the main checkout)."""
+    if "LOPOLY_SHARED" in os.environ:
+        return Path(os.environ["LOPOLY_SHARED"]) / "meshes"
+    found = [p / "shared" / "meshes" for p in ROOT.parents if (p / "shared" / "meshes").is_dir()]
+    return found[0] if found else ROOT.parent / "shared" / "meshes"
+
+
+SHARED = _shared_meshes()
 CACHE = Path(os.environ.get("LOPOLY_BENCH_DATA", "/tmp/lopoly_bench_data"))
 
 
