@@ -5,6 +5,7 @@ along its normal by a smooth three-frequency relief, written as binary little-en
 armadillo_library(n): the CGAL armadillo (../shared/meshes) turned 7 degrees about Y per copy,
 each a distinct binary PLY, so a library of scans has no two identical files.
 loop_armadillo(levels): the armadillo Loop-subdivided ``levels`` times (2: 832k triangles).
+shared_mesh_ply(name, scale), scaled_ply(path, scale): uniformly scaled copies (unit invariance).
 """
 from __future__ import annotations
 
@@ -122,6 +123,21 @@ def shared_mesh_ply(name: str, scale: float = 1.0, folder: Path = CACHE) -> Path
         v, f = read_off(SHARED / f"{name}.off")
         write_ply(path, v * scale, f)
     return path
+
+
+def scaled_ply(path: Path, scale: float, folder: Path = CACHE) -> Path:
+    """A PLY (any pymeshlab reads) uniformly scaled by ``scale``, as binary PLY; ``path`` itself at scale 1."""
+    if scale == 1.0:
+        return Path(path)
+    out = Path(folder) / f"{Path(path).stem}_x{scale:g}.ply"
+    if not out.exists():
+        import pymeshlab
+
+        ms = pymeshlab.MeshSet()
+        ms.load_new_mesh(str(path))
+        m = ms.current_mesh()
+        write_ply(out, np.asarray(m.vertex_matrix(), dtype=np.float64) * scale, m.face_matrix())
+    return out
 
 
 if __name__ == "__main__":

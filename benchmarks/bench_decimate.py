@@ -1,0 +1,204 @@
+"""Decimation quality and time against Blender's Decimate modifier, and its invariance to the mesh's scale.
+
+    lopoly bench decimate [--bpy-python PATH] [--meshes NAME,...] [--scales 0.01,1,100]
+                          [--target N] [--samples N]
+
+Meshes (benchmarks/inputs.py, binary PLY made on demand): the shared armadillo, fandisk, blade and
+anchor_dense (``shared_mesh_ply(name, scale)``), the 832k Loop armadillo (``loop_armadillo(2)``,
+scaled copies by ``scaled_ply``), each at every --scales factor, and the 5.24M bumpy sphere
+(``bumpy_sphere(9)``) at scale 1 only.
+
+- ours: ``pipeline.mesh.load_mesh(path)`` then ``pipeline.decimate.simplify(hi,
+  DecimateOptions(target_triangles=N)).mesh`` in this process; only the simplify call is timed
+  (pymeshlab imported beforehand).
+- Blender: benchmarks/blender_lopoly.py ("decimate" mode) in one process for every input: PLY
+  import, Decimate modifier (collapse, ratio = N / input triangles, triangulated) on a copy; only
+  the modifier apply is timed; the result is exported as PLY and read back here.
+- Both measured with one metric (benchmarks/quality.py): pymeshlab symmetric Hausdorff, face
+  samples both ways (--samples each), max of the two maxima and mean of the two means, as
+  fractions of the input's bbox diagonal, against the input file as written.
+- Scale invariance: per mesh, the spread of the max over the scales, max / min - 1 (goal <= 5 %
+  for ours; Blender's printed beside it).
+
+Without a Python that imports bpy at --bpy-python the Blender side is skipped (said in the output).
+Results: printed table and benchmarks/results/bench_decimate.md.
+"""
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+import inputs  # noqa: E402
+import quality  # noqa: E402
+import runner  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results" / "bench_decimate.md"
+SHARED_MESHES = ("armadillo", "fandisk", "blade", "anchor_dense")
+ALL_MESHES = SHARED_MESHES + ("loop_armadillo", "bumpy_sphere")
+GOAL_SPREAD = 0.05
+
+
+@dataclass
+class Run:
+    """One mesh at one scale and both sides' results on it."""
+
+    mesh: str
+    scale: float
+    path: Path
+    triangles_in: int = 0
+    ours: dict = field(default_factory=dict)  # triangles, max, mean, seconds
+    blender: dict = field(default_factory=dict)
+
+    @property
+    def key(self) -> str:
+        return f"{self.mesh}_x{self.scale:g}"
+
+
+def input_path(mesh: str, scale: float) -> Path:
+    """The PLY of ``mesh`` at ``scale`` (made on demand)."""
+    if mesh in SHARED_MESHES:
+        return inputs.shared_mesh_ply(mesh, scale)
+    if mesh == "loop_armadillo":
+        return inputs.scaled_ply(inputs.loop_armadillo(2), scale)
+    if mesh == "bumpy_sphere":
+        return inputs.scaled_ply(inputs.bumpy_sphere(9), scale)
+    raise SystemExit(f"unknown mesh {mesh!r} (known: {', '.join(ALL_MESHES)})")
+
+
+def make_runs(meshes: list[str], scales: list[float]) -> list[Run]:
+    """Every mesh at every scale, except the bumpy sphere: scale 1 only."""
+    runs = []
+    for mesh in meshes:
+        for scale in ([1.0] if mesh == "bumpy_sphere" else scales):
+            runs.append(Run(mesh, scale, input_path(mesh, scale)))
+    return runs
+
+
+def ours(run: Run, target: int, samples: int, log) -> None:
+    """Our simplify on the loaded mesh (timed), and its error against the input file."""
+    from pipeline import constants as C
+    from pipeline.decimate import DecimateOptions, simplify
+    from pipeline.mesh import load_mesh, peek_triangle_count
+
+    limit = max(C.MAX_INPUT_TRIANGLES, peek_triangle_count(run.path) or 0)
+    hi, _ = load_mesh(run.path, max_triangles=limit)
+    run.triangles_in = hi.n_triangles
+    t = time.perf_counter()
+    lo = simplify(hi, DecimateOptions(target_triangles=target)).mesh
+    seconds = time.perf_counter() - t
+    err = quality.symmetric_hausdorff(quality.read_mesh(run.path), (lo.positions, lo.faces), samples)
+    run.ours = dict(triangles=lo.n_triangles, seconds=seconds, **err)
+    log(f"{run.key}: ours {hi.n_triangles} -> {lo.n_triangles} in {seconds:.2f} s, max {100 * err['max']:.3f} %")
+
+
+def blender(runs: list[Run], bpy_python: str, target: int, samples: int, tmp: Path, log) -> str:
+    """Blender's Decimate on every run in one process; errors of its exported results. Its version."""
+    out = tmp / "blender"
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = dict(mode="decimate", target_triangles=target, samples=1,
+               jobs=[dict(name=r.key, input=str(r.path.resolve()), out_dir=str(out)) for r in runs])
+    m, result = runner.run_blender(bpy_python, cfg, tmp, "decimate")
+    log(f"Blender process: {m.wall:.1f} s for {len(runs)} inputs")
+    for r, job in zip(runs, result["jobs"]):
+        lo = quality.read_mesh(Path(job["lo_ply"]))
+        err = quality.symmetric_hausdorff(quality.read_mesh(r.path), lo, samples)
+        r.blender = dict(triangles=len(lo[1]), seconds=job["stages"]["decimate"], triangles_in=job["triangles_in"], **err)
+        log(f"{r.key}: Blender {job['triangles_in']} -> {len(lo[1])} in {r.blender['seconds']:.2f} s, "
+            f"max {100 * err['max']:.3f} %")
+    return result["version"]
+
+
+# ====================================================================== report
+def pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.4g}"
+
+
+def div(a, b) -> str:
+    return "-" if a is None or b is None or b == 0 else f"{a / b:.2f}"
+
+
+def spread(values: list[float]) -> float | None:
+    """max / min - 1 of ``values`` (None for fewer than two)."""
+    return max(values) / min(values) - 1.0 if len(values) > 1 and min(values) > 0 else None
+
+
+def run_table(runs: list[Run]) -> list[str]:
+    rows = ["| mesh | scale | triangles in | ours out | ours max % | ours mean % | ours s | Blender out | "
+            "Blender max % | Blender mean % | Blender s | max ours/Bl | mean ours/Bl | time ours/Bl |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in runs:
+        o, b = r.ours, r.blender
+        rows.append(f"| {r.mesh} | {r.scale:g} | {r.triangles_in:,} | {o['triangles']} | {pct(o['max'])} | {pct(o['mean'])} | "
+                    f"{o['seconds']:.2f} | {b.get('triangles', '-')} | {pct(b.get('max'))} | {pct(b.get('mean'))} | "
+                    f"{('%.2f' % b['seconds']) if b else '-'} | {div(o['max'], b.get('max'))} | "
+                    f"{div(o['mean'], b.get('mean'))} | {div(o['seconds'], b.get('seconds'))} |")
+    return rows
+
+
+def spread_table(runs: list[Run]) -> list[str]:
+    rows = [f"| mesh | scales | spread of ours max (goal <= {GOAL_SPREAD:.0%}) | spread of Blender max |", "| --- | --- | --- | --- |"]
+    for mesh in dict.fromkeys(r.mesh for r in runs):
+        mine = [r for r in runs if r.mesh == mesh]
+        s_o = spread([r.ours["max"] for r in mine])
+        s_b = spread([r.blender["max"] for r in mine if r.blender])
+        verdict = "-" if s_o is None else f"{s_o:.2%} {'met' if s_o <= GOAL_SPREAD else 'MISSED'}"
+        rows.append(f"| {mesh} | {', '.join(f'{r.scale:g}' for r in mine)} | {verdict} | {'-' if s_b is None else f'{s_b:.2%}'} |")
+    return rows
+
+
+def write_report(runs, notes, seconds) -> str:
+    lines = ["# bench_decimate: our simplify against Blender's Decimate (collapse), same budget, one metric", "",
+             "Generated by `benchmarks/bench_decimate.py` (" + " ".join(sys.argv[1:]) + f"), {time.strftime('%Y-%m-%d %H:%M')}, "
+             f"{platform.node()}, {seconds:.0f} s. Errors: symmetric Hausdorff, % of the input's bbox diagonal "
+             "(pymeshlab, face samples both ways). See the script's docstring.", ""]
+    lines += [f"- {n}" for n in notes] + ["", "## Per mesh and scale", ""] + run_table(runs)
+    lines += ["", "## Scale invariance", ""] + spread_table(runs)
+    text = "\n".join(lines) + "\n"
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(text)
+    return text
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--bpy-python", default=runner.DEFAULT_BPY_PYTHON, help="a Python that imports bpy (Blender 5.x)")
+    ap.add_argument("--meshes", default=",".join(ALL_MESHES), help=f"comma-separated, of {', '.join(ALL_MESHES)}")
+    ap.add_argument("--scales", default="0.01,1,100")
+    ap.add_argument("--target", type=int, default=5000, help="triangle budget")
+    ap.add_argument("--samples", type=int, default=quality.SAMPLES, help="Hausdorff samples per direction")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+
+    def log(msg):
+        print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
+
+    import pymeshlab  # noqa: F401  (its import stays out of the first timed simplify)
+
+    meshes = [m.strip() for m in args.meshes.split(",") if m.strip()]
+    runs = make_runs(meshes, [float(s) for s in args.scales.split(",")])
+    bpy_python = runner.find_bpy_python(args.bpy_python)
+    notes = [f"budget {args.target} triangles; Hausdorff samples {args.samples} per direction"]
+    with tempfile.TemporaryDirectory(prefix="bench_decimate_") as tmp:
+        if bpy_python:
+            notes.append(f"Blender {blender(runs, bpy_python, args.target, args.samples, Path(tmp), log)} via {bpy_python}")
+        else:
+            notes.append(f"Blender side SKIPPED: no Python importing bpy at {args.bpy_python} (pass --bpy-python)")
+            log(notes[-1])
+        for r in runs:
+            ours(r, args.target, args.samples, log)
+    text = write_report(runs, notes, time.perf_counter() - t0)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
