@@ -18,7 +18,9 @@ scaled copies by ``scaled_ply``), each at every --scales factor, and the 5.24M b
   samples both ways (--samples each), max of the two maxima and mean of the two means, as
   fractions of the input's bbox diagonal, against the input file as written.
 - Scale invariance: per mesh, the spread of the max over the scales, max / min - 1 (goal <= 5 %
-  for ours; Blender's printed beside it).
+  for ours; Blender's printed beside it).  The metric's own scatter is printed beside it: our
+  lo-poly at scale 1 measured a second time (new samples), the spread of the two maxima
+  (--no-noise skips it); a spread across scales within that scatter is not a scale effect.
 
 Without a Python that imports bpy at --bpy-python the Blender side is skipped (said in the output).
 Results: printed table and benchmarks/results/bench_decimate.md.
@@ -26,6 +28,7 @@ Results: printed table and benchmarks/results/bench_decimate.md.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import tempfile
@@ -83,8 +86,9 @@ def make_runs(meshes: list[str], scales: list[float]) -> list[Run]:
     return runs
 
 
-def ours(run: Run, target: int, samples: int, log) -> None:
-    """Our simplify on the loaded mesh (timed), and its error against the input file."""
+def ours(run: Run, target: int, samples: int, noise: bool, log) -> None:
+    """Our simplify on the loaded mesh (timed), and its error against the input file (measured twice
+    when ``noise``: the metric's own scatter)."""
     from pipeline import constants as C
     from pipeline.decimate import DecimateOptions, simplify
     from pipeline.mesh import load_mesh, peek_triangle_count
@@ -95,8 +99,11 @@ def ours(run: Run, target: int, samples: int, log) -> None:
     t = time.perf_counter()
     lo = simplify(hi, DecimateOptions(target_triangles=target)).mesh
     seconds = time.perf_counter() - t
-    err = quality.symmetric_hausdorff(quality.read_mesh(run.path), (lo.positions, lo.faces), samples)
+    ref = quality.read_mesh(run.path)
+    err = quality.symmetric_hausdorff(ref, (lo.positions, lo.faces), samples)
     run.ours = dict(triangles=lo.n_triangles, seconds=seconds, **err)
+    if noise:
+        run.ours["max_again"] = quality.symmetric_hausdorff(ref, (lo.positions, lo.faces), samples)["max"]
     log(f"{run.key}: ours {hi.n_triangles} -> {lo.n_triangles} in {seconds:.2f} s, max {100 * err['max']:.3f} %")
 
 
@@ -106,6 +113,7 @@ def blender(runs: list[Run], bpy_python: str, target: int, samples: int, tmp: Pa
     out.mkdir(parents=True, exist_ok=True)
     cfg = dict(mode="decimate", target_triangles=target, samples=1,
                jobs=[dict(name=r.key, input=str(r.path.resolve()), out_dir=str(out)) for r in runs])
+    log(f"Blender: {len(runs)} inputs in one process")
     m, result = runner.run_blender(bpy_python, cfg, tmp, "decimate")
     log(f"Blender process: {m.wall:.1f} s for {len(runs)} inputs")
     for r, job in zip(runs, result["jobs"]):
@@ -145,13 +153,16 @@ def run_table(runs: list[Run]) -> list[str]:
 
 
 def spread_table(runs: list[Run]) -> list[str]:
-    rows = [f"| mesh | scales | spread of ours max (goal <= {GOAL_SPREAD:.0%}) | spread of Blender max |", "| --- | --- | --- | --- |"]
+    rows = [f"| mesh | scales | spread of ours max (goal <= {GOAL_SPREAD:.0%}) | spread of Blender max | "
+            "metric scatter: ours max measured twice at scale 1, spread |", "| --- | --- | --- | --- | --- |"]
     for mesh in dict.fromkeys(r.mesh for r in runs):
         mine = [r for r in runs if r.mesh == mesh]
         s_o = spread([r.ours["max"] for r in mine])
         s_b = spread([r.blender["max"] for r in mine if r.blender])
         verdict = "-" if s_o is None else f"{s_o:.2%} {'met' if s_o <= GOAL_SPREAD else 'MISSED'}"
-        rows.append(f"| {mesh} | {', '.join(f'{r.scale:g}' for r in mine)} | {verdict} | {'-' if s_b is None else f'{s_b:.2%}'} |")
+        again = [spread([r.ours["max"], r.ours["max_again"]]) for r in mine if "max_again" in r.ours]
+        rows.append(f"| {mesh} | {', '.join(f'{r.scale:g}' for r in mine)} | {verdict} | {'-' if s_b is None else f'{s_b:.2%}'} | "
+                    f"{f'{again[0]:.2%}' if again and again[0] is not None else '-'} |")
     return rows
 
 
@@ -175,8 +186,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scales", default="0.01,1,100")
     ap.add_argument("--target", type=int, default=5000, help="triangle budget")
     ap.add_argument("--samples", type=int, default=quality.SAMPLES, help="Hausdorff samples per direction")
+    ap.add_argument("--no-noise", action="store_true", help="skip the second measurement of our error at scale 1")
     args = ap.parse_args(argv)
-    t0 = time.perf_counter()
+    t0, load0 = time.perf_counter(), os.getloadavg()[0]
 
     def log(msg):
         print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
@@ -194,7 +206,9 @@ def main(argv=None) -> int:
             notes.append(f"Blender side SKIPPED: no Python importing bpy at {args.bpy_python} (pass --bpy-python)")
             log(notes[-1])
         for r in runs:
-            ours(r, args.target, args.samples, log)
+            ours(r, args.target, args.samples, not args.no_noise and r.scale == 1.0, log)
+    notes.append(f"load average (1 min) at start / end: {load0:.1f} / {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
+                 "(other processes' load slows both sides)")
     text = write_report(runs, notes, time.perf_counter() - t0)
     print(text)
     return 0

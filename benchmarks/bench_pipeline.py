@@ -1,7 +1,7 @@
 """Whole job against the Blender script a user would write: wall time of the commands, per stage, memory, error.
 
     lopoly bench pipeline [--bpy-python PATH] [--library-only | --big-only] [--repeat N]
-                          [--library-size N] [--samples N] [--jobs N]
+                          [--blender-repeat N] [--library-size N] [--samples N] [--jobs N]
 
 The job: a hi-poly PLY in -> a 5,000-triangle lo-poly with UVs, a 1024^2 tangent-space normal map
 and a USD file out.  Inputs (benchmarks/inputs.py, made on demand): (a) a library of distinct
@@ -17,7 +17,8 @@ and a USD file out.  Inputs (benchmarks/inputs.py, made on demand): (a) a librar
 - Blender: benchmarks/blender_lopoly.py ("full" mode) in one process for the whole library and one
   for the big scan (each pays its start-up once), same target, resolution and map, cage extrusion =
   the pipeline's cage_distance x bbox diagonal, max ray distance twice it, margin = our uv_padding,
-  crease angle = ours.  Its wall is the whole process's; its stages are timed inside the script.
+  crease angle = ours.  Its wall is the whole process's; its stages are timed inside the script;
+  --blender-repeat runs of it, the fastest kept (min and median printed).
 - Both: wall of the command alone (runner.measured_run), CPU of all its processes, peak RSS of its
   largest process (getrusage) and of all its processes together (sampled every 0.2 s).
 - Error: both sides' shipped lo-polys (read back from their USD files) against the input, with one
@@ -29,6 +30,7 @@ and only our side is measured.  Results: printed tables and benchmarks/results/b
 from __future__ import annotations
 
 import argparse
+import os
 import json
 import platform
 import statistics
@@ -76,7 +78,8 @@ class Case:
     ours_warm: list[runner.Measured] = field(default_factory=list)
     ours_stages: dict = field(default_factory=dict)  # best warm run's manifest stages, summed
     ours_cold_stages: dict = field(default_factory=dict)
-    blender: runner.Measured | None = None
+    blender: runner.Measured | None = None  # the fastest Blender run
+    blender_walls: list = field(default_factory=list)
     blender_result: dict | None = None
     blender_stages: dict = field(default_factory=dict)
     ours_out: Path | None = None  # the OUT folder of our builds
@@ -175,8 +178,8 @@ def measure_ours(case: Case, args, tmp: Path, log) -> None:
     case.ours_out = out
 
 
-def measure_blender(case: Case, bpy_python: str, tmp: Path, log) -> None:
-    """The Blender script over all of the case's files in one process."""
+def measure_blender(case: Case, bpy_python: str, repeat: int, tmp: Path, log) -> None:
+    """The Blender script over all of the case's files in one process, ``repeat`` times; the fastest run kept."""
     s = job_settings()
     out = tmp / f"blender_{case.name}"
     out.mkdir(parents=True, exist_ok=True)
@@ -184,9 +187,14 @@ def measure_blender(case: Case, bpy_python: str, tmp: Path, log) -> None:
                max_ray_factor=2.0, island_margin=s.uv_padding / MAP_RESOLUTION, margin=s.uv_padding,
                crease_angle_deg=s.crease_angle, samples=1,
                jobs=[dict(name=f.stem, input=str(f.resolve()), out_dir=str(out)) for f in case.files])
-    case.blender, case.blender_result = runner.run_blender(bpy_python, cfg, tmp, case.name)
-    case.blender_stages = sum_stages([j["stages"] for j in case.blender_result["jobs"]])
-    log(f"{case.name}: Blender {case.blender.wall:.2f} s")
+    log(f"{case.name}: Blender script over {len(case.files)} file(s)")
+    for i in range(repeat):
+        m, result = runner.run_blender(bpy_python, cfg, tmp, case.name)
+        case.blender_walls.append(m.wall)
+        if case.blender is None or m.wall < case.blender.wall:
+            case.blender, case.blender_result = m, result
+            case.blender_stages = sum_stages([j["stages"] for j in result["jobs"]])
+        log(f"{case.name}: Blender {i + 1}/{repeat} {m.wall:.2f} s")
 
 
 def measure_error(case: Case, samples: int, log) -> None:
@@ -227,7 +235,7 @@ def fmt_err(e: dict | None) -> str:
 
 def summary_table(cases: list[Case]) -> list[str]:
     """Markdown rows: walls, ratios, memory and error per case."""
-    rows = ["| input | Blender wall | lopoly cold | lopoly warm min / median | Blender / lopoly cold | "
+    rows = ["| input | Blender wall min / median | lopoly cold | lopoly warm min / median | Blender / lopoly cold | "
             "Blender / lopoly warm min (goal >= 3x) | CPU Blender / ours warm | peak RSS largest process "
             "Blender / ours | peak RSS all processes (sampled) Blender / ours | Hausdorff max / mean % of diag, "
             "Blender | ours |",
@@ -238,7 +246,8 @@ def summary_table(cases: list[Case]) -> list[str]:
         best = min(c.ours_warm, key=lambda m: m.wall) if c.ours_warm else c.ours_cold
         ok = "" if b is None or wmin is None else (" met" if b / wmin >= GOAL_SPEEDUP else " MISSED")
         rows.append(
-            f"| {c.name} ({len(c.files)} x {c.triangles // len(c.files):,} tri) | {fmt_s(b)} | {fmt_s(c.ours_cold.wall)} | "
+            f"| {c.name} ({len(c.files)} x {c.triangles // len(c.files):,} tri) | {fmt_s(b)} / "
+            f"{fmt_s(statistics.median(c.blender_walls) if c.blender_walls else None)} | {fmt_s(c.ours_cold.wall)} | "
             f"{fmt_s(wmin)} / {fmt_s(wmed)} | {ratio(b, c.ours_cold.wall)} | {ratio(b, wmin)}{ok} | "
             f"{fmt_s(c.blender.cpu if c.blender else None)} / {fmt_s(best.cpu)} | "
             f"{(f'{c.blender.rss_max_gb:.2f}' if c.blender else '-')} / {best.rss_max_gb:.2f} GB | "
@@ -309,14 +318,18 @@ def main(argv=None) -> int:
     g.add_argument("--library-only", action="store_true")
     g.add_argument("--big-only", action="store_true")
     ap.add_argument("--repeat", type=int, default=3, help="warm lopoly builds per case")
+    ap.add_argument("--blender-repeat", type=int, default=1, help="Blender script runs per case (fastest kept)")
     ap.add_argument("--library-size", type=int, default=12)
     ap.add_argument("--samples", type=int, default=quality.SAMPLES, help="Hausdorff samples per direction")
     ap.add_argument("--jobs", type=int, default=None, help="lopoly build --jobs (default: the CLI's)")
     args = ap.parse_args(argv)
-    t0 = time.perf_counter()
+    t0, load0 = time.perf_counter(), os.getloadavg()[0]
     bpy_python = runner.find_bpy_python(args.bpy_python)
     notes = [f"job: {TARGET_TRIANGLES} triangles, {MAP_RESOLUTION}^2 tangent-space normal map ({', '.join(MAPS)}), USD",
-             f"lopoly --jobs: {args.jobs or 'CLI default (cores)'}; warm builds: {args.repeat}; Hausdorff samples: {args.samples}"]
+             f"lopoly --jobs: {args.jobs or 'CLI default (cores)'}; warm builds: {args.repeat}; Blender runs: {args.blender_repeat}; "
+             f"Hausdorff samples: {args.samples}",
+             "ratios: Blender's fastest run over our cold build and over our fastest warm build; per-stage figures "
+             "from those same runs; CPU, RSS from the fastest runs"]
     if bpy_python is None:
         notes.append(f"Blender side SKIPPED: no Python importing bpy at {args.bpy_python} (pass --bpy-python)")
     log_lines = []
@@ -333,13 +346,15 @@ def main(argv=None) -> int:
         tmp = Path(tmp)
         for case in cases:
             if bpy_python:
-                measure_blender(case, bpy_python, tmp, log)
+                measure_blender(case, bpy_python, args.blender_repeat, tmp, log)
             measure_ours(case, args, tmp, log)
             measure_error(case, args.samples, log)
         if bpy_python:
             r = cases[0].blender_result
             notes.append(f"Blender {r['version']} via {bpy_python}")
-        text = write_report(args, cases, notes, time.perf_counter() - t0)
+    notes.append(f"load average (1 min) at start / end: {load0:.1f} / {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores "
+                 "(other processes' load slows both sides)")
+    text = write_report(args, cases, notes, time.perf_counter() - t0)
     print(text)
     return 0
 
