@@ -1,7 +1,7 @@
 """Whole job against the Blender script a user would write: wall time of the commands, per stage, memory, error.
 
     lopoly bench pipeline [--bpy-python PATH] [--library-only | --big-only] [--repeat N]
-                          [--blender-repeat N] [--library-size N] [--samples N] [--jobs N]
+                          [--blender-repeat N] [--library-size N] [--samples N] [--jobs N] [--output MD]
 
 The job: a hi-poly PLY in -> a 5,000-triangle lo-poly with UVs, a 1024^2 tangent-space normal map
 and a USD file out.  Inputs (benchmarks/inputs.py, made on demand): (a) a library of distinct
@@ -25,7 +25,7 @@ and a USD file out.  Inputs (benchmarks/inputs.py, made on demand): (a) a librar
   metric (benchmarks/quality.py: pymeshlab symmetric Hausdorff, --samples per direction).
 
 Without a Python that imports bpy at --bpy-python, the Blender side is skipped (said in the output)
-and only our side is measured.  Results: printed tables and benchmarks/results/bench_pipeline.md.
+and only our side is measured.  Results: printed tables and benchmarks/results/bench_pipeline.md (or --output).
 """
 from __future__ import annotations
 
@@ -293,8 +293,9 @@ def write_report(args, cases, notes, seconds) -> str:
     for c in cases:
         lines += ["", f"## Stages: {c.name}", ""] + stage_table(c) + ["", f"## Error per file: {c.name}", ""] + error_table(c)
     text = "\n".join(lines) + "\n"
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(text)
+    out = Path(args.output)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
     return text
 
 
@@ -321,6 +322,7 @@ def main(argv=None) -> int:
     ap.add_argument("--blender-repeat", type=int, default=1, help="Blender script runs per case (fastest kept)")
     ap.add_argument("--library-size", type=int, default=12)
     ap.add_argument("--samples", type=int, default=quality.SAMPLES, help="Hausdorff samples per direction")
+    ap.add_argument("--output", default=str(RESULTS), help="markdown report (default: benchmarks/results/bench_pipeline.md)")
     ap.add_argument("--jobs", type=int, default=None, help="lopoly build --jobs (default: the CLI's)")
     args = ap.parse_args(argv)
     t0, load0 = time.perf_counter(), os.getloadavg()[0]
@@ -329,7 +331,8 @@ def main(argv=None) -> int:
              f"lopoly --jobs: {args.jobs or 'CLI default (cores)'}; warm builds: {args.repeat}; Blender runs: {args.blender_repeat}; "
              f"Hausdorff samples: {args.samples}",
              "ratios: Blender's fastest run over our cold build and over our fastest warm build; per-stage figures "
-             "from those same runs; CPU, RSS from the fastest runs"]
+             "from those same runs; CPU, RSS from the fastest runs",
+             "Hausdorff of a library: the worst file's max and the files' average mean (every file in its own table)"]
     if bpy_python is None:
         notes.append(f"Blender side SKIPPED: no Python importing bpy at {args.bpy_python} (pass --bpy-python)")
     log_lines = []
