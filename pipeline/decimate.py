@@ -37,6 +37,7 @@ class DecimateOptions:
     keep_watertight: bool = True  # preserve topology so a closed input stays closed
     hausdorff_samples: int = C.HAUSDORFF_SAMPLES  # sample points per direction
     cascade_ratio: float = C.CASCADE_RATIO  # meshoptimizer first, down to this x the budget (0: collapse only)
+    threads: int = 1  # meshoptimizer runs on this many spatial parts of a big input at once
 
 
 @dataclass(frozen=True)
@@ -101,13 +102,18 @@ def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True) 
                 np.asarray(out.face_matrix(), dtype=np.int64))
 
 
-def fast_simplify(mesh: Mesh, target_faces: int) -> Mesh:
+def fast_simplify(mesh: Mesh, target_faces: int, threads: int = 1) -> Mesh:
     """meshoptimizer's simplifier (almeshopt.simplify) to about ``target_faces`` faces.
 
     Vertices stay where they are (a subset of the input's, float64 kept); the collapse order is
     decided in float32 on a copy centred and scaled to a unit diagonal, so it does not depend on
     units. No error bound: it stops at the face count (or where no collapse is left). Faces left
     with zero area are dropped, so the result is fit for quadric_collapse.
+
+    threads > 1 (inputs of at least constants.FAST_SPLIT_MIN_FACES): the faces are cut into that
+    many slabs along the bbox's longest axis and each slab is simplified on its own thread
+    (meshoptimizer releases the GIL) with its cut locked, so the slabs still share the vertices
+    along every cut and their union is one mesh; the cuts keep the input's density there.
     """
     import almeshopt
 
@@ -115,17 +121,44 @@ def fast_simplify(mesh: Mesh, target_faces: int) -> Mesh:
     diagonal = float(np.linalg.norm(hi - lo))
     scale = 1.0 / diagonal if diagonal > 0 and math.isfinite(diagonal) else 1.0
     vertices = np.ascontiguousarray((mesh.positions - 0.5 * (lo + hi)) * scale, dtype=np.float32)
-    indices = np.ascontiguousarray(mesh.faces, dtype=np.uint32).reshape(-1)
-    kept, _ = almeshopt.simplify(indices, vertices, int(target_faces) * 3, target_error=1.0)
-    faces = np.asarray(kept, dtype=np.int64).reshape(-1, 3)
+    parts = slab_parts(mesh, threads) if threads > 1 and mesh.n_triangles >= C.FAST_SPLIT_MIN_FACES else None
+    if parts is None:
+        indices = np.ascontiguousarray(mesh.faces, dtype=np.uint32).reshape(-1)
+        kept, _ = almeshopt.simplify(indices, vertices, int(target_faces) * 3, target_error=1.0)
+        faces = np.asarray(kept, dtype=np.int64).reshape(-1, 3)
+    else:
+        from .parallel import run_ranges
+
+        out: list = [None] * len(parts)
+        options = almeshopt.SIMPLIFY_LOCK_BORDER | almeshopt.SIMPLIFY_SPARSE
+
+        def work(a: int, b: int) -> None:
+            for i in range(a, b):
+                part = np.ascontiguousarray(mesh.faces[parts[i]], dtype=np.uint32).reshape(-1)
+                share = max(1, round(target_faces * parts[i].shape[0] / mesh.n_triangles))
+                out[i] = almeshopt.simplify(part, vertices, share * 3, target_error=1.0, options=options)[0]
+
+        run_ranges(work, np.arange(len(parts) + 1))
+        faces = np.concatenate([np.asarray(k, dtype=np.int64).reshape(-1, 3) for k in out])
     faces, _, _ = drop_bad_faces(mesh.positions, faces, (C.ZERO_AREA_REL * diagonal) ** 2)
     positions, faces, _ = drop_unreferenced(mesh.positions, faces)
     return Mesh(positions, faces)
 
 
+def slab_parts(mesh: Mesh, parts: int) -> list[np.ndarray]:
+    """Face indices of ``parts`` slabs of (nearly) equal face count along the bbox's longest axis
+    (by face centroid), each in input order."""
+    extent = mesh.positions.max(axis=0) - mesh.positions.min(axis=0)
+    axis = int(np.argmax(extent))
+    key = mesh.positions[:, axis][mesh.faces].sum(axis=1)
+    order = np.argsort(key, kind="stable")
+    return [np.sort(chunk) for chunk in np.array_split(order, parts)]
+
+
 def close_manifold(mesh: Mesh) -> Mesh:
     """Make a mesh that should be closed closed again, with MeshLab's repair filters: remove the
-    faces on non-manifold edges and vertices, then fill the small holes left (at most 30 edges).
+    faces on non-manifold edges and vertices, fill the small holes left (at most 30 edges) and
+    orient the faces coherently.
 
     meshoptimizer's collapses do not test the link condition, so a few of them leave a
     non-manifold edge in an intermediate that must stay watertight; this touches only those.
@@ -138,8 +171,19 @@ def close_manifold(mesh: Mesh) -> Mesh:
     ms.meshing_repair_non_manifold_edges(method="Remove Faces")
     ms.meshing_repair_non_manifold_vertices()
     ms.meshing_close_holes(maxholesize=30, selfintersection=False)
+    ms.meshing_re_orient_faces_coherently()  # a filled hole can come out wound against its rim
     out = ms.current_mesh()
-    return _finish(Mesh(np.asarray(out.vertex_matrix(), dtype=np.float64), np.asarray(out.face_matrix(), dtype=np.int64)))
+    mended = _finish(Mesh(np.asarray(out.vertex_matrix(), dtype=np.float64), np.asarray(out.face_matrix(), dtype=np.int64)))
+    if signed_volume(mended) * signed_volume(mesh) < 0:  # the re-orientation chose the inside
+        mended = Mesh(mended.positions, mended.faces[:, ::-1].copy())
+    return mended
+
+
+def signed_volume(mesh: Mesh) -> float:
+    """Signed enclosed volume (positive for outward-facing faces of a closed mesh), about the bbox centre."""
+    p = mesh.positions - 0.5 * (mesh.positions.min(axis=0) + mesh.positions.max(axis=0))
+    t = p[mesh.faces]
+    return float(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0)
 
 
 def surface_samples(mesh: Mesh, samples: int, seed: int = 0) -> np.ndarray:
@@ -282,7 +326,7 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
         return source if target >= source.n_triangles else _finish(quadric_collapse(source, target, options.keep_watertight))
 
     def intermediate(target: int) -> Mesh:
-        mid = fast_simplify(hi, target)
+        mid = fast_simplify(hi, target, options.threads)
         if watertight_in and options.keep_watertight and not is_watertight(mid.positions, mid.faces):
             mid = close_manifold(mid)
             if not is_watertight(mid.positions, mid.faces):

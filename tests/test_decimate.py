@@ -176,3 +176,22 @@ def test_cascade_mends_the_non_manifold_edges_meshoptimizer_leaves(monkeypatch):
     assert result.cascade is not None and abs(result.cascade - mid.n_triangles) <= 8  # mended, not dropped
     assert is_watertight(result.mesh.positions, result.mesh.faces)
     assert hausdorff(hi, result.mesh, 20_000)[0] < 0.01
+
+
+def test_split_meshoptimizer_pass_is_one_closed_mesh(monkeypatch):
+    """Two slabs simplified on two threads with their cut locked join into one mesh: the cascade
+    keeps the armadillo closed, outward-facing and close to the input."""
+    import pipeline.constants as C
+    from pipeline.decimate import signed_volume, simplify, slab_parts
+    from pipeline.mesh import is_watertight
+
+    hi = _asset("armadillo")
+    parts = slab_parts(hi, 2)
+    assert sorted(np.concatenate(parts).tolist()) == list(range(hi.n_triangles))
+    monkeypatch.setattr(C, "CASCADE_MIN_FACES", 20_000)
+    monkeypatch.setattr(C, "FAST_SPLIT_MIN_FACES", 10_000)
+    result = simplify(hi, DecimateOptions(target_triangles=2000, threads=2), watertight_in=True)
+    assert result.cascade is not None and 19_000 <= result.cascade <= 20_100
+    assert is_watertight(result.mesh.positions, result.mesh.faces)
+    assert signed_volume(result.mesh) > 0 and signed_volume(hi) > 0
+    assert hausdorff(hi, result.mesh, 20_000)[0] < 0.01
