@@ -345,9 +345,10 @@ class HeightMap(Detector):
 
 class BumpVsNormalMap(Detector):
     name = "bump_vs_normal_map"
-    description = ("Classic bump mapping as a cross-check: at the probe texels whose 4 neighbours lie in the same "
-                   "chart, the normal of the lo-poly displaced by the height map, n - grad h (central differences "
-                   "of texel * scale + bias, mapped to the surface through each triangle's uv Jacobian), against "
+    description = ("Bump mapping as a cross-check: at the probe texels whose 4 neighbours lie in the same "
+                   "chart, the normal of the lo-poly displaced by the height map along its interpolated normal, "
+                   "P + h n (height by central differences of texel * scale + bias; the triangle's and the "
+                   "normals' uv Jacobians), against "
                    "the tangent-space map decoded with the exported frames. Where both maps exist they describe "
                    "one relief, so they must agree: the median angle and the fraction of texels more than "
                    "bump_bad_deg apart. Catches a height map and a normal map that disagree (scale, sign, green "
@@ -394,15 +395,18 @@ class BumpVsNormalMap(Detector):
             return [self.finding("bump_normal_mismatch", None, "texels judged", 0, 0, message="too few interior texels")]
         # height gradient in uv (row 0 is the top: v decreases with the row)
         dh = np.stack([(H(r, c + 1) - H(r, c - 1)) * (res / 2.0), (H(r - 1, c) - H(r + 1, c)) * (res / 2.0)], 1)
-        Jt = J[tri]
-        g = np.einsum("kai,kaj->kij", Jt, Jt)  # metric J^T J (2 x 2)
-        det = g[:, 0, 0] * g[:, 1, 1] - g[:, 0, 1] * g[:, 1, 0]
-        ginv_dh = np.stack([g[:, 1, 1] * dh[:, 0] - g[:, 0, 1] * dh[:, 1],
-                            -g[:, 1, 0] * dh[:, 0] + g[:, 0, 0] * dh[:, 1]], 1) / det[:, None]
-        grad = np.einsum("kij,kj->ki", Jt, ginv_dh)  # surface gradient of h (object units per unit)
         n = probe.n[sel]
-        grad -= np.einsum("ki,ki->k", grad, n)[:, None] * n  # in the tangent plane
-        bump, _ = G.unit(n - grad)
+        # The displaced surface S(u, v) = P + h n, with P the lo-poly's (flat) triangle and n its
+        # interpolated unit normal: dS/du = dP/du + h dn/du + dh/du n (and for v). Its normal is the
+        # bump normal; with n_u = n_v = 0 and P's normal taken as n this is the classic n - grad h,
+        # which leaves out the lo-poly's own facet-to-normal angles (large where the lo-poly follows
+        # the relief with tilted triangles, which is not a disagreement of the maps).
+        Jn, _ = G.uv_jacobians(ctx.corner("corner_normals"), ctx.corner("corner_uvs"))
+        dn = Jn[tri] - n[:, :, None] * np.einsum("ki,kij->kj", n, Jn[tri])[:, None, :]  # d(unit n)/duv
+        h = H(r, c)[:, None, None]
+        dS = J[tri] + h * dn + n[:, :, None] * dh[:, None, :]
+        bump, _ = G.unit(np.cross(dS[:, :, 0], dS[:, :, 1]))
+        bump *= np.where(np.einsum("ki,ki->k", bump, n) < 0, -1.0, 1.0)[:, None]  # mirrored uvs
         decoded = _decoded_maps(ctx, probe)["tangent"][sel]
         # judged where there is relief: either normal tilted > bump_relief_deg from the surface's
         # (on flat texels both maps say "flat" whatever is wrong with their slopes)
