@@ -12,6 +12,7 @@ import pipeline.batch as batch
 from pipeline.cli import main
 from pipeline.config import AssetJob, AssetSettings, merge
 from pipeline.usd import read_asset_usd, validate_usd
+from tests.conftest import staging_leftovers
 from tests.shapes import cube, icosphere, write_obj
 
 CONFIG = """
@@ -46,7 +47,9 @@ def run_cli(args, capsys):
 
 def test_folder_build_with_bad_inputs(library, tmp_path, capsys):
     out = tmp_path / "out"
+    start = time.perf_counter()
     code, err = run_cli(["build", str(library), "-o", str(out), "--jobs", "2", "--quiet"], capsys)
+    wall = time.perf_counter() - start
     assert code == 1
     manifest = json.loads((out / "manifest.json").read_text())["assets"]
     assert {n: e["status"] for n, e in manifest.items()} == {
@@ -61,9 +64,11 @@ def test_folder_build_with_bad_inputs(library, tmp_path, capsys):
         usd = out / name / f"{name}.usd"
         assert validate_usd(usd) == []
         assert manifest[name]["timings"].keys() >= {"load", "decimate", "normals", "uv", "tangents", "usd"}
-        assert all(isinstance(v, float) and v >= 0 for v in manifest[name]["timings"].values())
+        assert all(isinstance(v, float) for v in manifest[name]["timings"].values())
+        # seconds of stages run one after another inside the build
+        assert sum(manifest[name]["timings"].values()) <= wall
     assert not (out / "nan").exists() and not (out / "truncated").exists()
-    assert not any((out / ".staging").iterdir()) if (out / ".staging").exists() else True
+    assert staging_leftovers(out) == []
     ball = read_asset_usd(out / "ball" / "ball.usd")
     assert abs(ball["face_indices"].shape[0] - 300) <= 4
     assert manifest["ball"]["settings"]["crease_angle"] == 30
@@ -185,7 +190,7 @@ def test_hand_made_low_poly_is_baked_onto_unchanged_and_rebuilt_when_it_changes(
     entry = json.loads((out / "manifest.json").read_text())["assets"]["ball"]
     assert entry["status"] == "ok"
     assert entry["triangles"]["output"] == 80 and "decimate" not in entry["timings"]
-    assert entry["timings"]["load_low_poly"] >= 0.0
+    assert isinstance(entry["timings"].get("load_low_poly"), float)  # the carrier's load is a timed stage
     # measured like a decimation: the carrier is 2 % of the radius off the ball (diagonal 2 sqrt 3)
     h = entry["metrics"]["decimation"]["hausdorff_max"]
     assert 0.02 / (2 * 3 ** 0.5) * 0.5 < h < 0.2

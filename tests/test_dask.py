@@ -1,8 +1,6 @@
 """Serial, parallel and Dask LocalCluster builds of the same inputs give byte-identical outputs."""
 import json
 
-import pytest
-
 from pipeline.batch import BatchOptions, run_batch
 from pipeline.config import discover_jobs, parse_config
 from tests.shapes import cube, icosphere, write_obj
@@ -34,7 +32,8 @@ def test_parallel_and_serial_builds_are_byte_identical(tmp_path):
 
 
 def test_local_cluster_matches_local_build(tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed  # a declared dependency (dask[distributed]): missing means a broken install, not a skip
+
     src = tmp_path / "in"
     src.mkdir()
     write_obj(src / "ball.obj", icosphere(4))

@@ -12,7 +12,6 @@ import json
 import shutil
 
 import numpy as np
-import pytest
 
 from tests.test_validate import broken_builds, good_build  # noqa: F401  (session fixtures)
 from tests.test_validate import CASES  # noqa: F401  (used by the broken_builds fixture)
@@ -21,15 +20,6 @@ from validator.context import AssetContext
 from validator.inputs import load_asset
 from validator.scene import cube_face_directions
 from validator.thresholds import ValidateConfig
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    from validator.render import Renderer
-
-    r = Renderer()
-    yield r
-    r.release()
 
 
 def context(out, asset, renderer, mutate=None, **cfg) -> AssetContext:

@@ -64,7 +64,7 @@ def test_exr_half_and_float_keep_values_outside_0_1(tmp_path):
 
 
 def test_row_zero_is_the_top_row_for_other_readers(tmp_path):
-    PIL = pytest.importorskip("PIL.Image")
+    PIL = pytest.importorskip("PIL.Image", reason="Pillow, the independent second reader, is not installed")
     a = np.zeros((4, 3, 3))
     a[0, :, 0] = 1.0  # top row red
     write_image(tmp_path / "t.png", a, bits=8)

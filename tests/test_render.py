@@ -1,8 +1,9 @@
 """validator/render.py + validator/scene.py: the headless renderer against analytic answers.
 
 Every scene is synthetic (analytic spheres, a cube, a height-field grid; maps built in numpy),
-so each test knows the exact image it should get. One Renderer (one EGL context) is shared by
-the module; every render goes through ``draw`` which also checks that no pixel is NaN / Inf.
+so each test knows the exact image it should get. One Renderer (one EGL context, the ``renderer``
+fixture of tests/conftest.py) is shared by the module; every render goes through ``draw``
+(tests/conftest.py) which also checks that no pixel is NaN / Inf.
 
 Tolerances (and why):
 - LAMBERT_TOL: a 64 x 128 lat-long sphere is a polyhedron inside the true sphere: the eye ray hits
@@ -23,7 +24,8 @@ import math
 import numpy as np
 import pytest
 
-from validator.render import Renderer, RenderError, assemble, load_source, variant_defines, world_positions
+from tests.conftest import draw, flat_cube  # renderer: the module-scoped fixture of tests/conftest.py
+from validator.render import RenderError, assemble, load_source, variant_defines, world_positions
 from validator.scene import (
     Camera,
     Effects,
@@ -42,24 +44,6 @@ INNER_FACING = 0.3
 
 
 # --------------------------------------------------------------------------- fixtures / helpers
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    r = Renderer()
-    yield r
-    r.release()
-
-
-def draw(renderer, *args, **kw):
-    res = renderer.render(*args, **kw)
-    for name in ("color", "coverage", "ground"):
-        arr = getattr(res, name)
-        assert np.isfinite(arr).all(), f"non-finite pixels in {name}"
-    assert not np.isnan(res.depth).any()
-    h, w = res.color.shape[:2]
-    assert res.color.shape == (h, w, 3) and res.color.dtype == np.float32
-    return res
 
 
 class UVSphere:
@@ -162,29 +146,6 @@ def project(cam: Camera, point, h: int, w: int) -> tuple[int, int]:
     clip = cam.projection_matrix(w / h) @ cam.view_matrix() @ np.append(np.asarray(point, float), 1.0)
     ndc = clip[:3] / clip[3]
     return int((1 - ndc[1]) / 2 * h), int((ndc[0] + 1) / 2 * w)
-
-
-def flat_cube(size: float = 1.0, centre=(0.0, 0.0, 0.0)) -> RenderMesh:
-    """Axis-aligned cube with per-face (hard) normals and per-face uvs/tangents, CCW outward."""
-    pts, normals, uvs, tans = [], [], [], []
-    for axis in range(3):
-        for s in (-1.0, 1.0):
-            n = np.zeros(3)
-            n[axis] = s
-            t = np.zeros(3)
-            t[(axis + 1) % 3] = 1.0
-            b = np.cross(n, t)
-            c = np.asarray(centre) + n * size / 2
-            quad = [c + (-t - b) * size / 2, c + (t - b) * size / 2, c + (t + b) * size / 2, c + (-t + b) * size / 2]
-            quv = [(0, 0), (1, 0), (1, 1), (0, 1)]
-            for tri in ((0, 1, 2), (0, 2, 3)):
-                pts.append([quad[k] for k in tri])
-                uvs.append([quv[k] for k in tri])
-                normals.append([n] * 3)
-                tans.append([np.append(t, 1.0)] * 3)
-    pts = np.asarray(pts).reshape(-1, 3)
-    faces = np.arange(len(pts)).reshape(-1, 3)
-    return RenderMesh.from_corners(pts, faces, np.asarray(normals), np.asarray(uvs), np.asarray(tans))
 
 
 # --------------------------------------------------------------------------- context and programs
@@ -454,7 +415,9 @@ def test_shadows_off_and_two_casting_lights(renderer):
     g = one.ground > 0.5
     darker = (none.color[..., 0] - one.color[..., 0])[g]
     assert (darker > 0.1).sum() > 100 and darker.min() > -1e-5
-    assert one.timings["shadow"] > 0 and set(one.timings) >= {"upload", "shadow", "main", "readback", "total"}
+    assert set(one.timings) >= {"upload", "shadow", "main", "readback", "total"}
+    # the passes are timed one after another inside the total (all in milliseconds)
+    assert sum(one.timings[k] for k in ("upload", "shadow", "main", "readback")) <= one.timings["total"]
 
 
 # --------------------------------------------------------------------------- parallax

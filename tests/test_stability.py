@@ -34,6 +34,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from pipeline import constants as C
+from pipeline import cubemap as cm
 from pipeline.bake import BakedMaps, BakeOptions, LoPolySurface, bake_maps, decode_tangent_space, encode_tangent_space, tangent_basis
 from pipeline.build import run_asset
 from pipeline.config import KNOWN_MAPS, AssetJob, AssetSettings, merge
@@ -47,7 +48,10 @@ from pipeline.texels import rasterize_uv
 from pipeline.usd import read_asset_usd, validate_usd
 from pipeline.uv import UVOptions, unwrap
 from tests.hard_cases import CASES, UNPROCESSABLE, UV_CASES, bumpy_sphere, case
+from tests.conftest import draw, flat_box, staging_leftovers
 from tests.shapes import write_obj
+from validator.render import world_positions
+from validator.scene import Camera, Effects, Light, Material
 
 UNIT_TOL_F64 = 1e-12
 UNIT_TOL_F32 = C.TANGENT_UNIT_TOL  # 1e-6
@@ -205,7 +209,7 @@ def test_unprocessable_input_is_a_clear_error_naming_the_stage(name, tmp_path):
     assert err["message"].startswith(f"asset '{name}' [{stage}]: ") and fragment in err["message"]
     assert "\n" not in err["message"]
     assert not (tmp_path / "out" / name).exists()
-    assert not any((tmp_path / "out" / ".staging").iterdir()) if (tmp_path / "out" / ".staging").exists() else True
+    assert staging_leftovers(tmp_path / "out") == []
 
 
 # --------------------------------------------------------------------------- stages directly
@@ -512,65 +516,12 @@ def test_flat_input_bakes_a_finite_height_map(builds):
 
 # --------------------------------------------------------------------------- renderer at grazing angles
 
-try:
-    from validator.render import Renderer, RenderError, world_positions
-    from validator.scene import Camera, Effects, Light, Material, RenderMesh
-except ImportError:  # pragma: no cover - the validator is part of the project
-    Renderer = None
-
-
-@pytest.fixture(scope="module")
-def renderer():
-    if Renderer is None:
-        pytest.skip("validator not importable")
-    try:
-        r = Renderer()
-    except RenderError as exc:  # pragma: no cover - no EGL on this machine
-        pytest.skip(f"no GL context: {exc}")
-    yield r
-    r.release()
-
-
-def box_corners(lo, hi):
-    """Axis-aligned box as per-corner (points, normals, uvs, tangents), CCW outward, per-face frames."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    centre, half = (lo + hi) / 2, (hi - lo) / 2
-    pts, nrm, uvs, tan = [], [], [], []
-    for axis in range(3):
-        for sgn in (-1.0, 1.0):
-            n = np.zeros(3)
-            n[axis] = sgn
-            t = np.zeros(3)
-            t[(axis + 1) % 3] = 1.0
-            b = np.cross(n, t)
-            c = centre + n * half
-            ht, hb = np.abs(t) @ half, np.abs(b) @ half
-            quad = [c - t * ht - b * hb, c + t * ht - b * hb, c + t * ht + b * hb, c - t * ht + b * hb]
-            quv = [(0, 0), (1, 0), (1, 1), (0, 1)]
-            for tri in ((0, 1, 2), (0, 2, 3)):
-                pts.append([quad[k] for k in tri])
-                uvs.append([quv[k] for k in tri])
-                nrm.append([n] * 3)
-                tan.append([np.append(t, 1.0)] * 3)
-    return [np.asarray(a) for a in (pts, nrm, uvs, tan)]
-
-
 SLAB = ((-2.0, -0.1, -2.0), (2.0, 0.1, 2.0))
 BLOCK = ((-0.3, 0.1, -0.3), (0.3, 0.7, 0.3))
 
 
-def slab_with_block() -> RenderMesh:
-    parts = [box_corners(*SLAB), box_corners(*BLOCK)]
-    pts, nrm, uvs, tan = (np.concatenate([p[i] for p in parts]) for i in range(4))
-    return RenderMesh.from_corners(pts.reshape(-1, 3), np.arange(pts.shape[0] * 3).reshape(-1, 3), nrm, uvs, tan)
-
-
-def draw(renderer, *args, **kw):
-    res = renderer.render(*args, **kw)
-    for name in ("color", "coverage", "ground"):
-        assert np.isfinite(getattr(res, name)).all(), f"non-finite {name}"
-    assert not np.isnan(res.depth).any()
-    return res
+def slab_with_block():
+    return flat_box(SLAB, BLOCK)
 
 
 def test_grazing_view_and_light_directions_give_no_nan_pixels(renderer):
@@ -655,7 +606,6 @@ def robust_unit(d):
 
 
 def test_cube_map_addressing_on_edges_and_corners():
-    cm = pytest.importorskip("pipeline.cubemap")
     d = edge_and_corner_directions()
     unit = robust_unit(d)
     with warnings.catch_warnings():
@@ -673,7 +623,6 @@ def test_cube_map_addressing_on_edges_and_corners():
 def test_cube_map_lookups_are_continuous_across_edges_and_corners():
     """A cube map of the direction field itself: every lookup at and beside an edge or corner returns
     nearly that direction (bilinear across faces) and the two sides of an edge agree."""
-    cm = pytest.importorskip("pipeline.cubemap")
     n = 16
     faces = cm.texel_directions(n)
     d = edge_and_corner_directions()
@@ -695,7 +644,6 @@ def test_cube_map_lookups_are_continuous_across_edges_and_corners():
 
 
 def test_cube_map_lookups_of_invalid_directions_are_zero_not_nan():
-    cm = pytest.importorskip("pipeline.cubemap")
     bad = np.array([[0.0, 0.0, 0.0], [np.nan, 1.0, 0.0], [np.inf, 0.0, 0.0], [1.0, -np.inf, 2.0]])
     faces = cm.texel_directions(8)
     with warnings.catch_warnings():
@@ -709,7 +657,6 @@ def test_cube_map_lookups_of_invalid_directions_are_zero_not_nan():
 
 
 def test_latlong_poles_and_seam_are_finite():
-    cm = pytest.importorskip("pipeline.cubemap")
     d = np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1e-15, 0.0, -1.0], [-1e-15, 0.0, -1.0]])
     img = cm.latlong_directions(8)
     value, valid = cm.sample_latlong(img, d)

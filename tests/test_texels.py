@@ -252,7 +252,7 @@ def test_any_input_gives_finite_convex_barycentrics_in_range(tris, spp, conserva
     uv[::2, 2] = uv[::2, 1]
     s = rasterize_uv(uv, 8, spp, conservative=conservative)
     assert np.isfinite(s.bary).all()
-    assert (s.bary >= 0).all() and np.allclose(s.bary.sum(axis=1), 1.0) if s.count else True
+    assert (s.bary >= 0).all() and np.allclose(s.bary.sum(axis=1), 1.0)  # (0, 3) when nothing is covered
     assert ((s.pixel >= 0) & (s.pixel < 8)).all()
     assert ((s.sample_index >= 0) & (s.sample_index < spp)).all()
     assert s.pixel.dtype == np.int32 and s.triangle.dtype == np.int32 and s.sample_index.dtype == np.int32

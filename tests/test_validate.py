@@ -165,15 +165,6 @@ def broken_builds(good_build, tmp_path_factory) -> tuple[Path, dict]:
     return dest, mod.make_broken_builds(good_build, dest, corruptions=sorted(CASES), assets=None)
 
 
-@pytest.fixture(scope="module")
-def renderer():
-    from validator.render import Renderer
-
-    r = Renderer()
-    yield r
-    r.release()
-
-
 # --------------------------------------------------------------------------- the good build
 
 

@@ -1,0 +1,87 @@
+"""Fixtures and builders shared by several test modules.
+
+- ``renderer``: one headless Renderer (one EGL context) per test module, released at its end.
+  The renderer is part of the project: if it cannot be imported or cannot create its context,
+  the tests that use it fail (they are never skipped).
+- ``draw``: render through a Renderer and check that no output pixel is NaN / Inf.
+- ``box_corners`` / ``flat_box``: an axis-aligned box with per-face (hard) normals, per-face
+  uvs and tangents, CCW outward, as per-corner arrays or as a RenderMesh.
+- ``staging_leftovers``: what a build left in OUT/.staging (nothing, once every asset is done).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.build import STAGING_DIR
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    from validator.render import Renderer  # imported by the tests that render, not at collection
+
+    r = Renderer()
+    yield r
+    r.release()
+
+
+def draw(renderer, *args, **kw):
+    """``renderer.render(*args, **kw)``, asserting finite colour / coverage / ground, a depth
+    without NaN, and a float32 (h, w, 3) colour image."""
+    res = renderer.render(*args, **kw)
+    for name in ("color", "coverage", "ground"):
+        arr = getattr(res, name)
+        assert np.isfinite(arr).all(), f"non-finite pixels in {name}"
+    assert not np.isnan(res.depth).any()
+    h, w = res.color.shape[:2]
+    assert res.color.shape == (h, w, 3) and res.color.dtype == np.float32
+    return res
+
+
+def box_corners(lo, hi) -> list[np.ndarray]:
+    """Axis-aligned box [lo, hi] as per-corner (points, normals, uvs, tangents) of 12 triangles:
+    shapes (12, 3, 3), (12, 3, 3), (12, 3, 2), (12, 3, 4). CCW outward, per-face frames: the face
+    of normal n has tangent = the next axis after n's (sign +1) and uvs (0, 0)..(1, 1) over it."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    centre, half = (lo + hi) / 2, (hi - lo) / 2
+    pts, nrm, uvs, tan = [], [], [], []
+    for axis in range(3):
+        for sgn in (-1.0, 1.0):
+            n = np.zeros(3)
+            n[axis] = sgn
+            t = np.zeros(3)
+            t[(axis + 1) % 3] = 1.0
+            b = np.cross(n, t)
+            c = centre + n * half
+            ht, hb = np.abs(t) @ half, np.abs(b) @ half
+            quad = [c - t * ht - b * hb, c + t * ht - b * hb, c + t * ht + b * hb, c - t * ht + b * hb]
+            quv = [(0, 0), (1, 0), (1, 1), (0, 1)]
+            for tri in ((0, 1, 2), (0, 2, 3)):
+                pts.append([quad[k] for k in tri])
+                uvs.append([quv[k] for k in tri])
+                nrm.append([n] * 3)
+                tan.append([np.append(t, 1.0)] * 3)
+    return [np.asarray(a) for a in (pts, nrm, uvs, tan)]
+
+
+def flat_box(*boxes):
+    """RenderMesh of one or more boxes, each given as (lo, hi) (see ``box_corners``)."""
+    from validator.scene import RenderMesh
+
+    parts = [box_corners(lo, hi) for lo, hi in boxes]
+    pts, nrm, uvs, tan = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    return RenderMesh.from_corners(pts.reshape(-1, 3), np.arange(pts.shape[0] * 3).reshape(-1, 3), nrm, uvs, tan)
+
+
+def flat_cube(size: float = 1.0, centre=(0.0, 0.0, 0.0)):
+    """RenderMesh of the cube of edge ``size`` centred at ``centre`` (see ``box_corners``)."""
+    c = np.asarray(centre, float)
+    return flat_box((c - size / 2, c + size / 2))
+
+
+def staging_leftovers(out_root: Path) -> list[Path]:
+    """Entries left in ``out_root/.staging`` (an absent folder leaves none)."""
+    staging = Path(out_root) / STAGING_DIR
+    return sorted(staging.iterdir()) if staging.is_dir() else []
