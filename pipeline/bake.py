@@ -20,7 +20,7 @@ sample per texel inside the cast itself, each ray chunk shaded by the thread tha
 cast it while its hits are in cache (``_cast_and_shade``); the dilation's
 nearest-texel map depends only on the coverage, so it is computed once for all
 maps, on a second thread while the queries and the shading run, and so is the
-background of the texels outside the charts.  Measured by ``benchmarks/bench_bake.py``.
+background of the texels outside the charts.  Timings: ``benchmarks/bench_bake.py``.
 """
 from __future__ import annotations
 
@@ -308,7 +308,7 @@ def _check_found(tri: np.ndarray) -> None:
 # ------------------------------------------------------------ per-sample shading (pipeline/kernels.py)
 def _corner_table(corner_values: np.ndarray) -> np.ndarray:
     """(m,3,c) per-corner values as the kernels read them: contiguous float64, a triangle's 3 x c
-    values adjacent (measured 16 -> 5-10 ns per 7-value lerp against a (c,3,m) layout)."""
+    values adjacent (a lerp reads a few cache lines, where a (c,3,m) layout would scatter its reads)."""
     return np.ascontiguousarray(corner_values, dtype=np.float64)
 
 
@@ -501,7 +501,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             maps["height"] = image((0.0,), height[None, :], unit=False)
         stats["height_min"] = float(h_cov.min())
         stats["height_max"] = float(h_cov.max())
-        miss_rows = samples.pixel[np.flatnonzero(missed)]  # (a boolean index per column took 10 ms at 2048^2)
+        miss_rows = samples.pixel[np.flatnonzero(missed)]  # one integer index, not a boolean index per column
         miss = np.zeros(res * res, dtype=bool)
         miss[miss_rows[:, 0].astype(np.int64) * res + miss_rows[:, 1]] = True
         miss = miss.reshape(res, res)

@@ -275,8 +275,9 @@ def _run_on_dask(pending, out_root, options, scheduler, notify, finish) -> None:
 
 
 # What every asset worker imports, imported once in the parent before it forks them when
-# should_preload says so: each worker then inherits the modules instead of importing them anew (in a fresh interpreter: trimesh 0.62 s,
-# pxr 0.45 s, numba 0.40 s and its first compiled call 0.34 s, pymeshlab 0.25 s). The libraries
+# should_preload says so: each worker then inherits the modules instead of importing them anew
+# (trimesh, pxr, numba and its first compiled call, pymeshlab each take a noticeable part of a
+# small asset's build in a fresh interpreter; benchmarks/bench_startup.py). The libraries
 # that our modules import inside their functions are listed too.
 _WORKER_MODULES = ("pipeline.mesh", "pipeline.decimate", "pipeline.normals", "pipeline.uv", "pipeline.tangents",
                    "pipeline.texels", "pipeline.queries", "pipeline.bake", "pipeline.images", "pipeline.usd",
@@ -306,7 +307,7 @@ def preload_worker_modules() -> list[str]:
             importlib.import_module(name)
         except Exception:  # not fatal here: the worker that needs it reports its asset's stage and cause
             failed.append(name)
-    if "pipeline.bake" not in failed:  # numba's CPU target loads on its first compiled call (~0.3 s)
+    if "pipeline.bake" not in failed:  # numba's CPU target loads on its first compiled call, not on import
         import numpy as np
 
         from .bake import _fill_outside  # the bake's own call, so the overload it loads is the bake's

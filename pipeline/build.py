@@ -95,7 +95,7 @@ def write_maps(folder: Path, name: str, baked, surface, s, threads: int | None =
     """Write the baked maps beside the USD; return (MaterialSpec texture fields, bake metrics).
 
     The files are encoded on ``threads`` threads at once (OpenImageIO releases the GIL while
-    it compresses; 2 16-bit 2048² PNGs: 2.4 s one after the other, 1.1 s on 2 threads). The
+    it compresses, so the encodes overlap). The
     tangent/object consistency figure is computed from the files as written (16-bit
     quantised), which is what an engine will decode.
     """

@@ -15,15 +15,15 @@ WELD_TOLERANCE_REL = 1e-7
 ZERO_AREA_REL = 1e-12
 # Inputs above this triangle count are refused before loading the rest of the
 # pipeline, so a corrupt or absurd file cannot exhaust memory. Set above the largest input
-# measured to load (20,971,520 triangles, benchmarks/inputs.bumpy_sphere(10)); what decides on a
+# known to load (benchmarks/inputs.bumpy_sphere(10), 20,971,520 triangles); what decides on a
 # given machine is the memory estimate below.
 MAX_INPUT_TRIANGLES = 25_000_000
 # Memory estimate of load_mesh (mesh.load_memory_estimate): peak resident bytes per input
-# triangle and a fixed part (interpreter, numpy/scipy/numba/trimesh imports, compiled kernels),
-# from the peak RSS of loading binary PLY bumpy spheres (5.24M: 1,061 MB, 20.97M: 2,702 MB in a
-# fresh process, ~180 MB of it before the first mesh): rounded up from the larger per-triangle
-# figure so the estimate errs towards refusing. An input whose estimate exceeds the memory
-# available (/proc/meminfo MemAvailable) is refused before it is read.
+# triangle and a fixed part (interpreter, numpy/scipy/numba/trimesh imports, compiled kernels).
+# Both are upper bounds of the peak RSS of loading binary PLY inputs in a fresh process (rounded
+# up from the largest per-triangle figure seen), so the estimate errs towards refusing. An input
+# whose estimate exceeds the memory available (/proc/meminfo MemAvailable) is refused before it
+# is read.
 LOAD_BYTES_PER_TRIANGLE = 200
 LOAD_BYTES_FIXED = 256 << 20
 
@@ -133,12 +133,12 @@ USD_CRATE_MAGIC = b"PXR-USDC"
 SAMPLES_PER_TEXEL_CHOICES = (1, 4, 16)
 # Rays are handed to Embree in chunks of at most this size (float32 copies made
 # per chunk, inside the worker thread, so the numpy work overlaps Embree's);
-# 64k rays keep a chunk's temporaries (~5 MB) near the cache, and measured as
-# fast as 16k-256k on the armadillo benchmark.
+# 64k rays keep a chunk's temporaries (a few MB) near the cache while a chunk is still
+# large enough that its per-call overhead does not count (benchmarks/bench_bake.py).
 RAY_CHUNK = 65_536
 # Chunks shrink towards the end of a cast (parallel.guided_chunks), down to this many rays, so
 # that the threads finish together even when another thread (the bake's dilation map) took
-# one of the cores for a while: equal chunks had left a core idle for up to one chunk (~14 ms).
+# one of the cores for a while: with equal chunks a core could sit idle for up to one chunk.
 RAY_CHUNK_MIN = 8_192
 # Below this many points a closest-point call stays in-process: pyembree2
 # rebuilds its BVH on every call and the worker processes cost a round trip.
@@ -195,7 +195,7 @@ CUBEMAP_MIN_RESOLUTION = 8
 CUBEMAP_MAX_RESOLUTION = 2048
 # Level 0 is traced on an n x n grid of sub-texel centres per texel and box-averaged:
 # 2 x 2 removes most stair-stepping on silhouettes of the surrounding assets for 4x the
-# rays (0.4 M rays at 128^2: 0.03-0.05 s in Embree on the demo vase's 0.96 M-triangle scene).
+# rays (6 faces x (2 N)^2 rays for face size N).
 CUBEMAP_SUPERSAMPLE = 2
 # Shadow rays start this fraction of the scene's bbox diagonal off the hit surface, along
 # its normal: float32 Embree positions are good to ~1e-7 of the extent, so 1e-5 clears
@@ -204,8 +204,8 @@ SHADOW_RAY_OFFSET_REL = 1e-5
 # Glossy prefiltering quadrature per output texel: rings equally spaced in the Phong
 # lobe's cumulative distribution (each ring carries the same weight) x spokes per ring.
 # 12 x 24 = 288 samples keeps ~3 samples per source texel inside the lobe (the lobe's
-# radius is ~2 source texels at every level), so the result is smooth; the level-1 pass
-# at 128^2 is 7 M bilinear lookups (~1.5 s).
+# radius is ~2 source texels at every level), so the result is smooth; the cost is 288
+# bilinear lookups per output texel (the level-1 pass dominates).
 GLOSSY_RINGS = 12
 GLOSSY_SPOKES = 24
 # A glossy level L exists while its Phong exponent 2 / theta_L^2 - 2 stays >= 0, i.e. its
@@ -227,7 +227,7 @@ RAY_REWIND = 2.0 ** -20
 
 # Closest points of at most CLOSEST_NEAR_MAX_POINTS points on a mesh of at least
 # CLOSEST_NEAR_MIN_TRIANGLES: pyembree2 builds its BVH (it does on every call) over the triangles
-# within a reach of the points only (queries._closest_near): 0.08 s for the whole of a 532k mesh.
+# within a reach of the points only (queries._closest_near), not over the whole mesh.
 # The reach starts at CLOSEST_NEAR_REACH (Embree space: the bbox diagonal is 0.7-1.4) and grows
 # 4x per round; past CLOSEST_NEAR_MAX_SHARE of the triangles the whole mesh is used. The points'
 # grid has at most CLOSEST_NEAR_GRID cells per side.
@@ -237,15 +237,15 @@ CLOSEST_NEAR_REACH = 2.0 ** -7
 CLOSEST_NEAR_MAX_SHARE = 0.5
 CLOSEST_NEAR_GRID = 256
 # Triangles per block whose bounding box lets the candidate pass skip them all at once (the bake's
-# hi-poly is in Morton order, so a block's box is small): 832k armadillo, 1,174 ray misses of a
-# 1024^2 bake: candidate pass 53 -> 8 ms of thread time, closest() 47-54 -> 25 ms.
+# hi-poly is in Morton order, so a block's box is small); the candidate set is the same as
+# without blocks (queries._closest_near).
 CLOSEST_NEAR_BLOCK = 64
 CLOSEST_NEAR_BLOCK_CELLS = 512  # a block box over more cells is not scanned; its triangles are tested
 
 # glibc malloc in the asset worker processes (pipeline/allocator.py): allocations up to this
 # size come from the heap, and up to MALLOC_TRIM_THRESHOLD of freed heap is kept instead of
 # returned to the OS, so that one stage's temporaries reuse the pages of the previous one's
-# (a 2048^2 bake frees ~200 MB: with 128 MB kept it faulted ~5,400 pages per bake).
+# (the trim threshold is set well above what a 2048^2 bake frees).
 MALLOC_MMAP_THRESHOLD = 64 << 20
 MALLOC_TRIM_THRESHOLD = 1 << 30
 

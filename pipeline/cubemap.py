@@ -13,7 +13,7 @@ References:
 - Latlong layout: the OpenEXR latitude-longitude map convention, which UsdLux.DomeLight
   adopts for a Y-up stage (and Blender reads as equirectangular).
 
-Conventions (DESIGN.md "Cube maps"):
+Conventions (the one definition; the validator's renderer reads the files the same way):
 
 - Faces in OpenGL order +X, -X, +Y, -Y, +Z, -Z (``FACE_NAMES`` px nx py ny pz nz), each an
   array ``[row, col]`` with **row = GL t, col = GL s**, sampled at texel centres

@@ -18,8 +18,8 @@ _IMPORTED_AT = time.monotonic()
 
 
 def process_launched_ago() -> float:
-    """Seconds since this process was launched (exec'd), from /proc/self/stat (10 ms
-    resolution); where that is unavailable, since this module was first imported."""
+    """Seconds since this process was launched (exec'd), from /proc/self/stat (resolution: one
+    clock tick, 1 / SC_CLK_TCK s); where that is unavailable, since this module was first imported."""
     try:
         with open("/proc/self/stat", "rb") as f:
             fields = f.read().rsplit(b")", 1)[1].split()

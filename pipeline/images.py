@@ -8,7 +8,7 @@ written to a temporary name beside the target and moved into place with
 Colour space (``oiio:ColorSpace``, OpenImageIO 3 names of its built-in OCIO
 config): ``"raw"`` -> ``"Raw"`` (non-colour data: normal and height maps),
 ``"linear"`` -> ``"lin_rec709_scene"``, ``"srgb"`` -> ``"srgb_rec709_scene"``.
-What lands in the file, measured with OIIO 3.2:
+What lands in the file (as OIIO 3.2 writes it; tests/test_images.py checks it):
 - PNG + Raw: no sRGB, gAMA, cHRM or iCCP chunk (PNG cannot say "data"; with no
   colour chunk nothing tells a reader to linearise).  OIIO reads such a PNG back
   as ``srgb_rec709_scene`` — PNG's default assumption, not what was written — so
@@ -19,8 +19,8 @@ What lands in the file, measured with OIIO 3.2:
 Dilation: the map is extended from the covered texels outward by a bounded
 number of texel rings (8-neighbour rings, i.e. chessboard distance), each new
 texel taking the value of its nearest covered texel (Euclidean), searched in a
-window around chart borders only by a compiled kernel (pipeline/kernels.py; a
-whole-image scipy distance transform took 0.5 s at 2048²).  OpenImageIO's ``ImageBufAlgo.fillholes_pushpull``
+window around chart borders only by a compiled kernel (pipeline/kernels.py), so the cost
+follows the chart borders, not the image area as a whole-image distance transform's would.  OpenImageIO's ``ImageBufAlgo.fillholes_pushpull``
 fills every hole of the image with no radius bound, so it is not used.
 """
 from __future__ import annotations
@@ -55,7 +55,6 @@ def _oiio():
     write_image (futex wait inside libOpenImageIO) — e.g. tests/test_bad_input.py run after
     tests/test_stability.py in one pytest process, or any script calling run_asset and then
     run_batch. Setting it in the child before its first image I/O is enough, hence the pid check.
-    Measured no slower for 2048^2 float EXRs on this 2-core machine.
     """
     global _OIIO_CONFIGURED_PID
     import OpenImageIO as oiio
@@ -114,9 +113,9 @@ def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw
     spec = oiio.ImageSpec(w, h, c, fmt)
     spec.attribute("oiio:ColorSpace", COLORSPACES[colorspace])
     if ext == ".png":
-        # One row filter (SUB) instead of libpng's adaptive choice among all five: measured on the
-        # demo's 16-bit maps, 2048² encodes in 0.42-0.48 s instead of 0.87-1.00 s and decodes in
-        # 0.11-0.13 s instead of 0.20-0.22 s, for files 0-11 % larger.
+        # One row filter (SUB) instead of libpng's adaptive choice among all five: on smooth
+        # 16-bit maps it encodes and decodes faster, for slightly larger files (the filter is
+        # lossless: the pixels are the same).
         spec.attribute("png:filter", PNG_FILTER_SUB)
     if ext == ".exr":
         spec.attribute("compression", "zip")
@@ -156,8 +155,7 @@ def read_image(path) -> np.ndarray:
     try:
         spec = inp.spec()
         # 8/16-bit files are read as stored and scaled here: the same float32 values as OpenImageIO's
-        # own conversion (v * float32(1 / max), bit for bit), in half the time (2048² RGB16: 0.18 s
-        # instead of 0.36 s).
+        # own conversion (v * float32(1 / max), bit for bit), without its slower float path.
         native = {"uint8": (np.uint8, 255), "uint16": (np.uint16, 65535)}.get(str(spec.format))
         data = inp.read_image(0, 0, 0, spec.nchannels, str(spec.format) if native else "float")
         if data is None:

@@ -1,7 +1,7 @@
 """Compiled inner loops (numba), for the steps numpy cannot express without whole-image passes.
 
 Each kernel is a plain function over numpy arrays, compiled once and cached on disk
-(``cache=True``: the first build on a machine pays ~1 s per kernel, later processes load
+(``cache=True``: the first build on a machine compiles each kernel, later processes load
 it), and ``nogil=True`` so that it runs beside Embree's threads instead of holding the
 interpreter.
 """
@@ -16,9 +16,8 @@ from numba import njit
 def kernel(**options):
     """numba's njit as every kernel here uses it: cached, GIL released, and numpy's error model:
     a float division by zero gives inf or NaN (as in numpy) instead of a check and a raise on
-    every division. The kernels guard their divisions themselves; the checks cost the tangent
-    shading 52 -> 40 ns per sample (medians of 15 runs, alternated in one process, over the 583k
-    samples of the 52k armadillo at 1024²), with bit-identical maps."""
+    every division. The kernels guard their divisions themselves, so the per-division checks
+    would be pure cost; the maps are bit-identical either way."""
     return njit(cache=True, nogil=True, error_model="numpy", **options)
 
 
@@ -56,8 +55,8 @@ def _nearest_covered(mask, texels, radius):
     # 2. each grown texel copies the covered texel first in (distance², dy, dx) order within the
     #    window |dy|, |dx| <= radius. In one row that is the nearest covered column (the left one
     #    on a tie), so per row a signed offset is kept (row_dx) and a grown texel compares rows
-    #    y + dy by increasing |dy| until dy² exceeds the best distance² found (~12 loads instead
-    #    of testing ~25 window texels in distance order: 15 -> 7 ms at 1024²).
+    #    y + dy by increasing |dy| until dy² exceeds the best distance² found (a few row loads
+    #    instead of testing every window texel in distance order).
     none = radius + 1  # no covered texel of the row within the window
     row_dx = np.empty((h, w), np.int16)
     for y in range(h):
@@ -140,7 +139,7 @@ def _lerp(table, t, b0, b1, b2, j):
 
     Triangle-major: the c values of a triangle's three corners are adjacent (a few cache lines).
     The callers unpack scalars rather than fill a small array: numba keeps scalars in
-    registers, a scratch array goes through memory (the tangent encode ran 55 -> 30 ns/texel)."""
+    registers, a scratch array goes through memory."""
     return b0 * table[t, 0, j] + b1 * table[t, 1, j] + b2 * table[t, 2, j]
 
 
@@ -246,7 +245,8 @@ def _encode_tangent(T0, T1, T2, sg, N0, N1, N2, x, y, z, min_length, min_det):
 # The shading loops go through their samples in blocks, and first read each block's hi-poly
 # normals in a short loop of its own: those loads (one ~72-byte row of hn per hit, nearly all
 # cache misses on an 832k-triangle mesh, whose hn is 60 MB) then overlap, where in the long
-# shading loop only a few could be in flight. Measured 74 -> 41 ns per texel at 832k (52k: 34 -> 32).
+# shading loop only a few could be in flight. The gain grows with the mesh (cache misses); on a
+# mesh that fits in cache it is small. Results do not depend on the block size.
 SHADE_BLOCK = 1024
 
 
@@ -370,7 +370,7 @@ def _triangle_samples(t, P, A, B, Cc, incl, N, n, write, start, tri_o, pixel_o, 
     Row by row over the clipped bounding box: each row's inside samples are the intersection of
     the three edges' half-lines (_edge_span), found on the exact predicate of the fill rule
     (F = A x + (B y + C) > 0, or F == 0 on a top or left edge), so the count pass costs a few
-    predicate evaluations per row, not one per sample (8.5 -> 3 ms at 1024², 3k triangles);
+    predicate evaluations per row, not one per sample;
     barycentrics are F / (F0 + F1 + F2).  Inside all three, every F >= 0 and not all are 0
     (the three edges of a triangle are never all top or left), so the sum is > 0.
     """
@@ -678,7 +678,7 @@ def _closest_point(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz, degenerate_re
     no bit): returns (bary0, bary1, bary2, qx, qy, qz, distance). The projection onto the plane
     (barycentrics from the Gram matrix) when it falls inside, else the nearest of the edges
     a -> b, b -> c, c -> a (the first on ties); a degenerate triangle goes to its edges.
-    Scalars rather than scratch arrays: numba keeps them in registers (139 -> 35 ns/point)."""
+    Scalars rather than scratch arrays: numba keeps them in registers."""
     abx, aby, abz = bx - ax, by - ay, bz - az
     acx, acy, acz = cx - ax, cy - ay, cz - az
     apx, apy, apz = px - ax, py - ay, pz - az

@@ -269,7 +269,7 @@ def triangle_areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def row_keys(rows: np.ndarray, base: int) -> np.ndarray:
-    """Encode rows of small non-negative ints as one int64 each (np.unique on 1-D keys is ~5x faster than axis=0).
+    """Encode rows of small non-negative ints as one int64 each (np.unique on 1-D keys avoids its slow axis=0 path).
 
     Falls back to a void view when base ** width would overflow int64.
     """
@@ -463,8 +463,7 @@ def spatial_face_order(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Permutation of the faces along a Morton (Z-order) curve of their centroids on a 1024³ grid
     of the bbox (stable: ties keep the input order). The bake gathers hi-poly normals by hit
     triangle id texel after texel: neighbouring texels hit neighbouring triangles, which are then
-    close in memory too (832k-triangle Loop-subdivided armadillo, 2048²: shading 0.16 -> 0.08 s,
-    Embree queries 0.51 -> 0.41 s)."""
+    close in memory too. The order changes which triangle holds a face, not the surface."""
     f = np.asarray(faces, np.int64)
     if f.shape[0] < 2:
         return np.arange(f.shape[0])
@@ -481,9 +480,8 @@ def spatially_ordered(mesh: Mesh) -> Mesh:
     order those faces first use them (vertices no face uses are left out): the bake's hi-poly.
 
     With the vertices in face order too, the passes that read a run of triangles' corners read
-    nearby memory: the ray misses' closest points at 832k triangles (Loop-subdivided armadillo,
-    1,174 points) 42 -> 34 ms, its candidate pass 15 -> 8 ms and vertex compaction 6.9 -> 2.6 ms
-    (medians of 12 alternated runs), with the same triangles and barycentrics."""
+    nearby memory (the ray misses' closest points, their candidate pass, vertex compaction); the
+    queries give the same triangles and barycentrics as on the unordered mesh."""
     from .kernels import compact_vertices
 
     faces = np.ascontiguousarray(mesh.faces[spatial_face_order(mesh.positions, mesh.faces)], dtype=np.int64)
@@ -508,7 +506,7 @@ def available_memory() -> int | None:
 
 def load_memory_estimate(n_triangles: int) -> int:
     """Peak resident bytes load_mesh is expected to need for an input of n_triangles
-    (constants.LOAD_BYTES_PER_TRIANGLE, LOAD_BYTES_FIXED: measured, rounded up)."""
+    (constants.LOAD_BYTES_PER_TRIANGLE, LOAD_BYTES_FIXED: an upper bound of the peak, see there)."""
     return C.LOAD_BYTES_FIXED + C.LOAD_BYTES_PER_TRIANGLE * int(n_triangles)
 
 

@@ -5,8 +5,8 @@ The compiled kernels (pipeline/kernels.py, nogil) and Embree release the GIL, so
 scale on them; every caller splits its work into ranges or items and hands them here.
 
 The threads are one process-wide pool, started on first use and kept: a bake makes about a
-dozen parallel sections, and starting their threads anew cost ~0.1-0.4 ms each on this
-2-core machine while its cores were busy. The caller always works on the first range itself.
+dozen parallel sections, and starting threads anew for each would add a thread start to each
+section (more when the cores are busy). The caller always works on the first range itself.
 A section started from a pool thread runs sequentially on that thread (a pool thread that
 waited for others could deadlock a full pool), and a forked child starts its own pool.
 """

@@ -5,7 +5,7 @@ releases the GIL), so chunks of rays run on threads.  Closest points go through
 pyembree2 (Embree 4 ``rtcPointQuery`` with an exact point-triangle callback,
 Ericson, *Real-Time Collision Detection* 2005, §5.1.5).  pyembree2 1.0 exposes no
 persistent scene: ``unsigned_distance(meshes, points)`` creates a device, builds
-the BVH, answers serially and holding the GIL (threads measured no faster), and
+the BVH, answers serially and holding the GIL (so threads do not help), and
 releases everything.  So the scene keeps the pyembree2 ``triangle_mesh``
 (float32 buffers), small batches run in-process, and large ones are split across
 worker processes that read the points from and write the answers into shared
@@ -236,8 +236,8 @@ def _closest_near(pos64, faces_u32, points_c, threads: int = 1, boxes=None):
         if whole:
             subset = np.arange(m)
         if subset.size:
-            # pyembree2 copies every vertex it is given: only the subset's go (832k triangles,
-            # 72k near 1,174 points: 16 -> 13 ms), renumbered; same triangles and barycentrics
+            # pyembree2 copies every vertex it is given: only the subset's go, renumbered; same
+            # triangles and barycentrics
             pos_sub, faces_sub = ((pos64, faces_u32) if whole else
                                   kernels.compact_vertices(pos64, np.ascontiguousarray(faces_u32[subset])))
             tri, bary, point, dist = _closest_local(_make_p2_mesh(pos_sub, faces_sub), pos_sub, faces_sub, pts)
@@ -545,11 +545,12 @@ class HiPolyScene:
     points and CLOSEST_PARALLEL_MIN_SHARE points per triangle. They start on the first such
     call and live until ``close()``; when a batch runs several assets in
     parallel, pass threads=1, processes=1 per asset to avoid oversubscription.
-    robust: Embree's robust traversal (measured 5-20 % slower on the armadillo rays).
+    robust: Embree's robust traversal: no ray slips through the shared edge of two triangles,
+    at some cost in ray rate (the default).
     persistent_rays: build embreex's scene once for many ``cast`` calls (the bake, the cube map),
     its geometry handed to Embree as numpy copies (``_EmbreeC``; embreex's own TriangleMesh copy
     if that is declined) and its BVH built here. With False every ``cast`` builds its own BVH
-    through pyembree2 instead (a ray rate about half embreex's, on one thread); ``cast_cage``
+    through pyembree2 instead (a slower ray rate than embreex's, on one thread); ``cast_cage``
     needs the persistent scene.
 
     Coordinates are re-centred on the bounding-box centre before they are handed to

@@ -7,19 +7,12 @@ belongs to the triangle for which that edge is a top or left edge, so on a UV
 layout whose charts do not overlap every sample belongs to at most one triangle
 and samples on shared edges to exactly one.
 
-Chosen by measurement over drawing the layout with moderngl (llvmpipe, EGL) into
-float render targets.  2048² from a 5k-triangle xatlas layout of the decimated
-armadillo (52 % of texels covered), this 2-core machine, quiet: this rasteriser
-0.19 s (0.39 s with ``conservative``; 0.62 s at 4 spp, 0.16 s more to
-interpolate one float3 attribute); moderngl 0.20-0.30 s wall including context
-creation and read-back, but 247 of 2.18 M texels went to a different
-triangle (llvmpipe snaps vertices to 1/256 texel) and its barycentrics were off
-by up to 4e-5 (float32 interpolation).  So: exact (float64 edge functions with
-identical bits on both sides of a shared edge), barycentrics rather than
-interpolated attributes, 4 and 16 samples per texel without MSAA resolve rules,
-and no GL context.  (Those were the first, numpy rasteriser's times; the compiled row-span
-scan now rasterises the bench's 3k-triangle layout at 2048², 2.5 M samples, in 0.03-0.05 s with
-``conservative``, on 2 threads.)
+Chosen over drawing the layout with moderngl (llvmpipe, EGL) into float render targets,
+which is no faster and not exact: llvmpipe snaps vertices to 1/256 texel (some texels go to
+a different triangle) and interpolates barycentrics in float32.  So: exact (float64 edge
+functions with identical bits on both sides of a shared edge), barycentrics rather than
+interpolated attributes, 4 and 16 samples per texel without MSAA resolve rules, and no GL
+context.  Timings: benchmarks/bench_bake.py.
 
 Conventions (one place, here):
 - UV origin lower-left; image row 0 is the top row: ``row = floor((1 - v) * res)``,

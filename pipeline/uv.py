@@ -47,7 +47,7 @@ def unwrap(
     corner_normals (m,3,3) mark normal seams; face_region (m,) — regions of faces
     joined by smooth edges — are handed to xatlas as separate meshes, so no chart
     can ever cross a hard edge that separates regions (xatlas's normal-seam weight
-    alone was measured to let a few crease edges through on fandisk).
+    alone lets a few crease edges through, e.g. on fandisk).
     """
     import xatlas
 
@@ -61,7 +61,7 @@ def unwrap(
     # FLT_EPSILON), so the layout depended on the input's units: a bumpy sphere 1e-4 units across
     # unwrapped to nothing ("xatlas produced 0 atlases", tests/test_stability.py scale_1e-4), at
     # 1e-3 to 2 degenerate charts. It gets a copy scaled to a fixed diagonal (XATLAS_DIAGONAL):
-    # measured, layouts are identical for diagonals 1 .. 3000, and the 1e-2 sphere on a 1e2
+    # layouts are identical for diagonals 1 .. 3000, and the 1e-2 sphere on a 1e2
     # triangle (hard_cases.huge_and_tiny) keeps its charts from a diagonal of ~30 up.
     extent = float(np.linalg.norm(positions.max(axis=0) - positions.min(axis=0))) if m else 0.0
     scale = XATLAS_DIAGONAL / extent if extent > 0 else 1.0

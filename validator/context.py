@@ -218,8 +218,8 @@ class AssetContext:
 
         ref = self.reference
         with self.timed("embree"):
-            # A few batched casts per asset: one pyembree2 BVH per call beats building embreex's
-            # persistent scene (0.08 s per call vs 0.37 s once at 532k triangles; see HiPolyScene).
+            # A few batched casts per asset: one pyembree2 BVH per call costs less than building
+            # embreex's persistent scene once, for so few calls (see HiPolyScene).
             return HiPolyScene(ref.positions, ref.faces, processes=1, persistent_rays=False)
 
     @cached_property
@@ -497,7 +497,8 @@ class TexelProbe:
                     tri[k], bary[k], height[k] = hits.triangle[sel_], hits.bary[sel_], sgn * hits.t[sel_]
                 missed[idx[use_up | use_down]] = False
             # ... else the closest point, as the baker falls back — unless there are only a few such
-            # texels: they are then left unjudged (pyembree2 builds a BVH per call: ~0.1-0.2 s at 500k).
+            # texels: they are then left unjudged (pyembree2 builds a BVH per call, a cost a handful
+            # of texels does not justify).
             if missed.sum() > 0.002 * len(missed):
                 close = scene.closest(self.p[missed])
                 tri[missed] = close.triangle

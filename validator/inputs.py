@@ -288,7 +288,7 @@ def load_asset(out_dir: Path, name: str, entry: dict) -> AssetInputs:
     except Exception as exc:  # ExportError, pxr errors: the asset is unreadable
         inputs.usd_error = f"cannot read {rel}: {exc}"
         return inputs
-    # decoded on threads at once: OpenImageIO releases the GIL (three 2048² 16-bit PNGs: 0.36 s in turn)
+    # decoded on threads at once: OpenImageIO releases the GIL, so the decodes overlap
     import concurrent.futures as cf
 
     kinds = ("normal", "object_normal", "height")

@@ -9,7 +9,7 @@ stay below 1 except specular highlights, which saturate on a display too) and sR
 
 The mean is taken over the asset's pixels (the union of both silhouettes, grown by a few
 pixels): the background and most of the ground are identical in both images and would only
-dilute it. To save time (FLIP costs ~2 µs per pixel on this machine) it is evaluated on the
+dilute it. To save time (FLIP's cost is per pixel) it is evaluated on the
 bounding box of every pixel where the images differ, plus a margin wider than FLIP's filters;
 outside it both images are equal and the error is 0.
 """
@@ -55,7 +55,7 @@ def erode(mask: np.ndarray, px: int) -> np.ndarray:
 def nan_pixels(color: np.ndarray) -> int:
     """Pixels with any non-finite channel."""
     a = np.asarray(color)
-    if np.isfinite(a).all():  # the usual answer, 10x cheaper than counting (no per-pixel reduction)
+    if np.isfinite(a).all():  # the usual answer, cheaper than counting (no per-pixel count array)
         return 0
     return int((~np.isfinite(a)).any(axis=-1).sum())
 

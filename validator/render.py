@@ -29,7 +29,7 @@ Passes of one render():
 4. readback — glReadPixels into numpy, rows flipped once to top-first (``scene.gl_rows``).
 
 Each pass ends with glFinish so its time is its own. The first draw of a new define set also
-pays Mesa's JIT of that shader variant (0.1–0.5 s on llvmpipe), counted in its "main" time;
+pays Mesa's JIT of that shader variant (llvmpipe compiles it then), counted in its "main" time;
 steady-state numbers are from the second draw on (``bench`` below warms up first).
 The ground receiver is a quad GROUND_HALF_SIZE_DIAGONALS bbox diagonals wide at the bbox minimum
 (``ground_offset`` lower), grey and matte, drawn with its own variant (``Effects.for_ground``).
@@ -78,8 +78,8 @@ _INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$')
 _UNIT_NORMAL, _UNIT_HEIGHT, _UNIT_ENV, _UNIT_SHADOW0 = 0, 1, 2, 3
 _UNIT_GBUF_POSITION, _UNIT_GBUF_ID, _UNIT_GBUF_NORMAL = 8, 9, 10
 # Meshes of at least this many triangles are shaded deferred when the effects allow it
-# (deferrable): brick_wall's 532k-triangle reference at 512², forward Phong + 3x3 PCF 100-160 ms
-# per view, surface pass ~70-90 ms + lighting ~15-25 ms.
+# (deferrable): on such a mesh forward shading runs Phong + PCF for every fragment drawn, hidden
+# ones included, where the deferred surface pass + lighting shade each pixel once.
 DEFERRED_MIN_TRIANGLES = 100_000
 
 # Depth of the ortho light box beyond the scene on both ends, as a fraction of its depth extent.
@@ -438,7 +438,7 @@ class Renderer:
         self._targets: dict[tuple, tuple] = {}
         # Shadow maps per resolution: [tex, fbo, key of the map it holds, last use]. A few per
         # resolution, so the reference and the candidate (drawn alternately, view by view) each
-        # keep theirs: a 532k-triangle reference's map costs ~0.1 s to redraw on llvmpipe.
+        # keep theirs: redrawing a large reference's map on llvmpipe is a large part of a view.
         self._shadow_targets: dict[int, list] = {}
         self._shadow_clock = 0
         self._ground = _ground_mesh()

@@ -4,7 +4,7 @@ Everything here is numpy arrays and frozen dataclasses; nothing touches OpenGL, 
 scene can be built, inspected and tested without a context (``validator/render.py`` owns
 the context).
 
-Conventions (DESIGN.md, written once here):
+Conventions (written once, here):
 
 - Space: right-handed, Y up (USD ``upAxis = Y``). World = the asset's space: a mesh vertex is
   at ``positions + translate``.
