@@ -300,7 +300,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
         with clock.stage("load"):
             hi, hygiene = load_mesh(job.input_path, s.up_axis, s.max_input_triangles)
         entry["hygiene"] = hygiene.as_dict()
-        dec_options = DecimateOptions(s.target_triangles, s.target_ratio, s.max_error, threads=cores or 1)
+        dec_options = DecimateOptions(s.target_triangles, s.target_ratio, s.max_error)
         low_poly = job.low_poly_path()
         if low_poly is None:
             with clock.stage("decimate"):

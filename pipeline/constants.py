@@ -73,9 +73,11 @@ CASCADE_RATIO = 4
 # ... but never to fewer than this many faces: below it the collapse alone is fast, and from an
 # intermediate this fine its result matches the collapse of the whole input.
 CASCADE_MIN_FACES = 100_000
-# meshoptimizer splits an input of at least this many faces into one slab per thread (below it a
-# single call is quick, and the locked cuts would take a larger share of the intermediate).
+# meshoptimizer splits an input of at least this many faces into FAST_SPLIT_PARTS slabs simplified
+# at once (below it a single call is quick, and the locked cuts would take a larger share of the
+# intermediate). A fixed count, not the core count: the same input gives the same lo-poly anywhere.
 FAST_SPLIT_MIN_FACES = 1_000_000
+FAST_SPLIT_PARTS = 2
 # Hausdorff sampling: this many area-weighted points on each surface, plus its vertices (an even
 # stride of them beyond this count); distances are exact closest points through Embree. The cost
 # is linear in this count; the sampled max converges slowly (it is one point's distance), but far

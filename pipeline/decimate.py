@@ -37,7 +37,6 @@ class DecimateOptions:
     keep_watertight: bool = True  # preserve topology so a closed input stays closed
     hausdorff_samples: int = C.HAUSDORFF_SAMPLES  # sample points per direction
     cascade_ratio: float = C.CASCADE_RATIO  # meshoptimizer first, down to this x the budget (0: collapse only)
-    threads: int = 1  # meshoptimizer runs on this many spatial parts of a big input at once
 
 
 @dataclass(frozen=True)
@@ -102,7 +101,7 @@ def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True) 
                 np.asarray(out.face_matrix(), dtype=np.int64))
 
 
-def fast_simplify(mesh: Mesh, target_faces: int, threads: int = 1) -> Mesh:
+def fast_simplify(mesh: Mesh, target_faces: int) -> Mesh:
     """meshoptimizer's simplifier (almeshopt.simplify) to about ``target_faces`` faces.
 
     Vertices stay where they are (a subset of the input's, float64 kept); the collapse order is
@@ -110,10 +109,11 @@ def fast_simplify(mesh: Mesh, target_faces: int, threads: int = 1) -> Mesh:
     units. No error bound: it stops at the face count (or where no collapse is left). Faces left
     with zero area are dropped, so the result is fit for quadric_collapse.
 
-    threads > 1 (inputs of at least constants.FAST_SPLIT_MIN_FACES): the faces are cut into that
-    many slabs along the bbox's longest axis and each slab is simplified on its own thread
-    (meshoptimizer releases the GIL) with its cut locked, so the slabs still share the vertices
-    along every cut and their union is one mesh; the cuts keep the input's density there.
+    Inputs of at least constants.FAST_SPLIT_MIN_FACES are cut into constants.FAST_SPLIT_PARTS
+    slabs along the bbox's longest axis, each simplified with its cut locked (concurrently on the
+    process's thread pool: meshoptimizer releases the GIL), so the slabs still share the vertices
+    along every cut and their union is one mesh; the cuts keep the input's density there. The
+    number of slabs is fixed, so the result does not depend on the machine's core count.
     """
     import almeshopt
 
@@ -121,7 +121,7 @@ def fast_simplify(mesh: Mesh, target_faces: int, threads: int = 1) -> Mesh:
     diagonal = float(np.linalg.norm(hi - lo))
     scale = 1.0 / diagonal if diagonal > 0 and math.isfinite(diagonal) else 1.0
     vertices = np.ascontiguousarray((mesh.positions - 0.5 * (lo + hi)) * scale, dtype=np.float32)
-    parts = slab_parts(mesh, threads) if threads > 1 and mesh.n_triangles >= C.FAST_SPLIT_MIN_FACES else None
+    parts = slab_parts(mesh, C.FAST_SPLIT_PARTS) if mesh.n_triangles >= C.FAST_SPLIT_MIN_FACES else None
     if parts is None:
         indices = np.ascontiguousarray(mesh.faces, dtype=np.uint32).reshape(-1)
         kept, _ = almeshopt.simplify(indices, vertices, int(target_faces) * 3, target_error=1.0)
@@ -326,7 +326,7 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
         return source if target >= source.n_triangles else _finish(quadric_collapse(source, target, options.keep_watertight))
 
     def intermediate(target: int) -> Mesh:
-        mid = fast_simplify(hi, target, options.threads)
+        mid = fast_simplify(hi, target)
         if watertight_in and options.keep_watertight and not is_watertight(mid.positions, mid.faces):
             mid = close_manifold(mid)
             if not is_watertight(mid.positions, mid.faces):

@@ -190,7 +190,7 @@ def test_split_meshoptimizer_pass_is_one_closed_mesh(monkeypatch):
     assert sorted(np.concatenate(parts).tolist()) == list(range(hi.n_triangles))
     monkeypatch.setattr(C, "CASCADE_MIN_FACES", 20_000)
     monkeypatch.setattr(C, "FAST_SPLIT_MIN_FACES", 10_000)
-    result = simplify(hi, DecimateOptions(target_triangles=2000, threads=2), watertight_in=True)
+    result = simplify(hi, DecimateOptions(target_triangles=2000), watertight_in=True)
     assert result.cascade is not None and 19_000 <= result.cascade <= 20_100
     assert is_watertight(result.mesh.positions, result.mesh.faces)
     assert signed_volume(result.mesh) > 0 and signed_volume(hi) > 0
