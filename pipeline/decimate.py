@@ -190,14 +190,23 @@ def surface_samples(mesh: Mesh, samples: int, seed: int = 0) -> np.ndarray:
     """(k,3) points on ``mesh``: its vertices (an even stride of them beyond ``samples``) plus
     ``samples`` area-weighted uniform points on its faces, from a fixed seed."""
     stride = max(1, -(-mesh.n_vertices // max(int(samples), 1)))
-    tri = mesh.positions[mesh.faces]
-    cdf = np.cumsum(np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1))
+    cdf = np.cumsum(_double_areas(mesh.positions, mesh.faces))
     rng = np.random.default_rng(seed)
     face = np.minimum(np.searchsorted(cdf, rng.random(int(samples)) * cdf[-1], side="right"), len(cdf) - 1)
     r1, r2 = np.sqrt(rng.random(int(samples))), rng.random(int(samples))
-    t = tri[face]
+    t = mesh.positions[mesh.faces[face]]
     points = t[:, 0] + (t[:, 1] - t[:, 0]) * (r1 * (1 - r2))[:, None] + (t[:, 2] - t[:, 0]) * (r1 * r2)[:, None]
     return np.concatenate([mesh.positions[::stride], points])
+
+
+def _double_areas(positions: np.ndarray, faces: np.ndarray, block: int = 1 << 20) -> np.ndarray:
+    """|cross(b - a, c - a)| of every face, (m,) float64, computed a block of faces at a time (the
+    corners of a 20M-face mesh at once would be a 1.5 GB temporary)."""
+    out = np.empty(faces.shape[0])
+    for a in range(0, faces.shape[0], block):
+        tri = positions[faces[a:a + block]]
+        out[a:a + block] = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    return out
 
 
 def _scene(mesh: Mesh):
