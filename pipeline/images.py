@@ -42,6 +42,9 @@ COLORSPACES = {
 PNG_BITS = (8, 16)
 REPRODUCIBLE_DATETIME = "1970:01:01 00:00:00"
 EXR_BITS = {16: "half", 32: "float"}
+# zlib level of the PNG writer (OpenImageIO's default is 6): the baked maps are smooth, so level 1
+# writes them markedly faster for files a few per cent larger (lossless either way).
+PNG_COMPRESSION_LEVEL = 1
 # libpng's PNG_FILTER_SUB (OpenImageIO's png:filter takes libpng's filter bit mask)
 PNG_FILTER_SUB = 0x10
 _OIIO_CONFIGURED_PID: int | None = None
@@ -117,6 +120,7 @@ def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw
         # 16-bit maps it encodes and decodes faster, for slightly larger files (the filter is
         # lossless: the pixels are the same).
         spec.attribute("png:filter", PNG_FILTER_SUB)
+        spec.attribute("png:compressionLevel", PNG_COMPRESSION_LEVEL)
     if ext == ".exr":
         spec.attribute("compression", "zip")
         # OpenEXR's writer stamps the wall-clock time otherwise; a fixed stamp keeps builds byte-reproducible.
