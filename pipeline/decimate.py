@@ -2,11 +2,11 @@
 
 The collapse is Garland & Heckbert 1997 ("Surface Simplification Using Quadric Error
 Metrics") as implemented by MeshLab (vcglib) and called through pymeshlab, run on a copy
-normalised to a fixed bbox diagonal (constants.QUADRIC_DIAGONAL says why). Inputs much larger
-than the budget first go through meshoptimizer's simplifier (Kapoulkine, meshoptimizer; the
-same quadric error with vertices kept in place, linear time) down to CASCADE_RATIO x the
-budget: the usual cascade, so the slow collapse with optimal placement only sees a few times
-the budget.
+normalised to a fixed bbox diagonal (constants.QUADRIC_DIAGONAL says why). Inputs larger than
+max(CASCADE_RATIO x the budget, CASCADE_MIN_FACES) first go through meshoptimizer's simplifier
+(Kapoulkine, meshoptimizer; the same quadric error with vertices kept in place, linear time)
+down to that size: the usual cascade, so the slow collapse with optimal placement only sees a
+few times the budget.
 
 Quality is measured, not assumed: the symmetric Hausdorff distance between hi and lo
 (exact closest points through Embree from area-weighted samples of each surface, max and
@@ -415,13 +415,15 @@ def measure(hi: Mesh, simplified: Simplified, watertight_in: bool, options: Deci
     if hi_scene is None:
         with _scene(hi) as own:
             return measure(hi, simplified, watertight_in, options, own)
+    from .queries import ClosestHits
+
     # One closest-point call on the hi-poly for the lo samples and the lo centroids: each call of a
     # scene without worker processes builds its BVH, the cost that grows with the hi-poly.
     centroids = lo.positions[lo.faces].mean(axis=1)
     lo_samples = surface_samples(lo, options.hausdorff_samples) if simplified.hausdorff is None else np.zeros((0, 3))
     hits = hi_scene.closest(np.concatenate([lo_samples, centroids]))
     k = lo_samples.shape[0]
-    at_centroids = type(hits)(*(getattr(hits, f)[k:] for f in ("valid", "triangle", "bary", "point", "distance")))
+    at_centroids = ClosestHits(hits.valid[k:], hits.triangle[k:], hits.bary[k:], hits.point[k:], hits.distance[k:])
     h_max, h_mean = simplified.hausdorff or _symmetric(hi, lo, options.hausdorff_samples, hits.distance[:k])
     watertight_out = is_watertight(lo.positions, lo.faces) if watertight_in else False
     if watertight_in and options.keep_watertight and not watertight_out:
