@@ -6,7 +6,7 @@ so tests/test_detectors.py reuses it):
 - blob: a bumpy sphere (5k triangles -> 500), reflective (a cube map is baked), shadows;
 - box: a cube with rippled faces and hard edges (-> 400), normal map only (shadows supported by
   the scene's key light but not asked for: the effect selection skips them);
-- tile: a slab with a bumpy, rippled top (-> 100, padding 8), height map + parallax + shadows.
+- tile: a slab with a bumpy, rippled top (-> 100), height map + parallax + shadows.
 
 Maps at 256² (tile 512²). The broken builds come from scripts/make_broken_builds.py; each
 corruption is judged on one asset it applies to (the one listed in CASES), sharing one renderer.
@@ -52,12 +52,10 @@ crease_angle = 40.0
 diffuse = [0.35, 0.45, 0.6]
 
 [assets.tile]
-# Few triangles and a wide padding: parallax and the height-map detectors need the relief in the maps on a
-# nearly flat lo-poly (README: parallax needs a flat carrier), which the collapse at a fixed diagonal no
-# longer gives at 600 triangles (it follows the bumps); with 4 texels of padding its lo-poly's charts
-# leave unbaked border texels (missing_padding 0.20-0.26), an open bake defect.
+# Few triangles: parallax and the height-map detectors need the relief in the maps on a nearly flat
+# lo-poly (README: parallax needs a flat carrier), which the collapse at a fixed diagonal no longer
+# gives at 600 triangles (it follows the bumps).
 target_triangles = 100
-uv_padding = 8
 map_resolution = 512
 maps = ["normal_tangent", "normal_object", "height"]
 effects = ["normal_map", "parallax", "shadows"]

@@ -358,11 +358,16 @@ class AssetContext:
 
     @cached_property
     def uv_touched(self) -> np.ndarray | None:
-        """(res, res) bool texels any uv triangle touches (the baker's conservative coverage, approx.)."""
+        """(res, res) bool texels whose square a uv triangle touches: the exact conservative coverage
+        of the exported uvs (pipeline.texels.rasterize_uv, the baker's own rule for the texels it bakes).
+        A texel-centre GL raster of grown triangles stood in for it and disagreed with what was baked
+        along sliver-thin chart rims (clean texels judged as missing padding)."""
         if self.uv_ids is None:
             return None
+        from pipeline.texels import rasterize_uv
+
         with self.timed("uv_raster"):
-            return G.uv_coverage_touched(self.renderer.ctx, self.corner("corner_uvs"), self.uv_ids.shape[0])
+            return np.asarray(rasterize_uv(self.corner("corner_uvs"), self.uv_ids.shape[0], 1, conservative=True).covered)
 
     @cached_property
     def texel_world(self) -> float:

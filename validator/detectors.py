@@ -428,7 +428,7 @@ class Padding(Detector):
     name = "padding"
     description = ("Texels just outside the charts are read by bilinear filtering (and by every coarser mip "
                    "level). The ring of texels next to a chart whose squares no uv triangle touches (so the "
-                   "baker did not bake them; coverage from a 4x supersampled uv raster) must continue the chart "
+                   "baker did not bake them; the exact conservative coverage of the uvs) must continue the chart "
                    "— the baker's dilation copies the nearest baked texel — instead of holding background. A "
                    "ring texel is wrong when it differs from every baked 8-neighbour by more than "
                    "padding_bad_deg (decoded normals; zero vectors count as 180 deg) or padding_bad_height "

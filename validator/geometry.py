@@ -282,65 +282,6 @@ def uv_triangle_ids(ctx, corner_uvs: np.ndarray, resolution: int) -> np.ndarray:
     return np.ascontiguousarray(a[::-1]).astype(np.int64) - 1
 
 
-_COV_VS = """
-#version 330 core
-in vec2 in_uv;
-void main() { gl_Position = vec4(in_uv * 2.0 - 1.0, 0.0, 1.0); }
-"""
-_COV_FS = """
-#version 330 core
-out float o_cov;
-void main() { o_cov = 1.0; }  // R32F target
-"""
-
-
-def grow_uv_triangles(corner_uvs: np.ndarray, resolution: int, max_grow_texels: float = 2.0) -> np.ndarray:
-    """(m, 3, 2) uv triangles grown so their texel-centre raster covers every texel they touch.
-
-    Each edge moves outward by the support of the texel square along its normal
-    (0.5 (|nx| + |ny|) texels, plus 1e-3); the grown corners are the offset edges'
-    intersections, each limited to ``max_grow_texels`` from the original corner (needles).
-    Degenerate triangles are returned unchanged.
-    """
-    t = np.asarray(corner_uvs, np.float64) * resolution  # texel units
-    a, b, c = t[:, 0], t[:, 1], t[:, 2]
-    area = (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (c[:, 0] - a[:, 0]) * (b[:, 1] - a[:, 1])
-    orient = np.where(area >= 0, 1.0, -1.0)[:, None]
-    lines = []
-    for p0, p1 in ((a, b), (b, c), (c, a)):
-        e = p1 - p0
-        n = np.stack([e[:, 1], -e[:, 0]], 1) * orient  # outward for a counter-clockwise triangle
-        ln = np.linalg.norm(n, axis=1, keepdims=True)
-        n = np.where(ln > 0, n / np.where(ln > 0, ln, 1.0), 0.0)
-        d = 0.5 * (np.abs(n[:, 0]) + np.abs(n[:, 1])) + 1e-3
-        lines.append((n, (n * p0).sum(1) + d))  # n . x = off
-    out = t.copy()
-    for k, (i, j) in enumerate(((2, 0), (0, 1), (1, 2))):  # corner k lies on edges i and j
-        (n1, o1), (n2, o2) = lines[i], lines[j]
-        det = n1[:, 0] * n2[:, 1] - n1[:, 1] * n2[:, 0]
-        ok = np.abs(det) > 1e-12
-        det = np.where(ok, det, 1.0)
-        x = (o1 * n2[:, 1] - o2 * n1[:, 1]) / det
-        y = (n1[:, 0] * o2 - n2[:, 0] * o1) / det
-        q = np.stack([x, y], 1)
-        move = q - t[:, k]
-        ml = np.linalg.norm(move, axis=1, keepdims=True)
-        q = np.where(ml > max_grow_texels, t[:, k] + move / np.maximum(ml, 1e-30) * max_grow_texels, q)
-        out[:, k] = np.where(ok[:, None] & (np.abs(area) > 1e-12)[:, None], q, t[:, k])
-    return out / resolution
-
-
-def uv_coverage_touched(ctx, corner_uvs: np.ndarray, resolution: int) -> np.ndarray:
-    """(res, res) bool: texels whose square a uv triangle touches (conservative coverage).
-
-    The uv triangles grown by grow_uv_triangles are drawn at texel centres (a superset of the
-    exact conservative coverage: needle corners can over-cover by up to 2 texels). Row 0 = top.
-    """
-    uv = np.ascontiguousarray(grow_uv_triangles(corner_uvs, resolution).astype(np.float32).reshape(-1, 2))
-    a = _draw_uv_layout(ctx, _COV_VS, _COV_FS, resolution, [(uv, "2f", "in_uv")])
-    return np.ascontiguousarray(a[::-1] > 0)
-
-
 # --------------------------------------------------------------------------- displaced tessellation
 
 
@@ -372,4 +313,4 @@ def tessellate(corner_arrays: list[np.ndarray], level: int) -> tuple[list[np.nda
 
 
 __all__ = ["unit", "angle_deg", "face_normals", "interpolate", "decode_tangent_space", "Edges", "manifold_edges",
-           "uv_charts", "texel_uv", "uv_barycentrics", "bilinear", "uv_triangle_ids", "uv_coverage_touched", "grow_uv_triangles", "tessellate"]
+           "uv_charts", "texel_uv", "uv_barycentrics", "bilinear", "uv_triangle_ids", "tessellate"]
