@@ -32,25 +32,7 @@ def fix_prefix_runs(order, prefix, keys):
     with ties in index order; sort each run of equal prefix by (keys row, index) in place.
     Runs longer than _INSERTION_RUN are left alone and returned as (start, end) pairs."""
     n = order.shape[0]
-    long_runs = np.empty((0, 2), np.int64)
-    count = 0
-    i = 0
-    while i < n:
-        j = i + 1
-        while j < n and prefix[j] == prefix[i]:
-            j += 1
-        if j - i > _INSERTION_RUN:
-            count += 1
-        elif j - i > 1:
-            for a in range(i + 1, j):
-                v = order[a]
-                b = a - 1
-                while b >= i and _less3(keys, v, order[b]):
-                    order[b + 1] = order[b]
-                    b -= 1
-                order[b + 1] = v
-        i = j
-    long_runs = np.empty((count, 2), np.int64)
+    long_runs = np.empty((n // (_INSERTION_RUN + 1) + 1, 2), np.int64)  # at most this many long runs
     count = 0
     i = 0
     while i < n:
@@ -61,8 +43,16 @@ def fix_prefix_runs(order, prefix, keys):
             long_runs[count, 0] = i
             long_runs[count, 1] = j
             count += 1
+        elif j - i > 1:
+            for a in range(i + 1, j):
+                v = order[a]
+                b = a - 1
+                while b >= i and _less3(keys, v, order[b]):
+                    order[b + 1] = order[b]
+                    b -= 1
+                order[b + 1] = v
         i = j
-    return long_runs
+    return long_runs[:count].copy()
 
 
 @kernel()
