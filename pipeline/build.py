@@ -12,7 +12,7 @@ import shutil
 import time
 import traceback
 import uuid
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
@@ -278,7 +278,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
     are timed as part of that stage and an asset's first stage starts without them.
     """
     from .decimate import DecimateOptions, Simplified, measure, simplify
-    from .mesh import load_mesh
+    from .mesh import Mesh, load_mesh
     from .normals import NormalsOptions, corner_normals
     from .tangents import mikktspace_tangents
     from .uv import UVOptions, unwrap
@@ -293,6 +293,8 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
         "timings": clock.timings,
     }
     staging = out_root / STAGING_DIR / f"{job.name}-{uuid.uuid4().hex[:8]}"
+    stack = ExitStack()  # what the asset's stages share and closes at the end (the hi-poly's bake scene)
+    hi_bake = None
     try:
         if job.error is not None:  # refused by discover_jobs (pipeline/config.py): nothing is read or written
             with clock.stage("config"):
@@ -309,8 +311,17 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
             with clock.stage("load_low_poly"):
                 simplified = Simplified(load_mesh(low_poly, s.up_axis, s.max_input_triangles)[0], 0, None)
             dec_options = replace(dec_options, keep_watertight=False)  # its topology is the artist's choice
+        if s.maps:  # the bake's hi-poly scene, built once: the decimation error and the cube map use it too
+            with clock.stage("bake"):
+                from .bake import prepare_hi_poly  # numba: imported by the stage that needs it
+
+                hi_bake = stack.enter_context(prepare_hi_poly(hi.positions, hi.faces, s.crease_angle, cores, cores))
         with clock.stage("decimate_metrics"):
-            dec = measure(hi, simplified, hygiene.watertight, dec_options)
+            if hi_bake is None:
+                dec = measure(hi, simplified, hygiene.watertight, dec_options)
+            else:  # its triangles are in the scene's order: same surface, the scene's triangle ids
+                dec = measure(Mesh(hi_bake.positions, hi_bake.faces), simplified, hygiene.watertight, dec_options,
+                              hi_bake.scene)
         lo = simplified.mesh
         with clock.stage("normals"):
             normals = corner_normals(lo, NormalsOptions(s.crease_angle))
@@ -330,13 +341,14 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
                 from .bake import LoPolySurface  # numba: imported by the stage that needs it
 
                 surface = LoPolySurface(lo.positions[lo.faces], normals.normals, layout.corner_uvs, tangents)
-                baked = bake_asset_maps(hi, surface, s, cores)
+                baked = bake_asset_maps(hi, surface, s, cores, hi_bake)
             with clock.stage("images"):
                 textures, bake_metrics = write_maps(staging, job.name, baked, surface, s, cores)
             material.update(textures)
             entry["bake"] = bake_metrics
         with clock.stage("cubemap"):
-            env_map, entry["environment"], entry["scene"] = bake_asset_environment(staging, job.name, hi, s)
+            env_map, entry["environment"], entry["scene"] = bake_asset_environment(
+                staging, job.name, hi, s, None if hi_bake is None else hi_bake.scene)
         if env_map is not None:
             material["environment_map"] = env_map
         with clock.stage("usd"):
@@ -379,6 +391,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
             "traceback": traceback.format_exc(limit=6),
         }
     finally:
+        stack.close()
         if staging.exists():
             shutil.rmtree(staging, ignore_errors=True)
     return entry

@@ -152,6 +152,10 @@ CLOSEST_PARALLEL_MIN_POINTS = 100_000
 # (sin^2 of its smallest angle, ~1e-12 = angle 1e-6 rad) is treated as a segment
 # by the closest-point routine, so no division by ~0 can produce NaN.
 CLOSEST_DEGENERATE_REL = 1e-12
+# A point query's float32 radius is kept this much (relative, and absolute in the scene frame whose
+# diagonal is 0.7-1.4) above the best float64 distance, so float32 rounding of Embree's boxes never
+# culls a triangle as near as the best found (point_query.py).
+POINT_QUERY_RADIUS_SLACK = 1e-6
 # A closest-point worker asked for triangles and barycentrics only refines its points in blocks
 # of this many, with block-sized scratch for the points and distances it does not return.
 CLOSEST_REFINE_BLOCK = 65_536

@@ -199,21 +199,25 @@ def surface_samples(mesh: Mesh, samples: int, seed: int = 0) -> np.ndarray:
     return np.concatenate([mesh.positions[::stride], points])
 
 
-def _double_areas(positions: np.ndarray, faces: np.ndarray, block: int = 1 << 20) -> np.ndarray:
-    """|cross(b - a, c - a)| of every face, (m,) float64, computed a block of faces at a time (the
-    corners of a 20M-face mesh at once would be a 1.5 GB temporary)."""
-    out = np.empty(faces.shape[0])
-    for a in range(0, faces.shape[0], block):
-        tri = positions[faces[a:a + block]]
-        out[a:a + block] = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+def _double_areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """|cross(b - a, c - a)| of every face, (m,) float64 (compiled, on the process's threads: no
+    per-corner temporaries, which for a 20M-face mesh would take 1.5 GB)."""
+    from . import kernels
+    from .parallel import even_bounds, run_ranges
+    from .queries import default_workers
+
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    fac = np.ascontiguousarray(faces)
+    out = np.empty(fac.shape[0])
+    run_ranges(lambda a, b: kernels.double_areas(pos, fac, a, b, out), even_bounds(fac.shape[0], default_workers()))
     return out
 
 
 def _scene(mesh: Mesh):
-    """A closest-point scene of ``mesh`` in this process (no ray scene, no worker processes)."""
+    """A closest-point scene of ``mesh`` in this process, on one thread (no worker processes)."""
     from .queries import HiPolyScene
 
-    return HiPolyScene(mesh.positions, mesh.faces, threads=1, processes=1, persistent_rays=False)
+    return HiPolyScene(mesh.positions, mesh.faces, threads=1, processes=1)
 
 
 def _closest(scene_or_mesh, points: np.ndarray):
@@ -406,8 +410,9 @@ def measure(hi: Mesh, simplified: Simplified, watertight_in: bool, options: Deci
             hi_scene=None) -> DecimationReport:
     """Quality of a simplification: Hausdorff (reused from the search when known), flips, watertightness.
 
-    hi_scene: a queries.HiPolyScene of ``hi`` to reuse for the closest points (one is built
-    here, and closed again, when None).
+    hi: the hi-poly (faces of any integer type); hi_scene: a queries.HiPolyScene of exactly
+    ``hi`` (its triangle ids are ``hi``'s) to reuse for the closest points, e.g. the bake's (one
+    is built here, and closed again, when None).
     """
     lo = simplified.mesh
     if lo.n_triangles == 0:
@@ -417,8 +422,8 @@ def measure(hi: Mesh, simplified: Simplified, watertight_in: bool, options: Deci
             return measure(hi, simplified, watertight_in, options, own)
     from .queries import ClosestHits
 
-    # One closest-point call on the hi-poly for the lo samples and the lo centroids: each call of a
-    # scene without worker processes builds its BVH, the cost that grows with the hi-poly.
+    # One closest-point call on the hi-poly for the lo samples and the lo centroids (a scene without
+    # its ray BVH builds one per call, the cost that grows with the hi-poly).
     centroids = lo.positions[lo.faces].mean(axis=1)
     lo_samples = surface_samples(lo, options.hausdorff_samples) if simplified.hausdorff is None else np.zeros((0, 3))
     hits = hi_scene.closest(np.concatenate([lo_samples, centroids]))

@@ -741,6 +741,17 @@ def closest_on_mesh(points, pos, faces, tri, degenerate_rel, closest, bary, dist
         closest[i, 0], closest[i, 1], closest[i, 2] = qx, qy, qz
 
 
+@kernel()
+def double_areas(pos, faces, a, b, out):
+    """out[i] = |cross(p1 - p0, p2 - p0)| of face i (twice its area), for i in [a, b)."""
+    for i in range(a, b):
+        i0, i1, i2 = faces[i, 0], faces[i, 1], faces[i, 2]
+        ux, uy, uz = pos[i1, 0] - pos[i0, 0], pos[i1, 1] - pos[i0, 1], pos[i1, 2] - pos[i0, 2]
+        vx, vy, vz = pos[i2, 0] - pos[i0, 0], pos[i2, 1] - pos[i0, 1], pos[i2, 2] - pos[i0, 2]
+        cx, cy, cz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        out[i] = math.sqrt(cx * cx + cy * cy + cz * cz)
+
+
 # ------------------------------------------------------------ tangent vs object map check (bake.py)
 @kernel()
 def decode_angles(tangent_map, object_map, pixel, frame, tri, bary, min_length, out):

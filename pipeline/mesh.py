@@ -467,12 +467,16 @@ def spatial_face_order(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
     f = np.asarray(faces, np.int64)
     if f.shape[0] < 2:
         return np.arange(f.shape[0])
-    c = np.asarray(positions, np.float64)[f].mean(axis=1)
+    return np.argsort(morton_codes(np.asarray(positions, np.float64)[f].mean(axis=1)), kind="stable")
+
+
+def morton_codes(points: np.ndarray) -> np.ndarray:
+    """(k,) int64 Morton (Z-order) codes of (k,3) finite points on a 1024^3 grid of their bbox's cube."""
+    c = np.asarray(points, np.float64)
     lo, hi = c.min(axis=0), c.max(axis=0)
     span = float((hi - lo).max())
     q = np.zeros_like(c, dtype=np.int64) if not span > 0 else np.floor((c - lo) / span * 1023.0).astype(np.int64)
-    code = _spread_bits_3d(q[:, 0]) | (_spread_bits_3d(q[:, 1]) << 1) | (_spread_bits_3d(q[:, 2]) << 2)
-    return np.argsort(code, kind="stable")
+    return _spread_bits_3d(q[:, 0]) | (_spread_bits_3d(q[:, 1]) << 1) | (_spread_bits_3d(q[:, 2]) << 2)
 
 
 def spatially_ordered(mesh: Mesh) -> Mesh:

@@ -1,16 +1,17 @@
 """Embree queries against the hi-poly mesh: nearest ray hits and closest points.
 
 Rays go through embreex (Embree 4, ``rtcIntersect1`` per ray inside a loop that
-releases the GIL), so chunks of rays run on threads.  Closest points go through
-pyembree2 (Embree 4 ``rtcPointQuery`` with an exact point-triangle callback,
-Ericson, *Real-Time Collision Detection* 2005, §5.1.5).  pyembree2 1.0 exposes no
+releases the GIL), so chunks of rays run on threads.  Closest points are Embree 4
+``rtcPointQuery`` with an exact point-triangle callback (Ericson, *Real-Time
+Collision Detection* 2005, §5.1.5): on a scene with its ray BVH (the default) on
+that same BVH, compiled both sides and on threads (pipeline/point_query.py); on a
+scene without one (``persistent_rays=False``) through pyembree2, which exposes no
 persistent scene: ``unsigned_distance(meshes, points)`` creates a device, builds
-the BVH, answers serially and holding the GIL (so threads do not help), and
-releases everything.  So the scene keeps the pyembree2 ``triangle_mesh``
-(float32 buffers), small batches run in-process, and large ones are split across
-worker processes that read the points from and write the answers into shared
-memory (memory-mapped files in /dev/shm); each worker builds the BVH once per
-call for its whole share.
+the BVH, answers serially and holding the GIL, and releases everything.  There
+the scene keeps the pyembree2 ``triangle_mesh`` (float32 buffers), small batches
+run in-process, and large ones are split across worker processes that read the
+points from and write the answers into shared memory (memory-mapped files in
+/dev/shm); each worker builds the BVH once per call for its whole share.
 
 Both libraries store geometry in float32.  The triangle pyembree2 picks is
 therefore re-evaluated here in float64 (same closest-point formula, robust to
@@ -539,17 +540,18 @@ class HiPolyScene:
     """Ray and closest-point queries against one hi-poly mesh, built once.
 
     positions: (n,3) float64 object units; faces: (m,3) integer indices.
-    threads: worker threads for ``cast`` (default: available cores).
-    processes: worker processes for large ``closest`` batches (default: available
-    cores; 1 keeps everything in-process): batches of at least CLOSEST_PARALLEL_MIN_POINTS
+    threads: worker threads for ``cast`` and ``closest`` (default: available cores).
+    processes: worker processes for large ``closest`` batches of a scene without its ray BVH
+    (default: available cores; 1 keeps everything in-process): batches of at least CLOSEST_PARALLEL_MIN_POINTS
     points and CLOSEST_PARALLEL_MIN_SHARE points per triangle. They start on the first such
     call and live until ``close()``; when a batch runs several assets in
     parallel, pass threads=1, processes=1 per asset to avoid oversubscription.
     robust: Embree's robust traversal: no ray slips through the shared edge of two triangles,
     at some cost in ray rate (the default).
-    persistent_rays: build embreex's scene once for many ``cast`` calls (the bake, the cube map),
-    its geometry handed to Embree as numpy copies (``_EmbreeC``; embreex's own TriangleMesh copy
-    if that is declined) and its BVH built here. With False every ``cast`` builds its own BVH
+    persistent_rays: build embreex's scene once for many ``cast`` and ``closest`` calls (the
+    bake, the cube map, the decimation error), its geometry handed to Embree as numpy copies
+    (``_EmbreeC``; embreex's own TriangleMesh copy if that is declined, and then closest points
+    go through pyembree2) and its BVH built here. With False every call builds its own BVH
     through pyembree2 instead (a slower ray rate than embreex's, on one thread); ``cast_cage``
     needs the persistent scene.
 
@@ -607,6 +609,8 @@ class HiPolyScene:
             if not _EmbreeC.commit(self._scene):
                 self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), query="INTERSECT", output=1)
         self._pos32 = pos32
+        handles = _EmbreeC.scene_handles(self._scene) if self._scene is not None else None
+        self._handle = None if handles is None else handles[0]  # closest points on this BVH (point_query)
         self._p2 = None
         self._boxes = None
         self._pool: _ClosestPool | None = None
@@ -727,9 +731,10 @@ class HiPolyScene:
         """Closest point of the hi-poly surface to each of ``points`` (k,3), object space.
 
         Non-finite points give ``valid = False`` (no NaN anywhere in the result).
-        Batches of at least ``CLOSEST_PARALLEL_MIN_POINTS`` are split across the
-        worker processes (pyembree2 holds the GIL); each call costs one BVH build
-        per process, so pass all points of a bake in one call.
+        On the scene's ray BVH when it has one (threads share the points); otherwise batches
+        of at least ``CLOSEST_PARALLEL_MIN_POINTS`` are split across the worker processes
+        (pyembree2 holds the GIL) and each call costs one BVH build per process, so pass all
+        points of a bake in one call.
         """
         p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         k = p.shape[0]
@@ -742,7 +747,11 @@ class HiPolyScene:
                 out[~valid] = 0.0
 
         res = None
-        if self._pooled(k):
+        if self._handle is not None:
+            pc = np.empty((k, 3))
+            to_scene(pc)
+            res = self._closest_on_bvh(pc)
+        elif self._pooled(k):
             res = self._closest_parallel(k, to_scene, full=True)
         if res is None:
             pc = np.empty((k, 3))
@@ -762,6 +771,20 @@ class HiPolyScene:
         dist = np.where(valid, dist, np.inf)
         return ClosestHits(valid, tri, bary, point, dist)
 
+    def _closest_on_bvh(self, pc: np.ndarray):
+        """_closest_local's answer (triangle, bary, point, distance; scene frame) from the scene's
+        own BVH (point_query.closest_triangles), refined by the same float64 closest point."""
+        from .point_query import closest_triangles
+
+        tri = closest_triangles(_EmbreeC.lib(), self._handle, self._pos, self._faces, pc, self.threads).astype(np.int64)
+        k = pc.shape[0]
+        bad = tri < 0
+        tri[bad] = 0
+        point, bary, dist = np.empty((k, 3)), np.empty((k, 3)), np.empty(k)
+        kernels.closest_on_mesh(pc, self._pos, self._faces, tri, C.CLOSEST_DEGENERATE_REL, point, bary, dist)
+        tri[bad] = -1
+        return tri.astype(np.int32), bary, point, dist
+
     def closest_samples(self, corner_table, tri, bary) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest hi-poly point of each lo-poly surface sample: the bake's closest mode.
 
@@ -776,7 +799,7 @@ class HiPolyScene:
         k = int(tri.shape[0])
         parts = even_bounds(k, self.threads)
         res = None
-        if self._pooled(k):
+        if self._pooled(k) and self._handle is None:
             valid = np.empty(k, dtype=bool)
             res = self._closest_parallel(k, lambda out: run_ranges(lambda a, b: kernels.lo_points_scene(
                 corner_table, tri, bary, a, b, self.origin, self.scale, out, valid), parts), full=False)

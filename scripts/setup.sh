@@ -12,7 +12,7 @@ if [ ! -x .venv/bin/python ] || [ pyproject.toml -nt .venv/.installed ]; then
 fi
 # Compile the bake's numba kernels now, by building generated assets (pipeline/warmup.py), so the
 # first real build does not pay for them; again whenever the install or the kernels change.
-if [ ! -f .venv/.warm ] || [ .venv/.installed -nt .venv/.warm ] || [ pipeline/kernels.py -nt .venv/.warm ]; then
+if [ ! -f .venv/.warm ] || [ .venv/.installed -nt .venv/.warm ] || [ pipeline/kernels.py -nt .venv/.warm ] || [ pipeline/point_query.py -nt .venv/.warm ]; then
     .venv/bin/python -m pipeline.warmup
     touch .venv/.warm
 fi

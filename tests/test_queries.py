@@ -245,15 +245,38 @@ def test_worker_processes_give_the_in_process_answer(monkeypatch):
     V, F = sphere()
     rng = np.random.default_rng(3)
     p = FAR + rng.normal(size=(3000, 3)) * 3.0
-    local = HiPolyScene(V, F, processes=1).closest(p)
+    # the worker processes serve scenes without a ray BVH (persistent_rays=False): the others
+    # answer on their own BVH (test below)
+    local = HiPolyScene(V, F, processes=1, persistent_rays=False).closest(p)
     monkeypatch.setattr(C, "CLOSEST_PARALLEL_MIN_POINTS", 100)
-    with HiPolyScene(V, F, processes=2) as s:
+    with HiPolyScene(V, F, processes=2, persistent_rays=False) as s:
         par = s.closest(p)
         assert s._pool is not None  # the parallel path ran
         again = s.closest(p[:500])  # pool is reused
     assert np.array_equal(par.triangle, local.triangle)
     assert np.allclose(par.distance, local.distance, rtol=0, atol=0)
     assert np.array_equal(again.triangle, local.triangle[:500])
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_closest_on_the_ray_bvh_is_the_exact_nearest(threads):
+    # Embree's point query on the scene's own BVH (point_query.py) against pyembree2's answer and
+    # against brute force over every triangle: the same distance to float64 rounding, never farther.
+    V, F = sphere()
+    rng = np.random.default_rng(5)
+    p = FAR + np.concatenate([rng.normal(size=(2000, 3)) * 3.0, rng.normal(size=(500, 3)) * 40.0,
+                              V[rng.integers(0, len(V), 300)] + rng.normal(size=(300, 3)) * 1e-3])
+    s = HiPolyScene(V, F, threads=threads, processes=1)
+    assert s._handle is not None  # the BVH path is the one measured
+    got = s.closest(p)
+    ref = HiPolyScene(V, F, processes=1, persistent_rays=False).closest(p)
+    corners = V[F]
+    brute = np.min([closest_point_on_triangles(p, np.broadcast_to(corners[j], (len(p), 3, 3)))[2]
+                    for j in range(len(F))], axis=0)
+    assert got.valid.all()
+    assert np.allclose(got.distance, brute, rtol=1e-12, atol=1e-12)
+    assert (got.distance <= ref.distance + 1e-12).all()
+    assert np.allclose(got.point, got.bary[:, :, None].__mul__(corners[got.triangle]).sum(axis=1), atol=1e-9)
 
 
 def test_non_finite_points_are_invalid_without_nan():
@@ -396,20 +419,25 @@ def test_closest_samples_match_closest_of_the_interpolated_points(monkeypatch):
     p = np.einsum("kc,kcj->kj", bary, corners_p[tri])
     n = np.einsum("kc,kcj->kj", bary, corners_n[tri])
     n /= np.linalg.norm(n, axis=1, keepdims=True)
-    ref = HiPolyScene(V, F, processes=1).closest(p)
+    # the worker processes serve scenes without a ray BVH (persistent_rays=False)
+    ref = HiPolyScene(V, F, processes=1, persistent_rays=False).closest(p)
     ref_height = np.where(ref.valid, np.einsum("ij,ij->i", ref.point - p, n), 0.0)
     bad = tri == 5
     assert np.array_equal(~ref.valid, bad) and bad[:4].all()
 
-    local = HiPolyScene(V, F, processes=1).closest_samples(table, tri, bary)
+    local = HiPolyScene(V, F, processes=1, persistent_rays=False).closest_samples(table, tri, bary)
     monkeypatch.setattr(C, "CLOSEST_PARALLEL_MIN_POINTS", 100)
-    with HiPolyScene(V, F, processes=2) as s:
+    with HiPolyScene(V, F, processes=2, persistent_rays=False) as s:
         shared = s.closest_samples(table, tri, bary)
         assert s._pool is not None  # the worker path ran
     for got_tri, got_bary, got_height in (local, shared):
         assert np.array_equal(got_tri, ref.triangle) and (got_tri[bad] == -1).all()
         assert np.allclose(got_bary, ref.bary, rtol=0, atol=1e-12)
         assert np.allclose(got_height, ref_height, rtol=0, atol=1e-12) and (got_height[bad] == 0).all()
+    # on the ray BVH (point_query.py): the same heights (a tie between triangles may pick the other)
+    bvh_tri, _, bvh_height = HiPolyScene(V, F, threads=2, processes=2).closest_samples(table, tri, bary)
+    assert (bvh_tri[bad] == -1).all() and (bvh_tri[~bad] >= 0).all()
+    assert np.allclose(bvh_height, ref_height, rtol=0, atol=1e-9) and (bvh_height[bad] == 0).all()
 
     # the workers' triangle + bary job refines in blocks: same answers with blocks smaller than k
     monkeypatch.setattr(C, "CLOSEST_REFINE_BLOCK", 700)
@@ -478,11 +506,11 @@ def test_few_points_per_triangle_stay_in_process(monkeypatch):
     p = FAR + rng.normal(size=(300, 3)) * 3.0
     monkeypatch.setattr(C, "CLOSEST_PARALLEL_MIN_POINTS", 10)
     monkeypatch.setattr(Q, "CLOSEST_PARALLEL_MIN_SHARE", 2.0)  # 300 points < 2 x 320 triangles
-    with HiPolyScene(V, F, processes=2) as s:
+    with HiPolyScene(V, F, processes=2, persistent_rays=False) as s:  # the workers serve scenes without a ray BVH
         few = s.closest(p)
         assert s._pool is None
     monkeypatch.setattr(Q, "CLOSEST_PARALLEL_MIN_SHARE", 0.5)
-    with HiPolyScene(V, F, processes=2) as s:
+    with HiPolyScene(V, F, processes=2, persistent_rays=False) as s:
         pooled = s.closest(p)
         assert s._pool is not None
     assert np.array_equal(few.triangle, pooled.triangle) and np.array_equal(few.distance, pooled.distance)
