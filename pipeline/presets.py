@@ -127,10 +127,13 @@ def _lookup(table: dict, name: str) -> dict:
     return table[name]
 
 
-def check_presets() -> None:
+def check_presets(check_validate_table=None) -> None:
     """Every preset value passes the checks a hand-written assets.toml / [scene] / [validate] table gets.
 
-    Raises ConfigError naming the preset and key. Imports lazily: config may import this module.
+    Raises ConfigError naming the preset and key. The ``[validate]`` tables are checked by
+    ``check_validate_table(table, where)`` when given (the validator's parser, which the pipeline
+    does not import: ``lopoly.presets.check_presets`` passes it). Imports lazily: config may
+    import this module.
     """
     from .config import _check_settings
     from .errors import ConfigError
@@ -142,8 +145,5 @@ def check_presets() -> None:
     for name in PRESET_NAMES:
         _check_settings(f"preset.{name}", dict(PRESETS[name]))
         check_scene_table(f"preset.{name}.scene", dict(SCENE_PRESETS[name]))
-        try:
-            from validator.thresholds import parse_validate_table
-        except ImportError:  # the validator is optional for the pipeline
-            continue
-        parse_validate_table(dict(VALIDATOR_PRESETS[name]), where=f"preset.{name}.validate")
+        if check_validate_table is not None:
+            check_validate_table(dict(VALIDATOR_PRESETS[name]), f"preset.{name}.validate")

@@ -1,4 +1,4 @@
-"""Bad input through the CLI (``pipeline.cli.main``, in-process): every bad asset fails alone.
+"""Bad input through the CLI (``lopoly.cli.main``, in-process): every bad asset fails alone.
 
 One library holds two good assets and every kind of bad one; one ``lopoly build`` over it must
 exit 1 and print, for each bad asset, exactly one line ``error: asset 'NAME' [stage]: cause``;
@@ -24,7 +24,7 @@ import struct
 import numpy as np
 import pytest
 
-from pipeline.cli import main
+from lopoly.cli import main
 from pipeline.usd import validate_usd
 from tests.shapes import cube, icosphere, write_obj
 

@@ -71,7 +71,7 @@ def test_event_log_of_a_real_build_orders_and_times_its_events(tmp_path):
     grows from start to every stage to done, and the stages are the manifest's timings keys."""
     src = _write_library(tmp_path / "in")
     log = tmp_path / "events.jsonl"
-    command = [sys.executable, "-m", "pipeline.cli", "build", str(src), "-o", str(tmp_path / "out"), "-q"]
+    command = [sys.executable, "-m", "lopoly.cli", "build", str(src), "-o", str(tmp_path / "out"), "-q"]
     r = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=600,
                        env={**os.environ, "LOPOLY_EVENT_LOG": str(log)})
     assert r.returncode == 0, r.stderr

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import pipeline.batch as batch
-from pipeline.cli import main
+from lopoly.cli import main
 from pipeline.config import AssetJob, AssetSettings, merge
 from pipeline.usd import read_asset_usd, validate_usd
 from tests.conftest import staging_leftovers
@@ -161,7 +161,7 @@ def test_killed_build_leaves_no_finished_looking_asset(library, tmp_path):
     import sys
 
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "pipeline.cli", "build", str(library), "-o", str(out), "-q", "--only", "ball", "box", "--jobs", "1"]
+    cmd = [sys.executable, "-m", "lopoly.cli", "build", str(library), "-o", str(out), "-q", "--only", "ball", "box", "--jobs", "1"]
     proc = subprocess.Popen(cmd, start_new_session=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (out / ".staging").exists():

@@ -71,7 +71,8 @@ def test_discovery(tmp_path):
 
 
 def test_presets_layer_under_asset_keys():
-    from pipeline.presets import PRESETS, check_presets
+    from lopoly.presets import check_presets
+    from pipeline.presets import PRESETS
 
     check_presets()  # every preset value passes the hand-written-table checks
     c = parse_config("[defaults]\npreset = 'draft'\nmap_resolution = 4096\n[assets.a]\n[assets.b]\npreset = 'final'\n"

@@ -259,7 +259,7 @@ def test_corruption_is_caught_with_the_right_artifact(broken_builds, renderer, c
 
 
 def test_cli_validate_prints_one_line_per_failure(broken_builds, good_build, capsys, tmp_path):
-    from pipeline.cli import main
+    from lopoly.cli import main
 
     dest, _ = broken_builds
     code = main(["validate", str(dest / "green_flipped"), "--only", "blob", "--report", str(tmp_path / "r"), "-q"])

@@ -6,17 +6,17 @@ import os
 import sys
 from pathlib import Path
 
-from . import __version__
-from .errors import LopolyError
+from pipeline import __version__
+from pipeline.errors import LopolyError
 
 EXIT_OK, EXIT_ASSET_FAILED, EXIT_USAGE = 0, 1, 2
 
 
 def _build(args) -> int:
-    from .batch import BatchOptions, run_batch
-    from .config import discover_jobs, load_config
-    from .events import EventLog, chain
-    from .progress import BuildProgress, print_summary
+    from pipeline.batch import BatchOptions, run_batch
+    from pipeline.config import discover_jobs, load_config
+    from pipeline.events import EventLog, chain
+    from pipeline.progress import BuildProgress, print_summary
 
     config_path = args.config
     if config_path is None and Path(args.input).is_dir() and (Path(args.input) / "assets.toml").is_file():

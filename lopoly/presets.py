@@ -1,0 +1,15 @@
+"""The presets (pipeline/presets.py) checked against every table parser they feed.
+
+The pipeline checks the asset settings and ``[scene]`` overrides itself; the ``[validate]``
+overrides go to the validator's parser, which only this layer may import.
+"""
+from __future__ import annotations
+
+from pipeline import presets as _presets
+from validator.thresholds import parse_validate_table
+
+
+def check_presets() -> None:
+    """Every preset value passes the checks a hand-written assets.toml / [scene] / [validate] table
+    gets; raises ConfigError naming the preset and key."""
+    _presets.check_presets(lambda table, where: parse_validate_table(table, where=where))
