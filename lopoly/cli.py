@@ -47,16 +47,17 @@ def _build(args) -> int:
 
 
 def _bench(args) -> int:
-    """Run benchmarks/bench_NAME.py from the source tree (benchmarks are scripts, not library code)."""
+    """Run module lopoly.bench.bench_NAME as __main__ (benchmarks are installed with the package)."""
     import runpy
 
-    root = Path(__file__).resolve().parents[1] / "benchmarks"
-    script = root / f"bench_{args.name}.py"
-    if not script.is_file():
-        known = sorted(p.stem[len("bench_"):] for p in root.glob("bench_*.py"))
+    from .bench import bench_names
+
+    known = bench_names()
+    if args.name not in known:
         raise LopolyError(f"unknown benchmark '{args.name}' (known: {', '.join(known)})")
-    sys.argv = [str(script), *args.args]
-    runpy.run_path(str(script), run_name="__main__")
+    module = f"lopoly.bench.bench_{args.name}"
+    sys.argv = [module, *args.args]  # argv[0] becomes the module's file, as for python -m
+    runpy.run_module(module, run_name="__main__", alter_sys=True)
     return EXIT_OK
 
 
@@ -121,7 +122,7 @@ def make_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser(
         "bench",
         help="run a benchmark script (build, embree, ...) and print its table",
-        description="Runs benchmarks/bench_NAME.py; each prints measured times and ratios against a baseline "
+        description="Runs lopoly/bench/bench_NAME.py; each prints measured times and ratios against a baseline "
         "measured in the same run.",
     )
     bench.add_argument("name", metavar="NAME", help="benchmark name, e.g. build, embree")

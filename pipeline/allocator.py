@@ -10,7 +10,7 @@ is chosen well above the temporaries a 2048^2 bake frees, so they stay mapped fr
 to the next. Larger arrays keep their own mapping (numpy asks for transparent huge pages on
 those). The cost: a worker keeps up to MALLOC_TRIM_THRESHOLD of freed memory mapped (its
 resident size stays near its peak, which it does not raise). The measurements behind these
-values are in the commit log of pipeline/allocator.py and benchmarks/bench_bake.py.
+values are in the commit log of pipeline/allocator.py and lopoly/bench/bench_bake.py.
 
 Applied by the per-asset worker processes, the closest-point workers and the bake
 benchmark (which measures the bake as the workers run it); a library caller's own

@@ -20,7 +20,7 @@ sample per texel inside the cast itself, each ray chunk shaded by the thread tha
 cast it while its hits are in cache (``_cast_and_shade``); the dilation's
 nearest-texel map depends only on the coverage, so it is computed once for all
 maps, on a second thread while the queries and the shading run, and so is the
-background of the texels outside the charts.  Timings: ``benchmarks/bench_bake.py``.
+background of the texels outside the charts.  Timings: ``lopoly/bench/bench_bake.py``.
 """
 from __future__ import annotations
 

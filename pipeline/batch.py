@@ -277,7 +277,7 @@ def _run_on_dask(pending, out_root, options, scheduler, notify, finish) -> None:
 # What every asset worker imports, imported once in the parent before it forks them when
 # should_preload says so: each worker then inherits the modules instead of importing them anew
 # (trimesh, pxr, numba and its first compiled call, pymeshlab each take a noticeable part of a
-# small asset's build in a fresh interpreter; benchmarks/bench_startup.py). The libraries
+# small asset's build in a fresh interpreter; lopoly/bench/bench_startup.py). The libraries
 # that our modules import inside their functions are listed too.
 _WORKER_MODULES = ("pipeline.mesh", "pipeline.decimate", "pipeline.normals", "pipeline.uv", "pipeline.tangents",
                    "pipeline.texels", "pipeline.queries", "pipeline.bake", "pipeline.images", "pipeline.usd",

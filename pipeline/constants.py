@@ -15,7 +15,7 @@ WELD_TOLERANCE_REL = 1e-7
 ZERO_AREA_REL = 1e-12
 # Inputs above this triangle count are refused before loading the rest of the
 # pipeline, so a corrupt or absurd file cannot exhaust memory. Set above the largest input
-# known to load (benchmarks/inputs.bumpy_sphere(10), 20,971,520 triangles); what decides on a
+# known to load (lopoly.bench.inputs.bumpy_sphere(10), 20,971,520 triangles); what decides on a
 # given machine is the memory estimate below.
 MAX_INPUT_TRIANGLES = 25_000_000
 # Memory estimate of load_mesh (mesh.load_memory_estimate): peak resident bytes per input
@@ -139,7 +139,7 @@ SAMPLES_PER_TEXEL_CHOICES = (1, 4, 16)
 # Rays are handed to Embree in chunks of at most this size (float32 copies made
 # per chunk, inside the worker thread, so the numpy work overlaps Embree's);
 # 64k rays keep a chunk's temporaries (a few MB) near the cache while a chunk is still
-# large enough that its per-call overhead does not count (benchmarks/bench_bake.py).
+# large enough that its per-call overhead does not count (lopoly/bench/bench_bake.py).
 RAY_CHUNK = 65_536
 # Chunks shrink towards the end of a cast (parallel.guided_chunks), down to this many rays, so
 # that the threads finish together even when another thread (the bake's dilation map) took
@@ -171,7 +171,7 @@ TANGENT_UNIT_TOL = 1e-6
 # Fallback tangent: the x axis made orthogonal to N, or the y axis when that leaves less than this
 # squared length (N within 45 deg of x), so the fallback is never ill-conditioned.
 TANGENT_FALLBACK_MIN_SQ = 0.5
-# Cross-check against Blender's calc_tangents (benchmarks/check_tangents_blender.py): a corner
+# Cross-check against Blender's calc_tangents (lopoly/bench/check_tangents_blender.py): a corner
 # agrees when its tangent is within this angle; float32 vs float64 arithmetic and Blender's
 # fast_acosf (max error 4.5e-5 rad) move directions by ~1e-4 deg, so 0.1 deg only fails on a real
 # difference in welding, grouping or orientation.

@@ -50,7 +50,7 @@ Deviations, all deliberate:
   (``QUAD_ONE_DEGEN_TRI``, shortest-diagonal split, averaged quad corners) never apply.
 
 Checked corner by corner against Blender 5.0.1's ``Mesh.calc_tangents`` by
-``benchmarks/check_tangents_blender.py``, and against a literal loop transcription of the
+``lopoly/bench/check_tangents_blender.py``, and against a literal loop transcription of the
 reference in ``tests/test_tangents.py``.
 """
 from __future__ import annotations

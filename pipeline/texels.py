@@ -12,7 +12,7 @@ which is no faster and not exact: llvmpipe snaps vertices to 1/256 texel (some t
 a different triangle) and interpolates barycentrics in float32.  So: exact (float64 edge
 functions with identical bits on both sides of a shared edge), barycentrics rather than
 interpolated attributes, 4 and 16 samples per texel without MSAA resolve rules, and no GL
-context.  Timings: benchmarks/bench_bake.py.
+context.  Timings: lopoly/bench/bench_bake.py.
 
 Conventions (one place, here):
 - UV origin lower-left; image row 0 is the top row: ``row = floor((1 - v) * res)``,

@@ -16,8 +16,9 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-LOPOLY = [sys.executable, "-m", "pipeline.cli"]
+from lopoly.bench import ASSETS_IN, ROOT
+
+LOPOLY = [sys.executable, "-m", "lopoly.cli"]
 
 
 def timed_build(args: list[str]) -> tuple[float, float]:
@@ -47,7 +48,7 @@ def make_big_input(path: Path, min_triangles: int) -> int:
     import trimesh
 
     ms = pymeshlab.MeshSet()
-    ms.load_new_mesh(str(ROOT / "assets_in" / "brick_wall.ply"))
+    ms.load_new_mesh(str(ASSETS_IN / "brick_wall.ply"))
     while ms.current_mesh().face_number() < min_triangles:
         ms.meshing_surface_subdivision_loop(iterations=1, threshold=pymeshlab.PercentageValue(0.0))
     m = ms.current_mesh()

@@ -10,24 +10,22 @@ equal halves (what the machine gives with no numpy work around it); ours =
 processes, pool already started: the first call's start-up is printed apart).
 Each figure is the best of ``--repeat`` runs (the machine may be shared).
 
-    .venv/bin/python benchmarks/bench_embree.py [--mesh PATH] [--rays N] [--queries N]
+    .venv/bin/python -m lopoly.bench.bench_embree [--mesh PATH] [--rays N] [--queries N]
 """
 from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from lopoly.bench.inputs import SHARED
+from pipeline.queries import HiPolyScene
 
-from pipeline.queries import HiPolyScene  # noqa: E402
-
-DEFAULT_MESH = Path(__file__).resolve().parents[2] / "shared" / "meshes" / "armadillo.off"
+DEFAULT_MESH = SHARED / "armadillo.off"
 if not DEFAULT_MESH.exists():
     DEFAULT_MESH = Path("/work/shared/meshes/armadillo.off")
 

@@ -1,7 +1,7 @@
 """Run a command as a user would and measure it: wall time and peak memory of all its processes.
 
 Used by bench_pipeline.py and bench_decimate.py for both sides (``lopoly build`` and the Blender
-script, benchmarks/blender_lopoly.py, under a separate Blender Python).
+script, lopoly/bench/blender_lopoly.py, under a separate Blender Python).
 """
 from __future__ import annotations
 
@@ -13,8 +13,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-BLENDER_SCRIPT = ROOT / "benchmarks" / "blender_lopoly.py"
+from lopoly.bench import HERE, ROOT
+
+BLENDER_SCRIPT = HERE / "blender_lopoly.py"
 DEFAULT_BPY_PYTHON = os.environ.get("LOPOLY_BPY_PYTHON", "/tmp/bpyvenv/bin/python")
 SAMPLE_INTERVAL_S = 0.2
 
@@ -103,7 +104,7 @@ def find_bpy_python(path: str | None) -> str | None:
 
 
 def run_blender(bpy_python: str, cfg: dict, tmp: Path, tag: str) -> tuple[Measured, dict]:
-    """Run benchmarks/blender_lopoly.py on job ``cfg`` in one Blender process: (its run, its RESULT.json)."""
+    """Run lopoly/bench/blender_lopoly.py on job ``cfg`` in one Blender process: (its run, its RESULT.json)."""
     job, result = tmp / f"blender_{tag}_job.json", tmp / f"blender_{tag}_result.json"
     job.write_text(json.dumps(cfg, indent=1))
     m = measured_run([bpy_python, BLENDER_SCRIPT, job, result])

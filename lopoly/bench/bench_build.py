@@ -1,6 +1,6 @@
 """Per-stage time of the largest demo asset, and the decimation stage against a bare pymeshlab call.
 
-Run: .venv/bin/lopoly bench build   (or .venv/bin/python benchmarks/bench_build.py [--asset NAME])
+Run: .venv/bin/lopoly bench build   (or .venv/bin/python -m lopoly.bench.bench_build [--asset NAME])
 
 The bare call and our stage run on the same clean mesh in the same process,
 alternating, three times each; the ratio of medians is printed (machines are noisy).
@@ -9,20 +9,17 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from pipeline.build import run_asset  # noqa: E402
-from pipeline.config import discover_jobs, load_config  # noqa: E402
-from pipeline.decimate import DecimateOptions, simplify  # noqa: E402
-from pipeline.mesh import load_mesh  # noqa: E402
+from lopoly.bench import ASSETS_IN
+from pipeline.build import run_asset
+from pipeline.config import discover_jobs, load_config
+from pipeline.decimate import DecimateOptions, simplify
+from pipeline.mesh import load_mesh
 
 
 def bare_pymeshlab(positions: np.ndarray, faces: np.ndarray, target: int) -> int:
@@ -38,7 +35,7 @@ def bare_pymeshlab(positions: np.ndarray, faces: np.ndarray, target: int) -> int
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--input", default=str(ROOT / "assets_in"))
+    ap.add_argument("--input", default=str(ASSETS_IN))
     ap.add_argument("--asset", help="asset name (default: the largest input)")
     ap.add_argument("--repeats", type=int, default=3)
     args = ap.parse_args(argv)

@@ -16,14 +16,13 @@ Rows (each the best of ``--repeat`` runs; the machine may be shared):
 The ratio column is ours / bare (single call). Prefiltering and latlong conversion are
 timed separately: they do not cast rays.
 
-    .venv/bin/python benchmarks/bench_cubemap.py [--resolution N] [--repeat R]
+    .venv/bin/python -m lopoly.bench.bench_cubemap [--resolution N] [--repeat R]
     .venv/bin/lopoly bench cubemap
 """
 from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
@@ -31,21 +30,19 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from pipeline import constants as C  # noqa: E402
-from pipeline.build import environment_inputs  # noqa: E402
-from pipeline.config import discover_jobs, load_config  # noqa: E402
-from pipeline.cubemap import bake_cubemap, cube_to_latlong, prefilter_glossy, texel_directions  # noqa: E402
-from pipeline.mesh import load_mesh  # noqa: E402
-from pipeline.queries import HiPolyScene  # noqa: E402
-from benchmarks.bench_embree import best_of  # noqa: E402
+from lopoly.bench import ASSETS_IN
+from lopoly.bench.bench_embree import best_of
+from pipeline import constants as C
+from pipeline.build import environment_inputs
+from pipeline.config import discover_jobs, load_config
+from pipeline.cubemap import bake_cubemap, cube_to_latlong, prefilter_glossy, texel_directions
+from pipeline.mesh import load_mesh
+from pipeline.queries import HiPolyScene
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--input", type=Path, default=ROOT / "assets_in")
+    ap.add_argument("--input", type=Path, default=ASSETS_IN)
     ap.add_argument("--asset", default="vase")
     ap.add_argument("--resolution", type=int, default=None, help="cube face size (default: the asset's)")
     ap.add_argument("--repeat", type=int, default=3)

@@ -3,7 +3,7 @@ warm-up (pipeline/warmup.py) against a second one.
 
 Run: .venv/bin/lopoly bench startup [--asset NAME] [--rounds N] [--cold]
 
-Every build is a fresh `python -m pipeline.cli build INPUT --only NAME --force -q` process with
+Every build is a fresh `python -m lopoly.cli build INPUT --only NAME --force -q` process with
 LOPOLY_EVENT_LOG set; "to first stage" is the since_launch of its first stage event.
 With --cold, numba's caches go to a new empty NUMBA_CACHE_DIR: the warm-up is timed, then the
 first and the following builds, and the compiled kernels the first build still had to add
@@ -21,14 +21,14 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from lopoly.bench import ASSETS_IN, ROOT
 
 
 def build_once(input_dir: Path, asset: str, out: Path, env: dict) -> dict:
     log = out.with_suffix(".events.jsonl")
     log.unlink(missing_ok=True)
     t0 = time.perf_counter()
-    r = subprocess.run([sys.executable, "-m", "pipeline.cli", "build", str(input_dir), "-o", str(out),
+    r = subprocess.run([sys.executable, "-m", "lopoly.cli", "build", str(input_dir), "-o", str(out),
                         "--only", asset, "--force", "-q"], cwd=ROOT, env={**env, "LOPOLY_EVENT_LOG": str(log)},
                        capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -45,7 +45,7 @@ def cache_entries(cache_dir: Path) -> int:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--input", type=Path, default=ROOT / "assets_in")
+    ap.add_argument("--input", type=Path, default=ASSETS_IN)
     ap.add_argument("--asset", default="fandisk")
     ap.add_argument("--rounds", type=int, default=3, help="builds after the first")
     ap.add_argument("--cold", action="store_true", help="start from an empty NUMBA_CACHE_DIR and time the warm-up")

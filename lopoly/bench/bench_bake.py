@@ -1,6 +1,6 @@
 """Bake benchmark: our bake_maps against raw Embree and Blender Cycles; accuracy; peak memory.
 
-    .venv/bin/python benchmarks/bench_bake.py [--skip-blender] [--skip-big] [--skip-accuracy] [--skip-rss]
+    .venv/bin/python -m lopoly.bench.bench_bake [--skip-blender] [--skip-big] [--skip-accuracy] [--skip-rss]
                                               [--repeat N] [--bpy-python PATH] [--profile]
     (or: .venv/bin/lopoly bench bake ...)
 
@@ -21,7 +21,7 @@ One run, the same inputs for every figure:
    2 processes over halves (it holds the GIL), timed from a common start.  Ratios ours / raw.
    ``HiPolyScene.cast`` / ``.closest`` on the same queries are printed too (the query wrappers'
    share of the gap).
-3. Blender 5.0.1 Cycles (``benchmarks/blender_bake.py`` under --bpy-python): same lo-poly with our
+3. Blender 5.0.1 Cycles (``lopoly/bench/blender_bake.py`` under --bpy-python): same lo-poly with our
    uvs and our corner normals as custom split normals, hi-poly with our corner normals, CPU,
    1 sample, tangent space, selected to active, cage extrusion = our cage, max ray distance =
    2 x cage (our ray length), margin = our padding; only ``bpy.ops.object.bake`` is timed.
@@ -71,13 +71,14 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from lopoly.bench import HERE, RESULTS, ROOT
+from lopoly.bench.inputs import SHARED
 
-DEFAULT_MESH = Path("/work/shared/meshes/armadillo.off")
+SELF = "lopoly.bench.bench_bake"  # the module its worker processes run (python -m, from ROOT)
+DEFAULT_MESH = SHARED / "armadillo.off"
 DEFAULT_BPY_PYTHON = os.environ.get("LOPOLY_BPY_PYTHON", "/tmp/bpyvenv/bin/python")
-RESULTS = ROOT / "benchmarks" / "results" / "bench_bake.md"
-BLENDER_SIDE = ROOT / "benchmarks" / "blender_bake.py"
+REPORT = RESULTS / "bench_bake.md"
+BLENDER_SIDE = HERE / "blender_bake.py"
 # Blender's normal_compress writes n * 0.5 + 0.5 + 1e-5 (bake.cc: "we choose 128 for neutral").
 BLENDER_BIAS = 1e-5
 # Analytic relief of the accuracy sphere (see the module docstring): 0.02 x 12 gives slopes up to
@@ -345,8 +346,8 @@ class RawClosest:
         self.scene = scene
         mesh_path = tmp / "raw_mesh.npz"
         np.savez(mesh_path, pos32=embree_frame(scene, hi.positions).astype(np.float32), faces=hi.faces.astype(np.uint32))
-        self.procs = [subprocess.Popen([sys.executable, __file__, "--raw-closest-worker", str(mesh_path)],
-                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+        self.procs = [subprocess.Popen([sys.executable, "-m", SELF, "--raw-closest-worker", str(mesh_path)],
+                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1, cwd=ROOT)
                       for _ in range(processes)]
         for p in self.procs:
             self._reply(p)
@@ -695,7 +696,7 @@ class Spawner:
 
     def __init__(self):
         self.proc = subprocess.Popen([sys.executable, "-c", SPAWNER], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     text=True, bufsize=1)
+                                     text=True, bufsize=1, cwd=ROOT)
 
     def run(self, cmd: list[str]):
         self.proc.stdin.write(json.dumps(cmd) + "\n")
@@ -723,7 +724,7 @@ def memory(case_lo, settings, big: bool, tmp: Path, log, spawner):
              crease=settings.crease_angle, cage=settings.cage_distance * hi.bbox_diagonal(), padding=settings.uv_padding)
     out = {"hi_triangles": hi.n_triangles, "res": res}
     for mode in ("ray", "closest"):
-        code, stdout, stderr = spawner.run([sys.executable, __file__, "--rss-child", str(npz), str(res), mode])
+        code, stdout, stderr = spawner.run([sys.executable, "-m", SELF, "--rss-child", str(npz), str(res), mode])
         if code != 0:
             raise RuntimeError(f"RSS child failed: {stderr}")
         out[mode] = json.loads(stdout.strip().splitlines()[-1])
@@ -781,7 +782,7 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-accuracy", action="store_true")
     ap.add_argument("--skip-rss", action="store_true")
     ap.add_argument("--profile", action="store_true", help="pyinstrument profile of one 2048^2 bake per mode (52k)")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    ap.add_argument("--out", type=Path, default=REPORT)
     ap.add_argument("--raw-closest-worker", help=argparse.SUPPRESS)
     ap.add_argument("--rss-child", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -1075,9 +1076,9 @@ def write_report(args, table, notes, log_lines, results, seconds):
         cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    cmd = " ".join([".venv/bin/python", "benchmarks/bench_bake.py"] + (sys.argv[1:] if args is not None else []))
+    cmd = " ".join([".venv/bin/lopoly", "bench", "bake"] + (sys.argv[1:] if args is not None else []))
     md = [
-        "# Bake benchmark (benchmarks/bench_bake.py)",
+        "# Bake benchmark (lopoly/bench/bench_bake.py)",
         "",
         f"`{cmd}` — {time.strftime('%Y-%m-%d %H:%M')} — {os.cpu_count()} x {cpu}, Python {platform.python_version()}, "
         f"numpy {np.__version__}, embreex {getattr(embreex, '__version__', '?')}; {seconds:.0f} s in all.",

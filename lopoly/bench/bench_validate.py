@@ -1,7 +1,7 @@
 """Per-asset validation time on llvmpipe at 512² with each asset's effects, and what effect selection saves.
 
 Run: .venv/bin/lopoly bench validate OUT [--size 512] [--only NAME ...] [--no-cold]
-     (or .venv/bin/python benchmarks/bench_validate.py OUT ...)
+     (or .venv/bin/python -m lopoly.bench.bench_validate OUT ...)
 
 For every asset of the build OUT, in one process with one Renderer:
 
@@ -24,17 +24,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 from dataclasses import replace
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from validator.render import Renderer  # noqa: E402
-from validator.thresholds import ValidateConfig  # noqa: E402
-from validator.validate import validate_asset  # noqa: E402
+from validator.render import Renderer
+from validator.thresholds import ValidateConfig
+from validator.validate import validate_asset
 
 
 def main(argv=None) -> None:

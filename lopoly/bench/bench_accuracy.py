@@ -41,11 +41,11 @@ from __future__ import annotations
 
 import argparse
 import csv
+import importlib.util
 import math
 import os
 import platform
 import statistics
-import sys
 import tempfile
 import time
 import traceback
@@ -54,8 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from lopoly.bench import ASSETS_IN, RESULTS
 
 SLOW_S = 5.0  # a setting whose first run takes longer than this is measured once
 RENDER_SIZE = 512  # validator views are 512² (validator/thresholds.py)
@@ -225,8 +224,8 @@ class Cache:
         if self._jobs is None:
             from pipeline.config import discover_jobs, load_config
 
-            config = load_config(ROOT / "assets_in" / "assets.toml")
-            self._jobs = {j.name: j for j in discover_jobs(ROOT / "assets_in", config)}
+            config = load_config(ASSETS_IN / "assets.toml")
+            self._jobs = {j.name: j for j in discover_jobs(ASSETS_IN, config)}
         return self._jobs
 
     def hi(self, name: str):
@@ -843,7 +842,7 @@ def lobe_frame(c: np.ndarray):
 
 
 def bench_cubemap(rec: Recorder, plan: Plan, cache: Cache) -> None:
-    if not (ROOT / "pipeline" / "cubemap.py").is_file():
+    if importlib.util.find_spec("pipeline.cubemap") is None:
         rec.note("cubemap: skipped, pipeline/cubemap.py does not exist")
         return
     from pipeline import cubemap as cm
@@ -1325,7 +1324,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="a ~2-minute subset (writes accuracy_quick*)")
     ap.add_argument("--only", nargs="+", choices=SECTIONS, metavar="SECTION", help=f"run only these ({', '.join(SECTIONS)})")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results", help="output folder")
+    ap.add_argument("--out", type=Path, default=RESULTS, help="output folder")
     ap.add_argument("--report-only", action="store_true", help="re-draw plots and the report from the existing CSV")
     args = ap.parse_args(argv)
     plan = QUICK if args.quick else FULL

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+from lopoly.bench import ROOT
 
 
 def _shared_meshes() -> Path:

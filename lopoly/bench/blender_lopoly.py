@@ -2,7 +2,7 @@
 
 Run it with the Python that has ``bpy`` (Blender as a module), never the project's venv::
 
-    /tmp/bpyvenv/bin/python benchmarks/blender_lopoly.py JOB.json RESULT.json
+    /tmp/bpyvenv/bin/python lopoly/bench/blender_lopoly.py JOB.json RESULT.json
 
 One process loops over every input of JOB.json, so it pays Blender's start-up once.  Modes:
 

@@ -4,7 +4,7 @@ A verification script, not a CI test: it needs PyPI ``bpy`` (Blender 5.x as a mo
 SEPARATE virtualenv, because bpy pins its own Python and numpy::
 
     python3 -m venv /tmp/bpyvenv && /tmp/bpyvenv/bin/pip install bpy==5.0.1
-    .venv/bin/python benchmarks/check_tangents_blender.py --bpy-python /tmp/bpyvenv/bin/python
+    .venv/bin/python -m lopoly.bench.check_tangents_blender --bpy-python /tmp/bpyvenv/bin/python
 
 For each mesh (default: /work/shared/meshes/fandisk.off and armadillo.off) and each normal mode
 (``smooth``: area-weighted vertex normals; ``crease``: normals split at a 40 degree crease, with
@@ -188,7 +188,7 @@ def collapse_uvs(uv: np.ndarray, fraction: float, seed: int) -> tuple[np.ndarray
 
 
 def load_off(path: str) -> tuple[np.ndarray, np.ndarray]:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run as a file: the folder holding pipeline/
     from pipeline.mesh import read_mesh_file
 
     verts, faces = read_mesh_file(Path(path))
@@ -197,7 +197,7 @@ def load_off(path: str) -> tuple[np.ndarray, np.ndarray]:
 
 # ---------------------------------------------------------------- comparison
 def compare(path: str, mode: str, bpy_python: str) -> dict:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run as a file: the folder holding pipeline/
     from pipeline import constants as C
     from pipeline.tangents import mikktspace_tangents_and_mask
 
@@ -276,7 +276,7 @@ def compare(path: str, mode: str, bpy_python: str) -> dict:
 
 def time_100k(path: str = DEFAULT_MESHES[1], repeats: int = 3) -> None:
     """Time our side alone on >= 100k triangles: the mesh tiled until it has that many."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run as a file: the folder holding pipeline/
     from pipeline.tangents import mikktspace_tangents
 
     verts, faces = load_off(path)

@@ -1,9 +1,9 @@
-"""Blender side of benchmarks/bench_bake.py: a Cycles selected-to-active tangent-space normal bake.
+"""Blender side of lopoly/bench/bench_bake.py: a Cycles selected-to-active tangent-space normal bake.
 
 Runs under the Python of the virtualenv holding PyPI ``bpy`` (Blender 5.x as a module), never
 under the project's venv (bpy pins its own Python and numpy)::
 
-    /tmp/bpyvenv/bin/python benchmarks/blender_bake.py IN.npz OUT.npz [--serve]
+    /tmp/bpyvenv/bin/python lopoly/bench/blender_bake.py IN.npz OUT.npz [--serve]
 
 Batch mode bakes every job ``repeat`` times (until that many clean bakes, at most 3 x repeat).
 ``--serve`` sets the scene up once, prints ``BLENDER ready`` and then bakes on request, one
