@@ -72,10 +72,9 @@ from pathlib import Path
 import numpy as np
 
 from lopoly.bench import HERE, RESULTS, ROOT
-from lopoly.bench.inputs import SHARED
 
 SELF = "lopoly.bench.bench_bake"  # the module its worker processes run (python -m, from ROOT)
-DEFAULT_MESH = SHARED / "armadillo.off"
+DEFAULT_MESH = Path("/work/shared/meshes/armadillo.off")
 DEFAULT_BPY_PYTHON = os.environ.get("LOPOLY_BPY_PYTHON", "/tmp/bpyvenv/bin/python")
 REPORT = RESULTS / "bench_bake.md"
 BLENDER_SIDE = HERE / "blender_bake.py"
