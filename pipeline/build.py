@@ -277,7 +277,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
     imports the modules only it needs (numba for the bake, pxr for usd) when it runs, so they
     are timed as part of that stage and an asset's first stage starts without them.
     """
-    from .decimate import DecimateOptions, Simplified, measure, simplify
+    from .decimate import DecimateOptions, Reference, Simplified, measure, simplify
     from .mesh import Mesh, load_mesh
     from .normals import NormalsOptions, corner_normals
     from .tangents import mikktspace_tangents
@@ -303,25 +303,27 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
             hi, hygiene = load_mesh(job.input_path, s.up_axis, s.max_input_triangles)
         entry["hygiene"] = hygiene.as_dict()
         dec_options = DecimateOptions(s.target_triangles, s.target_ratio, s.max_error)
-        low_poly = job.low_poly_path()
-        if low_poly is None:
-            with clock.stage("decimate"):
-                simplified = simplify(hi, dec_options, hygiene.watertight)
-        else:  # a hand-made lo-poly: read and cleaned like the input, measured like a decimation
-            with clock.stage("load_low_poly"):
-                simplified = Simplified(load_mesh(low_poly, s.up_axis, s.max_input_triangles)[0], 0, None)
-            dec_options = replace(dec_options, keep_watertight=False)  # its topology is the artist's choice
-        if s.maps:  # the bake's hi-poly scene, built once: the decimation error and the cube map use it too
+        reference = None
+        if s.maps:  # the bake's hi-poly scene, built once: the decimation measures on it, the cube map shadows with it
             with clock.stage("bake"):
                 from .bake import prepare_hi_poly  # numba: imported by the stage that needs it
 
                 hi_bake = stack.enter_context(prepare_hi_poly(hi.positions, hi.faces, s.crease_angle, cores, cores))
+                # its triangles are in the scene's order: the same surface, the scene's triangle ids
+                reference = Reference(Mesh(hi_bake.positions, hi_bake.faces), hi_bake.scene)
+        low_poly = job.low_poly_path()
+        if low_poly is None:
+            with clock.stage("decimate"):
+                simplified = simplify(hi, dec_options, hygiene.watertight, reference)
+        else:  # a hand-made lo-poly: read and cleaned like the input, measured like a decimation
+            with clock.stage("load_low_poly"):
+                simplified = Simplified(load_mesh(low_poly, s.up_axis, s.max_input_triangles)[0], 0, None, method="hand_made")
+            dec_options = replace(dec_options, keep_watertight=False)  # its topology is the artist's choice
         with clock.stage("decimate_metrics"):
-            if hi_bake is None:
+            if reference is None:
                 dec = measure(hi, simplified, hygiene.watertight, dec_options)
-            else:  # its triangles are in the scene's order: same surface, the scene's triangle ids
-                dec = measure(Mesh(hi_bake.positions, hi_bake.faces), simplified, hygiene.watertight, dec_options,
-                              hi_bake.scene)
+            else:
+                dec = measure(reference.mesh, simplified, hygiene.watertight, dec_options, reference.scene)
         lo = simplified.mesh
         with clock.stage("normals"):
             normals = corner_normals(lo, NormalsOptions(s.crease_angle))
@@ -373,7 +375,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
             output=f"{job.name}/{job.name}.usd",
             triangles={"input": hi.n_triangles, "output": lo.n_triangles},
             metrics={
-                "decimation": {**dec.as_dict(), "cascade_triangles": simplified.cascade},
+                "decimation": {**dec.as_dict(), "cascade_triangles": simplified.cascade, "decimator": simplified.method},
                 "hard_edges": int(normals.hard_edges.shape[0]),
                 "uv_charts": layout.n_charts,
                 "uv_utilization": layout.utilization,

@@ -73,6 +73,27 @@ CASCADE_RATIO = 4
 # ... but never to fewer than this many faces: below it the collapse alone is fast, and from an
 # intermediate this fine its result matches the collapse of the whole input.
 CASCADE_MIN_FACES = 100_000
+# Inputs of at most this many faces are first decimated with fast-simplification (Forstmann's
+# quadric simplifier, with optimal placement and no quality penalty) on the normalised copy; larger
+# ones go through the cascade (its time grows with the input, the cascade's hardly).
+FORSTMANN_MAX_FACES = 1_000_000
+# Its aggressiveness (the growth of its per-pass error threshold): the library's default.
+FORSTMANN_AGGRESSIVENESS = 7.0
+# Its thresholds are absolute, so it runs on a copy of a fixed bbox diagonal (snapped to
+# QUADRIC_GRID): the first of these whose result is within the budget (the larger, the finer its
+# passes; on small coarse meshes its pass limit can stop it above the budget there).
+FORSTMANN_DIAGONALS = (16384.0, 1024.0)
+# A surface with at least this fraction of its interior edges between coplanar faces (normals
+# within COPLANAR_COSINE_GAP of each other: CAD flats) has collapses that cost nothing, which
+# the quadric collapse's planar term finds and Forstmann's passes do not: the collapse runs too.
+FORSTMANN_MAX_COPLANAR = 0.25
+COPLANAR_COSINE_GAP = 1e-6
+# Its lo-poly is kept when the input is not planar (above), it is within the budget, keeps a
+# watertight input watertight, has no flipped face, and its Hausdorff max is at most this many
+# times its mean: a max far above the
+# mean is error concentrated in a few places (a thin CAD fin collapsed, a torn part), and then the
+# quadric collapse runs too and the better of the two (fewer flips, then lower max) is kept.
+FORSTMANN_MAX_OVER_MEAN = 50.0
 # meshoptimizer splits an input of at least this many faces into FAST_SPLIT_PARTS slabs simplified
 # at once (below it a single call is quick, and the locked cuts would take a larger share of the
 # intermediate). A fixed count, not the core count: the same input gives the same lo-poly anywhere.

@@ -1,8 +1,16 @@
-"""Decimation: a meshoptimizer pass to an intermediate size, then quadric edge collapse.
+"""Decimation: Forstmann's quadric simplifier, checked by its measured error, else a quadric
+edge collapse (after a meshoptimizer pass for large inputs).
+
+Inputs of at most constants.FORSTMANN_MAX_FACES faces are first simplified by fast-simplification
+(Sven Forstmann's quadric simplifier: Garland-Heckbert error with optimal placement, in passes of
+a growing error threshold), and that lo-poly is measured against the hi-poly at once; it is kept
+unless the measure shows error concentrated in a few places or flipped faces (constants say
+when), in which case the quadric collapse below runs too and the better result is kept.
 
 The collapse is Garland & Heckbert 1997 ("Surface Simplification Using Quadric Error
 Metrics") as implemented by MeshLab (vcglib) and called through pymeshlab, run on a copy
-normalised to a fixed bbox diagonal (constants.QUADRIC_DIAGONAL says why). Inputs larger than
+normalised to a fixed bbox diagonal (constants.QUADRIC_DIAGONAL says why; Forstmann's
+thresholds are absolute, so it runs on the same copy). Inputs larger than
 max(CASCADE_RATIO x the budget, CASCADE_MIN_FACES) first go through meshoptimizer's simplifier
 (Kapoulkine, meshoptimizer; the same quadric error with vertices kept in place, linear time)
 down to that size: the usual cascade, so the slow collapse with optimal placement only sees a
@@ -15,14 +23,15 @@ points against the hi-poly surface at its closest point.
 """
 from __future__ import annotations
 
+import contextlib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from . import constants as C
 from .errors import GeometryError
-from .mesh import Mesh, drop_bad_faces, drop_unreferenced, is_watertight
+from .mesh import Mesh, drop_bad_faces, drop_unreferenced, edge_topology, is_watertight
 
 
 # Max-error search: a measured error below this fraction of the bound is treated as exact (zero).
@@ -37,6 +46,7 @@ class DecimateOptions:
     keep_watertight: bool = True  # preserve topology so a closed input stays closed
     hausdorff_samples: int = C.HAUSDORFF_SAMPLES  # sample points per direction
     cascade_ratio: float = C.CASCADE_RATIO  # meshoptimizer first, down to this x the budget (0: collapse only)
+    forstmann_max_faces: int = C.FORSTMANN_MAX_FACES  # Forstmann's simplifier first up to this input size (0: never)
 
 
 @dataclass(frozen=True)
@@ -75,12 +85,8 @@ def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True) 
     """
     import pymeshlab
 
-    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
-    centre = 0.5 * (lo + hi)
-    diagonal = float(np.linalg.norm(hi - lo))
-    scale = C.QUADRIC_DIAGONAL / diagonal if diagonal > 0 and math.isfinite(diagonal) else 1.0
+    centre, normalised, scale = _normalised(mesh)
     ms = pymeshlab.MeshSet()
-    normalised = np.round((mesh.positions - centre) * (scale / C.QUADRIC_GRID)) * C.QUADRIC_GRID
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(normalised, dtype=np.float64),
                                face_matrix=np.ascontiguousarray(mesh.faces, dtype=np.int32)))
     ms.meshing_decimation_quadric_edge_collapse(
@@ -99,6 +105,50 @@ def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True) 
     out = ms.current_mesh()
     return Mesh(np.asarray(out.vertex_matrix(), dtype=np.float64) / scale + centre,
                 np.asarray(out.face_matrix(), dtype=np.int64))
+
+
+def _normalised(mesh: Mesh, target_diagonal: float = C.QUADRIC_DIAGONAL) -> tuple[np.ndarray, np.ndarray, float]:
+    """(centre, positions centred, scaled to a bbox diagonal of ``target_diagonal`` and snapped to
+    QUADRIC_GRID, scale): the copy the quadric simplifiers run on, the same whatever the units."""
+    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    diagonal = float(np.linalg.norm(hi - lo))
+    scale = target_diagonal / diagonal if diagonal > 0 and math.isfinite(diagonal) else 1.0
+    return centre, np.round((mesh.positions - centre) * (scale / C.QUADRIC_GRID)) * C.QUADRIC_GRID, scale
+
+
+def forstmann_collapse(mesh: Mesh, target_faces: int) -> Mesh:
+    """fast-simplification (Forstmann's quadric simplifier) to about ``target_faces`` faces, on a
+    normalised copy (_normalised: its error thresholds are absolute) of the first diagonal of
+    constants.FORSTMANN_DIAGONALS that gives at most ``target_faces`` faces (else the last),
+    mapped back to the input's frame. No promise on flips or topology: simplify() checks."""
+    import fast_simplification
+
+    faces_in = np.ascontiguousarray(mesh.faces, dtype=np.int32)
+    for diagonal in C.FORSTMANN_DIAGONALS:
+        centre, normalised, scale = _normalised(mesh, diagonal)
+        points, faces = fast_simplification.simplify(np.ascontiguousarray(normalised), faces_in,
+                                                     target_count=int(target_faces), agg=C.FORSTMANN_AGGRESSIVENESS,
+                                                     preserve_border=True)  # open rims stay, as in the collapse
+        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        if faces.shape[0] <= target_faces:
+            break
+    return Mesh(np.asarray(points, dtype=np.float64) / scale + centre, faces)
+
+
+def coplanar_edge_fraction(mesh: Mesh) -> float:
+    """Fraction of the interior edges (exactly two faces) whose two faces' unit normals agree to
+    within constants.COPLANAR_COSINE_GAP (cosine above 1 - gap); 0 for a mesh without one."""
+    topo = edge_topology(mesh.faces)
+    incidence = topo.face_edges.reshape(-1)
+    order = np.argsort(incidence, kind="stable")
+    edge, face = incidence[order], order // 3
+    pair = (edge[1:] == edge[:-1]) & (topo.valence[edge[:-1]] == 2)
+    if not pair.any():
+        return 0.0
+    n, _ = face_normals(mesh)
+    cos = np.einsum("ij,ij->i", n[face[:-1][pair]], n[face[1:][pair]])
+    return float(np.mean(cos > 1.0 - C.COPLANAR_COSINE_GAP))
 
 
 def fast_simplify(mesh: Mesh, target_faces: int) -> Mesh:
@@ -301,9 +351,20 @@ def _finish(mesh: Mesh) -> Mesh:
 @dataclass(frozen=True)
 class Simplified:
     mesh: Mesh
-    trials: int  # decimations run (more than 1 in max-error mode)
-    hausdorff: tuple[float, float] | None  # (max, mean) already measured by the max-error search
+    trials: int  # decimations run (more than 1 in max-error mode or when Forstmann's was checked and refused)
+    hausdorff: tuple[float, float] | None  # (max, mean) already measured (max-error search, Forstmann check)
     cascade: int | None = None  # faces of the meshoptimizer intermediate, None when there was none
+    flipped: int | None = None  # flipped faces already counted (Forstmann check), None when not
+    method: str = "quadric_collapse"  # what made the mesh: "forstmann", "quadric_collapse", "input" (no decimation)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The hi-poly the error is measured against: a mesh and a queries.HiPolyScene of exactly it (its
+    triangle ids are the mesh's; e.g. the bake's spatially ordered copy, the same surface)."""
+
+    mesh: Mesh
+    scene: object
 
 
 def cascade_size(n_input: int, target: int, options: DecimateOptions) -> int | None:
@@ -314,11 +375,22 @@ def cascade_size(n_input: int, target: int, options: DecimateOptions) -> int | N
     return size if n_input > size else None
 
 
-def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = None) -> Simplified:
+def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = None,
+             reference: Reference | None = None) -> Simplified:
     """Simplify ``hi`` to the budget, or to the smallest budget found that meets ``max_error``.
 
-    Budget mode: meshoptimizer to cascade_size() faces when the input is larger, then one
-    quadric collapse to the budget. When ``watertight_in`` is True and the cascade opened the
+    reference: ``hi`` (or the same surface in another face order) with its scene, to measure
+    candidates against; one is built here when a measure is needed and none is given.
+
+    Budget mode: inputs of at most ``options.forstmann_max_faces`` faces first go through
+    forstmann_collapse, measured at once (its Hausdorff and flips are returned, measure() reuses
+    them); it is kept for a surface that is not planar (coplanar_edge_fraction below
+    FORSTMANN_MAX_COPLANAR), within the budget, watertight when the input is (after close_manifold
+    when it left a non-manifold edge), with no flip and a max at most FORSTMANN_MAX_OVER_MEAN x its
+    mean. Otherwise (and for larger inputs): meshoptimizer to
+    cascade_size() faces when the input is larger, then one quadric collapse to the budget; when
+    a Forstmann result was refused, both are measured and the one with fewer of the report's
+    warnings, then the lower max, is kept (_rank). When ``watertight_in`` is True and the cascade opened the
     mesh (meshoptimizer does not promise to keep a closed manifold closed), the collapse runs
     from ``hi`` itself instead (after close_manifold could not mend it), so a watertight input
     stays watertight whenever MeshLab's topology-preserving collapse alone would keep it so.
@@ -346,16 +418,69 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
                 return hi
         return mid
 
-    if options.max_error is None:
+    with contextlib.ExitStack() as stack:
+        def judge(lo: Mesh) -> tuple[tuple[float, float], int]:
+            nonlocal reference
+            if reference is None:
+                reference = Reference(hi, stack.enter_context(_scene(hi)))
+            return _quality(reference, lo, options.hausdorff_samples)
+
+        if options.max_error is not None:
+            if reference is None:
+                reference = Reference(hi, stack.enter_context(_scene(hi)))
+            lo, h, source = _search_budget(hi, reference.scene, options, collapse, intermediate)
+            return Simplified(lo, trials[0], h, None if source is hi else source.n_triangles,
+                              method="input" if lo is hi else "quadric_collapse")
+
         target = budget(n_in, options)
+        if target >= n_in:
+            return Simplified(hi, 0, None, None, method="input")
+        fast = None
+        if n_in <= options.forstmann_max_faces:
+            trials[0] += 1
+            lo = _finish(forstmann_collapse(hi, target))
+            closed = not (watertight_in and options.keep_watertight) or is_watertight(lo.positions, lo.faces)
+            if not closed and lo.n_triangles:  # it too leaves the odd non-manifold edge: mended as the cascade's
+                lo = close_manifold(lo)
+                closed = is_watertight(lo.positions, lo.faces)
+            if lo.n_triangles and lo.n_triangles <= target and closed:
+                h, flips = judge(lo)
+                fast = Simplified(lo, trials[0], h, None, flips, "forstmann")
+                if (flips == 0 and h[0] <= C.FORSTMANN_MAX_OVER_MEAN * h[1]
+                        and coplanar_edge_fraction(hi) < C.FORSTMANN_MAX_COPLANAR):
+                    return fast
         size = cascade_size(n_in, target, options)
         source = hi if size is None else intermediate(size)
         lo = collapse(source, target)
-        return Simplified(lo, trials[0], None, None if source is hi else source.n_triangles)
+        slow = Simplified(lo, trials[0], None, None if source is hi else source.n_triangles)
+        if fast is None:
+            return slow
+        h, flips = judge(lo)
+        slow = replace(slow, hausdorff=h, flipped=flips)
+        best = fast if _rank(fast) < _rank(slow) else slow
+        return replace(best, trials=trials[0])
 
-    with _scene(hi) as hi_scene:
-        lo, h, source = _search_budget(hi, hi_scene, options, collapse, intermediate)
-    return Simplified(lo, trials[0], h, None if source is hi else source.n_triangles)
+
+def _rank(candidate: Simplified) -> tuple[int, float]:
+    """Order of two measured candidates: fewer of the report's warnings (flips, Hausdorff max; see
+    DecimationReport.warnings), then the lower Hausdorff max."""
+    (h_max, _), flips = candidate.hausdorff, candidate.flipped
+    warned = int(flips > C.WARN_FLIPPED_FRACTION * candidate.mesh.n_triangles) + int(h_max > C.WARN_HAUSDORFF_MAX)
+    return warned, h_max
+
+
+def _quality(reference: Reference, lo: Mesh, samples: int) -> tuple[tuple[float, float], int]:
+    """((Hausdorff max, mean), flipped faces) of ``lo`` against the reference: one closest-point
+    call on the hi-poly for the lo samples and the lo centroids (a scene without its ray BVH builds
+    one per call, the cost that grows with the hi-poly)."""
+    from .queries import ClosestHits
+
+    centroids = lo.positions[lo.faces].mean(axis=1)
+    lo_samples = surface_samples(lo, samples)
+    hits = reference.scene.closest(np.concatenate([lo_samples, centroids]))
+    k = lo_samples.shape[0]
+    at_centroids = ClosestHits(hits.valid[k:], hits.triangle[k:], hits.bary[k:], hits.point[k:], hits.distance[k:])
+    return _symmetric(reference.mesh, lo, samples, hits.distance[:k]), _flipped(reference.mesh, lo, at_centroids)
 
 
 def _search_budget(hi: Mesh, hi_scene, options: DecimateOptions, collapse, intermediate):
@@ -408,37 +533,34 @@ def _search_budget(hi: Mesh, hi_scene, options: DecimateOptions, collapse, inter
 
 def measure(hi: Mesh, simplified: Simplified, watertight_in: bool, options: DecimateOptions,
             hi_scene=None) -> DecimationReport:
-    """Quality of a simplification: Hausdorff (reused from the search when known), flips, watertightness.
+    """Quality of a simplification: Hausdorff and flips (reused from simplify() when it measured
+    them), watertightness.
 
     hi: the hi-poly (faces of any integer type); hi_scene: a queries.HiPolyScene of exactly
     ``hi`` (its triangle ids are ``hi``'s) to reuse for the closest points, e.g. the bake's (one
-    is built here, and closed again, when None).
+    is built here, and closed again, when needed and None).
     """
     lo = simplified.mesh
     if lo.n_triangles == 0:
         raise GeometryError("decimation removed every face")
-    if hi_scene is None:
+    if simplified.hausdorff is not None and simplified.flipped is not None:
+        h, flips = simplified.hausdorff, simplified.flipped
+    elif hi_scene is None:
         with _scene(hi) as own:
             return measure(hi, simplified, watertight_in, options, own)
-    from .queries import ClosestHits
-
-    # One closest-point call on the hi-poly for the lo samples and the lo centroids (a scene without
-    # its ray BVH builds one per call, the cost that grows with the hi-poly).
-    centroids = lo.positions[lo.faces].mean(axis=1)
-    lo_samples = surface_samples(lo, options.hausdorff_samples) if simplified.hausdorff is None else np.zeros((0, 3))
-    hits = hi_scene.closest(np.concatenate([lo_samples, centroids]))
-    k = lo_samples.shape[0]
-    at_centroids = ClosestHits(hits.valid[k:], hits.triangle[k:], hits.bary[k:], hits.point[k:], hits.distance[k:])
-    h_max, h_mean = simplified.hausdorff or _symmetric(hi, lo, options.hausdorff_samples, hits.distance[:k])
+    elif simplified.hausdorff is None:
+        h, flips = _quality(Reference(hi, hi_scene), lo, options.hausdorff_samples)
+    else:  # the max-error search measured the Hausdorff: only the flips are left
+        h, flips = simplified.hausdorff, _flipped(hi, lo, hi_scene.closest(lo.positions[lo.faces].mean(axis=1)))
     watertight_out = is_watertight(lo.positions, lo.faces) if watertight_in else False
     if watertight_in and options.keep_watertight and not watertight_out:
         raise GeometryError("decimation opened a watertight mesh")
     return DecimationReport(
         input_triangles=hi.n_triangles,
         output_triangles=lo.n_triangles,
-        hausdorff_max=float(h_max),
-        hausdorff_mean=float(h_mean),
-        flipped_faces=_flipped(hi, lo, at_centroids),
+        hausdorff_max=float(h[0]),
+        hausdorff_mean=float(h[1]),
+        flipped_faces=int(flips),
         watertight_in=bool(watertight_in),
         watertight_out=bool(watertight_out),
         trials=simplified.trials,

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+import pipeline.constants as C
 from pipeline.decimate import DecimateOptions, count_flipped, decimate, hausdorff
 from pipeline.mesh import Mesh, clean_mesh
 from tests.shapes import icosphere
@@ -96,10 +97,10 @@ def test_cascade_keeps_a_closed_mesh_closed_and_close(sphere, monkeypatch):
     from pipeline.decimate import simplify
 
     monkeypatch.setattr(C, "CASCADE_MIN_FACES", 2000)
-    options = DecimateOptions(target_triangles=800, hausdorff_samples=30_000)
+    options = DecimateOptions(target_triangles=800, hausdorff_samples=30_000, forstmann_max_faces=0)
     cascaded = simplify(sphere, options, watertight_in=True)
     assert cascaded.cascade is not None and 3000 <= cascaded.cascade <= 3300  # 4 x 800, meshoptimizer's count
-    direct = simplify(sphere, DecimateOptions(target_triangles=800, cascade_ratio=0), watertight_in=True)
+    direct = simplify(sphere, DecimateOptions(target_triangles=800, cascade_ratio=0, forstmann_max_faces=0), watertight_in=True)
     assert direct.cascade is None
     assert abs(cascaded.mesh.n_triangles - 800) <= 4
     h_cascade, h_direct = hausdorff(sphere, cascaded.mesh, 30_000), hausdorff(sphere, direct.mesh, 30_000)
@@ -172,7 +173,7 @@ def test_cascade_mends_the_non_manifold_edges_meshoptimizer_leaves(monkeypatch):
     mid = fast_simplify(hi, 10_000)
     assert not is_watertight(mid.positions, mid.faces)
     monkeypatch.setattr(C, "CASCADE_MIN_FACES", 10_000)
-    result = simplify(hi, DecimateOptions(target_triangles=2000), watertight_in=True)
+    result = simplify(hi, DecimateOptions(target_triangles=2000, forstmann_max_faces=0), watertight_in=True)
     assert result.cascade is not None and abs(result.cascade - mid.n_triangles) <= 8  # mended, not dropped
     assert is_watertight(result.mesh.positions, result.mesh.faces)
     assert hausdorff(hi, result.mesh, 20_000)[0] < 0.01
@@ -190,8 +191,52 @@ def test_split_meshoptimizer_pass_is_one_closed_mesh(monkeypatch):
     assert sorted(np.concatenate(parts).tolist()) == list(range(hi.n_triangles))
     monkeypatch.setattr(C, "CASCADE_MIN_FACES", 20_000)
     monkeypatch.setattr(C, "FAST_SPLIT_MIN_FACES", 10_000)
-    result = simplify(hi, DecimateOptions(target_triangles=2000), watertight_in=True)
+    result = simplify(hi, DecimateOptions(target_triangles=2000, forstmann_max_faces=0), watertight_in=True)
     assert result.cascade is not None and 19_000 <= result.cascade <= 20_100
     assert is_watertight(result.mesh.positions, result.mesh.faces)
     assert signed_volume(result.mesh) > 0 and signed_volume(hi) > 0
     assert hausdorff(hi, result.mesh, 20_000)[0] < 0.01
+
+
+def test_forstmann_result_is_kept_when_its_error_is_spread_and_reused_by_measure(sphere):
+    from pipeline.decimate import measure, simplify
+
+    options = DecimateOptions(target_triangles=800, hausdorff_samples=20_000)
+    result = simplify(sphere, options, watertight_in=True)
+    assert result.method == "forstmann" and result.trials == 1 and result.cascade is None
+    assert result.mesh.n_triangles <= 800 and result.flipped == 0
+    h_max, h_mean = result.hausdorff
+    assert 0 < h_max <= C.FORSTMANN_MAX_OVER_MEAN * h_mean
+    assert result.hausdorff == pytest.approx(hausdorff(sphere, result.mesh, 20_000), rel=1e-9)
+    rep = measure(sphere, result, True, options)
+    assert (rep.hausdorff_max, rep.hausdorff_mean, rep.flipped_faces) == (h_max, h_mean, 0) and rep.watertight_out
+
+
+def test_concentrated_forstmann_error_runs_the_collapse_and_keeps_the_better(sphere, monkeypatch):
+    from pipeline.decimate import simplify
+
+    options = DecimateOptions(target_triangles=800, hausdorff_samples=20_000)
+    fast = simplify(sphere, options, watertight_in=True)
+    slow = simplify(sphere, DecimateOptions(target_triangles=800, hausdorff_samples=20_000, forstmann_max_faces=0),
+                    watertight_in=True)
+    monkeypatch.setattr(C, "FORSTMANN_MAX_OVER_MEAN", 1.0)  # every max is above its mean: always escalate
+    both = simplify(sphere, options, watertight_in=True)
+    assert both.trials == 2
+    h_slow = hausdorff(sphere, slow.mesh, 20_000)
+    expected = fast if fast.hausdorff[0] < h_slow[0] else slow  # neither warns: the lower max
+    assert both.method == expected.method and np.array_equal(both.mesh.faces, expected.mesh.faces)
+    assert both.hausdorff[0] == pytest.approx(min(fast.hausdorff[0], h_slow[0]), rel=1e-9)
+
+
+def test_forstmann_path_does_not_depend_on_units():
+    from pipeline.decimate import simplify
+
+    hi = _asset("armadillo")
+    runs = []
+    for scale in (0.01, 1.0, 100.0):
+        scaled = Mesh(hi.positions * scale, hi.faces)
+        r = simplify(scaled, DecimateOptions(target_triangles=5000, hausdorff_samples=30_000), watertight_in=True)
+        assert r.method == "forstmann"
+        runs.append(r.hausdorff)
+    maxima, means = np.array(runs).T
+    assert maxima.max() <= 1.05 * maxima.min() and means.max() <= 1.05 * means.min()

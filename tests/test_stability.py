@@ -279,11 +279,9 @@ def test_max_error_search_decimates_a_mesh_below_the_first_guess(bound):
     assert a.hausdorff == b.hausdorff and np.array_equal(a.mesh.positions, b.mesh.positions)  # deterministic
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known: quadric collapse with qualitythr=0.3 (pipeline/decimate.py) on a thin closed shell: the 1e-3 "
-    "side walls are slivers, the quality penalty steers collapses across the sheets; 320 -> 160 faces "
-    "gives Hausdorff 5.9 % of the diagonal (0.8 % at 240; 0.78 % at 160 with qualitythr=0)"))
 def test_thin_shell_halves_within_two_percent():
+    # Forstmann's simplifier keeps the two sheets apart at 160 of 320 faces (the quadric collapse
+    # with its quality penalty steered collapses across them: 5.9 % of the diagonal)
     hi, _ = clean_mesh(*case("thin_shell").build())
     lo = simplify(hi, DecimateOptions(hi.n_triangles // 2, hausdorff_samples=20_000)).mesh
     from pipeline.decimate import hausdorff
