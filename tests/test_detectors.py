@@ -1,4 +1,4 @@
-"""Every detector of validator/detectors.py on a clean and a bad case (OpenUSD checker style).
+"""Every detector of validator/detectors/ on a clean and a bad case (OpenUSD checker style).
 
 Clean cases are the assets of the test library (tests/test_validate.py builds it once per
 session); bad cases are the broken copies of scripts/make_broken_builds.py, a validator config

@@ -26,51 +26,6 @@ if TYPE_CHECKING:  # pipeline.queries loads the compiled kernels: imported where
     from pipeline.queries import RayHits
 
 
-@dataclass(frozen=True)
-class Finding:
-    """One measurement of a detector against its threshold."""
-
-    detector: str  # the detector's name
-    artifact: str  # stable short name of the artifact this measurement targets
-    view: str | None  # the view it was measured in; None for files / texels / geometry
-    measure: str  # what ``value`` is
-    value: float
-    threshold: float
-    op: str  # "<=" passes when value <= threshold, ">=" when value >= threshold
-    message: str = ""
-    details: dict | None = None
-
-    @property
-    def failed(self) -> bool:
-        v = float(self.value)
-        if not np.isfinite(v):
-            return True
-        return not (v <= self.threshold if self.op == "<=" else v >= self.threshold)
-
-    def as_dict(self) -> dict:
-        return {"detector": self.detector, "artifact": self.artifact, "view": self.view, "measure": self.measure,
-                "value": _plain(self.value), "threshold": _plain(self.threshold), "op": self.op,
-                "failed": self.failed, "message": self.message, "details": _plain(self.details or {})}
-
-
-def _plain(v):
-    """JSON-safe copy (numpy scalars / arrays -> Python, NaN/Inf -> strings)."""
-    if isinstance(v, dict):
-        return {str(k): _plain(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _plain(v.tolist())
-    if isinstance(v, (np.bool_, bool)):
-        return bool(v)
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        f = float(v)
-        return f if np.isfinite(f) else str(f)
-    return v
-
-
 class AssetContext:
     """Lazily derived data of one asset (see the module docstring). Not thread-safe."""
 
@@ -519,4 +474,4 @@ class TexelProbe:
         return self._truth
 
 
-__all__ = ["AssetContext", "Finding", "TexelProbe"]
+__all__ = ["AssetContext", "TexelProbe"]

@@ -107,6 +107,22 @@ def manifold_edges(faces: np.ndarray) -> Edges:
     return Edges(verts, fcs, slots, int((counts == 1).sum()), int((counts > 2).sum() + (~consistent).sum()))
 
 
+def boundary_length(points: np.ndarray, faces: np.ndarray) -> tuple[float, int, float]:
+    """(total length of the edges used by one face only, non-manifold or inconsistently wound
+    edges (Edges.other), surface area) of a triangle mesh."""
+    e = manifold_edges(faces)
+    f = np.asarray(faces)
+    a, b = f.reshape(-1), f[:, [1, 2, 0]].reshape(-1)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = lo * (int(f.max()) + 1) + hi
+    _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+    once = counts[inv] == 1
+    p = np.asarray(points, np.float64)
+    length = float(np.linalg.norm(p[a[once]] - p[b[once]], axis=1).sum())
+    _, area2 = face_normals(p[f])
+    return length, e.other, float(area2.sum() / 2.0)
+
+
 def uv_charts(faces: np.ndarray, corner_uvs: np.ndarray, edges: Edges | None = None, tol: float = 1e-7
               ) -> np.ndarray:
     """(m,) chart id per face: faces joined across edges whose two corners have the same uvs on both sides."""
@@ -313,4 +329,5 @@ def tessellate(corner_arrays: list[np.ndarray], level: int) -> tuple[list[np.nda
 
 
 __all__ = ["unit", "angle_deg", "face_normals", "interpolate", "decode_tangent_space", "Edges", "manifold_edges",
+           "boundary_length",
            "uv_charts", "texel_uv", "uv_barycentrics", "bilinear", "uv_triangle_ids", "tessellate"]

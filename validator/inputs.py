@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import geometry as G
 from .scene import Light, Material, RenderMesh, read_image
 
 CUBE_FACES = ("px", "nx", "py", "ny", "pz", "nz")  # OpenGL order +X -X +Y -Y +Z -Z
@@ -499,9 +500,7 @@ def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str
     cn = corner_normals(mesh, NormalsOptions(float(crease_angle)))
     normals32 = cn.normals.astype(np.float32)
     render = welded_render_mesh(mesh.positions, mesh.faces, cn.normals, cn.smooth_group)
-    from .detectors import Topology
-
-    boundary, non_manifold, _ = Topology.boundary_length(mesh.positions, mesh.faces)
+    boundary, non_manifold, _ = G.boundary_length(mesh.positions, mesh.faces)
     if root is not None:
         try:
             root.mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .context import _plain
+from .findings import json_safe
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
@@ -146,7 +146,7 @@ def render_html(report) -> str:
 def write_report(report, report_dir: Path) -> None:
     report_dir = Path(report_dir)
     report_dir.mkdir(parents=True, exist_ok=True)
-    _atomic_text(report_dir / "report.json", json.dumps(_plain(report.as_dict()), indent=1, sort_keys=True) + "\n")
+    _atomic_text(report_dir / "report.json", json.dumps(json_safe(report.as_dict()), indent=1, sort_keys=True) + "\n")
     _atomic_text(report_dir / "index.html", render_html(report))
 
 

@@ -10,7 +10,7 @@ Public API::
 Per asset (validator/inputs.py reads it back from files only): choose the effects from its
 settings, material and scene (validator/selection.py), render reference (hi-poly, no maps) and
 candidate (lo-poly + maps) from ``config.views`` at ``config.size``², run every detector of
-validator/detectors.py that applies, measure what the skipped effects would have cost, and give
+validator/detectors/ that applies, measure what the skipped effects would have cost, and give
 the verdict: "fail" when any finding fails (or the asset cannot be validated: not built,
 unreadable USD, hi-poly reference missing, a detector raising), else "pass". With
 ``report_dir`` the HTML page, report.json and the PNGs are written there (validator/report.py).
@@ -26,8 +26,9 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .context import AssetContext, Finding
+from .context import AssetContext
 from .detectors import all_detectors, view_flip
+from .findings import Finding
 from .inputs import load_asset
 from .thresholds import ValidateConfig, as_config
 
@@ -97,8 +98,6 @@ class ValidationReport:
         return [f for a in self.assets.values() for f in a.failures()]
 
     def as_dict(self) -> dict:
-        from .detectors import all_detectors
-
         return {"tool": "lopoly validate", "out_dir": self.out_dir, "passed": self.passed,
                 "summary": {n: a.verdict for n, a in self.assets.items()}, "total_s": round(self.total_s, 3),
                 "renderer": self.renderer_info, "config": self.config.as_dict(),

@@ -1,0 +1,52 @@
+"""The detector protocol: a Detector names the artifacts it can find and turns an asset into Findings.
+
+A detector is a small class with a ``name`` (the key of ``[validate] disabled_detectors`` and of
+its thresholds in ValidateConfig), a one-paragraph ``description``, the ``artifacts`` it can name,
+``applies(ctx)`` (None, or the reason it is skipped for this asset) and ``check(ctx)``, which
+returns Findings: a measured value against a threshold, each naming the artifact it targets and
+the view it was measured in (None for file / texel / geometry checks). ``ctx`` is the asset's
+validator.context.AssetContext.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from ..findings import Finding
+
+if TYPE_CHECKING:
+    from ..context import AssetContext
+
+
+class Detector:
+    name = ""
+    description = ""
+    artifacts: tuple[str, ...] = ()
+
+    def applies(self, ctx: AssetContext) -> str | None:
+        """None when the detector applies to this asset, else why it is skipped."""
+        return None
+
+    def check(self, ctx: AssetContext) -> list[Finding]:
+        raise NotImplementedError
+
+    def finding(self, artifact: str, view, measure: str, value, threshold, op: str = "<=", message: str = "",
+                **details) -> Finding:
+        return Finding(self.name, artifact, view, measure, float(value), float(threshold), op, message,
+                       details or None)
+
+    def info(self) -> dict:
+        return {"name": self.name, "description": self.description, "artifacts": list(self.artifacts)}
+
+
+def weighted_fraction(mask: np.ndarray, weights: np.ndarray | None = None) -> float:
+    """Share of ``weights`` (uniform when None) where ``mask`` holds; 0 for empty input."""
+    mask = np.asarray(mask, bool)
+    if mask.size == 0:
+        return 0.0
+    if weights is None:
+        return float(mask.mean())
+    w = np.asarray(weights, np.float64)
+    s = w.sum()
+    return float((w * mask).sum() / s) if s > 0 else 0.0

@@ -1,0 +1,184 @@
+"""Geometry detectors: the exported lo-poly's tangents, normal splits, topology and winding."""
+from __future__ import annotations
+
+import numpy as np
+
+from .. import geometry as G
+from .base import Detector, weighted_fraction
+
+
+class TangentFrames(Detector):
+    name = "tangent_frames"
+    description = ("The USD tangents against the geometry they claim to describe: each corner's bitangent sign "
+                   "must equal the handedness of its triangle's uv mapping (sign of (N x T) . dP/dv) and its "
+                   "tangent must point along +u (T . dP/du > 0); w must be exactly +-1 and T unit and "
+                   "orthogonal to N. Measured as fractions of the mapped area.")
+    artifacts = ("tangent_handedness", "tangent_direction")
+
+    def applies(self, ctx):
+        if ctx.corner("corner_tangents") is None or ctx.corner("corner_uvs") is None:
+            return "no tangents / uvs"
+        return None
+
+    def check(self, ctx):
+        cfg = ctx.config
+        P = ctx.corner_positions
+        uv = ctx.corner("corner_uvs")
+        tan = ctx.corner("corner_tangents")
+        N = ctx.corner("corner_normals")
+        J, good = G.uv_jacobians(P, uv)
+        dpdu, dpdv = J[..., 0], J[..., 1]
+        _, area2 = G.face_normals(P)
+        T = tan[..., :3]
+        w = tan[..., 3]
+        b_geo = G.unit(dpdv)[0][:, None, :]
+        u_geo = G.unit(dpdu)[0][:, None, :]
+        nxt = G.unit(np.cross(N, T))[0]
+        hand = np.einsum("mck,mck->mc", nxt, np.broadcast_to(b_geo, nxt.shape))
+        along = np.einsum("mck,mck->mc", G.unit(T)[0], np.broadcast_to(u_geo, T.shape))
+        decided_h = good[:, None] & (np.abs(hand) > 0.2)
+        decided_u = good[:, None] & (np.abs(along) > 0.2)
+        bad_h = decided_h & (np.sign(hand) != np.sign(w))
+        bad_u = decided_u & (along < 0)
+        bad_w = ~np.isin(w, (-1.0, 1.0))
+        tl = np.linalg.norm(T, axis=-1)
+        bad_t = (np.abs(tl - 1.0) > 1e-2) | (np.abs(np.einsum("mck,mck->mc", G.unit(T)[0], N)) > 0.1)
+        wgt = np.repeat(area2[:, None], 3, 1)
+        out = [
+            self.finding("tangent_handedness", None, "area fraction of corners whose sign disagrees with the uv "
+                         "handedness", weighted_fraction(bad_h | bad_w, wgt), cfg.tangent_bad_area_fraction,
+                         message=f"{int(bad_h.any(1).sum())} triangles, {int(bad_w.sum())} corners with w not +-1",
+                         triangles=int(bad_h.any(1).sum())),
+            self.finding("tangent_direction", None, "area fraction of corners whose tangent is not along +u or not "
+                         "a unit vector orthogonal to N", weighted_fraction(bad_u | bad_t, wgt), cfg.tangent_bad_area_fraction,
+                         message=f"{int(bad_u.any(1).sum())} triangles against +u, {int(bad_t.sum())} corners "
+                         "not unit / orthogonal", triangles=int(bad_u.any(1).sum())),
+        ]
+        return out
+
+
+class CreaseSplits(Detector):
+    name = "crease_splits"
+    description = ("The USD normals' split structure against settings.crease_angle (the rule the pipeline "
+                   "promises): across an edge clearly flatter than the crease angle the two faces must share "
+                   "their corner normals (else: faceting, an extra split); across an edge clearly sharper they "
+                   "must differ wherever the faces are not joined around the vertex through smooth edges (else: "
+                   "a missing split — normals averaged over a hard edge). Edges within crease_margin_deg of the "
+                   "angle are not judged. Fractions of edge length.")
+    artifacts = ("missing_crease_split", "extra_crease_split")
+
+    def applies(self, ctx):
+        if ctx.corner("corner_normals") is None:
+            return "no normals"
+        return None
+
+    def check(self, ctx):
+        from scipy.sparse import coo_matrix
+        from scipy.sparse.csgraph import connected_components
+
+        cfg = ctx.config
+        crease = float(ctx.settings.get("crease_angle", 40.0))
+        e = ctx.edges
+        N = ctx.corner("corner_normals")
+        fn, _ = G.face_normals(ctx.corner_positions)
+        f0, f1 = e.faces[:, 0], e.faces[:, 1]
+        dihedral = G.angle_deg(fn[f0], fn[f1])
+        smooth = dihedral < crease - cfg.crease_margin_deg
+        hard = dihedral > crease + cfg.crease_margin_deg
+        p = ctx.points
+        length = np.linalg.norm(p[e.verts[:, 1]] - p[e.verts[:, 0]], axis=1)
+        split = np.stack([G.angle_deg(N[f0, e.slots[:, 0, k]], N[f1, e.slots[:, 1, k]]) > cfg.crease_split_deg
+                          for k in range(2)], 1)  # (e, 2) per endpoint
+        extra = smooth & split.any(1)
+        # corners joined around a vertex through edges that are not clearly hard
+        m = ctx.faces.shape[0]
+        soft = np.flatnonzero(~hard)
+        rows = np.concatenate([f0[soft] * 3 + e.slots[soft, 0, k] for k in range(2)])
+        cols = np.concatenate([f1[soft] * 3 + e.slots[soft, 1, k] for k in range(2)])
+        g = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(3 * m, 3 * m))
+        group = connected_components(g, directed=False)[1]
+        need = np.stack([group[f0 * 3 + e.slots[:, 0, k]] != group[f1 * 3 + e.slots[:, 1, k]] for k in range(2)], 1)
+        need &= hard[:, None]
+        missing = need & ~split
+        w_need = (need * length[:, None]).sum()
+        f_missing = float((missing * length[:, None]).sum() / w_need) if w_need > 0 else 0.0
+        w_smooth = (smooth * length).sum()
+        f_extra = float((extra * length).sum() / w_smooth) if w_smooth > 0 else 0.0
+        return [
+            self.finding("missing_crease_split", None, "fraction of required hard-edge splits that are smooth",
+                         f_missing, cfg.crease_missing_fraction,
+                         message=f"{int(missing.any(1).sum())} of {int(need.any(1).sum())} hard edges smooth "
+                         f"(crease angle {crease:g} deg)", hard_edges=int(hard.sum()),
+                         missing_edges=int(missing.any(1).sum())),
+            self.finding("extra_crease_split", None, "fraction of smooth-edge length with split normals", f_extra,
+                         cfg.crease_extra_fraction,
+                         message=f"{int(extra.sum())} of {int(smooth.sum())} smooth edges split",
+                         split_edges=int(extra.sum()), smooth_edges=int(smooth.sum())),
+        ]
+
+
+class Topology(Detector):
+    name = "topology"
+    description = ("Open boundaries and non-manifold edges of the exported lo-poly against the hi-poly it "
+                   "replaces: decimation keeps a closed mesh closed, so boundary length the hi-poly does not "
+                   "have means missing faces or cracks (measured as extra boundary length / sqrt(surface "
+                   "area)), and edges shared by more than two faces or by two faces wound the same way are "
+                   "new non-manifold edges.")
+    artifacts = ("missing_faces", "non_manifold")
+
+    def check(self, ctx):
+        cfg = ctx.config
+        L_lo, other_lo, area = G.boundary_length(ctx.points, ctx.faces)
+        out = []
+        ref = ctx.reference
+        if ref is not None:
+            L_hi, other_hi = ref.boundary_length, ref.non_manifold
+        else:
+            L_hi, other_hi = 0.0, 0
+        extra = max(L_lo - L_hi, 0.0) / max(np.sqrt(area), 1e-12)
+        out.append(self.finding("missing_faces", None, "boundary length beyond the hi-poly's / sqrt(area)", extra,
+                                cfg.boundary_extra_max, message=f"lo-poly boundary {L_lo:.4g}, hi-poly {L_hi:.4g}",
+                                lo_boundary=L_lo, hi_boundary=L_hi))
+        out.append(self.finding("non_manifold", None, "non-manifold / inconsistently wound edges beyond the "
+                                "hi-poly's", max(other_lo - other_hi, 0), cfg.non_manifold_extra_max,
+                                message=f"lo-poly {other_lo}, hi-poly {other_hi}"))
+        return out
+
+
+class FaceWinding(Detector):
+    name = "face_winding"
+    description = ("Each lo-poly face's winding (counter-clockwise = front, the USD's rightHanded orientation) "
+                   "against its own corner normals and against the hi-poly surface it approximates (the face "
+                   "normal of the hi-poly triangle nearest its centroid along +- its corner normals, within 5 % "
+                   "of the diagonal). Back-face culling hides a flipped face in any "
+                   "engine. Fractions of the surface area.")
+    artifacts = ("flipped_faces",)
+
+    def check(self, ctx):
+        cfg = ctx.config
+        fn, area2 = G.face_normals(ctx.corner_positions)
+        out = []
+        N = ctx.corner("corner_normals")
+        if N is not None:
+            own = np.einsum("mk,mk->m", fn, N.mean(axis=1)) < 0
+            out.append(self.finding("flipped_faces", None, "area fraction wound against their own normals",
+                                    weighted_fraction(own, area2), cfg.winding_own_fraction, message=f"{int(own.sum())} faces",
+                                    faces=int(own.sum())))
+        ref = ctx.reference
+        if ref is not None and N is not None:
+            # the hi-poly triangle under each face: the nearer hit of rays from the centroid along
+            # +-(mean corner normal) (ctx.face_rays)
+            ok = ctx.face_rays[2]
+            up, down = ctx.face_hits
+            pick_up = up.hit & (~down.hit | (up.t <= down.t))
+            tri = np.where(pick_up, up.triangle, np.where(down.hit, down.triangle, -1))
+            tri = np.where(ok, tri, -1)
+            found = tri >= 0
+            hfn, _ = G.face_normals(ref.positions[ref.faces[tri[found]]])
+            vs_hi = np.zeros(len(fn), bool)
+            vs_hi[found] = np.einsum("mk,mk->m", fn[found], hfn) < -0.25
+            out.append(self.finding("flipped_faces", None, "area fraction facing against the hi-poly",
+                                    weighted_fraction(vs_hi, area2), cfg.winding_hi_fraction, message=f"{int(vs_hi.sum())} faces "
+                                    f"({int((~found).sum())} with no hi-poly surface within 5 % of the diagonal)",
+                                    faces=int(vs_hi.sum())))
+        return out

@@ -1,0 +1,306 @@
+"""Render detectors: the candidate (lo-poly + maps) against the hi-poly reference, view by view."""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .. import geometry as G
+from ..metrics import erode, flip, grow, nan_pixels, silhouette_iou
+from .base import Detector
+
+if TYPE_CHECKING:
+    from ..context import AssetContext
+
+
+def view_flip(ctx: AssetContext, view: str) -> dict:
+    """FLIP of (reference, candidate) in a view, memoised on the context (the report shows its map)."""
+    key = ("flip", view)
+    if key not in ctx._renders:
+        ref, cand = ctx.render(view, "ref"), ctx.render(view, "cand")
+        with ctx.timed("flip"):
+            asset = ref.mask | cand.mask
+            ground_edge = ((ref.ground >= 0.5) != (cand.ground >= 0.5)) & ~asset
+            ctx._renders[key] = flip(ref.color, cand.color, asset, ignore=ground_edge)
+    return ctx._renders[key]
+
+
+class _NeedsReference(Detector):
+    def applies(self, ctx):
+        return None if ctx.reference is not None else (ctx.reference_error or "no hi-poly reference")
+
+
+class ImageMetrics(_NeedsReference):
+    name = "image_metrics"
+    description = ("Per view, reference (hi-poly, same lights / material / camera, no maps) vs candidate "
+                   "(lo-poly + its maps, the chosen effects): NVIDIA FLIP mean over the asset's pixels on "
+                   "tone-mapped sRGB images, and NaN / Inf pixels in either render.")
+    artifacts = ("flip_error", "nan_pixels")
+
+    def check(self, ctx):
+        cfg = ctx.config
+        out = []
+        for v in ctx.views:
+            f = view_flip(ctx, v.name)
+            out.append(self.finding("flip_error", v.name, "FLIP mean over the asset", f["mean_asset"],
+                                    cfg.flip_mean_max, message=f"p95 {f['p95_asset']:.3f}, frame mean "
+                                    f"{f['mean_frame']:.4f}", p95=f["p95_asset"], frame_mean=f["mean_frame"]))
+            n = nan_pixels(ctx.render(v.name, "cand").color) + nan_pixels(ctx.render(v.name, "ref").color)
+            out.append(self.finding("nan_pixels", v.name, "NaN / Inf pixels", n, cfg.nan_pixels_max))
+        return out
+
+
+class Silhouette(_NeedsReference):
+    name = "silhouette"
+    description = ("Per view, the candidate's coverage against the reference's: intersection over union, and "
+                   "holes — reference pixels the candidate leaves uncovered (flipped faces culled, missing faces, "
+                   "cracks) that are enclosed by the candidate's coverage or lie deep (3 x hole_erode_px) inside "
+                   "the reference, so a silhouette that decimation moved does not count.")
+    artifacts = ("silhouette_mismatch", "silhouette_holes")
+
+    def check(self, ctx):
+        from scipy import ndimage
+
+        cfg = ctx.config
+        out = []
+        for v in ctx.views:
+            ref, cand = ctx.render(v.name, "ref"), ctx.render(v.name, "cand")
+            iou = silhouette_iou(ref.mask, cand.mask)
+            inner = erode(ref.mask, cfg.hole_erode_px)
+            # a hole is enclosed by the candidate's coverage, or lies deep inside the reference
+            # (a silhouette that decimation moved by a few pixels is neither). Depth is not used:
+            # at grazing views a lo-poly under a relief (drawn by parallax) is far "behind" the
+            # hi-poly along the ray without being a hole; missing faces are judged by Topology.
+            enclosed = ndimage.binary_fill_holes(cand.mask)
+            deep = erode(ref.mask, 3 * cfg.hole_erode_px)
+            hole = inner & ~cand.mask & (enclosed | deep)
+            frac = float(hole.sum() / max(inner.sum(), 1))
+            out.append(self.finding("silhouette_mismatch", v.name, "silhouette IoU", iou, cfg.silhouette_iou_min,
+                                    op=">="))
+            out.append(self.finding("silhouette_holes", v.name, "fraction of the reference seen through",
+                                    frac, cfg.hole_fraction, message=f"{int(hole.sum())} px", pixels=int(hole.sum())))
+        return out
+
+
+def shifted_min_angle(cand: np.ndarray, ref: np.ndarray, ref_mask: np.ndarray, judged: np.ndarray, shift: int,
+                      good_deg: float = 0.0) -> np.ndarray:
+    """Degrees from each judged candidate normal to the nearest reference normal within ``shift`` pixels.
+
+    cand, ref: (h, w, 3) normals; ref_mask: (h, w) where the reference has surface; judged: (h, w)
+    pixels to report. Returns the angles at the judged pixels (row-major order). Pixels whose
+    unshifted angle is already <= good_deg keep it (the shifts are searched for the others only).
+    """
+    h, w = judged.shape
+    ys, xs = np.nonzero(judged)
+    best = G.angle_deg(cand[ys, xs].reshape(-1, 3), ref[ys, xs].reshape(-1, 3))
+    todo = np.flatnonzero(best > good_deg)
+    if todo.size == 0 or shift <= 0:
+        return best
+    ys, xs = ys[todo], xs[todo]
+    c = cand[ys, xs].reshape(-1, 3)
+    for dy in range(-shift, shift + 1):
+        for dx in range(-shift, shift + 1):
+            if dy == 0 and dx == 0:
+                continue
+            y2, x2 = np.clip(ys + dy, 0, h - 1), np.clip(xs + dx, 0, w - 1)
+            ang = G.angle_deg(c, ref[y2, x2].reshape(-1, 3))
+            best[todo] = np.minimum(best[todo], np.where(ref_mask[y2, x2], ang, np.inf))
+    return best
+
+
+class ShadingNormals(_NeedsReference):
+    name = "shading_normals"
+    description = ("Per view, the shading normal the candidate's shader ends up with (debug view: normal map, "
+                   "parallax, frames all applied) against the hi-poly's, at pixels where both show the same "
+                   "surface (depths within normal_depth_rel diagonals, silhouettes eroded): the fraction off "
+                   "by more than normal_bad_deg from every reference normal within normal_shift_px pixels. Catches what the texel checks cannot see in isolation: a "
+                   "frame/map mismatch, averaged creases, inverted faces, wrong normal-map space.")
+    artifacts = ("shading_normal_mismatch",)
+
+    def check(self, ctx):
+        cfg = ctx.config
+        out = []
+        for v in ctx.views:
+            c, r = ctx.render(v.name, "cand"), ctx.render(v.name, "ref")
+            both = erode(c.mask, 2) & erode(r.mask, 2)
+            with np.errstate(invalid="ignore"):
+                both &= np.abs(c.depth - r.depth) < cfg.normal_depth_rel * ctx.diagonal
+            a = shifted_min_angle(c.normals, r.normals, r.mask, both, cfg.normal_shift_px,
+                                  good_deg=cfg.normal_bad_deg)
+            frac = float((a > cfg.normal_bad_deg).mean()) if a.size else 0.0
+            out.append(self.finding("shading_normal_mismatch", v.name,
+                                    f"fraction of pixels with normals > {cfg.normal_bad_deg:g} deg apart", frac,
+                                    cfg.normal_bad_fraction,
+                                    message=f"median {np.median(a) if a.size else 0:.1f} deg over {a.size} px",
+                                    median_deg=float(np.median(a)) if a.size else 0.0, pixels=int(a.size)))
+        return out
+
+
+class Shadows(Detector):
+    name = "shadows"
+    description = ("Per view and shadow-casting light, the shadow map's visibility (debug view) against exact "
+                   "visibility: Embree shadow rays towards the light from each pixel's world position "
+                   "(reconstructed from the depth buffer, validator.render.world_positions) against the "
+                   "candidate's own geometry — what its shadow map holds. Lit receivers in shadow are acne, "
+                   "shadowed receivers lit are peter-panning / light leaks; pixels within shadow_edge_band_px of "
+                   "an exact shadow edge (PCF penumbra) and receivers facing the light less than shadow_min_cos "
+                   "are not judged.")
+    artifacts = ("shadow_acne", "peter_panning")
+    MAX_LIGHTS = 2
+
+    def applies(self, ctx):
+        if not ctx.selection.chosen.shadows:
+            return f"shadows not used ({ctx.selection.reasons.get('shadows')})"
+        return None
+
+    def check(self, ctx):
+        from scipy import ndimage
+
+        from ..render import world_positions
+
+        cfg = ctx.config
+        out = []
+        casting = [i for i, l in enumerate(ctx.lights) if l.casts_shadows][: self.MAX_LIGHTS]
+        scene = ctx.lo_scene
+        fn, _ = G.face_normals(ctx.corner_positions)
+        eps = 2e-4 * ctx.diagonal
+        for v in ctx.views:
+            cam = ctx.cameras[v.name]
+            for i in casting:
+                L = np.asarray(ctx.lights[i].direction, np.float64)
+                res = ctx.render(v.name, f"cand_shadow{i}")
+                vis = res.color[..., 0]
+                asset = erode(res.mask, 1)
+                ground = erode(res.ground >= 0.5, 1) & ~grow(res.mask, 1)
+                pos = world_positions(res.depth, cam)
+                h, w = vis.shape
+                n = np.zeros((h, w, 3))
+                n[ground] = (0.0, 1.0, 0.0)
+                with ctx.timed("shadow_rays"):
+                    idx = np.flatnonzero(asset.reshape(-1))
+                    p_a = pos.reshape(-1, 3)[idx]
+                    eye = np.asarray(cam.eye)
+                    prim = scene.cast(np.broadcast_to(eye, p_a.shape), p_a - eye)
+                    tri_ok = prim.hit
+                    nn = np.zeros_like(p_a)
+                    nn[tri_ok] = fn[prim.triangle[tri_ok]]
+                    flip_n = np.einsum("ij,ij->i", nn, eye - p_a) < 0
+                    nn[flip_n] *= -1
+                    n.reshape(-1, 3)[idx] = nn
+                    recv = (asset | ground) & (np.einsum("hwk,k->hw", n, L) > cfg.shadow_min_cos)
+                    ridx = np.flatnonzero(recv.reshape(-1))
+                    p_r = pos.reshape(-1, 3)[ridx]
+                    o = p_r + n.reshape(-1, 3)[ridx] * eps + L * eps
+                    hits = scene.cast(o, np.broadcast_to(L, o.shape))
+                lit = np.zeros((h, w), bool)
+                lit.reshape(-1)[ridx] = ~hits.hit
+                shadowed = recv & ~lit
+                edge = (ndimage.binary_dilation(lit, iterations=1) & ndimage.binary_dilation(shadowed, iterations=1))
+                band = ndimage.binary_dilation(edge, iterations=max(cfg.shadow_edge_band_px, 1))
+                judged_lit = lit & ~band & asset
+                judged_dark = shadowed & ~band
+                acne = judged_lit & (vis < 0.5)
+                leak = judged_dark & (vis > 0.5)
+                fa = float(acne.sum() / max(judged_lit.sum(), 1))
+                fl = float(leak.sum() / max(judged_dark.sum(), 1))
+                tag = f" (light {i})" if len(casting) > 1 else ""
+                out.append(self.finding("shadow_acne", v.name, f"fraction of lit asset pixels in shadow{tag}", fa,
+                                        cfg.shadow_acne_fraction, message=f"{int(acne.sum())} of "
+                                        f"{int(judged_lit.sum())} px", pixels=int(acne.sum()), light=i))
+                out.append(self.finding("peter_panning", v.name, f"fraction of shadowed pixels lit{tag}", fl,
+                                        cfg.shadow_leak_fraction, message=f"{int(leak.sum())} of "
+                                        f"{int(judged_dark.sum())} px", pixels=int(leak.sum()), light=i))
+        return out
+
+
+class Displacement(_NeedsReference):
+    name = "displacement"
+    description = ("Displacement mapping as a cross-check of the height map: the lo-poly tessellated and displaced "
+                   "along its normals by the height map (texel * scale + bias) must approach the hi-poly's "
+                   "silhouette. Per view, the mean distance (pixels) from each pixel of the reference's silhouette "
+                   "boundary to the nearest boundary pixel of the displaced render may be at most "
+                   "displacement_fraction of the bare lo-poly's, or displacement_floor_px. Measured from the "
+                   "reference's side only, so the thin cracks that split normals tear at hard edges (extra "
+                   "boundary inside the surface) cannot count against it; a wrong scale, sign or bias moves the "
+                   "whole outline.")
+    artifacts = ("displacement_silhouette",)
+
+    def applies(self, ctx):
+        why = super().applies(ctx)
+        if why:
+            return why
+        if ctx.material.height_map is None or ctx.corner("corner_uvs") is None or ctx.corner("corner_normals") is None:
+            return "no height map (or no uvs / normals)"
+        return None
+
+    def check(self, ctx):
+        from scipy import ndimage
+
+        def boundary(mask):
+            return mask & ~ndimage.binary_erosion(mask)
+
+        cfg = ctx.config
+        mesh, level = ctx.displaced_mesh
+        out = []
+        for v in ctx.views:
+            ref, lo = ctx.render(v.name, "ref").mask, ctx.render(v.name, "cand").mask
+            disp = ctx.render(v.name, "displaced_uv").mask
+            edge = boundary(ref)
+            if not edge.any():
+                continue
+            d_lo = float(ndimage.distance_transform_edt(~boundary(lo))[edge].mean())
+            d_disp = float(ndimage.distance_transform_edt(~boundary(disp))[edge].mean())
+            allowed = max(cfg.displacement_fraction * d_lo, cfg.displacement_floor_px)
+            out.append(self.finding("displacement_silhouette", v.name, "mean distance from the reference outline to "
+                                    "the displaced lo-poly's (px)", d_disp, allowed,
+                                    message=f"bare lo-poly {d_lo:.2f} px; tessellation level {level} "
+                                    f"({mesh.n_triangles} triangles)", bare_lo_px=d_lo))
+        return out
+
+
+class Parallax(Detector):
+    name = "parallax"
+    description = ("At the grazing view, the uv the parallax march ends at (debug view) with the configured "
+                   "layer count vs four times as many (stair-stepping: the march has not converged), and vs the "
+                   "uv of the lo-poly really tessellated and displaced by the height map along its normals "
+                   "(swimming: the march does not follow the displacement it encodes — wrong frame, direction "
+                   "or scale in the shader's reading). 90th percentiles, in texels of the height map.")
+    artifacts = ("parallax_stair_stepping", "parallax_swimming")
+
+    def applies(self, ctx):
+        if ctx.selection.chosen.parallax is None:
+            return f"parallax not used ({ctx.selection.reasons.get('parallax')})"
+        return None
+
+    def check(self, ctx):
+        from ..render import world_positions
+
+        cfg = ctx.config
+        v = ctx.grazing_view.name
+        L = ctx.selection.chosen.parallax_layers
+        L4 = min(4 * L, 256)
+        tw = ctx.texel_world
+        a = ctx.render(v, f"cand_uv{L}")
+        b = ctx.render(v, f"cand_uv{L4}")
+        both = erode(a.mask, 2) & erode(b.mask, 2)
+        pa, oka = ctx.uv_to_surface(a.color[both][:, :2], displaced=True)
+        pb, okb = ctx.uv_to_surface(b.color[both][:, :2], displaced=True)
+        ok = oka & okb
+        d = np.linalg.norm(pa - pb, axis=1)[ok] / tw
+        out = [self.finding("parallax_stair_stepping", v, f"p90 distance between the points seen with {L} and "
+                            f"{L4} layers (texels)", np.percentile(d, 90) if d.size else 0.0,
+                            cfg.parallax_step_texels, pixels=int(d.size), texel_world=tw)]
+        mesh, level = ctx.displaced_mesh
+        real = ctx.render(v, "displaced_uv")
+        both = erode(a.mask, 3) & erode(real.mask, 3)
+        seen_real = world_positions(real.depth, ctx.cameras[v])[both]
+        seen_pom, ok = ctx.uv_to_surface(a.color[both][:, :2], displaced=True)
+        d = np.where(ok, np.linalg.norm(seen_pom - seen_real, axis=1) / tw, np.inf)
+        off = float((~ok).mean()) if ok.size else 0.0
+        p90 = float(np.percentile(d, 90)) if d.size else 0.0
+        out.append(self.finding("parallax_swimming", v, "p90 distance from the point the march sees to the really "
+                                "displaced surface (texels)", p90, cfg.parallax_swim_texels,
+                                message=f"median {np.median(d) if d.size else 0:.2f} texels, {off:.1%} of pixels "
+                                f"marched off every chart; tessellation level {level} ({mesh.n_triangles} triangles)",
+                                pixels=int(d.size), off_chart=off, texel_world=tw))
+        return out
