@@ -715,7 +715,7 @@ def brick_wall_scene(cache: Cache):
 
 
 # =============================================================================== 5. shadows
-SHADOW_BAND_PX = 4  # validator/thresholds.py shadow_edge_band_px
+SHADOW_BAND_PX = 4  # the validator's shadow_edge_band_px (validator/detectors/renders.py)
 def bench_shadows(rec: Recorder, plan: Plan, renderer, cache: Cache) -> None:
     from pipeline.normals import NormalsOptions, corner_normals
     from pipeline.queries import HiPolyScene

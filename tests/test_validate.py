@@ -313,7 +313,7 @@ def test_validate_table_is_checked_strictly(tmp_path):
                                 "views": [{"name": "a", "azimuth": 0, "elevation": 30},
                                           {"name": "b", "azimuth": 120, "elevation": 60},
                                           {"name": "c", "azimuth": 240, "elevation": 4}]})
-    assert cfg.size == 256 and cfg.flip_mean_max == 0.2 and cfg.views[2] == ViewSpec("c", 240.0, 4.0)
+    assert cfg.size == 256 and cfg.image_metrics.flip_mean_max == 0.2 and cfg.views[2] == ViewSpec("c", 240.0, 4.0)
     for bad in ({"sise": 512}, {"size": "512"}, {"size": 10}, {"flip_mean_max": True}, {"pcf_kernel": 4},
                 {"disabled_detectors": ["nope"]}, {"views": [{"name": "a", "azimuth": 0, "elevation": 30}]},
                 {"views": [{"name": n, "azimuth": 0, "elevation": 30} for n in "abc"]},  # none grazing
@@ -322,8 +322,10 @@ def test_validate_table_is_checked_strictly(tmp_path):
             parse_validate_table(bad)
     toml = tmp_path / "v.toml"
     toml.write_text("[defaults]\nx = 1\n[validate]\nnormal_bad_deg = 30.0\n")
-    assert as_config(toml).normal_bad_deg == 30.0  # other tables belong to other tools
+    assert as_config(toml).shading_normals.normal_bad_deg == 30.0  # other tables belong to other tools
     toml.write_text("[validate]\nnormal_bad_dg = 30.0\n")
     with pytest.raises(ConfigError, match="normal_bad_dg"):
         as_config(toml)
     assert as_config(None) == ValidateConfig()
+    # the table is flat: every key a config writes (as_dict) reads back to the same config
+    assert parse_validate_table(ValidateConfig().as_dict()) == ValidateConfig()

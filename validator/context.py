@@ -15,6 +15,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from pipeline.constants import DEFAULT_CREASE_ANGLE_DEG
+
 from . import geometry as G
 from .inputs import (AssetInputs, Reference, bbox_diagonal, candidate_material, load_reference, reference_material,
                      render_mesh)
@@ -154,7 +156,7 @@ class AssetContext:
                 with self.timed("reference"):
                     try:
                         self._reference = load_reference(self.inputs.hi_path, self.settings.get("up_axis", "Y"),
-                                                         float(self.settings.get("crease_angle", 40.0)),
+                                                         float(self.settings.get("crease_angle", DEFAULT_CREASE_ANGLE_DEG)),
                                                          self.config.cache_dir)
                     except Exception as exc:  # InputError and friends: judged as a missing reference
                         self._reference_error = f"cannot load the hi-poly {self.inputs.hi_path}: {exc}"
@@ -186,7 +188,7 @@ class AssetContext:
         if N is None:
             return None
         d, ok = G.unit(N.mean(axis=1))
-        return self.corner_positions.mean(axis=1), d, ok, 0.05 * self.diagonal
+        return self.corner_positions.mean(axis=1), d, ok, self.config.face_winding.hi_reach_diagonals * self.diagonal
 
     @cached_property
     def face_hits(self) -> tuple[RayHits, RayHits]:

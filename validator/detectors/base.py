@@ -6,9 +6,15 @@ its thresholds in ValidateConfig), a one-paragraph ``description``, the ``artifa
 returns Findings: a measured value against a threshold, each naming the artifact it targets and
 the view it was measured in (None for file / texel / geometry checks). ``ctx`` is the asset's
 validator.context.AssetContext.
+
+A detector's numbers are fields of a frozen dataclass beside it (``<Name>Thresholds``), nested in
+ValidateConfig under the detector's name and read as ``ctx.config.<name>``. Fields declared with
+``table_key`` are keys of the ``[validate]`` table (flat: the field's name is the key); the others
+are fixed parts of the rule, set in code only.
 """
 from __future__ import annotations
 
+from dataclasses import field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -19,10 +25,18 @@ if TYPE_CHECKING:
     from ..context import AssetContext
 
 
+def table_key(default, kind, *limits):
+    """A dataclass field that is a ``[validate]`` key: its default and how a value is checked
+    (validator.thresholds): ``(int | float, lo, hi)`` a number in [lo, hi], ``("choice", options)``
+    one of the options, ``(str,)`` any string."""
+    return field(default=default, metadata={"validate": (kind, *limits)})
+
+
 class Detector:
     name = ""
     description = ""
     artifacts: tuple[str, ...] = ()
+    thresholds: type | None = None  # its thresholds dataclass, ValidateConfig.<name>; None without numbers
 
     def applies(self, ctx: AssetContext) -> str | None:
         """None when the detector applies to this asset, else why it is skipped."""

@@ -1,14 +1,41 @@
 """The baked environment cube map: continuity across face edges, face orientation, sky, mip levels."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..scene import cube_face_directions
-from .base import Detector
+from .base import Detector, table_key
+
+
+@dataclass(frozen=True)
+class CubemapThresholds:
+    """cubemap: the baked environment cube map's faces, orientation, sky and mip levels."""
+
+    # A texel step across a face edge vs the step just inside the faces. Clean vase: 1.1 (level 0)
+    # .. 1.9 (16²); a face rotated 90 deg: > 3.
+    cubemap_seam_ratio: float = table_key(3.0, float, 1.0, 1e6)
+    # A face whose content fits its neighbours better in another orientation by this factor.
+    cubemap_orientation_gain: float = table_key(2.0, float, 1.0, 1e6)
+    # Sky / scene environments: per face, the median error against the configured sky gradient
+    # above the horizon (directions with y > sky_min_y), as a fraction of the gradient's range (a
+    # face showing another direction).
+    cubemap_sky_error_max: float = table_key(0.15, float, 0.0, 1e6)
+    # Glossy mip levels of >= mip_min_texels texels: per face, |level mean - level 0 mean| / mean
+    # radiance. Demo vase: 0.002 (32²) .. 0.02 (8²); a level from another map is off by tens of percent.
+    cubemap_mip_mean_max: float = table_key(0.08, float, 0.0, 1e6)
+    # Fixed: levels with fewer texels per edge than seam_min_texels are not judged for seams (a few
+    # texels per edge: the steps are the lobe, not continuity); glossy levels below mip_min_texels
+    # not for their means (lobes wider than ~0.2 rad carry radiance across faces).
+    seam_min_texels: int = 16
+    mip_min_texels: int = 8
+    sky_min_y: float = 0.05
 
 
 class Cubemap(Detector):
     name = "cubemap"
+    thresholds = CubemapThresholds
     description = ("The baked environment cube map (OpenGL faces +X -X +Y -Y +Z -Z): the step between texels "
                    "across each of the 12 face edges vs the step just inside the faces (a rotated, mirrored or "
                    "swapped face, or a seam, makes it jump); each face is also tried in its 7 other "
@@ -21,11 +48,11 @@ class Cubemap(Detector):
         return None if ctx.inputs.environment is not None else (ctx.inputs.environment_note or "no cube map")
 
     def check(self, ctx):
-        cfg = ctx.config
+        cfg = ctx.config.cubemap
         out = []
         for lvl, faces in enumerate(ctx.inputs.environment):
             faces = np.nan_to_num(np.asarray(faces, np.float64))
-            if faces.shape[1] < 16:  # a few texels per edge: steps are the lobe, not continuity
+            if faces.shape[1] < cfg.seam_min_texels:
                 continue
             ratios, _ = cube_seam_ratios(faces)
             worst = int(np.argmax(ratios))
@@ -48,7 +75,7 @@ class Cubemap(Detector):
             scale = max(float(np.abs(base).mean()), 1e-6)
             worst, at = 0.0, (0, 0)
             for lvl in range(1, len(levels)):
-                if levels[lvl].shape[1] < 8:  # lobes wider than ~0.2 rad carry radiance across faces
+                if levels[lvl].shape[1] < cfg.mip_min_texels:
                     continue
                 m = np.nan_to_num(np.asarray(levels[lvl], np.float64)).mean(axis=(1, 2))
                 err = np.abs(m - base).max(axis=1) / scale
@@ -56,11 +83,12 @@ class Cubemap(Detector):
                 if err[f] > worst:
                     worst, at = float(err[f]), (lvl, f)
             out.append(self.finding("cubemap_mip_mismatch", None, "worst face-mean difference of a glossy level "
-                                    "(>= 8 texels) vs level 0 (fraction of the mean radiance)", worst, cfg.cubemap_mip_mean_max,
+                                    f"(>= {cfg.mip_min_texels} texels) vs level 0 (fraction of the mean radiance)",
+                                    worst, cfg.cubemap_mip_mean_max,
                                     message=f"level {at[0]}, face {FACE_NAMES[at[1]]}", levels=len(levels)))
         sky = (ctx.inputs.entry.get("scene") or {}).get("environment") or {}
         if sky.get("type") in ("sky", "scene") and sky.get("zenith") is not None:
-            err = cube_sky_error(ctx.inputs.environment[0], sky)
+            err = cube_sky_error(ctx.inputs.environment[0], sky, cfg.sky_min_y)
             f = int(np.argmax(err))
             out.append(self.finding("cubemap_face_orientation", None, "worst face error vs the sky gradient",
                                     err[f], cfg.cubemap_sky_error_max, message=f"face {FACE_NAMES[f]}",
@@ -140,7 +168,7 @@ def cube_orientation_gain(faces: np.ndarray, f: int) -> tuple[float, str]:
     return float((base + floor) / (best + floor)), best_name
 
 
-def cube_sky_error(faces: np.ndarray, sky: dict, min_y: float = 0.05) -> np.ndarray:
+def cube_sky_error(faces: np.ndarray, sky: dict, min_y: float = CubemapThresholds.sky_min_y) -> np.ndarray:
     """Per face: median |texel - sky(direction)| / sky range over its texels above the horizon.
 
     pipeline/scene.py's sky gradient ``horizon + (zenith - horizon) * y``; only directions with

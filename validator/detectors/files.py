@@ -1,6 +1,8 @@
 """File-level detectors: the textures resolve and read, no non-finite data, the USD export contract."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..inputs import material_params
@@ -62,8 +64,18 @@ class NonFiniteData(Detector):
         return out
 
 
+@dataclass(frozen=True)
+class UsdContractThresholds:
+    """usd_contract: the bound material against settings.material."""
+
+    # Largest difference allowed between a USD material parameter and settings.material: absolute
+    # for the diffuse / specular colours, relative to max(|value|, 1) for shininess / reflectivity.
+    material_tolerance: float = 0.01
+
+
 class UsdContract(Detector):
     name = "usd_contract"
+    thresholds = UsdContractThresholds
     description = ("lopoly's export contract (pipeline.usd.contract_problems): crate layer, component "
                    "defaultPrim, Y up, triangles, faceVarying normals / st / tangents, a bound "
                    "UsdPreviewSurface, raw normal maps with scale 2 / bias -1, relative asset paths — and the "
@@ -90,7 +102,8 @@ class UsdContract(Detector):
                     diffs[key] = abs(got[key] - float(want[key])) / max(abs(float(want[key])), 1.0)
             worst = max(diffs, key=diffs.get) if diffs else None
             out.append(self.finding("material_mismatch", None, "largest difference of the USD material from "
-                                    "settings.material", diffs.get(worst, 0.0), 0.01,
+                                    "settings.material", diffs.get(worst, 0.0),
+                                    ctx.config.usd_contract.material_tolerance,
                                     message=f"{worst}: USD {got.get(worst)} vs settings {want.get(worst)}" if worst
                                     else "", differences=diffs))
         return out

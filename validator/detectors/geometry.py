@@ -1,14 +1,34 @@
 """Geometry detectors: the exported lo-poly's tangents, normal splits, topology and winding."""
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
+from pipeline.constants import DEFAULT_CREASE_ANGLE_DEG
+
 from .. import geometry as G
-from .base import Detector, weighted_fraction
+from .base import Detector, table_key, weighted_fraction
+
+
+@dataclass(frozen=True)
+class TangentFramesThresholds:
+    """tangent_frames: the USD tangents against the uv mapping of their triangles."""
+
+    # Corners with the wrong handedness (w) or a tangent against +u, as a fraction of the mapped
+    # area. Clean: 0.
+    tangent_bad_area_fraction: float = table_key(0.01, float, 0.0, 1.0)
+    # Fixed: a corner's handedness / direction is judged only where |cos| between its frame and the
+    # uv gradient exceeds decided_cos (degenerate or sheared mappings say nothing); T is a unit
+    # vector within unit_tolerance and orthogonal to N within |cos| <= orthogonal_cos.
+    decided_cos: float = 0.2
+    unit_tolerance: float = 0.01
+    orthogonal_cos: float = 0.1
 
 
 class TangentFrames(Detector):
     name = "tangent_frames"
+    thresholds = TangentFramesThresholds
     description = ("The USD tangents against the geometry they claim to describe: each corner's bitangent sign "
                    "must equal the handedness of its triangle's uv mapping (sign of (N x T) . dP/dv) and its "
                    "tangent must point along +u (T . dP/du > 0); w must be exactly +-1 and T unit and "
@@ -21,7 +41,7 @@ class TangentFrames(Detector):
         return None
 
     def check(self, ctx):
-        cfg = ctx.config
+        cfg = ctx.config.tangent_frames
         P = ctx.corner_positions
         uv = ctx.corner("corner_uvs")
         tan = ctx.corner("corner_tangents")
@@ -36,13 +56,14 @@ class TangentFrames(Detector):
         nxt = G.unit(np.cross(N, T))[0]
         hand = np.einsum("mck,mck->mc", nxt, np.broadcast_to(b_geo, nxt.shape))
         along = np.einsum("mck,mck->mc", G.unit(T)[0], np.broadcast_to(u_geo, T.shape))
-        decided_h = good[:, None] & (np.abs(hand) > 0.2)
-        decided_u = good[:, None] & (np.abs(along) > 0.2)
+        decided_h = good[:, None] & (np.abs(hand) > cfg.decided_cos)
+        decided_u = good[:, None] & (np.abs(along) > cfg.decided_cos)
         bad_h = decided_h & (np.sign(hand) != np.sign(w))
         bad_u = decided_u & (along < 0)
         bad_w = ~np.isin(w, (-1.0, 1.0))
         tl = np.linalg.norm(T, axis=-1)
-        bad_t = (np.abs(tl - 1.0) > 1e-2) | (np.abs(np.einsum("mck,mck->mc", G.unit(T)[0], N)) > 0.1)
+        bad_t = ((np.abs(tl - 1.0) > cfg.unit_tolerance)
+                 | (np.abs(np.einsum("mck,mck->mc", G.unit(T)[0], N)) > cfg.orthogonal_cos))
         wgt = np.repeat(area2[:, None], 3, 1)
         out = [
             self.finding("tangent_handedness", None, "area fraction of corners whose sign disagrees with the uv "
@@ -50,15 +71,33 @@ class TangentFrames(Detector):
                          message=f"{int(bad_h.any(1).sum())} triangles, {int(bad_w.sum())} corners with w not +-1",
                          triangles=int(bad_h.any(1).sum())),
             self.finding("tangent_direction", None, "area fraction of corners whose tangent is not along +u or not "
-                         "a unit vector orthogonal to N", weighted_fraction(bad_u | bad_t, wgt), cfg.tangent_bad_area_fraction,
+                         "a unit vector orthogonal to N", weighted_fraction(bad_u | bad_t, wgt),
+                         cfg.tangent_bad_area_fraction,
                          message=f"{int(bad_u.any(1).sum())} triangles against +u, {int(bad_t.sum())} corners "
                          "not unit / orthogonal", triangles=int(bad_u.any(1).sum())),
         ]
         return out
 
 
+@dataclass(frozen=True)
+class CreaseSplitsThresholds:
+    """crease_splits: the USD normals' split structure against settings.crease_angle (the
+    pipeline's DEFAULT_CREASE_ANGLE_DEG when the manifest has none)."""
+
+    # Edges within this margin (degrees) of the crease angle are not judged.
+    crease_margin_deg: float = table_key(4.0, float, 0.0, 90.0)
+    # A face whose corner normals differ by more than this counts as split across an edge.
+    crease_split_deg: float = table_key(1.0, float, 0.0, 90.0)
+    # Fraction of the length of edges that should be hard but are smooth (missing splits) / of all
+    # interior edges that are split but should be smooth (extra splits, faceting). Clean: 0 / 0 (the
+    # pipeline applies exactly this rule); averaged or faceted normals: ~1.
+    crease_missing_fraction: float = table_key(0.02, float, 0.0, 1.0)
+    crease_extra_fraction: float = table_key(0.02, float, 0.0, 1.0)
+
+
 class CreaseSplits(Detector):
     name = "crease_splits"
+    thresholds = CreaseSplitsThresholds
     description = ("The USD normals' split structure against settings.crease_angle (the rule the pipeline "
                    "promises): across an edge clearly flatter than the crease angle the two faces must share "
                    "their corner normals (else: faceting, an extra split); across an edge clearly sharper they "
@@ -76,8 +115,8 @@ class CreaseSplits(Detector):
         from scipy.sparse import coo_matrix
         from scipy.sparse.csgraph import connected_components
 
-        cfg = ctx.config
-        crease = float(ctx.settings.get("crease_angle", 40.0))
+        cfg = ctx.config.crease_splits
+        crease = float(ctx.settings.get("crease_angle", DEFAULT_CREASE_ANGLE_DEG))
         e = ctx.edges
         N = ctx.corner("corner_normals")
         fn, _ = G.face_normals(ctx.corner_positions)
@@ -117,8 +156,19 @@ class CreaseSplits(Detector):
         ]
 
 
+@dataclass(frozen=True)
+class TopologyThresholds:
+    """topology: the lo-poly's open boundary and non-manifold edges against the hi-poly's."""
+
+    # Boundary length beyond the hi-poly's over sqrt(surface area) (a hole of 1 % of the side of a
+    # cube is 0.016), and new non-manifold / mis-wound edges.
+    boundary_extra_max: float = table_key(0.02, float, 0.0, 1e6)
+    non_manifold_extra_max: int = table_key(0, int, 0, 1 << 40)
+
+
 class Topology(Detector):
     name = "topology"
+    thresholds = TopologyThresholds
     description = ("Open boundaries and non-manifold edges of the exported lo-poly against the hi-poly it "
                    "replaces: decimation keeps a closed mesh closed, so boundary length the hi-poly does not "
                    "have means missing faces or cracks (measured as extra boundary length / sqrt(surface "
@@ -127,7 +177,7 @@ class Topology(Detector):
     artifacts = ("missing_faces", "non_manifold")
 
     def check(self, ctx):
-        cfg = ctx.config
+        cfg = ctx.config.topology
         L_lo, other_lo, area = G.boundary_length(ctx.points, ctx.faces)
         out = []
         ref = ctx.reference
@@ -145,8 +195,24 @@ class Topology(Detector):
         return out
 
 
+@dataclass(frozen=True)
+class FaceWindingThresholds:
+    """face_winding: each face's winding against its own corner normals and the hi-poly under it."""
+
+    # Area fractions of faces wound against their own corner normals / facing against the hi-poly
+    # surface they sit on. Clean demo: 0 / <= 0.01 % (decimation flips).
+    winding_own_fraction: float = table_key(0.002, float, 0.0, 1.0)
+    winding_hi_fraction: float = table_key(0.01, float, 0.0, 1.0)
+    # Fixed: the hi-poly under a face is searched along +- its mean corner normal up to this many
+    # bbox diagonals (AssetContext.face_rays), and faces against it when the cosine of the two face
+    # normals is below against_cos.
+    hi_reach_diagonals: float = 0.05
+    against_cos: float = -0.25
+
+
 class FaceWinding(Detector):
     name = "face_winding"
+    thresholds = FaceWindingThresholds
     description = ("Each lo-poly face's winding (counter-clockwise = front, the USD's rightHanded orientation) "
                    "against its own corner normals and against the hi-poly surface it approximates (the face "
                    "normal of the hi-poly triangle nearest its centroid along +- its corner normals, within 5 % "
@@ -155,14 +221,15 @@ class FaceWinding(Detector):
     artifacts = ("flipped_faces",)
 
     def check(self, ctx):
-        cfg = ctx.config
+        cfg = ctx.config.face_winding
         fn, area2 = G.face_normals(ctx.corner_positions)
         out = []
         N = ctx.corner("corner_normals")
         if N is not None:
             own = np.einsum("mk,mk->m", fn, N.mean(axis=1)) < 0
             out.append(self.finding("flipped_faces", None, "area fraction wound against their own normals",
-                                    weighted_fraction(own, area2), cfg.winding_own_fraction, message=f"{int(own.sum())} faces",
+                                    weighted_fraction(own, area2), cfg.winding_own_fraction,
+                                    message=f"{int(own.sum())} faces",
                                     faces=int(own.sum())))
         ref = ctx.reference
         if ref is not None and N is not None:
@@ -176,9 +243,11 @@ class FaceWinding(Detector):
             found = tri >= 0
             hfn, _ = G.face_normals(ref.positions[ref.faces[tri[found]]])
             vs_hi = np.zeros(len(fn), bool)
-            vs_hi[found] = np.einsum("mk,mk->m", fn[found], hfn) < -0.25
+            vs_hi[found] = np.einsum("mk,mk->m", fn[found], hfn) < cfg.against_cos
             out.append(self.finding("flipped_faces", None, "area fraction facing against the hi-poly",
-                                    weighted_fraction(vs_hi, area2), cfg.winding_hi_fraction, message=f"{int(vs_hi.sum())} faces "
-                                    f"({int((~found).sum())} with no hi-poly surface within 5 % of the diagonal)",
+                                    weighted_fraction(vs_hi, area2), cfg.winding_hi_fraction,
+                                    message=f"{int(vs_hi.sum())} faces "
+                                    f"({int((~found).sum())} with no hi-poly surface within "
+                                    f"{100 * cfg.hi_reach_diagonals:g} % of the diagonal)",
                                     faces=int(vs_hi.sum())))
         return out

@@ -1,13 +1,14 @@
 """Render detectors: the candidate (lo-poly + maps) against the hi-poly reference, view by view."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .. import geometry as G
 from ..metrics import erode, flip, grow, nan_pixels, silhouette_iou
-from .base import Detector
+from .base import Detector, table_key
 
 if TYPE_CHECKING:
     from ..context import AssetContext
@@ -30,15 +31,26 @@ class _NeedsReference(Detector):
         return None if ctx.reference is not None else (ctx.reference_error or "no hi-poly reference")
 
 
+@dataclass(frozen=True)
+class ImageMetricsThresholds:
+    """image_metrics: FLIP and NaN pixels of candidate vs reference, per view."""
+
+    # FLIP mean over the asset's pixels (union of both silhouettes). Clean demo assets 0.012-0.082,
+    # test library 0.009-0.044 (decimation, normal-map filtering at 512²); brick_wall's POM 0.17.
+    flip_mean_max: float = table_key(0.16, float, 0.0, 1.0)
+    nan_pixels_max: int = table_key(0, int, 0, 1 << 40)  # NaN / Inf pixels in either render
+
+
 class ImageMetrics(_NeedsReference):
     name = "image_metrics"
+    thresholds = ImageMetricsThresholds
     description = ("Per view, reference (hi-poly, same lights / material / camera, no maps) vs candidate "
                    "(lo-poly + its maps, the chosen effects): NVIDIA FLIP mean over the asset's pixels on "
                    "tone-mapped sRGB images, and NaN / Inf pixels in either render.")
     artifacts = ("flip_error", "nan_pixels")
 
     def check(self, ctx):
-        cfg = ctx.config
+        cfg = ctx.config.image_metrics
         out = []
         for v in ctx.views:
             f = view_flip(ctx, v.name)
@@ -50,8 +62,24 @@ class ImageMetrics(_NeedsReference):
         return out
 
 
+@dataclass(frozen=True)
+class SilhouetteThresholds:
+    """silhouette: the candidate's coverage against the reference's, per view."""
+
+    # Silhouette IoU of candidate vs reference. Clean: 0.978-0.999 (decimation); flipped or missing
+    # faces punch holes and drop it.
+    silhouette_iou_min: float = table_key(0.95, float, 0.0, 1.0)
+    # Holes: reference pixels (eroded by hole_erode_px) the candidate leaves empty, enclosed by its
+    # coverage or deeper than deep_factor x hole_erode_px inside the reference, as a fraction of
+    # them. Clean: < 0.5 %.
+    hole_erode_px: int = table_key(3, int, 0, 64)
+    hole_fraction: float = table_key(0.01, float, 0.0, 1.0)
+    deep_factor: int = 3  # fixed
+
+
 class Silhouette(_NeedsReference):
     name = "silhouette"
+    thresholds = SilhouetteThresholds
     description = ("Per view, the candidate's coverage against the reference's: intersection over union, and "
                    "holes — reference pixels the candidate leaves uncovered (flipped faces culled, missing faces, "
                    "cracks) that are enclosed by the candidate's coverage or lie deep (3 x hole_erode_px) inside "
@@ -61,7 +89,7 @@ class Silhouette(_NeedsReference):
     def check(self, ctx):
         from scipy import ndimage
 
-        cfg = ctx.config
+        cfg = ctx.config.silhouette
         out = []
         for v in ctx.views:
             ref, cand = ctx.render(v.name, "ref"), ctx.render(v.name, "cand")
@@ -72,7 +100,7 @@ class Silhouette(_NeedsReference):
             # at grazing views a lo-poly under a relief (drawn by parallax) is far "behind" the
             # hi-poly along the ray without being a hole; missing faces are judged by Topology.
             enclosed = ndimage.binary_fill_holes(cand.mask)
-            deep = erode(ref.mask, 3 * cfg.hole_erode_px)
+            deep = erode(ref.mask, cfg.deep_factor * cfg.hole_erode_px)
             hole = inner & ~cand.mask & (enclosed | deep)
             frac = float(hole.sum() / max(inner.sum(), 1))
             out.append(self.finding("silhouette_mismatch", v.name, "silhouette IoU", iou, cfg.silhouette_iou_min,
@@ -108,8 +136,25 @@ def shifted_min_angle(cand: np.ndarray, ref: np.ndarray, ref_mask: np.ndarray, j
     return best
 
 
+@dataclass(frozen=True)
+class ShadingNormalsThresholds:
+    """shading_normals: the candidate's shading normals (debug view) against the hi-poly's."""
+
+    # Judged where candidate and reference see the same surface (depths within normal_depth_rel
+    # diagonals, both silhouettes eroded by edge_erode_px): pixels whose normal differs by more than
+    # normal_bad_deg from every reference normal within normal_shift_px pixels (sub-pixel relief such
+    # as brick_wall's 5-texel bevels lands a pixel off in either render: 7.9 % of its pixels without
+    # the shift). Clean: <= 0.5 %; averaged creases, sRGB-encoded maps: > 6 %.
+    normal_depth_rel: float = table_key(0.01, float, 0.0, 10.0)
+    normal_shift_px: int = table_key(1, int, 0, 4)
+    normal_bad_deg: float = table_key(35.0, float, 0.0, 180.0)
+    normal_bad_fraction: float = table_key(0.06, float, 0.0, 1.0)
+    edge_erode_px: int = 2  # fixed
+
+
 class ShadingNormals(_NeedsReference):
     name = "shading_normals"
+    thresholds = ShadingNormalsThresholds
     description = ("Per view, the shading normal the candidate's shader ends up with (debug view: normal map, "
                    "parallax, frames all applied) against the hi-poly's, at pixels where both show the same "
                    "surface (depths within normal_depth_rel diagonals, silhouettes eroded): the fraction off "
@@ -118,11 +163,11 @@ class ShadingNormals(_NeedsReference):
     artifacts = ("shading_normal_mismatch",)
 
     def check(self, ctx):
-        cfg = ctx.config
+        cfg = ctx.config.shading_normals
         out = []
         for v in ctx.views:
             c, r = ctx.render(v.name, "cand"), ctx.render(v.name, "ref")
-            both = erode(c.mask, 2) & erode(r.mask, 2)
+            both = erode(c.mask, cfg.edge_erode_px) & erode(r.mask, cfg.edge_erode_px)
             with np.errstate(invalid="ignore"):
                 both &= np.abs(c.depth - r.depth) < cfg.normal_depth_rel * ctx.diagonal
             a = shifted_min_angle(c.normals, r.normals, r.mask, both, cfg.normal_shift_px,
@@ -136,8 +181,30 @@ class ShadingNormals(_NeedsReference):
         return out
 
 
+@dataclass(frozen=True)
+class ShadowsThresholds:
+    """shadows: the shadow map's visibility against Embree shadow rays from the reconstructed
+    positions (against the candidate's own geometry, which is what its shadow map holds)."""
+
+    # Lit pixels in shadow (acne) and shadowed pixels lit (peter-panning / light leaks), outside a
+    # band of shadow_edge_band_px around the exact shadow edge; receivers facing the light less than
+    # shadow_min_cos are not judged. Clean: <= 0.12 %; no bias: acne ~50 %; a 30-texel normal
+    # offset: leaks ~16 %.
+    shadow_edge_band_px: int = table_key(4, int, 0, 64)
+    shadow_min_cos: float = table_key(0.2, float, 0.0, 1.0)
+    shadow_acne_fraction: float = table_key(0.02, float, 0.0, 1.0)
+    shadow_leak_fraction: float = table_key(0.05, float, 0.0, 1.0)
+    # Fixed: the first max_lights shadow-casting lights are judged; silhouettes (asset and ground)
+    # are eroded by edge_erode_px; shadow rays start ray_offset_diagonals bbox diagonals off the
+    # surface, along its normal and towards the light.
+    max_lights: int = 2
+    edge_erode_px: int = 1
+    ray_offset_diagonals: float = 2e-4
+
+
 class Shadows(Detector):
     name = "shadows"
+    thresholds = ShadowsThresholds
     description = ("Per view and shadow-casting light, the shadow map's visibility (debug view) against exact "
                    "visibility: Embree shadow rays towards the light from each pixel's world position "
                    "(reconstructed from the depth buffer, validator.render.world_positions) against the "
@@ -146,7 +213,6 @@ class Shadows(Detector):
                    "an exact shadow edge (PCF penumbra) and receivers facing the light less than shadow_min_cos "
                    "are not judged.")
     artifacts = ("shadow_acne", "peter_panning")
-    MAX_LIGHTS = 2
 
     def applies(self, ctx):
         if not ctx.selection.chosen.shadows:
@@ -158,20 +224,20 @@ class Shadows(Detector):
 
         from ..render import world_positions
 
-        cfg = ctx.config
+        cfg = ctx.config.shadows
         out = []
-        casting = [i for i, l in enumerate(ctx.lights) if l.casts_shadows][: self.MAX_LIGHTS]
+        casting = [i for i, l in enumerate(ctx.lights) if l.casts_shadows][: cfg.max_lights]
         scene = ctx.lo_scene
         fn, _ = G.face_normals(ctx.corner_positions)
-        eps = 2e-4 * ctx.diagonal
+        eps = cfg.ray_offset_diagonals * ctx.diagonal
         for v in ctx.views:
             cam = ctx.cameras[v.name]
             for i in casting:
                 L = np.asarray(ctx.lights[i].direction, np.float64)
                 res = ctx.render(v.name, f"cand_shadow{i}")
                 vis = res.color[..., 0]
-                asset = erode(res.mask, 1)
-                ground = erode(res.ground >= 0.5, 1) & ~grow(res.mask, 1)
+                asset = erode(res.mask, cfg.edge_erode_px)
+                ground = erode(res.ground >= 0.5, cfg.edge_erode_px) & ~grow(res.mask, cfg.edge_erode_px)
                 pos = world_positions(res.depth, cam)
                 h, w = vis.shape
                 n = np.zeros((h, w, 3))
@@ -213,8 +279,22 @@ class Shadows(Detector):
         return out
 
 
+@dataclass(frozen=True)
+class DisplacementThresholds:
+    """displacement: the outline of the lo-poly displaced by the height map vs the hi-poly's."""
+
+    # Per view, the mean distance (px) from the reference boundary to the displaced render's may be
+    # at most displacement_fraction of the bare lo-poly's, or displacement_floor_px. Measured:
+    # brick_wall carrier 1.20 / 1.39 / 0.78 px bare -> 0.13 / 0.06 / 0.11 displaced (front, high,
+    # grazing), height map scaled 2.5x 0.61 / 0.29 / 0.58; test tile 0.41 / 0.54 / 0.23 bare ->
+    # 0.27 / 0.21 / 0.17, scaled 0.40 / 0.62 / 0.39.
+    displacement_fraction: float = table_key(0.5, float, 0.0, 10.0)
+    displacement_floor_px: float = table_key(0.35, float, 0.0, 1e3)
+
+
 class Displacement(_NeedsReference):
     name = "displacement"
+    thresholds = DisplacementThresholds
     description = ("Displacement mapping as a cross-check of the height map: the lo-poly tessellated and displaced "
                    "along its normals by the height map (texel * scale + bias) must approach the hi-poly's "
                    "silhouette. Per view, the mean distance (pixels) from each pixel of the reference's silhouette "
@@ -239,7 +319,7 @@ class Displacement(_NeedsReference):
         def boundary(mask):
             return mask & ~ndimage.binary_erosion(mask)
 
-        cfg = ctx.config
+        cfg = ctx.config.displacement
         mesh, level = ctx.displaced_mesh
         out = []
         for v in ctx.views:
@@ -258,8 +338,27 @@ class Displacement(_NeedsReference):
         return out
 
 
+@dataclass(frozen=True)
+class ParallaxThresholds:
+    """parallax: at the grazing view, the surface point the march ends at vs the march with more
+    layers and vs the lo-poly really displaced by the height map."""
+
+    # 90th percentiles in texels: vs converged_layer_factor x the layers (stair-stepping) and vs the
+    # displaced lo-poly (swimming). Clean tile: 0.02 / 1.8; steep with 4 layers: 7 / 9; brick_wall
+    # (POM marching across its 78 charts): 1.2 / 60.
+    parallax_step_texels: float = table_key(1.5, float, 0.0, 1e6)
+    parallax_swim_texels: float = table_key(4.0, float, 0.0, 1e6)
+    # Fixed: the converged march has this many times the layers, at most max_layers (the renderer's
+    # limit); silhouettes are eroded by edge_erode_px (stair-stepping) / swim_erode_px (swimming).
+    converged_layer_factor: int = 4
+    max_layers: int = 256
+    edge_erode_px: int = 2
+    swim_erode_px: int = 3
+
+
 class Parallax(Detector):
     name = "parallax"
+    thresholds = ParallaxThresholds
     description = ("At the grazing view, the uv the parallax march ends at (debug view) with the configured "
                    "layer count vs four times as many (stair-stepping: the march has not converged), and vs the "
                    "uv of the lo-poly really tessellated and displaced by the height map along its normals "
@@ -275,14 +374,14 @@ class Parallax(Detector):
     def check(self, ctx):
         from ..render import world_positions
 
-        cfg = ctx.config
+        cfg = ctx.config.parallax
         v = ctx.grazing_view.name
         L = ctx.selection.chosen.parallax_layers
-        L4 = min(4 * L, 256)
+        L4 = min(cfg.converged_layer_factor * L, cfg.max_layers)
         tw = ctx.texel_world
         a = ctx.render(v, f"cand_uv{L}")
         b = ctx.render(v, f"cand_uv{L4}")
-        both = erode(a.mask, 2) & erode(b.mask, 2)
+        both = erode(a.mask, cfg.edge_erode_px) & erode(b.mask, cfg.edge_erode_px)
         pa, oka = ctx.uv_to_surface(a.color[both][:, :2], displaced=True)
         pb, okb = ctx.uv_to_surface(b.color[both][:, :2], displaced=True)
         ok = oka & okb
@@ -292,7 +391,7 @@ class Parallax(Detector):
                             cfg.parallax_step_texels, pixels=int(d.size), texel_world=tw)]
         mesh, level = ctx.displaced_mesh
         real = ctx.render(v, "displaced_uv")
-        both = erode(a.mask, 3) & erode(real.mask, 3)
+        both = erode(a.mask, cfg.swim_erode_px) & erode(real.mask, cfg.swim_erode_px)
         seen_real = world_positions(real.depth, ctx.cameras[v])[both]
         seen_pom, ok = ctx.uv_to_surface(a.color[both][:, :2], displaced=True)
         d = np.where(ok, np.linalg.norm(seen_pom - seen_real, axis=1) / tw, np.inf)

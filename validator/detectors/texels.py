@@ -4,12 +4,13 @@ Texel conventions and the decode are in validator/geometry.py.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .. import geometry as G
-from .base import Detector, weighted_fraction
+from .base import Detector, table_key, weighted_fraction
 
 if TYPE_CHECKING:
     from ..context import AssetContext
@@ -44,8 +45,49 @@ def _decoded_maps(ctx: AssetContext, probe) -> dict:
     return out
 
 
+@dataclass(frozen=True)
+class NormalMapTexelsThresholds:
+    """normal_map_texels: the tangent-space map decoded with the USD frames vs the object-space map
+    and vs the hi-poly normal at the probed texel centres (ValidateConfig.probe_texels of them)."""
+
+    # A texel is wrong beyond this angle (degrees)...
+    normal_texel_bad_deg: float = table_key(12.0, float, 0.0, 180.0)
+    # ... and the map fails when more than this fraction of the probed texels (area-uniform) is
+    # wrong. Clean: <= 0.003 % (the probe finds the hi-poly as the baker does, at the baked texel
+    # centres); green inverted 18-43 %, uvs flipped in v: most. Also the largest fraction of texels
+    # that may fail the encoding test (not unit vectors, or a tangent-space z below 0).
+    normal_texel_bad_fraction: float = table_key(0.03, float, 0.0, 1.0)
+    # Share of the green-sensitive probed texels that fit the hi-poly / object map better decoded
+    # with green inverted. Clean: 0 (exact texels); an inverted green channel: ~1; flipped
+    # handedness on a third of the charts: ~0.3.
+    green_prefer_share_max: float = table_key(0.05, float, 0.0, 1.0)
+    # Fixed parts of the rule:
+    # a texel is green-sensitive when inverting its green channel moves the decoded normal by more
+    # than this (degrees): only there can the convention be told apart ...
+    sensitive_deg: float = 3.0
+    # ... and prefers the inverted decode when that fits the target better by this margin (degrees);
+    prefer_margin_deg: float = 0.5
+    # below this many green-sensitive texels the green test measures nothing (share 0);
+    min_sensitive: int = 30
+    # a chart votes with at least this many green-sensitive texels, and prefers the inverted decode
+    # when more than chart_prefer_share of them do;
+    chart_min_texels: int = 5
+    chart_prefer_share: float = 0.5
+    # the preference is an inverted green channel (every chart) when at least inverted_share of the
+    # sensitive texels and inverted_chart_share of the voting charts' texels prefer it, else flipped
+    # tangent handedness on the charts that prefer it;
+    inverted_share: float = 0.7
+    inverted_chart_share: float = 0.8
+    # wrong texels are named by the green test's artifact when inverting green leaves fewer than
+    # this share of them wrong;
+    explained_share: float = 0.5
+    # a texel is not a unit vector when its decoded length is off 1 by more than this.
+    unit_tolerance: float = 0.1
+
+
 class NormalMapTexels(Detector):
     name = "normal_map_texels"
+    thresholds = NormalMapTexelsThresholds
     description = ("At random texel centres inside the charts (uniform over the mapped area) the tangent-space "
                    "map is decoded with the USD's own interpolated MikkTSpace frame and compared texel by "
                    "texel with the object-space map and with the hi-poly normal the baker should have stored "
@@ -65,14 +107,7 @@ class NormalMapTexels(Detector):
             return "no uvs or no readable map"
         return None
 
-    # A texel is "green-sensitive" when inverting its green channel moves the decoded normal by more
-    # than this (degrees): only there can the convention be told apart.
-    SENSITIVE_DEG = 3.0
-    # ... and it prefers the inverted decode when that fits the target better by this margin.
-    PREFER_MARGIN_DEG = 0.5
-    MIN_SENSITIVE = 30
-
-    def _green_test(self, probe, dec, target, ok) -> tuple[float, str, dict]:
+    def _green_test(self, lim: NormalMapTexelsThresholds, probe, dec, target, ok) -> tuple[float, str, dict]:
         """(share of green-sensitive texels fitting better with green inverted, artifact, details).
 
         Independent of how much detail the map carries: a flat texel says nothing either way, a tilted
@@ -80,32 +115,33 @@ class NormalMapTexels(Detector):
         inverted green channel (a DirectX-convention map); some charts only is flipped tangent
         handedness there (their bitangent sign is wrong).
         """
-        sens = (G.angle_deg(dec["tangent"], dec["tangent_green"]) > self.SENSITIVE_DEG) & ok
-        if sens.sum() < self.MIN_SENSITIVE:
+        sens = (G.angle_deg(dec["tangent"], dec["tangent_green"]) > lim.sensitive_deg) & ok
+        if sens.sum() < lim.min_sensitive:
             return 0.0, "inverted_green_channel", {"green_sensitive_texels": int(sens.sum())}
         err = G.angle_deg(dec["tangent"], target)
         err_g = G.angle_deg(dec["tangent_green"], target)
-        prefer = sens & (err_g + self.PREFER_MARGIN_DEG < err)
+        prefer = sens & (err_g + lim.prefer_margin_deg < err)
         share = float(prefer.sum() / sens.sum())
         n_vote = n_fixed = 0
         w_vote = w_fixed = 0
         for ch in np.unique(probe.chart[sens]):
             m = sens & (probe.chart == ch)
             k = int(m.sum())
-            if k < 5:
+            if k < lim.chart_min_texels:
                 continue
             n_vote += 1
             w_vote += k
-            if prefer[m].mean() > 0.5:
+            if prefer[m].mean() > lim.chart_prefer_share:
                 n_fixed += 1
                 w_fixed += k
         part = w_fixed / w_vote if w_vote else 0.0
-        artifact = "inverted_green_channel" if (share >= 0.7 and part >= 0.8) else "tangent_handedness"
+        inverted = share >= lim.inverted_share and part >= lim.inverted_chart_share
+        artifact = "inverted_green_channel" if inverted else "tangent_handedness"
         return share, artifact, {"green_sensitive_texels": int(sens.sum()), "charts_voting": n_vote,
                                  "charts_preferring_inverted_green": n_fixed, "their_share": round(part, 3)}
 
     def check(self, ctx):
-        cfg = ctx.config
+        cfg = ctx.config.normal_map_texels
         probe = ctx.probe
         dec = _decoded_maps(ctx, probe)
         truth = probe.truth(ctx)
@@ -113,7 +149,7 @@ class NormalMapTexels(Detector):
         out = []
         if "t_raw" in dec:
             length = np.linalg.norm(dec["t_raw"], axis=1)
-            enc_bad = (np.abs(length - 1.0) > 0.1) | (dec["t_raw"][:, 2] < 0.0)
+            enc_bad = (np.abs(length - 1.0) > cfg.unit_tolerance) | (dec["t_raw"][:, 2] < 0.0)
             out.append(self.finding("normal_map_encoding", None, "fraction of tangent texels not unit +z vectors",
                                     enc_bad.mean(), cfg.normal_texel_bad_fraction,
                                     message=f"median |2t-1| = {np.median(length):.3f}",
@@ -121,7 +157,7 @@ class NormalMapTexels(Detector):
         if "o_raw" in dec:
             length = np.linalg.norm(dec["o_raw"], axis=1)
             out.append(self.finding("normal_map_encoding", None, "fraction of object texels not unit vectors",
-                                    (np.abs(length - 1.0) > 0.1).mean(), cfg.normal_texel_bad_fraction,
+                                    (np.abs(length - 1.0) > cfg.unit_tolerance).mean(), cfg.normal_texel_bad_fraction,
                                     median_length=float(np.median(length)), texels=int(len(length))))
         ok = truth["ok"] if truth is not None else np.ones(len(probe.p), bool)
         targets = []
@@ -131,13 +167,13 @@ class NormalMapTexels(Detector):
             targets.append(("object map", dec["object"]))
         if "tangent" in dec:
             for label, target in targets:
-                share, g_artifact, g_det = self._green_test(probe, dec, target, ok)
+                share, g_artifact, g_det = self._green_test(cfg, probe, dec, target, ok)
                 g_failed = share > cfg.green_prefer_share_max
                 err = G.angle_deg(dec["tangent"], target)[ok]
                 err_g = G.angle_deg(dec["tangent_green"], target)[ok]
                 frac = float((err > thr).mean()) if err.size else 0.0
                 frac_g = float((err_g > thr).mean()) if err_g.size else 0.0
-                explained = g_failed and frac_g < 0.5 * frac  # inverting green fixes most wrong texels
+                explained = g_failed and frac_g < cfg.explained_share * frac
                 out.append(self.finding(g_artifact if explained else "normal_map_mismatch", None,
                                         f"fraction of tangent-map texels off the {label} normal", frac,
                                         cfg.normal_texel_bad_fraction,
@@ -158,8 +194,22 @@ class NormalMapTexels(Detector):
         return out
 
 
+@dataclass(frozen=True)
+class HeightMapThresholds:
+    """height_map: the height map's displacement vs the ray distance to the hi-poly at the probed
+    texels, as an error relative to the true height range."""
+
+    # Fails beyond this median / 90th percentile. Clean: ~1e-5 (16-bit quantisation); scale x 2.5:
+    # ~0.5. The 90th percentile's limit must be at least the median's.
+    height_rel_median_max: float = table_key(0.05, float, 0.0, 100.0)
+    height_rel_p90_max: float = table_key(0.15, float, 0.0, 100.0)
+    # Fixed: the true height range is between these percentiles of the true heights.
+    range_percentiles: tuple[float, float] = (1.0, 99.0)
+
+
 class HeightMap(Detector):
     name = "height_map"
+    thresholds = HeightMapThresholds
     description = ("The height map's displacement (texel * scale + bias, as the USD material decodes it) at the "
                    "probed texel centres vs the signed distance from the lo-poly to the hi-poly along the "
                    "lo-poly normal there (the baker's ray), relative to the true height range: catches a "
@@ -175,7 +225,7 @@ class HeightMap(Detector):
         return None
 
     def check(self, ctx):
-        cfg = ctx.config
+        cfg = ctx.config.height_map
         probe = ctx.probe
         truth = probe.truth(ctx)
         d = ctx.inputs.usd
@@ -186,7 +236,7 @@ class HeightMap(Detector):
         ok = truth["ok"]
         h_true = truth["height"][ok]
         h_file = h_file[ok]
-        lo, hi = np.percentile(h_true, [1, 99]) if h_true.size else (0.0, 0.0)
+        lo, hi = np.percentile(h_true, list(cfg.range_percentiles)) if h_true.size else (0.0, 0.0)
         rng = max(hi - lo, 1e-6 * ctx.diagonal)
         rel = np.abs(h_file - h_true) / rng
         A = np.stack([h_true, np.ones_like(h_true)], 1)
@@ -200,8 +250,26 @@ class HeightMap(Detector):
                              cfg.height_rel_p90_max, message=msg)]
 
 
+@dataclass(frozen=True)
+class BumpVsNormalMapThresholds:
+    """bump_vs_normal_map: bump normals from the height map vs the normal map, at interior probe
+    texels with relief (either normal more than bump_relief_deg off the surface's)."""
+
+    # Median angle (bump_median_deg) and fraction beyond bump_bad_deg (bump_bad_fraction). Clean
+    # brick_wall: median 3.4 deg, 10 % > 25 deg (2-texel central differences against point samples
+    # at the bevels); green channel flipped 10.4 deg / 30 %, uv v flipped 11.1 deg / 33 %, height
+    # map scaled 2.5x 8.1 deg.
+    bump_relief_deg: float = table_key(5.0, float, 0.0, 90.0)
+    bump_median_deg: float = table_key(6.0, float, 0.0, 180.0)
+    bump_bad_deg: float = table_key(25.0, float, 0.0, 180.0)
+    bump_bad_fraction: float = table_key(0.2, float, 0.0, 1.0)
+    # Fixed: fewer interior texels (or texels with relief) than this are not judged.
+    min_texels: int = 100
+
+
 class BumpVsNormalMap(Detector):
     name = "bump_vs_normal_map"
+    thresholds = BumpVsNormalMapThresholds
     description = ("Bump mapping as a cross-check: at the probe texels whose 4 neighbours lie in the same "
                    "chart, the normal of the lo-poly displaced by the height map along its interpolated normal, "
                    "P + h n (height by central differences of texel * scale + bias; the triangle's and the "
@@ -222,7 +290,7 @@ class BumpVsNormalMap(Detector):
         return None
 
     def check(self, ctx):
-        cfg, probe, ids = ctx.config, ctx.probe, ctx.uv_ids
+        cfg, probe, ids = ctx.config.bump_vs_normal_map, ctx.probe, ctx.uv_ids
         res = ids.shape[0]
         d = ctx.inputs.usd
         scale = float(d.get("height_scale") if d.get("height_scale") is not None else 1.0)
@@ -248,7 +316,7 @@ class BumpVsNormalMap(Detector):
         tri = probe.tri[sel]
         keep = ok_uv[tri]
         r, c, sel, tri = r[keep], c[keep], sel[keep], tri[keep]
-        if sel.size < 100:
+        if sel.size < cfg.min_texels:
             return [self.finding("bump_normal_mismatch", None, "texels judged", 0, 0, message="too few interior texels")]
         # height gradient in uv (row 0 is the top: v decreases with the row)
         dh = np.stack([(H(r, c + 1) - H(r, c - 1)) * (res / 2.0), (H(r - 1, c) - H(r + 1, c)) * (res / 2.0)], 1)
@@ -269,7 +337,7 @@ class BumpVsNormalMap(Detector):
         # (on flat texels both maps say "flat" whatever is wrong with their slopes)
         relief = np.maximum(G.angle_deg(bump, n), G.angle_deg(decoded, n)) > cfg.bump_relief_deg
         ang = G.angle_deg(bump[relief], decoded[relief])
-        if ang.size < 100:
+        if ang.size < cfg.min_texels:
             return [self.finding("bump_normal_mismatch", None, "texels with relief judged", 0, 0,
                                  message=f"only {ang.size} of {sel.size} interior texels have relief")]
         frac = float((ang > cfg.bump_bad_deg).mean())
@@ -281,8 +349,24 @@ class BumpVsNormalMap(Detector):
                              frac, cfg.bump_bad_fraction, message=msg, texels=int(ang.size))]
 
 
+@dataclass(frozen=True)
+class PaddingThresholds:
+    """padding: texels next to a chart that no uv triangle touches (so the baker did not bake them)
+    but bilinear filtering reads must continue the chart, not hold background."""
+
+    # A ring texel is wrong when its decoded normal differs from every baked 8-neighbour by more
+    # than padding_bad_deg (height maps: padding_bad_height, a fraction of the height range); the
+    # map fails beyond padding_bad_fraction of them. Clean: <= 2.9 %; padding removed: most of them.
+    padding_bad_deg: float = table_key(20.0, float, 0.0, 180.0)
+    padding_bad_height: float = table_key(0.2, float, 0.0, 100.0)
+    padding_bad_fraction: float = table_key(0.15, float, 0.0, 1.0)
+    # Fixed: at most this many ring texels are judged (a uniform sample of the others).
+    max_texels: int = 60000
+
+
 class Padding(Detector):
     name = "padding"
+    thresholds = PaddingThresholds
     description = ("Texels just outside the charts are read by bilinear filtering (and by every coarser mip "
                    "level). The ring of texels next to a chart whose squares no uv triangle touches (so the "
                    "baker did not bake them; the exact conservative coverage of the uvs) must continue the chart "
@@ -291,7 +375,6 @@ class Padding(Detector):
                    "padding_bad_deg (decoded normals; zero vectors count as 180 deg) or padding_bad_height "
                    "(fraction of the height range).")
     artifacts = ("missing_padding",)
-    MAX_TEXELS = 60000
 
     def applies(self, ctx):
         if ctx.uv_ids is None:
@@ -301,14 +384,14 @@ class Padding(Detector):
     def check(self, ctx):
         from scipy import ndimage
 
-        cfg = ctx.config
+        cfg = ctx.config.padding
         covered = ctx.uv_ids >= 0
         baked = ctx.uv_touched | covered
         res = covered.shape[0]
         ring = ndimage.binary_dilation(covered, structure=np.ones((3, 3), bool)) & ~baked
         rr, rc = np.nonzero(ring)
-        if rr.size > self.MAX_TEXELS:  # a fraction is judged: a uniform sample is as good
-            pick = np.random.default_rng(3).choice(rr.size, size=self.MAX_TEXELS, replace=False)
+        if rr.size > cfg.max_texels:  # a fraction is judged: a uniform sample is as good
+            pick = np.random.default_rng(3).choice(rr.size, size=cfg.max_texels, replace=False)
             rr, rc = rr[pick], rc[pick]
         out = []
         for kind, t in ctx.inputs.textures.items():
@@ -354,15 +437,31 @@ class Padding(Detector):
         return out
 
 
+@dataclass(frozen=True)
+class UVSeamsThresholds:
+    """uv_seams: along smooth edges whose two sides have different uvs, the normal decoded from
+    either side (bilinear at points on the edge) must agree."""
+
+    # Within seam_bad_deg on all but seam_bad_fraction of the seam length. Clean: <= 0.1 %; a chart
+    # with flipped handedness or NaN texels next to a seam: 5-15 %.
+    seam_bad_deg: float = table_key(15.0, float, 0.0, 180.0)
+    seam_bad_fraction: float = table_key(0.05, float, 0.0, 1.0)
+    # Fixed: points sampled per seam edge; an edge is smooth when its corner normals on the two
+    # sides are within smooth_deg, and a seam when their uvs differ by more than uv_tolerance.
+    samples_per_edge: int = 6
+    smooth_deg: float = 1.0
+    uv_tolerance: float = 1e-6
+
+
 class UVSeams(Detector):
     name = "uv_seams"
+    thresholds = UVSeamsThresholds
     description = ("Along every smooth edge that is a UV seam (the two faces share the normals but not the uvs) "
                    "the normal map is sampled from both charts with GL bilinear filtering at points on the edge, "
                    "decoded with each side's own frame, and the two world normals compared: a visible seam "
                    "(missing padding, a chart with flipped handedness, frames that disagree across the seam, "
                    "a map shifted against its uvs) makes them differ.")
     artifacts = ("normal_map_seam",)
-    SAMPLES_PER_EDGE = 6
 
     def applies(self, ctx):
         if ctx.corner("corner_uvs") is None or ctx.corner("corner_normals") is None:
@@ -372,7 +471,7 @@ class UVSeams(Detector):
         return None
 
     def check(self, ctx):
-        cfg = ctx.config
+        cfg = ctx.config.uv_seams
         e = ctx.edges
         uv = ctx.corner("corner_uvs")
         nrm = ctx.corner("corner_normals")
@@ -382,12 +481,12 @@ class UVSeams(Detector):
         uv_diff = np.maximum(np.abs(uv[f0, s0[:, 0]] - uv[f1, s1[:, 0]]).max(1),
                              np.abs(uv[f0, s0[:, 1]] - uv[f1, s1[:, 1]]).max(1))
         smooth = np.maximum(G.angle_deg(nrm[f0, s0[:, 0]], nrm[f1, s1[:, 0]]),
-                            G.angle_deg(nrm[f0, s0[:, 1]], nrm[f1, s1[:, 1]])) < 1.0
-        seam = np.flatnonzero((uv_diff > 1e-6) & smooth)
+                            G.angle_deg(nrm[f0, s0[:, 1]], nrm[f1, s1[:, 1]])) < cfg.smooth_deg
+        seam = np.flatnonzero((uv_diff > cfg.uv_tolerance) & smooth)
         if seam.size == 0:
             return [self.finding("normal_map_seam", None, "fraction of seam length with a normal jump", 0.0,
                                  cfg.seam_bad_fraction, message="no smooth uv seams")]
-        k = self.SAMPLES_PER_EDGE
+        k = cfg.samples_per_edge
         ts = (np.arange(k) + 0.5) / k
         p = ctx.points
         length = np.linalg.norm(p[e.verts[seam, 1]] - p[e.verts[seam, 0]], axis=1)
