@@ -33,6 +33,9 @@ def table_key(default, kind, *limits):
 
 
 class Detector:
+    """One artifact check (the module docstring gives the protocol); subclasses set the class
+    attributes and implement ``check``, and ``applies`` when they need something an asset may lack."""
+
     name = ""
     description = ""
     artifacts: tuple[str, ...] = ()
@@ -43,14 +46,18 @@ class Detector:
         return None
 
     def check(self, ctx: AssetContext) -> list[Finding]:
+        """The findings on this asset (called only when ``applies`` returned None)."""
         raise NotImplementedError
 
     def finding(self, artifact: str, view, measure: str, value, threshold, op: str = "<=", message: str = "",
                 **details) -> Finding:
+        """A Finding of this detector: ``value`` against ``threshold`` (``op`` "<=" or ">=" passes),
+        with keyword ``details`` kept for the report (None when there are none)."""
         return Finding(self.name, artifact, view, measure, float(value), float(threshold), op, message,
                        details or None)
 
     def info(self) -> dict:
+        """name, description and artifacts, as the report lists the detectors."""
         return {"name": self.name, "description": self.description, "artifacts": list(self.artifacts)}
 
 
