@@ -78,8 +78,8 @@ class NormalMapTexelsThresholds:
     # tangent handedness on the charts that prefer it;
     inverted_share: float = 0.7
     inverted_chart_share: float = 0.8
-    # wrong texels are named by the green test's artifact when inverting green leaves fewer than
-    # this share of them wrong;
+    # wrong texels are named by the green test's artifact when that test fails and inverting green
+    # leaves fewer than this share of them wrong;
     explained_share: float = 0.5
     # a texel is not a unit vector when its decoded length is off 1 by more than this.
     unit_tolerance: float = 0.1
