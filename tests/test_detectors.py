@@ -1,4 +1,4 @@
-"""Every detector of validator/detectors.py on a clean and a bad case (OpenUSD checker style).
+"""Every detector of validator/detectors/ on a clean and a bad case (OpenUSD checker style).
 
 Clean cases are the assets of the test library (tests/test_validate.py builds it once per
 session); bad cases are the broken copies of scripts/make_broken_builds.py, a validator config
@@ -252,3 +252,11 @@ def test_registry_names_and_descriptions():
     assert len(names) == len(set(names)) == len(D.DETECTORS)
     for det in D.all_detectors():
         assert det.name and len(det.description) > 80 and det.artifacts
+
+
+def test_thresholds_nest_under_the_detector_names():
+    cfg = ValidateConfig()
+    with_numbers = [d for d in D.DETECTORS if d.thresholds is not None]
+    assert len(with_numbers) == 17  # all but texture_files and non_finite (a single bad value fails)
+    for d in with_numbers:
+        assert isinstance(getattr(cfg, d.name), d.thresholds), d.name

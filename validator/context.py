@@ -15,6 +15,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from pipeline.constants import DEFAULT_CREASE_ANGLE_DEG
+
 from . import geometry as G
 from .inputs import (AssetInputs, Reference, bbox_diagonal, candidate_material, load_reference, reference_material,
                      render_mesh)
@@ -24,51 +26,6 @@ from .thresholds import ValidateConfig, ViewSpec
 
 if TYPE_CHECKING:  # pipeline.queries loads the compiled kernels: imported where they are used
     from pipeline.queries import RayHits
-
-
-@dataclass(frozen=True)
-class Finding:
-    """One measurement of a detector against its threshold."""
-
-    detector: str  # the detector's name
-    artifact: str  # stable short name of the artifact this measurement targets
-    view: str | None  # the view it was measured in; None for files / texels / geometry
-    measure: str  # what ``value`` is
-    value: float
-    threshold: float
-    op: str  # "<=" passes when value <= threshold, ">=" when value >= threshold
-    message: str = ""
-    details: dict | None = None
-
-    @property
-    def failed(self) -> bool:
-        v = float(self.value)
-        if not np.isfinite(v):
-            return True
-        return not (v <= self.threshold if self.op == "<=" else v >= self.threshold)
-
-    def as_dict(self) -> dict:
-        return {"detector": self.detector, "artifact": self.artifact, "view": self.view, "measure": self.measure,
-                "value": _plain(self.value), "threshold": _plain(self.threshold), "op": self.op,
-                "failed": self.failed, "message": self.message, "details": _plain(self.details or {})}
-
-
-def _plain(v):
-    """JSON-safe copy (numpy scalars / arrays -> Python, NaN/Inf -> strings)."""
-    if isinstance(v, dict):
-        return {str(k): _plain(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_plain(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _plain(v.tolist())
-    if isinstance(v, (np.bool_, bool)):
-        return bool(v)
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, (float, np.floating)):
-        f = float(v)
-        return f if np.isfinite(f) else str(f)
-    return v
 
 
 class AssetContext:
@@ -199,7 +156,7 @@ class AssetContext:
                 with self.timed("reference"):
                     try:
                         self._reference = load_reference(self.inputs.hi_path, self.settings.get("up_axis", "Y"),
-                                                         float(self.settings.get("crease_angle", 40.0)),
+                                                         float(self.settings.get("crease_angle", DEFAULT_CREASE_ANGLE_DEG)),
                                                          self.config.cache_dir)
                     except Exception as exc:  # InputError and friends: judged as a missing reference
                         self._reference_error = f"cannot load the hi-poly {self.inputs.hi_path}: {exc}"
@@ -231,7 +188,7 @@ class AssetContext:
         if N is None:
             return None
         d, ok = G.unit(N.mean(axis=1))
-        return self.corner_positions.mean(axis=1), d, ok, 0.05 * self.diagonal
+        return self.corner_positions.mean(axis=1), d, ok, self.config.face_winding.hi_reach_diagonals * self.diagonal
 
     @cached_property
     def face_hits(self) -> tuple[RayHits, RayHits]:
@@ -519,4 +476,4 @@ class TexelProbe:
         return self._truth
 
 
-__all__ = ["AssetContext", "Finding", "TexelProbe"]
+__all__ = ["AssetContext", "TexelProbe"]
