@@ -305,7 +305,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
         dec_options = DecimateOptions(s.target_triangles, s.target_ratio, s.max_error)
         reference = None
         if s.maps:  # the bake's hi-poly scene, built once: the decimation measures on it, the cube map shadows with it
-            with clock.stage("bake"):
+            with clock.stage("hi_scene"):
                 from .bake import prepare_hi_poly  # numba: imported by the stage that needs it
 
                 hi_bake = stack.enter_context(prepare_hi_poly(hi.positions, hi.faces, s.crease_angle, cores, cores))

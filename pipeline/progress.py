@@ -16,7 +16,7 @@ from rich.text import Text
 from . import constants as C
 
 # Stage order of one asset, for the per-asset progress bar.
-STAGES = ("load", "decimate", "decimate_metrics", "normals", "uv", "tangents", "bake", "images", "cubemap", "usd",
+STAGES = ("load", "hi_scene", "decimate", "decimate_metrics", "normals", "uv", "tangents", "bake", "images", "cubemap", "usd",
           "publish")
 _STAGE_BAR_WIDTH = 12  # characters of the bar drawn for a stage that reports its fraction
 

@@ -54,7 +54,7 @@ STAGE_ROWS = (
     ("decimate", ("decimate",), ("decimate",)),
     ("decimation error (ours only)", (), ("decimate_metrics",)),
     ("uv (Blender: smooth + Smart UV; ours: normals + uv + tangents)", ("uv",), ("normals", "uv", "tangents")),
-    ("bake", ("bake",), ("bake",)),
+    ("bake (ours: with the hi-poly's scene, hi_scene)", ("bake",), ("hi_scene", "bake")),
     ("save map (PNG)", ("save",), ("images",)),
     ("usd", ("usd",), ("usd",)),
     ("other (Blender: scene reset; ours: cubemap, publish)", ("reset",), ("cubemap", "publish", "config")),
