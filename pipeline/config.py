@@ -3,15 +3,17 @@
 Layout::
 
     [defaults]                 # any AssetSettings field
-    target_triangles = 5000    # exactly one target: target_triangles | target_ratio | max_error
+    target_ratio = 0.1         # at most one target: target_triangles | target_ratio | max_error
     [defaults.material]        # any MaterialSettings field
     [assets.NAME]              # overrides for one asset; `file` names its input (default NAME.<ext>)
                                # `low_poly` names a lo-poly mesh to bake onto instead of decimating
     [assets.NAME.material]
-    [scene]                    # the scene every asset is seen in (pipeline/scene.py documents it)
+    [scene]                    # the scene every asset is seen in (pipeline/scene.py: its structure)
     [assets.NAME.scene]        # per-asset scene overrides
 
-Unknown keys and bad values raise ConfigError naming the key; nothing is ignored silently.
+Every key, its type, range, default and doc are in pipeline/schema.py (``ASSET``, ``MATERIAL``,
+``SCENE`` ...); this module applies them. Unknown keys and bad values raise ConfigError naming the
+key; nothing is ignored silently.
 """
 from __future__ import annotations
 
@@ -20,53 +22,53 @@ import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path, PurePosixPath, PureWindowsPath
 
-from . import constants as C
-from .checks import check_number
+from . import presets
 from .errors import ConfigError
 from .mesh import SUPPORTED_SUFFIXES
 from .scene import SceneSettings, check_scene_table, merge_scene, resolve_scenes
+from .schema import ASSET, MATERIAL, TARGET_KEYS, unknown_key
 
 ASSET_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$")
-KNOWN_MAPS = ("normal_tangent", "normal_object", "height")
-KNOWN_EFFECTS = ("normal_map", "shadows", "parallax", "reflection")
-TARGET_KEYS = ("target_triangles", "target_ratio", "max_error")
+KNOWN_MAPS = ASSET["maps"].choices
+KNOWN_EFFECTS = ASSET["effects"].choices
 
 
 @dataclass(frozen=True)
 class MaterialSettings:
-    """Phong parameters the asset is seen with (exported to USD, used by the validator)."""
+    """Phong parameters the asset is seen with (exported to USD, used by the validator): one field
+    per key of schema.MATERIAL, which documents them."""
 
-    diffuse: tuple[float, float, float] = (0.7, 0.7, 0.7)  # linear RGB albedo
-    specular: tuple[float, float, float] = (0.04, 0.04, 0.04)  # linear RGB specular colour
-    shininess: float = 32.0  # Phong exponent
-    reflectivity: float = 0.0  # 0 = matte, 1 = mirror; > 0 asks for an environment map
+    diffuse: tuple[float, float, float] = MATERIAL["diffuse"].default
+    specular: tuple[float, float, float] = MATERIAL["specular"].default
+    shininess: float = MATERIAL["shininess"].default
+    reflectivity: float = MATERIAL["reflectivity"].default
 
 
 @dataclass(frozen=True)
 class AssetSettings:
-    """Effective settings of one asset after defaults and overrides are merged."""
+    """Effective settings of one asset after defaults and overrides are merged: one field per key
+    of schema.ASSET, which documents them. The target keys are None until merge() fills in the
+    one in effect (target_triangles at its schema default when none is given)."""
 
-    file: str = ""  # input file, relative to the input folder
-    # A lo-poly mesh made by hand (relative to the input folder) to bake onto instead of decimating
-    # the input: a parallax carrier, a game-ready retopology. Same units and up axis as `file`.
-    low_poly: str = ""
-    target_triangles: int | None = None  # absolute lo-poly triangle budget
-    target_ratio: float | None = None  # budget as a fraction of the input triangles
-    max_error: float | None = None  # max symmetric Hausdorff distance, fraction of bbox diagonal
-    crease_angle: float = C.DEFAULT_CREASE_ANGLE_DEG  # degrees; sharper dihedral angles are hard edges
-    map_resolution: int = C.DEFAULT_MAP_RESOLUTION  # texels per side of every baked map
-    uv_padding: int = C.DEFAULT_UV_PADDING_TEXELS  # texels between UV charts at map_resolution
-    up_axis: str = "Y"  # the input's up axis ("Y" or "Z"); output is always Y up
-    meters_per_unit: float = C.DEFAULT_METERS_PER_UNIT  # USD metersPerUnit
-    maps: tuple[str, ...] = ("normal_tangent", "normal_object")  # maps to bake
-    effects: tuple[str, ...] = ("normal_map",)  # effects the asset's scene/material needs
-    bake_mode: str = "ray"  # "ray" (cage rays, closest-point fallback) or "closest"
-    samples_per_texel: int = 1  # 1, 4 or 16 (anti-aliasing)
-    cage_distance: float = 0.02  # ray start offset along the lo normal, fraction of bbox diagonal
-    max_input_triangles: int = C.MAX_INPUT_TRIANGLES  # larger inputs are refused before they are loaded
-    preset: str | None = None  # "draft" | "default" | "final" (pipeline/presets.py), applied under the asset's own keys
+    file: str = ASSET["file"].default
+    low_poly: str = ASSET["low_poly"].default
+    target_triangles: int | None = None
+    target_ratio: float | None = None
+    max_error: float | None = None
+    crease_angle: float = ASSET["crease_angle"].default
+    map_resolution: int = ASSET["map_resolution"].default
+    uv_padding: int = ASSET["uv_padding"].default
+    up_axis: str = ASSET["up_axis"].default
+    meters_per_unit: float = ASSET["meters_per_unit"].default
+    maps: tuple[str, ...] = ASSET["maps"].default
+    effects: tuple[str, ...] = ASSET["effects"].default
+    bake_mode: str = ASSET["bake_mode"].default
+    samples_per_texel: int = ASSET["samples_per_texel"].default
+    cage_distance: float = ASSET["cage_distance"].default
+    max_input_triangles: int = ASSET["max_input_triangles"].default
+    preset: str | None = ASSET["preset"].default
     material: MaterialSettings = field(default_factory=MaterialSettings)
-    scene: SceneSettings = field(default_factory=SceneSettings)  # lights, ground, environment, probe
+    scene: SceneSettings = field(default_factory=SceneSettings)
 
     def target_kind(self) -> str:
         for key in TARGET_KEYS:
@@ -101,41 +103,16 @@ class AssetJob:
         return self.input_path.parent / self.settings.low_poly if self.settings.low_poly else None
 
 
-# ------------------------------------------------------------ value checks
-def _number(where: str, value, kind=float, lo=None, hi=None, lo_open=False):
-    return check_number(where, value, lo, hi, lo_open, kind)
-
-
-def _rgb(where: str, value) -> tuple[float, float, float]:
-    if not isinstance(value, list) or len(value) != 3:
-        raise ConfigError(f"{where} must be a list of 3 numbers, got {value!r}")
-    return tuple(_number(f"{where}[{i}]", v, float, 0.0, 1.0) for i, v in enumerate(value))
-
-
-def _choice_list(where: str, value, allowed) -> tuple[str, ...]:
-    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
-        raise ConfigError(f"{where} must be a list of strings, got {value!r}")
-    for v in value:
-        if v not in allowed:
-            raise ConfigError(f"{where}: unknown entry '{v}' (expected any of {', '.join(allowed)})")
-    return tuple(dict.fromkeys(value))
-
-
+# ------------------------------------------------------------ table checks
 def _check_material(where: str, table) -> dict:
     if not isinstance(table, dict):
         raise ConfigError(f"{where} must be a table")
-    known = {f.name for f in fields(MaterialSettings)}
     out = {}
     for key, value in table.items():
         w = f"{where}.{key}"
-        if key not in known:
-            raise ConfigError(f"unknown key '{w}' (expected one of {', '.join(sorted(known))})")
-        if key in ("diffuse", "specular"):
-            out[key] = _rgb(w, value)
-        elif key == "shininess":
-            out[key] = _number(w, value, float, 0.0, 1e5, lo_open=True)
-        elif key == "reflectivity":
-            out[key] = _number(w, value, float, 0.0, 1.0)
+        if key not in MATERIAL:
+            raise unknown_key(w, MATERIAL)
+        out[key] = MATERIAL[key].check(w, value)
     return out
 
 
@@ -143,66 +120,21 @@ def _check_settings(where: str, table) -> tuple[dict, dict]:
     """Check one [defaults] or [assets.NAME] table; return (settings, material) overrides."""
     if not isinstance(table, dict):
         raise ConfigError(f"{where} must be a table")
-    known = {f.name for f in fields(AssetSettings)}
     out, material = {}, {}
     for key, value in table.items():
         w = f"{where}.{key}"
-        if key not in known:
-            raise ConfigError(f"unknown key '{w}' (expected one of {', '.join(sorted(known))})")
+        if key not in ASSET:
+            raise unknown_key(w, ASSET)
         if key == "material":
             material = _check_material(w, value)
         elif key == "scene":
             if where == "defaults":
                 raise ConfigError("defaults.scene is not allowed: put project scene defaults in [scene]")
             out[key] = check_scene_table(w, value)
-        elif key in ("file", "low_poly"):
+        else:
             if where == "defaults" and key == "low_poly":
                 raise ConfigError("defaults.low_poly is not allowed: name lo-poly meshes per asset")
-            if not isinstance(value, str) or not value:
-                raise ConfigError(f"{w} must be a non-empty string")
-            out[key] = value
-        elif key == "target_triangles":
-            out[key] = _number(w, value, int, 4, 10_000_000)
-        elif key == "target_ratio":
-            out[key] = _number(w, value, float, 0.0, 1.0, lo_open=True)
-        elif key == "max_error":
-            out[key] = _number(w, value, float, 0.0, 0.5, lo_open=True)
-        elif key == "crease_angle":
-            out[key] = _number(w, value, float, 0.0, 180.0)
-        elif key == "map_resolution":
-            out[key] = _number(w, value, int, 16, 16384)
-            if out[key] & (out[key] - 1):
-                raise ConfigError(f"{w} must be a power of two, got {value}")
-        elif key == "uv_padding":
-            out[key] = _number(w, value, int, 0, 64)
-        elif key == "up_axis":
-            if value not in ("Y", "Z"):
-                raise ConfigError(f"{w} must be \"Y\" or \"Z\", got {value!r}")
-            out[key] = value
-        elif key == "meters_per_unit":
-            out[key] = _number(w, value, float, 0.0, 1e6, lo_open=True)
-        elif key == "maps":
-            out[key] = _choice_list(w, value, KNOWN_MAPS)
-        elif key == "effects":
-            out[key] = _choice_list(w, value, KNOWN_EFFECTS)
-        elif key == "bake_mode":
-            if value not in ("ray", "closest"):
-                raise ConfigError(f"{w} must be \"ray\" or \"closest\", got {value!r}")
-            out[key] = value
-        elif key == "samples_per_texel":
-            if value not in (1, 4, 16) or isinstance(value, bool):
-                raise ConfigError(f"{w} must be 1, 4 or 16, got {value!r}")
-            out[key] = value
-        elif key == "cage_distance":
-            out[key] = _number(w, value, float, 0.0, 1.0, lo_open=True)
-        elif key == "preset":
-            from .presets import PRESET_NAMES
-
-            if value not in PRESET_NAMES:
-                raise ConfigError(f"{w} must be one of {', '.join(PRESET_NAMES)}, got {value!r}")
-            out[key] = value
-        elif key == "max_input_triangles":
-            out[key] = _number(w, value, int, 1, 100_000_000)
+            out[key] = ASSET[key].check(w, value)
     targets = [k for k in TARGET_KEYS if k in out]
     if len(targets) > 1:
         raise ConfigError(f"{where}: give only one of {', '.join(TARGET_KEYS)} (got {', '.join(targets)})")
@@ -217,7 +149,7 @@ def merge(base: AssetSettings, overrides: dict, material: dict) -> AssetSettings
         overrides = {**overrides, "scene": merge_scene(base.scene, overrides["scene"])}
     merged = replace(base, **overrides, material=replace(base.material, **material))
     if merged.target_kind() == "target_triangles" and merged.target_triangles is None:
-        merged = replace(merged, target_triangles=C.DEFAULT_TARGET_TRIANGLES)
+        merged = replace(merged, target_triangles=ASSET["target_triangles"].default)
     if "parallax" in merged.effects and "height" not in merged.maps:
         raise ConfigError("effect 'parallax' needs the 'height' map in maps")
     if "normal_map" in merged.effects and "normal_tangent" not in merged.maps:
@@ -242,13 +174,29 @@ def with_preset(base: AssetSettings, name: str | None) -> AssetSettings:
     """
     if name is None:
         return base
-    from .presets import preset, scene_preset
-
-    over, _ = _check_settings(f"preset '{name}'", preset(name))
-    scene = scene_preset(name)
+    over, _ = _check_settings(f"preset '{name}'", presets.preset(name))
+    scene = presets.scene_preset(name)
     if scene:
         over["scene"] = check_scene_table(f"preset '{name}' scene", scene)
     return merge(base, {**over, "preset": name}, {})
+
+
+def check_presets(check_validate_table=None) -> None:
+    """Every preset value (pipeline/presets.py) passes the checks a hand-written assets.toml /
+    [scene] / [validate] table gets; raises ConfigError naming the preset and key.
+
+    The ``[validate]`` tables are checked by ``check_validate_table(table, where)`` when given (the
+    validator's parser, which the pipeline does not import: ``lopoly.presets.check_presets``
+    passes it).
+    """
+    for table in (presets.PRESETS, presets.SCENE_PRESETS, presets.VALIDATOR_PRESETS):
+        if tuple(table) != presets.PRESET_NAMES:
+            raise ConfigError(f"presets must be exactly {presets.PRESET_NAMES}, got {tuple(table)}")
+    for name in presets.PRESET_NAMES:
+        _check_settings(f"preset.{name}", dict(presets.PRESETS[name]))
+        check_scene_table(f"preset.{name}.scene", dict(presets.SCENE_PRESETS[name]))
+        if check_validate_table is not None:
+            check_validate_table(dict(presets.VALIDATOR_PRESETS[name]), f"preset.{name}.validate")
 
 
 def parse_config(text: str, source: str = "assets.toml") -> ProjectConfig:

@@ -9,7 +9,7 @@ benchmark's noise).
 Three dicts, one per place the values go:
 
 - ``PRESETS[name]``: AssetSettings overrides (keys are AssetSettings fields, values pass the
-  assets.toml checks; ``check_presets()`` verifies both). Intended layering:
+  assets.toml checks; ``config.check_presets()`` verifies both). Intended layering:
   AssetSettings() < ``[defaults]`` < preset < ``[assets.NAME]`` — a preset replaces the
   project-wide defaults, an asset's own table still wins (brick_wall keeps its 2048² maps).
 - ``SCENE_PRESETS[name]``: overrides of the ``[scene]`` table (pipeline/scene.py SceneSettings).
@@ -24,6 +24,8 @@ already makes per asset. The max_error search buys a guaranteed bound for severa
 time (accuracy.md, ``max_error``); set it per asset where wanted.
 """
 from __future__ import annotations
+
+from .errors import ConfigError
 
 PRESET_NAMES = ("draft", "default", "final")
 
@@ -121,29 +123,5 @@ def validator_preset(name: str) -> dict:
 
 def _lookup(table: dict, name: str) -> dict:
     if name not in table:
-        from .errors import ConfigError
-
         raise ConfigError(f"unknown preset '{name}' (expected one of {', '.join(PRESET_NAMES)})")
     return table[name]
-
-
-def check_presets(check_validate_table=None) -> None:
-    """Every preset value passes the checks a hand-written assets.toml / [scene] / [validate] table gets.
-
-    Raises ConfigError naming the preset and key. The ``[validate]`` tables are checked by
-    ``check_validate_table(table, where)`` when given (the validator's parser, which the pipeline
-    does not import: ``lopoly.presets.check_presets`` passes it). Imports lazily: config may
-    import this module.
-    """
-    from .config import _check_settings
-    from .errors import ConfigError
-    from .scene import check_scene_table
-
-    for table in (PRESETS, SCENE_PRESETS, VALIDATOR_PRESETS):
-        if tuple(table) != PRESET_NAMES:
-            raise ConfigError(f"presets must be exactly {PRESET_NAMES}, got {tuple(table)}")
-    for name in PRESET_NAMES:
-        _check_settings(f"preset.{name}", dict(PRESETS[name]))
-        check_scene_table(f"preset.{name}.scene", dict(SCENE_PRESETS[name]))
-        if check_validate_table is not None:
-            check_validate_table(dict(VALIDATOR_PRESETS[name]), f"preset.{name}.validate")

@@ -4,40 +4,19 @@
 ``[assets.NAME.scene]`` with the same keys; ``[defaults.scene]`` is refused so there is
 one place for project defaults)::
 
-    [scene]
-    cubemap_resolution = 128        # texels per cube face side, power of two, 8..2048
-    reflections = "auto"            # "auto": bake a cube map iff material.reflectivity > 0;
-                                    # "always": bake it anyway; "never": never bake it
-    probe = "bbox_centre"           # or [x, y, z]: object units, Y up (the asset's USD space)
-
+    [scene]                         # probe, cubemap_resolution, reflections
     [[scene.lights]]                # 0..4 lights; an override's list replaces the whole list
-    type = "directional"            # or "point"
-    direction = [0.32, 0.77, 0.56]  # directional only: world direction *towards* the light
-    # position = [x, y, z]          # point only: object units, Y up
-    color = [1.0, 0.97, 0.92]       # linear RGB in [0, 1]
-    intensity = 1.0                 # >= 0; directional: radiance scale at n.l = 1 (validator's
-                                    # Light.color * intensity); point: the same at 1 object unit,
-                                    # falling off as 1 / d^2
-    casts_shadows = true
-
     [scene.ground]                  # merged key by key over the project's ground
-    enabled = true
-    height_offset = 0.0             # ground y = asset bbox min y + height_offset * bbox diagonal
-    albedo = [0.5, 0.5, 0.5]        # linear RGB
-    half_size = 3.0                 # bbox diagonals from the asset centre to each edge
-                                    # (validator GROUND_HALF_SIZE_DIAGONALS)
-
     [scene.environment]             # merged key by key, unless it changes `type` (then it starts
                                     # from the defaults of the new type)
-    type = "sky"                    # "sky" | "latlong" | "scene"
-    zenith = [0.18, 0.32, 0.60]     # sky / scene: radiance straight up (linear RGB in [0, 1])
-    horizon = [0.62, 0.70, 0.80]    # sky / scene: radiance at the horizon
-    ground = [0.22, 0.20, 0.18]     # sky / scene: radiance straight down (beyond the ground quad)
-    intensity = 1.0                 # scale of the whole environment (HDR headroom)
-    # file = "studio.exr"           # latlong only: OpenEXR-convention latlong image (.exr/.hdr),
-                                    # relative to the input folder
-    # assets = ["rock", "bracket"]  # scene only: which other assets (default: every other one)
-    # layout_gap = 0.25             # scene only: gap between neighbours, asset bbox diagonals
+
+Every key's type, range, default and doc are in pipeline/schema.py (``SCENE``, ``LIGHT``,
+``GROUND``, ``ENVIRONMENT``; the README's key table is rendered from them); this module checks
+the structure they form and the rules that join keys: a directional light has a direction and
+no position, a point light a position; ``file`` only for a ``latlong`` environment (which needs
+one), ``assets`` and ``layout_gap`` only for ``scene``, the sky colours not for ``latlong``.
+A light's intensity is, for a directional light, the radiance scale at n.l = 1 (the validator's
+Light.color * intensity); for a point light the same at 1 object unit, falling off as 1 / d^2.
 
 The sky gradient (``sky`` and the background of ``scene``) is linear in sin(elevation):
 ``horizon + (zenith - horizon) * y`` for y >= 0 and ``horizon + (ground - horizon) * -y``
@@ -61,41 +40,32 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 from . import constants as C
-from .checks import check_number
 from .errors import ConfigError
+from .schema import DEFAULT_KEY_DIRECTION, ENVIRONMENT, GROUND, LIGHT, SCENE, Setting, check_keys, unit  # noqa: F401
 
-LIGHT_TYPES = ("directional", "point")
-ENVIRONMENT_TYPES = ("sky", "latlong", "scene")
-REFLECTIONS = ("auto", "always", "never")
+LIGHT_TYPES = LIGHT["type"].choices
+ENVIRONMENT_TYPES = ENVIRONMENT["type"].choices
+REFLECTIONS = SCENE["reflections"].choices
 PROBE_BBOX_CENTRE = "bbox_centre"
 LATLONG_SUFFIXES = (".exr", ".hdr")
-
-
-def _unit(v) -> tuple[float, float, float]:
-    n = math.sqrt(sum(x * x for x in v))
-    return tuple(float(x) / n for x in v)
-
-
-# A key light above-front: azimuth 30 deg (towards +X from the +Z front), elevation 50 deg.
-DEFAULT_KEY_DIRECTION = _unit((math.cos(math.radians(50)) * math.sin(math.radians(30)),
-                               math.sin(math.radians(50)),
-                               math.cos(math.radians(50)) * math.cos(math.radians(30))))
+_PROBE_POINT = Setting("probe", "vec3")  # the probe given as a point: [x, y, z], any finite numbers
 
 
 @dataclass(frozen=True)
 class Light:
-    """One light of the scene (the manifest's ``scene.lights[i]``)."""
+    """One light of the scene (the manifest's ``scene.lights[i]``): one field per key of
+    schema.LIGHT. A directional light without a direction gets schema.DEFAULT_KEY_DIRECTION."""
 
-    type: str = "directional"  # "directional" or "point"
-    direction: tuple[float, float, float] | None = None  # unit, towards the light (directional; default key light)
-    position: tuple[float, float, float] | None = None  # object units, Y up (point)
-    color: tuple[float, float, float] = (1.0, 0.97, 0.92)  # linear RGB
-    intensity: float = 1.0  # radiance scale (point: at 1 object unit, 1/d^2 falloff)
-    casts_shadows: bool = True  # the bake traces shadow rays; the validator renders a shadow map
+    type: str = LIGHT["type"].default
+    direction: tuple[float, float, float] | None = None
+    position: tuple[float, float, float] | None = LIGHT["position"].default
+    color: tuple[float, float, float] = LIGHT["color"].default
+    intensity: float = LIGHT["intensity"].default
+    casts_shadows: bool = LIGHT["casts_shadows"].default
 
     def __post_init__(self):
         if self.type == "directional" and self.direction is None:
-            object.__setattr__(self, "direction", DEFAULT_KEY_DIRECTION)
+            object.__setattr__(self, "direction", LIGHT["direction"].default)
 
     def as_dict(self) -> dict:
         return {
@@ -110,26 +80,28 @@ class Light:
 
 @dataclass(frozen=True)
 class Ground:
-    """The receiver plane under the asset (a quad in the bake; the validator's ground)."""
+    """The receiver plane under the asset (a quad in the bake; the validator's ground): one field
+    per key of schema.GROUND."""
 
-    enabled: bool = True  # False: no ground quad (rays below the horizon see the sky's ground colour)
-    height_offset: float = 0.0  # ground y = bbox min y + height_offset * bbox diagonal
-    albedo: tuple[float, float, float] = (0.5, 0.5, 0.5)  # linear RGB
-    half_size: float = 3.0  # bbox diagonals from the asset centre to each edge of the quad
+    enabled: bool = GROUND["enabled"].default
+    height_offset: float = GROUND["height_offset"].default
+    albedo: tuple[float, float, float] = GROUND["albedo"].default
+    half_size: float = GROUND["half_size"].default
 
 
 @dataclass(frozen=True)
 class Environment:
-    """What the probe sees beyond the geometry, and which geometry there is."""
+    """What the probe sees beyond the geometry, and which geometry there is: one field per key of
+    schema.ENVIRONMENT (``assets`` None = every other asset), then what resolve_scenes() fills in."""
 
-    type: str = "sky"  # "sky" | "latlong" | "scene"
-    zenith: tuple[float, float, float] = (0.18, 0.32, 0.60)  # sky radiance straight up
-    horizon: tuple[float, float, float] = (0.62, 0.70, 0.80)  # sky radiance at the horizon
-    ground: tuple[float, float, float] = (0.22, 0.20, 0.18)  # sky radiance straight down
-    intensity: float = 1.0  # scale of the environment's radiance
-    file: str | None = None  # latlong: image relative to the input folder
-    assets: tuple[str, ...] | None = None  # scene: which other assets (None = all)
-    layout_gap: float = 0.25  # scene: gap between neighbours, in asset bbox diagonals
+    type: str = ENVIRONMENT["type"].default
+    zenith: tuple[float, float, float] = ENVIRONMENT["zenith"].default
+    horizon: tuple[float, float, float] = ENVIRONMENT["horizon"].default
+    ground: tuple[float, float, float] = ENVIRONMENT["ground"].default
+    intensity: float = ENVIRONMENT["intensity"].default
+    file: str | None = ENVIRONMENT["file"].default
+    assets: tuple[str, ...] | None = ENVIRONMENT["assets"].default
+    layout_gap: float = ENVIRONMENT["layout_gap"].default
     path: str = ""  # resolved by resolve_scenes(): absolute latlong path
     sha256: str = ""  # resolved: content hash of the latlong file (part of the build key)
 
@@ -169,14 +141,15 @@ def _default_lights() -> tuple[Light, ...]:
 
 @dataclass(frozen=True)
 class SceneSettings:
-    """Effective scene of one asset (defaults < [scene] < [assets.NAME.scene])."""
+    """Effective scene of one asset (defaults < [scene] < [assets.NAME.scene]): one field per key of
+    schema.SCENE (``probe`` None = the asset's bbox centre), then what resolve_scenes() fills in."""
 
     lights: tuple[Light, ...] = field(default_factory=_default_lights)  # at most SCENE_MAX_LIGHTS
     ground: Ground = field(default_factory=Ground)
     environment: Environment = field(default_factory=Environment)
-    probe: tuple[float, float, float] | None = None  # None = asset bbox centre; object units, Y up
-    cubemap_resolution: int = C.DEFAULT_CUBEMAP_RESOLUTION  # texels per face side (power of two)
-    reflections: str = "auto"  # "auto" | "always" | "never"
+    probe: tuple[float, float, float] | None = None
+    cubemap_resolution: int = SCENE["cubemap_resolution"].default
+    reflections: str = SCENE["reflections"].default
     library: tuple[LibraryAsset, ...] = ()  # resolved: the assets a "scene" environment shows
 
     def as_dict(self) -> dict:
@@ -193,100 +166,47 @@ class SceneSettings:
         }
 
 
-# ------------------------------------------------------------ value checks
-_number = check_number  # (where, value, lo, hi, lo_open, kind)
-
-
-def _vec3(where: str, value, lo=None, hi=None) -> tuple[float, float, float]:
-    if not isinstance(value, list) or len(value) != 3:
-        raise ConfigError(f"{where} must be a list of 3 numbers, got {value!r}")
-    return tuple(_number(f"{where}[{i}]", v, lo, hi) for i, v in enumerate(value))
-
-
-def _bool(where: str, value) -> bool:
-    if not isinstance(value, bool):
-        raise ConfigError(f"{where} must be true or false, got {value!r}")
-    return value
-
-
-def _choice(where: str, value, allowed) -> str:
-    if value not in allowed:
-        raise ConfigError(f"{where} must be one of {', '.join(repr(a) for a in allowed)}, got {value!r}")
-    return value
-
-
-def _table(where: str, value, known) -> dict:
-    if not isinstance(value, dict):
-        raise ConfigError(f"{where} must be a table")
-    for key in value:
-        if key not in known:
-            raise ConfigError(f"unknown key '{where}.{key}' (expected one of {', '.join(sorted(known))})")
-    return value
-
-
+# ------------------------------------------------------------ table checks
 def _check_light(where: str, table) -> Light:
-    t = _table(where, table, {"type", "direction", "position", "color", "intensity", "casts_shadows"})
-    kind = _choice(f"{where}.type", t.get("type", "directional"), LIGHT_TYPES)
+    t = check_keys(where, table, LIGHT)
+    kind = LIGHT["type"].check(f"{where}.type", t.get("type", LIGHT["type"].default))
     out: dict = {"type": kind}
     if kind == "directional":
         if "position" in t:
             raise ConfigError(f"{where}: a directional light has no 'position' (give 'direction')")
         if "direction" in t:
-            d = _vec3(f"{where}.direction", t["direction"])
+            d = LIGHT["direction"].check(f"{where}.direction", t["direction"])
             if not math.sqrt(sum(x * x for x in d)) > 0:
                 raise ConfigError(f"{where}.direction must not be the zero vector")
-            out["direction"] = _unit(d)
+            out["direction"] = unit(d)
     else:
         if "direction" in t:
             raise ConfigError(f"{where}: a point light has no 'direction' (give 'position')")
         if "position" not in t:
             raise ConfigError(f"{where}: a point light needs 'position' = [x, y, z]")
-        out["position"] = _vec3(f"{where}.position", t["position"])
-    if "color" in t:
-        out["color"] = _vec3(f"{where}.color", t["color"], 0.0, 1.0)
-    if "intensity" in t:
-        out["intensity"] = _number(f"{where}.intensity", t["intensity"], 0.0, 1e6)
-    if "casts_shadows" in t:
-        out["casts_shadows"] = _bool(f"{where}.casts_shadows", t["casts_shadows"])
+        out["position"] = LIGHT["position"].check(f"{where}.position", t["position"])
+    for key in ("color", "intensity", "casts_shadows"):
+        if key in t:
+            out[key] = LIGHT[key].check(f"{where}.{key}", t[key])
     return Light(**out)
 
 
 def _check_ground(where: str, table) -> dict:
-    t = _table(where, table, {f.name for f in fields(Ground)})
-    out = {}
-    for key, value in t.items():
-        w = f"{where}.{key}"
-        if key == "enabled":
-            out[key] = _bool(w, value)
-        elif key == "height_offset":
-            out[key] = _number(w, value, -10.0, 10.0)
-        elif key == "albedo":
-            out[key] = _vec3(w, value, 0.0, 1.0)
-        elif key == "half_size":
-            out[key] = _number(w, value, 0.0, 1000.0, lo_open=True)
-    return out
+    t = check_keys(where, table, GROUND)
+    return {key: GROUND[key].check(f"{where}.{key}", value) for key, value in t.items()}
 
 
-_ENV_KEYS = ("type", "zenith", "horizon", "ground", "intensity", "file", "assets", "layout_gap")
 _ENV_ONLY_FOR = {"file": ("latlong",), "assets": ("scene",), "layout_gap": ("scene",),
                  "zenith": ("sky", "scene"), "horizon": ("sky", "scene"), "ground": ("sky", "scene")}
 
 
 def _check_environment(where: str, table) -> dict:
-    t = _table(where, table, set(_ENV_KEYS))
+    t = check_keys(where, table, ENVIRONMENT)
     out = {}
     for key, value in t.items():
         w = f"{where}.{key}"
-        if key == "type":
-            out[key] = _choice(w, value, ENVIRONMENT_TYPES)
-        elif key in ("zenith", "horizon", "ground"):
-            out[key] = _vec3(w, value, 0.0, 1.0)
-        elif key == "intensity":
-            out[key] = _number(w, value, 0.0, 1e6)
-        elif key == "file":
-            if not isinstance(value, str) or not value:
-                raise ConfigError(f"{w} must be a non-empty string")
-            p = Path(value)
+        if key == "file":
+            p = Path(ENVIRONMENT[key].check(w, value))
             if p.is_absolute() or ".." in p.parts:
                 raise ConfigError(f"{w} must be relative to the input folder and stay inside it, got {value!r}")
             if p.suffix.lower() not in LATLONG_SUFFIXES:
@@ -296,8 +216,8 @@ def _check_environment(where: str, table) -> dict:
             if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
                 raise ConfigError(f"{w} must be a list of asset names, got {value!r}")
             out[key] = tuple(dict.fromkeys(value))
-        elif key == "layout_gap":
-            out[key] = _number(w, value, 0.0, 100.0)
+        else:
+            out[key] = ENVIRONMENT[key].check(w, value)
     return out
 
 
@@ -307,8 +227,7 @@ def check_scene_table(where: str, table) -> dict:
     The result is merged over a base scene with merge_scene(). Raises ConfigError naming
     the key for unknown keys and bad values.
     """
-    known = {"lights", "ground", "environment", "probe", "cubemap_resolution", "reflections"}
-    t = _table(where, table, known)
+    t = check_keys(where, table, SCENE)
     out: dict = {}
     for key, value in t.items():
         w = f"{where}.{key}"
@@ -326,16 +245,11 @@ def check_scene_table(where: str, table) -> dict:
             if value == PROBE_BBOX_CENTRE:
                 out[key] = None
             elif isinstance(value, list):
-                out[key] = _vec3(w, value)
+                out[key] = _PROBE_POINT.check(w, value)
             else:
                 raise ConfigError(f"{w} must be \"{PROBE_BBOX_CENTRE}\" or [x, y, z], got {value!r}")
-        elif key == "cubemap_resolution":
-            n = _number(w, value, C.CUBEMAP_MIN_RESOLUTION, C.CUBEMAP_MAX_RESOLUTION, kind=int)
-            if n & (n - 1):
-                raise ConfigError(f"{w} must be a power of two, got {value}")
-            out[key] = n
-        elif key == "reflections":
-            out[key] = _choice(w, value, REFLECTIONS)
+        else:
+            out[key] = SCENE[key].check(w, value)
     return out
 
 
