@@ -34,17 +34,23 @@ from . import constants as C
 from . import kernels
 from .errors import BakeError
 from .parallel import even_bounds, run_ranges, start_beside
+from .schema import ASSET
 from .texels import coverage_mask, rasterize_uv
 
 
 @dataclass(frozen=True)
 class BakeOptions:
-    resolution: int = C.DEFAULT_MAP_RESOLUTION  # texels per side
-    samples_per_texel: int = 1  # 1, 4 or 16 supersamples averaged per texel
-    mode: str = "ray"  # "ray": cage rays with closest-point fallback; "closest": closest point only
-    cage_distance: float = 0.01  # object units: rays start this far out along the lo normal, reach 2x inward
-    padding: int = C.DEFAULT_UV_PADDING_TEXELS  # dilation rings beyond chart borders
-    maps: tuple[str, ...] = ("normal_tangent", "normal_object")  # which maps to produce
+    """How bake_maps bakes; defaults are the asset settings' (pipeline/schema.py ASSET)."""
+
+    resolution: int = ASSET["map_resolution"].default  # texels per side
+    samples_per_texel: int = ASSET["samples_per_texel"].default  # 1, 4 or 16 supersamples averaged per texel
+    # "ray": cage rays with closest-point fallback; "closest": closest point only
+    mode: str = ASSET["bake_mode"].default
+    # Object units: rays start this far out along the lo normal and reach 2x inward. Required in ray
+    # mode; no default: the setting is a fraction of the hi-poly's bbox diagonal (build.py converts it).
+    cage_distance: float | None = None
+    padding: int = ASSET["uv_padding"].default  # dilation rings beyond chart borders
+    maps: tuple[str, ...] = ASSET["maps"].default  # which maps to produce
     # > 1: the dilation map and the maps' background on a second thread, the rasteriser and the
     # map dilation on this many; None: the scene's ``threads`` (1 if it has none)
     threads: int | None = None
@@ -231,6 +237,13 @@ def decode_tangent_space(t: np.ndarray, T: np.ndarray, B: np.ndarray, N: np.ndar
     return unit
 
 
+def _cage(options: BakeOptions) -> float:
+    """The ray mode's cage distance in object units; BakeError when the options give none."""
+    if options.cage_distance is None:
+        raise BakeError("ray mode needs BakeOptions.cage_distance (object units)")
+    return float(options.cage_distance)
+
+
 def find_hi_points(scene, p: np.ndarray, n_unit: np.ndarray, options: BakeOptions):
     """Corresponding hi-poly (triangle, barycentrics, height) for lo-poly points p with unit normals.
 
@@ -241,7 +254,7 @@ def find_hi_points(scene, p: np.ndarray, n_unit: np.ndarray, options: BakeOption
     k = p.shape[0]
     missed = np.zeros(k, dtype=bool)
     if options.mode == "ray":
-        cage = float(options.cage_distance)
+        cage = _cage(options)
         origins = n_unit * cage
         origins += p
         hits = scene.cast(origins, np.negative(n_unit), 2.0 * cage)
@@ -269,7 +282,7 @@ def find_cage_hits(scene, corner_table: np.ndarray, lo_tri: np.ndarray, lo_bary:
     int64, lo_bary (k,3) the samples. The scene makes each chunk's cage rays itself
     (``HiPolyScene.cast_cage``); only the misses are interpolated here, for their fallback.
     """
-    cage = float(options.cage_distance)
+    cage = _cage(options)
     hits = scene.cast_cage(corner_table, lo_tri, lo_bary, cage)
     tri = hits.triangle.astype(np.int64)
     bary = hits.bary
@@ -370,6 +383,8 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
     charts) is made on a second thread while the queries and the shading run (the queries use
     the scene's own threads).  Results do not depend on it (tests/test_bake.py).
     """
+    if options.mode == "ray":
+        _cage(options)  # refused before any work
     timings = {}
     t0 = time.perf_counter()
     res = options.resolution
@@ -419,7 +434,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             # each ray chunk is shaded into the maps on its casting thread as it is cast
             height, missed = np.empty(k), np.empty(k, dtype=bool)
             _cast_and_shade(hi_scene, pos_nrm, samples.triangle, samples.bary, samples.pixel,
-                            float(options.cage_distance), height, missed, shade_args)
+                            _cage(options), height, missed, shade_args)
             timings["queries"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             _fallback_and_shade(hi_scene, pos_nrm, samples.triangle, samples.bary, samples.pixel, height, missed,

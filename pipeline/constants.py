@@ -4,7 +4,6 @@ from __future__ import annotations
 # --- Space ---------------------------------------------------------------
 # USD output is right-handed, Y up. Inputs with Z up are rotated once at load.
 OUTPUT_UP_AXIS = "Y"
-DEFAULT_METERS_PER_UNIT = 1.0
 
 # --- Hygiene -------------------------------------------------------------
 # Vertices closer than this fraction of the bbox diagonal are welded: scans and
@@ -31,11 +30,8 @@ LOAD_BYTES_FIXED = 256 << 20
 # Below this squared length an accumulated normal is considered cancelled
 # (opposite faces) and the face normal is used instead of dividing by ~0.
 NORMAL_EPS_SQ = 1e-24
-DEFAULT_CREASE_ANGLE_DEG = 40.0
 
 # --- UVs -----------------------------------------------------------------
-DEFAULT_MAP_RESOLUTION = 1024
-DEFAULT_UV_PADDING_TEXELS = 4
 # xatlas can take minutes on pathological inputs; the lo-poly mesh we unwrap is
 # bounded so that the chart search always terminates in reasonable time.
 MAX_UV_TRIANGLES = 400_000
@@ -50,7 +46,6 @@ MAX_ERROR_BUDGET_TOLERANCE = 1.10
 MAX_ERROR_FIRST_GUESS = 2000
 # Inputs above this are first simplified once to max(n/4, this) so search trials start smaller.
 MAX_ERROR_CASCADE_FACES = 40_000
-DEFAULT_TARGET_TRIANGLES = 5000
 # Quadric collapse runs on a copy centred on its bbox and scaled to exactly this bbox diagonal.
 # MeshLab's collapse (vcglib TriEdgeCollapseQuadric) weights each face plane by its area, so a
 # vertex quadric grows as length^6; its priority is rescaled by 1e8 / diagonal^6, but the guard
@@ -210,17 +205,13 @@ TANGENT_BLENDER_MIN_FRACTION = 0.999
 BAKE_MIN_VECTOR_LENGTH = 1e-12
 # |det [T B N]| below this fraction of |T||B||N| is a singular frame (degenerate UVs).
 BAKE_MIN_BASIS_DET = 1e-8
-# Default cage: rays start this fraction of the bbox diagonal outside the lo-poly surface.
-DEFAULT_CAGE_DISTANCE_REL = 0.02
 
 # --- Scene and environment cube maps (pipeline/scene.py, pipeline/cubemap.py) ---
 # Lights per scene: the validator's renderer draws at most 4 directional lights and
 # 4 shadow maps per draw (validator/scene.py MAX_LIGHTS, MAX_SHADOW_MAPS).
 SCENE_MAX_LIGHTS = 4
-# Cube face side in texels. 128 gives a level-0 texel of (pi/2)/128 = 0.7 deg at the
-# face centre, finer than the mirror reflection of a ~0.5 m asset needs on a 512^2
-# validation render; 8 keeps at least two glossy levels; 2048 bounds the bake (25 M rays).
-DEFAULT_CUBEMAP_RESOLUTION = 128
+# Cube face side in texels (the default, 128, is scene.cubemap_resolution in pipeline/schema.py):
+# 8 keeps at least two glossy levels; 2048 bounds the bake (25 M rays).
 CUBEMAP_MIN_RESOLUTION = 8
 CUBEMAP_MAX_RESOLUTION = 2048
 # Level 0 is traced on an n x n grid of sub-texel centres per texel and box-averaged:

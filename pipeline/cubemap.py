@@ -74,6 +74,7 @@ import numpy as np
 
 from . import constants as C
 from .errors import BakeError
+from .schema import ENVIRONMENT
 
 FACE_NAMES = ("px", "nx", "py", "ny", "pz", "nz")
 # Per face: (major axis, major sign, sc axis, sc sign, tc axis, tc sign) — GL spec table 8.19.
@@ -330,12 +331,13 @@ def cube_to_latlong(faces, height: int | None = None) -> np.ndarray:
 # --------------------------------------------------------------- environments
 @dataclass(frozen=True)
 class SkyGradient:
-    """Sky radiance linear in sin(elevation): horizon -> zenith above, horizon -> ground below."""
+    """Sky radiance linear in sin(elevation): horizon -> zenith above, horizon -> ground below
+    (defaults: the scene.environment keys of pipeline/schema.py)."""
 
-    zenith: tuple[float, float, float] = (0.18, 0.32, 0.60)
-    horizon: tuple[float, float, float] = (0.62, 0.70, 0.80)
-    ground: tuple[float, float, float] = (0.22, 0.20, 0.18)
-    intensity: float = 1.0
+    zenith: tuple[float, float, float] = ENVIRONMENT["zenith"].default
+    horizon: tuple[float, float, float] = ENVIRONMENT["horizon"].default
+    ground: tuple[float, float, float] = ENVIRONMENT["ground"].default
+    intensity: float = ENVIRONMENT["intensity"].default
 
     def __call__(self, directions) -> np.ndarray:
         d = np.asarray(directions, dtype=np.float64)

@@ -32,6 +32,7 @@ import numpy as np
 from . import constants as C
 from .errors import GeometryError
 from .mesh import Mesh, drop_bad_faces, drop_unreferenced, edge_topology, is_watertight
+from .schema import ASSET
 
 
 # Max-error search: a measured error below this fraction of the bound is treated as exact (zero).
@@ -338,7 +339,7 @@ def budget(n_input: int, options: DecimateOptions) -> int:
         return max(4, min(n_input, options.target_triangles))
     if options.target_ratio is not None:
         return max(4, min(n_input, round(n_input * options.target_ratio)))
-    return max(4, min(n_input, C.DEFAULT_TARGET_TRIANGLES))
+    return max(4, min(n_input, ASSET["target_triangles"].default))
 
 
 def _finish(mesh: Mesh) -> Mesh:

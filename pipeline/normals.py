@@ -14,11 +14,12 @@ import numpy as np
 
 from . import constants as C
 from .mesh import Mesh, edge_topology
+from .schema import ASSET
 
 
 @dataclass(frozen=True)
 class NormalsOptions:
-    crease_angle_deg: float = C.DEFAULT_CREASE_ANGLE_DEG  # dihedral angle above which an edge is hard
+    crease_angle_deg: float = ASSET["crease_angle"].default  # dihedral angle above which an edge is hard
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,10 @@ A table is a read-only mapping key -> Setting, in the order the keys are documen
   ``LIGHT`` (each ``[[scene.lights]]``, scene.Light), ``GROUND`` (``[scene.ground]``, scene.Ground)
   and ``ENVIRONMENT`` (``[scene.environment]``, scene.Environment).
 
-The settings dataclasses take their defaults from these tables. ``readme_table()`` renders the
-tables as a markdown key table.
+Each default is written here once: the settings dataclasses, the stage options built from them
+(bake.BakeOptions, uv.UVOptions, normals.NormalsOptions), usd.MaterialSpec, cubemap.SkyGradient and
+the validator (its material, ground and key-light fallbacks, settings a manifest lacks) take it
+from these tables. ``readme_table()`` renders the tables as a markdown key table.
 
 ``Setting.check`` covers the plain kinds; keys of kind ``table`` (sub-tables, arrays of tables,
 values of several shapes) are checked by the parser that owns them (config.py, scene.py), which

@@ -54,6 +54,7 @@ from pxr import Gf, Kind, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade, UsdValidation
 
 from . import constants as C
 from .errors import ExportError
+from .schema import MATERIAL
 
 STAGE = "usd"
 
@@ -62,14 +63,14 @@ STAGE = "usd"
 class MaterialSpec:
     """What the lo-poly surface looks like; texture names are relative to the USD file."""
 
-    # Linear RGB albedo.
-    diffuse: tuple[float, float, float] = (0.7, 0.7, 0.7)
+    # Linear RGB albedo (defaults: the material keys of pipeline/schema.py).
+    diffuse: tuple[float, float, float] = MATERIAL["diffuse"].default
     # Linear RGB F0 (specular workflow).
-    specular: tuple[float, float, float] = (0.04, 0.04, 0.04)
+    specular: tuple[float, float, float] = MATERIAL["specular"].default
     # Phong exponent; exported as roughness = sqrt(2 / (shininess + 2)).
-    shininess: float = 32.0
+    shininess: float = MATERIAL["shininess"].default
     # 0..1; exported as inputs:metallic (a hint, ignored by the specular workflow) and lopoly:reflectivity.
-    reflectivity: float = 0.0
+    reflectivity: float = MATERIAL["reflectivity"].default
     # Tangent-space normal map beside the USD (OpenGL +Y, raw), e.g. "textures/a_normal.png".
     normal_map: str | None = None
     # Bit depth of the normal map image (recorded as lopoly:normalMapBits).

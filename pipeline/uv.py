@@ -13,6 +13,7 @@ import numpy as np
 
 from . import constants as C
 from .errors import GeometryError
+from .schema import ASSET
 from .weld import weld_corners
 
 
@@ -22,8 +23,8 @@ XATLAS_DIAGONAL = 1000.0
 
 @dataclass(frozen=True)
 class UVOptions:
-    resolution: int = C.DEFAULT_MAP_RESOLUTION  # map size the packing is made for
-    padding: int = C.DEFAULT_UV_PADDING_TEXELS  # texels between charts at that resolution
+    resolution: int = ASSET["map_resolution"].default  # map size the packing is made for
+    padding: int = ASSET["uv_padding"].default  # texels between charts at that resolution
     max_triangles: int = C.MAX_UV_TRIANGLES  # refuse larger meshes instead of hanging
 
 

@@ -43,6 +43,7 @@ from pipeline.images import read_image
 from pipeline.mesh import Mesh, clean_mesh, load_mesh
 from pipeline.normals import NormalsOptions, corner_normals
 from pipeline.queries import HiPolyScene
+from pipeline.schema import ASSET
 from pipeline.tangents import mikktspace_tangents
 from pipeline.texels import rasterize_uv
 from pipeline.usd import read_asset_usd, validate_usd
@@ -221,7 +222,7 @@ def bake_both_modes(lo_corners, normals, uvs, tangents, hi, hi_normals):
     out = {}
     with HiPolyScene(hi.positions, hi.faces, threads=1, processes=1) as scene:
         for mode in ("ray", "closest"):
-            opts = BakeOptions(RES, 1, mode, C.DEFAULT_CAGE_DISTANCE_REL * hi.bbox_diagonal(), PAD, KNOWN_MAPS)
+            opts = BakeOptions(RES, 1, mode, ASSET["cage_distance"].default * hi.bbox_diagonal(), PAD, KNOWN_MAPS)
             out[mode] = bake_maps(surface, scene, hi_normals, opts)
     return out
 
@@ -238,7 +239,7 @@ def check_baked(maps: BakedMaps):
 def test_stage_functions_on_the_case(hc):
     """clean -> normals -> decimate -> normals -> unwrap -> tangents -> bake, float64 bounds."""
     p, f = hc.build()[:2]
-    crease = hc.settings.get("crease_angle", C.DEFAULT_CREASE_ANGLE_DEG)
+    crease = hc.settings.get("crease_angle", ASSET["crease_angle"].default)
     hi, _ = clean_mesh(p, f)
     assert np.isfinite(hi.positions).all()
     hi_cn = corner_normals(hi, NormalsOptions(crease))

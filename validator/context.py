@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from pipeline.constants import DEFAULT_CREASE_ANGLE_DEG
+from pipeline.schema import ASSET
 
 from . import geometry as G
 from .inputs import (AssetInputs, Reference, bbox_diagonal, candidate_material, load_reference, reference_material,
@@ -155,8 +155,9 @@ class AssetContext:
             else:
                 with self.timed("reference"):
                     try:
-                        self._reference = load_reference(self.inputs.hi_path, self.settings.get("up_axis", "Y"),
-                                                         float(self.settings.get("crease_angle", DEFAULT_CREASE_ANGLE_DEG)),
+                        self._reference = load_reference(self.inputs.hi_path,
+                                                         self.settings.get("up_axis", ASSET["up_axis"].default),
+                                                         float(self.settings.get("crease_angle", ASSET["crease_angle"].default)),
                                                          self.config.cache_dir)
                     except Exception as exc:  # InputError and friends: judged as a missing reference
                         self._reference_error = f"cannot load the hi-poly {self.inputs.hi_path}: {exc}"
@@ -422,8 +423,8 @@ class TexelProbe:
         with ctx.timed("probe_rays"):
             scene = ctx.hi_scene
             hi_diag = bbox_diagonal(ref.positions)
-            cage = float(ctx.settings.get("cage_distance", 0.02)) * hi_diag
-            mode = ctx.settings.get("bake_mode", "ray")
+            cage = float(ctx.settings.get("cage_distance", ASSET["cage_distance"].default)) * hi_diag
+            mode = ctx.settings.get("bake_mode", ASSET["bake_mode"].default)
             tri = np.full(len(self.p), -1, np.int64)
             bary = np.zeros((len(self.p), 3))
             height = np.zeros(len(self.p))

@@ -25,14 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.schema import LIGHT, MATERIAL
+
 from . import geometry as G
 from .scene import Light, Material, RenderMesh, read_image
 
 CUBE_FACES = ("px", "nx", "py", "ny", "pz", "nz")  # OpenGL order +X -X +Y -Y +Z -Z
 _FACE_RE = re.compile(r"_env(?:[_-].*?)?[_-](px|nx|py|ny|pz|nz)(?:[_-].*)?\.(?:exr|hdr|png)$", re.I)
 _LEVEL_RE = re.compile(r"(?:mip|lod|level|glossy|m)[_-]?(\d+)", re.I)
-# Default scene key light: pipeline/scene.py DEFAULT_KEY_DIRECTION (azimuth 30, elevation 50) and colour.
-DEFAULT_KEY = dict(azimuth=30.0, elevation=50.0, color=(1.0, 0.97, 0.92))
 REFERENCE_CACHE_VERSION = 2
 
 
@@ -248,8 +248,7 @@ def scene_from_entry(entry: dict, lo: np.ndarray, hi: np.ndarray) -> SceneSpec:
     rec = entry.get("scene")
     centre = (np.asarray(lo) + np.asarray(hi)) / 2.0
     if not isinstance(rec, dict):
-        key = Light.from_angles(DEFAULT_KEY["azimuth"], DEFAULT_KEY["elevation"], color=DEFAULT_KEY["color"],
-                                casts_shadows=True)
+        key = Light(direction=LIGHT["direction"].default, color=LIGHT["color"].default, casts_shadows=True)
         return SceneSpec((key,), True, None, "default",
                          ["no scene in the manifest: default key light (azimuth 30, elevation 50, casts shadows) "
                           "and a ground plane at the asset's lowest point"])
@@ -365,8 +364,8 @@ def material_params(inputs: AssetInputs) -> dict:
     d = inputs.usd
     surface = (d.get("material") or {}).get("surface", {})
     shininess, reflectivity = phong_exponent_and_reflectivity(d)
-    return dict(diffuse=tuple(surface.get("diffuseColor") or (0.7, 0.7, 0.7)),
-                specular=tuple(surface.get("specularColor") or (0.04, 0.04, 0.04)),
+    return dict(diffuse=tuple(surface.get("diffuseColor") or MATERIAL["diffuse"].default),
+                specular=tuple(surface.get("specularColor") or MATERIAL["specular"].default),
                 shininess=float(max(shininess, 0.0)), reflectivity=float(np.clip(reflectivity, 0.0, 1.0)))
 
 

@@ -56,6 +56,7 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.errors import LopolyError
+from pipeline.schema import GROUND
 
 from .scene import (
     GROUND_HALF_SIZE_DIAGONALS,
@@ -88,8 +89,8 @@ _SHADOW_DEPTH_MARGIN = 0.02
 _SHADOW_XY_MARGIN = 0.02
 # Shadow maps kept per resolution for reuse (a reference and a candidate under two lights).
 SHADOW_MAPS_KEPT = 4
-# Ground receiver material: mid grey, matte.
-GROUND_DIFFUSE = (0.5, 0.5, 0.5)
+# Ground receiver material: matte, the pipeline's default ground albedo (scene.ground.albedo).
+GROUND_DIFFUSE = GROUND["albedo"].default
 DEFAULT_AMBIENT = (0.05, 0.05, 0.05)
 
 # GL enums used through ctypes (moderngl has no API for writing cube-map mip levels).

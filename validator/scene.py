@@ -32,6 +32,8 @@ from functools import cached_property
 
 import numpy as np
 
+from pipeline.schema import GROUND, MATERIAL
+
 # --- constants (each with its reason) ---------------------------------------------------------
 # Directional lights per draw: uniform arrays are sized by this (a compile-time constant of every
 # variant), enough for key + fill + rim + one more.
@@ -41,9 +43,9 @@ MAX_LIGHTS = 4
 MAX_SHADOW_MAPS = 4
 # PCF kernels offered (taps per side; each tap is itself a 2x2 bilinear depth-compare).
 PCF_KERNELS = (1, 3, 5)
-# The ground receiver plane extends this many bbox diagonals from the asset's centre on each side:
-# a light 20 degrees above the horizon throws the shadow of a bbox-high asset 2.7 heights long.
-GROUND_HALF_SIZE_DIAGONALS = 3.0
+# The ground receiver plane extends this many bbox diagonals from the asset's centre on each side
+# (the pipeline's scene.ground.half_size default).
+GROUND_HALF_SIZE_DIAGONALS = GROUND["half_size"].default
 # Frame-fit margin: the bounding sphere fills the narrower field of view up to this factor.
 FRAME_MARGIN = 1.05
 # When |elevation| is within this of 90 degrees the world up is parallel to the view direction;
@@ -525,7 +527,7 @@ def phong_exponent_and_reflectivity(d: dict) -> tuple[float, float]:
     shininess = d.get("shininess")
     if shininess is None:
         r = surface.get("roughness")
-        shininess = 2.0 / max(r, 1e-3) ** 2 - 2.0 if r is not None else 32.0
+        shininess = 2.0 / max(r, 1e-3) ** 2 - 2.0 if r is not None else MATERIAL["shininess"].default
     reflectivity = d.get("reflectivity")
     if reflectivity is None:
         reflectivity = surface.get("metallic") or 0.0
@@ -536,14 +538,14 @@ def phong_exponent_and_reflectivity(d: dict) -> tuple[float, float]:
 class Material:
     """Blinn-Phong surface + optional maps (identity-hashed: the renderer caches textures per object)."""
 
-    # Linear RGB albedo.
-    diffuse: tuple[float, float, float] = (0.7, 0.7, 0.7)
+    # Linear RGB albedo (default: the pipeline's material defaults, pipeline/schema.py MATERIAL).
+    diffuse: tuple[float, float, float] = MATERIAL["diffuse"].default
     # Linear RGB specular colour of the Blinn-Phong lobe.
-    specular: tuple[float, float, float] = (0.04, 0.04, 0.04)
+    specular: tuple[float, float, float] = MATERIAL["specular"].default
     # Blinn-Phong exponent (>= 0).
-    shininess: float = 32.0
+    shininess: float = MATERIAL["shininess"].default
     # 0..1 mix towards the environment reflection.
-    reflectivity: float = 0.0
+    reflectivity: float = MATERIAL["reflectivity"].default
     # (h, w, 3) encoded texels n * 0.5 + 0.5 in [0, 1], top row first, or None.
     normal_map: np.ndarray | None = None
     # "tangent" (MikkTSpace, OpenGL +Y) or "object" (object-space normals).
@@ -592,8 +594,8 @@ class Material:
         if "height" in textures and textures["height"].get("resolved"):
             height = read_image(textures["height"]["resolved"])[..., 0]
         return cls(
-            diffuse=surface.get("diffuseColor") or (0.7, 0.7, 0.7),
-            specular=surface.get("specularColor") or (0.04, 0.04, 0.04),
+            diffuse=surface.get("diffuseColor") or MATERIAL["diffuse"].default,
+            specular=surface.get("specularColor") or MATERIAL["specular"].default,
             shininess=float(shininess),
             reflectivity=float(reflectivity),
             normal_map=normal,

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.constants import DEFAULT_CREASE_ANGLE_DEG
+from pipeline.schema import ASSET
 
 from .. import geometry as G
 from .base import Detector, table_key, weighted_fraction
@@ -82,7 +82,7 @@ class TangentFrames(Detector):
 @dataclass(frozen=True)
 class CreaseSplitsThresholds:
     """crease_splits: the USD normals' split structure against settings.crease_angle (the
-    pipeline's DEFAULT_CREASE_ANGLE_DEG when the manifest has none)."""
+    pipeline's crease_angle default, pipeline/schema.py, when the manifest has none)."""
 
     # Edges within this margin (degrees) of the crease angle are not judged.
     crease_margin_deg: float = table_key(4.0, float, 0.0, 90.0)
@@ -116,7 +116,7 @@ class CreaseSplits(Detector):
         from scipy.sparse.csgraph import connected_components
 
         cfg = ctx.config.crease_splits
-        crease = float(ctx.settings.get("crease_angle", DEFAULT_CREASE_ANGLE_DEG))
+        crease = float(ctx.settings.get("crease_angle", ASSET["crease_angle"].default))
         e = ctx.edges
         N = ctx.corner("corner_normals")
         fn, _ = G.face_normals(ctx.corner_positions)
