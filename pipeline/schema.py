@@ -12,7 +12,9 @@ A table is a read-only mapping key -> Setting, in the order the keys are documen
 Each default is written here once: the settings dataclasses, the stage options built from them
 (bake.BakeOptions, uv.UVOptions, normals.NormalsOptions), usd.MaterialSpec, cubemap.SkyGradient and
 the validator (its material, ground and key-light fallbacks, settings a manifest lacks) take it
-from these tables. ``readme_table()`` renders the tables as a markdown key table.
+from these tables. The validator's ``[validate]`` keys are Settings too, declared beside their
+detectors (validator/detectors/base.py ``table_key``). ``readme_table()`` renders the tables as
+the README's key table.
 
 ``Setting.check`` covers the plain kinds; keys of kind ``table`` (sub-tables, arrays of tables,
 values of several shapes) are checked by the parser that owns them (config.py, scene.py), which

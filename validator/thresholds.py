@@ -29,8 +29,8 @@ from functools import cache
 from pathlib import Path
 from types import MappingProxyType
 
-from pipeline.checks import check_number
 from pipeline.errors import ConfigError
+from pipeline.schema import Setting, unknown_key
 
 from .detectors import detector_names
 from .detectors.base import table_key
@@ -158,25 +158,25 @@ _SPECIAL_KEYS = ("views", "disabled_detectors")  # checked by _check_views / the
 
 
 @cache
-def flat_keys() -> MappingProxyType[str, tuple[str | None, tuple | None]]:
+def flat_keys() -> MappingProxyType[str, tuple[str | None, Setting | None]]:
     """Every ``[validate]`` key: (the ValidateConfig field of the thresholds holding it, None for
-    ValidateConfig's own; its check spec (table_key), None for views / disabled_detectors)."""
+    ValidateConfig's own; its Setting (table_key), None for views / disabled_detectors)."""
     out: dict = {}
 
-    def add(key, group, spec):
+    def add(key, group, setting):
         if key in out:
             raise AssertionError(f"[validate] key {key!r} is declared twice")
-        out[key] = (group, spec)
+        out[key] = (group, setting if setting is None else replace(setting, name=key))
 
     for f in fields(ValidateConfig):
         if f.name in _SPECIAL_KEYS:
             add(f.name, None, None)
-        elif "validate" in f.metadata:
-            add(f.name, None, f.metadata["validate"])
+        elif "setting" in f.metadata:
+            add(f.name, None, f.metadata["setting"])
         elif is_dataclass(f.default):
             for g in fields(f.default):
-                if "validate" in g.metadata:
-                    add(g.name, f.name, g.metadata["validate"])
+                if "setting" in g.metadata:
+                    add(g.name, f.name, g.metadata["setting"])
     return MappingProxyType(out)
 
 
@@ -184,22 +184,13 @@ MIN_VIEWS = 3
 MAX_GRAZING_ELEVATION = 12.0  # a view at or below this elevation counts as grazing
 
 
-def _check_value(where: str, value, spec):
-    """``value`` checked against a table_key spec (ConfigError naming ``where``), as its kind."""
-    kind = spec[0]
-    if kind == "choice":
-        if isinstance(value, bool) or value not in spec[1]:
-            raise ConfigError(f"{where} must be one of {', '.join(map(repr, spec[1]))}, got {value!r}")
-        return value
-    if kind is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{where} must be a string, got {value!r}")
-        return value
-    check_number(where, value, kind=kind)  # a finite number (an integer for int); the range below
-    lo, hi = spec[1], spec[2]
-    if value < lo or value > hi:
-        raise ConfigError(f"{where} must be in [{lo}, {hi}], got {value!r}")
-    return kind(value)
+# The keys of one [[validate.views]] table
+VIEW_KEYS = MappingProxyType({
+    "name": Setting("name", "str", doc="letters, digits, '-' or '_'"),
+    "azimuth": Setting("azimuth", "float", doc="degrees around +Y, 0 = from +Z", lo=-360.0, hi=360.0, interval=True),
+    "elevation": Setting("elevation", "float", doc="degrees above the ground plane", lo=-89.0, hi=89.0,
+                         interval=True),
+})
 
 
 def _check_views(where: str, value) -> tuple[ViewSpec, ...]:
@@ -214,11 +205,11 @@ def _check_views(where: str, value) -> tuple[ViewSpec, ...]:
         for key in ("name", "azimuth", "elevation"):
             if key not in t:
                 raise ConfigError(f"{w} needs '{key}'")
-        name = _check_value(f"{w}.name", t["name"], (str,))
+        name = VIEW_KEYS["name"].check(f"{w}.name", t["name"])
         if not name or not name.replace("_", "").replace("-", "").isalnum():
             raise ConfigError(f"{w}.name must be letters, digits, '-' or '_', got {name!r}")
-        views.append(ViewSpec(name, _check_value(f"{w}.azimuth", t["azimuth"], (float, -360.0, 360.0)),
-                              _check_value(f"{w}.elevation", t["elevation"], (float, -89.0, 89.0))))
+        views.append(ViewSpec(name, VIEW_KEYS["azimuth"].check(f"{w}.azimuth", t["azimuth"]),
+                              VIEW_KEYS["elevation"].check(f"{w}.elevation", t["elevation"])))
     check_views(tuple(views), where)
     return tuple(views)
 
@@ -244,7 +235,7 @@ def parse_validate_table(table, where: str = "validate", base: ValidateConfig | 
     for key, value in table.items():
         w = f"{where}.{key}"
         if key not in known:
-            raise ConfigError(f"unknown key '{w}' (expected one of {', '.join(sorted(known))})")
+            raise unknown_key(w, known)
         if key == "views":
             out[key] = _check_views(w, value)
         elif key == "disabled_detectors":
@@ -256,7 +247,7 @@ def parse_validate_table(table, where: str = "validate", base: ValidateConfig | 
                                   f"(known: {', '.join(detector_names())})")
             out[key] = tuple(value)
         else:
-            out[key] = _check_value(w, value, keys[key][1])
+            out[key] = keys[key][1].check(w, value)
     cfg = (base or ValidateConfig()).with_keys(**out)
     if cfg.height_map.height_rel_p90_max < cfg.height_map.height_rel_median_max:
         raise ConfigError(f"{where}: height_rel_p90_max must be >= height_rel_median_max")

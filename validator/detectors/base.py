@@ -9,8 +9,9 @@ validator.context.AssetContext.
 
 A detector's numbers are fields of a frozen dataclass beside it (``<Name>Thresholds``), nested in
 ValidateConfig under the detector's name and read as ``ctx.config.<name>``. Fields declared with
-``table_key`` are keys of the ``[validate]`` table (flat: the field's name is the key); the others
-are fixed parts of the rule, set in code only.
+``table_key`` are keys of the ``[validate]`` table (flat: the field's name is the key), each a
+pipeline.schema.Setting like every other settings key; the others are fixed parts of the rule, set
+in code only.
 """
 from __future__ import annotations
 
@@ -19,6 +20,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from pipeline.schema import Setting
+
 from ..findings import Finding
 
 if TYPE_CHECKING:
@@ -26,10 +29,22 @@ if TYPE_CHECKING:
 
 
 def table_key(default, kind, *limits):
-    """A dataclass field that is a ``[validate]`` key: its default and how a value is checked
-    (validator.thresholds): ``(int | float, lo, hi)`` a number in [lo, hi], ``("choice", options)``
-    one of the options, ``(str,)`` any string."""
-    return field(default=default, metadata={"validate": (kind, *limits)})
+    """A dataclass field that is a ``[validate]`` key: its default and its pipeline.schema.Setting
+    (in the field's metadata under "setting", named after the field by validator.thresholds.flat_keys).
+
+    ``kind, *limits``: ``int | float, lo, hi`` a number in [lo, hi]; ``"choice", options`` one of the
+    options; ``str`` any string."""
+    if kind in (int, float):
+        lo, hi = limits
+        setting = Setting("", kind.__name__, default, lo=lo, hi=hi, interval=True)
+    elif kind == "choice":
+        (options,) = limits
+        setting = Setting("", "choice", default, choices=tuple(options))
+    elif kind is str and not limits:
+        setting = Setting("", "str", default)
+    else:
+        raise TypeError(f"table_key: unknown kind {kind!r}")
+    return field(default=default, metadata={"setting": setting})
 
 
 class Detector:
