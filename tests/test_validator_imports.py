@@ -3,24 +3,23 @@ those under ``if TYPE_CHECKING:`` never run and are left out)."""
 from __future__ import annotations
 
 import ast
+import importlib
 from pathlib import Path
 
-import validator
 
-ROOT = Path(validator.__file__).parent
-
-
-def _modules() -> dict[str, Path]:
+def _modules(package: str) -> dict[str, Path]:
+    root = Path(importlib.import_module(package).__file__).parent
     out = {}
-    for f in sorted(ROOT.rglob("*.py")):
-        parts = ("validator",) + f.relative_to(ROOT).with_suffix("").parts
+    for f in sorted(root.rglob("*.py")):
+        parts = (package,) + f.relative_to(root).with_suffix("").parts
         out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = f
     return out
 
 
-def import_graph() -> dict[str, set[str]]:
-    """validator module -> the validator modules it imports (a submodule import also runs its packages)."""
-    mods = _modules()
+def import_graph(package: str = "validator") -> dict[str, set[str]]:
+    """``package``'s module -> the modules of ``package`` it imports (a submodule import also runs
+    its packages)."""
+    mods = _modules(package)
     graph = {}
     for mod, f in mods.items():
         tree = ast.parse(f.read_text(encoding="utf-8"))
@@ -40,7 +39,7 @@ def import_graph() -> dict[str, set[str]]:
             for name in names:
                 while name and name not in mods:
                     name = name.rpartition(".")[0]
-                while name.startswith("validator.") and not mod.startswith(name + "."):
+                while name.startswith(package + ".") and not mod.startswith(name + "."):
                     deps.add(name)
                     name = name.rpartition(".")[0]
         graph[mod] = deps - {mod}
