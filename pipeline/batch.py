@@ -167,6 +167,7 @@ def _crash_entry(job: AssetJob, exitcode: int | None, stage: str, why: str | Non
     return {
         "status": "failed",
         "input": str(job.input_path),
+        "input_absolute": os.path.abspath(job.input_path),
         "tool_version": __version__,
         "settings": job.settings.as_dict(),
         "error": {"kind": "crash", "stage": stage, "message": f"asset '{job.name}' [{stage}]: {why}"},

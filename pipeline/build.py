@@ -52,6 +52,16 @@ def recentre(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return centre, points - centre
 
 
+def input_record(input_path, out_root: Path) -> dict:
+    """The manifest's record of an asset's input: ``input`` as given (relative to the build's
+    working folder, or absolute), ``input_absolute``, and ``input_from_manifest``: relative to the
+    manifest's folder (OUT), so that OUT moved together with its inputs, or read from another
+    folder, still finds them."""
+    absolute = Path(os.path.abspath(input_path))
+    return {"input": str(input_path), "input_absolute": str(absolute),
+            "input_from_manifest": os.path.relpath(absolute, os.path.abspath(out_root))}
+
+
 def replace_dir_atomically(staging: Path, final: Path) -> None:
     """Move a complete staging folder to ``final``; the old one is removed only after the move."""
     trash = None
@@ -287,7 +297,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
     clock = StageClock(on_stage=on_stage)
     entry: dict = {
         "status": "failed",
-        "input": str(job.input_path),
+        **input_record(job.input_path, out_root),
         "tool_version": __version__,
         "settings": s.as_dict(),
         "timings": clock.timings,

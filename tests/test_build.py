@@ -230,3 +230,33 @@ def test_broken_decimation_warns_and_fails_under_strict(tmp_path, capsys):
     code, err = run_cli(["build", str(src), "-o", str(out), "--quiet", "--strict"], capsys)
     assert code == 1  # up to date, not rebuilt, and still a warning
     assert any(l.startswith("error: asset 'cubes' [decimate_metrics]") for l in err.splitlines())
+
+
+def test_validate_finds_the_hi_poly_from_any_folder_and_after_a_move(tmp_path, monkeypatch):
+    """A build run with relative paths records its input so that the validator resolves it from
+    another working folder, and from the manifest's folder after OUT and its inputs move together."""
+    import shutil
+
+    from tests.shapes import icosphere, write_obj
+    from validator.inputs import load_asset
+
+    work = tmp_path / "project"
+    (work / "in").mkdir(parents=True)
+    write_obj(work / "in" / "ball.obj", icosphere(3))
+    monkeypatch.chdir(work)
+    assert main(["build", "in", "-o", "out", "-q"]) == 0
+    entry = json.loads((work / "out" / "manifest.json").read_text())["assets"]["ball"]
+    assert entry["input"] == os.path.join("in", "ball.obj")
+    assert entry["input_absolute"] == str(work / "in" / "ball.obj")
+    assert entry["input_from_manifest"] == os.path.join("..", "in", "ball.obj")
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    found = load_asset(work / "out", "ball", entry)
+    assert found.hi_path == work / "in" / "ball.obj" and not found.hi_path_note
+    moved = tmp_path / "moved"
+    shutil.move(str(work), str(moved))  # the absolute path is gone; the manifest-relative one holds
+    found = load_asset(moved / "out", "ball", entry)
+    assert found.hi_path is not None and found.hi_path.resolve() == (moved / "in" / "ball.obj").resolve()
+    entry_old = {k: v for k, v in entry.items() if k not in ("input_absolute", "input_from_manifest")}
+    assert load_asset(moved / "out", "ball", entry_old).hi_path is not None  # old manifests: OUT/.. fallback

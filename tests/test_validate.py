@@ -294,7 +294,8 @@ def test_unbuilt_and_unreadable_assets_fail(good_build, renderer, tmp_path):
     shutil.copytree(good_build, out)
     m = json.loads((out / "manifest.json").read_text())
     m["assets"]["ghost"] = {"status": "failed", "error": {"message": "asset 'ghost' [load]: boom"}}
-    m["assets"]["box"]["input"] = str(tmp_path / "nowhere.obj")
+    for key in ("input", "input_absolute", "input_from_manifest"):  # the hi-poly is gone, however named
+        m["assets"]["box"][key] = str(tmp_path / "nowhere.obj")
     (out / "manifest.json").write_text(json.dumps(m))
     (out / "blob" / "blob.usd").write_bytes(b"not a usd file")
     report = validate_build(out, only=["ghost", "box", "blob"], renderer=renderer)

@@ -112,8 +112,15 @@ class AssetInputs:
 # --------------------------------------------------------------------------- loading
 
 
-def resolve_input(entry_input: str, out_dir: Path) -> tuple[Path | None, str]:
-    """The hi-poly file the manifest names: absolute, else relative to the cwd, OUT's parent or OUT."""
+def resolve_input(entry_input: str, out_dir: Path, absolute: str | None = None,
+                  from_manifest: str | None = None) -> tuple[Path | None, str]:
+    """The hi-poly file the manifest names: its ``input_from_manifest`` relative to OUT (the
+    manifest's folder), then ``input_absolute``, then ``input`` itself: absolute, else relative to
+    the cwd, OUT's parent or OUT (manifests written before the first two keys existed)."""
+    if from_manifest and (out_dir / from_manifest).is_file():
+        return Path(os.path.normpath(out_dir / from_manifest)), ""
+    if absolute and Path(absolute).is_file():
+        return Path(absolute), ""
     p = Path(entry_input)
     if p.is_absolute():
         return (p, "") if p.is_file() else (None, f"hi-poly input {p} not found")
@@ -277,7 +284,8 @@ def load_asset(out_dir: Path, name: str, entry: dict) -> AssetInputs:
     inputs = AssetInputs(name=name, folder=usd_path.parent, entry=entry, settings=dict(entry.get("settings") or {}),
                          usd_path=usd_path)
     if entry.get("input"):
-        inputs.hi_path, inputs.hi_path_note = resolve_input(entry["input"], out_dir)
+        inputs.hi_path, inputs.hi_path_note = resolve_input(entry["input"], out_dir, entry.get("input_absolute"),
+                                                            entry.get("input_from_manifest"))
     else:
         inputs.hi_path_note = "the manifest names no input"
     if not usd_path.is_file():
