@@ -253,12 +253,19 @@ def _run_on_dask(pending, out_root, options, scheduler, notify, finish) -> None:
     """One Dask task per asset; each task isolates its asset in a child interpreter."""
     from distributed import Client, as_completed
 
+    from dataclasses import replace
+
+    from .build import input_record
+
     own_client = not isinstance(scheduler, Client)
     client = Client(scheduler) if own_client else scheduler
     try:
         submitted = []
         for job in pending:
-            future = client.submit(run_isolated_subprocess, job, out_root, options.timeout_s, pure=False,
+            # a worker runs in its own folder: it gets absolute paths (out_root is resolved already),
+            # and the manifest still records the input as given
+            remote = replace(job, input_path=Path(os.path.abspath(job.input_path)))
+            future = client.submit(run_isolated_subprocess, remote, out_root, options.timeout_s, pure=False,
                                    key=f"lopoly-{job.name}-{uuid.uuid4().hex[:8]}")
             submitted.append((future, job))
             notify("start", job.name, None)
@@ -269,6 +276,7 @@ def _run_on_dask(pending, out_root, options, scheduler, notify, finish) -> None:
                 entry = future.result()
             except Exception as exc:  # the task itself failed (worker lost, serialisation...)
                 entry = _crash_entry(job, None, "start", f"dask task failed: {type(exc).__name__}: {exc}")
+            entry.update(input_record(job.input_path, out_root))
             finish(job.name, entry)
     finally:
         if own_client:

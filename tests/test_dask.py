@@ -54,3 +54,43 @@ def test_local_cluster_matches_local_build(tmp_path):
     a, b = files_of(tmp_path / "local"), files_of(tmp_path / "dask")
     assert a.keys() == b.keys() and len(a) >= 8
     assert [k for k in a if a[k] != b[k]] == []
+
+
+def test_real_scheduler_and_worker_in_another_folder_build_relative_paths(tmp_path, monkeypatch):
+    """`dask scheduler` and `dask worker` as separate processes started in their own folder; the
+    build is given relative input and output paths from the project folder."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from lopoly.cli import main
+
+    project, farm = tmp_path / "project", tmp_path / "farm"
+    (project / "in").mkdir(parents=True)
+    farm.mkdir()
+    write_obj(project / "in" / "ball.obj", icosphere(4))
+    (project / "in" / "assets.toml").write_text(CONFIG)
+    address_file = farm / "scheduler.json"
+    env = {**os.environ, "DASK_DISTRIBUTED__WORKER__DAEMON": "False"}
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+                               "--no-dashboard", "--scheduler-file", str(address_file)],
+                              cwd=farm, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        deadline = time.monotonic() + 60
+        while not address_file.is_file() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        address = json.loads(address_file.read_text())["address"]
+        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nworkers", "1",
+                                       "--nthreads", "1", "--no-dashboard"],
+                                      cwd=farm, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        monkeypatch.chdir(project)
+        assert main(["build", "in", "-o", "out", "--scheduler", address, "-q"]) == 0
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            p.wait(timeout=30)
+    entry = json.loads((project / "out" / "manifest.json").read_text())["assets"]["ball"]
+    assert entry["status"] == "ok" and entry["input"] == os.path.join("in", "ball.obj")
+    assert (project / "out" / "ball" / "ball.usd").is_file() and not (farm / "out").exists()
