@@ -298,6 +298,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
     entry: dict = {
         "status": "failed",
         **input_record(job.input_path, out_root),
+        "source_name": Path(job.input_path).stem,  # the input's own name; the asset's may be derived from it
         "tool_version": __version__,
         "settings": s.as_dict(),
         "timings": clock.timings,
@@ -374,6 +375,7 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
                 UsdMeshData(points, lo.faces, normals.normals, layout.corner_uvs, tangents, translate=tuple(centre)),
                 MaterialSpec(**material),
                 meters_per_unit=s.meters_per_unit,
+                source_name=Path(job.input_path).stem,
             )
         with clock.stage("publish"):
             final = out_root / job.name

@@ -260,6 +260,24 @@ def file_escapes(file: str) -> str | None:
     return None
 
 
+def derive_asset_name(stem: str, taken: set[str]) -> str:
+    """A safe asset name for an input file whose stem is none (check_asset_name): an ASCII
+    identifier (accents dropped by NFKD, every other run of characters outside [A-Za-z0-9_] one
+    "_", none at the ends, "asset" if nothing is left, "_" before a leading digit), with "_2",
+    "_3"... appended while it is in ``taken``. Deterministic for the same stem and ``taken``."""
+    import unicodedata
+
+    ascii_stem = unicodedata.normalize("NFKD", stem).encode("ascii", "ignore").decode("ascii")
+    base = re.sub(r"[^A-Za-z0-9_]+", "_", ascii_stem).strip("_")[:120] or "asset"
+    if base[0].isdigit():
+        base = f"_{base}"
+    name, n = base, 1
+    while name in taken:
+        n += 1
+        name = f"{base}_{n}"
+    return name
+
+
 def check_asset_name(name: str) -> str:
     """Asset names become folder names under OUT: refuse anything that could escape it."""
     if not ASSET_NAME_RE.match(name) or name in (".", ".."):
@@ -290,17 +308,16 @@ def discover_jobs(input_path: Path, config: ProjectConfig, only: list[str] | Non
     # reading nothing); the others still build. Its input_path is never opened.
     failed: dict[str, AssetJob] = {
         name: AssetJob(name, root / f"{name}.*", config.defaults, error=msg) for name, msg in config.errors.items()}
+    stems = {f.stem for f in files}
     for f in files:
         name = claimed.get(f.resolve(), f.stem)
         if name in failed:
             if failed[name].input_path.name == f"{name}.*":
                 failed[name] = replace(failed[name], input_path=f)
             continue
-        try:
-            check_asset_name(name)
-        except ConfigError as exc:
-            failed[name] = AssetJob(name, f, config.defaults, error=f"input file {f.name!r}: {exc.cause}")
-            continue
+        if not ASSET_NAME_RE.match(name) or name in (".", ".."):  # any file name builds, under a safe name
+            name = derive_asset_name(name, stems | set(jobs) | set(failed))
+            stems.add(name)
         if name in jobs:  # rock.obj and rock.ply: neither may win silently
             failed[name] = AssetJob(name, f, config.defaults, error=(
                 f"two input files for one asset: {jobs.pop(name).input_path.name}, {f.name} "

@@ -205,7 +205,7 @@ def _check_material(asset: str, material: MaterialSpec) -> None:
 
 
 def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: MaterialSpec,
-                  meters_per_unit: float) -> None:
+                  meters_per_unit: float, source_name: str, identifier: str) -> None:
     pts, faces, normals, uvs, tangents, translate = mesh_arrays
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
@@ -213,7 +213,10 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
     root_path = Sdf.Path.absoluteRootPath.AppendChild(root_name)
     root = UsdGeom.Xform.Define(stage, root_path)
     stage.SetDefaultPrim(root.GetPrim())
-    Usd.ModelAPI(root.GetPrim()).SetKind(Kind.Tokens.component)
+    model = Usd.ModelAPI(root.GetPrim())
+    model.SetKind(Kind.Tokens.component)
+    model.SetAssetName(source_name)  # the input's own name, whatever characters it has
+    model.SetAssetIdentifier(Sdf.AssetPath(identifier))
 
     # --- mesh
     m = faces.shape[0]
@@ -315,8 +318,11 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
 
 
 def write_asset_usd(path: Path, asset_name: str, mesh: UsdMeshData, material: MaterialSpec,
-                    meters_per_unit: float = 1.0) -> None:
+                    meters_per_unit: float = 1.0, source_name: str | None = None) -> None:
     """Write ``path`` (e.g. OUT/<asset>/<asset>.usd) as one binary-crate USD layer, atomically.
+
+    The root prim's assetInfo: ``name`` = source_name (the input file's own name; the asset name
+    when None), ``identifier`` = ``./<file name>``.
 
     Preconditions: ``mesh`` as documented on UsdMeshData (finite, in range, tangent w = ±1);
     texture names in ``material`` are relative to ``path``'s folder (the files themselves
@@ -344,7 +350,8 @@ def write_asset_usd(path: Path, asset_name: str, mesh: UsdMeshData, material: Ma
         if layer is None:
             raise _fail(asset_name, f"could not create layer {tmp}")
         stage = Usd.Stage.Open(layer)
-        _author_stage(stage, asset_name, root_name, arrays, material, meters_per_unit)
+        _author_stage(stage, asset_name, root_name, arrays, material, meters_per_unit,
+                      source_name if source_name is not None else asset_name, f"./{path.name}")
         if not layer.Save():
             raise _fail(asset_name, f"could not save layer {tmp}")
         del stage, layer

@@ -28,7 +28,7 @@ from lopoly.cli import main
 from pipeline.usd import validate_usd
 from tests.shapes import cube, icosphere, write_obj
 
-GOOD = ("good", "good_ply", "nested")
+GOOD = ("good", "good_ply", "nested", "my_model", "asset", "dash")  # the last three from unsafe file names
 
 CONFIG = """
 [defaults]
@@ -86,9 +86,6 @@ EXPECTED = {
     "absolute": ("config", "is an absolute path"),
     "dotdot_inside": ("config", "leaves the input folder"),
     "windows": ("config", "leaves the input folder"),
-    "my model": ("config", "input file 'my model.obj': asset name 'my model' is not a safe folder name"),
-    "..": ("config", "input file '...obj': asset name '..' is not a safe folder name"),
-    "-dash": ("config", "asset name '-dash' is not a safe folder name"),
     "dup": ("config", "two input files for one asset: dup.obj, dup.ply"),
 }
 

@@ -260,3 +260,29 @@ def test_validate_finds_the_hi_poly_from_any_folder_and_after_a_move(tmp_path, m
     assert found.hi_path is not None and found.hi_path.resolve() == (moved / "in" / "ball.obj").resolve()
     entry_old = {k: v for k, v in entry.items() if k not in ("input_absolute", "input_from_manifest")}
     assert load_asset(moved / "out", "ball", entry_old).hi_path is not None  # old manifests: OUT/.. fallback
+
+
+def test_any_file_name_builds_under_a_derived_safe_name(tmp_path):
+    """Spaces, brackets, accents: each input builds under a deterministic ASCII identifier, distinct
+    from every other asset's; the original name stays in the manifest and the USD assetInfo."""
+    from pxr import Usd
+
+    from pipeline.config import derive_asset_name, discover_jobs, parse_config
+    from tests.shapes import cube, write_obj
+
+    src = tmp_path / "in"
+    src.mkdir()
+    for stem in ("scan 02 (final)", "statue-ü", "scan_02_final", "7 seas"):
+        write_obj(src / f"{stem}.obj", cube())
+    jobs = discover_jobs(src, parse_config(""))
+    names = {j.input_path.stem: j.name for j in jobs}
+    assert names == {"scan 02 (final)": "scan_02_final_2", "statue-ü": "statue_u", "scan_02_final": "scan_02_final",
+                     "7 seas": "_7_seas"}
+    assert derive_asset_name("statue-ü", set()) == "statue_u" and derive_asset_name("()", set()) == "asset"
+    out = tmp_path / "out"
+    assert main(["build", str(src), "-o", str(out), "-q"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())["assets"]
+    assert manifest["statue_u"]["source_name"] == "statue-ü" and manifest["statue_u"]["status"] == "ok"
+    stage = Usd.Stage.Open(str(out / "statue_u" / "statue_u.usd"))
+    model = Usd.ModelAPI(stage.GetDefaultPrim())
+    assert model.GetAssetName() == "statue-ü" and model.GetAssetIdentifier().path == "./statue_u.usd"
