@@ -129,6 +129,11 @@ def closest_triangles(lib, scene_handle: int, pos: np.ndarray, faces: np.ndarray
     """
     from .parallel import even_bounds, run_ranges
 
+    # the callback reads these through raw addresses: the wrong layout would be read out of bounds
+    if not (pos.dtype == np.float64 and pos.ndim == 2 and pos.shape[1] == 3 and pos.flags.c_contiguous
+            and faces.dtype == np.uint32 and faces.ndim == 2 and faces.shape[1] == 3 and faces.flags.c_contiguous
+            and (faces.size == 0 or int(faces.max()) < pos.shape[0])):
+        raise ValueError("closest_triangles: pos must be C-contiguous (n,3) float64 and faces (m,3) uint32 indices into it")
     fn = ctypes.cast(lib.rtcPointQuery, ctypes.c_void_p).value
     pts = np.ascontiguousarray(points, dtype=np.float64)
     k = pts.shape[0]

@@ -514,3 +514,17 @@ def test_few_points_per_triangle_stay_in_process(monkeypatch):
         pooled = s.closest(p)
         assert s._pool is not None
     assert np.array_equal(few.triangle, pooled.triangle) and np.array_equal(few.distance, pooled.distance)
+
+
+def test_point_query_refuses_arrays_its_callback_cannot_read():
+    from pipeline.point_query import closest_triangles
+    from pipeline.queries import _EmbreeC
+
+    V, F = sphere()
+    s = HiPolyScene(V, F, threads=1, processes=1)
+    lib, pts = _EmbreeC.lib(), np.zeros((4, 3))
+    for pos, faces in ((s._pos, s._faces.astype(np.int64)), (s._pos.astype(np.float32), s._faces),
+                       (s._pos, s._faces[:, ::-1]), (s._pos[:5], s._faces)):
+        with pytest.raises(ValueError, match="closest_triangles"):
+            closest_triangles(lib, s._handle, pos, faces, pts)
+    assert (closest_triangles(lib, s._handle, s._pos, s._faces, pts) >= 0).all()
