@@ -799,7 +799,7 @@ class HiPolyScene:
         k = int(tri.shape[0])
         parts = even_bounds(k, self.threads)
         res = None
-        if self._pooled(k) and self._handle is None:
+        if self._pooled(k):
             valid = np.empty(k, dtype=bool)
             res = self._closest_parallel(k, lambda out: run_ranges(lambda a, b: kernels.lo_points_scene(
                 corner_table, tri, bary, a, b, self.origin, self.scale, out, valid), parts), full=False)
@@ -821,12 +821,13 @@ class HiPolyScene:
         return hi_tri, hi_bary, height
 
     def _pooled(self, k: int) -> bool:
-        """Whether k closest points go to the worker processes: large batches (while they work)
-        that are also large against the mesh. Every worker builds its own BVH of the whole mesh
+        """Whether k closest points go to the worker processes: never for a scene with its ray
+        BVH (point_query answers on it), else large batches (while they work) that are also large
+        against the mesh. Every worker builds its own BVH of the whole mesh
         per call (the builds of both compete for the same cores), so a batch of few points per
         triangle (the Hausdorff samples of a big scan) answers sooner in this process, one build."""
-        return (k >= C.CLOSEST_PARALLEL_MIN_POINTS and k >= CLOSEST_PARALLEL_MIN_SHARE * self.n_triangles
-                and self.processes > 1 and not self._pool_failed)
+        return (self._handle is None and k >= C.CLOSEST_PARALLEL_MIN_POINTS
+                and k >= CLOSEST_PARALLEL_MIN_SHARE * self.n_triangles and self.processes > 1 and not self._pool_failed)
 
     def _closest_parallel(self, k: int, write_points, full: bool):
         try:

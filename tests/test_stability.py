@@ -281,8 +281,8 @@ def test_max_error_search_decimates_a_mesh_below_the_first_guess(bound):
 
 
 def test_thin_shell_halves_within_two_percent():
-    # Forstmann's simplifier keeps the two sheets apart at 160 of 320 faces (the quadric collapse
-    # with its quality penalty steered collapses across them: 5.9 % of the diagonal)
+    # Forstmann's simplifier keeps the two sheets apart at 160 of 320 faces (the quadric collapse's
+    # quality penalty steers collapses across them)
     hi, _ = clean_mesh(*case("thin_shell").build())
     lo = simplify(hi, DecimateOptions(hi.n_triangles // 2, hausdorff_samples=20_000)).mesh
     from pipeline.decimate import hausdorff

@@ -443,8 +443,8 @@ class UVSeamsThresholds:
     either side (bilinear at points on the edge) must agree."""
 
     # Within seam_bad_deg on all but seam_bad_fraction of the seam length. Clean: <= 0.1 %; a chart
-    # with flipped handedness or NaN texels next to a seam: 2-15 % (the less relief the map holds,
-    # the less a flipped chart shows: 2.3 % on the test blob decimated by Forstmann's simplifier).
+    # with flipped handedness or NaN texels next to a seam: a few % and up (the less relief the map
+    # holds, the less a flipped chart shows).
     seam_bad_deg: float = table_key(15.0, float, 0.0, 180.0)
     seam_bad_fraction: float = table_key(0.01, float, 0.0, 1.0)
     # Fixed: points sampled per seam edge; an edge is smooth when its corner normals on the two
