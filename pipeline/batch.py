@@ -1,8 +1,10 @@
-"""Run many assets: one worker process per asset, N at a time, and the manifest.
+"""Run many assets: N long-lived worker processes, each building one asset at a time, and the manifest.
 
 A worker process isolates native crashes (xatlas and pymeshlab can segfault on
-degenerate input): a worker that dies becomes that asset's error and the batch
-goes on. The manifest is rewritten atomically after every finished asset, so a
+degenerate input): a worker that dies becomes the error of the asset it was
+building, a fresh worker takes its place, and the batch goes on. Workers live for
+the whole batch, so each imports its libraries and loads its compiled kernels once,
+not once per asset. The manifest is rewritten atomically after every finished asset, so a
 killed build leaves a manifest that describes exactly what is on disk.
 """
 from __future__ import annotations
@@ -38,17 +40,19 @@ DEFAULT_ASSET_TIMEOUT_S = 3600.0
 
 
 @dataclass
-class _Running:
+class _Slot:
+    """A worker process of _run_local and the asset it is building (None while idle)."""
+
     proc: mp.Process
-    job: AssetJob
-    reader: object
-    started: float
+    conn: object  # the parent's end of the duplex pipe
+    job: AssetJob | None = None
+    started: float = 0.0
     stage: str = "start"
 
 
 @dataclass(frozen=True)
 class BatchOptions:
-    jobs: int = max(1, os.cpu_count() or 1)  # assets built at once, one process each
+    jobs: int = max(1, os.cpu_count() or 1)  # assets built at once, one worker process each
     timeout_s: float = DEFAULT_ASSET_TIMEOUT_S  # a worker running longer is killed and fails its asset
     force: bool = False  # rebuild even when the asset's build key is unchanged
 
@@ -125,12 +129,12 @@ def cores_per_asset(jobs: int) -> int:
     return max(1, (os.cpu_count() or 1) // max(1, jobs))
 
 
-def _worker(job: AssetJob, out_root: Path, conn, cores: int) -> None:
-    """Child process: build one asset, report stages, stage progress and the final entry
-    through a pipe.
+def _worker(conn, out_root: Path, cores: int) -> None:
+    """Child process: build the jobs the parent sends (None: stop), one at a time, reporting
+    each one's stages, stage progress and final entry through the pipe.
 
     Pipe sends are synchronous, so the last stage reported before a native crash
-    has reached the parent and the crash is blamed on the right stage.
+    has reached the parent and the crash is blamed on the right asset and stage.
     """
     import threading
 
@@ -149,9 +153,15 @@ def _worker(job: AssetJob, out_root: Path, conn, cores: int) -> None:
         send(("stage", name))
 
     stage_progress.connect(lambda fraction: send(("progress", fraction)))
-    entry = run_asset(job, out_root, on_stage=on_stage, cores=cores)
+    while True:
+        try:
+            job = conn.recv()
+        except EOFError:  # the parent is gone
+            break
+        if job is None:
+            break
+        send(("done", run_asset(job, out_root, on_stage=on_stage, cores=cores)))
     stage_progress.connect(None)
-    send(("done", entry))
     conn.close()
 
 
@@ -283,93 +293,79 @@ def _run_on_dask(pending, out_root, options, scheduler, notify, finish) -> None:
             client.close()
 
 
-# What every asset worker imports, imported once in the parent before it forks them when
-# should_preload says so: each worker then inherits the modules instead of importing them anew
-# (trimesh, pxr, numba and its first compiled call, pymeshlab each take a noticeable part of a
-# small asset's build in a fresh interpreter; lopoly/bench/bench_startup.py). The libraries
-# that our modules import inside their functions are listed too.
-_WORKER_MODULES = ("pipeline.mesh", "pipeline.decimate", "pipeline.normals", "pipeline.uv", "pipeline.tangents",
-                   "pipeline.texels", "pipeline.queries", "pipeline.bake", "pipeline.images", "pipeline.usd",
-                   "pipeline.cubemap", "pipeline.scene",
-                   "trimesh", "pymeshlab", "manifold3d", "xatlas", "OpenImageIO", "scipy.sparse.csgraph", "scipy.spatial")
-
-
-def should_preload(n_pending: int, jobs: int) -> bool:
-    """Whether the parent preloads the worker modules before forking (preload_worker_modules):
-    only when more assets are pending than run at once, so that some worker starts after the
-    first ones and inherits the modules. The first ``jobs`` workers import the same libraries
-    either way, in parallel instead of in the parent one after another."""
-    return n_pending > max(1, jobs)
-
-
-def preload_worker_modules() -> list[str]:
-    """Import the stage modules and start numba (one cached kernel) in this process; returns
-    the modules that failed to import (a worker then fails its asset with its own error).
-    No Embree device and none of our thread pools is started here; numba's first call leaves
-    one helper thread of its own, with which forked workers run as before (the builds of
-    tests/test_build.py, the demo)."""
-    import importlib
-
-    failed = []
-    for name in _WORKER_MODULES:
-        try:
-            importlib.import_module(name)
-        except Exception:  # not fatal here: the worker that needs it reports its asset's stage and cause
-            failed.append(name)
-    if "pipeline.bake" not in failed:  # numba's CPU target loads on its first compiled call, not on import
-        import numpy as np
-
-        from .bake import _fill_outside  # the bake's own call, so the overload it loads is the bake's
-
-        try:
-            _fill_outside(np.zeros((1, 3), np.float32), np.zeros(1, np.bool_), (0.5, 0.5, 1.0))
-        except Exception:
-            failed.append("pipeline.kernels")
-    return failed
-
-
 def _run_local(pending, out_root, options, notify, finish) -> None:
-    """N forked worker processes at a time, watched through their pipes."""
-    # fork starts fast and shares the preloaded modules; the parent starts no Embree device and
-    # none of our thread pools before it forks (numba's helper thread is its only extra one)
+    """min(jobs, assets) long-lived forked worker processes, each sent one asset at a time and
+    watched through its pipe; a worker that dies or times out fails its asset and is replaced."""
+    # fork starts fast; the parent starts no Embree device and none of our thread pools before it
+    # forks, and imports no stage library: the workers import theirs in parallel, once each
     ctx = mp.get_context("fork")
-    if should_preload(len(pending), options.jobs):
-        preload_worker_modules()
-    running: dict[str, _Running] = {}
-    cores = cores_per_asset(min(options.jobs, len(pending)))
-    while pending or running:
-        while pending and len(running) < max(1, options.jobs):
-            job = pending.pop(0)
-            reader, writer = ctx.Pipe(duplex=False)
-            proc = ctx.Process(target=_worker, args=(job, out_root, writer, cores), name=f"lopoly-{job.name}")
-            proc.start()
-            writer.close()  # the child holds the only write end: EOF on the reader means it is gone
-            running[job.name] = _Running(proc, job, reader, time.monotonic())
-            notify("start", job.name, None)
-        ready = mp_connection.wait([r.reader for r in running.values()], timeout=0.5)
-        for name, r in list(running.items()):
-            if r.reader in ready:
+    n_workers = max(1, min(options.jobs, len(pending)))
+    cores = cores_per_asset(n_workers)
+    slots: list[_Slot] = []
+
+    def start_worker() -> _Slot:
+        parent_end, child_end = ctx.Pipe(duplex=True)
+        proc = ctx.Process(target=_worker, args=(child_end, out_root, cores), name="lopoly-worker")
+        proc.start()
+        child_end.close()  # the child holds the only other end: EOF on ours means it is gone
+        return _Slot(proc, parent_end)
+
+    def drop(slot: _Slot, why: str | None) -> None:
+        """Fail the asset of a worker that died (why None: its exit code says) or was killed, and
+        forget the worker; the loop starts a fresh one while assets are pending."""
+        slot.proc.join()
+        finish(slot.job.name, _crash_entry(slot.job, slot.proc.exitcode if why is None else None, slot.stage, why))
+        slot.conn.close()
+        slots.remove(slot)
+
+    try:
+        while pending or any(s.job is not None for s in slots):
+            while len(slots) < n_workers and pending:
+                slots.append(start_worker())
+            for slot in list(slots):
+                if slot.job is None and pending:
+                    job = pending.pop(0)
+                    slot.job, slot.started, slot.stage = job, time.monotonic(), "start"
+                    notify("start", job.name, None)
+                    try:
+                        slot.conn.send(job)
+                    except (BrokenPipeError, OSError):  # the worker died while idle
+                        drop(slot, None)
+            busy = [s for s in slots if s.job is not None]
+            ready = mp_connection.wait([s.conn for s in busy], timeout=0.5)
+            for slot in busy:
+                if slot.conn in ready:
+                    try:
+                        kind, payload = slot.conn.recv()
+                    except EOFError:  # died without a result: a native crash or os._exit
+                        drop(slot, None)
+                        continue
+                    if kind == "stage":
+                        slot.stage = payload
+                        notify("stage", slot.job.name, payload)
+                    elif kind == "progress":
+                        notify("progress", slot.job.name, payload)
+                    else:
+                        finish(slot.job.name, payload)
+                        slot.job = None
+                elif time.monotonic() - slot.started > options.timeout_s:
+                    try:
+                        os.killpg(slot.proc.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                    drop(slot, f"timed out after {options.timeout_s:.0f} s")
+    finally:
+        for slot in slots:
+            try:
+                slot.conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+        for slot in slots:
+            slot.proc.join(timeout=10)
+            if slot.proc.is_alive():
                 try:
-                    kind, payload = r.reader.recv()
-                except EOFError:  # died without a result: a native crash or os._exit
-                    r.proc.join()
-                    del running[name]
-                    finish(name, _crash_entry(r.job, r.proc.exitcode, r.stage))
-                    continue
-                if kind == "stage":
-                    r.stage = payload
-                    notify("stage", name, payload)
-                elif kind == "progress":
-                    notify("progress", name, payload)
-                else:
-                    r.proc.join()
-                    del running[name]
-                    finish(name, payload)
-            elif time.monotonic() - r.started > options.timeout_s:
-                try:
-                    os.killpg(r.proc.pid, signal.SIGKILL)
+                    os.killpg(slot.proc.pid, signal.SIGKILL)
                 except ProcessLookupError:
                     pass
-                r.proc.join()
-                del running[name]
-                finish(name, _crash_entry(r.job, None, r.stage, f"timed out after {options.timeout_s:.0f} s"))
+                slot.proc.join()
+            slot.conn.close()

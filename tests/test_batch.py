@@ -1,4 +1,4 @@
-"""The batch runner's start-up: the parent-side preload and when it is used, what an asset
+"""The batch runner's start-up: what an asset
 worker imports before its first stage, the event log's timestamps, stage progress messages
 (pipeline/batch.py, pipeline/events.py, pipeline/stage_progress.py)."""
 import json
@@ -13,24 +13,6 @@ from pipeline.events import EventLog, chain, process_launched_ago
 from tests.shapes import icosphere, write_obj
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def test_preload_imports_the_worker_modules_and_loads_the_bake_fill_kernel():
-    from pipeline import kernels
-
-    assert batch.preload_worker_modules() == []
-    assert all(name in sys.modules for name in batch._WORKER_MODULES)
-    # the overload the bake's _fill_outside calls (float32 map, bool mask, float64 value) is loaded
-    assert any(str(sig[0]).startswith("array(float32, 2d") for sig in kernels.fill_outside.signatures)
-
-
-def test_preload_only_when_a_worker_starts_after_the_first_ones():
-    assert not batch.should_preload(1, 2)  # one asset: its worker imports what its stages need
-    assert not batch.should_preload(2, 2)
-    assert not batch.should_preload(1, 1)
-    assert batch.should_preload(3, 2)  # the third worker inherits the modules
-    assert batch.should_preload(2, 1)
-    assert batch.should_preload(2, 0)  # jobs < 1 counts as 1
 
 
 def _write_library(folder: Path) -> Path:

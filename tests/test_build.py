@@ -122,6 +122,32 @@ def test_segfault_in_worker_is_that_assets_error(tmp_path, monkeypatch):
     assert manifest["assets"]["fine"]["status"] == "ok"
 
 
+def test_one_worker_builds_asset_after_asset_and_a_crash_gets_a_fresh_one(tmp_path, monkeypatch):
+    """jobs=1: the assets before a crash share one worker process, the crash fails only its own
+    asset, and the assets after it are built by a new worker."""
+    real = batch.run_asset
+    pids = tmp_path / "pids"
+
+    def recording(job, out_root, on_stage=None, cores=None):
+        with open(pids, "a") as f:
+            f.write(f"{job.name} {os.getpid()}\n")
+        if job.name == "c_crashy":
+            on_stage("uv")
+            faulthandler.disable()
+            os.kill(os.getpid(), signal.SIGSEGV)
+        return real(job, out_root, on_stage, cores)
+
+    monkeypatch.setattr(batch, "run_asset", recording)
+    names = ["a_first", "b_second", "c_crashy", "d_after", "e_last"]
+    manifest = batch.run_batch([_job(n, tmp_path) for n in names], tmp_path / "out", batch.BatchOptions(jobs=1))
+    statuses = {n: manifest["assets"][n]["status"] for n in names}
+    assert statuses == {"a_first": "ok", "b_second": "ok", "c_crashy": "failed", "d_after": "ok", "e_last": "ok"}
+    assert manifest["assets"]["c_crashy"]["error"]["message"] == "asset 'c_crashy' [uv]: worker process killed by SIGSEGV"
+    pid = dict(line.split() for line in pids.read_text().splitlines())
+    assert pid["a_first"] == pid["b_second"] == pid["c_crashy"] != pid["d_after"] == pid["e_last"]
+    assert os.getpid() not in {int(p) for p in pid.values()}
+
+
 def test_hung_worker_times_out(tmp_path, monkeypatch):
     monkeypatch.setattr(batch, "run_asset", lambda job, out_root, on_stage=None, cores=None: time.sleep(60))
     t = time.monotonic()
