@@ -313,7 +313,8 @@ def run_asset(job: AssetJob, out_root: Path, on_stage: Callable[[str], None] | N
         with clock.stage("load"):
             hi, hygiene = load_mesh(job.input_path, s.up_axis, s.max_input_triangles)
         entry["hygiene"] = hygiene.as_dict()
-        dec_options = DecimateOptions(s.target_triangles, s.target_ratio, s.max_error)
+        dec_options = DecimateOptions(s.target_triangles, s.target_ratio, s.max_error,
+                                      workers=cores or os.cpu_count() or 1)
         reference = None
         if s.maps:  # the bake's hi-poly scene, built once: the decimation measures on it, the cube map shadows with it
             with clock.stage("hi_scene"):

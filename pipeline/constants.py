@@ -70,8 +70,17 @@ CASCADE_RATIO = 4
 CASCADE_MIN_FACES = 100_000
 # Inputs of at most this many faces are first decimated with fast-simplification (Forstmann's
 # quadric simplifier, with optimal placement and no quality penalty) on the normalised copy; larger
-# ones go through the cascade (its time grows with the input, the cascade's hardly).
-FORSTMANN_MAX_FACES = 1_000_000
+# ones go through the cascade alone (meshoptimizer, then the quadric collapse).
+FORSTMANN_MAX_FACES = 64_000_000
+# Forstmann's simplifier holds the GIL and runs on one core, in time linear in its input: above
+# this many faces it first simplifies FORSTMANN_SLAB_FACES-sized slabs along the longest axis
+# (their cuts locked, so the slabs still share every cut vertex), in forked processes at once,
+# each to its share of an intermediate of max(FORSTMANN_SLAB_INTERMEDIATE, CASCADE_RATIO x the
+# budget) faces; the welded intermediate is then simplified to the budget as a whole. The number
+# of slabs depends on the input alone, never on the cores, so the result is the same anywhere.
+FORSTMANN_SLAB_MIN_FACES = 1_000_000
+FORSTMANN_SLAB_FACES = 4_000_000
+FORSTMANN_SLAB_INTERMEDIATE = 200_000
 # Its aggressiveness (the growth of its per-pass error threshold): the library's default.
 FORSTMANN_AGGRESSIVENESS = 7.0
 # Its thresholds are absolute, so it runs on a copy of a fixed bbox diagonal (snapped to
@@ -83,6 +92,8 @@ FORSTMANN_DIAGONALS = (16384.0, 1024.0)
 # the quadric collapse's planar term finds and Forstmann's passes do not: the collapse runs too.
 FORSTMANN_MAX_COPLANAR = 0.25
 COPLANAR_COSINE_GAP = 1e-6
+# ... measured on a fixed-seed random subset of about this many faces of a larger input.
+COPLANAR_SAMPLE_FACES = 250_000
 # Its lo-poly is kept when the input is not planar (above), it is within the budget, keeps a
 # watertight input watertight, has no flipped face, and its Hausdorff max is at most this many
 # times its mean: a max far above the

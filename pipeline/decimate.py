@@ -3,7 +3,8 @@ edge collapse (after a meshoptimizer pass for large inputs).
 
 Inputs of at most constants.FORSTMANN_MAX_FACES faces are first simplified by fast-simplification
 (Sven Forstmann's quadric simplifier: Garland-Heckbert error with optimal placement, in passes of
-a growing error threshold), and that lo-poly is measured against the hi-poly at once; it is kept
+a growing error threshold; large inputs in slabs first, forstmann_slabs), and that lo-poly is
+measured against the hi-poly at once; it is kept
 unless the measure shows error concentrated in a few places or flipped faces (constants say
 when), in which case the quadric collapse below runs too and the better result is kept.
 
@@ -48,6 +49,7 @@ class DecimateOptions:
     hausdorff_samples: int = C.HAUSDORFF_SAMPLES  # sample points per direction
     cascade_ratio: float = C.CASCADE_RATIO  # meshoptimizer first, down to this x the budget (0: collapse only)
     forstmann_max_faces: int = C.FORSTMANN_MAX_FACES  # Forstmann's simplifier first up to this input size (0: never)
+    workers: int = 1  # processes Forstmann's slabs may run in at once (the time only, never the result)
 
 
 @dataclass(frozen=True)
@@ -118,36 +120,92 @@ def _normalised(mesh: Mesh, target_diagonal: float = C.QUADRIC_DIAGONAL) -> tupl
     return centre, np.round((mesh.positions - centre) * (scale / C.QUADRIC_GRID)) * C.QUADRIC_GRID, scale
 
 
-def forstmann_collapse(mesh: Mesh, target_faces: int) -> Mesh:
+def forstmann_collapse(mesh: Mesh, target_faces: int, workers: int = 1) -> Mesh:
     """fast-simplification (Forstmann's quadric simplifier) to about ``target_faces`` faces, on a
     normalised copy (_normalised: its error thresholds are absolute) of the first diagonal of
     constants.FORSTMANN_DIAGONALS that gives at most ``target_faces`` faces (else the last),
-    mapped back to the input's frame. No promise on flips or topology: simplify() checks."""
-    import fast_simplification
+    mapped back to the input's frame. No promise on flips or topology: simplify() checks.
 
-    faces_in = np.ascontiguousarray(mesh.faces, dtype=np.int32)
+    Inputs above constants.FORSTMANN_SLAB_MIN_FACES are first brought to an intermediate in
+    slabs (forstmann_slabs, up to ``workers`` forked processes at once); ``workers`` changes
+    only the time, never the result. Open rims stay where they are (preserve_border), as in
+    the quadric collapse.
+    """
+    source = mesh
+    intermediate = max(C.FORSTMANN_SLAB_INTERMEDIATE, C.CASCADE_RATIO * int(target_faces))
+    if mesh.n_triangles > C.FORSTMANN_SLAB_MIN_FACES and 2 * intermediate < mesh.n_triangles:
+        source = forstmann_slabs(mesh, intermediate, workers)
+    faces_in = np.ascontiguousarray(source.faces, dtype=np.int32)
     for diagonal in C.FORSTMANN_DIAGONALS:
-        centre, normalised, scale = _normalised(mesh, diagonal)
-        points, faces = fast_simplification.simplify(np.ascontiguousarray(normalised), faces_in,
-                                                     target_count=int(target_faces), agg=C.FORSTMANN_AGGRESSIVENESS,
-                                                     preserve_border=True)  # open rims stay, as in the collapse
-        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        centre, normalised, scale = _normalised(source, diagonal)
+        points, faces = _forstmann((normalised, faces_in, int(target_faces)))
         if faces.shape[0] <= target_faces:
             break
-    return Mesh(np.asarray(points, dtype=np.float64) / scale + centre, faces)
+    return Mesh(points / scale + centre, faces)
 
 
-def coplanar_edge_fraction(mesh: Mesh) -> float:
+def _forstmann(task: tuple[np.ndarray, np.ndarray, int]) -> tuple[np.ndarray, np.ndarray]:
+    """One fast_simplification.simplify call: (points (n,3) float64, faces (m,3) int64)."""
+    import fast_simplification
+
+    positions, faces, target = task
+    points, kept = fast_simplification.simplify(np.ascontiguousarray(positions), np.ascontiguousarray(faces, dtype=np.int32),
+                                                target_count=int(target), agg=C.FORSTMANN_AGGRESSIVENESS,
+                                                preserve_border=True)
+    return np.asarray(points, dtype=np.float64), np.asarray(kept, dtype=np.int64).reshape(-1, 3)
+
+
+def forstmann_slabs(mesh: Mesh, target_faces: int, workers: int = 1) -> Mesh:
+    """Forstmann's simplifier on ceil(faces / constants.FORSTMANN_SLAB_FACES) slabs of ``mesh``
+    (at least two; slab_parts), each to its share of ``target_faces``, with every cut locked:
+    the slabs keep their cut vertices exactly, and are welded back into one mesh there.
+
+    Runs on the first FORSTMANN_DIAGONALS normalised copy (one for all slabs, so the cut
+    vertices agree to the bit), in up to ``workers`` forked processes at once (the simplifier
+    holds the GIL); the result does not depend on ``workers``.
+    """
+    centre, normalised, scale = _normalised(mesh, C.FORSTMANN_DIAGONALS[0])
+    parts = slab_parts(mesh, max(2, -(-mesh.n_triangles // C.FORSTMANN_SLAB_FACES)))
+    tasks = []
+    for part in parts:
+        faces = mesh.faces[part]
+        used = np.zeros(mesh.n_vertices, dtype=bool)
+        used[faces.reshape(-1)] = True
+        local = np.cumsum(used, dtype=np.int64) - 1  # input vertex -> its index among the slab's
+        share = max(1, round(target_faces * part.shape[0] / mesh.n_triangles))
+        tasks.append((normalised[used], local[faces].astype(np.int32), share))
+    from .parallel import map_in_forks
+
+    results = map_in_forks(_forstmann, tasks, workers)
+    offsets = np.cumsum([0] + [points.shape[0] for points, _ in results])
+    points = np.concatenate([points for points, _ in results])
+    faces = np.concatenate([faces + offset for (_, faces), offset in zip(results, offsets)])
+    welded, inverse = np.unique(points, axis=0, return_inverse=True)
+    return _finish(Mesh(welded / scale + centre, inverse.reshape(-1)[faces]))
+
+
+def coplanar_edge_fraction(mesh: Mesh, sample_faces: int = C.COPLANAR_SAMPLE_FACES) -> float:
     """Fraction of the interior edges (exactly two faces) whose two faces' unit normals agree to
-    within constants.COPLANAR_COSINE_GAP (cosine above 1 - gap); 0 for a mesh without one."""
-    topo = edge_topology(mesh.faces)
+    within constants.COPLANAR_COSINE_GAP (cosine above 1 - gap); 0 for a mesh without one.
+
+    Meshes of more than ``sample_faces`` faces are measured on a fixed-seed random subset of
+    their faces, each kept with probability p = sample_faces / faces: an edge counts when both
+    its faces are kept (probability p^2 whether coplanar or not), so the estimate is unbiased.
+    """
+    faces = mesh.faces
+    if faces.shape[0] > sample_faces > 0:
+        keep = np.random.default_rng(0).random(faces.shape[0]) < sample_faces / faces.shape[0]
+        faces = faces[keep]
+    if faces.shape[0] == 0:
+        return 0.0
+    topo = edge_topology(faces)
     incidence = topo.face_edges.reshape(-1)
     order = np.argsort(incidence, kind="stable")
     edge, face = incidence[order], order // 3
     pair = (edge[1:] == edge[:-1]) & (topo.valence[edge[:-1]] == 2)
     if not pair.any():
         return 0.0
-    n, _ = face_normals(mesh)
+    n, _ = face_normals(Mesh(mesh.positions, faces))
     cos = np.einsum("ij,ij->i", n[face[:-1][pair]], n[face[1:][pair]])
     return float(np.mean(cos > 1.0 - C.COPLANAR_COSINE_GAP))
 
@@ -202,8 +260,11 @@ def slab_parts(mesh: Mesh, parts: int) -> list[np.ndarray]:
     extent = mesh.positions.max(axis=0) - mesh.positions.min(axis=0)
     axis = int(np.argmax(extent))
     key = mesh.positions[:, axis][mesh.faces].sum(axis=1)
-    order = np.argsort(key, kind="stable")
-    return [np.sort(chunk) for chunk in np.array_split(order, parts)]
+    bounds = np.cumsum([len(c) for c in np.array_split(np.arange(key.shape[0]), parts)])[:-1]
+    if bounds.shape[0] == 0:
+        return [np.arange(key.shape[0])]
+    order = np.argpartition(key, bounds)  # ranks split at bounds, in linear time (no full sort)
+    return [np.sort(chunk) for chunk in np.split(order, bounds)]
 
 
 def close_manifold(mesh: Mesh) -> Mesh:
@@ -439,7 +500,7 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
         fast = None
         if n_in <= options.forstmann_max_faces:
             trials[0] += 1
-            lo = _finish(forstmann_collapse(hi, target))
+            lo = _finish(forstmann_collapse(hi, target, options.workers))
             closed = not (watertight_in and options.keep_watertight) or is_watertight(lo.positions, lo.faces)
             if not closed and lo.n_triangles:  # it too leaves the odd non-manifold edge: mended as the cascade's
                 lo = close_manifold(lo)

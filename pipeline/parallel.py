@@ -1,5 +1,5 @@
 """Run GIL-releasing kernels on threads: over consecutive index ranges, over a queue of items,
-or as one task beside the caller.
+or as one task beside the caller; and code that holds the GIL in forked processes (map_in_forks).
 
 The compiled kernels (pipeline/kernels.py, nogil) and Embree release the GIL, so plain threads
 scale on them; every caller splits its work into ranges or items and hands them here.
@@ -140,3 +140,20 @@ def guided_chunks(k: int, workers: int, largest: int, smallest: int) -> list[tup
 def even_bounds(k: int, parts: int) -> np.ndarray:
     """Boundaries of ``parts`` ranges of [0, k) of (nearly) equal length."""
     return np.linspace(0, k, max(1, int(parts)) + 1).astype(np.int64)
+
+
+def map_in_forks(fn, items: list, workers: int) -> list:
+    """[fn(item) for item in items], on up to ``workers`` forked child processes at once (for
+    native code that holds the GIL); in this process when ``workers`` <= 1 or there is one item.
+
+    Each item and result is pickled across; a child inherits the parent's memory (copy on
+    write) but only the forking thread, so ``fn`` must not need the parent's other threads.
+    A child that dies raises concurrent.futures.process.BrokenProcessPool here.
+    """
+    workers = min(int(workers), len(items))
+    if workers <= 1:
+        return [fn(item) for item in items]
+    import multiprocessing as mp
+
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as pool:
+        return list(pool.map(fn, items))

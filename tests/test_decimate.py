@@ -240,3 +240,45 @@ def test_forstmann_path_does_not_depend_on_units():
         runs.append(r.hausdorff)
     maxima, means = np.array(runs).T
     assert maxima.max() <= 1.05 * maxima.min() and means.max() <= 1.05 * means.min()
+
+
+def test_forstmann_slabs_weld_into_one_closed_mesh_whatever_the_workers(monkeypatch):
+    """Large inputs go through Forstmann's simplifier in slabs with locked cuts: the welded
+    intermediate is one closed, outward-facing mesh near the input, the same bit for bit on one
+    process or two, and the lo-poly made from it is as close as the one made directly."""
+    from pipeline.decimate import forstmann_collapse, forstmann_slabs, signed_volume
+    from pipeline.mesh import is_watertight
+
+    hi = _asset("armadillo")
+    one = forstmann_slabs(hi, 12_000, workers=1)
+    two = forstmann_slabs(hi, 12_000, workers=2)
+    assert np.array_equal(one.positions, two.positions) and np.array_equal(one.faces, two.faces)
+    assert 11_000 <= one.n_triangles <= 13_500  # the locked cut keeps a few more
+    assert is_watertight(one.positions, one.faces) and signed_volume(one) > 0
+    assert hausdorff(hi, one, 20_000)[0] < 0.003
+    monkeypatch.setattr(C, "FORSTMANN_SLAB_MIN_FACES", 20_000)
+    monkeypatch.setattr(C, "FORSTMANN_SLAB_INTERMEDIATE", 12_000)
+    staged = forstmann_collapse(hi, 2000, workers=2)
+    monkeypatch.setattr(C, "FORSTMANN_SLAB_MIN_FACES", 10 ** 9)
+    direct = forstmann_collapse(hi, 2000)
+    assert is_watertight(staged.positions, staged.faces) and staged.n_triangles <= 2000
+    h_staged, h_direct = hausdorff(hi, staged, 30_000), hausdorff(hi, direct, 30_000)
+    assert h_staged[0] <= 1.3 * h_direct[0] and h_staged[1] <= 1.1 * h_direct[1]
+
+
+def test_coplanar_fraction_of_a_sample_estimates_the_whole():
+    """The face-sampled estimate of a large mesh's coplanar edge fraction stays near the exact one,
+    on a scan (few coplanar edges) and on a CAD-like grid of flat faces with a bent half."""
+    from pipeline.decimate import coplanar_edge_fraction
+    from tests.shapes import grid
+
+    scan = _asset("armadillo")
+    flat = grid(120)
+    bent = flat.positions.copy()
+    bent[:, 1] = np.where(bent[:, 0] > 0.5, 0.3 * np.sin(9 * bent[:, 0]) * np.cos(7 * bent[:, 2]), 0.0)  # the grid lies in XZ
+    cad = Mesh(bent, flat.faces)
+    for mesh in (scan, cad):
+        exact = coplanar_edge_fraction(mesh, sample_faces=0)
+        sampled = coplanar_edge_fraction(mesh, sample_faces=mesh.n_triangles // 4)
+        assert abs(sampled - exact) < 0.03, (exact, sampled)
+    assert coplanar_edge_fraction(scan, sample_faces=0) < 0.05 < 0.3 < coplanar_edge_fraction(cad, sample_faces=0)
