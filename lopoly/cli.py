@@ -13,10 +13,10 @@ EXIT_OK, EXIT_ASSET_FAILED, EXIT_USAGE = 0, 1, 2
 
 
 def _build(args) -> int:
-    from pipeline.batch import BatchOptions, run_batch
+    from pipeline.run.batch import BatchOptions, run_batch
     from pipeline.config import discover_jobs, load_config
-    from pipeline.events import EventLog, chain
-    from pipeline.progress import BuildProgress, print_summary
+    from pipeline.run.events import EventLog, chain
+    from pipeline.run.progress import BuildProgress, print_summary
 
     config_path = args.config
     if config_path is None and Path(args.input).is_dir() and (Path(args.input) / "assets.toml").is_file():

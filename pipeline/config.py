@@ -24,7 +24,7 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 
 from . import presets
 from .errors import ConfigError
-from .mesh import SUPPORTED_SUFFIXES
+from .constants import SUPPORTED_SUFFIXES
 from .scene import SceneSettings, check_scene_table, merge_scene, resolve_scenes
 from .schema import ASSET, MATERIAL, TARGET_KEYS, unknown_key
 

@@ -5,6 +5,10 @@ from __future__ import annotations
 # USD output is right-handed, Y up. Inputs with Z up are rotated once at load.
 OUTPUT_UP_AXIS = "Y"
 
+# --- Input ---------------------------------------------------------------
+# The mesh formats an input file may have (pipeline/mesh/load.py reads them).
+SUPPORTED_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".gltf", ".glb")
+
 # --- Hygiene -------------------------------------------------------------
 # Vertices closer than this fraction of the bbox diagonal are welded: scans and
 # CAD exports carry duplicated seam vertices that are identical up to float noise.
@@ -206,7 +210,7 @@ BAKE_MIN_VECTOR_LENGTH = 1e-12
 # |det [T B N]| below this fraction of |T||B||N| is a singular frame (degenerate UVs).
 BAKE_MIN_BASIS_DET = 1e-8
 
-# --- Scene and environment cube maps (pipeline/scene.py, pipeline/cubemap.py) ---
+# --- Scene and environment cube maps (pipeline/scene.py, pipeline/environment/cubemap.py) ---
 # Lights per scene: the validator's renderer draws at most 4 directional lights and
 # 4 shadow maps per draw (validator/scene.py MAX_LIGHTS, MAX_SHADOW_MAPS).
 SCENE_MAX_LIGHTS = 4
@@ -263,14 +267,14 @@ CLOSEST_NEAR_GRID = 256
 CLOSEST_NEAR_BLOCK = 64
 CLOSEST_NEAR_BLOCK_CELLS = 512  # a block box over more cells is not scanned; its triangles are tested
 
-# glibc malloc in the asset worker processes (pipeline/allocator.py): allocations up to this
+# glibc malloc in the asset worker processes (pipeline/compute/allocator.py): allocations up to this
 # size come from the heap, and up to MALLOC_TRIM_THRESHOLD of freed heap is kept instead of
 # returned to the OS, so that one stage's temporaries reuse the pages of the previous one's
 # (the trim threshold is set well above what a 2048^2 bake frees).
 MALLOC_MMAP_THRESHOLD = 64 << 20
 MALLOC_TRIM_THRESHOLD = 1 << 30
 
-# --- Build runner (pipeline/batch.py, pipeline/progress.py, pipeline/events.py) ---
+# --- Build runner (pipeline/run/batch.py, pipeline/run/progress.py, pipeline/run/events.py) ---
 # The parent imports every stage module before forking workers only when some worker starts
 # after the first ones (more pending assets than --jobs): those inherit the modules instead of
 # importing them again. With at most --jobs assets, each worker imports what its stages need
@@ -284,6 +288,6 @@ EVENT_LOG_ENV = "LOPOLY_EVENT_LOG"
 # Shorter assets print nothing until the summary, as before.
 STAGE_LOG_AFTER_S = 5.0
 STAGE_HEARTBEAT_S = 30.0
-# A stage's fractional progress (pipeline/stage_progress.py) goes from the worker to the
+# A stage's fractional progress (pipeline/run/stage_progress.py) goes from the worker to the
 # display at most this often: a loop may report on every step without flooding the pipe.
 STAGE_PROGRESS_INTERVAL_S = 0.25

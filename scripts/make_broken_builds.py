@@ -50,19 +50,19 @@ if str(ROOT) not in sys.path:
 
 
 def read_image(path: Path) -> np.ndarray:
-    from pipeline.images import read_image as _read
+    from pipeline.export.images import read_image as _read
 
     return _read(path)
 
 
 def write_image(path: Path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw") -> None:
-    from pipeline.images import write_image as _write
+    from pipeline.export.images import write_image as _write
 
     _write(path, pixels, bits=bits, colorspace=colorspace)
 
 
 def write_float_exr(path: Path, pixels: np.ndarray) -> None:
-    """A float EXR written as it is — NaN included (pipeline.images refuses non-finite pixels)."""
+    """A float EXR written as it is — NaN included (pipeline.export.images refuses non-finite pixels)."""
     import OpenImageIO as oiio
 
     a = np.ascontiguousarray(pixels, dtype=np.float32)
@@ -150,7 +150,7 @@ def uv_charts(faces: np.ndarray, st: np.ndarray) -> np.ndarray:
 
 
 def conservative_coverage(st: np.ndarray, res: int) -> np.ndarray:
-    from pipeline.texels import coverage_mask, rasterize_uv
+    from pipeline.bake.texels import coverage_mask, rasterize_uv
 
     return coverage_mask(rasterize_uv(st, res, 1, conservative=True))
 
@@ -406,7 +406,7 @@ def make_broken_builds(good: Path, dest: Path, corruptions=None, assets=None, se
     corruptions: names (default all); assets: asset names to corrupt (default every asset the
     corruption applies to). A corruption that applies to no asset is left out of the index.
     """
-    from pipeline.usd import read_asset_usd
+    from pipeline.export.usd import read_asset_usd
 
     good, dest = Path(good), Path(dest)
     manifest = json.loads((good / "manifest.json").read_text())

@@ -10,9 +10,9 @@ if [ ! -x .venv/bin/python ] || [ pyproject.toml -nt .venv/.installed ]; then
     .venv/bin/python -m pip install --quiet -e '.[test]'
     touch .venv/.installed
 fi
-# Compile the bake's numba kernels now, by building generated assets (pipeline/warmup.py), so the
+# Compile the bake's numba kernels now, by building generated assets (pipeline/run/warmup.py), so the
 # first real build does not pay for them; again whenever the install or the kernels change.
-if [ ! -f .venv/.warm ] || [ .venv/.installed -nt .venv/.warm ] || [ pipeline/kernels.py -nt .venv/.warm ] || [ pipeline/point_query.py -nt .venv/.warm ]; then
-    .venv/bin/python -m pipeline.warmup
+if [ ! -f .venv/.warm ] || [ .venv/.installed -nt .venv/.warm ] || [ pipeline/compute/kernels.py -nt .venv/.warm ] || [ pipeline/compute/point_query.py -nt .venv/.warm ] || [ pipeline/mesh/kernels.py -nt .venv/.warm ]; then
+    .venv/bin/python -m pipeline.run.warmup
     touch .venv/.warm
 fi

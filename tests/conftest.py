@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.build import STAGING_DIR
+from pipeline.run.build import STAGING_DIR
 
 
 @pytest.fixture(scope="module")

@@ -202,7 +202,7 @@ def thin_shell():
     f = np.concatenate([top_f, top_f[:, ::-1] + nv, np.array(walls)])
     p = np.concatenate([top_p, bot_p])
     # orient: the top sheet faces +Y; flip the walls if they came out inward
-    from pipeline.mesh import edge_topology
+    from pipeline.mesh.topology import edge_topology
 
     if (edge_topology(f).same_direction != 0).any():
         f[-len(walls):] = f[-len(walls):, ::-1]

@@ -9,12 +9,12 @@ import sys
 import numpy as np
 
 import pipeline.constants as C
-from pipeline.bake import BakeOptions, LoPolySurface, bake_maps, tangent_object_consistency
-from pipeline.images import dilate
-from pipeline.normals import NormalsOptions, corner_normals
-from pipeline.queries import HiPolyScene
-from pipeline.tangents import mikktspace_tangents
-from pipeline.uv import UVOptions, unwrap
+from pipeline.bake.maps import BakeOptions, LoPolySurface, bake_maps, tangent_object_consistency
+from pipeline.export.images import dilate
+from pipeline.surface.normals import NormalsOptions, corner_normals
+from pipeline.compute.queries import HiPolyScene
+from pipeline.surface.tangents import mikktspace_tangents
+from pipeline.surface.uv import UVOptions, unwrap
 from tests.shapes import icosphere
 
 

@@ -1,4 +1,4 @@
-"""The asset workers' malloc settings (pipeline/allocator.py) make freed arrays' pages come back."""
+"""The asset workers' malloc settings (pipeline/compute/allocator.py) make freed arrays' pages come back."""
 import os
 import subprocess
 import sys
@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PROBE = """
 import resource, sys
 import numpy as np
-from pipeline.allocator import keep_freed_memory
+from pipeline.compute.allocator import keep_freed_memory
 applied = keep_freed_memory() if sys.argv[1] == "tuned" else None
 for round in range(3):
     f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt

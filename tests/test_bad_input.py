@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from lopoly.cli import main
-from pipeline.usd import validate_usd
+from pipeline.export.usd import validate_usd
 from tests.shapes import cube, icosphere, write_obj
 
 GOOD = ("good", "good_ply", "nested", "my_model", "asset", "dash")  # the last three from unsafe file names

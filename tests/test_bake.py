@@ -2,12 +2,12 @@
 import numpy as np
 import pytest
 
-from pipeline.bake import BakeOptions, LoPolySurface, bake_maps, decode_tangent_space, encode_tangent_space, tangent_basis
+from pipeline.bake.maps import BakeOptions, LoPolySurface, bake_maps, decode_tangent_space, encode_tangent_space, tangent_basis
 from pipeline.mesh import Mesh
-from pipeline.normals import NormalsOptions, corner_normals
-from pipeline.queries import HiPolyScene
-from pipeline.tangents import mikktspace_tangents
-from pipeline.uv import UVOptions, unwrap
+from pipeline.surface.normals import NormalsOptions, corner_normals
+from pipeline.compute.queries import HiPolyScene
+from pipeline.surface.tangents import mikktspace_tangents
+from pipeline.surface.uv import UVOptions, unwrap
 from tests.shapes import icosphere
 
 AMP, FREQ = 0.02, 3.0  # sine relief: h = AMP sin(2 pi FREQ x) sin(2 pi FREQ z) on [0,1]^2
@@ -171,7 +171,7 @@ def test_one_thread_bakes_what_two_do(sphere_bake):
 
 def test_sphere_object_normals_are_radial_and_finite(sphere_bake):
     surface, maps = sphere_bake
-    from pipeline.texels import interpolate, rasterize_uv
+    from pipeline.bake.texels import interpolate, rasterize_uv
 
     s = rasterize_uv(surface.corner_uvs, 256)
     p = interpolate(surface.corner_positions, s)
@@ -187,7 +187,7 @@ def test_sphere_object_normals_are_radial_and_finite(sphere_bake):
 
 
 def test_sphere_tangent_map_agrees_with_object_map(sphere_bake):
-    from pipeline.bake import tangent_object_consistency
+    from pipeline.bake.maps import tangent_object_consistency
 
     surface, maps = sphere_bake
     q = lambda img: np.round(img * 65535) / 65535  # the 16-bit files
@@ -249,8 +249,8 @@ def test_grazing_and_missing_rays_fall_back_to_closest_point():
 def test_compiled_shading_kernels_match_the_numpy_reference_including_degenerate_frames():
     """kernels.lo_points / kernels.shade against normalize_rows + tangent_basis + encode_tangent_space."""
     from pipeline import constants as C
-    from pipeline import kernels
-    from pipeline.bake import normalize_rows
+    from pipeline.compute import kernels
+    from pipeline.bake.maps import normalize_rows
 
     rng = np.random.default_rng(7)
     m_lo, m_hi, k = 50, 80, 4000
@@ -267,7 +267,7 @@ def test_compiled_shading_kernels_match_the_numpy_reference_including_degenerate
     def interp(corner, t, b):
         return np.einsum("kc,kcj->kj", b, corner[t])
 
-    table = np.ascontiguousarray  # (m,3,c) per corner, as bake._corner_table
+    table = np.ascontiguousarray  # (m,3,c) per corner, as bake.corner_table_of
     p, n = np.empty((k, 3)), np.empty((k, 3))
     kernels.lo_points(table(np.concatenate([lo_pos, lo_n], 2)), lo_tri, lo_bary, 0, k, p, n, C.BAKE_MIN_VECTOR_LENGTH)
     assert np.allclose(p, interp(lo_pos, lo_tri, lo_bary), rtol=0, atol=1e-14)
@@ -317,8 +317,8 @@ def test_compiled_shading_kernels_match_the_numpy_reference_including_degenerate
 def test_compiled_consistency_angles_match_the_numpy_decode():
     """kernels.decode_angles against decode_tangent_space + tangent_basis on random maps and frames."""
     from pipeline import constants as C
-    from pipeline import kernels
-    from pipeline.bake import _corner_table, normalize_rows
+    from pipeline.compute import kernels
+    from pipeline.bake.maps import corner_table_of, normalize_rows
 
     rng = np.random.default_rng(11)
     m, k, res = 40, 5000, 32
@@ -329,7 +329,7 @@ def test_compiled_consistency_angles_match_the_numpy_decode():
     tri = rng.integers(0, m, k).astype(np.int64)
     bary = rng.dirichlet([1, 1, 1], k)
     got = np.empty(k)
-    kernels.decode_angles(tmap, omap, pixel, _corner_table(np.concatenate([lo_t, lo_n], 2)), tri, bary,
+    kernels.decode_angles(tmap, omap, pixel, corner_table_of(np.concatenate([lo_t, lo_n], 2)), tri, bary,
                           C.BAKE_MIN_VECTOR_LENGTH, got)
     t_i = np.einsum("kc,kcj->kj", bary, lo_t[tri])
     n_i = np.einsum("kc,kcj->kj", bary, lo_n[tri])
@@ -343,7 +343,7 @@ def test_compiled_consistency_angles_match_the_numpy_decode():
 def test_spatial_face_order_bakes_the_same_maps():
     # build.bake_asset_maps bakes the hi-poly with its triangles in Morton order (memory locality):
     # the surface is the same, so the maps must be too (up to float ties on shared edges).
-    from pipeline.mesh import spatial_face_order
+    from pipeline.mesh.ordering import spatial_face_order
 
     hi = icosphere(5, 1.0)
     rng = np.random.default_rng(3)
@@ -378,8 +378,8 @@ def test_compiled_hi_preparation_matches_the_mesh_and_normals_modules(name, crea
     # build.bake_asset_maps prepares the hi-poly with bake.spatially_ordered_hi and
     # bake.hi_corner_normals: the same faces and vertices as mesh.spatially_ordered, the same
     # corner normals as normals.corner_normals up to the rounding of the face normals and angles.
-    from pipeline.bake import hi_corner_normals, spatially_ordered_hi
-    from pipeline.mesh import spatially_ordered
+    from pipeline.bake.maps import hi_corner_normals, spatially_ordered_hi
+    from pipeline.mesh.ordering import spatially_ordered
     from tests import hard_cases as H
     from tests.shapes import cube
 
@@ -393,7 +393,7 @@ def test_compiled_hi_preparation_matches_the_mesh_and_normals_modules(name, crea
     f = np.asarray(f, np.int64)
     f = f[np.random.default_rng(1).permutation(f.shape[0])]  # scrambled input order
     want = spatially_ordered(Mesh(np.asarray(p, np.float64), f))
-    import pipeline.bake as B
+    import pipeline.bake.maps as B
 
     monkeypatch.setattr(B, "MIN_SPLIT_SAMPLES", 1)  # these meshes are small: split them anyway
     for threads, dtype in ((1, np.int64), (3, np.uint32)):
@@ -407,7 +407,7 @@ def test_compiled_hi_preparation_matches_the_mesh_and_normals_modules(name, crea
 
 
 def test_hi_corner_normals_of_faces_repeating_a_vertex_go_to_the_normals_module():
-    from pipeline.bake import hi_corner_normals
+    from pipeline.bake.maps import hi_corner_normals
 
     p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], np.float64)
     f = np.array([[0, 1, 2], [1, 3, 2], [1, 1, 3]])
@@ -417,8 +417,8 @@ def test_hi_corner_normals_of_faces_repeating_a_vertex_go_to_the_normals_module(
 def test_a_shared_hi_poly_bakes_what_bake_asset_maps_builds_itself():
     # the lead builds the hi-poly's scene once per asset (bake.prepare_hi_poly) and shares it: the
     # bake from it is the bake bake_asset_maps makes with its own, and the scene stays usable
-    from pipeline.bake import prepare_hi_poly
-    from pipeline.build import bake_asset_maps
+    from pipeline.bake.maps import prepare_hi_poly
+    from pipeline.run.build import bake_asset_maps
     from pipeline.config import AssetSettings
     from tests import hard_cases as H
 

@@ -1,6 +1,6 @@
 """The batch runner's start-up: the parent-side preload and when it is used, what an asset
 worker imports before its first stage, the event log's timestamps, stage progress messages
-(pipeline/batch.py, pipeline/events.py, pipeline/stage_progress.py)."""
+(pipeline/run/batch.py, pipeline/run/events.py, pipeline/run/stage_progress.py)."""
 import json
 import os
 import subprocess
@@ -8,19 +8,19 @@ import sys
 import textwrap
 from pathlib import Path
 
-from pipeline import batch
-from pipeline.events import EventLog, chain, process_launched_ago
+from pipeline.run import batch
+from pipeline.run.events import EventLog, chain, process_launched_ago
 from tests.shapes import icosphere, write_obj
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_preload_imports_the_worker_modules_and_loads_the_bake_fill_kernel():
-    from pipeline import kernels
+    from pipeline.compute import kernels
 
     assert batch.preload_worker_modules() == []
     assert all(name in sys.modules for name in batch._WORKER_MODULES)
-    # the overload the bake's _fill_outside calls (float32 map, bool mask, float64 value) is loaded
+    # the overload the bake's fill_uncovered calls (float32 map, bool mask, float64 value) is loaded
     assert any(str(sig[0]).startswith("array(float32, 2d") for sig in kernels.fill_outside.signatures)
 
 
@@ -47,7 +47,7 @@ def test_first_stage_starts_without_numba_or_pxr(tmp_path):
     script = textwrap.dedent(f"""
         import json, sys
         from pathlib import Path
-        from pipeline.build import run_asset
+        from pipeline.run.build import run_asset
         from pipeline.config import discover_jobs, load_config
         seen = {{}}
         def on_stage(name):
@@ -88,7 +88,7 @@ def test_event_log_of_a_real_build_orders_and_times_its_events(tmp_path):
 
 def test_process_launched_ago_counts_the_time_before_this_module(tmp_path):
     r = subprocess.run([sys.executable, "-c", "import time; time.sleep(0.5)\n"
-                        "from pipeline.events import process_launched_ago; print(process_launched_ago())"],
+                        "from pipeline.run.events import process_launched_ago; print(process_launched_ago())"],
                        cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert 0.5 <= float(r.stdout) < 30
@@ -105,7 +105,7 @@ def test_chain_calls_every_consumer_and_skips_none(tmp_path):
 
 
 def test_stage_progress_is_rate_limited_and_always_sends_the_end():
-    from pipeline import stage_progress
+    from pipeline.run import stage_progress
 
     sent = []
     stage_progress.connect(sent.append)

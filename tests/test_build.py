@@ -8,10 +8,10 @@ import time
 import numpy as np
 import pytest
 
-import pipeline.batch as batch
+import pipeline.run.batch as batch
 from lopoly.cli import main
 from pipeline.config import AssetJob, AssetSettings, merge
-from pipeline.usd import read_asset_usd, validate_usd
+from pipeline.export.usd import read_asset_usd, validate_usd
 from tests.conftest import staging_leftovers
 from tests.shapes import cube, icosphere, write_obj
 

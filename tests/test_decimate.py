@@ -2,8 +2,9 @@ import numpy as np
 import pytest
 
 import pipeline.constants as C
-from pipeline.decimate import DecimateOptions, count_flipped, decimate, hausdorff
-from pipeline.mesh import Mesh, clean_mesh
+from pipeline.simplify.decimate import DecimateOptions, count_flipped, decimate, hausdorff
+from pipeline.mesh import Mesh
+from pipeline.mesh.hygiene import clean_mesh
 from tests.shapes import icosphere
 
 
@@ -71,7 +72,7 @@ BRACKET_BOUND = 4e-4  # the 164k-triangle CAD bracket goes through the meshoptim
 
 
 def _asset(name):
-    from pipeline.mesh import load_mesh
+    from pipeline.mesh.load import load_mesh
 
     return load_mesh(next(ASSETS.glob(f"{name}.*")))[0]
 
@@ -94,7 +95,7 @@ def test_decimation_does_not_depend_on_units(name, bound):
 
 def test_cascade_keeps_a_closed_mesh_closed_and_close(sphere, monkeypatch):
     import pipeline.constants as C
-    from pipeline.decimate import simplify
+    from pipeline.simplify.decimate import simplify
 
     monkeypatch.setattr(C, "CASCADE_MIN_FACES", 2000)
     options = DecimateOptions(target_triangles=800, hausdorff_samples=30_000, forstmann_max_faces=0)
@@ -127,7 +128,7 @@ def test_broken_decimation_is_reported_by_its_own_metrics():
 
 def test_flipped_lo_poly_is_reported_by_its_own_metrics(sphere):
     """A lo-poly with 5 % of its faces wound backwards (a hand-made lo-poly gone wrong) warns."""
-    from pipeline.decimate import Simplified, measure
+    from pipeline.simplify.decimate import Simplified, measure
 
     lo, _ = decimate(sphere, DecimateOptions(target_triangles=400, hausdorff_samples=10_000))
     faces = lo.faces.copy()
@@ -146,7 +147,7 @@ def test_sound_decimation_has_no_warnings(sphere):
 def test_hausdorff_matches_an_independent_measure(sphere):
     """Embree closest points give the distances pymeshlab measures from the same sample points."""
     import pymeshlab
-    from pipeline.decimate import surface_samples
+    from pipeline.simplify.decimate import surface_samples
 
     lo, _ = decimate(sphere, DecimateOptions(target_triangles=300, hausdorff_samples=5000))
     points = surface_samples(sphere, 20_000)
@@ -155,9 +156,9 @@ def test_hausdorff_matches_an_independent_measure(sphere):
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=lo.positions, face_matrix=lo.faces.astype(np.int32)))
     ref = ms.get_hausdorff_distance(sampledmesh=0, targetmesh=1, samplevert=True, sampleedge=False, sampleface=False,
                                     samplenum=points.shape[0])
-    from pipeline.decimate import _closest
+    from pipeline.simplify.decimate import closest_hits
 
-    d = _closest(lo, points).distance
+    d = closest_hits(lo, points).distance
     assert d.max() == pytest.approx(ref["max"], rel=1e-6)
     assert d.mean() == pytest.approx(ref["mean"], rel=1e-5)
 
@@ -166,8 +167,8 @@ def test_cascade_mends_the_non_manifold_edges_meshoptimizer_leaves(monkeypatch):
     """meshoptimizer leaves a few non-manifold edges in a closed scan (armadillo at 10k faces);
     the cascade mends them (close_manifold) instead of collapsing the whole input."""
     import pipeline.constants as C
-    from pipeline.decimate import fast_simplify, simplify
-    from pipeline.mesh import is_watertight
+    from pipeline.simplify.decimate import fast_simplify, simplify
+    from pipeline.mesh.topology import is_watertight
 
     hi = _asset("armadillo")
     mid = fast_simplify(hi, 10_000)
@@ -183,8 +184,8 @@ def test_split_meshoptimizer_pass_is_one_closed_mesh(monkeypatch):
     """Two slabs simplified on two threads with their cut locked join into one mesh: the cascade
     keeps the armadillo closed, outward-facing and close to the input."""
     import pipeline.constants as C
-    from pipeline.decimate import signed_volume, simplify, slab_parts
-    from pipeline.mesh import is_watertight
+    from pipeline.simplify.decimate import signed_volume, simplify, slab_parts
+    from pipeline.mesh.topology import is_watertight
 
     hi = _asset("armadillo")
     parts = slab_parts(hi, 2)
@@ -199,7 +200,7 @@ def test_split_meshoptimizer_pass_is_one_closed_mesh(monkeypatch):
 
 
 def test_forstmann_result_is_kept_when_its_error_is_spread_and_reused_by_measure(sphere):
-    from pipeline.decimate import measure, simplify
+    from pipeline.simplify.decimate import measure, simplify
 
     options = DecimateOptions(target_triangles=800, hausdorff_samples=20_000)
     result = simplify(sphere, options, watertight_in=True)
@@ -213,7 +214,7 @@ def test_forstmann_result_is_kept_when_its_error_is_spread_and_reused_by_measure
 
 
 def test_concentrated_forstmann_error_runs_the_collapse_and_keeps_the_better(sphere, monkeypatch):
-    from pipeline.decimate import simplify
+    from pipeline.simplify.decimate import simplify
 
     options = DecimateOptions(target_triangles=800, hausdorff_samples=20_000)
     fast = simplify(sphere, options, watertight_in=True)
@@ -229,7 +230,7 @@ def test_concentrated_forstmann_error_runs_the_collapse_and_keeps_the_better(sph
 
 
 def test_forstmann_path_does_not_depend_on_units():
-    from pipeline.decimate import simplify
+    from pipeline.simplify.decimate import simplify
 
     hi = _asset("armadillo")
     runs = []

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from pipeline.errors import ExportError
-from pipeline.images import dilate, image_colorspace, read_image, write_image
+from pipeline.export.images import dilate, image_colorspace, read_image, write_image
 
 
 def png_chunks(path) -> list[str]:
@@ -181,7 +181,7 @@ def test_dilation_copies_a_nearest_covered_texel_as_scipys_distance_transform_fi
     """The windowed kernel against scipy's exact Euclidean distance transform (Danielsson) over the whole image."""
     from scipy import ndimage
 
-    from pipeline.kernels import nearest_covered
+    from pipeline.compute.kernels import nearest_covered
 
     mask = np.random.default_rng(seed).random((h, w)) < density
     grow, source = nearest_covered(mask, n)
@@ -202,7 +202,7 @@ def test_dilation_copies_a_nearest_covered_texel_as_scipys_distance_transform_fi
 def test_dilation_source_is_the_first_covered_texel_in_distance_dy_dx_order(h, w, n, density, seed):
     """The tie rule, against brute force: among the covered texels nearest to a grown texel the
     one with the smallest dy, then the smallest dx (row and column offsets, signed)."""
-    from pipeline.kernels import nearest_covered
+    from pipeline.compute.kernels import nearest_covered
 
     mask = np.random.default_rng(seed).random((h, w)) < density
     grow, source = nearest_covered(mask, n)

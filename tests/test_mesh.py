@@ -3,7 +3,9 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from pipeline.errors import InputError
-from pipeline.mesh import clean_mesh, edge_topology, load_mesh, to_y_up, triangle_areas
+from pipeline.mesh.hygiene import clean_mesh, triangle_areas
+from pipeline.mesh.topology import edge_topology
+from pipeline.mesh.load import load_mesh, to_y_up
 from tests.shapes import cube, grid, icosphere, write_obj
 
 
@@ -142,7 +144,7 @@ def test_random_soups_never_nan(seed, scale, offset):
 def test_header_declared_size_is_refused_before_loading(tmp_path):
     import trimesh
 
-    from pipeline.mesh import peek_triangle_count
+    from pipeline.mesh.load import peek_triangle_count
 
     s = icosphere(2)
     for suffix in (".ply", ".off", ".stl"):
@@ -160,7 +162,7 @@ def test_header_declared_size_is_refused_before_loading(tmp_path):
 
 
 def test_spatial_face_order_is_a_stable_permutation_on_degenerate_inputs():
-    from pipeline.mesh import spatial_face_order
+    from pipeline.mesh.ordering import spatial_face_order
 
     p = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
     assert spatial_face_order(p, np.zeros((0, 3), np.int64)).tolist() == []
@@ -172,7 +174,8 @@ def test_spatial_face_order_is_a_stable_permutation_on_degenerate_inputs():
 
 
 def test_spatially_ordered_keeps_the_triangles_and_numbers_vertices_by_first_use():
-    from pipeline.mesh import Mesh, spatial_face_order, spatially_ordered
+    from pipeline.mesh import Mesh
+    from pipeline.mesh.ordering import spatial_face_order, spatially_ordered
 
     rng = np.random.default_rng(4)
     p = rng.random((60, 3))

@@ -1,4 +1,4 @@
-"""The compiled hygiene (pipeline/mesh_kernels.py) against the numpy formulation it replaced,
+"""The compiled hygiene (pipeline/mesh/kernels.py) against the numpy formulation it replaced,
 kept here as the reference: the same welded positions and faces, the same report, and a
 watertight verdict equal to manifold3d's; the memory estimate refuses in one line."""
 from __future__ import annotations
@@ -10,8 +10,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import pipeline.constants as C
-import pipeline.mesh as M
+import pipeline.mesh.load
 from pipeline.errors import InputError
+from pipeline.mesh.hygiene import clean_mesh, drop_unreferenced, lexicographic_order, triangle_areas
+from pipeline.mesh.load import check_memory, load_mesh
+from pipeline.mesh.topology import edge_topology, is_watertight, row_keys
 from tests.hard_cases import CASES
 from tests.shapes import cube, icosphere
 
@@ -45,13 +48,13 @@ def ref_clean(positions, faces):
     diagonal = math.hypot(*(positions.max(0) - positions.min(0)))
     p, f = ref_weld(positions, faces, C.WELD_TOLERANCE_REL * diagonal)
     repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
-    degenerate = repeated | (M.triangle_areas(p, f) <= (C.ZERO_AREA_REL * diagonal) ** 2)
+    degenerate = repeated | (triangle_areas(p, f) <= (C.ZERO_AREA_REL * diagonal) ** 2)
     kept = f[~degenerate]
-    _, first = np.unique(M.row_keys(np.sort(kept, axis=1), int(p.shape[0])), return_index=True)
+    _, first = np.unique(row_keys(np.sort(kept, axis=1), int(p.shape[0])), return_index=True)
     first.sort()
     good = kept[first]
-    p, good, unref = M.drop_unreferenced(p, good)
-    topo = M.edge_topology(good)
+    p, good, unref = drop_unreferenced(p, good)
+    topo = edge_topology(good)
     ring = np.concatenate([good[:, [0, 1]], good[:, [1, 2]]])
     n = p.shape[0]
     _, labels = connected_components(coo_matrix((np.ones(ring.shape[0]), (ring[:, 0], ring[:, 1])), shape=(n, n)),
@@ -63,7 +66,7 @@ def ref_clean(positions, faces):
 
 def assert_same_as_reference(positions, faces):
     try:
-        mesh, r = M.clean_mesh(positions, faces)
+        mesh, r = clean_mesh(positions, faces)
     except InputError:
         with pytest.raises((InputError, ValueError, IndexError)):
             ref = ref_clean(np.asarray(positions, float), np.asarray(faces, np.int64))
@@ -76,7 +79,7 @@ def assert_same_as_reference(positions, faces):
     assert (r.boundary_edges, r.non_manifold_edges, r.inconsistent_winding_edges, r.components) == (boundary, nm, inc, comp)
     assert r.welded_vertices == positions.shape[0] - (p.shape[0] + unref)
     # manifold3d's verdict, asked only when the edges allow it (as the hygiene did before)
-    assert r.watertight == (boundary == 0 and nm == 0 and inc == 0 and M.is_watertight(mesh.positions, mesh.faces))
+    assert r.watertight == (boundary == 0 and nm == 0 and inc == 0 and is_watertight(mesh.positions, mesh.faces))
     return mesh, r
 
 
@@ -129,22 +132,22 @@ def test_lexicographic_order_is_a_stable_lexsort():
         k = rng.integers(0, span, size=(5000, 3))
         k[:2000, 0] = 7  # one long run of equal leading bits
         k[100:200] = k[50]  # equal rows: ties in index order
-        assert np.array_equal(M.lexicographic_order(k), np.lexsort((k[:, 2], k[:, 1], k[:, 0])))
+        assert np.array_equal(lexicographic_order(k), np.lexsort((k[:, 2], k[:, 1], k[:, 0])))
 
 
 def test_memory_estimate_refuses_in_one_line(tmp_path, monkeypatch):
     with pytest.raises(InputError) as err:
-        M.check_memory("big.ply", 20_971_520, available=2 << 30)
+        check_memory("big.ply", 20_971_520, available=2 << 30)
     assert "big.ply: 20971520 triangles need an estimated" in str(err.value) and "\n" not in str(err.value)
-    M.check_memory("big.ply", 20_971_520, available=24 << 30)  # 20M fits this machine's 24 GB
+    check_memory("big.ply", 20_971_520, available=24 << 30)  # 20M fits this machine's 24 GB
     assert C.MAX_INPUT_TRIANGLES >= 20_971_520
     s = icosphere(2)
     import trimesh
 
     path = tmp_path / "s.ply"
     trimesh.Trimesh(s.positions, s.faces, process=False).export(path)
-    monkeypatch.setattr(M, "available_memory", lambda: 1 << 20)
+    monkeypatch.setattr(pipeline.mesh.load, "available_memory", lambda: 1 << 20)
     with pytest.raises(InputError, match="s.ply: 320 triangles need an estimated"):
-        M.load_mesh(path)
-    monkeypatch.setattr(M, "available_memory", lambda: None)  # unknown: not refused
-    assert M.load_mesh(path)[0].n_triangles == 320
+        load_mesh(path)
+    monkeypatch.setattr(pipeline.mesh.load, "available_memory", lambda: None)  # unknown: not refused
+    assert load_mesh(path)[0].n_triangles == 320

@@ -2,8 +2,8 @@ import numpy as np
 from hypothesis import given, settings, strategies as st
 
 from pipeline.mesh import Mesh
-from pipeline.normals import NormalsOptions, corner_normals
-from pipeline.weld import weld_corners
+from pipeline.surface.normals import NormalsOptions, corner_normals
+from pipeline.mesh.weld import weld_corners
 from tests.shapes import cube, grid, icosphere
 
 

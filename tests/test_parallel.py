@@ -1,4 +1,4 @@
-"""The shared thread pool of pipeline/parallel.py: every range once, errors after all ranges have
+"""The shared thread pool of pipeline/compute/parallel.py: every range once, errors after all ranges have
 ended, nested sections without deadlock, a usable pool in a forked child."""
 import multiprocessing
 import threading
@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from pipeline import parallel
-from pipeline.parallel import even_bounds, in_pool_thread, run_queue, run_ranges, start_beside
+from pipeline.compute import parallel
+from pipeline.compute.parallel import even_bounds, in_pool_thread, run_queue, run_ranges, start_beside
 
 
 def test_run_ranges_covers_each_index_once_on_several_threads():
@@ -89,7 +89,7 @@ def test_a_forked_child_starts_its_own_pool():
 
 
 def test_guided_chunks_cover_the_range_and_shrink_to_the_smallest():
-    from pipeline.parallel import guided_chunks
+    from pipeline.compute.parallel import guided_chunks
 
     for k, workers in ((612_152, 2), (100, 2), (65_536 * 3, 4), (1, 1)):
         chunks = guided_chunks(k, workers, 65_536, 8_192)

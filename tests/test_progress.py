@@ -1,4 +1,4 @@
-"""The build's progress display (pipeline/progress.py): the running stage and the time in it,
+"""The build's progress display (pipeline/run/progress.py): the running stage and the time in it,
 a stage's own bar when it reports a fraction, and log lines on non-terminal output."""
 import io
 import re
@@ -6,12 +6,12 @@ import time
 
 from rich.console import Console
 
-from pipeline import batch
+from pipeline.run import batch
 from pipeline import constants as C
-from pipeline import stage_progress
-from pipeline.batch import BatchOptions, run_batch
+from pipeline.run import stage_progress
+from pipeline.run.batch import BatchOptions, run_batch
 from pipeline.config import discover_jobs, load_config
-from pipeline.progress import BuildProgress
+from pipeline.run.progress import BuildProgress
 from tests.shapes import icosphere, write_obj
 
 _ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")

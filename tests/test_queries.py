@@ -4,8 +4,9 @@ from hypothesis import example, given, settings, strategies as st
 
 from pipeline import constants as C
 from pipeline.errors import BakeError
-from pipeline.mesh import Mesh, spatially_ordered
-from pipeline.queries import HiPolyScene, closest_point_on_triangles
+from pipeline.mesh import Mesh
+from pipeline.mesh.ordering import spatially_ordered
+from pipeline.compute.queries import HiPolyScene, closest_point_on_triangles
 from tests.shapes import icosphere
 
 FAR = np.array([1000.0, -2000.0, 500.0])  # exercises the re-centring
@@ -196,7 +197,7 @@ def test_closest_near_few_points_is_the_whole_mesh_answer(monkeypatch, spread):
 
 
 def test_triangles_near_cells_keeps_every_triangle_within_reach():
-    from pipeline import kernels
+    from pipeline.compute import kernels
 
     m = icosphere(3)
     V, F = m.positions, m.faces.astype(np.uint32)
@@ -361,7 +362,7 @@ def test_rays_and_points_on_degenerate_meshes_never_give_nan(rays):
 
 def test_cage_rays_are_the_rays_cast_would_get():
     """cast_cage(table, tri, bary, cage) against cast(p + cage n, -n, 2 cage) with p, n interpolated."""
-    from pipeline.bake import _corner_table, normalize_rows
+    from pipeline.bake.maps import corner_table_of, normalize_rows
 
     V, F = sphere()
     lo = icosphere(1, radius=3.03)  # a coarser shell around the hi sphere (radius 3 at FAR), like a lo-poly
@@ -378,7 +379,7 @@ def test_cage_rays_are_the_rays_cast_would_get():
     cage = 0.3
     s = HiPolyScene(V, F)
     a = s.cast(p + n * cage, -n, 2 * cage)
-    b = s.cast_cage(_corner_table(np.concatenate([corners_p, corners_n], axis=2)), tri, bary, cage)
+    b = s.cast_cage(corner_table_of(np.concatenate([corners_p, corners_n], axis=2)), tri, bary, cage)
     assert a.hit[20:].mean() > 0.99 and np.array_equal(a.hit, b.hit)
     same = a.triangle == b.triangle
     assert same.mean() > 0.999  # a float32 rounding of the direction may pick an edge's neighbour
@@ -394,7 +395,7 @@ def test_cage_rays_are_the_rays_cast_would_get():
         got["t"][lo_row:hi_row] = hits.t
         got["rows"][lo_row:hi_row] += 1
 
-    assert s.cast_cage(_corner_table(np.concatenate([corners_p, corners_n], axis=2)), tri, bary, cage, consume) is None
+    assert s.cast_cage(corner_table_of(np.concatenate([corners_p, corners_n], axis=2)), tri, bary, cage, consume) is None
     assert (got["rows"] == 1).all()
     assert np.array_equal(got["hit"], b.hit) and np.array_equal(got["tri"], b.triangle) and np.array_equal(got["t"], b.t)
 
@@ -402,8 +403,8 @@ def test_cage_rays_are_the_rays_cast_would_get():
 def test_closest_samples_match_closest_of_the_interpolated_points(monkeypatch):
     """closest_samples (worker path: points written into shared memory, triangle + bary back, heights
     computed from them; and the in-process path) against closest(p) of the same interpolated points."""
-    from pipeline.bake import _corner_table
-    import pipeline.queries as Q
+    from pipeline.bake.maps import corner_table_of
+    import pipeline.compute.queries as Q
 
     V, F = sphere()
     lo = icosphere(1, radius=3.03)
@@ -415,7 +416,7 @@ def test_closest_samples_match_closest_of_the_interpolated_points(monkeypatch):
     tri = rng.integers(0, lo.faces.shape[0], k).astype(np.int64)
     tri[:4] = 5
     bary = rng.dirichlet([1, 1, 1], k)
-    table = _corner_table(np.concatenate([corners_p, corners_n], axis=2))
+    table = corner_table_of(np.concatenate([corners_p, corners_n], axis=2))
     p = np.einsum("kc,kcj->kj", bary, corners_p[tri])
     n = np.einsum("kc,kcj->kj", bary, corners_n[tri])
     n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -449,7 +450,7 @@ def test_closest_samples_match_closest_of_the_interpolated_points(monkeypatch):
 
 
 def test_compact_vertices_keeps_the_used_ones_in_order_of_first_use():
-    from pipeline import kernels
+    from pipeline.compute import kernels
 
     V = np.arange(30, dtype=float).reshape(10, 3)
     F = np.array([[7, 2, 9], [2, 7, 4]], np.uint32)
@@ -463,7 +464,7 @@ def test_scene_geometry_through_embrees_api_is_embreex_own(monkeypatch):
     # HiPolyScene hands Embree the geometry through its C API (queries._EmbreeC, numpy copies
     # into Embree's buffers); declined, embreex's TriangleMesh copies it. Both scenes give the
     # same hits, bit for bit, robust or not.
-    from pipeline import queries as Q
+    from pipeline.compute import queries as Q
 
     V, F = spatially_ordered(Mesh(*sphere())).positions, spatially_ordered(Mesh(*sphere())).faces
     rng = np.random.default_rng(7)
@@ -485,7 +486,7 @@ def test_scene_geometry_through_embrees_api_is_embreex_own(monkeypatch):
 def test_embree_handles_are_declined_for_anything_but_an_embreex_scene():
     import embreex.rtcore_scene as ers
 
-    from pipeline import queries as Q
+    from pipeline.compute import queries as Q
 
     class NotAScene:
         is_committed = 0
@@ -499,7 +500,7 @@ def test_embree_handles_are_declined_for_anything_but_an_embreex_scene():
 def test_few_points_per_triangle_stay_in_process(monkeypatch):
     # every worker builds a BVH of the whole mesh: a batch with few points per triangle is
     # answered in-process (one build), with the same answer
-    from pipeline import queries as Q
+    from pipeline.compute import queries as Q
 
     V, F = sphere()
     rng = np.random.default_rng(5)
@@ -517,8 +518,8 @@ def test_few_points_per_triangle_stay_in_process(monkeypatch):
 
 
 def test_point_query_refuses_arrays_its_callback_cannot_read():
-    from pipeline.point_query import closest_triangles
-    from pipeline.queries import _EmbreeC
+    from pipeline.compute.point_query import closest_triangles
+    from pipeline.compute.queries import _EmbreeC
 
     V, F = sphere()
     s = HiPolyScene(V, F, threads=1, processes=1)

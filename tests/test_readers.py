@@ -1,4 +1,4 @@
-"""The fast binary PLY / STL readers (pipeline/readers.py) give exactly trimesh's arrays, and
+"""The fast binary PLY / STL readers (pipeline/mesh/readers.py) give exactly trimesh's arrays, and
 refuse truncated files and lying headers with one line, before allocating what they declare."""
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ import pytest
 import trimesh
 
 from pipeline.errors import InputError
-from pipeline.mesh import read_mesh_file
-from pipeline.readers import read_binary_ply, read_binary_stl, read_fast
+from pipeline.mesh.load import read_mesh_file
+from pipeline.mesh.readers import read_binary_ply, read_binary_stl, read_fast
 from tests.shapes import icosphere
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -585,7 +585,7 @@ def test_msaa_is_optional_and_resolves_coverage(renderer):
 def test_usd_asset_round_trip_with_textures(renderer, tmp_path):
     import OpenImageIO as oiio
 
-    from pipeline.usd import MaterialSpec, UsdMeshData, read_asset_usd, write_asset_usd
+    from pipeline.export.usd import MaterialSpec, UsdMeshData, read_asset_usd, write_asset_usd
 
     # a quad facing +Z, uv [0,1]^2; the normal map's top half (v > 0.5) tilts towards +x
     p = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], float)

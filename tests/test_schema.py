@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from pipeline import schema
-from pipeline.bake import BakeOptions, bake_maps
+from pipeline.bake.maps import BakeOptions, bake_maps
 from pipeline.config import AssetSettings, MaterialSettings, parse_config
 from pipeline.errors import BakeError, ConfigError
 from pipeline.scene import Environment, Ground, Light, SceneSettings

@@ -1,6 +1,6 @@
 """Hard cases stay numerically stable: the corpus of tests/hard_cases.py through every stage.
 
-Each corpus mesh is built twice with ``pipeline.build.run_asset`` (64² maps, small budgets) and
+Each corpus mesh is built twice with ``pipeline.run.build.run_asset`` (64² maps, small budgets) and
 also pushed through the stage functions directly; the exported files are read back the way an
 engine reads them. Property-based tests feed random soups and random similarity transforms
 through normals, tangents and the bake's tangent-space encode; the renderer is driven at grazing
@@ -9,7 +9,7 @@ view and light angles, and cube-map lookups on face edges and corners.
 Bounds (and why):
 - UNIT_TOL_F64 = 1e-12: float64 stage outputs are divided by their own length (~1e-16 left).
 - UNIT_TOL_F32 = 1e-6: what USD stores is float32 (unit to ~1.2e-7 after rounding three
-  components), and so are the baked map arrays (BakedMaps, written as 16-bit PNG); also the tangent contract of pipeline/tangents.py (C.TANGENT_UNIT_TOL) for
+  components), and so are the baked map arrays (BakedMaps, written as 16-bit PNG); also the tangent contract of pipeline/surface/tangents.py (C.TANGENT_UNIT_TOL) for
   |T| = 1 and T.N = 0.
 - PNG16_UNIT_TOL = 1e-4: a 16-bit texel decodes to 2 q / 65535 - 1; rounding moves each
   component by <= 1 / 65535, the length by <= sqrt(3) / 65535 = 2.6e-5.
@@ -34,20 +34,22 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from pipeline import constants as C
-from pipeline import cubemap as cm
-from pipeline.bake import BakedMaps, BakeOptions, LoPolySurface, bake_maps, decode_tangent_space, encode_tangent_space, tangent_basis
-from pipeline.build import run_asset
+from pipeline.environment import cubemap as cm
+from pipeline.bake.maps import BakedMaps, BakeOptions, LoPolySurface, bake_maps, decode_tangent_space, encode_tangent_space, tangent_basis
+from pipeline.run.build import run_asset
 from pipeline.config import KNOWN_MAPS, AssetJob, AssetSettings, merge
-from pipeline.decimate import DecimateOptions, simplify
-from pipeline.images import read_image
-from pipeline.mesh import Mesh, clean_mesh, load_mesh
-from pipeline.normals import NormalsOptions, corner_normals
-from pipeline.queries import HiPolyScene
+from pipeline.simplify.decimate import DecimateOptions, simplify
+from pipeline.export.images import read_image
+from pipeline.mesh import Mesh
+from pipeline.mesh.hygiene import clean_mesh
+from pipeline.mesh.load import load_mesh
+from pipeline.surface.normals import NormalsOptions, corner_normals
+from pipeline.compute.queries import HiPolyScene
 from pipeline.schema import ASSET
-from pipeline.tangents import mikktspace_tangents
-from pipeline.texels import rasterize_uv
-from pipeline.usd import read_asset_usd, validate_usd
-from pipeline.uv import UVOptions, unwrap
+from pipeline.surface.tangents import mikktspace_tangents
+from pipeline.bake.texels import rasterize_uv
+from pipeline.export.usd import read_asset_usd, validate_usd
+from pipeline.surface.uv import UVOptions, unwrap
 from tests.hard_cases import CASES, UNPROCESSABLE, UV_CASES, bumpy_sphere, case
 from tests.conftest import draw, flat_box, staging_leftovers
 from tests.shapes import write_obj
@@ -285,7 +287,7 @@ def test_thin_shell_halves_within_two_percent():
     # quality penalty steers collapses across them)
     hi, _ = clean_mesh(*case("thin_shell").build())
     lo = simplify(hi, DecimateOptions(hi.n_triangles // 2, hausdorff_samples=20_000)).mesh
-    from pipeline.decimate import hausdorff
+    from pipeline.simplify.decimate import hausdorff
 
     assert hausdorff(hi, lo, 20_000)[0] <= 0.02
 
@@ -481,7 +483,7 @@ def _flat_baked(height):
 
 
 def test_flat_height_map_has_scale_zero_and_no_division_by_zero(tmp_path):
-    from pipeline.build import write_maps
+    from pipeline.run.build import write_maps
 
     s = settings_for(case("single_triangle"), bake_mode="closest", maps=("height",), effects=())
     with warnings.catch_warnings():
@@ -495,7 +497,7 @@ def test_flat_height_map_has_scale_zero_and_no_division_by_zero(tmp_path):
 
 
 def test_full_range_height_map_uses_every_code_and_round_trips(tmp_path):
-    from pipeline.build import write_maps
+    from pipeline.run.build import write_maps
 
     h = np.linspace(-0.3, 0.7, 64 * 64).reshape(64, 64)
     s = settings_for(case("single_triangle"), bake_mode="closest", maps=("height",), effects=())
@@ -637,7 +639,7 @@ def test_cube_map_lookups_are_continuous_across_edges_and_corners():
     b, _ = cm.sample_cube(faces, d[26:52], filter="bilinear")
     corner = (d[:26] != 0).all(axis=1)
     # 1e-12 apart on either side of an edge: seamless; at a corner the padded texel comes from one
-    # of the three faces (pipeline/cubemap.py pad_faces), so the sides may differ by up to a texel
+    # of the three faces (pipeline/environment/cubemap.py pad_faces), so the sides may differ by up to a texel
     assert np.abs(a - b)[~corner].max() <= 1e-6
     assert angle(a[corner], b[corner]).max() <= (math.pi / 2) / n
 

@@ -1,4 +1,4 @@
-"""Tests for pipeline.tangents: known answers on tiny hand-built meshes, an analytic UV sphere, and
+"""Tests for pipeline.surface.tangents: known answers on tiny hand-built meshes, an analytic UV sphere, and
 hypothesis against a literal (slow, loop-per-corner) transcription of the reference algorithm."""
 from __future__ import annotations
 
@@ -12,14 +12,7 @@ from hypothesis import strategies as st
 
 from pipeline import constants as C
 from pipeline.errors import GeometryError
-from pipeline.tangents import (
-    build_neighbors,
-    degenerate_triangles,
-    mikktspace_tangents,
-    mikktspace_tangents_and_mask,
-    perpendicular_unit,
-    weld_corners,
-)
+from pipeline.surface.tangents import build_neighbors, degenerate_triangles, mikktspace_tangents, mikktspace_tangents_and_mask, perpendicular_unit, weld_corners
 
 TOL = C.TANGENT_UNIT_TOL
 # The vectorised port and the loop transcription sum the same float64 terms in a different

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from pipeline import texels as T
+from pipeline.bake import texels as T
 from pipeline.errors import BakeError
-from pipeline.texels import coverage_mask, interpolate, rasterize_uv, sample_offsets, sample_uv, uv_to_image
+from pipeline.bake.texels import coverage_mask, interpolate, rasterize_uv, sample_offsets, sample_uv, uv_to_image
 
 LOWER_LEFT = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])  # covers u + v < 1
 UPPER_RIGHT = np.array([[[1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]])
@@ -274,7 +274,7 @@ def test_border_pass_follows_the_scan_and_threads_change_nothing():
     """The conservative pass's samples come after the scan's (which are exactly the plain
     rasteriser's), all snapped; the scan and the border pass split over threads give identical
     samples."""
-    from pipeline.texels import coverage_mask
+    from pipeline.bake.texels import coverage_mask
 
     rng = np.random.default_rng(2)
     tri = rng.random((200, 3, 2)) * 0.5 + rng.random((200, 1, 2)) * 0.5
@@ -319,7 +319,7 @@ def _brute_force_samples(uv, res, spp):
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.integers(0, 2**32 - 1), st.sampled_from([1, 4, 16]), st.sampled_from([5, 16, 37]), st.booleans())
 def test_row_spans_match_the_fill_rule_on_every_sample(seed, spp, res, on_grid):
-    """The scan finds each row's span from the edges' half-lines (kernels._edge_span): it must
+    """The scan finds each row's span from the edges' half-lines (kernels.edge_span): it must
     give exactly the samples the fill rule accepts, one by one — including corners on sample
     centres (on_grid) and nearly horizontal or vertical edges."""
     rng = np.random.default_rng(seed)

@@ -1,4 +1,4 @@
-"""pipeline/usd.py: write -> read round trip, file conventions, and both validators (clean and bad files)."""
+"""pipeline/export/usd.py: write -> read round trip, file conventions, and both validators (clean and bad files)."""
 from __future__ import annotations
 
 import math
@@ -10,7 +10,7 @@ import pytest
 from pxr import Sdf, Usd, UsdShade
 
 from pipeline import constants as C
-from pipeline import usd as U
+from pipeline.export import usd as U
 from pipeline.errors import ExportError
 
 

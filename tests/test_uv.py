@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from pipeline.decimate import DecimateOptions, decimate
+from pipeline.simplify.decimate import DecimateOptions, decimate
 from pipeline.errors import GeometryError
-from pipeline.mesh import load_mesh
-from pipeline.normals import NormalsOptions, corner_normals
-from pipeline.uv import UVOptions, unwrap
+from pipeline.mesh.load import load_mesh
+from pipeline.surface.normals import NormalsOptions, corner_normals
+from pipeline.surface.uv import UVOptions, unwrap
 from tests.shapes import cube, icosphere
 
 ASSETS = __import__("pathlib").Path(__file__).resolve().parents[1] / "assets_in"  # fandisk.off is a copy of the CGAL mesh

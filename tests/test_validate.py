@@ -123,7 +123,7 @@ def tile_mesh(n: int = 128) -> Mesh:
 
 def build_library(root: Path) -> Path:
     """Build the test library into root/out (once: an existing complete build is reused)."""
-    from pipeline.batch import BatchOptions, run_batch
+    from pipeline.run.batch import BatchOptions, run_batch
     from pipeline.config import discover_jobs, load_config
 
     out = root / "out"

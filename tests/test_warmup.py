@@ -1,9 +1,9 @@
-"""The numba warm-up (pipeline/warmup.py): its generated assets build, and between them they take
+"""The numba warm-up (pipeline/run/warmup.py): its generated assets build, and between them they take
 every path of the bake whose kernels a real build may call."""
 import json
 
 from pipeline import constants as C
-from pipeline import warmup
+from pipeline.run import warmup
 
 
 def test_warm_up_builds_assets_that_reach_every_bake_path(tmp_path):

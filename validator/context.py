@@ -24,8 +24,8 @@ from .scene import Camera, Effects, Light, Material, RenderMesh
 from .selection import EffectSelection, measure_cost, select_effects
 from .thresholds import ValidateConfig, ViewSpec
 
-if TYPE_CHECKING:  # pipeline.queries loads the compiled kernels: imported where they are used
-    from pipeline.queries import RayHits
+if TYPE_CHECKING:  # pipeline.compute.queries loads the compiled kernels: imported where they are used
+    from pipeline.compute.queries import RayHits
 
 
 class AssetContext:
@@ -172,7 +172,7 @@ class AssetContext:
 
     @cached_property
     def hi_scene(self):
-        from pipeline.queries import HiPolyScene
+        from pipeline.compute.queries import HiPolyScene
 
         ref = self.reference
         with self.timed("embree"):
@@ -202,7 +202,7 @@ class AssetContext:
 
     @cached_property
     def lo_scene(self):
-        from pipeline.queries import HiPolyScene
+        from pipeline.compute.queries import HiPolyScene
 
         with self.timed("embree"):
             return HiPolyScene(self.points, self.faces, processes=1)
@@ -317,12 +317,12 @@ class AssetContext:
     @cached_property
     def uv_touched(self) -> np.ndarray | None:
         """(res, res) bool texels whose square a uv triangle touches: the exact conservative coverage
-        of the exported uvs (pipeline.texels.rasterize_uv, the baker's own rule for the texels it bakes).
+        of the exported uvs (pipeline.bake.texels.rasterize_uv, the baker's own rule for the texels it bakes).
         A texel-centre GL raster of grown triangles stood in for it and disagreed with what was baked
         along sliver-thin chart rims (clean texels judged as missing padding)."""
         if self.uv_ids is None:
             return None
-        from pipeline.texels import rasterize_uv
+        from pipeline.bake.texels import rasterize_uv
 
         with self.timed("uv_raster"):
             return np.asarray(rasterize_uv(self.corner("corner_uvs"), self.uv_ids.shape[0], 1, conservative=True).covered)

@@ -1,15 +1,15 @@
 """Read one built asset back from OUT as an engine would: the USD, its textures, its scene.
 
 Everything comes from files — ``OUT/manifest.json`` (settings, scene, environment record),
-``OUT/<asset>/<asset>.usd`` (through ``pipeline.usd.read_asset_usd``), the textures it
+``OUT/<asset>/<asset>.usd`` (through ``pipeline.export.usd.read_asset_usd``), the textures it
 references, the cube-map faces beside it — and from the hi-poly input the manifest names
-(``pipeline.mesh.load_mesh`` with the asset's up axis). Nothing is taken from the pipeline's
+(``pipeline.mesh.load.load_mesh`` with the asset's up axis). Nothing is taken from the pipeline's
 in-memory objects.
 
 Raw data is kept as read, NaN and all (the detectors judge it); the renderer gets sanitised
 copies (``Material`` / ``RenderMesh`` refuse non-finite values), and each sanitisation is noted.
 
-Scene: the manifest's ``scene`` record when present (``pipeline/scene.py``'s scene_record:
+Scene: the manifest's ``scene`` record when present (``pipeline/environment/placement.py``'s scene_record:
 lights, ground, environment), else a default one — the key light of pipeline/scene.py
 (directional, azimuth 30, elevation 50, casting shadows) over a ground plane at the asset's
 lowest point. Point lights become directional lights from the asset's bbox centre towards
@@ -276,7 +276,7 @@ def scene_from_entry(entry: dict, lo: np.ndarray, hi: np.ndarray) -> SceneSpec:
 
 def load_asset(out_dir: Path, name: str, entry: dict) -> AssetInputs:
     """Read everything of one built asset (never raises for a broken asset: errors are recorded)."""
-    from pipeline.usd import read_asset_usd
+    from pipeline.export.usd import read_asset_usd
 
     out_dir = Path(out_dir)
     rel = entry.get("output") or f"{name}/{name}.usd"
@@ -462,7 +462,7 @@ def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals:
                        smooth_group: np.ndarray) -> RenderMesh:
     """RenderMesh of a mesh whose corners are grouped: one GPU vertex per smoothing group.
 
-    (pipeline/normals.py's groups are sets of corners of one vertex joined through smooth
+    (pipeline/surface/normals.py's groups are sets of corners of one vertex joined through smooth
     edges, sharing one normal — a far cheaper weld than comparing every attribute's bits.)
     """
     p = np.asarray(positions, np.float64)
@@ -477,7 +477,7 @@ def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals:
 
 
 def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str = "") -> Reference:
-    """The hi-poly mesh (pipeline.mesh.load_mesh) with crease-split normals, cached by content hash.
+    """The hi-poly mesh (pipeline.mesh.load.load_mesh) with crease-split normals, cached by content hash.
 
     The cache key is sha256(input bytes) + up axis + crease angle + REFERENCE_CACHE_VERSION;
     an unreadable or stale cache entry is rebuilt.
@@ -500,8 +500,8 @@ def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str
                                      int(z["non_manifold"]))
             except Exception:  # a truncated or foreign file: rebuild it
                 pass
-    from pipeline.mesh import load_mesh
-    from pipeline.normals import NormalsOptions, corner_normals
+    from pipeline.mesh.load import load_mesh
+    from pipeline.surface.normals import NormalsOptions, corner_normals
 
     mesh, _ = load_mesh(Path(path), up_axis)
     cn = corner_normals(mesh, NormalsOptions(float(crease_angle)))

@@ -867,11 +867,11 @@ def bench(usd_path, *, hi_poly=None, size: int = 512, repeat: int = 5, azimuth: 
 
     Variants: "plain" (Phong + shadows), "full" (Effects.full: every map the asset has + shadows),
     and "hi_poly" (the reference, Phong + shadows, crease-split corner normals from
-    pipeline/normals.py) when ``hi_poly`` names the input mesh (its up axis must already be Y). One key
+    pipeline/surface/normals.py) when ``hi_poly`` names the input mesh (its up axis must already be Y). One key
     light casting shadows (PCF 3, 2048²) plus a fill light. With ``save_dir`` the colour images
     are written there as 16-bit PNGs (clamped to [0, 1], linear).
     """
-    from pipeline.usd import read_asset_usd
+    from pipeline.export.usd import read_asset_usd
 
     d = read_asset_usd(Path(usd_path))
     mesh = RenderMesh.from_usd_dict(d)
@@ -883,8 +883,8 @@ def bench(usd_path, *, hi_poly=None, size: int = 512, repeat: int = 5, azimuth: 
     camera = Camera.frame_bbox(lo, hi, azimuth, elevation)
     jobs = {"plain": (mesh, Effects(shadows=True)), "full": (mesh, Effects.full(mesh, material, lights))}
     if hi_poly is not None:
-        from pipeline.mesh import load_mesh
-        from pipeline.normals import corner_normals
+        from pipeline.mesh.load import load_mesh
+        from pipeline.surface.normals import corner_normals
 
         ref, _ = load_mesh(Path(hi_poly))
         normals = corner_normals(ref).normals  # crease-split like the lo-poly, so hard edges stay hard

@@ -407,7 +407,7 @@ class RenderMesh:
             if corner_uvs is None:
                 raise ValueError("corner_tangents without corner_uvs")
             arrays.append(np.asarray(corner_tangents, np.float32))
-        from pipeline.weld import weld_corners
+        from pipeline.mesh.weld import weld_corners
 
         verts, index = weld_corners(*arrays)
         return cls(positions=verts[0], normals=verts[1],
@@ -417,7 +417,7 @@ class RenderMesh:
 
     @classmethod
     def from_usd_dict(cls, d: dict) -> "RenderMesh":
-        """The lo-poly mesh from ``pipeline.usd.read_asset_usd`` (points + translate, faceVarying corners)."""
+        """The lo-poly mesh from ``pipeline.export.usd.read_asset_usd`` (points + translate, faceVarying corners)."""
         if d.get("corner_normals") is None:
             raise ValueError("the USD mesh has no normals")
         return cls.from_corners(d["points"], d["face_indices"], d["corner_normals"], d.get("corner_uvs"),
@@ -509,10 +509,10 @@ def _environment(env):
 
 def read_image(path) -> np.ndarray:
     """(h, w, c) float32 texels of an image file, top row first, raw (no colour conversion):
-    pipeline.images.read_image (8/16-bit files scaled as OpenImageIO does, at half its cost);
+    pipeline.export.images.read_image (8/16-bit files scaled as OpenImageIO does, at half its cost);
     OSError when the file cannot be read."""
     from pipeline.errors import ExportError
-    from pipeline.images import read_image as read
+    from pipeline.export.images import read_image as read
 
     try:
         return read(path)
@@ -577,12 +577,12 @@ class Material:
 
     @classmethod
     def from_usd_dict(cls, d: dict, *, normal_map_space: str = "tangent", environment=None) -> "Material":
-        """The material of ``pipeline.usd.read_asset_usd``'s dict, loading resolved textures with OIIO.
+        """The material of ``pipeline.export.usd.read_asset_usd``'s dict, loading resolved textures with OIIO.
 
         normal_map_space picks the tangent-space map (wired to inputs:normal) or the object-space
         one (the ObjectNormalTexture prim). Shininess is lopoly:shininess, else inverted from
         roughness (s = 2 / r^2 - 2). ``environment`` (cube faces) is passed in: the USD stores a
-        latlong DomeLight, converting it is pipeline/cubemap.py's job.
+        latlong DomeLight, converting it is pipeline/environment/cubemap.py's job.
         """
         surface = (d.get("material") or {}).get("surface", {})
         shininess, reflectivity = phong_exponent_and_reflectivity(d)
@@ -611,7 +611,7 @@ def environment_lod(shininess: float, face_size: int, levels: int) -> float:
     """Cube-map mip level for a Blinn-Phong lobe: where a texel is as wide as the lobe.
 
     The lobe's angular radius is taken as sqrt(2 / (s + 2)) radians (the Beckmann slope paired
-    with a Phong exponent, Walter et al. 2007 — the same mapping pipeline/usd.py uses for
+    with a Phong exponent, Walter et al. 2007 — the same mapping pipeline/export/usd.py uses for
     roughness); a level-0 texel spans (pi / 2) / face_size radians. Clamped to [0, levels - 1];
     0 when there is one level.
     """

@@ -26,7 +26,7 @@ alike). The CSV says how many runs.
 - ``shadows``: shadow-map resolution x PCF kernel -> render time and FLIP against the exact
   image: Embree shadow rays from every pixel's world position (validator.render.world_positions)
   against the same lo-poly caster, composed as ambient + visibility x direct.
-- ``cubemap`` (only if pipeline/cubemap.py exists): cube resolution -> bake + glossy prefilter
+- ``cubemap`` (only if pipeline/environment/cubemap.py exists): cube resolution -> bake + glossy prefilter
   time and the relative RMS error of the lookups the validator's shader makes (vase shininess,
   and the mirror lookup), against exactly traced (and Phong-lobe integrated) radiance.
 - ``presets`` (full run only, needs pipeline/presets.py): each preset through run_asset on
@@ -230,7 +230,7 @@ class Cache:
 
     def hi(self, name: str):
         if name not in self._hi:
-            from pipeline.mesh import load_mesh
+            from pipeline.mesh.load import load_mesh
 
             job = self.jobs()[name]
             self._hi[name] = load_mesh(job.input_path, job.settings.up_axis)[0]
@@ -239,7 +239,7 @@ class Cache:
     def lo(self, name: str, budget: int):
         key = (name, budget)
         if key not in self._lo:
-            from pipeline.decimate import DecimateOptions, simplify
+            from pipeline.simplify.decimate import DecimateOptions, simplify
 
             self._lo[key] = simplify(self.hi(name), DecimateOptions(target_triangles=budget)).mesh
         return self._lo[key]
@@ -250,10 +250,10 @@ class Cache:
 
 def lo_surface(lo, crease: float, resolution: int, padding: int = 4):
     """Normals, UVs and MikkTSpace tangents of a lo-poly mesh, as run_asset makes them."""
-    from pipeline.bake import LoPolySurface
-    from pipeline.normals import NormalsOptions, corner_normals
-    from pipeline.tangents import mikktspace_tangents
-    from pipeline.uv import UVOptions, unwrap
+    from pipeline.bake.maps import LoPolySurface
+    from pipeline.surface.normals import NormalsOptions, corner_normals
+    from pipeline.surface.tangents import mikktspace_tangents
+    from pipeline.surface.uv import UVOptions, unwrap
 
     normals = corner_normals(lo, NormalsOptions(crease))
     layout = unwrap(lo.positions, lo.faces, normals.normals, UVOptions(resolution, padding), normals.face_region)
@@ -264,7 +264,7 @@ def lo_surface(lo, crease: float, resolution: int, padding: int = 4):
 
 # =============================================================================== 1. decimation
 def bench_decimation(rec: Recorder, plan: Plan, cache: Cache) -> None:
-    from pipeline.decimate import DecimateOptions, hausdorff, simplify
+    from pipeline.simplify.decimate import DecimateOptions, hausdorff, simplify
 
     print("== decimation: budget -> simplify() time, Hausdorff", flush=True)
     for name, budgets, repeats in (("armadillo", plan.dec_armadillo, plan.dec_repeats), ("brick_wall", plan.dec_brick, 1)):
@@ -380,8 +380,8 @@ class BakeSubject:
     """A hi-poly scene with a closed-form truth and the lo-poly surfaces baked onto it."""
 
     def __init__(self, name: str, hi, lo_surface_fn, truth_fn, uv_of_fn=None):
-        from pipeline.normals import NormalsOptions, corner_normals
-        from pipeline.queries import HiPolyScene
+        from pipeline.surface.normals import NormalsOptions, corner_normals
+        from pipeline.compute.queries import HiPolyScene
 
         self.name = name
         self.hi = hi
@@ -417,8 +417,8 @@ class BakeSubject:
 
 
 def make_plane_subject():
-    from pipeline.bake import LoPolySurface
-    from pipeline.tangents import mikktspace_tangents
+    from pipeline.bake.maps import LoPolySurface
+    from pipeline.surface.tangents import mikktspace_tangents
 
     hi = grid_mesh(PLANE_GRID, plane_relief)
     m = grid_mesh(1, lambda x, z: 0 * x)
@@ -458,7 +458,7 @@ def bake_errors(subject: BakeSubject, surface, maps) -> dict:
 
 def texel_average_error(subject: BakeSubject, surface, maps, resolution: int) -> dict:
     """Baked texels against the truth normal averaged over each texel (F x F sub-samples, interior texels only)."""
-    from pipeline.texels import interpolate, rasterize_uv
+    from pipeline.bake.texels import interpolate, rasterize_uv
 
     f = TEXEL_TRUTH_FACTOR
     s = rasterize_uv(surface.corner_uvs, resolution * f, 1)
@@ -476,7 +476,7 @@ def texel_average_error(subject: BakeSubject, surface, maps, resolution: int) ->
 
 
 def bench_bake(rec: Recorder, plan: Plan) -> None:
-    from pipeline.bake import BakeOptions, bake_maps
+    from pipeline.bake.maps import BakeOptions, bake_maps
 
     print("== bake: resolution x mode, samples per texel, cage distance (analytic truth)", flush=True)
     maps = ("normal_tangent", "normal_object", "height")
@@ -516,10 +516,10 @@ ARMADILLO_REF_RES = 2048
 
 def bench_armadillo(rec: Recorder, plan: Plan, cache: Cache) -> None:
     """Bake knobs on the real scan: time, error against a 2048² bake, and the cage's wrong-surface hits."""
-    from pipeline.bake import BakeOptions, bake_maps, find_hi_points, normalize_rows
-    from pipeline.normals import NormalsOptions, corner_normals
-    from pipeline.queries import HiPolyScene
-    from pipeline.texels import interpolate, rasterize_uv
+    from pipeline.bake.maps import BakeOptions, bake_maps, find_hi_points, normalize_rows
+    from pipeline.surface.normals import NormalsOptions, corner_normals
+    from pipeline.compute.queries import HiPolyScene
+    from pipeline.bake.texels import interpolate, rasterize_uv
 
     print("== armadillo: bake time, error against a 2048² bake, cage wrong-surface fraction", flush=True)
     job = cache.jobs()["armadillo"]
@@ -683,9 +683,9 @@ def bench_parallax(rec: Recorder, plan: Plan, renderer, cache: Cache) -> None:
 
 def brick_wall_scene(cache: Cache):
     """brick_wall lo-poly + baked 1024² tangent normal and height maps, and its hi-poly reference."""
-    from pipeline.bake import BakeOptions, bake_maps
-    from pipeline.normals import NormalsOptions, corner_normals
-    from pipeline.queries import HiPolyScene
+    from pipeline.bake.maps import BakeOptions, bake_maps
+    from pipeline.surface.normals import NormalsOptions, corner_normals
+    from pipeline.compute.queries import HiPolyScene
     from validator.scene import Camera, Material, RenderMesh
 
     job = cache.jobs()["brick_wall"]
@@ -716,8 +716,8 @@ def brick_wall_scene(cache: Cache):
 # =============================================================================== 5. shadows
 SHADOW_BAND_PX = 4  # the validator's shadow_edge_band_px (validator/detectors/renders.py)
 def bench_shadows(rec: Recorder, plan: Plan, renderer, cache: Cache) -> None:
-    from pipeline.normals import NormalsOptions, corner_normals
-    from pipeline.queries import HiPolyScene
+    from pipeline.surface.normals import NormalsOptions, corner_normals
+    from pipeline.compute.queries import HiPolyScene
     from validator.render import world_positions
     from validator.scene import Camera, Effects, Light, Material, RenderMesh
 
@@ -783,9 +783,9 @@ def fibonacci_directions(n: int) -> np.ndarray:
 
 def vase_environment(cache: Cache):
     """(around scene geometry, probe, environment, lights, shininess, own hi mesh): the vase's build setup."""
-    from pipeline import cubemap as cm
-    from pipeline.mesh import read_mesh_file, to_y_up
-    from pipeline.scene import ground_height, ground_quad, layout_library, probe_point
+    from pipeline.environment import cubemap as cm
+    from pipeline.mesh.load import read_mesh_file, to_y_up
+    from pipeline.environment.placement import ground_height, ground_quad, layout_library, probe_point
 
     job = cache.jobs()["vase"]
     s = job.settings
@@ -842,11 +842,11 @@ def lobe_frame(c: np.ndarray):
 
 
 def bench_cubemap(rec: Recorder, plan: Plan, cache: Cache) -> None:
-    if importlib.util.find_spec("pipeline.cubemap") is None:
-        rec.note("cubemap: skipped, pipeline/cubemap.py does not exist")
+    if importlib.util.find_spec("pipeline.environment.cubemap") is None:
+        rec.note("cubemap: skipped, pipeline/environment/cubemap.py does not exist")
         return
-    from pipeline import cubemap as cm
-    from pipeline.queries import HiPolyScene
+    from pipeline.environment import cubemap as cm
+    from pipeline.compute.queries import HiPolyScene
     from validator.scene import environment_lod
 
     print("== cubemap: resolution -> bake + prefilter time, lookup error against traced radiance", flush=True)
@@ -891,7 +891,7 @@ def bench_presets(rec: Recorder, plan: Plan, cache: Cache) -> None:
     except ImportError:
         rec.note("presets: skipped, pipeline/presets.py does not exist")
         return
-    from pipeline.build import run_asset
+    from pipeline.run.build import run_asset
     from pipeline.config import merge
 
     print("== presets: run_asset(armadillo) per preset", flush=True)
@@ -1091,10 +1091,10 @@ def _num(v):
 
 
 DESCRIPTIONS = {
-    "target_triangles": "`pipeline.decimate.simplify` at a fixed budget (one quadric collapse; `max_error` rows: the "
+    "target_triangles": "`pipeline.simplify.decimate.simplify` at a fixed budget (one quadric collapse; `max_error` rows: the "
                         "budget search, one run). Hausdorff: `decimate.hausdorff` (pymeshlab, 200k samples each way), "
                         "symmetric max and mean in % of the bbox diagonal; its own time is in `hausdorff_s`.",
-    "map_resolution": "`pipeline.bake.bake_maps` (normal_tangent + normal_object + height; the Embree scene is built "
+    "map_resolution": "`pipeline.bake.maps.bake_maps` (normal_tangent + normal_object + height; the Embree scene is built "
                       "once, outside the timing). Analytic subjects: error of the bilinearly sampled object-space map "
                       "at 40k random lo-poly surface points against the closed-form normal of the surface hit along the "
                       "lo-poly normal (mean, p99 in degrees); height error in % of the height range. Armadillo: error "
@@ -1127,7 +1127,7 @@ DESCRIPTIONS = {
                           "median of 3. Error: relative RMS over 4096 directions of the lookup the shader makes at the "
                           "vase's shininess (trilinear between the levels `environment_lod` picks) against traced "
                           "radiance integrated over the Phong lobe; `mirror_rel_rms`: level 0 against traced radiance.",
-    "preset": "`pipeline.build.run_asset` on armadillo with the preset merged over its settings (one run, in-process).",
+    "preset": "`pipeline.run.build.run_asset` on armadillo with the preset merged over its settings (one run, in-process).",
 }
 
 

@@ -46,7 +46,7 @@ One run, the same inputs for every figure:
    1,040,000), in ray and in closest mode; the closest-point workers' peak is reported apart.
 
 Every process of the benchmark (ours, the bare Embree ones, the memory child) runs with the
-pipeline's worker malloc settings (pipeline/allocator.py), as the asset workers do.
+pipeline's worker malloc settings (pipeline/compute/allocator.py), as the asset workers do.
 
 The machine is shared and noisy: every timed figure is the best of --repeat *clean* runs, a run
 being clean when other processes used less than --max-foreign cores meanwhile (machine busy ticks
@@ -210,7 +210,7 @@ class Case:
     extra: dict = field(default_factory=dict)
 
     def surface(self, res):
-        from pipeline.bake import LoPolySurface
+        from pipeline.bake.maps import LoPolySurface
 
         uv, tan = self.layouts[res]
         return LoPolySurface(self.lo.positions[self.lo.faces], self.lo_normals, uv, tan)
@@ -219,7 +219,7 @@ class Case:
 def loop_subdivide(mesh, iterations: int):
     import pymeshlab
 
-    from pipeline.mesh import clean_mesh
+    from pipeline.mesh.hygiene import clean_mesh
 
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(mesh.positions), face_matrix=mesh.faces.astype(np.int32)))
@@ -230,8 +230,8 @@ def loop_subdivide(mesh, iterations: int):
 
 
 def lo_layouts(lo, lo_cn, resolutions, padding):
-    from pipeline.tangents import mikktspace_tangents
-    from pipeline.uv import UVOptions, unwrap
+    from pipeline.surface.tangents import mikktspace_tangents
+    from pipeline.surface.uv import UVOptions, unwrap
 
     out = {}
     for res in resolutions:
@@ -243,9 +243,10 @@ def lo_layouts(lo, lo_cn, resolutions, padding):
 def prepare_armadillo(args, log):
     """Cases of the hi-poly as build.bake_asset_maps bakes it (mesh.spatially_ordered)."""
     from pipeline.config import AssetSettings
-    from pipeline.decimate import DecimateOptions, simplify
-    from pipeline.mesh import load_mesh, spatially_ordered
-    from pipeline.normals import NormalsOptions, corner_normals
+    from pipeline.simplify.decimate import DecimateOptions, simplify
+    from pipeline.mesh.load import load_mesh
+    from pipeline.mesh.ordering import spatially_ordered
+    from pipeline.surface.normals import NormalsOptions, corner_normals
 
     s = AssetSettings()
     t = now()
@@ -270,15 +271,15 @@ def prepare_armadillo(args, log):
 
 # ====================================================================== 1. ours
 def bake_options(res, mode, cage, padding, maps=("normal_tangent",)):
-    from pipeline.bake import BakeOptions
+    from pipeline.bake.maps import BakeOptions
 
     return BakeOptions(resolution=res, samples_per_texel=1, mode=mode, cage_distance=cage, padding=padding, maps=maps)
 
 
 def bake_queries(surface, res, cage):
     """The texel points, lo normals and rays our ray mode uses (texels.rasterize_uv + interpolate)."""
-    from pipeline.bake import normalize_rows
-    from pipeline.texels import interpolate, rasterize_uv
+    from pipeline.bake.maps import normalize_rows
+    from pipeline.bake.texels import interpolate, rasterize_uv
 
     samples = rasterize_uv(surface.corner_uvs, res, 1, conservative=True)
     p = interpolate(surface.corner_positions, samples)
@@ -472,8 +473,8 @@ class BlenderServer:
 
 def decode_maps(surface, res, images: dict) -> tuple[dict, object]:
     """Decode tangent maps (encoded [0,1], row 0 top) with our frames at texel centres inside charts."""
-    from pipeline.bake import decode_tangent_space, tangent_basis
-    from pipeline.texels import interpolate, rasterize_uv
+    from pipeline.bake.maps import decode_tangent_space, tangent_basis
+    from pipeline.bake.texels import interpolate, rasterize_uv
 
     s = rasterize_uv(surface.corner_uvs, res, 1, conservative=False)
     r, c = s.pixel[:, 0], s.pixel[:, 1]
@@ -546,11 +547,11 @@ def closest_truth(scene, points):
 
 
 def accuracy(args, settings, log, tmp):
-    from pipeline.bake import bake_maps
-    from pipeline.decimate import DecimateOptions, simplify
-    from pipeline.normals import NormalsOptions, corner_normals
-    from pipeline.queries import HiPolyScene
-    from pipeline.texels import interpolate
+    from pipeline.bake.maps import bake_maps
+    from pipeline.simplify.decimate import DecimateOptions, simplify
+    from pipeline.surface.normals import NormalsOptions, corner_normals
+    from pipeline.compute.queries import HiPolyScene
+    from pipeline.bake.texels import interpolate
 
     t = now()
     hi, hi_n = bump_sphere()
@@ -642,10 +643,11 @@ def rss_child(npz: str, res: int, mode: str) -> None:
     """
     import threading
 
-    from pipeline.bake import BakeOptions, LoPolySurface, bake_maps
-    from pipeline.mesh import Mesh, spatially_ordered
-    from pipeline.normals import NormalsOptions, corner_normals
-    from pipeline.queries import HiPolyScene
+    from pipeline.bake.maps import BakeOptions, LoPolySurface, bake_maps
+    from pipeline.mesh import Mesh
+    from pipeline.mesh.ordering import spatially_ordered
+    from pipeline.surface.normals import NormalsOptions, corner_normals
+    from pipeline.compute.queries import HiPolyScene
 
     d = np.load(npz)
     hi = Mesh(d["hi_pos"], d["hi_faces"])
@@ -708,7 +710,7 @@ class Spawner:
 
 
 def memory(case_lo, settings, big: bool, tmp: Path, log, spawner):
-    from pipeline.decimate import DecimateOptions, simplify
+    from pipeline.simplify.decimate import DecimateOptions, simplify
 
     if big:
         source = simplify(case_lo.hi, DecimateOptions(target_triangles=16_250)).mesh
@@ -785,7 +787,7 @@ def main(argv=None) -> int:
     ap.add_argument("--raw-closest-worker", help=argparse.SUPPRESS)
     ap.add_argument("--rss-child", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    from pipeline.allocator import keep_freed_memory
+    from pipeline.compute.allocator import keep_freed_memory
 
     keep_freed_memory()  # every process here, ours and the bare Embree ones, as the asset workers run
     if args.raw_closest_worker:
@@ -801,9 +803,9 @@ def main(argv=None) -> int:
     spawner = Spawner()  # before this process grows (see rss_child)
     import dataclasses
 
-    from pipeline.bake import bake_maps
-    from pipeline.build import bake_asset_maps
-    from pipeline.queries import HiPolyScene, default_workers
+    from pipeline.bake.maps import bake_maps
+    from pipeline.run.build import bake_asset_maps
+    from pipeline.compute.queries import HiPolyScene, default_workers
 
     t_start = now()
     load_before = os.getloadavg()
@@ -1056,7 +1058,7 @@ def profile_bakes(case, scene, res, padding, log):
     except ImportError:
         log("--profile: pyinstrument is not installed (.venv/bin/pip install pyinstrument)")
         return
-    from pipeline.bake import bake_maps
+    from pipeline.bake.maps import bake_maps
 
     for mode in ("ray", "closest"):
         prof = Profiler(interval=0.002)

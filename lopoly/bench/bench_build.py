@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from lopoly.bench import ASSETS_IN
-from pipeline.build import run_asset
+from pipeline.run.build import run_asset
 from pipeline.config import discover_jobs, load_config
-from pipeline.decimate import DecimateOptions, simplify
-from pipeline.mesh import load_mesh
+from pipeline.simplify.decimate import DecimateOptions, simplify
+from pipeline.mesh.load import load_mesh
 
 
 def bare_pymeshlab(positions: np.ndarray, faces: np.ndarray, target: int) -> int:

@@ -8,7 +8,7 @@ anchor_dense (``shared_mesh_ply(name, scale)``), the 832k Loop armadillo (``loop
 scaled copies by ``scaled_ply``), each at every --scales factor, and the 5.24M bumpy sphere
 (``bumpy_sphere(9)``) at scale 1 only.
 
-- ours: ``pipeline.mesh.load_mesh(path)`` then ``pipeline.decimate.simplify(hi,
+- ours: ``pipeline.mesh.load.load_mesh(path)`` then ``pipeline.simplify.decimate.simplify(hi,
   DecimateOptions(target_triangles=N)).mesh`` in this process; only the simplify call is timed
   (pymeshlab imported beforehand).
 - Blender: lopoly/bench/blender_lopoly.py ("decimate" mode) in one process for every input: PLY
@@ -85,8 +85,8 @@ def ours(run: Run, target: int, samples: int, noise: bool, log) -> None:
     """Our simplify on the loaded mesh (timed), and its error against the input file (measured twice
     when ``noise``: the metric's own scatter)."""
     from pipeline import constants as C
-    from pipeline.decimate import DecimateOptions, simplify
-    from pipeline.mesh import load_mesh, peek_triangle_count
+    from pipeline.simplify.decimate import DecimateOptions, simplify
+    from pipeline.mesh.load import load_mesh, peek_triangle_count
 
     limit = max(C.MAX_INPUT_TRIANGLES, peek_triangle_count(run.path) or 0)
     hi, _ = load_mesh(run.path, max_triangles=limit)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from lopoly.bench.inputs import SHARED
-from pipeline.queries import HiPolyScene
+from pipeline.compute.queries import HiPolyScene
 
 DEFAULT_MESH = SHARED / "armadillo.off"
 if not DEFAULT_MESH.exists():

@@ -1,5 +1,5 @@
 """Start-up and cold start of `lopoly build`: time to first stage, and the first build after the
-warm-up (pipeline/warmup.py) against a second one.
+warm-up (pipeline/run/warmup.py) against a second one.
 
 Run: .venv/bin/lopoly bench startup [--asset NAME] [--rounds N] [--cold]
 
@@ -57,7 +57,7 @@ def main(argv=None) -> None:
             cache = tmp / "numba_cache"
             env["NUMBA_CACHE_DIR"] = str(cache)
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, "-m", "pipeline.warmup"], cwd=ROOT, env=env, check=True)
+            subprocess.run([sys.executable, "-m", "pipeline.run.warmup"], cwd=ROOT, env=env, check=True)
             print(f"warm-up: {time.perf_counter() - t0:.1f} s, {cache_entries(cache)} compiled kernels cached")
             before = cache_entries(cache)
         runs = [build_once(args.input, args.asset, tmp / f"out{i}", env) for i in range(args.rounds + 1)]

@@ -1,4 +1,4 @@
-"""Cross-check pipeline.tangents against Blender's MikkTSpace (``Mesh.calc_tangents``).
+"""Cross-check pipeline.surface.tangents against Blender's MikkTSpace (``Mesh.calc_tangents``).
 
 A verification script, not a CI test: it needs PyPI ``bpy`` (Blender 5.x as a module) in a
 SEPARATE virtualenv, because bpy pins its own Python and numpy::
@@ -189,7 +189,7 @@ def collapse_uvs(uv: np.ndarray, fraction: float, seed: int) -> tuple[np.ndarray
 
 def load_off(path: str) -> tuple[np.ndarray, np.ndarray]:
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run as a file: the folder holding pipeline/
-    from pipeline.mesh import read_mesh_file
+    from pipeline.mesh.load import read_mesh_file
 
     verts, faces = read_mesh_file(Path(path))
     return np.asarray(verts, dtype=np.float32), np.asarray(faces, dtype=np.int64)
@@ -199,7 +199,7 @@ def load_off(path: str) -> tuple[np.ndarray, np.ndarray]:
 def compare(path: str, mode: str, bpy_python: str) -> dict:
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run as a file: the folder holding pipeline/
     from pipeline import constants as C
-    from pipeline.tangents import mikktspace_tangents_and_mask
+    from pipeline.surface.tangents import mikktspace_tangents_and_mask
 
     verts, faces = load_off(path)
     v64 = verts.astype(np.float64)
@@ -277,7 +277,7 @@ def compare(path: str, mode: str, bpy_python: str) -> dict:
 def time_100k(path: str = DEFAULT_MESHES[1], repeats: int = 3) -> None:
     """Time our side alone on >= 100k triangles: the mesh tiled until it has that many."""
     sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # run as a file: the folder holding pipeline/
-    from pipeline.tangents import mikktspace_tangents
+    from pipeline.surface.tangents import mikktspace_tangents
 
     verts, faces = load_off(path)
     v64 = verts.astype(np.float64)

@@ -76,7 +76,7 @@ class UsdContractThresholds:
 class UsdContract(Detector):
     name = "usd_contract"
     thresholds = UsdContractThresholds
-    description = ("lopoly's export contract (pipeline.usd.contract_problems): crate layer, component "
+    description = ("lopoly's export contract (pipeline.export.usd.contract_problems): crate layer, component "
                    "defaultPrim, Y up, triangles, faceVarying normals / st / tangents, a bound "
                    "UsdPreviewSurface, raw normal maps with scale 2 / bias -1, relative asset paths — and the "
                    "bound material's Phong parameters (read back as the renderer reads them) against the "
@@ -85,7 +85,7 @@ class UsdContract(Detector):
     artifacts = ("usd_contract", "material_mismatch")
 
     def check(self, ctx):
-        from pipeline.usd import contract_problems
+        from pipeline.export.usd import contract_problems
 
         problems = contract_problems(ctx.inputs.usd_path)
         out = [self.finding("usd_contract", None, "contract violations", len(problems), 0,

@@ -1,0 +1,1 @@
+"""Export: the asset's USD (``usd``) and image files (``images``, OpenImageIO)."""

@@ -1,0 +1,142 @@
+"""Reading an input file: any supported format to float64 positions and int64 triangles, Y up,
+refused up front when it is too large to load; then cleaned (pipeline.mesh.hygiene)."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from .. import constants as C
+from ..errors import InputError
+from . import Mesh
+from .hygiene import HygieneReport, clean_mesh
+
+
+def read_mesh_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read positions (n,3) and triangle faces (m,3) from any supported format.
+
+    Polygons are fan-triangulated by the reader; multi-mesh files (glTF scenes)
+    are flattened with their node transforms applied.
+    """
+    path = Path(path)
+    if path.name.endswith(".*"):
+        raise InputError(f"no input file {path.name[:-2]}.{{{','.join(s[1:] for s in C.SUPPORTED_SUFFIXES)}}} in {path.parent}")
+    if path.exists() and not path.is_file():
+        kind = "a folder" if path.is_dir() else "a pipe, socket or device"
+        raise InputError(f"not a regular file: {path} is {kind}")
+    if not path.is_file():
+        raise InputError(f"file not found: {path}")
+    if path.suffix.lower() not in C.SUPPORTED_SUFFIXES:
+        raise InputError(f"unsupported format '{path.suffix}' (expected one of {', '.join(C.SUPPORTED_SUFFIXES)})")
+    size = path.stat().st_size
+    if size == 0:
+        raise InputError(f"file is empty: {path.name}")
+    declared = peek_triangle_count(path) if path.suffix.lower() == ".stl" else None
+    if declared is not None and size < 84 + 50 * declared:
+        # trimesh would retry it as ASCII STL and fail with an unrelated error (a missing text-encoding module)
+        raise InputError(f"{path.name} is truncated: its binary STL header declares {declared} triangles "
+                         f"({84 + 50 * declared} bytes), the file has {size}")
+    from .readers import read_fast
+
+    fast = read_fast(path)  # binary PLY / STL with numpy; None: trimesh reads it
+    if fast is not None:
+        return fast
+    import trimesh  # pure-Python readers: a corrupt file raises instead of crashing the process
+
+    try:
+        loaded = trimesh.load(str(path), force="mesh", process=False, skip_materials=True)
+    except Exception as exc:  # every reader has its own exception types
+        raise InputError(f"cannot read {path.name}: {type(exc).__name__}: {exc}".rstrip(": ")) from None
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if faces.ndim != 2 or (faces.size and faces.shape[1] != 3):
+        raise InputError(f"{path.name}: expected triangles, got faces of shape {faces.shape}")
+    return vertices.reshape(-1, 3), faces.reshape(-1, 3)
+
+
+def to_y_up(positions: np.ndarray, up_axis: str) -> np.ndarray:
+    """Rotate so that the input's up axis becomes +Y (right-handed, no mirroring)."""
+    if up_axis == "Y":
+        return positions
+    if up_axis == "Z":  # (x, y, z) -> (x, z, -y): a +90° rotation about X
+        return np.stack([positions[:, 0], positions[:, 2], -positions[:, 1]], axis=1)
+    raise InputError(f"unknown up axis '{up_axis}'")
+
+
+def peek_triangle_count(path: Path) -> int | None:
+    """Face count from the file header (PLY, OFF, binary STL) without reading the body; None if unknown.
+
+    Lets an absurd input be refused before it is loaded into memory.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if not path.is_file():  # a FIFO named like a mesh would block open() forever; read_mesh_file reports it
+        return None
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+    except OSError:
+        return None
+    if suffix == ".ply" and head.startswith(b"ply"):
+        for line in head.split(b"\n"):
+            parts = line.split()
+            if len(parts) == 3 and parts[0] == b"element" and parts[1] == b"face" and parts[2].isdigit():
+                return int(parts[2])
+            if line.strip() == b"end_header":
+                break
+    elif suffix == ".off":
+        lines = [l for l in head.split(b"\n") if l.strip() and not l.lstrip().startswith(b"#")]
+        first = lines[0].split() if lines else []
+        counts = first[1:] if first and first[0].endswith(b"OFF") and len(first) > 1 else (lines[1].split() if len(lines) > 1 else [])
+        if len(counts) >= 2 and counts[1].isdigit():
+            return int(counts[1])
+    elif suffix == ".stl" and len(head) >= 84 and not head[:5].lower() == b"solid":
+        return int(np.frombuffer(head[80:84], dtype="<u4")[0])
+    return None
+
+
+def available_memory() -> int | None:
+    """Bytes the kernel says can be allocated without swapping (MemAvailable), or None if unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def load_memory_estimate(n_triangles: int) -> int:
+    """Peak resident bytes load_mesh is expected to need for an input of n_triangles
+    (constants.LOAD_BYTES_PER_TRIANGLE, LOAD_BYTES_FIXED: an upper bound of the peak, see there)."""
+    return C.LOAD_BYTES_FIXED + C.LOAD_BYTES_PER_TRIANGLE * int(n_triangles)
+
+
+def check_memory(name: str, n_triangles: int, available: int | None = None) -> None:
+    """Raise InputError (one line) when loading n_triangles is estimated not to fit in memory."""
+    available = available_memory() if available is None else available
+    need = load_memory_estimate(n_triangles)
+    if available is not None and need > available:
+        raise InputError(f"{name}: {n_triangles} triangles need an estimated {need / 2**30:.1f} GiB to load, "
+                         f"{available / 2**30:.1f} GiB of memory is available")
+
+
+def load_mesh(path: Path, up_axis: str = "Y", max_triangles: int = C.MAX_INPUT_TRIANGLES) -> tuple[Mesh, HygieneReport]:
+    """Read, convert to Y up, validate and clean one input file (refusing more than max_triangles,
+    and inputs whose memory estimate exceeds the available memory: from the header's count
+    before reading when the format has one, else after reading)."""
+    path = Path(path)
+    declared = peek_triangle_count(path)
+    if declared is not None and declared > max_triangles:
+        raise InputError(f"{path.name} declares {declared} faces, over the limit of {max_triangles} (max_input_triangles)")
+    if declared is not None:
+        check_memory(path.name, declared)
+    positions, faces = read_mesh_file(path)
+    if declared is None and faces.shape[0] <= max_triangles:
+        check_memory(path.name, faces.shape[0])
+    return clean_mesh(to_y_up(positions, up_axis), faces, max_triangles)

@@ -1,0 +1,224 @@
+"""Fast readers for the bulk formats of scans: binary PLY (either byte order) and binary STL,
+read with numpy over the file's bytes. Anything else (OBJ, OFF, glTF, ASCII PLY/STL, a PLY with
+lists outside its faces) returns None and is read by trimesh, as before.
+
+Contract: for every file a fast reader accepts it returns exactly what
+``trimesh.load(path, force="mesh", process=False)`` gives — float64 vertices, int64 faces,
+polygons fan-triangulated in trimesh's order (triangles, then the quads' (0, 1, 2) halves, then
+their (2, 3, 0) halves, then the fans (0, i, i + 1) of larger polygons) — tests/test_readers.py
+compares them. A header whose counts need more bytes than the file holds raises InputError
+before anything of that size is allocated.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..compute.kernels import kernel
+
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+_INDEX_NAMES = ("vertex_index", "vertex_indices")  # what trimesh accepts
+_MAX_HEADER = 1 << 16
+
+
+def _truncated(path: Path, what: str, need: int, size: int) -> InputError:
+    return InputError(f"cannot read {path.name}: truncated: its header declares {what} "
+                      f"(at least {need} bytes), the file has {size}")
+
+
+def read_binary_ply(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """(vertices, faces) of a binary PLY whose faces are one index list (plus scalar properties)
+    and whose other elements have scalar properties only; None for any other PLY."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        head = f.read(_MAX_HEADER)
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        return None
+    nl = head.find(b"\n", end)
+    if nl < 0:
+        return None
+    body_start = nl + 1
+    order = None
+    elements: list[list] = []  # [name, count, [(name, dtype) | (name, count dtype, item dtype)]]
+    for line in head[:end].decode("ascii", "replace").splitlines()[1:]:
+        parts = line.split()
+        if not parts or parts[0] in ("comment", "obj_info"):
+            continue
+        if parts[0] == "format":
+            order = {"binary_little_endian": "<", "binary_big_endian": ">"}.get(parts[1] if len(parts) > 1 else "")
+            if order is None:
+                return None  # ASCII: trimesh
+        elif parts[0] == "element" and len(parts) == 3 and parts[2].isdigit():
+            elements.append([parts[1], int(parts[2]), []])
+        elif parts[0] == "property" and elements:
+            if len(parts) == 3 and parts[1] in _PLY_TYPES:
+                elements[-1][2].append((parts[2], _PLY_TYPES[parts[1]]))
+            elif len(parts) == 5 and parts[1] == "list" and parts[2] in _PLY_TYPES and parts[3] in _PLY_TYPES:
+                elements[-1][2].append((parts[4], _PLY_TYPES[parts[2]], _PLY_TYPES[parts[3]]))
+            else:
+                return None
+        else:
+            return None
+    if order is None:
+        return None
+    names = [e[0] for e in elements]
+    if names.count("vertex") != 1 or names.count("face") != 1:
+        return None
+    # the smallest size every element can have, checked against the file before reading
+    need = body_start
+    for name, count, props in elements:
+        fixed = sum(np.dtype(p[1]).itemsize for p in props)
+        lists = [p for p in props if len(p) == 3]
+        if lists and (name != "face" or len(lists) != 1 or lists[0][0] not in _INDEX_NAMES):
+            return None
+        if not lists and not {"x", "y", "z"} <= {p[0] for p in props} and name == "vertex":
+            return None
+        need += count * (fixed + (3 * np.dtype(lists[0][2]).itemsize if lists else 0))
+    if need > size:
+        plural = {"vertex": "vertices", "face": "faces"}
+        counts = ", ".join(f"{c} {plural.get(n, n + ' elements')}" for n, c, _ in elements)
+        raise _truncated(path, counts, need, size)
+    if elements[names.index("face")][1] == 0 or elements[names.index("vertex")][1] == 0:
+        return None
+    if any(np.dtype(p[2]).kind == "f" or np.dtype(p[1]).kind == "f" for p in elements[names.index("face")][2] if len(p) == 3):
+        return None
+    data = np.memmap(path, dtype=np.uint8, mode="r")
+    pos = body_start
+    vertices = faces = None
+    for name, count, props in elements:
+        if name == "face":
+            faces, pos = _ply_faces(path, data, pos, count, props, order)
+            if faces is None:
+                return None
+            continue
+        dtype = np.dtype([(p[0], order + p[1]) for p in props])
+        if pos + count * dtype.itemsize > size:
+            raise _truncated(path, f"{count} {name}s after byte {pos}", pos + count * dtype.itemsize, size)
+        if name == "vertex":
+            rec = np.frombuffer(data, dtype=dtype, count=count, offset=pos)
+            vertices = np.empty((count, 3), np.float64)
+            for c, axis in enumerate("xyz"):
+                vertices[:, c] = rec[axis]
+        pos += count * dtype.itemsize
+    return vertices, faces
+
+
+@kernel()
+def _read_int(data, pos, size, big, signed):
+    v = 0
+    for k in range(size):
+        byte = data[pos + (size - 1 - k if not big else k)]
+        v = (v << 8) | byte
+    if signed and v >= (1 << (8 * size - 1)):
+        v -= 1 << (8 * size)
+    return v
+
+
+@kernel()
+def _scan_faces(data, pos, count, before, after, csize, csigned, isize, isigned, big, lengths):
+    """Walk count face records from byte pos (``before`` / ``after`` bytes of scalars around the
+    list): each list's length into lengths; returns the end byte, or -1 past the data."""
+    n = data.shape[0]
+    for f in range(count):
+        p = pos + before
+        if p + csize > n:
+            return -1
+        k = _read_int(data, p, csize, big, csigned)
+        if k < 0:
+            return -1
+        lengths[f] = k
+        pos = p + csize + k * isize + after
+        if pos > n:
+            return -1
+    return pos
+
+
+@kernel()
+def _fan_faces(data, pos, count, before, after, csize, isize, isigned, big, lengths, n_tri, n_quad, out):
+    """Triangulate the face records as trimesh does: triangles in order, then every quad's
+    (0, 1, 2), then every quad's (2, 3, 0), then each larger polygon's fan (0, i, i + 1)."""
+    t, q, g = 0, n_tri, n_tri + 2 * n_quad
+    for f in range(count):
+        p = pos + before + csize
+        k = lengths[f]
+        if k == 3:
+            for j in range(3):
+                out[t, j] = _read_int(data, p + j * isize, isize, big, isigned)
+            t += 1
+        elif k == 4:
+            v0 = _read_int(data, p, isize, big, isigned)
+            v1 = _read_int(data, p + isize, isize, big, isigned)
+            v2 = _read_int(data, p + 2 * isize, isize, big, isigned)
+            v3 = _read_int(data, p + 3 * isize, isize, big, isigned)
+            out[q, 0], out[q, 1], out[q, 2] = v0, v1, v2
+            out[q + n_quad, 0], out[q + n_quad, 1], out[q + n_quad, 2] = v2, v3, v0
+            q += 1
+        else:
+            v0 = _read_int(data, p, isize, big, isigned)
+            for i in range(1, k - 1):
+                out[g, 0] = v0
+                out[g, 1] = _read_int(data, p + i * isize, isize, big, isigned)
+                out[g, 2] = _read_int(data, p + (i + 1) * isize, isize, big, isigned)
+                g += 1
+        pos = p + k * isize + after
+
+
+def _ply_faces(path, data, pos, count, props, order):
+    i = next(j for j, p in enumerate(props) if len(p) == 3)
+    before = sum(np.dtype(p[1]).itemsize for p in props[:i])
+    after = sum(np.dtype(p[1]).itemsize for p in props[i + 1:])
+    cdt, idt = np.dtype(props[i][1]), np.dtype(props[i][2])
+    record = before + cdt.itemsize + 3 * idt.itemsize + after
+    # the common case: every face a triangle, records of one size -> one structured view
+    if pos + count * record <= data.shape[0]:
+        dtype = np.dtype({"names": ["n", "i"], "formats": [order + cdt.str[1:], (order + idt.str[1:], (3,))],
+                          "offsets": [before, before + cdt.itemsize], "itemsize": record})
+        rec = np.frombuffer(data, dtype=dtype, count=count, offset=pos)
+        if (rec["n"] == 3).all():
+            return rec["i"].astype(np.int64), pos + count * record
+    lengths = np.empty(count, np.int64)
+    end = _scan_faces(data, pos, count, before, after, cdt.itemsize, cdt.kind == "i", idt.itemsize,
+                      idt.kind == "i", order == ">", lengths)
+    if end < 0:
+        raise InputError(f"cannot read {path.name}: truncated: its {count} faces run past the end of the file")
+    if (lengths < 3).any():
+        return None, end  # faces of 0-2 corners: trimesh's handling
+    n_tri, n_quad = int((lengths == 3).sum()), int((lengths == 4).sum())
+    big = lengths[lengths > 4]
+    out = np.empty((n_tri + 2 * n_quad + int((big - 2).sum()), 3), np.int64)
+    _fan_faces(data, pos, count, before, after, cdt.itemsize, idt.itemsize, idt.kind == "i", order == ">",
+               lengths, n_tri, n_quad, out)
+    return out, end
+
+
+def read_binary_stl(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """(vertices, faces) of a binary STL of exactly 84 + 50 n bytes (three vertices per
+    triangle, as trimesh gives them without processing); None otherwise."""
+    size = path.stat().st_size
+    if size < 84:
+        return None
+    with open(path, "rb") as f:
+        head = f.read(84)
+    n = int(np.frombuffer(head[80:84], dtype="<u4")[0])
+    if size != 84 + 50 * n or n == 0:
+        return None
+    dtype = np.dtype([("normal", "<f4", (3,)), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
+    rec = np.fromfile(path, dtype=dtype, count=n, offset=84)
+    return rec["corners"].reshape(-1, 3).astype(np.float64), np.arange(3 * n, dtype=np.int64).reshape(-1, 3)
+
+
+def read_fast(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """The fast reader for the file's format, or None when trimesh must read it."""
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        return read_binary_ply(path)
+    if suffix == ".stl":
+        return read_binary_stl(path)
+    return None

@@ -1,0 +1,376 @@
+"""Run many assets: one worker process per asset, N at a time, and the manifest.
+
+A worker process isolates native crashes (xatlas and pymeshlab can segfault on
+degenerate input): a worker that dies becomes that asset's error and the batch
+goes on. The manifest is rewritten atomically after every finished asset, so a
+killed build leaves a manifest that describes exactly what is on disk.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing as mp
+import multiprocessing.connection as mp_connection
+import os
+import pickle
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from ..compute.allocator import keep_freed_memory
+from ..export.fileutil import current_umask
+from .. import __version__
+from .build import STAGING_DIR, run_asset
+from ..config import AssetJob
+
+MANIFEST = "manifest.json"
+# Manifest statuses of an asset whose output folder is complete ("warning": built, but its own
+# metrics show a defect; see build.run_asset). Anything else is "failed".
+BUILT_STATUSES = ("ok", "warning")
+DEFAULT_ASSET_TIMEOUT_S = 3600.0
+
+
+@dataclass
+class _Running:
+    proc: mp.Process
+    job: AssetJob
+    reader: object
+    started: float
+    stage: str = "start"
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    jobs: int = max(1, os.cpu_count() or 1)  # assets built at once, one process each
+    timeout_s: float = DEFAULT_ASSET_TIMEOUT_S  # a worker running longer is killed and fails its asset
+    force: bool = False  # rebuild even when the asset's build key is unchanged
+
+
+def build_key(job: AssetJob) -> str | None:
+    """Content hash of what decides an asset's output: input bytes, effective settings, tool version.
+
+    None when the input cannot be read (the build then reports the error), and for a job
+    discover_jobs refused (its input may lie outside the input folder: never read it).
+    """
+    if job.error is not None or not Path(job.input_path).is_file():
+        return None  # not a regular file: hashing a FIFO or a link to /dev/zero would never return
+    h = hashlib.sha256()
+    low_poly = job.low_poly_path()
+    if low_poly is not None and not low_poly.is_file():
+        return None
+    try:
+        for path in (job.input_path,) if low_poly is None else (job.input_path, low_poly):
+            with open(path, "rb") as f:
+                for block in iter(lambda: f.read(1 << 20), b""):
+                    h.update(block)
+            h.update(b"\0end-of-file\0")
+    except OSError:
+        return None
+    settings = job.settings.as_dict()
+    settings.pop("file", None)  # the name of a file is not its content
+    settings.pop("low_poly", None)
+    h.update(json.dumps(settings, sort_keys=True).encode())
+    h.update(__version__.encode())
+    return h.hexdigest()
+
+
+def is_up_to_date(entry: dict | None, key: str | None, out_root: Path, name: str) -> bool:
+    return (
+        key is not None
+        and entry is not None
+        and entry.get("status") in BUILT_STATUSES
+        and entry.get("build_key") == key
+        and (out_root / entry.get("output", f"{name}/{name}.usd")).is_file()
+    )
+
+
+def write_json_atomically(path: Path, data: dict) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=2, sort_keys=True)
+        f.write("\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.chmod(tmp, 0o666 & ~current_umask())  # mkstemp makes 0600; published files are world-readable
+    os.replace(tmp, path)
+
+
+def read_manifest(out_root: Path) -> dict:
+    path = out_root / MANIFEST
+    if path.is_file():
+        try:
+            return json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            pass
+    return {"tool": "lopoly", "version": __version__, "assets": {}}
+
+
+def remove_stale_staging(out_root: Path) -> None:
+    """Staging folders left by a killed build are never finished assets: delete them."""
+    staging = out_root / STAGING_DIR
+    if staging.is_dir():
+        for child in staging.iterdir():
+            shutil.rmtree(child, ignore_errors=True)
+
+
+def cores_per_asset(jobs: int) -> int:
+    """Cores each of ``jobs`` concurrent assets may use, so the machine is not oversubscribed."""
+    return max(1, (os.cpu_count() or 1) // max(1, jobs))
+
+
+def _worker(job: AssetJob, out_root: Path, conn, cores: int) -> None:
+    """Child process: build one asset, report stages, stage progress and the final entry
+    through a pipe.
+
+    Pipe sends are synchronous, so the last stage reported before a native crash
+    has reached the parent and the crash is blamed on the right stage.
+    """
+    import threading
+
+    from . import stage_progress
+
+    os.setpgrp()  # own process group: a timeout kills the worker and any query processes it started
+    keep_freed_memory()
+    lock = threading.Lock()  # a stage may report progress from its own threads
+
+    def send(message) -> None:
+        with lock:
+            conn.send(message)
+
+    def on_stage(name: str) -> None:
+        stage_progress.stage_started()
+        send(("stage", name))
+
+    stage_progress.connect(lambda fraction: send(("progress", fraction)))
+    entry = run_asset(job, out_root, on_stage=on_stage, cores=cores)
+    stage_progress.connect(None)
+    send(("done", entry))
+    conn.close()
+
+
+def _crash_entry(job: AssetJob, exitcode: int | None, stage: str, why: str | None = None) -> dict:
+    if why is None:
+        if exitcode is not None and exitcode < 0:
+            try:
+                why = f"worker process killed by {signal.Signals(-exitcode).name}"
+            except ValueError:
+                why = f"worker process killed by signal {-exitcode}"
+        else:
+            why = f"worker process exited with code {exitcode} before reporting"
+    return {
+        "status": "failed",
+        "input": str(job.input_path),
+        "input_absolute": os.path.abspath(job.input_path),
+        "tool_version": __version__,
+        "settings": job.settings.as_dict(),
+        "error": {"kind": "crash", "stage": stage, "message": f"asset '{job.name}' [{stage}]: {why}"},
+    }
+
+
+def run_isolated_subprocess(job: AssetJob, out_root: Path, timeout_s: float) -> dict:
+    """Build one asset in a fresh interpreter (``python -m pipeline.run.worker``) and return its entry.
+
+    Used for Dask tasks: dask worker processes are daemonic and may not fork
+    multiprocessing children, and a segfault must kill this child, not the worker.
+    """
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "pipeline.run.worker"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        start_new_session=True,  # its own process group, killed whole on timeout
+    )
+    try:
+        out, _ = proc.communicate(pickle.dumps((job, str(out_root))), timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate()
+        return _crash_entry(job, None, _last_stage(out), f"timed out after {timeout_s:.0f} s")
+    for line in reversed(out.decode(errors="replace").splitlines()):
+        if line.startswith("done "):
+            return json.loads(line[5:])
+    return _crash_entry(job, proc.returncode, _last_stage(out))
+
+
+def _last_stage(out: bytes) -> str:
+    stages = [l[6:] for l in out.decode(errors="replace").splitlines() if l.startswith("stage ")]
+    return stages[-1] if stages else "start"
+
+
+def run_batch(
+    jobs: list[AssetJob],
+    out_root: Path,
+    options: BatchOptions = BatchOptions(),
+    on_event: Callable[[str, str, object], None] | None = None,
+    scheduler=None,
+) -> dict:
+    """Build every job; return the manifest (also written to out_root/manifest.json).
+
+    on_event(kind, asset, payload) is called in this process for "start", "stage"
+    (payload: stage name), "progress" (payload: the running stage's fraction done, 0..1, from
+    a stage that reports it; local workers only), "skipped" and "done" (payload: the asset's
+    manifest entry).
+    scheduler: None for local worker processes, or a Dask scheduler address
+    ("tcp://host:8786") / ``distributed.Client``; out_root must then be on a file
+    system every Dask worker sees at the same path.
+    """
+    out_root = Path(out_root).resolve()
+    out_root.mkdir(parents=True, exist_ok=True)
+    manifest = read_manifest(out_root)
+    manifest.update(tool="lopoly", version=__version__)
+    notify = on_event or (lambda *a: None)
+    remove_stale_staging(out_root)
+    keys = {job.name: build_key(job) for job in jobs}
+    pending = []
+    for job in jobs:
+        if not options.force and is_up_to_date(manifest["assets"].get(job.name), keys[job.name], out_root, job.name):
+            notify("skipped", job.name, manifest["assets"][job.name])
+        else:
+            pending.append(job)
+
+    def finish(name: str, entry: dict) -> None:
+        entry["build_key"] = keys[name]
+        manifest["assets"][name] = entry
+        manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+        write_json_atomically(out_root / MANIFEST, manifest)
+        notify("done", name, entry)
+
+    if scheduler is not None:
+        _run_on_dask(pending, out_root, options, scheduler, notify, finish)
+    else:
+        _run_local(pending, out_root, options, notify, finish)
+    write_json_atomically(out_root / MANIFEST, manifest)
+    return manifest
+
+
+def _run_on_dask(pending, out_root, options, scheduler, notify, finish) -> None:
+    """One Dask task per asset; each task isolates its asset in a child interpreter."""
+    from distributed import Client, as_completed
+
+    from dataclasses import replace
+
+    from .build import input_record
+
+    own_client = not isinstance(scheduler, Client)
+    client = Client(scheduler) if own_client else scheduler
+    try:
+        submitted = []
+        for job in pending:
+            # a worker runs in its own folder: it gets absolute paths (out_root is resolved already),
+            # and the manifest still records the input as given
+            remote = replace(job, input_path=Path(os.path.abspath(job.input_path)))
+            future = client.submit(run_isolated_subprocess, remote, out_root, options.timeout_s, pure=False,
+                                   key=f"lopoly-{job.name}-{uuid.uuid4().hex[:8]}")
+            submitted.append((future, job))
+            notify("start", job.name, None)
+        job_of = {future.key: job for future, job in submitted}
+        for future in as_completed([future for future, _ in submitted]):
+            job = job_of[future.key]
+            try:
+                entry = future.result()
+            except Exception as exc:  # the task itself failed (worker lost, serialisation...)
+                entry = _crash_entry(job, None, "start", f"dask task failed: {type(exc).__name__}: {exc}")
+            entry.update(input_record(job.input_path, out_root))
+            finish(job.name, entry)
+    finally:
+        if own_client:
+            client.close()
+
+
+# What every asset worker imports, imported once in the parent before it forks them when
+# should_preload says so: each worker then inherits the modules instead of importing them anew
+# (trimesh, pxr, numba and its first compiled call, pymeshlab each take a noticeable part of a
+# small asset's build in a fresh interpreter; lopoly/bench/bench_startup.py). The libraries
+# that our modules import inside their functions are listed too.
+_WORKER_MODULES = ("pipeline.mesh.load", "pipeline.simplify.decimate", "pipeline.surface.normals",
+                   "pipeline.surface.uv", "pipeline.surface.tangents", "pipeline.bake.texels", "pipeline.compute.queries",
+                   "pipeline.bake.maps", "pipeline.export.images", "pipeline.export.usd", "pipeline.environment.cubemap",
+                   "pipeline.environment.placement",
+                   "trimesh", "pymeshlab", "manifold3d", "xatlas", "OpenImageIO", "scipy.sparse.csgraph", "scipy.spatial")
+
+
+def should_preload(n_pending: int, jobs: int) -> bool:
+    """Whether the parent preloads the worker modules before forking (preload_worker_modules):
+    only when more assets are pending than run at once, so that some worker starts after the
+    first ones and inherits the modules. The first ``jobs`` workers import the same libraries
+    either way, in parallel instead of in the parent one after another."""
+    return n_pending > max(1, jobs)
+
+
+def preload_worker_modules() -> list[str]:
+    """Import the stage modules and start numba (one cached kernel) in this process; returns
+    the modules that failed to import (a worker then fails its asset with its own error).
+    No Embree device and none of our thread pools is started here; numba's first call leaves
+    one helper thread of its own, with which forked workers run as before (the builds of
+    tests/test_build.py, the demo)."""
+    import importlib
+
+    failed = []
+    for name in _WORKER_MODULES:
+        try:
+            importlib.import_module(name)
+        except Exception:  # not fatal here: the worker that needs it reports its asset's stage and cause
+            failed.append(name)
+    if "pipeline.bake.maps" not in failed:  # numba's CPU target loads on its first compiled call, not on import
+        import numpy as np
+
+        from ..bake.maps import fill_uncovered  # the bake's own call, so the overload it loads is the bake's
+
+        try:
+            fill_uncovered(np.zeros((1, 3), np.float32), np.zeros(1, np.bool_), (0.5, 0.5, 1.0))
+        except Exception:
+            failed.append("pipeline.compute.kernels")
+    return failed
+
+
+def _run_local(pending, out_root, options, notify, finish) -> None:
+    """N forked worker processes at a time, watched through their pipes."""
+    # fork starts fast and shares the preloaded modules; the parent starts no Embree device and
+    # none of our thread pools before it forks (numba's helper thread is its only extra one)
+    ctx = mp.get_context("fork")
+    if should_preload(len(pending), options.jobs):
+        preload_worker_modules()
+    running: dict[str, _Running] = {}
+    cores = cores_per_asset(min(options.jobs, len(pending)))
+    while pending or running:
+        while pending and len(running) < max(1, options.jobs):
+            job = pending.pop(0)
+            reader, writer = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_worker, args=(job, out_root, writer, cores), name=f"lopoly-{job.name}")
+            proc.start()
+            writer.close()  # the child holds the only write end: EOF on the reader means it is gone
+            running[job.name] = _Running(proc, job, reader, time.monotonic())
+            notify("start", job.name, None)
+        ready = mp_connection.wait([r.reader for r in running.values()], timeout=0.5)
+        for name, r in list(running.items()):
+            if r.reader in ready:
+                try:
+                    kind, payload = r.reader.recv()
+                except EOFError:  # died without a result: a native crash or os._exit
+                    r.proc.join()
+                    del running[name]
+                    finish(name, _crash_entry(r.job, r.proc.exitcode, r.stage))
+                    continue
+                if kind == "stage":
+                    r.stage = payload
+                    notify("stage", name, payload)
+                elif kind == "progress":
+                    notify("progress", name, payload)
+                else:
+                    r.proc.join()
+                    del running[name]
+                    finish(name, payload)
+            elif time.monotonic() - r.started > options.timeout_s:
+                try:
+                    os.killpg(r.proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                r.proc.join()
+                del running[name]
+                finish(name, _crash_entry(r.job, None, r.stage, f"timed out after {options.timeout_s:.0f} s"))

@@ -1,0 +1,1 @@
+"""Simplify: the hi-poly decimated to the lo-poly budget and measured against it (``decimate``)."""

@@ -1,0 +1,579 @@
+"""Decimation: Forstmann's quadric simplifier, checked by its measured error, else a quadric
+edge collapse (after a meshoptimizer pass for large inputs).
+
+Inputs of at most constants.FORSTMANN_MAX_FACES faces are first simplified by fast-simplification
+(Sven Forstmann's quadric simplifier: Garland-Heckbert error with optimal placement, in passes of
+a growing error threshold), and that lo-poly is measured against the hi-poly at once; it is kept
+unless the measure shows error concentrated in a few places or flipped faces (constants say
+when), in which case the quadric collapse below runs too and the better result is kept.
+
+The collapse is Garland & Heckbert 1997 ("Surface Simplification Using Quadric Error
+Metrics") as implemented by MeshLab (vcglib) and called through pymeshlab, run on a copy
+normalised to a fixed bbox diagonal (constants.QUADRIC_DIAGONAL says why; Forstmann's
+thresholds are absolute, so it runs on the same copy). Inputs larger than
+max(CASCADE_RATIO x the budget, CASCADE_MIN_FACES) first go through meshoptimizer's simplifier
+(Kapoulkine, meshoptimizer; the same quadric error with vertices kept in place, linear time)
+down to that size: the usual cascade, so the slow collapse with optimal placement only sees a
+few times the budget.
+
+Quality is measured, not assumed: the symmetric Hausdorff distance between hi and lo
+(exact closest points through Embree from area-weighted samples of each surface, max and
+mean as fractions of the hi-poly bbox diagonal) and the number of lo faces whose normal
+points against the hi-poly surface at its closest point.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .. import constants as C
+from ..errors import GeometryError
+from ..mesh import Mesh
+from ..mesh.hygiene import drop_bad_faces, drop_unreferenced
+from ..mesh.topology import edge_topology, is_watertight
+from ..schema import ASSET
+
+
+# Max-error search: a measured error below this fraction of the bound is treated as exact (zero).
+NOISE_FLOOR = 1e-3
+
+
+@dataclass(frozen=True)
+class DecimateOptions:
+    target_triangles: int | None = None  # absolute face budget
+    target_ratio: float | None = None  # budget as fraction of input faces
+    max_error: float | None = None  # search the budget so Hausdorff max <= this fraction of the diagonal
+    keep_watertight: bool = True  # preserve topology so a closed input stays closed
+    hausdorff_samples: int = C.HAUSDORFF_SAMPLES  # sample points per direction
+    cascade_ratio: float = C.CASCADE_RATIO  # meshoptimizer first, down to this x the budget (0: collapse only)
+    forstmann_max_faces: int = C.FORSTMANN_MAX_FACES  # Forstmann's simplifier first up to this input size (0: never)
+
+
+@dataclass(frozen=True)
+class DecimationReport:
+    input_triangles: int
+    output_triangles: int
+    hausdorff_max: float  # fraction of the hi-poly bbox diagonal, symmetric
+    hausdorff_mean: float  # fraction of the diagonal, mean of both directions
+    flipped_faces: int  # lo faces facing away (constants.FLIPPED_COSINE) from the hi-poly at their centroid's closest point
+    watertight_in: bool
+    watertight_out: bool
+    trials: int  # decimations run (more than 1 in max-error mode)
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+    def warnings(self) -> list[str]:
+        """What in this report shows a broken lo-poly (constants.WARN_*); empty when it looks sound."""
+        out = []
+        if self.flipped_faces > C.WARN_FLIPPED_FRACTION * max(self.output_triangles, 1):
+            out.append(f"{self.flipped_faces} of {self.output_triangles} lo-poly faces face away from the hi-poly "
+                       f"(over {C.WARN_FLIPPED_FRACTION:.0%})")
+        if self.hausdorff_max > C.WARN_HAUSDORFF_MAX:
+            out.append(f"Hausdorff max {self.hausdorff_max:.2%} of the diagonal (over {C.WARN_HAUSDORFF_MAX:.0%})")
+        return out
+
+
+def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True) -> Mesh:
+    """One pymeshlab quadric edge collapse to ``target_faces`` faces.
+
+    The input must be clean (no zero-area faces: MeshLab's collapse can crash on them). The
+    collapse runs on a copy centred on its bbox centre, scaled to a bbox diagonal of exactly
+    constants.QUADRIC_DIAGONAL and snapped to a grid of constants.QUADRIC_GRID, so the same
+    shape in other units or at another position gives the same collapse (see the constants);
+    the output is mapped back to the input's frame.
+    """
+    import pymeshlab
+
+    centre, normalised, scale = _normalised(mesh)
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(normalised, dtype=np.float64),
+                               face_matrix=np.ascontiguousarray(mesh.faces, dtype=np.int32)))
+    ms.meshing_decimation_quadric_edge_collapse(
+        targetfacenum=int(target_faces),
+        qualitythr=0.3,  # penalise slivers: they break UV charts and tangent frames later
+        preserveboundary=True,
+        boundaryweight=1.0,
+        preservenormal=True,  # refuse collapses that flip a face
+        preservetopology=keep_topology,
+        optimalplacement=True,
+        planarquadric=True,  # keeps flat regions from collapsing into slivers
+        planarweight=0.001,  # pymeshlab keeps a value left out from its previous call: always pass both
+        qualityweight=False,
+        autoclean=True,
+    )
+    out = ms.current_mesh()
+    return Mesh(np.asarray(out.vertex_matrix(), dtype=np.float64) / scale + centre,
+                np.asarray(out.face_matrix(), dtype=np.int64))
+
+
+def _normalised(mesh: Mesh, target_diagonal: float = C.QUADRIC_DIAGONAL) -> tuple[np.ndarray, np.ndarray, float]:
+    """(centre, positions centred, scaled to a bbox diagonal of ``target_diagonal`` and snapped to
+    QUADRIC_GRID, scale): the copy the quadric simplifiers run on, the same whatever the units."""
+    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    diagonal = float(np.linalg.norm(hi - lo))
+    scale = target_diagonal / diagonal if diagonal > 0 and math.isfinite(diagonal) else 1.0
+    return centre, np.round((mesh.positions - centre) * (scale / C.QUADRIC_GRID)) * C.QUADRIC_GRID, scale
+
+
+def forstmann_collapse(mesh: Mesh, target_faces: int) -> Mesh:
+    """fast-simplification (Forstmann's quadric simplifier) to about ``target_faces`` faces, on a
+    normalised copy (_normalised: its error thresholds are absolute) of the first diagonal of
+    constants.FORSTMANN_DIAGONALS that gives at most ``target_faces`` faces (else the last),
+    mapped back to the input's frame. No promise on flips or topology: simplify() checks."""
+    import fast_simplification
+
+    faces_in = np.ascontiguousarray(mesh.faces, dtype=np.int32)
+    for diagonal in C.FORSTMANN_DIAGONALS:
+        centre, normalised, scale = _normalised(mesh, diagonal)
+        points, faces = fast_simplification.simplify(np.ascontiguousarray(normalised), faces_in,
+                                                     target_count=int(target_faces), agg=C.FORSTMANN_AGGRESSIVENESS,
+                                                     preserve_border=True)  # open rims stay, as in the collapse
+        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        if faces.shape[0] <= target_faces:
+            break
+    return Mesh(np.asarray(points, dtype=np.float64) / scale + centre, faces)
+
+
+def coplanar_edge_fraction(mesh: Mesh) -> float:
+    """Fraction of the interior edges (exactly two faces) whose two faces' unit normals agree to
+    within constants.COPLANAR_COSINE_GAP (cosine above 1 - gap); 0 for a mesh without one."""
+    topo = edge_topology(mesh.faces)
+    incidence = topo.face_edges.reshape(-1)
+    order = np.argsort(incidence, kind="stable")
+    edge, face = incidence[order], order // 3
+    pair = (edge[1:] == edge[:-1]) & (topo.valence[edge[:-1]] == 2)
+    if not pair.any():
+        return 0.0
+    n, _ = face_normals(mesh)
+    cos = np.einsum("ij,ij->i", n[face[:-1][pair]], n[face[1:][pair]])
+    return float(np.mean(cos > 1.0 - C.COPLANAR_COSINE_GAP))
+
+
+def fast_simplify(mesh: Mesh, target_faces: int) -> Mesh:
+    """meshoptimizer's simplifier (almeshopt.simplify) to about ``target_faces`` faces.
+
+    Vertices stay where they are (a subset of the input's, float64 kept); the collapse order is
+    decided in float32 on a copy centred and scaled to a unit diagonal, so it does not depend on
+    units. No error bound: it stops at the face count (or where no collapse is left). Faces left
+    with zero area are dropped, so the result is fit for quadric_collapse.
+
+    Inputs of at least constants.FAST_SPLIT_MIN_FACES are cut into constants.FAST_SPLIT_PARTS
+    slabs along the bbox's longest axis, each simplified with its cut locked (concurrently on the
+    process's thread pool: meshoptimizer releases the GIL), so the slabs still share the vertices
+    along every cut and their union is one mesh; the cuts keep the input's density there. The
+    number of slabs is fixed, so the result does not depend on the machine's core count.
+    """
+    import almeshopt
+
+    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
+    diagonal = float(np.linalg.norm(hi - lo))
+    scale = 1.0 / diagonal if diagonal > 0 and math.isfinite(diagonal) else 1.0
+    vertices = np.ascontiguousarray((mesh.positions - 0.5 * (lo + hi)) * scale, dtype=np.float32)
+    parts = slab_parts(mesh, C.FAST_SPLIT_PARTS) if mesh.n_triangles >= C.FAST_SPLIT_MIN_FACES else None
+    if parts is None:
+        indices = np.ascontiguousarray(mesh.faces, dtype=np.uint32).reshape(-1)
+        kept, _ = almeshopt.simplify(indices, vertices, int(target_faces) * 3, target_error=1.0)
+        faces = np.asarray(kept, dtype=np.int64).reshape(-1, 3)
+    else:
+        from ..compute.parallel import run_ranges
+
+        out: list = [None] * len(parts)
+        options = almeshopt.SIMPLIFY_LOCK_BORDER | almeshopt.SIMPLIFY_SPARSE
+
+        def work(a: int, b: int) -> None:
+            for i in range(a, b):
+                part = np.ascontiguousarray(mesh.faces[parts[i]], dtype=np.uint32).reshape(-1)
+                share = max(1, round(target_faces * parts[i].shape[0] / mesh.n_triangles))
+                out[i] = almeshopt.simplify(part, vertices, share * 3, target_error=1.0, options=options)[0]
+
+        run_ranges(work, np.arange(len(parts) + 1))
+        faces = np.concatenate([np.asarray(k, dtype=np.int64).reshape(-1, 3) for k in out])
+    faces, _, _ = drop_bad_faces(mesh.positions, faces, (C.ZERO_AREA_REL * diagonal) ** 2)
+    positions, faces, _ = drop_unreferenced(mesh.positions, faces)
+    return Mesh(positions, faces)
+
+
+def slab_parts(mesh: Mesh, parts: int) -> list[np.ndarray]:
+    """Face indices of ``parts`` slabs of (nearly) equal face count along the bbox's longest axis
+    (by face centroid), each in input order."""
+    extent = mesh.positions.max(axis=0) - mesh.positions.min(axis=0)
+    axis = int(np.argmax(extent))
+    key = mesh.positions[:, axis][mesh.faces].sum(axis=1)
+    order = np.argsort(key, kind="stable")
+    return [np.sort(chunk) for chunk in np.array_split(order, parts)]
+
+
+def close_manifold(mesh: Mesh) -> Mesh:
+    """Make a mesh that should be closed closed again, with MeshLab's repair filters: remove the
+    faces on non-manifold edges and vertices, fill the small holes left (at most 30 edges) and
+    orient the faces coherently.
+
+    meshoptimizer's collapses do not test the link condition, so a few of them leave a
+    non-manifold edge in an intermediate that must stay watertight; this touches only those.
+    """
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(mesh.positions, dtype=np.float64),
+                               face_matrix=np.ascontiguousarray(mesh.faces, dtype=np.int32)))
+    ms.meshing_repair_non_manifold_edges(method="Remove Faces")
+    ms.meshing_repair_non_manifold_vertices()
+    ms.meshing_close_holes(maxholesize=30, selfintersection=False)
+    ms.meshing_re_orient_faces_coherently()  # a filled hole can come out wound against its rim
+    out = ms.current_mesh()
+    mended = _finish(Mesh(np.asarray(out.vertex_matrix(), dtype=np.float64), np.asarray(out.face_matrix(), dtype=np.int64)))
+    if signed_volume(mended) * signed_volume(mesh) < 0:  # the re-orientation chose the inside
+        mended = Mesh(mended.positions, mended.faces[:, ::-1].copy())
+    return mended
+
+
+def signed_volume(mesh: Mesh) -> float:
+    """Signed enclosed volume (positive for outward-facing faces of a closed mesh), about the bbox centre."""
+    p = mesh.positions - 0.5 * (mesh.positions.min(axis=0) + mesh.positions.max(axis=0))
+    t = p[mesh.faces]
+    return float(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0)
+
+
+def surface_samples(mesh: Mesh, samples: int, seed: int = 0) -> np.ndarray:
+    """(k,3) points on ``mesh``: its vertices (an even stride of them beyond ``samples``) plus
+    ``samples`` area-weighted uniform points on its faces, from a fixed seed."""
+    stride = max(1, -(-mesh.n_vertices // max(int(samples), 1)))
+    cdf = np.cumsum(_double_areas(mesh.positions, mesh.faces))
+    rng = np.random.default_rng(seed)
+    face = np.minimum(np.searchsorted(cdf, rng.random(int(samples)) * cdf[-1], side="right"), len(cdf) - 1)
+    r1, r2 = np.sqrt(rng.random(int(samples))), rng.random(int(samples))
+    t = mesh.positions[mesh.faces[face]]
+    points = t[:, 0] + (t[:, 1] - t[:, 0]) * (r1 * (1 - r2))[:, None] + (t[:, 2] - t[:, 0]) * (r1 * r2)[:, None]
+    return np.concatenate([mesh.positions[::stride], points])
+
+
+def _double_areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """|cross(b - a, c - a)| of every face, (m,) float64 (compiled, on the process's threads: no
+    per-corner temporaries, which for a 20M-face mesh would take 1.5 GB)."""
+    from ..compute import kernels
+    from ..compute.parallel import even_bounds, run_ranges
+    from ..compute.queries import default_workers
+
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    fac = np.ascontiguousarray(faces)
+    out = np.empty(fac.shape[0])
+    run_ranges(lambda a, b: kernels.double_areas(pos, fac, a, b, out), even_bounds(fac.shape[0], default_workers()))
+    return out
+
+
+def _scene(mesh: Mesh):
+    """A closest-point scene of ``mesh`` in this process, on one thread (no worker processes)."""
+    from ..compute.queries import HiPolyScene
+
+    return HiPolyScene(mesh.positions, mesh.faces, threads=1, processes=1)
+
+
+def closest_hits(scene_or_mesh, points: np.ndarray):
+    """queries.ClosestHits of points on a HiPolyScene, or on a Mesh (a scene built for the call)."""
+    if isinstance(scene_or_mesh, Mesh):
+        with _scene(scene_or_mesh) as scene:
+            return scene.closest(points)
+    return scene_or_mesh.closest(points)
+
+
+def hausdorff(hi: Mesh, lo: Mesh, samples: int = C.HAUSDORFF_SAMPLES, hi_scene=None) -> tuple[float, float]:
+    """Symmetric Hausdorff (max, mean) as fractions of hi's bbox diagonal, sampled both ways.
+
+    Each direction measures the exact distance (Embree closest point, re-evaluated in float64)
+    from surface_samples of one mesh (fixed seed: the same call gives the same figures) to the
+    other surface. max: the larger of the two directions' maxima; mean: the mean of their means.
+    hi_scene: a queries.HiPolyScene of ``hi`` to reuse (built here when None).
+    """
+    d_lo_hi = closest_hits(hi if hi_scene is None else hi_scene, surface_samples(lo, samples)).distance
+    return _symmetric(hi, lo, samples, d_lo_hi)
+
+
+def _symmetric(hi: Mesh, lo: Mesh, samples: int, d_lo_hi: np.ndarray) -> tuple[float, float]:
+    """hausdorff() from the lo -> hi distances already measured: adds the hi -> lo direction."""
+    d_hi_lo = closest_hits(lo, surface_samples(hi, samples)).distance
+    diagonal = hi.bbox_diagonal()
+    return (max(float(d_hi_lo.max()), float(d_lo_hi.max())) / diagonal,
+            0.5 * (float(d_hi_lo.mean()) + float(d_lo_hi.mean())) / diagonal)
+
+
+def face_normals(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """Unit face normals (m,3) and a validity mask (zero-area faces get (0,0,0), False)."""
+    p = mesh.positions - mesh.positions.mean(axis=0)
+    tri = p[mesh.faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(n, axis=1)
+    valid = length > 0
+    n[valid] /= length[valid, None]
+    n[~valid] = 0.0
+    return n, valid
+
+
+def count_flipped(hi: Mesh, lo: Mesh, hi_scene=None) -> int:
+    """Lo faces whose normal points away from the normal of the hi face holding the closest
+    hi-poly point to the lo face's centroid (cosine below constants.FLIPPED_COSINE; zero-area lo
+    faces are not counted).
+
+    hi_scene: a queries.HiPolyScene of ``hi`` to reuse (built here when None).
+    """
+    return _flipped(hi, lo, closest_hits(hi if hi_scene is None else hi_scene, lo.positions[lo.faces].mean(axis=1)))
+
+
+def _flipped(hi: Mesh, lo: Mesh, hits) -> int:
+    """count_flipped() from the closest hi-poly points of the lo centroids (queries.ClosestHits)."""
+    hi_n = _unit_normals(hi.positions[hi.faces[np.maximum(hits.triangle, 0)]])
+    lo_n, valid = face_normals(lo)
+    return int(((np.einsum("ij,ij->i", hi_n, lo_n) < C.FLIPPED_COSINE) & valid & hits.valid).sum())
+
+
+def _unit_normals(tri: np.ndarray) -> np.ndarray:
+    """Unit normals of (k,3,3) triangles, each re-centred on its first corner (zero for zero area)."""
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(n, axis=1)
+    return np.divide(n, length[:, None], out=np.zeros_like(n), where=length[:, None] > 0)
+
+
+def budget(n_input: int, options: DecimateOptions) -> int:
+    if options.target_triangles is not None:
+        return max(4, min(n_input, options.target_triangles))
+    if options.target_ratio is not None:
+        return max(4, min(n_input, round(n_input * options.target_ratio)))
+    return max(4, min(n_input, ASSET["target_triangles"].default))
+
+
+def _finish(mesh: Mesh) -> Mesh:
+    """Drop what a collapse can leave behind: unreferenced vertices, zero-area and duplicated faces."""
+    faces, _, _ = drop_bad_faces(mesh.positions, mesh.faces, (C.ZERO_AREA_REL * mesh.bbox_diagonal()) ** 2)
+    positions, faces, _ = drop_unreferenced(mesh.positions, faces)
+    return Mesh(positions, faces)
+
+
+@dataclass(frozen=True)
+class Simplified:
+    mesh: Mesh
+    trials: int  # decimations run (more than 1 in max-error mode or when Forstmann's was checked and refused)
+    hausdorff: tuple[float, float] | None  # (max, mean) already measured (max-error search, Forstmann check)
+    cascade: int | None = None  # faces of the meshoptimizer intermediate, None when there was none
+    flipped: int | None = None  # flipped faces already counted (Forstmann check), None when not
+    method: str = "quadric_collapse"  # what made the mesh: "forstmann", "quadric_collapse", "input" (no decimation)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The hi-poly the error is measured against: a mesh and a queries.HiPolyScene of exactly it (its
+    triangle ids are the mesh's; e.g. the bake's spatially ordered copy, the same surface)."""
+
+    mesh: Mesh
+    scene: object
+
+
+def cascade_size(n_input: int, target: int, options: DecimateOptions) -> int | None:
+    """Faces of the meshoptimizer intermediate for a collapse to ``target``, None for no cascade."""
+    if options.cascade_ratio <= 0:
+        return None
+    size = max(int(math.ceil(options.cascade_ratio * target)), C.CASCADE_MIN_FACES)
+    return size if n_input > size else None
+
+
+def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = None,
+             reference: Reference | None = None) -> Simplified:
+    """Simplify ``hi`` to the budget, or to the smallest budget found that meets ``max_error``.
+
+    reference: ``hi`` (or the same surface in another face order) with its scene, to measure
+    candidates against; one is built here when a measure is needed and none is given.
+
+    Budget mode: inputs of at most ``options.forstmann_max_faces`` faces first go through
+    forstmann_collapse, measured at once (its Hausdorff and flips are returned, measure() reuses
+    them); it is kept for a surface that is not planar (coplanar_edge_fraction below
+    FORSTMANN_MAX_COPLANAR), within the budget, watertight when the input is (after close_manifold
+    when it left a non-manifold edge), with no flip and a max at most FORSTMANN_MAX_OVER_MEAN x its
+    mean. Otherwise (and for larger inputs): meshoptimizer to
+    cascade_size() faces when the input is larger, then one quadric collapse to the budget; when
+    a Forstmann result was refused, both are measured and the one with fewer of the report's
+    warnings, then the lower max, is kept (_rank). When ``watertight_in`` is True and the cascade opened the
+    mesh (meshoptimizer does not promise to keep a closed manifold closed), the collapse runs
+    from ``hi`` itself instead (after close_manifold could not mend it), so a watertight input
+    stays watertight whenever MeshLab's topology-preserving collapse alone would keep it so.
+
+    Max-error mode: Hausdorff error of quadric simplification falls roughly as
+    1/faces, so each trial predicts the next budget from a power law fitted in
+    log-log space (regula falsi between the best failing and passing budgets),
+    which converges in 3-5 trials where bisection needed 9. Every trial is
+    measured against ``hi`` itself; large inputs are first simplified once (meshoptimizer)
+    to an intermediate mesh (4x finer than any budget tried) so that each trial
+    collapses fewer edges.
+    """
+    n_in = hi.n_triangles
+    trials = [0]
+
+    def collapse(source: Mesh, target: int) -> Mesh:
+        trials[0] += 1
+        return source if target >= source.n_triangles else _finish(quadric_collapse(source, target, options.keep_watertight))
+
+    def intermediate(target: int) -> Mesh:
+        mid = fast_simplify(hi, target)
+        if watertight_in and options.keep_watertight and not is_watertight(mid.positions, mid.faces):
+            mid = close_manifold(mid)
+            if not is_watertight(mid.positions, mid.faces):
+                return hi
+        return mid
+
+    with contextlib.ExitStack() as stack:
+        def judge(lo: Mesh) -> tuple[tuple[float, float], int]:
+            nonlocal reference
+            if reference is None:
+                reference = Reference(hi, stack.enter_context(_scene(hi)))
+            return _quality(reference, lo, options.hausdorff_samples)
+
+        if options.max_error is not None:
+            if reference is None:
+                reference = Reference(hi, stack.enter_context(_scene(hi)))
+            lo, h, source = _search_budget(hi, reference.scene, options, collapse, intermediate)
+            return Simplified(lo, trials[0], h, None if source is hi else source.n_triangles,
+                              method="input" if lo is hi else "quadric_collapse")
+
+        target = budget(n_in, options)
+        if target >= n_in:
+            return Simplified(hi, 0, None, None, method="input")
+        fast = None
+        if n_in <= options.forstmann_max_faces:
+            trials[0] += 1
+            lo = _finish(forstmann_collapse(hi, target))
+            closed = not (watertight_in and options.keep_watertight) or is_watertight(lo.positions, lo.faces)
+            if not closed and lo.n_triangles:  # it too leaves the odd non-manifold edge: mended as the cascade's
+                lo = close_manifold(lo)
+                closed = is_watertight(lo.positions, lo.faces)
+            if lo.n_triangles and lo.n_triangles <= target and closed:
+                h, flips = judge(lo)
+                fast = Simplified(lo, trials[0], h, None, flips, "forstmann")
+                if (flips == 0 and h[0] <= C.FORSTMANN_MAX_OVER_MEAN * h[1]
+                        and coplanar_edge_fraction(hi) < C.FORSTMANN_MAX_COPLANAR):
+                    return fast
+        size = cascade_size(n_in, target, options)
+        source = hi if size is None else intermediate(size)
+        lo = collapse(source, target)
+        slow = Simplified(lo, trials[0], None, None if source is hi else source.n_triangles)
+        if fast is None:
+            return slow
+        h, flips = judge(lo)
+        slow = replace(slow, hausdorff=h, flipped=flips)
+        best = fast if _rank(fast) < _rank(slow) else slow
+        return replace(best, trials=trials[0])
+
+
+def _rank(candidate: Simplified) -> tuple[int, float]:
+    """Order of two measured candidates: fewer of the report's warnings (flips, Hausdorff max; see
+    DecimationReport.warnings), then the lower Hausdorff max."""
+    (h_max, _), flips = candidate.hausdorff, candidate.flipped
+    warned = int(flips > C.WARN_FLIPPED_FRACTION * candidate.mesh.n_triangles) + int(h_max > C.WARN_HAUSDORFF_MAX)
+    return warned, h_max
+
+
+def _quality(reference: Reference, lo: Mesh, samples: int) -> tuple[tuple[float, float], int]:
+    """((Hausdorff max, mean), flipped faces) of ``lo`` against the reference: one closest-point
+    call on the hi-poly for the lo samples and the lo centroids (a scene without its ray BVH builds
+    one per call, the cost that grows with the hi-poly)."""
+    from ..compute.queries import ClosestHits
+
+    centroids = lo.positions[lo.faces].mean(axis=1)
+    lo_samples = surface_samples(lo, samples)
+    hits = reference.scene.closest(np.concatenate([lo_samples, centroids]))
+    k = lo_samples.shape[0]
+    at_centroids = ClosestHits(hits.valid[k:], hits.triangle[k:], hits.bary[k:], hits.point[k:], hits.distance[k:])
+    return _symmetric(reference.mesh, lo, samples, hits.distance[:k]), _flipped(reference.mesh, lo, at_centroids)
+
+
+def _search_budget(hi: Mesh, hi_scene, options: DecimateOptions, collapse, intermediate):
+    """simplify()'s max-error mode (see there): (lo, its (max, mean) Hausdorff, the source it was collapsed from)."""
+    n_in = hi.n_triangles
+    source = hi
+    if n_in > C.MAX_ERROR_CASCADE_FACES:
+        size = max(n_in // 4, C.MAX_ERROR_CASCADE_FACES)
+        source = intermediate(size) if options.cascade_ratio > 0 else collapse(hi, size)
+    bound = options.max_error
+    n_src = source.n_triangles
+    passing: tuple[int, Mesh, tuple[float, float]] | None = None
+    failing: tuple[int, float] | None = None
+    target = min(n_src, C.MAX_ERROR_FIRST_GUESS)
+    for _ in range(C.MAX_ERROR_SEARCH_STEPS):
+        lo = collapse(source, target)
+        h = hausdorff(hi, lo, options.hausdorff_samples, hi_scene)
+        if h[0] <= bound:
+            if passing is None or target < passing[0]:
+                passing = (target, lo, h)
+        elif failing is None or target > failing[0]:
+            failing = (target, h[0])
+        if target >= n_src and h[0] > bound:
+            break  # even the finest source misses the bound
+        if passing and failing:
+            if passing[0] <= failing[0] * C.MAX_ERROR_BUDGET_TOLERANCE:
+                break
+            # interpolate log(n) at log(bound) between the bracketing trials
+            (n0, e0), (n1, e1) = failing, (passing[0], passing[2][0])
+            # An error that is only sampling noise (the uncollapsed mesh measures ~1e-16, not 0)
+            # has no power law: interpolating towards log(1e-16) moved 2 % per trial and ended
+            # with no decimation at all (bumpy sphere of 1280 faces, max_error 0.006: 8 trials
+            # 160..186 failing, result 1280, where 300 faces meet the bound). Bisect instead.
+            if e1 <= NOISE_FLOOR * bound or e0 <= e1:
+                nxt = math.sqrt(n0 * n1)
+            else:
+                frac = (math.log(e0) - math.log(bound)) / (math.log(e0) - math.log(e1))
+                nxt = math.exp(math.log(n0) + frac * (math.log(n1) - math.log(n0)))
+            nxt = min(max(nxt, n0 * 1.02), n1 / 1.02)  # stay strictly inside the bracket
+        else:
+            e = h[0]
+            nxt = target * (e / bound) * (1.1 if e > bound else 1.0) if e > NOISE_FLOOR * bound else target / 4
+            nxt = min(max(nxt, target / 8), target * 8)
+        target = int(min(n_src, max(4, round(nxt))))
+    if passing is None:
+        lo = hi if n_src < n_in else source  # even the finest source misses the bound: no decimation
+        return lo, hausdorff(hi, lo, options.hausdorff_samples, hi_scene), source
+    return passing[1], passing[2], source
+
+
+def measure(hi: Mesh, simplified: Simplified, watertight_in: bool, options: DecimateOptions,
+            hi_scene=None) -> DecimationReport:
+    """Quality of a simplification: Hausdorff and flips (reused from simplify() when it measured
+    them), watertightness.
+
+    hi: the hi-poly (faces of any integer type); hi_scene: a queries.HiPolyScene of exactly
+    ``hi`` (its triangle ids are ``hi``'s) to reuse for the closest points, e.g. the bake's (one
+    is built here, and closed again, when needed and None).
+    """
+    lo = simplified.mesh
+    if lo.n_triangles == 0:
+        raise GeometryError("decimation removed every face")
+    if simplified.hausdorff is not None and simplified.flipped is not None:
+        h, flips = simplified.hausdorff, simplified.flipped
+    elif hi_scene is None:
+        with _scene(hi) as own:
+            return measure(hi, simplified, watertight_in, options, own)
+    elif simplified.hausdorff is None:
+        h, flips = _quality(Reference(hi, hi_scene), lo, options.hausdorff_samples)
+    else:  # the max-error search measured the Hausdorff: only the flips are left
+        h, flips = simplified.hausdorff, _flipped(hi, lo, hi_scene.closest(lo.positions[lo.faces].mean(axis=1)))
+    watertight_out = is_watertight(lo.positions, lo.faces) if watertight_in else False
+    if watertight_in and options.keep_watertight and not watertight_out:
+        raise GeometryError("decimation opened a watertight mesh")
+    return DecimationReport(
+        input_triangles=hi.n_triangles,
+        output_triangles=lo.n_triangles,
+        hausdorff_max=float(h[0]),
+        hausdorff_mean=float(h[1]),
+        flipped_faces=int(flips),
+        watertight_in=bool(watertight_in),
+        watertight_out=bool(watertight_out),
+        trials=simplified.trials,
+    )
+
+
+def decimate(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = None) -> tuple[Mesh, DecimationReport]:
+    """simplify() then measure(): the lo-poly mesh and its quality report."""
+    if watertight_in is None:
+        watertight_in = is_watertight(hi.positions, hi.faces)
+    simplified = simplify(hi, options, watertight_in)
+    return simplified.mesh, measure(hi, simplified, watertight_in, options)

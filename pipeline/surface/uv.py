@@ -1,0 +1,142 @@
+"""UV unwrapping with xatlas (chart segmentation and packing).
+
+The mesh handed to xatlas is already split at hard edges (one vertex per
+(position, normal) pair) and xatlas is told to fully respect normal seams, so
+every hard edge lies on a chart boundary: a normal-map seam then coincides with a
+shading seam, where it is invisible.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import constants as C
+from ..errors import GeometryError
+from ..schema import ASSET
+from ..mesh.weld import weld_corners
+
+
+# Bbox diagonal of the copy of the mesh handed to xatlas (see unwrap), so UVs do not depend on units.
+XATLAS_DIAGONAL = 1000.0
+
+
+@dataclass(frozen=True)
+class UVOptions:
+    resolution: int = ASSET["map_resolution"].default  # map size the packing is made for
+    padding: int = ASSET["uv_padding"].default  # texels between charts at that resolution
+    max_triangles: int = C.MAX_UV_TRIANGLES  # refuse larger meshes instead of hanging
+
+
+@dataclass(frozen=True)
+class UVLayout:
+    corner_uvs: np.ndarray  # (m,3,2) float64 in [0,1], origin lower-left
+    chart: np.ndarray  # (m,) int64 chart id per face
+    n_charts: int
+    utilization: float  # fraction of the atlas covered by charts
+
+
+def unwrap(
+    positions: np.ndarray,
+    faces: np.ndarray,
+    corner_normals: np.ndarray,
+    options: UVOptions = UVOptions(),
+    face_region: np.ndarray | None = None,
+) -> UVLayout:
+    """Unwrap the lo-poly mesh into one atlas.
+
+    corner_normals (m,3,3) mark normal seams; face_region (m,) — regions of faces
+    joined by smooth edges — are handed to xatlas as separate meshes, so no chart
+    can ever cross a hard edge that separates regions (xatlas's normal-seam weight
+    alone lets a few crease edges through, e.g. on fandisk).
+    """
+    import xatlas
+
+    m = faces.shape[0]
+    if m > options.max_triangles:
+        raise GeometryError(f"{m} triangles exceed the UV unwrap limit of {options.max_triangles}")
+    if face_region is None:
+        face_region = np.zeros(m, dtype=np.int64)
+    centre = positions.mean(axis=0)
+    # xatlas works in float32 with absolute epsilons (xatlas.cpp kEpsilon = 1e-4, kAreaEpsilon =
+    # FLT_EPSILON), so the layout depended on the input's units: a bumpy sphere 1e-4 units across
+    # unwrapped to nothing ("xatlas produced 0 atlases", tests/test_stability.py scale_1e-4), at
+    # 1e-3 to 2 degenerate charts. It gets a copy scaled to a fixed diagonal (XATLAS_DIAGONAL):
+    # layouts are identical for diagonals 1 .. 3000, and the 1e-2 sphere on a 1e2
+    # triangle (hard_cases.huge_and_tiny) keeps its charts from a diagonal of ~30 up.
+    extent = float(np.linalg.norm(positions.max(axis=0) - positions.min(axis=0))) if m else 0.0
+    scale = XATLAS_DIAGONAL / extent if extent > 0 else 1.0
+    corner_pos = ((positions - centre) * scale)[faces]
+    hint = seam_hint_normals(positions, faces, corner_normals)
+    atlas = xatlas.Atlas()
+    region_faces = [np.nonzero(face_region == r)[0] for r in np.unique(face_region)]
+    for face_ids in region_faces:
+        (v_pos, v_nrm), index = weld_corners(corner_pos[face_ids], hint[face_ids])
+        atlas.add_mesh(v_pos.astype(np.float32), index.astype(np.uint32), v_nrm.astype(np.float32))
+    chart_opts = xatlas.ChartOptions()
+    chart_opts.max_iterations = C.XATLAS_MAX_ITERATIONS
+    chart_opts.normal_seam_weight = 1e4  # > 1000 asks xatlas to respect normal seams (darts inside a region)
+    chart_opts.fix_winding = True
+    pack_opts = xatlas.PackOptions()
+    pack_opts.resolution = int(options.resolution)
+    pack_opts.padding = int(options.padding)
+    pack_opts.bilinear = True
+    pack_opts.rotate_charts = True
+    try:
+        atlas.generate(chart_opts, pack_opts)
+    except Exception as exc:
+        raise GeometryError(f"xatlas failed: {exc}") from None
+    if atlas.atlas_count != 1:
+        raise GeometryError(f"xatlas produced {atlas.atlas_count} atlases (expected 1); raise map_resolution")
+    corner_uvs = np.zeros((m, 3, 2), dtype=np.float64)
+    chart = np.full(m, -1, dtype=np.int64)
+    n_charts = 0
+    for mesh_index, face_ids in enumerate(region_faces):
+        _, out_index, uvs = atlas[mesh_index]
+        if out_index.shape[0] != face_ids.shape[0]:
+            raise GeometryError(f"xatlas returned {out_index.shape[0]} faces for {face_ids.shape[0]}")
+        corner_uvs[face_ids] = np.asarray(uvs, dtype=np.float64)[out_index]
+        for c in range(atlas.get_mesh_chart_count(mesh_index)):
+            chart[face_ids[np.asarray(atlas.get_mesh_chart(mesh_index, c).faces, dtype=np.int64)]] = n_charts + c
+        n_charts += atlas.get_mesh_chart_count(mesh_index)
+    # xatlas counts texels from the top-left; our UVs have their origin lower-left.
+    corner_uvs[..., 1] = 1.0 - corner_uvs[..., 1]
+    util = atlas.utilization
+    util = float(np.mean(util)) if np.ndim(util) else float(util)
+    if not np.isfinite(corner_uvs).all():
+        raise GeometryError("xatlas produced non-finite UVs")
+    return UVLayout(corner_uvs, chart, n_charts, util)
+
+
+def seam_hint_normals(positions: np.ndarray, faces: np.ndarray, corner_normals: np.ndarray) -> np.ndarray:
+    """Corner normals for xatlas only, with every hard edge a normal seam at both ends.
+
+    Where a crease ends inside a smooth region (a "dart"), its tip vertex has one
+    normal for all faces, so xatlas would see a seam at one end only and may grow
+    a chart across the crease. There the first face's corner gets that face's own
+    normal in xatlas's copy, which makes the seam complete; the exported normals
+    are unchanged.
+    """
+    from ..mesh.topology import edge_topology
+
+    topo = edge_topology(faces)
+    hint = corner_normals.copy()
+    order = np.argsort(topo.face_edges.reshape(-1), kind="stable")
+    starts = np.searchsorted(topo.face_edges.reshape(-1)[order], np.arange(topo.edges.shape[0]))
+    two = np.nonzero(topo.valence == 2)[0]
+    f1, f2 = order[starts[two]] // 3, order[starts[two] + 1] // 3
+    tri = positions[faces[f1]]
+    own = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    own /= np.maximum(np.linalg.norm(own, axis=1, keepdims=True), 1e-300)
+    for end in (0, 1):
+        v = topo.edges[two, end]
+        s1 = np.argmax(faces[f1] == v[:, None], axis=1)
+        s2 = np.argmax(faces[f2] == v[:, None], axis=1)
+        n1, n2 = corner_normals[f1, s1], corner_normals[f2, s2]
+        other_end = topo.edges[two, 1 - end]
+        o1 = corner_normals[f1, np.argmax(faces[f1] == other_end[:, None], axis=1)]
+        o2 = corner_normals[f2, np.argmax(faces[f2] == other_end[:, None], axis=1)]
+        split_other = np.abs(o1 - o2).max(axis=1) > 0  # a seam at the other end: this edge is hard
+        dart_tip = split_other & (np.abs(n1 - n2).max(axis=1) == 0)
+        hint[f1[dart_tip], s1[dart_tip]] = own[dart_tip]
+    return hint
