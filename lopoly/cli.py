@@ -13,8 +13,8 @@ EXIT_OK, EXIT_ASSET_FAILED, EXIT_USAGE = 0, 1, 2
 
 
 def _build(args) -> int:
-    from pipeline.run.batch import BatchOptions, run_batch
     from pipeline.config import discover_jobs, load_config
+    from pipeline.run.batch import BatchOptions, run_batch
     from pipeline.run.events import EventLog, chain
     from pipeline.run.progress import BuildProgress, print_summary
 

@@ -23,8 +23,8 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path, PurePosixPath, PureWindowsPath
 
 from . import presets
-from .errors import ConfigError
 from .constants import SUPPORTED_SUFFIXES
+from .errors import ConfigError
 from .scene import SceneSettings, check_scene_table, merge_scene, resolve_scenes
 from .schema import ASSET, MATERIAL, TARGET_KEYS, unknown_key
 

@@ -10,9 +10,9 @@ import numpy as np
 
 import pipeline.constants as C
 from pipeline.bake.maps import BakeOptions, LoPolySurface, bake_maps, tangent_object_consistency
+from pipeline.compute.queries import HiPolyScene
 from pipeline.export.images import dilate
 from pipeline.surface.normals import NormalsOptions, corner_normals
-from pipeline.compute.queries import HiPolyScene
 from pipeline.surface.tangents import mikktspace_tangents
 from pipeline.surface.uv import UVOptions, unwrap
 from tests.shapes import icosphere

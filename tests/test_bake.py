@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 
 from pipeline.bake.maps import BakeOptions, LoPolySurface, bake_maps, decode_tangent_space, encode_tangent_space, tangent_basis
+from pipeline.compute.queries import HiPolyScene
 from pipeline.mesh import Mesh
 from pipeline.surface.normals import NormalsOptions, corner_normals
-from pipeline.compute.queries import HiPolyScene
 from pipeline.surface.tangents import mikktspace_tangents
 from pipeline.surface.uv import UVOptions, unwrap
 from tests.shapes import icosphere
@@ -249,8 +249,8 @@ def test_grazing_and_missing_rays_fall_back_to_closest_point():
 def test_compiled_shading_kernels_match_the_numpy_reference_including_degenerate_frames():
     """kernels.lo_points / kernels.shade against normalize_rows + tangent_basis + encode_tangent_space."""
     from pipeline import constants as C
-    from pipeline.compute import kernels
     from pipeline.bake.maps import normalize_rows
+    from pipeline.compute import kernels
 
     rng = np.random.default_rng(7)
     m_lo, m_hi, k = 50, 80, 4000
@@ -317,8 +317,8 @@ def test_compiled_shading_kernels_match_the_numpy_reference_including_degenerate
 def test_compiled_consistency_angles_match_the_numpy_decode():
     """kernels.decode_angles against decode_tangent_space + tangent_basis on random maps and frames."""
     from pipeline import constants as C
-    from pipeline.compute import kernels
     from pipeline.bake.maps import corner_table_of, normalize_rows
+    from pipeline.compute import kernels
 
     rng = np.random.default_rng(11)
     m, k, res = 40, 5000, 32
@@ -341,7 +341,7 @@ def test_compiled_consistency_angles_match_the_numpy_decode():
 
 
 def test_spatial_face_order_bakes_the_same_maps():
-    # build.bake_asset_maps bakes the hi-poly with its triangles in Morton order (memory locality):
+    # bake.maps.bake_asset_maps bakes the hi-poly with its triangles in Morton order (memory locality):
     # the surface is the same, so the maps must be too (up to float ties on shared edges).
     from pipeline.mesh.ordering import spatial_face_order
 
@@ -375,7 +375,7 @@ def test_spatial_face_order_bakes_the_same_maps():
                                   "disconnected_parts", "thin_shell", "zero_area_triangles", "needle_triangles", "cube"])
 @pytest.mark.parametrize("crease", [0.0, 35.0, 60.0, 90.0, 180.0])
 def test_compiled_hi_preparation_matches_the_mesh_and_normals_modules(name, crease, monkeypatch):
-    # build.bake_asset_maps prepares the hi-poly with bake.spatially_ordered_hi and
+    # bake.maps.bake_asset_maps prepares the hi-poly with bake.spatially_ordered_hi and
     # bake.hi_corner_normals: the same faces and vertices as mesh.spatially_ordered, the same
     # corner normals as normals.corner_normals up to the rounding of the face normals and angles.
     from pipeline.bake.maps import hi_corner_normals, spatially_ordered_hi
@@ -418,7 +418,7 @@ def test_a_shared_hi_poly_bakes_what_bake_asset_maps_builds_itself():
     # the lead builds the hi-poly's scene once per asset (bake.prepare_hi_poly) and shares it: the
     # bake from it is the bake bake_asset_maps makes with its own, and the scene stays usable
     from pipeline.bake.maps import prepare_hi_poly
-    from pipeline.run.build import bake_asset_maps
+    from pipeline.bake.maps import bake_asset_maps
     from pipeline.config import AssetSettings
     from tests import hard_cases as H
 

@@ -19,7 +19,7 @@ def test_preload_imports_the_worker_modules_and_loads_the_bake_fill_kernel():
     from pipeline.compute import kernels
 
     assert batch.preload_worker_modules() == []
-    assert all(name in sys.modules for name in batch._WORKER_MODULES)
+    assert all(name in sys.modules for name in batch.WORKER_MODULES)
     # the overload the bake's fill_uncovered calls (float32 map, bool mask, float64 value) is loaded
     assert any(str(sig[0]).startswith("array(float32, 2d") for sig in kernels.fill_outside.signatures)
 
@@ -47,8 +47,8 @@ def test_first_stage_starts_without_numba_or_pxr(tmp_path):
     script = textwrap.dedent(f"""
         import json, sys
         from pathlib import Path
-        from pipeline.run.build import run_asset
         from pipeline.config import discover_jobs, load_config
+        from pipeline.run.build import run_asset
         seen = {{}}
         def on_stage(name):
             seen.setdefault(name, sorted(m for m in ("numba", "pxr", "trimesh", "pymeshlab") if m in sys.modules))

@@ -234,8 +234,8 @@ def test_texel_solid_angles_cover_the_sphere():
 
 def test_bake_through_embree_shades_ground_with_sun_and_shadow():
     from pipeline.compute.queries import HiPolyScene
-    from pipeline.scene import Ground
     from pipeline.environment.placement import ground_quad
+    from pipeline.scene import Ground
 
     gp, gf = ground_quad((-1, 0, -1), (1, 2, 1), Ground(half_size=10.0))  # ground y = 0, probe at y = 1
     geometry = cm.SceneGeometry.from_meshes([(gp, gf, (0.5, 0.4, 0.3))])
@@ -302,7 +302,7 @@ def settings_for(reflectivity, reflections="auto", resolution=16):
     (0.5, "auto", True, "reflectivity 0.5"),
 ])
 def test_cubemap_only_where_the_scene_needs_reflections(tmp_path, ball, reflectivity, reflections, baked, words):
-    from pipeline.run.build import bake_asset_environment
+    from pipeline.environment.reflections import bake_asset_environment
 
     env_map, entry, scene = bake_asset_environment(tmp_path, "ball", ball, settings_for(reflectivity, reflections))
     assert entry["baked"] is baked and words in entry["reason"]
@@ -327,9 +327,9 @@ def test_cubemap_only_where_the_scene_needs_reflections(tmp_path, ball, reflecti
 def test_run_asset_writes_the_dome_light_and_records_the_scene(tmp_path):
     from dataclasses import replace
 
-    from pipeline.run.build import run_asset
     from pipeline.config import AssetJob, AssetSettings, merge
     from pipeline.export.usd import read_asset_usd, validate_usd
+    from pipeline.run.build import run_asset
     from tests.shapes import icosphere, write_obj
 
     write_obj(tmp_path / "ball.obj", icosphere(3))
@@ -350,7 +350,7 @@ def test_cubemap_with_the_assets_shared_scene_is_the_same(tmp_path, ball):
     # run_asset may hand bake_asset_environment the hi-poly's scene it built once (bake.BakeHiPoly):
     # the same surface in another face order casts the same shadows
     from pipeline.bake.maps import prepare_hi_poly
-    from pipeline.run.build import bake_asset_environment
+    from pipeline.environment.reflections import bake_asset_environment
     from pipeline.export.images import read_image
 
     s = settings_for(0.5, "auto")

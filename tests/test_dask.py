@@ -1,8 +1,8 @@
 """Serial, parallel and Dask LocalCluster builds of the same inputs give byte-identical outputs."""
 import json
 
-from pipeline.run.batch import BatchOptions, run_batch
 from pipeline.config import discover_jobs, parse_config
+from pipeline.run.batch import BatchOptions, run_batch
 from tests.shapes import cube, icosphere, write_obj
 
 CONFIG = """

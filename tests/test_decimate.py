@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 
 import pipeline.constants as C
-from pipeline.simplify.decimate import DecimateOptions, count_flipped, decimate, hausdorff
 from pipeline.mesh import Mesh
 from pipeline.mesh.hygiene import clean_mesh
+from pipeline.simplify.decimate import DecimateOptions, count_flipped, decimate, hausdorff
 from tests.shapes import icosphere
 
 
@@ -167,8 +167,8 @@ def test_cascade_mends_the_non_manifold_edges_meshoptimizer_leaves(monkeypatch):
     """meshoptimizer leaves a few non-manifold edges in a closed scan (armadillo at 10k faces);
     the cascade mends them (close_manifold) instead of collapsing the whole input."""
     import pipeline.constants as C
-    from pipeline.simplify.decimate import fast_simplify, simplify
     from pipeline.mesh.topology import is_watertight
+    from pipeline.simplify.decimate import fast_simplify, simplify
 
     hi = _asset("armadillo")
     mid = fast_simplify(hi, 10_000)
@@ -184,8 +184,8 @@ def test_split_meshoptimizer_pass_is_one_closed_mesh(monkeypatch):
     """Two slabs simplified on two threads with their cut locked join into one mesh: the cascade
     keeps the armadillo closed, outward-facing and close to the input."""
     import pipeline.constants as C
-    from pipeline.simplify.decimate import signed_volume, simplify, slab_parts
     from pipeline.mesh.topology import is_watertight
+    from pipeline.simplify.decimate import signed_volume, simplify, slab_parts
 
     hi = _asset("armadillo")
     parts = slab_parts(hi, 2)

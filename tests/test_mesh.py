@@ -4,8 +4,8 @@ from hypothesis import given, settings, strategies as st
 
 from pipeline.errors import InputError
 from pipeline.mesh.hygiene import clean_mesh, triangle_areas
-from pipeline.mesh.topology import edge_topology
 from pipeline.mesh.load import load_mesh, to_y_up
+from pipeline.mesh.topology import edge_topology
 from tests.shapes import cube, grid, icosphere, write_obj
 
 

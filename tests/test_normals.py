@@ -2,8 +2,8 @@ import numpy as np
 from hypothesis import given, settings, strategies as st
 
 from pipeline.mesh import Mesh
-from pipeline.surface.normals import NormalsOptions, corner_normals
 from pipeline.mesh.weld import weld_corners
+from pipeline.surface.normals import NormalsOptions, corner_normals
 from tests.shapes import cube, grid, icosphere
 
 

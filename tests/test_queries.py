@@ -3,10 +3,10 @@ import pytest
 from hypothesis import example, given, settings, strategies as st
 
 from pipeline import constants as C
+from pipeline.compute.queries import HiPolyScene, closest_point_on_triangles
 from pipeline.errors import BakeError
 from pipeline.mesh import Mesh
 from pipeline.mesh.ordering import spatially_ordered
-from pipeline.compute.queries import HiPolyScene, closest_point_on_triangles
 from tests.shapes import icosphere
 
 FAR = np.array([1000.0, -2000.0, 500.0])  # exercises the re-centring
@@ -443,9 +443,9 @@ def test_closest_samples_match_closest_of_the_interpolated_points(monkeypatch):
     # the workers' triangle + bary job refines in blocks: same answers with blocks smaller than k
     monkeypatch.setattr(C, "CLOSEST_REFINE_BLOCK", 700)
     pc = np.ascontiguousarray((p[~bad] - s.origin) * s.scale)
-    full = Q._closest_local(s._p2_mesh, s._pos, s._faces, pc)
+    full = Q.closest_local(s._p2_mesh, s._pos, s._faces, pc)
     t_out, b_out = np.empty(pc.shape[0], np.int32), np.empty((pc.shape[0], 3))
-    Q._closest_local(s._p2_mesh, s._pos, s._faces, pc, out=(t_out, b_out, None, None))
+    Q.closest_local(s._p2_mesh, s._pos, s._faces, pc, out=(t_out, b_out, None, None))
     assert np.array_equal(t_out, full[0]) and np.array_equal(b_out, full[1])
 
 
@@ -461,7 +461,7 @@ def test_compact_vertices_keeps_the_used_ones_in_order_of_first_use():
 
 
 def test_scene_geometry_through_embrees_api_is_embreex_own(monkeypatch):
-    # HiPolyScene hands Embree the geometry through its C API (queries._EmbreeC, numpy copies
+    # HiPolyScene hands Embree the geometry through its C API (queries.EmbreeC, numpy copies
     # into Embree's buffers); declined, embreex's TriangleMesh copies it. Both scenes give the
     # same hits, bit for bit, robust or not.
     from pipeline.compute import queries as Q
@@ -472,9 +472,9 @@ def test_scene_geometry_through_embrees_api_is_embreex_own(monkeypatch):
     d = rng.normal(size=(5000, 3))
     for robust in (True, False):
         fast = HiPolyScene(V, F, processes=1, robust=robust)
-        assert Q._EmbreeC.scene_handles(fast._scene) is not None and not hasattr(fast, "_mesh")
+        assert Q.EmbreeC.scene_handles(fast._scene) is not None and not hasattr(fast, "_mesh")
         with monkeypatch.context() as mp:
-            mp.setattr(Q._EmbreeC, "attach", staticmethod(lambda *a, **k: None))
+            mp.setattr(Q.EmbreeC, "attach", staticmethod(lambda *a, **k: None))
             slow = HiPolyScene(V, F, processes=1, robust=robust)
         assert hasattr(slow, "_mesh")
         a, b = fast.cast(o, d), slow.cast(o, d)
@@ -491,10 +491,10 @@ def test_embree_handles_are_declined_for_anything_but_an_embreex_scene():
     class NotAScene:
         is_committed = 0
 
-    assert Q._EmbreeC.scene_handles(NotAScene()) is None
+    assert Q.EmbreeC.scene_handles(NotAScene()) is None
     s = ers.EmbreeScene()
     s.is_committed = 1
-    assert Q._EmbreeC.attach(s, np.zeros((3, 3), np.float32), np.array([[0, 1, 2]], np.uint32)) is None
+    assert Q.EmbreeC.attach(s, np.zeros((3, 3), np.float32), np.array([[0, 1, 2]], np.uint32)) is None
 
 
 def test_few_points_per_triangle_stay_in_process(monkeypatch):
@@ -519,11 +519,11 @@ def test_few_points_per_triangle_stay_in_process(monkeypatch):
 
 def test_point_query_refuses_arrays_its_callback_cannot_read():
     from pipeline.compute.point_query import closest_triangles
-    from pipeline.compute.queries import _EmbreeC
+    from pipeline.compute.queries import EmbreeC
 
     V, F = sphere()
     s = HiPolyScene(V, F, threads=1, processes=1)
-    lib, pts = _EmbreeC.lib(), np.zeros((4, 3))
+    lib, pts = EmbreeC.lib(), np.zeros((4, 3))
     for pos, faces in ((s._pos, s._faces.astype(np.int64)), (s._pos.astype(np.float32), s._faces),
                        (s._pos, s._faces[:, ::-1]), (s._pos[:5], s._faces)):
         with pytest.raises(ValueError, match="closest_triangles"):

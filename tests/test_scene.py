@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from pipeline.config import discover_jobs, load_config, parse_config
+from pipeline.environment.placement import ground_quad, layout_library, scene_record
 from pipeline.errors import ConfigError
 from pipeline.scene import DEFAULT_KEY_DIRECTION, Ground, SceneSettings, reflection_decision
-from pipeline.environment.placement import ground_quad, layout_library, scene_record
 from tests.shapes import cube, icosphere, write_obj
 
 

@@ -34,21 +34,21 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from pipeline import constants as C
-from pipeline.environment import cubemap as cm
 from pipeline.bake.maps import BakedMaps, BakeOptions, LoPolySurface, bake_maps, decode_tangent_space, encode_tangent_space, tangent_basis
-from pipeline.run.build import run_asset
+from pipeline.bake.texels import rasterize_uv
+from pipeline.compute.queries import HiPolyScene
 from pipeline.config import KNOWN_MAPS, AssetJob, AssetSettings, merge
-from pipeline.simplify.decimate import DecimateOptions, simplify
+from pipeline.environment import cubemap as cm
 from pipeline.export.images import read_image
+from pipeline.export.usd import read_asset_usd, validate_usd
 from pipeline.mesh import Mesh
 from pipeline.mesh.hygiene import clean_mesh
 from pipeline.mesh.load import load_mesh
-from pipeline.surface.normals import NormalsOptions, corner_normals
-from pipeline.compute.queries import HiPolyScene
+from pipeline.run.build import run_asset
 from pipeline.schema import ASSET
+from pipeline.simplify.decimate import DecimateOptions, simplify
+from pipeline.surface.normals import NormalsOptions, corner_normals
 from pipeline.surface.tangents import mikktspace_tangents
-from pipeline.bake.texels import rasterize_uv
-from pipeline.export.usd import read_asset_usd, validate_usd
 from pipeline.surface.uv import UVOptions, unwrap
 from tests.hard_cases import CASES, UNPROCESSABLE, UV_CASES, bumpy_sphere, case
 from tests.conftest import draw, flat_box, staging_leftovers
@@ -483,7 +483,7 @@ def _flat_baked(height):
 
 
 def test_flat_height_map_has_scale_zero_and_no_division_by_zero(tmp_path):
-    from pipeline.run.build import write_maps
+    from pipeline.export.textures import write_maps
 
     s = settings_for(case("single_triangle"), bake_mode="closest", maps=("height",), effects=())
     with warnings.catch_warnings():
@@ -497,7 +497,7 @@ def test_flat_height_map_has_scale_zero_and_no_division_by_zero(tmp_path):
 
 
 def test_full_range_height_map_uses_every_code_and_round_trips(tmp_path):
-    from pipeline.run.build import write_maps
+    from pipeline.export.textures import write_maps
 
     h = np.linspace(-0.3, 0.7, 64 * 64).reshape(64, 64)
     s = settings_for(case("single_triangle"), bake_mode="closest", maps=("height",), effects=())

@@ -3,8 +3,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 from pipeline.bake import texels as T
-from pipeline.errors import BakeError
 from pipeline.bake.texels import coverage_mask, interpolate, rasterize_uv, sample_offsets, sample_uv, uv_to_image
+from pipeline.errors import BakeError
 
 LOWER_LEFT = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]])  # covers u + v < 1
 UPPER_RIGHT = np.array([[[1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]])
@@ -295,13 +295,13 @@ def test_border_pass_follows_the_scan_and_threads_change_nothing():
 def _brute_force_samples(uv, res, spp):
     """Every (triangle, sample key) whose sample passes the fill rule on all three edges, each
     sample of the map tested with the rasteriser's own sample space, edge coefficients and
-    expression F = A x + (B y + C) (texels.sample_space, texels._edge_setup), in numpy; only
+    expression F = A x + (B y + C) (texels.sample_space, texels.edge_setup), in numpy; only
     samples in the triangle's bounding box count (rounding can put F >= 0 on a sample just
     beyond a corner)."""
-    n = T._grid_side(spp)
+    n = T.grid_side(spp)
     N = res * n
     P = T.sample_space(uv, N)
-    A, B, Cc, incl, valid = T._edge_setup(P)
+    A, B, Cc, incl, valid = T.edge_setup(P)
     found = set()
     ys, xs = np.meshgrid(np.arange(N, dtype=np.float64), np.arange(N, dtype=np.float64), indexing="ij")
     for t in np.flatnonzero(valid):
@@ -325,7 +325,7 @@ def test_row_spans_match_the_fill_rule_on_every_sample(seed, spp, res, on_grid):
     rng = np.random.default_rng(seed)
     m = int(rng.integers(1, 12))
     uv = rng.random((m, 3, 2)) * rng.uniform(0.05, 1.2) + rng.uniform(-0.1, 0.5, (m, 1, 2))
-    side = res * T._grid_side(spp)
+    side = res * T.grid_side(spp)
     if on_grid:  # corners on sample centres: edges run through samples, F == 0 there
         uv = (np.round(uv * side - 0.5) + 0.5) / side
     uv[::3, 1] = uv[::3, 0] + rng.choice([0.0, 1e-13, -1e-15]) * np.array([1.0, 0.0]) + np.array([0.3, 1e-14])

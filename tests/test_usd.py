@@ -10,8 +10,8 @@ import pytest
 from pxr import Sdf, Usd, UsdShade
 
 from pipeline import constants as C
-from pipeline.export import usd as U
 from pipeline.errors import ExportError
+from pipeline.export import usd as U
 
 
 # --------------------------------------------------------------------------- fixtures

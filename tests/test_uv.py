@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from pipeline.simplify.decimate import DecimateOptions, decimate
 from pipeline.errors import GeometryError
 from pipeline.mesh.load import load_mesh
+from pipeline.simplify.decimate import DecimateOptions, decimate
 from pipeline.surface.normals import NormalsOptions, corner_normals
 from pipeline.surface.uv import UVOptions, unwrap
 from tests.shapes import cube, icosphere

@@ -123,8 +123,8 @@ def tile_mesh(n: int = 128) -> Mesh:
 
 def build_library(root: Path) -> Path:
     """Build the test library into root/out (once: an existing complete build is reused)."""
-    from pipeline.run.batch import BatchOptions, run_batch
     from pipeline.config import discover_jobs, load_config
+    from pipeline.run.batch import BatchOptions, run_batch
 
     out = root / "out"
     marker = root / "built.ok"

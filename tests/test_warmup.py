@@ -8,7 +8,7 @@ from pipeline.run import warmup
 
 def test_warm_up_builds_assets_that_reach_every_bake_path(tmp_path):
     result = warmup.warm_up(tmp_path, jobs=1)
-    assert set(result["assets"]) == set(warmup._WARMUP_ASSETS)
+    assert set(result["assets"]) == set(warmup.WARMUP_ASSETS)
     assert all(status == "ok" for status in result["assets"].values())
     m = json.loads((tmp_path / "out" / "manifest.json").read_text())["assets"]
     settings = {n: e["settings"] for n, e in m.items()}

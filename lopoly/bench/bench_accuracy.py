@@ -380,8 +380,8 @@ class BakeSubject:
     """A hi-poly scene with a closed-form truth and the lo-poly surfaces baked onto it."""
 
     def __init__(self, name: str, hi, lo_surface_fn, truth_fn, uv_of_fn=None):
-        from pipeline.surface.normals import NormalsOptions, corner_normals
         from pipeline.compute.queries import HiPolyScene
+        from pipeline.surface.normals import NormalsOptions, corner_normals
 
         self.name = name
         self.hi = hi
@@ -517,9 +517,9 @@ ARMADILLO_REF_RES = 2048
 def bench_armadillo(rec: Recorder, plan: Plan, cache: Cache) -> None:
     """Bake knobs on the real scan: time, error against a 2048² bake, and the cage's wrong-surface hits."""
     from pipeline.bake.maps import BakeOptions, bake_maps, find_hi_points, normalize_rows
-    from pipeline.surface.normals import NormalsOptions, corner_normals
-    from pipeline.compute.queries import HiPolyScene
     from pipeline.bake.texels import interpolate, rasterize_uv
+    from pipeline.compute.queries import HiPolyScene
+    from pipeline.surface.normals import NormalsOptions, corner_normals
 
     print("== armadillo: bake time, error against a 2048² bake, cage wrong-surface fraction", flush=True)
     job = cache.jobs()["armadillo"]
@@ -684,8 +684,8 @@ def bench_parallax(rec: Recorder, plan: Plan, renderer, cache: Cache) -> None:
 def brick_wall_scene(cache: Cache):
     """brick_wall lo-poly + baked 1024² tangent normal and height maps, and its hi-poly reference."""
     from pipeline.bake.maps import BakeOptions, bake_maps
-    from pipeline.surface.normals import NormalsOptions, corner_normals
     from pipeline.compute.queries import HiPolyScene
+    from pipeline.surface.normals import NormalsOptions, corner_normals
     from validator.scene import Camera, Material, RenderMesh
 
     job = cache.jobs()["brick_wall"]
@@ -716,8 +716,8 @@ def brick_wall_scene(cache: Cache):
 # =============================================================================== 5. shadows
 SHADOW_BAND_PX = 4  # the validator's shadow_edge_band_px (validator/detectors/renders.py)
 def bench_shadows(rec: Recorder, plan: Plan, renderer, cache: Cache) -> None:
-    from pipeline.surface.normals import NormalsOptions, corner_normals
     from pipeline.compute.queries import HiPolyScene
+    from pipeline.surface.normals import NormalsOptions, corner_normals
     from validator.render import world_positions
     from validator.scene import Camera, Effects, Light, Material, RenderMesh
 
@@ -784,8 +784,8 @@ def fibonacci_directions(n: int) -> np.ndarray:
 def vase_environment(cache: Cache):
     """(around scene geometry, probe, environment, lights, shininess, own hi mesh): the vase's build setup."""
     from pipeline.environment import cubemap as cm
-    from pipeline.mesh.load import read_mesh_file, to_y_up
     from pipeline.environment.placement import ground_height, ground_quad, layout_library, probe_point
+    from pipeline.mesh.load import read_mesh_file, to_y_up
 
     job = cache.jobs()["vase"]
     s = job.settings
@@ -845,8 +845,8 @@ def bench_cubemap(rec: Recorder, plan: Plan, cache: Cache) -> None:
     if importlib.util.find_spec("pipeline.environment.cubemap") is None:
         rec.note("cubemap: skipped, pipeline/environment/cubemap.py does not exist")
         return
-    from pipeline.environment import cubemap as cm
     from pipeline.compute.queries import HiPolyScene
+    from pipeline.environment import cubemap as cm
     from validator.scene import environment_lod
 
     print("== cubemap: resolution -> bake + prefilter time, lookup error against traced radiance", flush=True)
@@ -891,8 +891,8 @@ def bench_presets(rec: Recorder, plan: Plan, cache: Cache) -> None:
     except ImportError:
         rec.note("presets: skipped, pipeline/presets.py does not exist")
         return
-    from pipeline.run.build import run_asset
     from pipeline.config import merge
+    from pipeline.run.build import run_asset
 
     print("== presets: run_asset(armadillo) per preset", flush=True)
     job = cache.jobs()["armadillo"]

@@ -28,7 +28,7 @@ One run, the same inputs for every figure:
    Blender / ours against bake_maps alone and against HiPolyScene build + bake_maps; Blender's
    bake call carries its scene sync and BVH build, timed apart as a 16^2 bake call (next to no
    rays), so a third ratio takes that off Blender's side as bake_maps has none. The bake stage
-   as a build runs it (``build.bake_asset_maps`` on the hi-poly as loaded: spatial ordering, hi
+   as a build runs it (``bake.maps.bake_asset_maps`` on the hi-poly as loaded: spatial ordering, hi
    corner normals, HiPolyScene build, bake_maps; tangent map only, as Blender's) alternates with
    Blender's bake call too, and Blender / stage is the goal's ratio counting both sides' scenes.
 4. accuracy: a sphere with an analytic relief r(u) = 1 + A sin(K u_x) sin(K u_y) sin(K u_z)
@@ -241,11 +241,11 @@ def lo_layouts(lo, lo_cn, resolutions, padding):
 
 
 def prepare_armadillo(args, log):
-    """Cases of the hi-poly as build.bake_asset_maps bakes it (mesh.spatially_ordered)."""
+    """Cases of the hi-poly as bake.maps.bake_asset_maps bakes it (mesh.ordering.spatially_ordered)."""
     from pipeline.config import AssetSettings
-    from pipeline.simplify.decimate import DecimateOptions, simplify
     from pipeline.mesh.load import load_mesh
     from pipeline.mesh.ordering import spatially_ordered
+    from pipeline.simplify.decimate import DecimateOptions, simplify
     from pipeline.surface.normals import NormalsOptions, corner_normals
 
     s = AssetSettings()
@@ -548,10 +548,10 @@ def closest_truth(scene, points):
 
 def accuracy(args, settings, log, tmp):
     from pipeline.bake.maps import bake_maps
+    from pipeline.bake.texels import interpolate
+    from pipeline.compute.queries import HiPolyScene
     from pipeline.simplify.decimate import DecimateOptions, simplify
     from pipeline.surface.normals import NormalsOptions, corner_normals
-    from pipeline.compute.queries import HiPolyScene
-    from pipeline.bake.texels import interpolate
 
     t = now()
     hi, hi_n = bump_sphere()
@@ -644,10 +644,10 @@ def rss_child(npz: str, res: int, mode: str) -> None:
     import threading
 
     from pipeline.bake.maps import BakeOptions, LoPolySurface, bake_maps
+    from pipeline.compute.queries import HiPolyScene
     from pipeline.mesh import Mesh
     from pipeline.mesh.ordering import spatially_ordered
     from pipeline.surface.normals import NormalsOptions, corner_normals
-    from pipeline.compute.queries import HiPolyScene
 
     d = np.load(npz)
     hi = Mesh(d["hi_pos"], d["hi_faces"])
@@ -804,7 +804,7 @@ def main(argv=None) -> int:
     import dataclasses
 
     from pipeline.bake.maps import bake_maps
-    from pipeline.run.build import bake_asset_maps
+    from pipeline.bake.maps import bake_asset_maps
     from pipeline.compute.queries import HiPolyScene, default_workers
 
     t_start = now()
@@ -874,7 +874,7 @@ def main(argv=None) -> int:
                     ours_fn = lambda: bake_maps(surface, scene, case.hi_normals, opts)  # noqa: E731
                     if mode == "ray" and blender is not None:
                         # Ours, Blender's bake and our whole bake stage alternate, so that all see the
-                        # same machine. The stage is what a build runs (build.bake_asset_maps): the
+                        # same machine. The stage is what a build runs (bake.maps.bake_asset_maps): the
                         # loaded hi-poly put in spatial order, its corner normals, the HiPolyScene
                         # built, bake_maps, the scene closed; same map, resolution, samples and cage.
                         stage_settings = dataclasses.replace(settings, map_resolution=res, maps=("normal_tangent",),
@@ -957,7 +957,7 @@ def main(argv=None) -> int:
                     sg = np.array(rs["pairs"])
                     sp4 = float(np.median(sg[:, 1] / sg[:, 0]))
                     rs["speedup"], rs["speedup_best"] = sp4, rb["s"] / rs["s"]
-                    table.add("3 ours", "bake stage as a build runs it (build.bake_asset_maps: ordering + hi normals + "
+                    table.add("3 ours", "bake stage as a build runs it (bake.maps.bake_asset_maps: ordering + hi normals + "
                               "scene build + bake_maps), alternating with Blender", label,
                               f"{rs['s']:.3f} s (median {rs['median_s']:.3f}; {rs['runs']}; in the pairs best "
                               f"{sg[:, 0].min():.3f}, median {np.median(sg[:, 0]):.3f})")

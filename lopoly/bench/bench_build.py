@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from lopoly.bench import ASSETS_IN
-from pipeline.run.build import run_asset
 from pipeline.config import discover_jobs, load_config
-from pipeline.simplify.decimate import DecimateOptions, simplify
 from pipeline.mesh.load import load_mesh
+from pipeline.run.build import run_asset
+from pipeline.simplify.decimate import DecimateOptions, simplify
 
 
 def bare_pymeshlab(positions: np.ndarray, faces: np.ndarray, target: int) -> int:

@@ -33,11 +33,11 @@ import numpy as np
 from lopoly.bench import ASSETS_IN
 from lopoly.bench.bench_embree import best_of
 from pipeline import constants as C
-from pipeline.run.build import environment_inputs
+from pipeline.compute.queries import HiPolyScene
 from pipeline.config import discover_jobs, load_config
 from pipeline.environment.cubemap import bake_cubemap, cube_to_latlong, prefilter_glossy, texel_directions
+from pipeline.environment.reflections import environment_inputs
 from pipeline.mesh.load import load_mesh
-from pipeline.compute.queries import HiPolyScene
 
 
 def main(argv=None) -> int:

@@ -85,8 +85,8 @@ def ours(run: Run, target: int, samples: int, noise: bool, log) -> None:
     """Our simplify on the loaded mesh (timed), and its error against the input file (measured twice
     when ``noise``: the metric's own scatter)."""
     from pipeline import constants as C
-    from pipeline.simplify.decimate import DecimateOptions, simplify
     from pipeline.mesh.load import load_mesh, peek_triangle_count
+    from pipeline.simplify.decimate import DecimateOptions, simplify
 
     limit = max(C.MAX_INPUT_TRIANGLES, peek_triangle_count(run.path) or 0)
     hi, _ = load_mesh(run.path, max_triangles=limit)

@@ -1,2 +1,2 @@
-"""Bake: normal and height maps from the hi-poly onto the lo-poly's UV layout (``maps``), over the
-exact UV rasteriser of ``texels``."""
+"""Bake: the hi-poly's bake scene and the normal and height maps baked from it onto the lo-poly's UV
+layout (``maps``: the ``hi_scene`` and ``bake`` stages), over the exact UV rasteriser of ``texels``."""

@@ -32,8 +32,8 @@ import numpy as np
 
 from .. import constants as C
 from ..compute import kernels
-from ..errors import BakeError
 from ..compute.parallel import even_bounds, run_ranges, start_beside
+from ..errors import BakeError
 from ..schema import ASSET
 from .texels import coverage_mask, rasterize_uv
 
@@ -47,7 +47,7 @@ class BakeOptions:
     # "ray": cage rays with closest-point fallback; "closest": closest point only
     mode: str = ASSET["bake_mode"].default
     # Object units: rays start this far out along the lo normal and reach 2x inward. Required in ray
-    # mode; no default: the setting is a fraction of the hi-poly's bbox diagonal (build.py converts it).
+    # mode; no default: the setting is a fraction of the hi-poly's bbox diagonal (bake_asset_maps converts it).
     cage_distance: float | None = None
     padding: int = ASSET["uv_padding"].default  # dilation rings beyond chart borders
     maps: tuple[str, ...] = ASSET["maps"].default  # which maps to produce
@@ -546,3 +546,29 @@ def tangent_object_consistency(tangent_map: np.ndarray, object_map: np.ndarray, 
     kernels.decode_angles(np.ascontiguousarray(tangent_map), np.ascontiguousarray(object_map),
                           samples.pixel, frame, samples.triangle, samples.bary, C.BAKE_MIN_VECTOR_LENGTH, angle)
     return {"mean_deg": float(angle.mean()), "p99_deg": float(np.percentile(angle, 99)), "max_deg": float(angle.max())}
+
+
+def bake_asset_maps(hi, surface, s, cores: int | None = None, hi_bake=None):
+    """Bake the maps the asset's settings ask for from the hi-poly mesh.
+
+    hi_bake: a bake.BakeHiPoly of ``hi`` (bake.prepare_hi_poly with s.crease_angle) to bake from,
+    shared with other consumers and left open; without it one is made here and closed: the
+    hi-poly's triangles put in spatial order (the same result as mesh.ordering.spatially_ordered: hits and
+    their normals close in memory for neighbouring texels), its Embree scene, its corner normals.
+    """
+    own = hi_bake is None
+    if own:
+        hi_bake = prepare_hi_poly(hi.positions, hi.faces, s.crease_angle, cores, cores)
+    try:
+        options = BakeOptions(
+            resolution=s.map_resolution,
+            samples_per_texel=s.samples_per_texel,
+            mode=s.bake_mode,
+            cage_distance=s.cage_distance * hi_bake.bbox_diagonal,
+            padding=s.uv_padding,
+            maps=s.maps,
+        )
+        return bake_maps(surface, hi_bake.scene, hi_bake.normals, options)
+    finally:
+        if own:
+            hi_bake.close()

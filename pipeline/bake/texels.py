@@ -30,8 +30,8 @@ import numpy as np
 
 from .. import constants as C
 from ..compute import kernels
-from ..errors import BakeError
 from ..compute.parallel import even_bounds, run_ranges
+from ..errors import BakeError
 
 
 @dataclass(frozen=True)
@@ -90,13 +90,13 @@ def image_to_uv(rowcol: np.ndarray, resolution: int) -> np.ndarray:
 
 def sample_offsets(samples_per_texel: int) -> np.ndarray:
     """(spp, 2) (row, col) offsets of the supersamples inside a texel, in texel units, by sample_index."""
-    n = _grid_side(samples_per_texel)
+    n = grid_side(samples_per_texel)
     sub = (np.arange(n) + 0.5) / n
     rr, cc = np.meshgrid(sub, sub, indexing="ij")
     return np.stack([rr.ravel(), cc.ravel()], axis=1)
 
 
-def _grid_side(spp: int) -> int:
+def grid_side(spp: int) -> int:
     if spp not in C.SAMPLES_PER_TEXEL_CHOICES:
         raise BakeError(f"samples_per_texel must be one of {C.SAMPLES_PER_TEXEL_CHOICES}, got {spp}")
     return int(round(np.sqrt(spp)))
@@ -113,7 +113,7 @@ def sample_space(uv: np.ndarray, samples_per_side: int) -> np.ndarray:
     return P
 
 
-def _edge_setup(P: np.ndarray):
+def edge_setup(P: np.ndarray):
     """Edge functions of triangles P (m,3,2) in sample space (x = column, y = row, y down).
 
     Edge k runs from corner k+1 to corner k+2 (opposite corner k).  Each is
@@ -177,12 +177,12 @@ def rasterize_uv(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int
     res = int(resolution)
     if res < 1:
         raise BakeError(f"resolution must be >= 1, got {resolution}")
-    n = _grid_side(int(samples_per_texel))
+    n = grid_side(int(samples_per_texel))
     N = res * n
     usable = (np.abs(uv) <= C.UV_MAX_ABS).all(axis=(1, 2))  # False for NaN too
     uv = np.where(usable[:, None, None], uv, 0.0)
     P = sample_space(uv, N)
-    A, B, Cc, incl, valid = _edge_setup(P)
+    A, B, Cc, incl, valid = edge_setup(P)
     valid &= usable
 
     ids = np.flatnonzero(valid)

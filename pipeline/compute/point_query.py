@@ -120,7 +120,7 @@ def closest_triangles(lib, scene_handle: int, pos: np.ndarray, faces: np.ndarray
                       threads: int = 1) -> np.ndarray:
     """The triangle nearest each point, (k,) int32 (-1 where none: an empty scene).
 
-    lib: the loaded libembree4 (queries._EmbreeC.lib()); scene_handle: the committed RTCScene
+    lib: the loaded libembree4 (queries.EmbreeC.lib()); scene_handle: the committed RTCScene
     holding exactly ``faces`` of ``pos`` (float32 copies) as its only geometry; pos (n,3) float64
     and faces (m,3) uint32: the same geometry, C-contiguous, alive for the call; points (k,3)
     float64 finite, same frame. The distances are compared in float64 (the exact closest point

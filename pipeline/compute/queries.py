@@ -31,8 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import constants as C
-from . import kernels
 from ..errors import BakeError
+from . import kernels
 from .parallel import even_bounds, guided_chunks, run_queue, run_ranges
 
 
@@ -165,7 +165,7 @@ def _make_p2_mesh(pos64: np.ndarray, faces_u32: np.ndarray):
     return pyembree2.triangle_mesh(np.ascontiguousarray(pos64, dtype=np.float32), np.ascontiguousarray(faces_u32))
 
 
-def _closest_local(p2_mesh, pos64, faces_u32, points_c, out=None):
+def closest_local(p2_mesh, pos64, faces_u32, points_c, out=None):
     """Closest points in this process: pyembree2 picks the triangle (float32), a compiled exact
     closest point refines it (float64).
 
@@ -202,7 +202,7 @@ def _closest_local(p2_mesh, pos64, faces_u32, points_c, out=None):
 
 
 def _closest_near(pos64, faces_u32, points_c, threads: int = 1, boxes=None):
-    """``_closest_local`` for a few points on a big mesh: pyembree2 builds its BVH (per call) over
+    """``closest_local`` for a few points on a big mesh: pyembree2 builds its BVH (per call) over
     only the triangles within ``reach`` of some query point (a grid of the points' cells, compiled
     pass over the triangles' boxes), and a point whose closest triangle there lies within
     ``reach`` has its answer: every triangle nearer than ``reach`` is in that set. The others go
@@ -241,7 +241,7 @@ def _closest_near(pos64, faces_u32, points_c, threads: int = 1, boxes=None):
             # triangles and barycentrics
             pos_sub, faces_sub = ((pos64, faces_u32) if whole else
                                   kernels.compact_vertices(pos64, np.ascontiguousarray(faces_u32[subset])))
-            tri, bary, point, dist = _closest_local(_make_p2_mesh(pos_sub, faces_sub), pos_sub, faces_sub, pts)
+            tri, bary, point, dist = closest_local(_make_p2_mesh(pos_sub, faces_sub), pos_sub, faces_sub, pts)
             done = np.ones(todo.size, bool) if whole else dist <= reach
             sel = todo[done]
             tri_o[sel] = np.where(tri[done] >= 0, subset[np.maximum(tri[done], 0)], -1)
@@ -272,7 +272,7 @@ def _worker_main(argv: list[str]) -> None:
             full = cmd[0] == "job"  # "job": triangle, bary, point, distance; "job-tb": triangle, bary
             pts = _map(points_path, np.float64, (k, 3), mode="r")
             maps = _result_maps(results_path, k, full)
-            _closest_local(mesh, pos, faces, pts[a:b], out=tuple(m[a:b] for m in maps) + ((None, None) if not full else ()))
+            closest_local(mesh, pos, faces, pts[a:b], out=tuple(m[a:b] for m in maps) + ((None, None) if not full else ()))
             for m in maps:
                 m.flush()
             del pts, maps
@@ -390,7 +390,7 @@ class _ClosestPool:
 # traces that scene as its own. The handle is read from the EmbreeScene object's memory (a Cython
 # object: head, scene pointer, is_committed, device object) only after that layout is confirmed
 # on the live object: the public is_committed field at its offset, the device object at its own,
-# and Embree naming that device as the scene's. Anything else found, and ``_EmbreeC.attach``
+# and Embree naming that device as the scene's. Anything else found, and ``EmbreeC.attach``
 # declines (returns None): the caller builds the mesh through TriangleMesh.
 _RTC_GEOMETRY_TYPE_TRIANGLE = 0
 _RTC_BUFFER_TYPE_INDEX, _RTC_BUFFER_TYPE_VERTEX = 0, 1
@@ -398,7 +398,7 @@ _RTC_FORMAT_UINT3, _RTC_FORMAT_FLOAT3 = 0x5003, 0x9003
 _RTC_BUILD_QUALITY = {"low": 0, "medium": 1, "high": 2}
 
 
-class _EmbreeC:
+class EmbreeC:
     """The Embree 4 C functions the scene build needs, from embreex's own libembree4."""
 
     _lib = None
@@ -449,7 +449,7 @@ class _EmbreeC:
 
         import embreex.rtcore as rtc
 
-        lib = _EmbreeC.lib()
+        lib = EmbreeC.lib()
         ptr = ctypes.sizeof(ctypes.c_void_p)
         if lib is None or ptr != 8 or type(scene).__basicsize__ != 40 or rtc.EmbreeDevice.__basicsize__ != 24:
             return None
@@ -479,10 +479,10 @@ class _EmbreeC:
         scene's BVH build quality. True when attached; None when declined (nothing attached)."""
         import ctypes
 
-        handles = _EmbreeC.scene_handles(scene)
+        handles = EmbreeC.scene_handles(scene)
         if handles is None or scene.is_committed:
             return None
-        lib, (handle, device) = _EmbreeC.lib(), handles
+        lib, (handle, device) = EmbreeC.lib(), handles
         n, m = pos32.shape[0], faces_u32.shape[0]
         geom = lib.rtcNewGeometry(device, _RTC_GEOMETRY_TYPE_TRIANGLE)
         if not geom:
@@ -512,11 +512,11 @@ class _EmbreeC:
     def commit(scene) -> bool:
         """Commit (build the BVH of) an embreex EmbreeScene through Embree's API, the GIL
         released meanwhile; False (nothing done) if its handle cannot be read."""
-        handles = _EmbreeC.scene_handles(scene)
+        handles = EmbreeC.scene_handles(scene)
         if handles is None:
             return False
         if not scene.is_committed:
-            _EmbreeC.lib().rtcCommitScene(handles[0])
+            EmbreeC.lib().rtcCommitScene(handles[0])
             scene.is_committed = 1
         return True
 
@@ -550,7 +550,7 @@ class HiPolyScene:
     at some cost in ray rate (the default).
     persistent_rays: build embreex's scene once for many ``cast`` and ``closest`` calls (the
     bake, the cube map, the decimation error), its geometry handed to Embree as numpy copies
-    (``_EmbreeC``; embreex's own TriangleMesh copy if that is declined, and then closest points
+    (``EmbreeC``; embreex's own TriangleMesh copy if that is declined, and then closest points
     go through pyembree2) and its BVH built here. With False every call builds its own BVH
     through pyembree2 instead (a slower ray rate than embreex's, on one thread); ``cast_cage``
     needs the persistent scene.
@@ -600,16 +600,16 @@ class HiPolyScene:
             # robust: Embree avoids the optimisations that let rays slip through the
             # shared edge of two triangles (pinholes in a height map).
             self._scene = ers.EmbreeScene(robust=robust)
-            if _EmbreeC.attach(self._scene, pos32, self._faces) is None:  # embreex's own (slow) copy
+            if EmbreeC.attach(self._scene, pos32, self._faces) is None:  # embreex's own (slow) copy
                 import embreex.mesh_construction as emc
 
                 self._mesh = emc.TriangleMesh(self._scene, pos32, self._faces.astype(np.int32))
             # Commit (build the BVH) now, so concurrent casts never race on it: through Embree's
             # API with the GIL released (other threads run meanwhile), else by embreex's first run.
-            if not _EmbreeC.commit(self._scene):
+            if not EmbreeC.commit(self._scene):
                 self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32), query="INTERSECT", output=1)
         self._pos32 = pos32
-        handles = _EmbreeC.scene_handles(self._scene) if self._scene is not None else None
+        handles = EmbreeC.scene_handles(self._scene) if self._scene is not None else None
         self._handle = None if handles is None else handles[0]  # closest points on this BVH (point_query)
         self._p2 = None
         self._boxes = None
@@ -759,7 +759,7 @@ class HiPolyScene:
             if k and k <= C.CLOSEST_NEAR_MAX_POINTS and self.n_triangles >= C.CLOSEST_NEAR_MIN_TRIANGLES:
                 res = _closest_near(self._pos, self._faces, pc, self.threads, self._near_boxes)
             else:
-                res = _closest_local(self._p2_mesh, self._pos, self._faces, pc) if k else (
+                res = closest_local(self._p2_mesh, self._pos, self._faces, pc) if k else (
                     np.zeros(0, np.int32), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0))
         tri, bary, point, dist = res
         point = point / self.scale + self.origin
@@ -772,11 +772,11 @@ class HiPolyScene:
         return ClosestHits(valid, tri, bary, point, dist)
 
     def _closest_on_bvh(self, pc: np.ndarray):
-        """_closest_local's answer (triangle, bary, point, distance; scene frame) from the scene's
+        """closest_local's answer (triangle, bary, point, distance; scene frame) from the scene's
         own BVH (point_query.closest_triangles), refined by the same float64 closest point."""
         from .point_query import closest_triangles
 
-        tri = closest_triangles(_EmbreeC.lib(), self._handle, self._pos, self._faces, pc, self.threads).astype(np.int64)
+        tri = closest_triangles(EmbreeC.lib(), self._handle, self._pos, self._faces, pc, self.threads).astype(np.int64)
         k = pc.shape[0]
         bad = tri < 0
         tri[bad] = 0

@@ -1,2 +1,2 @@
-"""Environment: where the scene stands around an asset (``placement``) and its reflection cube map
-(``cubemap``)."""
+"""Environment: the ``cubemap`` stage (``reflections``): where the scene stands around an asset
+(``placement``) and its reflection cube map (``cubemap``)."""

@@ -60,7 +60,7 @@ cumulative distribution. That the validator names its exponent "Blinn-Phong" is 
 mapping; the lobe here is the Phong lobe around the reflection vector r, which is what the
 shader looks up.
 
-Files (written by pipeline/run/build.py): level 0 as ``<asset>_env_<face>.exr``, level L >= 1
+Files (written by pipeline/environment/reflections.py): level 0 as ``<asset>_env_<face>.exr``, level L >= 1
 as ``<asset>_env_mip<L>_<face>.exr`` (one float EXR per face and level), and the latlong
 ``<asset>_env_latlong.exr`` (height 2N, width 4N) for the USD DomeLight.
 """

@@ -754,3 +754,9 @@ def validate_usd(path: Path, *, contract: bool = True) -> list[str]:
     if contract:
         messages.extend(contract_problems(path))
     return messages
+
+
+def recentre(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Split float64 points into (centre, points - centre): float32 export then keeps full precision."""
+    centre = 0.5 * (points.min(axis=0) + points.max(axis=0))
+    return centre, points - centre

@@ -9,6 +9,7 @@ import numpy as np
 
 from .. import constants as C
 from ..errors import InputError
+from ..schema import ASSET
 from . import Mesh
 from .hygiene import HygieneReport, clean_mesh
 
@@ -126,7 +127,8 @@ def check_memory(name: str, n_triangles: int, available: int | None = None) -> N
                          f"{available / 2**30:.1f} GiB of memory is available")
 
 
-def load_mesh(path: Path, up_axis: str = "Y", max_triangles: int = C.MAX_INPUT_TRIANGLES) -> tuple[Mesh, HygieneReport]:
+def load_mesh(path: Path, up_axis: str = ASSET["up_axis"].default,
+              max_triangles: int = ASSET["max_input_triangles"].default) -> tuple[Mesh, HygieneReport]:
     """Read, convert to Y up, validate and clean one input file (refusing more than max_triangles,
     and inputs whose memory estimate exceeds the available memory: from the header's count
     before reading when the format has one, else after reading)."""

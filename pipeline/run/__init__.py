@@ -1,2 +1,3 @@
-"""Run the stages: one asset (``build``), many (``batch``, ``worker``), with progress (``progress``,
-``stage_progress``, ``events``) and the kernel warm-up (``warmup``). Nothing else imports it."""
+"""Run the stages: the stage table of one asset (``stages``) and its run (``build``), many assets
+(``batch``, ``worker``), with progress (``progress``, ``stage_progress``, ``events``) and the kernel
+warm-up (``warmup``). Nothing else in pipeline imports it."""

@@ -24,11 +24,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from ..compute.allocator import keep_freed_memory
-from ..export.fileutil import current_umask
 from .. import __version__
-from .build import STAGING_DIR, run_asset
+from ..compute.allocator import keep_freed_memory
 from ..config import AssetJob
+from ..export.fileutil import current_umask
+from .build import STAGING_DIR, run_asset
 
 MANIFEST = "manifest.json"
 # Manifest statuses of an asset whose output folder is complete ("warning": built, but its own
@@ -288,10 +288,10 @@ def _run_on_dask(pending, out_root, options, scheduler, notify, finish) -> None:
 # (trimesh, pxr, numba and its first compiled call, pymeshlab each take a noticeable part of a
 # small asset's build in a fresh interpreter; lopoly/bench/bench_startup.py). The libraries
 # that our modules import inside their functions are listed too.
-_WORKER_MODULES = ("pipeline.mesh.load", "pipeline.simplify.decimate", "pipeline.surface.normals",
+WORKER_MODULES = ("pipeline.mesh.load", "pipeline.simplify.decimate", "pipeline.surface.normals",
                    "pipeline.surface.uv", "pipeline.surface.tangents", "pipeline.bake.texels", "pipeline.compute.queries",
-                   "pipeline.bake.maps", "pipeline.export.images", "pipeline.export.usd", "pipeline.environment.cubemap",
-                   "pipeline.environment.placement",
+                   "pipeline.bake.maps", "pipeline.export.images", "pipeline.export.textures", "pipeline.export.usd",
+                   "pipeline.environment.cubemap", "pipeline.environment.placement", "pipeline.environment.reflections",
                    "trimesh", "pymeshlab", "manifold3d", "xatlas", "OpenImageIO", "scipy.sparse.csgraph", "scipy.spatial")
 
 
@@ -312,7 +312,7 @@ def preload_worker_modules() -> list[str]:
     import importlib
 
     failed = []
-    for name in _WORKER_MODULES:
+    for name in WORKER_MODULES:
         try:
             importlib.import_module(name)
         except Exception:  # not fatal here: the worker that needs it reports its asset's stage and cause

@@ -14,10 +14,10 @@ from rich.table import Table
 from rich.text import Text
 
 from .. import constants as C
+from .stages import STAGES as ASSET_STAGES
 
 # Stage order of one asset, for the per-asset progress bar.
-STAGES = ("load", "hi_scene", "decimate", "decimate_metrics", "normals", "uv", "tangents", "bake", "images", "cubemap", "usd",
-          "publish")
+STAGES = tuple(stage.name for stage in ASSET_STAGES)
 _STAGE_BAR_WIDTH = 12  # characters of the bar drawn for a stage that reports its fraction
 
 

@@ -27,7 +27,7 @@ import numpy as np
 from .. import constants as C
 
 # (asset name, mesh, settings table lines); the meshes are made by _meshes()
-_WARMUP_ASSETS = {
+WARMUP_ASSETS = {
     # closed hi-poly above CLOSEST_NEAR_MIN_TRIANGLES: rays, block boxes, every map; reflective, so
     # the cubemap stage traces its scene (HiPolyScene.rays)
     "sphere_ray": ("bumpy_sphere", 'bake_mode = "ray"\nsamples_per_texel = 1\nmap_resolution = 128\n'
@@ -90,8 +90,8 @@ def warm_up(work_dir: Path | None = None, jobs: int = 1) -> dict:
     """Build the warm-up assets (in ``work_dir``, default a temporary folder that is removed);
     return {"seconds": wall time, "assets": {name: status}}. Raises RuntimeError naming the
     assets that failed: a warm-up that did not build has not compiled what it should."""
-    from .batch import BatchOptions, run_batch
     from ..config import discover_jobs, load_config
+    from .batch import BatchOptions, run_batch
 
     with tempfile.TemporaryDirectory(prefix="lopoly-warmup-") as tmp:
         root = Path(work_dir) if work_dir is not None else Path(tmp)
@@ -100,14 +100,14 @@ def warm_up(work_dir: Path | None = None, jobs: int = 1) -> dict:
         paths = _meshes(src)
         config = ['[defaults]', 'target_triangles = 400',
                   'maps = ["normal_tangent", "normal_object", "height"]']
-        for name, (mesh, table) in _WARMUP_ASSETS.items():
+        for name, (mesh, table) in WARMUP_ASSETS.items():
             config += [f"[assets.{name}]", f'file = "{paths[mesh].name}"', table]
         (src / "assets.toml").write_text("\n".join(config) + "\n")
         t0 = time.perf_counter()
-        jobs_list = [j for j in discover_jobs(src, load_config(src / "assets.toml"), None) if j.name in _WARMUP_ASSETS]
+        jobs_list = [j for j in discover_jobs(src, load_config(src / "assets.toml"), None) if j.name in WARMUP_ASSETS]
         manifest = run_batch(jobs_list, root / "out", BatchOptions(jobs=jobs, force=True))
         seconds = time.perf_counter() - t0
-    status = {name: manifest["assets"][name]["status"] for name in _WARMUP_ASSETS}
+    status = {name: manifest["assets"][name]["status"] for name in WARMUP_ASSETS}
     failed = [f"{n}: {manifest['assets'][n].get('error', {}).get('message')}" for n, s in status.items() if s != "ok"]
     if failed:
         raise RuntimeError("warm-up build failed: " + "; ".join(failed))

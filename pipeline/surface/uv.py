@@ -13,8 +13,8 @@ import numpy as np
 
 from .. import constants as C
 from ..errors import GeometryError
-from ..schema import ASSET
 from ..mesh.weld import weld_corners
+from ..schema import ASSET
 
 
 # Bbox diagonal of the copy of the mesh handed to xatlas (see unwrap), so UVs do not depend on units.

@@ -1,0 +1,53 @@
+"""The ``images`` stage: the baked maps written beside the asset's USD, and the bake's metrics."""
+from __future__ import annotations
+
+import concurrent.futures as cf
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..bake.maps import tangent_object_consistency
+from .images import read_image, write_image
+
+
+def write_maps(folder: Path, name: str, baked, surface, s, threads: int | None = None) -> tuple[dict, dict]:
+    """Write the baked maps beside the USD; return (MaterialSpec texture fields, bake metrics).
+
+    The files are encoded on ``threads`` threads at once (OpenImageIO releases the GIL while
+    it compresses, so the encodes overlap). The
+    tangent/object consistency figure is computed from the files as written (16-bit
+    quantised), which is what an engine will decode.
+    """
+    textures: dict = {}
+    metrics = dict(baked.stats)
+    files: list[tuple[str, np.ndarray, int]] = []  # (file name, pixels, bits)
+    if baked.normal_tangent is not None:
+        textures["normal_map"] = f"{name}_normal.png"
+        textures["normal_map_bits"] = 16
+        files.append((textures["normal_map"], baked.normal_tangent, 16))
+    if baked.normal_object is not None:
+        textures["object_normal_map"] = f"{name}_normal_object.png"
+        files.append((textures["object_normal_map"], baked.normal_object, 16))
+    if baked.height is not None:
+        h_min, h_max = metrics["height_min"], metrics["height_max"]
+        span = h_max - h_min
+        normalised = np.clip((baked.height - h_min) / span, 0.0, 1.0) if span > 0 else np.zeros_like(baked.height)
+        files.append((f"{name}_height.exr", baked.height.astype(np.float32), 32))
+        textures["height_map"] = f"{name}_height.png"
+        textures["height_scale"] = float(span)
+        textures["height_bias"] = float(h_min)
+        files.append((textures["height_map"], normalised, 16))
+    if s.bake_mode == "ray":
+        files.append((f"{name}_bake_miss.png", baked.miss.astype(np.float64), 8))
+    with cf.ThreadPoolExecutor(max_workers=max(1, int(threads or os.cpu_count() or 1))) as pool:
+        for f in [pool.submit(write_image, folder / file, pixels, bits=bits) for file, pixels, bits in files]:
+            f.result()
+    if baked.normal_tangent is not None and baked.normal_object is not None:
+        metrics["tangent_vs_object"] = tangent_object_consistency(
+            read_image(folder / textures["normal_map"]),
+            read_image(folder / textures["object_normal_map"]),
+            surface,
+            s.map_resolution,
+        )
+    return textures, metrics

@@ -1,0 +1,285 @@
+"""The stages of one asset's build, in order: ``STAGES``.
+
+A stage is a name (the manifest's timing key, and the stage an error names), a condition (when
+it runs, over the job's settings) and a step: one call of its package's entry function, with the
+options that entry function takes made from the asset's settings. A step reads the asset's state
+(``AssetState``: the job, where it builds, what the stages before it made) and returns what it
+adds to it, as fields of ``AssetState``; a stage's ``record`` returns the keys it adds to the
+asset's manifest entry. pipeline/run/build.py runs the stages: it times, names and error-wraps
+each one once.
+
+Each step imports the modules only it needs when it runs (numba for the bake, pxr for usd), so
+they are timed as part of that stage and an asset's first stage starts without them.
+"""
+from __future__ import annotations
+
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable
+
+from ..errors import ConfigError
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from ..bake.maps import BakedMaps, BakeHiPoly, LoPolySurface
+    from ..config import AssetJob, AssetSettings
+    from ..mesh import Mesh
+    from ..mesh.hygiene import HygieneReport
+    from ..simplify.decimate import DecimateOptions, DecimationReport, Reference, Simplified
+    from ..surface.normals import CornerNormals
+    from ..surface.uv import UVLayout
+
+
+@dataclass(frozen=True)
+class AssetState:
+    """One asset's build so far: the job, where it builds, and what each stage made (None until then).
+
+    staging: the asset's staging folder (``folder()`` creates it for the first stage that writes);
+    stack: closes what stages share (the hi-poly's bake scene) when the asset is done.
+    """
+
+    job: AssetJob
+    out_root: Path
+    staging: Path
+    cores: int | None
+    stack: ExitStack
+    hi: Mesh | None = None  # load: the input, cleaned, Y up
+    hygiene: HygieneReport | None = None
+    hi_bake: BakeHiPoly | None = None  # hi_scene: the hi-poly's bake scene, shared with the stages after it
+    reference: Reference | None = None  # hi_scene: that scene as the decimation's measure
+    simplified: Simplified | None = None  # decimate or load_low_poly
+    decimation: DecimationReport | None = None  # decimate_metrics
+    normals: CornerNormals | None = None
+    layout: UVLayout | None = None
+    tangents: np.ndarray | None = None
+    surface: LoPolySurface | None = None  # bake: what the lo-poly's texels sample
+    baked: BakedMaps | None = None
+    textures: dict = field(default_factory=dict)  # images: MaterialSpec texture fields
+    bake_metrics: dict | None = None
+    environment_map: str | None = None  # cubemap: the latlong file for MaterialSpec, or None
+    environment: dict | None = None  # cubemap: the manifest's "environment" entry
+    scene: dict | None = None  # cubemap: the manifest's "scene" entry
+
+    @property
+    def settings(self) -> AssetSettings:
+        return self.job.settings
+
+    @property
+    def lo(self) -> Mesh:
+        """The lo-poly (decimated or hand-made)."""
+        return self.simplified.mesh
+
+    def folder(self) -> Path:
+        """The staging folder, created on first use."""
+        self.staging.mkdir(parents=True, exist_ok=True)
+        return self.staging
+
+
+def always(state: AssetState) -> bool:
+    return True
+
+
+def bakes_maps(state: AssetState) -> bool:
+    """The settings ask for maps: the hi-poly's bake scene, the bake and its files."""
+    return bool(state.settings.maps)
+
+
+def decimates(state: AssetState) -> bool:
+    """No hand-made lo-poly: the hi-poly is decimated."""
+    return state.job.low_poly_path() is None
+
+
+def no_record(state: AssetState) -> dict:
+    return {}
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One step of an asset's build (see the module comment)."""
+
+    name: str
+    step: Callable[[AssetState], dict]
+    when: Callable[[AssetState], bool] = always
+    record: Callable[[AssetState], dict] = no_record
+
+
+def refused(state: AssetState) -> dict:
+    """A job discover_jobs refused (pipeline/config.py): nothing is read or written."""
+    raise ConfigError(state.job.error)
+
+
+def load(state: AssetState) -> dict:
+    from ..mesh.load import load_mesh
+
+    s = state.settings
+    hi, hygiene = load_mesh(state.job.input_path, s.up_axis, s.max_input_triangles)
+    return {"hi": hi, "hygiene": hygiene}
+
+
+def hi_scene(state: AssetState) -> dict:
+    """The bake's hi-poly scene, built once: the decimation measures on it, the bake bakes from
+    it, the cube map shadows with it. Its triangles are in the scene's order: the same surface,
+    the scene's triangle ids."""
+    from ..bake.maps import prepare_hi_poly  # numba: imported by the stage that needs it
+    from ..mesh import Mesh
+    from ..simplify.decimate import Reference
+
+    hi = state.hi
+    hi_bake = state.stack.enter_context(
+        prepare_hi_poly(hi.positions, hi.faces, state.settings.crease_angle, state.cores, state.cores))
+    return {"hi_bake": hi_bake, "reference": Reference(Mesh(hi_bake.positions, hi_bake.faces), hi_bake.scene)}
+
+
+def decimate_options(state: AssetState) -> DecimateOptions:
+    """The settings' target; a hand-made lo-poly's topology is the artist's choice (not kept watertight)."""
+    from ..simplify.decimate import DecimateOptions
+
+    s = state.settings
+    return DecimateOptions(s.target_triangles, s.target_ratio, s.max_error, keep_watertight=decimates(state))
+
+
+def decimate(state: AssetState) -> dict:
+    from ..simplify.decimate import simplify
+
+    return {"simplified": simplify(state.hi, decimate_options(state), state.hygiene.watertight, state.reference)}
+
+
+def load_low_poly(state: AssetState) -> dict:
+    """A hand-made lo-poly: read and cleaned like the input, measured like a decimation."""
+    from ..mesh.load import load_mesh
+    from ..simplify.decimate import Simplified
+
+    s = state.settings
+    mesh = load_mesh(state.job.low_poly_path(), s.up_axis, s.max_input_triangles)[0]
+    return {"simplified": Simplified(mesh, 0, None, method="hand_made")}
+
+
+def decimate_metrics(state: AssetState) -> dict:
+    from ..simplify.decimate import measure
+
+    ref, watertight = state.reference, state.hygiene.watertight
+    if ref is None:
+        return {"decimation": measure(state.hi, state.simplified, watertight, decimate_options(state))}
+    return {"decimation": measure(ref.mesh, state.simplified, watertight, decimate_options(state), ref.scene)}
+
+
+def normals(state: AssetState) -> dict:
+    from ..surface.normals import NormalsOptions, corner_normals
+
+    return {"normals": corner_normals(state.lo, NormalsOptions(state.settings.crease_angle))}
+
+
+def uv(state: AssetState) -> dict:
+    from ..surface.uv import UVOptions, unwrap
+
+    lo, n, s = state.lo, state.normals, state.settings
+    return {"layout": unwrap(lo.positions, lo.faces, n.normals, UVOptions(s.map_resolution, s.uv_padding), n.face_region)}
+
+
+def tangents(state: AssetState) -> dict:
+    from ..surface.tangents import mikktspace_tangents
+
+    lo = state.lo
+    return {"tangents": mikktspace_tangents(lo.positions[lo.faces], state.normals.normals, state.layout.corner_uvs)}
+
+
+def bake(state: AssetState) -> dict:
+    from ..bake.maps import LoPolySurface, bake_asset_maps  # numba: imported by the stage that needs it
+
+    lo = state.lo
+    surface = LoPolySurface(lo.positions[lo.faces], state.normals.normals, state.layout.corner_uvs, state.tangents)
+    return {"surface": surface, "baked": bake_asset_maps(state.hi, surface, state.settings, state.cores, state.hi_bake)}
+
+
+def images(state: AssetState) -> dict:
+    from ..export.textures import write_maps
+
+    textures, metrics = write_maps(state.folder(), state.job.name, state.baked, state.surface, state.settings,
+                                   state.cores)
+    return {"textures": textures, "bake_metrics": metrics}
+
+
+def cubemap(state: AssetState) -> dict:
+    """Always runs: the cube map itself is baked only where the material and the scene ask for it
+    (environment.reflections.bake_asset_environment decides, and the manifest says why)."""
+    from ..environment.reflections import bake_asset_environment
+
+    shared = None if state.hi_bake is None else state.hi_bake.scene
+    env_map, environment, scene = bake_asset_environment(state.folder(), state.job.name, state.hi, state.settings,
+                                                         shared)
+    return {"environment_map": env_map, "environment": environment, "scene": scene}
+
+
+def material_fields(state: AssetState) -> dict:
+    """MaterialSpec's fields: the settings' Phong material, the baked textures, the environment map."""
+    m = state.settings.material
+    fields = dict(diffuse=m.diffuse, specular=m.specular, shininess=m.shininess, reflectivity=m.reflectivity)
+    fields.update(state.textures)
+    if state.environment_map is not None:
+        fields["environment_map"] = state.environment_map
+    return fields
+
+
+def usd(state: AssetState) -> dict:
+    from ..export.usd import MaterialSpec, UsdMeshData, recentre, write_asset_usd  # pxr: imported by the stage that needs it
+
+    name, lo = state.job.name, state.lo
+    centre, points = recentre(lo.positions)
+    write_asset_usd(
+        state.folder() / f"{name}.usd",
+        name,
+        UsdMeshData(points, lo.faces, state.normals.normals, state.layout.corner_uvs, state.tangents,
+                    translate=tuple(centre)),
+        MaterialSpec(**material_fields(state)),
+        meters_per_unit=state.settings.meters_per_unit,
+        source_name=Path(state.job.input_path).stem,
+    )
+    return {}
+
+
+def publish(state: AssetState) -> dict:
+    """The complete staging folder replaces OUT/<asset>/ (the previous good build until then)."""
+    from ..export.fileutil import replace_dir_atomically
+
+    replace_dir_atomically(state.staging, state.out_root / state.job.name)
+    return {}
+
+
+STAGES: tuple[Stage, ...] = (
+    Stage("config", refused, when=lambda state: state.job.error is not None),
+    Stage("load", load, record=lambda state: {"hygiene": state.hygiene.as_dict()}),
+    Stage("hi_scene", hi_scene, when=bakes_maps),
+    Stage("decimate", decimate, when=decimates),
+    Stage("load_low_poly", load_low_poly, when=lambda state: not decimates(state)),
+    Stage("decimate_metrics", decimate_metrics),
+    Stage("normals", normals),
+    Stage("uv", uv),
+    Stage("tangents", tangents),
+    Stage("bake", bake, when=bakes_maps),
+    Stage("images", images, when=bakes_maps, record=lambda state: {"bake": state.bake_metrics}),
+    Stage("cubemap", cubemap, record=lambda state: {"environment": state.environment, "scene": state.scene}),
+    Stage("usd", usd),
+    Stage("publish", publish),
+)
+
+
+def built_record(state: AssetState) -> dict:
+    """The manifest keys of a built asset: status ("warning" when its own metrics show it broken:
+    decimate.DecimationReport.warnings), output, triangles and metrics."""
+    dec, simplified, lo = state.decimation, state.simplified, state.lo
+    warnings = dec.warnings()
+    name = state.job.name
+    return dict(
+        status="warning" if warnings else "ok",
+        warnings=warnings,
+        output=f"{name}/{name}.usd",
+        triangles={"input": state.hi.n_triangles, "output": lo.n_triangles},
+        metrics={
+            "decimation": {**dec.as_dict(), "cascade_triangles": simplified.cascade, "decimator": simplified.method},
+            "hard_edges": int(state.normals.hard_edges.shape[0]),
+            "uv_charts": state.layout.n_charts,
+            "uv_utilization": state.layout.utilization,
+        },
+    )
