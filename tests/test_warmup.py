@@ -1,14 +1,14 @@
-"""The numba warm-up (pipeline/warmup.py): its generated assets build, and between them they take
+"""The numba warm-up (pipeline/run/warmup.py): its generated assets build, and between them they take
 every path of the bake whose kernels a real build may call."""
 import json
 
 from pipeline import constants as C
-from pipeline import warmup
+from pipeline.run import warmup
 
 
 def test_warm_up_builds_assets_that_reach_every_bake_path(tmp_path):
     result = warmup.warm_up(tmp_path, jobs=1)
-    assert set(result["assets"]) == set(warmup._WARMUP_ASSETS)
+    assert set(result["assets"]) == set(warmup.WARMUP_ASSETS)
     assert all(status == "ok" for status in result["assets"].values())
     m = json.loads((tmp_path / "out" / "manifest.json").read_text())["assets"]
     settings = {n: e["settings"] for n, e in m.items()}
