@@ -1,8 +1,10 @@
 """Read one built asset back from OUT as an engine would: the USD, its textures, its scene.
 
 Everything comes from files — ``OUT/manifest.json`` (settings, scene, environment record),
-``OUT/<asset>/<asset>.usd`` (through ``pipeline.usd.read_asset_usd``), the textures it
-references, the cube-map faces beside it — and from the hi-poly input the manifest names
+``OUT/<asset>/<asset>.usd`` (material and textures through ``pipeline.usd.read_asset_usd``, the
+geometry as engines compose and draw it through ``validator.composed.read_composed``: visible
+render-purpose meshes under the default prim, holes dropped, winding, full local-to-world transform
+and stage metrics back into the hi-poly's frame), the textures it references, the cube-map faces beside it — and from the hi-poly input the manifest names
 (``pipeline.mesh.load_mesh`` with the asset's up axis). Nothing is taken from the pipeline's
 in-memory objects.
 
@@ -25,9 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.schema import LIGHT, MATERIAL
+from pipeline.schema import ASSET, LIGHT, MATERIAL
 
 from . import geometry as G
+from .composed import read_composed
 from .scene import Light, Material, RenderMesh, read_image
 
 CUBE_FACES = ("px", "nx", "py", "ny", "pz", "nz")  # OpenGL order +X -X +Y -Y +Z -Z
@@ -86,8 +89,9 @@ class AssetInputs:
     hi_path: Path | None = None
     hi_path_note: str = ""
     notes: list[str] = field(default_factory=list)
+    stage: dict = field(default_factory=dict)  # validator.composed.stage_facts (+ drawn, notes)
 
-    # ---- geometry of the lo-poly as authored (asset space = points + translate)
+    # ---- the lo-poly as engines draw it, in the hi-poly's frame (points + translate; validator/composed.py)
     @property
     def points(self) -> np.ndarray:
         return np.asarray(self.usd["points"], np.float64) + np.asarray(self.usd.get("translate", (0, 0, 0)))
@@ -110,6 +114,21 @@ class AssetInputs:
 
 
 # --------------------------------------------------------------------------- loading
+
+
+def _built_meters_per_unit(settings: dict) -> float:
+    """The metersPerUnit the build authored: settings.meters_per_unit (pipeline/usd.py writes it)."""
+    v = settings.get("meters_per_unit", ASSET["meters_per_unit"].default)
+    return float(v) if isinstance(v, (int, float)) and v > 0 else float(ASSET["meters_per_unit"].default)
+
+
+def _st_primvar(usd: dict) -> str:
+    """The uv primvar the bound material's UsdPrimvarReader reads (what an engine samples maps
+    with), "st" when no texture names one."""
+    for info in (usd.get("textures") or {}).values():
+        if isinstance(info.get("st_primvar"), str) and info["st_primvar"]:
+            return info["st_primvar"]
+    return "st"
 
 
 def resolve_input(entry_input: str, out_dir: Path, absolute: str | None = None,
@@ -293,9 +312,16 @@ def load_asset(out_dir: Path, name: str, entry: dict) -> AssetInputs:
         return inputs
     try:
         inputs.usd = read_asset_usd(usd_path)
-    except Exception as exc:  # ExportError, pxr errors: the asset is unreadable
-        inputs.usd_error = f"cannot read {rel}: {exc}"
+        geometry, inputs.stage = read_composed(usd_path, _built_meters_per_unit(inputs.settings),
+                                               _st_primvar(inputs.usd))
+    except Exception as exc:  # ExportError, pxr errors, a topology that does not fit: unreadable
+        inputs.usd, inputs.usd_error = None, f"cannot read {rel}: {exc}"
         return inputs
+    inputs.notes += inputs.stage.get("notes", [])
+    if geometry is None:
+        inputs.usd, inputs.usd_error = None, f"{rel}: {inputs.stage['error']}"
+        return inputs
+    inputs.usd.update(geometry)  # what engines draw, in the hi-poly's frame (validator/composed.py)
     # decoded on threads at once: OpenImageIO releases the GIL, so the decodes overlap
     import concurrent.futures as cf
 
@@ -360,9 +386,26 @@ def render_mesh(inputs: AssetInputs) -> tuple[RenderMesh, list[str]]:
             notes.append(f"{n} non-finite corner tangents replaced for rendering")
         if uvs is None:
             tangents = None
-    mesh = RenderMesh.from_corners(points, inputs.faces, normals, uvs, tangents,
+    faces = inputs.faces
+    if d.get("double_sided"):
+        faces, normals, uvs, tangents = double_sided_corners(faces, normals, uvs, tangents)
+        notes.append("doubleSided: back faces drawn as engines draw them (reversed, normals negated)")
+    mesh = RenderMesh.from_corners(points, faces, normals, uvs, tangents,
                                    translate=d.get("translate", (0.0, 0.0, 0.0)))
     return mesh, notes
+
+
+def double_sided_corners(faces, normals, uvs=None, tangents=None):
+    """The triangles and their per-corner data followed by their back faces: winding reversed,
+    normals negated, tangents kept with the bitangent sign negated (the bitangent stays put)."""
+    rev = [0, 2, 1]
+    back_t = None
+    if tangents is not None:
+        back_t = np.array(tangents[:, rev])
+        back_t[..., 3] *= -1.0
+    return (np.concatenate([faces, faces[:, rev]]), np.concatenate([normals, -normals[:, rev]]),
+            None if uvs is None else np.concatenate([uvs, uvs[:, rev]]),
+            None if tangents is None else np.concatenate([tangents, back_t]))
 
 
 def material_params(inputs: AssetInputs) -> dict:
@@ -530,4 +573,4 @@ def bbox_diagonal(points: np.ndarray) -> float:
 
 __all__ = ["AssetInputs", "SceneSpec", "TextureFile", "Reference", "load_asset", "load_reference", "render_mesh",
            "candidate_material", "reference_material", "material_params", "scene_from_entry", "load_environment",
-           "resolve_input", "welded_render_mesh", "bbox_diagonal", "CUBE_FACES"]
+           "resolve_input", "welded_render_mesh", "double_sided_corners", "bbox_diagonal", "CUBE_FACES"]

@@ -36,8 +36,8 @@ from .detectors import detector_names
 from .detectors.base import table_key
 from .detectors.cubemap import CubemapThresholds
 from .detectors.files import UsdContractThresholds
-from .detectors.geometry import (CreaseSplitsThresholds, FaceWindingThresholds, TangentFramesThresholds,
-                                 TopologyThresholds)
+from .detectors.geometry import (CreaseSplitsThresholds, FaceWindingThresholds, PlacementThresholds,
+                                 TangentFramesThresholds, TopologyThresholds)
 from .detectors.renders import (DisplacementThresholds, ImageMetricsThresholds, ParallaxThresholds,
                                 ShadingNormalsThresholds, ShadowsThresholds, SilhouetteThresholds)
 from .detectors.texels import (BumpVsNormalMapThresholds, HeightMapThresholds, NormalMapTexelsThresholds,
@@ -113,6 +113,7 @@ class ValidateConfig:
     crease_splits: CreaseSplitsThresholds = CreaseSplitsThresholds()
     topology: TopologyThresholds = TopologyThresholds()
     face_winding: FaceWindingThresholds = FaceWindingThresholds()
+    placement: PlacementThresholds = PlacementThresholds()
     image_metrics: ImageMetricsThresholds = ImageMetricsThresholds()
     silhouette: SilhouetteThresholds = SilhouetteThresholds()
     shading_normals: ShadingNormalsThresholds = ShadingNormalsThresholds()

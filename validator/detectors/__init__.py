@@ -13,7 +13,7 @@ still moves some figure:
               BumpVsNormalMap (bump normals from the height map vs the normal map), Padding,
               UVSeams
 - cubemap:    Cubemap (face edges, orientation, sky gradient, mip levels)
-- geometry:   TangentFrames, CreaseSplits, Topology, FaceWinding
+- geometry:   TangentFrames, CreaseSplits, Topology, FaceWinding, Placement (bounds vs the hi-poly's)
 - renders:    ImageMetrics (FLIP, NaN pixels), Silhouette (IoU, holes), ShadingNormals,
               Shadows (shadow map vs Embree shadow rays), Parallax (layer convergence, real displacement),
               Displacement (the displaced lo-poly's outline vs the hi-poly's)
@@ -25,14 +25,14 @@ from __future__ import annotations
 from .base import Detector
 from .cubemap import Cubemap, cube_orientation_gain, cube_seam_ratios, cube_sky_error
 from .files import NonFiniteData, TextureFiles, UsdContract
-from .geometry import CreaseSplits, FaceWinding, TangentFrames, Topology
+from .geometry import CreaseSplits, FaceWinding, Placement, TangentFrames, Topology
 from .renders import Displacement, ImageMetrics, Parallax, ShadingNormals, Shadows, Silhouette, view_flip
 from .texels import BumpVsNormalMap, HeightMap, NormalMapTexels, Padding, UVSeams
 
 DETECTORS: tuple[type[Detector], ...] = (
     TextureFiles, NonFiniteData, UsdContract,
     NormalMapTexels, HeightMap, BumpVsNormalMap, Padding, UVSeams, Cubemap,
-    TangentFrames, CreaseSplits, Topology, FaceWinding,
+    TangentFrames, CreaseSplits, Topology, FaceWinding, Placement,
     ImageMetrics, Silhouette, ShadingNormals, Shadows, Parallax, Displacement,
 )
 

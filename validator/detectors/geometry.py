@@ -1,4 +1,4 @@
-"""Geometry detectors: the exported lo-poly's tangents, normal splits, topology and winding."""
+"""Geometry detectors: the exported lo-poly's tangents, normal splits, topology, winding and placement."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -251,3 +251,69 @@ class FaceWinding(Detector):
                                     f"{100 * cfg.hi_reach_diagonals:g} % of the diagonal)",
                                     faces=int(vs_hi.sum())))
         return out
+
+
+@dataclass(frozen=True)
+class PlacementThresholds:
+    """placement: the drawn lo-poly's bounds against the hi-poly's, both in the hi-poly's frame."""
+
+    # Largest per-axis difference of the two bounding boxes' sizes / of their centres, over the
+    # hi-poly's bbox diagonal. Decimation keeps the bounds (a uniform scale s moves the largest
+    # axis by at least (s - 1) / sqrt(3) of the diagonal: 1.06 gives >= 0.035).
+    bounds_size_max: float = table_key(0.02, float, 0.0, 1e6)
+    bounds_offset_max: float = table_key(0.02, float, 0.0, 1e6)
+
+
+def bounds_comparison(cand_lo, cand_hi, ref_lo, ref_hi) -> dict:
+    """Plain figures of two bounding boxes: size_error (largest per-axis size difference / the
+    reference diagonal), offset (centre distance / that diagonal), scale (diagonal ratio), per-axis
+    size ratios, and permuted_size_error (size_error with both boxes' sizes sorted: small when only
+    the axes were exchanged, i.e. a rotation by a multiple of 90 degrees)."""
+    cl, ch, rl, rh = (np.asarray(a, np.float64) for a in (cand_lo, cand_hi, ref_lo, ref_hi))
+    cs, rs = ch - cl, rh - rl
+    diag = max(float(np.linalg.norm(rs)), 1e-30)
+    return {"size_error": float(np.abs(cs - rs).max() / diag),
+            "permuted_size_error": float(np.abs(np.sort(cs) - np.sort(rs)).max() / diag),
+            "offset": float(np.linalg.norm((cl + ch) / 2 - (rl + rh) / 2) / diag),
+            "scale": float(np.linalg.norm(cs) / diag),
+            "axis_ratios": [float(c / r) if r > 0 else float("inf") for c, r in zip(cs, rs)],
+            "centre_shift": ((cl + ch) / 2 - (rl + rh) / 2).tolist()}
+
+
+def placement_message(b: dict, cfg: PlacementThresholds) -> tuple[str, str]:
+    """(size message, offset message) in words: larger / smaller / rotated, moved by how much."""
+    pct = 100.0 * (b["scale"] - 1.0)
+    axes = ", ".join(f"{a} x{r:.3g}" for a, r in zip("xyz", b["axis_ratios"]))
+    if b["size_error"] > cfg.bounds_size_max and b["permuted_size_error"] <= cfg.bounds_size_max:
+        size = f"candidate bounds match the reference only with their axes exchanged: rotated ({axes})"
+    elif abs(pct) >= 0.05:
+        size = f"candidate bounds {abs(pct):.1f} % {'larger' if pct > 0 else 'smaller'} than the reference ({axes})"
+    else:
+        size = f"candidate bounds the size of the reference ({axes})"
+    shift = ", ".join(f"{v:.4g}" for v in b["centre_shift"])
+    return size, f"candidate bounds centre {100 * b['offset']:.2f} % of the diagonal from the reference's ({shift})"
+
+
+class Placement(Detector):
+    name = "placement"
+    thresholds = PlacementThresholds
+    description = ("The lo-poly as an engine draws it (full local-to-world transform, stage metersPerUnit and "
+                   "upAxis brought back into the hi-poly's frame as the build converted it) against the hi-poly in "
+                   "that frame: the two bounding boxes' sizes per axis and their centres, over the hi-poly's "
+                   "diagonal. A scaled, moved or rotated asset (an extra xformOp, a wrong metersPerUnit or upAxis) "
+                   "fails here by name.")
+    artifacts = ("bounds_mismatch", "bounds_offset")
+
+    def applies(self, ctx):
+        return None if ctx.reference is not None else "no hi-poly reference"
+
+    def check(self, ctx):
+        cfg = ctx.config.placement
+        ref_lo, ref_hi = ctx.reference.render.bounds()  # the hi-poly's referenced vertices
+        lo, hi = ctx.bounds
+        b = bounds_comparison(lo, hi, ref_lo, ref_hi)
+        size_msg, offset_msg = placement_message(b, cfg)
+        return [self.finding("bounds_mismatch", None, "largest per-axis bounds size difference / hi-poly diagonal",
+                             b["size_error"], cfg.bounds_size_max, message=size_msg, **b),
+                self.finding("bounds_offset", None, "bounds centre distance / hi-poly diagonal", b["offset"],
+                             cfg.bounds_offset_max, message=offset_msg)]

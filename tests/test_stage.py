@@ -1,0 +1,323 @@
+"""The validator reads each asset through the composed USD stage, as engines draw it (validator/composed.py),
+and compares it with the hi-poly in the hi-poly's frame (placement).
+
+Real pxr stages throughout: small hand-authored meshes for the composition rules, copies of the test
+library's good build (tests/test_validate.py) edited the way real files go wrong for the detectors,
+each rule with a clean and a bad case.
+"""
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+
+from pipeline import usd as U
+from tests.test_detectors import check_pair, context, run
+from tests.test_usd import cube_mesh
+from tests.test_validate import broken_builds, good_build  # noqa: F401  (session fixtures)
+from validator import composed as CM
+from validator import detectors as D
+from validator.inputs import double_sided_corners, load_asset, render_mesh
+
+# --------------------------------------------------------------------------- pure helpers
+
+
+def test_fan_triangles_per_polygon():
+    tri, face = CM.fan_triangles(np.array([3, 4, 5, 2]))
+    assert tri.tolist() == [[0, 1, 2], [3, 4, 5], [3, 5, 6], [7, 8, 9], [7, 9, 10], [7, 10, 11]]
+    assert face.tolist() == [0, 1, 1, 2, 2, 2]  # the 2-gon gives nothing
+
+
+def test_corner_values_every_interpolation():
+    fvi = np.array([0, 1, 2, 2, 1, 3])
+    corner_face = np.array([0, 0, 0, 1, 1, 1])
+    pts = 4
+    vertex = np.arange(8.0).reshape(4, 2)
+    assert CM.corner_values(vertex, "vertex", 2, 1, fvi, corner_face, pts).tolist() == vertex[fvi].tolist()
+    fv = np.arange(12.0).reshape(6, 2)
+    assert CM.corner_values(fv, "faceVarying", 2, 1, fvi, corner_face, pts).tolist() == fv.tolist()
+    uni = np.array([[1.0, 2.0], [3.0, 4.0]])
+    assert CM.corner_values(uni, "uniform", 2, 1, fvi, corner_face, pts).tolist() == uni[corner_face].tolist()
+    const = CM.corner_values([[5.0, 6.0]], "constant", 2, 1, fvi, corner_face, pts)
+    assert const.shape == (6, 2) and (const == (5.0, 6.0)).all()
+    # elementSize 2: two values per vertex, the first one is used
+    two = np.arange(16.0).reshape(8, 2)
+    assert CM.corner_values(two, "vertex", 2, 2, fvi, corner_face, pts).tolist() == two[::2][fvi].tolist()
+    # a length that does not fit is dropped (None), as an engine drops it
+    assert CM.corner_values(np.zeros((5, 2)), "vertex", 2, 1, fvi, corner_face, pts) is None
+    assert CM.corner_values(np.zeros((5, 2)), "faceVarying", 2, 1, fvi, corner_face, pts) is None
+
+
+def test_frame_matrix_undoes_the_builds_conversion():
+    """A Z-up stage comes back as pipeline.mesh.to_y_up rotates the hi-poly; metersPerUnit rescales."""
+    from pipeline.mesh import to_y_up
+
+    p = np.array([[1.0, 2.0, 3.0], [-4.0, 0.5, 7.0]])
+    M = CM.frame_matrix(np.eye(4), "Z", 0.01, 0.01)
+    assert np.allclose(np.c_[p, np.ones(2)] @ M, np.c_[to_y_up(p, "Z"), np.ones(2)])
+    M = CM.frame_matrix(np.eye(4), "Y", 1.0, 0.01)  # authored in metres, built in centimetres
+    assert np.allclose((np.c_[p, np.ones(2)] @ M)[:, :3], p * 100.0)
+
+
+def test_transform_corners_mirror_and_normals():
+    M = np.diag([-2.0, 1.0, 1.0, 1.0])
+    n = np.array([[[1.0, 1.0, 0.0]] * 3]) / np.sqrt(2)
+    t = np.array([[[1.0, 0.0, 0.0, 1.0]] * 3])
+    p, n2, t2, mirrored = CM.transform_corners(np.eye(3), M, n, t)
+    assert mirrored and np.allclose(p[0], (-2, 0, 0))
+    assert np.allclose(n2[0, 0], np.array([-0.5, 1.0, 0.0]) / np.linalg.norm([-0.5, 1.0, 0.0]))  # inverse transpose
+    assert np.allclose(t2[0, 0], (-1, 0, 0, -1))
+
+
+def test_extent_error():
+    pts = np.array([[0.0, 0, 0], [2, 2, 2]])
+    assert CM.extent_error([[0, 0, 0], [2, 2, 2]], pts) == 0.0
+    assert CM.extent_error([[0.5, 0.5, 0.5], [1.5, 1.5, 1.5]], pts) == pytest.approx(0.5 / np.sqrt(12))
+    assert CM.extent_error(None, pts) == float("inf")
+
+
+def test_double_sided_corners():
+    faces = np.array([[0, 1, 2]])
+    n = np.array([[[0.0, 0, 1]] * 3])
+    uv = np.array([[[0.0, 0], [1, 0], [0, 1]]])
+    t = np.array([[[1.0, 0, 0, 1]] * 3])
+    f2, n2, uv2, t2 = double_sided_corners(faces, n, uv, t)
+    assert f2.tolist() == [[0, 1, 2], [0, 2, 1]]
+    assert (n2[1] == -n[0]).all() and uv2[1].tolist() == uv[0][[0, 2, 1]].tolist() and (t2[1, :, 3] == -1).all()
+
+
+# --------------------------------------------------------------------------- real stages
+
+
+def write_cube(path: Path, translate=(0.0, 0.0, 0.0)) -> Path:
+    data = cube_mesh()
+    U.write_asset_usd(path, "crate", U.UsdMeshData(data.points, data.face_indices, data.corner_normals,
+                                                   data.corner_uvs, data.corner_tangents, translate),
+                      U.MaterialSpec(), meters_per_unit=0.01)
+    return path
+
+
+def edit(path: Path, fn) -> None:
+    layer = Sdf.Layer.Find(str(path))
+    if layer is not None:
+        layer.Reload(force=True)
+    stage = Usd.Stage.Open(str(path))
+    fn(stage, UsdGeom.Mesh(stage.GetPrimAtPath("/crate/Mesh")))
+    stage.GetRootLayer().Save()
+
+
+def winding_agrees(g: dict) -> np.ndarray:
+    """Per face: its CCW winding faces the way its corner normals point."""
+    p = g["points"][g["face_indices"]]
+    fn = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    return np.einsum("mk,mk->m", fn, g["corner_normals"].mean(axis=1)) > 0
+
+
+def test_clean_file_reads_as_authored(tmp_path):
+    path = write_cube(tmp_path / "crate.usd", translate=(10.0, 0.0, -3.0))
+    g, facts = CM.read_composed(path, 0.01)
+    data = cube_mesh()
+    world = np.asarray(g["points"]) + g["translate"]
+    assert np.allclose(world[g["face_indices"]], data.points[data.face_indices] + (10.0, 0.0, -3.0), atol=1e-6)
+    assert np.allclose(g["corner_normals"], data.corner_normals, atol=1e-6)
+    assert np.allclose(g["corner_uvs"], data.corner_uvs, atol=1e-6)
+    assert np.allclose(g["corner_tangents"], data.corner_tangents, atol=1e-6)
+    assert winding_agrees(g).all() and not g["double_sided"]
+    assert facts["default_prim"] == "/crate" and facts["kind"] == "component"
+    assert facts["drawn"] == ["/crate/Mesh"] and facts["meshes"][0]["extent_error"] == 0.0
+    assert facts["time_sampled"] == [] and facts["metrics_authored"] == {"metersPerUnit": True, "upAxis": True}
+
+
+def test_holes_quads_and_transforms(tmp_path):
+    """holeIndices drop faces; quads are fanned; parents, every xformOp and resetXformStack apply."""
+    stage = Usd.Stage.CreateNew(str(tmp_path / "m.usda"))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    root = UsdGeom.Xform.Define(stage, "/A")
+    stage.SetDefaultPrim(root.GetPrim())
+    root.AddScaleOp().Set(Gf.Vec3f(2, 2, 2))
+    m = UsdGeom.Mesh.Define(stage, "/A/M")
+    m.CreatePointsAttr([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0), (2, 0, 0)])
+    m.CreateFaceVertexCountsAttr([4, 3])
+    m.CreateFaceVertexIndicesAttr([0, 1, 2, 3, 1, 4, 2])
+    m.CreateHoleIndicesAttr([1])
+    m.AddTranslateOp().Set(Gf.Vec3d(1, 0, 0))
+    m.AddRotateZOp().Set(90.0)
+    stage.GetRootLayer().Save()
+    g, facts = CM.read_composed(tmp_path / "m.usda", 1.0)
+    assert g["face_indices"].shape == (2, 3)  # the quad, fanned; the triangle is a hole
+    assert facts["meshes"][0]["holes"] == 1 and facts["meshes"][0]["faces"] == 2
+    world = g["points"] + g["translate"]
+    used = world[np.unique(g["face_indices"])]
+    # rotate 90 about Z, then translate x by 1, then the parent's scale 2: x in [0, 2], y in [0, 2]
+    assert np.allclose(used.min(0), (0, 0, 0)) and np.allclose(used.max(0), (2, 2, 0))
+    m.GetPrim().GetAttribute("xformOpOrder").Set(["!resetXformStack!", "xformOp:translate", "xformOp:rotateZ"])
+    stage.GetRootLayer().Save()
+    g, _ = CM.read_composed(tmp_path / "m.usda", 1.0)
+    used = (g["points"] + g["translate"])[np.unique(g["face_indices"])]
+    assert np.allclose(used.min(0), (0, 0, 0)) and np.allclose(used.max(0), (1, 1, 0))  # the parent no longer scales
+
+
+def test_stage_metrics_bring_the_candidate_back(tmp_path):
+    path = write_cube(tmp_path / "crate.usd")
+    clean, _ = CM.read_composed(path, 0.01)
+    edit(path, lambda s, m: (UsdGeom.SetStageUpAxis(s, UsdGeom.Tokens.z), UsdGeom.SetStageMetersPerUnit(s, 0.02)))
+    g, facts = CM.read_composed(path, 0.01)
+    from pipeline.mesh import to_y_up
+
+    expect = to_y_up(np.asarray(clean["points"]) + clean["translate"], "Z") * 2.0
+    assert np.allclose(np.asarray(g["points"]) + g["translate"], expect, atol=1e-6)
+    assert facts["up_axis"] == "Z" and facts["meters_per_unit"] == 0.02
+
+
+@pytest.mark.parametrize("how", ["leftHanded", "mirror", "both"])
+def test_winding_follows_orientation_and_mirroring(tmp_path, how):
+    path = write_cube(tmp_path / "crate.usd")
+
+    def change(stage, mesh):
+        if how in ("leftHanded", "both"):
+            mesh.GetOrientationAttr().Set(UsdGeom.Tokens.leftHanded)
+        if how in ("mirror", "both"):
+            mesh.AddScaleOp().Set(Gf.Vec3f(-1, 1, 1))
+    edit(path, change)
+    g, _ = CM.read_composed(path, 0.01)
+    agrees = winding_agrees(g)
+    # leftHanded makes clockwise the front: this CCW-outward cube is drawn inside out, mirrored or
+    # not; a mirroring transform alone changes no front (engines flip the winding with it)
+    if how == "mirror":
+        assert agrees.all()
+    else:
+        assert not agrees.any()
+    if how != "leftHanded":
+        assert (g["corner_tangents"][..., 3] == -cube_mesh().corner_tangents[..., 3]).all()
+
+
+def test_visibility_and_purpose_hide_meshes(tmp_path):
+    path = write_cube(tmp_path / "crate.usd")
+
+    def add(stage, mesh):
+        for name, how in (("Guide", "guide"), ("Proxy", "proxy"), ("Hidden", "invisible"), ("Child", "parent")):
+            if how == "parent":
+                x = UsdGeom.Xform.Define(stage, "/crate/Off")
+                x.CreateVisibilityAttr(UsdGeom.Tokens.invisible)
+                p = UsdGeom.Mesh.Define(stage, "/crate/Off/Child")
+            else:
+                p = UsdGeom.Mesh.Define(stage, f"/crate/{name}")
+            p.CreatePointsAttr([(0, 0, 0), (5, 0, 0), (0, 5, 0)])
+            p.CreateFaceVertexCountsAttr([3])
+            p.CreateFaceVertexIndicesAttr([0, 1, 2])
+            if how in ("guide", "proxy"):
+                p.CreatePurposeAttr(how)
+            elif how == "invisible":
+                p.CreateVisibilityAttr(UsdGeom.Tokens.invisible)
+    edit(path, add)
+    g, facts = CM.read_composed(path, 0.01)
+    assert facts["drawn"] == ["/crate/Mesh"] and g["face_indices"].shape == (12, 3)
+    reasons = {m["path"]: m["not_drawn"] for m in facts["meshes"]}
+    assert reasons == {"/crate/Mesh": None, "/crate/Guide": "purpose guide", "/crate/Proxy": "purpose proxy",
+                       "/crate/Hidden": "invisible", "/crate/Off/Child": "invisible"}
+    edit(path, lambda s, m: m.CreatePurposeAttr("proxy"))
+    g, facts = CM.read_composed(path, 0.01)
+    assert g is None and "no mesh is drawn" in facts["error"]
+
+
+def test_indexed_vertex_uvs_and_primvar_normals(tmp_path):
+    """An indexed vertex-interpolated st and primvars:normals (which win over normals) are expanded."""
+    path = write_cube(tmp_path / "crate.usd")
+
+    def change(stage, mesh):
+        pv = UsdGeom.PrimvarsAPI(mesh)
+        st = pv.GetPrimvar("st")
+        st.SetInterpolation(UsdGeom.Tokens.vertex)
+        st.Set(Vt.Vec2fArray([(0.25, 0.75), (0.5, 0.5)]))
+        st.SetIndices(Vt.IntArray([i % 2 for i in range(8)]))
+        nv = pv.CreatePrimvar("normals", Sdf.ValueTypeNames.Normal3fArray, UsdGeom.Tokens.constant)
+        nv.Set(Vt.Vec3fArray([(0, 1, 0)]))
+    edit(path, change)
+    g, _ = CM.read_composed(path, 0.01)
+    faces = cube_mesh().face_indices
+    want = np.array([(0.25, 0.75), (0.5, 0.5)])[faces % 2]
+    assert np.allclose(g["corner_uvs"], want)
+    assert np.allclose(g["corner_normals"], (0, 1, 0))
+
+
+def test_double_sided_is_drawn_both_ways(good_build, tmp_path):  # noqa: F811
+    out = copy_asset(good_build, tmp_path, "box")
+    inputs = load_asset(out, "box", manifest_entry(out, "box"))
+    single, _ = render_mesh(inputs)
+    edit_asset(out, "box", lambda s, m: m.GetDoubleSidedAttr().Set(True))
+    inputs = load_asset(out, "box", manifest_entry(out, "box"))
+    double, notes = render_mesh(inputs)
+    assert double.n_triangles == 2 * single.n_triangles and any("doubleSided" in n for n in notes)
+
+
+# --------------------------------------------------------------------------- detectors on the test library
+
+
+def manifest_entry(out: Path, asset: str) -> dict:
+    return json.loads((out / "manifest.json").read_text())["assets"][asset]
+
+
+def copy_asset(good: Path, tmp_path: Path, asset: str) -> Path:
+    """OUT with the manifest and one asset folder of the good build (its hi-poly found through input_absolute)."""
+    out = tmp_path / "out"
+    out.mkdir()
+    shutil.copy(good / "manifest.json", out / "manifest.json")
+    shutil.copytree(good / asset, out / asset)
+    return out
+
+
+def edit_asset(out: Path, asset: str, fn) -> None:
+    """fn(stage, mesh) on OUT/asset/asset.usd, saved in place."""
+    path = out / asset / f"{asset}.usd"
+    layer = Sdf.Layer.Find(str(path))
+    if layer is not None:
+        layer.Reload(force=True)
+    stage = Usd.Stage.Open(str(path))
+    mesh = next(UsdGeom.Mesh(p) for p in Usd.PrimRange(stage.GetDefaultPrim()) if p.IsA(UsdGeom.Mesh))
+    fn(stage, mesh)
+    stage.GetRootLayer().Save()
+
+
+def _scaled(stage, mesh):
+    UsdGeom.Xformable(mesh).AddScaleOp(UsdGeom.XformOp.PrecisionFloat, "extra").Set(Gf.Vec3f(1.06, 1.06, 1.06))
+
+
+def _moved(stage, mesh):
+    UsdGeom.Xformable(stage.GetDefaultPrim()).AddTranslateOp().Set(Gf.Vec3d(0.1, 0.0, 0.0))
+
+
+def _rotated(stage, mesh):
+    UsdGeom.Xformable(stage.GetDefaultPrim()).AddRotateXOp().Set(90.0)
+
+
+def test_placement_scaled(good_build, renderer, tmp_path):  # noqa: F811
+    out = copy_asset(good_build, tmp_path, "box")
+    edit_asset(out, "box", _scaled)
+    check_pair(D.Placement(), context(good_build, "box", renderer), context(out, "box", renderer), "bounds_mismatch")
+    failed, findings = run(D.Placement(), context(out, "box", renderer))
+    assert failed == {"bounds_mismatch"}
+    # 6 % on top of the decimated box being a little smaller than its rippled hi-poly
+    pct = re.search(r"candidate bounds ([\d.]+) % larger than the reference", findings[0].message)
+    assert pct and 5.0 <= float(pct.group(1)) <= 6.5, findings[0].message
+
+
+def test_placement_moved(good_build, renderer, tmp_path):  # noqa: F811
+    out = copy_asset(good_build, tmp_path, "box")
+    edit_asset(out, "box", _moved)
+    failed, _ = run(D.Placement(), context(out, "box", renderer))
+    assert failed == {"bounds_offset"}
+
+
+def test_placement_rotated(good_build, renderer, tmp_path):  # noqa: F811
+    out = copy_asset(good_build, tmp_path, "tile")  # a slab: a quarter turn about x exchanges y and z
+    edit_asset(out, "tile", _rotated)
+    failed, findings = run(D.Placement(), context(out, "tile", renderer))
+    assert "bounds_mismatch" in failed
+    assert "rotated" in next(f.message for f in findings if f.artifact == "bounds_mismatch")
+
