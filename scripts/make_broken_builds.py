@@ -30,6 +30,16 @@ Corruptions (name: what is done -> artifact the validator must name):
 - normal_srgb: tangent-space map texels passed through the sRGB encoding (saved as colour) -> normal_map_encoding
 - cubemap_face_rotated: +X face of the environment cube map rotated 90 degrees (only when the
   build has one) -> cubemap_face_orientation
+
+USD-level corruptions (the stage an engine composes; arrays untouched):
+
+- holes_hidden: ~10 % of the faces (a connected patch) listed in the mesh's holeIndices -> hidden_faces
+- mesh_scaled: an extra xformOp:scale of 1.06 on the mesh -> bounds_mismatch
+- extent_stale: the mesh's extent shrunk to half the points' bounds about their centre -> stale_extent
+- orientation_left: the mesh's orientation set to leftHanded (every face drawn wound the other way)
+  -> flipped_faces
+- catmull_clark: the mesh's subdivisionScheme set to catmullClark -> subdivided_mesh
+- mesh_proxy: the mesh's purpose set to proxy (a render delegate draws nothing) -> unreadable_usd
 """
 from __future__ import annotations
 
@@ -297,24 +307,29 @@ def faces_flipped(d, name, usd, entry, rng):
     return f"winding reversed on {int(m.sum())} faces ({len(chosen)} charts)"
 
 
-def faces_deleted(d, name, usd, entry, rng):
+def _front_patch(e, fraction: float) -> np.ndarray:
+    """Indices of a connected patch of ``fraction`` of the faces, grown from the face nearest the
+    front-top (where the validator's views look from)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import breadth_first_order
 
-    e = UsdEdit(d / f"{name}.usd")
-    faces, n, st, tan = e.get("faces"), e.get("normals"), e.get("st"), e.get("tangents")
+    faces, p = e.get("faces"), e.get("points")
     m = faces.shape[0]
-    # face adjacency through shared vertices; grow a patch from the face nearest the front-top
     rows = np.repeat(np.arange(m), 3)
     inc = coo_matrix((np.ones(3 * m), (rows, faces.reshape(-1))), shape=(m, int(faces.max()) + 1)).tocsr()
     adj = (inc @ inc.T).tocsr()
-    p = e.get("points")
     c = p[faces].mean(axis=1)
     lo, hi = p.min(0), p.max(0)
     seed = int(np.argmin(np.linalg.norm(c - ((lo + hi) / 2 + np.array([0, 0.3, 0.5]) * (hi - lo)), axis=1)))
     order = breadth_first_order(adj, seed, directed=False, return_predecessors=False)
-    drop = order[: max(1, int(0.04 * m))]
-    keep = np.setdiff1d(np.arange(m), drop)
+    return np.sort(order[: max(1, int(fraction * m))])
+
+
+def faces_deleted(d, name, usd, entry, rng):
+    e = UsdEdit(d / f"{name}.usd")
+    faces, n, st, tan = e.get("faces"), e.get("normals"), e.get("st"), e.get("tangents")
+    drop = _front_patch(e, 0.04)
+    keep = np.setdiff1d(np.arange(faces.shape[0]), drop)
     e.set("faces", faces[keep])
     e.set("normals", n[keep])
     e.set("st", st[keep])
@@ -383,6 +398,65 @@ def cubemap_face_rotated(d, name, usd, entry, rng):
     return f"{level0.name}: rotated 90 degrees"
 
 
+def holes_hidden(d, name, usd, entry, rng):
+    from pxr import Vt
+
+    e = UsdEdit(d / f"{name}.usd")
+    holes = _front_patch(e, 0.10)
+    e.mesh.CreateHoleIndicesAttr().Set(Vt.IntArray.FromNumpy(holes.astype(np.int32)))
+    e.save()
+    return f"{holes.size} of {len(usd['face_indices'])} faces listed in holeIndices"
+
+
+def mesh_scaled(d, name, usd, entry, rng, factor: float = 1.06):
+    from pxr import Gf, UsdGeom
+
+    e = UsdEdit(d / f"{name}.usd")
+    UsdGeom.Xformable(e.mesh).AddScaleOp(UsdGeom.XformOp.PrecisionFloat, "corrupt").Set(Gf.Vec3f(factor, factor, factor))
+    e.save()
+    return f"xformOp:scale:corrupt of {factor} appended to the mesh's xformOpOrder"
+
+
+def extent_stale(d, name, usd, entry, rng):
+    from pxr import Gf, Vt
+
+    e = UsdEdit(d / f"{name}.usd")
+    p = e.get("points")
+    lo, hi = p.min(0), p.max(0)
+    c, h = (lo + hi) / 2, (hi - lo) / 4
+    e.mesh.GetExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, c - h)), Gf.Vec3f(*map(float, c + h))]))
+    e.save()
+    return "extent set to half the points' bounds"
+
+
+def _set_on_mesh(d, name, create: str, value) -> None:
+    """Author one attribute of the asset's mesh: ``UsdGeom.Mesh.<create>().Set(value)``, saved."""
+    e = UsdEdit(d / f"{name}.usd")
+    getattr(e.mesh, create)().Set(value)
+    e.save()
+
+
+def orientation_left(d, name, usd, entry, rng):
+    from pxr import UsdGeom
+
+    _set_on_mesh(d, name, "CreateOrientationAttr", UsdGeom.Tokens.leftHanded)
+    return "orientation leftHanded (winding reversed for an engine)"
+
+
+def catmull_clark(d, name, usd, entry, rng):
+    from pxr import UsdGeom
+
+    _set_on_mesh(d, name, "CreateSubdivisionSchemeAttr", UsdGeom.Tokens.catmullClark)
+    return "subdivisionScheme catmullClark"
+
+
+def mesh_proxy(d, name, usd, entry, rng):
+    from pxr import UsdGeom
+
+    _set_on_mesh(d, name, "CreatePurposeAttr", UsdGeom.Tokens.proxy)
+    return "the mesh's purpose set to proxy"
+
+
 CORRUPTIONS = {
     "green_flipped": (green_flipped, ["inverted_green_channel"]),
     "tangent_sign_charts": (tangent_sign_charts, ["tangent_handedness"]),
@@ -397,6 +471,12 @@ CORRUPTIONS = {
     "texture_missing": (texture_missing, ["missing_texture"]),
     "normal_srgb": (normal_srgb, ["normal_map_encoding"]),
     "cubemap_face_rotated": (cubemap_face_rotated, ["cubemap_face_orientation"]),
+    "holes_hidden": (holes_hidden, ["hidden_faces"]),
+    "mesh_scaled": (mesh_scaled, ["bounds_mismatch"]),
+    "extent_stale": (extent_stale, ["stale_extent"]),
+    "orientation_left": (orientation_left, ["flipped_faces"]),
+    "catmull_clark": (catmull_clark, ["subdivided_mesh"]),
+    "mesh_proxy": (mesh_proxy, ["unreadable_usd"]),
 }
 
 

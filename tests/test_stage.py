@@ -1,5 +1,5 @@
 """The validator reads each asset through the composed USD stage, as engines draw it (validator/composed.py),
-and compares it with the hi-poly in the hi-poly's frame (placement).
+compares it with the hi-poly in the hi-poly's frame (placement) and judges the stage contract.
 
 Real pxr stages throughout: small hand-authored meshes for the composition rules, copies of the test
 library's good build (tests/test_validate.py) edited the way real files go wrong for the detectors,
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, Vt
 
 from pipeline import usd as U
 from tests.test_detectors import check_pair, context, run
@@ -282,6 +282,97 @@ def edit_asset(out: Path, asset: str, fn) -> None:
     mesh = next(UsdGeom.Mesh(p) for p in Usd.PrimRange(stage.GetDefaultPrim()) if p.IsA(UsdGeom.Mesh))
     fn(stage, mesh)
     stage.GetRootLayer().Save()
+
+
+def _stale_extent(stage, mesh):
+    e = np.asarray(mesh.GetExtentAttr().Get())
+    c, h = e.mean(axis=0), (e[1] - e[0]) / 4
+    mesh.GetExtentAttr().Set(Vt.Vec3fArray([Gf.Vec3f(*map(float, c - h)), Gf.Vec3f(*map(float, c + h))]))
+
+
+def _no_default_prim(stage, mesh):
+    stage.GetRootLayer().ClearDefaultPrim()
+
+
+def _bad_kind(stage, mesh):
+    Usd.ModelAPI(stage.GetDefaultPrim()).SetKind("bogus")
+
+
+def _no_metrics(stage, mesh):
+    stage.GetRootLayer().pseudoRoot.ClearInfo("metersPerUnit")
+    stage.GetRootLayer().pseudoRoot.ClearInfo("upAxis")
+
+
+def _absolute_texture(stage, mesh):
+    tex = UsdShade.Shader(stage.GetPrimAtPath(f"{stage.GetDefaultPrim().GetPath()}/Materials/Material/NormalTexture"))
+    resolved = tex.GetInput("file").Get().resolvedPath
+    tex.GetInput("file").Set(Sdf.AssetPath(resolved))  # resolves, but absolute
+
+
+def _missing_texture(stage, mesh):
+    tex = UsdShade.Shader(stage.GetPrimAtPath(f"{stage.GetDefaultPrim().GetPath()}/Materials/Material/NormalTexture"))
+    tex.GetInput("file").Set(Sdf.AssetPath("./nowhere_normal.png"))
+
+
+def _time_samples(stage, mesh):
+    pts = mesh.GetPointsAttr().Get()
+    mesh.GetPointsAttr().Set(pts, Usd.TimeCode(1.0))
+
+
+def _holes(stage, mesh):
+    n = len(mesh.GetFaceVertexCountsAttr().Get())
+    mesh.CreateHoleIndicesAttr().Set(Vt.IntArray(list(range(0, n, 10))))
+
+
+def _catmull_clark(stage, mesh):
+    mesh.GetSubdivisionSchemeAttr().Set(UsdGeom.Tokens.catmullClark)
+
+
+def _unbound_second_mesh(stage, mesh):
+    extra = UsdGeom.Mesh.Define(stage, stage.GetDefaultPrim().GetPath().AppendChild("Extra"))
+    extra.CreatePointsAttr([(0, 0, 0), (0.01, 0, 0), (0, 0.01, 0)])
+    extra.CreateFaceVertexCountsAttr([3])
+    extra.CreateFaceVertexIndicesAttr([0, 1, 2])
+    extra.CreateExtentAttr([(0, 0, 0), (0.01, 0.01, 0)])
+    extra.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)  # the schema's fallback is catmullClark
+
+
+STAGE_CASES = {
+    "stale_extent": _stale_extent,
+    "no_default_prim": _no_default_prim,
+    "invalid_kind": _bad_kind,
+    "stage_metrics_missing": _no_metrics,
+    "texture_path": _absolute_texture,
+    "time_samples": _time_samples,
+    "hidden_faces": _holes,
+    "subdivided_mesh": _catmull_clark,
+    "material_binding": _unbound_second_mesh,
+}
+
+
+@pytest.mark.parametrize("artifact", sorted(STAGE_CASES))
+def test_stage_contract_rule(good_build, renderer, tmp_path, artifact):  # noqa: F811
+    out = copy_asset(good_build, tmp_path, "box")
+    edit_asset(out, "box", STAGE_CASES[artifact])
+    failed, findings = run(D.StageContract(), context(out, "box", renderer))
+    assert failed == {artifact}, [(f.artifact, f.value, f.message) for f in findings if f.failed]
+    assert artifact in D.StageContract.artifacts
+
+
+def test_stage_contract_clean_and_unresolved_texture(good_build, renderer, tmp_path):  # noqa: F811
+    out = copy_asset(good_build, tmp_path, "box")
+    edit_asset(out, "box", _missing_texture)
+    check_pair(D.StageContract(), context(good_build, "box", renderer), context(out, "box", renderer), "texture_path")
+    _, findings = run(D.StageContract(), context(out, "box", renderer))
+    assert "does not resolve" in next(f.message for f in findings if f.artifact == "texture_path")
+
+
+def test_stage_contract_names_the_stale_extent(good_build, renderer, tmp_path):  # noqa: F811
+    out = copy_asset(good_build, tmp_path, "box")
+    edit_asset(out, "box", _stale_extent)
+    _, findings = run(D.StageContract(), context(out, "box", renderer))
+    f = next(f for f in findings if f.artifact == "stale_extent")
+    assert f.failed and "stale extent, 50 % of the points' bounds" in f.message
 
 
 def _scaled(stage, mesh):

@@ -239,6 +239,13 @@ CASES = {
     "texture_missing": "tile",
     "normal_srgb": "box",
     "cubemap_face_rotated": "blob",
+    # USD-level (issue #16): what an engine composes, the arrays untouched
+    "holes_hidden": "box",
+    "mesh_scaled": "box",
+    "extent_stale": "box",
+    "orientation_left": "blob",
+    "catmull_clark": "tile",
+    "mesh_proxy": "tile",
 }
 
 

@@ -40,6 +40,7 @@ from .detectors.geometry import (CreaseSplitsThresholds, FaceWindingThresholds, 
                                  TangentFramesThresholds, TopologyThresholds)
 from .detectors.renders import (DisplacementThresholds, ImageMetricsThresholds, ParallaxThresholds,
                                 ShadingNormalsThresholds, ShadowsThresholds, SilhouetteThresholds)
+from .detectors.stage import StageContractThresholds
 from .detectors.texels import (BumpVsNormalMapThresholds, HeightMapThresholds, NormalMapTexelsThresholds,
                                PaddingThresholds, UVSeamsThresholds)
 
@@ -103,6 +104,7 @@ class ValidateConfig:
     disabled_detectors: tuple[str, ...] = ()
     # --- each detector's thresholds (validator/detectors/), by detector name
     usd_contract: UsdContractThresholds = UsdContractThresholds()
+    stage_contract: StageContractThresholds = StageContractThresholds()
     normal_map_texels: NormalMapTexelsThresholds = NormalMapTexelsThresholds()
     height_map: HeightMapThresholds = HeightMapThresholds()
     bump_vs_normal_map: BumpVsNormalMapThresholds = BumpVsNormalMapThresholds()

@@ -13,6 +13,8 @@ still moves some figure:
               BumpVsNormalMap (bump normals from the height map vs the normal map), Padding,
               UVSeams
 - cubemap:    Cubemap (face edges, orientation, sky gradient, mip levels)
+- stage:      StageContract (extent, default prim, kind, metrics, asset paths, time samples, hidden
+              faces, subdivision, material binding of the composed stage)
 - geometry:   TangentFrames, CreaseSplits, Topology, FaceWinding, Placement (bounds vs the hi-poly's)
 - renders:    ImageMetrics (FLIP, NaN pixels), Silhouette (IoU, holes), ShadingNormals,
               Shadows (shadow map vs Embree shadow rays), Parallax (layer convergence, real displacement),
@@ -27,10 +29,11 @@ from .cubemap import Cubemap, cube_orientation_gain, cube_seam_ratios, cube_sky_
 from .files import NonFiniteData, TextureFiles, UsdContract
 from .geometry import CreaseSplits, FaceWinding, Placement, TangentFrames, Topology
 from .renders import Displacement, ImageMetrics, Parallax, ShadingNormals, Shadows, Silhouette, view_flip
+from .stage import StageContract
 from .texels import BumpVsNormalMap, HeightMap, NormalMapTexels, Padding, UVSeams
 
 DETECTORS: tuple[type[Detector], ...] = (
-    TextureFiles, NonFiniteData, UsdContract,
+    TextureFiles, NonFiniteData, UsdContract, StageContract,
     NormalMapTexels, HeightMap, BumpVsNormalMap, Padding, UVSeams, Cubemap,
     TangentFrames, CreaseSplits, Topology, FaceWinding, Placement,
     ImageMetrics, Silhouette, ShadingNormals, Shadows, Parallax, Displacement,
