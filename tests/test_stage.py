@@ -412,3 +412,75 @@ def test_placement_rotated(good_build, renderer, tmp_path):  # noqa: F811
     assert "bounds_mismatch" in failed
     assert "rotated" in next(f.message for f in findings if f.artifact == "bounds_mismatch")
 
+
+
+# --------------------------------------------------------------------------- views that resolve the asset
+
+
+def cable_mesh(length: float = 100.0, diameter: float = 0.02, rings: int = 200, sides: int = 12):
+    """A closed tube along x, ``length`` x ``diameter``, standing on y = 0, CCW outward."""
+    from pipeline.mesh import Mesh
+
+    a = np.linspace(0, 2 * np.pi, sides, endpoint=False)
+    x = np.linspace(-length / 2, length / 2, rings)
+    r = diameter / 2
+    ring = np.stack([np.zeros(sides), r * np.cos(a) + r, r * np.sin(a)], 1)
+    pts = np.concatenate([ring + (xi, 0, 0) for xi in x] + [[(x[0], r, 0), (x[-1], r, 0)]])
+    faces = []
+    for i in range(rings - 1):
+        for j in range(sides):
+            p, q = i * sides + j, i * sides + (j + 1) % sides
+            faces += [(p, q, q + sides), (p, q + sides, p + sides)]
+    c0, c1 = len(pts) - 2, len(pts) - 1
+    last = (rings - 1) * sides
+    for j in range(sides):
+        faces += [(c0, (j + 1) % sides, j), (c1, last + j, last + (j + 1) % sides)]
+    return Mesh(pts, np.array(faces))
+
+
+def test_narrowest_width_px_of_a_cable():
+    from validator import geometry as G
+    from validator.scene import Camera
+
+    m = cable_mesh()
+    box = G.oriented_box(m.positions)
+    side = np.sort(np.linalg.norm(box[[1, 2, 4]] - box[0], axis=1))
+    assert side[0] == pytest.approx(0.02, rel=0.05) and side[2] == pytest.approx(100.0, rel=1e-3)
+    lo, hi = m.positions.min(0), m.positions.max(0)
+    for az, el in ((20, 25), (120, 55), (-60, 5)):
+        cam = Camera.frame_bbox(lo, hi, az, el)
+        px = G.narrowest_width_px(box, cam.view_matrix(), cam.projection_matrix(1.0), 512)
+        assert 0.05 < px < 0.5, (az, el, px)  # 0.02 across at ~4.7 px per unit (the diagonal of its square)
+        # the same camera on a box 100 times thicker sees it 100 times wider
+        thick = (box - box.mean(0)) * (1, 100, 100) + box.mean(0)
+        assert G.narrowest_width_px(thick, cam.view_matrix(), cam.projection_matrix(1.0), 512) > 50 * px
+
+
+def test_a_thin_cable_is_too_coarse_to_judge_not_failed(tmp_path, renderer):
+    from pipeline.batch import BatchOptions, run_batch
+    from pipeline.config import discover_jobs, load_config
+    from tests.shapes import write_obj
+    from validator.validate import validate_build
+
+    src = tmp_path / "in"
+    src.mkdir()
+    write_obj(src / "cable.obj", cable_mesh())
+    (src / "assets.toml").write_text('[defaults]\nmap_resolution = 64\nuv_padding = 2\ntarget_triangles = 800\n'
+                                     'maps = ["normal_tangent", "normal_object"]\neffects = ["normal_map"]\n')
+    manifest = run_batch(discover_jobs(src, load_config(src / "assets.toml")), tmp_path / "out", BatchOptions(jobs=1))
+    assert manifest["assets"]["cable"]["status"] == "ok", manifest["assets"]["cable"].get("error")
+    a = validate_build(tmp_path / "out", renderer=renderer).assets["cable"]
+    for name, row in a.views.items():
+        assert row["narrowest_extent_px"] < 8.0 and row["judged"].startswith("too coarse to judge"), (name, row)
+    judged = {(f.artifact, f.view) for f in a.findings if f.view is not None}
+    assert not any(art in ("silhouette_mismatch", "silhouette_holes", "flip_error") for art, _ in judged), judged
+    assert any("too coarse to judge" in n for n in a.notes)
+
+
+def test_views_that_resolve_the_asset_are_judged(good_build, renderer):  # noqa: F811
+    from validator.validate import validate_build
+
+    a = validate_build(good_build, only=["box"], renderer=renderer).assets["box"]
+    for name, row in a.views.items():
+        assert row["narrowest_extent_px"] > 100 and "judged" not in row, (name, row)
+        assert {"silhouette_mismatch", "flip_error"} <= {f.artifact for f in a.findings if f.view == name}

@@ -132,6 +132,23 @@ class AssetContext:
         return {v.name: Camera.frame_bbox(lo, hi, v.azimuth, v.elevation, ground=self.inputs.scene.ground)
                 for v in self.config.views}
 
+    @cached_property
+    def view_extent_px(self) -> dict[str, float]:
+        """Per view, the pixels across the lo-poly's narrowest projected extent (its principal-axis
+        box, G.narrowest_width_px): a view where it is below config.min_resolved_px is too coarse
+        to judge silhouettes and FLIP by."""
+        box = G.oriented_box(self.points[np.unique(self.faces)])
+        return {name: G.narrowest_width_px(box, cam.view_matrix(), cam.projection_matrix(1.0), self.config.size)
+                for name, cam in self.cameras.items()}
+
+    def too_coarse(self, view: str) -> str | None:
+        """None when ``view`` resolves the asset, else "too coarse to judge: ..." (view_extent_px)."""
+        px = self.view_extent_px[view]
+        if px >= self.config.min_resolved_px:
+            return None
+        return (f"too coarse to judge: the asset's narrowest extent covers {px:.2f} px in view {view} "
+                f"(< min_resolved_px {self.config.min_resolved_px:g})")
+
     @property
     def views(self) -> tuple[ViewSpec, ...]:
         return self.config.views

@@ -59,6 +59,44 @@ def decode_tangent_space(t: np.ndarray, T: np.ndarray, sign: np.ndarray, N: np.n
     return unit(t[:, :1] * T + t[:, 1:2] * B + t[:, 2:3] * N)[0]
 
 
+# --------------------------------------------------------------------------- resolution of a view
+
+
+def oriented_box(points: np.ndarray) -> np.ndarray:
+    """(8, 3) corners of the bounding box of the finite ``points`` along their principal axes
+    (a thin cable or sheet in any orientation gets its real thickness as one side)."""
+    p = np.asarray(points, np.float64)
+    p = p[np.isfinite(p).all(axis=1)]
+    if not len(p):
+        return np.zeros((8, 3))
+    c = p.mean(axis=0)
+    _, _, axes = np.linalg.svd(p - c, full_matrices=False)
+    if axes.shape[0] < 3:  # fewer than 3 points: complete the frame
+        axes = np.linalg.qr(np.vstack([axes, np.eye(3)]).T)[0].T[:3]
+    q = (p - c) @ axes.T
+    lo, hi = q.min(axis=0), q.max(axis=0)
+    box = np.array([[hi[0] if i & 1 else lo[0], hi[1] if i & 2 else lo[1], hi[2] if i & 4 else lo[2]]
+                    for i in range(8)])
+    return box @ axes + c
+
+
+def narrowest_width_px(corners: np.ndarray, view: np.ndarray, projection: np.ndarray, size: int) -> float:
+    """Pixels across the narrowest direction of ``corners`` (world points, e.g. oriented_box) drawn
+    through the row-major ``view`` / ``projection`` matrices into a size x size image: the smallest
+    width of their projected convex hull, which lies across one of its edges, so the directions
+    tried are those across every pair of projected points."""
+    h = np.c_[np.asarray(corners, np.float64), np.ones(len(corners))] @ (projection @ view).T
+    w = np.where(np.abs(h[:, 3]) > 1e-30, h[:, 3], 1e-30)
+    px = (h[:, :2] / w[:, None]) * (0.5 * size)
+    i, j = np.triu_indices(len(px), 1)
+    d = px[j] - px[i]
+    across, ok = unit(np.stack([-d[:, 1], d[:, 0]], 1))
+    if not ok.any():
+        return 0.0
+    proj = px @ across[ok].T
+    return float((proj.max(axis=0) - proj.min(axis=0)).min())
+
+
 # --------------------------------------------------------------------------- topology
 
 

@@ -100,6 +100,10 @@ class ValidateConfig:
     probe_texels: int = table_key(40000, int, 100, 10_000_000)
     # Budget of the displaced reference mesh (parallax, displacement).
     parallax_max_triangles: int = table_key(400000, int, 1000, 50_000_000)
+    # A view in which the asset's narrowest projected extent covers fewer pixels than this does not
+    # judge silhouettes or FLIP (the report says "too coarse to judge"): a 100 x 0.02 cable framed by
+    # its bounding sphere is about a pixel wide, its outline decided by rasterisation alone.
+    min_resolved_px: float = table_key(8.0, float, 0.0, 4096.0)
     # Detectors switched off by name (e.g. "parallax"); the report lists them as skipped.
     disabled_detectors: tuple[str, ...] = ()
     # --- each detector's thresholds (validator/detectors/), by detector name

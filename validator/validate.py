@@ -160,7 +160,12 @@ def validate_asset(out_dir: Path, name: str, entry: dict, renderer, config: Vali
             rep.effects["cost_ms"] = {"error": f"{type(exc).__name__}: {exc}"}
         for v in config.views:
             cam = ctx.cameras[v.name]
-            row = {"azimuth": v.azimuth, "elevation": v.elevation, "camera_eye": list(cam.eye)}
+            row = {"azimuth": v.azimuth, "elevation": v.elevation, "camera_eye": list(cam.eye),
+                   "narrowest_extent_px": round(ctx.view_extent_px[v.name], 3)}
+            coarse = ctx.too_coarse(v.name)
+            if coarse:
+                row["judged"] = coarse
+                rep.notes.append(f"silhouette / FLIP not judged in view {v.name}: {coarse}")
             for f in rep.findings:
                 if f.view == v.name:
                     row.setdefault("measures", {})[f"{f.detector}:{f.artifact}:{f.measure}"] = f.value

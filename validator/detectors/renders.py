@@ -46,17 +46,19 @@ class ImageMetrics(_NeedsReference):
     thresholds = ImageMetricsThresholds
     description = ("Per view, reference (hi-poly, same lights / material / camera, no maps) vs candidate "
                    "(lo-poly + its maps, the chosen effects): NVIDIA FLIP mean over the asset's pixels on "
-                   "tone-mapped sRGB images, and NaN / Inf pixels in either render.")
+                   "tone-mapped sRGB images, and NaN / Inf pixels in either render. FLIP is not judged in a view "
+                   "too coarse to judge (the asset's narrowest extent under min_resolved_px pixels).")
     artifacts = ("flip_error", "nan_pixels")
 
     def check(self, ctx):
         cfg = ctx.config.image_metrics
         out = []
         for v in ctx.views:
-            f = view_flip(ctx, v.name)
-            out.append(self.finding("flip_error", v.name, "FLIP mean over the asset", f["mean_asset"],
-                                    cfg.flip_mean_max, message=f"p95 {f['p95_asset']:.3f}, frame mean "
-                                    f"{f['mean_frame']:.4f}", p95=f["p95_asset"], frame_mean=f["mean_frame"]))
+            if not ctx.too_coarse(v.name):  # else validate_asset reports the view as too coarse to judge
+                f = view_flip(ctx, v.name)
+                out.append(self.finding("flip_error", v.name, "FLIP mean over the asset", f["mean_asset"],
+                                        cfg.flip_mean_max, message=f"p95 {f['p95_asset']:.3f}, frame mean "
+                                        f"{f['mean_frame']:.4f}", p95=f["p95_asset"], frame_mean=f["mean_frame"]))
             n = nan_pixels(ctx.render(v.name, "cand").color) + nan_pixels(ctx.render(v.name, "ref").color)
             out.append(self.finding("nan_pixels", v.name, "NaN / Inf pixels", n, cfg.nan_pixels_max))
         return out
@@ -83,7 +85,8 @@ class Silhouette(_NeedsReference):
     description = ("Per view, the candidate's coverage against the reference's: intersection over union, and "
                    "holes — reference pixels the candidate leaves uncovered (flipped faces culled, missing faces, "
                    "cracks) that are enclosed by the candidate's coverage or lie deep (3 x hole_erode_px) inside "
-                   "the reference, so a silhouette that decimation moved does not count.")
+                   "the reference, so a silhouette that decimation moved does not count. A view too coarse to "
+                   "judge (the asset's narrowest extent under min_resolved_px pixels) is reported as such.")
     artifacts = ("silhouette_mismatch", "silhouette_holes")
 
     def check(self, ctx):
@@ -92,6 +95,8 @@ class Silhouette(_NeedsReference):
         cfg = ctx.config.silhouette
         out = []
         for v in ctx.views:
+            if ctx.too_coarse(v.name):
+                continue  # validate_asset reports the view as too coarse to judge
             ref, cand = ctx.render(v.name, "ref"), ctx.render(v.name, "cand")
             iou = silhouette_iou(ref.mask, cand.mask)
             inner = erode(ref.mask, cfg.hole_erode_px)
