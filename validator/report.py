@@ -91,7 +91,8 @@ def _asset_html(a) -> str:
             row = a.views.get(view, {})
             cap = (f"view <b>{e(view)}</b> (azimuth {_fmt(row.get('azimuth'))}, elevation {_fmt(row.get('elevation'))})"
                    f" — FLIP {_fmt(row.get('flip_mean'))}, IoU {_fmt(row.get('silhouette_iou'))}, "
-                   f"NaN px {_fmt(row.get('nan_pixels'))}")
+                   f"NaN px {_fmt(row.get('nan_pixels'))}, narrowest extent {_fmt(row.get('narrowest_extent_px'))} px"
+                   + (f"<br><b>{e(row['judged'])}</b>" if row.get("judged") else ""))
             imgs = "".join(f"<img src='{e(files[k])}' alt='{e(k)}' title='{e(k)}'>"
                            for k in ("reference", "candidate", "flip") if k in files)
             parts.append(f"<figure><div class='row'>{imgs}</div><figcaption>{cap}<br>reference | candidate | "
