@@ -248,7 +248,7 @@ def test_forstmann_slabs_weld_into_one_closed_mesh_whatever_the_workers(monkeypa
     intermediate is one closed, outward-facing mesh near the input, the same bit for bit on one
     process or two, and the lo-poly made from it is as close as the one made directly."""
     from pipeline.simplify.decimate import forstmann_collapse, forstmann_slabs, signed_volume
-    from pipeline.mesh import is_watertight
+    from pipeline.mesh.topology import is_watertight
 
     hi = _asset("armadillo")
     one = forstmann_slabs(hi, 12_000, workers=1)

@@ -36,10 +36,11 @@ from .detectors import detector_names
 from .detectors.base import table_key
 from .detectors.cubemap import CubemapThresholds
 from .detectors.files import UsdContractThresholds
-from .detectors.geometry import (CreaseSplitsThresholds, FaceWindingThresholds, TangentFramesThresholds,
-                                 TopologyThresholds)
+from .detectors.geometry import (CreaseSplitsThresholds, FaceWindingThresholds, PlacementThresholds,
+                                 TangentFramesThresholds, TopologyThresholds)
 from .detectors.renders import (DisplacementThresholds, ImageMetricsThresholds, ParallaxThresholds,
                                 ShadingNormalsThresholds, ShadowsThresholds, SilhouetteThresholds)
+from .detectors.stage import StageContractThresholds
 from .detectors.texels import (BumpVsNormalMapThresholds, HeightMapThresholds, NormalMapTexelsThresholds,
                                PaddingThresholds, UVSeamsThresholds)
 
@@ -99,10 +100,15 @@ class ValidateConfig:
     probe_texels: int = table_key(40000, int, 100, 10_000_000)
     # Budget of the displaced reference mesh (parallax, displacement).
     parallax_max_triangles: int = table_key(400000, int, 1000, 50_000_000)
+    # A view in which the asset's narrowest projected extent covers fewer pixels than this does not
+    # judge silhouettes or FLIP (the report says "too coarse to judge"): a 100 x 0.02 cable framed by
+    # its bounding sphere is about a pixel wide, its outline decided by rasterisation alone.
+    min_resolved_px: float = table_key(8.0, float, 0.0, 4096.0)
     # Detectors switched off by name (e.g. "parallax"); the report lists them as skipped.
     disabled_detectors: tuple[str, ...] = ()
     # --- each detector's thresholds (validator/detectors/), by detector name
     usd_contract: UsdContractThresholds = UsdContractThresholds()
+    stage_contract: StageContractThresholds = StageContractThresholds()
     normal_map_texels: NormalMapTexelsThresholds = NormalMapTexelsThresholds()
     height_map: HeightMapThresholds = HeightMapThresholds()
     bump_vs_normal_map: BumpVsNormalMapThresholds = BumpVsNormalMapThresholds()
@@ -113,6 +119,7 @@ class ValidateConfig:
     crease_splits: CreaseSplitsThresholds = CreaseSplitsThresholds()
     topology: TopologyThresholds = TopologyThresholds()
     face_winding: FaceWindingThresholds = FaceWindingThresholds()
+    placement: PlacementThresholds = PlacementThresholds()
     image_metrics: ImageMetricsThresholds = ImageMetricsThresholds()
     silhouette: SilhouetteThresholds = SilhouetteThresholds()
     shading_normals: ShadingNormalsThresholds = ShadingNormalsThresholds()
