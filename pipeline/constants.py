@@ -95,7 +95,9 @@ FORSTMANN_DIAGONALS = (16384.0, 1024.0)
 # within COPLANAR_COSINE_GAP of each other: CAD flats) has collapses that cost nothing, which
 # the quadric collapse's planar term finds and Forstmann's passes do not: the collapse runs too.
 FORSTMANN_MAX_COPLANAR = 0.25
-COPLANAR_COSINE_GAP = 1e-6
+# Coplanar means a dihedral angle below ~0.008 degrees: the float noise of CAD flats stays below
+# it, while neighbouring faces of a dense smooth scan bend by more (a sphere of 20M faces: 0.06).
+COPLANAR_COSINE_GAP = 1e-8
 # ... measured on a fixed-seed random subset of about this many faces of a larger input.
 COPLANAR_SAMPLE_FACES = 250_000
 # Its lo-poly is kept when the input is not planar (above), it is within the budget, keeps a

@@ -283,3 +283,12 @@ def test_coplanar_fraction_of_a_sample_estimates_the_whole():
         sampled = coplanar_edge_fraction(mesh, sample_faces=mesh.n_triangles // 4)
         assert abs(sampled - exact) < 0.03, (exact, sampled)
     assert coplanar_edge_fraction(scan, sample_faces=0) < 0.05 < 0.3 < coplanar_edge_fraction(cad, sample_faces=0)
+    # a dense smooth surface (neighbours bent by 0.06 degrees, as on a 20M-face sphere) is no CAD
+    # flat, and a flat part stored in float32 off the origin still is one
+    dense = flat.positions.copy()
+    dense[:, [0, 2]] += np.random.default_rng(1).uniform(-0.3, 0.3, (dense.shape[0], 2)) / 120  # no planar quads
+    radius = (1.0 / 120) / np.radians(0.06)
+    dense[:, 1] = np.sqrt(radius ** 2 - (dense[:, 0] - 0.5) ** 2 - (dense[:, 2] - 0.5) ** 2)
+    assert coplanar_edge_fraction(Mesh(dense, flat.faces), sample_faces=0) < 0.5 * C.FORSTMANN_MAX_COPLANAR
+    tilted = flat.positions @ np.array([[0.8, 0.6, 0.0], [-0.6, 0.8, 0.0], [0.0, 0.0, 1.0]]) + 10.0
+    assert coplanar_edge_fraction(Mesh(tilted.astype(np.float32).astype(np.float64), flat.faces), sample_faces=0) > 0.9
