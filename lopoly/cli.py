@@ -10,6 +10,7 @@ from pipeline import __version__
 from pipeline.errors import LopolyError
 
 EXIT_OK, EXIT_ASSET_FAILED, EXIT_USAGE = 0, 1, 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report a command stopped by Ctrl-C
 
 
 def _build(args) -> int:
@@ -141,6 +142,10 @@ def main(argv: list[str] | None = None) -> int:
     except LopolyError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("interrupted: the manifest lists the assets finished so far; the next build resumes the rest",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

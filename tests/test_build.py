@@ -4,6 +4,7 @@ import json
 import os
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -146,6 +147,82 @@ def test_one_worker_builds_asset_after_asset_and_a_crash_gets_a_fresh_one(tmp_pa
     pid = dict(line.split() for line in pids.read_text().splitlines())
     assert pid["a_first"] == pid["b_second"] == pid["c_crashy"] != pid["d_after"] == pid["e_last"]
     assert os.getpid() not in {int(p) for p in pid.values()}
+
+
+def test_worker_does_not_outlive_a_killed_build(tmp_path):
+    """SIGKILL the process running a batch while its worker is busy: the worker (in its own
+    process group, so the kill does not reach it) is gone within seconds, not left blocked."""
+    import subprocess
+    import sys
+    import textwrap
+
+    pid_file = tmp_path / "worker.pid"
+    script = textwrap.dedent(f"""
+        import os, time
+        from pathlib import Path
+        import pipeline.run.batch as batch
+        from pipeline.config import AssetJob, AssetSettings
+
+        def busy(job, out_root, on_stage=None, cores=None):
+            Path({str(pid_file)!r}).write_text(str(os.getpid()))
+            time.sleep(120)
+
+        batch.run_asset = busy
+        path = Path({str(tmp_path / "a.obj")!r})
+        path.write_text("v 0 0 0\\nv 1 0 0\\nv 0 1 0\\nf 1 2 3\\n")
+        batch.run_batch([AssetJob("a", path, AssetSettings())], Path({str(tmp_path / "out")!r}), batch.BatchOptions(jobs=1))
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], cwd=Path(__file__).resolve().parents[1])
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not pid_file.exists():
+        time.sleep(0.05)
+    time.sleep(0.2)
+    worker = int(pid_file.read_text())
+    proc.kill()
+    proc.wait()
+    def alive() -> bool:  # a zombie (state Z) waiting for init to reap it counts as gone
+        try:
+            return Path(f"/proc/{worker}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and alive():
+        time.sleep(0.05)
+    gone = not alive()
+    if not gone:
+        os.kill(worker, signal.SIGKILL)
+    assert gone
+
+
+def test_interrupted_build_stops_its_workers_and_says_so(library, tmp_path):
+    """Ctrl-C (SIGINT) during a build: exit code 130 with a one-line message, no worker left,
+    and the next build completes."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "lopoly.cli", "build", str(library), "-o", str(out), "-q", "--only", "ball", "box", "--jobs", "1",
+           "--force"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (out / ".staging").exists():
+        time.sleep(0.02)
+    workers = [int(p) for p in os.listdir("/proc") if p.isdigit() and _parent_of(int(p)) == proc.pid]
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130
+    assert err.strip().splitlines()[-1].startswith("interrupted: the manifest lists the assets finished so far")
+    time.sleep(0.5)
+    assert workers and all(_parent_of(w) != proc.pid for w in workers)  # killed and reaped, not orphaned
+    assert subprocess.run(cmd[:-1]).returncode == 0
+
+
+def _parent_of(pid: int) -> int | None:
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def test_hung_worker_times_out(tmp_path, monkeypatch):

@@ -129,9 +129,13 @@ def cores_per_asset(jobs: int) -> int:
     return max(1, (os.cpu_count() or 1) // max(1, jobs))
 
 
-def _worker(conn, out_root: Path, cores: int) -> None:
+def _worker(conn, parent_ends: list, out_root: Path, cores: int) -> None:
     """Child process: build the jobs the parent sends (None: stop), one at a time, reporting
     each one's stages, stage progress and final entry through the pipe.
+
+    parent_ends: the parent's ends of every worker's pipe, inherited through fork; closed here
+    at once, so that only the parent holds them and a parent that is gone reads as EOF. The
+    worker is also killed when the parent dies (Linux), so it never outlives its build.
 
     Pipe sends are synchronous, so the last stage reported before a native crash
     has reached the parent and the crash is blamed on the right asset and stage.
@@ -140,7 +144,11 @@ def _worker(conn, out_root: Path, cores: int) -> None:
 
     from . import stage_progress
 
+    parent = os.getppid()
+    for end in parent_ends:
+        end.close()
     os.setpgrp()  # own process group: a timeout kills the worker and any query processes it started
+    _die_with_parent(parent)
     keep_freed_memory()
     lock = threading.Lock()  # a stage may report progress from its own threads
 
@@ -163,6 +171,24 @@ def _worker(conn, out_root: Path, cores: int) -> None:
         send(("done", run_asset(job, out_root, on_stage=on_stage, cores=cores)))
     stage_progress.connect(None)
     conn.close()
+
+
+def _die_with_parent(parent: int) -> None:
+    """Ask Linux to SIGKILL this process when its parent dies (prctl PR_SET_PDEATHSIG); exit now
+    if the parent is already gone. Nothing happens where prctl is missing."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 def _crash_entry(job: AssetJob, exitcode: int | None, stage: str, why: str | None = None) -> dict:
@@ -305,7 +331,8 @@ def _run_local(pending, out_root, options, notify, finish) -> None:
 
     def start_worker() -> _Slot:
         parent_end, child_end = ctx.Pipe(duplex=True)
-        proc = ctx.Process(target=_worker, args=(child_end, out_root, cores), name="lopoly-worker")
+        inherited = [slot.conn for slot in slots] + [parent_end]
+        proc = ctx.Process(target=_worker, args=(child_end, inherited, out_root, cores), name="lopoly-worker")
         proc.start()
         child_end.close()  # the child holds the only other end: EOF on ours means it is gone
         return _Slot(proc, parent_end)
@@ -356,6 +383,12 @@ def _run_local(pending, out_root, options, notify, finish) -> None:
                     drop(slot, f"timed out after {options.timeout_s:.0f} s")
     finally:
         for slot in slots:
+            if slot.job is not None:  # leaving early (an interrupt): its asset is never finished
+                try:
+                    os.killpg(slot.proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                continue
             try:
                 slot.conn.send(None)
             except (BrokenPipeError, OSError):
