@@ -301,6 +301,6 @@ EVENT_LOG_ENV = "LOPOLY_EVENT_LOG"
 # Shorter assets print nothing until the summary, as before.
 STAGE_LOG_AFTER_S = 5.0
 STAGE_HEARTBEAT_S = 30.0
-# A stage's fractional progress (pipeline/run/stage_progress.py) goes from the worker to the
+# A stage's fractional progress (pipeline/compute/stage_progress.py) goes from the worker to the
 # display at most this often: a loop may report on every step without flooding the pipe.
 STAGE_PROGRESS_INTERVAL_S = 0.25

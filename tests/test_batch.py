@@ -1,6 +1,6 @@
 """The batch runner's start-up: what an asset
 worker imports before its first stage, the event log's timestamps, stage progress messages
-(pipeline/run/batch.py, pipeline/run/events.py, pipeline/run/stage_progress.py)."""
+(pipeline/run/batch.py, pipeline/run/events.py, pipeline/compute/stage_progress.py)."""
 import json
 import os
 import subprocess
@@ -87,7 +87,7 @@ def test_chain_calls_every_consumer_and_skips_none(tmp_path):
 
 
 def test_stage_progress_is_rate_limited_and_always_sends_the_end():
-    from pipeline.run import stage_progress
+    from pipeline.compute import stage_progress
 
     sent = []
     stage_progress.connect(sent.append)

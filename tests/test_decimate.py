@@ -292,3 +292,21 @@ def test_coplanar_fraction_of_a_sample_estimates_the_whole():
     assert coplanar_edge_fraction(Mesh(dense, flat.faces), sample_faces=0) < 0.5 * C.FORSTMANN_MAX_COPLANAR
     tilted = flat.positions @ np.array([[0.8, 0.6, 0.0], [-0.6, 0.8, 0.0], [0.0, 0.0, 1.0]]) + 10.0
     assert coplanar_edge_fraction(Mesh(tilted.astype(np.float32).astype(np.float64), flat.faces), sample_faces=0) > 0.9
+
+
+def test_forstmann_slabs_report_the_decimate_stage_progress(monkeypatch):
+    """Each slab done is reported as a share of the stage (the last share is the simplification
+    of the welded intermediate), in order, whether the slabs run here or in forked processes."""
+    from pipeline.compute import stage_progress
+    from pipeline.simplify.decimate import forstmann_slabs
+
+    monkeypatch.setattr(C, "STAGE_PROGRESS_INTERVAL_S", 0.0)
+    hi = _asset("armadillo")
+    for workers in (1, 2):
+        seen: list[float] = []
+        stage_progress.connect(seen.append)
+        try:
+            forstmann_slabs(hi, 12_000, workers=workers)
+        finally:
+            stage_progress.connect(None)
+        assert seen == [1 / 3, 2 / 3]

@@ -9,7 +9,7 @@ from rich.console import Console
 from pipeline import constants as C
 from pipeline.config import discover_jobs, load_config
 from pipeline.run import batch
-from pipeline.run import stage_progress
+from pipeline.compute import stage_progress
 from pipeline.run.batch import BatchOptions, run_batch
 from pipeline.run.progress import BuildProgress
 from tests.shapes import icosphere, write_obj

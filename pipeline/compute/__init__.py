@@ -1,3 +1,4 @@
 """What the stages run on: compiled kernels (``kernels``, numba), the process-wide thread pool
 (``parallel``), Embree ray and closest-point queries on the hi-poly (``queries``, ``point_query``),
-Morton codes (``morton``) and the workers' malloc settings (``allocator``). Imports no stage."""
+Morton codes (``morton``), the workers' malloc settings (``allocator``) and the running stage's
+fractional progress (``stage_progress``). Imports no stage."""

@@ -142,18 +142,29 @@ def even_bounds(k: int, parts: int) -> np.ndarray:
     return np.linspace(0, k, max(1, int(parts)) + 1).astype(np.int64)
 
 
-def map_in_forks(fn, items: list, workers: int) -> list:
+def map_in_forks(fn, items: list, workers: int, on_done=None) -> list:
     """[fn(item) for item in items], on up to ``workers`` forked child processes at once (for
     native code that holds the GIL); in this process when ``workers`` <= 1 or there is one item.
+    on_done(count): called in this process each time another item is done.
 
     Each item and result is pickled across; a child inherits the parent's memory (copy on
     write) but only the forking thread, so ``fn`` must not need the parent's other threads.
     A child that dies raises concurrent.futures.process.BrokenProcessPool here.
     """
     workers = min(int(workers), len(items))
+    results: list = [None] * len(items)
     if workers <= 1:
-        return [fn(item) for item in items]
+        for i, item in enumerate(items):
+            results[i] = fn(item)
+            if on_done:
+                on_done(i + 1)
+        return results
     import multiprocessing as mp
 
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as pool:
-        return list(pool.map(fn, items))
+        futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
+        for count, future in enumerate(cf.as_completed(futures), 1):
+            results[futures[future]] = future.result()
+            if on_done:
+                on_done(count)
+    return results

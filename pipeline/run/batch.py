@@ -142,7 +142,7 @@ def _worker(conn, parent_ends: list, out_root: Path, cores: int) -> None:
     """
     import threading
 
-    from . import stage_progress
+    from ..compute import stage_progress
 
     parent = os.getppid()
     for end in parent_ends:

@@ -27,7 +27,7 @@ def _seconds(s: float) -> str:
 
 class StageColumn(ProgressColumn):
     """The running stage of an asset, the time spent in it (live), and a bar with its fraction
-    when the stage reports one (pipeline/run/stage_progress.py)."""
+    when the stage reports one (pipeline/compute/stage_progress.py)."""
 
     def render(self, task) -> Text:
         stage = task.fields.get("stage", "")

@@ -176,9 +176,11 @@ def forstmann_slabs(mesh: Mesh, target_faces: int, workers: int = 1) -> Mesh:
         local = np.cumsum(used, dtype=np.int64) - 1  # input vertex -> its index among the slab's
         share = max(1, round(target_faces * part.shape[0] / mesh.n_triangles))
         tasks.append((normalised[used], local[faces].astype(np.int32), share))
+    from ..compute import stage_progress
     from ..compute.parallel import map_in_forks
 
-    results = map_in_forks(_forstmann, tasks, workers)
+    # the slabs are most of the decimation's time: each one done is a share of the stage's progress
+    results = map_in_forks(_forstmann, tasks, workers, lambda done: stage_progress.report(done, len(tasks) + 1))
     offsets = np.cumsum([0] + [points.shape[0] for points, _ in results])
     points = np.concatenate([points for points, _ in results])
     faces = np.concatenate([faces + offset for (_, faces), offset in zip(results, offsets)])
