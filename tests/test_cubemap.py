@@ -302,9 +302,10 @@ def settings_for(reflectivity, reflections="auto", resolution=16):
     (0.5, "auto", True, "reflectivity 0.5"),
 ])
 def test_cubemap_only_where_the_scene_needs_reflections(tmp_path, ball, reflectivity, reflections, baked, words):
-    from pipeline.environment.reflections import bake_asset_environment
+    from pipeline.environment.reflections import EnvironmentOptions, bake_asset_environment
 
-    env_map, entry, scene = bake_asset_environment(tmp_path, "ball", ball, settings_for(reflectivity, reflections))
+    env_map, entry, scene = bake_asset_environment(tmp_path, "ball", ball,
+                                                  EnvironmentOptions.from_settings(settings_for(reflectivity, reflections)))
     assert entry["baked"] is baked and words in entry["reason"]
     assert set(scene) >= {"lights", "ground", "environment"}
     files = sorted(p.name for p in tmp_path.iterdir())
@@ -350,10 +351,10 @@ def test_cubemap_with_the_assets_shared_scene_is_the_same(tmp_path, ball):
     # run_asset may hand bake_asset_environment the hi-poly's scene it built once (bake.BakeHiPoly):
     # the same surface in another face order casts the same shadows
     from pipeline.bake.maps import prepare_hi_poly
-    from pipeline.environment.reflections import bake_asset_environment
+    from pipeline.environment.reflections import EnvironmentOptions, bake_asset_environment
     from pipeline.export.images import read_image
 
-    s = settings_for(0.5, "auto")
+    s = EnvironmentOptions.from_settings(settings_for(0.5, "auto"))
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
     bake_asset_environment(tmp_path / "a", "ball", ball, s)

@@ -36,7 +36,7 @@ from pipeline import constants as C
 from pipeline.compute.queries import HiPolyScene
 from pipeline.config import discover_jobs, load_config
 from pipeline.environment.cubemap import bake_cubemap, cube_to_latlong, prefilter_glossy, texel_directions
-from pipeline.environment.reflections import environment_inputs
+from pipeline.environment.reflections import EnvironmentOptions, environment_inputs
 from pipeline.mesh.load import load_mesh
 
 
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     print(f"load average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())} ({os.cpu_count()} cores; other work on the machine lowers every figure)")
     hi, _ = load_mesh(job.input_path, s.up_axis)
     t = time.perf_counter()
-    inputs = environment_inputs(hi, s)
+    inputs = environment_inputs(hi, EnvironmentOptions.from_settings(s))
     t_inputs = time.perf_counter() - t
     geometry, background, probe = inputs["geometry"], inputs["background"], np.asarray(inputs["probe"])
     print(f"asset {job.name}: environment '{s.scene.environment.type}', {geometry.n_triangles} triangles around it "

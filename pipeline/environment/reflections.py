@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +19,22 @@ from .cubemap import FACE_NAMES, LatlongEnvironment, SceneGeometry, SkyGradient,
 from .placement import ground_height, ground_quad, layout_library, probe_point, scene_record
 
 
-def environment_inputs(hi, s) -> dict:
+@dataclass(frozen=True)
+class EnvironmentOptions:
+    """What the cubemap stage reads of an asset's settings (defaults: pipeline/schema.py, through
+    config.AssetSettings)."""
+
+    scene: object  # scene.SceneSettings: lights, ground, environment, library, reflections, cubemap_resolution
+    reflectivity: float  # the material's; a cube map is baked for reflectivity > 0 when reflections = "auto"
+    meters_per_unit: float  # the asset's units, against which the library's assets are scaled
+
+    @classmethod
+    def from_settings(cls, s) -> "EnvironmentOptions":
+        """From a config.AssetSettings."""
+        return cls(s.scene, s.material.reflectivity, s.meters_per_unit)
+
+
+def environment_inputs(hi, s: EnvironmentOptions) -> dict:
     """What the cube-map bake of an asset traces: {geometry, background, probe, placed, warnings}.
 
     geometry: cubemap.SceneGeometry of the ground quad (if enabled) and, for a "scene"
@@ -63,7 +79,7 @@ def environment_inputs(hi, s) -> dict:
             "probe": probe_point(lo, up, sc), "placed": placed, "warnings": warnings}
 
 
-def bake_asset_environment(folder: Path, name: str, hi, s, hi_scene=None) -> tuple[str | None, dict, dict]:
+def bake_asset_environment(folder: Path, name: str, hi, s: EnvironmentOptions, hi_scene=None) -> tuple[str | None, dict, dict]:
     """The ``cubemap`` stage: decide whether the asset needs a cube map, and bake and write it if so.
 
     Returns (latlong file name for MaterialSpec.environment_map or None, the manifest's
@@ -78,7 +94,7 @@ def bake_asset_environment(folder: Path, name: str, hi, s, hi_scene=None) -> tup
     """
     sc = s.scene
     lo, up = hi.positions.min(axis=0), hi.positions.max(axis=0)
-    baked, reason = reflection_decision(s.material.reflectivity, sc.reflections)
+    baked, reason = reflection_decision(s.reflectivity, sc.reflections)
     if not baked:
         return None, {"baked": False, "reason": reason}, scene_record(sc, lo, up)
     inputs = environment_inputs(hi, s)

@@ -206,11 +206,11 @@ def images(state: AssetState) -> dict:
 def cubemap(state: AssetState) -> dict:
     """Always runs: the cube map itself is baked only where the material and the scene ask for it
     (environment.reflections.bake_asset_environment decides, and the manifest says why)."""
-    from ..environment.reflections import bake_asset_environment
+    from ..environment.reflections import EnvironmentOptions, bake_asset_environment
 
     shared = None if state.hi_bake is None else state.hi_bake.scene
-    env_map, environment, scene = bake_asset_environment(state.folder(), state.job.name, state.hi, state.settings,
-                                                         shared)
+    env_map, environment, scene = bake_asset_environment(state.folder(), state.job.name, state.hi,
+                                                         EnvironmentOptions.from_settings(state.settings), shared)
     return {"environment_map": env_map, "environment": environment, "scene": scene}
 
 
