@@ -477,6 +477,47 @@ def test_a_thin_cable_is_too_coarse_to_judge_not_failed(tmp_path, renderer):
     assert any("too coarse to judge" in n for n in a.notes)
 
 
+def test_box_tiles_slice_the_longest_side():
+    from validator import geometry as G
+
+    box = G.oriented_box(cable_mesh(length=20.0, diameter=0.5).positions)
+    tiles = G.box_tiles(box, 4)
+    assert len(tiles) == 4
+    for t in tiles:
+        side = np.sort(np.linalg.norm(t[[1, 2, 4]] - t[0], axis=1))
+        assert side[2] == pytest.approx(5.0, rel=1e-3) and side[0] == pytest.approx(0.5, rel=0.05)
+    # consecutive tiles meet, and together they span the box exactly
+    assert np.allclose(np.concatenate(tiles).min(0), box.min(0)) and np.allclose(np.concatenate(tiles).max(0), box.max(0))
+    assert np.allclose(tiles[0].max(0)[0], tiles[1].min(0)[0], atol=1e-9) or np.allclose(tiles[0].min(0)[0], tiles[1].max(0)[0], atol=1e-9)
+
+
+def test_a_moderately_thin_asset_is_judged_in_tiles(tmp_path, renderer):
+    """A rod too thin for the whole-asset views (under min_resolved_px) but not for a few tiles
+    along it is judged in those tiles: each tile view resolves it and gets its silhouette and FLIP
+    findings, while the whole-asset view says it is too coarse."""
+    from pipeline.config import discover_jobs, load_config
+    from pipeline.run.batch import BatchOptions, run_batch
+    from tests.shapes import write_obj
+    from validator.validate import validate_build
+
+    src = tmp_path / "in"
+    src.mkdir()
+    write_obj(src / "rod.obj", cable_mesh(length=20.0, diameter=0.12, rings=120, sides=16))
+    (src / "assets.toml").write_text('[defaults]\nmap_resolution = 128\nuv_padding = 2\ntarget_triangles = 1200\n'
+                                     'maps = ["normal_tangent"]\neffects = ["normal_map"]\n')
+    manifest = run_batch(discover_jobs(src, load_config(src / "assets.toml")), tmp_path / "out", BatchOptions(jobs=1))
+    assert manifest["assets"]["rod"]["status"] == "ok", manifest["assets"]["rod"].get("error")
+    a = validate_build(tmp_path / "out", renderer=renderer).assets["rod"]
+    base = [n for n in a.views if "_tile" not in n]
+    tiles = [n for n in a.views if "_tile" in n]
+    assert base and tiles, a.views.keys()
+    assert all(a.views[n]["narrowest_extent_px"] < 8.0 and "judged" in a.views[n] for n in base)
+    assert all(a.views[n]["narrowest_extent_px"] >= 8.0 and "judged" not in a.views[n] for n in tiles)
+    judged = {f.view for f in a.findings if f.artifact in ("silhouette_mismatch", "flip_error")}
+    assert set(tiles) <= judged and not (set(base) & judged)
+    assert a.verdict == "pass", [f.message for f in a.findings if f.failed]
+
+
 def test_views_that_resolve_the_asset_are_judged(good_build, renderer):  # noqa: F811
     from validator.validate import validate_build
 

@@ -127,19 +127,49 @@ class AssetContext:
                               self.config)
 
     @cached_property
-    def cameras(self) -> dict[str, Camera]:
-        lo, hi = self.bounds
-        return {v.name: Camera.frame_bbox(lo, hi, v.azimuth, v.elevation, ground=self.inputs.scene.ground)
-                for v in self.config.views}
+    def _framing(self) -> tuple[tuple[ViewSpec, ...], dict[str, Camera], dict[str, float]]:
+        """(views, camera per view, pixels across the asset's narrowest extent per view).
 
-    @cached_property
-    def view_extent_px(self) -> dict[str, float]:
-        """Per view, the pixels across the lo-poly's narrowest projected extent (its principal-axis
-        box, G.narrowest_width_px): a view where it is below config.min_resolved_px is too coarse
-        to judge silhouettes and FLIP by."""
+        Each configured view frames the lo-poly's bounding box. One where the narrowest extent of
+        its principal-axis box (G.oriented_box, G.narrowest_width_px) covers fewer than
+        config.min_resolved_px pixels is kept (too coarse to judge), and followed by k tiles along
+        the box's longest axis (G.box_tiles), each framed on its own part, for the smallest
+        k <= config.max_view_tiles whose every tile resolves the asset, when there is one."""
+        lo, hi = self.bounds
         box = G.oriented_box(self.points[np.unique(self.faces)])
-        return {name: G.narrowest_width_px(box, cam.view_matrix(), cam.projection_matrix(1.0), self.config.size)
-                for name, cam in self.cameras.items()}
+        size, need, ground = self.config.size, self.config.min_resolved_px, self.inputs.scene.ground
+
+        def framed(part: np.ndarray, v: ViewSpec) -> tuple[Camera, float]:
+            cam = Camera.frame_bbox(part.min(axis=0), part.max(axis=0), v.azimuth, v.elevation, ground=ground)
+            return cam, G.narrowest_width_px(part, cam.view_matrix(), cam.projection_matrix(1.0), size)
+
+        views, cameras, px = [], {}, {}
+        for v in self.config.views:
+            cam = Camera.frame_bbox(lo, hi, v.azimuth, v.elevation, ground=ground)
+            views.append(v)
+            cameras[v.name] = cam
+            px[v.name] = G.narrowest_width_px(box, cam.view_matrix(), cam.projection_matrix(1.0), size)
+            if px[v.name] >= need:
+                continue
+            for k in range(2, self.config.max_view_tiles + 1):
+                tiles = [framed(part, v) for part in G.box_tiles(box, k)]
+                if min(w for _, w in tiles) >= need:
+                    for i, (c, w) in enumerate(tiles):
+                        tile = ViewSpec(f"{v.name}_tile{i}", v.azimuth, v.elevation)
+                        views.append(tile)
+                        cameras[tile.name], px[tile.name] = c, w
+                    break
+        return tuple(views), cameras, px
+
+    @property
+    def cameras(self) -> dict[str, Camera]:
+        return self._framing[1]
+
+    @property
+    def view_extent_px(self) -> dict[str, float]:
+        """Per view (tiles included), the pixels across the lo-poly's narrowest projected extent:
+        a view where it is below config.min_resolved_px is too coarse to judge silhouettes and FLIP by."""
+        return self._framing[2]
 
     def too_coarse(self, view: str) -> str | None:
         """None when ``view`` resolves the asset, else "too coarse to judge: ..." (view_extent_px)."""
@@ -151,7 +181,8 @@ class AssetContext:
 
     @property
     def views(self) -> tuple[ViewSpec, ...]:
-        return self.config.views
+        """The configured views, each too coarse one followed by the tiles that resolve it (_framing)."""
+        return self._framing[0]
 
     @cached_property
     def grazing_view(self) -> ViewSpec:

@@ -80,6 +80,18 @@ def oriented_box(points: np.ndarray) -> np.ndarray:
     return box @ axes + c
 
 
+def box_tiles(corners: np.ndarray, k: int) -> list[np.ndarray]:
+    """The (8, 3) corners of ``k`` equal slices of the box ``corners`` (oriented_box's corner
+    order: bit j of the index picks the high side along the box's axis j) across its longest
+    edge, in order along it."""
+    c = np.asarray(corners, np.float64)
+    edges = [c[1 << j] - c[0] for j in range(3)]
+    axis = int(np.argmax([np.linalg.norm(e) for e in edges]))
+    step = edges[axis] / k
+    low = np.array([c[i] - edges[axis] if i >> axis & 1 else c[i] for i in range(8)])  # every corner on the low side
+    return [low + np.array([step * (t + (i >> axis & 1)) for i in range(8)]) for t in range(k)]
+
+
 def narrowest_width_px(corners: np.ndarray, view: np.ndarray, projection: np.ndarray, size: int) -> float:
     """Pixels across the narrowest direction of ``corners`` (world points, e.g. oriented_box) drawn
     through the row-major ``view`` / ``projection`` matrices into a size x size image: the smallest

@@ -104,6 +104,10 @@ class ValidateConfig:
     # judge silhouettes or FLIP (the report says "too coarse to judge"): a 100 x 0.02 cable framed by
     # its bounding sphere is about a pixel wide, its outline decided by rasterisation alone.
     min_resolved_px: float = table_key(8.0, float, 0.0, 4096.0)
+    # Such a view is replaced by up to this many tiles along the asset's longest principal axis,
+    # each framed on its own part (views "<view>_tile<i>"), when that many resolve the asset;
+    # an asset that needs more (a cable hundreds of times longer than thick) stays too coarse.
+    max_view_tiles: int = table_key(6, int, 0, 64)
     # Detectors switched off by name (e.g. "parallax"); the report lists them as skipped.
     disabled_detectors: tuple[str, ...] = ()
     # --- each detector's thresholds (validator/detectors/), by detector name

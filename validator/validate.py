@@ -158,7 +158,7 @@ def validate_asset(out_dir: Path, name: str, entry: dict, renderer, config: Vali
             rep.effects["cost_ms"] = ctx.effect_cost()
         except Exception as exc:
             rep.effects["cost_ms"] = {"error": f"{type(exc).__name__}: {exc}"}
-        for v in config.views:
+        for v in ctx.views:
             cam = ctx.cameras[v.name]
             row = {"azimuth": v.azimuth, "elevation": v.elevation, "camera_eye": list(cam.eye),
                    "narrowest_extent_px": round(ctx.view_extent_px[v.name], 3)}
