@@ -435,6 +435,7 @@ class EmbreeC:
             ("rtcSetNewGeometryBuffer", vp, [vp, ctypes.c_int, u32, ctypes.c_int, sz, sz]),
             ("rtcCommitGeometry", None, [vp]), ("rtcAttachGeometry", u32, [vp, vp]), ("rtcReleaseGeometry", None, [vp]),
             ("rtcSetSceneBuildQuality", None, [vp, ctypes.c_int]), ("rtcCommitScene", None, [vp]),
+            ("rtcSetGeometryBuildQuality", None, [vp, ctypes.c_int]),
         ):
             f = getattr(lib, name)
             f.restype, f.argtypes = res, args
@@ -476,7 +477,9 @@ class EmbreeC:
     def attach(scene, pos32: np.ndarray, faces_u32: np.ndarray, quality: str | None = None) -> bool | None:
         """Attach the triangles (pos32 (n,3) float32, faces_u32 (m,3) uint32) to an uncommitted
         embreex EmbreeScene through Embree's API, the buffers filled by numpy; optionally set the
-        scene's BVH build quality. True when attached; None when declined (nothing attached)."""
+        scene's and the geometry's BVH build quality ("low", "medium", "high"; Embree uses the
+        geometry's only under a "low" scene). True when attached; None when declined (nothing
+        attached)."""
         import ctypes
 
         handles = EmbreeC.scene_handles(scene)
@@ -498,6 +501,8 @@ class EmbreeC:
             verts[:, 3] = 0.0
             np.ctypeslib.as_array((ctypes.c_uint32 * (3 * m)).from_address(ib)).reshape(m, 3)[:] = faces_u32
             del verts
+            if quality is not None:
+                lib.rtcSetGeometryBuildQuality(geom, _RTC_BUILD_QUALITY[quality])
             lib.rtcCommitGeometry(geom)
             if lib.rtcGetDeviceError(device) != 0:
                 return None
@@ -600,7 +605,8 @@ class HiPolyScene:
             # robust: Embree avoids the optimisations that let rays slip through the
             # shared edge of two triangles (pinholes in a height map).
             self._scene = ers.EmbreeScene(robust=robust)
-            if EmbreeC.attach(self._scene, pos32, self._faces) is None:  # embreex's own (slow) copy
+            quality = "low" if self.n_triangles >= C.EMBREE_LOW_QUALITY_MIN_TRIANGLES else None
+            if EmbreeC.attach(self._scene, pos32, self._faces, quality) is None:  # embreex's own (slow) copy
                 import embreex.mesh_construction as emc
 
                 self._mesh = emc.TriangleMesh(self._scene, pos32, self._faces.astype(np.int32))
