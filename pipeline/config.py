@@ -66,6 +66,7 @@ class AssetSettings:
     samples_per_texel: int = ASSET["samples_per_texel"].default
     cage_distance: float = ASSET["cage_distance"].default
     max_input_triangles: int = ASSET["max_input_triangles"].default
+    gltf: bool = ASSET["gltf"].default
     preset: str | None = ASSET["preset"].default
     material: MaterialSettings = field(default_factory=MaterialSettings)
     scene: SceneSettings = field(default_factory=SceneSettings)

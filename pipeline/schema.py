@@ -187,6 +187,10 @@ ASSET = _table(
             "bbox diagonal (rays reach twice as far inward)", 0.0, 1.0, lo_open=True),
     Setting("max_input_triangles", "int", C.MAX_INPUT_TRIANGLES, "larger inputs are refused before they are "
             "loaded", 1, 100_000_000),
+    # true: Godot, three.js, Unity and web viewers take glTF, not USD, and the file costs little
+    # next to the bake (its normal map is the PNG already written)
+    Setting("gltf", "bool", True, "also write OUT/<asset>/<asset>.glb (glTF 2.0: meters, Y up, MikkTSpace "
+            "TANGENT, the normal map embedded)"),
     Setting("preset", "choice", None, "accuracy preset (pipeline/presets.py), applied under the asset's own keys",
             choices=PRESET_NAMES, spelling="bare"),
     Setting("material", "table", None, "Phong parameters (the material keys below)", shape="table"),

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Install the system libraries lopoly needs (Mesa EGL/llvmpipe for headless GL), only when missing.
+# Install the system libraries lopoly needs (Mesa EGL/llvmpipe for headless GL; node and npm for the
+# tests' glTF-Validator), only when missing.
 set -euo pipefail
 need=()
 for pkg in libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libgomp1; do
@@ -9,6 +10,10 @@ done
 if ! "${PYTHON:-python3}" -c "import ensurepip, venv" >/dev/null 2>&1; then
     ver=$("${PYTHON:-python3}" -c 'import sys; print(f"{sys.version_info[0]}.{sys.version_info[1]}")')
     need+=("python${ver}-venv")
+fi
+# The tests run the Khronos glTF-Validator (npm package gltf-validator) with node.
+if ! command -v node >/dev/null 2>&1 || ! command -v npm >/dev/null 2>&1; then
+    need+=(nodejs npm)
 fi
 if [ ${#need[@]} -gt 0 ]; then
     SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"

@@ -7,9 +7,17 @@
 - ``box_corners`` / ``flat_box``: an axis-aligned box with per-face (hard) normals, per-face
   uvs and tangents, CCW outward, as per-corner arrays or as a RenderMesh.
 - ``staging_leftovers``: what a build left in OUT/.staging (nothing, once every asset is done).
+- ``gltf_validator``: the Khronos glTF-Validator (npm package ``gltf-validator``, pinned), installed
+  once with npm into the user's cache and run through scripts/gltf_validate.mjs; a failed install
+  fails the tests that use it (never a skip).
 """
 from __future__ import annotations
 
+import json
+import os
+import shutil
+import subprocess
+import uuid
 from pathlib import Path
 
 import numpy as np
@@ -85,3 +93,54 @@ def staging_leftovers(out_root: Path) -> list[Path]:
     """Entries left in ``out_root/.staging`` (an absent folder leaves none)."""
     staging = Path(out_root) / STAGING_DIR
     return sorted(staging.iterdir()) if staging.is_dir() else []
+
+
+GLTF_VALIDATOR_VERSION = "2.0.0-dev.3.10"  # npm gltf-validator; its reports name it (validatorVersion)
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def gltf_validator_prefix() -> Path:
+    """The npm --prefix holding gltf-validator@GLTF_VALIDATOR_VERSION: $XDG_CACHE_HOME (or ~/.cache)
+    /lopoly/gltf-validator-<version>, installed there on first use. The install goes to a fresh
+    folder renamed into place, so concurrent test runs never see half an install. Fails the
+    calling test when node or npm is missing or the install fails."""
+    cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "lopoly"
+    prefix = cache / f"gltf-validator-{GLTF_VALIDATOR_VERSION}"
+    package = prefix / "node_modules" / "gltf-validator" / "package.json"
+    if not package.is_file():
+        for tool in ("node", "npm"):
+            if shutil.which(tool) is None:
+                pytest.fail(f"{tool} not found: scripts/install_system_deps.sh installs nodejs and npm")
+        cache.mkdir(parents=True, exist_ok=True)
+        tmp = cache / f".gltf-validator-{uuid.uuid4().hex[:8]}"
+        r = subprocess.run(["npm", "install", "--prefix", str(tmp), "--no-audit", "--no-fund", "--loglevel=error",
+                            f"gltf-validator@{GLTF_VALIDATOR_VERSION}"], capture_output=True, text=True, timeout=600)
+        if r.returncode != 0:
+            shutil.rmtree(tmp, ignore_errors=True)
+            pytest.fail(f"npm install gltf-validator@{GLTF_VALIDATOR_VERSION} failed:\n{r.stdout}\n{r.stderr}")
+        try:
+            os.replace(tmp, prefix)
+        except OSError:  # another run installed it first
+            shutil.rmtree(tmp, ignore_errors=True)
+    installed = json.loads(package.read_text())["version"]
+    if installed != GLTF_VALIDATOR_VERSION:
+        pytest.fail(f"{prefix} holds gltf-validator {installed}, not {GLTF_VALIDATOR_VERSION}")
+    return prefix
+
+
+def run_gltf_validator(prefix: Path, files) -> list[dict]:
+    """The glTF-Validator's JSON report of each file (scripts/gltf_validate.mjs), in order."""
+    files = [str(f) for f in files]
+    r = subprocess.run(["node", str(ROOT / "scripts" / "gltf_validate.mjs"), *files], capture_output=True,
+                       text=True, timeout=600, env={**os.environ, "GLTF_VALIDATOR_MODULES": str(prefix)})
+    assert r.returncode == 0, r.stderr
+    reports = json.loads(r.stdout)
+    assert len(reports) == len(files) and all(rep["validatorVersion"] == GLTF_VALIDATOR_VERSION for rep in reports)
+    return reports
+
+
+@pytest.fixture(scope="session")
+def gltf_validator():
+    """``validate(files) -> [report]``: the Khronos glTF-Validator's report of each file."""
+    prefix = gltf_validator_prefix()
+    return lambda files: run_gltf_validator(prefix, files)

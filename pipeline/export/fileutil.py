@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import tempfile
 import uuid
 from pathlib import Path
 
@@ -24,3 +25,21 @@ def replace_dir_atomically(staging: Path, final: Path) -> None:
     os.replace(staging, final)
     if trash is not None:
         shutil.rmtree(trash, ignore_errors=True)
+
+
+def write_bytes_atomically(path: Path, data: bytes) -> None:
+    """``data`` to ``path`` through a temp file in the same folder, fsync'd, then os.replace: ``path``
+    is the previous complete file or the new one; no temp file is left on failure. A new file is
+    0644 (an existing one keeps its mode)."""
+    path = Path(path)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp_name, path.stat().st_mode & 0o777 if path.exists() else 0o644)  # mkstemp made it 0600
+        os.replace(tmp_name, path)
+    except BaseException:
+        Path(tmp_name).unlink(missing_ok=True)
+        raise

@@ -62,6 +62,7 @@ class AssetState:
     environment_map: str | None = None  # cubemap: the latlong file for MaterialSpec, or None
     environment: dict | None = None  # cubemap: the manifest's "environment" entry
     scene: dict | None = None  # cubemap: the manifest's "scene" entry
+    gltf: dict | None = None  # gltf: the manifest's "gltf" entry
 
     @property
     def settings(self) -> AssetSettings:
@@ -241,6 +242,19 @@ def usd(state: AssetState) -> dict:
     return {}
 
 
+def gltf(state: AssetState) -> dict:
+    """OUT/<asset>/<asset>.glb beside the USD: the same lo-poly and maps (export/gltf.py)."""
+    from ..export.gltf import write_asset_glb
+    from ..export.usd import MaterialSpec
+
+    name, lo = state.job.name, state.lo
+    stats = write_asset_glb(state.folder() / f"{name}.glb", name, lo.positions, lo.faces, state.normals.normals,
+                            state.layout.corner_uvs, state.tangents, MaterialSpec(**material_fields(state)),
+                            meters_per_unit=state.settings.meters_per_unit,
+                            source_name=Path(state.job.input_path).stem)
+    return {"gltf": {"file": f"{name}/{name}.glb", **stats}}
+
+
 def publish(state: AssetState) -> dict:
     """The complete staging folder replaces OUT/<asset>/ (the previous good build until then)."""
     from ..export.fileutil import replace_dir_atomically
@@ -263,6 +277,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("images", images, when=bakes_maps, record=lambda state: {"bake": state.bake_metrics}),
     Stage("cubemap", cubemap, record=lambda state: {"environment": state.environment, "scene": state.scene}),
     Stage("usd", usd),
+    Stage("gltf", gltf, when=lambda state: state.settings.gltf, record=lambda state: {"gltf": state.gltf}),
     Stage("publish", publish),
 )
 
