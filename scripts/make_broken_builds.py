@@ -40,6 +40,11 @@ USD-level corruptions (the stage an engine composes; arrays untouched):
   -> flipped_faces
 - catmull_clark: the mesh's subdivisionScheme set to catmullClark -> subdivided_mesh
 - mesh_proxy: the mesh's purpose set to proxy (a render delegate draws nothing) -> unreadable_usd
+
+glTF (the .glb beside the USD; only assets that have one):
+
+- gltf_scaled: the .glb's POSITION data scaled by 1.06 about the mesh node's origin, min/max
+  updated to match (a file the Khronos validator still accepts) -> gltf_mismatch
 """
 from __future__ import annotations
 
@@ -457,6 +462,24 @@ def mesh_proxy(d, name, usd, entry, rng):
     return "the mesh's purpose set to proxy"
 
 
+def gltf_scaled(d, name, usd, entry, rng, factor: float = 1.06):
+    from pipeline.export.gltf import accessor_array, glb_bytes, parse_glb
+
+    p = d / f"{name}.glb"
+    if not p.is_file():
+        return None
+    doc, payload = parse_glb(p.read_bytes())
+    index = doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"]
+    acc = doc["accessors"][index]
+    pos = (accessor_array(doc, payload, index) * np.float32(factor)).astype(np.float32)
+    start = doc["bufferViews"][acc["bufferView"]].get("byteOffset", 0) + acc.get("byteOffset", 0)
+    data = bytearray(payload)
+    data[start:start + pos.nbytes] = pos.tobytes()
+    acc["min"], acc["max"] = pos.min(axis=0).tolist(), pos.max(axis=0).tolist()
+    p.write_bytes(glb_bytes(doc, bytes(data)))
+    return f"{p.name}: POSITION scaled by {factor}, min/max updated"
+
+
 CORRUPTIONS = {
     "green_flipped": (green_flipped, ["inverted_green_channel"]),
     "tangent_sign_charts": (tangent_sign_charts, ["tangent_handedness"]),
@@ -477,6 +500,7 @@ CORRUPTIONS = {
     "orientation_left": (orientation_left, ["flipped_faces"]),
     "catmull_clark": (catmull_clark, ["subdivided_mesh"]),
     "mesh_proxy": (mesh_proxy, ["unreadable_usd"]),
+    "gltf_scaled": (gltf_scaled, ["gltf_mismatch"]),
 }
 
 

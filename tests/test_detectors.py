@@ -91,6 +91,57 @@ def test_usd_contract(good_build, renderer, tmp_path):  # noqa: F811
     check_pair(D.UsdContract(), context(good_build, "box", renderer), context(out, "box", renderer), "usd_contract")
 
 
+def rewrite_glb(path, edit) -> None:
+    """Parse the .glb at ``path``, let ``edit(doc, payload) -> payload`` change it, write it back."""
+    from pipeline.export.gltf import glb_bytes, parse_glb
+
+    doc, payload = parse_glb(path.read_bytes())
+    path.write_bytes(glb_bytes(doc, edit(doc, payload)))
+
+
+def test_gltf_export(good_build, broken_builds, renderer, tmp_path):  # noqa: F811
+    check_pair(D.GltfExport(), context(good_build, "box", renderer),
+               context(broken(broken_builds, "gltf_scaled"), "box", renderer), "gltf_mismatch")
+    out = tmp_path / "out"
+    shutil.copytree(good_build, out)
+    glb = out / "box" / "box.glb"
+
+    def zero_w(doc, payload):
+        from pipeline.export.gltf import accessor_array
+
+        index = doc["meshes"][0]["primitives"][0]["attributes"]["TANGENT"]
+        acc = doc["accessors"][index]
+        tangents = accessor_array(doc, payload, index).copy()
+        tangents[::7, 3] = 0.0
+        start = doc["bufferViews"][acc["bufferView"]]["byteOffset"]
+        data = bytearray(payload)
+        data[start:start + tangents.nbytes] = tangents.tobytes()
+        return bytes(data)
+
+    def no_normal_texture(doc, payload):
+        del doc["materials"][0]["normalTexture"]
+        return payload
+
+    for edit, artifact in ((zero_w, "gltf_tangent_sign"), (no_normal_texture, "gltf_normal_texture")):
+        shutil.copy(good_build / "box" / "box.glb", glb)
+        rewrite_glb(glb, edit)
+        failed, _ = run(D.GltfExport(), context(out, "box", renderer))
+        assert failed == {artifact}, (artifact, failed)
+    glb.write_bytes(b"glTF" + bytes(16))
+    assert run(D.GltfExport(), context(out, "box", renderer))[0] == {"gltf_missing"}
+    glb.unlink()
+    failed, findings = run(D.GltfExport(), context(out, "box", renderer))
+    assert failed == {"gltf_missing"} and "not found" in findings[0].message
+
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["assets"]["box"]["settings"]["gltf"] = False
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    assert D.GltfExport().applies(context(out, "box", renderer)) == "settings.gltf is false"
+    del manifest["assets"]["box"]["settings"]["gltf"]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    assert "predates" in D.GltfExport().applies(context(out, "box", renderer))
+
+
 # --------------------------------------------------------------------------- texels
 
 
@@ -257,6 +308,6 @@ def test_registry_names_and_descriptions():
 def test_thresholds_nest_under_the_detector_names():
     cfg = ValidateConfig()
     with_numbers = [d for d in D.DETECTORS if d.thresholds is not None]
-    assert len(with_numbers) == 19  # all but texture_files and non_finite (a single bad value fails)
+    assert len(with_numbers) == 20  # all but texture_files and non_finite (a single bad value fails)
     for d in with_numbers:
         assert isinstance(getattr(cfg, d.name), d.thresholds), d.name

@@ -246,6 +246,7 @@ CASES = {
     "orientation_left": "blob",
     "catmull_clark": "tile",
     "mesh_proxy": "tile",
+    "gltf_scaled": "box",  # the .glb beside the USD (issue #18)
 }
 
 

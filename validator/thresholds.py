@@ -40,6 +40,7 @@ from .detectors.geometry import (CreaseSplitsThresholds, FaceWindingThresholds, 
                                  TangentFramesThresholds, TopologyThresholds)
 from .detectors.renders import (DisplacementThresholds, ImageMetricsThresholds, ParallaxThresholds,
                                 ShadingNormalsThresholds, ShadowsThresholds, SilhouetteThresholds)
+from .detectors.gltf import GltfExportThresholds
 from .detectors.stage import StageContractThresholds
 from .detectors.texels import (BumpVsNormalMapThresholds, HeightMapThresholds, NormalMapTexelsThresholds,
                                PaddingThresholds, UVSeamsThresholds)
@@ -109,6 +110,7 @@ class ValidateConfig:
     # --- each detector's thresholds (validator/detectors/), by detector name
     usd_contract: UsdContractThresholds = UsdContractThresholds()
     stage_contract: StageContractThresholds = StageContractThresholds()
+    gltf_export: GltfExportThresholds = GltfExportThresholds()
     normal_map_texels: NormalMapTexelsThresholds = NormalMapTexelsThresholds()
     height_map: HeightMapThresholds = HeightMapThresholds()
     bump_vs_normal_map: BumpVsNormalMapThresholds = BumpVsNormalMapThresholds()

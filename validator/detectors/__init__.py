@@ -13,6 +13,8 @@ still moves some figure:
               BumpVsNormalMap (bump normals from the height map vs the normal map), Padding,
               UVSeams
 - cubemap:    Cubemap (face edges, orientation, sky gradient, mip levels)
+- gltf:       GltfExport (the .glb beside the USD: present, readable, the USD's corners and bounds,
+              tangent signs, normal texture)
 - stage:      StageContract (extent, default prim, kind, metrics, asset paths, time samples, hidden
               faces, subdivision, material binding of the composed stage)
 - geometry:   TangentFrames, CreaseSplits, Topology, FaceWinding, Placement (bounds vs the hi-poly's)
@@ -27,13 +29,14 @@ from __future__ import annotations
 from .base import Detector
 from .cubemap import Cubemap, cube_orientation_gain, cube_seam_ratios, cube_sky_error
 from .files import NonFiniteData, TextureFiles, UsdContract
+from .gltf import GltfExport
 from .geometry import CreaseSplits, FaceWinding, Placement, TangentFrames, Topology
 from .renders import Displacement, ImageMetrics, Parallax, ShadingNormals, Shadows, Silhouette, view_flip
 from .stage import StageContract
 from .texels import BumpVsNormalMap, HeightMap, NormalMapTexels, Padding, UVSeams
 
 DETECTORS: tuple[type[Detector], ...] = (
-    TextureFiles, NonFiniteData, UsdContract, StageContract,
+    TextureFiles, NonFiniteData, UsdContract, StageContract, GltfExport,
     NormalMapTexels, HeightMap, BumpVsNormalMap, Padding, UVSeams, Cubemap,
     TangentFrames, CreaseSplits, Topology, FaceWinding, Placement,
     ImageMetrics, Silhouette, ShadingNormals, Shadows, Parallax, Displacement,
