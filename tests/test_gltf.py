@@ -7,7 +7,9 @@ The library (built once for this module with the real pipeline):
 - crate: a rippled box with hard edges (split normals, uv seams), normal maps, a specular colour
   other than glTF's 0.04 (KHR_materials_specular);
 - bare: the sphere without maps (no texture in the glTF);
-- skipped: ``gltf = false`` (no .glb, no ``gltf`` stage).
+- skipped: ``gltf = false`` (no .glb, no ``gltf`` stage);
+
+and two demo assets of assets_in/ with their own settings (fandisk, brick_wall: the quick ones).
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ import pytest
 from pipeline.export import gltf as G
 from pipeline.export.usd import MaterialSpec, read_asset_usd
 from tests.shapes import icosphere, write_obj
-from tests.test_validate import box_mesh
+from tests.test_validate import ROOT, box_mesh
 
 LIBRARY_TOML = """
 [defaults]
@@ -160,15 +162,13 @@ def test_occlusion_and_base_colour_slots_validate(library, gltf_validator, tmp_p
 # --------------------------------------------------------------------------- decoded back against the USD
 
 
-@pytest.mark.parametrize("name", WITH_GLB)
-def test_glb_decodes_to_the_usd(library, name):
-    """Every corner of the glTF (after units and the v flip) is the USD's, to float32 rounding;
-    the normal map is the PNG beside the USD, byte for byte."""
-    out, assets = library
-    usd = read_asset_usd(out / name / f"{name}.usd")
-    glb = G.read_asset_glb(out / name / f"{name}.glb")
+def assert_glb_matches_usd(folder, name) -> tuple[dict, dict]:
+    """Every corner of folder/name.glb (after units and the v flip) is the USD's beside it, to
+    float32 rounding; vertices are welded; the normal map is the USD's PNG, byte for byte.
+    Returns (read_asset_usd, read_asset_glb)."""
+    usd = read_asset_usd(folder / f"{name}.usd")
+    glb = G.read_asset_glb(folder / f"{name}.glb")
     mpu = usd["meters_per_unit"]
-    assert mpu == (0.01 if name == "ball" else 1.0)
     idx, faces = glb["indices"], usd["face_indices"]
     assert idx.shape == faces.shape
 
@@ -189,16 +189,60 @@ def test_glb_decodes_to_the_usd(library, name):
     assert np.unique(rows, axis=0).shape[0] == rows.shape[0] < idx.size
     assert glb["name"] == name and glb["source_name"] == name
 
-    if name == "bare":
-        assert glb["textures"] == {} and usd["textures"] == {}
-    else:
-        png = out / name / usd["textures"]["normal"]["file"]
+    # what a glTF reader sees: bitangent = cross(N, T.xyz) * w points to the image's up (+Y of
+    # the normal map), i.e. against d(position)/d(v_gltf); T.xyz along d(position)/du
+    p, uv = glb["positions"].astype(np.float64)[idx], glb["uvs"].astype(np.float64)[idx]
+    e1, e2, d1, d2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0], uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+    ok = np.abs(det) > 1e-12
+    dp_du = (e1 * d2[:, 1:] - e2 * d1[:, 1:])[ok] / det[ok, None]
+    dp_dv = (e2 * d1[:, :1] - e1 * d2[:, :1])[ok] / det[ok, None]
+    t = glb["tangents"].astype(np.float64)[idx][ok].mean(axis=1)
+    n = glb["normals"].astype(np.float64)[idx][ok].mean(axis=1)
+    bitangent = np.cross(n, t[:, :3]) * np.sign(t[:, 3:])
+    assert ok.mean() > 0.99
+    assert (np.einsum("ij,ij->i", t[:, :3], dp_du) > 0).mean() > 0.99
+    assert (np.einsum("ij,ij->i", bitangent, dp_dv) < 0).mean() > 0.99
+
+    if "normal" in usd["textures"]:
+        png = folder / usd["textures"]["normal"]["file"]
         assert glb["textures"] == {"normalTexture": png.read_bytes()}
+    else:
+        assert glb["textures"] == {}
+    return usd, glb
+
+
+@pytest.mark.parametrize("name", WITH_GLB)
+def test_glb_decodes_to_the_usd(library, name):
+    out, assets = library
+    usd, glb = assert_glb_matches_usd(out / name, name)
+    assert usd["meters_per_unit"] == (0.01 if name == "ball" else 1.0)
+    assert (usd["textures"] == {}) == (name == "bare")
     crate = name == "crate"
     assert ("KHR_materials_specular" in glb["extensions_used"]) == crate
     if crate:
         spec = glb["material"]["extensions"]["KHR_materials_specular"]["specularColorFactor"]
         np.testing.assert_allclose(np.multiply(spec, G.DIELECTRIC_F0), (0.3, 0.25, 0.2), rtol=1e-12)
+
+
+DEMO = ("fandisk", "brick_wall")  # the quick ones: CAD creases; a hand-made carrier with a height map
+
+
+def test_demo_assets(tmp_path, gltf_validator):
+    """Two demo assets (assets_in/, their own settings) build a .glb the validator finds clean
+    (no errors, warnings, infos or hints) and that decodes to their USD."""
+    from pipeline.config import discover_jobs, load_config
+    from pipeline.run.batch import BatchOptions, run_batch
+
+    src = ROOT / "assets_in"
+    jobs = discover_jobs(src, load_config(src / "assets.toml"), only=list(DEMO))
+    manifest = run_batch(jobs, tmp_path, BatchOptions(jobs=2))
+    assert {n: e["status"] for n, e in manifest["assets"].items()} == dict.fromkeys(DEMO, "ok")
+    reports = gltf_validator([tmp_path / n / f"{n}.glb" for n in DEMO])
+    for name, report in zip(DEMO, reports):
+        assert report["issues"]["messages"] == [], (name, issue_summary(report))
+        assert report["info"]["totalTriangleCount"] == manifest["assets"][name]["triangles"]["output"]
+        assert_glb_matches_usd(tmp_path / name, name)
 
 
 def test_glb_container_layout(library):
