@@ -302,3 +302,27 @@ def test_writer_refuses_bad_input(tmp_path):
     with pytest.raises(ValueError, match="GLB"):
         G.parse_glb(b"glTF")
     json.dumps(G.read_asset_glb(path)["doc"])  # the document is plain JSON
+
+
+def test_a_deleted_glb_is_rebuilt(tmp_path):
+    """The incremental build skips an asset whose key and files are unchanged, and rebuilds it
+    when its .glb is gone."""
+    from pipeline.config import discover_jobs, load_config
+    from pipeline.run.batch import BatchOptions, run_batch
+
+    src = tmp_path / "in"
+    src.mkdir()
+    write_obj(src / "pebble.obj", icosphere(2))
+    (src / "assets.toml").write_text("[defaults]\ntarget_triangles = 60\nmaps = []\neffects = []\n")
+
+    def build():
+        events = []
+        jobs = discover_jobs(src, load_config(src / "assets.toml"))
+        run_batch(jobs, tmp_path / "out", BatchOptions(jobs=1), on_event=lambda kind, *a: events.append(kind))
+        return events
+
+    assert "skipped" not in build()
+    glb = tmp_path / "out" / "pebble" / "pebble.glb"
+    assert glb.is_file() and "skipped" in build()
+    glb.unlink()
+    assert "skipped" not in build() and glb.is_file()

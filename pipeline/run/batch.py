@@ -86,12 +86,16 @@ def build_key(job: AssetJob) -> str | None:
 
 
 def is_up_to_date(entry: dict | None, key: str | None, out_root: Path, name: str) -> bool:
+    """The manifest's build of ``name`` has this build key and its USD (and its .glb, when the
+    entry names one) are still there."""
+    glb = entry.get("gltf") if isinstance(entry, dict) else None
     return (
         key is not None
         and entry is not None
         and entry.get("status") in BUILT_STATUSES
         and entry.get("build_key") == key
         and (out_root / entry.get("output", f"{name}/{name}.usd")).is_file()
+        and (not isinstance(glb, dict) or (out_root / str(glb.get("file", ""))).is_file())
     )
 
 
