@@ -46,6 +46,7 @@ import numpy as np
 from .. import __version__
 from ..errors import ExportError
 from ..mesh.weld import weld_corners
+from ..schema import MATERIAL
 from .fileutil import write_bytes_atomically
 from .usd import MaterialSpec, recentre, roughness_from_shininess
 
@@ -76,10 +77,11 @@ IMAGE_MIME = ((b"\x89PNG\r\n\x1a\n", "image/png"), (b"\xff\xd8\xff", "image/jpeg
 
 @dataclass(frozen=True)
 class GltfMaterial:
-    """A glTF metallic-roughness material: factors and embedded image bytes (PNG or JPEG) per slot."""
+    """A glTF metallic-roughness material: factors and embedded image bytes (PNG or JPEG) per slot
+    (defaults: the schema's material keys, as usd.MaterialSpec)."""
 
-    base_color: tuple[float, float, float] = (0.7, 0.7, 0.7)
-    roughness: float = 1.0
+    base_color: tuple[float, float, float] = MATERIAL["diffuse"].default  # linear RGB
+    roughness: float = roughness_from_shininess(MATERIAL["shininess"].default)
     specular: tuple[float, float, float] | None = None  # F0 colour; None: glTF's dielectric 0.04
     textures: dict[str, bytes] = field(default_factory=dict)  # slot -> image bytes (TEXTURE_SLOTS)
     extras: dict = field(default_factory=dict)
