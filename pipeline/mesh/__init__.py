@@ -4,6 +4,7 @@ and spatial orders.
 - ``load``: read a file (fast binary readers, ``readers``, else trimesh), Y up, size limits;
 - ``hygiene``: weld, drop degenerate and duplicate faces, report what remains open or non-manifold;
 - ``topology``: edges with their valence, components, the watertight verdict;
+- ``appearance``: vertex colours, UVs and textures kept per input vertex;
 - ``ordering``: Morton face orders; ``weld``: welding per-corner attributes;
 - ``kernels``: the compiled loops of the hygiene.
 """
@@ -20,10 +21,13 @@ class Mesh:
 
     positions: (n, 3) float64, object units, Y up.
     faces: (m, 3) int64 indices into positions, counter-clockwise = front.
+    appearance: the input file's colours, UVs and textures (mesh.appearance.Appearance, its
+    corners row for row with faces), or None (not asked for, or the file has none).
     """
 
     positions: np.ndarray
     faces: np.ndarray
+    appearance: object = None
 
     @property
     def n_triangles(self) -> int:

@@ -169,17 +169,21 @@ def drop_bad_faces(positions: np.ndarray, faces: np.ndarray, min_area: float) ->
     identity = np.arange(positions.shape[0], dtype=np.int64)
     faces, degenerate = welded_faces(identity, np.ascontiguousarray(faces, dtype=np.int64),
                                      _recentred(positions), float(min_area))
-    return _drop_flagged_and_duplicates(faces, degenerate, positions.shape[0])
+    return _drop_flagged_and_duplicates(faces, degenerate, positions.shape[0])[:3]
 
 
 def _recentred(positions: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(positions - positions.mean(axis=0), dtype=np.float64)  # as triangle_areas
 
 
-def _drop_flagged_and_duplicates(faces: np.ndarray, degenerate: np.ndarray, n_vertices: int) -> tuple[np.ndarray, int, int]:
+def _drop_flagged_and_duplicates(faces: np.ndarray, degenerate: np.ndarray, n_vertices: int,
+                                 want_rows: bool = False) -> tuple[np.ndarray, int, int, np.ndarray | None]:
+    """(kept faces, n_degenerate, n_duplicate, rows): rows, when ``want_rows``, the index in
+    ``faces`` of each kept face (what carries per-face data along), else None."""
     from .kernels import face_hashes, repeated_values
 
     kept = faces[~degenerate] if degenerate.any() else faces
+    rows = (np.flatnonzero(~degenerate) if degenerate.any() else np.arange(faces.shape[0])) if want_rows else None
     hashes = face_hashes(kept, int(n_vertices))
     shared = repeated_values(np.sort(hashes))  # equal hashes: the only candidates for duplicates
     n_duplicate = 0
@@ -194,7 +198,9 @@ def _drop_flagged_and_duplicates(faces: np.ndarray, degenerate: np.ndarray, n_ve
             keep = np.ones(kept.shape[0], dtype=bool)
             keep[candidates[duplicate]] = False
             kept = kept[keep]
-    return kept, int(degenerate.sum()), n_duplicate
+            if want_rows:
+                rows = rows[keep]
+    return kept, int(degenerate.sum()), n_duplicate, rows
 
 
 def drop_unreferenced(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -204,8 +210,13 @@ def drop_unreferenced(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndar
     return positions[used], remap[faces], int((~used).sum())
 
 
-def clean_mesh(positions: np.ndarray, faces: np.ndarray, max_triangles: int = C.MAX_INPUT_TRIANGLES) -> tuple[Mesh, HygieneReport]:
-    """Validate and clean raw arrays; return the clean mesh and what was done."""
+def clean_mesh(positions: np.ndarray, faces: np.ndarray, max_triangles: int = C.MAX_INPUT_TRIANGLES,
+               appearance=None) -> tuple[Mesh, HygieneReport]:
+    """Validate and clean raw arrays; return the clean mesh and what was done.
+
+    appearance: a mesh.appearance.Appearance whose corners are row for row ``faces``; the clean
+    mesh carries it with the faces it keeps (the welding never touches it: each corner keeps its
+    own input vertex's colour and UV)."""
     positions = np.asarray(positions, dtype=np.float64)
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     validate_arrays(positions, faces, max_triangles)
@@ -225,7 +236,8 @@ def clean_mesh(positions: np.ndarray, faces: np.ndarray, max_triangles: int = C.
         recentred = _recentred(welded_pos)[inverse]
     welded, degenerate = welded_faces(inverse, faces, recentred, (C.ZERO_AREA_REL * diagonal) ** 2)
     del recentred
-    good_faces, n_degenerate, n_duplicate = _drop_flagged_and_duplicates(welded, degenerate, welded_pos.shape[0])
+    good_faces, n_degenerate, n_duplicate, rows = _drop_flagged_and_duplicates(
+        welded, degenerate, welded_pos.shape[0], want_rows=appearance is not None)
     del welded, degenerate, inverse
     if good_faces.shape[0] == 0:
         raise InputError("no faces left after removing degenerate ones")
@@ -268,6 +280,6 @@ def clean_mesh(positions: np.ndarray, faces: np.ndarray, max_triangles: int = C.
         watertight=bool(watertight),
         warnings=tuple(warnings),
     )
-    return Mesh(clean_pos, clean_faces), report
+    return Mesh(clean_pos, clean_faces, None if appearance is None else appearance.take_faces(rows)), report
 
 

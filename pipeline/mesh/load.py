@@ -11,6 +11,7 @@ from .. import constants as C
 from ..errors import InputError
 from ..schema import ASSET
 from . import Mesh
+from .appearance import Appearance, appearance_of_parts, gltf_material_wraps, rgba_float
 from .hygiene import HygieneReport, clean_mesh
 
 
@@ -20,7 +21,11 @@ def read_mesh_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
     Polygons are fan-triangulated by the reader; multi-mesh files (glTF scenes)
     are flattened with their node transforms applied.
     """
-    path = Path(path)
+    return read_mesh_appearance(path, appearance=False)[:2]
+
+
+def _check_readable(path: Path) -> None:
+    """InputError for a path no reader should open (missing, not a file, unsupported, empty, truncated STL)."""
     if path.name.endswith(".*"):
         raise InputError(f"no input file {path.name[:-2]}.{{{','.join(s[1:] for s in C.SUPPORTED_SUFFIXES)}}} in {path.parent}")
     if path.exists() and not path.is_file():
@@ -38,22 +43,58 @@ def read_mesh_file(path: Path) -> tuple[np.ndarray, np.ndarray]:
         # trimesh would retry it as ASCII STL and fail with an unrelated error (a missing text-encoding module)
         raise InputError(f"{path.name} is truncated: its binary STL header declares {declared} triangles "
                          f"({84 + 50 * declared} bytes), the file has {size}")
-    from .readers import read_fast
 
-    fast = read_fast(path)  # binary PLY / STL with numpy; None: trimesh reads it
+
+def read_mesh_appearance(path: Path, appearance: bool = True) -> tuple[np.ndarray, np.ndarray, Appearance | None]:
+    """read_mesh_file's (positions, faces) and, when ``appearance``, the file's vertex colours,
+    UVs and base-colour textures (mesh.appearance.Appearance, corners = these faces; None when it
+    has none). Positions and faces are the same either way: trimesh's scene parts concatenated
+    in the order ``trimesh.load(force="mesh")`` concatenates them, each part keeping its own
+    material's texture."""
+    path = Path(path)
+    _check_readable(path)
+    from .readers import read_fast_colored
+
+    fast = read_fast_colored(path)  # binary PLY / STL with numpy; None: trimesh reads it
     if fast is not None:
-        return fast
+        v, f, colors = fast
+        look = None
+        if appearance and colors is not None:
+            look = Appearance(np.ascontiguousarray(f, dtype=np.int64), rgba_float(colors, srgb=True))
+        return v, f, look
     import trimesh  # pure-Python readers: a corrupt file raises instead of crashing the process
 
+    look, parts = None, []
     try:
-        loaded = trimesh.load(str(path), force="mesh", process=False, skip_materials=True)
+        if appearance:
+            scene = trimesh.load_scene(str(path), process=False)
+            parts = [g for g in scene.dump() if isinstance(g, trimesh.Trimesh)]
+        else:
+            loaded = trimesh.load(str(path), force="mesh", process=False, skip_materials=True)
     except Exception as exc:  # every reader has its own exception types
         raise InputError(f"cannot read {path.name}: {type(exc).__name__}: {exc}".rstrip(": ")) from None
-    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
+    if appearance:  # concatenated as trimesh.util.concatenate does, without packing the textures into one
+        vertices, faces = _concatenated(parts)
+    else:
+        vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64)
+        faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64)
     if faces.ndim != 2 or (faces.size and faces.shape[1] != 3):
         raise InputError(f"{path.name}: expected triangles, got faces of shape {faces.shape}")
-    return vertices.reshape(-1, 3), faces.reshape(-1, 3)
+    vertices, faces = vertices.reshape(-1, 3), faces.reshape(-1, 3)
+    if appearance and parts:
+        gltf = path.suffix.lower() in (".gltf", ".glb")
+        look = appearance_of_parts(parts, faces, linear_colors=gltf, wraps=gltf_material_wraps(path) if gltf else None)
+    return vertices, faces, look
+
+
+def _concatenated(parts: list) -> tuple[np.ndarray, np.ndarray]:
+    """The parts' vertices one after the other and their faces offset accordingly."""
+    if not parts:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    offsets = np.cumsum([0] + [len(p.vertices) for p in parts])
+    vertices = np.concatenate([np.asarray(p.vertices, dtype=np.float64).reshape(-1, 3) for p in parts])
+    faces = np.concatenate([np.asarray(p.faces, dtype=np.int64).reshape(-1, 3) + o for p, o in zip(parts, offsets)])
+    return vertices, faces
 
 
 def to_y_up(positions: np.ndarray, up_axis: str) -> np.ndarray:
@@ -128,17 +169,19 @@ def check_memory(name: str, n_triangles: int, available: int | None = None) -> N
 
 
 def load_mesh(path: Path, up_axis: str = ASSET["up_axis"].default,
-              max_triangles: int = ASSET["max_input_triangles"].default) -> tuple[Mesh, HygieneReport]:
+              max_triangles: int = ASSET["max_input_triangles"].default,
+              appearance: bool = False) -> tuple[Mesh, HygieneReport]:
     """Read, convert to Y up, validate and clean one input file (refusing more than max_triangles,
     and inputs whose memory estimate exceeds the available memory: from the header's count
-    before reading when the format has one, else after reading)."""
+    before reading when the format has one, else after reading). appearance: keep the file's
+    colours, UVs and textures (Mesh.appearance, carried through the cleaning; None when it has none)."""
     path = Path(path)
     declared = peek_triangle_count(path)
     if declared is not None and declared > max_triangles:
         raise InputError(f"{path.name} declares {declared} faces, over the limit of {max_triangles} (max_input_triangles)")
     if declared is not None:
         check_memory(path.name, declared)
-    positions, faces = read_mesh_file(path)
+    positions, faces, look = read_mesh_appearance(path, appearance)
     if declared is None and faces.shape[0] <= max_triangles:
         check_memory(path.name, faces.shape[0])
-    return clean_mesh(to_y_up(positions, up_axis), faces, max_triangles)
+    return clean_mesh(to_y_up(positions, up_axis), faces, max_triangles, look)

@@ -6,7 +6,8 @@ Contract: for every file a fast reader accepts it returns exactly what
 ``trimesh.load(path, force="mesh", process=False)`` gives — float64 vertices, int64 faces,
 polygons fan-triangulated in trimesh's order (triangles, then the quads' (0, 1, 2) halves, then
 their (2, 3, 0) halves, then the fans (0, i, i + 1) of larger polygons) — tests/test_readers.py
-compares them. A header whose counts need more bytes than the file holds raises InputError
+compares them. ``read_fast_colored`` also hands over a binary PLY's vertex colours
+(``red green blue [alpha]``), for loading with appearance. A header whose counts need more bytes than the file holds raises InputError
 before anything of that size is allocated.
 """
 from __future__ import annotations
@@ -35,6 +36,22 @@ def _truncated(path: Path, what: str, need: int, size: int) -> InputError:
 def read_binary_ply(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     """(vertices, faces) of a binary PLY whose faces are one index list (plus scalar properties)
     and whose other elements have scalar properties only; None for any other PLY."""
+    read = read_binary_ply_colored(path)
+    return None if read is None else read[:2]
+
+
+def _ply_colors(rec: np.ndarray) -> np.ndarray | None:
+    """The vertex records' ``red green blue [alpha]`` as (n, 3|4) in the file's type (8-bit, or
+    floats in [0, 1]: trimesh reads both), or None when the vertices have no colour."""
+    names = rec.dtype.names
+    channels = [c for c in ("red", "green", "blue", "alpha") if c in names]
+    if channels[:3] != ["red", "green", "blue"]:
+        return None
+    return np.stack([rec[c] for c in channels], axis=1)
+
+
+def read_binary_ply_colored(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
+    """read_binary_ply's (vertices, faces) and the vertices' colours (``_ply_colors``, or None)."""
     size = path.stat().st_size
     with open(path, "rb") as f:
         head = f.read(_MAX_HEADER)
@@ -91,7 +108,7 @@ def read_binary_ply(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
         return None
     data = np.memmap(path, dtype=np.uint8, mode="r")
     pos = body_start
-    vertices = faces = None
+    vertices = faces = colors = None
     for name, count, props in elements:
         if name == "face":
             faces, pos = _ply_faces(path, data, pos, count, props, order)
@@ -106,8 +123,9 @@ def read_binary_ply(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
             vertices = np.empty((count, 3), np.float64)
             for c, axis in enumerate("xyz"):
                 vertices[:, c] = rec[axis]
+            colors = _ply_colors(rec)
         pos += count * dtype.itemsize
-    return vertices, faces
+    return vertices, faces, colors
 
 
 @kernel()
@@ -216,9 +234,17 @@ def read_binary_stl(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
 
 def read_fast(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     """The fast reader for the file's format, or None when trimesh must read it."""
+    read = read_fast_colored(path)
+    return None if read is None else read[:2]
+
+
+def read_fast_colored(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
+    """read_fast's (vertices, faces) and the vertex colours the file has (binary PLY
+    ``red green blue [alpha]``, as ``_ply_colors``; None for STL and colourless PLY)."""
     suffix = path.suffix.lower()
     if suffix == ".ply":
-        return read_binary_ply(path)
+        return read_binary_ply_colored(path)
     if suffix == ".stl":
-        return read_binary_stl(path)
+        read = read_binary_stl(path)
+        return None if read is None else (*read, None)
     return None

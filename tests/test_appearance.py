@@ -1,0 +1,193 @@
+"""Loading with appearance (pipeline/mesh/appearance.py, load.load_mesh(appearance=True)): vertex
+colours of binary and ASCII PLY, OBJ ``v x y z r g b`` and glTF COLOR_0, UVs and base-colour
+textures of OBJ+MTL and multi-part glTF with their sampler wrap modes, carried through the
+hygiene's welding, face dropping and reordering corner by corner."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import PIL.Image
+import pytest
+import trimesh
+from trimesh.visual import TextureVisuals
+from trimesh.visual.material import PBRMaterial, SimpleMaterial
+
+from pipeline.mesh.appearance import (SRGB_TO_LINEAR, WRAP_CLAMP, WRAP_MIRROR, WRAP_REPEAT, linear_to_srgb,
+                                      srgb_to_linear)
+from pipeline.mesh.hygiene import clean_mesh
+from pipeline.mesh.load import load_mesh, read_mesh_appearance, read_mesh_file
+from pipeline.mesh.readers import read_fast_colored
+
+
+def colored_soup(seed: int = 0):
+    """A box as a triangle soup (every face its own 3 vertices), each face one random 8-bit colour:
+    welding merges coincident vertices of different colours."""
+    box = trimesh.creation.box()
+    v = box.vertices[box.faces].reshape(-1, 3)
+    f = np.arange(v.shape[0]).reshape(-1, 3)
+    rgb = np.random.default_rng(seed).integers(0, 256, (f.shape[0], 3)).astype(np.uint8)
+    colors = np.repeat(rgb, 3, axis=0)
+    m = trimesh.Trimesh(v, f, process=False)
+    m.visual.vertex_colors = np.concatenate([colors, np.full((colors.shape[0], 1), 255, np.uint8)], 1)
+    return m, rgb
+
+
+def corner_rgb(mesh) -> np.ndarray:
+    """(m, 3, 3) linear RGB of each corner of a loaded mesh."""
+    a = mesh.appearance
+    return a.colors[a.corners][..., :3]
+
+
+def test_srgb_round_trip_and_table():
+    x = np.linspace(0, 1, 101)
+    assert np.allclose(linear_to_srgb(srgb_to_linear(x)), x, atol=1e-12)
+    assert SRGB_TO_LINEAR[0] == 0.0 and SRGB_TO_LINEAR[255] == pytest.approx(1.0)
+    assert SRGB_TO_LINEAR[128] == pytest.approx(0.2158605, abs=1e-6)  # the sRGB curve, not a gamma 2.2
+
+
+@pytest.mark.parametrize("encoding", ["binary", "ascii"])
+def test_ply_vertex_colours_survive_welding(tmp_path, encoding):
+    m, rgb = colored_soup()
+    path = tmp_path / f"soup_{encoding}.ply"
+    m.export(path, encoding=encoding)
+    if encoding == "binary":
+        assert read_fast_colored(path)[2] is not None  # the fast reader reads the colour properties
+    mesh, report = load_mesh(path, appearance=True)
+    assert report.welded_vertices > 0 and mesh.n_vertices == 8  # the soup's corners were welded
+    # every corner keeps its own face's colour although its position is shared with other colours
+    want = srgb_to_linear(rgb / 255.0)
+    got = corner_rgb(mesh)
+    source_face = np.array([np.flatnonzero((m.vertices[m.faces].reshape(-1, 9) == mesh.positions[f].reshape(-1)).all(1))[0]
+                            for f in mesh.faces])
+    assert np.allclose(got, want[source_face][:, None, :], atol=1e-6)
+    # the geometry is what the plain loader gives
+    plain, _ = load_mesh(path)
+    assert plain.appearance is None
+    assert np.array_equal(plain.positions, mesh.positions) and np.array_equal(plain.faces, mesh.faces)
+
+
+def test_float_ply_colours_and_alpha(tmp_path):
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    col = np.array([[1.0, 0.0, 0.5, 0.25], [0.0, 1.0, 0.5, 1.0], [0.2, 0.2, 0.2, 0.5]], np.float32)
+    rec = np.zeros(3, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "<f4"), ("green", "<f4"),
+                             ("blue", "<f4"), ("alpha", "<f4")])
+    for i, c in enumerate("xyz"):
+        rec[c] = v[:, i]
+    for i, c in enumerate(("red", "green", "blue", "alpha")):
+        rec[c] = col[:, i]
+    head = ("ply\nformat binary_little_endian 1.0\nelement vertex 3\n" + "".join(
+        f"property float {n}\n" for n in rec.dtype.names) + "element face 1\nproperty list uchar int vertex_indices\nend_header\n")
+    face = np.array([3], np.uint8).tobytes() + np.array([0, 1, 2], "<i4").tobytes()
+    path = tmp_path / "float.ply"
+    path.write_bytes(head.encode() + rec.tobytes() + face)
+    mesh, _ = load_mesh(path, appearance=True)
+    a = mesh.appearance
+    assert np.allclose(a.colors[:, :3], srgb_to_linear(col[:, :3]), atol=1e-6)
+    assert np.allclose(a.colors[:, 3], col[:, 3])  # alpha is not decoded
+
+
+def test_obj_vertex_colours(tmp_path):
+    m, rgb = colored_soup(1)
+    path = tmp_path / "soup.obj"
+    m.export(path)
+    assert " 0." in path.read_text().splitlines()[1] or len(path.read_text().splitlines()[1].split()) == 7
+    mesh, _ = load_mesh(path, appearance=True)
+    assert mesh.appearance is not None and mesh.appearance.colors is not None
+    assert mesh.appearance.uvs is None
+    # OBJ colours are written as floats of 8-bit values: decoded within rounding
+    per_face = corner_rgb(mesh).mean(axis=1)
+    assert np.isin(np.round(linear_to_srgb(per_face) * 255).astype(int).view([("", int)] * 3).ravel(),
+                   rgb.astype(int).view([("", int)] * 3).ravel()).all()
+
+
+def test_gltf_colour_is_linear(tmp_path):
+    m, rgb = colored_soup(2)
+    path = tmp_path / "soup.glb"
+    m.export(path)
+    mesh, _ = load_mesh(path, appearance=True)
+    per_face = corner_rgb(mesh)
+    got = set(map(tuple, np.round(per_face.reshape(-1, 3) * 255).astype(int)))
+    assert got <= set(map(tuple, rgb.astype(int)))  # COLOR_0 taken as linear: not sRGB-decoded
+    assert len(got) > 1
+
+
+def _textured_box(offset, texels: np.ndarray, name: str, simple: bool = False):
+    box = trimesh.creation.box()
+    box.apply_translation(offset)
+    uv = np.random.default_rng(len(name)).random((len(box.vertices), 2))
+    img = PIL.Image.fromarray(texels)
+    material = SimpleMaterial(image=img, name=name) if simple else PBRMaterial(baseColorTexture=img, name=name)
+    box.visual = TextureVisuals(uv=uv, material=material)
+    return box
+
+
+def test_obj_mtl_texture(tmp_path):
+    texels = np.random.default_rng(3).integers(0, 256, (5, 7, 3)).astype(np.uint8)
+    box = _textured_box((0, 0, 0), texels, "wood", simple=True)
+    box.export(tmp_path / "box.obj")
+    assert "map_Kd" in next(tmp_path.glob("*.mtl")).read_text()
+    mesh, _ = load_mesh(tmp_path / "box.obj", appearance=True)
+    a = mesh.appearance
+    assert a.textured and len(a.textures) == 1
+    t = a.textures[0]
+    assert t.texels.shape == (5, 7, 4) and np.array_equal(t.texels[..., :3], texels)
+    assert (t.wrap_s, t.wrap_t) == (WRAP_REPEAT, WRAP_REPEAT)
+    # each corner's UV is its vertex's UV of the file (positions matched back to the box)
+    uv_of = {tuple(np.round(p, 6)): uv for p, uv in zip(box.vertices, box.visual.uv)}
+    for f, corners in zip(mesh.faces[:5], a.corners[:5]):
+        for vi, ci in zip(f, corners):
+            assert np.allclose(a.uvs[ci], uv_of[tuple(np.round(mesh.positions[vi], 6))], atol=1e-6)
+
+
+def _gltf_with_samplers(tmp_path, scene, wraps):
+    """Export ``scene`` as .gltf and give material i the sampler wraps[i] ((wrapS, wrapT) codes)."""
+    files = trimesh.exchange.gltf.export_gltf(scene)
+    doc = json.loads(files["model.gltf"])
+    doc["samplers"] = [{"wrapS": s, "wrapT": t} for s, t in wraps]
+    for i, tex in enumerate(doc["textures"]):
+        tex["sampler"] = i
+    files["model.gltf"] = json.dumps(doc).encode()
+    for name, data in files.items():
+        (tmp_path / name).write_bytes(data)
+    return tmp_path / "model.gltf"
+
+
+def test_gltf_parts_keep_their_textures_and_samplers(tmp_path):
+    red = np.zeros((4, 4, 3), np.uint8)
+    red[..., 0] = 255
+    green = np.zeros((2, 8, 3), np.uint8)
+    green[..., 1] = 200
+    scene = trimesh.Scene([_textured_box((0, 0, 0), red, "red"), _textured_box((3, 0, 0), green, "green")])
+    path = _gltf_with_samplers(tmp_path, scene, [(33071, 33648), (10497, 33071)])
+    positions, faces, a = read_mesh_appearance(path)
+    assert np.array_equal(positions, read_mesh_file(path)[0]) and np.array_equal(faces, read_mesh_file(path)[1])
+    assert len(a.textures) == 2
+    by_size = {t.texels.shape[:2]: t for t in a.textures}
+    assert (by_size[(4, 4)].wrap_s, by_size[(4, 4)].wrap_t) == (WRAP_CLAMP, WRAP_MIRROR)
+    assert (by_size[(2, 8)].wrap_s, by_size[(2, 8)].wrap_t) == (WRAP_REPEAT, WRAP_CLAMP)
+    # the faces of the part at x = 3 read the green texture, the others the red one
+    mesh, _ = load_mesh(path, appearance=True)
+    a = mesh.appearance
+    right = mesh.positions[mesh.faces].mean(axis=1)[:, 0] > 1.5
+    tex_of_face = a.material[a.corners[:, 0]]
+    shapes = np.array([a.textures[i].texels.shape[0] for i in tex_of_face])
+    assert (shapes[right] == 2).all() and (shapes[~right] == 4).all()
+    assert a.describe()["textures"][0]["wrap"] in (["clamp", "mirror"], ["repeat", "clamp"])
+
+
+def test_hygiene_carries_appearance_through_dropped_faces():
+    """A degenerate and a duplicated face are dropped: the corners follow the faces kept."""
+    from pipeline.mesh.appearance import Appearance
+
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [2, 2, 0], [0, 0, 1]], float)
+    faces = np.array([[0, 1, 2], [0, 0, 1], [1, 3, 2], [2, 1, 0], [1, 3, 2], [0, 1, 5]])
+    colors = np.eye(6, 4, dtype=np.float32)
+    look = Appearance(faces.copy(), colors)
+    mesh, report = clean_mesh(v, faces, appearance=look)
+    assert report.dropped_degenerate_faces == 1 and report.dropped_duplicate_faces >= 1
+    assert report.dropped_degenerate_faces == 1 and report.dropped_duplicate_faces == 2
+    # the first occurrences stay, in order: input faces 0, 2 and 5, their corners as they were
+    assert np.array_equal(mesh.appearance.corners, faces[[0, 2, 5]])
+    # every kept face's corners name the input vertices at its own positions
+    assert np.allclose(v[mesh.appearance.corners], mesh.positions[mesh.faces])
