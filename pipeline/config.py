@@ -65,6 +65,8 @@ class AssetSettings:
     bake_mode: str = ASSET["bake_mode"].default
     samples_per_texel: int = ASSET["samples_per_texel"].default
     cage_distance: float = ASSET["cage_distance"].default
+    ao_rays: int = ASSET["ao_rays"].default
+    ao_distance: float = ASSET["ao_distance"].default
     max_input_triangles: int = ASSET["max_input_triangles"].default
     preset: str | None = ASSET["preset"].default
     material: MaterialSettings = field(default_factory=MaterialSettings)

@@ -140,6 +140,8 @@ USD_NORMAL_TEXTURE = "NormalTexture"
 USD_HEIGHT_TEXTURE = "HeightTexture"
 # Authored but wired to nothing: a renderer that wants object-space normals finds it by name.
 USD_OBJECT_NORMAL_TEXTURE = "ObjectNormalTexture"
+USD_BASE_COLOR_TEXTURE = "BaseColorTexture"  # UsdUVTexture -> PreviewSurface.inputs:diffuseColor
+USD_OCCLUSION_TEXTURE = "OcclusionTexture"  # UsdUVTexture .r -> PreviewSurface.inputs:occlusion
 USD_DOME_LIGHT = "Environment"
 # UV primvar name; the reader's varname is a string connected to this Material
 # input (inputs:varname is string-typed in the Sdr definition since USD 21.11).
@@ -220,6 +222,9 @@ TANGENT_BLENDER_MIN_FRACTION = 0.999
 BAKE_MIN_VECTOR_LENGTH = 1e-12
 # |det [T B N]| below this fraction of |T||B||N| is a singular frame (degenerate UVs).
 BAKE_MIN_BASIS_DET = 1e-8
+# Ambient-occlusion rays start this fraction of the hi-poly's bbox diagonal off the hit point,
+# along its interpolated normal (bake.surface_maps), for the reason SHADOW_RAY_OFFSET_REL gives.
+AO_RAY_OFFSET_REL = 1e-5
 
 # --- Scene and environment cube maps (pipeline/scene.py, pipeline/environment/cubemap.py) ---
 # Lights per scene: the validator's renderer draws at most 4 directional lights and

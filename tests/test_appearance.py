@@ -191,3 +191,16 @@ def test_hygiene_carries_appearance_through_dropped_faces():
     assert np.array_equal(mesh.appearance.corners, faces[[0, 2, 5]])
     # every kept face's corners name the input vertices at its own positions
     assert np.allclose(v[mesh.appearance.corners], mesh.positions[mesh.faces])
+
+
+def test_gltf_instances_share_one_texture(tmp_path):
+    """One textured mesh placed by two nodes: both copies (transformed) read one texture."""
+    box = _textured_box((0, 0, 0), np.zeros((4, 4, 3), np.uint8), "shared")
+    scene = trimesh.Scene()
+    scene.add_geometry(box, geom_name="g", node_name="a")
+    scene.add_geometry(box, geom_name="g", node_name="b", transform=trimesh.transformations.translation_matrix([3, 0, 0]))
+    scene.export(tmp_path / "inst.glb")
+    positions, faces, a = read_mesh_appearance(tmp_path / "inst.glb")
+    assert faces.shape[0] == 2 * len(box.faces) and positions[:, 0].max() == pytest.approx(3.5)
+    assert len(a.textures) == 1 and (a.material == 0).all()
+    assert np.array_equal(a.uvs[:len(box.vertices)], a.uvs[len(box.vertices):])

@@ -54,6 +54,10 @@ class BakeOptions:
     # > 1: the dilation map and the maps' background on a second thread, the rasteriser and the
     # map dilation on this many; None: the scene's ``threads`` (1 if it has none)
     threads: int | None = None
+    ao_rays: int = ASSET["ao_rays"].default  # ambient-occlusion rays per texel (ceil(ao_rays / spp) per sample)
+    # Object units: how far ambient-occlusion rays reach. Required for the "ao" map; no default:
+    # the setting is a fraction of the hi-poly's bbox diagonal (bake_asset_maps converts it).
+    ao_distance: float | None = None
 
 
 # Passes of the compiled kernels over the samples (interpolation, shading outside the ray
@@ -80,22 +84,24 @@ class BakedMaps:
     height: np.ndarray | None  # raw signed distance, object units (0 outside charts after dilation)
     coverage: np.ndarray  # (res,res) bool, texels inside charts (before dilation)
     miss: np.ndarray  # (res,res) bool, texels where a ray missed and the closest point was used
-    stats: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)  # "warnings": maps asked for and not baked, and why
+    base_color: np.ndarray | None = None  # (res,res,3) linear RGB (bake.surface_maps)
+    ao: np.ndarray | None = None  # (res,res) unoccluded fraction in [0, 1]
 
 
 def spatially_ordered_hi(positions: np.ndarray, faces: np.ndarray, threads: int = 1,
-                         dtype=np.int64) -> tuple[np.ndarray, np.ndarray]:
+                         dtype=np.int64, with_order: bool = False) -> tuple[np.ndarray, ...]:
     """mesh.spatially_ordered's (positions, faces) (the same faces in the same Morton order, the
     vertices in order of first use), compiled and partly on ``threads`` threads: the centroids
     and Morton codes, the stable sort of the codes as a sort of unique ``code << shift | face``
     keys, the reordered faces (of integer ``dtype``: uint32 is what the Embree scene keeps), the
-    vertex compaction."""
+    vertex compaction. with_order: also the (m,) int64 input face of each output face."""
     pos = np.ascontiguousarray(positions, dtype=np.float64)
     fac = np.ascontiguousarray(faces, dtype=np.int64)
     m = fac.shape[0]
     if m < 2:
         p, f = kernels.compact_vertices(pos, fac)
-        return p, f.astype(dtype)
+        return (p, f.astype(dtype), np.arange(m, dtype=np.int64)) if with_order else (p, f.astype(dtype))
     shift = max(1, int(m - 1).bit_length())
     if 30 + shift > 62 or (np.iinfo(dtype).max < pos.shape[0]):
         raise BakeError(f"spatially_ordered_hi: {m} faces, {pos.shape[0]} vertices are too many")
@@ -111,6 +117,8 @@ def spatially_ordered_hi(positions: np.ndarray, faces: np.ndarray, threads: int 
     keys.sort()
     ordered = np.empty((m, 3), dtype)
     run_ranges(lambda a, b: kernels.gather_faces(fac, keys, (1 << shift) - 1, a, b, ordered), parts)
+    if with_order:
+        return (*kernels.compact_vertices(pos, ordered), keys & ((1 << shift) - 1))
     return kernels.compact_vertices(pos, ordered)
 
 
@@ -155,6 +163,7 @@ class BakeHiPoly:
     scene: object  # queries.HiPolyScene of positions, faces
     normals: np.ndarray  # (m,3,3) corner normals (hi_corner_normals)
     bbox_diagonal: float
+    appearance: object = None  # mesh.appearance.Appearance with its corners in ``faces``' order, or None
 
     def close(self) -> None:
         self.scene.close()
@@ -167,21 +176,26 @@ class BakeHiPoly:
 
 
 def prepare_hi_poly(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: float, threads: int | None = None,
-                    processes: int | None = None) -> BakeHiPoly:
+                    processes: int | None = None, appearance=None) -> BakeHiPoly:
     """Spatial order, the HiPolyScene (threads, processes as its own) and the corner normals of a
     hi-poly, the normals computed on a second thread while the scene's BVH is built (the build
-    releases the GIL)."""
+    releases the GIL); appearance (its corners row for row with ``faces``) put in the same order."""
     from ..compute.queries import HiPolyScene, default_workers
 
     threads = int(threads or default_workers())
-    pos, fac = spatially_ordered_hi(positions, faces, threads, np.uint32)  # uint32: the scene keeps these
+    # uint32: the scene keeps these
+    pos, fac, order = spatially_ordered_hi(positions, faces, threads, np.uint32, with_order=True)
+    if appearance is not None:
+        appearance = appearance.take_faces(order)
+    del order
     with cf.ThreadPoolExecutor(max_workers=1) as pool:
         normals = pool.submit(hi_corner_normals, pos, fac, crease_angle_deg, max(1, threads - 1))
         try:
             scene = HiPolyScene(pos, fac, threads=threads, processes=processes)
         finally:
             normals_value = normals.result()
-    return BakeHiPoly(pos, fac, scene, normals_value, float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0))))
+    return BakeHiPoly(pos, fac, scene, normals_value, float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0))),
+                      appearance)
 
 
 def normalize_rows(v: np.ndarray, fallback=(0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
@@ -342,17 +356,21 @@ def _dilation_source(coverage: np.ndarray, padding: int) -> tuple[np.ndarray, np
     return nearest_covered(coverage, padding)
 
 
-def _cast_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, cage: float, height, missed, shade_args) -> None:
+def _cast_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, cage: float, height, missed, shade_args, keep=None) -> None:
     """Ray mode at one sample per texel: cast the cage rays of samples (lo_tri, lo_bary, pixel)
     and shade each chunk's hits into the maps on its casting thread (``HiPolyScene.cast_cage``
     with a consumer), so no (k,)-sized hit arrays are made and the hits are shaded while in
     cache. Writes height (signed lo-to-hi distance, unset where missed) and missed (the ray
-    misses, which stay unshaded) in place."""
+    misses, which stay unshaded) in place; keep: None, or (triangle (k,), bary (k, 3)) arrays
+    that receive the hits (-1 where missed) for the maps read at the hits (bake.surface_maps)."""
     hn, frame, res, *rest = shade_args
 
     def consume(a: int, b: int, hits) -> None:
         np.subtract(cage, hits.t, out=height[a:b])
         np.logical_not(hits.hit, out=missed[a:b])
+        if keep is not None:
+            keep[0][a:b] = hits.triangle
+            keep[1][a:b] = hits.bary
         kernels.shade_into_maps(hn, hits.triangle, hits.bary, a, frame, lo_tri, lo_bary, pixel, res, a, b, *rest)
 
     scene.cast_cage(pos_nrm, lo_tri, lo_bary, cage, consume)
@@ -363,20 +381,29 @@ def fill_uncovered(img: np.ndarray, coverage: np.ndarray, value) -> None:
     kernels.fill_outside(img, coverage.reshape(-1), np.asarray(value, dtype=np.float64))
 
 
-def _fallback_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, height, missed, shade_args) -> None:
-    """The ray misses of ``_cast_and_shade`` take the closest hi-poly point (height in place) and
-    are shaded into the maps."""
+def _fallback_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, height, missed, shade_args, keep=None) -> None:
+    """The ray misses of ``_cast_and_shade`` take the closest hi-poly point (height in place, and
+    the hit in ``keep`` as there) and are shaded into the maps."""
     idx = np.flatnonzero(missed)
     if idx.size == 0:
         return
     hn, frame, res, *rest = shade_args
     tri, bary, height[idx] = _closest_of_samples(scene, pos_nrm, lo_tri, lo_bary, idx)
     _check_found(tri)
+    if keep is not None:
+        keep[0][idx], keep[1][idx] = tri, bary
     kernels.shade_into_maps(hn, tri, bary, 0, frame, lo_tri[idx], lo_bary[idx], pixel[idx], res, 0, idx.size, *rest)
 
 
-def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, options: BakeOptions) -> BakedMaps:
+def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, options: BakeOptions, *,
+              hi_positions: np.ndarray | None = None, hi_faces: np.ndarray | None = None,
+              appearance=None) -> BakedMaps:
     """Bake the requested maps. hi_corner_normals: (M,3,3) per-corner normals of the hi-poly mesh.
+
+    The maps read at the hits (bake.surface_maps): "base_color" needs ``appearance`` (a
+    mesh.appearance.Appearance, corners in the scene's face order): without one it is not baked
+    and stats["warnings"] says so; "ao" needs the scene's mesh (hi_positions, hi_faces) and
+    options.ao_distance.
 
     Threads: with ``options.threads`` (default: ``hi_scene.threads``) above 1 the
     dilation map (and, at one sample per texel, the background of the texels outside the
@@ -391,6 +418,13 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
     threads = max(1, int(options.threads or getattr(hi_scene, "threads", 1) or 1))
     want_tangent = "normal_tangent" in options.maps
     want_object = "normal_object" in options.maps
+    warnings = []
+    want_base = "base_color" in options.maps and appearance is not None
+    if "base_color" in options.maps and appearance is None:
+        warnings.append("base_color not baked: the hi-poly has no vertex colours or textures")
+    want_ao = "ao" in options.maps
+    if want_ao and (options.ao_distance is None or hi_positions is None or hi_faces is None):
+        raise BakeError("the ao map needs BakeOptions.ao_distance (object units) and the hi-poly's positions and faces")
     samples = rasterize_uv(lo.corner_uvs, res, options.samples_per_texel, conservative=True, threads=threads)
     k = samples.count
     if k == 0:
@@ -433,12 +467,15 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         if options.mode == "ray" and hasattr(hi_scene, "cast_cage") and one_each:
             # each ray chunk is shaded into the maps on its casting thread as it is cast
             height, missed = np.empty(k), np.empty(k, dtype=bool)
+            keep = (np.empty(k, np.int32), np.empty((k, 3))) if want_base or want_ao else None
             _cast_and_shade(hi_scene, pos_nrm, samples.triangle, samples.bary, samples.pixel,
-                            _cage(options), height, missed, shade_args)
+                            _cage(options), height, missed, shade_args, keep)
             timings["queries"] = time.perf_counter() - t0
             t0 = time.perf_counter()
             _fallback_and_shade(hi_scene, pos_nrm, samples.triangle, samples.bary, samples.pixel, height, missed,
-                                shade_args)
+                                shade_args, keep)
+            if keep is not None:
+                tri, bary = keep
         else:
             lo_tri = np.ascontiguousarray(samples.triangle)  # int32 as rasterised: the kernels take any integer
             lo_bary = np.ascontiguousarray(samples.bary, dtype=np.float64)
@@ -511,6 +548,27 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
                 maps["normal_object"] = image((0.5, 0.5, 0.5), n_obj, unit=True)
             if want_tangent:
                 maps["normal_tangent"] = image((0.5, 0.5, 1.0), n_tan, unit=True)
+        timings["images"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        if want_base:
+            from .surface_maps import base_color_values
+
+            values = base_color_values(appearance, tri, bary, threads)
+            stats["base_color_source"] = appearance.describe()
+            maps["base_color"] = image(tuple(values.mean(axis=1)), values, unit=False)  # beyond: the mean colour
+        if want_ao:
+            from .surface_maps import ao_values
+
+            spp = max(1, -(-k // texels))  # samples per covered texel
+            diagonal = float(np.linalg.norm(np.ptp(np.asarray(hi_positions, dtype=np.float64), axis=0)))
+            ao = ao_values(hi_scene, hi_positions, hi_faces, tri, bary,
+                           max(1, -(-int(options.ao_rays) // spp)), float(options.ao_distance),
+                           C.AO_RAY_OFFSET_REL * diagonal)
+            maps["ao"] = image((1.0,), ao[None, :], unit=False)
+            stats["ao_rays_per_sample"] = max(1, -(-int(options.ao_rays) // spp))
+        if want_base or want_ao:
+            timings["surface_maps"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
         h_cov = height if one_each else np.bincount(flat, weights=height, minlength=res * res)[cov_idx] / counts[cov_idx]
         if "height" in options.maps:
             maps["height"] = image((0.0,), height[None, :], unit=False)
@@ -522,15 +580,18 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         miss = miss.reshape(res, res)
         stats["ray_misses"] = int(miss_rows.shape[0])
         stats["miss_fraction"] = miss_rows.shape[0] / k
-        timings["images"] = time.perf_counter() - t0
+        timings["images"] += time.perf_counter() - t0
     finally:
         if beside is not None:  # never return (or raise) while it still writes into the maps
             cf.wait([beside])
     stats["timings"] = {key: round(v, 6) for key, v in timings.items()}
+    if warnings:
+        stats["warnings"] = warnings
     for name, img in maps.items():
         if not np.isfinite(img).all():
             raise BakeError(f"{name} map has non-finite texels")
-    return BakedMaps(maps.get("normal_tangent"), maps.get("normal_object"), maps.get("height"), coverage, miss, stats)
+    return BakedMaps(maps.get("normal_tangent"), maps.get("normal_object"), maps.get("height"), coverage, miss, stats,
+                     base_color=maps.get("base_color"), ao=maps.get("ao"))
 
 
 def tangent_object_consistency(tangent_map: np.ndarray, object_map: np.ndarray, lo: LoPolySurface, resolution: int) -> dict:
@@ -558,7 +619,7 @@ def bake_asset_maps(hi, surface, s, cores: int | None = None, hi_bake=None):
     """
     own = hi_bake is None
     if own:
-        hi_bake = prepare_hi_poly(hi.positions, hi.faces, s.crease_angle, cores, cores)
+        hi_bake = prepare_hi_poly(hi.positions, hi.faces, s.crease_angle, cores, cores, hi.appearance)
     try:
         options = BakeOptions(
             resolution=s.map_resolution,
@@ -567,8 +628,11 @@ def bake_asset_maps(hi, surface, s, cores: int | None = None, hi_bake=None):
             cage_distance=s.cage_distance * hi_bake.bbox_diagonal,
             padding=s.uv_padding,
             maps=s.maps,
+            ao_rays=s.ao_rays,
+            ao_distance=s.ao_distance * hi_bake.bbox_diagonal,
         )
-        return bake_maps(surface, hi_bake.scene, hi_bake.normals, options)
+        return bake_maps(surface, hi_bake.scene, hi_bake.normals, options, hi_positions=hi_bake.positions,
+                         hi_faces=hi_bake.faces, appearance=hi_bake.appearance)
     finally:
         if own:
             hi_bake.close()

@@ -726,6 +726,33 @@ class HiPolyScene:
         run_queue(work, guided_chunks(k, self.threads, C.RAY_CHUNK, C.RAY_CHUNK_MIN), self.threads)
         return None if consume is not None else RayHits(hit, tri, bary, t)
 
+    def open_fractions(self, k: int, rays_per_item: int, fill) -> np.ndarray:
+        """(k,) float64: for each of k items, the fraction of its ``rays_per_item`` rays that meet
+        no triangle (Embree occlusion queries, which stop at the first triangle met).
+
+        fill(a, b, o32, d32, tfar) writes the Embree-space float32 rays of items [a, b) (rows
+        (i - a) * rays_per_item + j; origins re-centred on ``origin`` and times ``scale``, unit
+        directions, tfar times ``scale``), e.g. compute.surface_kernels.ao_rays; items are cast in
+        chunks of whole items on the scene's threads."""
+        from .surface_kernels import open_fraction
+
+        if self._scene is None:
+            raise BakeError("open_fractions needs a HiPolyScene built with persistent_rays=True")
+        n = max(1, int(rays_per_item))
+        out = np.empty(int(k))
+
+        def work(a: int, b: int) -> None:
+            rays = (b - a) * n
+            o32, d32 = np.empty((rays, 3), np.float32), np.empty((rays, 3), np.float32)
+            tfar = np.empty(rays, np.float32)
+            fill(a, b, o32, d32, tfar)
+            occluded = self._scene.run(o32, d32, dists=tfar, query="OCCLUDED")
+            open_fraction(occluded, a, b, n, out)
+
+        per_chunk = max(1, C.RAY_CHUNK // n)
+        run_queue(work, guided_chunks(int(k), self.threads, per_chunk, max(1, C.RAY_CHUNK_MIN // n)), self.threads)
+        return out
+
     # ---------------------------------------------------- closest points
     def closest(self, points) -> ClosestHits:
         """Closest point of the hi-poly surface to each of ``points`` (k,3), object space.

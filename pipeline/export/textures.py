@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from ..bake.maps import tangent_object_consistency
+from ..mesh.appearance import linear_to_srgb
 from .images import read_image, write_image
 
 
@@ -21,7 +22,7 @@ def write_maps(folder: Path, name: str, baked, surface, s, threads: int | None =
     """
     textures: dict = {}
     metrics = dict(baked.stats)
-    files: list[tuple[str, np.ndarray, int]] = []  # (file name, pixels, bits)
+    files: list[tuple[str, np.ndarray, int] | tuple[str, np.ndarray, int, str]] = []  # (file name, pixels, bits[, colour space])
     if baked.normal_tangent is not None:
         textures["normal_map"] = f"{name}_normal.png"
         textures["normal_map_bits"] = 16
@@ -38,10 +39,16 @@ def write_maps(folder: Path, name: str, baked, surface, s, threads: int | None =
         textures["height_scale"] = float(span)
         textures["height_bias"] = float(h_min)
         files.append((textures["height_map"], normalised, 16))
+    if baked.base_color is not None:  # linear, stored sRGB-encoded (8-bit sRGB PNG)
+        textures["base_color_map"] = f"{name}_base_color.png"
+        files.append((textures["base_color_map"], linear_to_srgb(baked.base_color), 8, "srgb"))
+    if baked.ao is not None:
+        textures["occlusion_map"] = f"{name}_ao.png"
+        files.append((textures["occlusion_map"], baked.ao, 8, "raw"))
     if s.bake_mode == "ray":
         files.append((f"{name}_bake_miss.png", baked.miss.astype(np.float64), 8))
     with cf.ThreadPoolExecutor(max_workers=max(1, int(threads or os.cpu_count() or 1))) as pool:
-        for f in [pool.submit(write_image, folder / file, pixels, bits=bits) for file, pixels, bits in files]:
+        for f in [pool.submit(write_image, folder / file, pixels, bits, *space) for file, pixels, bits, *space in files]:
             f.result()
     if baked.normal_tangent is not None and baked.normal_object is not None:
         metrics["tangent_vs_object"] = tangent_object_consistency(

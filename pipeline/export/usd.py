@@ -11,6 +11,8 @@ Layout of ``<asset>.usd`` (binary crate, one root layer, every prim typed)::
                 NormalTexture     Shader UsdUVTexture -> PreviewSurface.inputs:normal
                 HeightTexture     Shader UsdUVTexture .r -> PreviewSurface.inputs:displacement
                 ObjectNormalTexture  Shader UsdUVTexture, not wired (found by name)
+                BaseColorTexture  Shader UsdUVTexture .rgb -> PreviewSurface.inputs:diffuseColor
+                OcclusionTexture  Shader UsdUVTexture .r -> PreviewSurface.inputs:occlusion
         Environment               DomeLight, latlong texture (only when an environment map is given)
 
 Encodings (the contract between the baker and whoever reads the file):
@@ -22,6 +24,10 @@ Encodings (the contract between the baker and whoever reads the file):
   ``outputs:r`` the signed displacement ``h = t * height_scale + height_bias`` in object
   units along the normal (so height_scale = max - min, height_bias = min). The same two
   numbers are on the Material as ``lopoly:heightScale`` / ``lopoly:heightBias``.
+- Base colour: 8-bit sRGB-encoded PNG (tagged sRGB), ``sourceColorSpace = "sRGB"``, scale 1
+  and bias 0: the texture's ``outputs:rgb`` is the linear albedo (``inputs:diffuseColor`` keeps
+  the material's constant as its value, which the connection overrides).
+- Ambient occlusion: 8-bit raw PNG of the unoccluded fraction, ``outputs:r`` -> ``inputs:occlusion``.
 - Phong shininess s becomes ``roughness = sqrt(2 / (s + 2))``: the Beckmann slope that
   Walter et al. 2007 ("Microfacet models for refraction") pair with a Phong exponent,
   authored as roughness as the product issue asks. A renderer that squares roughness into
@@ -81,6 +87,10 @@ class MaterialSpec:
     height_map: str | None = None
     height_scale: float = 1.0
     height_bias: float = 0.0
+    # Base colour (8-bit sRGB PNG), wired to inputs:diffuseColor with sourceColorSpace "sRGB".
+    base_color_map: str | None = None
+    # Ambient occlusion (8-bit raw PNG, the unoccluded fraction), wired to inputs:occlusion.
+    occlusion_map: str | None = None
     # Latlong EXR lighting the asset (UsdLux.DomeLight), optional.
     environment_map: str | None = None
 
@@ -199,7 +209,7 @@ def _check_material(asset: str, material: MaterialSpec) -> None:
     if material.shininess < 0:
         raise _fail(asset, f"shininess must be >= 0, got {material.shininess!r}")
     for name in (material.normal_map, material.object_normal_map, material.height_map,
-                 material.environment_map):
+                 material.base_color_map, material.occlusion_map, material.environment_map):
         if name is not None:
             _relative_asset_path(asset, name)
 
@@ -255,7 +265,8 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
     surf_out = surf.CreateOutput("surface", Sdf.ValueTypeNames.Token)
     mat.CreateSurfaceOutput().ConnectToSource(surf_out)
 
-    textures = [material.normal_map, material.height_map, material.object_normal_map]
+    textures = [material.normal_map, material.height_map, material.object_normal_map, material.base_color_map,
+                material.occlusion_map]
     if any(t is not None for t in textures):
         st_input = mat.CreateInput(C.USD_ST_MATERIAL_INPUT, Sdf.ValueTypeNames.String)
         st_input.Set(C.USD_ST_PRIMVAR)
@@ -264,12 +275,12 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
         reader.CreateInput("varname", Sdf.ValueTypeNames.String).ConnectToSource(st_input)
         st_out = reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
 
-        def texture(name: str, file: str, scale, bias, fallback=None):
+        def texture(name: str, file: str, scale, bias, fallback=None, color_space: str = "raw"):
             tex = UsdShade.Shader.Define(stage, mat_path.AppendChild(name))
             tex.CreateIdAttr("UsdUVTexture")
             tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(_relative_asset_path(asset, file)))
             tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_out)
-            tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+            tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set(color_space)
             tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set(C.USD_TEXTURE_WRAP)
             tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set(C.USD_TEXTURE_WRAP)
             tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*map(float, scale)))
@@ -294,6 +305,15 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
             tex = texture(C.USD_OBJECT_NORMAL_TEXTURE, material.object_normal_map, C.USD_NORMAL_MAP_SCALE,
                           C.USD_NORMAL_MAP_BIAS)
             tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+        if material.base_color_map is not None:
+            tex = texture(C.USD_BASE_COLOR_TEXTURE, material.base_color_map, (1, 1, 1, 1), (0, 0, 0, 0),
+                          color_space="sRGB")
+            rgb = tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+            surf.GetInput("diffuseColor").ConnectToSource(rgb)
+        if material.occlusion_map is not None:
+            tex = texture(C.USD_OCCLUSION_TEXTURE, material.occlusion_map, (1, 1, 1, 1), (0, 0, 0, 0))
+            r = tex.CreateOutput("r", Sdf.ValueTypeNames.Float)
+            surf.CreateInput("occlusion", Sdf.ValueTypeNames.Float).ConnectToSource(r)
 
     mat_prim = mat.GetPrim()
     ns = C.USD_CUSTOM_NAMESPACE
@@ -550,7 +570,8 @@ def read_asset_usd(path: Path) -> dict:
                     mat_info["surface"][inp.GetBaseName()] = None
                 else:
                     mat_info["surface"][inp.GetBaseName()] = _value(inp.Get())
-            for key, input_name in (("normal", "normal"), ("height", "displacement")):
+            for key, input_name in (("normal", "normal"), ("height", "displacement"), ("base_color", "diffuseColor"),
+                                    ("occlusion", "occlusion")):
                 src, _ = _connected_shader(surface.GetInput(input_name))
                 if src is not None and src.GetShaderId() == "UsdUVTexture":
                     out["textures"][key] = _texture_info(src)

@@ -166,6 +166,16 @@ def _material_texture(material, wraps: dict[str, tuple[int, int]]) -> SurfaceTex
     return SurfaceTexture(np.ascontiguousarray(texels), f, ws, wt)
 
 
+def _content_key(t: SurfaceTexture) -> tuple:
+    """What makes two textures the same: their texels' digest, factor and wrap modes."""
+    import hashlib
+
+    return (hashlib.blake2b(t.texels.tobytes(), digest_size=16).digest(), t.texels.shape, t.factor, t.wrap_s, t.wrap_t)
+
+
+WHITE = SurfaceTexture(np.full((1, 1, 4), 255, np.uint8))  # the texture of a part without one
+
+
 def appearance_of_parts(parts: list, faces: np.ndarray, linear_colors: bool,
                         wraps: dict[str, tuple[int, int]] | None = None) -> Appearance | None:
     """The Appearance of trimesh meshes ``parts`` concatenated in order (their vertices one after
@@ -180,6 +190,7 @@ def appearance_of_parts(parts: list, faces: np.ndarray, linear_colors: bool,
 
     wraps = wraps or {}
     colors, uvs, material, textures = [], [], [], []
+    index_of: dict = {}  # texture content -> its index: instances of one mesh (copies in trimesh's dump) share it
     any_color = any_material = False
     for part in parts:
         n = len(part.vertices)
@@ -190,14 +201,18 @@ def appearance_of_parts(parts: list, faces: np.ndarray, linear_colors: bool,
             c = visual.vertex_attributes.get("color") if hasattr(visual, "vertex_attributes") else None
             uv = getattr(visual, "uv", None)
             uvs.append(np.zeros((n, 2)) if uv is None or len(uv) != n else np.asarray(uv, dtype=np.float64))
-            textures.append(_material_texture(visual.material, wraps) if visual.material is not None
-                            else SurfaceTexture(np.full((1, 1, 4), 255, np.uint8)))
+            texture = _material_texture(visual.material, wraps) if visual.material is not None else WHITE
+            which = index_of.setdefault(_content_key(texture), len(textures))
+            if which == len(textures):
+                textures.append(texture)
         else:
             if getattr(visual, "kind", None) == "vertex":
                 c = visual.vertex_colors
             uvs.append(np.zeros((n, 2)))
-            textures.append(SurfaceTexture(np.full((1, 1, 4), 255, np.uint8)))
-        material.append(np.full(n, len(textures) - 1, np.int32))
+            which = index_of.setdefault(_content_key(WHITE), len(textures))
+            if which == len(textures):
+                textures.append(WHITE)
+        material.append(np.full(n, which, np.int32))
         if c is not None and len(c) == n:
             any_color = True
             colors.append(rgba_float(c, srgb=not linear_colors))

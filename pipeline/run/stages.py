@@ -115,7 +115,7 @@ def load(state: AssetState) -> dict:
     from ..mesh.load import load_mesh
 
     s = state.settings
-    hi, hygiene = load_mesh(state.job.input_path, s.up_axis, s.max_input_triangles)
+    hi, hygiene = load_mesh(state.job.input_path, s.up_axis, s.max_input_triangles, appearance="base_color" in s.maps)
     return {"hi": hi, "hygiene": hygiene}
 
 
@@ -129,7 +129,7 @@ def hi_scene(state: AssetState) -> dict:
 
     hi = state.hi
     hi_bake = state.stack.enter_context(
-        prepare_hi_poly(hi.positions, hi.faces, state.settings.crease_angle, state.cores, state.cores))
+        prepare_hi_poly(hi.positions, hi.faces, state.settings.crease_angle, state.cores, state.cores, hi.appearance))
     return {"hi_bake": hi_bake, "reference": Reference(Mesh(hi_bake.positions, hi_bake.faces), hi_bake.scene)}
 
 
@@ -269,9 +269,10 @@ STAGES: tuple[Stage, ...] = (
 
 def built_record(state: AssetState) -> dict:
     """The manifest keys of a built asset: status ("warning" when its own metrics show it broken:
-    decimate.DecimationReport.warnings), output, triangles and metrics."""
+    decimate.DecimationReport.warnings, or a map asked for is not baked: the bake's "warnings"),
+    output, triangles and metrics."""
     dec, simplified, lo = state.decimation, state.simplified, state.lo
-    warnings = dec.warnings()
+    warnings = dec.warnings() + list((state.bake_metrics or {}).get("warnings", ()))
     name = state.job.name
     return dict(
         status="warning" if warnings else "ok",

@@ -1,0 +1,235 @@
+"""Maps read at the hi-poly hits (pipeline/bake/surface_maps.py): base colour from vertex colours
+and from textures (bilinear in linear space, wrap modes), through bake_maps, the spatial order of
+prepare_hi_poly and the images stage; ambient occlusion against the closed form of a floor beside
+a wall, converging as the rays grow, exactly 1 on open flat ground."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.bake.maps import BakeOptions, LoPolySurface, bake_maps, prepare_hi_poly
+from pipeline.compute.surface_kernels import hemisphere_directions
+from pipeline.mesh import Mesh
+from pipeline.mesh.appearance import (WRAP_CLAMP, WRAP_MIRROR, WRAP_REPEAT, Appearance, SurfaceTexture,
+                                      linear_to_srgb, srgb_to_linear)
+from pipeline.surface.tangents import mikktspace_tangents
+from tests.shapes import grid
+
+
+def flat_lo(size: float = 1.0):
+    """The square [0, size]^2 at y = 0 facing +Y, uv = (x, 1 - z) / size."""
+    pos = np.array([[[0, 0, 0], [0, 0, 1], [1, 0, 1]], [[0, 0, 0], [1, 0, 1], [1, 0, 0]]], float) * size
+    uv = np.stack([pos[..., 0], size - pos[..., 2]], -1) / size
+    nrm = np.broadcast_to([0.0, 1.0, 0.0], pos.shape).copy()
+    return LoPolySurface(pos, nrm, uv, mikktspace_tangents(pos, nrm, uv))
+
+
+def texel_centres(res: int):
+    """(res, res, 2) (x, z) on the flat lo-poly at each texel centre (row 0 = top = v 1 = z 0)."""
+    c = (np.arange(res) + 0.5) / res
+    return np.stack(np.meshgrid(c, c, indexing="xy"), -1)  # [row, col] = (x = col, z = row)
+
+
+def bake(hi: Mesh, options: BakeOptions, appearance=None, lo=None):
+    with prepare_hi_poly(hi.positions, hi.faces, 90.0, 2, 1, appearance) as h:
+        return bake_maps(lo or flat_lo(), h.scene, h.normals, options, hi_positions=h.positions, hi_faces=h.faces,
+                         appearance=h.appearance)
+
+
+def colour_field(p):
+    """A linear RGB field, affine in x and z: vertex colours reproduce it exactly by interpolation."""
+    return np.stack([0.1 + 0.8 * p[:, 0], 0.9 - 0.7 * p[:, 2], np.full(len(p), 0.25)], 1)
+
+
+def test_vertex_colour_transfer_is_the_interpolated_field():
+    hi = grid(24)
+    rgba = np.concatenate([colour_field(hi.positions), np.ones((hi.n_vertices, 1))], 1).astype(np.float32)
+    look = Appearance(hi.faces.copy(), rgba)
+    res = 32
+    for spp in (1, 4):  # the fused cast at one sample per texel, the gathered hits at four
+        baked = bake(hi, BakeOptions(resolution=res, samples_per_texel=spp, maps=("base_color",), padding=2,
+                                     cage_distance=0.1), look)
+        xz = texel_centres(res)
+        want = colour_field(np.stack([xz[..., 0], np.zeros((res, res)), xz[..., 1]], -1).reshape(-1, 3))
+        got = baked.base_color.reshape(-1, 3)
+        inside = baked.coverage.reshape(-1)
+        tol = 1e-5 if spp == 1 else 1e-3  # supersamples average an affine field to its centre value
+        assert np.abs(got[inside] - want[inside]).max() < tol
+        assert baked.base_color.shape == (res, res, 3) and "warnings" not in baked.stats
+
+
+def reference_sample(texels, u, v, wrap_s, wrap_t):
+    """Bilinear sample (numpy) with the texel taps decoded from sRGB first."""
+    h, w = texels.shape[:2]
+    lin = srgb_to_linear(texels[..., :3] / 255.0)
+    x, y = u * w - 0.5, (1 - v) * h - 0.5
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+
+    def wrap(i, n, mode):
+        if mode == WRAP_CLAMP:
+            return np.clip(i, 0, n - 1)
+        if mode == WRAP_MIRROR:
+            p = np.mod(i, 2 * n)
+            return np.where(p < n, p, 2 * n - 1 - p)
+        return np.mod(i, n)
+
+    def tap(dy, dx):
+        return lin[wrap(y0 + dy, h, wrap_t), wrap(x0 + dx, w, wrap_s)]
+
+    return (tap(0, 0) * (1 - fx) * (1 - fy) + tap(0, 1) * fx * (1 - fy) + tap(1, 0) * (1 - fx) * fy
+            + tap(1, 1) * fx * fy)
+
+
+@pytest.mark.parametrize("wrap", [(WRAP_REPEAT, WRAP_REPEAT), (WRAP_CLAMP, WRAP_MIRROR), (WRAP_MIRROR, WRAP_CLAMP)])
+def test_texture_transfer_samples_bilinearly_in_linear_space_with_wrap_modes(wrap):
+    hi = grid(4)
+    # hi-poly UVs run past [0, 1] (from -0.75 to 1.75 across the square): the wrap modes decide
+    uv = np.stack([hi.positions[:, 0], 1 - hi.positions[:, 2]], 1) * 2.5 - 0.75
+    texels = np.random.default_rng(5).integers(0, 256, (5, 3, 4)).astype(np.uint8)
+    look = Appearance(hi.faces.copy(), None, uv, np.zeros(hi.n_vertices, np.int32),
+                      (SurfaceTexture(texels, (1.0, 0.5, 1.0, 1.0), *wrap),))
+    res = 40
+    baked = bake(hi, BakeOptions(resolution=res, maps=("base_color",), padding=1, cage_distance=0.1), look)
+    xz = texel_centres(res).reshape(-1, 2)
+    want = reference_sample(texels, xz[:, 0] * 2.5 - 0.75, (1 - xz[:, 1]) * 2.5 - 0.75, *wrap)
+    want[:, 1] *= 0.5  # the factor (linear)
+    inside = baked.coverage.reshape(-1)
+    assert np.abs(baked.base_color.reshape(-1, 3)[inside] - want[inside]).max() < 1e-5
+
+
+def test_texture_filter_blends_linear_values_not_srgb_codes():
+    # halfway between a black and a white texel is linear 0.5 (sRGB code 188), not code 128
+    hi = grid(1)
+    texels = np.array([[[0, 0, 0, 255], [255, 255, 255, 255]]], np.uint8)  # 1 x 2
+    uv = np.full((hi.n_vertices, 2), 0.5)  # every hit reads u = 0.5: the two texel centres' midpoint
+    look = Appearance(hi.faces.copy(), None, uv, np.zeros(hi.n_vertices, np.int32),
+                      (SurfaceTexture(texels, wrap_s=WRAP_CLAMP, wrap_t=WRAP_CLAMP),))
+    baked = bake(hi, BakeOptions(resolution=8, maps=("base_color",), padding=1, cage_distance=0.1), look)
+    assert np.allclose(baked.base_color[baked.coverage], 0.5, atol=1e-6)
+    assert round(float(linear_to_srgb(0.5)) * 255) == 188
+
+
+def test_base_color_without_appearance_warns_and_bakes_nothing():
+    baked = bake(grid(2), BakeOptions(resolution=8, maps=("normal_tangent", "base_color"), cage_distance=0.1))
+    assert baked.base_color is None and baked.normal_tangent is not None
+    assert any("base_color not baked" in w for w in baked.stats["warnings"])
+
+
+# ------------------------------------------------------------ ambient occlusion
+REACH = 0.5
+
+
+def floor_and_wall() -> Mesh:
+    """Floor y = 0 (x in [0, 2.5], z in [-1, 2], facing +Y) meeting a wall x = 0 (y in [0, 1.5],
+    facing +X): for points of the unit square, further than REACH from every other edge."""
+    fl = np.array([[0, 0, -1], [0, 0, 2], [2.5, 0, 2], [2.5, 0, -1]], float)
+    wall = np.array([[0, 0, -1], [0, 1.5, -1], [0, 1.5, 2], [0, 0, 2]], float)
+    p = np.concatenate([fl, wall])
+    f = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]])
+    return Mesh(p, f)
+
+
+def wall_ao(d: np.ndarray, reach: float) -> np.ndarray:
+    """Cosine-weighted unoccluded fraction on the floor at distance d from an (effectively
+    infinite) wall, rays up to ``reach``: a ray's projection on the floor is uniform on the unit
+    disk (Malley), and it meets the wall within reach iff that projection's component towards
+    the wall exceeds a = d / reach: the disk's circular segment beyond a, over pi."""
+    a = np.clip(d / reach, 0.0, 1.0)
+    return 1.0 - (np.arccos(a) - a * np.sqrt(1.0 - a * a)) / math.pi
+
+
+def test_cosine_directions_are_unit_upper_and_cosine_distributed():
+    out = np.empty((4096, 3))
+    hemisphere_directions(4096, 0.37, 0.81, out)
+    assert np.allclose(np.linalg.norm(out, axis=1), 1.0) and (out[:, 2] >= 0).all()
+    assert out[:, 2].mean() == pytest.approx(2 / 3, abs=1e-3)  # E[cos] of a cosine-weighted hemisphere
+    assert np.abs(out[:, :2].mean(axis=0)).max() < 1e-2
+
+
+def test_ao_converges_to_the_wall_closed_form_and_is_one_in_the_open():
+    hi, res = floor_and_wall(), 48
+    xz = texel_centres(res)
+    want = wall_ao(xz[..., 0], REACH)
+    errors = []
+    for rays in (4, 16, 64, 256):
+        baked = bake(hi, BakeOptions(resolution=res, maps=("ao",), padding=1, cage_distance=0.1, ao_rays=rays,
+                                     ao_distance=REACH))
+        inside = baked.coverage
+        errors.append(float(np.abs(baked.ao[inside] - want[inside]).mean()))
+        open_ground = inside & (xz[..., 0] > REACH + 1.0 / res)
+        assert (baked.ao[open_ground] == 1.0).all()  # nothing within reach: every ray free
+        assert baked.stats["ao_rays_per_sample"] == rays
+    assert errors[0] > errors[1] > errors[2] > errors[3], errors
+    assert errors[-1] < 0.01, errors
+    # against the wall half the hemisphere is blocked
+    assert baked.ao[inside & (xz[..., 0] < 1.0 / res)].mean() == pytest.approx(0.5, abs=0.05)
+
+
+def test_ao_needs_its_distance():
+    from pipeline.errors import BakeError
+
+    with pytest.raises(BakeError, match="ao_distance"):
+        bake(grid(2), BakeOptions(resolution=8, maps=("ao",), cage_distance=0.1))
+
+
+# ------------------------------------------------------------ end to end: files, manifest, USD
+def test_build_bakes_colour_and_ao_files_wired_in_usd(tmp_path, capsys):
+    import json
+
+    import trimesh
+    from pxr import Usd, UsdShade
+
+    from lopoly.cli import main
+    from pipeline.export.images import image_colorspace, read_image
+    from pipeline.export.usd import read_asset_usd, validate_usd
+
+    src = tmp_path / "in"
+    src.mkdir()
+    ball = trimesh.creation.icosphere(subdivisions=4)
+    # linear red-to-blue along y, stored as 8-bit sRGB codes in the PLY
+    t = (ball.vertices[:, 1] + 1) / 2
+    lin = np.stack([1 - t, np.full_like(t, 0.2), t], 1)
+    codes = np.round(linear_to_srgb(lin) * 255).astype(np.uint8)
+    ball.visual.vertex_colors = np.concatenate([codes, np.full((len(codes), 1), 255, np.uint8)], 1)
+    ball.export(src / "ball.ply")
+    trimesh.creation.box().export(src / "plain.ply")
+    (src / "assets.toml").write_text(
+        '[defaults]\ntarget_triangles = 200\nmap_resolution = 64\nmaps = ["normal_tangent", "base_color", "ao"]\n'
+        'ao_rays = 16\n')
+    out = tmp_path / "out"
+    assert main(["build", str(src), "-o", str(out), "--jobs", "1", "--quiet"]) == 0
+    capsys.readouterr()
+    manifest = json.loads((out / "manifest.json").read_text())["assets"]
+    # the box has no colours: a warning, no base colour file, and still its AO
+    assert manifest["plain"]["status"] == "warning"
+    assert any("base_color not baked" in w for w in manifest["plain"]["warnings"])
+    assert not (out / "plain" / "plain_base_color.png").exists() and (out / "plain" / "plain_ao.png").exists()
+    assert manifest["ball"]["status"] == "ok", manifest["ball"]["warnings"]
+    assert manifest["ball"]["bake"]["base_color_source"]["vertex_colors"] is True
+
+    folder = out / "ball"
+    colour = read_image(folder / "ball_base_color.png")
+    assert image_colorspace(folder / "ball_base_color.png") == "srgb_rec709_scene"
+    ao = read_image(folder / "ball_ao.png")
+    assert ao.ndim == 2 or ao.shape[2] == 1
+    assert np.allclose(ao, 1.0, atol=1.5 / 255)  # a convex ball occludes nothing
+    # the colours span the field's range: red at one pole, blue at the other, decoded from sRGB
+    lin_img = srgb_to_linear(colour[..., :3]).reshape(-1, 3)
+    assert lin_img[:, 0].max() > 0.9 and lin_img[:, 2].max() > 0.9
+    assert np.abs(lin_img[:, 1] - 0.2).max() < 0.02
+    assert validate_usd(folder / "ball.usd") == []
+
+    info = read_asset_usd(folder / "ball.usd")
+    base = info["textures"]["base_color"]
+    assert base["file"] == "./ball_base_color.png" and base["sourceColorSpace"] == "sRGB"
+    assert info["textures"]["occlusion"]["file"] == "./ball_ao.png"
+    assert info["textures"]["occlusion"]["sourceColorSpace"] == "raw"
+    stage = Usd.Stage.Open(str(folder / "ball.usd"))
+    surf = next(UsdShade.Shader(p) for p in stage.Traverse() if p.GetName() == "PreviewSurface")
+    src_diffuse = surf.GetInput("diffuseColor").GetConnectedSources()[0][0]
+    assert src_diffuse.source.GetPrim().GetName() == "BaseColorTexture" and src_diffuse.sourceName == "rgb"
+    src_occ = surf.GetInput("occlusion").GetConnectedSources()[0][0]
+    assert src_occ.source.GetPrim().GetName() == "OcclusionTexture" and src_occ.sourceName == "r"
