@@ -63,6 +63,8 @@ HEIGHT_NOISE_REL = 1e-6
 TRANSFORM_K = 8.0
 RES = 64  # map resolution of every bake here
 PAD = 2
+# every map a hi-poly without colours or textures can have (base_color needs them: tests/test_surface_maps.py)
+EVERY_MAP = tuple(m for m in KNOWN_MAPS if m != "base_color")
 
 
 # --------------------------------------------------------------------------- helpers
@@ -70,7 +72,7 @@ PAD = 2
 
 def settings_for(hc, **extra) -> AssetSettings:
     target = {} if any(k in hc.settings for k in ("target_ratio", "max_error")) else {"target_triangles": hc.target}
-    over = {**target, "map_resolution": RES, "uv_padding": PAD, "maps": KNOWN_MAPS, **hc.settings, **extra}
+    over = {**target, "map_resolution": RES, "uv_padding": PAD, "maps": EVERY_MAP, **hc.settings, **extra}
     return merge(AssetSettings(), over, {})
 
 
@@ -224,8 +226,9 @@ def bake_both_modes(lo_corners, normals, uvs, tangents, hi, hi_normals):
     out = {}
     with HiPolyScene(hi.positions, hi.faces, threads=1, processes=1) as scene:
         for mode in ("ray", "closest"):
-            opts = BakeOptions(RES, 1, mode, ASSET["cage_distance"].default * hi.bbox_diagonal(), PAD, KNOWN_MAPS)
-            out[mode] = bake_maps(surface, scene, hi_normals, opts)
+            opts = BakeOptions(RES, 1, mode, ASSET["cage_distance"].default * hi.bbox_diagonal(), PAD, EVERY_MAP,
+                               ao_rays=16, ao_distance=ASSET["ao_distance"].default * hi.bbox_diagonal())
+            out[mode] = bake_maps(surface, scene, hi_normals, opts, hi_positions=hi.positions, hi_faces=hi.faces)
     return out
 
 
@@ -235,6 +238,8 @@ def check_baked(maps: BakedMaps):
     assert np.isfinite(maps.height).all()
     assert maps.coverage.any()
     assert all(math.isfinite(maps.stats[k]) for k in ("height_min", "height_max", "coverage", "miss_fraction"))
+    check_encoded_normal_map(maps.bent_normal, UNIT_TOL_F32)
+    assert maps.ao.min() >= 0.0 and maps.ao.max() <= 1.0
 
 
 @pytest.mark.parametrize("hc", CASES, ids=[c.name for c in CASES])
@@ -401,8 +406,11 @@ def test_power_of_two_scales_give_bit_identical_stage_outputs(e):
         surface = LoPolySurface(lo.positions[lo.faces], cn.normals, layout.corner_uvs, t)
         with HiPolyScene(hi.positions, hi.faces, threads=1, processes=1) as scene:
             maps = bake_maps(surface, scene, corner_normals(hi).normals,
-                             BakeOptions(32, 1, "ray", 0.02 * hi.bbox_diagonal(), PAD, KNOWN_MAPS))
-        out.append((lo.positions / s, cn.normals, layout.corner_uvs, t, maps.normal_tangent, maps.normal_object, maps.height / s))
+                             BakeOptions(32, 1, "ray", 0.02 * hi.bbox_diagonal(), PAD, EVERY_MAP, ao_rays=16,
+                                         ao_distance=0.1 * hi.bbox_diagonal()),
+                             hi_positions=hi.positions, hi_faces=hi.faces)
+        out.append((lo.positions / s, cn.normals, layout.corner_uvs, t, maps.normal_tangent, maps.normal_object, maps.height / s,
+                    maps.ao, maps.bent_normal))
     for a, b in zip(*out):
         assert np.array_equal(a, b)
 

@@ -197,7 +197,7 @@ def test_build_bakes_colour_and_ao_files_wired_in_usd(tmp_path, capsys):
     ball.export(src / "ball.ply")
     trimesh.creation.box().export(src / "plain.ply")
     (src / "assets.toml").write_text(
-        '[defaults]\ntarget_triangles = 200\nmap_resolution = 64\nmaps = ["normal_tangent", "base_color", "ao"]\n'
+        '[defaults]\ntarget_triangles = 200\nmap_resolution = 64\nmaps = ["normal_tangent", "base_color", "ao", "bent_normal"]\n'
         'ao_rays = 16\n')
     out = tmp_path / "out"
     assert main(["build", str(src), "-o", str(out), "--jobs", "1", "--quiet"]) == 0
@@ -227,9 +227,51 @@ def test_build_bakes_colour_and_ao_files_wired_in_usd(tmp_path, capsys):
     assert base["file"] == "./ball_base_color.png" and base["sourceColorSpace"] == "sRGB"
     assert info["textures"]["occlusion"]["file"] == "./ball_ao.png"
     assert info["textures"]["occlusion"]["sourceColorSpace"] == "raw"
+    bent = info["textures"]["bent_normal"]
+    assert bent["file"] == "./ball_bent_normal.png" and bent["sourceColorSpace"] == "raw"
+    assert bent["scale"] == (2.0, 2.0, 2.0, 1.0) and bent["bias"] == (-1.0, -1.0, -1.0, 0.0)
+    # on a convex ball nothing blocks: the bent normal is the surface normal, (0, 0, 1) in tangent space
+    bent_img = read_image(folder / "ball_bent_normal.png") * 2 - 1
+    assert np.median(bent_img[..., 2]) > 0.99
     stage = Usd.Stage.Open(str(folder / "ball.usd"))
     surf = next(UsdShade.Shader(p) for p in stage.Traverse() if p.GetName() == "PreviewSurface")
     src_diffuse = surf.GetInput("diffuseColor").GetConnectedSources()[0][0]
     assert src_diffuse.source.GetPrim().GetName() == "BaseColorTexture" and src_diffuse.sourceName == "rgb"
     src_occ = surf.GetInput("occlusion").GetConnectedSources()[0][0]
     assert src_occ.source.GetPrim().GetName() == "OcclusionTexture" and src_occ.sourceName == "r"
+
+
+def wall_bent_direction(d: float, reach: float) -> np.ndarray:
+    """The bent normal (mean free direction) on the floor at distance d from the wall of
+    ``floor_and_wall``, object space: the cosine-weighted directions are uniform on the unit disk
+    in projection (Malley), the wall blocks those whose component towards it (-x) exceeds
+    d / reach; the mean of the free ones, by a fine grid over the disk."""
+    g = (np.arange(1200) + 0.5) / 600 - 1
+    px, pz = np.meshgrid(g, g)
+    inside = px ** 2 + pz ** 2 < 1
+    free = inside & (px > -d / reach)
+    up = np.sqrt(np.clip(1 - px ** 2 - pz ** 2, 0, 1))
+    v = np.array([px[free].mean(), up[free].mean(), pz[free].mean()])
+    return v / np.linalg.norm(v)
+
+
+def test_bent_normals_lean_away_from_the_wall_as_the_closed_form_says():
+    from pipeline.bake.maps import decode_tangent_space
+
+    hi, res, lo = floor_and_wall(), 24, flat_lo()
+    baked = bake(hi, BakeOptions(resolution=res, maps=("bent_normal", "ao"), padding=1, cage_distance=0.1, ao_rays=256,
+                                 ao_distance=REACH), lo=lo)
+    xz = texel_centres(res)
+    inside = baked.coverage
+    t = baked.bent_normal[inside].reshape(-1, 3) * 2 - 1
+    T = np.broadcast_to(lo.corner_tangents[0, 0, :3], t.shape)
+    N = np.broadcast_to(lo.corner_normals[0, 0], t.shape)
+    B = lo.corner_tangents[0, 0, 3] * np.cross(N, T)
+    got = decode_tangent_space(t, T, B, N)
+    columns = {x: wall_bent_direction(x, REACH) for x in np.unique(xz[..., 0][inside])}
+    want = np.array([columns[x] for x in xz[..., 0][inside]])
+    angle = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", got, want), -1, 1)))
+    assert angle.mean() < 1.0 and angle.max() < 4.0, (angle.mean(), angle.max())
+    near = xz[..., 0][inside] < 0.1
+    assert (got[near, 0] > 0.3).all()  # beside the wall they lean away from it, towards +x
+    assert baked.ao is not None and baked.stats["ao_rays_per_sample"] == 256

@@ -87,6 +87,7 @@ class BakedMaps:
     stats: dict = field(default_factory=dict)  # "warnings": maps asked for and not baked, and why
     base_color: np.ndarray | None = None  # (res,res,3) linear RGB (bake.surface_maps)
     ao: np.ndarray | None = None  # (res,res) unoccluded fraction in [0, 1]
+    bent_normal: np.ndarray | None = None  # (res,res,3) tangent space, encoded n*0.5+0.5 as normal_tangent
 
 
 def spatially_ordered_hi(positions: np.ndarray, faces: np.ndarray, threads: int = 1,
@@ -423,8 +424,10 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
     if "base_color" in options.maps and appearance is None:
         warnings.append("base_color not baked: the hi-poly has no vertex colours or textures")
     want_ao = "ao" in options.maps
-    if want_ao and (options.ao_distance is None or hi_positions is None or hi_faces is None):
-        raise BakeError("the ao map needs BakeOptions.ao_distance (object units) and the hi-poly's positions and faces")
+    want_bent = "bent_normal" in options.maps
+    if (want_ao or want_bent) and (options.ao_distance is None or hi_positions is None or hi_faces is None):
+        raise BakeError("the ao and bent_normal maps need BakeOptions.ao_distance (object units) and the hi-poly's "
+                        "positions and faces")
     samples = rasterize_uv(lo.corner_uvs, res, options.samples_per_texel, conservative=True, threads=threads)
     k = samples.count
     if k == 0:
@@ -467,7 +470,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         if options.mode == "ray" and hasattr(hi_scene, "cast_cage") and one_each:
             # each ray chunk is shaded into the maps on its casting thread as it is cast
             height, missed = np.empty(k), np.empty(k, dtype=bool)
-            keep = (np.empty(k, np.int32), np.empty((k, 3))) if want_base or want_ao else None
+            keep = (np.empty(k, np.int32), np.empty((k, 3))) if want_base or want_ao or want_bent else None
             _cast_and_shade(hi_scene, pos_nrm, samples.triangle, samples.bary, samples.pixel,
                             _cage(options), height, missed, shade_args, keep)
             timings["queries"] = time.perf_counter() - t0
@@ -556,17 +559,20 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             values = base_color_values(appearance, tri, bary, threads)
             stats["base_color_source"] = appearance.describe()
             maps["base_color"] = image(tuple(values.mean(axis=1)), values, unit=False)  # beyond: the mean colour
-        if want_ao:
+        if want_ao or want_bent:
             from .surface_maps import ao_values
 
             spp = max(1, -(-k // texels))  # samples per covered texel
             diagonal = float(np.linalg.norm(np.ptp(np.asarray(hi_positions, dtype=np.float64), axis=0)))
-            ao = ao_values(hi_scene, hi_positions, hi_faces, tri, bary,
-                           max(1, -(-int(options.ao_rays) // spp)), float(options.ao_distance),
-                           C.AO_RAY_OFFSET_REL * diagonal)
-            maps["ao"] = image((1.0,), ao[None, :], unit=False)
-            stats["ao_rays_per_sample"] = max(1, -(-int(options.ao_rays) // spp))
-        if want_base or want_ao:
+            rays = max(1, -(-int(options.ao_rays) // spp))
+            ao, bent = ao_values(hi_scene, hi_positions, hi_faces, tri, bary, rays, float(options.ao_distance),
+                                 C.AO_RAY_OFFSET_REL * diagonal, bent=want_bent)
+            stats["ao_rays_per_sample"] = rays
+            if want_ao:
+                maps["ao"] = image((1.0,), ao[None, :], unit=False)
+            if want_bent:
+                maps["bent_normal"] = image((0.5, 0.5, 1.0), _tangent_space(bent, lo, samples, threads), unit=True)
+        if want_base or want_ao or want_bent:
             timings["surface_maps"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         h_cov = height if one_each else np.bincount(flat, weights=height, minlength=res * res)[cov_idx] / counts[cov_idx]
@@ -591,7 +597,25 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         if not np.isfinite(img).all():
             raise BakeError(f"{name} map has non-finite texels")
     return BakedMaps(maps.get("normal_tangent"), maps.get("normal_object"), maps.get("height"), coverage, miss, stats,
-                     base_color=maps.get("base_color"), ao=maps.get("ao"))
+                     base_color=maps.get("base_color"), ao=maps.get("ao"), bent_normal=maps.get("bent_normal"))
+
+
+def _tangent_space(directions: np.ndarray, lo: LoPolySurface, samples, threads: int) -> np.ndarray:
+    """(3, k) MikkTSpace tangent-space unit vectors of object-space directions (k, 3) at the
+    samples, encoded by the normal map's own kernel (kernels.shade, each direction handed over as
+    a triangle whose three corner normals are that direction)."""
+    k = directions.shape[0]
+    per_corner = np.ascontiguousarray(np.tile(np.asarray(directions, dtype=np.float64), 3))  # (k, 9)
+    ids = np.arange(k, dtype=np.int64)
+    first_corner = np.zeros((k, 3))
+    first_corner[:, 0] = 1.0
+    frame = corner_table_of(np.concatenate([lo.corner_tangents, lo.corner_normals], axis=2))
+    out, unused = np.empty((3, k)), np.empty((3, 0))
+    lo_tri = np.ascontiguousarray(samples.triangle)
+    lo_bary = np.ascontiguousarray(samples.bary, dtype=np.float64)
+    _run_split(lambda a, b: kernels.shade(per_corner, ids, first_corner, frame, lo_tri, lo_bary, a, b, unused, out,
+                                          False, True, C.BAKE_MIN_VECTOR_LENGTH, C.BAKE_MIN_BASIS_DET), k, threads)
+    return out
 
 
 def tangent_object_consistency(tangent_map: np.ndarray, object_map: np.ndarray, lo: LoPolySurface, resolution: int) -> dict:

@@ -11,7 +11,9 @@ per texel, dilates and stores like its other maps.
   normal, ``rays`` cosine-weighted directions about that normal (a Hammersley set, Cranley-Patterson
   rotated by the R2 point of the sample index: the same rays every run and thread count),
   through Embree occlusion queries up to ``reach``; the value is the fraction of rays that meet
-  nothing: the cosine-weighted unoccluded fraction, 1 on an open flat region.
+  nothing: the cosine-weighted unoccluded fraction, 1 on an open flat region. The bent normal is
+  the mean direction of the free rays (Landis 2002), from the same rays, stored in the lo-poly's
+  tangent space as the normal map is.
 """
 from __future__ import annotations
 
@@ -41,10 +43,12 @@ def base_color_values(appearance: Appearance, tri: np.ndarray, bary: np.ndarray,
 
 
 def ao_values(scene, positions: np.ndarray, faces: np.ndarray, tri: np.ndarray, bary: np.ndarray, rays: int,
-              reach: float, offset: float) -> np.ndarray:
-    """(k,) unoccluded fraction of the hits (tri, bary) on the hi-poly (positions, faces: the
-    scene's, in object units) through ``scene`` (a HiPolyScene of that mesh): ``rays`` rays per
-    hit reaching ``reach`` object units from ``offset`` above it."""
+              reach: float, offset: float, bent: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+    """(unoccluded fraction (k,), bent directions (k, 3) or None) of the hits (tri, bary) on the
+    hi-poly (positions, faces: the scene's, in object units) through ``scene`` (a HiPolyScene of
+    that mesh): ``rays`` rays per hit reaching ``reach`` object units from ``offset`` above it.
+    bent: also the sum of each hit's free rays' directions (unnormalised; of all its rays when
+    every one is blocked), whose direction is the bent normal."""
     pos = np.ascontiguousarray(positions, dtype=np.float64)
     fac = np.ascontiguousarray(faces)
     tri = np.ascontiguousarray(tri)
@@ -55,7 +59,8 @@ def ao_values(scene, positions: np.ndarray, faces: np.ndarray, tri: np.ndarray, 
         surface_kernels.ao_rays(pos, fac, tri, bary, a, b, n, float(offset), float(reach), scene.origin,
                                 float(scene.scale), C.BAKE_MIN_VECTOR_LENGTH, o32, d32, tfar)
 
-    return scene.open_fractions(int(tri.shape[0]), n, fill)
+    directions = np.empty((int(tri.shape[0]), 3)) if bent else None
+    return scene.open_fractions(int(tri.shape[0]), n, fill, directions), directions
 
 
 def _parts(k: int, threads: int) -> int:

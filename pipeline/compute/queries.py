@@ -726,9 +726,11 @@ class HiPolyScene:
         run_queue(work, guided_chunks(k, self.threads, C.RAY_CHUNK, C.RAY_CHUNK_MIN), self.threads)
         return None if consume is not None else RayHits(hit, tri, bary, t)
 
-    def open_fractions(self, k: int, rays_per_item: int, fill) -> np.ndarray:
+    def open_fractions(self, k: int, rays_per_item: int, fill, bent: np.ndarray | None = None) -> np.ndarray:
         """(k,) float64: for each of k items, the fraction of its ``rays_per_item`` rays that meet
-        no triangle (Embree occlusion queries, which stop at the first triangle met).
+        no triangle (Embree occlusion queries, which stop at the first triangle met); bent, if
+        given ((k, 3) float64), receives the sum of each item's free rays' unit directions (of all
+        its rays when none is free).
 
         fill(a, b, o32, d32, tfar) writes the Embree-space float32 rays of items [a, b) (rows
         (i - a) * rays_per_item + j; origins re-centred on ``origin`` and times ``scale``, unit
@@ -747,7 +749,7 @@ class HiPolyScene:
             tfar = np.empty(rays, np.float32)
             fill(a, b, o32, d32, tfar)
             occluded = self._scene.run(o32, d32, dists=tfar, query="OCCLUDED")
-            open_fraction(occluded, a, b, n, out)
+            open_fraction(occluded, d32, a, b, n, out, bent if bent is not None else np.zeros((1, 3)), bent is not None)
 
         per_chunk = max(1, C.RAY_CHUNK // n)
         run_queue(work, guided_chunks(int(k), self.threads, per_chunk, max(1, C.RAY_CHUNK_MIN // n)), self.threads)

@@ -122,8 +122,9 @@ def ao_rays(pos, faces, tri, bary, a, b, n_rays, offset, reach, origin, scale, m
     for s in range(a, b):
         h = tri[s]
         i0, i1, i2 = faces[h, 0], faces[h, 1], faces[h, 2]
-        ex, ey, ez = pos[i1, 0] - pos[i0, 0], pos[i1, 1] - pos[i0, 1], pos[i1, 2] - pos[i0, 2]
-        fx, fy, fz = pos[i2, 0] - pos[i0, 0], pos[i2, 1] - pos[i0, 1], pos[i2, 2] - pos[i0, 2]
+        # edges in the scene's scale (a power of two: exact), so min_length is relative to its size
+        ex, ey, ez = (pos[i1, 0] - pos[i0, 0]) * scale, (pos[i1, 1] - pos[i0, 1]) * scale, (pos[i1, 2] - pos[i0, 2]) * scale
+        fx, fy, fz = (pos[i2, 0] - pos[i0, 0]) * scale, (pos[i2, 1] - pos[i0, 1]) * scale, (pos[i2, 2] - pos[i0, 2]) * scale
         nx, ny, nz = _unit3(ey * fz - ez * fy, ez * fx - ex * fz, ex * fy - ey * fx, min_length)
         # an orthonormal basis about n (Duff et al. 2017)
         sign = 1.0 if nz >= 0.0 else -1.0
@@ -152,12 +153,28 @@ def ao_rays(pos, faces, tri, bary, a, b, n_rays, offset, reach, origin, scale, m
 
 
 @kernel()
-def open_fraction(occluded, a, b, n_rays, out):
+def open_fraction(occluded, d32, a, b, n_rays, out, bent, want_bent):
     """out[s] for samples [a, b): the fraction of the sample's n_rays rays (rows (s - a) * n_rays
-    + j of ``occluded``, Embree's occlusion answers: -1 = nothing met) that met nothing."""
+    + j of ``occluded``, Embree's occlusion answers: -1 = nothing met) that met nothing; with
+    want_bent, bent[s] the sum of those rays' unit directions d32 (of all of them when every ray
+    is blocked: the hemisphere's own axis), for the bent normal."""
     for s in range(a, b):
         free = 0
+        x = y = z = 0.0
         for j in range(n_rays):
-            if occluded[(s - a) * n_rays + j] == -1:
+            r = (s - a) * n_rays + j
+            if occluded[r] == -1:
                 free += 1
+                if want_bent:
+                    x += d32[r, 0]
+                    y += d32[r, 1]
+                    z += d32[r, 2]
         out[s] = free / n_rays
+        if want_bent:
+            if free == 0:
+                for j in range(n_rays):
+                    r = (s - a) * n_rays + j
+                    x += d32[r, 0]
+                    y += d32[r, 1]
+                    z += d32[r, 2]
+            bent[s, 0], bent[s, 1], bent[s, 2] = x, y, z

@@ -45,6 +45,9 @@ def write_maps(folder: Path, name: str, baked, surface, s, threads: int | None =
     if baked.ao is not None:
         textures["occlusion_map"] = f"{name}_ao.png"
         files.append((textures["occlusion_map"], baked.ao, 8, "raw"))
+    if baked.bent_normal is not None:
+        textures["bent_normal_map"] = f"{name}_bent_normal.png"
+        files.append((textures["bent_normal_map"], baked.bent_normal, 16))
     if s.bake_mode == "ray":
         files.append((f"{name}_bake_miss.png", baked.miss.astype(np.float64), 8))
     with cf.ThreadPoolExecutor(max_workers=max(1, int(threads or os.cpu_count() or 1))) as pool:
