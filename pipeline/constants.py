@@ -143,6 +143,7 @@ USD_OBJECT_NORMAL_TEXTURE = "ObjectNormalTexture"
 USD_BASE_COLOR_TEXTURE = "BaseColorTexture"  # UsdUVTexture -> PreviewSurface.inputs:diffuseColor
 USD_OCCLUSION_TEXTURE = "OcclusionTexture"  # UsdUVTexture .r -> PreviewSurface.inputs:occlusion
 USD_BENT_NORMAL_TEXTURE = "BentNormalTexture"  # authored, wired to nothing (UsdPreviewSurface has no input for it)
+USD_THICKNESS_TEXTURE = "ThicknessTexture"  # authored, wired to nothing (as BentNormalTexture)
 USD_DOME_LIGHT = "Environment"
 # UV primvar name; the reader's varname is a string connected to this Material
 # input (inputs:varname is string-typed in the Sdr definition since USD 21.11).

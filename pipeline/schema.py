@@ -176,8 +176,8 @@ ASSET = _table(
     Setting("meters_per_unit", "float", 1.0, "USD metersPerUnit", 0.0, 1e6, lo_open=True),
     Setting("maps", "choices", ("normal_tangent", "normal_object"), "maps to bake (base_color: the hi-poly's "
             "vertex colours / texture, read when asked; ao: ambient occlusion; bent_normal: the mean unoccluded "
-            "direction of the ao rays, tangent space)",
-            choices=("normal_tangent", "normal_object", "height", "base_color", "ao", "bent_normal")),
+            "direction of the ao rays, tangent space; thickness: the same rays into the surface)",
+            choices=("normal_tangent", "normal_object", "height", "base_color", "ao", "bent_normal", "thickness")),
     Setting("effects", "choices", ("normal_map",), "effects the asset's scene and material need "
             "(normal_map needs the normal_tangent map, parallax the height map)",
             choices=("normal_map", "shadows", "parallax", "reflection")),
@@ -187,9 +187,9 @@ ASSET = _table(
             choices=(1, 4, 16), spelling="or"),
     Setting("cage_distance", "float", 0.02, "ray start offset along the lo-poly normal, fraction of the hi-poly "
             "bbox diagonal (rays reach twice as far inward)", 0.0, 1.0, lo_open=True),
-    Setting("ao_rays", "int", 64, "ambient-occlusion (and bent-normal) rays per texel (split over its "
+    Setting("ao_rays", "int", 64, "ambient-occlusion (and bent-normal, thickness) rays per texel (split over its "
             "supersamples)", 1, 4096),
-    Setting("ao_distance", "float", 0.1, "ambient-occlusion (and bent-normal) ray reach, fraction of the hi-poly "
+    Setting("ao_distance", "float", 0.1, "ambient-occlusion (and bent-normal, thickness) ray reach, fraction of the hi-poly "
             "bbox diagonal",
             0.0, 10.0, lo_open=True),
     Setting("max_input_triangles", "int", C.MAX_INPUT_TRIANGLES, "larger inputs are refused before they are "

@@ -240,6 +240,7 @@ def check_baked(maps: BakedMaps):
     assert all(math.isfinite(maps.stats[k]) for k in ("height_min", "height_max", "coverage", "miss_fraction"))
     check_encoded_normal_map(maps.bent_normal, UNIT_TOL_F32)
     assert maps.ao.min() >= 0.0 and maps.ao.max() <= 1.0
+    assert maps.thickness.min() >= 0.0 and maps.thickness.max() <= 1.0
 
 
 @pytest.mark.parametrize("hc", CASES, ids=[c.name for c in CASES])
@@ -410,7 +411,7 @@ def test_power_of_two_scales_give_bit_identical_stage_outputs(e):
                                          ao_distance=0.1 * hi.bbox_diagonal()),
                              hi_positions=hi.positions, hi_faces=hi.faces)
         out.append((lo.positions / s, cn.normals, layout.corner_uvs, t, maps.normal_tangent, maps.normal_object, maps.height / s,
-                    maps.ao, maps.bent_normal))
+                    maps.ao, maps.bent_normal, maps.thickness))
     for a, b in zip(*out):
         assert np.array_equal(a, b)
 

@@ -197,7 +197,7 @@ def test_build_bakes_colour_and_ao_files_wired_in_usd(tmp_path, capsys):
     ball.export(src / "ball.ply")
     trimesh.creation.box().export(src / "plain.ply")
     (src / "assets.toml").write_text(
-        '[defaults]\ntarget_triangles = 200\nmap_resolution = 64\nmaps = ["normal_tangent", "base_color", "ao", "bent_normal"]\n'
+        '[defaults]\ntarget_triangles = 200\nmap_resolution = 64\nmaps = ["normal_tangent", "base_color", "ao", "bent_normal", "thickness"]\n'
         'ao_rays = 16\n')
     out = tmp_path / "out"
     assert main(["build", str(src), "-o", str(out), "--jobs", "1", "--quiet"]) == 0
@@ -227,6 +227,8 @@ def test_build_bakes_colour_and_ao_files_wired_in_usd(tmp_path, capsys):
     assert base["file"] == "./ball_base_color.png" and base["sourceColorSpace"] == "sRGB"
     assert info["textures"]["occlusion"]["file"] == "./ball_ao.png"
     assert info["textures"]["occlusion"]["sourceColorSpace"] == "raw"
+    assert info["textures"]["thickness"]["file"] == "./ball_thickness.png"
+    assert manifest["ball"]["bake"]["thickness_reach"] > 0
     bent = info["textures"]["bent_normal"]
     assert bent["file"] == "./ball_bent_normal.png" and bent["sourceColorSpace"] == "raw"
     assert bent["scale"] == (2.0, 2.0, 2.0, 1.0) and bent["bias"] == (-1.0, -1.0, -1.0, 0.0)
@@ -275,3 +277,33 @@ def test_bent_normals_lean_away_from_the_wall_as_the_closed_form_says():
     near = xz[..., 0][inside] < 0.1
     assert (got[near, 0] > 0.3).all()  # beside the wall they lean away from it, towards +x
     assert baked.ao is not None and baked.stats["ao_rays_per_sample"] == 256
+
+
+def slab(h: float) -> Mesh:
+    """Two parallel planes h apart, facing out: y = 0 (up) and y = -h (down), x, z in [-2, 3]."""
+    top = np.array([[-2, 0, -2], [-2, 0, 3], [3, 0, 3], [3, 0, -2]], float)
+    p = np.concatenate([top, top - [0, h, 0]])
+    return Mesh(p, np.array([[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6]]))
+
+
+def slab_thickness(h: float, reach: float) -> float:
+    """Mean of min(h / cos, reach) / reach over cosine-weighted directions into a slab of
+    thickness h (cos has density 2 cos): with a = h / reach <= 1, a^2 + 2 a (1 - a) = 2a - a^2."""
+    a = min(h / reach, 1.0)
+    return 2 * a - a * a
+
+
+def test_thickness_of_a_slab_converges_to_the_closed_form():
+    res, errors = 24, []
+    for rays in (4, 16, 64, 256):
+        baked = bake(slab(0.2), BakeOptions(resolution=res, maps=("thickness",), padding=1, cage_distance=0.1,
+                                            ao_rays=rays, ao_distance=REACH))
+        inside = baked.coverage
+        errors.append(float(np.abs(baked.thickness[inside] - slab_thickness(0.2, REACH)).mean()))
+        assert baked.stats["thickness_reach"] == REACH
+    assert errors[0] > errors[1] > errors[2] > errors[3], errors
+    assert errors[-1] < 0.005, errors
+    # a slab thicker than the reach: every ray runs its full reach
+    thick = bake(slab(0.8), BakeOptions(resolution=res, maps=("thickness",), padding=1, cage_distance=0.1,
+                                        ao_rays=16, ao_distance=REACH))
+    assert (thick.thickness[thick.coverage] == 1.0).all()

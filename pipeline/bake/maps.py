@@ -88,6 +88,7 @@ class BakedMaps:
     base_color: np.ndarray | None = None  # (res,res,3) linear RGB (bake.surface_maps)
     ao: np.ndarray | None = None  # (res,res) unoccluded fraction in [0, 1]
     bent_normal: np.ndarray | None = None  # (res,res,3) tangent space, encoded n*0.5+0.5 as normal_tangent
+    thickness: np.ndarray | None = None  # (res,res) mean inward distance / stats["thickness_reach"], in [0, 1]
 
 
 def spatially_ordered_hi(positions: np.ndarray, faces: np.ndarray, threads: int = 1,
@@ -403,8 +404,8 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
 
     The maps read at the hits (bake.surface_maps): "base_color" needs ``appearance`` (a
     mesh.appearance.Appearance, corners in the scene's face order): without one it is not baked
-    and stats["warnings"] says so; "ao" needs the scene's mesh (hi_positions, hi_faces) and
-    options.ao_distance.
+    and stats["warnings"] says so; "ao", "bent_normal" and "thickness" need the scene's mesh
+    (hi_positions, hi_faces) and options.ao_distance.
 
     Threads: with ``options.threads`` (default: ``hi_scene.threads``) above 1 the
     dilation map (and, at one sample per texel, the background of the texels outside the
@@ -425,9 +426,11 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         warnings.append("base_color not baked: the hi-poly has no vertex colours or textures")
     want_ao = "ao" in options.maps
     want_bent = "bent_normal" in options.maps
-    if (want_ao or want_bent) and (options.ao_distance is None or hi_positions is None or hi_faces is None):
-        raise BakeError("the ao and bent_normal maps need BakeOptions.ao_distance (object units) and the hi-poly's "
-                        "positions and faces")
+    want_thick = "thickness" in options.maps
+    rays_wanted = want_ao or want_bent or want_thick
+    if rays_wanted and (options.ao_distance is None or hi_positions is None or hi_faces is None):
+        raise BakeError("the ao, bent_normal and thickness maps need BakeOptions.ao_distance (object units) and the "
+                        "hi-poly's positions and faces")
     samples = rasterize_uv(lo.corner_uvs, res, options.samples_per_texel, conservative=True, threads=threads)
     k = samples.count
     if k == 0:
@@ -470,7 +473,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         if options.mode == "ray" and hasattr(hi_scene, "cast_cage") and one_each:
             # each ray chunk is shaded into the maps on its casting thread as it is cast
             height, missed = np.empty(k), np.empty(k, dtype=bool)
-            keep = (np.empty(k, np.int32), np.empty((k, 3))) if want_base or want_ao or want_bent else None
+            keep = (np.empty(k, np.int32), np.empty((k, 3))) if want_base or rays_wanted else None
             _cast_and_shade(hi_scene, pos_nrm, samples.triangle, samples.bary, samples.pixel,
                             _cage(options), height, missed, shade_args, keep)
             timings["queries"] = time.perf_counter() - t0
@@ -559,20 +562,25 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             values = base_color_values(appearance, tri, bary, threads)
             stats["base_color_source"] = appearance.describe()
             maps["base_color"] = image(tuple(values.mean(axis=1)), values, unit=False)  # beyond: the mean colour
-        if want_ao or want_bent:
-            from .surface_maps import ao_values
+        if rays_wanted:
+            from .surface_maps import ao_values, thickness_values
 
             spp = max(1, -(-k // texels))  # samples per covered texel
             diagonal = float(np.linalg.norm(np.ptp(np.asarray(hi_positions, dtype=np.float64), axis=0)))
             rays = max(1, -(-int(options.ao_rays) // spp))
-            ao, bent = ao_values(hi_scene, hi_positions, hi_faces, tri, bary, rays, float(options.ao_distance),
-                                 C.AO_RAY_OFFSET_REL * diagonal, bent=want_bent)
+            ray_args = (hi_scene, hi_positions, hi_faces, tri, bary, rays, float(options.ao_distance),
+                        C.AO_RAY_OFFSET_REL * diagonal)
             stats["ao_rays_per_sample"] = rays
+            if want_thick:
+                maps["thickness"] = image((1.0,), thickness_values(*ray_args)[None, :], unit=False)
+                stats["thickness_reach"] = float(options.ao_distance)
+        if want_ao or want_bent:
+            ao, bent = ao_values(*ray_args, bent=want_bent)
             if want_ao:
                 maps["ao"] = image((1.0,), ao[None, :], unit=False)
             if want_bent:
                 maps["bent_normal"] = image((0.5, 0.5, 1.0), _tangent_space(bent, lo, samples, threads), unit=True)
-        if want_base or want_ao or want_bent:
+        if want_base or rays_wanted:
             timings["surface_maps"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         h_cov = height if one_each else np.bincount(flat, weights=height, minlength=res * res)[cov_idx] / counts[cov_idx]
@@ -597,7 +605,8 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         if not np.isfinite(img).all():
             raise BakeError(f"{name} map has non-finite texels")
     return BakedMaps(maps.get("normal_tangent"), maps.get("normal_object"), maps.get("height"), coverage, miss, stats,
-                     base_color=maps.get("base_color"), ao=maps.get("ao"), bent_normal=maps.get("bent_normal"))
+                     base_color=maps.get("base_color"), ao=maps.get("ao"), bent_normal=maps.get("bent_normal"),
+                     thickness=maps.get("thickness"))
 
 
 def _tangent_space(directions: np.ndarray, lo: LoPolySurface, samples, threads: int) -> np.ndarray:

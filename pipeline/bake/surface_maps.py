@@ -14,6 +14,9 @@ per texel, dilates and stores like its other maps.
   nothing: the cosine-weighted unoccluded fraction, 1 on an open flat region. The bent normal is
   the mean direction of the free rays (Landis 2002), from the same rays, stored in the lo-poly's
   tangent space as the normal map is.
+- Thickness: the same rays mirrored into the surface (from ``offset`` below the hit, about the
+  inward normal), through nearest-hit queries: the mean distance to the first surface met,
+  clipped at ``reach``, over ``reach``.
 """
 from __future__ import annotations
 
@@ -49,6 +52,23 @@ def ao_values(scene, positions: np.ndarray, faces: np.ndarray, tri: np.ndarray, 
     that mesh): ``rays`` rays per hit reaching ``reach`` object units from ``offset`` above it.
     bent: also the sum of each hit's free rays' directions (unnormalised; of all its rays when
     every one is blocked), whose direction is the bent normal."""
+    fill = _hemisphere_rays(scene, positions, faces, tri, bary, rays, reach, offset, 1.0)
+    directions = np.empty((int(tri.shape[0]), 3)) if bent else None
+    return scene.open_fractions(int(tri.shape[0]), int(rays), fill, directions), directions
+
+
+def thickness_values(scene, positions: np.ndarray, faces: np.ndarray, tri: np.ndarray, bary: np.ndarray, rays: int,
+                     reach: float, offset: float) -> np.ndarray:
+    """(k,) thickness of the hi-poly under the hits (tri, bary), as ao_values takes them: the
+    mean over ``rays`` cosine-weighted rays into the surface (from ``offset`` below the hit) of
+    the distance to the first surface met, clipped at ``reach``, over ``reach``: in [0, 1], 1 where
+    nothing is met within reach."""
+    fill = _hemisphere_rays(scene, positions, faces, tri, bary, rays, reach, offset, -1.0)
+    return scene.reach_fractions(int(tri.shape[0]), int(rays), fill)
+
+
+def _hemisphere_rays(scene, positions, faces, tri, bary, rays: int, reach: float, offset: float, side: float):
+    """The ``fill`` of HiPolyScene's per-item ray queries: compute.surface_kernels.ao_rays of the hits."""
     pos = np.ascontiguousarray(positions, dtype=np.float64)
     fac = np.ascontiguousarray(faces)
     tri = np.ascontiguousarray(tri)
@@ -56,11 +76,10 @@ def ao_values(scene, positions: np.ndarray, faces: np.ndarray, tri: np.ndarray, 
     n = int(rays)
 
     def fill(a, b, o32, d32, tfar):
-        surface_kernels.ao_rays(pos, fac, tri, bary, a, b, n, float(offset), float(reach), scene.origin,
+        surface_kernels.ao_rays(pos, fac, tri, bary, a, b, n, float(offset), float(reach), float(side), scene.origin,
                                 float(scene.scale), C.BAKE_MIN_VECTOR_LENGTH, o32, d32, tfar)
 
-    directions = np.empty((int(tri.shape[0]), 3)) if bent else None
-    return scene.open_fractions(int(tri.shape[0]), n, fill, directions), directions
+    return fill
 
 
 def _parts(k: int, threads: int) -> int:

@@ -738,22 +738,46 @@ class HiPolyScene:
         chunks of whole items on the scene's threads."""
         from .surface_kernels import open_fraction
 
+        n, out = max(1, int(rays_per_item)), np.empty(int(k))
+        sums = bent if bent is not None else np.zeros((1, 3))
+
+        def answer(a, b, o32, d32, tfar):
+            occluded = self._scene.run(o32, d32, dists=tfar, query="OCCLUDED")
+            open_fraction(occluded, d32, a, b, n, out, sums, bent is not None)
+
+        self._item_rays(int(k), n, fill, answer)
+        return out
+
+    def reach_fractions(self, k: int, rays_per_item: int, fill) -> np.ndarray:
+        """(k,) float64: for each of k items, the mean over its ``rays_per_item`` rays of the
+        distance to the first triangle met over the ray's reach (1 for a ray meeting none);
+        ``fill`` as for open_fractions."""
+        from .surface_kernels import reach_fraction
+
+        n, out = max(1, int(rays_per_item)), np.empty(int(k))
+
+        def answer(a, b, o32, d32, tfar):
+            r = self._scene.run(o32, d32, dists=tfar.copy(), query="INTERSECT", output=1)
+            reach_fraction(r["primID"], r["tfar"], tfar, a, b, n, out)
+
+        self._item_rays(int(k), n, fill, answer)
+        return out
+
+    def _item_rays(self, k: int, n: int, fill, answer) -> None:
+        """Rays of k items, n each, in chunks of whole items on the scene's threads: fill(a, b, o32,
+        d32, tfar) writes items [a, b)'s, answer(a, b, o32, d32, tfar) queries and reduces them."""
         if self._scene is None:
-            raise BakeError("open_fractions needs a HiPolyScene built with persistent_rays=True")
-        n = max(1, int(rays_per_item))
-        out = np.empty(int(k))
+            raise BakeError("per-item ray queries need a HiPolyScene built with persistent_rays=True")
 
         def work(a: int, b: int) -> None:
             rays = (b - a) * n
             o32, d32 = np.empty((rays, 3), np.float32), np.empty((rays, 3), np.float32)
             tfar = np.empty(rays, np.float32)
             fill(a, b, o32, d32, tfar)
-            occluded = self._scene.run(o32, d32, dists=tfar, query="OCCLUDED")
-            open_fraction(occluded, d32, a, b, n, out, bent if bent is not None else np.zeros((1, 3)), bent is not None)
+            answer(a, b, o32, d32, tfar)
 
         per_chunk = max(1, C.RAY_CHUNK // n)
-        run_queue(work, guided_chunks(int(k), self.threads, per_chunk, max(1, C.RAY_CHUNK_MIN // n)), self.threads)
-        return out
+        run_queue(work, guided_chunks(k, self.threads, per_chunk, max(1, C.RAY_CHUNK_MIN // n)), self.threads)
 
     # ---------------------------------------------------- closest points
     def closest(self, points) -> ClosestHits:

@@ -110,12 +110,13 @@ def hemisphere_directions(n_rays, r1, r2, out):
 
 
 @kernel()
-def ao_rays(pos, faces, tri, bary, a, b, n_rays, offset, reach, origin, scale, min_length, o32, d32, tfar):
+def ao_rays(pos, faces, tri, bary, a, b, n_rays, offset, reach, side, origin, scale, min_length, o32, d32, tfar):
     """Embree-space rays of the samples [a, b) (their hits tri / bary on the hi-poly of
     object-space positions pos, faces): n_rays per sample into o32 / d32 / tfar rows
-    (s - a) * n_rays + j, from the hit point moved ``offset`` (object units) along the hit
-    triangle's unit geometric normal, cosine-distributed about it (``hemisphere_directions``
-    rotated by the R2 point of the sample index), reaching ``reach`` object units. (About the
+    (s - a) * n_rays + j, from the hit point moved ``offset`` (object units) along n = side (1
+    outwards, -1 into the surface) times the hit triangle's unit geometric normal,
+    cosine-distributed about n (``hemisphere_directions`` rotated by the R2 point of the sample
+    index), reaching ``reach`` object units. (About the
     interpolated normal instead, the hemisphere would dip below the facet near its horizon and
     meet the neighbouring facets of a convex surface.) A degenerate triangle's rays go along +Z."""
     local = np.empty((n_rays, 3))
@@ -126,6 +127,7 @@ def ao_rays(pos, faces, tri, bary, a, b, n_rays, offset, reach, origin, scale, m
         ex, ey, ez = (pos[i1, 0] - pos[i0, 0]) * scale, (pos[i1, 1] - pos[i0, 1]) * scale, (pos[i1, 2] - pos[i0, 2]) * scale
         fx, fy, fz = (pos[i2, 0] - pos[i0, 0]) * scale, (pos[i2, 1] - pos[i0, 1]) * scale, (pos[i2, 2] - pos[i0, 2]) * scale
         nx, ny, nz = _unit3(ey * fz - ez * fy, ez * fx - ex * fz, ex * fy - ey * fx, min_length)
+        nx, ny, nz = side * nx, side * ny, side * nz
         # an orthonormal basis about n (Duff et al. 2017)
         sign = 1.0 if nz >= 0.0 else -1.0
         q = -1.0 / (sign + nz)
@@ -178,3 +180,16 @@ def open_fraction(occluded, d32, a, b, n_rays, out, bent, want_bent):
                     y += d32[r, 1]
                     z += d32[r, 2]
             bent[s, 0], bent[s, 1], bent[s, 2] = x, y, z
+
+
+@kernel()
+def reach_fraction(prim, t_hit, reach, a, b, n_rays, out):
+    """out[s] for samples [a, b): the mean over the sample's n_rays rays (rows (s - a) * n_rays + j
+    of Embree's nearest-hit answers prim / t_hit, their reach ``reach``) of the distance to the
+    first triangle met over the reach (1 for a ray that meets none)."""
+    for s in range(a, b):
+        total = 0.0
+        for j in range(n_rays):
+            r = (s - a) * n_rays + j
+            total += min(t_hit[r] / reach[r], 1.0) if prim[r] >= 0 and reach[r] > 0 else 1.0
+        out[s] = total / n_rays

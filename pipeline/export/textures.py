@@ -48,6 +48,9 @@ def write_maps(folder: Path, name: str, baked, surface, s, threads: int | None =
     if baked.bent_normal is not None:
         textures["bent_normal_map"] = f"{name}_bent_normal.png"
         files.append((textures["bent_normal_map"], baked.bent_normal, 16))
+    if baked.thickness is not None:  # the fraction of bake.thickness_reach (object units)
+        textures["thickness_map"] = f"{name}_thickness.png"
+        files.append((textures["thickness_map"], baked.thickness, 8))
     if s.bake_mode == "ray":
         files.append((f"{name}_bake_miss.png", baked.miss.astype(np.float64), 8))
     with cf.ThreadPoolExecutor(max_workers=max(1, int(threads or os.cpu_count() or 1))) as pool:

@@ -14,6 +14,7 @@ Layout of ``<asset>.usd`` (binary crate, one root layer, every prim typed)::
                 BaseColorTexture  Shader UsdUVTexture .rgb -> PreviewSurface.inputs:diffuseColor
                 OcclusionTexture  Shader UsdUVTexture .r -> PreviewSurface.inputs:occlusion
                 BentNormalTexture  Shader UsdUVTexture, not wired (found by name)
+                ThicknessTexture  Shader UsdUVTexture, not wired (found by name)
         Environment               DomeLight, latlong texture (only when an environment map is given)
 
 Encodings (the contract between the baker and whoever reads the file):
@@ -94,6 +95,8 @@ class MaterialSpec:
     occlusion_map: str | None = None
     # Bent normals (tangent space, encoded as normal_map), an unwired UsdUVTexture named BentNormalTexture.
     bent_normal_map: str | None = None
+    # Thickness (8-bit raw, fraction of the bake's reach), an unwired UsdUVTexture named ThicknessTexture.
+    thickness_map: str | None = None
     # Latlong EXR lighting the asset (UsdLux.DomeLight), optional.
     environment_map: str | None = None
 
@@ -212,7 +215,8 @@ def _check_material(asset: str, material: MaterialSpec) -> None:
     if material.shininess < 0:
         raise _fail(asset, f"shininess must be >= 0, got {material.shininess!r}")
     for name in (material.normal_map, material.object_normal_map, material.height_map,
-                 material.base_color_map, material.occlusion_map, material.bent_normal_map, material.environment_map):
+                 material.base_color_map, material.occlusion_map, material.bent_normal_map, material.thickness_map,
+                 material.environment_map):
         if name is not None:
             _relative_asset_path(asset, name)
 
@@ -269,7 +273,7 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
     mat.CreateSurfaceOutput().ConnectToSource(surf_out)
 
     textures = [material.normal_map, material.height_map, material.object_normal_map, material.base_color_map,
-                material.occlusion_map, material.bent_normal_map]
+                material.occlusion_map, material.bent_normal_map, material.thickness_map]
     if any(t is not None for t in textures):
         st_input = mat.CreateInput(C.USD_ST_MATERIAL_INPUT, Sdf.ValueTypeNames.String)
         st_input.Set(C.USD_ST_PRIMVAR)
@@ -321,6 +325,9 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
             tex = texture(C.USD_BENT_NORMAL_TEXTURE, material.bent_normal_map, C.USD_NORMAL_MAP_SCALE,
                           C.USD_NORMAL_MAP_BIAS)
             tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+        if material.thickness_map is not None:
+            tex = texture(C.USD_THICKNESS_TEXTURE, material.thickness_map, (1, 1, 1, 1), (0, 0, 0, 0))
+            tex.CreateOutput("r", Sdf.ValueTypeNames.Float)
 
     mat_prim = mat.GetPrim()
     ns = C.USD_CUSTOM_NAMESPACE
@@ -502,7 +509,8 @@ def read_asset_usd(path: Path) -> dict:
       corner_uvs (m, 3, 2), corner_tangents (m, 3, 4) (float32, expanded to per-corner whatever
       the authored interpolation), extent (2, 3), subdivision_scheme, orientation, double_sided,
       material: {path, surface: {input: value}, connections: {input: "shader.output"}},
-      textures: {"normal" | "height" | "object_normal" | "base_color" | "occlusion" | "bent_normal":
+      textures: {"normal" | "height" | "object_normal" | "base_color" | "occlusion" | "bent_normal" |
+      "thickness":
       {file, resolved, scale, bias, ...}},
       height_scale, height_bias, reflectivity, shininess, normal_map_bits,
       environment: {file, resolved, format} or None.
@@ -583,7 +591,8 @@ def read_asset_usd(path: Path) -> dict:
                 src, _ = _connected_shader(surface.GetInput(input_name))
                 if src is not None and src.GetShaderId() == "UsdUVTexture":
                     out["textures"][key] = _texture_info(src)
-        for key, prim_name in (("object_normal", C.USD_OBJECT_NORMAL_TEXTURE), ("bent_normal", C.USD_BENT_NORMAL_TEXTURE)):
+        for key, prim_name in (("object_normal", C.USD_OBJECT_NORMAL_TEXTURE), ("bent_normal", C.USD_BENT_NORMAL_TEXTURE),
+                                ("thickness", C.USD_THICKNESS_TEXTURE)):
             obj = stage.GetPrimAtPath(material.GetPath().AppendChild(prim_name))
             if obj and obj.IsA(UsdShade.Shader):
                 out["textures"][key] = _texture_info(UsdShade.Shader(obj))
