@@ -235,6 +235,15 @@ def test_build_bakes_colour_and_ao_files_wired_in_usd(tmp_path, capsys):
     # on a convex ball nothing blocks: the bent normal is the surface normal, (0, 0, 1) in tangent space
     bent_img = read_image(folder / "ball_bent_normal.png") * 2 - 1
     assert np.median(bent_img[..., 2]) > 0.99
+    # the validator reads every one of these textures (resolves, reads, square, channels)
+    main(["validate", str(out), "--report", str(tmp_path / "report")])
+    capsys.readouterr()
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    text = json.dumps(report)
+    assert "missing_texture" in text  # the texture-file findings are there ...
+    for kind in ("base_color", "occlusion", "bent_normal", "thickness"):
+        assert f"{kind}: ./ball_" in text, kind  # ... each of the new textures read ("kind: file ok")
+    assert "texture unusable = 1" not in text and "not loaded" not in text
     stage = Usd.Stage.Open(str(folder / "ball.usd"))
     surf = next(UsdShade.Shader(p) for p in stage.Traverse() if p.GetName() == "PreviewSurface")
     src_diffuse = surf.GetInput("diffuseColor").GetConnectedSources()[0][0]
@@ -307,3 +316,20 @@ def test_thickness_of_a_slab_converges_to_the_closed_form():
     thick = bake(slab(0.8), BakeOptions(resolution=res, maps=("thickness",), padding=1, cage_distance=0.1,
                                         ao_rays=16, ao_distance=REACH))
     assert (thick.thickness[thick.coverage] == 1.0).all()
+
+
+@pytest.mark.parametrize("spp", [1, 4])
+def test_the_new_maps_change_no_other_map(spp):
+    """Asking for base colour, AO, bent normals and thickness keeps the hits: the normal and height
+    maps are bit-identical to a bake without them."""
+    from tests.test_bake import grid_mesh
+
+    hi = grid_mesh(40)  # the sine relief
+    look = Appearance(hi.faces.copy(), np.ones((hi.n_vertices, 4), np.float32))
+    old = ("normal_tangent", "normal_object", "height")
+    runs = [bake(hi, BakeOptions(resolution=32, samples_per_texel=spp, maps=maps, padding=2, cage_distance=0.05,
+                                 ao_rays=8, ao_distance=0.2), look)
+            for maps in (old, old + ("base_color", "ao", "bent_normal", "thickness"))]
+    for name in ("normal_tangent", "normal_object", "height", "coverage", "miss"):
+        assert np.array_equal(getattr(runs[0], name), getattr(runs[1], name)), name
+    assert runs[0].ao is None and runs[1].ao is not None and runs[1].thickness is not None

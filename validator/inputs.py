@@ -55,11 +55,16 @@ class SceneSpec:
                            for l in self.lights]}
 
 
+# the material's textures by kind (pipeline.export.usd.read_asset_usd's keys); SCALAR_KINDS are one channel
+TEXTURE_KINDS = ("normal", "object_normal", "height", "base_color", "occlusion", "bent_normal", "thickness")
+SCALAR_KINDS = ("height", "occlusion", "thickness")
+
+
 @dataclass
 class TextureFile:
     """One texture the material references: where it is and its raw texels (top row first)."""
 
-    kind: str  # "normal" | "object_normal" | "height"
+    kind: str  # one of TEXTURE_KINDS
     authored: str | None  # the asset path as authored in the USD
     path: Path | None  # resolved file, None when it does not resolve
     data: np.ndarray | None  # (h, w, c) float32 raw texels, None when unreadable
@@ -325,7 +330,7 @@ def load_asset(out_dir: Path, name: str, entry: dict) -> AssetInputs:
     # decoded on threads at once: OpenImageIO releases the GIL, so the decodes overlap
     import concurrent.futures as cf
 
-    kinds = ("normal", "object_normal", "height")
+    kinds = TEXTURE_KINDS
     with cf.ThreadPoolExecutor(max_workers=len(kinds)) as pool:
         read = list(pool.map(lambda kind: _read_texture(kind, inputs.usd["textures"].get(kind)), kinds))
     for kind, t in zip(kinds, read):

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..inputs import material_params
+from ..inputs import SCALAR_KINDS, material_params
 from ..metrics import nan_pixels
 from .base import Detector
 
@@ -29,7 +29,7 @@ class TextureFiles(Detector):
                 bad, why = 1, (t.error if t is not None else "not loaded")
             elif t.data.shape[0] != t.data.shape[1]:
                 bad, why = 1, f"not square: {t.data.shape[1]}x{t.data.shape[0]}"
-            elif kind != "height" and t.data.shape[2] < 3:
+            elif kind not in SCALAR_KINDS and t.data.shape[2] < 3:
                 bad, why = 1, f"{t.data.shape[2]} channel(s)"
             out.append(self.finding("missing_texture", None, f"{kind} texture unusable", bad, 0,
                                     message=why or f"{kind}: {info.get('file')} ok",

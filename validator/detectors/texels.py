@@ -395,8 +395,9 @@ class Padding(Detector):
             rr, rc = rr[pick], rc[pick]
         out = []
         for kind, t in ctx.inputs.textures.items():
-            if not t.ok or t.data.shape[0] != res or t.data.shape[1] != res:
-                continue
+            if kind not in ("normal", "object_normal", "height") or not t.ok or t.data.shape[0] != res \
+                    or t.data.shape[1] != res:
+                continue  # (the padding of the colour, AO, bent-normal and thickness maps is not judged yet)
             if kind == "height":
                 data = t.data[..., 0]
                 span = max(float(np.ptp(np.nan_to_num(data[covered]))) if covered.any() else 0.0, 1e-9)
