@@ -204,3 +204,62 @@ def test_gltf_instances_share_one_texture(tmp_path):
     assert faces.shape[0] == 2 * len(box.faces) and positions[:, 0].max() == pytest.approx(3.5)
     assert len(a.textures) == 1 and (a.material == 0).all()
     assert np.array_equal(a.uvs[:len(box.vertices)], a.uvs[len(box.vertices):])
+
+
+# ------------------------------------------------------------ real files: pymeshlab's sample meshes
+def _pymeshlab_sample(name: str):
+    import pymeshlab  # a project dependency: its test meshes are installed with it
+
+    from pathlib import Path
+
+    path = Path(pymeshlab.__file__).parent / "tests" / "sample_meshes" / name
+    assert path.is_file(), path
+    return path
+
+
+def test_real_colored_ply_reads_its_colours_in_the_fast_reader():
+    from pipeline.mesh.appearance import rgba_float
+
+    path = _pymeshlab_sample("colored_airplane.ply")  # binary PLY: double xyz, uchar RGBA, a quality scalar
+    assert read_fast_colored(path)[2] is not None
+    mesh, _ = load_mesh(path, appearance=True)
+    ref = trimesh.load(str(path), process=False)
+    assert np.array_equal(mesh.appearance.colors, rgba_float(ref.visual.vertex_colors, srgb=True))
+    assert np.allclose(np.asarray(ref.vertices)[mesh.appearance.corners], mesh.positions[mesh.faces])
+
+
+def test_real_textured_obj_transfers_its_mean_colour(tmp_path, capsys):
+    from pipeline.export.images import read_image
+    from lopoly.cli import main
+
+    path = _pymeshlab_sample("bunny10k_textured.obj")  # OBJ + MTL map_Kd TextureDouble_A.png (512^2 RGB)
+    mesh, _ = load_mesh(path, appearance=True)
+    a = mesh.appearance
+    assert a.textured and len(a.textures) == 1
+    png = np.asarray(PIL.Image.open(path.parent / "TextureDouble_A.png").convert("RGB"))
+    assert np.array_equal(a.textures[0].texels[..., :3], png)
+    # the area-weighted mean linear colour of the hi-poly, sampled at its faces' UV centroids
+    uv = a.uvs[a.corners].mean(axis=1)
+    rows = np.clip(((1 - uv[:, 1]) * png.shape[0]).astype(int), 0, png.shape[0] - 1)
+    cols = np.clip((uv[:, 0] * png.shape[1]).astype(int), 0, png.shape[1] - 1)
+    tri = mesh.positions[mesh.faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    want = (srgb_to_linear(png[rows, cols] / 255.0) * area[:, None]).sum(0) / area.sum()
+
+    src = tmp_path / "in"
+    src.mkdir()
+    for name in ("bunny10k_textured.obj", "bunny10k_textured.mtl", "TextureDouble_A.png"):
+        (src / name).write_bytes((path.parent / name).read_bytes())
+    (src / "assets.toml").write_text('[defaults]\ntarget_triangles = 800\nmap_resolution = 128\n'
+                                     'maps = ["normal_tangent", "base_color"]\n')
+    assert main(["build", str(src), "-o", str(tmp_path / "out"), "--jobs", "1", "--quiet"]) == 0
+    capsys.readouterr()
+    img = read_image(tmp_path / "out" / "bunny10k_textured" / "bunny10k_textured_base_color.png")[..., :3]
+    # the lo-poly's texels cover its surface about evenly: their mean is the surface's mean colour
+    from pipeline.export.usd import read_asset_usd
+    from pipeline.bake.texels import rasterize_uv
+
+    usd = read_asset_usd(tmp_path / "out" / "bunny10k_textured" / "bunny10k_textured.usd")
+    s = rasterize_uv(np.asarray(usd["corner_uvs"]), 128, 1, conservative=False)
+    got = srgb_to_linear(img[s.pixel[:, 0], s.pixel[:, 1]]).mean(axis=0)
+    assert np.abs(got - want).max() < 0.03, (got, want)
