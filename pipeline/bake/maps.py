@@ -1,4 +1,5 @@
-"""Bake normal and height maps from the hi-poly mesh onto the lo-poly UV layout.
+"""Bake normal and height maps from the hi-poly mesh onto the lo-poly UV layout (and, from the
+same hits, the maps of bake.surface_maps: base colour, ambient occlusion, bent normals, thickness).
 
 The recipe of Cignoni et al. 1998 ("A general method for preserving attribute
 values on simplified meshes") and Cohen et al. 1998 ("Appearance-preserving
