@@ -140,26 +140,41 @@ def test_obj_mtl_texture(tmp_path):
             assert np.allclose(a.uvs[ci], uv_of[tuple(np.round(mesh.positions[vi], 6))], atol=1e-6)
 
 
-def _gltf_with_samplers(tmp_path, scene, wraps):
-    """Export ``scene`` as .gltf and give material i the sampler wraps[i] ((wrapS, wrapT) codes)."""
-    files = trimesh.exchange.gltf.export_gltf(scene)
-    doc = json.loads(files["model.gltf"])
+def _with_samplers(doc: dict, wraps) -> dict:
     doc["samplers"] = [{"wrapS": s, "wrapT": t} for s, t in wraps]
     for i, tex in enumerate(doc["textures"]):
         tex["sampler"] = i
-    files["model.gltf"] = json.dumps(doc).encode()
+    return doc
+
+
+def _gltf_with_samplers(tmp_path, scene, wraps, binary: bool = False):
+    """Export ``scene`` as .gltf (or .glb) and give material i the sampler wraps[i] ((wrapS, wrapT) codes)."""
+    import struct
+
+    if binary:  # rewrite the JSON chunk of trimesh's .glb (padded to 4 bytes with spaces), then the lengths
+        raw = trimesh.exchange.gltf.export_glb(scene)
+        length = struct.unpack_from("<I", raw, 12)[0]
+        text = json.dumps(_with_samplers(json.loads(raw[20:20 + length]), wraps)).encode()
+        text += b" " * (-len(text) % 4)
+        rest = raw[20 + length:]
+        body = struct.pack("<II", len(text), 0x4E4F534A) + text + rest
+        (tmp_path / "model.glb").write_bytes(b"glTF" + struct.pack("<II", 2, 12 + len(body)) + body)
+        return tmp_path / "model.glb"
+    files = trimesh.exchange.gltf.export_gltf(scene)
+    files["model.gltf"] = json.dumps(_with_samplers(json.loads(files["model.gltf"]), wraps)).encode()
     for name, data in files.items():
         (tmp_path / name).write_bytes(data)
     return tmp_path / "model.gltf"
 
 
-def test_gltf_parts_keep_their_textures_and_samplers(tmp_path):
+@pytest.mark.parametrize("binary", [False, True], ids=["gltf", "glb"])
+def test_gltf_parts_keep_their_textures_and_samplers(tmp_path, binary):
     red = np.zeros((4, 4, 3), np.uint8)
     red[..., 0] = 255
     green = np.zeros((2, 8, 3), np.uint8)
     green[..., 1] = 200
     scene = trimesh.Scene([_textured_box((0, 0, 0), red, "red"), _textured_box((3, 0, 0), green, "green")])
-    path = _gltf_with_samplers(tmp_path, scene, [(33071, 33648), (10497, 33071)])
+    path = _gltf_with_samplers(tmp_path, scene, [(33071, 33648), (10497, 33071)], binary)
     positions, faces, a = read_mesh_appearance(path)
     assert np.array_equal(positions, read_mesh_file(path)[0]) and np.array_equal(faces, read_mesh_file(path)[1])
     assert len(a.textures) == 2

@@ -118,19 +118,26 @@ def pack_textures(textures: tuple[SurfaceTexture, ...]) -> tuple[np.ndarray, np.
 # ------------------------------------------------------------ reading it from trimesh's parts
 def gltf_material_wraps(path) -> dict[str, tuple[int, int]]:
     """glTF material name -> (wrap_s, wrap_t) of its baseColorTexture's sampler (REPEAT when it
-    names none), read from the file's JSON (.gltf, or a .glb's first chunk): trimesh drops samplers."""
+    names none), read from the file's JSON (.gltf, or a .glb's first chunk): trimesh drops samplers.
+    {} when the JSON cannot be read (trimesh read the file: every texture then repeats)."""
     import json
     import struct
-    from pathlib import Path
 
-    raw = Path(path).read_bytes()
-    if raw[:4] == b"glTF":
-        length, kind = struct.unpack_from("<II", raw, 12)
-        if kind != 0x4E4F534A:  # "JSON"
-            return {}
-        doc = json.loads(raw[20:20 + length])
-    else:
-        doc = json.loads(raw)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(20)
+            if head[:4] == b"glTF":
+                length, kind = struct.unpack_from("<II", head, 12)
+                doc = json.loads(f.read(length)) if kind == 0x4E4F534A else {}  # "JSON"
+            else:
+                doc = json.loads(head + f.read())
+        return _material_wraps(doc)
+    except (OSError, ValueError, struct.error, TypeError, AttributeError, KeyError, IndexError):
+        return {}
+
+
+def _material_wraps(doc: dict) -> dict[str, tuple[int, int]]:
+    """gltf_material_wraps of a parsed glTF JSON document."""
     textures, samplers = doc.get("textures", []), doc.get("samplers", [])
     out = {}
     for i, mat in enumerate(doc.get("materials", [])):
