@@ -278,3 +278,12 @@ def test_real_textured_obj_transfers_its_mean_colour(tmp_path, capsys):
     s = rasterize_uv(np.asarray(usd["corner_uvs"]), 128, 1, conservative=False)
     got = srgb_to_linear(img[s.pixel[:, 0], s.pixel[:, 1]]).mean(axis=0)
     assert np.abs(got - want).max() < 0.03, (got, want)
+
+
+def test_colour_scales():
+    from pipeline.mesh.appearance import rgba_float
+
+    assert np.allclose(rgba_float(np.array([[65535, 0, 32768]], np.uint16), srgb=False)[0, :3], [1, 0, 32768 / 65535])
+    assert np.allclose(rgba_float(np.array([[255, 0, 51, 128]], np.uint8), srgb=False)[0], [1, 0, 0.2, 128 / 255])
+    assert np.allclose(rgba_float(np.array([[255, 0, 51]], np.int64), srgb=False)[0], [1, 0, 0.2, 1])
+    assert np.allclose(rgba_float(np.array([[1.5, -1, 0.5]]), srgb=True)[0, :3], [1, 0, srgb_to_linear(0.5)])

@@ -86,12 +86,17 @@ class Appearance:
 
 
 def rgba_float(colors: np.ndarray, srgb: bool) -> np.ndarray:
-    """(n, 3|4) 8-bit or [0, 1] float colours -> (n, 4) float32 linear RGBA (alpha stays linear);
-    srgb: the RGB values are display values, decoded."""
+    """(n, 3|4) unsigned integer (full scale = the type's maximum: 255 for 8 bits) or [0, 1] float
+    colours -> (n, 4) float32 linear RGBA (alpha stays linear); srgb: the RGB values are display
+    values, decoded."""
     colors = np.asarray(colors)
     if colors.ndim != 2 or colors.shape[1] not in (3, 4):
         raise ValueError(f"colours of shape {colors.shape}: expected (n, 3) or (n, 4)")
-    c = colors.astype(np.float64) / 255.0 if colors.dtype.kind in "ui" else np.clip(colors.astype(np.float64), 0, 1)
+    if colors.dtype.kind in "ui":
+        full = 255 if colors.dtype.kind == "i" else np.iinfo(colors.dtype).max  # signed: trimesh's int colours
+        c = np.clip(colors.astype(np.float64) / full, 0, 1)
+    else:
+        c = np.clip(colors.astype(np.float64), 0, 1)
     out = np.ones((c.shape[0], 4))
     out[:, :3] = srgb_to_linear(c[:, :3]) if srgb else c[:, :3]
     if c.shape[1] == 4:
