@@ -8,6 +8,8 @@ The library (built once for this module with the real pipeline):
   other than glTF's 0.04 (KHR_materials_specular);
 - bare: the sphere without maps (no texture in the glTF);
 - skipped: ``gltf = false`` (no .glb, no ``gltf`` stage);
+- painted: the sphere with vertex colours, baked to base colour and ambient occlusion maps too
+  (``baseColorTexture``, ``occlusionTexture``);
 
 and two demo assets of assets_in/ with their own settings (fandisk, brick_wall: the quick ones).
 """
@@ -45,9 +47,26 @@ effects = []
 
 [assets.skipped]
 gltf = false
+
+[assets.painted]
+maps = ["normal_tangent", "base_color", "ao"]
+ao_rays = 8
 """
 
-WITH_GLB = ("ball", "crate", "bare")
+WITH_GLB = ("ball", "crate", "bare", "painted")
+
+
+def write_coloured_ply(path, mesh) -> None:
+    """ASCII PLY with an 8-bit sRGB colour per vertex (a gradient over the height)."""
+    p = mesh.positions
+    t = (p[:, 1] - p[:, 1].min()) / np.ptp(p[:, 1])
+    rgb = np.stack([255 * t, 64 + 128 * (1 - t), 32 + 0 * t], axis=1).round().astype(int)
+    lines = ["ply", "format ascii 1.0", f"element vertex {len(p)}", "property float x", "property float y",
+             "property float z", "property uchar red", "property uchar green", "property uchar blue",
+             f"element face {len(mesh.faces)}", "property list uchar int vertex_indices", "end_header"]
+    lines += [f"{x:.7g} {y:.7g} {z:.7g} {r} {g} {b}" for (x, y, z), (r, g, b) in zip(p, rgb)]
+    lines += [f"3 {a} {b} {c}" for a, b, c in mesh.faces]
+    path.write_text("\n".join(lines) + "\n")
 
 
 @pytest.fixture(scope="module")
@@ -61,6 +80,7 @@ def library(tmp_path_factory):
     for name in ("ball", "bare", "skipped"):
         write_obj(src / f"{name}.obj", icosphere(3))
     write_obj(src / "crate.obj", box_mesh(16))
+    write_coloured_ply(src / "painted.ply", icosphere(3))
     (src / "assets.toml").write_text(LIBRARY_TOML)
     out = root / "out"
     manifest = run_batch(discover_jobs(src, load_config(src / "assets.toml")), out, BatchOptions(jobs=2))
@@ -95,6 +115,10 @@ def test_khronos_validator_finds_no_errors_or_warnings(library, gltf_validator):
         assert info["hasDefaultScene"] and info["drawCallCount"] == 1 and info["maxUVs"] == 1
         assert info["hasTextures"] == (name != "bare")
         assert info["generator"].startswith("lopoly ")
+    doc, _ = G.parse_glb((out / "painted" / "painted.glb").read_bytes())
+    material = doc["materials"][0]
+    assert {"normalTexture", "occlusionTexture"} <= set(material) and "baseColorTexture" in material["pbrMetallicRoughness"]
+    assert material["pbrMetallicRoughness"]["baseColorFactor"] == [1.0, 1.0, 1.0, 1.0]  # the texture is the colour
 
 
 def test_khronos_validator_reports_a_broken_file(library, gltf_validator, tmp_path):
@@ -204,11 +228,9 @@ def assert_glb_matches_usd(folder, name) -> tuple[dict, dict]:
     assert (np.einsum("ij,ij->i", t[:, :3], dp_du) > 0).mean() > 0.99
     assert (np.einsum("ij,ij->i", bitangent, dp_dv) < 0).mean() > 0.99
 
-    if "normal" in usd["textures"]:
-        png = folder / usd["textures"]["normal"]["file"]
-        assert glb["textures"] == {"normalTexture": png.read_bytes()}
-    else:
-        assert glb["textures"] == {}
+    slots = {"normal": "normalTexture", "occlusion": "occlusionTexture", "base_color": "baseColorTexture"}
+    assert glb["textures"] == {slot: (folder / usd["textures"][kind]["file"]).read_bytes()
+                               for kind, slot in slots.items() if kind in usd["textures"]}
     return usd, glb
 
 

@@ -93,7 +93,8 @@ def write_config(path: Path, max_triangles: int) -> Path:
     from pipeline import constants as C
 
     lines = ["[defaults]", f"target_triangles = {TARGET_TRIANGLES}", f"map_resolution = {MAP_RESOLUTION}",
-             "maps = [" + ", ".join(f'"{m}"' for m in MAPS) + "]"]
+             "maps = [" + ", ".join(f'"{m}"' for m in MAPS) + "]",
+             "gltf = false"]  # the Blender script writes USD only: the same job on both sides
     if max_triangles > C.MAX_INPUT_TRIANGLES:
         lines.append(f"max_input_triangles = {max_triangles}")
     path.write_text("\n".join(lines) + "\n")

@@ -732,6 +732,59 @@ class HiPolyScene:
         run_queue(work, guided_chunks(k, self.threads, C.RAY_CHUNK, C.RAY_CHUNK_MIN), self.threads)
         return None if consume is not None else RayHits(hit, tri, bary, t)
 
+    def open_fractions(self, k: int, rays_per_item: int, fill, bent: np.ndarray | None = None) -> np.ndarray:
+        """(k,) float64: for each of k items, the fraction of its ``rays_per_item`` rays that meet
+        no triangle (Embree occlusion queries, which stop at the first triangle met); bent, if
+        given ((k, 3) float64), receives the sum of each item's free rays' unit directions (of all
+        its rays when none is free).
+
+        fill(a, b, o32, d32, tfar) writes the Embree-space float32 rays of items [a, b) (rows
+        (i - a) * rays_per_item + j; origins re-centred on ``origin`` and times ``scale``, unit
+        directions, tfar times ``scale``), e.g. compute.surface_kernels.ao_rays; items are cast in
+        chunks of whole items on the scene's threads."""
+        from .surface_kernels import open_fraction
+
+        n, out = max(1, int(rays_per_item)), np.empty(int(k))
+        sums = bent if bent is not None else np.zeros((1, 3))
+
+        def answer(a, b, o32, d32, tfar):
+            occluded = self._scene.run(o32, d32, dists=tfar, query="OCCLUDED")
+            open_fraction(occluded, d32, a, b, n, out, sums, bent is not None)
+
+        self._item_rays(int(k), n, fill, answer)
+        return out
+
+    def reach_fractions(self, k: int, rays_per_item: int, fill) -> np.ndarray:
+        """(k,) float64: for each of k items, the mean over its ``rays_per_item`` rays of the
+        distance to the first triangle met over the ray's reach (1 for a ray meeting none);
+        ``fill`` as for open_fractions."""
+        from .surface_kernels import reach_fraction
+
+        n, out = max(1, int(rays_per_item)), np.empty(int(k))
+
+        def answer(a, b, o32, d32, tfar):
+            r = self._scene.run(o32, d32, dists=tfar.copy(), query="INTERSECT", output=1)
+            reach_fraction(r["primID"], r["tfar"], tfar, a, b, n, out)
+
+        self._item_rays(int(k), n, fill, answer)
+        return out
+
+    def _item_rays(self, k: int, n: int, fill, answer) -> None:
+        """Rays of k items, n each, in chunks of whole items on the scene's threads: fill(a, b, o32,
+        d32, tfar) writes items [a, b)'s, answer(a, b, o32, d32, tfar) queries and reduces them."""
+        if self._scene is None:
+            raise BakeError("per-item ray queries need a HiPolyScene built with persistent_rays=True")
+
+        def work(a: int, b: int) -> None:
+            rays = (b - a) * n
+            o32, d32 = np.empty((rays, 3), np.float32), np.empty((rays, 3), np.float32)
+            tfar = np.empty(rays, np.float32)
+            fill(a, b, o32, d32, tfar)
+            answer(a, b, o32, d32, tfar)
+
+        per_chunk = max(1, C.RAY_CHUNK // n)
+        run_queue(work, guided_chunks(k, self.threads, per_chunk, max(1, C.RAY_CHUNK_MIN // n)), self.threads)
+
     # ---------------------------------------------------- closest points
     def closest(self, points) -> ClosestHits:
         """Closest point of the hi-poly surface to each of ``points`` (k,3), object space.

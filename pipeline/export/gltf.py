@@ -67,10 +67,10 @@ SHORT_INDEX_LIMIT = 65535  # an index of 65535 is the primitive-restart value: U
 
 DIELECTRIC_F0 = 0.04  # glTF's metallic-roughness F0 for dielectrics (ior 1.5)
 
-# MaterialSpec texture field -> glTF material slot. The writer knows "normalTexture",
-# "occlusionTexture" (linear, R channel) and "baseColorTexture" (sRGB); add a row when a stage
-# bakes occlusion or base colour into a MaterialSpec field.
-TEXTURE_SLOTS: tuple[tuple[str, str], ...] = (("normal_map", "normalTexture"),)
+# MaterialSpec texture field -> glTF material slot: "normalTexture", "occlusionTexture" (linear,
+# R channel) and "baseColorTexture" (sRGB). Bent normals and thickness have no glTF slot.
+TEXTURE_SLOTS: tuple[tuple[str, str], ...] = (("normal_map", "normalTexture"), ("occlusion_map", "occlusionTexture"),
+                                              ("base_color_map", "baseColorTexture"))
 
 IMAGE_MIME = ((b"\x89PNG\r\n\x1a\n", "image/png"), (b"\xff\xd8\xff", "image/jpeg"))
 
@@ -265,7 +265,9 @@ def gltf_material(material: MaterialSpec, folder: Path) -> GltfMaterial:
         file = getattr(material, spec_field)
         if file is not None:
             textures[slot] = (Path(folder) / file).read_bytes()
-    return GltfMaterial(base_color=tuple(material.diffuse), roughness=roughness_from_shininess(material.shininess),
+    # glTF multiplies a base-colour texture by the factor; the USD's texture replaces diffuseColor
+    base = (1.0, 1.0, 1.0) if "baseColorTexture" in textures else tuple(material.diffuse)
+    return GltfMaterial(base_color=base, roughness=roughness_from_shininess(material.shininess),
                         specular=tuple(material.specular), textures=textures,
                         extras={"lopoly:shininess": float(material.shininess),
                                 "lopoly:reflectivity": float(material.reflectivity)})
