@@ -21,6 +21,10 @@ EQUIV_TOL = 1e-9
 # Groups whose summed contribution is shorter than this are ill-conditioned (contributions
 # cancel): the direction is rounding noise and only the sign is compared.
 EQUIV_MIN_SUM = 1e-6
+# ... and so are corners where the reference's tangent lies along the corner normal: a face whose
+# dP/du is parallel to that normal leaves Gram-Schmidt only rounding residue, which mikktspace.c
+# normalises (its zero test is against FLT_MIN) into an arbitrary direction, here compared by sign.
+EQUIV_MAX_ALONG_NORMAL = 0.999
 
 
 # ---------------------------------------------------------------- helpers
@@ -457,7 +461,8 @@ def reference_mikktspace(P, N, UV):
 def assert_matches_reference(P, N, UV):
     out, defined = mikktspace_tangents_and_mask(P, N, UV)
     ref = reference_mikktspace(P, N, UV)
-    conditioned = ref["sum_norm"] > EQUIV_MIN_SUM
+    along_normal = np.abs(np.einsum("...i,...i->...", ref["tangent"], N)) / np.maximum(np.linalg.norm(N, axis=-1), 1e-300)
+    conditioned = (ref["sum_norm"] > EQUIV_MIN_SUM) & (along_normal < EQUIV_MAX_ALONG_NORMAL)
     group = ref["status"] == "group"
     default = ref["status"] == "default"
     # where the reference defines a well-conditioned frame: same direction, same sign
@@ -471,6 +476,21 @@ def assert_matches_reference(P, N, UV):
     # a cancelled group keeps its sign
     zero = ref["status"] == "zero"
     assert np.array_equal(out[..., 3][zero], ref["sign"][zero])
+
+
+def test_a_face_tangent_along_the_corner_normal_is_no_frame():
+    """Regression (found by hypothesis): the last face's dP/du is (2, 2, 2), parallel to its third
+    corner's normal (1, 1, 1)/sqrt(3); the literal reference normalises the rounding residue into
+    -n there, we return a valid fallback frame, and both agree on every other corner."""
+    P = np.zeros((7, 3, 3))
+    P[6] = [[0, 0, 0], [0, 1, 0], [-2, -1, -2]]
+    N = np.tile([0.0, 0.0, 1.0], (7, 3, 1))
+    N[6, 2] = np.full(3, 1 / np.sqrt(3))
+    UV = np.zeros((7, 3, 2))
+    UV[6] = [[0, 0], [1, 2], [0, 2]]
+    assert_matches_reference(P, N, UV)
+    out = mikktspace_tangents(P, N, UV)
+    assert abs(np.dot(out[6, 2, :3], N[6, 2])) < 1e-9  # a tangent, not the normal
 
 
 def test_reference_agrees_on_sphere_with_noise():
