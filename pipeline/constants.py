@@ -78,7 +78,7 @@ CASCADE_MIN_FACES = 100_000
 FORSTMANN_MAX_FACES = 64_000_000
 # Forstmann's simplifier holds the GIL and runs on one core, in time linear in its input: above
 # this many faces it first simplifies FORSTMANN_SLAB_FACES-sized slabs along the longest axis
-# (their cuts locked, so the slabs still share every cut vertex), in forked processes at once,
+# (their cuts locked, so the slabs still share every cut vertex), in child processes at once,
 # each to its share of an intermediate of max(FORSTMANN_SLAB_INTERMEDIATE, CASCADE_RATIO x the
 # budget) faces; the welded intermediate is then simplified to the budget as a whole. The number
 # of slabs depends on the input alone, never on the cores, so the result is the same anywhere.

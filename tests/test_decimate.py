@@ -296,7 +296,7 @@ def test_coplanar_fraction_of_a_sample_estimates_the_whole():
 
 def test_forstmann_slabs_report_the_decimate_stage_progress(monkeypatch):
     """Each slab done is reported as a share of the stage (the last share is the simplification
-    of the welded intermediate), in order, whether the slabs run here or in forked processes."""
+    of the welded intermediate), in order, whether the slabs run here or in child processes."""
     from pipeline.compute import stage_progress
     from pipeline.simplify.decimate import forstmann_slabs
 

@@ -1,5 +1,5 @@
 """Run GIL-releasing kernels on threads: over consecutive index ranges, over a queue of items,
-or as one task beside the caller; and code that holds the GIL in forked processes (map_in_forks).
+or as one task beside the caller; and code that holds the GIL in child processes (map_in_processes).
 
 The compiled kernels (pipeline/compute/kernels.py, nogil) and Embree release the GIL, so plain threads
 scale on them; every caller splits its work into ranges or items and hands them here.
@@ -142,14 +142,16 @@ def even_bounds(k: int, parts: int) -> np.ndarray:
     return np.linspace(0, k, max(1, int(parts)) + 1).astype(np.int64)
 
 
-def map_in_forks(fn, items: list, workers: int, on_done=None) -> list:
-    """[fn(item) for item in items], on up to ``workers`` forked child processes at once (for
+def map_in_processes(fn, items: list, workers: int, on_done=None) -> list:
+    """[fn(item) for item in items], on up to ``workers`` fresh child processes at once (for
     native code that holds the GIL); in this process when ``workers`` <= 1 or there is one item.
     on_done(count): called in this process each time another item is done.
 
-    Each item and result is pickled across; a child inherits the parent's memory (copy on
-    write) but only the forking thread, so ``fn`` must not need the parent's other threads.
-    A child that dies raises concurrent.futures.process.BrokenProcessPool here.
+    The children are spawned, not forked: each holds only its items and its own imports, so the
+    memory of a parent holding a 20M-triangle hi-poly is not mapped into them too, and none of the
+    parent's threads or native pools is half-copied. ``fn`` must be importable (a module-level
+    function); each item and result is pickled across. A child that dies raises
+    concurrent.futures.process.BrokenProcessPool here.
     """
     workers = min(int(workers), len(items))
     results: list = [None] * len(items)
@@ -161,7 +163,7 @@ def map_in_forks(fn, items: list, workers: int, on_done=None) -> list:
         return results
     import multiprocessing as mp
 
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("fork")) as pool:
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
         futures = {pool.submit(fn, item): i for i, item in enumerate(items)}
         for count, future in enumerate(cf.as_completed(futures), 1):
             results[futures[future]] = future.result()

@@ -129,7 +129,7 @@ def forstmann_collapse(mesh: Mesh, target_faces: int, workers: int = 1) -> Mesh:
     mapped back to the input's frame. No promise on flips or topology: simplify() checks.
 
     Inputs above constants.FORSTMANN_SLAB_MIN_FACES are first brought to an intermediate in
-    slabs (forstmann_slabs, up to ``workers`` forked processes at once); ``workers`` changes
+    slabs (forstmann_slabs, up to ``workers`` child processes at once); ``workers`` changes
     only the time, never the result. Open rims stay where they are (preserve_border), as in
     the quadric collapse.
     """
@@ -163,7 +163,7 @@ def forstmann_slabs(mesh: Mesh, target_faces: int, workers: int = 1) -> Mesh:
     the slabs keep their cut vertices exactly, and are welded back into one mesh there.
 
     Runs on the first FORSTMANN_DIAGONALS normalised copy (one for all slabs, so the cut
-    vertices agree to the bit), in up to ``workers`` forked processes at once (the simplifier
+    vertices agree to the bit), in up to ``workers`` child processes at once (the simplifier
     holds the GIL); the result does not depend on ``workers``.
     """
     centre, normalised, scale = _normalised(mesh, C.FORSTMANN_DIAGONALS[0])
@@ -177,10 +177,10 @@ def forstmann_slabs(mesh: Mesh, target_faces: int, workers: int = 1) -> Mesh:
         share = max(1, round(target_faces * part.shape[0] / mesh.n_triangles))
         tasks.append((normalised[used], local[faces].astype(np.int32), share))
     from ..compute import stage_progress
-    from ..compute.parallel import map_in_forks
+    from ..compute.parallel import map_in_processes
 
     # the slabs are most of the decimation's time: each one done is a share of the stage's progress
-    results = map_in_forks(_forstmann, tasks, workers, lambda done: stage_progress.report(done, len(tasks) + 1))
+    results = map_in_processes(_forstmann, tasks, workers, lambda done: stage_progress.report(done, len(tasks) + 1))
     offsets = np.cumsum([0] + [points.shape[0] for points, _ in results])
     points = np.concatenate([points for points, _ in results])
     faces = np.concatenate([faces + offset for (_, faces), offset in zip(results, offsets)])
