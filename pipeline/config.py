@@ -68,6 +68,7 @@ class AssetSettings:
     ao_rays: int = ASSET["ao_rays"].default
     ao_distance: float = ASSET["ao_distance"].default
     max_input_triangles: int = ASSET["max_input_triangles"].default
+    unwrap_low_poly: bool = ASSET["unwrap_low_poly"].default
     gltf: bool = ASSET["gltf"].default
     preset: str | None = ASSET["preset"].default
     material: MaterialSettings = field(default_factory=MaterialSettings)

@@ -316,3 +316,7 @@ STAGE_HEARTBEAT_S = 30.0
 # A stage's fractional progress (pipeline/compute/stage_progress.py) goes from the worker to the
 # display at most this often: a loop may report on every step without flooding the pipe.
 STAGE_PROGRESS_INTERVAL_S = 0.25
+# A hand-made lo-poly's own uvs (surface.uv.own_layout): corners beyond [0, 1] by more than this
+# count as out of range; overlaps are counted on a grid of texel centres of at most this size.
+OWN_UV_RANGE_TOL = 1e-6
+OWN_UV_CHECK_RESOLUTION = 512

@@ -196,6 +196,8 @@ ASSET = _table(
             "loaded", 1, 100_000_000),
     # true: Godot, three.js, Unity and web viewers take glTF, not USD, and the file costs little
     # next to the bake (its normal map is the PNG already written)
+    Setting("unwrap_low_poly", "bool", False, "a hand-made lo-poly (low_poly) with UVs of its own keeps them; "
+            "true: unwrap it anew with xatlas"),
     Setting("gltf", "bool", True, "also write OUT/<asset>/<asset>.glb (glTF 2.0: meters, Y up, MikkTSpace "
             "TANGENT, the normal map embedded)"),
     Setting("preset", "choice", None, "accuracy preset (pipeline/presets.py), applied under the asset's own keys",

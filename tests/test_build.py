@@ -389,3 +389,60 @@ def test_any_file_name_builds_under_a_derived_safe_name(tmp_path):
     stage = Usd.Stage.Open(str(out / "statue_u" / "statue_u.usd"))
     model = Usd.ModelAPI(stage.GetDefaultPrim())
     assert model.GetAssetName() == "statue-ü" and model.GetAssetIdentifier().path == "./statue_u.usd"
+
+
+def _write_obj_with_uvs(path, mesh, corner_uvs) -> None:
+    """OBJ with one vt per face corner (so seams and overlaps are whatever corner_uvs says)."""
+    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in mesh.positions]
+    lines += [f"vt {u:.9g} {v:.9g}" for u, v in corner_uvs.reshape(-1, 2)]
+    lines += [f"f {a + 1}/{3 * i + 1} {b + 1}/{3 * i + 2} {c + 1}/{3 * i + 3}" for i, (a, b, c) in enumerate(mesh.faces)]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _sphere_uvs(mesh):
+    """Each face's corners at their spherical angles, faces across the longitude seam moved whole
+    so no triangle wraps."""
+    p = mesh.positions[mesh.faces]
+    u = (np.arctan2(p[..., 2], p[..., 0]) / (2 * np.pi)) % 1.0
+    wrap = u.max(axis=1) - u.min(axis=1) > 0.5
+    u[wrap] = np.where(u[wrap] < 0.5, u[wrap] + 1.0, u[wrap])
+    # (the seam faces keep u past 1)
+    v = 0.05 + 0.9 * (np.arcsin(np.clip(p[..., 1] / np.linalg.norm(p, axis=2), -1, 1)) / np.pi + 0.5)
+    return np.stack([u, v], axis=2)
+
+
+def test_hand_made_low_poly_keeps_its_own_uvs_and_says_what_is_odd(tmp_path, capsys):
+    """A hand-made lo-poly with UVs of its own is baked onto those UVs (the USD holds them, not an
+    xatlas layout), and the manifest's "uv" entry counts its overlapping texels and out-of-range
+    corners; unwrap_low_poly = true unwraps it anew."""
+    src = tmp_path / "in"
+    (src / "carriers").mkdir(parents=True)
+    write_obj(src / "ball.obj", icosphere(4))
+    carrier = icosphere(2, radius=1.02)
+    uvs = _sphere_uvs(carrier)
+    _write_obj_with_uvs(src / "carriers" / "ball.obj", carrier, uvs)
+    (src / "assets.toml").write_text(CONFIG + "low_poly = 'carriers/ball.obj'\n")
+    out = tmp_path / "out"
+    assert run_cli(["build", str(src), "-o", str(out), "-q"], capsys)[0] == 0
+    entry = json.loads((out / "manifest.json").read_text())["assets"]["ball"]
+    assert entry["status"] == "ok" and entry["uv"]["source"] == "own"
+    assert entry["uv"]["out_of_range_corners"] > 0  # the seam faces moved past u = 1
+    assert entry["uv"]["overlap_fraction"] < 0.01 and entry["uv"]["zero_area_faces"] == 0
+    usd = read_asset_usd(out / "ball" / "ball.usd")
+    # the same corners, as a set of uv triangles (the cleaning may reorder faces)
+    got = np.sort(np.round(usd["corner_uvs"].reshape(-1, 6), 5), axis=0)
+    assert np.allclose(got, np.sort(np.round(uvs.reshape(-1, 6), 5), axis=0), atol=2e-5)
+
+    # mirrored: the lower half's uvs are the upper half's, so half the texels lie under two faces
+    mirrored = uvs.copy()
+    lower = carrier.positions[carrier.faces][..., 1].mean(axis=1) < 0
+    mirrored[lower, :, 1] = 1.0 - mirrored[lower, :, 1]
+    _write_obj_with_uvs(src / "carriers" / "ball.obj", carrier, mirrored)
+    assert run_cli(["build", str(src), "-o", str(out), "-q"], capsys)[0] == 0
+    report = json.loads((out / "manifest.json").read_text())["assets"]["ball"]["uv"]
+    assert report["overlap_fraction"] > 0.5 and any("more than one face" in w for w in report["warnings"])
+
+    (src / "assets.toml").write_text(CONFIG + "low_poly = 'carriers/ball.obj'\nunwrap_low_poly = true\n")
+    assert run_cli(["build", str(src), "-o", str(out), "-q"], capsys)[0] == 0
+    entry = json.loads((out / "manifest.json").read_text())["assets"]["ball"]
+    assert "uv" not in entry  # xatlas's layout, as for a decimated lo-poly

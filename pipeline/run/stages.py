@@ -51,6 +51,8 @@ class AssetState:
     hi_bake: BakeHiPoly | None = None  # hi_scene: the hi-poly's bake scene, shared with the stages after it
     reference: Reference | None = None  # hi_scene: that scene as the decimation's measure
     simplified: Simplified | None = None  # decimate or load_low_poly
+    own_uvs: np.ndarray | None = None  # load_low_poly: the hand-made lo-poly's own corner uvs (m,3,2), or None
+    uv_report: dict | None = None  # uv: the manifest's "uv" entry when the lo-poly's own uvs are kept
     decimation: DecimationReport | None = None  # decimate_metrics
     normals: CornerNormals | None = None
     layout: UVLayout | None = None
@@ -155,8 +157,10 @@ def load_low_poly(state: AssetState) -> dict:
     from ..simplify.decimate import Simplified
 
     s = state.settings
-    mesh = load_mesh(state.job.low_poly_path(), s.up_axis, s.max_input_triangles)[0]
-    return {"simplified": Simplified(mesh, 0, None, method="hand_made")}
+    mesh = load_mesh(state.job.low_poly_path(), s.up_axis, s.max_input_triangles, appearance=True)[0]
+    look = mesh.appearance
+    own = None if look is None or look.uvs is None else look.uvs[look.corners]
+    return {"simplified": Simplified(mesh, 0, None, method="hand_made"), "own_uvs": own}
 
 
 def decimate_metrics(state: AssetState) -> dict:
@@ -175,10 +179,16 @@ def normals(state: AssetState) -> dict:
 
 
 def uv(state: AssetState) -> dict:
-    from ..surface.uv import UVOptions, unwrap
+    """xatlas's unwrap; a hand-made lo-poly with UVs of its own keeps them (unless
+    unwrap_low_poly), checked for overlaps and for corners outside [0, 1] (surface.uv.own_layout)."""
+    from ..surface.uv import UVOptions, own_layout, unwrap
 
     lo, n, s = state.lo, state.normals, state.settings
-    return {"layout": unwrap(lo.positions, lo.faces, n.normals, UVOptions(s.map_resolution, s.uv_padding), n.face_region)}
+    options = UVOptions(s.map_resolution, s.uv_padding)
+    if state.own_uvs is not None and not s.unwrap_low_poly:
+        layout, report = own_layout(lo.faces, state.own_uvs, options)
+        return {"layout": layout, "uv_report": report}
+    return {"layout": unwrap(lo.positions, lo.faces, n.normals, options, n.face_region)}
 
 
 def tangents(state: AssetState) -> dict:
@@ -271,7 +281,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("load_low_poly", load_low_poly, when=lambda state: not decimates(state)),
     Stage("decimate_metrics", decimate_metrics),
     Stage("normals", normals),
-    Stage("uv", uv),
+    Stage("uv", uv, record=lambda state: {} if state.uv_report is None else {"uv": state.uv_report}),
     Stage("tangents", tangents),
     Stage("bake", bake, when=bakes_maps),
     Stage("images", images, when=bakes_maps, record=lambda state: {"bake": state.bake_metrics}),
