@@ -204,6 +204,9 @@ def _uv_charts(faces: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, int]:
     return label.astype(np.int64), int(n)
 
 
+_EDGE_EPS = 1e-12
+
+
 def _uv_coverage(uv: np.ndarray, res: int) -> tuple[int, int]:
     """(texel centres of a res x res grid over [0, 1]^2 inside at least one uv triangle, inside more than one)."""
     count = np.zeros((res, res), np.int32)
@@ -219,6 +222,7 @@ def _uv_coverage(uv: np.ndarray, res: int) -> tuple[int, int]:
             continue
         w0 = ((y1 - y2) * (X - x2) + (x2 - x1) * (Y - y2)) / d
         w1 = ((y2 - y0) * (X - x2) + (x0 - x2) * (Y - y2)) / d
-        inside = (w0 >= 0) & (w1 >= 0) & (w0 + w1 <= 1)
+        # strictly inside: a texel centre on an edge two faces share counts for neither, not both
+        inside = (w0 > _EDGE_EPS) & (w1 > _EDGE_EPS) & (w0 + w1 < 1 - _EDGE_EPS)
         count[Y[inside], X[inside]] += 1
     return int((count > 0).sum()), int((count > 1).sum())
