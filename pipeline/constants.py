@@ -174,9 +174,9 @@ USD_CRATE_MAGIC = b"PXR-USDC"
 # samples is its centre and the pattern is the same on every run.
 SAMPLES_PER_TEXEL_CHOICES = (1, 4, 16)
 # Hi-poly scenes of at least this many triangles get Embree's low-quality BVH (scene and geometry
-# RTC_BUILD_QUALITY_LOW: a two-level, Morton-built structure), which builds in well under half the
-# time and traces rays somewhat slower: for a big hi-poly the build outweighs the bake's rays, for
-# a small one the rays outweigh the build.
+# RTC_BUILD_QUALITY_LOW: a two-level, Morton-built structure), which builds faster and traces rays
+# slower: for a big hi-poly the build outweighs the bake's rays, for a small one the rays outweigh
+# the build (the measurements are in this constant's commit message).
 EMBREE_LOW_QUALITY_MIN_TRIANGLES = 500_000
 # Rays are handed to Embree in chunks of at most this size (float32 copies made
 # per chunk, inside the worker thread, so the numpy work overlaps Embree's);

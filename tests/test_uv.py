@@ -92,14 +92,16 @@ def test_limit_is_a_clear_error():
 
 def test_own_layout_counts_overlaps_not_shared_edges():
     """Two triangles splitting the unit square share the diagonal, on which texel centres lie:
-    no overlap; the same two stacked on one another: every covered texel overlaps."""
-    from pipeline.surface.uv import UVOptions, own_layout
+    each such centre belongs to one of them (the rasteriser's top-left rule), so no overlap; the
+    same two stacked on one another: every covered texel overlaps."""
+    from pipeline.bake.texels import layout_coverage
+    from pipeline.surface.uv import own_layout
 
     faces = np.array([[0, 1, 2], [0, 2, 3]])
     split = np.array([[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]]], float)
-    layout, report = own_layout(faces, split, UVOptions(resolution=4))
+    layout, report = own_layout(faces, split, *layout_coverage(split, 4), 4)
     assert report["overlap_fraction"] == 0.0 and report["charts"] == 1 and report["warnings"] == []
-    assert layout.utilization == 12 / 16  # the 4 centres on the diagonal belong to neither
+    assert layout.utilization == 1.0  # every centre, the 4 on the diagonal once each
     stacked = np.array([split[0], split[0]])
-    _, report = own_layout(faces, stacked, UVOptions(resolution=4))
+    _, report = own_layout(faces, stacked, *layout_coverage(stacked, 4), 4)
     assert report["overlap_fraction"] == 1.0 and report["charts"] == 2 and len(report["warnings"]) == 1

@@ -11,9 +11,10 @@ validator checks the files against an independent reading of the convention.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
+
+from pipeline.mesh.topology import Edges, manifold_edges, uv_charts  # one implementation, the pipeline's
 
 
 # --------------------------------------------------------------------------- vectors
@@ -112,51 +113,6 @@ def narrowest_width_px(corners: np.ndarray, view: np.ndarray, projection: np.nda
 # --------------------------------------------------------------------------- topology
 
 
-@dataclass(frozen=True)
-class Edges:
-    """Interior manifold edges of a triangle mesh (exactly two faces, opposite directions).
-
-    verts: (e, 2) vertex ids (sorted); faces: (e, 2) the two faces; slots: (e, 2, 2) the
-    corner slot of verts[:, 0] / verts[:, 1] in each face (slots[i, f, k]); boundary: number of
-    boundary edges; other: non-manifold or inconsistently wound edges.
-    """
-
-    verts: np.ndarray
-    faces: np.ndarray
-    slots: np.ndarray
-    boundary: int
-    other: int
-
-
-def manifold_edges(faces: np.ndarray) -> Edges:
-    f = np.asarray(faces, np.int64)
-    m = f.shape[0]
-    a = f.reshape(-1)
-    b = f[:, [1, 2, 0]].reshape(-1)
-    face_of = np.repeat(np.arange(m), 3)
-    slot_a = np.tile(np.arange(3), m)
-    slot_b = (slot_a + 1) % 3
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    key = lo * (int(f.max()) + 1) + hi
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
-    counts = np.diff(np.r_[starts, ks.size])
-    two = starts[counts == 2]
-    e0, e1 = order[two], order[two + 1]
-    consistent = a[e0] != a[e1]  # opposite directions
-    e0, e1 = e0[consistent], e1[consistent]
-    verts = np.stack([lo[e0], hi[e0]], 1)
-    fcs = np.stack([face_of[e0], face_of[e1]], 1)
-
-    def slot_of(e, v):
-        return np.where(a[e] == v, slot_a[e], slot_b[e])
-
-    slots = np.stack([np.stack([slot_of(e0, verts[:, 0]), slot_of(e0, verts[:, 1])], 1),
-                      np.stack([slot_of(e1, verts[:, 0]), slot_of(e1, verts[:, 1])], 1)], 1)
-    return Edges(verts, fcs, slots, int((counts == 1).sum()), int((counts > 2).sum() + (~consistent).sum()))
-
-
 def boundary_length(points: np.ndarray, faces: np.ndarray) -> tuple[float, int, float]:
     """(total length of the edges used by one face only, non-manifold or inconsistently wound
     edges (Edges.other), surface area) of a triangle mesh."""
@@ -171,24 +127,6 @@ def boundary_length(points: np.ndarray, faces: np.ndarray) -> tuple[float, int, 
     length = float(np.linalg.norm(p[a[once]] - p[b[once]], axis=1).sum())
     _, area2 = face_normals(p[f])
     return length, e.other, float(area2.sum() / 2.0)
-
-
-def uv_charts(faces: np.ndarray, corner_uvs: np.ndarray, edges: Edges | None = None, tol: float = 1e-7
-              ) -> np.ndarray:
-    """(m,) chart id per face: faces joined across edges whose two corners have the same uvs on both sides."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    e = edges if edges is not None else manifold_edges(faces)
-    uv = np.asarray(corner_uvs, np.float64)
-    f0, f1 = e.faces[:, 0], e.faces[:, 1]
-    same = np.ones(len(f0), bool)
-    for k in range(2):
-        d = uv[f0, e.slots[:, 0, k]] - uv[f1, e.slots[:, 1, k]]
-        same &= np.abs(d).max(axis=1) <= tol
-    m = np.asarray(faces).shape[0]
-    g = coo_matrix((np.ones(int(same.sum())), (f0[same], f1[same])), shape=(m, m))
-    return connected_components(g, directed=False)[1].astype(np.int64)
 
 
 # --------------------------------------------------------------------------- texels

@@ -245,6 +245,14 @@ def _border_samples(covered: np.ndarray, uv: np.ndarray, valid_uv: np.ndarray, r
 
 
 # ------------------------------------------------------------------ helpers
+def layout_coverage(corner_uvs: np.ndarray, resolution: int) -> tuple[int, int]:
+    """(texels of a ``resolution``² map whose centre lies in a triangle of the layout, texels whose
+    centre lies in more than one: stacked or mirrored uvs), by rasterize_uv's rule."""
+    s = rasterize_uv(corner_uvs, resolution, 1)
+    count = np.bincount(s.pixel[:, 0].astype(np.int64) * resolution + s.pixel[:, 1], minlength=resolution * resolution)
+    return int((count > 0).sum()), int((count > 1).sum())
+
+
 def coverage_mask(samples: TexelSamples) -> np.ndarray:
     """(res, res) bool, row 0 top: texels with at least one sample."""
     if samples.covered is not None:

@@ -195,6 +195,14 @@ def _die_with_parent(parent: int) -> None:
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
+def _kill_group(pid: int) -> None:
+    """SIGKILL a worker's process group (the worker and the query processes it started)."""
+    try:
+        os.killpg(pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
 def _crash_entry(job: AssetJob, exitcode: int | None, stage: str, why: str | None = None) -> dict:
     if why is None:
         if exitcode is not None and exitcode < 0:
@@ -380,18 +388,12 @@ def _run_local(pending, out_root, options, notify, finish) -> None:
                         finish(slot.job.name, payload)
                         slot.job = None
                 elif time.monotonic() - slot.started > options.timeout_s:
-                    try:
-                        os.killpg(slot.proc.pid, signal.SIGKILL)
-                    except ProcessLookupError:
-                        pass
+                    _kill_group(slot.proc.pid)
                     drop(slot, f"timed out after {options.timeout_s:.0f} s")
     finally:
         for slot in slots:
             if slot.job is not None:  # leaving early (an interrupt): its asset is never finished
-                try:
-                    os.killpg(slot.proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
+                _kill_group(slot.proc.pid)
                 continue
             try:
                 slot.conn.send(None)
@@ -400,9 +402,6 @@ def _run_local(pending, out_root, options, notify, finish) -> None:
         for slot in slots:
             slot.proc.join(timeout=10)
             if slot.proc.is_alive():
-                try:
-                    os.killpg(slot.proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
+                _kill_group(slot.proc.pid)
                 slot.proc.join()
             slot.conn.close()

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
+from .. import constants as C
 from ..errors import ConfigError
 
 if TYPE_CHECKING:
@@ -186,7 +187,10 @@ def uv(state: AssetState) -> dict:
     lo, n, s = state.lo, state.normals, state.settings
     options = UVOptions(s.map_resolution, s.uv_padding)
     if state.own_uvs is not None and not s.unwrap_low_poly:
-        layout, report = own_layout(lo.faces, state.own_uvs, options)
+        from ..bake.texels import layout_coverage
+
+        res = min(int(s.map_resolution), C.OWN_UV_CHECK_RESOLUTION)
+        layout, report = own_layout(lo.faces, state.own_uvs, *layout_coverage(state.own_uvs, res), res)
         return {"layout": layout, "uv_report": report}
     return {"layout": unwrap(lo.positions, lo.faces, n.normals, options, n.face_region)}
 

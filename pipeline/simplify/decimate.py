@@ -264,7 +264,8 @@ def slab_parts(mesh: Mesh, parts: int) -> list[np.ndarray]:
     extent = mesh.positions.max(axis=0) - mesh.positions.min(axis=0)
     axis = int(np.argmax(extent))
     key = mesh.positions[:, axis][mesh.faces].sum(axis=1)
-    bounds = np.cumsum([len(c) for c in np.array_split(np.arange(key.shape[0]), parts)])[:-1]
+    m = key.shape[0]
+    bounds = np.array([(i + 1) * (m // parts) + min(i + 1, m % parts) for i in range(parts - 1)], np.int64)
     if bounds.shape[0] == 0:
         return [np.arange(key.shape[0])]
     order = np.argpartition(key, bounds)  # ranks split at bounds, in linear time (no full sort)

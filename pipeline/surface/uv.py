@@ -142,29 +142,31 @@ def seam_hint_normals(positions: np.ndarray, faces: np.ndarray, corner_normals: 
     return hint
 
 
-def own_layout(faces: np.ndarray, corner_uvs: np.ndarray, options: UVOptions = UVOptions()) -> tuple[UVLayout, dict]:
+def own_layout(faces: np.ndarray, corner_uvs: np.ndarray, covered: int, overlapped: int,
+               resolution: int) -> tuple[UVLayout, dict]:
     """The UVLayout of a lo-poly's own corner uvs (m,3,2), origin lower-left, and what the manifest
     says of them: {"source": "own", "charts", "out_of_range_corners", "overlap_fraction",
     "zero_area_faces", "warnings"}.
 
-    Charts are the faces joined through edges whose two corners have the same uvs on both faces.
-    overlap_fraction: of the texel centres (at options.resolution, at most OWN_UV_CHECK_RESOLUTION)
-    inside some face's uv triangle, those inside more than one; legitimate for mirrored parts, such
-    texels are baked once, for one of their faces. Corners outside [0, 1] are kept as they are (the
-    maps cover [0, 1] only). Raises GeometryError for non-finite uvs.
+    Charts are mesh.topology.uv_charts (faces joined through edges with the same uvs on both
+    sides). covered / overlapped: the texels of a ``resolution``² grid under at least one / more
+    than one uv triangle (bake.texels.layout_coverage); overlaps are legitimate for mirrored parts,
+    such texels are baked once, for one of their faces. Corners outside [0, 1] are kept as they
+    are (the maps cover [0, 1] only). Raises GeometryError for non-finite uvs.
     """
+    from ..mesh.topology import uv_charts
+
     uv = np.asarray(corner_uvs, dtype=np.float64)
     m = faces.shape[0]
     if uv.shape != (m, 3, 2):
         raise GeometryError(f"own uvs must be (faces, 3, 2), got {uv.shape}")
     if not np.isfinite(uv).all():
         raise GeometryError("the lo-poly's own uvs contain NaN/Inf")
-    chart, n_charts = _uv_charts(faces, uv)
+    chart = uv_charts(faces, uv, tol=0.0)
+    n_charts = int(chart.max()) + 1 if m else 0
     area = 0.5 * np.abs((uv[:, 1, 0] - uv[:, 0, 0]) * (uv[:, 2, 1] - uv[:, 0, 1])
                         - (uv[:, 2, 0] - uv[:, 0, 0]) * (uv[:, 1, 1] - uv[:, 0, 1]))
     outside = int(((uv < -C.OWN_UV_RANGE_TOL) | (uv > 1 + C.OWN_UV_RANGE_TOL)).any(axis=2).sum())
-    res = min(int(options.resolution), C.OWN_UV_CHECK_RESOLUTION)
-    covered, overlapped = _uv_coverage(uv, res)
     overlap = overlapped / covered if covered else 0.0
     warnings = []
     if overlapped:
@@ -175,54 +177,7 @@ def own_layout(faces: np.ndarray, corner_uvs: np.ndarray, options: UVOptions = U
     zero = int((area <= 0).sum())
     if zero:
         warnings.append(f"{zero} faces of the lo-poly's own uvs have zero uv area: they get no texels")
-    layout = UVLayout(uv.copy(), chart, n_charts, covered / float(res * res))
+    layout = UVLayout(uv.copy(), chart, n_charts, covered / float(resolution * resolution))
     report = {"source": "own", "charts": n_charts, "out_of_range_corners": outside,
               "overlap_fraction": float(overlap), "zero_area_faces": zero, "warnings": warnings}
     return layout, report
-
-
-def _uv_charts(faces: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, int]:
-    """(chart id per face, chart count): faces joined through shared edges with equal uvs at both ends."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    from ..mesh.topology import edge_topology
-
-    m = faces.shape[0]
-    topo = edge_topology(faces)
-    flat = topo.face_edges.reshape(-1)
-    order = np.argsort(flat, kind="stable")
-    pair = np.nonzero((flat[order][1:] == flat[order][:-1]))[0]
-    c1, c2 = order[pair], order[pair + 1]  # corner slots f*3+j of the edge's start in each face
-    f1, j1, f2, j2 = c1 // 3, c1 % 3, c2 // 3, c2 % 3
-    same_dir = faces[f1, j1] == faces[f2, j2]  # the other face may use the edge either way round
-    k2a = np.where(same_dir, j2, (j2 + 1) % 3)
-    k2b = np.where(same_dir, (j2 + 1) % 3, j2)
-    joined = (np.abs(uv[f1, j1] - uv[f2, k2a]).max(axis=1) == 0) & (np.abs(uv[f1, (j1 + 1) % 3] - uv[f2, k2b]).max(axis=1) == 0)
-    graph = coo_matrix((np.ones(int(joined.sum())), (f1[joined], f2[joined])), shape=(m, m))
-    n, label = connected_components(graph, directed=False)
-    return label.astype(np.int64), int(n)
-
-
-_EDGE_EPS = 1e-12
-
-
-def _uv_coverage(uv: np.ndarray, res: int) -> tuple[int, int]:
-    """(texel centres of a res x res grid over [0, 1]^2 inside at least one uv triangle, inside more than one)."""
-    count = np.zeros((res, res), np.int32)
-    p = uv * res - 0.5  # texel centre (i + 0.5) / res -> i
-    lo = np.clip(np.floor(p.min(axis=1)).astype(np.int64) + 1, 0, res)
-    hi = np.clip(np.floor(p.max(axis=1)).astype(np.int64) + 1, 0, res)
-    for f in np.nonzero((hi > lo).all(axis=1))[0]:
-        xs, ys = np.arange(lo[f, 0], hi[f, 0]), np.arange(lo[f, 1], hi[f, 1])
-        X, Y = np.meshgrid(xs, ys, indexing="xy")
-        (x0, y0), (x1, y1), (x2, y2) = p[f]
-        d = (y1 - y2) * (x0 - x2) + (x2 - x1) * (y0 - y2)
-        if d == 0:
-            continue
-        w0 = ((y1 - y2) * (X - x2) + (x2 - x1) * (Y - y2)) / d
-        w1 = ((y2 - y0) * (X - x2) + (x0 - x2) * (Y - y2)) / d
-        # strictly inside: a texel centre on an edge two faces share counts for neither, not both
-        inside = (w0 > _EDGE_EPS) & (w1 > _EDGE_EPS) & (w0 + w1 < 1 - _EDGE_EPS)
-        count[Y[inside], X[inside]] += 1
-    return int((count > 0).sum()), int((count > 1).sum())
