@@ -310,3 +310,45 @@ def test_forstmann_slabs_report_the_decimate_stage_progress(monkeypatch):
         finally:
             stage_progress.connect(None)
         assert seen == [1 / 3, 2 / 3]
+
+
+def faceted_cylinder(sections: int, subdivisions: int) -> Mesh:
+    """A ``sections``-sided prism (every side and cap flat) split ``subdivisions`` times into four, turned off the
+    axes: every face lies in one of sections + 2 planes, so a few hundred faces carry the whole shape."""
+    import trimesh
+
+    c = trimesh.creation.cylinder(radius=0.2, height=1.0, sections=sections)
+    for _ in range(subdivisions):
+        c = c.subdivide()
+    turn, _ = np.linalg.qr(np.random.default_rng(4).normal(size=(3, 3)))
+    return clean_mesh(np.asarray(c.vertices) @ turn.T, np.asarray(c.faces, dtype=np.int64))[0]
+
+
+@pytest.mark.parametrize("sections, subdivisions, target", [(48, 3, 1000), (32, 4, 2000)])
+def test_planar_regions_cost_nothing(sections, subdivisions, target):
+    """Decimating a faceted solid to a budget above its facet count moves no surface: the error stays at float
+    noise (optimal placement alone slid crease vertices along their creases: 3e-8 and 6e-8 of the diagonal)."""
+    hi = faceted_cylinder(sections, subdivisions)
+    lo, rep = decimate(hi, DecimateOptions(target_triangles=target, hausdorff_samples=50_000))
+    assert rep.output_triangles <= target and rep.watertight_out
+    assert rep.hausdorff_max < 5e-9
+
+
+def test_cad_blade_decimates_near_losslessly_in_any_units():
+    """The CGAL turbine blade (tests/data) at 16k -> 5000 faces, as written (6-digit decimals) and in float32 as
+    the benchmark's binary PLY gives it to both tools: Blender's collapse is exact there to float precision (3e-8
+    of the diagonal); ours measured 6.6e-6 before collapses that keep vertices in place were tried, and 2.3e-6
+    from the file as written while those still weighed triangle quality as the optimal-placement collapse does."""
+    from pathlib import Path
+
+    from pipeline.mesh.load import load_mesh
+
+    hi = load_mesh(Path(__file__).parent / "data" / "blade.off")[0]
+    maxes = []
+    for scale, dtype in ((1.0, np.float64), (0.01, np.float32), (100.0, np.float32)):
+        scaled = Mesh((hi.positions * scale).astype(dtype).astype(np.float64), hi.faces)
+        rep = decimate(scaled, DecimateOptions(target_triangles=5000, hausdorff_samples=100_000))[1]
+        assert rep.output_triangles <= 5000
+        maxes.append(rep.hausdorff_max)
+    assert max(maxes) < 2e-7
+    assert max(maxes) / min(maxes) - 1 < 0.05

@@ -79,8 +79,14 @@ class DecimationReport:
         return out
 
 
-def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True) -> Mesh:
+def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True, in_place: bool = False) -> Mesh:
     """One pymeshlab quadric edge collapse to ``target_faces`` faces.
+
+    in_place: no optimal placement and no planar term: each collapse keeps an existing vertex
+    position. On CAD flats and creases the quadric is singular, and its minimiser (exact in the
+    quadric) can slide a vertex along the plane or crease past its neighbours, which moves the
+    surface; kept in place, a collapse inside a flat moves nothing. On curved surfaces optimal
+    placement is the better of the two, so simplify() measures both where the input is flat.
 
     The input must be clean (no zero-area faces: MeshLab's collapse can crash on them). The
     collapse runs on a copy centred on its bbox centre, scaled to a bbox diagonal of exactly
@@ -96,13 +102,17 @@ def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True) 
                                face_matrix=np.ascontiguousarray(mesh.faces, dtype=np.int32)))
     ms.meshing_decimation_quadric_edge_collapse(
         targetfacenum=int(target_faces),
-        qualitythr=0.3,  # penalise slivers: they break UV charts and tangent frames later
+        # penalise slivers: they break UV charts and tangent frames later; in place, the collapses
+        # follow their error alone (MeshLab divides the error by the worst triangle quality up to this
+        # threshold, and counts errors below its epsilon as zero, so at 0.3 a nearly exact collapse
+        # into a poor triangle waited behind inexact ones: on the blade test that cost 40x in max)
+        qualitythr=1e-3 if in_place else 0.3,
         preserveboundary=True,
         boundaryweight=1.0,
         preservenormal=True,  # refuse collapses that flip a face
         preservetopology=keep_topology,
-        optimalplacement=True,
-        planarquadric=True,  # keeps flat regions from collapsing into slivers
+        optimalplacement=not in_place,
+        planarquadric=not in_place,  # keeps flat regions from collapsing into slivers
         planarweight=0.001,  # pymeshlab keeps a value left out from its previous call: always pass both
         qualityweight=False,
         autoclean=True,
@@ -423,7 +433,7 @@ class Simplified:
     hausdorff: tuple[float, float] | None  # (max, mean) already measured (max-error search, Forstmann check)
     cascade: int | None = None  # faces of the meshoptimizer intermediate, None when there was none
     flipped: int | None = None  # flipped faces already counted (Forstmann check), None when not
-    method: str = "quadric_collapse"  # what made the mesh: "forstmann", "quadric_collapse", "input" (no decimation)
+    method: str = "quadric_collapse"  # what made the mesh: "forstmann", "quadric_collapse", "quadric_collapse_in_place", "input" (no decimation)
 
 
 @dataclass(frozen=True)
@@ -456,9 +466,10 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
     FORSTMANN_MAX_COPLANAR), within the budget, watertight when the input is (after close_manifold
     when it left a non-manifold edge), with no flip and a max at most FORSTMANN_MAX_OVER_MEAN x its
     mean. Otherwise (and for larger inputs): meshoptimizer to
-    cascade_size() faces when the input is larger, then one quadric collapse to the budget; when
-    a Forstmann result was refused, both are measured and the one with fewer of the report's
-    warnings, then the lower max, is kept (_rank). When ``watertight_in`` is True and the cascade opened the
+    cascade_size() faces when the input is larger, then one quadric collapse to the budget, and
+    for a planar surface a second one that keeps vertices in place (quadric_collapse, in_place);
+    when a Forstmann result was refused or there are two collapses, every candidate is measured
+    and the one with fewer of the report's warnings, then the lower max, is kept (_rank). When ``watertight_in`` is True and the cascade opened the
     mesh (meshoptimizer does not promise to keep a closed manifold closed), the collapse runs
     from ``hi`` itself instead (after close_manifold could not mend it), so a watertight input
     stays watertight whenever MeshLab's topology-preserving collapse alone would keep it so.
@@ -503,7 +514,8 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
         target = budget(n_in, options)
         if target >= n_in:
             return Simplified(hi, 0, None, None, method="input")
-        fast = None
+        flat = coplanar_edge_fraction(hi) >= C.FORSTMANN_MAX_COPLANAR
+        measured = []
         if n_in <= options.forstmann_max_faces:
             trials[0] += 1
             lo = _finish(forstmann_collapse(hi, target, options.workers))
@@ -514,19 +526,23 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
             if lo.n_triangles and lo.n_triangles <= target and closed:
                 h, flips = judge(lo)
                 fast = Simplified(lo, trials[0], h, None, flips, "forstmann")
-                if (flips == 0 and h[0] <= C.FORSTMANN_MAX_OVER_MEAN * h[1]
-                        and coplanar_edge_fraction(hi) < C.FORSTMANN_MAX_COPLANAR):
+                if flips == 0 and h[0] <= C.FORSTMANN_MAX_OVER_MEAN * h[1] and not flat:
                     return fast
+                measured.append(fast)
         size = cascade_size(n_in, target, options)
         source = hi if size is None else intermediate(size)
-        lo = collapse(source, target)
-        slow = Simplified(lo, trials[0], None, None if source is hi else source.n_triangles)
-        if fast is None:
-            return slow
-        h, flips = judge(lo)
-        slow = replace(slow, hausdorff=h, flipped=flips)
-        best = fast if _rank(fast) < _rank(slow) else slow
-        return replace(best, trials=trials[0])
+        mid = None if source is hi else source.n_triangles
+        slow = [Simplified(collapse(source, target), trials[0], None, mid)]
+        if flat:  # on CAD flats the collapse that keeps vertices in place can be exact where optimal placement is not
+            trials[0] += 1
+            kept = _finish(quadric_collapse(source, target, options.keep_watertight, in_place=True))
+            slow.append(Simplified(kept, trials[0], None, mid, method="quadric_collapse_in_place"))
+        if not measured and len(slow) == 1:
+            return slow[0]
+        for candidate in slow:
+            h, flips = judge(candidate.mesh)
+            measured.append(replace(candidate, hausdorff=h, flipped=flips))
+        return replace(min(measured, key=_rank), trials=trials[0])
 
 
 def _rank(candidate: Simplified) -> tuple[int, float]:
