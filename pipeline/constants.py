@@ -91,6 +91,10 @@ FORSTMANN_AGGRESSIVENESS = 7.0
 # QUADRIC_GRID): the first of these whose result is within the budget (the larger, the finer its
 # passes; on small coarse meshes its pass limit can stop it above the budget there).
 FORSTMANN_DIAGONALS = (16384.0, 1024.0)
+# ... and these on a planar surface (FORSTMANN_MAX_COPLANAR): its many collapses of (nearly) zero
+# error are then taken in finer passes, in the order of their error, rather than all in one; on
+# curved scans the finest diagonal stops above the budget, so they keep FORSTMANN_DIAGONALS.
+FORSTMANN_FLAT_DIAGONALS = (65536.0,) + FORSTMANN_DIAGONALS
 # A surface with at least this fraction of its interior edges between coplanar faces (normals
 # within COPLANAR_COSINE_GAP of each other: CAD flats) has collapses that cost nothing, which
 # the quadric collapse's planar term finds and Forstmann's passes do not: the collapse runs too.

@@ -352,3 +352,13 @@ def test_cad_blade_decimates_near_losslessly_in_any_units():
         maxes.append(rep.hausdorff_max)
     assert max(maxes) < 2e-7
     assert max(maxes) / min(maxes) - 1 < 0.05
+
+
+def test_fandisk_is_as_close_as_blender_at_the_same_budget():
+    """fandisk (CAD: flats, creases and smooth patches) to 5000 faces: Blender 5's Decimate (collapse) measures
+    3.52e-5 / 2.21e-6 of the diagonal (max / mean, this metric, 300k samples each way); ours measured 3.56e-5 /
+    2.25e-6 before Forstmann's passes on a planar surface started from a finer threshold."""
+    hi = _asset("fandisk")
+    rep = decimate(hi, DecimateOptions(target_triangles=5000, hausdorff_samples=300_000))[1]
+    assert rep.output_triangles <= 5000
+    assert rep.hausdorff_max <= 3.52e-5

@@ -132,11 +132,12 @@ def _normalised(mesh: Mesh, target_diagonal: float = C.QUADRIC_DIAGONAL) -> tupl
     return centre, np.round((mesh.positions - centre) * (scale / C.QUADRIC_GRID)) * C.QUADRIC_GRID, scale
 
 
-def forstmann_collapse(mesh: Mesh, target_faces: int, workers: int = 1) -> Mesh:
+def forstmann_collapse(mesh: Mesh, target_faces: int, workers: int = 1,
+                       diagonals: tuple[float, ...] = C.FORSTMANN_DIAGONALS) -> Mesh:
     """fast-simplification (Forstmann's quadric simplifier) to about ``target_faces`` faces, on a
-    normalised copy (_normalised: its error thresholds are absolute) of the first diagonal of
-    constants.FORSTMANN_DIAGONALS that gives at most ``target_faces`` faces (else the last),
-    mapped back to the input's frame. No promise on flips or topology: simplify() checks.
+    normalised copy (_normalised: its error thresholds are absolute) of the first of
+    ``diagonals`` that gives at most ``target_faces`` faces (else the last), mapped back to the
+    input's frame. No promise on flips or topology: simplify() checks.
 
     Inputs above constants.FORSTMANN_SLAB_MIN_FACES are first brought to an intermediate in
     slabs (forstmann_slabs, up to ``workers`` child processes at once); ``workers`` changes
@@ -146,9 +147,9 @@ def forstmann_collapse(mesh: Mesh, target_faces: int, workers: int = 1) -> Mesh:
     source = mesh
     intermediate = max(C.FORSTMANN_SLAB_INTERMEDIATE, C.CASCADE_RATIO * int(target_faces))
     if mesh.n_triangles > C.FORSTMANN_SLAB_MIN_FACES and 2 * intermediate < mesh.n_triangles:
-        source = forstmann_slabs(mesh, intermediate, workers)
+        source = forstmann_slabs(mesh, intermediate, workers, diagonals[0])
     faces_in = np.ascontiguousarray(source.faces, dtype=np.int32)
-    for diagonal in C.FORSTMANN_DIAGONALS:
+    for diagonal in diagonals:
         centre, normalised, scale = _normalised(source, diagonal)
         points, faces = _forstmann((normalised, faces_in, int(target_faces)))
         if faces.shape[0] <= target_faces:
@@ -167,16 +168,17 @@ def _forstmann(task: tuple[np.ndarray, np.ndarray, int]) -> tuple[np.ndarray, np
     return np.asarray(points, dtype=np.float64), np.asarray(kept, dtype=np.int64).reshape(-1, 3)
 
 
-def forstmann_slabs(mesh: Mesh, target_faces: int, workers: int = 1) -> Mesh:
+def forstmann_slabs(mesh: Mesh, target_faces: int, workers: int = 1,
+                    diagonal: float = C.FORSTMANN_DIAGONALS[0]) -> Mesh:
     """Forstmann's simplifier on ceil(faces / constants.FORSTMANN_SLAB_FACES) slabs of ``mesh``
     (at least two; slab_parts), each to its share of ``target_faces``, with every cut locked:
     the slabs keep their cut vertices exactly, and are welded back into one mesh there.
 
-    Runs on the first FORSTMANN_DIAGONALS normalised copy (one for all slabs, so the cut
-    vertices agree to the bit), in up to ``workers`` child processes at once (the simplifier
-    holds the GIL); the result does not depend on ``workers``.
+    Runs on a copy normalised to ``diagonal`` (one for all slabs, so the cut vertices agree to
+    the bit), in up to ``workers`` child processes at once (the simplifier holds the GIL); the
+    result does not depend on ``workers``.
     """
-    centre, normalised, scale = _normalised(mesh, C.FORSTMANN_DIAGONALS[0])
+    centre, normalised, scale = _normalised(mesh, diagonal)
     parts = slab_parts(mesh, max(2, -(-mesh.n_triangles // C.FORSTMANN_SLAB_FACES)))
     tasks = []
     for part in parts:
@@ -461,7 +463,7 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
     candidates against; one is built here when a measure is needed and none is given.
 
     Budget mode: inputs of at most ``options.forstmann_max_faces`` faces first go through
-    forstmann_collapse, measured at once (its Hausdorff and flips are returned, measure() reuses
+    forstmann_collapse (with constants.FORSTMANN_FLAT_DIAGONALS for a planar surface), measured at once (its Hausdorff and flips are returned, measure() reuses
     them); it is kept for a surface that is not planar (coplanar_edge_fraction below
     FORSTMANN_MAX_COPLANAR), within the budget, watertight when the input is (after close_manifold
     when it left a non-manifold edge), with no flip and a max at most FORSTMANN_MAX_OVER_MEAN x its
@@ -518,7 +520,8 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
         measured = []
         if n_in <= options.forstmann_max_faces:
             trials[0] += 1
-            lo = _finish(forstmann_collapse(hi, target, options.workers))
+            diagonals = C.FORSTMANN_FLAT_DIAGONALS if flat else C.FORSTMANN_DIAGONALS
+            lo = _finish(forstmann_collapse(hi, target, options.workers, diagonals))
             closed = not (watertight_in and options.keep_watertight) or is_watertight(lo.positions, lo.faces)
             if not closed and lo.n_triangles:  # it too leaves the odd non-manifold edge: mended as the cascade's
                 lo = close_manifold(lo)
