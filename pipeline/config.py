@@ -69,6 +69,7 @@ class AssetSettings:
     ao_distance: float = ASSET["ao_distance"].default
     max_input_triangles: int = ASSET["max_input_triangles"].default
     unwrap_low_poly: bool = ASSET["unwrap_low_poly"].default
+    keep_low_poly_normals: bool = ASSET["keep_low_poly_normals"].default
     gltf: bool = ASSET["gltf"].default
     preset: str | None = ASSET["preset"].default
     material: MaterialSettings = field(default_factory=MaterialSettings)

@@ -34,6 +34,9 @@ LOAD_BYTES_FIXED = 256 << 20
 # Below this squared length an accumulated normal is considered cancelled
 # (opposite faces) and the face normal is used instead of dividing by ~0.
 NORMAL_EPS_SQ = 1e-24
+# Two corner normals a file gives at one vertex are the same (the edge between their faces smooth)
+# above this cosine: about 0.08 degrees, above the rounding of normals written with 4-6 decimals.
+AUTHORED_NORMAL_COSINE = 1.0 - 1e-6
 
 # --- UVs -----------------------------------------------------------------
 # xatlas can take minutes on pathological inputs; the lo-poly mesh we unwrap is

@@ -198,6 +198,9 @@ ASSET = _table(
     # next to the bake (its normal map is the PNG already written)
     Setting("unwrap_low_poly", "bool", False, "a hand-made lo-poly (low_poly) with UVs of its own keeps them; "
             "true: unwrap it anew with xatlas"),
+    Setting("keep_low_poly_normals", "bool", True, "a hand-made lo-poly (low_poly) whose file gives vertex normals "
+            "(OBJ vn, PLY nx ny nz, glTF NORMAL) keeps them, hard where the artist split them; false: split at "
+            "crease_angle"),
     Setting("gltf", "bool", True, "also write OUT/<asset>/<asset>.glb (glTF 2.0: meters, Y up, MikkTSpace "
             "TANGENT, the normal map embedded)"),
     Setting("preset", "choice", None, "accuracy preset (pipeline/presets.py), applied under the asset's own keys",

@@ -287,3 +287,51 @@ def test_colour_scales():
     assert np.allclose(rgba_float(np.array([[255, 0, 51, 128]], np.uint8), srgb=False)[0], [1, 0, 0.2, 128 / 255])
     assert np.allclose(rgba_float(np.array([[255, 0, 51]], np.int64), srgb=False)[0], [1, 0, 0.2, 1])
     assert np.allclose(rgba_float(np.array([[1.5, -1, 0.5]]), srgb=True)[0, :3], [1, 0, srgb_to_linear(0.5)])
+
+
+def _soup_normals(box) -> np.ndarray:
+    """(m, 3, 3): each corner of a triangle soup of ``box`` given its face's normal, except the +x side's
+    corners, which are given the direction from the centre (a rounded side the file asks for)."""
+    tri = box.vertices[box.faces]
+    n = np.repeat(np.asarray(box.face_normals)[:, None, :], 3, axis=1)
+    side = box.face_normals[:, 0] > 0.5
+    n[side] = tri[side] / np.linalg.norm(tri[side], axis=2, keepdims=True)
+    return n
+
+
+@pytest.mark.parametrize("fmt", ["ply", "obj", "glb"])
+def test_file_normals_are_read_turned_up_and_carried_through_the_welding(tmp_path, fmt):
+    """The normals a file gives its vertices (binary PLY nx ny nz, OBJ vn, glTF NORMAL) come back per corner,
+    rotated with the positions from Z up to Y up, after the hygiene welded the soup's coincident vertices."""
+    box = trimesh.creation.box()
+    v, f = box.vertices[box.faces].reshape(-1, 3), np.arange(36).reshape(-1, 3)
+    given = _soup_normals(box).reshape(-1, 3)
+    path = tmp_path / f"soup.{fmt}"
+    if fmt == "ply":
+        rec = np.zeros(36, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4")])
+        for i, c in enumerate(("x", "y", "z", "nx", "ny", "nz")):
+            rec[c] = np.concatenate([v, given], axis=1)[:, i]
+        faces = np.zeros(12, dtype=[("n", "u1"), ("i", "<i4", (3,))])
+        faces["n"], faces["i"] = 3, f
+        head = ("ply\nformat binary_little_endian 1.0\nelement vertex 36\nproperty float x\nproperty float y\n"
+                "property float z\nproperty float nx\nproperty float ny\nproperty float nz\nelement face 12\n"
+                "property list uchar int vertex_indices\nend_header\n")
+        path.write_bytes(head.encode() + rec.tobytes() + faces.tobytes())
+        assert read_fast_colored(path, normals=True)[3] is not None  # the fast reader reads them
+    elif fmt == "obj":
+        lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in v] + [f"vn {x:.9g} {y:.9g} {z:.9g}" for x, y, z in given]
+        lines += [f"f {a + 1}//{a + 1} {b + 1}//{b + 1} {c + 1}//{c + 1}" for a, b, c in f]
+        path.write_text("\n".join(lines) + "\n")
+    else:
+        trimesh.Trimesh(v, f, vertex_normals=given, process=False).export(path)
+    mesh, report = load_mesh(path, up_axis="Z", appearance=True, normals=True)
+    assert mesh.n_vertices == 8 and mesh.n_triangles == 12  # welded
+    corner = mesh.appearance.normals[mesh.appearance.corners]
+    positions = mesh.positions[mesh.faces]
+    # Z up -> Y up is (x, y, z) -> (x, z, -y), for the normals as for the positions
+    turned = np.stack([given[:, 0], given[:, 2], -given[:, 1]], axis=1)
+    want = {tuple(np.round(np.r_[np.array([p[0], p[2], -p[1]]), n], 5)) for p, n in zip(v, turned)}
+    got = {tuple(np.round(np.r_[p, n], 5)) for p, n in zip(positions.reshape(-1, 3), corner.reshape(-1, 3))}
+    assert got == want
+    plain = load_mesh(path, up_axis="Z", appearance=True)[0].appearance
+    assert plain is None or plain.normals is None  # read only when asked for

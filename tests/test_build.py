@@ -446,3 +446,51 @@ def test_hand_made_low_poly_keeps_its_own_uvs_and_says_what_is_odd(tmp_path, cap
     assert run_cli(["build", str(src), "-o", str(out), "-q"], capsys)[0] == 0
     entry = json.loads((out / "manifest.json").read_text())["assets"]["ball"]
     assert "uv" not in entry  # xatlas's layout, as for a decimated lo-poly
+
+
+def _write_obj_with_normals(path, mesh, corner_normals) -> None:
+    """OBJ with one vn per face corner (so the file says which corners share a normal)."""
+    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in mesh.positions]
+    lines += [f"vn {x:.7f} {y:.7f} {z:.7f}" for x, y, z in corner_normals.reshape(-1, 3)]
+    lines += [f"f {a + 1}//{3 * i + 1} {b + 1}//{3 * i + 2} {c + 1}//{3 * i + 3}" for i, (a, b, c) in enumerate(mesh.faces)]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_hand_made_low_poly_keeps_its_own_normals(tmp_path, capsys):
+    """A hand-made lo-poly whose file gives normals is shaded with them (USD corner normals = the file's),
+    hard only where the file splits them; keep_low_poly_normals = false splits at the crease angle instead.
+    The carrier's normals are the sphere's (smooth everywhere) except on the faces above y = 0.6, which the
+    file gives their flat face normal (a faceted cap, split from its neighbours)."""
+    src = tmp_path / "in"
+    (src / "carriers").mkdir(parents=True)
+    write_obj(src / "ball.obj", icosphere(4))
+    carrier = icosphere(2, radius=1.02)
+    p = carrier.positions[carrier.faces]
+    given = p / np.linalg.norm(p, axis=2, keepdims=True)
+    cap = p[..., 1].mean(axis=1) > 0.6
+    flat = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    given[cap] = (flat / np.linalg.norm(flat, axis=1, keepdims=True))[cap][:, None, :]
+    _write_obj_with_normals(src / "carriers" / "ball.obj", carrier, given)
+    config = CONFIG.replace("crease_angle = 30", "crease_angle = 5")  # below the carrier's dihedral angles
+    (src / "assets.toml").write_text(config + "low_poly = 'carriers/ball.obj'\n")
+    out = tmp_path / "out"
+    assert run_cli(["build", str(src), "-o", str(out), "-q"], capsys)[0] == 0
+    entry = json.loads((out / "manifest.json").read_text())["assets"]["ball"]
+    assert entry["status"] == "ok" and entry["metrics"]["normals_source"] == "file"
+    cap_faces = int(cap.sum())
+    usd = read_asset_usd(out / "ball" / "ball.usd")
+    got = np.sort(np.round(usd["corner_normals"].reshape(-1, 9), 4), axis=0)  # faces may be reordered
+    assert np.allclose(got, np.sort(np.round(given.reshape(-1, 9), 4), axis=0), atol=2e-4)
+    # the hard edges are the cap's rim: edges with exactly one cap face, and the cap's own (flat per face) edges
+    from pipeline.mesh.topology import edge_topology
+
+    topo = edge_topology(carrier.faces)
+    per_edge = np.zeros(topo.edges.shape[0], int)
+    np.add.at(per_edge, topo.face_edges[cap].reshape(-1), 1)
+    assert entry["metrics"]["hard_edges"] == int((per_edge > 0).sum()) and cap_faces > 0
+
+    (src / "assets.toml").write_text(config + "low_poly = 'carriers/ball.obj'\nkeep_low_poly_normals = false\n")
+    assert run_cli(["build", str(src), "-o", str(out), "-q"], capsys)[0] == 0
+    entry = json.loads((out / "manifest.json").read_text())["assets"]["ball"]
+    assert entry["metrics"]["normals_source"] == "crease_angle"
+    assert entry["metrics"]["hard_edges"] == topo.edges.shape[0]  # every edge bends by more than 5 degrees

@@ -14,7 +14,7 @@ filters them decodes each tap (``SRGB_TO_LINEAR``) before filtering.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -59,6 +59,9 @@ class Appearance:
     uvs: (n_in, 2) float64 per input vertex (origin lower-left), or None; with ``material``
     (n_in,) int32 the index of its vertex's texture in ``textures`` (one per part of the file).
     Base colour at a surface point = texture(uv) * colour, each factor 1 when absent.
+    normals: (n_in, 3) float64 unit normals the file gives per input vertex (OBJ ``vn``, PLY
+    ``nx ny nz``, glTF ``NORMAL``), in the mesh's frame, or None; read only when asked for (a
+    hand-made lo-poly's authored shading).
     """
 
     corners: np.ndarray
@@ -66,6 +69,7 @@ class Appearance:
     uvs: np.ndarray | None = None
     material: np.ndarray | None = None
     textures: tuple[SurfaceTexture, ...] = ()
+    normals: np.ndarray | None = None
 
     @property
     def textured(self) -> bool:
@@ -73,7 +77,11 @@ class Appearance:
 
     def take_faces(self, rows: np.ndarray) -> "Appearance":
         """The same appearance for the faces ``rows`` of the mesh (a selection or a permutation)."""
-        return Appearance(self.corners[rows], self.colors, self.uvs, self.material, self.textures)
+        return replace(self, corners=self.corners[rows])
+
+    def with_normals(self, normals: np.ndarray | None) -> "Appearance":
+        """The same appearance with the file's per-input-vertex normals (or without, for None)."""
+        return replace(self, normals=normals)
 
     def describe(self) -> dict:
         """What the manifest says of it."""

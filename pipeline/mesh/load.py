@@ -45,22 +45,26 @@ def _check_readable(path: Path) -> None:
                          f"({84 + 50 * declared} bytes), the file has {size}")
 
 
-def read_mesh_appearance(path: Path, appearance: bool = True) -> tuple[np.ndarray, np.ndarray, Appearance | None]:
+def read_mesh_appearance(path: Path, appearance: bool = True,
+                         normals: bool = False) -> tuple[np.ndarray, np.ndarray, Appearance | None]:
     """read_mesh_file's (positions, faces) and, when ``appearance``, the file's vertex colours,
     UVs and base-colour textures (mesh.appearance.Appearance, corners = these faces; None when it
     has none). Positions and faces are the same either way: trimesh's scene parts concatenated
     in the order ``trimesh.load(force="mesh")`` concatenates them, each part keeping its own
-    material's texture."""
+    material's texture. normals (with appearance): also the file's vertex normals
+    (Appearance.normals), when every part of it has them."""
     path = Path(path)
     _check_readable(path)
     from .readers import read_fast_colored
 
-    fast = read_fast_colored(path)  # binary PLY / STL with numpy; None: trimesh reads it
+    fast = read_fast_colored(path, normals=appearance and normals)  # binary PLY / STL with numpy; None: trimesh
     if fast is not None:
-        v, f, colors = fast
+        v, f, colors, *file_normals = fast
         look = None
         if appearance and colors is not None:
             look = Appearance(np.ascontiguousarray(f, dtype=np.int64), rgba_float(colors, srgb=True))
+        if file_normals and file_normals[0] is not None:
+            look = (look or Appearance(np.ascontiguousarray(f, dtype=np.int64))).with_normals(_unit(file_normals[0]))
         return v, f, look
     import trimesh  # pure-Python readers: a corrupt file raises instead of crashing the process
 
@@ -69,6 +73,7 @@ def read_mesh_appearance(path: Path, appearance: bool = True) -> tuple[np.ndarra
         if appearance:
             scene = trimesh.load_scene(str(path), process=False)
             parts = [g for g in scene.dump() if isinstance(g, trimesh.Trimesh)]
+            part_normals = _scene_normals(scene) if normals else []
         else:
             loaded = trimesh.load(str(path), force="mesh", process=False, skip_materials=True)
     except Exception as exc:  # every reader has its own exception types
@@ -84,7 +89,43 @@ def read_mesh_appearance(path: Path, appearance: bool = True) -> tuple[np.ndarra
     if appearance and parts:
         gltf = path.suffix.lower() in (".gltf", ".glb")
         look = appearance_of_parts(parts, faces, linear_colors=gltf, wraps=gltf_material_wraps(path) if gltf else None)
+        if normals and part_normals and all(n is not None and len(n) == len(p.vertices) for n, p in zip(part_normals, parts)):
+            look = (look or Appearance(np.ascontiguousarray(faces, dtype=np.int64))).with_normals(
+                _unit(np.concatenate(part_normals)))
     return vertices, faces, look
+
+
+def _scene_normals(scene) -> list:
+    """Per geometry instance of a trimesh scene, in the order Scene.dump() gives its meshes: the
+    normals the file gave its vertices, in the instance's frame (transformed by the inverse
+    transpose of the node's linear part), or None where the file gave none.
+
+    trimesh keeps a file's normals in the geometry's cache and drops them from the copies that
+    dump() moves into place; without them, ``vertex_normals`` would be trimesh's own average.
+    """
+    import trimesh
+
+    out = []
+    for node in scene.graph.nodes_geometry:
+        transform, name = scene.graph[node]
+        geometry = scene.geometry[name]
+        if not isinstance(geometry, trimesh.Trimesh):
+            continue
+        cache = getattr(geometry, "_cache", None)
+        given = cache.cache.get("vertex_normals") if cache is not None and hasattr(cache, "cache") else None
+        if given is None:
+            out.append(None)
+            continue
+        linear = np.asarray(transform, dtype=np.float64)[:3, :3]
+        out.append(np.asarray(given, dtype=np.float64) @ np.linalg.inv(linear))
+    return out
+
+
+def _unit(normals: np.ndarray) -> np.ndarray:
+    """Rows scaled to unit length (zero rows stay zero: whoever uses them falls back)."""
+    n = np.asarray(normals, dtype=np.float64)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
 def _concatenated(parts: list) -> tuple[np.ndarray, np.ndarray]:
@@ -170,18 +211,21 @@ def check_memory(name: str, n_triangles: int, available: int | None = None) -> N
 
 def load_mesh(path: Path, up_axis: str = ASSET["up_axis"].default,
               max_triangles: int = ASSET["max_input_triangles"].default,
-              appearance: bool = False) -> tuple[Mesh, HygieneReport]:
+              appearance: bool = False, normals: bool = False) -> tuple[Mesh, HygieneReport]:
     """Read, convert to Y up, validate and clean one input file (refusing more than max_triangles,
     and inputs whose memory estimate exceeds the available memory: from the header's count
     before reading when the format has one, else after reading). appearance: keep the file's
-    colours, UVs and textures (Mesh.appearance, carried through the cleaning; None when it has none)."""
+    colours, UVs and textures (Mesh.appearance, carried through the cleaning; None when it has none);
+    normals (with appearance): also the file's vertex normals, turned Y up with the positions."""
     path = Path(path)
     declared = peek_triangle_count(path)
     if declared is not None and declared > max_triangles:
         raise InputError(f"{path.name} declares {declared} faces, over the limit of {max_triangles} (max_input_triangles)")
     if declared is not None:
         check_memory(path.name, declared)
-    positions, faces, look = read_mesh_appearance(path, appearance)
+    positions, faces, look = read_mesh_appearance(path, appearance, normals)
     if declared is None and faces.shape[0] <= max_triangles:
         check_memory(path.name, faces.shape[0])
+    if look is not None and look.normals is not None:
+        look = look.with_normals(to_y_up(look.normals, up_axis))
     return clean_mesh(to_y_up(positions, up_axis), faces, max_triangles, look)

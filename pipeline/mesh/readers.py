@@ -50,8 +50,16 @@ def _ply_colors(rec: np.ndarray) -> np.ndarray | None:
     return np.stack([rec[c] for c in channels], axis=1)
 
 
-def read_binary_ply_colored(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
-    """read_binary_ply's (vertices, faces) and the vertices' colours (``_ply_colors``, or None)."""
+def _ply_normals(rec: np.ndarray) -> np.ndarray | None:
+    """The vertex records' ``nx ny nz`` as (n, 3) float64, or None when the vertices have none."""
+    if not {"nx", "ny", "nz"} <= set(rec.dtype.names):
+        return None
+    return np.stack([rec["nx"], rec["ny"], rec["nz"]], axis=1).astype(np.float64)
+
+
+def read_binary_ply_colored(path: Path, normals: bool = False):
+    """read_binary_ply's (vertices, faces) and the vertices' colours (``_ply_colors``, or None);
+    with ``normals``, a fourth item: their normals (``_ply_normals``, or None)."""
     size = path.stat().st_size
     with open(path, "rb") as f:
         head = f.read(_MAX_HEADER)
@@ -108,7 +116,7 @@ def read_binary_ply_colored(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndar
         return None
     data = np.memmap(path, dtype=np.uint8, mode="r")
     pos = body_start
-    vertices = faces = colors = None
+    vertices = faces = colors = file_normals = None
     for name, count, props in elements:
         if name == "face":
             faces, pos = _ply_faces(path, data, pos, count, props, order)
@@ -124,8 +132,9 @@ def read_binary_ply_colored(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndar
             for c, axis in enumerate("xyz"):
                 vertices[:, c] = rec[axis]
             colors = _ply_colors(rec)
+            file_normals = _ply_normals(rec) if normals else None
         pos += count * dtype.itemsize
-    return vertices, faces, colors
+    return (vertices, faces, colors, file_normals) if normals else (vertices, faces, colors)
 
 
 @kernel()
@@ -238,13 +247,15 @@ def read_fast(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     return None if read is None else read[:2]
 
 
-def read_fast_colored(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None] | None:
+def read_fast_colored(path: Path, normals: bool = False):
     """read_fast's (vertices, faces) and the vertex colours the file has (binary PLY
-    ``red green blue [alpha]``, as ``_ply_colors``; None for STL and colourless PLY)."""
+    ``red green blue [alpha]``, as ``_ply_colors``; None for STL and colourless PLY); with
+    ``normals``, a fourth item: the vertex normals (binary PLY ``nx ny nz``; None for STL, whose
+    facet normals are not vertex normals, and PLY without them)."""
     suffix = path.suffix.lower()
     if suffix == ".ply":
-        return read_binary_ply_colored(path)
+        return read_binary_ply_colored(path, normals)
     if suffix == ".stl":
         read = read_binary_stl(path)
-        return None if read is None else (*read, None)
+        return None if read is None else (*read, None) + ((None,) if normals else ())
     return None

@@ -53,6 +53,7 @@ class AssetState:
     reference: Reference | None = None  # hi_scene: that scene as the decimation's measure
     simplified: Simplified | None = None  # decimate or load_low_poly
     own_uvs: np.ndarray | None = None  # load_low_poly: the hand-made lo-poly's own corner uvs (m,3,2), or None
+    own_normals: np.ndarray | None = None  # load_low_poly: its file's corner normals (m,3,3), Y up, or None
     uv_report: dict | None = None  # uv: the manifest's "uv" entry when the lo-poly's own uvs are kept
     decimation: DecimationReport | None = None  # decimate_metrics
     normals: CornerNormals | None = None
@@ -158,10 +159,12 @@ def load_low_poly(state: AssetState) -> dict:
     from ..simplify.decimate import Simplified
 
     s = state.settings
-    mesh = load_mesh(state.job.low_poly_path(), s.up_axis, s.max_input_triangles, appearance=True)[0]
+    mesh = load_mesh(state.job.low_poly_path(), s.up_axis, s.max_input_triangles, appearance=True,
+                     normals=s.keep_low_poly_normals)[0]
     look = mesh.appearance
     own = None if look is None or look.uvs is None else look.uvs[look.corners]
-    return {"simplified": Simplified(mesh, 0, None, method="hand_made"), "own_uvs": own}
+    own_n = None if look is None or look.normals is None else look.normals[look.corners]
+    return {"simplified": Simplified(mesh, 0, None, method="hand_made"), "own_uvs": own, "own_normals": own_n}
 
 
 def decimate_metrics(state: AssetState) -> dict:
@@ -174,9 +177,14 @@ def decimate_metrics(state: AssetState) -> dict:
 
 
 def normals(state: AssetState) -> dict:
-    from ..surface.normals import NormalsOptions, corner_normals
+    """Split at the crease angle; a hand-made lo-poly whose file gives normals keeps them
+    (keep_low_poly_normals), split where the artist split them."""
+    from ..surface.normals import NormalsOptions, authored_corner_normals, corner_normals
 
-    return {"normals": corner_normals(state.lo, NormalsOptions(state.settings.crease_angle))}
+    options = NormalsOptions(state.settings.crease_angle)
+    if state.own_normals is not None:
+        return {"normals": authored_corner_normals(state.lo, state.own_normals, options)}
+    return {"normals": corner_normals(state.lo, options)}
 
 
 def uv(state: AssetState) -> dict:
@@ -311,6 +319,7 @@ def built_record(state: AssetState) -> dict:
         metrics={
             "decimation": {**dec.as_dict(), "cascade_triangles": simplified.cascade, "decimator": simplified.method},
             "hard_edges": int(state.normals.hard_edges.shape[0]),
+            "normals_source": "file" if state.own_normals is not None else "crease_angle",
             "uv_charts": state.layout.n_charts,
             "uv_utilization": state.layout.utilization,
         },

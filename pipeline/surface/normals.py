@@ -82,27 +82,11 @@ def corner_normals(mesh: Mesh, options: NormalsOptions = NormalsOptions()) -> Co
     each corner's own face normal; a zero-area face takes its group's normal, and
     +Y if it has none.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     faces = mesh.faces
     m = faces.shape[0]
     face_n, valid, angles = face_normals_and_angles(mesh.positions, faces)
     topo, smooth, f1, f2 = smooth_edge_mask(faces, face_n, options.crease_angle_deg)
-
-    # Join corners across smooth edges: corner id = face * 3 + slot.
-    e = np.nonzero(smooth)[0]
-    a, b = topo.edges[e, 0], topo.edges[e, 1]
-    rows, cols = [], []
-    for vert in (a, b):
-        slot1 = np.argmax(faces[f1[e]] == vert[:, None], axis=1)
-        slot2 = np.argmax(faces[f2[e]] == vert[:, None], axis=1)
-        rows.append(f1[e] * 3 + slot1)
-        cols.append(f2[e] * 3 + slot2)
-    rows = np.concatenate(rows) if rows else np.zeros(0, np.int64)
-    cols = np.concatenate(cols) if cols else np.zeros(0, np.int64)
-    graph = coo_matrix((np.ones(rows.shape[0]), (rows, cols)), shape=(3 * m, 3 * m))
-    _, group = connected_components(graph, directed=False)
+    group, region = _join_corners(faces, topo.edges, smooth, f1, f2)
 
     weighted = (face_n[:, None, :] * angles[:, :, None]).reshape(-1, 3)
     sums = np.zeros((group.max() + 1, 3))
@@ -118,6 +102,51 @@ def corner_normals(mesh: Mesh, options: NormalsOptions = NormalsOptions()) -> Co
     length[still_zero] = 1.0
     n /= length[:, None]
     hard = topo.edges[~smooth & (topo.valence >= 2)]  # boundaries are open, not hard
+    return CornerNormals(n.reshape(m, 3, 3), hard, group.reshape(m, 3), region)
+
+
+def authored_corner_normals(mesh: Mesh, given: np.ndarray, options: NormalsOptions = NormalsOptions()) -> CornerNormals:
+    """The corner normals a file gives (``given`` (m,3,3), a hand-made lo-poly's authored shading),
+    kept as they are: an interior edge is smooth where both its faces give both its ends the same
+    normal (cosine above constants.AUTHORED_NORMAL_COSINE) and hard where they differ, as the
+    artist split them. A corner without a usable normal (zero, not finite) takes corner_normals'
+    normal for it (crease angle from ``options``)."""
+    faces = mesh.faces
+    m = faces.shape[0]
+    n = np.asarray(given, dtype=np.float64).reshape(m * 3, 3).copy()
+    length = np.linalg.norm(n, axis=1)
+    usable = np.isfinite(length) & (length > 0.5)
+    if not usable.all():
+        n[~usable] = corner_normals(mesh, options).normals.reshape(-1, 3)[~usable]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    face_n, _, _ = face_normals_and_angles(mesh.positions, faces)
+    topo, smooth, f1, f2 = smooth_edge_mask(faces, face_n, 180.0)  # manifold, consistently wound
+    idx = np.nonzero(smooth)[0]
+    for end in (0, 1):
+        vert = topo.edges[idx, end]
+        c1 = f1[idx] * 3 + np.argmax(faces[f1[idx]] == vert[:, None], axis=1)
+        c2 = f2[idx] * 3 + np.argmax(faces[f2[idx]] == vert[:, None], axis=1)
+        smooth[idx] &= np.einsum("ij,ij->i", n[c1], n[c2]) > C.AUTHORED_NORMAL_COSINE
+    group, region = _join_corners(faces, topo.edges, smooth, f1, f2)
+    hard = topo.edges[~smooth & (topo.valence >= 2)]
+    return CornerNormals(n.reshape(m, 3, 3), hard, group.reshape(m, 3), region)
+
+
+def _join_corners(faces: np.ndarray, edges: np.ndarray, smooth: np.ndarray, f1: np.ndarray,
+                  f2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(smoothing group (3m,) of each corner, region (m,) of each face): corners joined across the
+    ``smooth`` edges (``edges`` (e,2) their vertices, f1/f2 their two faces; corner id = face * 3 +
+    slot), faces joined through them."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    m = faces.shape[0]
+    e = np.nonzero(smooth)[0]
+    rows = [f1[e] * 3 + np.argmax(faces[f1[e]] == edges[e, end][:, None], axis=1) for end in (0, 1)]
+    cols = [f2[e] * 3 + np.argmax(faces[f2[e]] == edges[e, end][:, None], axis=1) for end in (0, 1)]
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    graph = coo_matrix((np.ones(rows.shape[0]), (rows, cols)), shape=(3 * m, 3 * m))
+    _, group = connected_components(graph, directed=False)
     face_graph = coo_matrix((np.ones(e.shape[0]), (f1[e], f2[e])), shape=(m, m))
     _, region = connected_components(face_graph, directed=False)
-    return CornerNormals(n.reshape(m, 3, 3), hard, group.reshape(m, 3), region.astype(np.int64))
+    return group, region.astype(np.int64)
