@@ -146,6 +146,7 @@ USD_BASE_COLOR_TEXTURE = "BaseColorTexture"  # UsdUVTexture -> PreviewSurface.in
 USD_OCCLUSION_TEXTURE = "OcclusionTexture"  # UsdUVTexture .r -> PreviewSurface.inputs:occlusion
 USD_BENT_NORMAL_TEXTURE = "BentNormalTexture"  # authored, wired to nothing (UsdPreviewSurface has no input for it)
 USD_THICKNESS_TEXTURE = "ThicknessTexture"  # authored, wired to nothing (as BentNormalTexture)
+USD_CURVATURE_TEXTURE = "CurvatureTexture"  # authored, wired to nothing (as BentNormalTexture)
 USD_DOME_LIGHT = "Environment"
 # UV primvar name; the reader's varname is a string connected to this Material
 # input (inputs:varname is string-typed in the Sdr definition since USD 21.11).
@@ -234,6 +235,12 @@ BAKE_MIN_BASIS_DET = 1e-8
 # Ambient-occlusion rays start this fraction of the hi-poly's bbox diagonal off the hit point,
 # along its interpolated normal (bake.surface_maps), for the reason SHADOW_RAY_OFFSET_REL gives.
 AO_RAY_OFFSET_REL = 1e-5
+# Curvature map (bake.surface_maps.curvature_range): |H| at this percentile of the samples maps to
+# 0 / 1, so the few texels of a sharp crease or a noisy vertex saturate instead of flattening the
+# rest of the map to 0.5; a range below CURVATURE_MIN_RANGE_REL / bbox diagonal (a flat surface,
+# where every |H| is rounding noise) is raised to it, which keeps the division defined.
+CURVATURE_RANGE_PERCENTILE = 99.0
+CURVATURE_MIN_RANGE_REL = 1e-6
 
 # --- Scene and environment cube maps (pipeline/scene.py, pipeline/environment/cubemap.py) ---
 # Lights per scene: the validator's renderer draws at most 4 directional lights and

@@ -176,8 +176,10 @@ ASSET = _table(
     Setting("meters_per_unit", "float", 1.0, "USD metersPerUnit", 0.0, 1e6, lo_open=True),
     Setting("maps", "choices", ("normal_tangent", "normal_object"), "maps to bake (base_color: the hi-poly's "
             "vertex colours / texture, read when asked; ao: ambient occlusion; bent_normal: the mean unoccluded "
-            "direction of the ao rays, tangent space; thickness: the same rays into the surface)",
-            choices=("normal_tangent", "normal_object", "height", "base_color", "ao", "bent_normal", "thickness")),
+            "direction of the ao rays, tangent space; thickness: the same rays into the surface; curvature: the "
+            "hi-poly's signed mean curvature, convex bright, 0.5 flat)",
+            choices=("normal_tangent", "normal_object", "height", "base_color", "ao", "bent_normal", "thickness",
+                     "curvature")),
     Setting("effects", "choices", ("normal_map",), "effects the asset's scene and material need "
             "(normal_map needs the normal_tangent map, parallax the height map)",
             choices=("normal_map", "shadows", "parallax", "reflection")),

@@ -241,6 +241,7 @@ def check_baked(maps: BakedMaps):
     check_encoded_normal_map(maps.bent_normal, UNIT_TOL_F32)
     assert maps.ao.min() >= 0.0 and maps.ao.max() <= 1.0
     assert maps.thickness.min() >= 0.0 and maps.thickness.max() <= 1.0
+    assert maps.curvature.min() >= 0.0 and maps.curvature.max() <= 1.0 and math.isfinite(maps.stats["curvature_range"])
 
 
 @pytest.mark.parametrize("hc", CASES, ids=[c.name for c in CASES])
@@ -411,7 +412,7 @@ def test_power_of_two_scales_give_bit_identical_stage_outputs(e):
                                          ao_distance=0.1 * hi.bbox_diagonal()),
                              hi_positions=hi.positions, hi_faces=hi.faces)
         out.append((lo.positions / s, cn.normals, layout.corner_uvs, t, maps.normal_tangent, maps.normal_object, maps.height / s,
-                    maps.ao, maps.bent_normal, maps.thickness))
+                    maps.ao, maps.bent_normal, maps.thickness, maps.curvature))
     for a, b in zip(*out):
         assert np.array_equal(a, b)
 

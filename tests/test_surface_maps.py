@@ -197,8 +197,8 @@ def test_build_bakes_colour_and_ao_files_wired_in_usd(tmp_path, capsys):
     ball.export(src / "ball.ply")
     trimesh.creation.box().export(src / "plain.ply")
     (src / "assets.toml").write_text(
-        '[defaults]\ntarget_triangles = 200\nmap_resolution = 64\nmaps = ["normal_tangent", "base_color", "ao", "bent_normal", "thickness"]\n'
-        'ao_rays = 16\n')
+        '[defaults]\ntarget_triangles = 200\nmap_resolution = 64\nmaps = ["normal_tangent", "base_color", "ao", "bent_normal", "thickness", '
+        '"curvature"]\nao_rays = 16\n')
     out = tmp_path / "out"
     assert main(["build", str(src), "-o", str(out), "--jobs", "1", "--quiet"]) == 0
     capsys.readouterr()
@@ -229,6 +229,14 @@ def test_build_bakes_colour_and_ao_files_wired_in_usd(tmp_path, capsys):
     assert info["textures"]["occlusion"]["sourceColorSpace"] == "raw"
     assert info["textures"]["thickness"]["file"] == "./ball_thickness.png"
     assert manifest["ball"]["bake"]["thickness_reach"] > 0
+    # curvature: a texture whose scale / bias turn the 8-bit value into H (1 / object units)
+    curv = info["textures"]["curvature"]
+    span = manifest["ball"]["bake"]["curvature_range"]
+    assert curv["file"] == "./ball_curvature.png" and curv["sourceColorSpace"] == "raw"
+    assert curv["scale"][0] == pytest.approx(2 * span) and curv["bias"][0] == pytest.approx(-span)
+    assert manifest["ball"]["bake"]["curvature_range_relative"] > 0
+    curv_img = read_image(folder / "ball_curvature.png")
+    assert np.median(curv_img) > 0.5  # a convex ball: bright
     bent = info["textures"]["bent_normal"]
     assert bent["file"] == "./ball_bent_normal.png" and bent["sourceColorSpace"] == "raw"
     assert bent["scale"] == (2.0, 2.0, 2.0, 1.0) and bent["bias"] == (-1.0, -1.0, -1.0, 0.0)
@@ -241,7 +249,7 @@ def test_build_bakes_colour_and_ao_files_wired_in_usd(tmp_path, capsys):
     report = json.loads((tmp_path / "report" / "report.json").read_text())
     text = json.dumps(report)
     assert "missing_texture" in text  # the texture-file findings are there ...
-    for kind in ("base_color", "occlusion", "bent_normal", "thickness"):
+    for kind in ("base_color", "occlusion", "bent_normal", "thickness", "curvature"):
         assert f"{kind}: ./ball_" in text, kind  # ... each of the new textures read ("kind: file ok")
     assert "texture unusable = 1" not in text and "not loaded" not in text
     stage = Usd.Stage.Open(str(folder / "ball.usd"))
@@ -333,3 +341,109 @@ def test_the_new_maps_change_no_other_map(spp):
     for name in ("normal_tangent", "normal_object", "height", "coverage", "miss"):
         assert np.array_equal(getattr(runs[0], name), getattr(runs[1], name)), name
     assert runs[0].ao is None and runs[1].ao is not None and runs[1].thickness is not None
+
+
+# ------------------------------------------------------------ curvature
+def sphere_lo(radius: float):
+    """A coarse icosphere of ``radius`` as the lo-poly, xatlas-free: each face its own uv cell."""
+    import trimesh
+
+    from pipeline.surface.normals import NormalsOptions, corner_normals
+
+    ball = trimesh.creation.icosphere(subdivisions=2, radius=radius)
+    m = len(ball.faces)
+    side = int(math.ceil(math.sqrt(m)))
+    cell = np.array([[0.1, 0.1], [0.9, 0.1], [0.1, 0.9]])
+    uv = np.array([(cell + [i % side, i // side]) / side for i in range(m)])
+    pos = ball.vertices[ball.faces]
+    nrm = corner_normals(Mesh(ball.vertices, ball.faces), NormalsOptions(180.0)).normals
+    return LoPolySurface(pos, nrm, uv, mikktspace_tangents(pos, nrm, uv))
+
+
+def test_mean_curvature_of_a_sphere_is_one_over_r_and_convex_positive():
+    import trimesh
+
+    from pipeline.bake.surface_maps import vertex_mean_curvature
+
+    for r in (0.01, 1.0, 100.0):
+        ball = trimesh.creation.icosphere(subdivisions=4, radius=r)
+        h = vertex_mean_curvature(ball.vertices, ball.faces)
+        assert np.abs(h * r - 1.0).max() < 1e-4, (r, np.abs(h * r - 1.0).max())
+        inside_out = vertex_mean_curvature(ball.vertices, ball.faces[:, ::-1])  # normals inwards: concave
+        assert np.abs(inside_out * r + 1.0).max() < 1e-4
+
+
+def test_mean_curvature_of_a_torus_follows_the_closed_form_and_changes_sign():
+    """Torus with R = 1.5, r = 1: H = (R + 2 r cos t) / (2 r (R + r cos t)), from +0.7 on the outer
+    equator to -0.5 on the inner one (a saddle there: concave across, convex around)."""
+    import trimesh
+
+    from pipeline.bake.surface_maps import vertex_mean_curvature
+
+    big, small = 1.5, 1.0
+    torus = trimesh.creation.torus(major_radius=big, minor_radius=small, major_sections=128, minor_sections=64)
+    h = vertex_mean_curvature(torus.vertices, torus.faces)
+    cos_t = (np.hypot(torus.vertices[:, 0], torus.vertices[:, 1]) - big) / small
+    want = (big + 2 * small * cos_t) / (2 * small * (big + small * cos_t))
+    assert np.abs(h - want).max() < 0.01 and np.abs(h - want).mean() < 0.002
+    assert h[cos_t > 0.99].min() > 0.68 and h[cos_t < -0.99].max() < -0.45  # the sign follows the surface
+
+
+def test_mean_curvature_of_an_open_tube_is_one_over_2r_up_to_its_boundary():
+    """An open cylinder of radius 2 (no caps): H = 1 / (2 r) = 0.25 everywhere, the boundary rings
+    taking their interior neighbours' value."""
+    from pipeline.bake.surface_maps import vertex_mean_curvature
+
+    rings, sections, radius = 12, 96, 2.0
+    a = np.arange(sections) * 2 * np.pi / sections
+    pos = np.array([[radius * np.cos(t), y, -radius * np.sin(t)] for y in np.linspace(0, 3, rings) for t in a])
+    faces = []
+    for i in range(rings - 1):
+        for j in range(sections):
+            p, q = i * sections + j, i * sections + (j + 1) % sections
+            faces += [[p, q, q + sections], [p, q + sections, p + sections]]
+    faces = np.array(faces)
+    normal = np.cross(pos[faces[:, 1]] - pos[faces[:, 0]], pos[faces[:, 2]] - pos[faces[:, 0]])
+    outward = np.einsum("ij,ij->i", normal, pos[faces].mean(axis=1) * [1, 0, 1]) > 0
+    assert outward.all()
+    h = vertex_mean_curvature(pos, faces)
+    assert np.abs(h - 0.25).max() < 1e-3, np.abs(h - 0.25).max()
+
+
+def test_curvature_map_of_a_sphere_is_scale_invariant():
+    import trimesh
+
+    maps = []
+    for r in (1.0, 100.0):
+        ball = trimesh.creation.icosphere(subdivisions=5, radius=r)
+        hi = Mesh(np.asarray(ball.vertices), np.asarray(ball.faces))
+        baked = bake(hi, BakeOptions(resolution=64, maps=("curvature",), padding=1, cage_distance=0.05 * r),
+                     lo=sphere_lo(r))
+        inside = baked.coverage
+        assert baked.stats["curvature_range"] * r == pytest.approx(1.0, abs=1e-3)
+        # the bbox diagonal of a sphere is 2 sqrt(3) r: the range relative to it is 2 sqrt(3)
+        assert baked.stats["curvature_range_relative"] == pytest.approx(2 * math.sqrt(3), rel=1e-3)
+        assert (baked.curvature[inside] > 0.99).all()  # H = R everywhere: the top of the encoding
+        assert (baked.curvature >= 0.5).all()  # padding copies covered texels, beyond it flat (0.5)
+        maps.append(baked.curvature)
+    assert np.abs(maps[0] - maps[1]).max() < 1e-4
+
+
+def test_curvature_map_encodes_sign_and_flat_is_half():
+    """The torus baked onto itself: texels on the outer equator bright, on the inner equator dark;
+    a flat grid: 0.5 everywhere."""
+    import trimesh
+
+    from pipeline.bake.surface_maps import curvature_encode
+
+    flat = bake(grid(6), BakeOptions(resolution=16, maps=("curvature",), padding=1, cage_distance=0.1))
+    assert np.allclose(flat.curvature, 0.5)
+    torus = trimesh.creation.torus(major_radius=1.5, minor_radius=1.0, major_sections=96, minor_sections=48)
+    values = np.array([-1.0, -0.25, 0.0, 0.25, 0.7, 3.0])
+    assert np.allclose(curvature_encode(values, 0.7), [0.0, 0.5 - 0.25 / 1.4, 0.5, 0.5 + 0.25 / 1.4, 1.0, 1.0])
+    from pipeline.bake.surface_maps import curvature_values, vertex_mean_curvature
+
+    h = vertex_mean_curvature(torus.vertices, torus.faces)
+    tri = np.arange(len(torus.faces))
+    at_centroids = curvature_values(h, torus.faces, tri, np.full((len(tri), 3), 1 / 3))
+    assert np.allclose(at_centroids, h[torus.faces].mean(axis=1))

@@ -56,8 +56,9 @@ class SceneSpec:
 
 
 # the material's textures by kind (pipeline.export.usd.read_asset_usd's keys); SCALAR_KINDS are one channel
-TEXTURE_KINDS = ("normal", "object_normal", "height", "base_color", "occlusion", "bent_normal", "thickness")
-SCALAR_KINDS = ("height", "occlusion", "thickness")
+TEXTURE_KINDS = ("normal", "object_normal", "height", "base_color", "occlusion", "bent_normal", "thickness",
+                 "curvature")
+SCALAR_KINDS = ("height", "occlusion", "thickness", "curvature")
 
 
 @dataclass

@@ -1,5 +1,6 @@
 """Bake normal and height maps from the hi-poly mesh onto the lo-poly UV layout (and, from the
-same hits, the maps of bake.surface_maps: base colour, ambient occlusion, bent normals, thickness).
+same hits, the maps of bake.surface_maps: base colour, ambient occlusion, bent normals, thickness,
+curvature).
 
 The recipe of Cignoni et al. 1998 ("A general method for preserving attribute
 values on simplified meshes") and Cohen et al. 1998 ("Appearance-preserving
@@ -90,6 +91,8 @@ class BakedMaps:
     ao: np.ndarray | None = None  # (res,res) unoccluded fraction in [0, 1]
     bent_normal: np.ndarray | None = None  # (res,res,3) tangent space, encoded n*0.5+0.5 as normal_tangent
     thickness: np.ndarray | None = None  # (res,res) mean inward distance / stats["thickness_reach"], in [0, 1]
+    # (res,res) signed mean curvature encoded 0.5 + 0.5 * clip(H / stats["curvature_range"], -1, 1), 0.5 flat
+    curvature: np.ndarray | None = None
 
 
 def spatially_ordered_hi(positions: np.ndarray, faces: np.ndarray, threads: int = 1,
@@ -406,7 +409,9 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
     The maps read at the hits (bake.surface_maps): "base_color" needs ``appearance`` (a
     mesh.appearance.Appearance, corners in the scene's face order): without one it is not baked
     and stats["warnings"] says so; "ao", "bent_normal" and "thickness" need the scene's mesh
-    (hi_positions, hi_faces) and options.ao_distance.
+    (hi_positions, hi_faces) and options.ao_distance; "curvature" the scene's mesh (its range,
+    1 / object units, in stats["curvature_range"], times the hi-poly's bbox diagonal in
+    stats["curvature_range_relative"]).
 
     Threads: with ``options.threads`` (default: ``hi_scene.threads``) above 1 the
     dilation map (and, at one sample per texel, the background of the texels outside the
@@ -428,10 +433,13 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
     want_ao = "ao" in options.maps
     want_bent = "bent_normal" in options.maps
     want_thick = "thickness" in options.maps
+    want_curv = "curvature" in options.maps
     rays_wanted = want_ao or want_bent or want_thick
     if rays_wanted and (options.ao_distance is None or hi_positions is None or hi_faces is None):
         raise BakeError("the ao, bent_normal and thickness maps need BakeOptions.ao_distance (object units) and the "
                         "hi-poly's positions and faces")
+    if want_curv and (hi_positions is None or hi_faces is None):
+        raise BakeError("the curvature map needs the hi-poly's positions and faces")
     samples = rasterize_uv(lo.corner_uvs, res, options.samples_per_texel, conservative=True, threads=threads)
     k = samples.count
     if k == 0:
@@ -474,7 +482,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         if options.mode == "ray" and hasattr(hi_scene, "cast_cage") and one_each:
             # each ray chunk is shaded into the maps on its casting thread as it is cast
             height, missed = np.empty(k), np.empty(k, dtype=bool)
-            keep = (np.empty(k, np.int32), np.empty((k, 3))) if want_base or rays_wanted else None
+            keep = (np.empty(k, np.int32), np.empty((k, 3))) if want_base or rays_wanted or want_curv else None
             _cast_and_shade(hi_scene, pos_nrm, samples.triangle, samples.bary, samples.pixel,
                             _cage(options), height, missed, shade_args, keep)
             timings["queries"] = time.perf_counter() - t0
@@ -581,7 +589,16 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
                 maps["ao"] = image((1.0,), ao[None, :], unit=False)
             if want_bent:
                 maps["bent_normal"] = image((0.5, 0.5, 1.0), _tangent_space(bent, lo, samples, threads), unit=True)
-        if want_base or rays_wanted:
+        if want_curv:
+            from .surface_maps import curvature_encode, curvature_range, curvature_values, vertex_mean_curvature
+
+            curv = curvature_values(vertex_mean_curvature(hi_positions, hi_faces), hi_faces, tri, bary)
+            diagonal = float(np.linalg.norm(np.ptp(np.asarray(hi_positions, dtype=np.float64), axis=0)))
+            span = curvature_range(curv, diagonal)
+            maps["curvature"] = image((0.5,), curvature_encode(curv, span)[None, :], unit=False)  # beyond: flat
+            stats["curvature_range"] = span
+            stats["curvature_range_relative"] = span * diagonal
+        if want_base or rays_wanted or want_curv:
             timings["surface_maps"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         h_cov = height if one_each else np.bincount(flat, weights=height, minlength=res * res)[cov_idx] / counts[cov_idx]
@@ -607,7 +624,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             raise BakeError(f"{name} map has non-finite texels")
     return BakedMaps(maps.get("normal_tangent"), maps.get("normal_object"), maps.get("height"), coverage, miss, stats,
                      base_color=maps.get("base_color"), ao=maps.get("ao"), bent_normal=maps.get("bent_normal"),
-                     thickness=maps.get("thickness"))
+                     thickness=maps.get("thickness"), curvature=maps.get("curvature"))
 
 
 def _tangent_space(directions: np.ndarray, lo: LoPolySurface, samples, threads: int) -> np.ndarray:

@@ -51,6 +51,10 @@ def write_maps(folder: Path, name: str, baked, surface, s, threads: int | None =
     if baked.thickness is not None:  # the fraction of bake.thickness_reach (object units)
         textures["thickness_map"] = f"{name}_thickness.png"
         files.append((textures["thickness_map"], baked.thickness, 8))
+    if baked.curvature is not None:  # 0.5 + 0.5 H / bake.curvature_range, 0.5 flat
+        textures["curvature_map"] = f"{name}_curvature.png"
+        textures["curvature_range"] = float(metrics["curvature_range"])
+        files.append((textures["curvature_map"], baked.curvature, 8))
     if s.bake_mode == "ray":
         files.append((f"{name}_bake_miss.png", baked.miss.astype(np.float64), 8))
     with cf.ThreadPoolExecutor(max_workers=max(1, int(threads or os.cpu_count() or 1))) as pool:

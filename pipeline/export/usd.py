@@ -97,6 +97,10 @@ class MaterialSpec:
     bent_normal_map: str | None = None
     # Thickness (8-bit raw, fraction of the bake's reach), an unwired UsdUVTexture named ThicknessTexture.
     thickness_map: str | None = None
+    # Signed mean curvature (8-bit raw, 0.5 flat), an unwired UsdUVTexture named CurvatureTexture whose
+    # scale / bias (2 R, -R with R = curvature_range) give H in 1 / object units, convex positive.
+    curvature_map: str | None = None
+    curvature_range: float = 1.0
     # Latlong EXR lighting the asset (UsdLux.DomeLight), optional.
     environment_map: str | None = None
 
@@ -216,7 +220,7 @@ def _check_material(asset: str, material: MaterialSpec) -> None:
         raise _fail(asset, f"shininess must be >= 0, got {material.shininess!r}")
     for name in (material.normal_map, material.object_normal_map, material.height_map,
                  material.base_color_map, material.occlusion_map, material.bent_normal_map, material.thickness_map,
-                 material.environment_map):
+                 material.curvature_map, material.environment_map):
         if name is not None:
             _relative_asset_path(asset, name)
 
@@ -273,7 +277,7 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
     mat.CreateSurfaceOutput().ConnectToSource(surf_out)
 
     textures = [material.normal_map, material.height_map, material.object_normal_map, material.base_color_map,
-                material.occlusion_map, material.bent_normal_map, material.thickness_map]
+                material.occlusion_map, material.bent_normal_map, material.thickness_map, material.curvature_map]
     if any(t is not None for t in textures):
         st_input = mat.CreateInput(C.USD_ST_MATERIAL_INPUT, Sdf.ValueTypeNames.String)
         st_input.Set(C.USD_ST_PRIMVAR)
@@ -327,6 +331,10 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
             tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
         if material.thickness_map is not None:
             tex = texture(C.USD_THICKNESS_TEXTURE, material.thickness_map, (1, 1, 1, 1), (0, 0, 0, 0))
+            tex.CreateOutput("r", Sdf.ValueTypeNames.Float)
+        if material.curvature_map is not None:
+            r = float(material.curvature_range)
+            tex = texture(C.USD_CURVATURE_TEXTURE, material.curvature_map, (2 * r, 2 * r, 2 * r, 1), (-r, -r, -r, 0))
             tex.CreateOutput("r", Sdf.ValueTypeNames.Float)
 
     mat_prim = mat.GetPrim()
@@ -510,7 +518,7 @@ def read_asset_usd(path: Path) -> dict:
       the authored interpolation), extent (2, 3), subdivision_scheme, orientation, double_sided,
       material: {path, surface: {input: value}, connections: {input: "shader.output"}},
       textures: {"normal" | "height" | "object_normal" | "base_color" | "occlusion" | "bent_normal" |
-      "thickness":
+      "thickness" | "curvature":
       {file, resolved, scale, bias, ...}},
       height_scale, height_bias, reflectivity, shininess, normal_map_bits,
       environment: {file, resolved, format} or None.
@@ -592,7 +600,7 @@ def read_asset_usd(path: Path) -> dict:
                 if src is not None and src.GetShaderId() == "UsdUVTexture":
                     out["textures"][key] = _texture_info(src)
         for key, prim_name in (("object_normal", C.USD_OBJECT_NORMAL_TEXTURE), ("bent_normal", C.USD_BENT_NORMAL_TEXTURE),
-                                ("thickness", C.USD_THICKNESS_TEXTURE)):
+                                ("thickness", C.USD_THICKNESS_TEXTURE), ("curvature", C.USD_CURVATURE_TEXTURE)):
             obj = stage.GetPrimAtPath(material.GetPath().AppendChild(prim_name))
             if obj and obj.IsA(UsdShade.Shader):
                 out["textures"][key] = _texture_info(UsdShade.Shader(obj))
