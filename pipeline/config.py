@@ -67,6 +67,7 @@ class AssetSettings:
     cage_distance: float = ASSET["cage_distance"].default
     ao_rays: int = ASSET["ao_rays"].default
     ao_distance: float = ASSET["ao_distance"].default
+    ao_origin: str = ASSET["ao_origin"].default
     max_input_triangles: int = ASSET["max_input_triangles"].default
     unwrap_low_poly: bool = ASSET["unwrap_low_poly"].default
     gltf: bool = ASSET["gltf"].default

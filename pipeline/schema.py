@@ -194,6 +194,9 @@ ASSET = _table(
     Setting("ao_distance", "float", 0.1, "ambient-occlusion (and bent-normal, thickness) ray reach, fraction of the hi-poly "
             "bbox diagonal",
             0.0, 10.0, lo_open=True),
+    Setting("ao_origin", "choice", "hi", "where ambient-occlusion (and bent-normal) rays start: hi, the texel's "
+            "hi-poly hit; lo, the lo-poly texel point (its hi-poly relief above the lo-poly then occludes)",
+            choices=("hi", "lo"), spelling="or"),
     Setting("max_input_triangles", "int", C.MAX_INPUT_TRIANGLES, "larger inputs are refused before they are "
             "loaded", 1, 100_000_000),
     # true: Godot, three.js, Unity and web viewers take glTF, not USD, and the file costs little

@@ -41,15 +41,16 @@ def main() -> int:
     with HiPolyScene(hi.positions, hi.faces, processes=1) as scene:
         bake_maps(surface, scene, hi_n, BakeOptions(resolution=res, mode="closest", padding=2, maps=every_map))
         # the maps read at the hits: base colour (vertex colours x a mirrored / clamped texture at
-        # UVs far outside [0, 1]), ambient occlusion, bent normals and thickness
+        # UVs far outside [0, 1]), ambient occlusion, bent normals, thickness and curvature
         rng = np.random.default_rng(0)
         look = Appearance(hi.faces.copy(), rng.random((hi.n_vertices, 4)).astype(np.float32),
                           rng.uniform(-3, 3, (hi.n_vertices, 2)), np.zeros(hi.n_vertices, np.int32),
                           (SurfaceTexture(rng.integers(0, 256, (3, 5, 4)).astype(np.uint8), wrap_s=2, wrap_t=1),))
-        for spp in (1, 4):
+        for spp, origin in ((1, "hi"), (4, "hi"), (1, "lo")):  # lo: the AO rays from the lo-poly's texel points
             bake_maps(surface, scene, hi_n, BakeOptions(resolution=res, samples_per_texel=spp, cage_distance=0.03,
-                                                        padding=2, maps=("base_color", "ao", "bent_normal", "thickness"), ao_rays=8,
-                                                        ao_distance=0.5),
+                                                        padding=2, maps=("base_color", "ao", "bent_normal", "thickness",
+                                                                         "curvature"), ao_rays=8,
+                                                        ao_distance=0.5, ao_origin=origin),
                       hi_positions=hi.positions, hi_faces=hi.faces, appearance=look)
     print("ok")
     return 0

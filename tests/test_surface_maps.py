@@ -447,3 +447,51 @@ def test_curvature_map_encodes_sign_and_flat_is_half():
     tri = np.arange(len(torus.faces))
     at_centroids = curvature_values(h, torus.faces, tri, np.full((len(tri), 3), 1 / 3))
     assert np.allclose(at_centroids, h[torus.faces].mean(axis=1))
+
+
+# ------------------------------------------------------------ ao_origin
+def test_ao_from_the_lo_poly_equals_ao_from_the_hits_when_they_coincide():
+    """The flat lo-poly lies on the floor of ``floor_and_wall``: its texel points are the hits and
+    its normal their facet's, so both origins cast the same rays (up to the rounding of the two
+    interpolations)."""
+    hi, res = floor_and_wall(), 32
+    runs = {origin: bake(hi, BakeOptions(resolution=res, maps=("ao", "bent_normal"), padding=1, cage_distance=0.1,
+                                         ao_rays=64, ao_distance=REACH, ao_origin=origin))
+            for origin in ("hi", "lo")}
+    inside = runs["hi"].coverage
+    assert np.abs(runs["hi"].ao[inside] - runs["lo"].ao[inside]).max() <= 1 / 64  # one ray of 64 at most
+    assert np.abs(runs["hi"].ao[inside] - runs["lo"].ao[inside]).mean() < 1e-3
+    assert np.abs(runs["hi"].bent_normal[inside] - runs["lo"].bent_normal[inside]).mean() < 1e-3
+
+
+def test_ao_from_the_lo_poly_sees_the_relief_above_it():
+    """A sine relief over the flat lo-poly at its mean height: from the lo-poly's texel points,
+    the relief standing above the lo-poly blocks the rays (AO near 0), while from the hits on it
+    the same texels see the sky; where the relief dips below, the lo-poly's points stand above the
+    valley and see at least as much sky as the hits at its bottom."""
+    from tests.test_bake import grid_mesh
+
+    amp = 0.03
+
+    def relief(x, z):
+        return amp * np.sin(2 * np.pi * 2 * x) * np.sin(2 * np.pi * 2 * z)
+
+    hi, res = grid_mesh(96, relief), 48
+    runs = {origin: bake(hi, BakeOptions(resolution=res, maps=("ao", "height"), padding=1, cage_distance=0.1,
+                                         ao_rays=64, ao_distance=0.2, ao_origin=origin))
+            for origin in ("hi", "lo")}
+    inside = runs["hi"].coverage
+    height = runs["hi"].height
+    above = inside & (height > 0.3 * amp)  # the hi-poly stands above the lo-poly here
+    below = inside & (height < -0.3 * amp)
+    assert above.sum() > 100 and below.sum() > 100
+    assert runs["lo"].ao[above].max() < 0.05 and runs["hi"].ao[above].mean() > 0.8
+    assert runs["lo"].ao[below].mean() > runs["hi"].ao[below].mean() + 0.02
+    assert np.array_equal(runs["hi"].height, runs["lo"].height)  # the origin changes no other map
+
+
+def test_ao_origin_is_checked():
+    from pipeline.errors import BakeError
+
+    with pytest.raises(BakeError, match="ao_origin"):
+        bake(grid(2), BakeOptions(resolution=8, maps=("ao",), cage_distance=0.1, ao_distance=0.5, ao_origin="mid"))

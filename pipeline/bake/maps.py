@@ -60,6 +60,9 @@ class BakeOptions:
     # Object units: how far ambient-occlusion rays reach. Required for the "ao" map; no default:
     # the setting is a fraction of the hi-poly's bbox diagonal (bake_asset_maps converts it).
     ao_distance: float | None = None
+    # "hi": ambient-occlusion (and bent-normal) rays from each texel's hi-poly hit about its facet's
+    # normal; "lo": from the lo-poly texel point about its interpolated normal (thickness: always "hi")
+    ao_origin: str = ASSET["ao_origin"].default
 
 
 # Passes of the compiled kernels over the samples (interpolation, shading outside the ray
@@ -584,7 +587,16 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
                 maps["thickness"] = image((1.0,), thickness_values(*ray_args)[None, :], unit=False)
                 stats["thickness_reach"] = float(options.ao_distance)
         if want_ao or want_bent:
-            ao, bent = ao_values(*ray_args, bent=want_bent)
+            origins = None
+            if options.ao_origin == "lo":
+                origins = (np.empty((k, 3)), np.empty((k, 3)))
+                lo_tri_s = np.ascontiguousarray(samples.triangle)
+                lo_bary_s = np.ascontiguousarray(samples.bary, dtype=np.float64)
+                _run_split(lambda a, b: kernels.lo_points(pos_nrm, lo_tri_s, lo_bary_s, a, b, *origins,
+                                                          C.BAKE_MIN_VECTOR_LENGTH), k, threads)
+            elif options.ao_origin != "hi":
+                raise BakeError(f"unknown ao_origin '{options.ao_origin}'")
+            ao, bent = ao_values(*ray_args, bent=want_bent, origins=origins)
             if want_ao:
                 maps["ao"] = image((1.0,), ao[None, :], unit=False)
             if want_bent:
@@ -681,6 +693,7 @@ def bake_asset_maps(hi, surface, s, cores: int | None = None, hi_bake=None):
             maps=s.maps,
             ao_rays=s.ao_rays,
             ao_distance=s.ao_distance * hi_bake.bbox_diagonal,
+            ao_origin=s.ao_origin,
         )
         return bake_maps(surface, hi_bake.scene, hi_bake.normals, options, hi_positions=hi_bake.positions,
                          hi_faces=hi_bake.faces, appearance=hi_bake.appearance)

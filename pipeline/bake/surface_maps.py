@@ -11,7 +11,10 @@ per texel, dilates and stores like its other maps.
   normal, ``rays`` cosine-weighted directions about that normal (a Hammersley set, Cranley-Patterson
   rotated by the R2 point of the sample index: the same rays every run and thread count),
   through Embree occlusion queries up to ``reach``; the value is the fraction of rays that meet
-  nothing: the cosine-weighted unoccluded fraction, 1 on an open flat region. The bent normal is
+  nothing: the cosine-weighted unoccluded fraction, 1 on an open flat region. With ``ao_origin =
+  "lo"`` the same rays start instead from the lo-poly's texel point (moved ``offset`` along its
+  interpolated unit normal) about that normal: the occlusion the lo-poly's own surface sees of
+  the hi-poly, which also counts hi-poly relief standing above the lo-poly. The bent normal is
   the mean direction of the free rays (Landis 2002), from the same rays, stored in the lo-poly's
   tangent space as the normal map is.
 - Thickness: the same rays mirrored into the surface (from ``offset`` below the hit, about the
@@ -54,13 +57,20 @@ def base_color_values(appearance: Appearance, tri: np.ndarray, bary: np.ndarray,
 
 
 def ao_values(scene, positions: np.ndarray, faces: np.ndarray, tri: np.ndarray, bary: np.ndarray, rays: int,
-              reach: float, offset: float, bent: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+              reach: float, offset: float, bent: bool = False,
+              origins: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     """(unoccluded fraction (k,), bent directions (k, 3) or None) of the hits (tri, bary) on the
     hi-poly (positions, faces: the scene's, in object units) through ``scene`` (a HiPolyScene of
     that mesh): ``rays`` rays per hit reaching ``reach`` object units from ``offset`` above it.
     bent: also the sum of each hit's free rays' directions (unnormalised; of all its rays when
-    every one is blocked), whose direction is the bent normal."""
-    fill = _hemisphere_rays(scene, positions, faces, tri, bary, rays, reach, offset, 1.0)
+    every one is blocked), whose direction is the bent normal.
+    origins: (points (k, 3), unit normals (k, 3)) to cast from instead of the hits (the lo-poly's
+    texel points, ``ao_origin = "lo"``): the rays about those normals, from ``offset`` above the
+    points, the same directions per sample as from the hits."""
+    if origins is None:
+        fill = _hemisphere_rays(scene, positions, faces, tri, bary, rays, reach, offset, 1.0)
+    else:
+        fill = _hemisphere_rays_at(scene, *origins, rays, reach, offset)
     directions = np.empty((int(tri.shape[0]), 3)) if bent else None
     return scene.open_fractions(int(tri.shape[0]), int(rays), fill, directions), directions
 
@@ -187,6 +197,19 @@ def _hemisphere_rays(scene, positions, faces, tri, bary, rays: int, reach: float
     def fill(a, b, o32, d32, tfar):
         surface_kernels.ao_rays(pos, fac, tri, bary, a, b, n, float(offset), float(reach), float(side), scene.origin,
                                 float(scene.scale), C.BAKE_MIN_VECTOR_LENGTH, o32, d32, tfar)
+
+    return fill
+
+
+def _hemisphere_rays_at(scene, points, normals, rays: int, reach: float, offset: float):
+    """The ``fill`` of HiPolyScene's per-item ray queries: compute.surface_kernels.ao_rays_at."""
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    nrm = np.ascontiguousarray(normals, dtype=np.float64)
+    n = int(rays)
+
+    def fill(a, b, o32, d32, tfar):
+        surface_kernels.ao_rays_at(pts, nrm, a, b, n, float(offset), float(reach), scene.origin, float(scene.scale),
+                                   o32, d32, tfar)
 
     return fill
 

@@ -109,6 +109,31 @@ def hemisphere_directions(n_rays, r1, r2, out):
         out[j, 2] = math.sqrt(max(0.0, 1.0 - u1))
 
 
+@kernel(inline="always")
+def _hemisphere_of(s, a, px, py, pz, nx, ny, nz, n_rays, offset, reach, origin, scale, local, o32, d32, tfar):
+    """Rows (s - a) * n_rays + j of o32 / d32 / tfar: sample s's n_rays rays from (px, py, pz)
+    (object units) moved ``offset`` along the unit axis n, cosine-distributed about n
+    (``hemisphere_directions`` rotated by the R2 point of s), reaching ``reach``, in Embree space."""
+    # an orthonormal basis about n (Duff et al. 2017)
+    sign = 1.0 if nz >= 0.0 else -1.0
+    q = -1.0 / (sign + nz)
+    m = nx * ny * q
+    tx, ty, tz = 1.0 + sign * nx * nx * q, sign * m, -sign * nx
+    bx, by, bz = m, sign + ny * ny * q, -ny
+    ox = (px + offset * nx - origin[0]) * scale
+    oy = (py + offset * ny - origin[1]) * scale
+    oz = (pz + offset * nz - origin[2]) * scale
+    hemisphere_directions(n_rays, (s * R2_A1) % 1.0, (s * R2_A2) % 1.0, local)
+    for j in range(n_rays):
+        r = (s - a) * n_rays + j
+        lx, ly, lz = local[j, 0], local[j, 1], local[j, 2]
+        o32[r, 0], o32[r, 1], o32[r, 2] = ox, oy, oz
+        d32[r, 0] = lx * tx + ly * bx + lz * nx
+        d32[r, 1] = lx * ty + ly * by + lz * ny
+        d32[r, 2] = lx * tz + ly * bz + lz * nz
+        tfar[r] = reach * scale
+
+
 @kernel()
 def ao_rays(pos, faces, tri, bary, a, b, n_rays, offset, reach, side, origin, scale, min_length, o32, d32, tfar):
     """Embree-space rays of the samples [a, b) (their hits tri / bary on the hi-poly of
@@ -128,30 +153,24 @@ def ao_rays(pos, faces, tri, bary, a, b, n_rays, offset, reach, side, origin, sc
         fx, fy, fz = (pos[i2, 0] - pos[i0, 0]) * scale, (pos[i2, 1] - pos[i0, 1]) * scale, (pos[i2, 2] - pos[i0, 2]) * scale
         nx, ny, nz = _unit3(ey * fz - ez * fy, ez * fx - ex * fz, ex * fy - ey * fx, min_length)
         nx, ny, nz = side * nx, side * ny, side * nz
-        # an orthonormal basis about n (Duff et al. 2017)
-        sign = 1.0 if nz >= 0.0 else -1.0
-        q = -1.0 / (sign + nz)
-        m = nx * ny * q
-        tx, ty, tz = 1.0 + sign * nx * nx * q, sign * m, -sign * nx
-        bx, by, bz = m, sign + ny * ny * q, -ny
         px = py = pz = 0.0
         for c in range(3):
             w = bary[s, c]
             px += w * pos[faces[h, c], 0]
             py += w * pos[faces[h, c], 1]
             pz += w * pos[faces[h, c], 2]
-        ox = (px + offset * nx - origin[0]) * scale
-        oy = (py + offset * ny - origin[1]) * scale
-        oz = (pz + offset * nz - origin[2]) * scale
-        hemisphere_directions(n_rays, (s * R2_A1) % 1.0, (s * R2_A2) % 1.0, local)
-        for j in range(n_rays):
-            r = (s - a) * n_rays + j
-            lx, ly, lz = local[j, 0], local[j, 1], local[j, 2]
-            o32[r, 0], o32[r, 1], o32[r, 2] = ox, oy, oz
-            d32[r, 0] = lx * tx + ly * bx + lz * nx
-            d32[r, 1] = lx * ty + ly * by + lz * ny
-            d32[r, 2] = lx * tz + ly * bz + lz * nz
-            tfar[r] = reach * scale
+        _hemisphere_of(s, a, px, py, pz, nx, ny, nz, n_rays, offset, reach, origin, scale, local, o32, d32, tfar)
+
+
+@kernel()
+def ao_rays_at(points, normals, a, b, n_rays, offset, reach, origin, scale, o32, d32, tfar):
+    """``ao_rays`` from given points instead of hits: samples [a, b) at object-space points
+    (k, 3) about unit normals (k, 3) (the lo-poly's texel points and interpolated normals, for
+    ``ao_origin = "lo"``), the same rays per sample index."""
+    local = np.empty((n_rays, 3))
+    for s in range(a, b):
+        _hemisphere_of(s, a, points[s, 0], points[s, 1], points[s, 2], normals[s, 0], normals[s, 1], normals[s, 2],
+                       n_rays, offset, reach, origin, scale, local, o32, d32, tfar)
 
 
 @kernel()
