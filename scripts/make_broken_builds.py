@@ -31,6 +31,16 @@ Corruptions (name: what is done -> artifact the validator must name):
 - cubemap_face_rotated: +X face of the environment cube map rotated 90 degrees (only when the
   build has one) -> cubemap_face_orientation
 
+Base colour and occlusion (only assets that bake them):
+
+- base_color_linear: the base-colour map's texels decoded from sRGB and stored as they are, still
+  declared sRGB (an exporter writing linear floats into an 8-bit colour file) -> base_color_color_space
+- base_color_missing: the base-colour map file deleted -> missing_texture
+- maps_swapped: the base-colour and occlusion textures' files exchanged in the USD -> swapped_maps
+- occlusion_unwired: the PreviewSurface's occlusion input disconnected (settings still ask for ao)
+  -> map_not_wired
+- occlusion_inverted: the occlusion map's texels v -> 1 - v (occluded where open) -> occlusion_mismatch
+
 USD-level corruptions (the stage an engine composes; arrays untouched):
 
 - holes_hidden: ~10 % of the faces (a connected patch) listed in the mesh's holeIndices -> hidden_faces
@@ -374,12 +384,17 @@ def uv_flipped_v(d, name, usd, entry, rng):
     return "uvs flipped in v (top-left origin convention)"
 
 
-def texture_missing(d, name, usd, entry, rng):
-    p = texture_file(d, usd, "normal")
+def _texture_deleted(d, usd, kind: str):
+    """Delete the material's ``kind`` texture file; its description, or None without one."""
+    p = texture_file(d, usd, kind)
     if p is None:
         return None
     p.unlink()
     return f"{p.name} deleted"
+
+
+def texture_missing(d, name, usd, entry, rng):
+    return _texture_deleted(d, usd, "normal")
 
 
 def normal_srgb(d, name, usd, entry, rng):
@@ -391,6 +406,55 @@ def normal_srgb(d, name, usd, entry, rng):
     img = np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
     write_image(p, img, bits=16)
     return f"{p.name}: texels sRGB-encoded (as if saved as colour)"
+
+
+def base_color_linear(d, name, usd, entry, rng):
+    from pipeline.mesh.appearance import srgb_to_linear
+
+    p = texture_file(d, usd, "base_color")
+    if p is None:
+        return None
+    img = read_image(p)
+    img[..., :3] = srgb_to_linear(np.clip(img[..., :3], 0.0, 1.0))
+    write_image(p, img, bits=8, colorspace="srgb")
+    return f"{p.name}: linear values stored in the sRGB-declared 8-bit file"
+
+
+def base_color_missing(d, name, usd, entry, rng):
+    return _texture_deleted(d, usd, "base_color")
+
+
+def maps_swapped(d, name, usd, entry, rng):
+    if "base_color" not in usd["textures"] or "occlusion" not in usd["textures"]:
+        return None
+    e = UsdEdit(d / f"{name}.usd")
+    base, occ = e.shader("BaseColorTexture"), e.shader("OcclusionTexture")
+    a, b = base.GetInput("file").Get(), occ.GetInput("file").Get()
+    base.GetInput("file").Set(b)
+    occ.GetInput("file").Set(a)
+    e.save()
+    return f"BaseColorTexture reads {b.path}, OcclusionTexture reads {a.path}"
+
+
+def occlusion_unwired(d, name, usd, entry, rng):
+    if "occlusion" not in usd["textures"]:
+        return None
+    from pxr import UsdShade
+
+    e = UsdEdit(d / f"{name}.usd")
+    surf = UsdShade.Shader(e.shader("PreviewSurface"))
+    surf.GetInput("occlusion").DisconnectSource()
+    e.save()
+    return "PreviewSurface.inputs:occlusion disconnected"
+
+
+def occlusion_inverted(d, name, usd, entry, rng):
+    p = texture_file(d, usd, "occlusion")
+    if p is None:
+        return None
+    img = read_image(p)
+    write_image(p, 1.0 - img, bits=8)
+    return f"{p.name}: texels inverted (1 - ao)"
 
 
 def cubemap_face_rotated(d, name, usd, entry, rng):
@@ -494,6 +558,11 @@ CORRUPTIONS = {
     "texture_missing": (texture_missing, ["missing_texture"]),
     "normal_srgb": (normal_srgb, ["normal_map_encoding"]),
     "cubemap_face_rotated": (cubemap_face_rotated, ["cubemap_face_orientation"]),
+    "base_color_linear": (base_color_linear, ["base_color_color_space"]),
+    "base_color_missing": (base_color_missing, ["missing_texture"]),
+    "maps_swapped": (maps_swapped, ["swapped_maps"]),
+    "occlusion_unwired": (occlusion_unwired, ["map_not_wired"]),
+    "occlusion_inverted": (occlusion_inverted, ["occlusion_mismatch"]),
     "holes_hidden": (holes_hidden, ["hidden_faces"]),
     "mesh_scaled": (mesh_scaled, ["bounds_mismatch"]),
     "extent_stale": (extent_stale, ["stale_extent"]),

@@ -219,6 +219,31 @@ class AssetContext:
         return self._reference_error
 
     @cached_property
+    def hi_appearance(self):
+        """The hi-poly's vertex colours / UVs / base-colour textures as the build reads them
+        (pipeline.mesh.appearance.Appearance, one row of corners per reference face), or None: no
+        reference, no appearance in the file, or a load whose faces are not the reference's (a note
+        says so). Read only when a detector asks (the base-colour map's)."""
+        ref = self.reference
+        if ref is None:
+            return None
+        from pipeline.mesh.load import load_mesh
+
+        with self.timed("reference"):
+            try:
+                mesh, _ = load_mesh(self.inputs.hi_path, self.settings.get("up_axis", ASSET["up_axis"].default),
+                                    appearance=True)
+            except Exception as exc:  # judged as no appearance, and said
+                self.notes.append(f"cannot read the hi-poly's colours: {exc}")
+                return None
+        if mesh.appearance is None:
+            return None
+        if mesh.faces.shape != ref.faces.shape or not np.array_equal(mesh.faces, ref.faces):
+            self.notes.append("the hi-poly read with its colours has other faces than the reference: colours not judged")
+            return None
+        return mesh.appearance
+
+    @cached_property
     def hi_scene(self):
         from pipeline.compute.queries import HiPolyScene
 
@@ -421,8 +446,9 @@ class TexelProbe:
 
     tri, bary: the lo-poly triangle and barycentrics of each texel centre; rows, cols: the texel;
     p, n_interp (unnormalised), n (unit), t_interp, sign: the lo-poly surface and frame there;
-    chart: chart id. Hi-poly truth (``truth``): the point the baker's ray / closest point finds,
-    its interpolated crease-split normal and the signed height along n.
+    chart: chart id. Hi-poly truth (``truth``): the point the baker's ray / closest point finds
+    (reference triangle ``tri``, -1 where none, and ``bary``), its interpolated crease-split normal
+    and the signed height along n.
     """
 
     tri: np.ndarray
@@ -520,7 +546,7 @@ class TexelProbe:
             ok = tri >= 0
             n_hi = np.zeros_like(self.p)
             n_hi[ok] = G.unit(G.interpolate(ref.corner_normals, tri[ok], bary[ok]))[0]
-            self._truth = {"tri": tri, "ok": ok, "normal": n_hi, "height": height, "missed": missed,
+            self._truth = {"tri": tri, "bary": bary, "ok": ok, "normal": n_hi, "height": height, "missed": missed,
                            "cage": cage}
         return self._truth
 

@@ -34,6 +34,7 @@ from pipeline.schema import Setting, unknown_key
 
 from .detectors import detector_names
 from .detectors.base import table_key
+from .detectors.colour import BaseColorTexelsThresholds, OcclusionTexelsThresholds
 from .detectors.cubemap import CubemapThresholds
 from .detectors.files import UsdContractThresholds
 from .detectors.geometry import (CreaseSplitsThresholds, FaceWindingThresholds, PlacementThresholds,
@@ -120,6 +121,8 @@ class ValidateConfig:
     bump_vs_normal_map: BumpVsNormalMapThresholds = BumpVsNormalMapThresholds()
     padding: PaddingThresholds = PaddingThresholds()
     uv_seams: UVSeamsThresholds = UVSeamsThresholds()
+    base_color_texels: BaseColorTexelsThresholds = BaseColorTexelsThresholds()
+    occlusion_texels: OcclusionTexelsThresholds = OcclusionTexelsThresholds()
     cubemap: CubemapThresholds = CubemapThresholds()
     tangent_frames: TangentFramesThresholds = TangentFramesThresholds()
     crease_splits: CreaseSplitsThresholds = CreaseSplitsThresholds()

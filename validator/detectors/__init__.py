@@ -12,6 +12,9 @@ still moves some figure:
 - texels:     NormalMapTexels (tangent map vs object map vs hi-poly at texel centres), HeightMap,
               BumpVsNormalMap (bump normals from the height map vs the normal map), Padding,
               UVSeams
+- colour:     DeclaredMaps (the base-colour / occlusion maps asked for are wired), BaseColorTexels
+              (the base-colour map vs the hi-poly's colours: mismatch, colour space, swapped maps),
+              OcclusionTexels (the occlusion map vs occlusion traced again: mismatch, swapped maps)
 - cubemap:    Cubemap (face edges, orientation, sky gradient, mip levels)
 - gltf:       GltfExport (the .glb beside the USD: present, readable, the USD's corners and bounds,
               tangent signs, normal texture)
@@ -27,6 +30,7 @@ DETECTORS lists them in the order they run and the report shows them.
 from __future__ import annotations
 
 from .base import Detector
+from .colour import BaseColorTexels, DeclaredMaps, OcclusionTexels
 from .cubemap import Cubemap, cube_orientation_gain, cube_seam_ratios, cube_sky_error
 from .files import NonFiniteData, TextureFiles, UsdContract
 from .gltf import GltfExport
@@ -37,7 +41,8 @@ from .texels import BumpVsNormalMap, HeightMap, NormalMapTexels, Padding, UVSeam
 
 DETECTORS: tuple[type[Detector], ...] = (
     TextureFiles, NonFiniteData, UsdContract, StageContract, GltfExport,
-    NormalMapTexels, HeightMap, BumpVsNormalMap, Padding, UVSeams, Cubemap,
+    NormalMapTexels, HeightMap, BumpVsNormalMap, Padding, UVSeams, DeclaredMaps, BaseColorTexels, OcclusionTexels,
+    Cubemap,
     TangentFrames, CreaseSplits, Topology, FaceWinding, Placement,
     ImageMetrics, Silhouette, ShadingNormals, Shadows, Parallax, Displacement,
 )

@@ -1,0 +1,180 @@
+"""The colour and occlusion detectors (validator/detectors/colour.py) on a clean and a bad case each,
+and the base-colour / occlusion corruptions of scripts/make_broken_builds.py caught by a whole
+validation with the right artifact.
+
+The clean case is one painted asset built here once per module: a slab with a tower on it (the
+tower occludes the slab around its foot), vertex colours of a smooth mid-tone field (sRGB and
+linear differ there), baking the base colour and ambient occlusion.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.test_detectors import context, run
+from tests.test_validate import load_broken_module
+from validator import detectors as D
+
+COLOUR_CASES = ("base_color_linear", "base_color_missing", "maps_swapped", "occlusion_unwired", "occlusion_inverted")
+
+PAINT_TOML = """
+[defaults]
+map_resolution = 256
+uv_padding = 4
+maps = ["normal_tangent", "normal_object", "base_color", "ao"]
+effects = ["normal_map"]
+ao_rays = 64
+ao_distance = 0.15
+
+[assets.paint]
+target_triangles = 400
+"""
+
+
+def colour_field(p: np.ndarray) -> np.ndarray:
+    """Linear RGB, mid-tones (0.1-0.8) varying smoothly over the asset."""
+    return np.stack([0.45 + 0.3 * np.sin(2.5 * p[:, 0]), 0.4 + 0.3 * np.cos(2.0 * p[:, 2]),
+                     0.3 + 0.2 * np.sin(3.0 * p[:, 1] + p[:, 0])], 1)
+
+
+def paint_mesh():
+    """A 2 x 0.3 x 2 slab with a 0.6-wide tower standing 1.2 above it, one closed vertex-coloured surface."""
+    import trimesh
+
+    from pipeline.mesh.appearance import linear_to_srgb
+
+    slab = trimesh.creation.box(extents=(2.0, 0.3, 2.0))
+    tower = trimesh.creation.box(extents=(0.6, 1.3, 0.6))
+    tower.apply_translation((0.2, 0.7, -0.1))  # its foot inside the slab: one closed surface
+    both = trimesh.boolean.union([slab, tower], engine="manifold").subdivide_to_size(0.06)
+    codes = np.round(linear_to_srgb(colour_field(np.asarray(both.vertices))) * 255).astype(np.uint8)
+    both.visual.vertex_colors = np.concatenate([codes, np.full((len(codes), 1), 255, np.uint8)], 1)
+    return both
+
+
+@pytest.fixture(scope="module")
+def paint_build(tmp_path_factory) -> Path:
+    from pipeline.config import discover_jobs, load_config
+    from pipeline.run.batch import BatchOptions, run_batch
+
+    root = tmp_path_factory.mktemp("paint")
+    src = root / "in"
+    src.mkdir()
+    paint_mesh().export(src / "paint.ply")
+    (src / "assets.toml").write_text(PAINT_TOML)
+    out = root / "out"
+    manifest = run_batch(discover_jobs(src, load_config(src / "assets.toml")), out, BatchOptions(jobs=1))
+    entry = manifest["assets"]["paint"]
+    assert entry["status"] == "ok", (entry.get("error"), entry.get("warnings"))
+    return out
+
+
+@pytest.fixture(scope="module")
+def paint_broken(paint_build, tmp_path_factory) -> tuple[Path, dict]:
+    dest = tmp_path_factory.mktemp("paint-broken")
+    index = load_broken_module().make_broken_builds(paint_build, dest, corruptions=list(COLOUR_CASES))
+    assert set(index) == set(COLOUR_CASES), sorted(index)
+    return dest, index
+
+
+def failed_of(detector, ctx) -> tuple[set, list]:
+    return run(detector, ctx)
+
+
+def test_clean_painted_asset_fails_no_colour_detector(paint_build, renderer):
+    for det in (D.DeclaredMaps(), D.BaseColorTexels(), D.OcclusionTexels()):
+        failed, findings = run(det, context(paint_build, "paint", renderer))
+        assert not failed, [(f.artifact, f.measure, f.value, f.threshold) for f in findings if f.failed]
+    # the figures behind the verdicts: a close colour fit, the other colour space far off
+    _, findings = run(D.BaseColorTexels(), context(paint_build, "paint", renderer))
+    mismatch = next(f for f in findings if f.artifact == "base_color_mismatch")
+    assert mismatch.value < 0.01 and mismatch.details["error_other_space"] > 0.05, mismatch
+    _, findings = run(D.OcclusionTexels(), context(paint_build, "paint", renderer))
+    err = next(f for f in findings if f.measure.startswith("mean |map"))
+    assert err.details["error"] < 0.06 and err.value < 0.0, err  # within the ray noise
+    traced_somewhere = next(f for f in findings if f.measure.startswith("|mean map"))
+    assert "traced 0.9" in traced_somewhere.message or "traced 0.8" in traced_somewhere.message
+
+
+def test_base_color_in_the_wrong_colour_space(paint_broken, renderer):
+    dest, _ = paint_broken
+    failed, _ = run(D.BaseColorTexels(), context(dest / "base_color_linear", "paint", renderer))
+    assert "base_color_color_space" in failed and "swapped_maps" not in failed
+
+
+def test_base_color_declared_raw_over_srgb_codes(paint_build, renderer):
+    """The reverse mistake: the sRGB file declared raw (its codes read as linear values)."""
+    def raw(inputs):
+        inputs.usd["textures"]["base_color"]["sourceColorSpace"] = "raw"
+
+    failed, _ = run(D.BaseColorTexels(), context(paint_build, "paint", renderer, mutate=raw))
+    assert "base_color_color_space" in failed
+
+
+def test_swapped_maps_named_by_both_detectors(paint_broken, renderer):
+    dest, _ = paint_broken
+    for det in (D.BaseColorTexels(), D.OcclusionTexels()):
+        ctx = context(dest / "maps_swapped", "paint", renderer)
+        if det.applies(ctx) is not None:  # the base colour is now one channel: still read
+            pytest.fail(det.applies(ctx))
+        failed, _ = run(det, ctx)
+        assert "swapped_maps" in failed, det.name
+
+
+def test_occlusion_wired_nowhere(paint_broken, renderer):
+    dest, _ = paint_broken
+    failed, _ = run(D.DeclaredMaps(), context(dest / "occlusion_unwired", "paint", renderer))
+    assert failed == {"map_not_wired"}
+
+
+def test_occlusion_inverted(paint_broken, renderer):
+    dest, _ = paint_broken
+    failed, _ = run(D.OcclusionTexels(), context(dest / "occlusion_inverted", "paint", renderer))
+    assert "occlusion_mismatch" in failed and "swapped_maps" not in failed
+
+
+def test_detectors_skip_what_has_no_colour(paint_build, renderer, tmp_path):
+    """A build without these maps: the three detectors say why they do not apply."""
+    out = tmp_path / "plain"
+    shutil.copytree(paint_build, out)
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["assets"]["paint"]["settings"]["maps"] = ["normal_tangent", "normal_object"]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+
+    def drop(inputs):
+        for kind in ("base_color", "occlusion"):
+            inputs.usd["textures"].pop(kind)
+            inputs.textures.pop(kind)
+
+    ctx = context(out, "paint", renderer, mutate=drop)
+    for det in (D.DeclaredMaps(), D.BaseColorTexels(), D.OcclusionTexels()):
+        assert det.applies(ctx) is not None
+    ctx.close()
+
+
+def test_clean_painted_asset_passes_validation(paint_build, renderer):
+    from validator.validate import validate_build
+
+    report = validate_build(paint_build, renderer=renderer)
+    assert report.passed, [f.line() for f in report.failures()]
+    a = report.assets["paint"]
+    ran = {f.detector for f in a.findings}
+    assert {"declared_maps", "base_color_texels", "occlusion_texels"} <= ran
+
+
+@pytest.mark.parametrize("corruption", COLOUR_CASES)
+def test_colour_corruption_is_caught_with_the_right_artifact(paint_broken, renderer, corruption):
+    from validator.validate import validate_build
+
+    dest, index = paint_broken
+    report = validate_build(dest / corruption, renderer=renderer)
+    a = report.assets["paint"]
+    got = {f.artifact for f in a.failed_findings}
+    assert a.verdict == "fail"
+    for artifact in index[corruption]["expected"]:
+        assert artifact in got, f"{corruption}: expected {artifact}, got {sorted(got)}"
+    assert "detector_error" not in got
