@@ -20,6 +20,9 @@ alike). The CSV says how many runs.
   2048² bake of the same lo-poly (self-convergence), and the cage sweep: % of texels without a
   clean ray hit (misses falling back to the closest point, plus hits far beyond the nearest
   surface — another limb, the failure of a too-long cage on a concave shape).
+- ``ao``: ambient-occlusion rays per texel -> bake_maps() time (the ao map alone) and the mean
+  absolute AO error against an AO_REFERENCE_RAYS-ray bake of the same texels, on the armadillo's
+  lo-poly (its own concave hi-poly occludes it) at AO_RES².
 - ``parallax``: mode (offset / steep / POM) x layer count -> render time and FLIP against real
   geometry: an analytic height field displaced into a 384² grid, and the brick_wall hi-poly
   mesh against its lo-poly + baked normal and height maps.
@@ -59,7 +62,7 @@ from lopoly.bench import ASSETS_IN, RESULTS
 SLOW_S = 5.0  # a setting whose first run takes longer than this is measured once
 RENDER_SIZE = 512  # validator views are 512² (validator/thresholds.py)
 RENDER_ROUNDS = 7  # interleaved timing rounds per render setting (renders take 10-400 ms)
-SECTIONS = ("decimation", "bake", "armadillo", "parallax", "shadows", "cubemap", "presets")
+SECTIONS = ("decimation", "bake", "armadillo", "ao", "parallax", "shadows", "cubemap", "presets")
 
 
 # =============================================================================== plans
@@ -79,6 +82,7 @@ class Plan:
     bake_cage: tuple = (0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
     arm_res: tuple = (256, 512, 1024)
     arm_cage: tuple = (0.002, 0.005, 0.01, 0.02, 0.05, 0.1)
+    ao_rays: tuple = (4, 8, 16, 32, 64, 128, 256, 1024)
     par_subjects: tuple = ("heightfield", "brick_wall")
     par_steep: tuple = (4, 8, 16, 32, 64, 128)
     par_pom: tuple = (4, 8, 16, 32, 64, 128, 256)
@@ -92,7 +96,7 @@ FULL = Plan("full")
 QUICK = Plan(
     "quick",
     dec_armadillo=(1000, 3000, 10000), dec_brick=(), dec_max_error=(), dec_repeats=1,
-    bake_res=(64, 256, 1024), bake_spp_res=(64,), bake_cage=(0.002, 0.01, 0.02, 0.1),
+    bake_res=(64, 256, 1024), bake_spp_res=(64,), bake_cage=(0.002, 0.01, 0.02, 0.1), ao_rays=(4, 16, 64, 256),
     par_subjects=("heightfield",), par_steep=(8, 32), par_pom=(8, 32, 128),
     shadow_res=(512, 2048, 8192), cube_res=(16, 64, 128),
     sections=tuple(s for s in SECTIONS if s not in ("armadillo", "presets")),
@@ -576,6 +580,40 @@ def bench_armadillo(rec: Recorder, plan: Plan, cache: Cache) -> None:
                     far_hit_pct=100 * far.mean(), miss_pct=100 * missed.mean())
 
 
+# =============================================================================== 3b. ambient occlusion
+AO_RES = 128  # texels per side of the AO sweep (its 4096-ray reference costs ~40M rays at this size)
+AO_REFERENCE_RAYS = 4096  # the reference's rays per texel (the ao_rays setting's upper limit)
+
+
+def bench_ao(rec: Recorder, plan: Plan, cache: Cache) -> None:
+    """AO rays per texel on the armadillo: time of an ao-only bake and its error against a
+    AO_REFERENCE_RAYS-ray bake of the same lo-poly, texel by texel (self-convergence: both read
+    the same hits, so only the ray count differs)."""
+    from pipeline.bake.maps import BakeOptions, bake_maps, prepare_hi_poly
+
+    print(f"== ao: rays per texel on armadillo, error against a {AO_REFERENCE_RAYS}-ray bake ({AO_RES}²)", flush=True)
+    job = cache.jobs()["armadillo"]
+    s = job.settings
+    hi = cache.hi("armadillo")
+    surface = lo_surface(cache.lo("armadillo", ARMADILLO_BUDGET), s.crease_angle, AO_RES, s.uv_padding)
+
+    with prepare_hi_poly(hi.positions, hi.faces, s.crease_angle) as h:
+        def bake(rays: int, repeats: int):
+            opts = BakeOptions(AO_RES, 1, s.bake_mode, s.cage_distance * h.bbox_diagonal, s.uv_padding, ("ao",),
+                               ao_rays=rays, ao_distance=s.ao_distance * h.bbox_diagonal)
+            return timed(lambda: bake_maps(surface, h.scene, h.normals, opts, hi_positions=h.positions,
+                                           hi_faces=h.faces), repeats)
+
+        t_ref, _, ref = bake(AO_REFERENCE_RAYS, 1)
+        rec.note(f"ao: the {AO_REFERENCE_RAYS}-ray reference bake ({AO_RES}², armadillo) took {t_ref:.2f} s")
+        inside = ref.coverage
+        for rays in plan.ao_rays:
+            t, k, out = bake(rays, 3)
+            diff = np.abs(out.ao[inside] - ref.ao[inside])
+            rec.add("ao_rays", "armadillo", f"{AO_RES}²", rays, t, k, "ao_mean_abs", float(diff.mean()),
+                    ao_p99_abs=float(np.percentile(diff, 99)), ao_mean=float(out.ao[inside].mean()))
+
+
 # =============================================================================== 4. parallax
 HF_SCALE, HF_BIAS = 0.15, -0.05  # tests/test_render.py: heights in [-0.05, 0.10] on a 2 x 2 plane
 HF_MAP_RES = 512
@@ -931,6 +969,7 @@ PLOTS = {  # knob -> (file stem, title, y label, log y)
     "map_resolution": ("map_resolution", "Map resolution x bake mode", "angular normal error, mean (deg)", True),
     "samples_per_texel": ("samples_per_texel", "Samples per texel", "error vs texel-average normal, mean (deg)", True),
     "cage_distance": ("cage_distance", "Cage distance (fraction of bbox diagonal)", "see panel", True),
+    "ao_rays": ("ao_rays", "Ambient-occlusion rays per texel", "mean |AO - 4096-ray AO|", True),
     "parallax_layers": ("parallax_layers", "Parallax mode x layers (512² render)", "FLIP vs real geometry (mean)", True),
     "shadow_resolution": ("shadow_resolution", "Shadow-map resolution x PCF (512² render)", "FLIP vs Embree shadow rays, shadow-edge band", True),
     "cubemap_resolution": ("cubemap_resolution", "Cube-map resolution (vase)", "relative RMS error", True),
@@ -946,6 +985,7 @@ METRIC_LABELS = {
     "texel_mean_deg": "error vs texel-average normal, mean (deg)",
     "normal_p99_deg": "normal error vs analytic, p99 (deg)",
     "not_clean_hit_pct": "texels without a clean ray hit (%)",
+    "ao_mean_abs": "AO error vs a 4096-ray bake, mean",
     "flip_vs_geometry": "FLIP vs real geometry (mean)",
     "flip_edge_band": "FLIP vs Embree shadow rays, edge band (mean)",
     "glossy_rel_rms": "lookup error vs traced radiance (relative RMS)",
@@ -1111,6 +1151,10 @@ DESCRIPTIONS = {
                      "to the closest point). Armadillo: % of texels without a clean ray hit = misses (closest-point "
                      "fallback) + far hits, whose ray hit lies more than 3x (+0.2 % of the diagonal) farther than "
                      "the nearest hi-poly surface — a wrong surface (another limb).",
+    "ao_rays": "`bake_maps` with the ao map alone (the settings' ray mode, cage and ao_distance; the hi-poly's scene "
+               "built once, outside the timing) on the armadillo lo-poly at 128², against a 4096-ray bake of the "
+               "same texels: mean (★) and p99 absolute difference of the unoccluded fraction over the covered "
+               "texels. Both read the same hits, so the difference is the rays' noise alone.",
     "parallax_layers": "512² `Renderer.render` of the lo-poly with the height map (offset: one lookup; steep / POM: "
                        "the layer count), median of 7 interleaved rounds after a warm-up. FLIP (LDR, sRGB, 67 ppd) over pixels covered by "
                        "both images (eroded 2 px) against real geometry: the height field displaced into a 384² grid "
@@ -1214,7 +1258,8 @@ def write_md(rows: list[Row], notes: list[str], plots: list[Path], path: Path, h
              "Every figure below was measured in that one run. ★ = the error metric plotted and used for the Pareto "
              "front; **P** marks the Pareto-optimal settings of a subject (no other setting is both faster and more "
              "accurate). Times are medians of `n` runs.", ""]
-    for knob in ["target_triangles", "max_error", "map_resolution", "samples_per_texel", "cage_distance", "parallax_layers",
+    for knob in ["target_triangles", "max_error", "map_resolution", "samples_per_texel", "cage_distance", "ao_rays",
+                 "parallax_layers",
                  "shadow_resolution", "cubemap_resolution", "preset"]:
         sel = [r for r in rows if r.knob == knob]
         if not sel:
@@ -1241,14 +1286,15 @@ def readme_section(rows: list[Row], prefix: str) -> list[str]:
     out = ["## README section (ready to paste)", "", "````markdown", "### Accuracy and its cost", "",
            "`lopoly bench accuracy` (about 8 minutes on 2 cores; `--quick`: about 1) sweeps every knob that trades "
            "accuracy for time — decimation budget, map resolution, bake mode, samples per texel, cage distance, "
-           "parallax mode and layers, shadow-map resolution and PCF, cube-map resolution — on demo assets and on "
+           "ambient-occlusion rays, parallax mode and layers, shadow-map resolution and PCF, cube-map resolution — on demo assets and on "
            "analytic meshes with closed-form truth, and writes `benchmarks/results/accuracy.md` / `.csv` and one "
            "plot per knob (error against time, Pareto front circled).", "",
            "| knob | measured on | Pareto-optimal values (time → error) | plot |", "|---|---|---|---|"]
     spec = [("target_triangles", "armadillo", None, "decimation"), ("target_triangles", "brick_wall", None, "decimation"),
             ("map_resolution", "sphere", None, "map_resolution"), ("map_resolution", "armadillo", None, "map_resolution"),
             ("samples_per_texel", "sphere", None, "samples_per_texel"), ("cage_distance", "sphere", None, "cage_distance"),
-            ("cage_distance", "armadillo", None, "cage_distance"), ("parallax_layers", "heightfield", None, "parallax_layers"),
+            ("cage_distance", "armadillo", None, "cage_distance"), ("ao_rays", "armadillo", None, "ao_rays"),
+            ("parallax_layers", "heightfield", None, "parallax_layers"),
             ("parallax_layers", "brick_wall", None, "parallax_layers"), ("shadow_resolution", "armadillo", None, "shadow_resolution"),
             ("cubemap_resolution", "vase", None, "cubemap_resolution")]
     for knob, subject, series, stem in spec:
@@ -1360,6 +1406,7 @@ def main(argv=None) -> None:
                 fn = {"decimation": lambda: bench_decimation(rec, plan, cache),
                       "bake": lambda: bench_bake(rec, plan),
                       "armadillo": lambda: bench_armadillo(rec, plan, cache),
+                      "ao": lambda: bench_ao(rec, plan, cache),
                       "parallax": lambda: bench_parallax(rec, plan, renderer, cache),
                       "shadows": lambda: bench_shadows(rec, plan, renderer, cache),
                       "cubemap": lambda: bench_cubemap(rec, plan, cache),
