@@ -40,6 +40,8 @@ Base colour and occlusion (only assets that bake them):
 - occlusion_unwired: the PreviewSurface's occlusion input disconnected (settings still ask for ao)
   -> map_not_wired
 - occlusion_inverted: the occlusion map's texels v -> 1 - v (occluded where open) -> occlusion_mismatch
+- gltf_occlusion_dropped: the .glb material's occlusionTexture removed (the USD keeps its map)
+  -> gltf_occlusion_texture
 
 USD-level corruptions (the stage an engine composes; arrays untouched):
 
@@ -457,6 +459,20 @@ def occlusion_inverted(d, name, usd, entry, rng):
     return f"{p.name}: texels inverted (1 - ao)"
 
 
+def gltf_occlusion_dropped(d, name, usd, entry, rng):
+    from pipeline.export.gltf import glb_bytes, parse_glb
+
+    p = d / f"{name}.glb"
+    if not p.is_file() or "occlusion" not in usd["textures"]:
+        return None
+    doc, payload = parse_glb(p.read_bytes())
+    dropped = [m.pop("occlusionTexture") for m in doc.get("materials", []) if "occlusionTexture" in m]
+    if not dropped:
+        return None
+    p.write_bytes(glb_bytes(doc, payload))
+    return f"{p.name}: occlusionTexture removed from {len(dropped)} material(s)"
+
+
 def cubemap_face_rotated(d, name, usd, entry, rng):
     faces = sorted(d.glob(f"{name}_env*px*.exr"))
     if not faces:
@@ -563,6 +579,7 @@ CORRUPTIONS = {
     "maps_swapped": (maps_swapped, ["swapped_maps"]),
     "occlusion_unwired": (occlusion_unwired, ["map_not_wired"]),
     "occlusion_inverted": (occlusion_inverted, ["occlusion_mismatch"]),
+    "gltf_occlusion_dropped": (gltf_occlusion_dropped, ["gltf_occlusion_texture"]),
     "holes_hidden": (holes_hidden, ["hidden_faces"]),
     "mesh_scaled": (mesh_scaled, ["bounds_mismatch"]),
     "extent_stale": (extent_stale, ["stale_extent"]),

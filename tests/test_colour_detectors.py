@@ -19,7 +19,8 @@ from tests.test_detectors import context, run
 from tests.test_validate import load_broken_module
 from validator import detectors as D
 
-COLOUR_CASES = ("base_color_linear", "base_color_missing", "maps_swapped", "occlusion_unwired", "occlusion_inverted")
+COLOUR_CASES = ("base_color_linear", "base_color_missing", "maps_swapped", "occlusion_unwired", "occlusion_inverted",
+                "gltf_occlusion_dropped")
 
 PAINT_TOML = """
 [defaults]
@@ -135,6 +136,15 @@ def test_occlusion_inverted(paint_broken, renderer):
     dest, _ = paint_broken
     failed, _ = run(D.OcclusionTexels(), context(dest / "occlusion_inverted", "paint", renderer))
     assert "occlusion_mismatch" in failed and "swapped_maps" not in failed
+
+
+def test_gltf_carries_the_colour_and_occlusion_maps(paint_build, paint_broken, renderer):
+    failed, findings = run(D.GltfExport(), context(paint_build, "paint", renderer))
+    assert not failed
+    assert {"gltf_base_color_texture", "gltf_occlusion_texture"} <= {f.artifact for f in findings}
+    dest, _ = paint_broken
+    failed, _ = run(D.GltfExport(), context(dest / "gltf_occlusion_dropped", "paint", renderer))
+    assert failed == {"gltf_occlusion_texture"}
 
 
 def test_detectors_skip_what_has_no_colour(paint_build, renderer, tmp_path):

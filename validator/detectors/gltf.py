@@ -9,6 +9,11 @@ from pipeline.schema import ASSET
 
 from .base import Detector
 
+# (the USD material's texture kind, the glTF material's slot, the artifact when the slot lacks it)
+GLTF_TEXTURE_SLOTS = (("normal", "normalTexture", "gltf_normal_texture"),
+                      ("base_color", "baseColorTexture", "gltf_base_color_texture"),
+                      ("occlusion", "occlusionTexture", "gltf_occlusion_texture"))
+
 
 @dataclass(frozen=True)
 class GltfExportThresholds:
@@ -44,9 +49,12 @@ class GltfExport(Detector):
     description = ("The glTF 2.0 file the build writes beside the USD (settings.gltf): it exists and parses "
                    "(gltf_missing), has the USD's triangle corners and bounds — meters, node translation "
                    "applied — within 1e-5 of the diagonal (gltf_mismatch), bitangent signs of exactly ±1 on "
-                   "every TANGENT (gltf_tangent_sign: three.js takes them as they are), and a normalTexture "
-                   "holding an image wherever the USD material has a normal map (gltf_normal_texture).")
-    artifacts = ("gltf_missing", "gltf_mismatch", "gltf_tangent_sign", "gltf_normal_texture")
+                   "every TANGENT (gltf_tangent_sign: three.js takes them as they are), and a normalTexture, "
+                   "baseColorTexture, occlusionTexture holding an image wherever the USD material has a normal, "
+                   "base-colour, occlusion map (gltf_normal_texture, gltf_base_color_texture, "
+                   "gltf_occlusion_texture).")
+    artifacts = ("gltf_missing", "gltf_mismatch", "gltf_tangent_sign", "gltf_normal_texture", "gltf_base_color_texture",
+                 "gltf_occlusion_texture")
 
     def applies(self, ctx):
         if "gltf" not in ctx.settings:
@@ -82,10 +90,14 @@ class GltfExport(Detector):
         out.append(self.finding("gltf_tangent_sign", None, "TANGENT w not exactly +1 / -1 (vertices)", bad_w, 0,
                                 message=f"{bad_w} vertices" if bad_w else "every w is ±1"))
 
-        if "normal" in (ctx.inputs.usd or {}).get("textures", {}):
-            image = glb["textures"].get("normalTexture")
+        usd_textures = (ctx.inputs.usd or {}).get("textures", {})
+        for kind, slot, artifact in GLTF_TEXTURE_SLOTS:
+            if kind not in usd_textures:
+                continue
+            image = glb["textures"].get(slot)
             ok = image is not None and image_mime(image) is not None
-            out.append(self.finding("gltf_normal_texture", None, "normal map missing from the glTF", 0 if ok else 1, 0,
-                                    message="normalTexture embedded" if ok else
-                                    "the USD has a normal map, the glTF material no usable normalTexture"))
+            label = kind.replace("_", "-")
+            out.append(self.finding(artifact, None, f"{label} map missing from the glTF", 0 if ok else 1, 0,
+                                    message=f"{slot} embedded" if ok else
+                                    f"the USD has a {label} map, the glTF material no usable {slot}"))
         return out
