@@ -70,6 +70,7 @@ class AssetSettings:
     max_input_triangles: int = ASSET["max_input_triangles"].default
     unwrap_low_poly: bool = ASSET["unwrap_low_poly"].default
     gltf: bool = ASSET["gltf"].default
+    lods: tuple[float, ...] = ASSET["lods"].default
     preset: str | None = ASSET["preset"].default
     material: MaterialSettings = field(default_factory=MaterialSettings)
     scene: SceneSettings = field(default_factory=SceneSettings)
@@ -82,7 +83,7 @@ class AssetSettings:
 
     def as_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("material", "scene")}
-        d["maps"], d["effects"] = list(self.maps), list(self.effects)
+        d["maps"], d["effects"], d["lods"] = list(self.maps), list(self.effects), list(self.lods)
         d["material"] = {f.name: getattr(self.material, f.name) for f in fields(self.material)}
         d["material"]["diffuse"] = list(self.material.diffuse)
         d["material"]["specular"] = list(self.material.specular)

@@ -135,6 +135,8 @@ USD_LAYER_FORMAT = "usdc"
 # Prim layout under the defaultPrim /<Asset> (a component-kind Xform).
 USD_MESH_PRIM = "Mesh"
 USD_MATERIALS_SCOPE = "Materials"
+USD_LOD_VARIANT_SET = "LOD"  # the root prim's variant set of a LOD chain (variants LOD0, LOD1, ...)
+USD_LOD_SCREEN_SIZE = "lodScreenSize"  # lopoly:lodScreenSize on each LOD's Mesh
 USD_MATERIAL_PRIM = "Material"
 USD_SURFACE_SHADER = "PreviewSurface"
 USD_ST_READER = "StReader"

@@ -31,7 +31,7 @@ from .checks import check_number
 from .errors import ConfigError
 from .presets import PRESET_NAMES
 
-KINDS = ("int", "float", "bool", "str", "path", "choice", "choices", "vec3", "table")
+KINDS = ("int", "float", "bool", "str", "path", "choice", "choices", "vec3", "fractions", "table")
 
 
 @dataclass(frozen=True)
@@ -42,9 +42,11 @@ class Setting:
     ((lo, hi] with lo_open; a bound of None is no bound), a power of two when power_of_two;
     ``bool`` true or false; ``str`` any string; ``path`` a non-empty string; ``choice`` one of
     ``choices``; ``choices`` a list of entries of ``choices`` (duplicates dropped, order kept);
-    ``vec3`` a list of 3 numbers each in [lo, hi]; ``table`` checked by the owning parser (``shape``
-    says what it holds). ``spelling`` is how the choices are written in an error: ``repr``
-    (one of 'a', 'b'), ``or`` ("a" or "b"; numbers bare), ``bare`` (one of a, b). ``interval``:
+    ``vec3`` a list of 3 numbers each in [lo, hi]; ``fractions`` a non-empty list of numbers in
+    (0, 1] starting at 1.0 and strictly decreasing (a LOD chain's budgets); ``table`` checked by
+    the owning parser (``shape`` says what it holds). ``spelling`` is how the choices are written
+    in an error: ``repr`` (one of 'a', 'b'), ``or`` ("a" or "b"; numbers bare), ``bare`` (one of
+    a, b). ``interval``:
     an out-of-range number is reported as "must be in [lo, hi]" (the ``[validate]`` keys) rather
     than by the bound it violates.
     """
@@ -108,6 +110,8 @@ class Setting:
             if not isinstance(value, list) or len(value) != 3:
                 raise ConfigError(f"{where} must be a list of 3 numbers, got {value!r}")
             return tuple(check_number(f"{where}[{i}]", v, self.lo, self.hi) for i, v in enumerate(value))
+        if kind == "fractions":
+            return check_fractions(where, value)
         raise TypeError(f"{where}: a {kind} setting is checked by the parser that owns it")
 
     def choices_text(self) -> str:
@@ -118,6 +122,20 @@ class Setting:
         if self.spelling == "bare":
             return "one of " + ", ".join(map(str, self.choices))
         return "one of " + ", ".join(map(repr, self.choices))
+
+
+def check_fractions(where: str, value) -> tuple[float, ...]:
+    """A LOD chain's budgets: a non-empty list of numbers, the first 1.0 (LOD0 itself), each
+    strictly below the one before it and > 0; ConfigError (one line, naming ``where``) otherwise."""
+    if not isinstance(value, list) or not value:
+        raise ConfigError(f"{where} must be a non-empty list of fractions starting at 1.0, got {value!r}")
+    out = tuple(check_number(f"{where}[{i}]", v, 0.0, 1.0, lo_open=True) for i, v in enumerate(value))
+    if out[0] != 1.0:
+        raise ConfigError(f"{where}[0] must be 1.0 (LOD0 is the lo-poly itself), got {value[0]!r}")
+    for i in range(1, len(out)):
+        if not out[i] < out[i - 1]:
+            raise ConfigError(f"{where} must be strictly decreasing, got {value[i]!r} after {value[i - 1]!r}")
+    return out
 
 
 def _table(*settings: Setting) -> MappingProxyType:
@@ -200,6 +218,10 @@ ASSET = _table(
             "true: unwrap it anew with xatlas"),
     Setting("gltf", "bool", True, "also write OUT/<asset>/<asset>.glb (glTF 2.0: meters, Y up, MikkTSpace "
             "TANGENT, the normal map embedded)"),
+    # [1.0]: LOD0 only, so a default build does exactly the work (and writes exactly the files) it did before
+    Setting("lods", "fractions", (1.0,), "LOD chain: fractions of LOD0's triangle count, the first 1.0, strictly "
+            "decreasing (e.g. [1.0, 0.5, 0.25, 0.1]); each LOD k > 0 is simplified from LOD0's render mesh, "
+            "sharing its UVs and maps; the default [1.0] builds LOD0 only, at no extra cost", 0.0, 1.0, lo_open=True),
     Setting("preset", "choice", None, "accuracy preset (pipeline/presets.py), applied under the asset's own keys",
             choices=PRESET_NAMES, spelling="bare"),
     Setting("material", "table", None, "Phong parameters (the material keys below)", shape="table"),
@@ -304,6 +326,8 @@ def type_text(s: Setting) -> str:
         return "one of " + ", ".join(f"`{c}`" for c in s.choices)
     if s.kind == "choices":
         return "list of " + ", ".join(f"`{c}`" for c in s.choices)
+    if s.kind == "fractions":
+        return f"list of numbers in {_range_text(s)}"
     if s.kind == "vec3":
         return "[x, y, z]" + (f", each in {_range_text(s)}" if s.lo is not None else "")
     return {"bool": "true or false", "str": "string", "path": "path", "table": s.shape}[s.kind]

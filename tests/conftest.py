@@ -7,6 +7,8 @@
 - ``box_corners`` / ``flat_box``: an axis-aligned box with per-face (hard) normals, per-face
   uvs and tangents, CCW outward, as per-corner arrays or as a RenderMesh.
 - ``staging_leftovers``: what a build left in OUT/.staging (nothing, once every asset is done).
+- ``build_library``: a folder of input files and an assets.toml built with the real batch, every
+  asset asserted built.
 - ``gltf_validator``: the Khronos glTF-Validator (npm package ``gltf-validator``, pinned), installed
   once with npm into the user's cache and run through scripts/gltf_validate.mjs; a failed install
   fails the tests that use it (never a skip).
@@ -93,6 +95,19 @@ def staging_leftovers(out_root: Path) -> list[Path]:
     """Entries left in ``out_root/.staging`` (an absent folder leaves none)."""
     staging = Path(out_root) / STAGING_DIR
     return sorted(staging.iterdir()) if staging.is_dir() else []
+
+
+def build_library(src: Path, toml: str, out: Path, jobs: int = 2) -> tuple[Path, dict]:
+    """Write ``toml`` as src/assets.toml, build every asset of ``src`` into ``out`` (run_batch,
+    ``jobs`` workers), assert each is "ok"; (out, the manifest's assets)."""
+    from pipeline.config import discover_jobs, load_config
+    from pipeline.run.batch import BatchOptions, run_batch
+
+    (src / "assets.toml").write_text(toml)
+    manifest = run_batch(discover_jobs(src, load_config(src / "assets.toml")), out, BatchOptions(jobs=jobs))
+    bad = {n: e.get("error") for n, e in manifest["assets"].items() if e["status"] != "ok"}
+    assert not bad, bad
+    return out, manifest["assets"]
 
 
 GLTF_VALIDATOR_VERSION = "2.0.0-dev.3.10"  # npm gltf-validator; its reports name it (validatorVersion)

@@ -23,6 +23,7 @@ import pytest
 
 from pipeline.export import gltf as G
 from pipeline.export.usd import MaterialSpec, read_asset_usd
+from tests.conftest import build_library
 from tests.shapes import icosphere, write_obj
 from tests.test_validate import ROOT, box_mesh
 
@@ -71,9 +72,6 @@ def write_coloured_ply(path, mesh) -> None:
 
 @pytest.fixture(scope="module")
 def library(tmp_path_factory):
-    from pipeline.config import discover_jobs, load_config
-    from pipeline.run.batch import BatchOptions, run_batch
-
     root = tmp_path_factory.mktemp("gltf-library")
     src = root / "in"
     src.mkdir()
@@ -81,12 +79,7 @@ def library(tmp_path_factory):
         write_obj(src / f"{name}.obj", icosphere(3))
     write_obj(src / "crate.obj", box_mesh(16))
     write_coloured_ply(src / "painted.ply", icosphere(3))
-    (src / "assets.toml").write_text(LIBRARY_TOML)
-    out = root / "out"
-    manifest = run_batch(discover_jobs(src, load_config(src / "assets.toml")), out, BatchOptions(jobs=2))
-    bad = {n: e.get("error") for n, e in manifest["assets"].items() if e["status"] != "ok"}
-    assert not bad, bad
-    return out, manifest["assets"]
+    return build_library(src, LIBRARY_TOML, root / "out")
 
 
 def issue_summary(report: dict) -> list[str]:

@@ -31,8 +31,11 @@ import os
 
 import numpy as np
 
+from pipeline import constants as C
+
 BUILT_UP_AXIS = "Y"  # pipeline/export/usd.py always authors upAxis Y (the hi-poly is rotated to Y up)
 MODEL_KINDS = ("component", "assembly", "group", "subcomponent")
+LOD_VARIANT_SET = C.USD_LOD_VARIANT_SET  # the root prim's variant set of a LOD chain (LOD0, LOD1, ...)
 
 
 # --------------------------------------------------------------------------- pure array helpers
@@ -247,8 +250,23 @@ def _drawn_arrays(stage, rec: dict, built_mpu: float, st_name: str, facts: dict)
             "corner_tangents": t}
 
 
-def read_composed(path, built_meters_per_unit: float = 1.0, st_name: str = "st") -> tuple[dict | None, dict]:
+def lod_variant_set(stage) -> dict | None:
+    """{"names": variant names in LOD order, "selection": the authored selection} of the default
+    prim's ``LOD`` variant set (pipeline/export/usd.py), or None when it has none."""
+    default = stage.GetDefaultPrim()
+    if not default or not default.GetVariantSets().HasVariantSet(LOD_VARIANT_SET):
+        return None
+    vset = default.GetVariantSets().GetVariantSet(LOD_VARIANT_SET)
+    return {"names": sorted(vset.GetVariantNames(), key=lambda n: (len(n), n)), "selection": vset.GetVariantSelection()}
+
+
+def read_composed(path, built_meters_per_unit: float = 1.0, st_name: str = "st",
+                  lod_variant: str | None = None) -> tuple[dict | None, dict]:
     """(geometry, facts) of the USD at ``path`` as engines compose it (the module docstring).
+
+    lod_variant: compose with this variant of the default prim's ``LOD`` variant set selected (in
+    the stage's session layer, as a viewer's LOD switch does; the file is not touched); None: the
+    authored selection. facts["lod_variants"]: lod_variant_set() of the file as authored.
 
     geometry: points (n, 3) float64 relative to their bounds' centre, translate (that centre: the
     hi-poly-frame position of a point is points + translate), face_indices (m, 3) int64 (CCW),
@@ -260,7 +278,16 @@ def read_composed(path, built_meters_per_unit: float = 1.0, st_name: str = "st")
     stage = _open(path)
     if stage is None:
         raise ValueError(f"cannot open {path}")
+    lods = lod_variant_set(stage)
+    if lod_variant is not None:
+        from pxr import Usd
+
+        if lods is None or lod_variant not in lods["names"]:
+            raise ValueError(f"{path} has no variant {lod_variant!r} in a {LOD_VARIANT_SET!r} variant set")
+        with Usd.EditContext(stage, stage.GetSessionLayer()):
+            stage.GetDefaultPrim().GetVariantSets().GetVariantSet(LOD_VARIANT_SET).SetVariantSelection(lod_variant)
     facts = stage_facts(stage)
+    facts["lod_variants"] = lods
     facts.setdefault("notes", [])
     drawn = [r for r in facts["meshes"] if r["not_drawn"] is None]
     facts["drawn"] = [r["path"] for r in drawn]
@@ -297,5 +324,6 @@ def relative_asset_path(authored: str) -> bool:
                 or ".." in text.split("/"))
 
 
-__all__ = ["read_composed", "stage_facts", "fan_triangles", "corner_values", "frame_matrix", "transform_corners",
+__all__ = ["read_composed", "lod_variant_set", "LOD_VARIANT_SET", "stage_facts",
+           "fan_triangles", "corner_values", "frame_matrix", "transform_corners",
            "extent_error", "relative_asset_path", "MODEL_KINDS", "BUILT_UP_AXIS"]

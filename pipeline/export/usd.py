@@ -2,8 +2,11 @@
 
 Layout of ``<asset>.usd`` (binary crate, one root layer, every prim typed)::
 
-    /<Asset>                      Xform, kind=component, the stage's defaultPrim
-        Mesh                      Mesh: triangles, faceVarying normals / st / tangents
+    /<Asset>                      Xform, kind=component, assetInfo (name, identifier), the stage's defaultPrim;
+                                  with a LOD chain: variant set "LOD" (LOD0, LOD1, ...; selection LOD0)
+        Mesh                      Mesh: triangles, faceVarying normals / st / tangents; with a LOD
+                                  chain authored in each LOD variant (same path, lopoly:lodScreenSize,
+                                  every LOD bound to the one Material below)
         Materials                 Scope
             Material              Material (+ lopoly:* custom attributes)
                 PreviewSurface    Shader UsdPreviewSurface, specular workflow
@@ -54,6 +57,7 @@ import math
 import os
 import re
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
@@ -122,6 +126,9 @@ class UsdMeshData:
     corner_uvs: np.ndarray
     corner_tangents: np.ndarray
     translate: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # A LOD's screen size (share of the view's height its bounding sphere covers below which it
+    # is drawn), authored as the Mesh's lopoly:lodScreenSize; None: not a LOD of a chain.
+    screen_size: float | None = None
 
 
 def roughness_from_shininess(shininess: float) -> float:
@@ -221,23 +228,11 @@ def _check_material(asset: str, material: MaterialSpec) -> None:
             _relative_asset_path(asset, name)
 
 
-def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: MaterialSpec,
-                  meters_per_unit: float, source_name: str, identifier: str) -> None:
+def _author_mesh(stage, path, mesh_arrays, screen_size: float | None):
+    """Define the Mesh prim at ``path`` (in the stage's current edit target) from _check_mesh's arrays."""
     pts, faces, normals, uvs, tangents, translate = mesh_arrays
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
-
-    root_path = Sdf.Path.absoluteRootPath.AppendChild(root_name)
-    root = UsdGeom.Xform.Define(stage, root_path)
-    stage.SetDefaultPrim(root.GetPrim())
-    model = Usd.ModelAPI(root.GetPrim())
-    model.SetKind(Kind.Tokens.component)
-    model.SetAssetName(source_name)  # the input's own name, whatever characters it has
-    model.SetAssetIdentifier(Sdf.AssetPath(identifier))
-
-    # --- mesh
     m = faces.shape[0]
-    usd_mesh = UsdGeom.Mesh.Define(stage, root_path.AppendChild(C.USD_MESH_PRIM))
+    usd_mesh = UsdGeom.Mesh.Define(stage, path)
     points32 = pts.astype(np.float32)
     usd_mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points32))
     usd_mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(m, 3, dtype=np.int32)))
@@ -257,6 +252,30 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
     st.Set(Vt.Vec2fArray.FromNumpy(uvs.reshape(-1, 2).astype(np.float32)))
     tan = pv_api.CreatePrimvar("tangents", Sdf.ValueTypeNames.Float4Array, UsdGeom.Tokens.faceVarying)
     tan.Set(Vt.Vec4fArray.FromNumpy(tangents.reshape(-1, 4).astype(np.float32)))
+    if screen_size is not None:
+        usd_mesh.GetPrim().CreateAttribute(f"{C.USD_CUSTOM_NAMESPACE}:{C.USD_LOD_SCREEN_SIZE}",
+                                           Sdf.ValueTypeNames.Float, custom=True).Set(float(screen_size))
+    return usd_mesh
+
+
+def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: MaterialSpec,
+                  meters_per_unit: float, source_name: str, identifier: str, lods=()) -> None:
+    """lods: (arrays, screen size) of every LOD, LOD0 first, when there is a chain (else empty:
+    mesh_arrays is the one Mesh, authored directly under the root as without LODs)."""
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
+
+    root_path = Sdf.Path.absoluteRootPath.AppendChild(root_name)
+    root = UsdGeom.Xform.Define(stage, root_path)
+    stage.SetDefaultPrim(root.GetPrim())
+    model = Usd.ModelAPI(root.GetPrim())
+    model.SetKind(Kind.Tokens.component)
+    model.SetAssetName(source_name)  # the input's own name, whatever characters it has
+    model.SetAssetIdentifier(Sdf.AssetPath(identifier))
+
+    # --- mesh (a chain's meshes are authored in the LOD variants, once the material exists)
+    mesh_path = root_path.AppendChild(C.USD_MESH_PRIM)
+    usd_mesh = None if lods else _author_mesh(stage, mesh_path, mesh_arrays, None)
 
     # --- material
     scope = UsdGeom.Scope.Define(stage, root_path.AppendChild(C.USD_MATERIALS_SCOPE))
@@ -341,8 +360,17 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
     mat_prim.CreateAttribute(f"{ns}:normalMapBits", Sdf.ValueTypeNames.Int, custom=True).Set(
         int(material.normal_map_bits))
 
-    binding = UsdShade.MaterialBindingAPI.Apply(usd_mesh.GetPrim())
-    binding.Bind(mat)
+    if usd_mesh is not None:
+        UsdShade.MaterialBindingAPI.Apply(usd_mesh.GetPrim()).Bind(mat)
+    else:  # the LOD variant set: one Mesh at the same path per variant, all bound to the one material
+        vset = root.GetPrim().GetVariantSets().AddVariantSet(C.USD_LOD_VARIANT_SET)
+        for k, (arrays, screen_size) in enumerate(lods):
+            vset.AddVariant(lod_variant(k))
+            vset.SetVariantSelection(lod_variant(k))
+            with vset.GetVariantEditContext():
+                lod_mesh = _author_mesh(stage, mesh_path, arrays, screen_size)
+                UsdShade.MaterialBindingAPI.Apply(lod_mesh.GetPrim()).Bind(mat)
+        vset.SetVariantSelection(lod_variant(0))
 
     # --- environment
     if material.environment_map is not None:
@@ -351,12 +379,23 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
         dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
 
 
+def lod_variant(k: int) -> str:
+    """The name of LOD k's variant in the ``LOD`` variant set: LOD0, LOD1, ..."""
+    return f"LOD{int(k)}"
+
+
 def write_asset_usd(path: Path, asset_name: str, mesh: UsdMeshData, material: MaterialSpec,
-                    meters_per_unit: float = 1.0, source_name: str | None = None) -> None:
+                    meters_per_unit: float = 1.0, source_name: str | None = None,
+                    lods: list[UsdMeshData] | tuple = ()) -> None:
     """Write ``path`` (e.g. OUT/<asset>/<asset>.usd) as one binary-crate USD layer, atomically.
 
     The root prim's assetInfo: ``name`` = source_name (the input file's own name; the asset name
     when None), ``identifier`` = ``./<file name>``.
+
+    lods: LOD1.. meshes. With any, the root prim holds a variant set ``LOD`` (variants LOD0 =
+    ``mesh``, LOD1, ...; selection LOD0), each authoring the Mesh at the same path
+    ``/<Asset>/Mesh`` with its ``lopoly:lodScreenSize`` and bound to the one Material of the
+    ``Materials`` scope, which lies outside the variants; without, the Mesh is authored directly.
 
     Preconditions: ``mesh`` as documented on UsdMeshData (finite, in range, tangent w = ±1);
     texture names in ``material`` are relative to ``path``'s folder (the files themselves
@@ -370,6 +409,7 @@ def write_asset_usd(path: Path, asset_name: str, mesh: UsdMeshData, material: Ma
             and meters_per_unit > 0):
         raise _fail(asset_name, f"metersPerUnit must be a positive number, got {meters_per_unit!r}")
     arrays = _check_mesh(asset_name, mesh)
+    chain = [(arrays, mesh.screen_size)] + [(_check_mesh(asset_name, m), m.screen_size) for m in lods] if lods else []
     _check_material(asset_name, material)
     root_name = prim_name(asset_name)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -385,7 +425,7 @@ def write_asset_usd(path: Path, asset_name: str, mesh: UsdMeshData, material: Ma
             raise _fail(asset_name, f"could not create layer {tmp}")
         stage = Usd.Stage.Open(layer)
         _author_stage(stage, asset_name, root_name, arrays, material, meters_per_unit,
-                      source_name if source_name is not None else asset_name, f"./{path.name}")
+                      source_name if source_name is not None else asset_name, f"./{path.name}", chain)
         if not layer.Save():
             raise _fail(asset_name, f"could not save layer {tmp}")
         del stage, layer
@@ -753,8 +793,41 @@ def contract_problems(path: Path) -> list[str]:
     return out
 
 
-def validate_usd(path: Path, *, contract: bool = True) -> list[str]:
+def lod_variants(stage) -> list[str]:
+    """The variant names of the default prim's ``LOD`` variant set, in LOD order ([] without one)."""
+    default = stage.GetDefaultPrim()
+    if not default or not default.GetVariantSets().HasVariantSet(C.USD_LOD_VARIANT_SET):
+        return []
+    names = default.GetVariantSets().GetVariantSet(C.USD_LOD_VARIANT_SET).GetVariantNames()
+    return sorted(names, key=lambda n: (len(n), n))
+
+
+@contextmanager
+def variant_selected_copy(path: Path, variant: str):
+    """A copy of the layer ``path`` beside it (so its relative paths resolve) whose default prim
+    selects ``variant`` of the LOD variant set; removed on exit."""
+    path = Path(path)
+    source = Sdf.Layer.FindOrOpen(str(path))
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.stem}.{variant}.", suffix=".tmp.usdc", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        layer = Sdf.Layer.CreateNew(str(tmp), args={"format": C.USD_LAYER_FORMAT})
+        layer.TransferContent(source)
+        layer.GetPrimAtPath(Sdf.Path.absoluteRootPath.AppendChild(layer.defaultPrim)).variantSelections[
+            C.USD_LOD_VARIANT_SET] = variant
+        layer.Save()
+        del layer
+        yield tmp
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def validate_usd(path: Path, *, contract: bool = True, with_variants: bool = True) -> list[str]:
     """Every error / failure on ``path`` from pxr.UsdValidation and the Omniverse Asset Validator.
+
+    A LOD chain is validated once per LOD (with_variants): the file as it is (LOD0 selected), and
+    a copy selecting each other LOD (variant_selected_copy), whose lines start with the variant.
 
     Runs all registered UsdValidation validators on the composed stage (layer, stage and
     prim validators) and the asset validator rules of asset_validator_rules() on the file.
@@ -770,6 +843,11 @@ def validate_usd(path: Path, *, contract: bool = True) -> list[str]:
     stage = _open_stage(path)
     if stage is None:
         return [f"cannot open {path} as USD"]
+    variants = lod_variants(stage)
+    if variants and with_variants:
+        for variant in variants[1:]:  # the stage as composed with each other LOD selected
+            with variant_selected_copy(path, variant) as copy:
+                messages += [f"{variant}: {m}" for m in validate_usd(copy, contract=contract, with_variants=False)]
 
     context = UsdValidation.ValidationContext(usd_validators())
     for err in context.Validate(stage):

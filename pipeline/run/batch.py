@@ -86,9 +86,12 @@ def build_key(job: AssetJob) -> str | None:
 
 
 def is_up_to_date(entry: dict | None, key: str | None, out_root: Path, name: str) -> bool:
-    """The manifest's build of ``name`` has this build key and its USD (and its .glb, when the
-    entry names one) are still there."""
+    """The manifest's build of ``name`` has this build key and its USD (and its .glb files, when
+    the entry names them: LOD0's ``gltf`` and each LOD's) are still there."""
     glb = entry.get("gltf") if isinstance(entry, dict) else None
+    lods = entry.get("lods") if isinstance(entry, dict) else None
+    lod_files = [lod["files"]["gltf"] for lod in lods if isinstance(lod, dict) and "gltf" in lod.get("files", {})] \
+        if isinstance(lods, list) else []
     return (
         key is not None
         and entry is not None
@@ -96,6 +99,7 @@ def is_up_to_date(entry: dict | None, key: str | None, out_root: Path, name: str
         and entry.get("build_key") == key
         and (out_root / entry.get("output", f"{name}/{name}.usd")).is_file()
         and (not isinstance(glb, dict) or (out_root / str(glb.get("file", ""))).is_file())
+        and all((out_root / str(f)).is_file() for f in lod_files)
     )
 
 

@@ -30,6 +30,7 @@ if TYPE_CHECKING:
     from ..mesh import Mesh
     from ..mesh.hygiene import HygieneReport
     from ..simplify.decimate import DecimateOptions, DecimationReport, Reference, Simplified
+    from ..simplify.lods import Lod, RenderVertices
     from ..surface.normals import CornerNormals
     from ..surface.uv import UVLayout
 
@@ -58,6 +59,8 @@ class AssetState:
     normals: CornerNormals | None = None
     layout: UVLayout | None = None
     tangents: np.ndarray | None = None
+    render_vertices: RenderVertices | None = None  # lods: LOD0's render vertices, shared by every LOD
+    lods: tuple[Lod, ...] = ()  # lods: LOD1.. (LOD0 is the lo-poly itself)
     surface: LoPolySurface | None = None  # bake: what the lo-poly's texels sample
     baked: BakedMaps | None = None
     textures: dict = field(default_factory=dict)  # images: MaterialSpec texture fields
@@ -65,7 +68,8 @@ class AssetState:
     environment_map: str | None = None  # cubemap: the latlong file for MaterialSpec, or None
     environment: dict | None = None  # cubemap: the manifest's "environment" entry
     scene: dict | None = None  # cubemap: the manifest's "scene" entry
-    gltf: dict | None = None  # gltf: the manifest's "gltf" entry
+    gltf: dict | None = None  # gltf: the manifest's "gltf" entry (LOD0's file)
+    gltf_lods: list = field(default_factory=list)  # gltf: the same record of each LOD1.. file
 
     @property
     def settings(self) -> AssetSettings:
@@ -202,6 +206,65 @@ def tangents(state: AssetState) -> dict:
     return {"tangents": mikktspace_tangents(lo.positions[lo.faces], state.normals.normals, state.layout.corner_uvs)}
 
 
+def has_lod_chain(state: AssetState) -> bool:
+    """The settings ask for LODs beyond LOD0 (``lods`` longer than [1.0])."""
+    return len(state.settings.lods) > 1
+
+
+def lods(state: AssetState) -> dict:
+    """LOD1.. simplified from LOD0's finished render mesh (simplify/lods.py), each measured against
+    the hi-poly (the bake's scene when there is one)."""
+    from ..simplify.decimate import Reference, _scene
+    from ..simplify.lods import LodOptions, build_lods, render_vertices
+
+    lo = state.lo
+    rv = render_vertices(lo.positions, lo.faces, state.normals.normals, state.layout.corner_uvs, state.tangents)
+    options = LodOptions(tuple(state.settings.lods))
+    if state.reference is not None:
+        chain = build_lods(rv, lo.positions, options, state.reference)
+    else:
+        with _scene(state.hi) as scene:
+            chain = build_lods(rv, lo.positions, options, Reference(state.hi, scene))
+    return {"render_vertices": rv, "lods": tuple(chain)}
+
+
+def lod_screen_size(fraction: float) -> float:
+    """The screen size (share of the view's height the asset's bounding sphere covers) below which
+    a LOD of ``fraction`` of LOD0's triangles is meant to be drawn: sqrt(fraction), which keeps the
+    triangles per screen area of LOD0 at screen size 1 (triangles scale with projected area)."""
+    return round(float(fraction) ** 0.5, 4)
+
+
+def lod_record(state: AssetState) -> dict:
+    """The manifest's "lods": one entry per LOD (LOD0 first): fraction, target and actual triangle
+    counts, Hausdorff max / mean against the hi-poly (fractions of its bbox diagonal), screen size,
+    the USD variant and the files."""
+    name, dec = state.job.name, state.decimation
+    files = lambda k: {"usd": f"{name}/{name}.usd",  # noqa: E731
+                       **({"gltf": f"{name}/{gltf_name(name, k)}"} if state.settings.gltf else {})}
+    out = [{"lod": 0, "fraction": 1.0, "target_triangles": state.lo.n_triangles, "triangles": state.lo.n_triangles,
+            "hausdorff_max": dec.hausdorff_max, "hausdorff_mean": dec.hausdorff_mean, "screen_size": 1.0,
+            "variant": "LOD0" if state.lods else None, "files": files(0)}]
+    for lod in state.lods:
+        out.append({"lod": lod.index, "fraction": lod.fraction, "target_triangles": lod.target_triangles,
+                    "triangles": lod.n_triangles, "hausdorff_max": lod.hausdorff_max,
+                    "hausdorff_mean": lod.hausdorff_mean, "screen_size": lod_screen_size(lod.fraction),
+                    "variant": f"LOD{lod.index}", "files": files(lod.index)})
+    return {"lods": out}
+
+
+def gltf_name(name: str, lod: int) -> str:
+    """The .glb of LOD ``lod``: ``<asset>.glb`` for LOD0 (as without a chain), ``<asset>_lod<k>.glb``."""
+    return f"{name}.glb" if lod == 0 else f"{name}_lod{lod}.glb"
+
+
+def lod_meshes(state: AssetState) -> list[tuple[np.ndarray, ...]]:
+    """(positions, faces, corner normals, uvs, tangents) of LOD1.. (simplify.lods.corner_arrays)."""
+    from ..simplify.lods import corner_arrays
+
+    return [corner_arrays(state.render_vertices, lod.faces) for lod in state.lods]
+
+
 def bake(state: AssetState) -> dict:
     from ..bake.maps import LoPolySurface, bake_asset_maps  # numba: imported by the stage that needs it
 
@@ -244,14 +307,18 @@ def usd(state: AssetState) -> dict:
 
     name, lo = state.job.name, state.lo
     centre, points = recentre(lo.positions)
+    # every LOD re-centred on LOD0's centre: their float32 points are a subset of LOD0's, bit for bit
+    chain = [UsdMeshData(p - centre, f, n, uv, t, translate=tuple(centre), screen_size=lod_screen_size(lod.fraction))
+             for lod, (p, f, n, uv, t) in zip(state.lods, lod_meshes(state))]
     write_asset_usd(
         state.folder() / f"{name}.usd",
         name,
         UsdMeshData(points, lo.faces, state.normals.normals, state.layout.corner_uvs, state.tangents,
-                    translate=tuple(centre)),
+                    translate=tuple(centre), screen_size=1.0 if chain else None),
         MaterialSpec(**material_fields(state)),
         meters_per_unit=state.settings.meters_per_unit,
         source_name=Path(state.job.input_path).stem,
+        lods=chain,
     )
     return {}
 
@@ -262,11 +329,16 @@ def gltf(state: AssetState) -> dict:
     from ..export.usd import MaterialSpec
 
     name, lo = state.job.name, state.lo
-    stats = write_asset_glb(state.folder() / f"{name}.glb", name, lo.positions, lo.faces, state.normals.normals,
-                            state.layout.corner_uvs, state.tangents, MaterialSpec(**material_fields(state)),
-                            meters_per_unit=state.settings.meters_per_unit,
-                            source_name=Path(state.job.input_path).stem)
-    return {"gltf": {"file": f"{name}/{name}.glb", **stats}}
+    material = MaterialSpec(**material_fields(state))
+    meshes = [(lo.positions, lo.faces, state.normals.normals, state.layout.corner_uvs, state.tangents)]
+    meshes += lod_meshes(state)
+    records = []
+    for k, arrays in enumerate(meshes):
+        stats = write_asset_glb(state.folder() / gltf_name(name, k), name, *arrays, material,
+                                meters_per_unit=state.settings.meters_per_unit,
+                                source_name=Path(state.job.input_path).stem)
+        records.append({"file": f"{name}/{gltf_name(name, k)}", **stats})
+    return {"gltf": records[0], "gltf_lods": records[1:]}
 
 
 def publish(state: AssetState) -> dict:
@@ -287,12 +359,13 @@ STAGES: tuple[Stage, ...] = (
     Stage("normals", normals),
     Stage("uv", uv, record=lambda state: {} if state.uv_report is None else {"uv": state.uv_report}),
     Stage("tangents", tangents),
+    Stage("lods", lods, when=has_lod_chain),
     Stage("bake", bake, when=bakes_maps),
     Stage("images", images, when=bakes_maps, record=lambda state: {"bake": state.bake_metrics}),
     Stage("cubemap", cubemap, record=lambda state: {"environment": state.environment, "scene": state.scene}),
     Stage("usd", usd),
     Stage("gltf", gltf, when=lambda state: state.settings.gltf, record=lambda state: {"gltf": state.gltf}),
-    Stage("publish", publish),
+    Stage("publish", publish, record=lod_record),
 )
 
 

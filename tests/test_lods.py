@@ -1,0 +1,260 @@
+"""The LOD chain (setting ``lods``, pipeline/simplify/lods.py, the ``lods`` stage): real builds of a
+small library, read back from the files.
+
+- crate: a rippled box with hard edges (crease splits and uv seams), lods [1.0, 0.5, 0.25, 0.1];
+- ball: a sphere in centimetres with the same chain;
+- plain: the box with the default lods = [1.0] (LOD0 only: the USD and files as without LODs).
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.errors import ConfigError
+from tests.conftest import build_library
+from tests.shapes import icosphere, write_obj
+from tests.test_validate import box_mesh
+
+LIBRARY_TOML = """
+[defaults]
+map_resolution = 64
+uv_padding = 2
+target_triangles = 800
+lods = [1.0, 0.5, 0.25, 0.1]
+
+[assets.crate]
+
+[assets.ball]
+meters_per_unit = 0.01
+
+[assets.plain]
+lods = [1.0]
+"""
+CHAINS = ("crate", "ball")
+FRACTIONS = (1.0, 0.5, 0.25, 0.1)
+
+
+@pytest.fixture(scope="module")
+def library(tmp_path_factory):
+    root = tmp_path_factory.mktemp("lod-library")
+    src = root / "in"
+    src.mkdir()
+    write_obj(src / "crate.obj", box_mesh(24))
+    write_obj(src / "plain.obj", box_mesh(24))
+    write_obj(src / "ball.obj", icosphere(4))
+    return build_library(src, LIBRARY_TOML, root / "out")
+
+
+def raw_variant(path, variant: str | None):
+    """(float32 points[faces] (t, 3, 3), st (t, 3, 2), normals, tangents, translate) of the Mesh with
+    ``variant`` of the LOD set selected (None: as authored), read with pxr, uncomposed by us."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(path))
+    root = stage.GetDefaultPrim()
+    if variant is not None:
+        with Usd.EditContext(stage, stage.GetSessionLayer()):
+            root.GetVariantSets().GetVariantSet("LOD").SetVariantSelection(variant)
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath(root.GetPath().AppendChild("Mesh")))
+    pts = np.asarray(mesh.GetPointsAttr().Get(), np.float32)
+    fvi = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), np.int64).reshape(-1, 3)
+    pv = UsdGeom.PrimvarsAPI(mesh)
+    st = np.asarray(pv.GetPrimvar("st").Get(), np.float32).reshape(-1, 3, 2)
+    tan = np.asarray(pv.GetPrimvar("tangents").Get(), np.float32).reshape(-1, 3, 4)
+    nrm = np.asarray(mesh.GetNormalsAttr().Get(), np.float32).reshape(-1, 3, 3)
+    translate = tuple(np.asarray(mesh.GetLocalTransformation(Usd.TimeCode.Default()))[3, :3])
+    return pts[fvi], st, nrm, tan, translate
+
+
+def rows(*corner_arrays) -> set[bytes]:
+    """Every corner's attributes joined, as bytes (bit-for-bit comparison)."""
+    flat = np.concatenate([a.reshape(-1, a.shape[-1]) for a in corner_arrays], axis=1)
+    return {r.tobytes() for r in np.ascontiguousarray(flat, np.float32)}
+
+
+# --------------------------------------------------------------------------- the setting
+
+
+@pytest.mark.parametrize("value, words", [
+    ([0.5, 0.25], "lods[0] must be 1.0"),
+    ([1.0, 0.5, 0.5], "strictly decreasing"),
+    ([1.0, 0.6, 0.7], "strictly decreasing"),
+    ([1.0, 0.0], "lods[1] must be > 0.0"),
+    ([1.0, -0.5], "lods[1] must be > 0.0"),
+    ([], "non-empty list"),
+    ("1.0", "non-empty list"),
+    ([1.0, "half"], "lods[1] must be a number"),
+])
+def test_bad_lods_are_one_line_config_errors_naming_the_key(value, words):
+    from pipeline.config import parse_config
+
+    text = f"[assets.a]\nlods = {json.dumps(value)}\n"
+    with pytest.raises(ConfigError) as err:
+        parse_config(text)
+    message = str(err.value)
+    assert "lods" in message and words in message and "\n" not in message, message
+
+
+def test_default_is_lod0_only():
+    from pipeline.config import parse_config
+
+    cfg = parse_config("[assets.a]\n")
+    assert cfg.defaults.lods == (1.0,) and cfg.defaults.as_dict()["lods"] == [1.0]
+    assert parse_config("[assets.a]\nlods = [1, 0.5]\n").assets["a"].lods == (1.0, 0.5)
+
+
+# --------------------------------------------------------------------------- the chain
+
+
+@pytest.mark.parametrize("name", CHAINS)
+def test_triangle_counts_follow_the_fractions(library, name):
+    _, assets = library
+    lods = assets[name]["lods"]
+    n0 = assets[name]["triangles"]["output"]
+    assert [lod["lod"] for lod in lods] == [0, 1, 2, 3] and tuple(lod["fraction"] for lod in lods) == FRACTIONS
+    assert lods[0]["triangles"] == n0
+    for lod in lods[1:]:
+        target = round(lod["fraction"] * n0)
+        assert lod["target_triangles"] == target
+        assert abs(lod["triangles"] - target) <= max(2, 0.05 * target), lod
+
+
+@pytest.mark.parametrize("name", CHAINS)
+def test_hausdorff_grows_as_triangles_fall(library, name):
+    _, assets = library
+    lods = assets[name]["lods"]
+    entry = assets[name]
+    assert lods[0]["hausdorff_max"] == entry["metrics"]["decimation"]["hausdorff_max"]
+    for a, b in zip(lods, lods[1:]):
+        assert b["hausdorff_mean"] >= 0.9 * a["hausdorff_mean"], (a, b)
+        assert b["hausdorff_max"] >= 0.8 * a["hausdorff_max"], (a, b)
+    assert lods[-1]["hausdorff_mean"] > 1.5 * lods[0]["hausdorff_mean"]  # 10 % of the triangles is coarser
+    assert lods[-1]["hausdorff_max"] < 0.1  # still the same shape (a 80-triangle sphere: 5.3 %)
+
+
+@pytest.mark.parametrize("name", CHAINS)
+def test_lod_corners_are_lod0_corners(library, name):
+    """Every corner of every LOD has a corner of LOD0 with the same position, uv, normal and tangent,
+    bit for bit (float32 as written): the LODs share LOD0's vertices, UV layout and maps."""
+    out, _ = library
+    usd = out / name / f"{name}.usd"
+    p0, st0, n0, t0, tr0 = raw_variant(usd, "LOD0")
+    lod0 = rows(p0, st0, n0, t0)
+    for k in (1, 2, 3):
+        p, st, n, t, tr = raw_variant(usd, f"LOD{k}")
+        assert tr == tr0  # one re-centring for the chain
+        assert rows(p, st, n, t) <= lod0, f"LOD{k}"
+
+
+@pytest.mark.parametrize("name", CHAINS)
+def test_seams_stay_closed(library, name):
+    """LOD0 is watertight (the box and the sphere are), and so is every LOD as positions: the
+    simplifier moved both sides of every uv seam and crease split together."""
+    from pipeline.mesh.topology import is_watertight
+
+    out, _ = library
+    for k in (0, 1, 2, 3):
+        p, *_ = raw_variant(out / name / f"{name}.usd", f"LOD{k}")
+        positions, faces = np.unique(p.reshape(-1, 3), axis=0, return_inverse=True)
+        assert is_watertight(positions.astype(np.float64), faces.reshape(-1, 3)), f"LOD{k}"
+
+
+# --------------------------------------------------------------------------- USD
+
+
+def test_variant_set_names_selection_and_switching(library):
+    from pxr import Kind, Usd, UsdShade
+
+    from validator.composed import read_composed
+
+    out, assets = library
+    usd = out / "crate" / "crate.usd"
+    stage = Usd.Stage.Open(str(usd))
+    root = stage.GetDefaultPrim()
+    assert Usd.ModelAPI(root).GetKind() == Kind.Tokens.component and Usd.ModelAPI(root).GetAssetName() == "crate"
+    vset = root.GetVariantSets().GetVariantSet("LOD")
+    assert root.GetVariantSets().GetNames() == ["LOD"]
+    assert sorted(vset.GetVariantNames()) == ["LOD0", "LOD1", "LOD2", "LOD3"] and vset.GetVariantSelection() == "LOD0"
+    materials = stage.GetPrimAtPath(root.GetPath().AppendChild("Materials"))
+    assert materials.GetTypeName() == "Scope"
+    counts, bound, screen = [], set(), []
+    for k in range(4):
+        geometry, facts = read_composed(usd, 1.0, lod_variant=f"LOD{k}")
+        counts.append(geometry["face_indices"].shape[0])
+        with Usd.EditContext(stage, stage.GetSessionLayer()):
+            vset.SetVariantSelection(f"LOD{k}")
+        mesh = stage.GetPrimAtPath(root.GetPath().AppendChild("Mesh"))
+        bound.add(str(UsdShade.MaterialBindingAPI(mesh).ComputeBoundMaterial()[0].GetPath()))
+        screen.append(mesh.GetAttribute("lopoly:lodScreenSize").Get())
+        assert facts["lod_variants"]["selection"] == "LOD0"  # the file's own selection, untouched
+    assert counts == [lod["triangles"] for lod in assets["crate"]["lods"]]
+    assert len(set(counts)) == 4  # switching the variant changes the composed mesh
+    assert bound == {"/crate/Materials/Material"}
+    assert np.allclose(screen, [lod["screen_size"] for lod in assets["crate"]["lods"]])
+    assert screen[0] == 1.0 and all(a > b for a, b in zip(screen, screen[1:]))
+
+
+@pytest.mark.parametrize("name", CHAINS + ("plain",))
+def test_every_lod_passes_usd_validation(library, name):
+    from pipeline.export.usd import validate_usd
+
+    out, _ = library
+    assert validate_usd(out / name / f"{name}.usd") == []
+
+
+def test_variant_copies_select_their_lod(library):
+    """validate_usd validates each LOD through a copy selecting it: that copy composes that LOD."""
+    from pipeline.export.usd import variant_selected_copy
+
+    from validator.composed import read_composed
+
+    out, assets = library
+    usd = out / "ball" / "ball.usd"
+    for k in (1, 3):
+        with variant_selected_copy(usd, f"LOD{k}") as copy:
+            geometry, _ = read_composed(copy, 0.01)
+            assert geometry["face_indices"].shape[0] == assets["ball"]["lods"][k]["triangles"]
+        assert not copy.exists()
+
+
+def test_lod0_only_build_is_as_before(library):
+    """lods = [1.0]: no variant set, the Mesh authored directly under the root, no screen size, one
+    .glb, no ``lods`` stage; the manifest's lods entry holds LOD0 alone."""
+    from pxr import Usd
+
+    out, assets = library
+    stage = Usd.Stage.Open(str(out / "plain" / "plain.usd"))
+    root = stage.GetDefaultPrim()
+    assert not root.GetVariantSets().GetNames()
+    mesh = root.GetPrimAtPath("Mesh")
+    assert mesh and mesh.GetPrimStack()[0].layer == stage.GetRootLayer()
+    assert not mesh.GetAttribute("lopoly:lodScreenSize")
+    assert sorted(p.name for p in (out / "plain").glob("*.glb")) == ["plain.glb"]
+    entry = assets["plain"]
+    assert "lods" not in entry["timings"]
+    assert entry["lods"] == [{"lod": 0, "fraction": 1.0, "target_triangles": entry["triangles"]["output"],
+                              "triangles": entry["triangles"]["output"],
+                              "hausdorff_max": entry["metrics"]["decimation"]["hausdorff_max"],
+                              "hausdorff_mean": entry["metrics"]["decimation"]["hausdorff_mean"],
+                              "screen_size": 1.0, "variant": None,
+                              "files": {"usd": "plain/plain.usd", "gltf": "plain/plain.glb"}}]
+
+
+# --------------------------------------------------------------------------- glTF
+
+
+def test_every_lod_glb_passes_the_khronos_validator(library, gltf_validator):
+    out, assets = library
+    files, triangles = [], []
+    for name in CHAINS:
+        for lod in assets[name]["lods"]:
+            files.append(out / lod["files"]["gltf"])
+            triangles.append(lod["triangles"])
+    assert [f.name for f in files[:4]] == ["crate.glb", "crate_lod1.glb", "crate_lod2.glb", "crate_lod3.glb"]
+    for path, n, report in zip(files, triangles, gltf_validator(files)):
+        issues = report["issues"]
+        assert issues["numErrors"] == 0 and issues["numWarnings"] == 0 and issues["numInfos"] == 0, \
+            (path.name, issues["messages"])
+        assert report["info"]["totalTriangleCount"] == n and report["info"]["hasTextures"]
