@@ -258,3 +258,35 @@ def test_every_lod_glb_passes_the_khronos_validator(library, gltf_validator):
         assert issues["numErrors"] == 0 and issues["numWarnings"] == 0 and issues["numInfos"] == 0, \
             (path.name, issues["messages"])
         assert report["info"]["totalTriangleCount"] == n and report["info"]["hasTextures"]
+
+
+# --------------------------------------------------------------------------- the validator
+
+
+def test_validator_judges_every_lod_and_catches_a_moved_one(library, tmp_path, renderer):
+    """The clean chain passes lod_chain (every LOD within its own bound); LOD2's points scaled by
+    1.1 inside its variant fail lod_error (and its extent goes stale), LOD0 still passes."""
+    import shutil
+
+    from pxr import Sdf, Vt
+
+    from validator.validate import validate_build
+
+    out, _ = library
+    report = validate_build(out, only=["crate"], renderer=renderer)
+    rep = report.assets["crate"]
+    lod_findings = [f for f in rep.findings if f.detector == "lod_chain"]
+    assert rep.verdict == "pass", [f.as_dict() for f in rep.failed_findings]
+    assert {f.view for f in lod_findings if f.artifact == "lod_error"} == {"LOD1", "LOD2", "LOD3"}
+
+    bad = tmp_path / "out"
+    shutil.copytree(out, bad)
+    layer = Sdf.Layer.FindOrOpen(str(bad / "crate" / "crate.usd"))
+    spec = layer.GetPrimAtPath("/crate{LOD=LOD2}Mesh")
+    points = spec.attributes["points"]
+    points.default = Vt.Vec3fArray.FromNumpy(np.asarray(points.default, np.float32) * 1.1)
+    assert layer.Save()
+    rep = validate_build(bad, only=["crate"], renderer=renderer).assets["crate"]
+    failed = {(f.artifact, f.view) for f in rep.failed_findings}
+    assert ("lod_error", "LOD2") in failed and ("lod_extent", "LOD2") in failed, failed
+    assert all(view == "LOD2" for _, view in failed), failed

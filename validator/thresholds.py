@@ -41,6 +41,7 @@ from .detectors.geometry import (CreaseSplitsThresholds, FaceWindingThresholds, 
 from .detectors.renders import (DisplacementThresholds, ImageMetricsThresholds, ParallaxThresholds,
                                 ShadingNormalsThresholds, ShadowsThresholds, SilhouetteThresholds)
 from .detectors.gltf import GltfExportThresholds
+from .detectors.lods import LodChainThresholds
 from .detectors.stage import StageContractThresholds
 from .detectors.texels import (BumpVsNormalMapThresholds, HeightMapThresholds, NormalMapTexelsThresholds,
                                PaddingThresholds, UVSeamsThresholds)
@@ -115,6 +116,7 @@ class ValidateConfig:
     usd_contract: UsdContractThresholds = UsdContractThresholds()
     stage_contract: StageContractThresholds = StageContractThresholds()
     gltf_export: GltfExportThresholds = GltfExportThresholds()
+    lod_chain: LodChainThresholds = LodChainThresholds()
     normal_map_texels: NormalMapTexelsThresholds = NormalMapTexelsThresholds()
     height_map: HeightMapThresholds = HeightMapThresholds()
     bump_vs_normal_map: BumpVsNormalMapThresholds = BumpVsNormalMapThresholds()

@@ -15,6 +15,8 @@ still moves some figure:
 - cubemap:    Cubemap (face edges, orientation, sky gradient, mip levels)
 - gltf:       GltfExport (the .glb beside the USD: present, readable, the USD's corners and bounds,
               tangent signs, normal texture)
+- lods:       LodChain (each LOD of the USD's LOD variant set and its .glb: variants, error against the
+              hi-poly within the LOD's own bound, triangles, extent, material, LOD0's corners and uvs)
 - stage:      StageContract (extent, default prim, kind, metrics, asset paths, time samples, hidden
               faces, subdivision, material binding of the composed stage)
 - geometry:   TangentFrames, CreaseSplits, Topology, FaceWinding, Placement (bounds vs the hi-poly's)
@@ -30,13 +32,14 @@ from .base import Detector
 from .cubemap import Cubemap, cube_orientation_gain, cube_seam_ratios, cube_sky_error
 from .files import NonFiniteData, TextureFiles, UsdContract
 from .gltf import GltfExport
+from .lods import LodChain
 from .geometry import CreaseSplits, FaceWinding, Placement, TangentFrames, Topology
 from .renders import Displacement, ImageMetrics, Parallax, ShadingNormals, Shadows, Silhouette, view_flip
 from .stage import StageContract
 from .texels import BumpVsNormalMap, HeightMap, NormalMapTexels, Padding, UVSeams
 
 DETECTORS: tuple[type[Detector], ...] = (
-    TextureFiles, NonFiniteData, UsdContract, StageContract, GltfExport,
+    TextureFiles, NonFiniteData, UsdContract, StageContract, GltfExport, LodChain,
     NormalMapTexels, HeightMap, BumpVsNormalMap, Padding, UVSeams, Cubemap,
     TangentFrames, CreaseSplits, Topology, FaceWinding, Placement,
     ImageMetrics, Silhouette, ShadingNormals, Shadows, Parallax, Displacement,

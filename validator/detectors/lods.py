@@ -1,0 +1,169 @@
+"""LOD-chain detector: every LOD of the USD's ``LOD`` variant set (and its .glb), each against the hi-poly."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline import constants as C
+from pipeline.schema import ASSET
+
+from .base import Detector
+
+
+@dataclass(frozen=True)
+class LodChainThresholds:
+    """lod_chain: each LOD k > 0 as an engine composes it with its variant selected."""
+
+    # A LOD's Hausdorff max against the hi-poly (fraction of the hi-poly's bbox diagonal) may
+    # exceed the one the build measured and recorded for it (manifest lods[k].hausdorff_max) by
+    # this factor plus error_floor: the validator samples the surfaces afresh (the measure itself
+    # scatters by a few per cent between two sample sets), a LOD whose geometry is not the one
+    # measured lands far outside.
+    error_factor: float = 1.5
+    error_floor: float = 1e-4
+    # Without a recorded figure: the build's own bound of a broken lo-poly (constants.WARN_HAUSDORFF_MAX).
+    error_fallback: float = C.WARN_HAUSDORFF_MAX
+    # Largest distance of an extent from its points' bounds, over their diagonal (as stage_contract's).
+    extent_tolerance: float = 1e-4
+    # The glTF of a LOD against the USD variant's bounds (meters), as gltf_export's.
+    gltf_bounds_tolerance: float = 1e-5
+    # Hausdorff samples each way, as the build's.
+    samples: int = C.HAUSDORFF_SAMPLES
+
+
+def expected_variants(settings: dict) -> list[str]:
+    """LOD0, LOD1, ... for the build's ``lods`` setting."""
+    return [f"LOD{k}" for k in range(len(settings.get("lods") or ASSET["lods"].default))]
+
+
+def lod_records(entry: dict) -> dict[int, dict]:
+    """The manifest's "lods" entries by LOD index ({} when the build predates them)."""
+    lods = entry.get("lods")
+    return {int(r["lod"]): r for r in lods if isinstance(r, dict) and "lod" in r} if isinstance(lods, list) else {}
+
+
+def corner_keys(points: np.ndarray, faces: np.ndarray, uvs: np.ndarray) -> np.ndarray:
+    """(c, 5) rows (position, uv) of every corner, float32 as exported."""
+    return np.concatenate([points[faces].reshape(-1, 3), uvs.reshape(-1, 2)], axis=1).astype(np.float32)
+
+
+def missing_rows(rows: np.ndarray, pool: np.ndarray) -> int:
+    """How many of ``rows`` are not rows of ``pool`` (bit for bit)."""
+    def view(a: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(a).view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).ravel()
+
+    return int((~np.isin(view(rows), view(pool))).sum())
+
+
+class LodChain(Detector):
+    name = "lod_chain"
+    thresholds = LodChainThresholds
+    description = ("A LOD chain (settings.lods): the root prim's LOD variant set names LOD0.. as the settings ask, "
+                   "selected LOD0 (lod_variants); each LOD composed with its variant selected is within its own error "
+                   "bound of the hi-poly — its recorded Hausdorff max x 1.5 + 1e-4 of the diagonal, sampled afresh "
+                   "(lod_error) —, has the recorded triangle count (lod_triangles), an extent that bounds its points "
+                   "(lod_extent), LOD0's material (lod_material), only corners (position and uv) of LOD0's, so it "
+                   "samples LOD0's maps where LOD0 does (lod_uvs), and, with settings.gltf, a .glb with its corners "
+                   "and bounds (lod_gltf).")
+    artifacts = ("lod_variants", "lod_error", "lod_triangles", "lod_extent", "lod_material", "lod_uvs", "lod_gltf")
+
+    def applies(self, ctx):
+        lods = (ctx.inputs.stage or {}).get("lod_variants")
+        if len(expected_variants(ctx.settings)) < 2 and lods is None:
+            return "no LOD chain (settings.lods has LOD0 only and the USD no LOD variant set)"
+        return None
+
+    def check(self, ctx):
+        from pipeline.compute.queries import HiPolyScene
+        from pipeline.mesh import Mesh
+        from pipeline.mesh.hygiene import drop_unreferenced
+        from pipeline.simplify.decimate import hausdorff
+
+        from ..composed import read_composed
+        from ..inputs import _built_meters_per_unit, _st_primvar
+
+        cfg = ctx.config.lod_chain
+        inputs = ctx.inputs
+        want = expected_variants(ctx.settings)
+        have = (inputs.stage or {}).get("lod_variants") or {"names": [], "selection": ""}
+        wrong = len(set(want) ^ set(have["names"])) + (have["selection"] != "LOD0")
+        out = [self.finding("lod_variants", None, "LOD variants missing, extra or not selecting LOD0", wrong, 0,
+                            message=f"variants {have['names']}, selection {have['selection']!r}; expected {want}, "
+                                    "selection 'LOD0'")]
+        records = lod_records(inputs.entry)
+        mpu = float(ctx.settings.get("meters_per_unit", ASSET["meters_per_unit"].default))
+        st_name = _st_primvar(inputs.usd)
+        lod0_keys = None
+        if inputs.usd.get("corner_uvs") is not None:
+            lod0_keys = corner_keys(inputs.points.astype(np.float32).astype(np.float64), inputs.faces,
+                                    inputs.usd["corner_uvs"])
+        lod0_material = (inputs.usd.get("material") or {}).get("path")
+        ref = ctx.reference
+        scene = None if ref is None else HiPolyScene(ref.positions, ref.faces, threads=1, processes=1)
+        try:
+            for variant in [v for v in want[1:] if v in have["names"]]:
+                k = int(variant[3:])
+                rec = records.get(k, {})
+                geometry, facts = read_composed(inputs.usd_path, _built_meters_per_unit(ctx.settings), st_name,
+                                                lod_variant=variant)
+                if geometry is None:
+                    out.append(self.finding("lod_triangles", variant, "LOD draws no triangle", 1, 0,
+                                            message=facts.get("error", "")))
+                    continue
+                points = geometry["points"] + np.asarray(geometry["translate"])
+                faces = geometry["face_indices"]
+                n = int(faces.shape[0])
+                recorded = rec.get("triangles")
+                out.append(self.finding("lod_triangles", variant, "triangles: composed minus recorded",
+                                        abs(n - int(recorded)) if recorded is not None else n, 0,
+                                        message=f"{n} drawn, {recorded} recorded "
+                                                f"(target {rec.get('target_triangles')})"))
+                worst = max((m["extent_error"] for m in facts["meshes"]), default=float("inf"))
+                out.append(self.finding("lod_extent", variant, "extent off its points (fraction of the diagonal)",
+                                        worst, cfg.extent_tolerance))
+                materials = {m["material"] for m in facts["meshes"] if m["not_drawn"] is None}
+                out.append(self.finding("lod_material", variant, "drawn meshes bound to another material than LOD0's",
+                                        len(materials - {lod0_material}), 0,
+                                        message=f"bound: {sorted(map(str, materials))}"))
+                if lod0_keys is not None and geometry.get("corner_uvs") is not None:
+                    keys = corner_keys(points.astype(np.float32).astype(np.float64), faces, geometry["corner_uvs"])
+                    missing = missing_rows(keys, lod0_keys)
+                    out.append(self.finding("lod_uvs", variant, "corners (position, uv) that are not LOD0's",
+                                            missing, 0, message=f"{missing} of {keys.shape[0]} corners"))
+                if scene is not None:
+                    p, f, _ = drop_unreferenced(points, faces)
+                    h_max, h_mean = hausdorff(Mesh(ref.positions, ref.faces), Mesh(p, f), cfg.samples, scene)
+                    bound = (cfg.error_factor * float(rec["hausdorff_max"]) + cfg.error_floor
+                             if rec.get("hausdorff_max") is not None else cfg.error_fallback)
+                    out.append(self.finding("lod_error", variant, "Hausdorff max vs the hi-poly (fraction of its "
+                                            "diagonal)", h_max, bound,
+                                            message=f"max {100 * h_max:.3g} %, mean {100 * h_mean:.3g} % of the "
+                                                    f"diagonal; recorded {rec.get('hausdorff_max')}"))
+                if ctx.settings.get("gltf"):
+                    out.extend(self._gltf(ctx, variant, rec, points, faces, mpu))
+        finally:
+            if scene is not None:
+                scene.close()
+        return out
+
+    def _gltf(self, ctx, variant: str, rec: dict, points: np.ndarray, faces: np.ndarray, mpu: float):
+        from pipeline.export.gltf import read_asset_glb
+
+        from .gltf import bounds_error
+
+        name = (rec.get("files") or {}).get("gltf")
+        path = ctx.inputs.usd_path.parent.parent / name if name else None
+        try:
+            glb = read_asset_glb(path)
+        except (OSError, ValueError, KeyError, IndexError, TypeError, StopIteration) as exc:
+            why = "no glTF file recorded" if path is None else f"cannot read {path.name}: {exc}"
+            return [self.finding("lod_gltf", variant, "LOD glTF unusable", 1, 0, message=why)]
+        corners_off = abs(int(glb["indices"].size) - 3 * int(faces.shape[0]))
+        used = points[np.unique(faces)]
+        bounds = bounds_error(glb["positions"].astype(np.float64) + glb["translation"], used * mpu)
+        return [self.finding("lod_gltf", variant, "triangle corners: glTF minus USD", corners_off, 0,
+                             message=f"{path.name}: {glb['indices'].size} corners"),
+                self.finding("lod_gltf", variant, "glTF bounds vs the USD variant's (fraction of the diagonal)",
+                             bounds, ctx.config.lod_chain.gltf_bounds_tolerance)]
+
