@@ -71,6 +71,7 @@ class AssetSettings:
     unwrap_low_poly: bool = ASSET["unwrap_low_poly"].default
     gltf: bool = ASSET["gltf"].default
     lods: tuple[float, ...] = ASSET["lods"].default
+    usd_payload: bool = ASSET["usd_payload"].default
     preset: str | None = ASSET["preset"].default
     material: MaterialSettings = field(default_factory=MaterialSettings)
     scene: SceneSettings = field(default_factory=SceneSettings)

@@ -137,6 +137,7 @@ USD_MESH_PRIM = "Mesh"
 USD_MATERIALS_SCOPE = "Materials"
 USD_LOD_VARIANT_SET = "LOD"  # the root prim's variant set of a LOD chain (variants LOD0, LOD1, ...)
 USD_LOD_SCREEN_SIZE = "lodScreenSize"  # lopoly:lodScreenSize on each LOD's Mesh
+USD_GEOMETRY_SUFFIX = "_geometry"  # setting usd_payload: OUT/<asset>/<asset>_geometry.usd holds the geometry
 USD_MATERIAL_PRIM = "Material"
 USD_SURFACE_SHADER = "PreviewSurface"
 USD_ST_READER = "StReader"

@@ -3,7 +3,8 @@ small library, read back from the files.
 
 - crate: a rippled box with hard edges (crease splits and uv seams), lods [1.0, 0.5, 0.25, 0.1];
 - ball: a sphere in centimetres with the same chain;
-- plain: the box with the default lods = [1.0] (LOD0 only: the USD and files as without LODs).
+- plain: the box with the default lods = [1.0] (LOD0 only: the USD and files as without LODs);
+- packed: the box with the chain and usd_payload = true (the geometry in packed_geometry.usd).
 """
 from __future__ import annotations
 
@@ -31,8 +32,11 @@ meters_per_unit = 0.01
 
 [assets.plain]
 lods = [1.0]
+
+[assets.packed]
+usd_payload = true
 """
-CHAINS = ("crate", "ball")
+CHAINS = ("crate", "ball", "packed")
 FRACTIONS = (1.0, 0.5, 0.25, 0.1)
 
 
@@ -43,6 +47,7 @@ def library(tmp_path_factory):
     src.mkdir()
     write_obj(src / "crate.obj", box_mesh(24))
     write_obj(src / "plain.obj", box_mesh(24))
+    write_obj(src / "packed.obj", box_mesh(24))
     write_obj(src / "ball.obj", icosphere(4))
     return build_library(src, LIBRARY_TOML, root / "out")
 
@@ -204,19 +209,43 @@ def test_every_lod_passes_usd_validation(library, name):
     assert validate_usd(out / name / f"{name}.usd") == []
 
 
-def test_variant_copies_select_their_lod(library):
-    """validate_usd validates each LOD through a copy selecting it: that copy composes that LOD."""
+@pytest.mark.parametrize("name, mpu", [("ball", 0.01), ("packed", 1.0)])
+def test_variant_copies_select_their_lod(library, name, mpu):
+    """validate_usd validates each LOD through a copy selecting it: that copy composes that LOD
+    (also when the variant set lives in the payload)."""
     from pipeline.export.usd import variant_selected_copy
 
     from validator.composed import read_composed
 
     out, assets = library
-    usd = out / "ball" / "ball.usd"
+    usd = out / name / f"{name}.usd"
     for k in (1, 3):
         with variant_selected_copy(usd, f"LOD{k}") as copy:
-            geometry, _ = read_composed(copy, 0.01)
-            assert geometry["face_indices"].shape[0] == assets["ball"]["lods"][k]["triangles"]
+            geometry, _ = read_composed(copy, mpu)
+            assert geometry["face_indices"].shape[0] == assets[name]["lods"][k]["triangles"]
         assert not copy.exists()
+
+
+def test_geometry_behind_a_payload(library):
+    """usd_payload: the root layer holds the root prim (kind, assetInfo, the payload arc) and the
+    Materials scope, no Mesh; packed_geometry.usd holds the LOD variant set; unloaded, the stage
+    has no mesh; loaded, it composes as the one-layer crate does (same triangles per LOD)."""
+    from pxr import Sdf, Usd
+
+    out, assets = library
+    usd = out / "packed" / "packed.usd"
+    layer = Sdf.Layer.FindOrOpen(str(usd))
+    root = layer.GetPrimAtPath("/packed")
+    assert [p.assetPath for p in root.payloadList.prependedItems] == ["./packed_geometry.usd"]
+    assert sorted(root.nameChildren.keys()) == ["Materials"] and not root.variantSets
+    unloaded = Usd.Stage.Open(str(usd), Usd.Stage.LoadNone)
+    assert not unloaded.GetPrimAtPath("/packed/Mesh")
+    loaded = Usd.Stage.Open(str(usd))
+    assert loaded.GetDefaultPrim().GetVariantSets().GetVariantSet("LOD").GetVariantSelection() == "LOD0"
+    assert Usd.ModelAPI(loaded.GetDefaultPrim()).GetKind() == "component"
+    assert [lod["triangles"] for lod in assets["packed"]["lods"]] == [lod["triangles"] for lod in assets["crate"]["lods"]]
+    files = assets["packed"]["lods"][0]["files"]
+    assert files["usd_geometry"] == "packed/packed_geometry.usd" and (out / files["usd_geometry"]).is_file()
 
 
 def test_lod0_only_build_is_as_before(library):
@@ -248,7 +277,7 @@ def test_lod0_only_build_is_as_before(library):
 def test_every_lod_glb_passes_the_khronos_validator(library, gltf_validator):
     out, assets = library
     files, triangles = [], []
-    for name in CHAINS:
+    for name in ("crate", "ball"):
         for lod in assets[name]["lods"]:
             files.append(out / lod["files"]["gltf"])
             triangles.append(lod["triangles"])
@@ -273,11 +302,12 @@ def test_validator_judges_every_lod_and_catches_a_moved_one(library, tmp_path, r
     from validator.validate import validate_build
 
     out, _ = library
-    report = validate_build(out, only=["crate"], renderer=renderer)
-    rep = report.assets["crate"]
-    lod_findings = [f for f in rep.findings if f.detector == "lod_chain"]
-    assert rep.verdict == "pass", [f.as_dict() for f in rep.failed_findings]
-    assert {f.view for f in lod_findings if f.artifact == "lod_error"} == {"LOD1", "LOD2", "LOD3"}
+    report = validate_build(out, only=["crate", "packed"], renderer=renderer)
+    for name in ("crate", "packed"):
+        rep = report.assets[name]
+        lod_findings = [f for f in rep.findings if f.detector == "lod_chain"]
+        assert rep.verdict == "pass", (name, [f.as_dict() for f in rep.failed_findings])
+        assert {f.view for f in lod_findings if f.artifact == "lod_error"} == {"LOD1", "LOD2", "LOD3"}
 
     bad = tmp_path / "out"
     shutil.copytree(out, bad)

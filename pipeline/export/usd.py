@@ -20,6 +20,10 @@ Layout of ``<asset>.usd`` (binary crate, one root layer, every prim typed)::
                 ThicknessTexture  Shader UsdUVTexture, not wired (found by name)
         Environment               DomeLight, latlong texture (only when an environment map is given)
 
+With ``payload`` (setting usd_payload) the Mesh (or the LOD variant set of Meshes) is authored in
+``<asset>_geometry.usd`` instead, under its own /<Asset> defaultPrim, and the root prim loads that
+layer as a payload; the root layer keeps the rest.
+
 Encodings (the contract between the baker and whoever reads the file):
 
 - Tangent-space normal map: OpenGL (+Y), texel = n * 0.5 + 0.5, raw colour space;
@@ -258,12 +262,51 @@ def _author_mesh(stage, path, mesh_arrays, screen_size: float | None):
     return usd_mesh
 
 
-def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: MaterialSpec,
-                  meters_per_unit: float, source_name: str, identifier: str, lods=()) -> None:
-    """lods: (arrays, screen size) of every LOD, LOD0 first, when there is a chain (else empty:
-    mesh_arrays is the one Mesh, authored directly under the root as without LODs)."""
+def _author_lod_variants(stage, root_prim, mesh_path, lods, bind) -> None:
+    """The ``LOD`` variant set on root_prim: per LOD (arrays, screen size), LOD0 first, a variant
+    authoring the Mesh at mesh_path, passed to bind(prim); selection LOD0."""
+    vset = root_prim.GetVariantSets().AddVariantSet(C.USD_LOD_VARIANT_SET)
+    for k, (arrays, screen_size) in enumerate(lods):
+        vset.AddVariant(lod_variant(k))
+        vset.SetVariantSelection(lod_variant(k))
+        with vset.GetVariantEditContext():
+            bind(_author_mesh(stage, mesh_path, arrays, screen_size).GetPrim())
+    vset.SetVariantSelection(lod_variant(0))
+
+
+def _set_stage_metrics(stage, meters_per_unit: float) -> None:
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
+
+
+def _author_geometry_layer(stage, root_name: str, mesh_arrays, lods, meters_per_unit: float) -> None:
+    """The payload layer (``<asset>_geometry.usd``): /<Asset> (its defaultPrim) holding the Mesh or
+    the LOD variant set, each Mesh bound by path to /<Asset>/Materials/Material of the root layer
+    (the payload maps /<Asset> onto the root prim, so the path resolves in the composed stage)."""
+    _set_stage_metrics(stage, meters_per_unit)
+    root_path = Sdf.Path.absoluteRootPath.AppendChild(root_name)
+    root = UsdGeom.Xform.Define(stage, root_path)
+    stage.SetDefaultPrim(root.GetPrim())
+    mesh_path = root_path.AppendChild(C.USD_MESH_PRIM)
+    mat_path = root_path.AppendChild(C.USD_MATERIALS_SCOPE).AppendChild(C.USD_MATERIAL_PRIM)
+
+    def bind(prim) -> None:
+        UsdShade.MaterialBindingAPI.Apply(prim)
+        prim.CreateRelationship(UsdShade.Tokens.materialBinding, custom=False).SetTargets([mat_path])
+
+    if lods:
+        _author_lod_variants(stage, root.GetPrim(), mesh_path, lods, bind)
+    else:
+        bind(_author_mesh(stage, mesh_path, mesh_arrays, None).GetPrim())
+
+
+def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: MaterialSpec,
+                  meters_per_unit: float, source_name: str, identifier: str, lods=(),
+                  payload: str | None = None) -> None:
+    """lods: (arrays, screen size) of every LOD, LOD0 first, when there is a chain (else empty:
+    mesh_arrays is the one Mesh, authored directly under the root as without LODs). payload: the
+    geometry layer's asset path; the root prim then gets that payload instead of any Mesh."""
+    _set_stage_metrics(stage, meters_per_unit)
 
     root_path = Sdf.Path.absoluteRootPath.AppendChild(root_name)
     root = UsdGeom.Xform.Define(stage, root_path)
@@ -275,7 +318,9 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
 
     # --- mesh (a chain's meshes are authored in the LOD variants, once the material exists)
     mesh_path = root_path.AppendChild(C.USD_MESH_PRIM)
-    usd_mesh = None if lods else _author_mesh(stage, mesh_path, mesh_arrays, None)
+    usd_mesh = None if lods or payload else _author_mesh(stage, mesh_path, mesh_arrays, None)
+    if payload is not None:
+        root.GetPrim().GetPayloads().AddPayload(payload)
 
     # --- material
     scope = UsdGeom.Scope.Define(stage, root_path.AppendChild(C.USD_MATERIALS_SCOPE))
@@ -362,15 +407,9 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
 
     if usd_mesh is not None:
         UsdShade.MaterialBindingAPI.Apply(usd_mesh.GetPrim()).Bind(mat)
-    else:  # the LOD variant set: one Mesh at the same path per variant, all bound to the one material
-        vset = root.GetPrim().GetVariantSets().AddVariantSet(C.USD_LOD_VARIANT_SET)
-        for k, (arrays, screen_size) in enumerate(lods):
-            vset.AddVariant(lod_variant(k))
-            vset.SetVariantSelection(lod_variant(k))
-            with vset.GetVariantEditContext():
-                lod_mesh = _author_mesh(stage, mesh_path, arrays, screen_size)
-                UsdShade.MaterialBindingAPI.Apply(lod_mesh.GetPrim()).Bind(mat)
-        vset.SetVariantSelection(lod_variant(0))
+    elif payload is None:  # the LOD variant set: one Mesh at the same path per variant, all bound to the one material
+        _author_lod_variants(stage, root.GetPrim(), mesh_path, lods,
+                             lambda prim: UsdShade.MaterialBindingAPI.Apply(prim).Bind(mat))
 
     # --- environment
     if material.environment_map is not None:
@@ -386,7 +425,7 @@ def lod_variant(k: int) -> str:
 
 def write_asset_usd(path: Path, asset_name: str, mesh: UsdMeshData, material: MaterialSpec,
                     meters_per_unit: float = 1.0, source_name: str | None = None,
-                    lods: list[UsdMeshData] | tuple = ()) -> None:
+                    lods: list[UsdMeshData] | tuple = (), payload: bool = False) -> None:
     """Write ``path`` (e.g. OUT/<asset>/<asset>.usd) as one binary-crate USD layer, atomically.
 
     The root prim's assetInfo: ``name`` = source_name (the input file's own name; the asset name
@@ -396,6 +435,11 @@ def write_asset_usd(path: Path, asset_name: str, mesh: UsdMeshData, material: Ma
     ``mesh``, LOD1, ...; selection LOD0), each authoring the Mesh at the same path
     ``/<Asset>/Mesh`` with its ``lopoly:lodScreenSize`` and bound to the one Material of the
     ``Materials`` scope, which lies outside the variants; without, the Mesh is authored directly.
+
+    payload: the geometry (the Mesh, or the LOD variant set of Meshes) goes into
+    ``<stem>_geometry.usd`` beside ``path`` (written first, atomically too), which the root prim
+    loads as a payload; the root layer keeps the root prim (kind, assetInfo), the Materials scope
+    and the environment.
 
     Preconditions: ``mesh`` as documented on UsdMeshData (finite, in range, tangent w = ±1);
     texture names in ``material`` are relative to ``path``'s folder (the files themselves
@@ -414,6 +458,21 @@ def write_asset_usd(path: Path, asset_name: str, mesh: UsdMeshData, material: Ma
     root_name = prim_name(asset_name)
     path.parent.mkdir(parents=True, exist_ok=True)
 
+    source = source_name if source_name is not None else asset_name
+    if payload:
+        geometry = path.with_name(f"{path.stem}{C.USD_GEOMETRY_SUFFIX}{path.suffix}")
+        _save_layer(geometry, asset_name, lambda stage: _author_geometry_layer(stage, root_name, arrays, chain,
+                                                                               meters_per_unit))
+        _save_layer(path, asset_name, lambda stage: _author_stage(
+            stage, asset_name, root_name, arrays, material, meters_per_unit, source, f"./{path.name}", chain,
+            payload=f"./{geometry.name}"))
+    else:
+        _save_layer(path, asset_name, lambda stage: _author_stage(
+            stage, asset_name, root_name, arrays, material, meters_per_unit, source, f"./{path.name}", chain))
+
+
+def _save_layer(path: Path, asset_name: str, author) -> None:
+    """author(stage) on a new binary-crate layer saved atomically as ``path`` (see write_asset_usd)."""
     # The temp name is reserved by mkstemp (no race with a parallel writer) and ends in
     # .usdc, so nothing globbing *.usd picks it up; Sdf.Layer.CreateNew reuses the file.
     fd, tmp_name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp.usdc", dir=path.parent)
@@ -424,8 +483,7 @@ def write_asset_usd(path: Path, asset_name: str, mesh: UsdMeshData, material: Ma
         if layer is None:
             raise _fail(asset_name, f"could not create layer {tmp}")
         stage = Usd.Stage.Open(layer)
-        _author_stage(stage, asset_name, root_name, arrays, material, meters_per_unit,
-                      source_name if source_name is not None else asset_name, f"./{path.name}", chain)
+        author(stage)
         if not layer.Save():
             raise _fail(asset_name, f"could not save layer {tmp}")
         del stage, layer

@@ -86,12 +86,12 @@ def build_key(job: AssetJob) -> str | None:
 
 
 def is_up_to_date(entry: dict | None, key: str | None, out_root: Path, name: str) -> bool:
-    """The manifest's build of ``name`` has this build key and its USD (and its .glb files, when
-    the entry names them: LOD0's ``gltf`` and each LOD's) are still there."""
+    """The manifest's build of ``name`` has this build key and its USD (and its .glb files and
+    geometry layer, when the entry names them: LOD0's ``gltf``, each LOD's ``files``) are still there."""
     glb = entry.get("gltf") if isinstance(entry, dict) else None
     lods = entry.get("lods") if isinstance(entry, dict) else None
-    lod_files = [lod["files"]["gltf"] for lod in lods if isinstance(lod, dict) and "gltf" in lod.get("files", {})] \
-        if isinstance(lods, list) else []
+    lod_files = [f for lod in lods if isinstance(lod, dict) and isinstance(lod.get("files"), dict)
+                 for f in lod["files"].values()] if isinstance(lods, list) else []
     return (
         key is not None
         and entry is not None

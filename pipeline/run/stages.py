@@ -241,6 +241,8 @@ def lod_record(state: AssetState) -> dict:
     the USD variant and the files."""
     name, dec = state.job.name, state.decimation
     files = lambda k: {"usd": f"{name}/{name}.usd",  # noqa: E731
+                       **({"usd_geometry": f"{name}/{name}{C.USD_GEOMETRY_SUFFIX}.usd"}
+                          if state.settings.usd_payload else {}),
                        **({"gltf": f"{name}/{gltf_name(name, k)}"} if state.settings.gltf else {})}
     out = [{"lod": 0, "fraction": 1.0, "target_triangles": state.lo.n_triangles, "triangles": state.lo.n_triangles,
             "hausdorff_max": dec.hausdorff_max, "hausdorff_mean": dec.hausdorff_mean, "screen_size": 1.0,
@@ -319,6 +321,7 @@ def usd(state: AssetState) -> dict:
         meters_per_unit=state.settings.meters_per_unit,
         source_name=Path(state.job.input_path).stem,
         lods=chain,
+        payload=state.settings.usd_payload,
     )
     return {}
 
