@@ -72,6 +72,8 @@ class AssetSettings:
     unwrap_low_poly: bool = ASSET["unwrap_low_poly"].default
     keep_low_poly_normals: bool = ASSET["keep_low_poly_normals"].default
     gltf: bool = ASSET["gltf"].default
+    lods: tuple[float, ...] = ASSET["lods"].default
+    usd_payload: bool = ASSET["usd_payload"].default
     preset: str | None = ASSET["preset"].default
     material: MaterialSettings = field(default_factory=MaterialSettings)
     scene: SceneSettings = field(default_factory=SceneSettings)
@@ -84,7 +86,7 @@ class AssetSettings:
 
     def as_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("material", "scene")}
-        d["maps"], d["effects"] = list(self.maps), list(self.effects)
+        d["maps"], d["effects"], d["lods"] = list(self.maps), list(self.effects), list(self.lods)
         d["material"] = {f.name: getattr(self.material, f.name) for f in fields(self.material)}
         d["material"]["diffuse"] = list(self.material.diffuse)
         d["material"]["specular"] = list(self.material.specular)
