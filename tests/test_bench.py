@@ -44,3 +44,18 @@ def test_bench_runs_the_module_as_main_with_its_arguments(capsys, monkeypatch):
     assert stop.value.code == EXIT_OK
     out = capsys.readouterr().out
     assert "HiPolyScene build" in out and "rays hit: 1.000" in out
+
+
+def test_blender_import_check_judges_what_blender_made():
+    """check_blender_import.judge: a file Blender imported as the build says passes; the bounds turned from Y up to
+    Blender's Z up; wrong triangles, a missing UV layer, an unwired normal map and moved bounds are each named."""
+    from lopoly.bench.check_blender_import import judge
+
+    good = dict(status=["FINISHED"], triangles=100, triangles_expected=100, uv_layers=1, normal_mapped=True,
+                images=[{"name": "n.png", "loaded": True}],
+                bbox_ours=[[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]],  # Y up: height 2
+                bbox=[[0.0, -3.0, 0.0], [1.0, 0.0, 2.0]])  # Z up: (x, -z, y)
+    assert judge(dict(good)) == []
+    bad = dict(good, triangles=99, uv_layers=0, normal_mapped=False, bbox=[[0.0, -3.0, 0.0], [1.0, 0.0, 2.1]])
+    wrong = judge(bad)
+    assert len(wrong) == 4 and "99 triangles" in wrong[0] and "bounds off by" in wrong[3]

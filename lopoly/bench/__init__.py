@@ -3,8 +3,9 @@
 
 Besides the ``bench_*`` modules: ``inputs`` (real-size inputs, made on demand and cached),
 ``quality`` (error measures shared by both sides), ``runner`` (runs a command as a user would and
-measures it), and the Blender-side scripts ``blender_bake``, ``blender_lopoly`` and
-``check_tangents_blender``, run by path under a Blender Python.
+measures it), the Blender-side scripts ``blender_bake``, ``blender_lopoly`` and
+``check_tangents_blender``, run by path under a Blender Python, and ``check_blender_import`` (a
+build's USD and glTF files imported into Blender and compared with the manifest).
 
 Paths: in a checkout (this package inside the repository) the inputs are the checkout's
 ``assets_in/`` and the reports go to its ``benchmarks/results/``; in an installed package both are
