@@ -497,3 +497,28 @@ def test_ao_origin_is_checked():
 
     with pytest.raises(BakeError, match="ao_origin"):
         bake(grid(2), BakeOptions(resolution=8, maps=("ao",), cage_distance=0.1, ao_distance=0.5, ao_origin="mid"))
+
+
+def test_mean_curvature_agrees_with_pymeshlab():
+    """pymeshlab's discrete mean curvature (VCG, the same Meyer et al. operator and sign): on the
+    torus to 1e-4, on a jittered bumpy sphere (obtuse triangles) to 1 % of |H| on average (the
+    two differ at a few vertices in how an obtuse corner's area and the normal are taken)."""
+    import pymeshlab
+    import trimesh
+
+    from pipeline.bake.surface_maps import vertex_mean_curvature
+
+    def theirs(v, f):
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(np.asarray(v, np.float64), np.asarray(f, np.int32)))
+        ms.compute_scalar_by_discrete_curvature_per_vertex(curvaturetype=0)  # 0: mean curvature
+        return ms.current_mesh().vertex_scalar_array()
+
+    torus = trimesh.creation.torus(major_radius=1.5, minor_radius=1.0, major_sections=128, minor_sections=64)
+    assert np.abs(vertex_mean_curvature(torus.vertices, torus.faces) - theirs(torus.vertices, torus.faces)).max() < 1e-4
+    ball = trimesh.creation.icosphere(subdivisions=4)
+    rng = np.random.default_rng(3)
+    v = ball.vertices * (1 + 0.05 * np.sin(5 * ball.vertices[:, :1])) + rng.normal(0, 0.004, ball.vertices.shape)
+    h, q = vertex_mean_curvature(v, ball.faces), theirs(v, ball.faces)
+    assert np.abs(h - q).mean() < 0.01 * np.abs(q).mean()
+    assert np.mean(np.sign(h) == np.sign(q)) > 0.999

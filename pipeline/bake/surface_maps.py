@@ -20,7 +20,7 @@ per texel, dilates and stores like its other maps.
 - Thickness: the same rays mirrored into the surface (from ``offset`` below the hit, about the
   inward normal), through nearest-hit queries: the mean distance to the first surface met,
   clipped at ``reach``, over ``reach``.
-- Curvature: the signed mean curvature H of the hi-poly (``vertex_mean_curvature``: MeshLab's
+- Curvature: the signed mean curvature H of the hi-poly (``vertex_mean_curvature``: the
   cotangent Laplace-Beltrami operator over mixed Voronoi areas, Meyer, Desbrun, Schroeder & Barr
   2003, "Discrete differential-geometry operators for triangulated 2-manifolds"), once per vertex,
   blended at each hit by its barycentrics. Convention: H = (k1 + k2) / 2 with the outward normal,
@@ -36,7 +36,6 @@ import numpy as np
 from .. import constants as C
 from ..compute import surface_kernels
 from ..compute.parallel import even_bounds, run_ranges
-from ..errors import BakeError
 from ..mesh.appearance import SRGB_TO_LINEAR, Appearance, pack_textures
 
 
@@ -88,29 +87,57 @@ def thickness_values(scene, positions: np.ndarray, faces: np.ndarray, tri: np.nd
 
 def vertex_mean_curvature(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(n,) signed mean curvature H per vertex of the mesh (positions (n, 3) float64, faces (m, 3)),
-    in 1 / the positions' units, convex positive (the faces' winding decides outward): MeshLab's
-    discrete mean curvature (pymeshlab ``compute_scalar_by_discrete_curvature_per_vertex``, mean:
-    the cotangent Laplace-Beltrami of the position over the vertex's mixed Voronoi area, Meyer et
-    al. 2003).
+    in 1 / the positions' units, convex positive: H = -<K, n> / 2 with K the cotangent
+    Laplace-Beltrami of the position (the mean-curvature normal, 2 H times the inward normal on a
+    sphere) over the vertex's mixed Voronoi area (Meyer et al. 2003: the Voronoi share of each
+    non-obtuse triangle, half an obtuse triangle at its obtuse corner, a quarter at the others)
+    and n the area-weighted vertex normal (the faces' winding decides outward).
 
     Boundary vertices (on an edge of one face), where the operator is not the curvature, take the
-    mean of their interior neighbours' H (0 when they have none); a vertex MeshLab gives no finite
-    value (no or only degenerate faces) gets 0. Never NaN."""
-    import pymeshlab
-
+    mean of their interior neighbours' H (0 when they have none); vertices of no or only
+    degenerate faces get 0. Never NaN."""
     p = np.asarray(positions, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
     n = p.shape[0]
     if f.shape[0] == 0:
         return np.zeros(n)
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=np.ascontiguousarray(p), face_matrix=np.ascontiguousarray(f, dtype=np.int32)))
-    ms.compute_scalar_by_discrete_curvature_per_vertex(curvaturetype=0)
-    h = np.asarray(ms.current_mesh().vertex_scalar_array(), dtype=np.float64)
-    if h.shape[0] != n:  # MeshLab keeps every vertex of a mesh handed over as arrays; anything else is a bug
-        raise BakeError(f"curvature: {h.shape[0]} values for {n} vertices")
-    good = np.isfinite(h)
-    h[~good] = 0.0
+    v = p[f]  # (m, 3, 3)
+    e = np.stack([v[:, 2] - v[:, 1], v[:, 0] - v[:, 2], v[:, 1] - v[:, 0]], 1)  # e[:, i]: the edge opposite corner i
+    cross = np.cross(e[:, 1], e[:, 2])  # (m, 3): (v1 - v0) x (v2 - v0), 2 x area x the unit normal
+    double_area = np.linalg.norm(cross, axis=1)
+    ok = double_area > C.BAKE_MIN_VECTOR_LENGTH * np.maximum(np.einsum("mij,mij->m", e, e), 1e-300)
+    # cot of corner i: <a, b> / |a x b| with a, b its two edges leaving it
+    dots = np.stack([-np.einsum("ij,ij->i", e[:, 1], e[:, 2]), -np.einsum("ij,ij->i", e[:, 2], e[:, 0]),
+                     -np.einsum("ij,ij->i", e[:, 0], e[:, 1])], 1)
+    cot = np.where(ok[:, None], dots / np.where(ok, double_area, 1.0)[:, None], 0.0)
+    # K_i * area_i = 1/2 sum over the faces around i of cot_k (x_j - x_i) + cot_j (x_k - x_i)
+    lap = np.zeros((n, 3))
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        contrib = 0.5 * (cot[:, k, None] * (v[:, j] - v[:, i]) + cot[:, j, None] * (v[:, k] - v[:, i]))
+        for c in range(3):
+            lap[:, c] += np.bincount(f[:, i], weights=contrib[:, c], minlength=n)
+    # mixed areas
+    sq = np.einsum("mij,mij->mi", e, e)  # squared length of the edge opposite each corner
+    obtuse = dots < 0  # corner i obtuse
+    any_obtuse = obtuse.any(axis=1)
+    area = 0.5 * double_area
+    mixed = np.empty((f.shape[0], 3))
+    for i in range(3):
+        j, k = (i + 1) % 3, (i + 2) % 3
+        voronoi = 0.125 * (sq[:, k] * cot[:, k] + sq[:, j] * cot[:, j])  # edges i-j (opposite k), i-k (opposite j)
+        mixed[:, i] = np.where(any_obtuse, np.where(obtuse[:, i], 0.5 * area, 0.25 * area), voronoi)
+    mixed[~ok] = 0.0
+    vertex_area = np.zeros(n)
+    normal = np.zeros((n, 3))
+    for i in range(3):
+        vertex_area += np.bincount(f[:, i], weights=mixed[:, i], minlength=n)
+        for c in range(3):
+            normal[:, c] += np.bincount(f[:, i], weights=np.where(ok, cross[:, c], 0.0), minlength=n)
+    unit, has_normal = _unit_rows(normal)
+    good = has_normal & (vertex_area > 0)
+    h = np.zeros(n)
+    h[good] = -0.5 * np.einsum("ij,ij->i", lap[good], unit[good]) / vertex_area[good]
     boundary = _boundary_vertices(f, n)
     if boundary.any():
         inner = ~boundary & good
@@ -121,6 +148,12 @@ def vertex_mean_curvature(positions: np.ndarray, faces: np.ndarray) -> np.ndarra
         count = np.bincount(edges[take, 0], minlength=n)
         h[boundary] = np.where(count[boundary] > 0, total[boundary] / np.maximum(count[boundary], 1), 0.0)
     return h
+
+
+def _unit_rows(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    length = np.linalg.norm(v, axis=1)
+    ok = length > 0
+    return v / np.where(ok, length, 1.0)[:, None], ok
 
 
 def _boundary_vertices(faces: np.ndarray, n: int) -> np.ndarray:
