@@ -105,8 +105,11 @@ FORSTMANN_MAX_COPLANAR = 0.25
 # Coplanar means a dihedral angle below ~0.008 degrees: the float noise of CAD flats stays below
 # it, while neighbouring faces of a dense smooth scan bend by more (a sphere of 20M faces: 0.06).
 COPLANAR_COSINE_GAP = 1e-8
-# ... measured on a fixed-seed random subset of about this many faces of a larger input.
-COPLANAR_SAMPLE_FACES = 250_000
+# ... measured on a fixed-seed random subset of the faces, as many as keep about this many interior
+# edges with both faces (a subset of k of n faces keeps ~1.5 n (k / n)^2 of them: k = sqrt(pairs n / 1.5),
+# 19k of a 52k scan, 190k of 5.2M). 10k pairs put the estimate within ~0.005 (one standard error) of
+# the whole mesh's: far enough from FORSTMANN_MAX_COPLANAR for scans (at most 0.03) and CAD (0.39 up).
+COPLANAR_SAMPLE_PAIRS = 10_000
 # Its lo-poly is kept when the input is not planar (above), it is within the budget, keeps a
 # watertight input watertight, has no flipped face, and its Hausdorff max is at most this many
 # times its mean: a max far above the

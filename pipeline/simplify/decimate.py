@@ -200,15 +200,18 @@ def forstmann_slabs(mesh: Mesh, target_faces: int, workers: int = 1,
     return _finish(Mesh(welded / scale + centre, inverse.reshape(-1)[faces]))
 
 
-def coplanar_edge_fraction(mesh: Mesh, sample_faces: int = C.COPLANAR_SAMPLE_FACES) -> float:
+def coplanar_edge_fraction(mesh: Mesh, sample_faces: int | None = None) -> float:
     """Fraction of the interior edges (exactly two faces) whose two faces' unit normals agree to
     within constants.COPLANAR_COSINE_GAP (cosine above 1 - gap); 0 for a mesh without one.
 
-    Meshes of more than ``sample_faces`` faces are measured on a fixed-seed random subset of
-    their faces, each kept with probability p = sample_faces / faces: an edge counts when both
-    its faces are kept (probability p^2 whether coplanar or not), so the estimate is unbiased.
+    Meshes of more than ``sample_faces`` faces (None: as many as keep constants.COPLANAR_SAMPLE_PAIRS
+    edges; 0: every face) are measured on a fixed-seed random subset of their faces, each kept with
+    probability p = sample_faces / faces: an edge counts when both its faces are kept (probability
+    p^2 whether coplanar or not), so the estimate is unbiased.
     """
     faces = mesh.faces
+    if sample_faces is None:
+        sample_faces = int(math.sqrt(C.COPLANAR_SAMPLE_PAIRS * faces.shape[0] / 1.5))
     if faces.shape[0] > sample_faces > 0:
         keep = np.random.default_rng(0).random(faces.shape[0]) < sample_faces / faces.shape[0]
         faces = faces[keep]
