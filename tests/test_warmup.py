@@ -14,7 +14,11 @@ def test_warm_up_builds_assets_that_reach_every_bake_path(tmp_path):
     settings = {n: e["settings"] for n, e in m.items()}
     assert {s["bake_mode"] for s in settings.values()} == {"ray", "closest"}
     assert {s["samples_per_texel"] for s in settings.values()} == set(C.SAMPLES_PER_TEXEL_CHOICES)
-    assert all(set(s["maps"]) == {"normal_tangent", "normal_object", "height"} for s in settings.values())
+    from pipeline.config import KNOWN_MAPS
+
+    assert set().union(*(s["maps"] for s in settings.values())) == set(KNOWN_MAPS)  # every map is baked somewhere
+    assert {settings[n]["ao_origin"] for n in ("surface_maps", "surface_maps_lo")} == {"hi", "lo"}
+    assert m["surface_maps"]["bake"]["base_color_source"]["vertex_colors"]  # the colour kernel read colours
     hi = {n: e["triangles"]["input"] for n, e in m.items()}
     assert hi["sphere_ray"] >= C.CLOSEST_NEAR_MIN_TRIANGLES > hi["small_low_poly"]
     assert m["open_ray"]["bake"]["ray_misses"] > 0  # misses fall back to closest points

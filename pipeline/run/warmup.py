@@ -6,8 +6,9 @@ warm-up builds a few generated assets for real, into a temporary folder, with se
 so that every kernel signature a build reaches is compiled: hi-polys above and below
 ``constants.CLOSEST_NEAR_MIN_TRIANGLES``, closed and open (ray misses, their closest-point
 fallback), ray and closest modes with point counts on both sides of
-``constants.CLOSEST_NEAR_MAX_POINTS``, 1, 4 and 16 samples per texel, every map, a reflective
-material (the cube-map bake's rays), and a hand-made lo-poly. The signatures are the ones real builds use because these are real builds.
+``constants.CLOSEST_NEAR_MAX_POINTS``, 1, 4 and 16 samples per texel, every map (the maps read at
+the hits on a vertex-coloured hi-poly, ambient occlusion from either origin), a reflective material
+(the cube-map bake's rays), and a hand-made lo-poly. The signatures are the ones real builds use because these are real builds.
 
 Where the caches go is numba's choice: ``__pycache__`` beside pipeline/compute/kernels.py when that is
 writable (an editable install, a root install), else numba's per-user cache directory
@@ -26,6 +27,8 @@ import numpy as np
 
 from .. import constants as C
 
+# every map read at the hi-poly hit besides the normal and height maps
+SURFACE_MAPS = ("normal_tangent", "base_color", "ao", "bent_normal", "thickness", "curvature")
 # (asset name, mesh, settings table lines); the meshes are made by _meshes()
 WARMUP_ASSETS = {
     # closed hi-poly above CLOSEST_NEAR_MIN_TRIANGLES: rays, block boxes, every map; reflective, so
@@ -41,11 +44,21 @@ WARMUP_ASSETS = {
     # small hi-poly, 16 spp, baked onto a hand-made lo-poly
     "small_low_poly": ("small_sphere", 'bake_mode = "ray"\nsamples_per_texel = 16\nmap_resolution = 64\n'
                        'low_poly = "low/coarse_sphere.obj"\n'),
+    # a vertex-coloured hi-poly and the maps read at the hits: base colour, ambient occlusion and bent
+    # normals from the hit and (the second) from the lo-poly texel, thickness, curvature
+    "surface_maps": ("colour_sphere", 'bake_mode = "ray"\nsamples_per_texel = 1\nmap_resolution = 64\nao_rays = 16\n'
+                     f'maps = {list(SURFACE_MAPS)}\n'.replace("'", '"')),
+    "surface_maps_lo": ("colour_sphere", 'bake_mode = "ray"\nsamples_per_texel = 1\nmap_resolution = 64\nao_rays = 16\n'
+                        'ao_origin = "lo"\n' + f'maps = {list(SURFACE_MAPS)}\n'.replace("'", '"')),
 }
 
 
-def _write_obj(path: Path, positions: np.ndarray, faces: np.ndarray) -> None:
-    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in positions]
+def _write_obj(path: Path, positions: np.ndarray, faces: np.ndarray, colors: np.ndarray | None = None) -> None:
+    """OBJ of the mesh; with colors (n, 3) in [0, 1], as ``v x y z r g b`` vertex colours."""
+    if colors is None:
+        lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in positions]
+    else:
+        lines = [f"v {x:.9g} {y:.9g} {z:.9g} {r:.4f} {g:.4f} {b:.4f}" for (x, y, z), (r, g, b) in zip(positions, colors)]
     lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
     path.write_text("\n".join(lines) + "\n")
 
@@ -76,13 +89,14 @@ def _meshes(folder: Path) -> dict[str, Path]:
         "bumpy_grid": _bumpy_grid(int(np.ceil(np.sqrt(near / 2))) + 4),
         "small_sphere": _bumpy_sphere(3),  # 1,280 triangles
         "coarse_sphere": _bumpy_sphere(2),
+        "colour_sphere": _bumpy_sphere(3),
     }
     assert made["bumpy_sphere"][1].shape[0] >= near and made["bumpy_grid"][1].shape[0] >= near
     (folder / "low").mkdir(exist_ok=True)
     paths = {}
     for name, (p, f) in made.items():  # the lo-poly apart, so it is not an asset of its own
         paths[name] = folder / ("low" if name == "coarse_sphere" else ".") / f"{name}.obj"
-        _write_obj(paths[name], p, f)
+        _write_obj(paths[name], p, f, 0.5 + 0.5 * np.sin(3 * p) if name == "colour_sphere" else None)
     return paths
 
 
