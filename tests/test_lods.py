@@ -227,23 +227,36 @@ def test_variant_copies_select_their_lod(library, name, mpu):
 
 
 def test_geometry_behind_a_payload(library):
-    """usd_payload: the root layer holds the root prim (kind, assetInfo, the payload arc) and the
-    Materials scope, no Mesh; packed_geometry.usd holds the LOD variant set; unloaded, the stage
-    has no mesh; loaded, it composes as the one-layer crate does (same triangles per LOD)."""
-    from pxr import Sdf, Usd
+    """usd_payload: the root layer holds the root prim (kind, assetInfo), the Materials scope and the
+    LOD variant set, each variant a payload arc to its LOD's prim of packed_geometry.usd, no Mesh;
+    unloaded, the stage lists the LODs and selects LOD0 but has no mesh; loaded, every LOD composes
+    as the one-layer crate's does (same triangles, bound to the root layer's one Material)."""
+    from pxr import Sdf, Usd, UsdGeom, UsdShade
+
+    from pipeline.export.usd import variant_selected_copy
 
     out, assets = library
     usd = out / "packed" / "packed.usd"
     layer = Sdf.Layer.FindOrOpen(str(usd))
     root = layer.GetPrimAtPath("/packed")
-    assert [p.assetPath for p in root.payloadList.prependedItems] == ["./packed_geometry.usd"]
-    assert sorted(root.nameChildren.keys()) == ["Materials"] and not root.variantSets
+    assert sorted(root.nameChildren.keys()) == ["Materials"] and list(root.variantSets.keys()) == ["LOD"]
+    variants = root.variantSets["LOD"].variants
+    assert sorted(variants.keys()) == [f"LOD{k}" for k in range(len(assets["packed"]["lods"]))]
+    for name, variant in variants.items():
+        items = variant.primSpec.payloadList.prependedItems
+        assert [(p.assetPath, str(p.primPath)) for p in items] == [("./packed_geometry.usd", f"/{name}")]
     unloaded = Usd.Stage.Open(str(usd), Usd.Stage.LoadNone)
+    assert unloaded.GetDefaultPrim().GetVariantSets().GetVariantSet("LOD").GetVariantSelection() == "LOD0"
     assert not unloaded.GetPrimAtPath("/packed/Mesh")
     loaded = Usd.Stage.Open(str(usd))
-    assert loaded.GetDefaultPrim().GetVariantSets().GetVariantSet("LOD").GetVariantSelection() == "LOD0"
     assert Usd.ModelAPI(loaded.GetDefaultPrim()).GetKind() == "component"
-    assert [lod["triangles"] for lod in assets["packed"]["lods"]] == [lod["triangles"] for lod in assets["crate"]["lods"]]
+    for k, lod in enumerate(assets["packed"]["lods"]):
+        with variant_selected_copy(usd, f"LOD{k}") as copy:
+            stage = Usd.Stage.Open(str(copy))
+            mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/packed/Mesh"))
+            assert len(mesh.GetFaceVertexCountsAttr().Get()) == lod["triangles"] == assets["crate"]["lods"][k]["triangles"]
+            bound, _ = UsdShade.MaterialBindingAPI(mesh.GetPrim()).ComputeBoundMaterial()
+            assert bound and bound.GetPath() == Sdf.Path("/packed/Materials/Material")
     files = assets["packed"]["lods"][0]["files"]
     assert files["usd_geometry"] == "packed/packed_geometry.usd" and (out / files["usd_geometry"]).is_file()
 

@@ -20,9 +20,11 @@ Layout of ``<asset>.usd`` (binary crate, one root layer, every prim typed)::
                 ThicknessTexture  Shader UsdUVTexture, not wired (found by name)
         Environment               DomeLight, latlong texture (only when an environment map is given)
 
-With ``payload`` (setting usd_payload) the Mesh (or the LOD variant set of Meshes) is authored in
-``<asset>_geometry.usd`` instead, under its own /<Asset> defaultPrim, and the root prim loads that
-layer as a payload; the root layer keeps the rest.
+With ``payload`` (setting usd_payload) the geometry is authored in ``<asset>_geometry.usd``
+instead: without a chain its Mesh under its own /<Asset> defaultPrim, which the root prim loads as
+a payload; with one, each LOD's Mesh under /LOD0, /LOD1, ..., and each variant of the root prim's
+``LOD`` variant set (in the root layer) loads its LOD's prim as a payload. The root layer keeps the
+rest, so the variants can be listed and chosen before any geometry is loaded.
 
 Encodings (the contract between the baker and whoever reads the file):
 
@@ -283,25 +285,27 @@ def _set_stage_metrics(stage, meters_per_unit: float) -> None:
     UsdGeom.SetStageMetersPerUnit(stage, float(meters_per_unit))
 
 
+def geometry_prim(root_name: str, lod: int | None) -> Sdf.Path:
+    """The prim of the payload layer that the root prim (lod None) or LOD ``lod``'s variant loads."""
+    return Sdf.Path.absoluteRootPath.AppendChild(root_name if lod is None else lod_variant(lod))
+
+
 def _author_geometry_layer(stage, root_name: str, mesh_arrays, lods, meters_per_unit: float) -> None:
-    """The payload layer (``<asset>_geometry.usd``): /<Asset> (its defaultPrim) holding the Mesh or
-    the LOD variant set, each Mesh bound by path to /<Asset>/Materials/Material of the root layer
-    (the payload maps /<Asset> onto the root prim, so the path resolves in the composed stage)."""
+    """The payload layer (``<asset>_geometry.usd``): without a chain /<Asset> (its defaultPrim)
+    holding the Mesh; with one, /LOD0, /LOD1, ... (LOD0 the defaultPrim) each holding its LOD's
+    Mesh. Each Mesh is bound by path to <its prim>/Materials/Material, which the payload maps onto
+    the root prim's /<Asset>/Materials/Material of the root layer in the composed stage."""
     _set_stage_metrics(stage, meters_per_unit)
-    root_path = Sdf.Path.absoluteRootPath.AppendChild(root_name)
-    root = UsdGeom.Xform.Define(stage, root_path)
-    stage.SetDefaultPrim(root.GetPrim())
-    mesh_path = root_path.AppendChild(C.USD_MESH_PRIM)
-    mat_path = root_path.AppendChild(C.USD_MATERIALS_SCOPE).AppendChild(C.USD_MATERIAL_PRIM)
-
-    def bind(prim) -> None:
-        UsdShade.MaterialBindingAPI.Apply(prim)
-        prim.CreateRelationship(UsdShade.Tokens.materialBinding, custom=False).SetTargets([mat_path])
-
-    if lods:
-        _author_lod_variants(stage, root.GetPrim(), mesh_path, lods, bind)
-    else:
-        bind(_author_mesh(stage, mesh_path, mesh_arrays, None).GetPrim())
+    parts = [(None, mesh_arrays, None)] if not lods else [(k, arrays, size) for k, (arrays, size) in enumerate(lods)]
+    for k, arrays, screen_size in parts:
+        prim_path = geometry_prim(root_name, k)
+        prim = UsdGeom.Xform.Define(stage, prim_path)
+        if k in (None, 0):
+            stage.SetDefaultPrim(prim.GetPrim())
+        mesh = _author_mesh(stage, prim_path.AppendChild(C.USD_MESH_PRIM), arrays, screen_size).GetPrim()
+        UsdShade.MaterialBindingAPI.Apply(mesh)
+        mesh.CreateRelationship(UsdShade.Tokens.materialBinding, custom=False).SetTargets(
+            [prim_path.AppendChild(C.USD_MATERIALS_SCOPE).AppendChild(C.USD_MATERIAL_PRIM)])
 
 
 def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: MaterialSpec,
@@ -323,8 +327,16 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
     # --- mesh (a chain's meshes are authored in the LOD variants, once the material exists)
     mesh_path = root_path.AppendChild(C.USD_MESH_PRIM)
     usd_mesh = None if lods or payload else _author_mesh(stage, mesh_path, mesh_arrays, None)
-    if payload is not None:
-        root.GetPrim().GetPayloads().AddPayload(payload)
+    if payload is not None and not lods:
+        root.GetPrim().GetPayloads().AddPayload(Sdf.Payload(payload, geometry_prim(root_name, None)))
+    elif payload is not None:  # the LOD variant set above the payloads: chosen before anything loads
+        vset = root.GetPrim().GetVariantSets().AddVariantSet(C.USD_LOD_VARIANT_SET)
+        for k in range(len(lods)):
+            vset.AddVariant(lod_variant(k))
+            vset.SetVariantSelection(lod_variant(k))
+            with vset.GetVariantEditContext():
+                root.GetPrim().GetPayloads().AddPayload(Sdf.Payload(payload, geometry_prim(root_name, k)))
+        vset.SetVariantSelection(lod_variant(0))
 
     # --- material
     scope = UsdGeom.Scope.Define(stage, root_path.AppendChild(C.USD_MATERIALS_SCOPE))
@@ -444,10 +456,11 @@ def write_asset_usd(path: Path, asset_name: str, mesh: UsdMeshData, material: Ma
     ``/<Asset>/Mesh`` with its ``lopoly:lodScreenSize`` and bound to the one Material of the
     ``Materials`` scope, which lies outside the variants; without, the Mesh is authored directly.
 
-    payload: the geometry (the Mesh, or the LOD variant set of Meshes) goes into
-    ``<stem>_geometry.usd`` beside ``path`` (written first, atomically too), which the root prim
-    loads as a payload; the root layer keeps the root prim (kind, assetInfo), the Materials scope
-    and the environment.
+    payload: the geometry goes into ``<stem>_geometry.usd`` beside ``path`` (written first,
+    atomically too): the Mesh, which the root prim loads as a payload, or one prim per LOD, which
+    each variant of the root prim's ``LOD`` variant set loads as a payload (the variant set stays in
+    the root layer, above the payloads, so a LOD is chosen before any geometry loads); the root
+    layer keeps the root prim (kind, assetInfo), the Materials scope and the environment.
 
     Preconditions: ``mesh`` as documented on UsdMeshData (finite, in range, tangent w = ±1);
     texture names in ``material`` are relative to ``path``'s folder (the files themselves
