@@ -471,11 +471,10 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
     FORSTMANN_MAX_COPLANAR), within the budget, watertight when the input is (after close_manifold
     when it left a non-manifold edge), with no flip and a max at most FORSTMANN_MAX_OVER_MEAN x its
     mean. Otherwise (and for larger inputs): meshoptimizer to
-    cascade_size() faces when the input is larger, then one quadric collapse to the budget (on a
-    planar surface only when Forstmann's result was refused or shows flips or concentrated error),
-    and for a planar surface one that keeps vertices in place (quadric_collapse, in_place); when
-    there is more than one candidate, every one is measured and the one with fewer of the
-    report's warnings, then the lower max, is kept (_rank). When ``watertight_in`` is True and the cascade opened the
+    cascade_size() faces when the input is larger, then one quadric collapse to the budget, and
+    for a planar surface a second one that keeps vertices in place (quadric_collapse, in_place);
+    when a Forstmann result was refused or there are two collapses, every candidate is measured
+    and the one with fewer of the report's warnings, then the lower max, is kept (_rank). When ``watertight_in`` is True and the cascade opened the
     mesh (meshoptimizer does not promise to keep a closed manifold closed), the collapse runs
     from ``hi`` itself instead (after close_manifold could not mend it), so a watertight input
     stays watertight whenever MeshLab's topology-preserving collapse alone would keep it so.
@@ -521,7 +520,7 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
         if target >= n_in:
             return Simplified(hi, 0, None, None, method="input")
         flat = coplanar_edge_fraction(hi) >= C.FORSTMANN_MAX_COPLANAR
-        measured, sound = [], False
+        measured = []
         if n_in <= options.forstmann_max_faces:
             trials[0] += 1
             diagonals = C.FORSTMANN_FLAT_DIAGONALS if flat else C.FORSTMANN_DIAGONALS
@@ -533,16 +532,13 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
             if lo.n_triangles and lo.n_triangles <= target and closed:
                 h, flips = judge(lo)
                 fast = Simplified(lo, trials[0], h, None, flips, "forstmann")
-                sound = flips == 0 and h[0] <= C.FORSTMANN_MAX_OVER_MEAN * h[1]
-                if sound and not flat:
+                if flips == 0 and h[0] <= C.FORSTMANN_MAX_OVER_MEAN * h[1] and not flat:
                     return fast
                 measured.append(fast)
         size = cascade_size(n_in, target, options)
         source = hi if size is None else intermediate(size)
         mid = None if source is hi else source.n_triangles
-        slow = []
-        if not sound:  # optimal placement: when Forstmann's result was refused or is unsound
-            slow.append(Simplified(collapse(source, target), trials[0], None, mid))
+        slow = [Simplified(collapse(source, target), trials[0], None, mid)]
         if flat:  # on CAD flats the collapse that keeps vertices in place can be exact where optimal placement is not
             trials[0] += 1
             kept = _finish(quadric_collapse(source, target, options.keep_watertight, in_place=True))
