@@ -231,9 +231,9 @@ ASSET = _table(
             "decreasing (e.g. [1.0, 0.5, 0.25, 0.1]); each LOD k > 0 is simplified from LOD0's render mesh, "
             "sharing its UVs and maps; the default [1.0] builds LOD0 only, at no extra cost", 0.0, 1.0, lo_open=True),
     # false: one layer, as engines and tools that do not load payloads read it whole
-    Setting("usd_payload", "bool", False, "put the geometry (the Mesh, or every LOD's) in "
-            "OUT/<asset>/<asset>_geometry.usd behind a payload on the root prim (AOUSD asset structure); false: one "
-            "layer"),
+    Setting("usd_payload", "bool", True, "put the geometry (the Mesh, or every LOD's) in "
+            "OUT/<asset>/<asset>_geometry.usd behind a payload on the root prim, or on each variant of its LOD "
+            "variant set (AOUSD asset structure); false: one layer"),
     Setting("preset", "choice", None, "accuracy preset (pipeline/presets.py), applied under the asset's own keys",
             choices=PRESET_NAMES, spelling="bare"),
     Setting("material", "table", None, "Phong parameters (the material keys below)", shape="table"),

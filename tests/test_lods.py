@@ -26,12 +26,14 @@ target_triangles = 800
 lods = [1.0, 0.5, 0.25, 0.1]
 
 [assets.crate]
+usd_payload = false
 
 [assets.ball]
 meters_per_unit = 0.01
 
 [assets.plain]
 lods = [1.0]
+usd_payload = false
 
 [assets.packed]
 usd_payload = true
