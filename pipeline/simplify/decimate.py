@@ -105,7 +105,7 @@ def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True, 
         # penalise slivers: they break UV charts and tangent frames later; in place, the collapses
         # follow their error alone (MeshLab divides the error by the worst triangle quality up to this
         # threshold, and counts errors below its epsilon as zero, so at 0.3 a nearly exact collapse
-        # into a poor triangle waited behind inexact ones: on the blade test that cost 40x in max)
+        # into a poor triangle waited behind inexact ones)
         qualitythr=1e-3 if in_place else 0.3,
         preserveboundary=True,
         boundaryweight=1.0,
