@@ -327,7 +327,7 @@ def faceted_cylinder(sections: int, subdivisions: int) -> Mesh:
 @pytest.mark.parametrize("sections, subdivisions, target", [(48, 3, 1000), (32, 4, 2000)])
 def test_planar_regions_cost_nothing(sections, subdivisions, target):
     """Decimating a faceted solid to a budget above its facet count moves no surface: the error stays at float
-    noise (optimal placement alone slid crease vertices along their creases: 3e-8 and 6e-8 of the diagonal)."""
+    noise (optimal placement alone slides crease vertices along their creases)."""
     hi = faceted_cylinder(sections, subdivisions)
     lo, rep = decimate(hi, DecimateOptions(target_triangles=target, hausdorff_samples=50_000))
     assert rep.output_triangles <= target and rep.watertight_out
@@ -337,8 +337,7 @@ def test_planar_regions_cost_nothing(sections, subdivisions, target):
 def test_cad_blade_decimates_near_losslessly_in_any_units():
     """The CGAL turbine blade (tests/data) at 16k -> 5000 faces, as written (6-digit decimals) and in float32 as
     the benchmark's binary PLY gives it to both tools: Blender's collapse is exact there to float precision (3e-8
-    of the diagonal); ours measured 6.6e-6 before collapses that keep vertices in place were tried, and 2.3e-6
-    from the file as written while those still weighed triangle quality as the optimal-placement collapse does."""
+    of the diagonal), as the collapse that keeps vertices in place is when it follows the error alone."""
     from pathlib import Path
 
     from pipeline.mesh.load import load_mesh
@@ -356,8 +355,7 @@ def test_cad_blade_decimates_near_losslessly_in_any_units():
 
 def test_fandisk_is_as_close_as_blender_at_the_same_budget():
     """fandisk (CAD: flats, creases and smooth patches) to 5000 faces: Blender 5's Decimate (collapse) measures
-    3.52e-5 / 2.21e-6 of the diagonal (max / mean, this metric, 300k samples each way); ours measured 3.56e-5 /
-    2.25e-6 before Forstmann's passes on a planar surface started from a finer threshold."""
+    3.52e-5 / 2.21e-6 of the diagonal (max / mean, this metric, 300k samples each way): ours at most its max."""
     hi = _asset("fandisk")
     rep = decimate(hi, DecimateOptions(target_triangles=5000, hausdorff_samples=300_000))[1]
     assert rep.output_triangles <= 5000

@@ -28,7 +28,6 @@ Results: printed table and benchmarks/results/bench_ao.md.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -59,23 +58,15 @@ def blender_side(inp: str, outp: str) -> None:
     scene.world = world
     world.light_settings.distance = float(d["reach"])
 
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # run by path: the sibling Blender-side module
+    from blender_bake import make_mesh
+
     def mesh(name, verts, faces, corner_normals=None, uvs=None):
-        me = bpy.data.meshes.new(name)
-        nv, nf = int(verts.shape[0]), int(faces.shape[0])
-        me.vertices.add(nv)
-        me.vertices.foreach_set("co", np.ascontiguousarray(verts, dtype=np.float32).ravel())
-        me.loops.add(3 * nf)
-        me.loops.foreach_set("vertex_index", np.ascontiguousarray(faces, dtype=np.int32).ravel())
-        me.polygons.add(nf)
-        me.polygons.foreach_set("loop_start", np.arange(0, 3 * nf, 3, dtype=np.int32))
-        me.update(calc_edges=True)
-        me.shade_smooth()
-        if corner_normals is not None:
-            me.normals_split_custom_set(np.ascontiguousarray(corner_normals, dtype=np.float32).reshape(-1, 3))
+        """blender_bake.make_mesh's mesh, with a uv layer when given, as an object of the scene."""
+        me = make_mesh(bpy, name, verts, faces, corner_normals)
         if uvs is not None:
             layer = me.uv_layers.new(name="UV")
             me.uv_layers[layer.name].data.foreach_set("uv", np.ascontiguousarray(uvs, dtype=np.float32).ravel())
-        me.update()
         ob = bpy.data.objects.new(name, me)
         scene.collection.objects.link(ob)
         return ob
@@ -113,7 +104,7 @@ def blender_side(inp: str, outp: str) -> None:
         img.pixels.foreach_get(px)
         out[f"image_{samples}"] = px.reshape(res, res, 4)[::-1, :, 0].copy()  # row 0 = top, as ours
         out[f"seconds_{samples}"] = seconds
-    np.savez(outp, **{k: (np.asarray(v) if not isinstance(v, str) else np.asarray(v)) for k, v in out.items()})
+    np.savez(outp, **{k: np.asarray(v) for k, v in out.items()})
 
 
 # ---------------------------------------------------------------- our side
@@ -258,7 +249,6 @@ def main(argv: list[str] | None = None) -> int:
 
     path = args.results or RESULTS / "bench_ao.md"
     path.write_text(report)
-    print(json.dumps({"ours_error": e_ours}), file=sys.stderr)
     return 0
 
 

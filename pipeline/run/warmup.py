@@ -29,6 +29,8 @@ from .. import constants as C
 
 # every map read at the hi-poly hit besides the normal and height maps
 SURFACE_MAPS = ("normal_tangent", "base_color", "ao", "bent_normal", "thickness", "curvature")
+SURFACE_MAPS_TABLE = ('bake_mode = "ray"\nsamples_per_texel = 1\nmap_resolution = 64\nao_rays = 16\n'
+                      "maps = [" + ", ".join(f'"{m}"' for m in SURFACE_MAPS) + "]\n")
 # (asset name, mesh, settings table lines); the meshes are made by _meshes()
 WARMUP_ASSETS = {
     # closed hi-poly above CLOSEST_NEAR_MIN_TRIANGLES: rays, block boxes, every map; reflective, so
@@ -46,10 +48,8 @@ WARMUP_ASSETS = {
                        'low_poly = "low/coarse_sphere.obj"\n'),
     # a vertex-coloured hi-poly and the maps read at the hits: base colour, ambient occlusion and bent
     # normals from the hit and (the second) from the lo-poly texel, thickness, curvature
-    "surface_maps": ("colour_sphere", 'bake_mode = "ray"\nsamples_per_texel = 1\nmap_resolution = 64\nao_rays = 16\n'
-                     f'maps = {list(SURFACE_MAPS)}\n'.replace("'", '"')),
-    "surface_maps_lo": ("colour_sphere", 'bake_mode = "ray"\nsamples_per_texel = 1\nmap_resolution = 64\nao_rays = 16\n'
-                        'ao_origin = "lo"\n' + f'maps = {list(SURFACE_MAPS)}\n'.replace("'", '"')),
+    "surface_maps": ("colour_sphere", SURFACE_MAPS_TABLE),
+    "surface_maps_lo": ("colour_sphere", SURFACE_MAPS_TABLE + 'ao_origin = "lo"\n'),
 }
 
 

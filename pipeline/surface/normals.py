@@ -122,10 +122,7 @@ def authored_corner_normals(mesh: Mesh, given: np.ndarray, options: NormalsOptio
     face_n, _, _ = face_normals_and_angles(mesh.positions, faces)
     topo, smooth, f1, f2 = smooth_edge_mask(faces, face_n, 180.0)  # manifold, consistently wound
     idx = np.nonzero(smooth)[0]
-    for end in (0, 1):
-        vert = topo.edges[idx, end]
-        c1 = f1[idx] * 3 + np.argmax(faces[f1[idx]] == vert[:, None], axis=1)
-        c2 = f2[idx] * 3 + np.argmax(faces[f2[idx]] == vert[:, None], axis=1)
+    for c1, c2 in _edge_corners(faces, topo.edges, f1, f2, idx):
         smooth[idx] &= np.einsum("ij,ij->i", n[c1], n[c2]) > C.AUTHORED_NORMAL_COSINE
     group, region = _join_corners(faces, topo.edges, smooth, f1, f2)
     hard = topo.edges[~smooth & (topo.valence >= 2)]
@@ -142,11 +139,22 @@ def _join_corners(faces: np.ndarray, edges: np.ndarray, smooth: np.ndarray, f1: 
 
     m = faces.shape[0]
     e = np.nonzero(smooth)[0]
-    rows = [f1[e] * 3 + np.argmax(faces[f1[e]] == edges[e, end][:, None], axis=1) for end in (0, 1)]
-    cols = [f2[e] * 3 + np.argmax(faces[f2[e]] == edges[e, end][:, None], axis=1) for end in (0, 1)]
-    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    pairs = _edge_corners(faces, edges, f1, f2, e)
+    rows, cols = np.concatenate([c1 for c1, _ in pairs]), np.concatenate([c2 for _, c2 in pairs])
     graph = coo_matrix((np.ones(rows.shape[0]), (rows, cols)), shape=(3 * m, 3 * m))
     _, group = connected_components(graph, directed=False)
     face_graph = coo_matrix((np.ones(e.shape[0]), (f1[e], f2[e])), shape=(m, m))
     _, region = connected_components(face_graph, directed=False)
     return group, region.astype(np.int64)
+
+
+def _edge_corners(faces: np.ndarray, edges: np.ndarray, f1: np.ndarray, f2: np.ndarray,
+                  e: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """For each end (0, 1) of the edges ``e`` (rows of ``edges``, f1/f2 their two faces): the corner
+    ids (face * 3 + slot) of that end's vertex in f1 and in f2."""
+    out = []
+    for end in (0, 1):
+        vert = edges[e, end][:, None]
+        out.append((f1[e] * 3 + np.argmax(faces[f1[e]] == vert, axis=1),
+                    f2[e] * 3 + np.argmax(faces[f2[e]] == vert, axis=1)))
+    return out
