@@ -43,6 +43,15 @@ AUTHORED_NORMAL_COSINE = 1.0 - 1e-6
 # bounded so that the chart search always terminates in reasonable time.
 MAX_UV_TRIANGLES = 400_000
 XATLAS_MAX_ITERATIONS = 1
+# xatlas packs charts on a grid this many times coarser than the map (surface.uv.UVOptions.pack_scale):
+# its packer's cost grows with the grid's texels, and gutters stay at least the padding in map texels.
+UV_PACK_SCALE = 2
+# ... but never on a grid coarser than this many texels (smaller maps pack on their own grid),
+UV_PACK_MIN_RESOLUTION = 256
+# ... and only layouts of at least this many triangles: there the packer's cost is the unwrap's
+# largest part, while a small layout packs fast on the map's grid and its few large charts can lose
+# texel density to the coarse grid's rounding (the figures are in the commit that set this).
+UV_PACK_COARSE_MIN_TRIANGLES = 4000
 
 # --- Decimation ----------------------------------------------------------
 # Max-error mode searches the face budget; it stops after this many trials.

@@ -262,11 +262,21 @@ def test_any_input_gives_finite_convex_barycentrics_in_range(tris, spp, conserva
     assert np.array_equal(coverage_mask(s), coverage_mask(replace(s, covered=None)))
 
 
-def test_samples_of_one_triangle_are_grouped_and_ordered():
+def test_samples_of_one_triangle_are_grouped_in_z_order():
+    """Each triangle's samples are one run; the runs follow the Z order of the triangles' UV
+    centroids (so the bake reads the hi-poly near where it read last)."""
+    from pipeline.compute.morton import morton_codes
+
     rng = np.random.default_rng(5)
     tri = rng.random((20, 3, 2))
     s = rasterize_uv(tri, 32)
-    assert (np.diff(s.triangle) >= 0).all()
+    starts = np.flatnonzero(np.diff(s.triangle, prepend=-1))
+    runs = s.triangle[starts]
+    assert np.unique(runs).size == runs.size  # no triangle has two runs
+    # every triangle is usable here, so the codes are over all of them (the grid spans their bbox)
+    centroids = T.sample_space(tri, 32).mean(axis=1)
+    codes = morton_codes(np.column_stack([centroids, np.zeros(len(tri))]))
+    assert (np.diff(codes[runs]) >= 0).all()
     assert T.TexelSamples is type(s)
 
 

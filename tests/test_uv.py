@@ -65,10 +65,16 @@ def test_fandisk_hard_edges_on_borders():
     assert np.isfinite(layout.corner_uvs).all()
 
 
-def test_padding_separates_charts_by_texels():
-    s = icosphere(2)
+@pytest.mark.parametrize("res, pad, subdivisions", [(256, 4, 2), (1024, 4, 4), (1024, 3, 4)])
+def test_padding_separates_charts_by_texels(res, pad, subdivisions):
+    """At 256 xatlas packs on the map's grid; the 5120-triangle sphere at 1024 on a grid
+    UV_PACK_SCALE times coarser, where the gutters must still be ``pad`` map texels (odd padding
+    rounds up on the coarse grid)."""
+    from pipeline.surface.uv import pack_grid
+
+    s = icosphere(subdivisions)
+    assert (pack_grid(UVOptions(res, pad), s.n_triangles)[0] < res) == (res == 1024)
     cn = corner_normals(s, NormalsOptions(40))
-    res, pad = 256, 4
     layout = unwrap(s.positions, s.faces, cn.normals, UVOptions(res, pad))
     # minimum distance between uv points of different charts, in texels
     pts = layout.corner_uvs.reshape(-1, 2) * res
@@ -81,6 +87,19 @@ def test_padding_separates_charts_by_texels():
             tree = cKDTree(pts[chart != c])
             d = min(d, tree.query(pts[chart == c])[0].min())
         assert d >= pad - 1  # xatlas pads charts' rasterised footprints; corner points keep >= pad - 1
+
+
+def test_pack_grid():
+    from pipeline import constants as C
+    from pipeline.surface.uv import pack_grid
+
+    many = C.UV_PACK_COARSE_MIN_TRIANGLES
+    assert pack_grid(UVOptions(1024, 4, pack_scale=2), many) == (512, 2)
+    assert pack_grid(UVOptions(1024, 3, pack_scale=2), many) == (512, 2)
+    assert pack_grid(UVOptions(1024, 4, pack_scale=1), many) == (1024, 4)
+    assert pack_grid(UVOptions(1024, 4, pack_scale=2), many - 1) == (1024, 4)
+    small = 2 * C.UV_PACK_MIN_RESOLUTION - 2
+    assert pack_grid(UVOptions(small, 4, pack_scale=2), many) == (small, 4)
 
 
 def test_limit_is_a_clear_error():

@@ -30,6 +30,7 @@ import numpy as np
 
 from .. import constants as C
 from ..compute import kernels
+from ..compute.morton import morton_codes
 from ..compute.parallel import even_bounds, run_ranges
 from ..errors import BakeError
 
@@ -185,7 +186,7 @@ def rasterize_uv(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int
     A, B, Cc, incl, valid = edge_setup(P)
     valid &= usable
 
-    ids = np.flatnonzero(valid)
+    ids = z_ordered(np.flatnonzero(valid), P)
     # Compiled scan (pipeline/compute/kernels.py): count each triangle's samples (and mark their
     # texels), then write them at their offsets, so the arrays are allocated once, with room for
     # the border pass's samples (which need the count pass's coverage); triangles are split into
@@ -211,6 +212,17 @@ def rasterize_uv(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int
         covered[extra[1][:, 0], extra[1][:, 1]] = True  # the count pass marked the scan's texels
     tri, pixel, sample_index, bary = out
     return TexelSamples(pixel, tri, bary, sample_index, res, n * n, snapped, covered)
+
+
+def z_ordered(ids: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``ids`` in the Z (Morton) order of their triangles' UV centroids (P: (m,3,2) sample-space
+    corners), ties in the order given: consecutive samples then lie in neighbouring triangles of
+    a chart, so the hits the bake reads one after another lie near each other on the hi-poly
+    (whose faces and vertices are in spatial order) and its reads stay in cache."""
+    if ids.size < 2:
+        return ids
+    centroids = P[ids].mean(axis=1)
+    return ids[np.argsort(morton_codes(np.column_stack([centroids, np.zeros(ids.size)])), kind="stable")]
 
 
 def _split_by_cost(cost: np.ndarray, parts: int) -> np.ndarray:

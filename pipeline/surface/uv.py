@@ -25,6 +25,11 @@ XATLAS_DIAGONAL = 1000.0
 class UVOptions:
     resolution: int = ASSET["map_resolution"].default  # map size the packing is made for
     padding: int = ASSET["uv_padding"].default  # texels between charts at that resolution
+    # xatlas packs on a grid ``pack_scale`` times coarser than the map (resolution // pack_scale
+    # texels, padding // pack_scale rounded up; see pack_grid for when): each coarse texel covers
+    # pack_scale^2 map texels, so the gutters are still at least ``padding`` map texels, and
+    # packing costs far less. 1: pack on the map's own texel grid.
+    pack_scale: int = C.UV_PACK_SCALE
     max_triangles: int = C.MAX_UV_TRIANGLES  # refuse larger meshes instead of hanging
 
 
@@ -78,8 +83,7 @@ def unwrap(
     chart_opts.normal_seam_weight = 1e4  # > 1000 asks xatlas to respect normal seams (darts inside a region)
     chart_opts.fix_winding = True
     pack_opts = xatlas.PackOptions()
-    pack_opts.resolution = int(options.resolution)
-    pack_opts.padding = int(options.padding)
+    pack_opts.resolution, pack_opts.padding = pack_grid(options, m)
     pack_opts.bilinear = True
     pack_opts.rotate_charts = True
     try:
@@ -106,6 +110,18 @@ def unwrap(
     if not np.isfinite(corner_uvs).all():
         raise GeometryError("xatlas produced non-finite UVs")
     return UVLayout(corner_uvs, chart, n_charts, util)
+
+
+def pack_grid(options: UVOptions, triangles: int) -> tuple[int, int]:
+    """(resolution, padding) of the grid xatlas packs a layout of ``triangles`` on (see
+    UVOptions.pack_scale): the map's own when the coarser grid would be below
+    constants.UV_PACK_MIN_RESOLUTION texels or the layout has fewer than
+    constants.UV_PACK_COARSE_MIN_TRIANGLES triangles."""
+    scale = max(1, int(options.pack_scale))
+    res, pad = int(options.resolution), int(options.padding)
+    if scale == 1 or res // scale < C.UV_PACK_MIN_RESOLUTION or triangles < C.UV_PACK_COARSE_MIN_TRIANGLES:
+        return res, pad
+    return res // scale, -(-pad // scale)
 
 
 def seam_hint_normals(positions: np.ndarray, faces: np.ndarray, corner_normals: np.ndarray) -> np.ndarray:
