@@ -112,6 +112,18 @@ def _closest_triangles(fn, scene, callback, pos, faces, points, a, b, tri, block
         state[0], state[1], state[2], state[3], state[4] = points[i, 0], points[i, 1], points[i, 2], np.inf, -1.0
         query[0], query[1], query[2] = np.float32(points[i, 0]), np.float32(points[i, 1]), np.float32(points[i, 2])
         query[3], query[4] = np.float32(0.0), np.float32(np.inf)
+        seed = tri[i - 1] if i > a else -1
+        if seed >= 0:
+            # warm start: the previous point's triangle bounds this point's distance (the points
+            # come in Morton order, so it is near), and the sphere starts at that bound instead of
+            # infinity; the callback still takes any triangle strictly nearer, so the distance found
+            # is the same minimum
+            s0, s1, s2 = np.int64(faces[seed, 0]), np.int64(faces[seed, 1]), np.int64(faces[seed, 2])
+            d = closest_point(points[i, 0], points[i, 1], points[i, 2], pos[s0, 0], pos[s0, 1], pos[s0, 2],
+                              pos[s1, 0], pos[s1, 1], pos[s1, 2], pos[s2, 0], pos[s2, 1], pos[s2, 2],
+                              C.CLOSEST_DEGENERATE_REL)[6]
+            state[3], state[4] = d, np.float64(seed)
+            query[4] = np.float32(d * (1.0 + C.POINT_QUERY_RADIUS_SLACK) + C.POINT_QUERY_RADIUS_SLACK)
         _call_point_query(fn, scene, query_at, context_at, callback, user_at)
         tri[i] = np.int32(state[4])
 
