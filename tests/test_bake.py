@@ -438,3 +438,34 @@ def test_a_shared_hi_poly_bakes_what_bake_asset_maps_builds_itself():
     assert np.array_equal(alone.normal_tangent, baked.normal_tangent)
     assert np.array_equal(alone.normal_object, baked.normal_object)
     assert np.array_equal(alone.miss, baked.miss)
+
+
+@pytest.mark.parametrize("unit, channels", [(True, 3), (False, 3), (False, 1)])
+def test_accumulate_map_is_the_per_texel_sum_normalised_or_mean(unit, channels):
+    """The compiled accumulation of several samples per texel gives, bit for bit, np.bincount's sums
+    normalised (bake.maps.normalize_rows, its fallback where a sum is zero) or divided by the counts,
+    and leaves texels no sample falls in untouched."""
+    from pipeline import constants as C
+    from pipeline.bake.maps import normalize_rows
+    from pipeline.compute import kernels
+
+    rng = np.random.default_rng(1)
+    res, k = 64, 20000
+    pixel = rng.integers(0, res, (k, 2)).astype(np.int32)
+    pixel[:, 0] = np.minimum(pixel[:, 0], res - 2)  # the last row stays empty
+    values = rng.normal(size=(channels, k))
+    pixel[:40], values[:, :40] = (3, 5), 0.0
+    pixel[40:], values[:, 40:] = np.where((pixel[40:] == (3, 5)).all(axis=1)[:, None], (4, 5), pixel[40:]), values[:, 40:]
+    scale, offset = (0.5, 0.5) if unit else (1.0, 0.0)
+    img = np.full((res * res, channels), -7.0, np.float32)
+    kernels.accumulate_map(img, res, pixel, values, unit, scale, offset, C.BAKE_MIN_VECTOR_LENGTH)
+    flat = pixel[:, 0].astype(np.int64) * res + pixel[:, 1]
+    counts = np.bincount(flat, minlength=res * res)
+    cov = np.flatnonzero(counts > 0)
+    want = np.full_like(img, -7.0)
+    sums = np.stack([np.bincount(flat, weights=values[j], minlength=res * res)[cov] for j in range(channels)], 1)
+    want[cov] = (normalize_rows(sums)[0] if unit else sums / counts[cov, None]) * scale + offset
+    assert np.array_equal(img, want)
+    assert (img[(res - 1) * res:] == -7.0).all()
+    if unit:
+        assert tuple(img[3 * res + 5]) == (0.5, 0.5, 1.0)  # a zero sum: the fallback (0, 0, 1)

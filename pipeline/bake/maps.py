@@ -553,8 +553,10 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             if one_each:
                 kernels.scatter_map(img, res, samples.pixel, values, scale, offset)
             else:
-                sums = np.stack([np.bincount(flat, weights=values[j], minlength=res * res)[cov_idx] for j in range(c)], 1)
-                img[cov_idx] = (normalize_rows(sums)[0] if unit else sums / counts[cov_idx, None]) * scale + offset
+                if unit and c != 3:
+                    raise BakeError(f"unit-vector maps have 3 channels, got {c}")
+                kernels.accumulate_map(img, res, samples.pixel, np.ascontiguousarray(values), unit, scale, offset,
+                                       C.BAKE_MIN_VECTOR_LENGTH)
             return finish(img, fill)
 
         maps = {}

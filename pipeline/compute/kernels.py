@@ -659,6 +659,36 @@ def scatter_map(img, res, pixel, values, scale, offset):
             img[f, j] = values[j, i] * scale + offset
 
 
+@kernel()
+def accumulate_map(img, res, pixel, values, unit, scale, offset, min_length):
+    """img (res*res, c) at every texel some sample pixel[i] (row, col) falls in: unit, the sum of
+    its samples' values[:, i] normalised ((0, 0, 1) where the sum is not longer than min_length,
+    as bake.maps.normalize_rows), else their mean; times scale plus offset. Texels no sample
+    falls in are left as they are. The sums run in sample order, as np.bincount's."""
+    c = img.shape[1]
+    n = res * res
+    sums = np.zeros((n, c))
+    counts = np.zeros(n, np.int64)
+    for i in range(pixel.shape[0]):
+        f = pixel[i, 0] * res + pixel[i, 1]
+        counts[f] += 1
+        for j in range(c):
+            sums[f, j] += values[j, i]
+    for f in range(n):
+        if counts[f] == 0:
+            continue
+        if unit:
+            length = math.sqrt(sums[f, 0] * sums[f, 0] + sums[f, 1] * sums[f, 1] + sums[f, 2] * sums[f, 2])
+            if length > min_length:
+                for j in range(c):
+                    img[f, j] = sums[f, j] / length * scale + offset
+            else:
+                img[f, 0], img[f, 1], img[f, 2] = offset, offset, scale + offset
+        else:
+            for j in range(c):
+                img[f, j] = sums[f, j] / counts[f] * scale + offset
+
+
 # ------------------------------------------------------------ closest point on a triangle (queries.py)
 @kernel(inline="always")
 def _segment(px, py, pz, ax, ay, az, bx, by, bz):
