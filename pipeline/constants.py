@@ -138,6 +138,13 @@ FLIPPED_COSINE = -0.5
 # sphere halved is coarse, as asked, not broken, and stays below it; torn parts and shards go past it.
 WARN_HAUSDORFF_MAX = 0.05
 
+# --- LOD chains ----------------------------------------------------------
+# A LOD k > 0 simplified from LOD0's render mesh (sharing LOD0's UVs and maps) may stop above its
+# target where LOD0's chart corners cannot move. When it keeps more than this times its target
+# triangle count it is rebuilt on its own (stage lods): LOD0's geometry decimated to the target,
+# with its own normals, xatlas UVs, tangents and baked maps (manifest lods[k].uv_layout "own").
+LOD_OWN_LAYOUT_TOLERANCE = 1.25
+
 # --- USD -----------------------------------------------------------------
 # The root layer is binary crate: smaller and faster to open than usda, and the
 # format engines' importers are tested against most.
@@ -149,6 +156,9 @@ USD_LOD_VARIANT_SET = "LOD"  # the root prim's variant set of a LOD chain (varia
 USD_LOD_SCREEN_SIZE = "lodScreenSize"  # lopoly:lodScreenSize on each LOD's Mesh
 USD_GEOMETRY_SUFFIX = "_geometry"  # setting usd_payload: OUT/<asset>/<asset>_geometry.usd holds the geometry
 USD_MATERIAL_PRIM = "Material"
+# A LOD with its own UV layout (LOD_OWN_LAYOUT_TOLERANCE) has its own Material beside it in the
+# Materials scope, named this plus "LOD<k>" (Material_LOD2), bound only to that LOD's Mesh.
+USD_LOD_MATERIAL_PREFIX = "Material_"
 USD_SURFACE_SHADER = "PreviewSurface"
 USD_ST_READER = "StReader"
 USD_NORMAL_TEXTURE = "NormalTexture"

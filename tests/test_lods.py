@@ -4,7 +4,9 @@ small library, read back from the files.
 - crate: a rippled box with hard edges (crease splits and uv seams), lods [1.0, 0.5, 0.25, 0.1];
 - ball: a sphere in centimetres with the same chain;
 - plain: the box with the default lods = [1.0] (LOD0 only: the USD and files as without LODs);
-- packed: the box with the chain and usd_payload = true (the geometry in packed_geometry.usd).
+- packed: the box with the chain and usd_payload = true (the geometry in packed_geometry.usd);
+- armadillo (its own build, ``own_layout``): the demo scan at 1500 triangles, lods [1.0, 0.5, 0.2],
+  whose LOD2 cannot reach its target over LOD0's charts and is built with its own UVs and maps.
 """
 from __future__ import annotations
 
@@ -14,7 +16,8 @@ import numpy as np
 import pytest
 
 from pipeline.errors import ConfigError
-from tests.conftest import build_library
+from pipeline import constants as C
+from tests.conftest import ROOT, build_library
 from tests.shapes import icosphere, write_obj
 from tests.test_validate import box_mesh
 
@@ -125,6 +128,7 @@ def test_triangle_counts_follow_the_fractions(library, name):
     for lod in lods[1:]:
         target = round(lod["fraction"] * n0)
         assert lod["target_triangles"] == target
+        assert lod["uv_layout"] == "lod0" and "textures" not in lod["files"]  # the box's charts let it share
         assert abs(lod["triangles"] - target) <= max(2, 0.05 * target), lod
 
 
@@ -335,3 +339,137 @@ def test_validator_judges_every_lod_and_catches_a_moved_one(library, tmp_path, r
     failed = {(f.artifact, f.view) for f in rep.failed_findings}
     assert ("lod_error", "LOD2") in failed and ("lod_extent", "LOD2") in failed, failed
     assert all(view == "LOD2" for _, view in failed), failed
+
+
+# --------------------------------------------------------------------------- a LOD with its own layout
+
+OWN_LAYOUT_TOML = """
+[defaults]
+map_resolution = 512
+uv_padding = 2
+target_triangles = 1500
+lods = [1.0, 0.5, 0.2]
+maps = ["normal_tangent", "normal_object"]
+
+[assets.armadillo]
+meters_per_unit = 0.01
+"""
+
+
+@pytest.fixture(scope="module")
+def own_layout(tmp_path_factory):
+    """The armadillo scan built with a chain whose LOD2 (300 triangles) misses its target over
+    LOD0's charts: (out, manifest assets)."""
+    root = tmp_path_factory.mktemp("lod-own")
+    src = root / "in"
+    src.mkdir()
+    (src / "armadillo.off").symlink_to(ROOT / "assets_in" / "armadillo.off")
+    return build_library(src, OWN_LAYOUT_TOML, root / "out", jobs=1)
+
+
+def test_misses_target_is_the_tolerance():
+    from pipeline.simplify.lods import Lod, misses_target
+
+    faces = lambda n: np.zeros((n, 3), np.int64)  # noqa: E731
+    assert not misses_target(Lod(1, 0.5, 100, faces(int(C.LOD_OWN_LAYOUT_TOLERANCE * 100))))
+    assert misses_target(Lod(1, 0.5, 100, faces(int(C.LOD_OWN_LAYOUT_TOLERANCE * 100) + 1)))
+
+
+def test_shared_layout_misses_the_target_that_the_own_layout_meets(own_layout):
+    """LOD0's render mesh simplified to LOD2's target stops above the tolerance (so LOD2 is built on
+    its own); the own-layout LOD2 meets its target within it, with a sound error, while LOD1 shares."""
+    from pipeline.simplify.lods import render_vertices, simplify_render_mesh
+
+    out, assets = own_layout
+    lods = assets["armadillo"]["lods"]
+    assert [lod.get("uv_layout") for lod in lods] == [None, "lod0", "own"]
+    p, st, n, t, _ = raw_variant(out / "armadillo" / "armadillo.usd", "LOD0")
+    positions, faces = np.unique(p.reshape(-1, 3), axis=0, return_inverse=True)
+    rv = render_vertices(positions, faces.reshape(-1, 3), n, st, t)
+    shared = simplify_render_mesh(rv, rv.faces, lods[2]["target_triangles"])
+    assert shared.shape[0] > C.LOD_OWN_LAYOUT_TOLERANCE * lods[2]["target_triangles"]
+    own = lods[2]
+    assert own["target_triangles"] == round(0.2 * lods[0]["triangles"])
+    assert own["triangles"] <= C.LOD_OWN_LAYOUT_TOLERANCE * own["target_triangles"]
+    assert abs(own["triangles"] - own["target_triangles"]) <= max(2, 0.05 * own["target_triangles"]), own
+    assert lods[1]["hausdorff_max"] <= own["hausdorff_max"] < C.WARN_HAUSDORFF_MAX
+    assert own["material"] == "Material_LOD2" and own["uv_charts"] > 0 and 0 < own["uv_utilization"] <= 1
+
+
+def test_own_layout_lod_has_its_own_files(own_layout):
+    out, assets = own_layout
+    own = assets["armadillo"]["lods"][2]
+    assert own["files"]["textures"] == {"normal_map": "armadillo/armadillo_lod2_normal.png",
+                                        "object_normal_map": "armadillo/armadillo_lod2_normal_object.png"}
+    for file in (*own["files"]["textures"].values(), own["files"]["gltf"], own["files"]["usd_geometry"]):
+        assert (out / file).is_file(), file
+    assert "textures" not in assets["armadillo"]["lods"][1]["files"]
+    assert not list((out / "armadillo").glob("armadillo_lod1_*"))  # LOD1 shares LOD0's maps
+
+
+def test_own_layout_lod_is_bound_to_its_own_material(own_layout):
+    """With LOD2 selected the Mesh is bound to Materials/Material_LOD2, whose textures resolve to
+    LOD2's own files; LOD0 and LOD1 to the one Material; its corners are not LOD0's; every LOD
+    passes validate_usd."""
+    from pxr import Usd, UsdShade
+
+    from pipeline.export.usd import validate_usd
+
+    out, _ = own_layout
+    usd = out / "armadillo" / "armadillo.usd"
+    stage = Usd.Stage.Open(str(usd))
+    vset = stage.GetDefaultPrim().GetVariantSets().GetVariantSet("LOD")
+    bound = []
+    for k in range(3):
+        with Usd.EditContext(stage, stage.GetSessionLayer()):
+            vset.SetVariantSelection(f"LOD{k}")
+        material = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath("/armadillo/Mesh")).ComputeBoundMaterial()[0]
+        bound.append(str(material.GetPath()))
+        normal = UsdShade.Shader(stage.GetPrimAtPath(material.GetPath().AppendChild("NormalTexture")))
+        resolved = normal.GetInput("file").Get().resolvedPath
+        assert resolved and resolved.endswith("armadillo_lod2_normal.png" if k == 2 else "armadillo_normal.png")
+    assert bound == ["/armadillo/Materials/Material"] * 2 + ["/armadillo/Materials/Material_LOD2"]
+    lod0 = rows(*raw_variant(usd, "LOD0")[:2])
+    assert rows(*raw_variant(usd, "LOD1")[:2]) <= lod0
+    assert not rows(*raw_variant(usd, "LOD2")[:2]) <= lod0
+    assert validate_usd(usd) == []
+
+
+def test_own_layout_glb_embeds_its_own_maps_and_passes_the_khronos_validator(own_layout, gltf_validator):
+    from pipeline.export.gltf import parse_glb, view_bytes
+
+    out, assets = own_layout
+    lods = assets["armadillo"]["lods"]
+    files = [out / lod["files"]["gltf"] for lod in lods]
+    for path, lod, report in zip(files, lods, gltf_validator(files)):
+        issues = report["issues"]
+        assert issues["numErrors"] == 0 and issues["numWarnings"] == 0 and issues["numInfos"] == 0, \
+            (path.name, issues["messages"])
+        assert report["info"]["totalTriangleCount"] == lod["triangles"] and report["info"]["hasTextures"]
+    doc, payload = parse_glb(files[2].read_bytes())
+    normal = doc["textures"][doc["materials"][0]["normalTexture"]["index"]]["source"]
+    embedded = view_bytes(doc, payload, doc["images"][normal]["bufferView"])
+    assert embedded == (out / lods[2]["files"]["textures"]["normal_map"]).read_bytes()
+
+
+def test_validator_passes_the_own_layout_build_and_catches_a_shared_material(own_layout, tmp_path, renderer):
+    """The build passes (lod_chain judges LOD2 against its own material and uvs); the same build
+    whose manifest records LOD2 as sharing LOD0's layout fails lod_material and lod_uvs at LOD2."""
+    import shutil
+
+    from validator.validate import validate_build
+
+    out, _ = own_layout
+    rep = validate_build(out, renderer=renderer).assets["armadillo"]
+    assert rep.verdict == "pass", [f.as_dict() for f in rep.failed_findings]
+    checked = {(f.artifact, f.view) for f in rep.findings if f.detector == "lod_chain"}
+    assert {("lod_material", "LOD2"), ("lod_uvs", "LOD2"), ("lod_error", "LOD2")} <= checked
+
+    bad = tmp_path / "out"
+    shutil.copytree(out, bad)
+    manifest = json.loads((bad / "manifest.json").read_text())
+    manifest["assets"]["armadillo"]["lods"][2]["uv_layout"] = "lod0"
+    (bad / "manifest.json").write_text(json.dumps(manifest))
+    rep = validate_build(bad, renderer=renderer).assets["armadillo"]
+    failed = {(f.artifact, f.view) for f in rep.failed_findings}
+    assert failed == {("lod_material", "LOD2"), ("lod_uvs", "LOD2")}, failed

@@ -18,6 +18,8 @@ Layout of ``<asset>.usd`` (binary crate, one root layer, every prim typed)::
                 OcclusionTexture  Shader UsdUVTexture .r -> PreviewSurface.inputs:occlusion
                 BentNormalTexture  Shader UsdUVTexture, not wired (found by name)
                 ThicknessTexture  Shader UsdUVTexture, not wired (found by name)
+            Material_LOD<k>       a LOD with its own UV layout (UsdMeshData.material): the same prims,
+                                  its own textures, bound to that LOD's Mesh alone
         Environment               DomeLight, latlong texture (only when an environment map is given)
 
 With ``payload`` (setting usd_payload) the geometry is authored in ``<asset>_geometry.usd``
@@ -139,6 +141,9 @@ class UsdMeshData:
     # A LOD's screen size (share of the view's height its bounding sphere covers below which it
     # is drawn), authored as the Mesh's lopoly:lodScreenSize; None: not a LOD of a chain.
     screen_size: float | None = None
+    # A LOD k > 0 with its own UV layout: its own material (its own textures), authored as
+    # Materials/Material_LOD<k> and bound to that LOD's Mesh alone; None: the asset's one Material.
+    material: MaterialSpec | None = None
 
 
 def roughness_from_shininess(shininess: float) -> float:
@@ -268,15 +273,21 @@ def _author_mesh(stage, path, mesh_arrays, screen_size: float | None):
     return usd_mesh
 
 
+def lod_material_name(k: int, own: bool) -> str:
+    """The Material of LOD k in the Materials scope: ``Material``, or ``Material_LOD<k>`` for a LOD
+    with its own material (UsdMeshData.material)."""
+    return f"{C.USD_LOD_MATERIAL_PREFIX}{lod_variant(k)}" if own else C.USD_MATERIAL_PRIM
+
+
 def _author_lod_variants(stage, root_prim, mesh_path, lods, bind) -> None:
-    """The ``LOD`` variant set on root_prim: per LOD (arrays, screen size), LOD0 first, a variant
-    authoring the Mesh at mesh_path, passed to bind(prim); selection LOD0."""
+    """The ``LOD`` variant set on root_prim: per LOD (arrays, screen size, own material), LOD0
+    first, a variant authoring the Mesh at mesh_path, passed to bind(k, prim); selection LOD0."""
     vset = root_prim.GetVariantSets().AddVariantSet(C.USD_LOD_VARIANT_SET)
-    for k, (arrays, screen_size) in enumerate(lods):
+    for k, (arrays, screen_size, _material) in enumerate(lods):
         vset.AddVariant(lod_variant(k))
         vset.SetVariantSelection(lod_variant(k))
         with vset.GetVariantEditContext():
-            bind(_author_mesh(stage, mesh_path, arrays, screen_size).GetPrim())
+            bind(k, _author_mesh(stage, mesh_path, arrays, screen_size).GetPrim())
     vset.SetVariantSelection(lod_variant(0))
 
 
@@ -293,11 +304,13 @@ def geometry_prim(root_name: str, lod: int | None) -> Sdf.Path:
 def _author_geometry_layer(stage, root_name: str, mesh_arrays, lods, meters_per_unit: float) -> None:
     """The payload layer (``<asset>_geometry.usd``): without a chain /<Asset> (its defaultPrim)
     holding the Mesh; with one, /LOD0, /LOD1, ... (LOD0 the defaultPrim) each holding its LOD's
-    Mesh. Each Mesh is bound by path to <its prim>/Materials/Material, which the payload maps onto
-    the root prim's /<Asset>/Materials/Material of the root layer in the composed stage."""
+    Mesh. Each Mesh is bound by path to <its prim>/Materials/Material (a LOD with its own material:
+    Material_LOD<k>), which the payload maps onto the root prim's /<Asset>/Materials/... of the
+    root layer in the composed stage."""
     _set_stage_metrics(stage, meters_per_unit)
-    parts = [(None, mesh_arrays, None)] if not lods else [(k, arrays, size) for k, (arrays, size) in enumerate(lods)]
-    for k, arrays, screen_size in parts:
+    parts = ([(None, mesh_arrays, None, None)] if not lods
+             else [(k, arrays, size, own) for k, (arrays, size, own) in enumerate(lods)])
+    for k, arrays, screen_size, own in parts:
         prim_path = geometry_prim(root_name, k)
         prim = UsdGeom.Xform.Define(stage, prim_path)
         if k in (None, 0):
@@ -305,42 +318,12 @@ def _author_geometry_layer(stage, root_name: str, mesh_arrays, lods, meters_per_
         mesh = _author_mesh(stage, prim_path.AppendChild(C.USD_MESH_PRIM), arrays, screen_size).GetPrim()
         UsdShade.MaterialBindingAPI.Apply(mesh)
         mesh.CreateRelationship(UsdShade.Tokens.materialBinding, custom=False).SetTargets(
-            [prim_path.AppendChild(C.USD_MATERIALS_SCOPE).AppendChild(C.USD_MATERIAL_PRIM)])
+            [prim_path.AppendChild(C.USD_MATERIALS_SCOPE).AppendChild(lod_material_name(k or 0, own is not None))])
 
 
-def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: MaterialSpec,
-                  meters_per_unit: float, source_name: str, identifier: str, lods=(),
-                  payload: str | None = None) -> None:
-    """lods: (arrays, screen size) of every LOD, LOD0 first, when there is a chain (else empty:
-    mesh_arrays is the one Mesh, authored directly under the root as without LODs). payload: the
-    geometry layer's asset path; the root prim then gets that payload instead of any Mesh."""
-    _set_stage_metrics(stage, meters_per_unit)
-
-    root_path = Sdf.Path.absoluteRootPath.AppendChild(root_name)
-    root = UsdGeom.Xform.Define(stage, root_path)
-    stage.SetDefaultPrim(root.GetPrim())
-    model = Usd.ModelAPI(root.GetPrim())
-    model.SetKind(Kind.Tokens.component)
-    model.SetAssetName(source_name)  # the input's own name, whatever characters it has
-    model.SetAssetIdentifier(Sdf.AssetPath(identifier))
-
-    # --- mesh (a chain's meshes are authored in the LOD variants, once the material exists)
-    mesh_path = root_path.AppendChild(C.USD_MESH_PRIM)
-    usd_mesh = None if lods or payload else _author_mesh(stage, mesh_path, mesh_arrays, None)
-    if payload is not None and not lods:
-        root.GetPrim().GetPayloads().AddPayload(Sdf.Payload(payload, geometry_prim(root_name, None)))
-    elif payload is not None:  # the LOD variant set above the payloads: chosen before anything loads
-        vset = root.GetPrim().GetVariantSets().AddVariantSet(C.USD_LOD_VARIANT_SET)
-        for k in range(len(lods)):
-            vset.AddVariant(lod_variant(k))
-            vset.SetVariantSelection(lod_variant(k))
-            with vset.GetVariantEditContext():
-                root.GetPrim().GetPayloads().AddPayload(Sdf.Payload(payload, geometry_prim(root_name, k)))
-        vset.SetVariantSelection(lod_variant(0))
-
-    # --- material
-    scope = UsdGeom.Scope.Define(stage, root_path.AppendChild(C.USD_MATERIALS_SCOPE))
-    mat_path = scope.GetPath().AppendChild(C.USD_MATERIAL_PRIM)
+def _author_material(stage, asset: str, mat_path, material: MaterialSpec):
+    """Define the Material at ``mat_path`` (UsdPreviewSurface, its textures, lopoly:* attributes)
+    from ``material``; returns the UsdShade.Material."""
     mat = UsdShade.Material.Define(stage, mat_path)
     surf = UsdShade.Shader.Define(stage, mat_path.AppendChild(C.USD_SURFACE_SHADER))
     surf.CreateIdAttr("UsdPreviewSurface")
@@ -424,12 +407,52 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
         mat_prim.CreateAttribute(f"{ns}:{attr_name}", Sdf.ValueTypeNames.Double, custom=True).Set(value)
     mat_prim.CreateAttribute(f"{ns}:normalMapBits", Sdf.ValueTypeNames.Int, custom=True).Set(
         int(material.normal_map_bits))
+    return mat
+
+
+def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: MaterialSpec,
+                  meters_per_unit: float, source_name: str, identifier: str, lods=(),
+                  payload: str | None = None) -> None:
+    """lods: (arrays, screen size, own MaterialSpec or None) of every LOD, LOD0 first, when there is
+    a chain (else empty: mesh_arrays is the one Mesh, authored directly under the root as without
+    LODs); a LOD's own material is authored beside the asset's one (lod_material_name) and bound to
+    it. payload: the geometry layer's asset path; the root prim then gets that payload instead of
+    any Mesh."""
+    _set_stage_metrics(stage, meters_per_unit)
+
+    root_path = Sdf.Path.absoluteRootPath.AppendChild(root_name)
+    root = UsdGeom.Xform.Define(stage, root_path)
+    stage.SetDefaultPrim(root.GetPrim())
+    model = Usd.ModelAPI(root.GetPrim())
+    model.SetKind(Kind.Tokens.component)
+    model.SetAssetName(source_name)  # the input's own name, whatever characters it has
+    model.SetAssetIdentifier(Sdf.AssetPath(identifier))
+
+    # --- mesh (a chain's meshes are authored in the LOD variants, once the material exists)
+    mesh_path = root_path.AppendChild(C.USD_MESH_PRIM)
+    usd_mesh = None if lods or payload else _author_mesh(stage, mesh_path, mesh_arrays, None)
+    if payload is not None and not lods:
+        root.GetPrim().GetPayloads().AddPayload(Sdf.Payload(payload, geometry_prim(root_name, None)))
+    elif payload is not None:  # the LOD variant set above the payloads: chosen before anything loads
+        vset = root.GetPrim().GetVariantSets().AddVariantSet(C.USD_LOD_VARIANT_SET)
+        for k in range(len(lods)):
+            vset.AddVariant(lod_variant(k))
+            vset.SetVariantSelection(lod_variant(k))
+            with vset.GetVariantEditContext():
+                root.GetPrim().GetPayloads().AddPayload(Sdf.Payload(payload, geometry_prim(root_name, k)))
+        vset.SetVariantSelection(lod_variant(0))
+
+    # --- material(s)
+    scope = UsdGeom.Scope.Define(stage, root_path.AppendChild(C.USD_MATERIALS_SCOPE))
+    mat = _author_material(stage, asset, scope.GetPath().AppendChild(C.USD_MATERIAL_PRIM), material)
+    bound = {k: _author_material(stage, asset, scope.GetPath().AppendChild(lod_material_name(k, True)), own)
+             for k, (_arrays, _size, own) in enumerate(lods) if own is not None}
 
     if usd_mesh is not None:
         UsdShade.MaterialBindingAPI.Apply(usd_mesh.GetPrim()).Bind(mat)
     elif payload is None:  # the LOD variant set: one Mesh at the same path per variant, all bound to the one material
         _author_lod_variants(stage, root.GetPrim(), mesh_path, lods,
-                             lambda prim: UsdShade.MaterialBindingAPI.Apply(prim).Bind(mat))
+                             lambda k, prim: UsdShade.MaterialBindingAPI.Apply(prim).Bind(bound.get(k, mat)))
 
     # --- environment
     if material.environment_map is not None:
@@ -454,7 +477,8 @@ def write_asset_usd(path: Path, asset_name: str, mesh: UsdMeshData, material: Ma
     lods: LOD1.. meshes. With any, the root prim holds a variant set ``LOD`` (variants LOD0 =
     ``mesh``, LOD1, ...; selection LOD0), each authoring the Mesh at the same path
     ``/<Asset>/Mesh`` with its ``lopoly:lodScreenSize`` and bound to the one Material of the
-    ``Materials`` scope, which lies outside the variants; without, the Mesh is authored directly.
+    ``Materials`` scope, which lies outside the variants (a LOD with its own ``material``: to its
+    own Material_LOD<k> beside it); without, the Mesh is authored directly.
 
     payload: the geometry goes into ``<stem>_geometry.usd`` beside ``path`` (written first,
     atomically too): the Mesh, which the root prim loads as a payload, or one prim per LOD, which
@@ -474,8 +498,10 @@ def write_asset_usd(path: Path, asset_name: str, mesh: UsdMeshData, material: Ma
             and meters_per_unit > 0):
         raise _fail(asset_name, f"metersPerUnit must be a positive number, got {meters_per_unit!r}")
     arrays = _check_mesh(asset_name, mesh)
-    chain = [(arrays, mesh.screen_size)] + [(_check_mesh(asset_name, m), m.screen_size) for m in lods] if lods else []
-    _check_material(asset_name, material)
+    chain = ([(arrays, mesh.screen_size, None)] + [(_check_mesh(asset_name, m), m.screen_size, m.material) for m in lods]
+             if lods else [])
+    for spec in [material] + [m.material for m in lods if m.material is not None]:
+        _check_material(asset_name, spec)
     root_name = prim_name(asset_name)
     path.parent.mkdir(parents=True, exist_ok=True)
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import os
 from contextlib import ExitStack
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable
 
@@ -62,6 +62,9 @@ class AssetState:
     tangents: np.ndarray | None = None
     render_vertices: RenderVertices | None = None  # lods: LOD0's render vertices, shared by every LOD
     lods: tuple[Lod, ...] = ()  # lods: LOD1.. (LOD0 is the lo-poly itself)
+    # lods: LOD index -> the state of a LOD with its own UV layout (own_layout_lod): its lo-poly,
+    # normals, layout and tangents; bake and images add its surface, maps and textures
+    own_lods: dict = field(default_factory=dict)
     surface: LoPolySurface | None = None  # bake: what the lo-poly's texels sample
     baked: BakedMaps | None = None
     textures: dict = field(default_factory=dict)  # images: MaterialSpec texture fields
@@ -221,19 +224,44 @@ def has_lod_chain(state: AssetState) -> bool:
 
 def lods(state: AssetState) -> dict:
     """LOD1.. simplified from LOD0's finished render mesh (simplify/lods.py), each measured against
-    the hi-poly (the bake's scene when there is one)."""
-    from ..simplify.decimate import Reference, _scene
-    from ..simplify.lods import LodOptions, build_lods, render_vertices
+    the hi-poly (the bake's scene when there is one). A LOD that misses its target by more than
+    constants.LOD_OWN_LAYOUT_TOLERANCE (simplify.lods.misses_target) is replaced by one built on
+    its own (own_layout_lod), kept in ``own_lods``."""
+    from ..simplify.decimate import Reference, _scene, hausdorff
+    from ..simplify.lods import Lod, LodOptions, build_lods, misses_target, render_vertices
 
     lo = state.lo
     rv = render_vertices(lo.positions, lo.faces, state.normals.normals, state.layout.corner_uvs, state.tangents)
     options = LodOptions(tuple(state.settings.lods))
-    if state.reference is not None:
-        chain = build_lods(rv, lo.positions, options, state.reference)
-    else:
-        with _scene(state.hi) as scene:
-            chain = build_lods(rv, lo.positions, options, Reference(state.hi, scene))
-    return {"render_vertices": rv, "lods": tuple(chain)}
+    with ExitStack() as stack:
+        reference = state.reference or Reference(state.hi, stack.enter_context(_scene(state.hi)))
+        chain = build_lods(rv, lo.positions, options, reference)
+        own = {}
+        for i, lod in enumerate(chain):
+            if misses_target(lod, options.own_layout_tolerance):
+                own[lod.index] = lod_state = own_layout_lod(state, lod.target_triangles, reference)
+                h = hausdorff(reference.mesh, lod_state.lo, options.hausdorff_samples, reference.scene)
+                chain[i] = Lod(lod.index, lod.fraction, lod.target_triangles, lod_state.lo.faces,
+                               *(float(x) for x in h), uv_layout="own")
+    return {"render_vertices": rv, "lods": tuple(chain), "own_lods": own}
+
+
+def own_layout_lod(state: AssetState, target_triangles: int, reference: Reference) -> AssetState:
+    """A LOD built on its own: LOD0's geometry simplified to ``target_triangles`` by
+    simplify.decimate.simplify (decimate_options(state) with that budget, measured against
+    ``reference``: the hi-poly), then the stages normals, uv and tangents run on a state whose
+    lo-poly it is (crease-angle normals, an xatlas unwrap at the asset's map resolution). Returns
+    that state; its stages bake and images are run by those of the asset."""
+    from ..simplify.decimate import simplify
+
+    options = replace(decimate_options(state), target_triangles=int(target_triangles), target_ratio=None,
+                      max_error=None)
+    simplified = simplify(state.lo, options, state.decimation.watertight_out, reference)
+    lod_state = replace(state, simplified=simplified, own_uvs=None, own_normals=None, uv_report=None,
+                        render_vertices=None, lods=(), own_lods={})
+    for step in (normals, uv, tangents):
+        lod_state = replace(lod_state, **step(lod_state))
+    return lod_state
 
 
 def lod_screen_size(fraction: float) -> float:
@@ -246,7 +274,12 @@ def lod_screen_size(fraction: float) -> float:
 def lod_record(state: AssetState) -> dict:
     """The manifest's "lods": one entry per LOD (LOD0 first): fraction, target and actual triangle
     counts, Hausdorff max / mean against the hi-poly (fractions of its bbox diagonal), screen size,
-    the USD variant and the files."""
+    the USD variant and the files; each LOD k > 0 also its ``uv_layout`` ("lod0": LOD0's UVs and
+    maps, "own": its own), and an own-layout LOD its ``material`` (the USD Material's name in the
+    Materials scope), ``uv_charts``, ``uv_utilization`` and ``files.textures`` (MaterialSpec
+    texture field -> file, as the manifest names files)."""
+    from ..export.usd import lod_material_name  # pxr: loaded by the usd stage before this one
+
     name, dec = state.job.name, state.decimation
     files = lambda k: {"usd": f"{name}/{name}.usd",  # noqa: E731
                        **({"usd_geometry": f"{name}/{name}{C.USD_GEOMETRY_SUFFIX}.usd"}
@@ -256,26 +289,46 @@ def lod_record(state: AssetState) -> dict:
             "hausdorff_max": dec.hausdorff_max, "hausdorff_mean": dec.hausdorff_mean, "screen_size": 1.0,
             "variant": "LOD0" if state.lods else None, "files": files(0)}]
     for lod in state.lods:
-        out.append({"lod": lod.index, "fraction": lod.fraction, "target_triangles": lod.target_triangles,
-                    "triangles": lod.n_triangles, "hausdorff_max": lod.hausdorff_max,
-                    "hausdorff_mean": lod.hausdorff_mean, "screen_size": lod_screen_size(lod.fraction),
-                    "variant": f"LOD{lod.index}", "files": files(lod.index)})
+        record = {"lod": lod.index, "fraction": lod.fraction, "target_triangles": lod.target_triangles,
+                  "triangles": lod.n_triangles, "hausdorff_max": lod.hausdorff_max,
+                  "hausdorff_mean": lod.hausdorff_mean, "screen_size": lod_screen_size(lod.fraction),
+                  "variant": f"LOD{lod.index}", "files": files(lod.index), "uv_layout": lod.uv_layout}
+        own = state.own_lods.get(lod.index)
+        if own is not None:
+            record.update(material=lod_material_name(lod.index, True), uv_charts=own.layout.n_charts,
+                          uv_utilization=own.layout.utilization)
+            record["files"]["textures"] = {key: f"{name}/{file}" for key, file in own.textures.items()
+                                           if key.endswith("_map") and isinstance(file, str)}
+        out.append(record)
     return {"lods": out}
+
+
+def lod_stem(name: str, lod: int) -> str:
+    """The file stem of LOD ``lod``'s own files: ``<asset>`` for LOD0, ``<asset>_lod<k>``."""
+    return name if lod == 0 else f"{name}_lod{lod}"
 
 
 def gltf_name(name: str, lod: int) -> str:
     """The .glb of LOD ``lod``: ``<asset>.glb`` for LOD0 (as without a chain), ``<asset>_lod<k>.glb``."""
-    return f"{name}.glb" if lod == 0 else f"{name}_lod{lod}.glb"
+    return f"{lod_stem(name, lod)}.glb"
+
+
+def lo_poly_arrays(state: AssetState) -> tuple[np.ndarray, ...]:
+    """(positions, faces, corner normals, uvs, tangents) of the state's lo-poly, as the exporters take it."""
+    lo = state.lo
+    return lo.positions, lo.faces, state.normals.normals, state.layout.corner_uvs, state.tangents
 
 
 def lod_meshes(state: AssetState) -> list[tuple[np.ndarray, ...]]:
-    """(positions, faces, corner normals, uvs, tangents) of LOD1.. (simplify.lods.corner_arrays)."""
+    """(positions, faces, corner normals, uvs, tangents) of LOD1..: a shared-layout LOD's from LOD0's
+    render vertices (simplify.lods.corner_arrays), an own-layout LOD's its own (lo_poly_arrays)."""
     from ..simplify.lods import corner_arrays
 
-    return [corner_arrays(state.render_vertices, lod.faces) for lod in state.lods]
+    return [lo_poly_arrays(state.own_lods[lod.index]) if lod.index in state.own_lods
+            else corner_arrays(state.render_vertices, lod.faces) for lod in state.lods]
 
 
-def bake(state: AssetState) -> dict:
+def _bake_one(state: AssetState) -> dict:
     from ..bake.maps import LoPolySurface, bake_asset_maps  # numba: imported by the stage that needs it
 
     lo = state.lo
@@ -283,12 +336,24 @@ def bake(state: AssetState) -> dict:
     return {"surface": surface, "baked": bake_asset_maps(state.hi, surface, state.settings, state.cores, state.hi_bake)}
 
 
-def images(state: AssetState) -> dict:
+def bake(state: AssetState) -> dict:
+    """LOD0's maps, and each own-layout LOD's from the same hi-poly scene and settings."""
+    own = {k: replace(lod_state, **_bake_one(lod_state)) for k, lod_state in state.own_lods.items()}
+    return {**_bake_one(state), **({"own_lods": own} if own else {})}
+
+
+def _write_maps(state: AssetState, stem: str) -> dict:
     from ..export.textures import write_maps
 
-    textures, metrics = write_maps(state.folder(), state.job.name, state.baked, state.surface, state.settings,
-                                   state.cores)
+    textures, metrics = write_maps(state.folder(), stem, state.baked, state.surface, state.settings, state.cores)
     return {"textures": textures, "bake_metrics": metrics}
+
+
+def images(state: AssetState) -> dict:
+    """LOD0's maps as <asset>_<map>, an own-layout LOD k's as <asset>_lod<k>_<map> (lod_stem)."""
+    own = {k: replace(lod_state, **_write_maps(lod_state, lod_stem(state.job.name, k)))
+           for k, lod_state in state.own_lods.items()}
+    return {**_write_maps(state, state.job.name), **({"own_lods": own} if own else {})}
 
 
 def cubemap(state: AssetState) -> dict:
@@ -312,13 +377,23 @@ def material_fields(state: AssetState) -> dict:
     return fields
 
 
+def lod_material(state: AssetState, lod: int):
+    """The export.usd.MaterialSpec of an own-layout LOD (the asset's material with that LOD's own
+    textures), None for a LOD that shares LOD0's."""
+    from ..export.usd import MaterialSpec
+
+    own = state.own_lods.get(lod)
+    return None if own is None else MaterialSpec(**material_fields(own))
+
+
 def usd(state: AssetState) -> dict:
     from ..export.usd import MaterialSpec, UsdMeshData, recentre, write_asset_usd  # pxr: imported by the stage that needs it
 
     name, lo = state.job.name, state.lo
     centre, points = recentre(lo.positions)
     # every LOD re-centred on LOD0's centre: their float32 points are a subset of LOD0's, bit for bit
-    chain = [UsdMeshData(p - centre, f, n, uv, t, translate=tuple(centre), screen_size=lod_screen_size(lod.fraction))
+    chain = [UsdMeshData(p - centre, f, n, uv, t, translate=tuple(centre), screen_size=lod_screen_size(lod.fraction),
+                         material=lod_material(state, lod.index))
              for lod, (p, f, n, uv, t) in zip(state.lods, lod_meshes(state))]
     write_asset_usd(
         state.folder() / f"{name}.usd",
@@ -341,11 +416,11 @@ def gltf(state: AssetState) -> dict:
 
     name, lo = state.job.name, state.lo
     material = MaterialSpec(**material_fields(state))
-    meshes = [(lo.positions, lo.faces, state.normals.normals, state.layout.corner_uvs, state.tangents)]
-    meshes += lod_meshes(state)
+    meshes = [lo_poly_arrays(state)] + lod_meshes(state)
+    materials = [material] + [lod_material(state, lod.index) or material for lod in state.lods]
     records = []
-    for k, arrays in enumerate(meshes):
-        stats = write_asset_glb(state.folder() / gltf_name(name, k), name, *arrays, material,
+    for k, (arrays, lod_spec) in enumerate(zip(meshes, materials)):
+        stats = write_asset_glb(state.folder() / gltf_name(name, k), name, *arrays, lod_spec,
                                 meters_per_unit=state.settings.meters_per_unit,
                                 source_name=Path(state.job.input_path).stem)
         records.append({"file": f"{name}/{gltf_name(name, k)}", **stats})
@@ -386,6 +461,8 @@ def built_record(state: AssetState) -> dict:
     output, triangles and metrics."""
     dec, simplified, lo = state.decimation, state.simplified, state.lo
     warnings = dec.warnings() + list((state.bake_metrics or {}).get("warnings", ()))
+    for k, lod_state in sorted(state.own_lods.items()):
+        warnings += [f"LOD{k}: {w}" for w in (lod_state.bake_metrics or {}).get("warnings", ())]
     name = state.job.name
     return dict(
         status="warning" if warnings else "ok",

@@ -10,7 +10,11 @@ re-points triangles at the ones left, so:
 - UV seams and crease splits stay closed: meshoptimizer treats vertices that share a position but
   differ in attributes as one seam vertex pair and collapses both sides of a seam together.
 
-Entry point: ``build_lods(positions, faces, corner normals, uvs, tangents, options, reference)``.
+A LOD that stops far above its target this way (``misses_target``: more than
+``LodOptions.own_layout_tolerance`` x its target) is rebuilt by the ``lods`` stage on its own
+(pipeline/run/stages.py ``own_layout_lod``): its own geometry, UVs and maps (``uv_layout`` "own").
+
+Entry point: ``build_lods(render_vertices(...), positions, options, reference)``.
 """
 from __future__ import annotations
 
@@ -43,6 +47,8 @@ class LodOptions:
     normal_weight: float = 0.0
     # Hausdorff samples each way (simplify.decimate.hausdorff), as for LOD0.
     hausdorff_samples: int = C.HAUSDORFF_SAMPLES
+    # A shared-layout LOD with more than this x its target triangles gets its own layout (misses_target).
+    own_layout_tolerance: float = C.LOD_OWN_LAYOUT_TOLERANCE
 
 
 @dataclass(frozen=True)
@@ -61,7 +67,9 @@ class RenderVertices:
 
 @dataclass(frozen=True)
 class Lod:
-    """One LOD: ``faces`` (t, 3) into RenderVertices; its target and measured quality."""
+    """One LOD: its target and measured quality, and ``faces`` (t, 3): with ``uv_layout`` "lod0"
+    into RenderVertices (LOD0's layout and maps); with "own" into the LOD's own mesh (its own
+    layout and maps, kept by the stage that built it)."""
 
     index: int
     fraction: float
@@ -69,10 +77,16 @@ class Lod:
     faces: np.ndarray
     hausdorff_max: float | None = None  # fraction of the hi-poly's bbox diagonal
     hausdorff_mean: float | None = None
+    uv_layout: str = "lod0"  # "lod0": LOD0's UVs and maps; "own": its own
 
     @property
     def n_triangles(self) -> int:
         return int(self.faces.shape[0])
+
+
+def misses_target(lod: Lod, tolerance: float = LodOptions.own_layout_tolerance) -> bool:
+    """The LOD keeps more than ``tolerance`` x its target triangles (it is then built on its own)."""
+    return lod.n_triangles > float(tolerance) * lod.target_triangles
 
 
 def render_vertices(positions: np.ndarray, faces: np.ndarray, corner_normals: np.ndarray, corner_uvs: np.ndarray,

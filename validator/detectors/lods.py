@@ -48,6 +48,26 @@ def corner_keys(points: np.ndarray, faces: np.ndarray, uvs: np.ndarray) -> np.nd
     return np.concatenate([points[faces].reshape(-1, 3), uvs.reshape(-1, 2)], axis=1).astype(np.float32)
 
 
+def own_layout(record: dict) -> bool:
+    """The manifest says this LOD has its own UV layout and maps (lods[k].uv_layout "own"); a LOD
+    without the key (a build before it) shares LOD0's."""
+    return record.get("uv_layout") == "own"
+
+
+def own_material_problems(facts: dict, material: str, record: dict, lod0_files: set[str]) -> list[str]:
+    """What is wrong with an own-layout LOD's material ``material`` (its prim path) on the composed
+    stage ``facts`` (composed.stage_facts): a texture file that does not resolve, the recorded
+    files.textures not the ones it names (by file name), or one of LOD0's texture files among them."""
+    authored = [a for a in facts.get("asset_paths", []) if a["attribute"].startswith(material + "/")]
+    names = {a["authored"].rsplit("/", 1)[-1] for a in authored}
+    recorded = {f.rsplit("/", 1)[-1] for f in ((record.get("files") or {}).get("textures") or {}).values()}
+    out = [f"{a['authored']} does not resolve" for a in authored if not a["resolved"]]
+    if names != recorded:
+        out.append(f"textures {sorted(names)} are not the recorded {sorted(recorded)}")
+    out += [f"{n} is LOD0's" for n in sorted(names & lod0_files)]
+    return out
+
+
 def missing_rows(rows: np.ndarray, pool: np.ndarray) -> int:
     """How many of ``rows`` are not rows of ``pool`` (bit for bit)."""
     def view(a: np.ndarray) -> np.ndarray:
@@ -65,7 +85,10 @@ class LodChain(Detector):
                    "(lod_error) —, has the recorded triangle count (lod_triangles), an extent that bounds its points "
                    "(lod_extent), LOD0's material (lod_material), only corners (position and uv) of LOD0's, so it "
                    "samples LOD0's maps where LOD0 does (lod_uvs), and, with settings.gltf, a .glb with its corners "
-                   "and bounds (lod_gltf).")
+                   "and bounds (lod_gltf). A LOD the manifest records with its own layout (lods[k].uv_layout "
+                   "'own') is instead bound to its own recorded material beside LOD0's, whose textures resolve, "
+                   "are its recorded files and none of LOD0's (lod_material), and has every uv in [0, 1] "
+                   "(lod_uvs); its error bound is checked as any LOD's.")
     artifacts = ("lod_variants", "lod_error", "lod_triangles", "lod_extent", "lod_material", "lod_uvs", "lod_gltf")
 
     def applies(self, ctx):
@@ -99,6 +122,7 @@ class LodChain(Detector):
             lod0_keys = corner_keys(inputs.points.astype(np.float32).astype(np.float64), inputs.faces,
                                     inputs.usd["corner_uvs"])
         lod0_material = (inputs.usd.get("material") or {}).get("path")
+        lod0_files = {str(t.get("file") or "").rsplit("/", 1)[-1] for t in (inputs.usd.get("textures") or {}).values()}
         ref = ctx.reference
         scene = None if ref is None else HiPolyScene(ref.positions, ref.faces, threads=1, processes=1)
         try:
@@ -123,10 +147,15 @@ class LodChain(Detector):
                 out.append(self.finding("lod_extent", variant, "extent off its points (fraction of the diagonal)",
                                         worst, cfg.extent_tolerance))
                 materials = {m["material"] for m in facts["meshes"] if m["not_drawn"] is None}
-                out.append(self.finding("lod_material", variant, "drawn meshes bound to another material than LOD0's",
-                                        len(materials - {lod0_material}), 0,
-                                        message=f"bound: {sorted(map(str, materials))}"))
-                if lod0_keys is not None and geometry.get("corner_uvs") is not None:
+                if own_layout(rec):
+                    out.extend(self._own_layout(variant, rec, facts, materials, lod0_material, lod0_files,
+                                                geometry.get("corner_uvs")))
+                else:
+                    out.append(self.finding("lod_material", variant,
+                                            "drawn meshes bound to another material than LOD0's",
+                                            len(materials - {lod0_material}), 0,
+                                            message=f"bound: {sorted(map(str, materials))}"))
+                if not own_layout(rec) and lod0_keys is not None and geometry.get("corner_uvs") is not None:
                     keys = corner_keys(points.astype(np.float32).astype(np.float64), faces, geometry["corner_uvs"])
                     missing = missing_rows(keys, lod0_keys)
                     out.append(self.finding("lod_uvs", variant, "corners (position, uv) that are not LOD0's",
@@ -145,6 +174,24 @@ class LodChain(Detector):
         finally:
             if scene is not None:
                 scene.close()
+        return out
+
+    def _own_layout(self, variant: str, rec: dict, facts: dict, materials: set, lod0_material: str | None,
+                    lod0_files: set[str], uvs):
+        """lod_material and lod_uvs of a LOD with its own layout (own_layout)."""
+        own = None
+        if lod0_material and rec.get("material"):
+            own = f"{lod0_material.rsplit('/', 1)[0]}/{rec['material']}"
+        problems = own_material_problems(facts, own, rec, lod0_files) if own else ["no material recorded"]
+        out = [self.finding("lod_material", variant, "drawn meshes bound to another material than its own recorded one",
+                            len(materials - {own}) if own else len(materials), 0,
+                            message=f"bound: {sorted(map(str, materials))}, recorded {own}"),
+               self.finding("lod_material", variant, "own material's texture problems", len(problems), 0,
+                            message="; ".join(problems))]
+        if uvs is not None:
+            outside = int((~(np.isfinite(uvs) & (uvs >= 0.0) & (uvs <= 1.0)).all(axis=-1)).sum())
+            out.append(self.finding("lod_uvs", variant, "corners with a uv outside [0, 1] (own layout)", outside, 0,
+                                    message=f"{outside} of {uvs.shape[0] * 3} corners"))
         return out
 
     def _gltf(self, ctx, variant: str, rec: dict, points: np.ndarray, faces: np.ndarray, mpu: float):
