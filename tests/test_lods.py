@@ -6,7 +6,8 @@ small library, read back from the files.
 - plain: the box with the default lods = [1.0] (LOD0 only: the USD and files as without LODs);
 - packed: the box with the chain and usd_payload = true (the geometry in packed_geometry.usd);
 - armadillo (its own build, ``own_layout``): the demo scan at 1500 triangles, lods [1.0, 0.5, 0.2],
-  whose LOD2 cannot reach its target over LOD0's charts and is built with its own UVs and maps.
+  whose LOD2 cannot reach its target over LOD0's charts and is built with its own UVs and maps;
+  flat: the same with usd_payload = false (one layer).
 """
 from __future__ import annotations
 
@@ -353,6 +354,10 @@ maps = ["normal_tangent", "normal_object"]
 
 [assets.armadillo]
 meters_per_unit = 0.01
+
+[assets.flat]
+meters_per_unit = 0.01
+usd_payload = false
 """
 
 
@@ -363,7 +368,8 @@ def own_layout(tmp_path_factory):
     root = tmp_path_factory.mktemp("lod-own")
     src = root / "in"
     src.mkdir()
-    (src / "armadillo.off").symlink_to(ROOT / "assets_in" / "armadillo.off")
+    for name in ("armadillo", "flat"):
+        (src / f"{name}.off").symlink_to(ROOT / "assets_in" / "armadillo.off")
     return build_library(src, OWN_LAYOUT_TOML, root / "out", jobs=1)
 
 
@@ -407,28 +413,29 @@ def test_own_layout_lod_has_its_own_files(own_layout):
     assert not list((out / "armadillo").glob("armadillo_lod1_*"))  # LOD1 shares LOD0's maps
 
 
-def test_own_layout_lod_is_bound_to_its_own_material(own_layout):
+@pytest.mark.parametrize("name", ["armadillo", "flat"])
+def test_own_layout_lod_is_bound_to_its_own_material(own_layout, name):
     """With LOD2 selected the Mesh is bound to Materials/Material_LOD2, whose textures resolve to
     LOD2's own files; LOD0 and LOD1 to the one Material; its corners are not LOD0's; every LOD
-    passes validate_usd."""
+    passes validate_usd (behind payloads and in one layer)."""
     from pxr import Usd, UsdShade
 
     from pipeline.export.usd import validate_usd
 
     out, _ = own_layout
-    usd = out / "armadillo" / "armadillo.usd"
+    usd = out / name / f"{name}.usd"
     stage = Usd.Stage.Open(str(usd))
     vset = stage.GetDefaultPrim().GetVariantSets().GetVariantSet("LOD")
     bound = []
     for k in range(3):
         with Usd.EditContext(stage, stage.GetSessionLayer()):
             vset.SetVariantSelection(f"LOD{k}")
-        material = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath("/armadillo/Mesh")).ComputeBoundMaterial()[0]
+        material = UsdShade.MaterialBindingAPI(stage.GetPrimAtPath(f"/{name}/Mesh")).ComputeBoundMaterial()[0]
         bound.append(str(material.GetPath()))
         normal = UsdShade.Shader(stage.GetPrimAtPath(material.GetPath().AppendChild("NormalTexture")))
         resolved = normal.GetInput("file").Get().resolvedPath
-        assert resolved and resolved.endswith("armadillo_lod2_normal.png" if k == 2 else "armadillo_normal.png")
-    assert bound == ["/armadillo/Materials/Material"] * 2 + ["/armadillo/Materials/Material_LOD2"]
+        assert resolved and resolved.endswith(f"{name}_lod2_normal.png" if k == 2 else f"{name}_normal.png")
+    assert bound == [f"/{name}/Materials/Material"] * 2 + [f"/{name}/Materials/Material_LOD2"]
     lod0 = rows(*raw_variant(usd, "LOD0")[:2])
     assert rows(*raw_variant(usd, "LOD1")[:2]) <= lod0
     assert not rows(*raw_variant(usd, "LOD2")[:2]) <= lod0
@@ -460,16 +467,16 @@ def test_validator_passes_the_own_layout_build_and_catches_a_shared_material(own
     from validator.validate import validate_build
 
     out, _ = own_layout
-    rep = validate_build(out, renderer=renderer).assets["armadillo"]
-    assert rep.verdict == "pass", [f.as_dict() for f in rep.failed_findings]
-    checked = {(f.artifact, f.view) for f in rep.findings if f.detector == "lod_chain"}
-    assert {("lod_material", "LOD2"), ("lod_uvs", "LOD2"), ("lod_error", "LOD2")} <= checked
+    for name, rep in validate_build(out, renderer=renderer).assets.items():
+        assert rep.verdict == "pass", (name, [f.as_dict() for f in rep.failed_findings])
+        checked = {(f.artifact, f.view) for f in rep.findings if f.detector == "lod_chain"}
+        assert {("lod_material", "LOD2"), ("lod_uvs", "LOD2"), ("lod_error", "LOD2")} <= checked, name
 
     bad = tmp_path / "out"
     shutil.copytree(out, bad)
     manifest = json.loads((bad / "manifest.json").read_text())
     manifest["assets"]["armadillo"]["lods"][2]["uv_layout"] = "lod0"
     (bad / "manifest.json").write_text(json.dumps(manifest))
-    rep = validate_build(bad, renderer=renderer).assets["armadillo"]
+    rep = validate_build(bad, only=["armadillo"], renderer=renderer).assets["armadillo"]
     failed = {(f.artifact, f.view) for f in rep.failed_findings}
     assert failed == {("lod_material", "LOD2"), ("lod_uvs", "LOD2")}, failed

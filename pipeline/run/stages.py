@@ -240,7 +240,8 @@ def lods(state: AssetState) -> dict:
         for i, lod in enumerate(chain):
             if misses_target(lod, options.own_layout_tolerance):
                 own[lod.index] = lod_state = own_layout_lod(state, lod.target_triangles, reference)
-                h = hausdorff(reference.mesh, lod_state.lo, options.hausdorff_samples, reference.scene)
+                h = lod_state.simplified.hausdorff or hausdorff(reference.mesh, lod_state.lo,
+                                                                options.hausdorff_samples, reference.scene)
                 chain[i] = Lod(lod.index, lod.fraction, lod.target_triangles, lod_state.lo.faces,
                                *(float(x) for x in h), uv_layout="own")
     return {"render_vertices": rv, "lods": tuple(chain), "own_lods": own}
