@@ -460,8 +460,9 @@ def test_own_layout_glb_embeds_its_own_maps_and_passes_the_khronos_validator(own
 
 
 def test_validator_passes_the_own_layout_build_and_catches_a_shared_material(own_layout, tmp_path, renderer):
-    """The build passes (lod_chain judges LOD2 against its own material and uvs); the same build
-    whose manifest records LOD2 as sharing LOD0's layout fails lod_material and lod_uvs at LOD2."""
+    """The build passes (lod_chain judges LOD2 against its own material, uvs and .glb maps); the same
+    build whose manifest records LOD2 as sharing LOD0's layout fails lod_material and lod_uvs at
+    LOD2, and one that records LOD0's normal map as LOD2's fails lod_material and lod_gltf."""
     import shutil
 
     from validator.validate import validate_build
@@ -470,7 +471,7 @@ def test_validator_passes_the_own_layout_build_and_catches_a_shared_material(own
     for name, rep in validate_build(out, renderer=renderer).assets.items():
         assert rep.verdict == "pass", (name, [f.as_dict() for f in rep.failed_findings])
         checked = {(f.artifact, f.view) for f in rep.findings if f.detector == "lod_chain"}
-        assert {("lod_material", "LOD2"), ("lod_uvs", "LOD2"), ("lod_error", "LOD2")} <= checked, name
+        assert {(a, "LOD2") for a in ("lod_material", "lod_uvs", "lod_error", "lod_gltf")} <= checked, name
 
     bad = tmp_path / "out"
     shutil.copytree(out, bad)
@@ -480,3 +481,10 @@ def test_validator_passes_the_own_layout_build_and_catches_a_shared_material(own
     rep = validate_build(bad, only=["armadillo"], renderer=renderer).assets["armadillo"]
     failed = {(f.artifact, f.view) for f in rep.failed_findings}
     assert failed == {("lod_material", "LOD2"), ("lod_uvs", "LOD2")}, failed
+
+    manifest["assets"]["armadillo"]["lods"][2]["uv_layout"] = "own"
+    manifest["assets"]["armadillo"]["lods"][2]["files"]["textures"]["normal_map"] = "armadillo/armadillo_normal.png"
+    (bad / "manifest.json").write_text(json.dumps(manifest))
+    rep = validate_build(bad, only=["armadillo"], renderer=renderer).assets["armadillo"]
+    failed = {(f.artifact, f.view) for f in rep.failed_findings}
+    assert failed == {("lod_material", "LOD2"), ("lod_gltf", "LOD2")}, failed

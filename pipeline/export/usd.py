@@ -498,8 +498,8 @@ def write_asset_usd(path: Path, asset_name: str, mesh: UsdMeshData, material: Ma
             and meters_per_unit > 0):
         raise _fail(asset_name, f"metersPerUnit must be a positive number, got {meters_per_unit!r}")
     arrays = _check_mesh(asset_name, mesh)
-    chain = ([(arrays, mesh.screen_size, None)] + [(_check_mesh(asset_name, m), m.screen_size, m.material) for m in lods]
-             if lods else [])
+    chain = ([(arrays, mesh.screen_size, None)]
+             + [(_check_mesh(asset_name, m), m.screen_size, m.material) for m in lods] if lods else [])
     for spec in [material] + [m.material for m in lods if m.material is not None]:
         _check_material(asset_name, spec)
     root_name = prim_name(asset_name)

@@ -88,7 +88,8 @@ class LodChain(Detector):
                    "and bounds (lod_gltf). A LOD the manifest records with its own layout (lods[k].uv_layout "
                    "'own') is instead bound to its own recorded material beside LOD0's, whose textures resolve, "
                    "are its recorded files and none of LOD0's (lod_material), and has every uv in [0, 1] "
-                   "(lod_uvs); its error bound is checked as any LOD's.")
+                   "(lod_uvs), and its .glb embeds its recorded maps (lod_gltf); its error bound is checked as "
+                   "any LOD's.")
     artifacts = ("lod_variants", "lod_error", "lod_triangles", "lod_extent", "lod_material", "lod_uvs", "lod_gltf")
 
     def applies(self, ctx):
@@ -195,7 +196,7 @@ class LodChain(Detector):
         return out
 
     def _gltf(self, ctx, variant: str, rec: dict, points: np.ndarray, faces: np.ndarray, mpu: float):
-        from pipeline.export.gltf import read_asset_glb
+        from pipeline.export.gltf import TEXTURE_SLOTS, read_asset_glb
 
         from .gltf import bounds_error
 
@@ -209,8 +210,17 @@ class LodChain(Detector):
         corners_off = abs(int(glb["indices"].size) - 3 * int(faces.shape[0]))
         used = points[np.unique(faces)]
         bounds = bounds_error(glb["positions"].astype(np.float64) + glb["translation"], used * mpu)
-        return [self.finding("lod_gltf", variant, "triangle corners: glTF minus USD", corners_off, 0,
-                             message=f"{path.name}: {glb['indices'].size} corners"),
-                self.finding("lod_gltf", variant, "glTF bounds vs the USD variant's (fraction of the diagonal)",
-                             bounds, ctx.config.lod_chain.gltf_bounds_tolerance)]
+        out = [self.finding("lod_gltf", variant, "triangle corners: glTF minus USD", corners_off, 0,
+                            message=f"{path.name}: {glb['indices'].size} corners"),
+               self.finding("lod_gltf", variant, "glTF bounds vs the USD variant's (fraction of the diagonal)",
+                            bounds, ctx.config.lod_chain.gltf_bounds_tolerance)]
+        if own_layout(rec):
+            recorded = (rec.get("files") or {}).get("textures") or {}
+            out_dir = ctx.inputs.usd_path.parent.parent
+            wrong = [slot for field, slot in TEXTURE_SLOTS if slot in glb["textures"]
+                     and (field not in recorded or not (out_dir / recorded[field]).is_file()
+                          or (out_dir / recorded[field]).read_bytes() != glb["textures"][slot])]
+            out.append(self.finding("lod_gltf", variant, "embedded maps that are not its recorded files (own layout)",
+                                    len(wrong), 0, message=f"{path.name}: {wrong}"))
+        return out
 
