@@ -66,7 +66,8 @@ def _validate(args) -> int:
     """Render and judge every built asset (validator/validate.py); one stdout line per failure."""
     from validator.validate import validate_build
 
-    report = validate_build(Path(args.output), report_dir=args.report, config=args.config, only=args.only)
+    report = validate_build(Path(args.output), report_dir=args.report, config=args.config, only=args.only,
+                            jobs=args.jobs)
     for failure in report.failures():
         print(failure.line())
     if not args.quiet:
@@ -117,6 +118,9 @@ def make_parser() -> argparse.ArgumentParser:
     v.add_argument("--report", metavar="DIR", help="write DIR/index.html, DIR/report.json and the images")
     v.add_argument("--config", metavar="TOML", type=Path, help="thresholds: the [validate] table of this TOML file")
     v.add_argument("--only", nargs="+", metavar="NAME", help="validate only these assets")
+    v.add_argument("--jobs", "-j", type=int, default=max(1, os.cpu_count() or 1), metavar="N",
+                   help="assets validated at once, each in its own worker process with its own renderer "
+                        "(default: the machine's cores)")
     v.add_argument("--quiet", "-q", action="store_true", help="no summary line")
     v.set_defaults(func=_validate)
 

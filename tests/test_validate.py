@@ -189,6 +189,24 @@ def test_every_clean_asset_passes(clean_report):
         assert len(a.views) >= 3 and any(v["elevation"] <= 12 for v in a.views.values())
 
 
+def test_workers_give_the_same_findings(good_build, clean_report, tmp_path):
+    """Two spawned worker processes, each with its own Renderer, judge every asset exactly as one
+    process does (the same findings and values), and write the same report files."""
+    from validator.validate import validate_build
+
+    report, report_dir = clean_report
+    parallel = validate_build(good_build, tmp_path / "report", jobs=2)
+    assert list(parallel.assets) == sorted(report.assets)
+    for name, rep in report.assets.items():
+        got = parallel.assets[name]
+        assert got.verdict == rep.verdict and got.error is None
+        assert [(f.detector, f.artifact, f.view, f.measure, f.value) for f in got.findings] == \
+               [(f.detector, f.artifact, f.view, f.measure, f.value) for f in rep.findings]
+        assert got.images == rep.images
+    assert parallel.renderer_info == report.renderer_info
+    assert sorted(p.name for p in (tmp_path / "report").rglob("*.png")) == sorted(p.name for p in report_dir.rglob("*.png"))
+
+
 def test_report_files(clean_report):
     report, report_dir = clean_report
     html = (report_dir / "index.html").read_text()

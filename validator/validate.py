@@ -16,7 +16,8 @@ unreadable USD, hi-poly reference missing, a detector raising), else "pass". Wit
 ``report_dir`` the HTML page, report.json and the PNGs are written there (validator/report.py).
 
 One Renderer (one EGL context) serves the whole build; shader variants compile once for all
-assets. Assets are validated one after the other (llvmpipe already uses every core).
+assets. Assets are validated one after the other, or with ``jobs`` > 1 on that many worker
+processes, each with its own Renderer (much of a validation is single-threaded numpy and FLIP).
 """
 from __future__ import annotations
 
@@ -213,7 +214,7 @@ def _write_images(ctx: AssetContext, image_dir: Path) -> dict:
 
 
 def validate_build(out_dir, report_dir=None, config=None, only: list[str] | None = None,
-                   on_asset=None, renderer=None) -> "ValidationReport":
+                   on_asset=None, renderer=None, jobs: int = 1) -> "ValidationReport":
     """Validate every asset of ``out_dir``'s manifest (see the module docstring).
 
     out_dir: a build output folder (``OUT/manifest.json`` + ``OUT/<asset>/``). report_dir: where
@@ -222,6 +223,9 @@ def validate_build(out_dir, report_dir=None, config=None, only: list[str] | None
     names to validate (default all). on_asset(name, AssetReport) is called after each asset.
     renderer: a validator.render.Renderer to use (and leave open) instead of a new one — saves
     the shader compiles when validating several builds in one process.
+    jobs: assets validated at once, each worker a fresh interpreter with its own Renderer
+    (_validate_in_workers); the findings are the same as one after the other. With a renderer
+    given, or one asset, or jobs 1: in this process.
     Raises ConfigError for a bad config and LopolyError when there is no manifest.
     """
     from pipeline.errors import LopolyError
@@ -246,6 +250,10 @@ def validate_build(out_dir, report_dir=None, config=None, only: list[str] | None
         entries = {n: entries[n] for n in only}
     report = ValidationReport(str(out_dir), cfg, report_dir=str(report_dir) if report_dir else None)
     rdir = Path(report_dir) if report_dir else None
+    workers = max(1, min(int(jobs), len(entries)))
+    if renderer is None and workers > 1:
+        report.renderer_info = _validate_in_workers(out_dir, entries, cfg, rdir, workers, report, on_asset)
+        return _finish(report, rdir, t0)
     own = renderer is None
     r = Renderer() if own else renderer
     # Make r's EGL context current for the whole run (and restore the previous one after): the
@@ -265,12 +273,65 @@ def validate_build(out_dir, report_dir=None, config=None, only: list[str] | None
         r.ctx.__exit__(None, None, None)
         if own:
             r.release()
+    return _finish(report, rdir, t0)
+
+
+def _finish(report: "ValidationReport", rdir: Path | None, t0: float) -> "ValidationReport":
     report.total_s = time.perf_counter() - t0
     if rdir is not None:
         from .report import write_report
 
         write_report(report, rdir)
     return report
+
+
+_WORKER_RENDERER = None  # a validation worker's Renderer, its context current for the worker's life
+
+
+def _start_worker() -> None:
+    global _WORKER_RENDERER
+    from .render import Renderer
+
+    _WORKER_RENDERER = Renderer()
+    _WORKER_RENDERER.ctx.__enter__()
+
+
+def _validate_one(out_dir: Path, name: str, entry: dict, cfg: ValidateConfig, image_dir: Path | None):
+    """In a worker: (the asset's AssetReport, the worker's GL renderer strings)."""
+    info = _WORKER_RENDERER.info
+    rep = validate_asset(out_dir, name, entry, _WORKER_RENDERER, cfg, image_dir=image_dir)
+    return rep, {k: info.get(k) for k in ("GL_RENDERER", "GL_VERSION", "GL_VENDOR")}
+
+
+def _validate_in_workers(out_dir: Path, entries: dict, cfg: ValidateConfig, rdir: Path | None, workers: int,
+                         report: "ValidationReport", on_asset) -> dict:
+    """validate_build's assets on ``workers`` spawned processes (a fresh interpreter each: this
+    process may hold an EGL context or threads that a forked child must not inherit), each with
+    one Renderer for all the assets it is given; report.assets filled in name order. A worker that
+    dies fails the assets it had not finished, with the cause. Returns the renderer strings."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    info: dict = {}
+    done: dict[str, AssetReport] = {}
+    with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_start_worker) as pool:
+        futures = {pool.submit(_validate_one, out_dir, name, entries[name], cfg,
+                               (rdir / name) if rdir is not None else None): name for name in sorted(entries)}
+        for future in cf.as_completed(futures):
+            name = futures[future]
+            try:
+                rep, info = future.result()
+            except Exception as exc:  # the worker died (a native crash) or could not start
+                rep = AssetReport(name)
+                why = f"validation worker failed: {type(exc).__name__}: {exc}"
+                rep.findings.append(_fail_finding("validator_crash", why))
+                rep.error = why
+            done[name] = rep
+            if on_asset is not None:
+                on_asset(name, rep)
+    for name in sorted(done):
+        report.assets[name] = done[name]
+    return info
 
 
 __all__ = ["validate_build", "validate_asset", "ValidationReport", "AssetReport", "Failure"]
