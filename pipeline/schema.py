@@ -229,7 +229,8 @@ ASSET = _table(
     # [1.0]: LOD0 only, so a default build does exactly the work (and writes exactly the files) it did before
     Setting("lods", "fractions", (1.0,), "LOD chain: fractions of LOD0's triangle count, the first 1.0, strictly "
             "decreasing (e.g. [1.0, 0.5, 0.25, 0.1]); each LOD k > 0 is simplified from LOD0's render mesh, "
-            "sharing its UVs and maps; the default [1.0] builds LOD0 only, at no extra cost", 0.0, 1.0, lo_open=True),
+            "sharing its UVs and maps, or, when that misses its target by over `LOD_OWN_LAYOUT_TOLERANCE`, built with its own "
+            "UVs and maps; the default [1.0] builds LOD0 only, at no extra cost", 0.0, 1.0, lo_open=True),
     # false: one layer, as engines and tools that do not load payloads read it whole
     Setting("usd_payload", "bool", True, "put the geometry (the Mesh, or every LOD's) in "
             "OUT/<asset>/<asset>_geometry.usd behind a payload on the root prim, or on each variant of its LOD "
