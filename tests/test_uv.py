@@ -124,21 +124,3 @@ def test_own_layout_counts_overlaps_not_shared_edges():
     stacked = np.array([split[0], split[0]])
     _, report = own_layout(faces, stacked, *layout_coverage(stacked, 4), 4)
     assert report["overlap_fraction"] == 1.0 and report["charts"] == 2 and len(report["warnings"]) == 1
-
-
-def test_weld_regions_is_the_weld_of_each_region_alone():
-    """One weld keyed by region gives each region the vertices, order and indices weld_corners
-    gives its corners alone (what xatlas received before, so layouts do not change)."""
-    from pipeline.mesh.weld import weld_corners
-    from pipeline.surface.uv import weld_regions
-
-    rng = np.random.default_rng(0)
-    m = 3000
-    pos = rng.integers(0, 30, (m, 3, 3)).astype(np.float64) * 0.5 - 3  # many shared positions
-    nrm = rng.integers(0, 3, (m, 3, 3)).astype(np.float64) - 1.0
-    region = rng.integers(0, 60, m) * 7 - 20  # ids neither dense nor from 0
-    faces_of = [np.nonzero(region == r)[0] for r in np.unique(region)]
-    for (v_pos, v_nrm, index), f in zip(weld_regions(pos, nrm, region, faces_of), faces_of, strict=True):
-        (want_pos, want_nrm), want_index = weld_corners(pos[f], nrm[f])
-        assert np.array_equal(v_pos, want_pos) and np.array_equal(v_nrm, want_nrm)
-        assert np.array_equal(index, want_index)

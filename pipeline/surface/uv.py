@@ -75,7 +75,8 @@ def unwrap(
     hint = seam_hint_normals(positions, faces, corner_normals)
     atlas = xatlas.Atlas()
     region_faces = [np.nonzero(face_region == r)[0] for r in np.unique(face_region)]
-    for v_pos, v_nrm, index in weld_regions(corner_pos, hint, face_region, region_faces):
+    for face_ids in region_faces:
+        (v_pos, v_nrm), index = weld_corners(corner_pos[face_ids], hint[face_ids])
         atlas.add_mesh(v_pos.astype(np.float32), index.astype(np.uint32), v_nrm.astype(np.float32))
     chart_opts = xatlas.ChartOptions()
     chart_opts.max_iterations = C.XATLAS_MAX_ITERATIONS
@@ -109,21 +110,6 @@ def unwrap(
     if not np.isfinite(corner_uvs).all():
         raise GeometryError("xatlas produced non-finite UVs")
     return UVLayout(corner_uvs, chart, n_charts, util)
-
-
-def weld_regions(corner_pos: np.ndarray, corner_nrm: np.ndarray, face_region: np.ndarray,
-                 region_faces: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """(positions, normals, (f,3) index) of each region's faces (region_faces[r], the faces of
-    the r-th smallest region id) welded where position and normal are bit-identical: the same
-    vertices, in the same order, as mesh.weld.weld_corners of each region's corners alone, from
-    one weld of all corners keyed by (region, position, normal)."""
-    regions = np.unique(face_region)
-    rank = np.searchsorted(regions, face_region)  # the region's place in region_faces
-    region_of_corner = np.broadcast_to(rank.astype(np.float64)[:, None, None], (corner_pos.shape[0], 3, 1))
-    (v_region, v_pos, v_nrm), index = weld_corners(region_of_corner, corner_pos, corner_nrm)
-    starts = np.searchsorted(v_region[:, 0], np.arange(len(region_faces) + 1))  # vertices sorted by region first
-    return [(v_pos[starts[r]:starts[r + 1]], v_nrm[starts[r]:starts[r + 1]],
-             index[face_ids].astype(np.int64) - starts[r]) for r, face_ids in enumerate(region_faces)]
 
 
 def pack_grid(options: UVOptions, triangles: int) -> tuple[int, int]:
