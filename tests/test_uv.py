@@ -57,11 +57,12 @@ def test_fandisk_hard_edges_on_borders():
     cn = corner_normals(lo, NormalsOptions(40))
     assert cn.hard_edges.shape[0] > 50
     layout = unwrap(lo.positions, lo.faces, cn.normals, UVOptions(512, 4), cn.face_region)
-    # Creases that separate smooth regions are always chart borders (regions are separate xatlas meshes);
-    # a crease that dies out inside a smooth region (a dart) may stay inside a chart: measured 12 of 379 here
-    # (the collapse at a fixed diagonal keeps more of fandisk's crease ends than the old unit-size one, 4 of 300+).
+    # Creases that separate smooth regions are always chart borders (regions are disconnected parts of the
+    # one xatlas mesh: no chart holds faces of two regions); a crease that dies out inside a smooth region
+    # (a dart) may stay inside a chart.
     assert hard_edges_on_chart_borders(lo, cn, layout) <= 0.04 * cn.hard_edges.shape[0]
     assert (layout.chart >= 0).all()
+    assert all(np.unique(cn.face_region[layout.chart == c]).size == 1 for c in range(layout.n_charts))
     assert np.isfinite(layout.corner_uvs).all()
 
 
@@ -87,6 +88,18 @@ def test_padding_separates_charts_by_texels(res, pad, subdivisions):
             tree = cKDTree(pts[chart != c])
             d = min(d, tree.query(pts[chart == c])[0].min())
         assert d >= pad - 1  # xatlas pads charts' rasterised footprints; corner points keep >= pad - 1
+
+
+def test_region_offsets_part_the_regions():
+    """Each region moves rigidly (one offset for all its vertices) and consecutive regions at least
+    XATLAS_REGION_GAP apart, far beyond xatlas's colocation epsilon (1e-4)."""
+    from pipeline.surface.uv import XATLAS_REGION_GAP, region_offsets
+
+    rank = np.array([0, 0, 1, 1, 2, 7])
+    off = region_offsets(rank)
+    assert np.array_equal(off[0], np.zeros(3)) and np.array_equal(off[0], off[1]) and np.array_equal(off[2], off[3])
+    assert np.isclose(np.linalg.norm(off[4] - off[2]), XATLAS_REGION_GAP)
+    assert np.isclose(np.linalg.norm(off[5]), 7 * XATLAS_REGION_GAP) and XATLAS_REGION_GAP > 1e3 * 1e-4
 
 
 def test_pack_grid():

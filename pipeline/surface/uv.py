@@ -7,6 +7,7 @@ shading seam, where it is invisible.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,10 @@ from ..schema import ASSET
 
 # Bbox diagonal of the copy of the mesh handed to xatlas (see unwrap), so UVs do not depend on units.
 XATLAS_DIAGONAL = 1000.0
+# Distance between consecutive regions' copies in that frame (see region_offsets): far above
+# xatlas's colocation epsilon (kEpsilon = 1e-4), small beside the diagonal, so float32 keeps
+# every region's shape.
+XATLAS_REGION_GAP = 2.0
 
 
 @dataclass(frozen=True)
@@ -51,9 +56,9 @@ def unwrap(
     """Unwrap the lo-poly mesh into one atlas.
 
     corner_normals (m,3,3) mark normal seams; face_region (m,) — regions of faces
-    joined by smooth edges — are handed to xatlas as separate meshes, so no chart
-    can ever cross a hard edge that separates regions (xatlas's normal-seam weight
-    alone lets a few crease edges through, e.g. on fandisk).
+    joined by smooth edges — are handed to xatlas as disconnected parts of its mesh
+    (region_offsets), so no chart can ever cross a hard edge that separates regions
+    (xatlas's normal-seam weight alone lets a few crease edges through, e.g. on fandisk).
     """
     import xatlas
 
@@ -74,10 +79,16 @@ def unwrap(
     corner_pos = ((positions - centre) * scale)[faces]
     hint = seam_hint_normals(positions, faces, corner_normals)
     atlas = xatlas.Atlas()
-    region_faces = [np.nonzero(face_region == r)[0] for r in np.unique(face_region)]
-    for face_ids in region_faces:
-        (v_pos, v_nrm), index = weld_corners(corner_pos[face_ids], hint[face_ids])
-        atlas.add_mesh(v_pos.astype(np.float32), index.astype(np.uint32), v_nrm.astype(np.float32))
+    # One xatlas mesh: xatlas's task scheduler can run a task from a queue that a later add_mesh
+    # has just reallocated (it keeps a pointer to the task past its lock), which crashed one
+    # unwrap in 10-25 library builds when every region was a mesh of its own. The regions stay
+    # apart in it: each is welded only with itself and moved by its own offset (region_offsets),
+    # so no two regions share a vertex or a colocated position, and no chart can join them.
+    rank = np.unique(face_region, return_inverse=True)[1].reshape(-1)
+    (v_rank, v_pos, v_nrm), index = weld_corners(np.broadcast_to(rank.astype(np.float64)[:, None, None], (m, 3, 1)),
+                                                 corner_pos, hint)
+    v_pos = v_pos + region_offsets(v_rank[:, 0])
+    atlas.add_mesh(v_pos.astype(np.float32), index.astype(np.uint32), v_nrm.astype(np.float32))
     chart_opts = xatlas.ChartOptions()
     chart_opts.max_iterations = C.XATLAS_MAX_ITERATIONS
     chart_opts.normal_seam_weight = 1e4  # > 1000 asks xatlas to respect normal seams (darts inside a region)
@@ -92,17 +103,14 @@ def unwrap(
         raise GeometryError(f"xatlas failed: {exc}") from None
     if atlas.atlas_count != 1:
         raise GeometryError(f"xatlas produced {atlas.atlas_count} atlases (expected 1); raise map_resolution")
-    corner_uvs = np.zeros((m, 3, 2), dtype=np.float64)
+    _, out_index, uvs = atlas[0]
+    if out_index.shape[0] != m:
+        raise GeometryError(f"xatlas returned {out_index.shape[0]} faces for {m}")
+    corner_uvs = np.asarray(uvs, dtype=np.float64)[out_index]
     chart = np.full(m, -1, dtype=np.int64)
-    n_charts = 0
-    for mesh_index, face_ids in enumerate(region_faces):
-        _, out_index, uvs = atlas[mesh_index]
-        if out_index.shape[0] != face_ids.shape[0]:
-            raise GeometryError(f"xatlas returned {out_index.shape[0]} faces for {face_ids.shape[0]}")
-        corner_uvs[face_ids] = np.asarray(uvs, dtype=np.float64)[out_index]
-        for c in range(atlas.get_mesh_chart_count(mesh_index)):
-            chart[face_ids[np.asarray(atlas.get_mesh_chart(mesh_index, c).faces, dtype=np.int64)]] = n_charts + c
-        n_charts += atlas.get_mesh_chart_count(mesh_index)
+    n_charts = atlas.get_mesh_chart_count(0)
+    for c in range(n_charts):
+        chart[np.asarray(atlas.get_mesh_chart(0, c).faces, dtype=np.int64)] = c
     # xatlas counts texels from the top-left; our UVs have their origin lower-left.
     corner_uvs[..., 1] = 1.0 - corner_uvs[..., 1]
     util = atlas.utilization
@@ -110,6 +118,15 @@ def unwrap(
     if not np.isfinite(corner_uvs).all():
         raise GeometryError("xatlas produced non-finite UVs")
     return UVLayout(corner_uvs, chart, n_charts, util)
+
+
+def region_offsets(rank: np.ndarray) -> np.ndarray:
+    """(v,3) translation of each vertex of region ``rank`` (its place among the regions) in the
+    copy handed to xatlas: rank x XATLAS_REGION_GAP along a direction no mesh lattice follows
+    (1, sqrt 2, sqrt 3), so adjacent regions' shared crease vertices end up far beyond xatlas's
+    colocation epsilon from each other, and each region keeps its own shape exactly."""
+    direction = np.array([1.0, math.sqrt(2.0), math.sqrt(3.0)]) / math.sqrt(6.0)
+    return np.asarray(rank, dtype=np.float64)[:, None] * XATLAS_REGION_GAP * direction
 
 
 def pack_grid(options: UVOptions, triangles: int) -> tuple[int, int]:
