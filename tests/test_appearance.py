@@ -336,23 +336,3 @@ def test_file_normals_are_read_turned_up_and_carried_through_the_welding(tmp_pat
     plain = load_mesh(path, up_axis="Z", appearance=True)[0].appearance
     assert plain is None or plain.normals is None  # read only when asked for
 
-
-def test_first_use_order_keeps_every_corners_values():
-    """Renumbering the input vertices by first use changes no corner's colour, UV, material or
-    normal, drops the rows no corner reads, and numbers rows 0, 1, 2, ... as corners meet them."""
-    from pipeline.mesh.appearance import Appearance
-
-    rng = np.random.default_rng(3)
-    n, m = 50, 40
-    corners = rng.integers(5, n, (m, 3))  # rows 0..4 unused, the rest in no order
-    look = Appearance(corners, colors=rng.random((n, 4)).astype(np.float32), uvs=rng.random((n, 2)),
-                      material=rng.integers(0, 3, n).astype(np.int32), normals=rng.random((n, 3)))
-    new = look.in_first_use_order()
-    for name in ("colors", "uvs", "material", "normals"):
-        assert np.array_equal(getattr(new, name)[new.corners], getattr(look, name)[look.corners])
-    used = np.unique(corners).size
-    assert new.colors.shape[0] == used and new.corners.max() == used - 1
-    flat = new.corners.reshape(-1)
-    first = np.array([np.flatnonzero(flat == v)[0] for v in range(used)])
-    assert (np.diff(first) > 0).all()
-    assert look.take_faces(np.arange(0)).in_first_use_order().corners.shape == (0, 3)

@@ -188,15 +188,14 @@ def prepare_hi_poly(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: 
                     processes: int | None = None, appearance=None) -> BakeHiPoly:
     """Spatial order, the HiPolyScene (threads, processes as its own) and the corner normals of a
     hi-poly, the normals computed on a second thread while the scene's BVH is built (the build
-    releases the GIL); appearance (its corners row for row with ``faces``) put in the same order,
-    its input vertices in the order of first use (Appearance.in_first_use_order)."""
+    releases the GIL); appearance (its corners row for row with ``faces``) put in the same order."""
     from ..compute.queries import HiPolyScene, default_workers
 
     threads = int(threads or default_workers())
     # uint32: the scene keeps these
     pos, fac, order = spatially_ordered_hi(positions, faces, threads, np.uint32, with_order=True)
     if appearance is not None:
-        appearance = appearance.take_faces(order).in_first_use_order()
+        appearance = appearance.take_faces(order)
     del order
     with cf.ThreadPoolExecutor(max_workers=1) as pool:
         normals = pool.submit(hi_corner_normals, pos, fac, crease_angle_deg, max(1, threads - 1))

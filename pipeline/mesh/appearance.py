@@ -79,25 +79,6 @@ class Appearance:
         """The same appearance for the faces ``rows`` of the mesh (a selection or a permutation)."""
         return replace(self, corners=self.corners[rows])
 
-    def in_first_use_order(self) -> "Appearance":
-        """The same appearance with its input vertices renumbered in the order the corners first
-        use them (rows no corner uses dropped): every corner reads the same colour, UV, material
-        and normal, and corners of faces stored side by side read rows stored side by side (the
-        bake reads them at hits in the scene's spatial face order)."""
-        from ..compute.kernels import compact_vertices  # numba: only the bake's hi-poly needs this
-
-        corners = np.ascontiguousarray(self.corners, dtype=np.int64)
-        if corners.size == 0:
-            return self
-        ids, corners = compact_vertices(np.arange(int(corners.max()) + 1, dtype=np.int64)[:, None], corners)
-        old = ids[:, 0]
-
-        def take(rows):
-            return None if rows is None else np.ascontiguousarray(rows[old])
-
-        return replace(self, corners=corners, colors=take(self.colors), uvs=take(self.uvs),
-                       material=take(self.material), normals=take(self.normals))
-
     def with_normals(self, normals: np.ndarray | None) -> "Appearance":
         """The same appearance with the file's per-input-vertex normals (or without, for None)."""
         return replace(self, normals=normals)
