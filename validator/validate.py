@@ -308,7 +308,8 @@ def _validate_in_workers(out_dir: Path, entries: dict, cfg: ValidateConfig, rdir
     """validate_build's assets on ``workers`` spawned processes (a fresh interpreter each: this
     process may hold an EGL context or threads that a forked child must not inherit), each with
     one Renderer for all the assets it is given; report.assets filled in name order. A worker that
-    dies fails the assets it had not finished, with the cause. Returns the renderer strings."""
+    dies (a native crash) breaks the pool: every asset not finished by then fails as
+    ``validator_crash`` with the cause. Returns the renderer strings."""
     import concurrent.futures as cf
     import multiprocessing as mp
 

@@ -80,10 +80,10 @@ def unwrap(
     hint = seam_hint_normals(positions, faces, corner_normals)
     atlas = xatlas.Atlas()
     # One xatlas mesh: xatlas's task scheduler can run a task from a queue that a later add_mesh
-    # has just reallocated (it keeps a pointer to the task past its lock), which crashed one
-    # unwrap in 10-25 library builds when every region was a mesh of its own. The regions stay
-    # apart in it: each is welded only with itself and moved by its own offset (region_offsets),
-    # so no two regions share a vertex or a colocated position, and no chart can join them.
+    # has just reallocated (it keeps a pointer to the task past its lock), which crashed the
+    # unwrap now and then when every region was a mesh of its own. The regions stay apart in it:
+    # each is welded only with itself and moved by its own offset (region_offsets), so no two
+    # regions share a vertex or a colocated position, and no chart can join them.
     rank = np.unique(face_region, return_inverse=True)[1].reshape(-1)
     (v_rank, v_pos, v_nrm), index = weld_corners(np.broadcast_to(rank.astype(np.float64)[:, None, None], (m, 3, 1)),
                                                  corner_pos, hint)
