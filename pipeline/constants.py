@@ -262,6 +262,11 @@ TANGENT_BLENDER_MIN_FRACTION = 0.999
 # Interpolated normals/tangents shorter than this are treated as undefined (opposite
 # corner vectors cancelling); the flat normal is used instead of dividing by ~0.
 BAKE_MIN_VECTOR_LENGTH = 1e-12
+# At one sample per texel, a layout whose triangles overlap in UV at no more than this fraction of
+# its samples (a few stray texels where an unwrap's charts touch) keeps only the first sample of
+# each such texel (bake.texels.first_per_texel), so the whole map takes the one-sample-per-texel
+# path; more overlap (stacked or mirrored UVs) keeps every sample, their values averaged per texel.
+BAKE_STRAY_OVERLAP_FRACTION = 1e-3
 # |det [T B N]| below this fraction of |T||B||N| is a singular frame (degenerate UVs).
 BAKE_MIN_BASIS_DET = 1e-8
 # Ambient-occlusion rays start this fraction of the hi-poly's bbox diagonal off the hit point,

@@ -469,3 +469,31 @@ def test_accumulate_map_is_the_per_texel_sum_normalised_or_mean(unit, channels):
     assert (img[(res - 1) * res:] == -7.0).all()
     if unit:
         assert tuple(img[3 * res + 5]) == (0.5, 0.5, 1.0)  # a zero sum: the fallback (0, 0, 1)
+
+
+def test_a_few_overlapping_texels_keep_their_first_sample(sine_scene):
+    """A flat carrier plus a stray triangle stacked on a corner of its UV square: at one sample per
+    texel, the few doubly covered texels keep the carrier's sample (the first) and the whole map is
+    baked one sample per texel (stats say how many were dropped), the same maps as the carrier
+    alone there; a layout stacked whole (every texel twice) keeps every sample."""
+    from pipeline import constants as C
+    from pipeline.bake.texels import rasterize_uv
+
+    scene, hi_n = sine_scene
+    lo = flat_lo()
+    corner = np.array([[[0.0, 0.0], [0.02, 0.0], [0.0, 0.02]]])  # covers a few texels of the lower-left corner
+    pos = np.concatenate([lo.corner_positions, lo.corner_positions[:1]])
+    nrm = np.concatenate([lo.corner_normals, lo.corner_normals[:1]])
+    uv = np.concatenate([lo.corner_uvs, corner])
+    stray = LoPolySurface(pos, nrm, uv, mikktspace_tangents(pos, nrm, uv))
+    options = BakeOptions(256, 1, "ray", 0.3, 4, ("normal_tangent",))
+    alone, got = bake_maps(lo, scene, hi_n, options), bake_maps(stray, scene, hi_n, options)
+    samples = rasterize_uv(uv, 256, 1, conservative=True)
+    extra = samples.count - int(samples.covered.sum())
+    assert 0 < extra <= C.BAKE_STRAY_OVERLAP_FRACTION * samples.count
+    assert got.stats["overlap_samples_dropped"] == extra and got.stats["samples"] == alone.stats["samples"]
+    assert np.array_equal(got.normal_tangent, alone.normal_tangent)
+    stacked = LoPolySurface(*(np.concatenate([a, a]) for a in (lo.corner_positions, lo.corner_normals,
+                                                              lo.corner_uvs, lo.corner_tangents)))
+    twice = bake_maps(stacked, scene, hi_n, options)
+    assert twice.stats["overlap_samples_dropped"] == 0 and twice.stats["samples"] == 2 * twice.stats["texels"]

@@ -37,7 +37,7 @@ from ..compute import kernels
 from ..compute.parallel import even_bounds, run_ranges, start_beside
 from ..errors import BakeError
 from ..schema import ASSET
-from .texels import coverage_mask, rasterize_uv
+from .texels import coverage_mask, first_per_texel, rasterize_uv
 
 
 @dataclass(frozen=True)
@@ -449,6 +449,10 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         raise BakeError("the UV layout covers no texel")
     coverage = coverage_mask(samples)
     texels = int(coverage.sum())
+    stray = k - texels if options.samples_per_texel == 1 and 0 < k - texels <= C.BAKE_STRAY_OVERLAP_FRACTION * k else 0
+    if stray:  # a few texels where triangles overlap in UV: their first sample only
+        samples = first_per_texel(samples)
+        k = samples.count
     one_each = texels == k  # one sample per covered texel (1 spp, charts do not overlap)
     fills = {}  # map name -> (its image, its value outside the charts)
     if one_each:  # shaded straight into the maps (float32: they are written as 16-bit PNG)
@@ -559,7 +563,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             return finish(img, fill)
 
         maps = {}
-        stats = {"samples": k, "texels": texels, "coverage": texels / float(res * res)}
+        stats = {"samples": k, "texels": texels, "coverage": texels / float(res * res), "overlap_samples_dropped": stray}
         if one_each:  # the normal maps' background is filled already
             for name, (img, _) in fills.items():
                 maps[name] = finish(img)

@@ -24,7 +24,7 @@ Conventions (one place, here):
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -49,9 +49,10 @@ class TexelSamples:
     snapped: (k,) bool — True for samples added by the conservative pass, whose
              position was moved onto the nearest touching triangle.
 
-    Order: triangle by triangle (ascending), then row, then column — the rays of
-    one triangle are coherent.  Overlapping charts (stacked or mirrored UVs)
-    produce more than one row for the same (pixel, sample_index).
+    Order: triangle by triangle (in the Z order of their UV centroids, z_ordered), then
+    row, then column — the rays of one triangle are coherent, and so are those of
+    neighbouring triangles.  Overlapping charts (stacked or mirrored UVs) produce more
+    than one row for the same (pixel, sample_index).
     """
 
     pixel: np.ndarray
@@ -263,6 +264,22 @@ def layout_coverage(corner_uvs: np.ndarray, resolution: int) -> tuple[int, int]:
     s = rasterize_uv(corner_uvs, resolution, 1)
     count = np.bincount(s.pixel[:, 0].astype(np.int64) * resolution + s.pixel[:, 1], minlength=resolution * resolution)
     return int((count > 0).sum()), int((count > 1).sum())
+
+
+def first_per_texel(samples: TexelSamples) -> TexelSamples:
+    """The same samples less every one whose texel an earlier sample (in sample order) holds
+    already: one sample per covered texel, the coverage unchanged. Meant for one sample per
+    texel, where several in a texel means triangles overlapping in UV there."""
+    res = samples.resolution
+    flat = samples.pixel[:, 0].astype(np.int64) * res + samples.pixel[:, 1]
+    shared = np.flatnonzero(np.bincount(flat, minlength=res * res)[flat] > 1)
+    if shared.size == 0:
+        return samples
+    keep = np.ones(samples.count, dtype=bool)
+    keep[shared] = False
+    keep[shared[np.unique(flat[shared], return_index=True)[1]]] = True
+    return replace(samples, pixel=samples.pixel[keep], triangle=samples.triangle[keep], bary=samples.bary[keep],
+                   sample_index=samples.sample_index[keep], snapped=samples.snapped[keep])
 
 
 def coverage_mask(samples: TexelSamples) -> np.ndarray:
