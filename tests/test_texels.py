@@ -344,3 +344,22 @@ def test_row_spans_match_the_fill_rule_on_every_sample(seed, spp, res, on_grid):
     got = set(zip(s.triangle.tolist(), keys(s).tolist()))
     assert len(got) == s.count
     assert got == _brute_force_samples(uv, res, spp)
+
+
+def test_first_per_texel_keeps_one_sample_per_covered_texel_in_order():
+    """Of several samples in one texel only the earliest stays; the rest keep their order and the
+    coverage is the same."""
+    from pipeline.bake.texels import coverage_mask, first_per_texel
+
+    rng = np.random.default_rng(4)
+    tri = rng.random((60, 3, 2))  # random triangles overlap everywhere
+    s = rasterize_uv(tri, 48)
+    got = first_per_texel(s)
+    flat = s.pixel[:, 0].astype(np.int64) * 48 + s.pixel[:, 1]
+    _, first = np.unique(flat, return_index=True)
+    want = np.sort(first)
+    assert s.count > got.count == want.size
+    assert np.array_equal(got.pixel, s.pixel[want]) and np.array_equal(got.triangle, s.triangle[want])
+    assert np.array_equal(got.bary, s.bary[want]) and np.array_equal(got.snapped, s.snapped[want])
+    assert np.array_equal(coverage_mask(got), coverage_mask(s))
+    assert first_per_texel(got) is got  # nothing left to drop

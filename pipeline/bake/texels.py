@@ -270,16 +270,13 @@ def first_per_texel(samples: TexelSamples) -> TexelSamples:
     """The same samples less every one whose texel an earlier sample (in sample order) holds
     already: one sample per covered texel, the coverage unchanged. Meant for one sample per
     texel, where several in a texel means triangles overlapping in UV there."""
-    res = samples.resolution
-    flat = samples.pixel[:, 0].astype(np.int64) * res + samples.pixel[:, 1]
-    shared = np.flatnonzero(np.bincount(flat, minlength=res * res)[flat] > 1)
-    if shared.size == 0:
+    keep = kernels.first_in_texel(np.ascontiguousarray(samples.pixel), int(samples.resolution))
+    if keep.all():
         return samples
-    keep = np.ones(samples.count, dtype=bool)
-    keep[shared] = False
-    keep[shared[np.unique(flat[shared], return_index=True)[1]]] = True
-    return replace(samples, pixel=samples.pixel[keep], triangle=samples.triangle[keep], bary=samples.bary[keep],
-                   sample_index=samples.sample_index[keep], snapped=samples.snapped[keep])
+    rows = np.flatnonzero(keep)  # an index take copies rows faster than a boolean mask
+    return replace(samples, pixel=samples.pixel.take(rows, axis=0), triangle=samples.triangle.take(rows),
+                   bary=samples.bary.take(rows, axis=0), sample_index=samples.sample_index.take(rows),
+                   snapped=samples.snapped.take(rows))
 
 
 def coverage_mask(samples: TexelSamples) -> np.ndarray:

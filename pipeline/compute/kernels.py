@@ -660,6 +660,19 @@ def scatter_map(img, res, pixel, values, scale, offset):
 
 
 @kernel()
+def first_in_texel(pixel, res):
+    """(k,) bool: sample i (pixel[i] = (row, col) in a res x res map) is the first, in sample
+    order, of the samples in its texel."""
+    seen = np.zeros(res * res, np.bool_)
+    first = np.empty(pixel.shape[0], np.bool_)
+    for i in range(pixel.shape[0]):
+        f = pixel[i, 0] * res + pixel[i, 1]
+        first[i] = not seen[f]
+        seen[f] = True
+    return first
+
+
+@kernel()
 def accumulate_map(img, res, pixel, values, unit, scale, offset, min_length):
     """img (res*res, c) at every texel some sample pixel[i] (row, col) falls in: unit, the sum of
     its samples' values[:, i] normalised ((0, 0, 1) where the sum is not longer than min_length,
