@@ -26,3 +26,4 @@ def test_warm_up_builds_assets_that_reach_every_bake_path(tmp_path):
     assert m["sphere_closest_near"]["bake"]["samples"] <= C.CLOSEST_NEAR_MAX_POINTS < m["sphere_closest_all"]["bake"]["samples"]
     assert "load_low_poly" in m["small_low_poly"]["timings"]
     assert m["sphere_ray"]["environment"]["baked"] and m["sphere_ray"]["environment"]["rays"] > 0
+    assert result["stray_overlap_dropped"] > 0  # the stray-overlap path ran (its kernel compiled)

@@ -8,7 +8,9 @@ so that every kernel signature a build reaches is compiled: hi-polys above and b
 fallback), ray and closest modes with point counts on both sides of
 ``constants.CLOSEST_NEAR_MAX_POINTS``, 1, 4 and 16 samples per texel, every map (the maps read at
 the hits on a vertex-coloured hi-poly, ambient occlusion from either origin), a reflective material
-(the cube-map bake's rays), and a hand-made lo-poly. The signatures are the ones real builds use because these are real builds.
+(the cube-map bake's rays), and a hand-made lo-poly. The signatures are the ones real builds use because these are real builds;
+the one path no generated asset is sure to take (a few texels where triangles overlap in UV) is run
+on its own, on samples as the rasteriser makes them.
 
 Where the caches go is numba's choice: ``__pycache__`` beside pipeline/compute/kernels.py when that is
 writable (an editable install, a root install), else numba's per-user cache directory
@@ -125,7 +127,18 @@ def warm_up(work_dir: Path | None = None, jobs: int = 1) -> dict:
     failed = [f"{n}: {manifest['assets'][n].get('error', {}).get('message')}" for n, s in status.items() if s != "ok"]
     if failed:
         raise RuntimeError("warm-up build failed: " + "; ".join(failed))
-    return {"seconds": seconds, "assets": status}
+    return {"seconds": seconds, "assets": status, "stray_overlap_dropped": _stray_overlap()}
+
+
+def _stray_overlap() -> int:
+    """The bake's path for a layout whose triangles overlap in UV at a few texels
+    (bake.texels.first_per_texel), which no generated asset is sure to take: run on two stacked
+    triangles as the rasteriser gives them, so its kernel is compiled for the samples a bake
+    hands it. Returns the samples it dropped."""
+    from ..bake.texels import first_per_texel, rasterize_uv
+
+    samples = rasterize_uv(np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]] * 2), 8, 1, conservative=True)
+    return samples.count - first_per_texel(samples).count
 
 
 def main(argv: list[str] | None = None) -> int:
