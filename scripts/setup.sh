@@ -10,6 +10,10 @@ if [ ! -x .venv/bin/python ] || [ pyproject.toml -nt .venv/.installed ]; then
     .venv/bin/python -m pip install --quiet -e '.[test]'
     touch .venv/.installed
 fi
+# Byte-compile the project's own modules (pip compiles what it installs, not an editable project):
+# without it every worker process compiles them from source whenever bytecode is not written
+# (PYTHONDONTWRITEBYTECODE, a read-only checkout). compileall skips modules already up to date.
+.venv/bin/python -m compileall -q pipeline lopoly validator
 # Compile the bake's numba kernels now, by building generated assets (pipeline/run/warmup.py), so the
 # first real build does not pay for them; again whenever the install or the kernels change.
 if [ ! -f .venv/.warm ] || [ .venv/.installed -nt .venv/.warm ] || [ pipeline/compute/kernels.py -nt .venv/.warm ] || [ pipeline/compute/point_query.py -nt .venv/.warm ] || [ pipeline/mesh/kernels.py -nt .venv/.warm ]; then
