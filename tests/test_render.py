@@ -678,3 +678,44 @@ def test_shadow0_of_a_lit_render_is_the_shadow_debug_view(renderer):
     assert (lit.shadow0[seen] < 0.5).sum() > 200  # the cube's shadow is in it
     unshadowed = draw(renderer, cube, Material(), cam, lights, Effects(), size=(128, 128), normals=True)
     assert (unshadowed.shadow0[seen] == 1.0).all()
+
+
+def _texture_level(tex, level: int, shape: tuple) -> np.ndarray:
+    """Mip ``level`` of a float 2D texture read back through glGetTexImage (moderngl's read(level)
+    knows only the levels its own build_mipmaps made)."""
+    import ctypes
+
+    from validator.render import _GL, _GL_FLOAT, _GL_FLOAT_FORMATS, _GL_TEXTURE_2D
+
+    gl = _GL.lib()
+    gl.glGetTexImage.argtypes = [ctypes.c_uint, ctypes.c_int, ctypes.c_uint, ctypes.c_uint, ctypes.c_void_p]
+    out = np.empty(shape, np.float32)
+    tex.use(location=0)
+    gl.glGetTexImage(_GL_TEXTURE_2D, level, _GL_FLOAT_FORMATS[1 if len(shape) == 2 else shape[2]][1], _GL_FLOAT,
+                     out.ctypes.data)
+    assert gl.glGetError() == 0
+    return out
+
+
+@pytest.mark.parametrize("shape", [(64, 64, 3), (32, 128), (16, 4, 4)])
+def test_uploaded_mip_chain_is_the_one_gl_generates(renderer, shape):
+    """Power-of-two textures get their mip levels from box_mip_chain instead of glGenerateMipmap:
+    every level of the uploaded chain equals the driver's own within float rounding (1 ulp of 1)."""
+    from validator.render import _texture_2d, box_mip_chain
+
+    rng = np.random.default_rng(3)
+    image = rng.random(shape).astype(np.float32)
+    comps = 1 if image.ndim == 2 else image.shape[2]
+    ours = _texture_2d(renderer.ctx, image)
+    theirs = renderer.ctx.texture((shape[1], shape[0]), comps, np.ascontiguousarray(image[::-1]).tobytes(), dtype="f4")
+    theirs.build_mipmaps()
+    chain = box_mip_chain(image[::-1])
+    assert len(chain) == int(math.log2(max(shape[:2]))) + 1 and chain[-1].shape[:2] == (1, 1)
+    try:
+        for level, want in enumerate(chain):
+            got = _texture_level(ours, level, want.shape)
+            assert np.array_equal(got, want)
+            assert np.abs(got - _texture_level(theirs, level, want.shape)).max() <= 2.0 ** -23
+    finally:
+        ours.release()
+        theirs.release()

@@ -100,6 +100,9 @@ _GL_FLOAT = 0x1406
 _GL_TEXTURE_CUBE_MAP = 0x8513
 _GL_TEXTURE_MAX_LEVEL = 0x813D
 _GL_TEXTURE_CUBE_MAP_SEAMLESS = 0x884F
+_GL_TEXTURE_2D = 0x0DE1
+# components -> (sized float internal format, pixel format) of a float32 texture level
+_GL_FLOAT_FORMATS = {1: (0x822E, 0x1903), 2: (0x8230, 0x8227), 3: (0x8815, _GL_RGB), 4: (0x8814, 0x1908)}
 
 
 class RenderError(LopolyError):
@@ -329,16 +332,53 @@ class _MeshGPU:
 
 
 def _texture_2d(ctx, image: np.ndarray):
-    """Float32 texture from a top-row-first (h, w[, c]) array: trilinear, clamp-to-edge."""
+    """Float32 texture from a top-row-first (h, w[, c]) array: trilinear, clamp-to-edge.
+
+    Power-of-two sizes get their mip chain from box_mip_chain (each level the mean of 2 x 2
+    texels of the one above, as glGenerateMipmap makes it for such sizes, to float rounding),
+    uploaded level by level; other sizes are left to glGenerateMipmap.
+    """
     import moderngl
 
-    a = np.asarray(image, np.float32)
+    a = gl_rows(np.asarray(image, np.float32))
     comps = 1 if a.ndim == 2 else a.shape[2]
-    tex = ctx.texture((a.shape[1], a.shape[0]), comps, gl_rows(a).tobytes(), dtype="f4")
+    h, w = a.shape[:2]
+    tex = ctx.texture((w, h), comps, a.tobytes(), dtype="f4")
     tex.repeat_x = tex.repeat_y = False
-    tex.build_mipmaps()
+    if _power_of_two(w) and _power_of_two(h):
+        gl = _GL.lib()
+        tex.use(location=_UNIT_NORMAL)  # bound for the uploads below; every draw binds its own textures
+        internal, fmt = _GL_FLOAT_FORMATS[comps]
+        for level, data in enumerate(box_mip_chain(a)[1:], start=1):
+            gl.glTexImage2D(_GL_TEXTURE_2D, level, internal, data.shape[1], data.shape[0], 0, fmt, _GL_FLOAT,
+                            data.ctypes.data)
+        err = gl.glGetError()
+        if err:
+            raise RenderError(f"uploading texture mip levels failed: GL error 0x{err:x}")
+    else:
+        tex.build_mipmaps()
     tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
     return tex
+
+
+def _power_of_two(n: int) -> bool:
+    return n > 0 and n & (n - 1) == 0
+
+
+def box_mip_chain(image: np.ndarray) -> list[np.ndarray]:
+    """Every mip level of a float32 (h, w[, c]) image whose sides are powers of two, level 0 first
+    down to 1 x 1: each level the mean of the 2 x 2 texels above it (2 x 1 once a side is 1),
+    contiguous float32."""
+    levels = [np.ascontiguousarray(image, dtype=np.float32)]
+    half = np.float32(0.5)
+    while levels[-1].shape[0] > 1 or levels[-1].shape[1] > 1:
+        x = levels[-1]
+        if x.shape[0] > 1:
+            x = (x[0::2] + x[1::2]) * half
+        if x.shape[1] > 1:
+            x = (x[:, 0::2] + x[:, 1::2]) * half
+        levels.append(np.ascontiguousarray(x))
+    return levels
 
 
 class _GL:
@@ -353,6 +393,8 @@ class _GL:
             lib.glTexSubImage2D.argtypes = [ctypes.c_uint, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int,
                                             ctypes.c_int, ctypes.c_uint, ctypes.c_uint, ctypes.c_void_p]
             lib.glTexParameteri.argtypes = [ctypes.c_uint, ctypes.c_uint, ctypes.c_int]
+            lib.glTexImage2D.argtypes = [ctypes.c_uint, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int,
+                                         ctypes.c_int, ctypes.c_uint, ctypes.c_uint, ctypes.c_void_p]
             lib.glGetError.restype = ctypes.c_uint
             cls._lib = lib
         return cls._lib
