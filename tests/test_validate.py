@@ -14,6 +14,7 @@ corruption is judged on one asset it applies to (the one listed in CASES), shari
 from __future__ import annotations
 
 import importlib.util
+import os
 import json
 import shutil
 import sys
@@ -356,3 +357,29 @@ def test_validate_table_is_checked_strictly(tmp_path):
     assert as_config(None) == ValidateConfig()
     # the table is flat: every key a config writes (as_dict) reads back to the same config
     assert parse_validate_table(ValidateConfig().as_dict()) == ValidateConfig()
+
+
+def test_magma_palette_is_matplotlibs_and_kept_for_fresh_processes(tmp_path, monkeypatch):
+    """The report's FLIP images: magma() colours exactly as matplotlib's colormap does; the palette
+    is kept in the cache folder, and a fresh process colours from it without importing matplotlib."""
+    import subprocess
+
+    from matplotlib import colormaps
+
+    from validator import metrics
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    metrics.magma_lut.cache_clear()
+    try:
+        v = np.random.default_rng(0).random((32, 48)).astype(np.float32)
+        v[0, :3] = (0.0, 1.0, np.nan)
+        want = colormaps["magma"](np.clip(np.nan_to_num(v), 0.0, 1.0))[..., :3].astype(np.float32)
+        assert np.array_equal(metrics.magma(v), want)
+        assert (tmp_path / "lopoly" / "validate" / metrics.MAGMA_LUT_FILE).is_file()
+    finally:
+        metrics.magma_lut.cache_clear()
+    code = ("import sys, numpy as np; from validator.metrics import magma; c = magma(np.linspace(0, 1, 9)[None]); "
+            "assert 'matplotlib' not in sys.modules; print(repr(c.tobytes()))")
+    out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "XDG_CACHE_HOME": str(tmp_path)},
+                         capture_output=True, text=True, check=True).stdout
+    assert eval(out) == metrics.magma(np.linspace(0, 1, 9)[None]).tobytes()

@@ -15,6 +15,9 @@ outside it both images are equal and the error is 0.
 """
 from __future__ import annotations
 
+import functools
+import os
+
 import numpy as np
 
 # FLIP's widest filter at 67 ppd (the edge/point detector's 3-sigma support) is ~10 px; 24 px margin.
@@ -23,6 +26,8 @@ FLIP_MARGIN_PX = 24
 MASK_GROW_PX = 2
 # Two pixels "differ" when any linear channel differs by more than this (float noise is ~1e-7).
 DIFF_EPS = 1e-4
+# magma_lut's file in the validator's cache folder (inputs._cache_root)
+MAGMA_LUT_FILE = "magma_lut.npy"
 
 
 def srgb_encode(linear: np.ndarray) -> np.ndarray:
@@ -107,14 +112,44 @@ def flip(ref_linear: np.ndarray, cand_linear: np.ndarray, asset_mask: np.ndarray
 
 
 def magma(values: np.ndarray) -> np.ndarray:
-    """(h, w) in [0, 1] -> (h, w, 3) sRGB magma colours (FLIP's error-map palette)."""
+    """(h, w) in [0, 1] -> (h, w, 3) sRGB magma colours (FLIP's error-map palette), as
+    matplotlib's colormap maps them (entry floor(v * 256), the last for 1)."""
+    lut = magma_lut()
+    v = np.clip(np.nan_to_num(np.asarray(values, np.float32)), 0.0, 1.0) * np.float32(lut.shape[0])
+    return lut[np.minimum(v.astype(np.intp), lut.shape[0] - 1)]
+
+
+@functools.lru_cache(maxsize=1)
+def magma_lut() -> np.ndarray:
+    """(256, 3) float32 sRGB entries of matplotlib's magma colormap (a grey ramp without
+    matplotlib). Read from matplotlib once per machine and kept as MAGMA_LUT_FILE in the
+    validator's cache folder, so a fresh validation worker does not import matplotlib for it."""
+    from .inputs import _cache_root
+
+    root = _cache_root("")
+    path = None if root is None else root / MAGMA_LUT_FILE
+    if path is not None and path.is_file():
+        try:
+            lut = np.load(path)
+            if lut.shape == (256, 3) and lut.dtype == np.float32:
+                return lut
+        except (OSError, ValueError):  # a truncated or foreign file: rebuilt below
+            pass
     try:
         from matplotlib import colormaps
 
-        return colormaps["magma"](np.clip(values, 0.0, 1.0))[..., :3].astype(np.float32)
-    except Exception:  # matplotlib missing: a grey ramp
-        v = np.clip(values, 0.0, 1.0).astype(np.float32)
-        return np.repeat(v[..., None], 3, axis=-1)
+        lut = colormaps["magma"](np.arange(256))[:, :3].astype(np.float32)
+    except ImportError:
+        return np.repeat(np.linspace(0.0, 1.0, 256, dtype=np.float32)[:, None], 3, axis=1)
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.npy")
+            np.save(tmp, lut)
+            os.replace(tmp, path)
+        except OSError:  # a read-only cache: the palette is still right, only not kept
+            pass
+    return lut
 
 
 __all__ = ["srgb_encode", "tonemap", "flip", "silhouette_iou", "nan_pixels", "magma", "grow", "erode"]
