@@ -20,11 +20,11 @@ from .findings import json_safe
 
 
 def write_png(path: Path, rgb: np.ndarray) -> None:
-    """(h, w, 3) values in [0, 1] (already display-encoded) -> 8-bit PNG (lossless; written with
-    the fast zlib level and row filter the pipeline's maps use)."""
+    """(h, w, 3) values in [0, 1] (already display-encoded) -> 8-bit PNG (lossless; compressed
+    as the pipeline's maps are: export.images.png_write_attributes)."""
     import OpenImageIO as oiio
 
-    from pipeline.export.images import PNG_COMPRESSION_LEVEL, PNG_FILTER_SUB
+    from pipeline.export.images import png_write_attributes
 
     path = Path(path)
     img = np.clip(np.nan_to_num(np.asarray(rgb, np.float32)), 0.0, 1.0)
@@ -33,8 +33,7 @@ def write_png(path: Path, rgb: np.ndarray) -> None:
         raise OSError(f"cannot create {path}: {oiio.geterror()}")
     spec = oiio.ImageSpec(img.shape[1], img.shape[0], img.shape[2], oiio.UINT8)
     spec.attribute("oiio:ColorSpace", "srgb_rec709_scene")
-    spec.attribute("png:compressionLevel", PNG_COMPRESSION_LEVEL)
-    spec.attribute("png:filter", PNG_FILTER_SUB)
+    png_write_attributes(spec)
     out.open(str(path), spec)
     out.write_image(img)
     out.close()

@@ -42,11 +42,16 @@ COLORSPACES = {
 PNG_BITS = (8, 16)
 REPRODUCIBLE_DATETIME = "1970:01:01 00:00:00"
 EXR_BITS = {16: "half", 32: "float"}
-# zlib level of the PNG writer (OpenImageIO's default is 6): the baked maps are smooth, so level 1
-# writes them markedly faster for files a few per cent larger (lossless either way).
+# How PNGs are compressed (png_write_attributes; lossless whatever the choice). zlib level 1
+# (OpenImageIO's default is 6): the baked maps are smooth, so it writes them markedly faster for
+# files a few per cent larger.
 PNG_COMPRESSION_LEVEL = 1
-# libpng's PNG_FILTER_SUB (OpenImageIO's png:filter takes libpng's filter bit mask)
-PNG_FILTER_SUB = 0x10
+# One row filter for every row, libpng's PNG_FILTER_UP (OpenImageIO's png:filter takes libpng's
+# filter bit mask), instead of libpng's adaptive choice among all five.
+PNG_FILTER_UP = 0x20
+# zlib's strategy, as OpenImageIO's PNG writer names it in the "compression" attribute: Z_RLE
+# (matches at distance one only), fast on filtered rows that are mostly runs of small values.
+PNG_ZLIB_STRATEGY = "rle"
 _OIIO_CONFIGURED_PID: int | None = None
 
 
@@ -75,6 +80,14 @@ def _as_hwc(pixels: np.ndarray) -> np.ndarray:
     if a.ndim != 3 or a.shape[2] not in (1, 2, 3, 4) or a.shape[0] == 0 or a.shape[1] == 0:
         raise ExportError(f"image must be (h,w) or (h,w,c) with c in 1..4, got {np.shape(pixels)}")
     return a
+
+
+def png_write_attributes(spec) -> None:
+    """Set the compression of a PNG about to be written on an OpenImageIO ImageSpec (the baked
+    maps' and the validator's report images'): PNG_COMPRESSION_LEVEL, PNG_FILTER_UP, PNG_ZLIB_STRATEGY."""
+    spec.attribute("png:compressionLevel", PNG_COMPRESSION_LEVEL)
+    spec.attribute("png:filter", PNG_FILTER_UP)
+    spec.attribute("compression", PNG_ZLIB_STRATEGY)
 
 
 def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw") -> None:
@@ -116,11 +129,7 @@ def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw
     spec = oiio.ImageSpec(w, h, c, fmt)
     spec.attribute("oiio:ColorSpace", COLORSPACES[colorspace])
     if ext == ".png":
-        # One row filter (SUB) instead of libpng's adaptive choice among all five: on smooth
-        # 16-bit maps it encodes and decodes faster, for slightly larger files (the filter is
-        # lossless: the pixels are the same).
-        spec.attribute("png:filter", PNG_FILTER_SUB)
-        spec.attribute("png:compressionLevel", PNG_COMPRESSION_LEVEL)
+        png_write_attributes(spec)
     if ext == ".exr":
         spec.attribute("compression", "zip")
         # OpenEXR's writer stamps the wall-clock time otherwise; a fixed stamp keeps builds byte-reproducible.
