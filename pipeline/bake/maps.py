@@ -187,8 +187,9 @@ class BakeHiPoly:
 def prepare_hi_poly(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: float, threads: int | None = None,
                     processes: int | None = None, appearance=None) -> BakeHiPoly:
     """Spatial order, the HiPolyScene (threads, processes as its own) and the corner normals of a
-    hi-poly, the normals computed on a second thread while the scene's BVH is built (the build
-    releases the GIL); appearance (its corners row for row with ``faces``) put in the same order."""
+    hi-poly, the normals computed (on ``threads`` threads) from a second thread while the scene's
+    BVH is built (the build releases the GIL); appearance (its corners row for row with ``faces``)
+    put in the same order."""
     from ..compute.queries import HiPolyScene, default_workers
 
     threads = int(threads or default_workers())
@@ -198,7 +199,8 @@ def prepare_hi_poly(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: 
         appearance = appearance.take_faces(order)
     del order
     with cf.ThreadPoolExecutor(max_workers=1) as pool:
-        normals = pool.submit(hi_corner_normals, pos, fac, crease_angle_deg, max(1, threads - 1))
+        # on all ``threads`` too: the BVH build does not keep every core busy
+        normals = pool.submit(hi_corner_normals, pos, fac, crease_angle_deg, threads)
         try:
             scene = HiPolyScene(pos, fac, threads=threads, processes=processes)
         finally:
