@@ -21,7 +21,14 @@ It is not an accuracy-for-time knob: a larger budget is both more accurate and n
 collapse (accuracy.md, ``target_triangles``), so its Pareto front in build time is the largest
 budget. What a budget costs is engine triangles, a per-asset product decision that assets.toml
 already makes per asset. The max_error search buys a guaranteed bound for several collapses'
-time (accuracy.md, ``max_error``); set it per asset where wanted.
+time (accuracy.md, ``max_error``); set it per asset where wanted. Nor ``ao_distance`` and
+``ao_origin``: they choose what ambient occlusion means (how far an occluder counts, which relief
+occludes), not how closely it is estimated, so a preset changing them would change the look, not
+the accuracy.
+
+The colour transfer (accuracy.md, ``colour_transfer``) measures map_resolution and
+samples_per_texel on a base-colour bake: one sample per texel is its front at every resolution and
+every preset's resolution is on it, so it moves no value here.
 """
 from __future__ import annotations
 
@@ -44,6 +51,10 @@ PRESETS: dict[str, dict] = {
         # to closest points, slower and less accurate); longer cages tie in error there but hit wrong
         # surfaces on armadillo (more texels without a clean ray hit).
         "cage_distance": 0.02,
+        # ambient occlusion (the ao, bent_normal and thickness maps), every count on the front: the
+        # fewest rays whose grain is well under the occlusion it shows (at the fewest measured the
+        # grain is as strong as the occlusion itself).
+        "ao_rays": 16,
     },
     "default": {
         # the knee of the curve: on the bumpy sphere the error is at the floor set by its hi-poly's
@@ -52,6 +63,9 @@ PRESETS: dict[str, dict] = {
         "samples_per_texel": 1,  # 1 sample is already at the texel-average floor from 256² up
         "bake_mode": "ray",  # as draft: closest point is slower and less accurate
         "cage_distance": 0.02,  # as draft
+        # the knee of the AO front: up to it the rest of the ao bake hides the rays' cost, beyond it
+        # the time grows in proportion to the rays.
+        "ao_rays": 64,
     },
     "final": {
         # the reference resolution (at the floor on the analytic subjects); writing the 2048² images
@@ -61,6 +75,9 @@ PRESETS: dict[str, dict] = {
         "samples_per_texel": 1,
         "bake_mode": "ray",  # as draft
         "cage_distance": 0.02,  # as draft
+        # the rays' noise down to the rounding of the 8-bit map written: beyond it the written map
+        # improves little for twice the time.
+        "ao_rays": 1024,
     },
 }
 

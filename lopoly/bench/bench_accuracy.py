@@ -1,7 +1,7 @@
 """What accuracy costs in time: sweeps of every accuracy knob, error against time, Pareto fronts.
 
 Run: .venv/bin/lopoly bench accuracy [--quick] [--only SECTION ...] [--out DIR] [--report-only]
-(full: ~7 minutes on 2 cores; --quick: ~1 minute; --report-only re-draws the plots and the
+(full: ~10 minutes on 2 cores; --quick: ~2 minutes; --report-only re-draws the plots and the
 report from the CSV, e.g. after editing pipeline/presets.py).
 
 Sections (each measures its knob in this run, on this machine). Times are medians: of >= 3 runs
@@ -23,6 +23,11 @@ alike). The CSV says how many runs.
 - ``ao``: ambient-occlusion rays per texel -> bake_maps() time (the ao map alone) and the mean
   absolute AO error against an AO_REFERENCE_RAYS-ray bake of the same texels, on the armadillo's
   lo-poly (its own concave hi-poly occludes it) at AO_RES².
+- ``colour``: map resolution x samples per texel -> bake_maps() time (the base_color map alone) and
+  the baked colour's error against the analytic source: a gently curved sheet whose vertex colours
+  are an analytic field of the surface position, baked onto the flat square under it; error of the
+  bilinearly sampled map at random points, of each texel at its centre and against the texel average
+  (colour_errors), in linear RGB.
 - ``parallax``: mode (offset / steep / POM) x layer count -> render time and FLIP against real
   geometry: an analytic height field displaced into a 384² grid, and the brick_wall hi-poly
   mesh against its lo-poly + baked normal and height maps.
@@ -38,7 +43,9 @@ alike). The CSV says how many runs.
 Outputs (in --out, default benchmarks/results; --quick writes accuracy_quick*):
 ``accuracy.csv`` (one row per setting), ``accuracy_<knob>.png`` (error against time, Pareto front
 marked, points labelled by value), ``accuracy.md`` (tables, plots, presets, a README section)
-and ``accuracy_run.json`` (the run's header and notes, for --report-only).
+and ``accuracy_run.json`` (the run's header and notes, for --report-only). With --only and an
+existing CSV, the other sections' rows and notes are kept (merge_run): the re-measured sections
+replace their own rows, and the report's header names the run that measured them.
 """
 from __future__ import annotations
 
@@ -62,7 +69,7 @@ from lopoly.bench import ASSETS_IN, RESULTS
 SLOW_S = 5.0  # a setting whose first run takes longer than this is measured once
 RENDER_SIZE = 512  # validator views are 512² (validator/thresholds.py)
 RENDER_ROUNDS = 7  # interleaved timing rounds per render setting (renders take 10-400 ms)
-SECTIONS = ("decimation", "bake", "armadillo", "ao", "parallax", "shadows", "cubemap", "presets")
+SECTIONS = ("decimation", "bake", "armadillo", "ao", "colour", "parallax", "shadows", "cubemap", "presets")
 
 
 # =============================================================================== plans
@@ -82,7 +89,9 @@ class Plan:
     bake_cage: tuple = (0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
     arm_res: tuple = (256, 512, 1024)
     arm_cage: tuple = (0.002, 0.005, 0.01, 0.02, 0.05, 0.1)
-    ao_rays: tuple = (4, 8, 16, 32, 64, 128, 256, 1024)
+    ao_rays: tuple = (4, 8, 16, 32, 64, 128, 256, 512, 1024, 2048)
+    colour_res: tuple = (256, 512, 1024, 2048)
+    colour_spp: tuple = (1, 4, 16)
     par_subjects: tuple = ("heightfield", "brick_wall")
     par_steep: tuple = (4, 8, 16, 32, 64, 128)
     par_pom: tuple = (4, 8, 16, 32, 64, 128, 256)
@@ -97,6 +106,7 @@ QUICK = Plan(
     "quick",
     dec_armadillo=(1000, 3000, 10000), dec_brick=(), dec_max_error=(), dec_repeats=1,
     bake_res=(64, 256, 1024), bake_spp_res=(64,), bake_cage=(0.002, 0.01, 0.02, 0.1), ao_rays=(4, 16, 64, 256),
+    colour_res=(256, 1024), colour_spp=(1, 4),
     par_subjects=("heightfield",), par_steep=(8, 32), par_pom=(8, 32, 128),
     shadow_res=(512, 2048, 8192), cube_res=(16, 64, 128),
     sections=tuple(s for s in SECTIONS if s not in ("armadillo", "presets")),
@@ -322,10 +332,11 @@ def plane_normal(x, z):
     return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
 
-def grid_mesh(n, height):
+def grid_mesh(n, height, span=(0.0, 1.0)):
+    """An n x n-cell height-field grid y = height(x, z) over span² (two triangles per cell)."""
     from pipeline.mesh import Mesh
 
-    xs = np.linspace(0, 1, n + 1)
+    xs = np.linspace(span[0], span[1], n + 1)
     X, Z = np.meshgrid(xs, xs, indexing="ij")
     p = np.stack([X.ravel(), height(X.ravel(), Z.ravel()), Z.ravel()], axis=1)
     idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
@@ -420,16 +431,21 @@ class BakeSubject:
         self.scene.close()
 
 
-def make_plane_subject():
+def flat_square():
+    """The unit square at y = 0 facing +Y as a lo-poly surface (two triangles), uv = (x, 1 - z)."""
     from pipeline.bake.maps import LoPolySurface
     from pipeline.surface.tangents import mikktspace_tangents
 
-    hi = grid_mesh(PLANE_GRID, plane_relief)
     m = grid_mesh(1, lambda x, z: 0 * x)
     pos = m.positions[m.faces]
     uv = np.stack([pos[..., 0], 1 - pos[..., 2]], -1)
     nrm = np.broadcast_to([0.0, 1.0, 0.0], pos.shape).copy()
-    surface = LoPolySurface(pos, nrm, uv, mikktspace_tangents(pos, nrm, uv))
+    return LoPolySurface(pos, nrm, uv, mikktspace_tangents(pos, nrm, uv))
+
+
+def make_plane_subject():
+    hi = grid_mesh(PLANE_GRID, plane_relief)
+    surface = flat_square()
 
     def truth(p, n):  # the lo-poly is the plane y = 0 with normal +Y: the hit is straight above
         return plane_relief(p[:, 0], p[:, 2]), plane_normal(p[:, 0], p[:, 2]), np.ones(p.shape[0], bool)
@@ -610,8 +626,151 @@ def bench_ao(rec: Recorder, plan: Plan, cache: Cache) -> None:
         for rays in plan.ao_rays:
             t, k, out = bake(rays, 3)
             diff = np.abs(out.ao[inside] - ref.ao[inside])
+            written = np.round(np.clip(out.ao[inside], 0, 1) * 255) / 255  # the 8-bit PNG the images stage writes
             rec.add("ao_rays", "armadillo", f"{AO_RES}²", rays, t, k, "ao_mean_abs", float(diff.mean()),
-                    ao_p99_abs=float(np.percentile(diff, 99)), ao_mean=float(out.ao[inside].mean()))
+                    ao_p99_abs=float(np.percentile(diff, 99)), ao_mean=float(out.ao[inside].mean()),
+                    png8_mean_abs=float(np.abs(written - ref.ao[inside]).mean()))
+
+
+# =============================================================================== 3c. colour transfer
+# A gently curved sheet y = SHEET_AMP sin(2 pi 1.5 x) sin(2 pi 1.2 z) over [-0.1, 1.1]², its vertex
+# colours the analytic field colour_field(x, z), baked onto the flat unit square y = 0 (uv = (x, 1 - z)).
+# The square's rays run along y, so each sample's hit keeps its (x, z): the truth at a lo-poly point
+# is colour_field of its own x, z. The sheet reaches past the square so no ray misses.
+SHEET_AMP = 0.02
+SHEET_SPAN = (-0.1, 1.1)
+COLOUR_GRID = 1440  # sheet cells per side (4.1M triangles): vertex spacing 1/1200 of the square
+COLOUR_CAGE = 0.05  # fraction of the sheet's bbox diagonal: reaches the relief from every texel
+COLOUR_SAMPLE_CAP = 2048 * 2048 * 4  # settings with more samples (resolution² x spp) are skipped
+TEXEL_AVERAGE_MAX = 4096  # the texel-average truth only where resolution x sub-samples per side stays below this
+
+
+def sheet_height(x, z):
+    return SHEET_AMP * np.sin(2 * np.pi * 1.5 * x) * np.sin(2 * np.pi * 1.2 * z)
+
+
+def colour_field(x, z):
+    """The sheet's linear RGB at (x, z): (k,) arrays -> (k, 3), values in (0, 1). Red and green
+    vary over a quarter to a third of the square, plus a fine octave (period 1/24 of the square,
+    ~50 sheet vertices: detail a coarse map blurs); blue is a gentle bilinear ramp."""
+    fine = 0.08 * np.sin(2 * np.pi * 24 * x + 0.4) * np.sin(2 * np.pi * 24 * z + 1.1)
+    r = 0.45 + 0.3 * np.sin(2 * np.pi * 4 * x) * np.sin(2 * np.pi * 4 * z) + fine
+    g = 0.45 + 0.3 * np.cos(2 * np.pi * (3 * x + 2 * z)) - fine
+    b = 0.2 + 0.6 * x * z
+    return np.stack([r, g, b], -1)
+
+
+def colour_sheet(n: int, field=colour_field):
+    """(hi-poly Mesh, Appearance): the curved sheet with n x n cells and vertex colours field(x, z)."""
+    from pipeline.mesh.appearance import Appearance
+
+    hi = grid_mesh(n, sheet_height, SHEET_SPAN)
+    rgb = field(hi.positions[:, 0], hi.positions[:, 2])
+    rgba = np.concatenate([rgb, np.ones((hi.n_vertices, 1))], 1).astype(np.float32)
+    return hi, Appearance(hi.faces.copy(), rgba)
+
+
+def sheet_colour(x, z, n: int, field=colour_field):
+    """The sheet's own colour at (x, z): its n x n grid's vertex colours field(vertex) interpolated
+    linearly over grid_mesh's two triangles per cell (what a bake that hits (x, z) reads), (k, 3)."""
+    start, step = SHEET_SPAN[0], (SHEET_SPAN[1] - SHEET_SPAN[0]) / n
+    gx, gz = (np.asarray(x) - start) / step, (np.asarray(z) - start) / step
+    i, j = np.clip(np.floor(gx), 0, n - 1), np.clip(np.floor(gz), 0, n - 1)
+    s, t = (gx - i)[:, None], (gz - j)[:, None]
+
+    def vertex(di, dj):
+        return field(start + (i + di) * step, start + (j + dj) * step)
+
+    a, b, c, d = vertex(0, 0), vertex(1, 0), vertex(1, 1), vertex(0, 1)
+    upper = t >= s  # triangle (a, d, c); else (a, c, b)
+    return np.where(upper, a + s * (c - d) + t * (d - a), a + s * (b - a) + t * (c - b))
+
+
+def colour_errors(surface, image: np.ndarray, coverage: np.ndarray, truth, points: int = EVAL_POINTS,
+                  seed: int = 7, texel_factor: int = TEXEL_TRUTH_FACTOR) -> dict:
+    """Errors of a baked linear base-colour map against the analytic colour, mean |difference|
+    over R, G, B (linear values, no sRGB encoding).
+
+    truth(p) -> (k,3): the true linear colour the bake should find for lo-poly points p (k,3).
+    - ``colour_mean_abs`` / ``colour_p99_abs``: the map sampled bilinearly (as a GPU does, no
+      mips) at ``points`` random surface points against truth there, over the points whose four
+      bilinear taps are covered texels inside the map (what a renderer shows; the knob
+      resolution acts here).
+    - ``texel_centre_mean_abs``: each texel whose centre lies in the layout against truth at that
+      centre (the transfer's own error; supersampling moves the value away from the centre's).
+    - ``texel_average_mean_abs``: the texels fully inside the layout against truth averaged over
+      texel_factor² sub-samples of the texel (what supersampling converges to); left out when
+      resolution x texel_factor exceeds TEXEL_AVERAGE_MAX (or texel_factor is 0).
+    """
+    from pipeline.bake.texels import interpolate, rasterize_uv
+
+    res = image.shape[0]
+    img = np.asarray(image, np.float64)
+    tri, bary = random_surface_points(surface.corner_positions, points, seed)
+    uv = corner_interp(surface.corner_uvs, tri, bary)
+    x, y = uv[:, 0] * res - 0.5, (1 - uv[:, 1]) * res - 0.5
+    c0, r0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    ok = (c0 >= 0) & (r0 >= 0) & (c0 + 1 < res) & (r0 + 1 < res)
+    for dr in (0, 1):
+        for dc in (0, 1):
+            ok[ok] &= coverage[r0[ok] + dr, c0[ok] + dc]
+    p = corner_interp(surface.corner_positions, tri, bary)
+    point_err = np.abs(bilinear(img, uv[ok]) - truth(p[ok])).mean(axis=1)
+
+    centres = rasterize_uv(surface.corner_uvs, res, 1)
+    got = img[centres.pixel[:, 0], centres.pixel[:, 1]]
+    centre_err = np.abs(got - truth(interpolate(surface.corner_positions, centres))).mean(axis=1)
+
+    out = dict(colour_mean_abs=float(point_err.mean()), colour_p99_abs=float(np.percentile(point_err, 99)),
+               texel_centre_mean_abs=float(centre_err.mean()), points_judged=int(ok.sum()))
+    f = texel_factor
+    if 0 < res * f <= TEXEL_AVERAGE_MAX:
+        sub = rasterize_uv(surface.corner_uvs, res * f, 1)
+        parent = (sub.pixel[:, 0] // f).astype(np.int64) * res + sub.pixel[:, 1] // f
+        counts = np.bincount(parent, minlength=res * res)
+        t = truth(interpolate(surface.corner_positions, sub))
+        sums = np.stack([np.bincount(parent, weights=t[:, c], minlength=res * res) for c in range(3)], 1)
+        full = np.flatnonzero(counts == f * f)
+        out["texel_average_mean_abs"] = float(np.abs(img.reshape(-1, 3)[full] - sums[full] / (f * f)).mean())
+    return out
+
+
+def bench_colour(rec: Recorder, plan: Plan) -> None:
+    """Colour transfer: map resolution x samples per texel -> base_color-only bake_maps() time and
+    the baked map's error against the analytic colour (colour_errors) on the curved sheet."""
+    from pipeline.bake.maps import BakeOptions, bake_maps, prepare_hi_poly
+    from pipeline.mesh.appearance import linear_to_srgb, srgb_to_linear
+
+    print("== colour: map resolution x samples per texel -> base_color bake time, error against the analytic colour",
+          flush=True)
+    hi, look = colour_sheet(COLOUR_GRID)
+    surface = flat_square()
+
+    def truth(p):
+        return colour_field(p[:, 0], p[:, 2])
+
+    def source(p):
+        return sheet_colour(p[:, 0], p[:, 2], COLOUR_GRID)
+
+    with prepare_hi_poly(hi.positions, hi.faces, 60.0, appearance=look) as h:
+        rec.note(f"colour: sheet of {hi.n_triangles} triangles ({COLOUR_GRID}² cells) with vertex colours, lo-poly "
+                 f"the flat unit square (2 triangles); cage {COLOUR_CAGE} of the diagonal")
+        for spp in plan.colour_spp:
+            for res in plan.colour_res:
+                if res * res * spp > COLOUR_SAMPLE_CAP:
+                    rec.note(f"colour: {res}² at {spp} spp skipped ({res * res * spp / 1e6:.0f}M samples)")
+                    continue
+                opts = BakeOptions(res, spp, "ray", COLOUR_CAGE * h.bbox_diagonal, 4, ("base_color",))
+                t, k, out = timed(lambda: bake_maps(surface, h.scene, h.normals, opts, appearance=h.appearance), 3)
+                e = colour_errors(surface, out.base_color, out.coverage, truth)
+                e.pop("points_judged")
+                vs_source = colour_errors(surface, out.base_color, out.coverage, source, texel_factor=0)
+                written = srgb_to_linear(np.round(linear_to_srgb(out.base_color) * 255) / 255)  # the 8-bit sRGB PNG
+                png8 = colour_errors(surface, written, out.coverage, truth, texel_factor=0)
+                rec.add("colour_transfer", "sheet", f"{spp} spp", res, t, k, "colour_mean_abs", e.pop("colour_mean_abs"),
+                        miss_pct=100 * out.stats["miss_fraction"], **e,
+                        source_mean_abs=vs_source["colour_mean_abs"],
+                        source_centre_mean_abs=vs_source["texel_centre_mean_abs"], png8_mean_abs=png8["colour_mean_abs"])
 
 
 # =============================================================================== 4. parallax
@@ -970,12 +1129,15 @@ PLOTS = {  # knob -> (file stem, title, y label, log y)
     "samples_per_texel": ("samples_per_texel", "Samples per texel", "error vs texel-average normal, mean (deg)", True),
     "cage_distance": ("cage_distance", "Cage distance (fraction of bbox diagonal)", "see panel", True),
     "ao_rays": ("ao_rays", "Ambient-occlusion rays per texel", "mean |AO - 4096-ray AO|", True),
+    "colour_transfer": ("colour_transfer", "Colour transfer: map resolution x samples per texel (curved sheet)",
+                        "mean |baked - analytic| (linear RGB)", True),
     "parallax_layers": ("parallax_layers", "Parallax mode x layers (512² render)", "FLIP vs real geometry (mean)", True),
     "shadow_resolution": ("shadow_resolution", "Shadow-map resolution x PCF (512² render)", "FLIP vs Embree shadow rays, shadow-edge band", True),
     "cubemap_resolution": ("cubemap_resolution", "Cube-map resolution (vase)", "relative RMS error", True),
 }
 MERGE = {"max_error": "target_triangles"}  # rows plotted with another knob
-ALSO_PLOT = {"cubemap_resolution": (("mirror_rel_rms", "mirror lookup (level 0)"),)}  # extra metrics drawn as a series
+ALSO_PLOT = {"cubemap_resolution": (("mirror_rel_rms", "mirror lookup (level 0)"),),  # extra metrics drawn as a series
+             "ao_rays": (("png8_mean_abs", "as written (8-bit PNG)"),)}
 
 
 METRIC_LABELS = {
@@ -986,6 +1148,7 @@ METRIC_LABELS = {
     "normal_p99_deg": "normal error vs analytic, p99 (deg)",
     "not_clean_hit_pct": "texels without a clean ray hit (%)",
     "ao_mean_abs": "AO error vs a 4096-ray bake, mean",
+    "colour_mean_abs": "colour error vs analytic, mean abs (linear RGB)",
     "flip_vs_geometry": "FLIP vs real geometry (mean)",
     "flip_edge_band": "FLIP vs Embree shadow rays, edge band (mean)",
     "glossy_rel_rms": "lookup error vs traced radiance (relative RMS)",
@@ -1154,7 +1317,21 @@ DESCRIPTIONS = {
     "ao_rays": "`bake_maps` with the ao map alone (the settings' ray mode, cage and ao_distance; the hi-poly's scene "
                "built once, outside the timing) on the armadillo lo-poly at 128², against a 4096-ray bake of the "
                "same texels: mean (★) and p99 absolute difference of the unoccluded fraction over the covered "
-               "texels. Both read the same hits, so the difference is the rays' noise alone.",
+               "texels. Both read the same hits, so the difference is the rays' noise alone. `png8_mean_abs`: the "
+               "same for the map rounded to the 8-bit PNG the images stage writes (its rounding alone is a "
+               "quarter of a code step, 1/1020, on average).",
+    "colour_transfer": "`bake_maps` with the base_color map alone (ray mode; the sheet's scene built once, outside "
+                       "the timing): a gently curved sheet of 4.1M triangles (1200 vertices per unit) whose vertex "
+                       "colours are an analytic field of (x, z) with a fine octave of period 1/24, baked onto the flat "
+                       "unit square under it (value = map resolution, series = samples per texel). Errors are mean "
+                       "|baked - analytic| over linear R, G, B. ★ `colour_mean_abs`: the map sampled bilinearly at 40k "
+                       "random points of the square (where the resolution acts; `colour_p99_abs` its p99); "
+                       "`texel_centre_mean_abs`: each texel against the field at its centre (at 1 spp: the sheet's own "
+                       "floor, its linearly interpolated vertex colours against the field); `texel_average_mean_abs` "
+                       "(up to 512²): against the field averaged over the texel (8 x 8 sub-samples), what supersampling "
+                       "converges to; `source_*`: the same against the sheet's own interpolated colour instead of the "
+                       "field (the bake's error alone, without the sheet's floor); `png8_mean_abs`: ★ for the map "
+                       "after the 8-bit sRGB round trip of the written PNG.",
     "parallax_layers": "512² `Renderer.render` of the lo-poly with the height map (offset: one lookup; steep / POM: "
                        "the layer count), median of 7 interleaved rounds after a warm-up. FLIP (LDR, sRGB, 67 ppd) over pixels covered by "
                        "both images (eroded 2 px) against real geometry: the height field displaced into a 384² grid "
@@ -1173,6 +1350,13 @@ DESCRIPTIONS = {
                           "radiance integrated over the Phong lobe; `mirror_rel_rms`: level 0 against traced radiance.",
     "preset": "`pipeline.run.build.run_asset` on armadillo with the preset merged over its settings (one run, in-process).",
 }
+
+
+def on_front(rows: list[Row], row: Row) -> bool:
+    """Whether ``row`` is Pareto-optimal among the rows of its knob and subject (its table's **P**)."""
+    group = [r for r in rows if r.knob == row.knob and r.subject == row.subject]
+    keep = pareto_mask(np.array([r.time_s for r in group]), np.array([r.error for r in group]))
+    return bool(next(k for r, k in zip(group, keep) if r is row))
 
 
 def md_table(rows: list[Row]) -> list[str]:
@@ -1201,7 +1385,9 @@ def preset_lines(rows: list[Row]) -> list[str]:
         importlib.reload(P)
     except ImportError:
         return ["(pipeline/presets.py does not exist yet)"]
-    out = ["| preset | setting | value | measured: time, ★ error |", "|---|---|---|---|"]
+    front = {id(r) for r in rows if on_front(rows, r)}
+    out = ["| preset | setting | value | measured: time, ★ error (**P**: on its table's Pareto front) |",
+           "|---|---|---|---|"]
     for name in P.PRESETS:
         bake = P.PRESETS[name]
         val = getattr(P, "VALIDATOR_PRESETS", {}).get(name, {})
@@ -1210,13 +1396,19 @@ def preset_lines(rows: list[Row]) -> list[str]:
         items += [(f"validate.{k}", v) for k, v in val.items()]
         for key, value in items:
             k = key.split(".")[-1]
+            colour = [r for r in rows if r.knob == "colour_transfer" and r.value == bake.get("map_resolution")
+                      and r.series == f"{bake.get('samples_per_texel', 1)} spp"]
             if k == "map_resolution":
                 hits = [r for r in rows if r.knob == k and r.value == value and r.series == bake.get("bake_mode", "ray")]
+                hits += colour
             elif k == "samples_per_texel":
                 res = bake.get("map_resolution")
                 hits = [r for r in rows if r.knob == k and r.value == value]
                 near = [r for r in hits if r.series == f"{res}²"]
                 hits = near or [r for r in hits if r.series == max((x.series for x in hits), key=lambda x: int(x[:-1]))] if hits else []
+                hits += colour
+            elif k == "ao_rays":
+                hits = [r for r in rows if r.knob == k and r.value == value]
             elif k == "bake_mode":  # both modes at the preset's resolution: what the choice saves
                 hits = [r for r in rows if r.knob == "map_resolution" and r.series in ("ray", "closest")
                         and r.value == bake.get("map_resolution")]
@@ -1238,7 +1430,8 @@ def preset_lines(rows: list[Row]) -> list[str]:
             else:
                 hits = []
             desc = "; ".join(f"{r.subject}{'' if r.series in ('budget', 'ray', 'search') else ' ' + r.series}: "
-                             f"{r.time_s:.3g} s, {r.metric} {_fmt(r.error)}" for r in hits) or "—"
+                             f"{r.time_s:.3g} s, {r.metric} {_fmt(r.error)}{' **P**' if id(r) in front else ''}"
+                             for r in hits) or "—"
             out.append(f"| {name} | `{key}` | {value} | {desc} |")
     ends = [r for r in rows if r.knob == "preset"]
     if ends:
@@ -1255,11 +1448,15 @@ def write_md(rows: list[Row], notes: list[str], plots: list[Path], path: Path, h
     lines = [f"# Accuracy against time ({header['plan']} run)", "",
              f"`{header['command']}` — {header['machine']}; total {header['elapsed']:.0f} s; {header['date']}; "
              f"{header.get('load', '')} (other work on the machine makes times noisy).", "",
-             "Every figure below was measured in that one run. ★ = the error metric plotted and used for the Pareto "
+             *[f"Sections {', '.join(f'`{x}`' for x in u['sections'])} measured later in a run of their own (their rows "
+               f"replace any of the run above): "
+               f"`{u['command']}` — {u['machine']}; {u['elapsed']:.0f} s; {u['date']}; {u.get('load', '')}." + "\n"
+               for u in header.get("updates", [])],
+             "Every figure below was measured in one run (the rows of a re-measured section in its own). ★ = the error metric plotted and used for the Pareto "
              "front; **P** marks the Pareto-optimal settings of a subject (no other setting is both faster and more "
              "accurate). Times are medians of `n` runs.", ""]
     for knob in ["target_triangles", "max_error", "map_resolution", "samples_per_texel", "cage_distance", "ao_rays",
-                 "parallax_layers",
+                 "colour_transfer", "parallax_layers",
                  "shadow_resolution", "cubemap_resolution", "preset"]:
         sel = [r for r in rows if r.knob == knob]
         if not sel:
@@ -1284,9 +1481,9 @@ def readme_section(rows: list[Row], prefix: str) -> list[str]:
         return [r for r, k in zip(rs, keep) if k]
 
     out = ["## README section (ready to paste)", "", "````markdown", "### Accuracy and its cost", "",
-           "`lopoly bench accuracy` (about 8 minutes on 2 cores; `--quick`: about 1) sweeps every knob that trades "
+           "`lopoly bench accuracy` (about 10 minutes on 2 cores; `--quick`: about 2) sweeps every knob that trades "
            "accuracy for time — decimation budget, map resolution, bake mode, samples per texel, cage distance, "
-           "ambient-occlusion rays, parallax mode and layers, shadow-map resolution and PCF, cube-map resolution — on demo assets and on "
+           "ambient-occlusion rays, colour transfer (resolution x samples per texel), parallax mode and layers, shadow-map resolution and PCF, cube-map resolution — on demo assets and on "
            "analytic meshes with closed-form truth, and writes `benchmarks/results/accuracy.md` / `.csv` and one "
            "plot per knob (error against time, Pareto front circled).", "",
            "| knob | measured on | Pareto-optimal values (time → error) | plot |", "|---|---|---|---|"]
@@ -1294,6 +1491,7 @@ def readme_section(rows: list[Row], prefix: str) -> list[str]:
             ("map_resolution", "sphere", None, "map_resolution"), ("map_resolution", "armadillo", None, "map_resolution"),
             ("samples_per_texel", "sphere", None, "samples_per_texel"), ("cage_distance", "sphere", None, "cage_distance"),
             ("cage_distance", "armadillo", None, "cage_distance"), ("ao_rays", "armadillo", None, "ao_rays"),
+            ("colour_transfer", "sheet", None, "colour_transfer"),
             ("parallax_layers", "heightfield", None, "parallax_layers"),
             ("parallax_layers", "brick_wall", None, "parallax_layers"), ("shadow_resolution", "armadillo", None, "shadow_resolution"),
             ("cubemap_resolution", "vase", None, "cubemap_resolution")]
@@ -1407,6 +1605,7 @@ def main(argv=None) -> None:
                       "bake": lambda: bench_bake(rec, plan),
                       "armadillo": lambda: bench_armadillo(rec, plan, cache),
                       "ao": lambda: bench_ao(rec, plan, cache),
+                      "colour": lambda: bench_colour(rec, plan),
                       "parallax": lambda: bench_parallax(rec, plan, renderer, cache),
                       "shadows": lambda: bench_shadows(rec, plan, renderer, cache),
                       "cubemap": lambda: bench_cubemap(rec, plan, cache),
@@ -1425,18 +1624,59 @@ def main(argv=None) -> None:
                  "scene and the preset builds are left out; run without --quick for them")
     elapsed = time.perf_counter() - rec.t0
     load_end = os.getloadavg()[0]
-    write_csv(rec.rows, csv_path)
-    plots = plot_all(rec.rows, args.out, prefix)
     gl = [n[len("renderer: "):] for n in rec.notes if n.startswith("renderer")]
     header = dict(plan=plan.name, command=command, machine=machine() + (f", GL {gl[0]}" if gl else ""),
-                  elapsed=elapsed, date=time.strftime("%Y-%m-%d"),
+                  elapsed=elapsed, date=time.strftime("%Y-%m-%d %H:%M"),
                   load=f"1-min load average {load_start:.1f} at the start, {load_end:.1f} at the end")
     notes = [n for n in rec.notes if not n.startswith("renderer")]
-    write_md(rec.rows, notes, plots, md_path, header, prefix)
     import json
 
+    rows = rec.rows
+    if args.only and csv_path.exists():  # keep the other sections' results of the earlier run
+        old_meta = json.loads(meta_path.read_text()) if meta_path.exists() else dict(header={}, notes=[])
+        rows, notes, header = merge_run(read_csv(csv_path), old_meta, rec.rows, notes, header, sections)
+    write_csv(rows, csv_path)
+    plots = plot_all(rows, args.out, prefix)
+    write_md(rows, notes, plots, md_path, header, prefix)
     meta_path.write_text(json.dumps(dict(header=header, notes=notes), indent=1) + "\n")
     print(f"\n{len(rec.rows)} settings in {elapsed:.0f} s -> {csv_path}, {md_path}, {len(plots)} plots")
+
+
+KNOB_SECTION = {"target_triangles": "decimation", "max_error": "decimation", "ao_rays": "ao",
+                "colour_transfer": "colour", "parallax_layers": "parallax", "shadow_resolution": "shadows",
+                "cubemap_resolution": "cubemap", "preset": "presets"}
+
+
+def section_of(row: Row) -> str | None:
+    """The section that measures ``row`` (None for a knob no section names)."""
+    if row.knob in ("map_resolution", "samples_per_texel", "cage_distance"):
+        return "armadillo" if row.subject == "armadillo" else "bake"
+    return KNOB_SECTION.get(row.knob)
+
+
+def merge_run(old_rows: list[Row], old_meta: dict, new_rows: list[Row], new_notes: list[str], new_header: dict,
+              sections: list[str]) -> tuple[list[Row], list[str], dict]:
+    """(rows, notes, header) of an earlier run with ``sections`` re-measured: the earlier rows and
+    notes of the other sections kept (in their order, the new sections' rows where theirs were, else
+    at the end), the earlier header kept with this run appended to its ``updates``."""
+    rows, placed = [], False
+    for r in old_rows:
+        if section_of(r) in sections:
+            if not placed:
+                rows += new_rows
+                placed = True
+        else:
+            rows.append(r)
+    if not placed:
+        rows += new_rows
+    notes = [n for n in old_meta.get("notes", []) if n.split(":")[0] not in sections and n not in new_notes]
+    notes += new_notes
+    header = dict(old_meta.get("header") or new_header)
+    updates = [u for u in header.get("updates", []) if not set(u["sections"]) <= set(sections)]
+    header["updates"] = updates + [dict(sections=list(sections), command=new_header["command"],
+                                        machine=new_header["machine"], elapsed=new_header["elapsed"],
+                                        date=new_header["date"], load=new_header.get("load", ""))]
+    return rows, notes, header
 
 
 if __name__ == "__main__":
