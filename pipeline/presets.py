@@ -63,8 +63,8 @@ PRESETS: dict[str, dict] = {
         "samples_per_texel": 1,  # 1 sample is already at the texel-average floor from 256² up
         "bake_mode": "ray",  # as draft: closest point is slower and less accurate
         "cage_distance": 0.02,  # as draft
-        # the knee of the AO front: up to it the rest of the ao bake hides the rays' cost, beyond it
-        # the time grows in proportion to the rays.
+        # the knee of the AO front: up to it each doubling of the bake time at least halves the AO
+        # error, beyond it each doubling buys less.
         "ao_rays": 64,
     },
     "final": {
@@ -76,7 +76,7 @@ PRESETS: dict[str, dict] = {
         "bake_mode": "ray",  # as draft
         "cage_distance": 0.02,  # as draft
         # the rays' noise down to the rounding of the 8-bit map written: beyond it the written map
-        # improves little for twice the time.
+        # improves little for nearly twice the time.
         "ao_rays": 1024,
     },
 }

@@ -694,8 +694,8 @@ def colour_errors(surface, image: np.ndarray, coverage: np.ndarray, truth, point
     truth(p) -> (k,3): the true linear colour the bake should find for lo-poly points p (k,3).
     - ``colour_mean_abs`` / ``colour_p99_abs``: the map sampled bilinearly (as a GPU does, no
       mips) at ``points`` random surface points against truth there, over the points whose four
-      bilinear taps are covered texels inside the map (what a renderer shows; the knob
-      resolution acts here).
+      bilinear taps are covered texels inside the map (what a renderer shows; where the map
+      resolution acts).
     - ``texel_centre_mean_abs``: each texel whose centre lies in the layout against truth at that
       centre (the transfer's own error; supersampling moves the value away from the centre's).
     - ``texel_average_mean_abs``: the texels fully inside the layout against truth averaged over
