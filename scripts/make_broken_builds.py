@@ -34,8 +34,13 @@ Corruptions (name: what is done -> artifact the validator must name):
 Base colour and occlusion (only assets that bake them):
 
 - base_color_linear: the base-colour map's texels decoded from sRGB and stored as they are, still
-  declared sRGB (an exporter writing linear floats into an 8-bit colour file) -> base_color_color_space
-- base_color_missing: the base-colour map file deleted -> missing_texture
+  declared sRGB (an exporter writing linear floats into an 8-bit colour file; an engine decodes
+  them a second time: too dark) -> base_color_color_space, rendered_base_color_transfer
+- base_color_missing: the base-colour map file deleted -> missing_texture, rendered_base_color_missing
+- base_color_rb_swapped: the base-colour map's R and B channels exchanged (a BGR writer)
+  -> rendered_base_color_channels
+- base_color_blank: the base-colour map's texels all white (an exporter that wrote an empty
+  image) -> rendered_base_color_missing
 - maps_swapped: the base-colour and occlusion textures' files exchanged in the USD -> swapped_maps
 - occlusion_unwired: the PreviewSurface's occlusion input disconnected (settings still ask for ao)
   -> map_not_wired
@@ -410,20 +415,40 @@ def normal_srgb(d, name, usd, entry, rng):
     return f"{p.name}: texels sRGB-encoded (as if saved as colour)"
 
 
-def base_color_linear(d, name, usd, entry, rng):
-    from pipeline.mesh.appearance import srgb_to_linear
-
+def _base_color_edited(d, usd, edit, what: str, channels: int = 1):
+    """Rewrite the base-colour map (8-bit, sRGB-tagged, as the build writes it) as ``edit(texels)``
+    returns it; ``what`` describes it. None without a map or with fewer than ``channels`` channels."""
     p = texture_file(d, usd, "base_color")
     if p is None:
         return None
     img = read_image(p)
-    img[..., :3] = srgb_to_linear(np.clip(img[..., :3], 0.0, 1.0))
-    write_image(p, img, bits=8, colorspace="srgb")
-    return f"{p.name}: linear values stored in the sRGB-declared 8-bit file"
+    if img.shape[2] < channels:
+        return None
+    write_image(p, edit(img), bits=8, colorspace="srgb")
+    return f"{p.name}: {what}"
+
+
+def base_color_linear(d, name, usd, entry, rng):
+    from pipeline.mesh.appearance import srgb_to_linear
+
+    def edit(img):
+        img[..., :3] = srgb_to_linear(np.clip(img[..., :3], 0.0, 1.0))
+        return img
+
+    return _base_color_edited(d, usd, edit, "linear values stored in the sRGB-declared 8-bit file")
 
 
 def base_color_missing(d, name, usd, entry, rng):
     return _texture_deleted(d, usd, "base_color")
+
+
+def base_color_rb_swapped(d, name, usd, entry, rng):
+    return _base_color_edited(d, usd, lambda img: img[..., [2, 1, 0] + list(range(3, img.shape[2]))],
+                              "R and B channels exchanged", channels=3)
+
+
+def base_color_blank(d, name, usd, entry, rng):
+    return _base_color_edited(d, usd, np.ones_like, "every texel white")
 
 
 def maps_swapped(d, name, usd, entry, rng):
@@ -574,8 +599,10 @@ CORRUPTIONS = {
     "texture_missing": (texture_missing, ["missing_texture"]),
     "normal_srgb": (normal_srgb, ["normal_map_encoding"]),
     "cubemap_face_rotated": (cubemap_face_rotated, ["cubemap_face_orientation"]),
-    "base_color_linear": (base_color_linear, ["base_color_color_space"]),
-    "base_color_missing": (base_color_missing, ["missing_texture"]),
+    "base_color_linear": (base_color_linear, ["base_color_color_space", "rendered_base_color_transfer"]),
+    "base_color_missing": (base_color_missing, ["missing_texture", "rendered_base_color_missing"]),
+    "base_color_rb_swapped": (base_color_rb_swapped, ["rendered_base_color_channels"]),
+    "base_color_blank": (base_color_blank, ["rendered_base_color_missing"]),
     "maps_swapped": (maps_swapped, ["swapped_maps"]),
     "occlusion_unwired": (occlusion_unwired, ["map_not_wired"]),
     "occlusion_inverted": (occlusion_inverted, ["occlusion_mismatch"]),

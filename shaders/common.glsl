@@ -9,7 +9,10 @@
 //   HAS_SHADOWS              0 | 1,  SHADOW_MAP_COUNT 0..MAX_SHADOW_MAPS,  PCF_KERNEL 1 | 3 | 5
 //   PARALLAX_MODE            0 none | 1 offset | 2 steep | 3 occlusion (POM),  PARALLAX_SELF_SHADOW 0 | 1
 //   HAS_REFLECTION           0 | 1
-//   DEBUG_VIEW               0 off | 1 normals | 2 tangents | 3 uv | 4 shadow
+//   HAS_BASE_COLOR_MAP       0 | 1  linear albedo texture at the uvs replaces u_diffuse (from the material)
+//   HAS_OCCLUSION_MAP        0 | 1  occlusion texture scaling the ambient / environment terms (material)
+//   HAS_VERTEX_COLOR         0 | 1  linear per-vertex albedo replaces u_diffuse (from the mesh)
+//   DEBUG_VIEW               0 off | 1 normals | 2 tangents | 3 uv | 4 shadow | 5 albedo
 //   DEFERRED_PASS            0 forward | 1 surface (G-buffer) | 2 lighting (see mesh.frag)
 //   MAX_LIGHTS               size of the light uniform arrays
 //
@@ -38,11 +41,17 @@ vec3 safeNormalize(vec3 v, vec3 fallback) {
     return l2 > 1e-30 ? v * inversesqrt(l2) : fallback;
 }
 
-// Diffuse and specular radiance of one directional light for unit n, l, v (Blinn 1977).
-vec3 blinnPhong(vec3 n, vec3 l, vec3 v, vec3 light_color) {
+// Diffuse and specular radiance of one directional light for unit n, l, v (Blinn 1977), with the
+// linear diffuse albedo `albedo`.
+vec3 blinnPhongAlbedo(vec3 n, vec3 l, vec3 v, vec3 light_color, vec3 albedo) {
     float ndl = dot(n, l);
     if (ndl <= 0.0) return vec3(0.0);
     vec3 h = safeNormalize(l + v, n);   // l = -v (light straight behind the eye ray) has no half vector
     float spec = u_shininess > 0.0 ? pow(max(dot(n, h), 0.0), u_shininess) : 1.0;
-    return light_color * (u_diffuse * ndl + u_specular * spec);
+    return light_color * (albedo * ndl + u_specular * spec);
+}
+
+// The same with the material's constant albedo u_diffuse.
+vec3 blinnPhong(vec3 n, vec3 l, vec3 v, vec3 light_color) {
+    return blinnPhongAlbedo(n, l, v, light_color, u_diffuse);
 }

@@ -14,6 +14,9 @@ in vec4 v_tangent;
 in vec3 v_ambient;
 in vec3 v_direct[MAX_LIGHTS];
 #endif
+#if HAS_VERTEX_COLOR
+in vec3 v_color;
+#endif
 
 uniform vec2 u_object_id;       // (asset, ground) coverage written to attachment 1
 uniform float u_reflectivity;   // mix towards the environment
@@ -36,6 +39,26 @@ uniform int u_gbuf_object;               // 0: light the asset's pixels, 1: the 
 
 #if HAS_NORMAL_MAP
 uniform sampler2D u_normal_map;          // encoded n * 0.5 + 0.5, raw
+#endif
+
+// Albedo and occlusion (validator/scene.py Material / RenderMesh): the base-colour texels are
+// LINEAR floats (decoded from sRGB once, on the CPU, before upload and filtering), so they are
+// used as sampled; vertex colours are linear too. Either replaces u_diffuse (both: their product,
+// as glTF multiplies COLOR_0 by the base-colour texture). The occlusion map scales the ambient and
+// environment terms only: direct light is shadowed by the shadow maps, not by baked occlusion.
+#if HAS_BASE_COLOR_MAP
+uniform sampler2D u_base_color_map;      // linear RGB albedo
+#endif
+#if HAS_OCCLUSION_MAP
+uniform sampler2D u_occlusion_map;       // unoccluded fraction in [0, 1]
+#endif
+#if DEFERRED_PASS != 0 && (HAS_BASE_COLOR_MAP || HAS_OCCLUSION_MAP || HAS_VERTEX_COLOR)
+#error "deferred variants carry no albedo or occlusion (validator/render.py shades these forward)"
+#endif
+#if HAS_BASE_COLOR_MAP || HAS_VERTEX_COLOR
+#define ALBEDO albedo
+#else
+#define ALBEDO u_diffuse
 #endif
 
 #if PARALLAX_MODE > 0
@@ -271,17 +294,34 @@ void main() {
     o_id = u_object_id;
     o_normal = vec4(n, 1.0);
 #else
+    // Albedo and occlusion (see above).
+#if HAS_BASE_COLOR_MAP || HAS_VERTEX_COLOR
+    vec3 albedo = vec3(1.0);
+#if HAS_VERTEX_COLOR
+    albedo = v_color;
+#endif
+#if HAS_BASE_COLOR_MAP
+    albedo *= textureGrad(u_base_color_map, uv, g_duvdx, g_duvdy).rgb;
+#endif
+#endif
+#if HAS_OCCLUSION_MAP
+    float occlusion = textureGrad(u_occlusion_map, uv, g_duvdx, g_duvdy).r;
+#endif
+
     // Lighting.
     vec3 color;
     float visibility0 = 1.0;
     float shadow0 = 1.0;  // light 0's shadow-map visibility alone (without parallax self-shadowing)
 #if SHADING_MODEL == SHADING_CONSTANT
-    color = u_diffuse;
+    color = ALBEDO;
 #else
 #if SHADING_MODEL == SHADING_GOURAUD
     color = v_ambient;
 #else
-    color = u_ambient * u_diffuse;
+    color = u_ambient * ALBEDO;
+#if HAS_OCCLUSION_MAP
+    color *= occlusion;
+#endif
 #endif
     for (int i = 0; i < MAX_LIGHTS; ++i) {
         if (i >= u_light_count) break;
@@ -299,14 +339,18 @@ void main() {
 #if SHADING_MODEL == SHADING_GOURAUD
         color += vis * v_direct[i];
 #else
-        color += vis * blinnPhong(n, l, v, u_light_color[i]);
+        color += vis * blinnPhongAlbedo(n, l, v, u_light_color[i], ALBEDO);
 #endif
     }
 #endif
 
 #if HAS_REFLECTION
     vec3 r = reflect(-v, n);
-    color = mix(color, textureLod(u_environment, r, u_env_lod).rgb, u_reflectivity);
+    vec3 environment = textureLod(u_environment, r, u_env_lod).rgb;
+#if HAS_OCCLUSION_MAP
+    environment *= occlusion;
+#endif
+    color = mix(color, environment, u_reflectivity);
 #endif
 
 #if DEBUG_VIEW == 1
@@ -321,6 +365,8 @@ void main() {
         visibility0 = shadowVisibility(u_light_shadow_slot[0], p, ng, u_light_dir[0]);
 #endif
     color = vec3(visibility0);
+#elif DEBUG_VIEW == 5
+    color = ALBEDO;
 #endif
 
     o_color = vec4(color, 1.0);

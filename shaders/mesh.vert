@@ -9,6 +9,9 @@ in vec2 in_uv;         // origin lower-left
 #if HAS_TANGENTS
 in vec4 in_tangent;    // MikkTSpace xyz + bitangent sign w
 #endif
+#if HAS_VERTEX_COLOR
+in vec3 in_color;      // linear RGB albedo
+#endif
 
 uniform mat4 u_model;          // object -> render space
 uniform mat4 u_view_proj;      // render space -> clip
@@ -17,6 +20,9 @@ out vec3 v_position;   // render space
 out vec3 v_normal;     // world-oriented, NOT normalised: interpolated as the baker assumed
 out vec2 v_uv;
 out vec4 v_tangent;    // xyz world-oriented (not normalised), w = sign (constant per triangle)
+#if HAS_VERTEX_COLOR
+out vec3 v_color;      // linear RGB albedo
+#endif
 #if SHADING_MODEL == SHADING_GOURAUD
 out vec3 v_ambient;                 // per-vertex ambient term
 out vec3 v_direct[MAX_LIGHTS];      // per-vertex direct term of each light (shadowed per pixel)
@@ -35,6 +41,9 @@ void main() {
     v_tangent = vec4(mat3(u_model) * in_tangent.xyz, in_tangent.w);
 #else
     v_tangent = vec4(0.0);
+#endif
+#if HAS_VERTEX_COLOR
+    v_color = in_color;
 #endif
 #if SHADING_MODEL == SHADING_GOURAUD
     vec3 n = normalize(v_normal);

@@ -19,8 +19,13 @@ from tests.test_detectors import context, run
 from tests.test_validate import load_broken_module
 from validator import detectors as D
 
-COLOUR_CASES = ("base_color_linear", "base_color_missing", "maps_swapped", "occlusion_unwired", "occlusion_inverted",
-                "gltf_occlusion_dropped")
+COLOUR_CASES = ("base_color_linear", "base_color_missing", "base_color_rb_swapped", "base_color_blank", "maps_swapped",
+                "occlusion_unwired", "occlusion_inverted", "gltf_occlusion_dropped")
+# what the render detector names on each base-colour corruption, exactly
+RENDERED = {"base_color_linear": {"rendered_base_color_mismatch", "rendered_base_color_transfer"},
+            "base_color_missing": {"rendered_base_color_mismatch", "rendered_base_color_missing"},
+            "base_color_rb_swapped": {"rendered_base_color_mismatch", "rendered_base_color_channels"},
+            "base_color_blank": {"rendered_base_color_mismatch", "rendered_base_color_missing"}}
 
 PAINT_TOML = """
 [defaults]
@@ -87,7 +92,7 @@ def failed_of(detector, ctx) -> tuple[set, list]:
 
 
 def test_clean_painted_asset_fails_no_colour_detector(paint_build, renderer):
-    for det in (D.DeclaredMaps(), D.BaseColorTexels(), D.OcclusionTexels()):
+    for det in (D.DeclaredMaps(), D.BaseColorTexels(), D.OcclusionTexels(), D.RenderedBaseColor()):
         failed, findings = run(det, context(paint_build, "paint", renderer))
         assert not failed, [(f.artifact, f.measure, f.value, f.threshold) for f in findings if f.failed]
     # the figures behind the verdicts: a close colour fit, the other colour space far off
@@ -99,6 +104,52 @@ def test_clean_painted_asset_fails_no_colour_detector(paint_build, renderer):
     assert err.details["error"] < 0.06 and err.value < 0.0, err  # within the ray noise
     traced_somewhere = next(f for f in findings if f.measure.startswith("|mean map"))
     assert "traced 0.9" in traced_somewhere.message or "traced 0.8" in traced_somewhere.message
+    # through the renders: the candidate's albedo matches the reference's vertex colours closely,
+    # over most of each view, and no wrong model fits better
+    _, findings = run(D.RenderedBaseColor(), context(paint_build, "paint", renderer))
+    mismatch = [f for f in findings if f.artifact == "rendered_base_color_mismatch"]
+    assert len(mismatch) >= 3
+    for f in mismatch:
+        d = f.details
+        assert f.value < 0.01 and d["pixels"] > 10_000, f
+        assert min(d["error_channels"], d["error_darker"], d["error_brighter"]) > 0.05, f
+        assert d["ref_spread"] > 0.1 and abs(d["spread"] - d["ref_spread"]) < 0.01, f
+
+
+def test_renders_draw_the_colours_from_the_usd(paint_build, renderer):
+    """The candidate's base colour comes from the bound material's texture (decoded sRGB once), its
+    occlusion map from the occlusion texture; the reference draws the hi-poly's vertex colours."""
+    from pipeline.mesh.appearance import srgb_to_linear
+    from validator.inputs import candidate_material
+    from validator.scene import read_image
+
+    ctx = context(paint_build, "paint", renderer)
+    try:
+        assert ctx.why_no_colour is None
+        info = ctx.inputs.usd["textures"]["base_color"]
+        assert info["sourceColorSpace"] == "sRGB" and Path(info["resolved"]).name == "paint_base_color.png"
+        png = read_image(info["resolved"])[..., :3]
+        assert np.allclose(ctx.material.base_color_map, srgb_to_linear(png), atol=1e-6)
+        assert ctx.material.occlusion_map is None  # the comparison renders: no occlusion
+        engine, _ = candidate_material(ctx.inputs)
+        ao = read_image(ctx.inputs.usd["textures"]["occlusion"]["resolved"])[..., 0]
+        assert np.allclose(engine.occlusion_map, ao, atol=1e-6) and ao.min() < 0.9
+        assert ctx.reference.render.colors is not None
+        view = ctx.views[0].name
+        ref = ctx.render(view, "ref_albedo")
+        px = ref.color[ref.mask]
+        assert px.std(axis=0).min() > 0.02  # the vertex colours vary over the asset
+        lit = ctx.render(view, "ref")
+        assert lit.defines["HAS_VERTEX_COLOR"] == "1" and ctx.render(view, "cand").defines["HAS_BASE_COLOR_MAP"] == "1"
+    finally:
+        ctx.close()
+
+
+@pytest.mark.parametrize("corruption", sorted(RENDERED))
+def test_rendered_base_color_names_each_corruption(paint_broken, renderer, corruption):
+    dest, _ = paint_broken
+    failed, findings = run(D.RenderedBaseColor(), context(dest / corruption, "paint", renderer))
+    assert failed == RENDERED[corruption], [(f.view, f.artifact, f.value, f.message) for f in findings if f.failed]
 
 
 def test_base_color_in_the_wrong_colour_space(paint_broken, renderer):
@@ -161,8 +212,13 @@ def test_detectors_skip_what_has_no_colour(paint_build, renderer, tmp_path):
             inputs.textures.pop(kind)
 
     ctx = context(out, "paint", renderer, mutate=drop)
-    for det in (D.DeclaredMaps(), D.BaseColorTexels(), D.OcclusionTexels()):
+    for det in (D.DeclaredMaps(), D.BaseColorTexels(), D.OcclusionTexels(), D.RenderedBaseColor()):
         assert det.applies(ctx) is not None
+    # no colour compared: both sides draw the material's constant, with the colourless programs
+    view = ctx.views[0].name
+    for kind in ("cand", "ref"):
+        d = ctx.render(view, kind).defines
+        assert (d["HAS_BASE_COLOR_MAP"], d["HAS_OCCLUSION_MAP"], d["HAS_VERTEX_COLOR"]) == ("0", "0", "0"), kind
     ctx.close()
 
 

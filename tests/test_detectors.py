@@ -308,6 +308,6 @@ def test_registry_names_and_descriptions():
 def test_thresholds_nest_under_the_detector_names():
     cfg = ValidateConfig()
     with_numbers = [d for d in D.DETECTORS if d.thresholds is not None]
-    assert len(with_numbers) == 23  # all but texture_files, non_finite, declared_maps (a single bad value fails)
+    assert len(with_numbers) == 24  # all but texture_files, non_finite, declared_maps (a single bad value fails)
     for d in with_numbers:
         assert isinstance(getattr(cfg, d.name), d.thresholds), d.name

@@ -69,10 +69,32 @@ class AssetContext:
 
     @cached_property
     def material(self) -> Material:
+        """The candidate's material as the comparison renders draw it: its maps, the base-colour map
+        only when the renders compare colour (``why_no_colour`` None), never the occlusion map (the
+        reference has no baked occlusion to match; the occlusion map is judged in texel space by
+        OcclusionTexels)."""
         with self.timed("load"):
-            mat, notes = candidate_material(self.inputs, "tangent")
+            mat, notes = candidate_material(self.inputs, "tangent", base_color=self.why_no_colour is None,
+                                            occlusion=False)
         self.notes += notes
         return mat
+
+    @cached_property
+    def why_no_colour(self) -> str | None:
+        """None when the renders compare colour — the settings ask for a base-colour map and the
+        reference draws the hi-poly's own colours (vertex colours; a textured hi-poly's textures
+        are not drawn) — else why not. When they do not, both sides draw the material's constant
+        diffuse, as for an asset without colour."""
+        if "base_color" not in ((self.settings or {}).get("maps") or ()):
+            return "the settings ask for no base-colour map"
+        ref = self.reference
+        if ref is None:
+            return f"no hi-poly: {self.reference_error}"
+        if ref.textured:
+            return "the hi-poly is textured: the reference render does not draw its textures"
+        if ref.render.colors is None:
+            return "the hi-poly has no vertex colours"
+        return None
 
     @cached_property
     def ref_material(self) -> Material:
@@ -310,6 +332,8 @@ class AssetContext:
                 self.renderer.forget(obj)
         if self._reference is not None:
             self.renderer.forget(self._reference.render)
+            if self._reference._plain is not None:
+                self.renderer.forget(self._reference._plain)
         self._renders.clear()
 
     # ---- renders
@@ -331,7 +355,7 @@ class AssetContext:
 
     def render(self, view: str, kind: str):
         """Memoised renders: "cand", "ref" (both with .normals and .shadow0 of the same pass),
-        "cand_shadow<i>", "cand_uv<layers>", "displaced_uv"."""
+        "cand_albedo", "ref_albedo" (unlit albedo), "cand_shadow<i>", "cand_uv<layers>", "displaced_uv"."""
         key = (view, kind)
         if key in self._renders:
             return self._renders[key]
@@ -340,7 +364,20 @@ class AssetContext:
         if kind == "cand":
             res = self.draw(self.mesh, self.material, view, sel.chosen, normals=True)
         elif kind == "ref":
-            res = self.draw(self.reference.render, self.ref_material, view, sel.reference, normals=True)
+            ref = self.reference
+            mesh = ref.render if self.why_no_colour is None else ref.plain_render
+            res = self.draw(mesh, self.ref_material, view, sel.reference, normals=True)
+        elif kind in ("cand_albedo", "ref_albedo"):
+            # unlit albedo (debug view): the base-colour map at the candidate's (parallax) uvs, the
+            # reference's vertex colours
+            if kind == "cand_albedo":
+                eff = replace(sel.chosen, debug_view="albedo", **no_light)
+                res = self.draw(self.mesh, self.material, view, eff)
+            else:
+                eff = replace(sel.reference, debug_view="albedo", **no_light)
+                ref = self.reference
+                res = self.draw(ref.render if self.why_no_colour is None else ref.plain_render,
+                                self.ref_material, view, eff)
         elif kind == "cand_shadow0" and self.lights and self.lights[0].casts_shadows and sel.chosen.shadows:
             # light 0's shadow-map visibility comes with the candidate's own render (RenderResult.shadow0)
             cand = self.render(view, "cand")

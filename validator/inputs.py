@@ -31,12 +31,12 @@ from pipeline.schema import ASSET, LIGHT, MATERIAL
 
 from . import geometry as G
 from .composed import read_composed
-from .scene import Light, Material, RenderMesh, read_image
+from .scene import Light, Material, RenderMesh, decode_base_color, decode_occlusion, read_image
 
 CUBE_FACES = ("px", "nx", "py", "ny", "pz", "nz")  # OpenGL order +X -X +Y -Y +Z -Z
 _FACE_RE = re.compile(r"_env(?:[_-].*?)?[_-](px|nx|py|ny|pz|nz)(?:[_-].*)?\.(?:exr|hdr|png)$", re.I)
 _LEVEL_RE = re.compile(r"(?:mip|lod|level|glossy|m)[_-]?(\d+)", re.I)
-REFERENCE_CACHE_VERSION = 2
+REFERENCE_CACHE_VERSION = 3  # 3: the hi-poly's vertex colours (Reference.render.colors, textured)
 
 
 @dataclass
@@ -437,9 +437,15 @@ def sanitised_environment(env) -> tuple[tuple | None, int]:
     return tuple(out), bad
 
 
-def candidate_material(inputs: AssetInputs, space: str = "tangent", with_environment: bool = True
-                       ) -> tuple[Material, list[str]]:
-    """The lo-poly's material with its maps (non-finite texels replaced: 0.5 normals, 0 height)."""
+def candidate_material(inputs: AssetInputs, space: str = "tangent", with_environment: bool = True,
+                       base_color: bool = True, occlusion: bool = True) -> tuple[Material, list[str]]:
+    """The lo-poly's material with its maps (non-finite texels replaced: 0.5 normals, 0 height).
+
+    base_color / occlusion: also the textures the bound material wires to diffuseColor /
+    occlusion (read_asset_usd's "base_color" / "occlusion", the files load_asset read), decoded
+    as their UsdUVTexture says (scene.decode_base_color: sRGB -> linear once, then scale / bias;
+    scene.decode_occlusion); a texture that did not read is left out (the renderer then draws the
+    material's constant, as an engine draws a missing texture's fallback)."""
     notes = []
     params = material_params(inputs)
     key = "normal" if space == "tangent" else "object_normal"
@@ -460,7 +466,24 @@ def candidate_material(inputs: AssetInputs, space: str = "tangent", with_environ
         if n:
             notes.append(f"{n} non-finite cube-map texels replaced by 0 for rendering")
     d = inputs.usd
-    mat = Material(normal_map=normal, normal_map_space=space, height_map=height,
+    base = occ = None
+    info = (d.get("textures") or {})
+    b = inputs.textures.get("base_color")
+    if base_color and b is not None and b.ok:
+        i = info.get("base_color") or {}
+        base = decode_base_color(b.data, i.get("sourceColorSpace"), i.get("scale"), i.get("bias"))
+        n = int((~np.isfinite(b.data)).any(axis=-1).sum())
+        if n:
+            notes.append(f"{n} non-finite base-colour texels replaced by 0 for rendering")
+    o = inputs.textures.get("occlusion")
+    if occlusion and o is not None and o.ok:
+        i = info.get("occlusion") or {}
+        occ = decode_occlusion(o.data, i.get("scale"), i.get("bias"))
+        n = int((~np.isfinite(o.data[..., 0])).sum())
+        if n:
+            notes.append(f"{n} non-finite occlusion texels replaced by 1 for rendering")
+    mat = Material(normal_map=normal, normal_map_space=space, height_map=height, base_color_map=base,
+                   occlusion_map=occ,
                    height_scale=float(d["height_scale"]) if d.get("height_scale") is not None else 1.0,
                    height_bias=float(d["height_bias"]) if d.get("height_bias") is not None else 0.0,
                    environment=env, **params)
@@ -478,7 +501,13 @@ def reference_material(inputs: AssetInputs, with_environment: bool = True) -> Ma
 
 @dataclass
 class Reference:
-    """The hi-poly input as loaded by the pipeline, with crease-split corner normals."""
+    """The hi-poly input as loaded by the pipeline, with crease-split corner normals.
+
+    ``render`` carries the file's vertex colours (RenderMesh.colors, linear; one GPU vertex per
+    smoothing group and input vertex, so a colour seam stays sharp) when it has them;
+    ``plain_render`` is the same mesh without them. ``textured``: the file also has base-colour
+    textures, which the reference render does not draw.
+    """
 
     positions: np.ndarray  # (n, 3) float64, Y up
     faces: np.ndarray  # (m, 3) int64
@@ -488,6 +517,19 @@ class Reference:
     cached: bool
     boundary_length: float = 0.0  # total length of its open boundary edges
     non_manifold: int = 0  # edges with more than two faces or two faces wound the same way
+    textured: bool = False
+    _plain: RenderMesh | None = field(default=None, init=False, repr=False)
+
+    @property
+    def plain_render(self) -> RenderMesh:
+        """``render`` without vertex colours (the same object when it has none)."""
+        if self.render.colors is None:
+            return self.render
+        if self._plain is None:
+            from dataclasses import replace
+
+            self._plain = replace(self.render, colors=None)
+        return self._plain
 
 
 def _cache_root(cache_dir: str) -> Path | None:
@@ -508,25 +550,35 @@ def _file_hash(path: Path) -> str:
 
 
 def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals: np.ndarray,
-                       smooth_group: np.ndarray) -> RenderMesh:
+                       smooth_group: np.ndarray, colors: np.ndarray | None = None,
+                       color_corners: np.ndarray | None = None) -> RenderMesh:
     """RenderMesh of a mesh whose corners are grouped: one GPU vertex per smoothing group.
 
     (pipeline/surface/normals.py's groups are sets of corners of one vertex joined through smooth
     edges, sharing one normal — a far cheaper weld than comparing every attribute's bits.)
+    colors (n_in, 3|4) linear per input vertex with color_corners (m, 3) the input vertex of each
+    corner (pipeline.mesh.appearance.Appearance.colors / corners): one GPU vertex per (smoothing
+    group, input vertex), carrying that vertex's RGB.
     """
     p = np.asarray(positions, np.float64)
     used = p[np.unique(faces)]
     centre = (used.min(axis=0) + used.max(axis=0)) / 2.0
-    group = np.asarray(smooth_group).reshape(-1)
-    uniq, first, inverse = np.unique(group, return_index=True, return_inverse=True)
+    group = np.asarray(smooth_group, np.int64).reshape(-1)
+    key = group
+    if colors is not None:
+        source = np.asarray(color_corners, np.int64).reshape(-1)
+        key = group * (int(source.max()) + 1) + source
+    uniq, first, inverse = np.unique(key, return_index=True, return_inverse=True)
     verts = (p - centre)[np.asarray(faces).reshape(-1)[first]]
     normals = np.asarray(corner_normals, np.float64).reshape(-1, 3)[first]
+    rgb = None if colors is None else np.asarray(colors, np.float32)[source[first], :3]
     return RenderMesh(positions=verts, normals=normals, uvs=None, tangents=None,
-                      indices=inverse.reshape(-1, 3), translate=tuple(centre))
+                      indices=inverse.reshape(-1, 3), translate=tuple(centre), colors=rgb)
 
 
 def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str = "") -> Reference:
-    """The hi-poly mesh (pipeline.mesh.load.load_mesh) with crease-split normals, cached by content hash.
+    """The hi-poly mesh (pipeline.mesh.load.load_mesh, with its appearance) with crease-split normals
+    and its vertex colours (see Reference), cached by content hash.
 
     The cache key is sha256(input bytes) + up axis + crease angle + REFERENCE_CACHE_VERSION;
     an unreadable or stale cache entry is rebuilt.
@@ -543,32 +595,39 @@ def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str
             try:
                 with np.load(f) as z:
                     render = RenderMesh(positions=z["r_pos"], normals=z["r_nrm"], uvs=None, tangents=None,
-                                        indices=z["r_idx"], translate=tuple(z["r_tr"]))
+                                        indices=z["r_idx"], translate=tuple(z["r_tr"]),
+                                        colors=z["r_col"] if "r_col" in z.files else None)
                     return Reference(z["positions"], z["faces"], z["corner_normals"], render,
                                      time.perf_counter() - t0, True, float(z["boundary_length"]),
-                                     int(z["non_manifold"]))
+                                     int(z["non_manifold"]), bool(z["textured"]))
             except Exception:  # a truncated or foreign file: rebuild it
                 pass
     from pipeline.mesh.load import load_mesh
     from pipeline.surface.normals import NormalsOptions, corner_normals
 
-    mesh, _ = load_mesh(Path(path), up_axis)
+    mesh, _ = load_mesh(Path(path), up_axis, appearance=True)  # the same positions and faces either way
+    look = mesh.appearance
     cn = corner_normals(mesh, NormalsOptions(float(crease_angle)))
     normals32 = cn.normals.astype(np.float32)
-    render = welded_render_mesh(mesh.positions, mesh.faces, cn.normals, cn.smooth_group)
+    colors = look.colors if look is not None else None
+    render = welded_render_mesh(mesh.positions, mesh.faces, cn.normals, cn.smooth_group, colors,
+                                look.corners if colors is not None else None)
+    textured = bool(look is not None and look.textured)
     boundary, non_manifold, _ = G.boundary_length(mesh.positions, mesh.faces)
     if root is not None:
         try:
             root.mkdir(parents=True, exist_ok=True)
             tmp = root / f".{key[:32]}.{os.getpid()}.npz"
+            extra = {} if render.colors is None else {"r_col": render.colors}
             np.savez(tmp, positions=mesh.positions, faces=mesh.faces, corner_normals=normals32,
                      r_pos=render.positions, r_nrm=render.normals, r_idx=render.indices.astype(np.int64),
-                     r_tr=np.asarray(render.translate), boundary_length=boundary, non_manifold=non_manifold)
+                     r_tr=np.asarray(render.translate), boundary_length=boundary, non_manifold=non_manifold,
+                     textured=textured, **extra)
             os.replace(tmp, root / f"{key[:32]}.npz")
         except OSError:
             pass
     return Reference(mesh.positions, mesh.faces, normals32, render, time.perf_counter() - t0, False, boundary,
-                     non_manifold)
+                     non_manifold, textured)
 
 
 def bbox_diagonal(points: np.ndarray) -> float:

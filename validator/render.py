@@ -39,6 +39,13 @@ Holbert 2011 (normal-offset shadows), Mikkelsen 2008 (MikkTSpace decode), Welsh 
 mapping), McGuire & McGuire 2005 (steep parallax), Tatarchuk 2006 (parallax occlusion mapping,
 soft self-shadowing) — each used in ``shaders/mesh.frag``.
 
+Colour: the albedo is the material's base-colour map when it has one (linear float texels, decoded
+from sRGB on the CPU before upload, see ``scene.decode_base_color``, so the GPU filters linear
+values and nothing decodes twice), else the mesh's vertex colours, else ``Material.diffuse``; the
+material's occlusion map scales the ambient and environment terms only. These are data-driven
+defines (HAS_BASE_COLOR_MAP, HAS_OCCLUSION_MAP, HAS_VERTEX_COLOR, see ``variant_defines``): an
+asset without them compiles the colourless code. Coloured draws are always shaded forward.
+
 Shader programs: ``shaders/mesh.vert|frag`` (+ ``common.glsl`` via a minimal ``#include``) and
 ``shaders/shadow.vert|frag``; ``#version 330 core`` and the define block are prepended here, and
 each (sources, define set) pair is compiled once and cached (Filament / glTF-Sample-Viewer style
@@ -78,6 +85,7 @@ _INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$')
 # Texture units.
 _UNIT_NORMAL, _UNIT_HEIGHT, _UNIT_ENV, _UNIT_SHADOW0 = 0, 1, 2, 3
 _UNIT_GBUF_POSITION, _UNIT_GBUF_ID, _UNIT_GBUF_NORMAL = 8, 9, 10
+_UNIT_BASE_COLOR, _UNIT_OCCLUSION = 11, 12
 # Meshes of at least this many triangles are shaded deferred when the effects allow it
 # (deferrable): on such a mesh forward shading runs Phong + PCF for every fragment drawn, hidden
 # ones included, where the deferred surface pass + lighting shade each pixel once.
@@ -179,7 +187,13 @@ def variant_defines(effects: Effects, mesh: RenderMesh, material: Material | Non
     Raises RenderError when effects ask for something the data lacks (a normal map without a
     map in the material, tangent-space mapping without tangents, parallax without a height map,
     reflection without an environment, shadows without a casting light, more lights than
-    MAX_LIGHTS / MAX_SHADOW_MAPS): a validator must not silently test less than it says.
+    MAX_LIGHTS / MAX_SHADOW_MAPS, a base-colour / occlusion map on a mesh without uvs, colour data
+    under Gouraud shading, whose per-vertex lighting cannot take a per-pixel albedo): a validator
+    must not silently test less than it says.
+
+    Albedo and occlusion are data-driven: HAS_BASE_COLOR_MAP / HAS_OCCLUSION_MAP are 1 when the
+    material has the map, HAS_VERTEX_COLOR when the mesh has colours; without them the define set
+    is the uncoloured one (every key 0), whose shader code is the colourless path unchanged.
     """
     d = effects.defines()
     n_shadow = sum(1 for light in lights if light.casts_shadows) if effects.shadows else 0
@@ -206,14 +220,29 @@ def variant_defines(effects: Effects, mesh: RenderMesh, material: Material | Non
             raise RenderError("effects.parallax but the material has no height map")
         if effects.reflection and material.environment is None:
             raise RenderError("effects.reflection but the material has no environment")
+    base = material is not None and material.base_color_map is not None
+    occlusion = material is not None and material.occlusion_map is not None
+    if (base or occlusion) and mesh.uvs is None:
+        raise RenderError("the material has a base-colour / occlusion map but the mesh has no uvs")
+    if (base or occlusion or mesh.colors is not None) and effects.shading == "gouraud":
+        raise RenderError("gouraud shading cannot take a base-colour / occlusion map or vertex colours")
     d.update({
         "HAS_UV": str(int(mesh.uvs is not None)),
         "HAS_TANGENTS": str(int(mesh.tangents is not None)),
         "SHADOW_MAP_COUNT": str(n_shadow),
         "MAX_LIGHTS": str(MAX_LIGHTS),
         "DEFERRED_PASS": "0",
+        "HAS_BASE_COLOR_MAP": str(int(base)),
+        "HAS_OCCLUSION_MAP": str(int(occlusion)),
+        "HAS_VERTEX_COLOR": str(int(mesh.colors is not None)),
     })
     return d
+
+
+def coloured(defines: dict[str, str]) -> bool:
+    """Whether a define set draws an albedo or occlusion from data (never deferred: the G-buffer
+    carries position and normal only)."""
+    return any(defines.get(k) == "1" for k in ("HAS_BASE_COLOR_MAP", "HAS_OCCLUSION_MAP", "HAS_VERTEX_COLOR"))
 
 
 def deferrable(effects: Effects) -> bool:
@@ -304,6 +333,8 @@ class _MeshGPU:
             self.buffers["in_uv"] = (ctx.buffer(mesh.uvs.tobytes()), "2f")
         if mesh.tangents is not None:
             self.buffers["in_tangent"] = (ctx.buffer(mesh.tangents.tobytes()), "4f")
+        if mesh.colors is not None:
+            self.buffers["in_color"] = (ctx.buffer(mesh.colors.tobytes()), "3f")
         self.ibo = ctx.buffer(mesh.indices.tobytes())
         self.vaos: dict[int, object] = {}
         self.ctx = ctx
@@ -393,13 +424,16 @@ class _MaterialGPU:
         self.normal = _texture_2d(ctx, material.normal_map) if material.normal_map is not None else None
         self.height = _texture_2d(ctx, material.height_map) if material.height_map is not None else None
         self.env = _texture_cube(ctx, material.environment) if material.environment is not None else None
+        # linear float texels (decoded on the CPU): sampled as they are, filtered in linear
+        self.base = _texture_2d(ctx, material.base_color_map) if material.base_color_map is not None else None
+        self.occlusion = _texture_2d(ctx, material.occlusion_map) if material.occlusion_map is not None else None
         self.released = False
 
     def release(self):
         if self.released:
             return
         self.released = True
-        for t in (self.normal, self.height, self.env):
+        for t in (self.normal, self.height, self.env, self.base, self.occlusion):
             if t is not None:
                 t.release()
 
@@ -632,7 +666,7 @@ class Renderer:
         defines = variant_defines(effects, mesh, material, lights)
         if deferred is None:
             deferred = mesh.n_triangles >= DEFERRED_MIN_TRIANGLES
-        deferred = bool(deferred) and not samples and deferrable(effects)
+        deferred = bool(deferred) and not samples and deferrable(effects) and not coloured(defines)
         ground_effects = effects.for_ground()
         ground_defines = variant_defines(ground_effects, self._ground, None, lights)
         prog = self.program("mesh.vert", "mesh.frag", defines)
@@ -747,6 +781,11 @@ class Renderer:
                 _set(p, "u_height_scale", np.float32(material.height_scale).tobytes())
                 _set(p, "u_height_bias", np.float32(material.height_bias).tobytes())
                 _set(p, "u_parallax_layers", np.int32(effects.parallax_layers).tobytes())
+            for tex, unit, name in ((mat_gpu.base, _UNIT_BASE_COLOR, "u_base_color_map"),
+                                    (mat_gpu.occlusion, _UNIT_OCCLUSION, "u_occlusion_map")):
+                if tex is not None:  # the variant samples it (variant_defines: data-driven)
+                    tex.use(location=unit)
+                    _set(p, name, np.int32(unit).tobytes())
             if effects.reflection:
                 mat_gpu.env.use(location=_UNIT_ENV)
                 _set(p, "u_environment", np.int32(_UNIT_ENV).tobytes())
@@ -854,7 +893,7 @@ def _set(prog, name: str, data: bytes) -> None:
         u.write(data[: u.array_length * u.dimension * 4])
 
 
-__all__ = ["Renderer", "RenderResult", "RenderError", "variant_defines", "world_positions", "light_view_projection",
+__all__ = ["Renderer", "RenderResult", "RenderError", "variant_defines", "coloured", "world_positions", "light_view_projection",
            "load_source", "assemble", "SHADER_DIR", "Camera", "Light", "Effects", "Material", "RenderMesh"]
 
 

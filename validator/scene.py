@@ -18,6 +18,11 @@ Conventions (written once, here):
   the PNG); the shader decodes ``2 t - 1``.
 - Height maps hold normalised texels t in [0, 1]; the displacement along the lo-poly normal,
   outward positive, in object units is ``t * height_scale + height_bias``.
+- Colour: everything the renderer gets is *linear* RGB. A base-colour map is decoded from its
+  file's encoding exactly once, on the CPU, by ``decode_base_color`` (sRGB -> linear per texel,
+  before any filtering) and uploaded as float texels the shader uses as they are; vertex
+  colours are linear already (``pipeline.mesh.appearance`` decodes them). Occlusion maps are
+  raw (the unoccluded fraction in [0, 1]).
 - Cube maps: OpenGL face order (+X, -X, +Y, -Y, +Z, -Z) and orientation (GL spec table
   "Selection of cube map images"); each face array's row 0 is the face's t = 0 edge, which
   for the side faces is the *top* of the picture (GL's cube-map t axis points down), so face
@@ -55,7 +60,7 @@ POLE_ELEVATION_DEG = 89.0
 SHADING_MODELS = ("constant", "flat", "gouraud", "phong")
 NORMAL_MAP_SPACES = ("tangent", "object")
 PARALLAX_MODES = ("offset", "steep", "pom")
-DEBUG_VIEWS = ("normals", "tangents", "uv", "shadow")
+DEBUG_VIEWS = ("normals", "tangents", "uv", "shadow", "albedo")
 
 
 def _vec(value, n: int, name: str) -> tuple[float, ...]:
@@ -208,7 +213,7 @@ class Light:
 # Integer codes of the define values; the GLSL side names them in shaders/common.glsl.
 _SHADING_CODE = {"constant": 0, "flat": 1, "gouraud": 2, "phong": 3}
 _PARALLAX_CODE = {None: 0, "offset": 1, "steep": 2, "pom": 3}
-_DEBUG_CODE = {None: 0, "normals": 1, "tangents": 2, "uv": 3, "shadow": 4}
+_DEBUG_CODE = {None: 0, "normals": 1, "tangents": 2, "uv": 3, "shadow": 4, "albedo": 5}
 
 
 @dataclass(frozen=True)
@@ -247,7 +252,9 @@ class Effects:
     # Environment reflection (samplerCube) mixed by the material's reflectivity.
     reflection: bool = False
     # None or "normals" (shading normal * 0.5 + 0.5, world), "tangents" (world T * 0.5 + 0.5),
-    # "uv" (u, v, 0 after parallax), "shadow" (visibility of light 0: shadow map x self-shadow).
+    # "uv" (u, v, 0 after parallax), "shadow" (visibility of light 0: shadow map x self-shadow),
+    # "albedo" (the linear diffuse albedo the lighting uses: base-colour map, vertex colour or the
+    # material's constant; unlit, no occlusion).
     debug_view: str | None = None
 
     def __post_init__(self):
@@ -348,6 +355,8 @@ class RenderMesh:
     tangents: (v, 4) float32 MikkTSpace xyz + bitangent sign w = +-1, or None.
     indices: (m, 3) uint32, counter-clockwise = front.
     translate: (3,) float64 world offset of the local coordinates.
+    colors: (v, 3) float32 linear RGB vertex colours in [0, 1], or None; when present they are the
+    diffuse albedo (the material's diffuse constant is not used), as the build bakes them.
     """
 
     positions: np.ndarray
@@ -356,6 +365,7 @@ class RenderMesh:
     tangents: np.ndarray | None
     indices: np.ndarray
     translate: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    colors: np.ndarray | None = None
 
     def __post_init__(self):
         pos = _f32(self.positions, (3,), "positions")
@@ -364,6 +374,7 @@ class RenderMesh:
         object.__setattr__(self, "uvs", _f32(self.uvs, (2,), "uvs", allow_none=True))
         object.__setattr__(self, "tangents", _f32(self.tangents, (4,), "tangents", allow_none=True))
         object.__setattr__(self, "translate", _vec(self.translate, 3, "translate"))
+        object.__setattr__(self, "colors", _f32(self.colors, (3,), "colors", allow_none=True))
         idx = np.asarray(self.indices)
         if idx.ndim != 2 or idx.shape[1] != 3 or idx.shape[0] == 0:
             raise ValueError(f"indices must be (m, 3) with m > 0, got {idx.shape}")
@@ -371,7 +382,7 @@ class RenderMesh:
             raise ValueError("indices out of range")
         object.__setattr__(self, "indices", np.ascontiguousarray(idx, dtype=np.uint32))
         n = pos.shape[0]
-        for name in ("normals", "uvs", "tangents"):
+        for name in ("normals", "uvs", "tangents", "colors"):
             a = getattr(self, name)
             if a is not None and a.shape[0] != n:
                 raise ValueError(f"{name} has {a.shape[0]} rows, positions {n}")
@@ -396,8 +407,9 @@ class RenderMesh:
 
     @classmethod
     def from_corners(cls, points, faces, corner_normals, corner_uvs=None, corner_tangents=None,
-                     translate=(0.0, 0.0, 0.0)) -> "RenderMesh":
-        """Weld per-corner attributes ((m, 3, k) arrays, as in USD faceVarying) into a vertex buffer."""
+                     translate=(0.0, 0.0, 0.0), corner_colors=None) -> "RenderMesh":
+        """Weld per-corner attributes ((m, 3, k) arrays, as in USD faceVarying) into a vertex buffer
+        (corner_colors: (m, 3, 3) linear RGB vertex colours, or None)."""
         points = np.asarray(points)
         faces = np.asarray(faces, dtype=np.int64)
         arrays = [points[faces].astype(np.float32), np.asarray(corner_normals, np.float32)]
@@ -407,13 +419,15 @@ class RenderMesh:
             if corner_uvs is None:
                 raise ValueError("corner_tangents without corner_uvs")
             arrays.append(np.asarray(corner_tangents, np.float32))
+        if corner_colors is not None:
+            arrays.append(np.asarray(corner_colors, np.float32))
         from pipeline.mesh.weld import weld_corners
 
         verts, index = weld_corners(*arrays)
         return cls(positions=verts[0], normals=verts[1],
                    uvs=verts[2] if corner_uvs is not None else None,
                    tangents=verts[3] if corner_tangents is not None else None,
-                   indices=index, translate=translate)
+                   indices=index, translate=translate, colors=verts[-1] if corner_colors is not None else None)
 
     @classmethod
     def from_usd_dict(cls, d: dict) -> "RenderMesh":
@@ -520,6 +534,42 @@ def read_image(path) -> np.ndarray:
         raise OSError(str(exc)) from exc
 
 
+def srgb_declared(color_space) -> bool:
+    """Whether a UsdUVTexture's ``sourceColorSpace`` makes its 8-bit texels sRGB codes: "sRGB", and
+    "auto" (or unset) on the 8-bit colour files the build writes; only "raw" keeps them linear."""
+    return str(color_space or "auto").lower() != "raw"
+
+
+def decode_base_color(raw: np.ndarray, color_space, scale=(1.0, 1.0, 1.0, 1.0), bias=(0.0, 0.0, 0.0, 0.0)
+                      ) -> np.ndarray:
+    """(h, w, 3) float32 linear albedo of a base-colour texture as UsdUVTexture's ``outputs:rgb``
+    gives it: the raw texels (h, w, c) in [0, 1] (one channel is grey) decoded from sRGB once when
+    ``srgb_declared(color_space)``, then ``* scale + bias`` (their rgb parts; None = identity).
+    Non-finite texels become 0 before decoding (the renderer refuses them)."""
+    from pipeline.mesh.appearance import srgb_to_linear
+
+    a = np.asarray(raw, np.float64)
+    a = a[..., None] if a.ndim == 2 else a
+    rgb = a[..., :3] if a.shape[2] >= 3 else np.repeat(a[..., :1], 3, axis=2)
+    rgb = np.clip(np.nan_to_num(rgb, nan=0.0, posinf=1.0, neginf=0.0), 0.0, 1.0)
+    if srgb_declared(color_space):
+        rgb = srgb_to_linear(rgb)
+    s = np.asarray(scale if scale is not None else (1.0,) * 4, np.float64)[:3]
+    b = np.asarray(bias if bias is not None else (0.0,) * 4, np.float64)[:3]
+    return np.ascontiguousarray(rgb * s + b, dtype=np.float32)
+
+
+def decode_occlusion(raw: np.ndarray, scale=(1.0, 1.0, 1.0, 1.0), bias=(0.0, 0.0, 0.0, 0.0)) -> np.ndarray:
+    """(h, w) float32 occlusion (unoccluded fraction) of a raw texture as UsdUVTexture's ``outputs:r``
+    gives it: channel 0 ``* scale[0] + bias[0]``, clipped to [0, 1] (non-finite texels: 1, open)."""
+    a = np.asarray(raw, np.float64)
+    r = a if a.ndim == 2 else a[..., 0]
+    s = float(np.asarray(scale)[0]) if scale is not None else 1.0
+    b = float(np.asarray(bias)[0]) if bias is not None else 0.0
+    r = np.nan_to_num(r, nan=1.0, posinf=1.0, neginf=0.0) * s + b
+    return np.ascontiguousarray(np.clip(r, 0.0, 1.0), dtype=np.float32)
+
+
 def phong_exponent_and_reflectivity(d: dict) -> tuple[float, float]:
     """(shininess, reflectivity) of a read_asset_usd dict: lopoly:shininess / lopoly:reflectivity,
     else inverted from UsdPreviewSurface roughness (s = 2 / r^2 - 2) and metallic."""
@@ -558,6 +608,13 @@ class Material:
     # Cube map (6, s, s, 3) linear RGB in OpenGL face order, or a sequence of mip levels (each half
     # the previous size, e.g. glossy pre-filtered levels); stored as a tuple of levels.
     environment: tuple | np.ndarray | None = None
+    # (h, w, 3) LINEAR albedo texels, top row first (already decoded: decode_base_color), or None.
+    # Sampled at the mesh's uvs it replaces ``diffuse`` (UsdPreviewSurface: a connected
+    # diffuseColor is the texture's output, not a product with the input's value).
+    base_color_map: np.ndarray | None = None
+    # (h, w) unoccluded fraction in [0, 1], top row first (decode_occlusion), or None; it scales the
+    # ambient and environment terms only, never the direct lights.
+    occlusion_map: np.ndarray | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "diffuse", _vec(self.diffuse, 3, "diffuse"))
@@ -574,6 +631,12 @@ class Material:
         object.__setattr__(self, "normal_map", _image(self.normal_map, 3, "normal_map"))
         object.__setattr__(self, "height_map", _image(self.height_map, 1, "height_map"))
         object.__setattr__(self, "environment", _environment(self.environment))
+        object.__setattr__(self, "base_color_map", _image(self.base_color_map, 3, "base_color_map"))
+        object.__setattr__(self, "occlusion_map", _image(self.occlusion_map, 1, "occlusion_map"))
+
+    def without_occlusion(self) -> "Material":
+        """The same material (same map arrays) without its occlusion map."""
+        return replace(self, occlusion_map=None) if self.occlusion_map is not None else self
 
     @classmethod
     def from_usd_dict(cls, d: dict, *, normal_map_space: str = "tangent", environment=None) -> "Material":
@@ -582,7 +645,9 @@ class Material:
         normal_map_space picks the tangent-space map (wired to inputs:normal) or the object-space
         one (the ObjectNormalTexture prim). Shininess is lopoly:shininess, else inverted from
         roughness (s = 2 / r^2 - 2). ``environment`` (cube faces) is passed in: the USD stores a
-        latlong DomeLight, converting it is pipeline/environment/cubemap.py's job.
+        latlong DomeLight, converting it is pipeline/environment/cubemap.py's job. The base-colour
+        and occlusion textures (wired to diffuseColor / occlusion) are decoded as their
+        UsdUVTexture says (decode_base_color, decode_occlusion).
         """
         surface = (d.get("material") or {}).get("surface", {})
         shininess, reflectivity = phong_exponent_and_reflectivity(d)
@@ -593,6 +658,14 @@ class Material:
             normal = read_image(textures[key]["resolved"])
         if "height" in textures and textures["height"].get("resolved"):
             height = read_image(textures["height"]["resolved"])[..., 0]
+        base = occlusion = None
+        info = textures.get("base_color")
+        if info and info.get("resolved"):
+            base = decode_base_color(read_image(info["resolved"]), info.get("sourceColorSpace"), info.get("scale"),
+                                     info.get("bias"))
+        info = textures.get("occlusion")
+        if info and info.get("resolved"):
+            occlusion = decode_occlusion(read_image(info["resolved"]), info.get("scale"), info.get("bias"))
         return cls(
             diffuse=surface.get("diffuseColor") or MATERIAL["diffuse"].default,
             specular=surface.get("specularColor") or MATERIAL["specular"].default,
@@ -604,6 +677,8 @@ class Material:
             height_scale=float(d.get("height_scale") if d.get("height_scale") is not None else 1.0),
             height_bias=float(d.get("height_bias") if d.get("height_bias") is not None else 0.0),
             environment=environment,
+            base_color_map=base,
+            occlusion_map=occlusion,
         )
 
 
@@ -624,5 +699,5 @@ def environment_lod(shininess: float, face_size: int, levels: int) -> float:
 
 __all__ = [
     "Camera", "Light", "Effects", "RenderMesh", "Material", "cube_face_directions", "environment_lod",
-    "gl_rows", "read_image", "MAX_LIGHTS", "MAX_SHADOW_MAPS", "GROUND_HALF_SIZE_DIAGONALS",
+    "gl_rows", "read_image", "decode_base_color", "decode_occlusion", "srgb_declared", "MAX_LIGHTS", "MAX_SHADOW_MAPS", "GROUND_HALF_SIZE_DIAGONALS",
 ]

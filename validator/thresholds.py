@@ -34,7 +34,7 @@ from pipeline.schema import Setting, unknown_key
 
 from .detectors import detector_names
 from .detectors.base import table_key
-from .detectors.colour import BaseColorTexelsThresholds, OcclusionTexelsThresholds
+from .detectors.colour import BaseColorTexelsThresholds, OcclusionTexelsThresholds, RenderedBaseColorThresholds
 from .detectors.cubemap import CubemapThresholds
 from .detectors.files import UsdContractThresholds
 from .detectors.geometry import (CreaseSplitsThresholds, FaceWindingThresholds, PlacementThresholds,
@@ -125,6 +125,7 @@ class ValidateConfig:
     uv_seams: UVSeamsThresholds = UVSeamsThresholds()
     base_color_texels: BaseColorTexelsThresholds = BaseColorTexelsThresholds()
     occlusion_texels: OcclusionTexelsThresholds = OcclusionTexelsThresholds()
+    rendered_base_color: RenderedBaseColorThresholds = RenderedBaseColorThresholds()
     cubemap: CubemapThresholds = CubemapThresholds()
     tangent_frames: TangentFramesThresholds = TangentFramesThresholds()
     crease_splits: CreaseSplitsThresholds = CreaseSplitsThresholds()

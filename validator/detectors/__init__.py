@@ -14,7 +14,9 @@ still moves some figure:
               UVSeams
 - colour:     DeclaredMaps (the base-colour / occlusion maps asked for are wired), BaseColorTexels
               (the base-colour map vs the hi-poly's colours: mismatch, colour space, swapped maps),
-              OcclusionTexels (the occlusion map vs occlusion traced again: mismatch, swapped maps)
+              OcclusionTexels (the occlusion map vs occlusion traced again: mismatch, swapped maps),
+              RenderedBaseColor (the rendered albedo vs the hi-poly's colours, per view: mismatch,
+              channel order, sRGB transfer, missing / blank map)
 - cubemap:    Cubemap (face edges, orientation, sky gradient, mip levels)
 - gltf:       GltfExport (the .glb beside the USD: present, readable, the USD's corners and bounds,
               tangent signs, normal texture)
@@ -32,7 +34,7 @@ DETECTORS lists them in the order they run and the report shows them.
 from __future__ import annotations
 
 from .base import Detector
-from .colour import BaseColorTexels, DeclaredMaps, OcclusionTexels
+from .colour import BaseColorTexels, DeclaredMaps, OcclusionTexels, RenderedBaseColor
 from .cubemap import Cubemap, cube_orientation_gain, cube_seam_ratios, cube_sky_error
 from .files import NonFiniteData, TextureFiles, UsdContract
 from .gltf import GltfExport
@@ -47,7 +49,7 @@ DETECTORS: tuple[type[Detector], ...] = (
     NormalMapTexels, HeightMap, BumpVsNormalMap, Padding, UVSeams, DeclaredMaps, BaseColorTexels, OcclusionTexels,
     Cubemap,
     TangentFrames, CreaseSplits, Topology, FaceWinding, Placement,
-    ImageMetrics, Silhouette, ShadingNormals, Shadows, Parallax, Displacement,
+    ImageMetrics, Silhouette, ShadingNormals, Shadows, Parallax, Displacement, RenderedBaseColor,
 )
 
 

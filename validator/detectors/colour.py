@@ -14,6 +14,12 @@ against what the material wires.
   (the baker's rays, ``ao_rays_reference`` of them, from where the settings' ``ao_origin`` says),
   allowing the noise of both ray counts; a colour image (three differing channels) or the
   base-colour map's file wired as occlusion names swapped maps.
+- RenderedBaseColor: through the renders, per view, the unlit albedo the candidate draws (its
+  base-colour map as an engine samples it) against the reference's (the hi-poly's vertex
+  colours), where both show the same surface; a miss is named by the simple model that explains
+  it: swapped channels, one sRGB decode too many / too few, a flat (missing or blank) map. The
+  lit renders compare colour too (the FLIP of ImageMetrics) but never draw the occlusion map: the
+  reference has no baked occlusion to match it.
 """
 from __future__ import annotations
 
@@ -276,4 +282,111 @@ class OcclusionTexels(Detector):
                          lim.occlusion_bias_max,
                          message=f"map mean {got.mean():.4f}, traced {traced.mean():.4f}"),
         ]
+        return out
+
+
+@dataclass(frozen=True)
+class RenderedBaseColorThresholds:
+    """rendered_base_color: the candidate's rendered albedo against the reference's, per view."""
+
+    # Mean |candidate - reference| (linear RGB, per channel) of the unlit albedo renders over the
+    # pixels where both show the same surface.
+    rendered_color_error_max: float = table_key(0.05, float, 0.0, 1.0)
+    # Fixed parts of the rule: when the render misses, a diagnosis is named when its model of the
+    # candidate (a permutation of the reference's channels; the reference's colours decoded from
+    # sRGB once more or encoded once more) fits the candidate (mean difference within
+    # rendered_color_error_max) and fits it better than the reference by this mean difference ...
+    rendered_color_margin: float = 0.02
+    # ... or, for a missing / blank map, when the candidate's albedo spreads less than
+    # flat_spread_max across the pixels (standard deviation per channel, mean) where the
+    # reference's spreads more than varied_spread_min;
+    flat_spread_max: float = 0.005
+    varied_spread_min: float = 0.02
+    # same-surface pixels: depths within same_surface_depth_rel bbox diagonals, both silhouettes
+    # eroded by edge_erode_px; a view with fewer than min_pixels of them judges nothing.
+    same_surface_depth_rel: float = 0.01
+    edge_erode_px: int = 2
+    min_pixels: int = 200
+
+
+# the channel orders a wrong swizzle gives (the identity left out)
+_PERMUTATIONS = ((0, 2, 1), (1, 0, 2), (1, 2, 0), (2, 0, 1), (2, 1, 0))
+
+
+def rendered_colour_fit(cand: np.ndarray, ref: np.ndarray) -> dict:
+    """How the candidate's albedo pixels ``cand`` (k, 3) fit the reference's ``ref`` (k, 3), both
+    linear RGB: "error" mean |cand - ref|; "channels" (error, order) of the best channel permutation
+    of ref; "darker" / "brighter" the error against ref decoded from sRGB once more (a map decoded
+    twice) / encoded once more (a map not decoded); "spread" / "ref_spread" the mean per-channel
+    standard deviation of each."""
+    from pipeline.mesh.appearance import linear_to_srgb, srgb_to_linear
+
+    c, r = np.asarray(cand, np.float64), np.clip(np.asarray(ref, np.float64), 0.0, 1.0)
+    perm = min(((float(np.abs(c - r[:, list(p)]).mean()), p) for p in _PERMUTATIONS), key=lambda e: e[0])
+    return {"error": float(np.abs(c - r).mean()), "channels": perm,
+            "darker": float(np.abs(c - srgb_to_linear(r)).mean()),
+            "brighter": float(np.abs(c - linear_to_srgb(r)).mean()),
+            "spread": float(c.std(axis=0).mean()), "ref_spread": float(r.std(axis=0).mean())}
+
+
+class RenderedBaseColor(Detector):
+    name = "rendered_base_color"
+    thresholds = RenderedBaseColorThresholds
+    description = ("Per view, the unlit albedo the candidate renders (its base-colour map, decoded from sRGB once, "
+                   "at its uvs) against the reference's (the hi-poly's vertex colours), where both show the same "
+                   "surface: a mean difference over rendered_color_error_max is rendered_base_color_mismatch, "
+                   "and the miss is named when a simple model of it fits: a permutation of the channels "
+                   "(rendered_base_color_channels), one sRGB decode too many or too few "
+                   "(rendered_base_color_transfer), a flat albedo where the reference varies — a missing or "
+                   "blank map (rendered_base_color_missing). Applies when the settings ask for a base-colour map "
+                   "and the hi-poly has vertex colours (its textures are not drawn).")
+    artifacts = ("rendered_base_color_mismatch", "rendered_base_color_channels", "rendered_base_color_transfer",
+                 "rendered_base_color_missing")
+
+    def applies(self, ctx):
+        return ctx.why_no_colour
+
+    def check(self, ctx):
+        from ..metrics import erode
+
+        lim: RenderedBaseColorThresholds = ctx.config.rendered_base_color
+        out = []
+        for v in ctx.views:
+            if ctx.too_coarse(v.name):
+                continue  # validate_asset reports the view as too coarse to judge
+            c, r = ctx.render(v.name, "cand_albedo"), ctx.render(v.name, "ref_albedo")
+            both = erode(c.mask, lim.edge_erode_px) & erode(r.mask, lim.edge_erode_px)
+            with np.errstate(invalid="ignore"):
+                both &= np.abs(c.depth - r.depth) < lim.same_surface_depth_rel * ctx.diagonal
+            k = int(both.sum())
+            if k < lim.min_pixels:
+                out.append(self.finding("rendered_base_color_mismatch", v.name, "same-surface pixels", 0, 0,
+                                        message=f"{k} pixels show the same surface in both renders: not judged"))
+                continue
+            fit = rendered_colour_fit(c.color[both], r.color[both])
+            err, missed = fit["error"], fit["error"] > lim.rendered_color_error_max
+            perm_err, order = fit["channels"]
+            transfer = min(fit["darker"], fit["brighter"])
+
+            def gain(model_err: float) -> float:  # what a diagnosis is judged by (0 when it does not fit)
+                return err - model_err if missed and model_err <= lim.rendered_color_error_max else 0.0
+
+            which = "decoded once too often (darker)" if fit["darker"] <= fit["brighter"] else "not decoded (brighter)"
+            flat = fit["spread"] < lim.flat_spread_max and fit["ref_spread"] > lim.varied_spread_min
+            rgb = "".join("RGB"[i] for i in order)  # the reference's channels in the candidate's order
+            out += [
+                self.finding("rendered_base_color_mismatch", v.name, "mean |candidate - reference albedo| (linear)",
+                             err, lim.rendered_color_error_max, message=f"over {k} px", pixels=k,
+                             error_channels=perm_err, channel_order=rgb, error_darker=fit["darker"],
+                             error_brighter=fit["brighter"], spread=fit["spread"], ref_spread=fit["ref_spread"]),
+                self.finding("rendered_base_color_channels", v.name, "how much better a channel permutation fits",
+                             gain(perm_err), lim.rendered_color_margin,
+                             message=f"the reference's channels read as {rgb} fit: {perm_err:.4f} vs {err:.4f}"),
+                self.finding("rendered_base_color_transfer", v.name, "how much better one sRGB decode more / less fits",
+                             gain(transfer), lim.rendered_color_margin,
+                             message=f"{which}: {transfer:.4f} vs {err:.4f}"),
+                self.finding("rendered_base_color_missing", v.name, "flat albedo where the reference varies",
+                             int(missed and flat), 0,
+                             message=f"albedo spread {fit['spread']:.4f}, the reference's {fit['ref_spread']:.4f}"),
+            ]
         return out

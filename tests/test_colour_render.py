@@ -1,0 +1,216 @@
+"""Colour in the renders (validator/render.py, shaders/mesh.frag): base-colour maps, occlusion maps and
+vertex colours against analytic answers, the hi-poly reference's vertex colours, and the render
+detector that judges a candidate's base colour through the renders (rendered_base_color).
+
+The analytic scene: a 2 x 2 quad in the z = 0 plane facing the camera head-on, lit by one white
+directional light along +z (n.l = 1 everywhere), no specular, no ground: every covered pixel is
+exactly ``albedo * (ambient * occlusion + 1)``.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.mesh.appearance import SRGB_TO_LINEAR, linear_to_srgb, srgb_to_linear
+from tests.conftest import draw
+from validator.render import RenderError, coloured, variant_defines
+from validator.scene import (Camera, Effects, Light, Material, RenderMesh, decode_base_color, decode_occlusion,
+                             srgb_declared)
+
+AMBIENT = (0.25, 0.25, 0.25)
+LIGHT = Light(direction=(0.0, 0.0, 1.0), color=(1.0, 1.0, 1.0))
+# float32 shading against float64 arithmetic
+TOL = 2e-6
+
+
+def quad(colors=None) -> RenderMesh:
+    p = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], np.float64)
+    n = np.tile([0.0, 0.0, 1.0], (4, 1))
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float64)
+    t = np.tile([1.0, 0.0, 0.0, 1.0], (4, 1))
+    return RenderMesh(positions=p, normals=n, uvs=uv, tangents=t, indices=np.array([[0, 1, 2], [0, 2, 3]]),
+                      colors=colors)
+
+
+CAMERA = Camera(eye=(0.0, 0.0, 4.0), target=(0.0, 0.0, 0.0), fov_y_deg=40.0, near=1.0, far=10.0)
+
+
+def plain(**kw) -> Material:
+    return Material(diffuse=(0.8, 0.8, 0.8), specular=(0.0, 0.0, 0.0), shininess=0.0, **kw)
+
+
+def render(renderer, mesh, material, effects=Effects(), ambient=AMBIENT, lights=(LIGHT,)):
+    return draw(renderer, mesh, material, CAMERA, lights, effects, size=(64, 64), ground=False, ambient=ambient)
+
+
+def inner(res) -> np.ndarray:
+    """(k, 3) colours of the pixels well inside the quad (the quad spans about +-20 px of the centre)."""
+    return res.color[16:48, 16:48].reshape(-1, 3)
+
+
+def codes_texture(codes, h: int = 8, w: int = 8) -> np.ndarray:
+    """(h, w, 3) raw texels of 8-bit codes, as read_image gives an 8-bit file."""
+    return np.broadcast_to(np.asarray(codes, np.float32) / 255.0, (h, w, 3)).copy()
+
+
+def test_decode_base_color_decodes_srgb_once_and_applies_scale_bias():
+    raw = codes_texture((200, 100, 50))
+    got = decode_base_color(raw, "sRGB")
+    assert np.array_equal(got[0, 0], SRGB_TO_LINEAR[[200, 100, 50]].astype(np.float32))
+    assert np.allclose(decode_base_color(raw, "raw")[0, 0], np.array([200, 100, 50]) / 255.0)
+    assert np.allclose(decode_base_color(raw, "auto")[0, 0], got[0, 0])  # 8-bit colour file: sRGB
+    half = decode_base_color(raw, "sRGB", scale=(0.5, 0.5, 0.5, 1.0), bias=(0.1, 0.0, 0.0, 0.0))
+    assert np.allclose(half[0, 0], got[0, 0] * 0.5 + np.array([0.1, 0.0, 0.0]), atol=1e-7)
+    grey = decode_base_color(raw[..., :1], "raw")
+    assert grey.shape == (8, 8, 3) and np.allclose(grey[0, 0], 200 / 255.0)
+    assert srgb_declared(None) and srgb_declared("sRGB") and not srgb_declared("RAW")
+    occ = decode_occlusion(np.full((4, 4, 1), 0.25, np.float32), scale=(2.0, 1, 1, 1), bias=(0.1, 0, 0, 0))
+    assert occ.shape == (4, 4) and np.allclose(occ, 0.6)
+
+
+def test_base_color_map_renders_the_analytic_lambert_value(renderer):
+    """A uniform sRGB texture: every pixel is decode(code) * (ambient + n.l), decoded exactly once."""
+    codes = (200, 100, 50)
+    albedo = SRGB_TO_LINEAR[list(codes)]
+    mat = plain(base_color_map=decode_base_color(codes_texture(codes), "sRGB"))
+    res = render(renderer, quad(), mat)
+    assert res.defines["HAS_BASE_COLOR_MAP"] == "1" and res.defines["HAS_OCCLUSION_MAP"] == "0"
+    px = inner(res)
+    want = albedo * (AMBIENT[0] + 1.0)
+    assert np.abs(px - want).max() < TOL, (px[0], want)
+    # neither the raw codes (not decoded) nor a second decode, nor the material's constant (red channel)
+    for wrong in (codes[0] / 255.0, srgb_to_linear(albedo[0]), 0.8):
+        assert np.abs(px[:, 0] - wrong * (AMBIENT[0] + 1.0)).min() > 0.2
+    # the unlit albedo view shows the decoded texel itself
+    view = render(renderer, quad(), mat, Effects(debug_view="albedo"))
+    assert np.abs(inner(view) - albedo).max() < TOL
+
+
+def test_base_color_map_orientation_follows_the_uv_convention(renderer):
+    """Top rows of the texture (v = 1) land at the top of the image; left columns (u = 0) at the left."""
+    tex = np.zeros((8, 8, 3), np.float32)
+    tex[:4, :, 0] = 1.0  # top half red
+    tex[4:, :, 2] = 1.0  # bottom half blue
+    tex[:, :4, 1] = 0.5  # left half some green
+    res = render(renderer, quad(), plain(base_color_map=tex), Effects(debug_view="albedo"))
+    c = res.color
+    assert np.allclose(c[20, 20], (1.0, 0.5, 0.0), atol=1e-5)   # top-left
+    assert np.allclose(c[44, 44], (0.0, 0.0, 1.0), atol=1e-5)   # bottom-right
+    assert np.allclose(c[20, 44], (1.0, 0.0, 0.0), atol=1e-5)   # top-right
+    assert np.allclose(c[44, 20], (0.0, 0.5, 1.0), atol=1e-5)   # bottom-left
+
+
+def test_occlusion_scales_the_ambient_term_only(renderer):
+    albedo = np.array([0.6, 0.4, 0.2], np.float32)
+    base = np.broadcast_to(albedo, (8, 8, 3)).copy()
+    occ = np.full((8, 8), 0.5, np.float32)
+    lit_ao = inner(render(renderer, quad(), plain(base_color_map=base, occlusion_map=occ)))
+    lit = inner(render(renderer, quad(), plain(base_color_map=base)))
+    # exactly half the ambient contribution is gone; the direct light is untouched
+    assert np.abs((lit - lit_ao) - 0.5 * AMBIENT[0] * albedo).max() < TOL
+    assert np.abs(lit_ao - albedo * (0.5 * AMBIENT[0] + 1.0)).max() < TOL
+    ambient_only = inner(render(renderer, quad(), plain(base_color_map=base, occlusion_map=occ), lights=()))
+    assert np.abs(ambient_only - 0.5 * AMBIENT[0] * albedo).max() < TOL
+    direct_only = render(renderer, quad(), plain(base_color_map=base, occlusion_map=occ), ambient=(0.0, 0.0, 0.0))
+    assert np.abs(inner(direct_only) - albedo).max() < TOL
+    # without a base-colour map the occlusion scales the constant's ambient the same way
+    const = inner(render(renderer, quad(), plain(occlusion_map=occ), lights=()))
+    assert np.abs(const - 0.5 * AMBIENT[0] * 0.8).max() < TOL
+
+
+def test_occlusion_scales_the_environment_reflection(renderer):
+    env = np.full((6, 4, 4, 3), 0.5, np.float32)
+    mat = Material(diffuse=(0.0, 0.0, 0.0), specular=(0.0, 0.0, 0.0), shininess=0.0, reflectivity=1.0,
+                   environment=env, occlusion_map=np.full((8, 8), 0.5, np.float32))
+    res = render(renderer, quad(), mat, Effects(reflection=True), ambient=(0.0, 0.0, 0.0))
+    assert np.abs(inner(res) - 0.25).max() < TOL
+    res = render(renderer, quad(), mat.without_occlusion(), Effects(reflection=True), ambient=(0.0, 0.0, 0.0))
+    assert np.abs(inner(res) - 0.5).max() < TOL
+
+
+def test_vertex_colours_are_the_albedo(renderer):
+    colors = np.array([[0.2, 0.4, 0.6]] * 4)
+    res = render(renderer, quad(colors), plain())
+    assert res.defines["HAS_VERTEX_COLOR"] == "1"
+    assert np.abs(inner(res) - colors[0] * (AMBIENT[0] + 1.0)).max() < TOL
+    # interpolated across the triangles: a left-right ramp in red, as the rasteriser interpolates it
+    ramp = np.array([[0, 0, 0], [1, 0, 0], [1, 0, 0], [0, 0, 0]], np.float64)
+    res = render(renderer, quad(ramp), plain(), Effects(debug_view="albedo"))
+    row = res.color[32, :, 0]
+    covered = res.mask[32]
+    assert np.all(np.diff(row[covered]) > 0) and row[covered][0] < 0.05 and row[covered][-1] > 0.95
+
+
+def test_colour_free_variants_are_the_uncoloured_define_set(renderer):
+    mesh = quad()
+    d = variant_defines(Effects(), mesh, plain(), (LIGHT,))
+    assert {d[k] for k in ("HAS_BASE_COLOR_MAP", "HAS_OCCLUSION_MAP", "HAS_VERTEX_COLOR")} == {"0"}
+    assert not coloured(d)
+    # a constant base-colour map equal to the diffuse constant renders the very same bits
+    const = render(renderer, mesh, plain())
+    mapped = render(renderer, mesh, plain(base_color_map=np.full((4, 4, 3), np.float32(0.8))))
+    assert np.array_equal(const.color, mapped.color)
+    # colour data on a mesh without uvs, or under per-vertex lighting, is refused
+    no_uv = RenderMesh(positions=mesh.positions, normals=mesh.normals, uvs=None, tangents=None, indices=mesh.indices)
+    with pytest.raises(RenderError):
+        variant_defines(Effects(), no_uv, plain(base_color_map=np.ones((2, 2, 3))), ())
+    with pytest.raises(RenderError):
+        variant_defines(Effects(shading="gouraud"), quad(np.ones((4, 3)) * 0.5), plain(), ())
+
+
+def test_dense_coloured_meshes_are_shaded_forward(renderer):
+    """Deferred shading carries no albedo: a coloured mesh asked to shade deferred draws as forward."""
+    colors = np.array([[0.2, 0.4, 0.6]] * 4)
+    fwd = render(renderer, quad(colors), plain())
+    res = renderer.render(quad(colors), plain(), CAMERA, (LIGHT,), Effects(), size=(64, 64), ground=False,
+                          ambient=AMBIENT, deferred=True)
+    assert res.defines["DEFERRED_PASS"] == "0" and np.array_equal(res.color, fwd.color)
+
+
+# --------------------------------------------------------------------------- the hi-poly reference
+
+
+def coloured_box(path):
+    """A PLY box subdivided, its vertex colours red on the +x half and blue on the -x half (sRGB codes)."""
+    import trimesh
+
+    box = trimesh.creation.box(extents=(1.0, 1.0, 1.0)).subdivide().subdivide()
+    x = np.asarray(box.vertices)[:, 0]
+    codes = np.where(x[:, None] > 0, [[230, 40, 40, 255]], [[40, 40, 230, 255]]).astype(np.uint8)
+    box.visual.vertex_colors = codes
+    box.export(path)
+    return box
+
+
+def test_reference_carries_and_draws_the_hi_polys_vertex_colours(renderer, tmp_path):
+    from validator.inputs import load_reference
+
+    coloured_box(tmp_path / "box.ply")
+    ref = load_reference(tmp_path / "box.ply", "Y", 30.0, cache_dir=str(tmp_path / "cache"))
+    assert ref.render.colors is not None and not ref.textured and not ref.cached
+    red, blue = SRGB_TO_LINEAR[[230, 40, 40]], SRGB_TO_LINEAR[[40, 40, 230]]
+    x = ref.render.positions[:, 0] + ref.render.translate[0]
+    assert np.allclose(ref.render.colors[x > 0.01], red, atol=1e-6)
+    assert np.allclose(ref.render.colors[x < -0.01], blue, atol=1e-6)
+    again = load_reference(tmp_path / "box.ply", "Y", 30.0, cache_dir=str(tmp_path / "cache"))
+    assert again.cached and np.array_equal(again.render.colors, ref.render.colors)
+    assert again.plain_render.colors is None and np.array_equal(again.plain_render.positions, again.render.positions)
+    cam = Camera(eye=(0.0, 0.0, 4.0), target=(0.0, 0.0, 0.0), fov_y_deg=30.0, near=1.0, far=10.0)
+    res = draw(renderer, ref.render, plain(), cam, (), Effects(debug_view="albedo"), size=(64, 64), ground=False)
+    assert np.allclose(res.color[32, 22], blue, atol=1e-5) and np.allclose(res.color[32, 42], red, atol=1e-5)
+
+
+def test_uncoloured_reference_is_welded_as_before(tmp_path):
+    """No colours: one GPU vertex per smoothing group, no colour attribute (the colourless program)."""
+    import trimesh
+
+    from pipeline.mesh.load import load_mesh
+    from pipeline.surface.normals import NormalsOptions, corner_normals
+    from validator.inputs import load_reference
+
+    trimesh.creation.icosphere(subdivisions=2).export(tmp_path / "ball.ply")
+    ref = load_reference(tmp_path / "ball.ply", "Y", 30.0, cache_dir="none")
+    assert ref.render.colors is None and ref.plain_render is ref.render
+    mesh, _ = load_mesh(tmp_path / "ball.ply", "Y")
+    groups = corner_normals(mesh, NormalsOptions(30.0)).smooth_group
+    assert ref.render.positions.shape[0] == np.unique(groups).size
