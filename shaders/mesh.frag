@@ -27,9 +27,10 @@ layout(location = 2) out vec4 o_normal;  // world shading normal (xyz) and light
                                           // visibility (w; 1 for constant shading), read back on request
 
 // Deferred shading of dense meshes without maps (the hi-poly reference): DEFERRED_PASS 1 writes
-// the surface (render-space position, shading normal, coverage) per pixel, 2 lights those pixels
-// with the same code as the forward pass (0): a 532k-triangle mesh covering 512² pixels is then
-// shaded once per pixel instead of once per tiny triangle's fragment quad.
+// the surface (render-space position, shading normal, coverage, and with colour data its albedo
+// and occlusion) per pixel, 2 lights those pixels with the same code as the forward pass (0): a
+// 532k-triangle mesh covering 512² pixels is then shaded once per pixel instead of once per tiny
+// triangle's fragment quad.
 #if DEFERRED_PASS == 2
 uniform sampler2D u_gbuf_position;
 uniform sampler2D u_gbuf_id;
@@ -52,8 +53,12 @@ uniform sampler2D u_base_color_map;      // linear RGB albedo
 #if HAS_OCCLUSION_MAP
 uniform sampler2D u_occlusion_map;       // unoccluded fraction in [0, 1]
 #endif
-#if DEFERRED_PASS != 0 && (HAS_BASE_COLOR_MAP || HAS_OCCLUSION_MAP || HAS_VERTEX_COLOR)
-#error "deferred variants carry no albedo or occlusion (validator/render.py shades these forward)"
+#define COLOUR_DATA (HAS_BASE_COLOR_MAP || HAS_OCCLUSION_MAP || HAS_VERTEX_COLOR)
+#if DEFERRED_PASS == 1 && COLOUR_DATA
+layout(location = 3) out vec4 o_albedo;  // albedo (rgb) and occlusion (a) for the lighting pass
+#endif
+#if DEFERRED_PASS == 2 && COLOUR_DATA
+uniform sampler2D u_gbuf_albedo;
 #endif
 #if HAS_BASE_COLOR_MAP || HAS_VERTEX_COLOR
 #define ALBEDO albedo
@@ -289,24 +294,47 @@ void main() {
 #endif
 #endif  // DEFERRED_PASS == 2
 
-#if DEFERRED_PASS == 1
-    o_color = vec4(p, 1.0);
-    o_id = u_object_id;
-    o_normal = vec4(n, 1.0);
-#else
-    // Albedo and occlusion (see above).
+    // Albedo and occlusion (see above); the lighting pass reads what the surface pass sampled.
 #if HAS_BASE_COLOR_MAP || HAS_VERTEX_COLOR
     vec3 albedo = vec3(1.0);
+#endif
+#if HAS_OCCLUSION_MAP
+    float occlusion = 1.0;
+#endif
+#if DEFERRED_PASS == 2
+#if COLOUR_DATA
+    vec4 surface = texelFetch(u_gbuf_albedo, px, 0);
+#if HAS_BASE_COLOR_MAP || HAS_VERTEX_COLOR
+    albedo = surface.rgb;
+#endif
+#if HAS_OCCLUSION_MAP
+    occlusion = surface.a;
+#endif
+#endif
+#else
 #if HAS_VERTEX_COLOR
     albedo = v_color;
 #endif
 #if HAS_BASE_COLOR_MAP
     albedo *= textureGrad(u_base_color_map, uv, g_duvdx, g_duvdy).rgb;
 #endif
-#endif
 #if HAS_OCCLUSION_MAP
-    float occlusion = textureGrad(u_occlusion_map, uv, g_duvdx, g_duvdy).r;
+    occlusion = textureGrad(u_occlusion_map, uv, g_duvdx, g_duvdy).r;
 #endif
+#endif
+
+#if DEFERRED_PASS == 1
+    o_color = vec4(p, 1.0);
+    o_id = u_object_id;
+    o_normal = vec4(n, 1.0);
+#if COLOUR_DATA
+#if HAS_OCCLUSION_MAP
+    o_albedo = vec4(ALBEDO, occlusion);
+#else
+    o_albedo = vec4(ALBEDO, 1.0);
+#endif
+#endif
+#else
 
     // Lighting.
     vec3 color;

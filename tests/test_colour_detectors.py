@@ -4,7 +4,8 @@ validation with the right artifact.
 
 The clean case is one painted asset built here once per module: a slab with a tower on it (the
 tower occludes the slab around its foot), vertex colours of a smooth mid-tone field (sRGB and
-linear differ there), baking the base colour and ambient occlusion.
+linear differ there), baking the base colour and ambient occlusion. The render detector
+(rendered_base_color) also runs on the same shape with a textured hi-poly instead.
 """
 from __future__ import annotations
 
@@ -62,21 +63,48 @@ def paint_mesh():
     return both
 
 
-@pytest.fixture(scope="module")
-def paint_build(tmp_path_factory) -> Path:
+def textured_paint_mesh():
+    """paint_mesh's shape without vertex colours, textured instead: a 128 x 128 smooth mid-tone
+    image (factor 1) on a planar projection of x and z (plus a little y) into [0.1, 0.9]."""
+    import trimesh
+    from PIL import Image
+
+    m = paint_mesh()
+    p = np.asarray(m.vertices)
+    uv = np.stack([(p[:, 0] + 1.0) / 2.0 * 0.8 + 0.1, (p[:, 2] + 1.0) / 2.0 * 0.7 + 0.1 * (p[:, 1] + 0.15) + 0.1], 1)
+    u, v = np.meshgrid((np.arange(128) + 0.5) / 128, (np.arange(128) + 0.5) / 128)
+    img = np.stack([0.5 + 0.4 * np.sin(2 * np.pi * u), 0.5 + 0.4 * np.cos(2 * np.pi * v), 0.3 + 0.2 * u], -1)
+    texels = np.concatenate([np.round(img * 255).astype(np.uint8), np.full((128, 128, 1), 255, np.uint8)], -1)
+    material = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.fromarray(texels, "RGBA"),
+                                                   baseColorFactor=[1.0, 1.0, 1.0, 1.0])
+    m.visual = trimesh.visual.TextureVisuals(uv=uv, material=material)
+    return m
+
+
+def _build(root: Path, mesh, file: str) -> Path:
     from pipeline.config import discover_jobs, load_config
     from pipeline.run.batch import BatchOptions, run_batch
 
-    root = tmp_path_factory.mktemp("paint")
     src = root / "in"
     src.mkdir()
-    paint_mesh().export(src / "paint.ply")
+    mesh.export(src / file)
     (src / "assets.toml").write_text(PAINT_TOML)
     out = root / "out"
     manifest = run_batch(discover_jobs(src, load_config(src / "assets.toml")), out, BatchOptions(jobs=1))
     entry = manifest["assets"]["paint"]
     assert entry["status"] == "ok", (entry.get("error"), entry.get("warnings"))
     return out
+
+
+@pytest.fixture(scope="module")
+def paint_build(tmp_path_factory) -> Path:
+    return _build(tmp_path_factory.mktemp("paint"), paint_mesh(), "paint.ply")
+
+
+@pytest.fixture(scope="module")
+def texture_build(tmp_path_factory) -> Path:
+    """The painted asset's shape with a textured hi-poly (.glb) instead of vertex colours."""
+    return _build(tmp_path_factory.mktemp("texture"), textured_paint_mesh(), "paint.glb")
 
 
 @pytest.fixture(scope="module")
@@ -143,6 +171,20 @@ def test_renders_draw_the_colours_from_the_usd(paint_build, renderer):
         assert lit.defines["HAS_VERTEX_COLOR"] == "1" and ctx.render(view, "cand").defines["HAS_BASE_COLOR_MAP"] == "1"
     finally:
         ctx.close()
+
+
+def test_textured_hi_poly_is_drawn_with_its_texture(texture_build, renderer, tmp_path):
+    """The reference draws the hi-poly's own texture: the clean build's albedo matches it, its R/B
+    swap is named."""
+    ctx = context(texture_build, "paint", renderer)
+    assert ctx.why_no_colour is None and ctx.reference.texture is not None and ctx.reference.render.colors is None
+    failed, findings = run(D.RenderedBaseColor(), ctx)
+    assert not failed, [(f.view, f.artifact, f.value) for f in findings if f.failed]
+    mismatch = [f for f in findings if f.artifact == "rendered_base_color_mismatch"]
+    assert mismatch and all(f.value < 0.01 and f.details["ref_spread"] > 0.1 for f in mismatch), mismatch
+    index = load_broken_module().make_broken_builds(texture_build, tmp_path, corruptions=["base_color_rb_swapped"])
+    failed, _ = run(D.RenderedBaseColor(), context(tmp_path / "base_color_rb_swapped", "paint", renderer))
+    assert failed == set(index["base_color_rb_swapped"]["expected"]) | {"rendered_base_color_mismatch"}
 
 
 @pytest.mark.parametrize("corruption", sorted(RENDERED))

@@ -8,6 +8,8 @@ exactly ``albedo * (ambient * occlusion + 1)``.
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -158,13 +160,33 @@ def test_colour_free_variants_are_the_uncoloured_define_set(renderer):
         variant_defines(Effects(shading="gouraud"), quad(np.ones((4, 3)) * 0.5), plain(), ())
 
 
-def test_dense_coloured_meshes_are_shaded_forward(renderer):
-    """Deferred shading carries no albedo: a coloured mesh asked to shade deferred draws as forward."""
-    colors = np.array([[0.2, 0.4, 0.6]] * 4)
-    fwd = render(renderer, quad(colors), plain())
-    res = renderer.render(quad(colors), plain(), CAMERA, (LIGHT,), Effects(), size=(64, 64), ground=False,
-                          ambient=AMBIENT, deferred=True)
-    assert res.defines["DEFERRED_PASS"] == "0" and np.array_equal(res.color, fwd.color)
+@pytest.mark.parametrize("data", ["vertex_colours", "maps", "both"])
+def test_deferred_shading_carries_the_albedo_and_occlusion(renderer, data):
+    """Dense meshes are lit after a surface pass: their albedo and occlusion reach the lighting
+    through the G-buffer, giving the forward image (shadows, ground and a second light included)."""
+    import trimesh
+
+    s = trimesh.creation.icosphere(subdivisions=4)
+    p = np.asarray(s.vertices)
+    colors = 0.5 + 0.4 * np.stack([np.sin(3 * p[:, 0]), np.cos(2 * p[:, 1]), np.sin(p[:, 2] + 1)], 1)
+    uv = np.stack([0.5 + 0.45 * p[:, 0], 0.5 + 0.45 * p[:, 1]], 1)
+    mesh = RenderMesh(positions=p, normals=p, uvs=uv, tangents=None, indices=s.faces,
+                      colors=None if data == "maps" else colors)
+    u, v = np.meshgrid(np.linspace(0, 1, 32), np.linspace(0, 1, 32))
+    maps = dict(base_color_map=np.stack([u, v, 1 - u], -1), occlusion_map=0.3 + 0.7 * v) if data != "vertex_colours" else {}
+    mat = Material(specular=(0.3,) * 3, shininess=20.0, **maps)
+    lo, hi = mesh.bounds()
+    cam = Camera.frame_bbox(lo, hi, 30.0, 35.0)
+    lights = [Light.from_angles(40, 50, casts_shadows=True), Light.from_angles(-70, 30, color=(0.3, 0.4, 0.5))]
+    fwd = draw(renderer, mesh, mat, cam, lights, Effects(shadows=True), size=(160, 128), deferred=False)
+    dfr = draw(renderer, mesh, mat, cam, lights, Effects(shadows=True), size=(160, 128), deferred=True)
+    assert fwd.mask.sum() > 2000 and np.array_equal(fwd.coverage, dfr.coverage)
+    assert np.abs(fwd.color - dfr.color).max() < 1e-5
+    # and the colour data is really drawn: the plain material's image differs
+    plain_mesh = RenderMesh(positions=p, normals=p, uvs=uv, tangents=None, indices=s.faces)
+    grey = draw(renderer, plain_mesh, Material(specular=(0.3,) * 3, shininess=20.0), cam, lights, Effects(shadows=True),
+                size=(160, 128), deferred=True)
+    assert np.abs(grey.color - dfr.color)[dfr.mask].mean() > 0.05
 
 
 # --------------------------------------------------------------------------- the hi-poly reference
@@ -214,3 +236,59 @@ def test_uncoloured_reference_is_welded_as_before(tmp_path):
     mesh, _ = load_mesh(tmp_path / "ball.ply", "Y")
     groups = corner_normals(mesh, NormalsOptions(30.0)).smooth_group
     assert ref.render.positions.shape[0] == np.unique(groups).size
+
+
+FACTOR = (153 / 255, 1.0, 1.0, 1.0)  # linear RGBA (glTF baseColorFactor; trimesh keeps it in 8 bits)
+
+
+def textured_plate(path):
+    """A 2 x 2 plate (a 4 x 4 grid, z = 0, facing +z) whose uvs run over [0, 2] in u (the texture
+    twice across) and [0, 1] in v, with an 8 x 8 RGBA texture (left half red, right half green) times
+    baseColorFactor FACTOR; written as .glb (its sampler: REPEAT)."""
+    import trimesh
+    from PIL import Image
+
+    n = 5
+    x, y = np.meshgrid(np.linspace(-1, 1, n), np.linspace(-1, 1, n))
+    verts = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], 1)
+    uv = np.stack([(x.ravel() + 1.0), (y.ravel() + 1.0) / 2.0], 1)
+    idx = np.arange(n * n).reshape(n, n)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    texels = np.zeros((8, 8, 4), np.uint8)
+    texels[:, :4] = (220, 30, 30, 255)
+    texels[:, 4:] = (30, 180, 90, 255)
+    material = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.fromarray(texels, "RGBA"),
+                                                   baseColorFactor=list(FACTOR))
+    mesh = trimesh.Trimesh(verts, faces, process=False, visual=trimesh.visual.TextureVisuals(uv=uv, material=material))
+    mesh.export(path)
+    return texels
+
+
+def test_reference_draws_the_hi_polys_texture(renderer, tmp_path):
+    from validator.inputs import load_reference
+
+    texels = textured_plate(tmp_path / "plate.glb")
+    ref = load_reference(tmp_path / "plate.glb", "Y", 30.0, cache_dir=str(tmp_path / "cache"))
+    assert ref.textured and ref.texture is not None and ref.render.uvs is not None
+    again = load_reference(tmp_path / "plate.glb", "Y", 30.0, cache_dir=str(tmp_path / "cache"))
+    assert again.cached and np.array_equal(again.texture.texels, ref.texture.texels)
+    assert again.texture.wrap_s == ref.texture.wrap_s and np.array_equal(again.render.uvs, ref.render.uvs)
+    mat = again.base_color_material(specular=(0.0, 0.0, 0.0))
+    assert mat.base_color_wrap == ("repeat", "repeat")
+    assert np.allclose(again.texture.factor, FACTOR)
+    assert np.allclose(mat.base_color_map[0, 0], SRGB_TO_LINEAR[texels[0, 0, :3]] * FACTOR[:3], atol=1e-7)
+    cam = Camera(eye=(0.0, 0.0, 4.0), target=(0.0, 0.0, 0.0), fov_y_deg=40.0, near=1.0, far=10.0)
+    res = draw(renderer, again.render, mat, cam, (), Effects(debug_view="albedo"), size=(64, 64), ground=False)
+    red, green = SRGB_TO_LINEAR[[220, 30, 30]] * FACTOR[:3], SRGB_TO_LINEAR[[30, 180, 90]] * FACTOR[:3]
+    # u runs 0..2 across the plate: the red half shows up twice (repeat), around u = 1/4 and 1 + 1/4
+    row = res.color[32]
+    xs = np.flatnonzero(res.mask[32])
+    width = xs[-1] - xs[0] + 1
+    at = lambda u: row[xs[0] + int(u / 2.0 * width)]  # noqa: E731
+    assert np.allclose(at(0.25), red, atol=1e-5) and np.allclose(at(1.25), red, atol=1e-5)
+    assert np.allclose(at(0.75), green, atol=1e-5) and np.allclose(at(1.75), green, atol=1e-5)
+    clamped = draw(renderer, again.render, replace(mat, base_color_wrap=("clamp", "clamp")), cam, (),
+                   Effects(debug_view="albedo"), size=(64, 64), ground=False)
+    assert np.allclose(clamped.color[32, xs[0] + int(0.25 / 2.0 * width)], red, atol=1e-5)
+    assert np.allclose(clamped.color[32, xs[0] + int(1.25 / 2.0 * width)], green, atol=1e-5)  # no second red

@@ -82,19 +82,35 @@ class AssetContext:
     @cached_property
     def why_no_colour(self) -> str | None:
         """None when the renders compare colour — the settings ask for a base-colour map and the
-        reference draws the hi-poly's own colours (vertex colours; a textured hi-poly's textures
-        are not drawn) — else why not. When they do not, both sides draw the material's constant
-        diffuse, as for an asset without colour."""
+        reference draws the hi-poly's own colours (its vertex colours and / or its one base-colour
+        texture; several textures are not drawn) — else why not. When they do not, both sides draw
+        the material's constant diffuse, as for an asset without colour."""
         if "base_color" not in ((self.settings or {}).get("maps") or ()):
             return "the settings ask for no base-colour map"
         ref = self.reference
         if ref is None:
             return f"no hi-poly: {self.reference_error}"
-        if ref.textured:
-            return "the hi-poly is textured: the reference render does not draw its textures"
-        if ref.render.colors is None:
-            return "the hi-poly has no vertex colours"
+        if ref.textured and ref.texture is None:
+            return "the hi-poly has several base-colour textures: the reference render does not draw them"
+        if ref.render.colors is None and ref.texture is None:
+            return "the hi-poly has no vertex colours or texture"
         return None
+
+    @cached_property
+    def ref_colour_material(self) -> Material:
+        """ref_material drawing the hi-poly's texture (Reference.base_color_material) when it has one."""
+        base = self.ref_material
+        return self.reference.base_color_material(diffuse=base.diffuse, specular=base.specular,
+                                                  shininess=base.shininess, reflectivity=base.reflectivity,
+                                                  environment=base.environment)
+
+    def _reference_drawn(self) -> tuple[RenderMesh, Material]:
+        """The reference's mesh and material as the renders draw it: with its colours when
+        ``why_no_colour`` is None, else plain."""
+        ref = self.reference
+        if self.why_no_colour is None:
+            return ref.render, self.ref_colour_material
+        return ref.plain_render, self.ref_material
 
     @cached_property
     def ref_material(self) -> Material:
@@ -334,6 +350,8 @@ class AssetContext:
             self.renderer.forget(self._reference.render)
             if self._reference._plain is not None:
                 self.renderer.forget(self._reference._plain)
+            if "ref_colour_material" in self.__dict__:
+                self.renderer.forget(self.__dict__["ref_colour_material"])
         self._renders.clear()
 
     # ---- renders
@@ -364,20 +382,16 @@ class AssetContext:
         if kind == "cand":
             res = self.draw(self.mesh, self.material, view, sel.chosen, normals=True)
         elif kind == "ref":
-            ref = self.reference
-            mesh = ref.render if self.why_no_colour is None else ref.plain_render
-            res = self.draw(mesh, self.ref_material, view, sel.reference, normals=True)
+            res = self.draw(*self._reference_drawn(), view, sel.reference, normals=True)
         elif kind in ("cand_albedo", "ref_albedo"):
             # unlit albedo (debug view): the base-colour map at the candidate's (parallax) uvs, the
-            # reference's vertex colours
+            # reference's vertex colours / texture
             if kind == "cand_albedo":
                 eff = replace(sel.chosen, debug_view="albedo", **no_light)
                 res = self.draw(self.mesh, self.material, view, eff)
             else:
                 eff = replace(sel.reference, debug_view="albedo", **no_light)
-                ref = self.reference
-                res = self.draw(ref.render if self.why_no_colour is None else ref.plain_render,
-                                self.ref_material, view, eff)
+                res = self.draw(*self._reference_drawn(), view, eff)
         elif kind == "cand_shadow0" and self.lights and self.lights[0].casts_shadows and sel.chosen.shadows:
             # light 0's shadow-map visibility comes with the candidate's own render (RenderResult.shadow0)
             cand = self.render(view, "cand")

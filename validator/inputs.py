@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.mesh.appearance import SRGB_TO_LINEAR, WRAP_NAMES, SurfaceTexture
 from pipeline.schema import ASSET, LIGHT, MATERIAL
 
 from . import geometry as G
@@ -36,7 +37,7 @@ from .scene import Light, Material, RenderMesh, decode_base_color, decode_occlus
 CUBE_FACES = ("px", "nx", "py", "ny", "pz", "nz")  # OpenGL order +X -X +Y -Y +Z -Z
 _FACE_RE = re.compile(r"_env(?:[_-].*?)?[_-](px|nx|py|ny|pz|nz)(?:[_-].*)?\.(?:exr|hdr|png)$", re.I)
 _LEVEL_RE = re.compile(r"(?:mip|lod|level|glossy|m)[_-]?(\d+)", re.I)
-REFERENCE_CACHE_VERSION = 3  # 3: the hi-poly's vertex colours (Reference.render.colors, textured)
+REFERENCE_CACHE_VERSION = 3  # 3: the hi-poly's vertex colours and texture (Reference.render.colors / uvs, texture)
 
 
 @dataclass
@@ -503,10 +504,12 @@ def reference_material(inputs: AssetInputs, with_environment: bool = True) -> Ma
 class Reference:
     """The hi-poly input as loaded by the pipeline, with crease-split corner normals.
 
-    ``render`` carries the file's vertex colours (RenderMesh.colors, linear; one GPU vertex per
-    smoothing group and input vertex, so a colour seam stays sharp) when it has them;
-    ``plain_render`` is the same mesh without them. ``textured``: the file also has base-colour
-    textures, which the reference render does not draw.
+    ``render`` carries the file's vertex colours (RenderMesh.colors, linear) when it has them and,
+    when its faces all use one base-colour texture, that texture's uvs (RenderMesh.uvs) with the
+    texture in ``texture`` (pipeline.mesh.appearance.SurfaceTexture: sRGB texels, linear factor,
+    wrap modes); one GPU vertex per smoothing group and input vertex, so colour and uv seams stay
+    sharp. ``plain_render`` is the same mesh without colours and uvs. ``textured``: the file has
+    base-colour textures (``texture`` is None when there are several: they are not drawn).
     """
 
     positions: np.ndarray  # (n, 3) float64, Y up
@@ -518,18 +521,28 @@ class Reference:
     boundary_length: float = 0.0  # total length of its open boundary edges
     non_manifold: int = 0  # edges with more than two faces or two faces wound the same way
     textured: bool = False
+    texture: SurfaceTexture | None = None
     _plain: RenderMesh | None = field(default=None, init=False, repr=False)
 
     @property
     def plain_render(self) -> RenderMesh:
-        """``render`` without vertex colours (the same object when it has none)."""
-        if self.render.colors is None:
+        """``render`` without vertex colours and uvs (the same object when it has neither)."""
+        if self.render.colors is None and self.render.uvs is None:
             return self.render
         if self._plain is None:
             from dataclasses import replace
 
-            self._plain = replace(self.render, colors=None)
+            self._plain = replace(self.render, colors=None, uvs=None)
         return self._plain
+
+    def base_color_material(self, **params) -> Material:
+        """The Material (Blinn-Phong ``params``) that draws ``texture`` as the albedo (decoded from
+        sRGB, times the factor's rgb, its wrap modes), or without a map when there is none."""
+        if self.texture is None:
+            return Material(**params)
+        t = self.texture
+        rgb = SRGB_TO_LINEAR.astype(np.float32)[np.asarray(t.texels)[..., :3]] * np.asarray(t.factor[:3], np.float32)
+        return Material(base_color_map=rgb, base_color_wrap=(WRAP_NAMES[t.wrap_s], WRAP_NAMES[t.wrap_t]), **params)
 
 
 def _cache_root(cache_dir: str) -> Path | None:
@@ -550,29 +563,30 @@ def _file_hash(path: Path) -> str:
 
 
 def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals: np.ndarray,
-                       smooth_group: np.ndarray, colors: np.ndarray | None = None,
-                       color_corners: np.ndarray | None = None) -> RenderMesh:
+                       smooth_group: np.ndarray, colors: np.ndarray | None = None, uvs: np.ndarray | None = None,
+                       source_corners: np.ndarray | None = None) -> RenderMesh:
     """RenderMesh of a mesh whose corners are grouped: one GPU vertex per smoothing group.
 
     (pipeline/surface/normals.py's groups are sets of corners of one vertex joined through smooth
     edges, sharing one normal — a far cheaper weld than comparing every attribute's bits.)
-    colors (n_in, 3|4) linear per input vertex with color_corners (m, 3) the input vertex of each
-    corner (pipeline.mesh.appearance.Appearance.colors / corners): one GPU vertex per (smoothing
-    group, input vertex), carrying that vertex's RGB.
+    colors (n_in, 3|4) linear and / or uvs (n_in, 2) per input vertex, with source_corners (m, 3)
+    the input vertex of each corner (pipeline.mesh.appearance.Appearance colors / uvs / corners):
+    one GPU vertex per (smoothing group, input vertex), carrying that vertex's RGB / uv.
     """
     p = np.asarray(positions, np.float64)
     used = p[np.unique(faces)]
     centre = (used.min(axis=0) + used.max(axis=0)) / 2.0
     group = np.asarray(smooth_group, np.int64).reshape(-1)
     key = group
-    if colors is not None:
-        source = np.asarray(color_corners, np.int64).reshape(-1)
+    if colors is not None or uvs is not None:
+        source = np.asarray(source_corners, np.int64).reshape(-1)
         key = group * (int(source.max()) + 1) + source
     uniq, first, inverse = np.unique(key, return_index=True, return_inverse=True)
     verts = (p - centre)[np.asarray(faces).reshape(-1)[first]]
     normals = np.asarray(corner_normals, np.float64).reshape(-1, 3)[first]
     rgb = None if colors is None else np.asarray(colors, np.float32)[source[first], :3]
-    return RenderMesh(positions=verts, normals=normals, uvs=None, tangents=None,
+    st = None if uvs is None else np.asarray(uvs, np.float64)[source[first]]
+    return RenderMesh(positions=verts, normals=normals, uvs=st, tangents=None,
                       indices=inverse.reshape(-1, 3), translate=tuple(centre), colors=rgb)
 
 
@@ -594,12 +608,17 @@ def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str
         if f.is_file():
             try:
                 with np.load(f) as z:
-                    render = RenderMesh(positions=z["r_pos"], normals=z["r_nrm"], uvs=None, tangents=None,
+                    render = RenderMesh(positions=z["r_pos"], normals=z["r_nrm"],
+                                        uvs=z["r_uv"] if "r_uv" in z.files else None, tangents=None,
                                         indices=z["r_idx"], translate=tuple(z["r_tr"]),
                                         colors=z["r_col"] if "r_col" in z.files else None)
+                    texture = None
+                    if "t_texels" in z.files:
+                        texture = SurfaceTexture(z["t_texels"], tuple(float(x) for x in z["t_factor"]),
+                                                 int(z["t_wrap"][0]), int(z["t_wrap"][1]))
                     return Reference(z["positions"], z["faces"], z["corner_normals"], render,
                                      time.perf_counter() - t0, True, float(z["boundary_length"]),
-                                     int(z["non_manifold"]), bool(z["textured"]))
+                                     int(z["non_manifold"]), bool(z["textured"]), texture)
             except Exception:  # a truncated or foreign file: rebuild it
                 pass
     from pipeline.mesh.load import load_mesh
@@ -610,15 +629,20 @@ def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str
     cn = corner_normals(mesh, NormalsOptions(float(crease_angle)))
     normals32 = cn.normals.astype(np.float32)
     colors = look.colors if look is not None else None
-    render = welded_render_mesh(mesh.positions, mesh.faces, cn.normals, cn.smooth_group, colors,
-                                look.corners if colors is not None else None)
     textured = bool(look is not None and look.textured)
+    texture = look.textures[0] if textured and len(look.textures) == 1 else None
+    uvs = look.uvs if texture is not None else None
+    render = welded_render_mesh(mesh.positions, mesh.faces, cn.normals, cn.smooth_group, colors, uvs,
+                                look.corners if look is not None else None)
     boundary, non_manifold, _ = G.boundary_length(mesh.positions, mesh.faces)
     if root is not None:
         try:
             root.mkdir(parents=True, exist_ok=True)
             tmp = root / f".{key[:32]}.{os.getpid()}.npz"
             extra = {} if render.colors is None else {"r_col": render.colors}
+            if texture is not None:
+                extra.update(r_uv=render.uvs, t_texels=texture.texels, t_factor=np.asarray(texture.factor),
+                             t_wrap=np.asarray([texture.wrap_s, texture.wrap_t]))
             np.savez(tmp, positions=mesh.positions, faces=mesh.faces, corner_normals=normals32,
                      r_pos=render.positions, r_nrm=render.normals, r_idx=render.indices.astype(np.int64),
                      r_tr=np.asarray(render.translate), boundary_length=boundary, non_manifold=non_manifold,
@@ -627,7 +651,7 @@ def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str
         except OSError:
             pass
     return Reference(mesh.positions, mesh.faces, normals32, render, time.perf_counter() - t0, False, boundary,
-                     non_manifold, textured)
+                     non_manifold, textured, texture)
 
 
 def bbox_diagonal(points: np.ndarray) -> float:

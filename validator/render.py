@@ -44,7 +44,8 @@ from sRGB on the CPU before upload, see ``scene.decode_base_color``, so the GPU 
 values and nothing decodes twice), else the mesh's vertex colours, else ``Material.diffuse``; the
 material's occlusion map scales the ambient and environment terms only. These are data-driven
 defines (HAS_BASE_COLOR_MAP, HAS_OCCLUSION_MAP, HAS_VERTEX_COLOR, see ``variant_defines``): an
-asset without them compiles the colourless code. Coloured draws are always shaded forward.
+asset without them compiles the colourless code. Deferred coloured draws carry the albedo and
+occlusion the surface pass sampled in a fourth G-buffer texture.
 
 Shader programs: ``shaders/mesh.vert|frag`` (+ ``common.glsl`` via a minimal ``#include``) and
 ``shaders/shadow.vert|frag``; ``#version 330 core`` and the define block are prepended here, and
@@ -85,7 +86,7 @@ _INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$')
 # Texture units.
 _UNIT_NORMAL, _UNIT_HEIGHT, _UNIT_ENV, _UNIT_SHADOW0 = 0, 1, 2, 3
 _UNIT_GBUF_POSITION, _UNIT_GBUF_ID, _UNIT_GBUF_NORMAL = 8, 9, 10
-_UNIT_BASE_COLOR, _UNIT_OCCLUSION = 11, 12
+_UNIT_BASE_COLOR, _UNIT_OCCLUSION, _UNIT_GBUF_ALBEDO = 11, 12, 13
 # Meshes of at least this many triangles are shaded deferred when the effects allow it
 # (deferrable): on such a mesh forward shading runs Phong + PCF for every fragment drawn, hidden
 # ones included, where the deferred surface pass + lighting shade each pixel once.
@@ -108,6 +109,9 @@ _GL_FLOAT = 0x1406
 _GL_TEXTURE_CUBE_MAP = 0x8513
 _GL_TEXTURE_MAX_LEVEL = 0x813D
 _GL_TEXTURE_CUBE_MAP_SEAMLESS = 0x884F
+_GL_TEXTURE_2D_TARGET = 0x0DE1
+_GL_TEXTURE_WRAP = (0x2802, 0x2803)  # GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T
+_GL_WRAP_CODES = {"clamp": 0x812F, "repeat": 0x2901, "mirror": 0x8370}  # CLAMP_TO_EDGE, REPEAT, MIRRORED_REPEAT
 
 
 class RenderError(LopolyError):
@@ -240,8 +244,8 @@ def variant_defines(effects: Effects, mesh: RenderMesh, material: Material | Non
 
 
 def coloured(defines: dict[str, str]) -> bool:
-    """Whether a define set draws an albedo or occlusion from data (never deferred: the G-buffer
-    carries position and normal only)."""
+    """Whether a define set draws an albedo or occlusion from data (deferred: the G-buffer then
+    carries them, sampled by the surface pass)."""
     return any(defines.get(k) == "1" for k in ("HAS_BASE_COLOR_MAP", "HAS_OCCLUSION_MAP", "HAS_VERTEX_COLOR"))
 
 
@@ -419,6 +423,17 @@ def _texture_cube(ctx, levels: tuple[np.ndarray, ...]):
     return tex
 
 
+def _set_wrap(tex, wrap: tuple[str, str]) -> None:
+    """Set a 2D texture's wrap modes along s and t (scene.WRAP_MODES; moderngl has no mirrored repeat)."""
+    gl = _GL.lib()
+    tex.use(location=_UNIT_BASE_COLOR)  # bound for the calls below; every draw binds its own textures
+    for axis, mode in zip(_GL_TEXTURE_WRAP, wrap):
+        gl.glTexParameteri(_GL_TEXTURE_2D_TARGET, axis, _GL_WRAP_CODES[mode])
+    err = gl.glGetError()
+    if err:
+        raise RenderError(f"setting texture wrap modes failed: GL error 0x{err:x}")
+
+
 class _MaterialGPU:
     def __init__(self, ctx, material: Material):
         self.normal = _texture_2d(ctx, material.normal_map) if material.normal_map is not None else None
@@ -426,6 +441,8 @@ class _MaterialGPU:
         self.env = _texture_cube(ctx, material.environment) if material.environment is not None else None
         # linear float texels (decoded on the CPU): sampled as they are, filtered in linear
         self.base = _texture_2d(ctx, material.base_color_map) if material.base_color_map is not None else None
+        if self.base is not None and material.base_color_wrap != ("clamp", "clamp"):
+            _set_wrap(self.base, material.base_color_wrap)
         self.occlusion = _texture_2d(ctx, material.occlusion_map) if material.occlusion_map is not None else None
         self.released = False
 
@@ -599,18 +616,21 @@ class Renderer:
             self._targets[key] = (draw, resolved, color, ids, normal, depth, objs)
         return self._targets[key]
 
-    def _gbuffer_target(self, size: tuple[int, int]):
-        """(surface fbo, lighting fbo, position, id, normal textures) of deferred shading: the
-        surface pass writes the textures with the main target's depth; the lighting pass writes
-        the main target's colour attachments (no depth: the surface pass's depth stays)."""
-        key = ("gbuffer", size)
+    def _gbuffer_target(self, size: tuple[int, int], albedo: bool = False):
+        """(surface fbo, lighting fbo, position, id, normal, albedo textures) of deferred shading:
+        the surface pass writes the textures with the main target's depth; the lighting pass writes
+        the main target's colour attachments (no depth: the surface pass's depth stays). The albedo
+        texture (albedo rgb + occlusion a, mesh.frag COLOUR_DATA) only with ``albedo``, else None."""
+        key = ("gbuffer", size, albedo)
         if key not in self._targets:
             ctx = self.ctx
             _, _, color, ids, normal, depth, _ = self._main_target(size, 0)
             gpos, gid, gnrm = ctx.texture(size, 4, dtype="f4"), ctx.texture(size, 2, dtype="f4"), ctx.texture(size, 4, dtype="f4")
-            surface = ctx.framebuffer([gpos, gid, gnrm], depth)
+            galb = ctx.texture(size, 4, dtype="f4") if albedo else None
+            surface = ctx.framebuffer([gpos, gid, gnrm] + ([galb] if albedo else []), depth)
             lighting = ctx.framebuffer([color, ids, normal])
-            self._targets[key] = (surface, lighting, gpos, gid, gnrm, [surface, lighting, gpos, gid, gnrm])
+            objs = [surface, lighting, gpos, gid, gnrm] + ([galb] if albedo else [])
+            self._targets[key] = (surface, lighting, gpos, gid, gnrm, galb, objs)
         return self._targets[key]
 
     def _shadow_target(self, resolution: int, key: tuple, busy: set[int]):
@@ -666,7 +686,7 @@ class Renderer:
         defines = variant_defines(effects, mesh, material, lights)
         if deferred is None:
             deferred = mesh.n_triangles >= DEFERRED_MIN_TRIANGLES
-        deferred = bool(deferred) and not samples and deferrable(effects) and not coloured(defines)
+        deferred = bool(deferred) and not samples and deferrable(effects)
         ground_effects = effects.for_ground()
         ground_defines = variant_defines(ground_effects, self._ground, None, lights)
         prog = self.program("mesh.vert", "mesh.frag", defines)
@@ -807,7 +827,7 @@ class Renderer:
         else:
             # surface pass into the G-buffer (with the main target's depth), then one lighting
             # pass per object over a full-screen triangle, into the main target's colours
-            surface, lighting, gpos, gid, gnrm, _ = self._gbuffer_target((width, height))
+            surface, lighting, gpos, gid, gnrm, galb, _ = self._gbuffer_target((width, height), coloured(defines))
             surface.use()
             surface.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             p1 = self.program("mesh.vert", "mesh.frag", dict(defines, DEFERRED_PASS="1"))
@@ -820,8 +840,10 @@ class Renderer:
             lighting.use()
             lighting.clear(0.0, 0.0, 0.0, 0.0)
             ctx.disable(mgl.DEPTH_TEST | mgl.CULL_FACE)
-            for unit, tex in ((_UNIT_GBUF_POSITION, gpos), (_UNIT_GBUF_ID, gid), (_UNIT_GBUF_NORMAL, gnrm)):
-                tex.use(location=unit)
+            for unit, tex in ((_UNIT_GBUF_POSITION, gpos), (_UNIT_GBUF_ID, gid), (_UNIT_GBUF_NORMAL, gnrm),
+                              (_UNIT_GBUF_ALBEDO, galb)):
+                if tex is not None:
+                    tex.use(location=unit)
             screen = self._mesh_gpu(self._screen)
             passes = [(defines, set_asset, 0)] + ([(ground_defines, set_ground, 1)] if ground else [])
             for defs, set_object, index in passes:
@@ -832,6 +854,7 @@ class Renderer:
                 _set(p2, "u_gbuf_position", np.int32(_UNIT_GBUF_POSITION).tobytes())
                 _set(p2, "u_gbuf_id", np.int32(_UNIT_GBUF_ID).tobytes())
                 _set(p2, "u_gbuf_normal", np.int32(_UNIT_GBUF_NORMAL).tobytes())
+                _set(p2, "u_gbuf_albedo", np.int32(_UNIT_GBUF_ALBEDO).tobytes())
                 _set(p2, "u_gbuf_object", np.int32(index).tobytes())
                 screen.vao(p2).render(mgl.TRIANGLES)
             ctx.enable(mgl.DEPTH_TEST | mgl.CULL_FACE)

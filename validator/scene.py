@@ -61,6 +61,8 @@ SHADING_MODELS = ("constant", "flat", "gouraud", "phong")
 NORMAL_MAP_SPACES = ("tangent", "object")
 PARALLAX_MODES = ("offset", "steep", "pom")
 DEBUG_VIEWS = ("normals", "tangents", "uv", "shadow", "albedo")
+# How a base-colour map is sampled outside [0, 1] (UsdUVTexture wrapS / wrapT; glTF samplers).
+WRAP_MODES = ("clamp", "repeat", "mirror")
 
 
 def _vec(value, n: int, name: str) -> tuple[float, ...]:
@@ -615,6 +617,9 @@ class Material:
     # (h, w) unoccluded fraction in [0, 1], top row first (decode_occlusion), or None; it scales the
     # ambient and environment terms only, never the direct lights.
     occlusion_map: np.ndarray | None = None
+    # (wrap along u, wrap along v) of the base-colour map, each one of WRAP_MODES (the build's maps
+    # stay inside their charts: clamp; a hi-poly's own texture usually repeats).
+    base_color_wrap: tuple[str, str] = ("clamp", "clamp")
 
     def __post_init__(self):
         object.__setattr__(self, "diffuse", _vec(self.diffuse, 3, "diffuse"))
@@ -633,6 +638,10 @@ class Material:
         object.__setattr__(self, "environment", _environment(self.environment))
         object.__setattr__(self, "base_color_map", _image(self.base_color_map, 3, "base_color_map"))
         object.__setattr__(self, "occlusion_map", _image(self.occlusion_map, 1, "occlusion_map"))
+        wrap = tuple(self.base_color_wrap)
+        if len(wrap) != 2 or any(w not in WRAP_MODES for w in wrap):
+            raise ValueError(f"base_color_wrap must be two of {WRAP_MODES}, got {self.base_color_wrap!r}")
+        object.__setattr__(self, "base_color_wrap", wrap)
 
     def without_occlusion(self) -> "Material":
         """The same material (same map arrays) without its occlusion map."""
