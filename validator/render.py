@@ -109,9 +109,6 @@ _GL_FLOAT = 0x1406
 _GL_TEXTURE_CUBE_MAP = 0x8513
 _GL_TEXTURE_MAX_LEVEL = 0x813D
 _GL_TEXTURE_CUBE_MAP_SEAMLESS = 0x884F
-_GL_TEXTURE_2D_TARGET = 0x0DE1
-_GL_TEXTURE_WRAP = (0x2802, 0x2803)  # GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T
-_GL_WRAP_CODES = {"clamp": 0x812F, "repeat": 0x2901, "mirror": 0x8370}  # CLAMP_TO_EDGE, REPEAT, MIRRORED_REPEAT
 
 
 class RenderError(LopolyError):
@@ -421,6 +418,12 @@ def _texture_cube(ctx, levels: tuple[np.ndarray, ...]):
     else:
         tex.filter = (moderngl.LINEAR, moderngl.LINEAR)
     return tex
+
+
+# GL enums of the wrap modes (moderngl has no mirrored repeat).
+_GL_TEXTURE_2D_TARGET = 0x0DE1
+_GL_TEXTURE_WRAP = (0x2802, 0x2803)  # GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T
+_GL_WRAP_CODES = {"clamp": 0x812F, "repeat": 0x2901, "mirror": 0x8370}  # CLAMP_TO_EDGE, REPEAT, MIRRORED_REPEAT
 
 
 def _set_wrap(tex, wrap: tuple[str, str]) -> None:
