@@ -14,6 +14,9 @@ in vec4 v_tangent;
 in vec3 v_ambient;
 in vec3 v_direct[MAX_LIGHTS];
 #endif
+#if HAS_VERTEX_COLOR
+in vec3 v_color;
+#endif
 
 uniform vec2 u_object_id;       // (asset, ground) coverage written to attachment 1
 uniform float u_reflectivity;   // mix towards the environment
@@ -24,9 +27,10 @@ layout(location = 2) out vec4 o_normal;  // world shading normal (xyz) and light
                                           // visibility (w; 1 for constant shading), read back on request
 
 // Deferred shading of dense meshes without maps (the hi-poly reference): DEFERRED_PASS 1 writes
-// the surface (render-space position, shading normal, coverage) per pixel, 2 lights those pixels
-// with the same code as the forward pass (0): a 532k-triangle mesh covering 512² pixels is then
-// shaded once per pixel instead of once per tiny triangle's fragment quad.
+// the surface (render-space position, shading normal, coverage, and with colour data its albedo
+// and occlusion) per pixel, 2 lights those pixels with the same code as the forward pass (0): a
+// 532k-triangle mesh covering 512² pixels is then shaded once per pixel instead of once per tiny
+// triangle's fragment quad.
 #if DEFERRED_PASS == 2
 uniform sampler2D u_gbuf_position;
 uniform sampler2D u_gbuf_id;
@@ -36,6 +40,30 @@ uniform int u_gbuf_object;               // 0: light the asset's pixels, 1: the 
 
 #if HAS_NORMAL_MAP
 uniform sampler2D u_normal_map;          // encoded n * 0.5 + 0.5, raw
+#endif
+
+// Albedo and occlusion (validator/scene.py Material / RenderMesh): the base-colour texels are
+// LINEAR floats (decoded from sRGB once, on the CPU, before upload and filtering), so they are
+// used as sampled; vertex colours are linear too. Either replaces u_diffuse (both: their product,
+// as glTF multiplies COLOR_0 by the base-colour texture). The occlusion map scales the ambient and
+// environment terms only: direct light is shadowed by the shadow maps, not by baked occlusion.
+#if HAS_BASE_COLOR_MAP
+uniform sampler2D u_base_color_map;      // linear RGB albedo
+#endif
+#if HAS_OCCLUSION_MAP
+uniform sampler2D u_occlusion_map;       // unoccluded fraction in [0, 1]
+#endif
+#define COLOUR_DATA (HAS_BASE_COLOR_MAP || HAS_OCCLUSION_MAP || HAS_VERTEX_COLOR)
+#if DEFERRED_PASS == 1 && COLOUR_DATA
+layout(location = 3) out vec4 o_albedo;  // albedo (rgb) and occlusion (a) for the lighting pass
+#endif
+#if DEFERRED_PASS == 2 && COLOUR_DATA
+uniform sampler2D u_gbuf_albedo;
+#endif
+#if HAS_BASE_COLOR_MAP || HAS_VERTEX_COLOR
+#define ALBEDO albedo
+#else
+#define ALBEDO u_diffuse
 #endif
 
 #if PARALLAX_MODE > 0
@@ -266,22 +294,62 @@ void main() {
 #endif
 #endif  // DEFERRED_PASS == 2
 
+    // Albedo and occlusion (see above); the lighting pass reads what the surface pass sampled.
+#if HAS_BASE_COLOR_MAP || HAS_VERTEX_COLOR
+    vec3 albedo = vec3(1.0);
+#endif
+#if HAS_OCCLUSION_MAP
+    float occlusion = 1.0;
+#endif
+#if DEFERRED_PASS == 2
+#if COLOUR_DATA
+    vec4 surface = texelFetch(u_gbuf_albedo, px, 0);
+#if HAS_BASE_COLOR_MAP || HAS_VERTEX_COLOR
+    albedo = surface.rgb;
+#endif
+#if HAS_OCCLUSION_MAP
+    occlusion = surface.a;
+#endif
+#endif
+#else
+#if HAS_VERTEX_COLOR
+    albedo = v_color;
+#endif
+#if HAS_BASE_COLOR_MAP
+    albedo *= textureGrad(u_base_color_map, uv, g_duvdx, g_duvdy).rgb;
+#endif
+#if HAS_OCCLUSION_MAP
+    occlusion = textureGrad(u_occlusion_map, uv, g_duvdx, g_duvdy).r;
+#endif
+#endif
+
 #if DEFERRED_PASS == 1
     o_color = vec4(p, 1.0);
     o_id = u_object_id;
     o_normal = vec4(n, 1.0);
+#if COLOUR_DATA
+#if HAS_OCCLUSION_MAP
+    o_albedo = vec4(ALBEDO, occlusion);
 #else
+    o_albedo = vec4(ALBEDO, 1.0);
+#endif
+#endif
+#else
+
     // Lighting.
     vec3 color;
     float visibility0 = 1.0;
     float shadow0 = 1.0;  // light 0's shadow-map visibility alone (without parallax self-shadowing)
 #if SHADING_MODEL == SHADING_CONSTANT
-    color = u_diffuse;
+    color = ALBEDO;
 #else
 #if SHADING_MODEL == SHADING_GOURAUD
     color = v_ambient;
 #else
-    color = u_ambient * u_diffuse;
+    color = u_ambient * ALBEDO;
+#if HAS_OCCLUSION_MAP
+    color *= occlusion;
+#endif
 #endif
     for (int i = 0; i < MAX_LIGHTS; ++i) {
         if (i >= u_light_count) break;
@@ -299,14 +367,18 @@ void main() {
 #if SHADING_MODEL == SHADING_GOURAUD
         color += vis * v_direct[i];
 #else
-        color += vis * blinnPhong(n, l, v, u_light_color[i]);
+        color += vis * blinnPhongAlbedo(n, l, v, u_light_color[i], ALBEDO);
 #endif
     }
 #endif
 
 #if HAS_REFLECTION
     vec3 r = reflect(-v, n);
-    color = mix(color, textureLod(u_environment, r, u_env_lod).rgb, u_reflectivity);
+    vec3 environment = textureLod(u_environment, r, u_env_lod).rgb;
+#if HAS_OCCLUSION_MAP
+    environment *= occlusion;
+#endif
+    color = mix(color, environment, u_reflectivity);
 #endif
 
 #if DEBUG_VIEW == 1
@@ -321,6 +393,8 @@ void main() {
         visibility0 = shadowVisibility(u_light_shadow_slot[0], p, ng, u_light_dir[0]);
 #endif
     color = vec3(visibility0);
+#elif DEBUG_VIEW == 5
+    color = ALBEDO;
 #endif
 
     o_color = vec4(color, 1.0);

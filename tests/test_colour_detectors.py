@@ -4,7 +4,8 @@ validation with the right artifact.
 
 The clean case is one painted asset built here once per module: a slab with a tower on it (the
 tower occludes the slab around its foot), vertex colours of a smooth mid-tone field (sRGB and
-linear differ there), baking the base colour and ambient occlusion.
+linear differ there), baking the base colour and ambient occlusion. The render detector
+(rendered_base_color) also runs on the same shape with a textured hi-poly instead.
 """
 from __future__ import annotations
 
@@ -19,8 +20,13 @@ from tests.test_detectors import context, run
 from tests.test_validate import load_broken_module
 from validator import detectors as D
 
-COLOUR_CASES = ("base_color_linear", "base_color_missing", "maps_swapped", "occlusion_unwired", "occlusion_inverted",
-                "gltf_occlusion_dropped")
+COLOUR_CASES = ("base_color_linear", "base_color_missing", "base_color_rb_swapped", "base_color_blank", "maps_swapped",
+                "occlusion_unwired", "occlusion_inverted", "gltf_occlusion_dropped")
+# what the render detector names on each base-colour corruption, exactly
+RENDERED = {"base_color_linear": {"rendered_base_color_mismatch", "rendered_base_color_transfer"},
+            "base_color_missing": {"rendered_base_color_mismatch", "rendered_base_color_missing"},
+            "base_color_rb_swapped": {"rendered_base_color_mismatch", "rendered_base_color_channels"},
+            "base_color_blank": {"rendered_base_color_mismatch", "rendered_base_color_missing"}}
 
 PAINT_TOML = """
 [defaults]
@@ -57,21 +63,48 @@ def paint_mesh():
     return both
 
 
-@pytest.fixture(scope="module")
-def paint_build(tmp_path_factory) -> Path:
+def textured_paint_mesh():
+    """paint_mesh's shape without vertex colours, textured instead: a 128 x 128 smooth mid-tone
+    image (factor 1) on a planar projection of x and z (plus a little y) into [0.1, 0.9]."""
+    import trimesh
+    from PIL import Image
+
+    m = paint_mesh()
+    p = np.asarray(m.vertices)
+    uv = np.stack([(p[:, 0] + 1.0) / 2.0 * 0.8 + 0.1, (p[:, 2] + 1.0) / 2.0 * 0.7 + 0.1 * (p[:, 1] + 0.15) + 0.1], 1)
+    u, v = np.meshgrid((np.arange(128) + 0.5) / 128, (np.arange(128) + 0.5) / 128)
+    img = np.stack([0.5 + 0.4 * np.sin(2 * np.pi * u), 0.5 + 0.4 * np.cos(2 * np.pi * v), 0.3 + 0.2 * u], -1)
+    texels = np.concatenate([np.round(img * 255).astype(np.uint8), np.full((128, 128, 1), 255, np.uint8)], -1)
+    material = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.fromarray(texels, "RGBA"),
+                                                   baseColorFactor=[1.0, 1.0, 1.0, 1.0])
+    m.visual = trimesh.visual.TextureVisuals(uv=uv, material=material)
+    return m
+
+
+def _build(root: Path, mesh, file: str) -> Path:
     from pipeline.config import discover_jobs, load_config
     from pipeline.run.batch import BatchOptions, run_batch
 
-    root = tmp_path_factory.mktemp("paint")
     src = root / "in"
     src.mkdir()
-    paint_mesh().export(src / "paint.ply")
+    mesh.export(src / file)
     (src / "assets.toml").write_text(PAINT_TOML)
     out = root / "out"
     manifest = run_batch(discover_jobs(src, load_config(src / "assets.toml")), out, BatchOptions(jobs=1))
     entry = manifest["assets"]["paint"]
     assert entry["status"] == "ok", (entry.get("error"), entry.get("warnings"))
     return out
+
+
+@pytest.fixture(scope="module")
+def paint_build(tmp_path_factory) -> Path:
+    return _build(tmp_path_factory.mktemp("paint"), paint_mesh(), "paint.ply")
+
+
+@pytest.fixture(scope="module")
+def texture_build(tmp_path_factory) -> Path:
+    """The painted asset's shape with a textured hi-poly (.glb) instead of vertex colours."""
+    return _build(tmp_path_factory.mktemp("texture"), textured_paint_mesh(), "paint.glb")
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +120,7 @@ def failed_of(detector, ctx) -> tuple[set, list]:
 
 
 def test_clean_painted_asset_fails_no_colour_detector(paint_build, renderer):
-    for det in (D.DeclaredMaps(), D.BaseColorTexels(), D.OcclusionTexels()):
+    for det in (D.DeclaredMaps(), D.BaseColorTexels(), D.OcclusionTexels(), D.RenderedBaseColor()):
         failed, findings = run(det, context(paint_build, "paint", renderer))
         assert not failed, [(f.artifact, f.measure, f.value, f.threshold) for f in findings if f.failed]
     # the figures behind the verdicts: a close colour fit, the other colour space far off
@@ -99,6 +132,66 @@ def test_clean_painted_asset_fails_no_colour_detector(paint_build, renderer):
     assert err.details["error"] < 0.06 and err.value < 0.0, err  # within the ray noise
     traced_somewhere = next(f for f in findings if f.measure.startswith("|mean map"))
     assert "traced 0.9" in traced_somewhere.message or "traced 0.8" in traced_somewhere.message
+    # through the renders: the candidate's albedo matches the reference's vertex colours closely,
+    # over most of each view, and no wrong model fits better
+    _, findings = run(D.RenderedBaseColor(), context(paint_build, "paint", renderer))
+    mismatch = [f for f in findings if f.artifact == "rendered_base_color_mismatch"]
+    assert len(mismatch) >= 3
+    for f in mismatch:
+        d = f.details
+        assert f.value < 0.01 and d["pixels"] > 10_000, f
+        assert min(d["error_channels"], d["error_darker"], d["error_brighter"]) > 0.05, f
+        assert d["ref_spread"] > 0.1 and abs(d["spread"] - d["ref_spread"]) < 0.01, f
+
+
+def test_renders_draw_the_colours_from_the_usd(paint_build, renderer):
+    """The candidate's base colour comes from the bound material's texture (decoded sRGB once), its
+    occlusion map from the occlusion texture; the reference draws the hi-poly's vertex colours."""
+    from pipeline.mesh.appearance import srgb_to_linear
+    from validator.inputs import candidate_material
+    from validator.scene import read_image
+
+    ctx = context(paint_build, "paint", renderer)
+    try:
+        assert ctx.why_no_colour is None
+        info = ctx.inputs.usd["textures"]["base_color"]
+        assert info["sourceColorSpace"] == "sRGB" and Path(info["resolved"]).name == "paint_base_color.png"
+        png = read_image(info["resolved"])[..., :3]
+        assert np.allclose(ctx.material.base_color_map, srgb_to_linear(png), atol=1e-6)
+        assert ctx.material.occlusion_map is None  # the comparison renders: no occlusion
+        engine, _ = candidate_material(ctx.inputs)
+        ao = read_image(ctx.inputs.usd["textures"]["occlusion"]["resolved"])[..., 0]
+        assert np.allclose(engine.occlusion_map, ao, atol=1e-6) and ao.min() < 0.9
+        assert ctx.reference.render.colors is not None
+        view = ctx.views[0].name
+        ref = ctx.render(view, "ref_albedo")
+        px = ref.color[ref.mask]
+        assert px.std(axis=0).min() > 0.02  # the vertex colours vary over the asset
+        lit = ctx.render(view, "ref")
+        assert lit.defines["HAS_VERTEX_COLOR"] == "1" and ctx.render(view, "cand").defines["HAS_BASE_COLOR_MAP"] == "1"
+    finally:
+        ctx.close()
+
+
+def test_textured_hi_poly_is_drawn_with_its_texture(texture_build, renderer, tmp_path):
+    """The reference draws the hi-poly's own texture: the clean build's albedo matches it, its R/B
+    swap is named."""
+    ctx = context(texture_build, "paint", renderer)
+    assert ctx.why_no_colour is None and ctx.reference.texture is not None and ctx.reference.render.colors is None
+    failed, findings = run(D.RenderedBaseColor(), ctx)
+    assert not failed, [(f.view, f.artifact, f.value) for f in findings if f.failed]
+    mismatch = [f for f in findings if f.artifact == "rendered_base_color_mismatch"]
+    assert mismatch and all(f.value < 0.01 and f.details["ref_spread"] > 0.1 for f in mismatch), mismatch
+    index = load_broken_module().make_broken_builds(texture_build, tmp_path, corruptions=["base_color_rb_swapped"])
+    failed, _ = run(D.RenderedBaseColor(), context(tmp_path / "base_color_rb_swapped", "paint", renderer))
+    assert failed == set(index["base_color_rb_swapped"]["expected"]) | {"rendered_base_color_mismatch"}
+
+
+@pytest.mark.parametrize("corruption", sorted(RENDERED))
+def test_rendered_base_color_names_each_corruption(paint_broken, renderer, corruption):
+    dest, _ = paint_broken
+    failed, findings = run(D.RenderedBaseColor(), context(dest / corruption, "paint", renderer))
+    assert failed == RENDERED[corruption], [(f.view, f.artifact, f.value, f.message) for f in findings if f.failed]
 
 
 def test_base_color_in_the_wrong_colour_space(paint_broken, renderer):
@@ -161,8 +254,13 @@ def test_detectors_skip_what_has_no_colour(paint_build, renderer, tmp_path):
             inputs.textures.pop(kind)
 
     ctx = context(out, "paint", renderer, mutate=drop)
-    for det in (D.DeclaredMaps(), D.BaseColorTexels(), D.OcclusionTexels()):
+    for det in (D.DeclaredMaps(), D.BaseColorTexels(), D.OcclusionTexels(), D.RenderedBaseColor()):
         assert det.applies(ctx) is not None
+    # no colour compared: both sides draw the material's constant, with the colourless programs
+    view = ctx.views[0].name
+    for kind in ("cand", "ref"):
+        d = ctx.render(view, kind).defines
+        assert (d["HAS_BASE_COLOR_MAP"], d["HAS_OCCLUSION_MAP"], d["HAS_VERTEX_COLOR"]) == ("0", "0", "0"), kind
     ctx.close()
 
 

@@ -39,6 +39,14 @@ Holbert 2011 (normal-offset shadows), Mikkelsen 2008 (MikkTSpace decode), Welsh 
 mapping), McGuire & McGuire 2005 (steep parallax), Tatarchuk 2006 (parallax occlusion mapping,
 soft self-shadowing) — each used in ``shaders/mesh.frag``.
 
+Colour: the albedo is the material's base-colour map when it has one (linear float texels, decoded
+from sRGB on the CPU before upload, see ``scene.decode_base_color``, so the GPU filters linear
+values and nothing decodes twice), else the mesh's vertex colours, else ``Material.diffuse``; the
+material's occlusion map scales the ambient and environment terms only. These are data-driven
+defines (HAS_BASE_COLOR_MAP, HAS_OCCLUSION_MAP, HAS_VERTEX_COLOR, see ``variant_defines``): an
+asset without them compiles the colourless code. Deferred coloured draws carry the albedo and
+occlusion the surface pass sampled in a fourth G-buffer texture.
+
 Shader programs: ``shaders/mesh.vert|frag`` (+ ``common.glsl`` via a minimal ``#include``) and
 ``shaders/shadow.vert|frag``; ``#version 330 core`` and the define block are prepended here, and
 each (sources, define set) pair is compiled once and cached (Filament / glTF-Sample-Viewer style
@@ -78,6 +86,7 @@ _INCLUDE = re.compile(r'^\s*#\s*include\s+"([^"]+)"\s*$')
 # Texture units.
 _UNIT_NORMAL, _UNIT_HEIGHT, _UNIT_ENV, _UNIT_SHADOW0 = 0, 1, 2, 3
 _UNIT_GBUF_POSITION, _UNIT_GBUF_ID, _UNIT_GBUF_NORMAL = 8, 9, 10
+_UNIT_BASE_COLOR, _UNIT_OCCLUSION, _UNIT_GBUF_ALBEDO = 11, 12, 13
 # Meshes of at least this many triangles are shaded deferred when the effects allow it
 # (deferrable): on such a mesh forward shading runs Phong + PCF for every fragment drawn, hidden
 # ones included, where the deferred surface pass + lighting shade each pixel once.
@@ -182,7 +191,13 @@ def variant_defines(effects: Effects, mesh: RenderMesh, material: Material | Non
     Raises RenderError when effects ask for something the data lacks (a normal map without a
     map in the material, tangent-space mapping without tangents, parallax without a height map,
     reflection without an environment, shadows without a casting light, more lights than
-    MAX_LIGHTS / MAX_SHADOW_MAPS): a validator must not silently test less than it says.
+    MAX_LIGHTS / MAX_SHADOW_MAPS, a base-colour / occlusion map on a mesh without uvs, colour data
+    under Gouraud shading, whose per-vertex lighting cannot take a per-pixel albedo): a validator
+    must not silently test less than it says.
+
+    Albedo and occlusion are data-driven: HAS_BASE_COLOR_MAP / HAS_OCCLUSION_MAP are 1 when the
+    material has the map, HAS_VERTEX_COLOR when the mesh has colours; without them the define set
+    is the uncoloured one (every key 0), whose shader code is the colourless path unchanged.
     """
     d = effects.defines()
     n_shadow = sum(1 for light in lights if light.casts_shadows) if effects.shadows else 0
@@ -209,14 +224,29 @@ def variant_defines(effects: Effects, mesh: RenderMesh, material: Material | Non
             raise RenderError("effects.parallax but the material has no height map")
         if effects.reflection and material.environment is None:
             raise RenderError("effects.reflection but the material has no environment")
+    base = material is not None and material.base_color_map is not None
+    occlusion = material is not None and material.occlusion_map is not None
+    if (base or occlusion) and mesh.uvs is None:
+        raise RenderError("the material has a base-colour / occlusion map but the mesh has no uvs")
+    if (base or occlusion or mesh.colors is not None) and effects.shading == "gouraud":
+        raise RenderError("gouraud shading cannot take a base-colour / occlusion map or vertex colours")
     d.update({
         "HAS_UV": str(int(mesh.uvs is not None)),
         "HAS_TANGENTS": str(int(mesh.tangents is not None)),
         "SHADOW_MAP_COUNT": str(n_shadow),
         "MAX_LIGHTS": str(MAX_LIGHTS),
         "DEFERRED_PASS": "0",
+        "HAS_BASE_COLOR_MAP": str(int(base)),
+        "HAS_OCCLUSION_MAP": str(int(occlusion)),
+        "HAS_VERTEX_COLOR": str(int(mesh.colors is not None)),
     })
     return d
+
+
+def coloured(defines: dict[str, str]) -> bool:
+    """Whether a define set draws an albedo or occlusion from data (deferred: the G-buffer then
+    carries them, sampled by the surface pass)."""
+    return any(defines.get(k) == "1" for k in ("HAS_BASE_COLOR_MAP", "HAS_OCCLUSION_MAP", "HAS_VERTEX_COLOR"))
 
 
 def deferrable(effects: Effects) -> bool:
@@ -307,6 +337,8 @@ class _MeshGPU:
             self.buffers["in_uv"] = (ctx.buffer(mesh.uvs.tobytes()), "2f")
         if mesh.tangents is not None:
             self.buffers["in_tangent"] = (ctx.buffer(mesh.tangents.tobytes()), "4f")
+        if mesh.colors is not None:
+            self.buffers["in_color"] = (ctx.buffer(mesh.colors.tobytes()), "3f")
         self.ibo = ctx.buffer(mesh.indices.tobytes())
         self.vaos: dict[int, object] = {}
         self.ctx = ctx
@@ -430,18 +462,40 @@ def _texture_cube(ctx, levels: tuple[np.ndarray, ...]):
     return tex
 
 
+# GL enums of the wrap modes (moderngl has no mirrored repeat).
+_GL_TEXTURE_2D_TARGET = 0x0DE1
+_GL_TEXTURE_WRAP = (0x2802, 0x2803)  # GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T
+_GL_WRAP_CODES = {"clamp": 0x812F, "repeat": 0x2901, "mirror": 0x8370}  # CLAMP_TO_EDGE, REPEAT, MIRRORED_REPEAT
+
+
+def _set_wrap(tex, wrap: tuple[str, str]) -> None:
+    """Set a 2D texture's wrap modes along s and t (scene.WRAP_MODES; moderngl has no mirrored repeat)."""
+    gl = _GL.lib()
+    tex.use(location=_UNIT_BASE_COLOR)  # bound for the calls below; every draw binds its own textures
+    for axis, mode in zip(_GL_TEXTURE_WRAP, wrap):
+        gl.glTexParameteri(_GL_TEXTURE_2D_TARGET, axis, _GL_WRAP_CODES[mode])
+    err = gl.glGetError()
+    if err:
+        raise RenderError(f"setting texture wrap modes failed: GL error 0x{err:x}")
+
+
 class _MaterialGPU:
     def __init__(self, ctx, material: Material):
         self.normal = _texture_2d(ctx, material.normal_map) if material.normal_map is not None else None
         self.height = _texture_2d(ctx, material.height_map) if material.height_map is not None else None
         self.env = _texture_cube(ctx, material.environment) if material.environment is not None else None
+        # linear float texels (decoded on the CPU): sampled as they are, filtered in linear
+        self.base = _texture_2d(ctx, material.base_color_map) if material.base_color_map is not None else None
+        if self.base is not None and material.base_color_wrap != ("clamp", "clamp"):
+            _set_wrap(self.base, material.base_color_wrap)
+        self.occlusion = _texture_2d(ctx, material.occlusion_map) if material.occlusion_map is not None else None
         self.released = False
 
     def release(self):
         if self.released:
             return
         self.released = True
-        for t in (self.normal, self.height, self.env):
+        for t in (self.normal, self.height, self.env, self.base, self.occlusion):
             if t is not None:
                 t.release()
 
@@ -607,18 +661,21 @@ class Renderer:
             self._targets[key] = (draw, resolved, color, ids, normal, depth, objs)
         return self._targets[key]
 
-    def _gbuffer_target(self, size: tuple[int, int]):
-        """(surface fbo, lighting fbo, position, id, normal textures) of deferred shading: the
-        surface pass writes the textures with the main target's depth; the lighting pass writes
-        the main target's colour attachments (no depth: the surface pass's depth stays)."""
-        key = ("gbuffer", size)
+    def _gbuffer_target(self, size: tuple[int, int], albedo: bool = False):
+        """(surface fbo, lighting fbo, position, id, normal, albedo textures) of deferred shading:
+        the surface pass writes the textures with the main target's depth; the lighting pass writes
+        the main target's colour attachments (no depth: the surface pass's depth stays). The albedo
+        texture (albedo rgb + occlusion a, mesh.frag COLOUR_DATA) only with ``albedo``, else None."""
+        key = ("gbuffer", size, albedo)
         if key not in self._targets:
             ctx = self.ctx
             _, _, color, ids, normal, depth, _ = self._main_target(size, 0)
             gpos, gid, gnrm = ctx.texture(size, 4, dtype="f4"), ctx.texture(size, 2, dtype="f4"), ctx.texture(size, 4, dtype="f4")
-            surface = ctx.framebuffer([gpos, gid, gnrm], depth)
+            galb = ctx.texture(size, 4, dtype="f4") if albedo else None
+            surface = ctx.framebuffer([gpos, gid, gnrm] + ([galb] if albedo else []), depth)
             lighting = ctx.framebuffer([color, ids, normal])
-            self._targets[key] = (surface, lighting, gpos, gid, gnrm, [surface, lighting, gpos, gid, gnrm])
+            objs = [surface, lighting, gpos, gid, gnrm] + ([galb] if albedo else [])
+            self._targets[key] = (surface, lighting, gpos, gid, gnrm, galb, objs)
         return self._targets[key]
 
     def _shadow_target(self, resolution: int, key: tuple, busy: set[int]):
@@ -789,6 +846,11 @@ class Renderer:
                 _set(p, "u_height_scale", np.float32(material.height_scale).tobytes())
                 _set(p, "u_height_bias", np.float32(material.height_bias).tobytes())
                 _set(p, "u_parallax_layers", np.int32(effects.parallax_layers).tobytes())
+            for tex, unit, name in ((mat_gpu.base, _UNIT_BASE_COLOR, "u_base_color_map"),
+                                    (mat_gpu.occlusion, _UNIT_OCCLUSION, "u_occlusion_map")):
+                if tex is not None:  # the variant samples it (variant_defines: data-driven)
+                    tex.use(location=unit)
+                    _set(p, name, np.int32(unit).tobytes())
             if effects.reflection:
                 mat_gpu.env.use(location=_UNIT_ENV)
                 _set(p, "u_environment", np.int32(_UNIT_ENV).tobytes())
@@ -810,7 +872,7 @@ class Renderer:
         else:
             # surface pass into the G-buffer (with the main target's depth), then one lighting
             # pass per object over a full-screen triangle, into the main target's colours
-            surface, lighting, gpos, gid, gnrm, _ = self._gbuffer_target((width, height))
+            surface, lighting, gpos, gid, gnrm, galb, _ = self._gbuffer_target((width, height), coloured(defines))
             surface.use()
             surface.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             p1 = self.program("mesh.vert", "mesh.frag", dict(defines, DEFERRED_PASS="1"))
@@ -823,8 +885,10 @@ class Renderer:
             lighting.use()
             lighting.clear(0.0, 0.0, 0.0, 0.0)
             ctx.disable(mgl.DEPTH_TEST | mgl.CULL_FACE)
-            for unit, tex in ((_UNIT_GBUF_POSITION, gpos), (_UNIT_GBUF_ID, gid), (_UNIT_GBUF_NORMAL, gnrm)):
-                tex.use(location=unit)
+            for unit, tex in ((_UNIT_GBUF_POSITION, gpos), (_UNIT_GBUF_ID, gid), (_UNIT_GBUF_NORMAL, gnrm),
+                              (_UNIT_GBUF_ALBEDO, galb)):
+                if tex is not None:
+                    tex.use(location=unit)
             screen = self._mesh_gpu(self._screen)
             passes = [(defines, set_asset, 0)] + ([(ground_defines, set_ground, 1)] if ground else [])
             for defs, set_object, index in passes:
@@ -835,6 +899,7 @@ class Renderer:
                 _set(p2, "u_gbuf_position", np.int32(_UNIT_GBUF_POSITION).tobytes())
                 _set(p2, "u_gbuf_id", np.int32(_UNIT_GBUF_ID).tobytes())
                 _set(p2, "u_gbuf_normal", np.int32(_UNIT_GBUF_NORMAL).tobytes())
+                _set(p2, "u_gbuf_albedo", np.int32(_UNIT_GBUF_ALBEDO).tobytes())
                 _set(p2, "u_gbuf_object", np.int32(index).tobytes())
                 screen.vao(p2).render(mgl.TRIANGLES)
             ctx.enable(mgl.DEPTH_TEST | mgl.CULL_FACE)
@@ -896,7 +961,7 @@ def _set(prog, name: str, data: bytes) -> None:
         u.write(data[: u.array_length * u.dimension * 4])
 
 
-__all__ = ["Renderer", "RenderResult", "RenderError", "variant_defines", "world_positions", "light_view_projection",
+__all__ = ["Renderer", "RenderResult", "RenderError", "variant_defines", "coloured", "world_positions", "light_view_projection",
            "load_source", "assemble", "SHADER_DIR", "Camera", "Light", "Effects", "Material", "RenderMesh"]
 
 
