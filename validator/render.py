@@ -463,7 +463,6 @@ def _texture_cube(ctx, levels: tuple[np.ndarray, ...]):
 
 
 # GL enums of the wrap modes (moderngl has no mirrored repeat).
-_GL_TEXTURE_2D_TARGET = 0x0DE1
 _GL_TEXTURE_WRAP = (0x2802, 0x2803)  # GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T
 _GL_WRAP_CODES = {"clamp": 0x812F, "repeat": 0x2901, "mirror": 0x8370}  # CLAMP_TO_EDGE, REPEAT, MIRRORED_REPEAT
 
@@ -473,7 +472,7 @@ def _set_wrap(tex, wrap: tuple[str, str]) -> None:
     gl = _GL.lib()
     tex.use(location=_UNIT_BASE_COLOR)  # bound for the calls below; every draw binds its own textures
     for axis, mode in zip(_GL_TEXTURE_WRAP, wrap):
-        gl.glTexParameteri(_GL_TEXTURE_2D_TARGET, axis, _GL_WRAP_CODES[mode])
+        gl.glTexParameteri(_GL_TEXTURE_2D, axis, _GL_WRAP_CODES[mode])
     err = gl.glGetError()
     if err:
         raise RenderError(f"setting texture wrap modes failed: GL error 0x{err:x}")
