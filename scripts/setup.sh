@@ -14,9 +14,11 @@ fi
 # without it every worker process compiles them from source whenever bytecode is not written
 # (PYTHONDONTWRITEBYTECODE, a read-only checkout). compileall skips modules already up to date.
 .venv/bin/python -m compileall -q pipeline lopoly validator
-# Compile the bake's numba kernels now, by building generated assets (pipeline/run/warmup.py), so the
-# first real build does not pay for them; again whenever the install or the kernels change.
-if [ ! -f .venv/.warm ] || [ .venv/.installed -nt .venv/.warm ] || [ pipeline/compute/kernels.py -nt .venv/.warm ] || [ pipeline/compute/point_query.py -nt .venv/.warm ] || [ pipeline/mesh/kernels.py -nt .venv/.warm ]; then
-    .venv/bin/python -m pipeline.run.warmup
+# Compile the bake's numba kernels now, by building generated assets (pipeline/run/warmup.py), and the
+# validator's shaders, by validating them (validator/warmup.py: the GL driver keeps them in its shader
+# cache), so the first real build and validation do not pay for them; again whenever the install, the
+# kernels, the shaders or the renderer change.
+if [ ! -f .venv/.warm ] || [ .venv/.installed -nt .venv/.warm ] || [ -n "$(find pipeline/compute pipeline/mesh shaders validator/render.py -newer .venv/.warm -name '*.py' -o -newer .venv/.warm -name '*.glsl' -o -newer .venv/.warm -name '*.vert' -o -newer .venv/.warm -name '*.frag')" ]; then
+    .venv/bin/python -m validator.warmup
     touch .venv/.warm
 fi

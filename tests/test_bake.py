@@ -399,11 +399,17 @@ def test_compiled_hi_preparation_matches_the_mesh_and_normals_modules(name, crea
     for threads, dtype in ((1, np.int64), (3, np.uint32)):
         pos, faces = spatially_ordered_hi(p, f, threads, dtype)
         assert faces.dtype == dtype and np.array_equal(pos, want.positions) and np.array_equal(faces, want.faces)
-    ref = corner_normals(want, NormalsOptions(crease)).normals
+    cn = corner_normals(want, NormalsOptions(crease))
+    ref = cn.normals
     for threads in (1, 3):
         got = hi_corner_normals(pos, faces, crease, threads)
         assert got.shape == ref.shape and np.isfinite(got).all()
         assert np.abs(got - ref).max() <= 1e-14, (name, crease, np.abs(got - ref).max())
+        # with its smoothing groups: the same normals, and the same partition of the corners
+        normals, group = hi_corner_normals(pos, faces, crease, threads, groups=True)
+        assert np.array_equal(normals, got) and group.shape == ref.shape[:2]
+        pairs = np.unique(np.stack([cn.smooth_group.reshape(-1), group.reshape(-1)], 1), axis=0)
+        assert len(pairs) == len(np.unique(cn.smooth_group)) == len(np.unique(group))
 
 
 def test_hi_corner_normals_of_faces_repeating_a_vertex_go_to_the_normals_module():
@@ -411,7 +417,10 @@ def test_hi_corner_normals_of_faces_repeating_a_vertex_go_to_the_normals_module(
 
     p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], np.float64)
     f = np.array([[0, 1, 2], [1, 3, 2], [1, 1, 3]])
-    assert np.array_equal(hi_corner_normals(p, f, 40.0), corner_normals(Mesh(p, f), NormalsOptions(40.0)).normals)
+    want = corner_normals(Mesh(p, f), NormalsOptions(40.0))
+    assert np.array_equal(hi_corner_normals(p, f, 40.0), want.normals)
+    normals, group = hi_corner_normals(p, f, 40.0, groups=True)
+    assert np.array_equal(normals, want.normals) and np.array_equal(group, want.smooth_group)
 
 
 def test_a_shared_hi_poly_bakes_what_bake_asset_maps_builds_itself():

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.mesh.topology import Edges, manifold_edges, uv_charts  # one implementation, the pipeline's
+from pipeline.mesh.topology import Edges, boundary_and_other_edges, manifold_edges, uv_charts  # one implementation, the pipeline's
 
 
 # --------------------------------------------------------------------------- vectors
@@ -116,17 +116,13 @@ def narrowest_width_px(corners: np.ndarray, view: np.ndarray, projection: np.nda
 def boundary_length(points: np.ndarray, faces: np.ndarray) -> tuple[float, int, float]:
     """(total length of the edges used by one face only, non-manifold or inconsistently wound
     edges (Edges.other), surface area) of a triangle mesh."""
-    e = manifold_edges(faces)
     f = np.asarray(faces)
+    once, other = boundary_and_other_edges(f)
     a, b = f.reshape(-1), f[:, [1, 2, 0]].reshape(-1)
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    key = lo * (int(f.max()) + 1) + hi
-    _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
-    once = counts[inv] == 1
     p = np.asarray(points, np.float64)
     length = float(np.linalg.norm(p[a[once]] - p[b[once]], axis=1).sum())
     _, area2 = face_normals(p[f])
-    return length, e.other, float(area2.sum() / 2.0)
+    return length, other, float(area2.sum() / 2.0)
 
 
 # --------------------------------------------------------------------------- texels

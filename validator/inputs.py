@@ -37,7 +37,7 @@ from .scene import Light, Material, RenderMesh, decode_base_color, decode_occlus
 CUBE_FACES = ("px", "nx", "py", "ny", "pz", "nz")  # OpenGL order +X -X +Y -Y +Z -Z
 _FACE_RE = re.compile(r"_env(?:[_-].*?)?[_-](px|nx|py|ny|pz|nz)(?:[_-].*)?\.(?:exr|hdr|png)$", re.I)
 _LEVEL_RE = re.compile(r"(?:mip|lod|level|glossy|m)[_-]?(\d+)", re.I)
-REFERENCE_CACHE_VERSION = 3  # 3: the hi-poly's vertex colours and texture (Reference.render.colors / uvs, texture)
+REFERENCE_CACHE_VERSION = 4  # 3: the hi-poly's vertex colours and texture (Reference.render.colors / uvs, texture); 4: its normals from the bake's compiled hi_corner_normals
 
 
 @dataclass
@@ -574,14 +574,26 @@ def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals:
     one GPU vertex per (smoothing group, input vertex), carrying that vertex's RGB / uv.
     """
     p = np.asarray(positions, np.float64)
-    used = p[np.unique(faces)]
+    referenced = np.zeros(p.shape[0], bool)
+    referenced[np.asarray(faces).reshape(-1)] = True
+    used = p[referenced]
     centre = (used.min(axis=0) + used.max(axis=0)) / 2.0
     group = np.asarray(smooth_group, np.int64).reshape(-1)
     key = group
     if colors is not None or uvs is not None:
         source = np.asarray(source_corners, np.int64).reshape(-1)
         key = group * (int(source.max()) + 1) + source
-    uniq, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    if key is group and key.size and key.min() >= 0 and key.max() < 4 * key.size:
+        # small non-negative ids (hi_corner_normals' groups): numbered in id order in linear time,
+        # each vertex read from one of its group's corners (they share the vertex and the normal)
+        used = np.zeros(int(key.max()) + 1, bool)
+        used[key] = True
+        inverse = np.cumsum(used) - 1
+        inverse = inverse[key]
+        first = np.empty(int(inverse.max()) + 1, np.int64)
+        first[inverse] = np.arange(key.size)
+    else:
+        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
     verts = (p - centre)[np.asarray(faces).reshape(-1)[first]]
     normals = np.asarray(corner_normals, np.float64).reshape(-1, 3)[first]
     rgb = None if colors is None else np.asarray(colors, np.float32)[source[first], :3]
@@ -592,7 +604,8 @@ def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals:
 
 def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str = "") -> Reference:
     """The hi-poly mesh (pipeline.mesh.load.load_mesh, with its appearance) with crease-split normals
-    and its vertex colours (see Reference), cached by content hash.
+    (pipeline.bake.maps.hi_corner_normals, as the bake computes them) and its vertex colours (see
+    Reference), cached by content hash.
 
     The cache key is sha256(input bytes) + up axis + crease angle + REFERENCE_CACHE_VERSION;
     an unreadable or stale cache entry is rebuilt.
@@ -621,18 +634,21 @@ def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str
                                      int(z["non_manifold"]), bool(z["textured"]), texture)
             except Exception:  # a truncated or foreign file: rebuild it
                 pass
+    from pipeline.bake.maps import hi_corner_normals
+    from pipeline.compute.queries import default_workers
     from pipeline.mesh.load import load_mesh
-    from pipeline.surface.normals import NormalsOptions, corner_normals
 
     mesh, _ = load_mesh(Path(path), up_axis, appearance=True)  # the same positions and faces either way
     look = mesh.appearance
-    cn = corner_normals(mesh, NormalsOptions(float(crease_angle)))
-    normals32 = cn.normals.astype(np.float32)
+    # the baker's own corner normals of the hi-poly (compiled; normals.corner_normals' groups)
+    normals, smooth_group = hi_corner_normals(mesh.positions, mesh.faces, float(crease_angle), default_workers(),
+                                              groups=True)
+    normals32 = normals.astype(np.float32)
     colors = look.colors if look is not None else None
     textured = bool(look is not None and look.textured)
     texture = look.textures[0] if textured and len(look.textures) == 1 else None
     uvs = look.uvs if texture is not None else None
-    render = welded_render_mesh(mesh.positions, mesh.faces, cn.normals, cn.smooth_group, colors, uvs,
+    render = welded_render_mesh(mesh.positions, mesh.faces, normals, smooth_group, colors, uvs,
                                 look.corners if look is not None else None)
     boundary, non_manifold, _ = G.boundary_length(mesh.positions, mesh.faces)
     if root is not None:

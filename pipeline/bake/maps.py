@@ -131,12 +131,16 @@ def spatially_ordered_hi(positions: np.ndarray, faces: np.ndarray, threads: int 
     return kernels.compact_vertices(pos, ordered)
 
 
-def hi_corner_normals(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: float, threads: int = 1) -> np.ndarray:
+def hi_corner_normals(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: float, threads: int = 1,
+                      groups: bool = False):
     """normals.corner_normals(Mesh(positions, faces), NormalsOptions(crease_angle_deg)).normals,
     (m,3,3), compiled and on ``threads`` threads: the same groups (corners around a vertex joined
     through smooth edges) and each group's sum taken in the same order; the face normals and
     angles agree with numpy's to rounding (a few ulps). Faces must not repeat a vertex (as
-    mesh.clean_mesh leaves them); such meshes go to normals.corner_normals."""
+    mesh.clean_mesh leaves them); such meshes go to normals.corner_normals.
+
+    groups: return (normals, group) instead, group (m,3) int64 the smoothing group of each
+    corner, the same partition as corner_normals' smooth_group (the ids themselves differ)."""
     pos = np.ascontiguousarray(positions, dtype=np.float64)
     fac = np.ascontiguousarray(faces)
     if not np.issubdtype(fac.dtype, np.integer):
@@ -146,17 +150,19 @@ def hi_corner_normals(positions: np.ndarray, faces: np.ndarray, crease_angle_deg
         from ..mesh import Mesh
         from ..surface.normals import NormalsOptions, corner_normals
 
-        return corner_normals(Mesh(pos, fac.astype(np.int64)), NormalsOptions(crease_angle_deg)).normals
+        cn = corner_normals(Mesh(pos, fac.astype(np.int64)), NormalsOptions(crease_angle_deg))
+        return (cn.normals, cn.smooth_group) if groups else cn.normals
     center = pos.mean(axis=0)
     unit, angles = np.empty((m, 3)), np.empty((m, 3))
     threads = max(1, int(threads))
     run_ranges(lambda a, b: kernels.face_normals_angles(pos, center, fac, a, b, unit, angles), even_bounds(m, threads))
     off, corners = kernels.vertex_corners(fac, n)
     out = np.empty((m, 3, 3))
+    group = np.empty((m, 3) if groups else (0, 3), np.int64)
     cos_limit = float(np.cos(np.radians(crease_angle_deg)))
     run_ranges(lambda a, b: kernels.fan_corner_normals(fac, unit, angles, off, corners, cos_limit, C.NORMAL_EPS_SQ,
-                                                       a, b, out), even_bounds(n, threads))
-    return out
+                                                       a, b, out, group), even_bounds(n, threads))
+    return (out, group) if groups else out
 
 
 @dataclass

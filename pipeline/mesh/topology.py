@@ -91,20 +91,38 @@ class Edges:
     other: int
 
 
-def manifold_edges(faces: np.ndarray) -> Edges:
+def _edge_runs(faces: np.ndarray):
+    """The corner edges of a triangle mesh grouped by undirected edge: (a, b, lo, hi, order,
+    starts, counts) with a / b (3m,) each corner edge's start and end vertex (face t's edges at
+    3t .. 3t + 2), lo / hi their sorted ends, order the corner edges sorted by (lo, hi) (stable),
+    and starts / counts each undirected edge's run in that order."""
     f = np.asarray(faces, np.int64)
-    m = f.shape[0]
     a = f.reshape(-1)
     b = f[:, [1, 2, 0]].reshape(-1)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = lo * (int(f.max()) + 1) + hi if f.size else lo
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]]) if ks.size else np.zeros(0, np.int64)
+    counts = np.diff(np.r_[starts, ks.size])
+    return a, b, lo, hi, order, starts, counts
+
+
+def boundary_and_other_edges(faces: np.ndarray) -> tuple[np.ndarray, int]:
+    """(the corner edges used by one face only, ascending (indices into faces.reshape(-1): edge k
+    runs from that corner to the next in its face), the count of edges manifold_edges calls ``other``)."""
+    a, _, _, _, order, starts, counts = _edge_runs(faces)
+    two = starts[counts == 2]
+    consistent = a[order[two]] != a[order[two + 1]]
+    return np.sort(order[starts[counts == 1]]), int((counts > 2).sum() + (~consistent).sum())
+
+
+def manifold_edges(faces: np.ndarray) -> Edges:
+    m = np.asarray(faces).shape[0]
+    a, b, lo, hi, order, starts, counts = _edge_runs(faces)
     face_of = np.repeat(np.arange(m), 3)
     slot_a = np.tile(np.arange(3), m)
     slot_b = (slot_a + 1) % 3
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    key = lo * (int(f.max()) + 1) + hi
-    order = np.argsort(key, kind="stable")
-    ks = key[order]
-    starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
-    counts = np.diff(np.r_[starts, ks.size])
     two = starts[counts == 2]
     e0, e1 = order[two], order[two + 1]
     consistent = a[e0] != a[e1]  # opposite directions

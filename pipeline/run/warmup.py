@@ -14,7 +14,7 @@ on its own, on samples as the rasteriser makes them.
 
 Where the caches go is numba's choice: ``__pycache__`` beside pipeline/compute/kernels.py when that is
 writable (an editable install, a root install), else numba's per-user cache directory
-(``~/.cache/numba``), or ``NUMBA_CACHE_DIR`` when set. scripts/setup.sh runs this after
+(``~/.cache/numba``), or ``NUMBA_CACHE_DIR`` when set. scripts/setup.sh runs this (through ``python -m validator.warmup``, which then validates the build) after
 installing; after a plain ``pip install``, run it once as the user who builds.
 """
 from __future__ import annotations
@@ -38,13 +38,20 @@ WARMUP_ASSETS = {
     # closed hi-poly above CLOSEST_NEAR_MIN_TRIANGLES: rays, block boxes, every map; reflective, so
     # the cubemap stage traces its scene (HiPolyScene.rays)
     "sphere_ray": ("bumpy_sphere", 'bake_mode = "ray"\nsamples_per_texel = 1\nmap_resolution = 128\n'
+                   'effects = ["normal_map", "reflection"]\n'
                    '[assets.sphere_ray.material]\nreflectivity = 0.6\n'),
     # closest mode with at most CLOSEST_NEAR_MAX_POINTS points (the near-triangle subset) at 4 spp
-    "sphere_closest_near": ("bumpy_sphere", 'bake_mode = "closest"\nsamples_per_texel = 4\nmap_resolution = 64\n'),
+    "sphere_closest_near": ("bumpy_sphere", 'bake_mode = "closest"\nsamples_per_texel = 4\nmap_resolution = 64\n'
+                            'effects = ["normal_map", "shadows"]\n'),
     # closest mode with more points than CLOSEST_NEAR_MAX_POINTS (the whole mesh)
     "sphere_closest_all": ("bumpy_sphere", 'bake_mode = "closest"\nsamples_per_texel = 1\nmap_resolution = 256\n'),
     # open surface: the rays past its border miss and fall back to closest points
-    "open_ray": ("bumpy_grid", 'bake_mode = "ray"\nsamples_per_texel = 1\nmap_resolution = 128\n'),
+    "open_ray": ("bumpy_grid", 'bake_mode = "ray"\nsamples_per_texel = 1\nmap_resolution = 128\n'
+                 'effects = ["normal_map", "parallax", "shadows"]\n'),
+    # a hi-poly of over 100,000 triangles (validator.render.DEFERRED_MIN_TRIANGLES: the validator's
+    # reference of such a mesh is shaded deferred, its own shader variants) with shadows
+    "dense_shadows": ("dense_grid", 'bake_mode = "ray"\nsamples_per_texel = 1\nmap_resolution = 64\n'
+                      'effects = ["normal_map", "shadows"]\n'),
     # small hi-poly, 16 spp, baked onto a hand-made lo-poly
     "small_low_poly": ("small_sphere", 'bake_mode = "ray"\nsamples_per_texel = 16\nmap_resolution = 64\n'
                        'low_poly = "low/coarse_sphere.obj"\n'),
@@ -89,6 +96,7 @@ def _meshes(folder: Path) -> dict[str, Path]:
     made = {
         "bumpy_sphere": _bumpy_sphere(5),  # 20,480 triangles
         "bumpy_grid": _bumpy_grid(int(np.ceil(np.sqrt(near / 2))) + 4),
+        "dense_grid": _bumpy_grid(226),  # 100,352 triangles
         "small_sphere": _bumpy_sphere(3),  # 1,280 triangles
         "coarse_sphere": _bumpy_sphere(2),
         "colour_sphere": _bumpy_sphere(3),
@@ -102,10 +110,15 @@ def _meshes(folder: Path) -> dict[str, Path]:
     return paths
 
 
-def warm_up(work_dir: Path | None = None, jobs: int = 1) -> dict:
+def warm_up(work_dir: Path | None = None, jobs: int = 1, after=None) -> dict:
     """Build the warm-up assets (in ``work_dir``, default a temporary folder that is removed);
     return {"seconds": wall time, "assets": {name: status}}. Raises RuntimeError naming the
-    assets that failed: a warm-up that did not build has not compiled what it should."""
+    assets that failed: a warm-up that did not build has not compiled what it should.
+
+    after: None, or a function of the build's output folder (OUT, with its manifest), called before
+    the folder is removed, whose dict is merged into the result (validator.warmup validates the
+    build there). The effects WARMUP_ASSETS ask for (a normal map alone, with shadows, with parallax
+    and shadows, with reflection) are for it: they change nothing in the build's kernels."""
     from ..config import discover_jobs, load_config
     from .batch import BatchOptions, run_batch
 
@@ -122,12 +135,15 @@ def warm_up(work_dir: Path | None = None, jobs: int = 1) -> dict:
         t0 = time.perf_counter()
         jobs_list = [j for j in discover_jobs(src, load_config(src / "assets.toml"), None) if j.name in WARMUP_ASSETS]
         manifest = run_batch(jobs_list, root / "out", BatchOptions(jobs=jobs, force=True))
-        seconds = time.perf_counter() - t0
-    status = {name: manifest["assets"][name]["status"] for name in WARMUP_ASSETS}
-    failed = [f"{n}: {manifest['assets'][n].get('error', {}).get('message')}" for n, s in status.items() if s != "ok"]
-    if failed:
-        raise RuntimeError("warm-up build failed: " + "; ".join(failed))
-    return {"seconds": seconds, "assets": status, "stray_overlap_dropped": _stray_overlap()}
+        status = {name: manifest["assets"][name]["status"] for name in WARMUP_ASSETS}
+        failed = [f"{n}: {manifest['assets'][n].get('error', {}).get('message')}" for n, s in status.items() if s != "ok"]
+        if failed:
+            raise RuntimeError("warm-up build failed: " + "; ".join(failed))
+        result = {"assets": status, "stray_overlap_dropped": _stray_overlap()}
+        if after is not None:
+            result.update(after(root / "out"))
+        result["seconds"] = time.perf_counter() - t0
+    return result
 
 
 def _stray_overlap() -> int:
