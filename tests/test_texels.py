@@ -361,5 +361,7 @@ def test_first_per_texel_keeps_one_sample_per_covered_texel_in_order():
     assert s.count > got.count == want.size
     assert np.array_equal(got.pixel, s.pixel[want]) and np.array_equal(got.triangle, s.triangle[want])
     assert np.array_equal(got.bary, s.bary[want]) and np.array_equal(got.snapped, s.snapped[want])
+    assert np.array_equal(got.sample_index, s.sample_index[want])
+    assert all(getattr(got, a).dtype == getattr(s, a).dtype for a in ("pixel", "triangle", "bary", "sample_index", "snapped"))
     assert np.array_equal(coverage_mask(got), coverage_mask(s))
     assert first_per_texel(got) is got  # nothing left to drop
