@@ -14,8 +14,9 @@ on its own, on samples as the rasteriser makes them.
 
 Where the caches go is numba's choice: ``__pycache__`` beside pipeline/compute/kernels.py when that is
 writable (an editable install, a root install), else numba's per-user cache directory
-(``~/.cache/numba``), or ``NUMBA_CACHE_DIR`` when set. scripts/setup.sh runs this (through ``python -m validator.warmup``, which then validates the build) after
-installing; after a plain ``pip install``, run it once as the user who builds.
+(``~/.cache/numba``), or ``NUMBA_CACHE_DIR`` when set. scripts/setup.sh runs this after installing,
+through ``python -m validator.warmup``, which then validates the build; after a plain ``pip
+install``, run that once as the user who builds.
 """
 from __future__ import annotations
 
