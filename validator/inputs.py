@@ -37,7 +37,9 @@ from .scene import Light, Material, RenderMesh, decode_base_color, decode_occlus
 CUBE_FACES = ("px", "nx", "py", "ny", "pz", "nz")  # OpenGL order +X -X +Y -Y +Z -Z
 _FACE_RE = re.compile(r"_env(?:[_-].*?)?[_-](px|nx|py|ny|pz|nz)(?:[_-].*)?\.(?:exr|hdr|png)$", re.I)
 _LEVEL_RE = re.compile(r"(?:mip|lod|level|glossy|m)[_-]?(\d+)", re.I)
-REFERENCE_CACHE_VERSION = 4  # 3: the hi-poly's vertex colours and texture (Reference.render.colors / uvs, texture); 4: its normals from the bake's compiled hi_corner_normals
+# 3: the hi-poly's vertex colours and texture (Reference.render.colors / uvs, texture);
+# 4: its normals from the bake's compiled hi_corner_normals
+REFERENCE_CACHE_VERSION = 4
 
 
 @dataclass
@@ -586,10 +588,9 @@ def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals:
     if key is group and key.size and key.min() >= 0 and key.max() < 4 * key.size:
         # small non-negative ids (hi_corner_normals' groups): numbered in id order in linear time,
         # each vertex read from one of its group's corners (they share the vertex and the normal)
-        used = np.zeros(int(key.max()) + 1, bool)
-        used[key] = True
-        inverse = np.cumsum(used) - 1
-        inverse = inverse[key]
+        present = np.zeros(int(key.max()) + 1, bool)
+        present[key] = True
+        inverse = (np.cumsum(present) - 1)[key]
         first = np.empty(int(inverse.max()) + 1, np.int64)
         first[inverse] = np.arange(key.size)
     else:
