@@ -60,6 +60,29 @@ def test_vertex_colour_transfer_is_the_interpolated_field():
         assert baked.base_color.shape == (res, res, 3) and "warnings" not in baked.stats
 
 
+def test_base_color_into_a_map_equals_the_values_and_their_mean():
+    from pipeline.bake.surface_maps import base_color_into, base_color_values
+
+    hi = grid(24)
+    rgba = np.concatenate([colour_field(hi.positions), np.ones((hi.n_vertices, 1))], 1).astype(np.float32)
+    look = Appearance(hi.faces.copy(), rgba)
+    rng = np.random.default_rng(3)
+    k, res = 40000, 256  # over MIN_SPLIT_SAMPLES: two parts on two threads
+    tri = rng.integers(0, hi.n_triangles, k).astype(np.int32)
+    bary = rng.dirichlet((1, 1, 1), k)
+    flat = rng.choice(res * res, k, replace=False)  # one hit per texel, in no order
+    pixel = np.stack([flat // res, flat % res], 1).astype(np.int32)
+    values = base_color_values(look, tri, bary, threads=2)
+    for threads in (1, 2):
+        img = np.full((res * res, 3), -1.0, np.float32)
+        mean = base_color_into(look, tri, bary, pixel, img, threads)
+        assert np.array_equal(img[flat], values.T.astype(np.float32))
+        assert (img[np.setdiff1d(np.arange(res * res), flat)] == -1).all()  # no other texel written
+        assert np.allclose(mean, values.mean(axis=1), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError):
+        base_color_into(look, tri, bary, pixel[:-1], img, 1)
+
+
 def reference_sample(texels, u, v, wrap_s, wrap_t):
     """Bilinear sample (numpy) with the texel taps decoded from sRGB first."""
     h, w = texels.shape[:2]

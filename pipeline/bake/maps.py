@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -201,8 +201,11 @@ def prepare_hi_poly(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: 
     threads = int(threads or default_workers())
     # uint32: the scene keeps these
     pos, fac, order = spatially_ordered_hi(positions, faces, threads, np.uint32, with_order=True)
-    if appearance is not None:
-        appearance = appearance.take_faces(order)
+    if appearance is not None:  # its corners row for row with the ordered faces, gathered on the threads
+        corners = np.ascontiguousarray(appearance.corners)
+        ordered = np.empty_like(corners)
+        _run_split(lambda a, b: kernels.gather_faces(corners, order, -1, a, b, ordered), len(order), threads)
+        appearance = replace(appearance, corners=ordered)
     del order
     with cf.ThreadPoolExecutor(max_workers=1) as pool:
         # on all ``threads`` too: the BVH build does not keep every core busy
@@ -393,9 +396,11 @@ def _cast_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, cage: float, height,
     scene.cast_cage(pos_nrm, lo_tri, lo_bary, cage, consume)
 
 
-def fill_uncovered(img: np.ndarray, coverage: np.ndarray, value) -> None:
-    """Texels of img ((res*res, c)) outside the charts (not ``coverage``) take ``value`` (c,)."""
-    kernels.fill_outside(img, coverage.reshape(-1), np.asarray(value, dtype=np.float64))
+def fill_uncovered(img: np.ndarray, coverage: np.ndarray, value, threads: int = 1) -> None:
+    """Texels of img ((res*res, c)) outside the charts (not ``coverage``) take ``value`` (c,),
+    in ``threads`` parts at once."""
+    covered, fill = coverage.reshape(-1), np.asarray(value, dtype=np.float64)
+    run_ranges(lambda a, b: kernels.fill_outside(img, covered, fill, a, b), even_bounds(img.shape[0], threads))
 
 
 def _fallback_and_shade(scene, pos_nrm, lo_tri, lo_bary, pixel, height, missed, shade_args, keep=None) -> None:
@@ -548,7 +553,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             of the others (None: done already)."""
             c = img.shape[1]
             if fill is not None:
-                fill_uncovered(img, coverage, fill)
+                fill_uncovered(img, coverage, fill, threads)
             # grown texels are never sources (those are covered): parts of them copy side by side
             run_ranges(lambda a, b: kernels.dilate_from(img, grow[a:b], source[a:b]),
                        even_bounds(grow.size, threads if grow.size >= MIN_SPLIT_SAMPLES else 1))
@@ -583,11 +588,16 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
         timings["images"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         if want_base:
-            from .surface_maps import base_color_values
+            from .surface_maps import base_color_into, base_color_values
 
-            values = base_color_values(appearance, tri, bary, threads)
             stats["base_color_source"] = appearance.describe()
-            maps["base_color"] = image(tuple(values.mean(axis=1)), values, unit=False)  # beyond: the mean colour
+            if one_each:  # the colours go straight into their texels; beyond the dilation: their mean
+                img = np.empty((res * res, 3), dtype=np.float32)
+                mean = base_color_into(appearance, tri, bary, samples.pixel, img, threads)
+                maps["base_color"] = finish(img, tuple(mean))
+            else:
+                values = base_color_values(appearance, tri, bary, threads)
+                maps["base_color"] = image(tuple(values.mean(axis=1)), values, unit=False)
         if rays_wanted:
             from .surface_maps import ao_values, thickness_values
 

@@ -39,21 +39,47 @@ from ..compute.parallel import even_bounds, run_ranges
 from ..mesh.appearance import SRGB_TO_LINEAR, Appearance, pack_textures
 
 
-def base_color_values(appearance: Appearance, tri: np.ndarray, bary: np.ndarray, threads: int = 1) -> np.ndarray:
-    """(3, k) linear RGB base colour of the hits (tri (k,) into appearance.corners' rows, bary (k, 3))."""
-    k = int(tri.shape[0])
+_NO_MAP, _NO_VALUES = np.empty((0, 3), np.float32), np.empty((3, 0))  # the kernel's unused output
+
+
+def _base_color_args(appearance: Appearance, tri: np.ndarray, bary: np.ndarray) -> tuple:
+    """surface_kernels.base_colors' arguments up to the hits (tri, bary), from ``appearance``."""
     texels, info, factor = pack_textures(appearance.textures if appearance.textured else ())
     colors = appearance.colors if appearance.colors is not None else np.ones((1, 4), np.float32)
     uvs = appearance.uvs if appearance.textured else np.zeros((1, 2))
     material = appearance.material if appearance.textured else np.zeros(1, np.int32)
-    out = np.empty((3, k))
-    corners = np.ascontiguousarray(appearance.corners)
-    args = (corners, np.ascontiguousarray(colors, dtype=np.float32), np.ascontiguousarray(uvs, dtype=np.float64),
-            np.ascontiguousarray(material, dtype=np.int32), texels, info, factor, SRGB_TO_LINEAR,
-            appearance.colors is not None, appearance.textured, np.ascontiguousarray(tri),
+    return (np.ascontiguousarray(appearance.corners), np.ascontiguousarray(colors, dtype=np.float32),
+            np.ascontiguousarray(uvs, dtype=np.float64), np.ascontiguousarray(material, dtype=np.int32), texels, info,
+            factor, SRGB_TO_LINEAR, appearance.colors is not None, appearance.textured, np.ascontiguousarray(tri),
             np.ascontiguousarray(bary, dtype=np.float64))
-    run_ranges(lambda a, b: surface_kernels.base_colors(*args, a, b, out), even_bounds(k, _parts(k, threads)))
+
+
+def base_color_values(appearance: Appearance, tri: np.ndarray, bary: np.ndarray, threads: int = 1) -> np.ndarray:
+    """(3, k) linear RGB base colour of the hits (tri (k,) into appearance.corners' rows, bary (k, 3))."""
+    k = int(tri.shape[0])
+    out = np.empty((3, k))
+    args = _base_color_args(appearance, tri, bary)
+    none, sums = np.empty((0, 2), np.int32), np.zeros(3)
+    run_ranges(lambda a, b: surface_kernels.base_colors(*args, none, 0, a, b, out, _NO_MAP, sums),
+               even_bounds(k, _parts(k, threads)))
     return out
+
+
+def base_color_into(appearance: Appearance, tri: np.ndarray, bary: np.ndarray, pixel: np.ndarray, img: np.ndarray,
+                    threads: int = 1) -> np.ndarray:
+    """base_color_values written straight into a map: img (res*res, 3) float32, row
+    pixel[s] (row, col) of a res x res map = hit s's colour (one hit per texel; other rows are left
+    as they are). Returns the hits' mean colour (3,) (the sum of each part of the hits, summed)."""
+    k = int(tri.shape[0])
+    res = int(round(np.sqrt(img.shape[0])))
+    if res * res != img.shape[0] or img.shape[1] != 3 or pixel.shape[0] != k or k == 0:
+        raise ValueError(f"base_color_into: a map of {img.shape} rows for {k} hits of {pixel.shape[0]} texels")
+    args = _base_color_args(appearance, tri, bary)
+    bounds = even_bounds(k, _parts(k, threads))
+    sums = np.zeros((len(bounds) - 1, 3))
+    run_ranges(lambda a, b: surface_kernels.base_colors(*args, pixel, res, a, b, _NO_VALUES, img,
+                                                        sums[np.searchsorted(bounds, a)]), bounds)
+    return sums.sum(axis=0) / k
 
 
 def ao_values(scene, positions: np.ndarray, faces: np.ndarray, tri: np.ndarray, bary: np.ndarray, rays: int,

@@ -313,9 +313,9 @@ def shade_into_maps(hn, tri, bary, first, frame, lo_tri, lo_bary, pixel, res, a,
 
 
 @kernel()
-def fill_outside(img, covered, fill):
-    """Texels outside ``covered`` (flat (res*res,)) of img (res*res, c) get ``fill`` (c,)."""
-    for i in range(img.shape[0]):
+def fill_outside(img, covered, fill, a, b):
+    """Texels [a, b) outside ``covered`` (flat (res*res,)) of img (res*res, c) get ``fill`` (c,)."""
+    for i in range(a, b):
         if not covered[i]:
             for j in range(img.shape[1]):
                 img[i, j] = fill[j]

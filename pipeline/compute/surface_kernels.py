@@ -58,11 +58,15 @@ def sample_texture(texels, info, factor, t, u, v, lut, out):
 
 @kernel()
 def base_colors(corners, colors, uvs, material, texels, info, factor, lut, use_colors, use_texture,
-                tri, bary, a, b, out):
-    """Linear RGB base colour at hits [a, b) (tri, bary) into out (3, k): the corners' colours
-    (corners[tri] -> colors, per input vertex) blended by bary, times the bilinear sample of the
-    corner 0 vertex's texture at the blended UV; a factor that is absent counts 1."""
+                tri, bary, pixel, res, a, b, out, img, sums):
+    """Linear RGB base colour at hits [a, b) (tri, bary): the corners' colours (corners[tri] ->
+    colors, per input vertex) blended by bary, times the bilinear sample of the corner 0 vertex's
+    texture at the blended UV; a factor that is absent counts 1. Written into out (3, k), or, with
+    pixel (k, 2) not empty, straight into the texels of a res x res map: img (res*res, 3) row
+    pixel[s] (row, col) = hit s's colour (one hit per texel); sums (3,) += the colours."""
     rgba = np.empty(4)
+    into = pixel.shape[0] > 0
+    sr = sg = sb = 0.0
     for s in range(a, b):
         h = tri[s]
         c0, c1, c2 = corners[h, 0], corners[h, 1], corners[h, 2]
@@ -79,7 +83,17 @@ def base_colors(corners, colors, uvs, material, texels, info, factor, lut, use_c
                 u = v = 0.0
             sample_texture(texels, info, factor, material[c0], u, v, lut, rgba)
             r, g, bl = r * rgba[0], g * rgba[1], bl * rgba[2]
-        out[0, s], out[1, s], out[2, s] = r, g, bl
+        if into:
+            f = pixel[s, 0] * res + pixel[s, 1]
+            img[f, 0], img[f, 1], img[f, 2] = r, g, bl
+        else:
+            out[0, s], out[1, s], out[2, s] = r, g, bl
+        sr += r
+        sg += g
+        sb += bl
+    sums[0] += sr
+    sums[1] += sg
+    sums[2] += sb
 
 
 # ------------------------------------------------------------ ambient occlusion

@@ -76,8 +76,13 @@ class Appearance:
         return self.uvs is not None and len(self.textures) > 0
 
     def take_faces(self, rows: np.ndarray) -> "Appearance":
-        """The same appearance for the faces ``rows`` of the mesh (a selection or a permutation)."""
-        return replace(self, corners=self.corners[rows])
+        """The same appearance for the faces ``rows`` of the mesh (a selection or a permutation:
+        face indices or a boolean mask)."""
+        rows = np.asarray(rows)
+        if rows.dtype == np.bool_:
+            rows = np.flatnonzero(rows)
+        # np.take gathers whole rows (faster than indexing the (m, 3) array by an index array)
+        return replace(self, corners=np.take(self.corners, rows, axis=0))
 
     def with_normals(self, normals: np.ndarray | None) -> "Appearance":
         """The same appearance with the file's per-input-vertex normals (or without, for None)."""
