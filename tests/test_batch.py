@@ -103,3 +103,32 @@ def test_stage_progress_is_rate_limited_and_always_sends_the_end():
     assert sent[0] == 0.0 and sent[-2] == 1.0 and sent[-1] == 0.25
     assert len(sent) < 20  # 1001 reports within far less than 20 intervals
     assert sent[:-1] == sorted(sent[:-1])
+
+
+def test_a_batch_after_the_callers_own_exr_writes_does_not_hang(tmp_path):
+    """A script that wrote an EXR through OpenImageIO itself (OpenEXR's worker threads running)
+    and then runs a batch: the forked workers write their EXR height maps and finish (before
+    batch.quiesce_exr_threads, the first worker's EXR waited forever on the inherited pool)."""
+    src = _write_library(tmp_path / "in")
+    write_obj(src / "ball two.obj", icosphere(3))
+    (src / "assets.toml").write_text('[defaults]\ntarget_triangles = 200\nmap_resolution = 64\n'
+                                     'maps = ["normal_tangent", "height"]\n')
+    script = textwrap.dedent(f"""
+        import json, numpy as np, OpenImageIO as oiio
+        from pathlib import Path
+        from pipeline.config import discover_jobs, load_config
+        from pipeline.run.batch import BatchOptions, run_batch
+        path = {str(tmp_path / "mine.exr")!r}
+        out = oiio.ImageOutput.create(path)  # ZIP scanlines over 64 rows: compressed on the pool's threads
+        assert out.open(path, oiio.ImageSpec(256, 256, 3, oiio.HALF))
+        assert out.write_image(np.random.default_rng(0).random((256, 256, 3), dtype=np.float32))
+        out.close()
+        src = Path({str(src)!r})
+        jobs = discover_jobs(src, load_config(src / "assets.toml"), None)
+        m = run_batch(jobs, Path({str(tmp_path / "out")!r}), BatchOptions(jobs=2))
+        print(json.dumps({{n: e["status"] for n, e in m["assets"].items()}}))
+    """)
+    r = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=120)  # the hang: never ends
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.splitlines()[-1]) == {"ball": "ok", "ball_two": "ok"}
+    assert all((tmp_path / "out" / n / f"{n}_height.exr").is_file() for n in ("ball", "ball_two"))

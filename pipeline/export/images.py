@@ -73,6 +73,30 @@ def _oiio():
     return oiio
 
 
+def quiesce_exr_threads() -> None:
+    """Empty OpenEXR's worker-thread pool in this process before it forks (_oiio's exr_threads =
+    -1 for everyone here), when OpenImageIO was imported by someone else first: a script that wrote
+    an EXR through OpenImageIO itself has a pool with running threads, which a forked child
+    inherits as a pool that believes it has them (its first EXR then waits forever). The new
+    thread count is applied at the next EXR open, so a 1-pixel EXR is written (and removed) in the
+    temp folder to apply it now. Does nothing when OpenImageIO is not imported, or _oiio configured
+    it in this process (its pool never had threads)."""
+    import sys
+
+    if "OpenImageIO" not in sys.modules or _OIIO_CONFIGURED_PID == os.getpid():
+        return
+    oiio = _oiio()
+    fd, name = tempfile.mkstemp(suffix=".exr", prefix="lopoly-exr-threads-")
+    os.close(fd)
+    try:
+        out = oiio.ImageOutput.create(name)
+        if out is not None and out.open(name, oiio.ImageSpec(1, 1, 1, oiio.HALF)):
+            out.write_image(np.zeros((1, 1, 1), np.float32))
+            out.close()
+    finally:
+        os.unlink(name)
+
+
 def _as_hwc(pixels: np.ndarray) -> np.ndarray:
     a = np.asarray(pixels)
     if a.ndim == 2:

@@ -341,6 +341,9 @@ def _run_local(pending, out_root, options, notify, finish) -> None:
     # fork starts fast; the parent starts no Embree device and none of our thread pools before it
     # forks, and imports no stage library: the workers import theirs in parallel, once each
     ctx = mp.get_context("fork")
+    from ..export.images import quiesce_exr_threads
+
+    quiesce_exr_threads()  # a caller's own EXR I/O may have started OpenEXR's threads: never fork those
     n_workers = max(1, min(options.jobs, len(pending)))
     cores = cores_per_asset(n_workers)
     slots: list[_Slot] = []
