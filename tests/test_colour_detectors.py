@@ -81,6 +81,25 @@ def textured_paint_mesh():
     return m
 
 
+def two_texture_paint_scene():
+    """textured_paint_mesh cut at x = 0 into two parts (a glTF node each), the part at x >= 0
+    with its texture's channels rotated (another image): a hi-poly of two base-colour textures."""
+    import trimesh
+    from PIL import Image
+
+    m = textured_paint_mesh()
+    texels = np.asarray(m.visual.material.baseColorTexture.convert("RGBA"))
+    right = np.asarray(m.triangles_center)[:, 0] >= 0.0
+    scene = trimesh.Scene()
+    for k, (faces, image) in enumerate(((~right, texels), (right, texels[..., [1, 2, 0, 3]]))):
+        part = m.submesh([np.flatnonzero(faces)], append=True)
+        part.visual = trimesh.visual.TextureVisuals(
+            uv=part.visual.uv, material=trimesh.visual.material.PBRMaterial(
+                baseColorTexture=Image.fromarray(np.ascontiguousarray(image), "RGBA"), baseColorFactor=[1.0, 1.0, 1.0, 1.0]))
+        scene.add_geometry(part, geom_name=f"part{k}")
+    return scene
+
+
 def _build(root: Path, mesh, file: str) -> Path:
     from pipeline.config import discover_jobs, load_config
     from pipeline.run.batch import BatchOptions, run_batch
@@ -105,6 +124,12 @@ def paint_build(tmp_path_factory) -> Path:
 def texture_build(tmp_path_factory) -> Path:
     """The painted asset's shape with a textured hi-poly (.glb) instead of vertex colours."""
     return _build(tmp_path_factory.mktemp("texture"), textured_paint_mesh(), "paint.glb")
+
+
+@pytest.fixture(scope="module")
+def two_texture_build(tmp_path_factory) -> Path:
+    """The painted asset's shape as a glTF of two parts, each with its own texture."""
+    return _build(tmp_path_factory.mktemp("two-texture"), two_texture_paint_scene(), "paint.glb")
 
 
 @pytest.fixture(scope="module")
@@ -178,13 +203,27 @@ def test_textured_hi_poly_is_drawn_with_its_texture(texture_build, renderer, tmp
     swap is named."""
     ctx = context(texture_build, "paint", renderer)
     assert ctx.why_no_colour is None and ctx.reference.texture is not None and ctx.reference.render.colors is None
+    _albedo_matches_and_a_swap_is_named(ctx, texture_build, renderer, tmp_path)
+
+
+def _albedo_matches_and_a_swap_is_named(ctx, build: Path, renderer, tmp_path) -> None:
+    """The clean build's rendered albedo matches the reference's (ctx: its context); the build
+    with red and blue exchanged in its base-colour map fails with the expected artifacts."""
     failed, findings = run(D.RenderedBaseColor(), ctx)
     assert not failed, [(f.view, f.artifact, f.value) for f in findings if f.failed]
     mismatch = [f for f in findings if f.artifact == "rendered_base_color_mismatch"]
     assert mismatch and all(f.value < 0.01 and f.details["ref_spread"] > 0.1 for f in mismatch), mismatch
-    index = load_broken_module().make_broken_builds(texture_build, tmp_path, corruptions=["base_color_rb_swapped"])
+    index = load_broken_module().make_broken_builds(build, tmp_path, corruptions=["base_color_rb_swapped"])
     failed, _ = run(D.RenderedBaseColor(), context(tmp_path / "base_color_rb_swapped", "paint", renderer))
     assert failed == set(index["base_color_rb_swapped"]["expected"]) | {"rendered_base_color_mismatch"}
+
+
+def test_hi_poly_of_two_textures_is_drawn_part_by_part(two_texture_build, renderer, tmp_path):
+    """A hi-poly whose two parts have textures of their own: the reference draws each part with its
+    own (it was left uncompared before), the clean build's albedo matches, its R/B swap is named."""
+    ctx = context(two_texture_build, "paint", renderer)
+    assert ctx.why_no_colour is None and len(ctx.reference.textures) == 2 and ctx.reference.texture is None
+    _albedo_matches_and_a_swap_is_named(ctx, two_texture_build, renderer, tmp_path)
 
 
 @pytest.mark.parametrize("corruption", sorted(RENDERED))

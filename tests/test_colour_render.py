@@ -292,3 +292,64 @@ def test_reference_draws_the_hi_polys_texture(renderer, tmp_path):
                    Effects(debug_view="albedo"), size=(64, 64), ground=False)
     assert np.allclose(clamped.color[32, xs[0] + int(0.25 / 2.0 * width)], red, atol=1e-5)
     assert np.allclose(clamped.color[32, xs[0] + int(1.25 / 2.0 * width)], green, atol=1e-5)  # no second red
+
+
+def two_textured_plates(path):
+    """Two 2 x 2 plates side by side (x in [-2, 0] and [0, 2], z = 0, facing +z), each a part of its
+    own with its own 4 x 4 texture (one colour each) and uvs over [0, 1]; written as .glb."""
+    import trimesh
+    from PIL import Image
+
+    colours = ((200, 40, 40, 255), (40, 60, 210, 255))
+    scene = trimesh.Scene()
+    for k, (x0, rgba) in enumerate(zip((-2.0, 0.0), colours)):
+        n = 4
+        x, y = np.meshgrid(np.linspace(x0, x0 + 2.0, n), np.linspace(-1, 1, n))
+        verts = np.stack([x.ravel(), y.ravel(), np.zeros(n * n)], 1)
+        uv = np.stack([(x.ravel() - x0) / 2.0, (y.ravel() + 1.0) / 2.0], 1)
+        idx = np.arange(n * n).reshape(n, n)
+        a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+        faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+        texels = np.zeros((4, 4, 4), np.uint8)
+        texels[:] = rgba
+        material = trimesh.visual.material.PBRMaterial(baseColorTexture=Image.fromarray(texels, "RGBA"))
+        scene.add_geometry(trimesh.Trimesh(verts, faces, process=False,
+                                           visual=trimesh.visual.TextureVisuals(uv=uv, material=material)),
+                           geom_name=f"plate{k}")
+    scene.export(path)
+    return colours
+
+
+@pytest.mark.parametrize("lit, deferred", [(False, False), (True, False), (True, True)])
+def test_reference_draws_each_parts_own_texture(renderer, tmp_path, lit, deferred, monkeypatch):
+    """A hi-poly of two parts with a texture each: the reference keeps both (Reference.textures),
+    groups its triangles by part (RenderMesh.parts, through the cache too) and draws each part's
+    albedo from its own texture, forward and deferred."""
+    from validator.inputs import load_reference
+
+    colours = two_textured_plates(tmp_path / "plates.glb")
+    ref = load_reference(tmp_path / "plates.glb", "Y", 30.0, cache_dir=str(tmp_path / "cache"))
+    again = load_reference(tmp_path / "plates.glb", "Y", 30.0, cache_dir=str(tmp_path / "cache"))
+    assert not ref.cached and again.cached
+    for r in (ref, again):
+        assert r.textured and r.texture is None and len(r.textures) == 2
+        assert r.render.parts.tolist() == [0, 18, 36] and r.plain_render.parts is None
+    assert all(np.array_equal(a.texels, b.texels) for a, b in zip(ref.textures, again.textures))
+    mat = again.base_color_material(specular=(0.0, 0.0, 0.0))
+    assert mat.base_color_map is None and len(mat.base_color_parts) == 2
+    cam = Camera(eye=(0.0, 0.0, 6.0), target=(0.0, 0.0, 0.0), fov_y_deg=50.0, near=1.0, far=10.0)
+    # unlit albedo, or lit head-on: albedo * (ambient + n.l) (deferred: the surface pass writes the albedo)
+    effects, lights, scale = (Effects(), (LIGHT,), AMBIENT[0] + 1.0) if lit else (Effects(debug_view="albedo"), (), 1.0)
+    gbuffers = []
+    monkeypatch.setattr(type(renderer), "_gbuffer_target",
+                        lambda self, *a, _f=type(renderer)._gbuffer_target: gbuffers.append(1) or _f(self, *a))
+    res = draw(renderer, again.render, mat, cam, lights, effects, size=(96, 64), ground=False, ambient=AMBIENT,
+               deferred=deferred)
+    assert bool(gbuffers) == deferred  # the surface pass (into the G-buffer) drew the parts
+    xs = np.flatnonzero(res.mask[32])
+    left, right = res.color[32, xs[0] + 5], res.color[32, xs[-1] - 5]
+    assert np.allclose(left, SRGB_TO_LINEAR[list(colours[0][:3])] * scale, atol=1e-5)
+    assert np.allclose(right, SRGB_TO_LINEAR[list(colours[1][:3])] * scale, atol=1e-5)
+    with pytest.raises(RenderError, match="base-colour parts"):
+        draw(renderer, replace(again.render, parts=None), mat, cam, (), Effects(debug_view="albedo"),
+             size=(32, 32), ground=False)

@@ -82,17 +82,15 @@ class AssetContext:
     @cached_property
     def why_no_colour(self) -> str | None:
         """None when the renders compare colour — the settings ask for a base-colour map and the
-        reference draws the hi-poly's own colours (its vertex colours and / or its one base-colour
-        texture; several textures are not drawn) — else why not. When they do not, both sides draw
+        reference draws the hi-poly's own colours (its vertex colours and / or its base-colour
+        textures, each part with its own) — else why not. When they do not, both sides draw
         the material's constant diffuse, as for an asset without colour."""
         if "base_color" not in ((self.settings or {}).get("maps") or ()):
             return "the settings ask for no base-colour map"
         ref = self.reference
         if ref is None:
             return f"no hi-poly: {self.reference_error}"
-        if ref.textured and ref.texture is None:
-            return "the hi-poly has several base-colour textures: the reference render does not draw them"
-        if ref.render.colors is None and ref.texture is None:
+        if ref.render.colors is None and ref.texture is None and not ref.textures:
             return "the hi-poly has no vertex colours or texture"
         return None
 

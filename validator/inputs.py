@@ -39,7 +39,8 @@ _FACE_RE = re.compile(r"_env(?:[_-].*?)?[_-](px|nx|py|ny|pz|nz)(?:[_-].*)?\.(?:e
 _LEVEL_RE = re.compile(r"(?:mip|lod|level|glossy|m)[_-]?(\d+)", re.I)
 # 3: the hi-poly's vertex colours and texture (Reference.render.colors / uvs, texture);
 # 4: its normals from the bake's compiled hi_corner_normals
-REFERENCE_CACHE_VERSION = 4
+# 5: several base-colour textures (Reference.textures, RenderMesh.parts)
+REFERENCE_CACHE_VERSION = 5
 
 
 @dataclass
@@ -507,11 +508,12 @@ class Reference:
     """The hi-poly input as loaded by the pipeline, with crease-split corner normals.
 
     ``render`` carries the file's vertex colours (RenderMesh.colors, linear) when it has them and,
-    when its faces all use one base-colour texture, that texture's uvs (RenderMesh.uvs) with the
-    texture in ``texture`` (pipeline.mesh.appearance.SurfaceTexture: sRGB texels, linear factor,
-    wrap modes); one GPU vertex per smoothing group and input vertex, so colour and uv seams stay
-    sharp. ``plain_render`` is the same mesh without colours and uvs. ``textured``: the file has
-    base-colour textures (``texture`` is None when there are several: they are not drawn).
+    when it has base-colour textures, their uvs (RenderMesh.uvs): one texture in ``texture``
+    (pipeline.mesh.appearance.SurfaceTexture: sRGB texels, linear factor, wrap modes), or several in
+    ``textures``, one per part of the file (a face's part is its corner 0's texture, as the bake
+    samples it), with ``render``'s triangles grouped by part (RenderMesh.parts); one GPU vertex per
+    smoothing group and input vertex, so colour and uv seams stay sharp. ``plain_render`` is the
+    same mesh without colours and uvs. ``textured``: the file has base-colour textures.
     """
 
     positions: np.ndarray  # (n, 3) float64, Y up
@@ -524,6 +526,7 @@ class Reference:
     non_manifold: int = 0  # edges with more than two faces or two faces wound the same way
     textured: bool = False
     texture: SurfaceTexture | None = None
+    textures: tuple = ()  # SurfaceTexture per part of ``render`` when there are several
     _plain: RenderMesh | None = field(default=None, init=False, repr=False)
 
     @property
@@ -534,17 +537,25 @@ class Reference:
         if self._plain is None:
             from dataclasses import replace
 
-            self._plain = replace(self.render, colors=None, uvs=None)
+            self._plain = replace(self.render, colors=None, uvs=None, parts=None)
         return self._plain
 
     def base_color_material(self, **params) -> Material:
         """The Material (Blinn-Phong ``params``) that draws ``texture`` as the albedo (decoded from
-        sRGB, times the factor's rgb, its wrap modes), or without a map when there is none."""
+        sRGB, times the factor's rgb, its wrap modes) — or ``textures``, each on its part —, or
+        without a map when there is none."""
+        if self.textures:
+            return Material(base_color_parts=tuple(_linear_albedo(t) for t in self.textures), **params)
         if self.texture is None:
             return Material(**params)
-        t = self.texture
-        rgb = SRGB_TO_LINEAR.astype(np.float32)[np.asarray(t.texels)[..., :3]] * np.asarray(t.factor[:3], np.float32)
-        return Material(base_color_map=rgb, base_color_wrap=(WRAP_NAMES[t.wrap_s], WRAP_NAMES[t.wrap_t]), **params)
+        rgb, wrap = _linear_albedo(self.texture)
+        return Material(base_color_map=rgb, base_color_wrap=wrap, **params)
+
+
+def _linear_albedo(t: SurfaceTexture) -> tuple[np.ndarray, tuple[str, str]]:
+    """(linear RGB texels times the factor's rgb, (wrap along u, wrap along v)) of a hi-poly texture."""
+    rgb = SRGB_TO_LINEAR.astype(np.float32)[np.asarray(t.texels)[..., :3]] * np.asarray(t.factor[:3], np.float32)
+    return rgb, (WRAP_NAMES[t.wrap_s], WRAP_NAMES[t.wrap_t])
 
 
 def _cache_root(cache_dir: str) -> Path | None:
@@ -566,7 +577,7 @@ def _file_hash(path: Path) -> str:
 
 def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals: np.ndarray,
                        smooth_group: np.ndarray, colors: np.ndarray | None = None, uvs: np.ndarray | None = None,
-                       source_corners: np.ndarray | None = None) -> RenderMesh:
+                       source_corners: np.ndarray | None = None, parts: np.ndarray | None = None) -> RenderMesh:
     """RenderMesh of a mesh whose corners are grouped: one GPU vertex per smoothing group.
 
     (pipeline/surface/normals.py's groups are sets of corners of one vertex joined through smooth
@@ -574,6 +585,7 @@ def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals:
     colors (n_in, 3|4) linear and / or uvs (n_in, 2) per input vertex, with source_corners (m, 3)
     the input vertex of each corner (pipeline.mesh.appearance.Appearance colors / uvs / corners):
     one GPU vertex per (smoothing group, input vertex), carrying that vertex's RGB / uv.
+    parts: RenderMesh.parts of the faces (given in part order), or None.
     """
     p = np.asarray(positions, np.float64)
     referenced = np.zeros(p.shape[0], bool)
@@ -600,7 +612,7 @@ def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals:
     rgb = None if colors is None else np.asarray(colors, np.float32)[source[first], :3]
     st = None if uvs is None else np.asarray(uvs, np.float64)[source[first]]
     return RenderMesh(positions=verts, normals=normals, uvs=st, tangents=None,
-                      indices=inverse.reshape(-1, 3), translate=tuple(centre), colors=rgb)
+                      indices=inverse.reshape(-1, 3), translate=tuple(centre), colors=rgb, parts=parts)
 
 
 def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str = "") -> Reference:
@@ -625,14 +637,15 @@ def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str
                     render = RenderMesh(positions=z["r_pos"], normals=z["r_nrm"],
                                         uvs=z["r_uv"] if "r_uv" in z.files else None, tangents=None,
                                         indices=z["r_idx"], translate=tuple(z["r_tr"]),
-                                        colors=z["r_col"] if "r_col" in z.files else None)
-                    texture = None
-                    if "t_texels" in z.files:
-                        texture = SurfaceTexture(z["t_texels"], tuple(float(x) for x in z["t_factor"]),
-                                                 int(z["t_wrap"][0]), int(z["t_wrap"][1]))
+                                        colors=z["r_col"] if "r_col" in z.files else None,
+                                        parts=z["r_parts"] if "r_parts" in z.files else None)
+                    drawn = tuple(SurfaceTexture(z[f"t_texels{i}"], tuple(float(x) for x in z[f"t_factor{i}"]),
+                                                 int(z[f"t_wrap{i}"][0]), int(z[f"t_wrap{i}"][1]))
+                                  for i in range(int(z["t_count"])))
                     return Reference(z["positions"], z["faces"], z["corner_normals"], render,
                                      time.perf_counter() - t0, True, float(z["boundary_length"]),
-                                     int(z["non_manifold"]), bool(z["textured"]), texture)
+                                     int(z["non_manifold"]), bool(z["textured"]),
+                                     drawn[0] if len(drawn) == 1 else None, drawn if len(drawn) > 1 else ())
             except Exception:  # a truncated or foreign file: rebuild it
                 pass
     from pipeline.bake.maps import hi_corner_normals
@@ -647,28 +660,37 @@ def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str
     normals32 = normals.astype(np.float32)
     colors = look.colors if look is not None else None
     textured = bool(look is not None and look.textured)
-    texture = look.textures[0] if textured and len(look.textures) == 1 else None
-    uvs = look.uvs if texture is not None else None
-    render = welded_render_mesh(mesh.positions, mesh.faces, normals, smooth_group, colors, uvs,
-                                look.corners if look is not None else None)
+    drawn = tuple(look.textures) if textured else ()
+    uvs = look.uvs if textured else None
+    faces, corners, parts = mesh.faces, look.corners if look is not None else None, None
+    if len(drawn) > 1:  # the faces grouped by part (their corner 0's texture, as the bake reads it)
+        part = np.asarray(look.material, np.int64)[corners[:, 0]]
+        order = np.argsort(part, kind="stable")
+        faces, corners, normals, smooth_group = faces[order], corners[order], normals[order], smooth_group[order]
+        parts = np.concatenate([[0], np.cumsum(np.bincount(part, minlength=len(drawn)))])
+    render = welded_render_mesh(mesh.positions, faces, normals, smooth_group, colors, uvs, corners, parts)
     boundary, non_manifold, _ = G.boundary_length(mesh.positions, mesh.faces)
     if root is not None:
         try:
             root.mkdir(parents=True, exist_ok=True)
             tmp = root / f".{key[:32]}.{os.getpid()}.npz"
             extra = {} if render.colors is None else {"r_col": render.colors}
-            if texture is not None:
-                extra.update(r_uv=render.uvs, t_texels=texture.texels, t_factor=np.asarray(texture.factor),
-                             t_wrap=np.asarray([texture.wrap_s, texture.wrap_t]))
+            if drawn:
+                extra.update(r_uv=render.uvs)
+            if render.parts is not None:
+                extra.update(r_parts=render.parts)
+            for i, t in enumerate(drawn):
+                extra.update({f"t_texels{i}": t.texels, f"t_factor{i}": np.asarray(t.factor),
+                              f"t_wrap{i}": np.asarray([t.wrap_s, t.wrap_t])})
             np.savez(tmp, positions=mesh.positions, faces=mesh.faces, corner_normals=normals32,
                      r_pos=render.positions, r_nrm=render.normals, r_idx=render.indices.astype(np.int64),
                      r_tr=np.asarray(render.translate), boundary_length=boundary, non_manifold=non_manifold,
-                     textured=textured, **extra)
+                     textured=textured, t_count=len(drawn), **extra)
             os.replace(tmp, root / f"{key[:32]}.npz")
         except OSError:
             pass
     return Reference(mesh.positions, mesh.faces, normals32, render, time.perf_counter() - t0, False, boundary,
-                     non_manifold, textured, texture)
+                     non_manifold, textured, drawn[0] if len(drawn) == 1 else None, drawn if len(drawn) > 1 else ())
 
 
 def bbox_diagonal(points: np.ndarray) -> float:

@@ -224,7 +224,11 @@ def variant_defines(effects: Effects, mesh: RenderMesh, material: Material | Non
             raise RenderError("effects.parallax but the material has no height map")
         if effects.reflection and material.environment is None:
             raise RenderError("effects.reflection but the material has no environment")
-    base = material is not None and material.base_color_map is not None
+    base = material is not None and (material.base_color_map is not None or bool(material.base_color_parts))
+    if material is not None and material.base_color_parts and (
+            mesh.parts is None or len(mesh.parts) - 1 != len(material.base_color_parts)):
+        raise RenderError(f"the material has {len(material.base_color_parts)} base-colour parts but the mesh "
+                          f"{'has no parts' if mesh.parts is None else f'has {len(mesh.parts) - 1}'}")
     occlusion = material is not None and material.occlusion_map is not None
     if (base or occlusion) and mesh.uvs is None:
         raise RenderError("the material has a base-colour / occlusion map but the mesh has no uvs")
@@ -488,15 +492,23 @@ class _MaterialGPU:
         if self.base is not None and material.base_color_wrap != ("clamp", "clamp"):
             _set_wrap(self.base, material.base_color_wrap)
         self.occlusion = _texture_2d(ctx, material.occlusion_map) if material.occlusion_map is not None else None
+        self.base_parts = []  # one texture per part (Material.base_color_parts)
+        for texels, wrap in material.base_color_parts:
+            tex = _texture_2d(ctx, texels)
+            if wrap != ("clamp", "clamp"):
+                _set_wrap(tex, wrap)
+            self.base_parts.append(tex)
+        if self.base_parts:
+            self.base = self.base_parts[0]
         self.released = False
 
     def release(self):
         if self.released:
             return
         self.released = True
-        for t in (self.normal, self.height, self.env, self.base, self.occlusion):
-            if t is not None:
-                t.release()
+        for t in {id(t): t for t in (self.normal, self.height, self.env, self.base, self.occlusion, *self.base_parts)
+                  if t is not None}.values():
+            t.release()
 
 
 # --------------------------------------------------------------------------- renderer
@@ -862,9 +874,20 @@ class Renderer:
             _set(p, "u_object_id", np.array([0.0, 1.0], np.float32).tobytes())
             _set(p, "u_reflectivity", np.float32(0.0).tobytes())
 
+        def draw_asset(p):
+            """The asset's triangles: at once, or part by part with each part's base-colour map."""
+            if not mat_gpu.base_parts:
+                mesh_gpu.vao(p).render(mgl.TRIANGLES)
+                return
+            vao = mesh_gpu.vao(p)
+            for tex, a, b in zip(mat_gpu.base_parts, mesh.parts[:-1], mesh.parts[1:]):
+                if b > a:
+                    tex.use(location=_UNIT_BASE_COLOR)
+                    vao.render(mgl.TRIANGLES, vertices=3 * int(b - a), first=3 * int(a))
+
         if not deferred:
             set_asset(prog)
-            mesh_gpu.vao(prog).render(mgl.TRIANGLES)
+            draw_asset(prog)
             if ground:
                 set_ground(gprog)
                 ground_gpu.vao(gprog).render(mgl.TRIANGLES)
@@ -876,7 +899,7 @@ class Renderer:
             surface.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
             p1 = self.program("mesh.vert", "mesh.frag", dict(defines, DEFERRED_PASS="1"))
             set_asset(p1)
-            mesh_gpu.vao(p1).render(mgl.TRIANGLES)
+            draw_asset(p1)
             if ground:
                 g1 = self.program("mesh.vert", "mesh.frag", dict(ground_defines, DEFERRED_PASS="1"))
                 set_ground(g1)

@@ -359,6 +359,9 @@ class RenderMesh:
     translate: (3,) float64 world offset of the local coordinates.
     colors: (v, 3) float32 linear RGB vertex colours in [0, 1], or None; when present they are the
     diffuse albedo (the material's diffuse constant is not used), as the build bakes them.
+    parts: (p + 1,) int64 triangle offsets, 0 first and m last, or None: triangles [parts[i],
+    parts[i + 1]) are part i, drawn with the material's base_color_parts[i] (a hi-poly whose parts
+    have base-colour textures of their own).
     """
 
     positions: np.ndarray
@@ -368,6 +371,7 @@ class RenderMesh:
     indices: np.ndarray
     translate: tuple[float, float, float] = (0.0, 0.0, 0.0)
     colors: np.ndarray | None = None
+    parts: np.ndarray | None = None
 
     def __post_init__(self):
         pos = _f32(self.positions, (3,), "positions")
@@ -390,6 +394,11 @@ class RenderMesh:
                 raise ValueError(f"{name} has {a.shape[0]} rows, positions {n}")
         if self.tangents is not None and self.uvs is None:
             raise ValueError("tangents without uvs")
+        if self.parts is not None:
+            parts = np.asarray(self.parts, dtype=np.int64).reshape(-1)
+            if parts.size < 2 or parts[0] != 0 or parts[-1] != idx.shape[0] or (np.diff(parts) < 0).any():
+                raise ValueError(f"parts must be ascending triangle offsets from 0 to {idx.shape[0]}, got {parts}")
+            object.__setattr__(self, "parts", parts)
 
     @property
     def n_triangles(self) -> int:
@@ -620,6 +629,9 @@ class Material:
     # (wrap along u, wrap along v) of the base-colour map, each one of WRAP_MODES (the build's maps
     # stay inside their charts: clamp; a hi-poly's own texture usually repeats).
     base_color_wrap: tuple[str, str] = ("clamp", "clamp")
+    # One (LINEAR albedo texels (h, w, 3), (wrap along u, wrap along v)) per part of the mesh
+    # (RenderMesh.parts), instead of base_color_map: part i is drawn with its own map.
+    base_color_parts: tuple = ()
 
     def __post_init__(self):
         object.__setattr__(self, "diffuse", _vec(self.diffuse, 3, "diffuse"))
@@ -642,6 +654,15 @@ class Material:
         if len(wrap) != 2 or any(w not in WRAP_MODES for w in wrap):
             raise ValueError(f"base_color_wrap must be two of {WRAP_MODES}, got {self.base_color_wrap!r}")
         object.__setattr__(self, "base_color_wrap", wrap)
+        parts = []
+        for i, (texels, part_wrap) in enumerate(self.base_color_parts):
+            part_wrap = tuple(part_wrap)
+            if len(part_wrap) != 2 or any(w not in WRAP_MODES for w in part_wrap):
+                raise ValueError(f"base_color_parts[{i}] wrap must be two of {WRAP_MODES}, got {part_wrap!r}")
+            parts.append((_image(texels, 3, f"base_color_parts[{i}]"), part_wrap))
+        if parts and self.base_color_map is not None:
+            raise ValueError("base_color_parts replace base_color_map: give one or the other")
+        object.__setattr__(self, "base_color_parts", tuple(parts))
 
     def without_occlusion(self) -> "Material":
         """The same material (same map arrays) without its occlusion map."""

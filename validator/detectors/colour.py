@@ -16,7 +16,7 @@ against what the material wires.
   base-colour map's file wired as occlusion names swapped maps.
 - RenderedBaseColor: through the renders, per view, the unlit albedo the candidate draws (its
   base-colour map as an engine samples it) against the reference's (the hi-poly's vertex
-  colours and / or its one texture), where both show the same surface; a miss is named by the simple model that explains
+  colours and / or its textures, each part with its own), where both show the same surface; a miss is named by the simple model that explains
   it: swapped channels, one sRGB decode too many / too few, a flat (missing or blank) map. The
   lit renders compare colour too (the FLIP of ImageMetrics) but never draw the occlusion map: the
   reference has no baked occlusion to match it.
@@ -339,7 +339,7 @@ class RenderedBaseColor(Detector):
                    "(rendered_base_color_channels), one sRGB decode too many or too few "
                    "(rendered_base_color_transfer), a flat albedo where the reference varies — a missing or "
                    "blank map (rendered_base_color_missing). Applies when the settings ask for a base-colour map "
-                   "and the hi-poly has vertex colours or one base-colour texture (several are not drawn).")
+                   "and the hi-poly has vertex colours or base-colour textures (each part drawn with its own).")
     artifacts = ("rendered_base_color_mismatch", "rendered_base_color_channels", "rendered_base_color_transfer",
                  "rendered_base_color_missing")
 
