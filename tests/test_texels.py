@@ -346,13 +346,16 @@ def test_row_spans_match_the_fill_rule_on_every_sample(seed, spp, res, on_grid):
     assert got == _brute_force_samples(uv, res, spp)
 
 
-def test_first_per_texel_keeps_one_sample_per_covered_texel_in_order():
+@pytest.mark.parametrize("layout", ["overlapping everywhere", "one small stacked triangle"])
+def test_first_per_texel_keeps_one_sample_per_covered_texel_in_order(layout):
     """Of several samples in one texel only the earliest stays; the rest keep their order and the
-    coverage is the same."""
+    coverage is the same (many dropped: a gather; a few: the runs between them copied)."""
     from pipeline.bake.texels import coverage_mask, first_per_texel
 
-    rng = np.random.default_rng(4)
-    tri = rng.random((60, 3, 2))  # random triangles overlap everywhere
+    if layout == "overlapping everywhere":
+        tri = np.random.default_rng(4).random((60, 3, 2))
+    else:  # the unit square in two triangles, and a small triangle over one of its corners
+        tri = np.array([[[0, 0], [1, 0], [1, 1]], [[0, 0], [1, 1], [0, 1]], [[0.02, 0.02], [0.1, 0.03], [0.05, 0.1]]])
     s = rasterize_uv(tri, 48)
     got = first_per_texel(s)
     flat = s.pixel[:, 0].astype(np.int64) * 48 + s.pixel[:, 1]

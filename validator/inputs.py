@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.compute.arrays import bounds, extent
 from pipeline.mesh.appearance import SRGB_TO_LINEAR, WRAP_NAMES, SurfaceTexture
 from pipeline.schema import ASSET, LIGHT, MATERIAL
 
@@ -591,7 +592,7 @@ def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals:
     referenced = np.zeros(p.shape[0], bool)
     referenced[np.asarray(faces).reshape(-1)] = True
     used = p[referenced]
-    centre = (used.min(axis=0) + used.max(axis=0)) / 2.0
+    centre = np.add(*bounds(used)) / 2.0
     group = np.asarray(smooth_group, np.int64).reshape(-1)
     key = group
     if colors is not None or uvs is not None:
@@ -696,7 +697,7 @@ def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str
 def bbox_diagonal(points: np.ndarray) -> float:
     p = np.asarray(points, np.float64)
     p = p[np.isfinite(p).all(axis=1)]
-    return float(np.linalg.norm(p.max(axis=0) - p.min(axis=0))) if len(p) else 1.0
+    return float(np.linalg.norm(extent(p))) if len(p) else 1.0
 
 
 __all__ = ["AssetInputs", "SceneSpec", "TextureFile", "Reference", "load_asset", "load_reference", "render_mesh",

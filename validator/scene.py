@@ -37,6 +37,7 @@ from functools import cached_property
 
 import numpy as np
 
+from pipeline.compute.arrays import bounds
 from pipeline.schema import GROUND, MATERIAL
 
 # --- constants (each with its reason) ---------------------------------------------------------
@@ -414,7 +415,7 @@ class RenderMesh:
         used = np.zeros(self.positions.shape[0], dtype=bool)
         used[self.indices.reshape(-1)] = True  # a mark per vertex: cheaper than np.unique's sort
         p = (self.positions if used.all() else self.positions[used]).astype(np.float64) + np.asarray(self.translate)
-        return p.min(axis=0), p.max(axis=0)
+        return bounds(p)
 
     @classmethod
     def from_corners(cls, points, faces, corner_normals, corner_uvs=None, corner_tangents=None,
@@ -458,7 +459,7 @@ class RenderMesh:
         p = np.asarray(positions, dtype=np.float64)
         faces = np.asarray(faces, dtype=np.int64)
         used = p[np.unique(faces)]
-        centre = (used.min(axis=0) + used.max(axis=0)) / 2.0
+        centre = np.add(*bounds(used)) / 2.0
         local = p - centre
         if corner_normals is not None:
             return cls.from_corners(local, faces, corner_normals, translate=tuple(centre))

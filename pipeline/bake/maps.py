@@ -34,6 +34,7 @@ import numpy as np
 
 from .. import constants as C
 from ..compute import kernels
+from ..compute.arrays import extent
 from ..compute.parallel import even_bounds, run_ranges, start_beside
 from ..errors import BakeError
 from ..schema import ASSET
@@ -214,7 +215,7 @@ def prepare_hi_poly(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: 
             scene = HiPolyScene(pos, fac, threads=threads, processes=processes)
         finally:
             normals_value = normals.result()
-    return BakeHiPoly(pos, fac, scene, normals_value, float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0))),
+    return BakeHiPoly(pos, fac, scene, normals_value, float(np.linalg.norm(extent(pos))),
                       appearance)
 
 
@@ -602,7 +603,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             from .surface_maps import ao_values, thickness_values
 
             spp = max(1, -(-k // texels))  # samples per covered texel
-            diagonal = float(np.linalg.norm(np.ptp(np.asarray(hi_positions, dtype=np.float64), axis=0)))
+            diagonal = float(np.linalg.norm(extent(np.asarray(hi_positions, dtype=np.float64))))
             rays = max(1, -(-int(options.ao_rays) // spp))
             ray_args = (hi_scene, hi_positions, hi_faces, tri, bary, rays, float(options.ao_distance),
                         C.AO_RAY_OFFSET_REL * diagonal)
@@ -629,7 +630,7 @@ def bake_maps(lo: LoPolySurface, hi_scene, hi_corner_normals: np.ndarray, option
             from .surface_maps import curvature_encode, curvature_range, curvature_values, vertex_mean_curvature
 
             curv = curvature_values(vertex_mean_curvature(hi_positions, hi_faces), hi_faces, tri, bary)
-            diagonal = float(np.linalg.norm(np.ptp(np.asarray(hi_positions, dtype=np.float64), axis=0)))
+            diagonal = float(np.linalg.norm(extent(np.asarray(hi_positions, dtype=np.float64))))
             span = curvature_range(curv, diagonal)
             maps["curvature"] = image((0.5,), curvature_encode(curv, span)[None, :], unit=False)  # beyond: flat
             stats["curvature_range"] = span

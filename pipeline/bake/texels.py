@@ -273,10 +273,20 @@ def first_per_texel(samples: TexelSamples) -> TexelSamples:
     keep = kernels.first_in_texel(np.ascontiguousarray(samples.pixel), int(samples.resolution))
     if keep.all():
         return samples
-    rows = np.flatnonzero(keep)  # an index take copies rows faster than a boolean mask
-    return replace(samples, pixel=samples.pixel.take(rows, axis=0), triangle=samples.triangle.take(rows),
-                   bary=samples.bary.take(rows, axis=0), sample_index=samples.sample_index.take(rows),
-                   snapped=samples.snapped.take(rows))
+    drop = np.flatnonzero(~keep)
+    if drop.size * 64 <= keep.size:  # a few: the runs between them copied whole (a gather per row costs more)
+        starts, ends = np.concatenate([[0], drop + 1]), np.concatenate([drop, [keep.size]])
+        runs = [(a, b) for a, b in zip(starts.tolist(), ends.tolist()) if b > a]
+
+        def kept(x: np.ndarray) -> np.ndarray:
+            return np.concatenate([x[a:b] for a, b in runs])
+    else:
+        rows = np.flatnonzero(keep)  # an index take copies rows faster than a boolean mask
+
+        def kept(x: np.ndarray) -> np.ndarray:
+            return x.take(rows, axis=0)
+    return replace(samples, pixel=kept(samples.pixel), triangle=kept(samples.triangle), bary=kept(samples.bary),
+                   sample_index=kept(samples.sample_index), snapped=kept(samples.snapped))
 
 
 def coverage_mask(samples: TexelSamples) -> np.ndarray:

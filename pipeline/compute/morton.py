@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .arrays import bounds
+
 
 def _spread_bits_3d(x: np.ndarray) -> np.ndarray:
     """10-bit integers -> their bits spread three apart (x9 . . x8 . . ... x0): one Morton axis."""
@@ -16,7 +18,7 @@ def _spread_bits_3d(x: np.ndarray) -> np.ndarray:
 def morton_codes(points: np.ndarray) -> np.ndarray:
     """(k,) int64 Morton (Z-order) codes of (k,3) finite points on a 1024^3 grid of their bbox's cube."""
     c = np.asarray(points, np.float64)
-    lo, hi = c.min(axis=0), c.max(axis=0)
+    lo, hi = bounds(c)
     span = float((hi - lo).max())
     q = np.zeros_like(c, dtype=np.int64) if not span > 0 else np.floor((c - lo) / span * 1023.0).astype(np.int64)
     return _spread_bits_3d(q[:, 0]) | (_spread_bits_3d(q[:, 1]) << 1) | (_spread_bits_3d(q[:, 2]) << 2)

@@ -33,6 +33,7 @@ import numpy as np
 from .. import constants as C
 from ..errors import BakeError
 from . import kernels
+from .arrays import bounds
 from .parallel import even_bounds, guided_chunks, run_queue, run_ranges
 
 
@@ -218,8 +219,8 @@ def _closest_near(pos64, faces_u32, points_c, threads: int = 1, boxes=None):
     reach = C.CLOSEST_NEAR_REACH
     while todo.size:
         pts = pts_all[todo]
-        lo = pts.min(axis=0) - reach
-        extent = pts.max(axis=0) - pts.min(axis=0) + 2.0 * reach
+        lo, hi = bounds(pts)
+        lo, extent = lo - reach, hi - lo + 2.0 * reach
         cell = max(0.5 * reach, float(extent.max()) / C.CLOSEST_NEAR_GRID)
         dims = np.ceil(extent / cell).astype(np.int64) + 1
         grid = np.zeros(tuple(dims), np.uint8)
@@ -349,9 +350,9 @@ class _ClosestPool:
             m.flush()
             del m
             # One share per process: every pyembree2 call rebuilds the BVH.
-            bounds = np.linspace(0, k, len(self._procs) + 1).astype(int)
+            shares = np.linspace(0, k, len(self._procs) + 1).astype(int)
             busy = []
-            for p, a, b in zip(self._procs, bounds[:-1], bounds[1:]):
+            for p, a, b in zip(self._procs, shares[:-1], shares[1:]):
                 if b > a:
                     p.stdin.write(f"{'job' if full else 'job-tb'} {pin} {pout} {k} {a} {b}\n")
                     p.stdin.flush()
@@ -588,8 +589,9 @@ class HiPolyScene:
             raise BakeError("hi-poly positions contain NaN/Inf")
         if not np.issubdtype(fac.dtype, np.integer) or fac.min() < 0 or fac.max() >= pos.shape[0]:
             raise BakeError(f"hi-poly face indices out of range [0, {pos.shape[0]})")
-        self.origin = 0.5 * (pos.min(axis=0) + pos.max(axis=0))
-        diagonal = float(np.linalg.norm(pos.max(axis=0) - pos.min(axis=0)))
+        lo, hi = bounds(pos)
+        self.origin = 0.5 * (lo + hi)
+        diagonal = float(np.linalg.norm(hi - lo))
         self.scale = 2.0 ** -round(np.log2(diagonal)) if 0.0 < diagonal < np.inf else 1.0
         self._pos = np.ascontiguousarray((pos - self.origin) * self.scale)
         self._faces = np.ascontiguousarray(fac, dtype=np.uint32)

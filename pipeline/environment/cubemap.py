@@ -73,6 +73,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 
 from .. import constants as C
+from ..compute.arrays import extent
 from ..errors import BakeError
 from ..schema import ENVIRONMENT
 
@@ -436,7 +437,7 @@ class SceneGeometry:
         if self.faces.size == 0:
             return 0.0
         used = self.positions[np.unique(self.faces)]
-        return float(np.linalg.norm(used.max(axis=0) - used.min(axis=0)))
+        return float(np.linalg.norm(extent(used)))
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..compute.arrays import bounds
 from ..compute.queries import HiPolyScene
 from ..errors import LopolyError
 from ..export.images import read_image, write_image
@@ -44,7 +45,7 @@ def environment_inputs(hi, s: EnvironmentOptions) -> dict:
     probe: (3,) object units; placed: the library placements (or None).
     """
     sc, env = s.scene, s.scene.environment
-    lo, up = hi.positions.min(axis=0), hi.positions.max(axis=0)
+    lo, up = bounds(hi.positions)
     warnings: list[str] = []
     meshes = []
     if sc.ground.enabled:
@@ -65,7 +66,7 @@ def environment_inputs(hi, s: EnvironmentOptions) -> dict:
             f = f[np.isfinite(p).all(axis=1)[f].all(axis=1)] if f.size else f  # drop faces on NaN vertices
             if f.size:
                 used = p[np.unique(f)]
-                loaded.append((other, p, f, used.min(axis=0), used.max(axis=0)))
+                loaded.append((other, p, f, *bounds(used)))
         placed = layout_library(lo, up, ground_height(lo, up, sc.ground),
                                 [(o.name, olo, ohi, o.meters_per_unit / s.meters_per_unit) for o, _, _, olo, ohi in loaded],
                                 env.layout_gap)
@@ -93,7 +94,7 @@ def bake_asset_environment(folder: Path, name: str, hi, s: EnvironmentOptions, h
     one is built here.
     """
     sc = s.scene
-    lo, up = hi.positions.min(axis=0), hi.positions.max(axis=0)
+    lo, up = bounds(hi.positions)
     baked, reason = reflection_decision(s.reflectivity, sc.reflections)
     if not baked:
         return None, {"baked": False, "reason": reason}, scene_record(sc, lo, up)

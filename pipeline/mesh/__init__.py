@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..compute.arrays import extent
+
 
 @dataclass(frozen=True)
 class Mesh:
@@ -40,4 +42,4 @@ class Mesh:
     def bbox_diagonal(self) -> float:
         if self.n_vertices == 0:
             return 0.0
-        return float(np.linalg.norm(self.positions.max(0) - self.positions.min(0)))
+        return float(np.linalg.norm(extent(self.positions)))

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import constants as C
+from ..compute.arrays import bounds, extent
 from ..errors import InputError
 from . import Mesh
 from .topology import row_keys
@@ -72,7 +73,7 @@ def lexicographic_order(keys: np.ndarray) -> np.ndarray:
     n = keys.shape[0]
     if n == 0 or keys.min() < 0:  # (a cell index beyond int64 wrapped around)
         return np.lexsort((keys[:, 2], keys[:, 1], keys[:, 0])) if n else np.zeros(0, np.int64)
-    bits = [int(s).bit_length() for s in keys.max(axis=0)]
+    bits = [int(s).bit_length() for s in bounds(keys)[1]]
     index_bits = max(1, (n - 1).bit_length())
     shift = max(0, sum(bits) + index_bits - 63)  # leading bits of the concatenated key dropped
     prefix = np.zeros(n, np.int64)
@@ -127,7 +128,7 @@ def _weld(positions: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarr
     from .kernels import cell_runs, grid_cells, neighbour_pairs
 
     positions = np.ascontiguousarray(positions, dtype=np.float64)
-    origin = positions.min(axis=0)
+    origin = bounds(positions)[0]
     keys = grid_cells(positions, origin, float(tolerance))
     order = lexicographic_order(keys)
     inverse = np.empty(keys.shape[0], np.int64)
@@ -220,7 +221,7 @@ def clean_mesh(positions: np.ndarray, faces: np.ndarray, max_triangles: int = C.
     positions = np.asarray(positions, dtype=np.float64)
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     validate_arrays(positions, faces, max_triangles)
-    diagonal = math.hypot(*(positions.max(0) - positions.min(0)))  # no overflow / underflow on the way
+    diagonal = math.hypot(*extent(positions))  # no overflow / underflow on the way
     if diagonal == 0.0:
         raise InputError("all vertices coincide (bounding box diagonal is 0)")
     if not MIN_EXTENT <= diagonal <= MAX_EXTENT:

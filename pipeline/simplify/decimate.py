@@ -31,6 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .. import constants as C
+from ..compute.arrays import bounds
 from ..errors import GeometryError
 from ..mesh import Mesh
 from ..mesh.hygiene import drop_bad_faces, drop_unreferenced
@@ -125,7 +126,7 @@ def quadric_collapse(mesh: Mesh, target_faces: int, keep_topology: bool = True, 
 def _normalised(mesh: Mesh, target_diagonal: float = C.QUADRIC_DIAGONAL) -> tuple[np.ndarray, np.ndarray, float]:
     """(centre, positions centred, scaled to a bbox diagonal of ``target_diagonal`` and snapped to
     QUADRIC_GRID, scale): the copy the quadric simplifiers run on, the same whatever the units."""
-    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
+    lo, hi = bounds(mesh.positions)
     centre = 0.5 * (lo + hi)
     diagonal = float(np.linalg.norm(hi - lo))
     scale = target_diagonal / diagonal if diagonal > 0 and math.isfinite(diagonal) else 1.0
@@ -245,7 +246,7 @@ def fast_simplify(mesh: Mesh, target_faces: int) -> Mesh:
     """
     import almeshopt
 
-    lo, hi = mesh.positions.min(axis=0), mesh.positions.max(axis=0)
+    lo, hi = bounds(mesh.positions)
     diagonal = float(np.linalg.norm(hi - lo))
     scale = 1.0 / diagonal if diagonal > 0 and math.isfinite(diagonal) else 1.0
     vertices = np.ascontiguousarray((mesh.positions - 0.5 * (lo + hi)) * scale, dtype=np.float32)
@@ -276,15 +277,16 @@ def fast_simplify(mesh: Mesh, target_faces: int) -> Mesh:
 def slab_parts(mesh: Mesh, parts: int) -> list[np.ndarray]:
     """Face indices of ``parts`` slabs of (nearly) equal face count along the bbox's longest axis
     (by face centroid), each in input order."""
-    extent = mesh.positions.max(axis=0) - mesh.positions.min(axis=0)
+    lo, hi = bounds(mesh.positions)
+    extent = hi - lo
     axis = int(np.argmax(extent))
     key = mesh.positions[:, axis][mesh.faces].sum(axis=1)
     m = key.shape[0]
-    bounds = np.array([(i + 1) * (m // parts) + min(i + 1, m % parts) for i in range(parts - 1)], np.int64)
-    if bounds.shape[0] == 0:
+    cuts = np.array([(i + 1) * (m // parts) + min(i + 1, m % parts) for i in range(parts - 1)], np.int64)
+    if cuts.shape[0] == 0:
         return [np.arange(key.shape[0])]
-    order = np.argpartition(key, bounds)  # ranks split at bounds, in linear time (no full sort)
-    return [np.sort(chunk) for chunk in np.split(order, bounds)]
+    order = np.argpartition(key, cuts)  # ranks split at cuts, in linear time (no full sort)
+    return [np.sort(chunk) for chunk in np.split(order, cuts)]
 
 
 def close_manifold(mesh: Mesh) -> Mesh:
@@ -313,7 +315,7 @@ def close_manifold(mesh: Mesh) -> Mesh:
 
 def signed_volume(mesh: Mesh) -> float:
     """Signed enclosed volume (positive for outward-facing faces of a closed mesh), about the bbox centre."""
-    p = mesh.positions - 0.5 * (mesh.positions.min(axis=0) + mesh.positions.max(axis=0))
+    p = mesh.positions - 0.5 * np.add(*bounds(mesh.positions))
     t = p[mesh.faces]
     return float(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0)
 

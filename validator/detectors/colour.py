@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.compute.arrays import extent
 from pipeline.schema import ASSET
 
 from .base import Detector, table_key
@@ -233,7 +234,7 @@ class OcclusionTexels(Detector):
 
         ref = ctx.reference
         s = ctx.settings or {}
-        diagonal = float(np.linalg.norm(np.ptp(np.asarray(ref.positions, np.float64), axis=0)))
+        diagonal = float(np.linalg.norm(extent(np.asarray(ref.positions, np.float64))))
         reach = float(s.get("ao_distance", ASSET["ao_distance"].default)) * diagonal
         origins = None
         if s.get("ao_origin", ASSET["ao_origin"].default) == "lo":
