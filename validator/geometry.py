@@ -250,7 +250,7 @@ def _draw_uv_layout(ctx, vertex_shader: str, fragment_shader: str, resolution: i
     float (an R8 target's read-back left GL_INVALID_OPERATION on llvmpipe).
     """
     prog = ctx.program(vertex_shader=vertex_shader, fragment_shader=fragment_shader)
-    buffers = [ctx.buffer(np.ascontiguousarray(a).tobytes()) for a, _, _ in attributes]
+    buffers = [ctx.buffer(np.ascontiguousarray(a)) for a, _, _ in attributes]
     vao = ctx.vertex_array(prog, [(b, fmt, name) for b, (_, fmt, name) in zip(buffers, attributes)])
     tex = ctx.texture((resolution, resolution), 1, dtype="f4")
     fbo = ctx.framebuffer([tex])

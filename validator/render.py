@@ -335,15 +335,16 @@ class _MeshGPU:
 
     def __init__(self, ctx, mesh: RenderMesh):
         self.serial = next(_MeshGPU._serials)
-        self.buffers = {"in_position": (ctx.buffer(mesh.positions.tobytes()), "3f"),
-                        "in_normal": (ctx.buffer(mesh.normals.tobytes()), "3f")}
+        # the arrays themselves (contiguous, as RenderMesh makes them), not a bytes copy of them
+        self.buffers = {"in_position": (ctx.buffer(np.ascontiguousarray(mesh.positions)), "3f"),
+                        "in_normal": (ctx.buffer(np.ascontiguousarray(mesh.normals)), "3f")}
         if mesh.uvs is not None:
-            self.buffers["in_uv"] = (ctx.buffer(mesh.uvs.tobytes()), "2f")
+            self.buffers["in_uv"] = (ctx.buffer(np.ascontiguousarray(mesh.uvs)), "2f")
         if mesh.tangents is not None:
-            self.buffers["in_tangent"] = (ctx.buffer(mesh.tangents.tobytes()), "4f")
+            self.buffers["in_tangent"] = (ctx.buffer(np.ascontiguousarray(mesh.tangents)), "4f")
         if mesh.colors is not None:
-            self.buffers["in_color"] = (ctx.buffer(mesh.colors.tobytes()), "3f")
-        self.ibo = ctx.buffer(mesh.indices.tobytes())
+            self.buffers["in_color"] = (ctx.buffer(np.ascontiguousarray(mesh.colors)), "3f")
+        self.ibo = ctx.buffer(np.ascontiguousarray(mesh.indices))
         self.vaos: dict[int, object] = {}
         self.ctx = ctx
         self.released = False
@@ -376,10 +377,10 @@ def _texture_2d(ctx, image: np.ndarray):
     """
     import moderngl
 
-    a = gl_rows(np.asarray(image, np.float32))
+    a = np.ascontiguousarray(gl_rows(np.asarray(image, np.float32)))
     comps = 1 if a.ndim == 2 else a.shape[2]
     h, w = a.shape[:2]
-    tex = ctx.texture((w, h), comps, a.tobytes(), dtype="f4")
+    tex = ctx.texture((w, h), comps, a, dtype="f4")  # the array itself, not a bytes copy of it
     tex.repeat_x = tex.repeat_y = False
     if _power_of_two(w) and _power_of_two(h):
         gl = _GL.lib()
@@ -441,7 +442,7 @@ def _texture_cube(ctx, levels: tuple[np.ndarray, ...]):
     import moderngl
 
     s = levels[0].shape[1]
-    data = b"".join(np.ascontiguousarray(levels[0][f]).tobytes() for f in range(6))
+    data = np.ascontiguousarray(levels[0], dtype=np.float32)  # the six faces one after another, as GL takes them
     tex = ctx.texture_cube((s, s), 3, data, dtype="f4")
     tex.repeat_x = tex.repeat_y = False
     if len(levels) > 1:
