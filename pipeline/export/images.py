@@ -79,11 +79,11 @@ def quiesce_exr_threads() -> None:
     an EXR through OpenImageIO itself has a pool with running threads, which a forked child
     inherits as a pool that believes it has them (its first EXR then waits forever). The new
     thread count is applied at the next EXR open, so a 1-pixel EXR is written (and removed) in the
-    temp folder to apply it now. Does nothing when OpenImageIO is not imported, or _oiio configured
-    it in this process (its pool never had threads)."""
+    temp folder to apply it now, whoever configured OpenImageIO first (an EXR may have been written
+    since). Does nothing when OpenImageIO is not imported (the CLI's parent process)."""
     import sys
 
-    if "OpenImageIO" not in sys.modules or _OIIO_CONFIGURED_PID == os.getpid():
+    if "OpenImageIO" not in sys.modules:
         return
     oiio = _oiio()
     fd, name = tempfile.mkstemp(suffix=".exr", prefix="lopoly-exr-threads-")
