@@ -26,3 +26,17 @@ def test_bounds_carry_nan_and_refuse_empty_as_numpy_does():
     assert np.isnan(lo[0]) and np.isnan(hi[0]) and lo[1] == -1.0 and hi[2] == 5.0
     with pytest.raises(ValueError):
         bounds(np.empty((0, 3)))
+
+
+def test_used_rows_and_row_sums_are_uniques_and_add_ats_bit_for_bit():
+    from pipeline.compute.arrays import sum_into_rows, used_rows
+
+    rng = np.random.default_rng(11)
+    n = 5000
+    faces = rng.integers(0, n, (8000, 3))
+    assert np.array_equal(np.flatnonzero(used_rows(n, faces)), np.unique(faces))
+    values = rng.standard_normal((8000, 3)) * 10.0 ** rng.integers(-8, 8, (8000, 1))  # sums that round
+    want = np.zeros((n, 3))
+    for k in range(3):
+        np.add.at(want, faces[:, k], values)
+    assert np.array_equal(sum_into_rows(n, faces.T, np.tile(values, (3, 1))), want)

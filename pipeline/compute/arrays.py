@@ -17,6 +17,23 @@ def bounds(points) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def used_rows(n: int, faces) -> np.ndarray:
+    """(n,) bool: the rows of an (n, ...) vertex array that ``faces`` reference (the same rows, in
+    the same order, as np.unique(faces), marked instead of sorted)."""
+    used = np.zeros(int(n), dtype=bool)
+    used[np.asarray(faces).reshape(-1)] = True
+    return used
+
+
+def sum_into_rows(n: int, index, values) -> np.ndarray:
+    """(n, c) float64 sums of the rows of ``values`` (k, c) by their row ``index`` (k,): the same
+    sums, added in the same order, as np.add.at(np.zeros((n, c)), index, values), through
+    np.bincount (a compiled loop per column instead of add.at's per-element dispatch)."""
+    index = np.asarray(index).reshape(-1)
+    values = np.asarray(values, np.float64).reshape(index.shape[0], -1)
+    return np.stack([np.bincount(index, weights=values[:, j], minlength=int(n)) for j in range(values.shape[1])], 1)
+
+
 def extent(points) -> np.ndarray:
     """bounds' highest - lowest per column (np.ptp(points, axis=0))."""
     lo, hi = bounds(points)

@@ -73,7 +73,7 @@ from functools import cached_property, lru_cache
 import numpy as np
 
 from .. import constants as C
-from ..compute.arrays import extent
+from ..compute.arrays import extent, sum_into_rows, used_rows
 from ..errors import BakeError
 from ..schema import ENVIRONMENT
 
@@ -408,12 +408,11 @@ class SceneGeometry:
             f = np.asarray(f, np.int64)
             if f.size == 0:
                 continue
-            tri = p[f]
+            tri = np.take(p, f, axis=0)  # whole rows (an index array on (n, 3) rows is slower)
             fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-            vn = np.zeros_like(p)
-            for k in range(3):
-                np.add.at(vn, f[:, k], fn)
-            cn = vn[f]
+            # each vertex's sum of its faces' normals, corner 0 of every face first, then 1, then 2
+            vn = sum_into_rows(p.shape[0], f.T, np.tile(fn, (3, 1)))
+            cn = np.take(vn, f, axis=0)
             length = np.linalg.norm(cn, axis=-1, keepdims=True)
             flen = np.linalg.norm(fn, axis=-1, keepdims=True)
             unit_fn = np.divide(fn, flen, out=np.tile([[0.0, 1.0, 0.0]], (f.shape[0], 1)), where=flen > 0)
@@ -436,7 +435,7 @@ class SceneGeometry:
         """Bounding-box diagonal of the referenced vertices (object units; 0 when empty)."""
         if self.faces.size == 0:
             return 0.0
-        used = self.positions[np.unique(self.faces)]
+        used = self.positions[used_rows(self.positions.shape[0], self.faces)]
         return float(np.linalg.norm(extent(used)))
 
 

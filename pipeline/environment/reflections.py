@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..compute.arrays import bounds
+from ..compute.arrays import bounds, used_rows
 from ..compute.queries import HiPolyScene
 from ..errors import LopolyError
 from ..export.images import read_image, write_image
@@ -65,8 +65,7 @@ def environment_inputs(hi, s: EnvironmentOptions) -> dict:
                 continue
             f = f[np.isfinite(p).all(axis=1)[f].all(axis=1)] if f.size else f  # drop faces on NaN vertices
             if f.size:
-                used = p[np.unique(f)]
-                loaded.append((other, p, f, *bounds(used)))
+                loaded.append((other, p, f, *bounds(p[used_rows(p.shape[0], f)])))
         placed = layout_library(lo, up, ground_height(lo, up, sc.ground),
                                 [(o.name, olo, ohi, o.meters_per_unit / s.meters_per_unit) for o, _, _, olo, ohi in loaded],
                                 env.layout_gap)
