@@ -32,6 +32,7 @@ import os
 import numpy as np
 
 from pipeline import constants as C
+from pipeline.compute.arrays import used_rows
 
 BUILT_UP_AXIS = "Y"  # pipeline/export/usd.py always authors upAxis Y (the hi-poly is rotated to Y up)
 MODEL_KINDS = ("component", "assembly", "group", "subcomponent")
@@ -309,7 +310,7 @@ def read_composed(path, built_meters_per_unit: float = 1.0, st_name: str = "st",
         geometry[key] = None if any(a is None for a in arrays) else np.concatenate(arrays)
         if geometry[key] is None and any(a is not None for a in arrays):
             facts["notes"].append(f"{key}: not on every drawn mesh, dropped for all")
-    used = points[np.unique(faces)]
+    used = points[used_rows(points.shape[0], faces)]
     finite = used[np.isfinite(used).all(axis=1)]
     centre = (finite.min(axis=0) + finite.max(axis=0)) / 2.0 if len(finite) else np.zeros(3)
     geometry["points"] = points - centre

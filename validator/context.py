@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from pipeline.compute.arrays import used_rows
 from pipeline.schema import ASSET
 
 from . import geometry as G
@@ -172,7 +173,7 @@ class AssetContext:
         the box's longest axis (G.box_tiles), each framed on its own part, for the smallest
         k <= config.max_view_tiles whose every tile resolves the asset, when there is one."""
         lo, hi = self.bounds
-        box = G.oriented_box(self.points[np.unique(self.faces)])
+        box = G.oriented_box(self.points[used_rows(self.points.shape[0], self.faces)])
         size, need, ground = self.config.size, self.config.min_resolved_px, self.inputs.scene.ground
 
         def framed(part: np.ndarray, v: ViewSpec) -> tuple[Camera, float]:

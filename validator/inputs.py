@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.compute.arrays import bounds, extent
+from pipeline.compute.arrays import bounds, extent, used_rows
 from pipeline.mesh.appearance import SRGB_TO_LINEAR, WRAP_NAMES, SurfaceTexture
 from pipeline.schema import ASSET, LIGHT, MATERIAL
 
@@ -589,9 +589,7 @@ def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals:
     parts: RenderMesh.parts of the faces (given in part order), or None.
     """
     p = np.asarray(positions, np.float64)
-    referenced = np.zeros(p.shape[0], bool)
-    referenced[np.asarray(faces).reshape(-1)] = True
-    used = p[referenced]
+    used = p[used_rows(p.shape[0], faces)]
     centre = np.add(*bounds(used)) / 2.0
     group = np.asarray(smooth_group, np.int64).reshape(-1)
     key = group

@@ -37,7 +37,7 @@ from functools import cached_property
 
 import numpy as np
 
-from pipeline.compute.arrays import bounds
+from pipeline.compute.arrays import bounds, used_rows
 from pipeline.schema import GROUND, MATERIAL
 
 # --- constants (each with its reason) ---------------------------------------------------------
@@ -412,8 +412,7 @@ class RenderMesh:
 
     @cached_property
     def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        used = np.zeros(self.positions.shape[0], dtype=bool)
-        used[self.indices.reshape(-1)] = True  # a mark per vertex: cheaper than np.unique's sort
+        used = used_rows(self.positions.shape[0], self.indices)
         p = (self.positions if used.all() else self.positions[used]).astype(np.float64) + np.asarray(self.translate)
         return bounds(p)
 
@@ -458,7 +457,7 @@ class RenderMesh:
         """
         p = np.asarray(positions, dtype=np.float64)
         faces = np.asarray(faces, dtype=np.int64)
-        used = p[np.unique(faces)]
+        used = p[used_rows(p.shape[0], faces)]
         centre = np.add(*bounds(used)) / 2.0
         local = p - centre
         if corner_normals is not None:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import constants as C
-from ..compute.arrays import bounds, extent
+from ..compute.arrays import bounds, extent, used_rows
 from ..errors import InputError
 from . import Mesh
 from .topology import row_keys
@@ -205,8 +205,7 @@ def _drop_flagged_and_duplicates(faces: np.ndarray, degenerate: np.ndarray, n_ve
 
 
 def drop_unreferenced(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
-    used = np.zeros(positions.shape[0], dtype=bool)
-    used[faces.reshape(-1)] = True
+    used = used_rows(positions.shape[0], faces)
     remap = np.cumsum(used) - 1
     return positions[used], remap[faces], int((~used).sum())
 

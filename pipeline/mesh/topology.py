@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..compute.arrays import used_rows
 
 def row_keys(rows: np.ndarray, base: int) -> np.ndarray:
     """Encode rows of small non-negative ints as one int64 each (np.unique on 1-D keys avoids its slow axis=0 path).
@@ -54,8 +55,7 @@ def count_components(n_vertices: int, faces: np.ndarray) -> int:
 
     ring = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
     graph = coo_matrix((np.ones(ring.shape[0]), (ring[:, 0], ring[:, 1])), shape=(n_vertices, n_vertices))
-    used = np.zeros(n_vertices, dtype=bool)
-    used[faces.reshape(-1)] = True
+    used = used_rows(n_vertices, faces)
     n, labels = connected_components(graph, directed=False)
     return int(np.unique(labels[used]).shape[0])
 

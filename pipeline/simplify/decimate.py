@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .. import constants as C
-from ..compute.arrays import bounds
+from ..compute.arrays import bounds, used_rows
 from ..errors import GeometryError
 from ..mesh import Mesh
 from ..mesh.hygiene import drop_bad_faces, drop_unreferenced
@@ -184,8 +184,7 @@ def forstmann_slabs(mesh: Mesh, target_faces: int, workers: int = 1,
     tasks = []
     for part in parts:
         faces = mesh.faces[part]
-        used = np.zeros(mesh.n_vertices, dtype=bool)
-        used[faces.reshape(-1)] = True
+        used = used_rows(mesh.n_vertices, faces)
         local = np.cumsum(used, dtype=np.int64) - 1  # input vertex -> its index among the slab's
         share = max(1, round(target_faces * part.shape[0] / mesh.n_triangles))
         tasks.append((normalised[used], local[faces].astype(np.int32), share))

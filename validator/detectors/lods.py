@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline import constants as C
+from pipeline.compute.arrays import used_rows
 from pipeline.schema import ASSET
 
 from .base import Detector
@@ -208,7 +209,7 @@ class LodChain(Detector):
             why = "no glTF file recorded" if path is None else f"cannot read {path.name}: {exc}"
             return [self.finding("lod_gltf", variant, "LOD glTF unusable", 1, 0, message=why)]
         corners_off = abs(int(glb["indices"].size) - 3 * int(faces.shape[0]))
-        used = points[np.unique(faces)]
+        used = points[used_rows(points.shape[0], faces)]
         bounds = bounds_error(glb["positions"].astype(np.float64) + glb["translation"], used * mpu)
         out = [self.finding("lod_gltf", variant, "triangle corners: glTF minus USD", corners_off, 0,
                             message=f"{path.name}: {glb['indices'].size} corners"),
