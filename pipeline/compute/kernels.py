@@ -795,6 +795,21 @@ def double_areas(pos, faces, a, b, out):
         out[i] = math.sqrt(cx * cx + cy * cy + cz * cz)
 
 
+@kernel()
+def triangle_points(pos, faces, face, r1, r2, out):
+    """out[i] = p0 + (p1 - p0) * (r1[i] (1 - r2[i])) + (p2 - p0) * (r1[i] r2[i]), p0..p2 the
+    corners of face[i]: the same operations in the same order as the numpy expression, so the
+    same bits, without its (k,3,3) gather."""
+    for i in range(face.shape[0]):
+        f = face[i]
+        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        s = r1[i] * (1.0 - r2[i])
+        w = r1[i] * r2[i]
+        for k in range(3):
+            p0 = pos[i0, k]
+            out[i, k] = p0 + (pos[i1, k] - p0) * s + (pos[i2, k] - p0) * w
+
+
 # ------------------------------------------------------------ tangent vs object map check (bake.py)
 @kernel()
 def decode_angles(tangent_map, object_map, pixel, frame, tri, bary, min_length, out):

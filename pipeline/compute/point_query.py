@@ -68,6 +68,7 @@ def _call_point_query(typingctx, fn, scene, query, context, callback, user):
 # embreex's build, 144 bytes); zeroed over a generous bound.
 _CONTEXT_BYTES = 1024
 _MAX_INDEX = 1 << 40  # carray needs a length; the callback indexes only faces the scene has
+_BOX_CULL_MARGIN = 1e-9  # relative, on squared distances: a triangle's box is culled only well beyond the best
 
 
 @cfunc(types.boolean(types.voidptr), cache=True)
@@ -80,6 +81,16 @@ def _visit_triangle(args):
     pos = carray(_f64_at(user[1]), _MAX_INDEX)
     faces = carray(_u32_at(user[2]), _MAX_INDEX)
     a, b, c = np.int64(faces[3 * prim]) * 3, np.int64(faces[3 * prim + 1]) * 3, np.int64(faces[3 * prim + 2]) * 3
+    # Embree calls this for every triangle of a leaf it reaches, also those the sphere has shrunk
+    # away from: the distance to the triangle's box bounds the distance to the triangle from
+    # below, so a box beyond the best distance (with a margin far above float64 rounding) cannot
+    # hold a strictly nearer triangle, and the exact closest point is skipped for it.
+    px, py, pz = state[0], state[1], state[2]
+    ex = max(min(pos[a], pos[b], pos[c]) - px, px - max(pos[a], pos[b], pos[c]), 0.0)
+    ey = max(min(pos[a + 1], pos[b + 1], pos[c + 1]) - py, py - max(pos[a + 1], pos[b + 1], pos[c + 1]), 0.0)
+    ez = max(min(pos[a + 2], pos[b + 2], pos[c + 2]) - pz, pz - max(pos[a + 2], pos[b + 2], pos[c + 2]), 0.0)
+    if ex * ex + ey * ey + ez * ez > state[3] * state[3] * (1.0 + _BOX_CULL_MARGIN):
+        return False
     d = closest_point(state[0], state[1], state[2], pos[a], pos[a + 1], pos[a + 2], pos[b], pos[b + 1], pos[b + 2],
                        pos[c], pos[c + 1], pos[c + 2], C.CLOSEST_DEGENERATE_REL)[6]
     if d < state[3]:
@@ -106,9 +117,11 @@ def _closest_triangles(fn, scene, callback, pos, faces, points, a, b, tri, block
     query = carray(_f32_at(query_at), 5)
     user[0], user[1], user[2] = np.uint64(state.ctypes.data), np.uint64(pos.ctypes.data), np.uint64(faces.ctypes.data)
     user_at = np.uint64(user.ctypes.data)
+    # Embree reads the context's instance stack and leaves it as it found it (instances push and
+    # pop; this scene has none), so zeroing it once serves every query of the call.
+    for j in range(_CONTEXT_BYTES // 8):
+        context[j] = 0
     for i in range(a, b):
-        for j in range(_CONTEXT_BYTES // 8):
-            context[j] = 0
         state[0], state[1], state[2], state[3], state[4] = points[i, 0], points[i, 1], points[i, 2], np.inf, -1.0
         query[0], query[1], query[2] = np.float32(points[i, 0]), np.float32(points[i, 1]), np.float32(points[i, 2])
         query[3], query[4] = np.float32(0.0), np.float32(np.inf)

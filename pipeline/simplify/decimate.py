@@ -322,14 +322,19 @@ def signed_volume(mesh: Mesh) -> float:
 def surface_samples(mesh: Mesh, samples: int, seed: int = 0) -> np.ndarray:
     """(k,3) points on ``mesh``: its vertices (an even stride of them beyond ``samples``) plus
     ``samples`` area-weighted uniform points on its faces, from a fixed seed."""
+    from ..compute import kernels
+
     stride = max(1, -(-mesh.n_vertices // max(int(samples), 1)))
     cdf = np.cumsum(_double_areas(mesh.positions, mesh.faces))
     rng = np.random.default_rng(seed)
     face = np.minimum(np.searchsorted(cdf, rng.random(int(samples)) * cdf[-1], side="right"), len(cdf) - 1)
     r1, r2 = np.sqrt(rng.random(int(samples))), rng.random(int(samples))
-    t = mesh.positions[mesh.faces[face]]
-    points = t[:, 0] + (t[:, 1] - t[:, 0]) * (r1 * (1 - r2))[:, None] + (t[:, 2] - t[:, 0]) * (r1 * r2)[:, None]
-    return np.concatenate([mesh.positions[::stride], points])
+    corners = mesh.positions[::stride]
+    out = np.empty((corners.shape[0] + face.shape[0], 3))
+    out[:corners.shape[0]] = corners
+    kernels.triangle_points(np.ascontiguousarray(mesh.positions, dtype=np.float64), np.ascontiguousarray(mesh.faces),
+                            face, r1, r2, out[corners.shape[0]:])
+    return out
 
 
 def _double_areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
