@@ -125,6 +125,21 @@ COPLANAR_SAMPLE_PAIRS = 10_000
 # mean is error concentrated in a few places (a thin CAD fin collapsed, a torn part), and then the
 # quadric collapse runs too and the better of the two (fewer flips, then lower max) is kept.
 FORSTMANN_MAX_OVER_MEAN = 50.0
+# Every decimated lo-poly's vertices are then refitted to the hi-poly (simplify/refit.py): each moves
+# to the least-squares point of the hi-poly's face planes nearest its faces, from at most this many
+# hi-poly faces (a fixed-seed random subset of larger inputs, each weighted by its area over the
+# fraction kept) ...
+REFIT_SAMPLES = 1_000_000
+# ... with a pull towards its own position of this fraction of the planes' weight (the trace of its
+# quadric), which keeps a vertex where its planes do not pin it (along a flat, a crease) and bounds
+# how far it moves. One pass; the decimation's measure then judges the result.
+REFIT_REGULARISATION = 0.01
+# A lo face the refit turns by more than this (or collapses) has its vertices put back, in up to
+# this many passes (then the refit is dropped): the move never folds a face over.
+REFIT_MAX_TURN_DEG = 60.0
+# ... and no vertex moves farther than this share of its shortest edge.
+REFIT_MAX_MOVE = 0.25
+REFIT_UNFOLD_PASSES = 4
 # meshoptimizer splits an input of at least this many faces into FAST_SPLIT_PARTS slabs simplified
 # at once (below it a single call is quick, and the locked cuts would take a larger share of the
 # intermediate). A fixed count, not the core count: the same input gives the same lo-poly anywhere.
@@ -153,6 +168,9 @@ WARN_HAUSDORFF_MAX = 0.05
 # triangle count it is rebuilt on its own (stage lods): LOD0's geometry decimated to the target,
 # with its own normals, xatlas UVs, tangents and baked maps (manifest lods[k].uv_layout "own").
 LOD_OWN_LAYOUT_TOLERANCE = 1.25
+# A coarse LOD of a watertight LOD0 that meshoptimizer left open (an edge of four faces) is made
+# again stopped a little earlier, up to this many times (simplify.lods.closed_lod).
+LOD_CLOSED_TRIES = 6
 
 # --- USD -----------------------------------------------------------------
 # The root layer is binary crate: smaller and faster to open than usda, and the

@@ -12,7 +12,7 @@ says what was done to which asset and which validator artifacts must be reported
 Corruptions (name: what is done -> artifact the validator must name):
 
 - green_flipped: tangent-space normal map G -> 1 - G -> inverted_green_channel
-- tangent_sign_charts: bitangent sign w negated on every third UV chart -> tangent_handedness
+- tangent_sign_charts: bitangent sign w negated on every other UV chart -> tangent_handedness
 - crease_removed: corner normals averaged over each vertex (hard edges smoothed; only assets with
   hard edges: >= 2 % of the corners move by > 20 degrees) -> missing_crease_split
 - faceted: corner normals replaced by face normals -> extra_crease_split (skipped where that moves
@@ -209,7 +209,7 @@ def tangent_sign_charts(d, name, usd, entry, rng):
     ids = np.unique(charts)
     if ids.size < 3:
         return None
-    chosen = ids[1::3]
+    chosen = ids[::2]  # every other chart: seams between flipped and unflipped ones all over
     m = np.isin(charts, chosen)
     tan[m, :, 3] *= -1.0
     e.set("tangents", tan)

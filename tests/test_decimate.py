@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -217,16 +219,17 @@ def test_concentrated_forstmann_error_runs_the_collapse_and_keeps_the_better(sph
     from pipeline.simplify.decimate import simplify
 
     options = DecimateOptions(target_triangles=800, hausdorff_samples=20_000)
-    fast = simplify(sphere, options, watertight_in=True)
-    slow = simplify(sphere, DecimateOptions(target_triangles=800, hausdorff_samples=20_000, forstmann_max_faces=0),
-                    watertight_in=True)
+    # each way, refitted and not: with every measure unsound (below) all four are measured
+    alone = [simplify(sphere, replace(options, forstmann_max_faces=f, refit=r), watertight_in=True)
+             for f in (options.forstmann_max_faces, 0) for r in (True, False)]
     monkeypatch.setattr(C, "FORSTMANN_MAX_OVER_MEAN", 1.0)  # every max is above its mean: always escalate
     both = simplify(sphere, options, watertight_in=True)
     assert both.trials == 2
-    h_slow = hausdorff(sphere, slow.mesh, 20_000)
-    expected = fast if fast.hausdorff[0] < h_slow[0] else slow  # neither warns: the lower max
-    assert both.method == expected.method and np.array_equal(both.mesh.faces, expected.mesh.faces)
-    assert both.hausdorff[0] == pytest.approx(min(fast.hausdorff[0], h_slow[0]), rel=1e-9)
+    h_max = [hausdorff(sphere, a.mesh, 20_000)[0] for a in alone]
+    expected = alone[int(np.argmin(h_max))]  # none warns: the lower max
+    assert (both.method, both.refit) == (expected.method, expected.refit)
+    assert np.array_equal(both.mesh.faces, expected.mesh.faces) and np.array_equal(both.mesh.positions, expected.mesh.positions)
+    assert both.hausdorff[0] == pytest.approx(min(h_max), rel=1e-9)
 
 
 def test_forstmann_path_does_not_depend_on_units():
@@ -343,14 +346,19 @@ def test_cad_blade_decimates_near_losslessly_in_any_units():
     from pipeline.mesh.load import load_mesh
 
     hi = load_mesh(Path(__file__).parent / "data" / "blade.off")[0]
-    maxes = []
+    maxes, steps = [], []
     for scale, dtype in ((1.0, np.float64), (0.01, np.float32), (100.0, np.float32)):
         scaled = Mesh((hi.positions * scale).astype(dtype).astype(np.float64), hi.faces)
         rep = decimate(scaled, DecimateOptions(target_triangles=5000, hausdorff_samples=100_000))[1]
         assert rep.output_triangles <= 5000
         maxes.append(rep.hausdorff_max)
+        # one float32 step at the largest coordinate, as a fraction of the diagonal: the rounding
+        # of the float32 inputs themselves
+        steps.append(float(np.spacing(np.float32(np.abs(scaled.positions).max()))) / scaled.bbox_diagonal())
     assert max(maxes) < 2e-7
-    assert max(maxes) / min(maxes) - 1 < 0.05
+    # the same within 5 %, or apart by less than the inputs' own float32 rounding (where the
+    # refitted vertices land on the flats to float precision, the rest is that rounding)
+    assert max(maxes) - min(maxes) < max(0.05 * min(maxes), min(steps))
 
 
 def test_fandisk_is_as_close_as_blender_at_the_same_budget():

@@ -129,7 +129,12 @@ def test_triangle_counts_follow_the_fractions(library, name):
     for lod in lods[1:]:
         target = round(lod["fraction"] * n0)
         assert lod["target_triangles"] == target
-        assert lod["uv_layout"] == "lod0" and "textures" not in lod["files"]  # the box's charts let it share
+        # the box's charts let it share LOD0's layout, unless meshoptimizer's LOD came out open
+        # (an edge of four faces: it tests no link condition) and the LOD was built on its own
+        if lod["uv_layout"] == "own":
+            assert lod["own_reason"] == "opened" and lod["files"]["textures"], lod
+        else:
+            assert lod["uv_layout"] == "lod0" and "textures" not in lod["files"]
         assert abs(lod["triangles"] - target) <= max(2, 0.05 * target), lod
 
 
@@ -389,6 +394,7 @@ def test_shared_layout_misses_the_target_that_the_own_layout_meets(own_layout):
     out, assets = own_layout
     lods = assets["armadillo"]["lods"]
     assert [lod.get("uv_layout") for lod in lods] == [None, "lod0", "own"]
+    assert lods[2]["own_reason"] == "target"
     p, st, n, t, _ = raw_variant(out / "armadillo" / "armadillo.usd", "LOD0")
     positions, faces = np.unique(p.reshape(-1, 3), axis=0, return_inverse=True)
     rv = render_vertices(positions, faces.reshape(-1, 3), n, st, t)
@@ -488,3 +494,27 @@ def test_validator_passes_the_own_layout_build_and_catches_a_shared_material(own
     rep = validate_build(bad, only=["armadillo"], renderer=renderer).assets["armadillo"]
     failed = {(f.artifact, f.view) for f in rep.failed_findings}
     assert failed == {("lod_material", "LOD2"), ("lod_gltf", "LOD2")}, failed
+
+
+def test_an_open_coarse_lod_is_made_again_closed():
+    """meshoptimizer tests no link condition: a coarse LOD of a closed mesh can come out with an edge of
+    four faces. closed_lod then simplifies again (from the previous LOD, then stopped a little earlier),
+    and says when nothing closed came out."""
+    from pipeline.mesh.topology import is_watertight
+    from pipeline.simplify.lods import closed_lod, lod_mesh, render_vertices, simplify_render_mesh
+
+    lo = icosphere(3)
+    corners = lo.positions[lo.faces]
+    normals = corners / np.linalg.norm(corners, axis=2, keepdims=True)
+    uvs = np.zeros((lo.n_triangles, 3, 2))
+    tangents = np.broadcast_to(np.array([1.0, 0.0, 0.0, 1.0]), (lo.n_triangles, 3, 4))
+    rv = render_vertices(lo.positions, lo.faces, normals, uvs, tangents)
+    good = simplify_render_mesh(rv, rv.faces, 200, 0.0)
+    assert is_watertight(*(lambda m: (m.positions, m.faces))(lod_mesh(rv, good, lo.positions)))
+    # a closed result is returned as it is
+    faces, opened = closed_lod(rv, (rv.faces, rv.faces), 200, good, lo.positions, 0.0)
+    assert faces is good and not opened
+    # an open one (a face removed) is replaced by a closed one
+    faces, opened = closed_lod(rv, (rv.faces, good), 100, good[1:], lo.positions, 0.0)
+    mesh = lod_mesh(rv, faces, lo.positions)
+    assert not opened and is_watertight(mesh.positions, mesh.faces) and abs(faces.shape[0] - 100) <= 14

@@ -796,6 +796,53 @@ def double_areas(pos, faces, a, b, out):
 
 
 @kernel()
+def face_planes(pos, faces, select, centre, point, normal, weight):
+    """For each face select[i]: its centroid minus ``centre`` (point[i]), its unit normal
+    (normal[i]; zero for a zero-area face) and twice its area (weight[i])."""
+    for i in range(select.shape[0]):
+        f = select[i]
+        i0, i1, i2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        ux, uy, uz = pos[i1, 0] - pos[i0, 0], pos[i1, 1] - pos[i0, 1], pos[i1, 2] - pos[i0, 2]
+        vx, vy, vz = pos[i2, 0] - pos[i0, 0], pos[i2, 1] - pos[i0, 1], pos[i2, 2] - pos[i0, 2]
+        nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        weight[i] = length
+        if length > 0:
+            normal[i, 0], normal[i, 1], normal[i, 2] = nx / length, ny / length, nz / length
+        else:
+            normal[i, 0], normal[i, 1], normal[i, 2] = 0.0, 0.0, 0.0
+        for k in range(3):
+            point[i, k] = (pos[i0, k] + pos[i1, k] + pos[i2, k]) / 3.0 - centre[k]
+
+
+@kernel()
+def vertex_plane_quadrics(faces, tri, bary, point, normal, weight, quad):
+    """Adds, for each plane sample i (a point on it, its unit normal, its weight) whose nearest
+    triangle is tri[i] (barycentrics bary[i]; skipped when tri[i] < 0), its quadric times
+    weight[i] * bary[i, k] to the rows of that triangle's three vertices k: quad (v, 10) holds
+    n n^T (xx, xy, xz, yy, yz, zz), n d (x, y, z) and the weight, d = -n . point."""
+    for i in range(tri.shape[0]):
+        t = tri[i]
+        if t < 0:
+            continue
+        nx, ny, nz = normal[i, 0], normal[i, 1], normal[i, 2]
+        d = -(nx * point[i, 0] + ny * point[i, 1] + nz * point[i, 2])
+        for k in range(3):
+            w = weight[i] * bary[i, k]
+            v = faces[t, k]
+            quad[v, 0] += w * nx * nx
+            quad[v, 1] += w * nx * ny
+            quad[v, 2] += w * nx * nz
+            quad[v, 3] += w * ny * ny
+            quad[v, 4] += w * ny * nz
+            quad[v, 5] += w * nz * nz
+            quad[v, 6] += w * nx * d
+            quad[v, 7] += w * ny * d
+            quad[v, 8] += w * nz * d
+            quad[v, 9] += w
+
+
+@kernel()
 def triangle_points(pos, faces, face, r1, r2, out):
     """out[i] = p0 + (p1 - p0) * (r1[i] (1 - r2[i])) + (p2 - p0) * (r1[i] r2[i]), p0..p2 the
     corners of face[i]: the same operations in the same order as the numpy expression, so the

@@ -225,8 +225,9 @@ def has_lod_chain(state: AssetState) -> bool:
 def lods(state: AssetState) -> dict:
     """LOD1.. simplified from LOD0's finished render mesh (simplify/lods.py), each measured against
     the hi-poly (the bake's scene when there is one). A LOD that misses its target by more than
-    constants.LOD_OWN_LAYOUT_TOLERANCE (simplify.lods.misses_target) is replaced by one built on
-    its own (own_layout_lod), kept in ``own_lods``."""
+    constants.LOD_OWN_LAYOUT_TOLERANCE (simplify.lods.misses_target), or that came out open from a
+    watertight LOD0 (Lod.opened), is replaced by one built on its own (own_layout_lod), kept in
+    ``own_lods``."""
     from ..simplify.decimate import Reference, _scene, hausdorff
     from ..simplify.lods import Lod, LodOptions, build_lods, misses_target, render_vertices
 
@@ -238,12 +239,12 @@ def lods(state: AssetState) -> dict:
         chain = build_lods(rv, lo.positions, options, reference)
         own = {}
         for i, lod in enumerate(chain):
-            if misses_target(lod, options.own_layout_tolerance):
+            if misses_target(lod, options.own_layout_tolerance) or lod.opened:
                 own[lod.index] = lod_state = own_layout_lod(state, lod.target_triangles, reference)
                 h = lod_state.simplified.hausdorff or hausdorff(reference.mesh, lod_state.lo,
                                                                 options.hausdorff_samples, reference.scene)
                 chain[i] = Lod(lod.index, lod.fraction, lod.target_triangles, lod_state.lo.faces,
-                               *(float(x) for x in h), uv_layout="own")
+                               *(float(x) for x in h), uv_layout="own", opened=lod.opened)
     return {"render_vertices": rv, "lods": tuple(chain), "own_lods": own}
 
 
@@ -297,7 +298,7 @@ def lod_record(state: AssetState) -> dict:
         own = state.own_lods.get(lod.index)
         if own is not None:
             record.update(material=lod_material_name(lod.index, True), uv_charts=own.layout.n_charts,
-                          uv_utilization=own.layout.utilization)
+                          uv_utilization=own.layout.utilization, own_reason="opened" if lod.opened else "target")
             record["files"]["textures"] = {key: f"{name}/{file}" for key, file in own.textures.items()
                                            if key.endswith("_map") and isinstance(file, str)}
         out.append(record)
@@ -471,7 +472,8 @@ def built_record(state: AssetState) -> dict:
         output=f"{name}/{name}.usd",
         triangles={"input": state.hi.n_triangles, "output": lo.n_triangles},
         metrics={
-            "decimation": {**dec.as_dict(), "cascade_triangles": simplified.cascade, "decimator": simplified.method},
+            "decimation": {**dec.as_dict(), "cascade_triangles": simplified.cascade, "decimator": simplified.method,
+                           "vertex_refit": simplified.refit},
             "hard_edges": int(state.normals.hard_edges.shape[0]),
             "normals_source": "file" if state.own_normals is not None else "crease_angle",
             "uv_charts": state.layout.n_charts,

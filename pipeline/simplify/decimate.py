@@ -6,7 +6,9 @@ Inputs of at most constants.FORSTMANN_MAX_FACES faces are first simplified by fa
 a growing error threshold; large inputs in slabs first, forstmann_slabs), and that lo-poly is
 measured against the hi-poly at once; it is kept
 unless the measure shows error concentrated in a few places or flipped faces (constants say
-when), in which case the quadric collapse below runs too and the better result is kept.
+when), in which case the quadric collapse below runs too and the better result is kept. Each
+result has its vertices refitted to the hi-poly's own planes first (refit.py), which undoes
+most of the placement error a cascade of passes accumulates.
 
 The collapse is Garland & Heckbert 1997 ("Surface Simplification Using Quadric Error
 Metrics") as implemented by MeshLab (vcglib) and called through pymeshlab, run on a copy
@@ -52,7 +54,8 @@ class DecimateOptions:
     hausdorff_samples: int = C.HAUSDORFF_SAMPLES  # sample points per direction
     cascade_ratio: float = C.CASCADE_RATIO  # meshoptimizer first, down to this x the budget (0: collapse only)
     forstmann_max_faces: int = C.FORSTMANN_MAX_FACES  # Forstmann's simplifier first up to this input size (0: never)
-    workers: int = 1  # processes Forstmann's slabs may run in at once (the time only, never the result)
+    workers: int = 1  # processes Forstmann's slabs may run in at once, the refit's threads (the time only, never the result)
+    refit: bool = True  # refit every decimated lo-poly's vertices to the hi-poly (simplify/refit.py)
 
 
 @dataclass(frozen=True)
@@ -410,9 +413,14 @@ def count_flipped(hi: Mesh, lo: Mesh, hi_scene=None) -> int:
 
 def _flipped(hi: Mesh, lo: Mesh, hits) -> int:
     """count_flipped() from the closest hi-poly points of the lo centroids (queries.ClosestHits)."""
+    return int(_flipped_faces(hi, lo, hits).sum())
+
+
+def _flipped_faces(hi: Mesh, lo: Mesh, hits) -> np.ndarray:
+    """(m,) bool: the lo faces count_flipped() counts, from the closest hi-poly points of the lo centroids."""
     hi_n = _unit_normals(hi.positions[hi.faces[np.maximum(hits.triangle, 0)]])
     lo_n, valid = face_normals(lo)
-    return int(((np.einsum("ij,ij->i", hi_n, lo_n) < C.FLIPPED_COSINE) & valid & hits.valid).sum())
+    return (np.einsum("ij,ij->i", hi_n, lo_n) < C.FLIPPED_COSINE) & valid & hits.valid
 
 
 def _unit_normals(tri: np.ndarray) -> np.ndarray:
@@ -445,6 +453,7 @@ class Simplified:
     cascade: int | None = None  # faces of the meshoptimizer intermediate, None when there was none
     flipped: int | None = None  # flipped faces already counted (Forstmann check), None when not
     method: str = "quadric_collapse"  # what made the mesh: "forstmann", "quadric_collapse", "quadric_collapse_in_place", "input" (no decimation)
+    refit: bool = False  # its vertices were refitted to the hi-poly (simplify/refit.py)
 
 
 @dataclass(frozen=True)
@@ -480,7 +489,13 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
     cascade_size() faces when the input is larger, then one quadric collapse to the budget, and
     for a planar surface a second one that keeps vertices in place (quadric_collapse, in_place);
     when a Forstmann result was refused or there are two collapses, every candidate is measured
-    and the one with fewer of the report's warnings, then the lower max, is kept (_rank). When ``watertight_in`` is True and the cascade opened the
+    and the one with fewer of the report's warnings, then the lower max, is kept (_rank).
+    With ``options.refit`` every decimated candidate first has its vertices refitted to ``hi``
+    (refit.refit: faces unchanged) and is measured so; when that measure shows a flip or
+    concentrated error, the unrefitted candidate is measured too and competes with it
+    (``Simplified.refit`` says which one was kept). In max-error mode the budget is searched
+    unrefitted and the result refitted after, kept when its measure is sound and within the
+    bound. When ``watertight_in`` is True and the cascade opened the
     mesh (meshoptimizer does not promise to keep a closed manifold closed), the collapse runs
     from ``hi`` itself instead (after close_manifold could not mend it), so a watertight input
     stays watertight whenever MeshLab's topology-preserving collapse alone would keep it so.
@@ -500,6 +515,17 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
         trials[0] += 1
         return source if target >= source.n_triangles else _finish(quadric_collapse(source, target, options.keep_watertight))
 
+    def fitted(lo: Mesh) -> Mesh:
+        if not options.refit or lo is hi or lo.n_triangles == 0:
+            return lo
+        from .refit import RefitOptions, refit
+
+        def facing_away(mesh: Mesh) -> np.ndarray:  # the faces the measure counts as flipped
+            r = measured_against()
+            return _flipped_faces(r.mesh, mesh, r.scene.closest(mesh.positions[mesh.faces].mean(axis=1)))
+
+        return refit(hi, lo, RefitOptions(threads=options.workers), facing_away)
+
     def intermediate(target: int) -> Mesh:
         mid = fast_simplify(hi, target)
         if watertight_in and options.keep_watertight and not is_watertight(mid.positions, mid.faces):
@@ -508,25 +534,46 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
                 return hi
         return mid
 
-    with contextlib.ExitStack() as stack:
+    stack = contextlib.ExitStack()
+
+    def measured_against() -> Reference:
+        nonlocal reference
+        if reference is None:
+            reference = Reference(hi, stack.enter_context(_scene(hi)))
+        return reference
+
+    with stack:
         def judge(lo: Mesh) -> tuple[tuple[float, float], int]:
-            nonlocal reference
-            if reference is None:
-                reference = Reference(hi, stack.enter_context(_scene(hi)))
-            return _quality(reference, lo, options.hausdorff_samples)
+            return _quality(measured_against(), lo, options.hausdorff_samples)
+
+        def measured(raw: Simplified) -> list[Simplified]:
+            # refitted and measured; when that shows a flip or concentrated error, the refit may be
+            # the cause, so the unrefitted mesh is measured too and both go to _rank
+            fit = fitted(raw.mesh)
+            h, flips = judge(fit)
+            out = [replace(raw, mesh=fit, hausdorff=h, flipped=flips, refit=fit is not raw.mesh)]
+            if fit is not raw.mesh and not _sound(h, flips):
+                h_raw, flips_raw = judge(raw.mesh)
+                out.append(replace(raw, hausdorff=h_raw, flipped=flips_raw))
+            return out
 
         if options.max_error is not None:
-            if reference is None:
-                reference = Reference(hi, stack.enter_context(_scene(hi)))
-            lo, h, source = _search_budget(hi, reference.scene, options, collapse, intermediate)
-            return Simplified(lo, trials[0], h, None if source is hi else source.n_triangles,
-                              method="input" if lo is hi else "quadric_collapse")
+            lo, h, source = _search_budget(hi, measured_against().scene, options, collapse, intermediate)
+            found = Simplified(lo, trials[0], h, None if source is hi else source.n_triangles,
+                               method="input" if lo is hi else "quadric_collapse")
+            if lo is hi or lo is source or not options.refit:
+                return found
+            # the refit only lowers the error the budget was searched for: kept when sound and within it
+            fit = measured(replace(found, hausdorff=None))[0]
+            if fit.refit and _sound(fit.hausdorff, fit.flipped) and fit.hausdorff[0] <= max(h[0], options.max_error):
+                return fit
+            return found
 
         target = budget(n_in, options)
         if target >= n_in:
             return Simplified(hi, 0, None, None, method="input")
         flat = coplanar_edge_fraction(hi) >= C.FORSTMANN_MAX_COPLANAR
-        measured = []
+        candidates = []
         if n_in <= options.forstmann_max_faces:
             trials[0] += 1
             diagonals = C.FORSTMANN_FLAT_DIAGONALS if flat else C.FORSTMANN_DIAGONALS
@@ -536,11 +583,11 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
                 lo = close_manifold(lo)
                 closed = is_watertight(lo.positions, lo.faces)
             if lo.n_triangles and lo.n_triangles <= target and closed:
-                h, flips = judge(lo)
-                fast = Simplified(lo, trials[0], h, None, flips, "forstmann")
-                if flips == 0 and h[0] <= C.FORSTMANN_MAX_OVER_MEAN * h[1] and not flat:
-                    return fast
-                measured.append(fast)
+                fast = measured(Simplified(lo, trials[0], None, None, None, "forstmann"))
+                sound = [c for c in fast if _sound(c.hausdorff, c.flipped)]
+                if sound and not flat:
+                    return sound[0]
+                candidates.extend(fast)
         size = cascade_size(n_in, target, options)
         source = hi if size is None else intermediate(size)
         mid = None if source is hi else source.n_triangles
@@ -549,12 +596,17 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
             trials[0] += 1
             kept = _finish(quadric_collapse(source, target, options.keep_watertight, in_place=True))
             slow.append(Simplified(kept, trials[0], None, mid, method="quadric_collapse_in_place"))
-        if not measured and len(slow) == 1:
+        if not candidates and len(slow) == 1 and not options.refit:
             return slow[0]
         for candidate in slow:
-            h, flips = judge(candidate.mesh)
-            measured.append(replace(candidate, hausdorff=h, flipped=flips))
-        return replace(min(measured, key=_rank), trials=trials[0])
+            candidates.extend(measured(candidate))
+        return replace(min(candidates, key=_rank), trials=trials[0])
+
+
+def _sound(h: tuple[float, float], flips: int) -> bool:
+    """A measured lo-poly with no flipped face and its error not concentrated (Hausdorff max at
+    most constants.FORSTMANN_MAX_OVER_MEAN x its mean): Forstmann's is kept as it is."""
+    return flips == 0 and h[0] <= C.FORSTMANN_MAX_OVER_MEAN * h[1]
 
 
 def _rank(candidate: Simplified) -> tuple[int, float]:

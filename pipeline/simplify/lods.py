@@ -11,7 +11,8 @@ re-points triangles at the ones left, so:
   differ in attributes as one seam vertex pair and collapses both sides of a seam together.
 
 A LOD that stops far above its target this way (``misses_target``: more than
-``LodOptions.own_layout_tolerance`` x its target) is rebuilt by the ``lods`` stage on its own
+``LodOptions.own_layout_tolerance`` x its target), or that comes out open from a watertight LOD0
+(``closed_lod``: meshoptimizer does not test the link condition), is rebuilt by the ``lods`` stage on its own
 (pipeline/run/stages.py ``own_layout_lod``): its own geometry, UVs and maps (``uv_layout`` "own").
 
 Entry point: ``build_lods(render_vertices(...), positions, options, reference)``.
@@ -78,6 +79,7 @@ class Lod:
     hausdorff_max: float | None = None  # fraction of the hi-poly's bbox diagonal
     hausdorff_mean: float | None = None
     uv_layout: str = "lod0"  # "lod0": LOD0's UVs and maps; "own": its own
+    opened: bool = False  # LOD0 is watertight and this LOD is not (closed_lod found no closed one)
 
     @property
     def n_triangles(self) -> int:
@@ -121,6 +123,32 @@ def simplify_render_mesh(rv: RenderVertices, faces: np.ndarray, target_triangles
     return np.asarray(kept, dtype=np.int64).reshape(-1, 3)
 
 
+def closed_lod(rv: RenderVertices, sources: tuple[np.ndarray, ...], target: int, faces: np.ndarray,
+               positions: np.ndarray, normal_weight: float) -> tuple[np.ndarray, bool]:
+    """(faces, opened): ``faces`` (simplify_render_mesh of sources[0] to ``target``) when its
+    geometry is watertight, else the first watertight result of the simplification of each of
+    ``sources`` in turn (LOD0's index buffer, the previous LOD's) to ``target``, then stopped a
+    little earlier (targets up to constants.LOD_CLOSED_TRIES steps of 2 % above), else ``faces``
+    with opened True (the lods stage then builds that LOD on its own): meshoptimizer does not test
+    the link condition, so now and then one collapse leaves an edge of four faces in a coarse LOD
+    of a closed LOD0."""
+    from ..mesh.topology import is_watertight
+
+    mesh = lod_mesh(rv, faces, positions)
+    if is_watertight(mesh.positions, mesh.faces):
+        return faces, False
+    step = max(1, int(math.ceil(0.02 * target)))
+    for i in range(C.LOD_CLOSED_TRIES + 1):
+        for k, source in enumerate(sources):
+            if (i == 0 and k == 0) or (k > 0 and source is sources[0]):
+                continue  # the first is ``faces``; the previous LOD may be LOD0 itself
+            again = simplify_render_mesh(rv, source, target + i * step, normal_weight)
+            mesh = lod_mesh(rv, again, positions)
+            if is_watertight(mesh.positions, mesh.faces):
+                return again, False
+    return faces, True
+
+
 def lod_mesh(rv: RenderVertices, faces: np.ndarray, positions: np.ndarray) -> Mesh:
     """A LOD's geometry as a Mesh over LOD0's ``positions`` (unreferenced ones dropped)."""
     p, f, _ = drop_unreferenced(np.asarray(positions, np.float64), rv.position_index[faces])
@@ -138,17 +166,24 @@ def build_lods(rv: RenderVertices, positions: np.ndarray, options: LodOptions, r
 
     if options.source not in SOURCES:
         raise ValueError(f"LodOptions.source must be one of {SOURCES}, got {options.source!r}")
+    from ..mesh.topology import is_watertight
+
     n0 = int(rv.faces.shape[0])
     out: list[Lod] = []
     previous = rv.faces
+    lod0 = lod_mesh(rv, rv.faces, positions)
+    closed = len(options.fractions) > 1 and is_watertight(lod0.positions, lod0.faces)
     for k, fraction in enumerate(options.fractions[1:], start=1):
         target = max(4, int(round(float(fraction) * n0)))
         source = rv.faces if options.source == "lod0" else previous
         faces = simplify_render_mesh(rv, source, target, options.normal_weight)
+        opened = False
+        if closed:
+            faces, opened = closed_lod(rv, (source, previous), target, faces, positions, options.normal_weight)
         h = (None, None)
         if reference is not None:
             h = hausdorff(reference.mesh, lod_mesh(rv, faces, positions), options.hausdorff_samples, reference.scene)
-        out.append(Lod(k, float(fraction), target, faces, *(None if x is None else float(x) for x in h)))
+        out.append(Lod(k, float(fraction), target, faces, *(None if x is None else float(x) for x in h), opened=opened))
         previous = faces
     return out
 

@@ -289,12 +289,13 @@ class DisplacementThresholds:
     """displacement: the outline of the lo-poly displaced by the height map vs the hi-poly's."""
 
     # Per view, the mean distance (px) from the reference boundary to the displaced render's may be
-    # at most displacement_fraction of the bare lo-poly's, or displacement_floor_px. Measured:
-    # brick_wall carrier 1.20 / 1.39 / 0.78 px bare -> 0.13 / 0.06 / 0.11 displaced (front, high,
-    # grazing), height map scaled 2.5x 0.61 / 0.29 / 0.58; test tile 0.41 / 0.54 / 0.23 bare ->
-    # 0.27 / 0.21 / 0.17, scaled 0.40 / 0.62 / 0.39.
+    # at most displacement_fraction of the bare lo-poly's, or displacement_floor_px: the floor is
+    # for a lo-poly already on the hi-poly's outline (a decimation refitted to it), where half of an
+    # almost zero distance would leave no room for the boundary's sub-pixel noise; it stays several
+    # times above what clean builds measure and below what a height map at 2.5x its scale gives
+    # (the measurements are in the commit that set it).
     displacement_fraction: float = table_key(0.5, float, 0.0, 10.0)
-    displacement_floor_px: float = table_key(0.35, float, 0.0, 1e3)
+    displacement_floor_px: float = table_key(0.15, float, 0.0, 1e3)
 
 
 class Displacement(_NeedsReference):
