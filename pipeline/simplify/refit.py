@@ -12,8 +12,9 @@ patch, a CAD corner) it lands on the surface, where they do not (along a flat or
 stays put, so planar regions stay exactly planar. Vertices of open rims and non-manifold edges
 do not move (the decimation keeps rims where they are), and no vertex moves farther than a share
 of its shortest edge (constants.REFIT_MAX_MOVE), so two neighbours never meet: near a CAD corner
-the planes of all its sides would otherwise pull several vertices into the one corner point. The topology is the input's; the
-lo-poly's measure (decimate.simplify's judge) decides whether the result is kept.
+the planes of all its sides would otherwise pull several vertices into the one corner point.
+The topology is the input's; the lo-poly's measure (decimate.simplify's judge) decides whether
+the result is kept.
 """
 from __future__ import annotations
 
@@ -64,9 +65,9 @@ def solve_vertices(quad: np.ndarray, old: np.ndarray, regularisation: float) -> 
     a[:, 2, 0], a[:, 2, 1], a[:, 2, 2] = quad[:, 2], quad[:, 4], quad[:, 5]
     lam = regularisation * (quad[:, 0] + quad[:, 3] + quad[:, 5])
     reached = lam > 0
-    sys = a[reached] + lam[reached, None, None] * np.eye(3)
+    system = a[reached] + lam[reached, None, None] * np.eye(3)
     rhs = -quad[reached, 6:9] + lam[reached, None] * old[reached]
-    return reached, np.linalg.solve(sys, rhs[:, :, None])[:, :, 0]
+    return reached, np.linalg.solve(system, rhs[:, :, None])[:, :, 0]
 
 
 def refit(hi: Mesh, lo: Mesh, options: RefitOptions = RefitOptions(), facing_away=None) -> Mesh:
