@@ -26,8 +26,8 @@ def test_refit_lowers_the_error_and_keeps_the_faces(decimated):
     fit = refit(hi, lo)
     assert np.array_equal(fit.faces, lo.faces) and fit.positions.shape == lo.positions.shape
     before, after = hausdorff(hi, lo, 50_000), hausdorff(hi, fit, 50_000)
-    # a least-squares fit: the mean error falls (by a third here); the max of this smooth synthetic
-    # surface moves either way by a few % (on the CAD blade below, and the benchmark's scans, it falls)
+    # a least-squares fit: the mean error falls; the max of this smooth synthetic surface may move
+    # either way a little (on the CAD blade below, and the benchmark's scans, it falls)
     assert after[1] < 0.8 * before[1]
     assert after[0] < 1.15 * before[0]
     assert count_flipped(hi, fit) == 0

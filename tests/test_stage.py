@@ -394,7 +394,7 @@ def test_placement_scaled(good_build, renderer, tmp_path):  # noqa: F811
     failed, findings = run(D.Placement(), context(out, "box", renderer))
     assert failed == {"bounds_mismatch"}
     # 6 % on top of the decimated box being a little smaller than its rippled hi-poly (its faces
-    # refitted through the middle of the ripples: up to ~2 % inside the crests)
+    # refitted through the middle of the ripples, inside their crests)
     pct = re.search(r"candidate bounds ([\d.]+) % larger than the reference", findings[0].message)
     assert pct and 4.0 <= float(pct.group(1)) <= 6.5, findings[0].message
 
