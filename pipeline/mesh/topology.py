@@ -8,6 +8,7 @@ import numpy as np
 
 from ..compute.arrays import used_rows
 
+
 def row_keys(rows: np.ndarray, base: int) -> np.ndarray:
     """Encode rows of small non-negative ints as one int64 each (np.unique on 1-D keys avoids its slow axis=0 path).
 

@@ -126,25 +126,19 @@ def unfold(before: np.ndarray, after: np.ndarray, faces: np.ndarray) -> np.ndarr
     constants.REFIT_MAX_TURN_DEG (or collapsed to no area) put back where they were ``before``,
     repeated until no face turns (a put-back vertex can turn its other faces): the refit never
     folds a face over."""
+    from .decimate import face_normals
+
     out = after.copy()
-    n0, ok0 = _unit_normals(before, faces)
+    n0, ok0 = face_normals(Mesh(before, faces))
     cos_max = np.cos(np.radians(C.REFIT_MAX_TURN_DEG))
     for _ in range(C.REFIT_UNFOLD_PASSES):
-        n1, ok1 = _unit_normals(out, faces)
+        n1, ok1 = face_normals(Mesh(out, faces))
         bad = ok0 & (~ok1 | (np.einsum("ij,ij->i", n0, n1) < cos_max))
         if not bad.any():
             return out
         back = np.unique(faces[bad])
         out[back] = before[back]
     return before.copy()  # did not settle: no refit at all
-
-
-def _unit_normals(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    t = np.take(positions, faces, axis=0)
-    n = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
-    length = np.linalg.norm(n, axis=1)
-    ok = length > 0
-    return np.divide(n, length[:, None], out=np.zeros_like(n), where=ok[:, None]), ok
 
 
 def shortest_edges(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
