@@ -187,3 +187,48 @@ def test_spatially_ordered_keeps_the_triangles_and_numbers_vertices_by_first_use
     _, first = np.unique(flat, return_index=True)
     assert np.array_equal(flat[np.sort(first)], np.arange(m.n_vertices))  # numbered by first use
     assert m.n_vertices == np.unique(f).size and m.faces.dtype == np.int64
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 40), st.integers(1, 4), st.integers(0, 2**32 - 1))
+def test_weld_corners_matches_numpy_unique_rows(m, levels, seed):
+    # few distinct values per channel, so corners repeat; -0.0 and 0.0 are different bits and stay apart
+    from pipeline.mesh.weld import weld_corners
+
+    rng = np.random.default_rng(seed)
+    values = np.array([0.0, -0.0, 1.5, np.nan, 1e-300])[:levels + 1]
+    a = rng.choice(values, size=(m, 3, 3))
+    b = rng.choice(values, size=(m, 3, 2)).astype(np.float32)
+    vertices, index = weld_corners(a, b)
+    key = np.concatenate([a.reshape(-1, 3).view(np.uint64), b.reshape(-1, 2).astype(np.float64).view(np.uint64)], axis=1)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    assert np.array_equal(vertices[0].view(np.uint64), a.reshape(-1, 3)[first].view(np.uint64))
+    assert np.array_equal(vertices[1].view(np.uint32), b.reshape(-1, 2)[first].view(np.uint32))
+    assert np.array_equal(index, inverse.reshape(m, 3).astype(np.uint32))
+
+
+def test_back_to_back_pairs_are_flagged_both_and_nothing_else():
+    from pipeline.mesh.hygiene import back_to_back_faces
+
+    faces = np.array([
+        [0, 1, 2], [2, 1, 0],  # a back-to-back pair (the second a reflection of the first)
+        [3, 4, 5], [4, 5, 3],  # the same face twice in the same winding (a rotation): a duplicate, not a pair
+        [6, 7, 8], [7, 6, 8], [8, 7, 6],  # three faces on one set: not a pair
+        [0, 1, 3],  # a face of its own
+        [9, 9, 10], [10, 9, 9],  # repeated vertices: never flagged
+    ])
+    assert back_to_back_faces(faces, 11).tolist() == [True, True] + [False] * 8
+
+
+def test_collapse_leftover_fin_is_removed_whole_and_the_mesh_stays_closed():
+    # a closed icosphere with a back-to-back pair on three of its vertices (a fin as Forstmann's
+    # collapse leaves one): both faces go and the sphere is exactly as it was
+    from pipeline.mesh import Mesh
+    from pipeline.mesh.topology import is_watertight
+    from pipeline.simplify.decimate import _finish
+
+    s = icosphere(2)
+    fin = np.array([[0, 1, 5], [5, 1, 0]])
+    out = _finish(Mesh(s.positions, np.concatenate([s.faces[:7], fin, s.faces[7:]])))
+    assert np.array_equal(out.faces, s.faces) and np.array_equal(out.positions, s.positions)
+    assert is_watertight(out.positions, out.faces)

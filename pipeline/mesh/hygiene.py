@@ -204,6 +204,37 @@ def _drop_flagged_and_duplicates(faces: np.ndarray, degenerate: np.ndarray, n_ve
     return kept, int(degenerate.sum()), n_duplicate, rows
 
 
+def back_to_back_faces(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """(m,) bool: the faces of every vertex set that occurs exactly twice, once in each winding
+    (both faces of such a pair are flagged).
+
+    Such a pair is a sheet of zero thickness: a collapse that folds a thin fin leaves one, and
+    dropping only one face of it (as drop_bad_faces does with duplicates) leaves a non-manifold
+    edge and a hole. A face that repeats a vertex is never flagged."""
+    from .kernels import face_hashes, repeated_values
+
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    out = np.zeros(faces.shape[0], dtype=bool)
+    hashes = face_hashes(faces, int(n_vertices))
+    shared = repeated_values(np.sort(hashes))
+    if shared.shape[0] == 0:
+        return out
+    candidates = np.flatnonzero(np.isin(hashes, shared))
+    sub = faces[candidates]
+    proper = (sub[:, 0] != sub[:, 1]) & (sub[:, 1] != sub[:, 2]) & (sub[:, 0] != sub[:, 2])
+    candidates, sub = candidates[proper], sub[proper]
+    _, group, count = np.unique(row_keys(np.sort(sub, axis=1), int(n_vertices)), return_inverse=True,
+                                return_counts=True)
+    group = group.reshape(-1)
+    # winding of (a, b, c) against its sorted order: +1 when an even permutation of it
+    a, b, c = sub[:, 0], sub[:, 1], sub[:, 2]
+    even = ((a < b) & (b < c)) | ((b < c) & (c < a)) | ((c < a) & (a < b))
+    winding = np.where(even, 1.0, -1.0)
+    opposite = (count[group] == 2) & (np.bincount(group, weights=winding)[group] == 0.0)
+    out[candidates[opposite]] = True
+    return out
+
+
 def drop_unreferenced(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     used = used_rows(positions.shape[0], faces)
     remap = np.cumsum(used) - 1

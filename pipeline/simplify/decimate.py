@@ -36,7 +36,7 @@ from .. import constants as C
 from ..compute.arrays import bounds, used_rows
 from ..errors import GeometryError
 from ..mesh import Mesh
-from ..mesh.hygiene import drop_bad_faces, drop_unreferenced
+from ..mesh.hygiene import back_to_back_faces, drop_bad_faces, drop_unreferenced
 from ..mesh.topology import edge_topology, is_watertight
 from ..schema import ASSET
 
@@ -439,8 +439,14 @@ def budget(n_input: int, options: DecimateOptions) -> int:
 
 
 def _finish(mesh: Mesh) -> Mesh:
-    """Drop what a collapse can leave behind: unreferenced vertices, zero-area and duplicated faces."""
-    faces, _, _ = drop_bad_faces(mesh.positions, mesh.faces, (C.ZERO_AREA_REL * mesh.bbox_diagonal()) ** 2)
+    """Drop what a collapse can leave behind: unreferenced vertices, zero-area and duplicated
+    faces, and both faces of a back-to-back pair (hygiene.back_to_back_faces: the load has already
+    kept one face of any such pair of the input, so in a collapse's output it is the collapse's)."""
+    faces = mesh.faces
+    pairs = back_to_back_faces(faces, mesh.n_vertices)
+    if pairs.any():
+        faces = faces[~pairs]
+    faces, _, _ = drop_bad_faces(mesh.positions, faces, (C.ZERO_AREA_REL * mesh.bbox_diagonal()) ** 2)
     positions, faces, _ = drop_unreferenced(mesh.positions, faces)
     return Mesh(positions, faces)
 

@@ -126,17 +126,10 @@ def weld_corners(corner_positions: np.ndarray, corner_normals: np.ndarray, corne
     attrs = np.concatenate(
         [corner_positions.reshape(-1, 3), corner_normals.reshape(-1, 3), corner_uvs.reshape(-1, 2)], axis=1
     )
+    from ..mesh.weld import equal_rows
+
     bits = np.ascontiguousarray(attrs, dtype=np.float64).view(np.uint64)  # (3m, 8)
-    if bits.shape[0] == 0:
-        return np.zeros((m, 3), dtype=np.int64)
-    order = np.lexsort(bits.T[::-1])
-    s = bits[order]
-    new = np.empty(s.shape[0], dtype=bool)
-    new[0] = True
-    np.any(s[1:] != s[:-1], axis=1, out=new[1:])
-    ids = np.empty(s.shape[0], dtype=np.int64)
-    ids[order] = np.cumsum(new) - 1
-    return ids.reshape(m, 3)
+    return equal_rows(bits)[0].reshape(m, 3)
 
 
 def degenerate_triangles(corner_positions: np.ndarray) -> np.ndarray:
