@@ -232,3 +232,13 @@ def test_collapse_leftover_fin_is_removed_whole_and_the_mesh_stays_closed():
     out = _finish(Mesh(s.positions, np.concatenate([s.faces[:7], fin, s.faces[7:]])))
     assert np.array_equal(out.faces, s.faces) and np.array_equal(out.positions, s.positions)
     assert is_watertight(out.positions, out.faces)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 300), st.integers(1, 2**30), st.integers(0, 2**32 - 1))
+def test_stable_order_is_numpys_stable_argsort(k, top, seed):
+    # few distinct codes for small tops: many ties, which must keep the order given
+    from pipeline.compute.morton import stable_order
+
+    codes = np.random.default_rng(seed).integers(0, top, size=k)
+    assert np.array_equal(stable_order(codes), np.argsort(codes, kind="stable"))

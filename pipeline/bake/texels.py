@@ -30,7 +30,7 @@ import numpy as np
 
 from .. import constants as C
 from ..compute import kernels
-from ..compute.morton import morton_codes
+from ..compute.morton import morton_order
 from ..compute.parallel import even_bounds, run_ranges
 from ..errors import BakeError
 
@@ -223,7 +223,7 @@ def z_ordered(ids: np.ndarray, P: np.ndarray) -> np.ndarray:
     if ids.size < 2:
         return ids
     centroids = P[ids].mean(axis=1)
-    return ids[np.argsort(morton_codes(np.column_stack([centroids, np.zeros(ids.size)])), kind="stable")]
+    return ids[morton_order(np.column_stack([centroids, np.zeros(ids.size)]))]
 
 
 def _split_by_cost(cost: np.ndarray, parts: int) -> np.ndarray:

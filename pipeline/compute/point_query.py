@@ -24,6 +24,7 @@ from numba.extending import intrinsic
 
 from .. import constants as C
 from .kernels import closest_point, kernel
+from .morton import morton_order
 
 
 def _address_as(target, source=types.uint64):
@@ -176,10 +177,3 @@ def closest_triangles(lib, scene_handle: int, pos: np.ndarray, faces: np.ndarray
     out = np.empty_like(tri)
     out[order] = tri
     return out
-
-
-def morton_order(points: np.ndarray) -> np.ndarray:
-    """Permutation of (k,3) finite points along a Morton (Z-order) curve of a 1024^3 grid of their box."""
-    from .morton import morton_codes
-
-    return np.argsort(morton_codes(points), kind="stable")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..compute.morton import morton_codes
+from ..compute.morton import morton_order
 from . import Mesh
 
 
@@ -16,7 +16,7 @@ def spatial_face_order(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
     f = np.asarray(faces, np.int64)
     if f.shape[0] < 2:
         return np.arange(f.shape[0])
-    return np.argsort(morton_codes(np.asarray(positions, np.float64)[f].mean(axis=1)), kind="stable")
+    return morton_order(np.asarray(positions, np.float64)[f].mean(axis=1))
 
 
 def spatially_ordered(mesh: Mesh) -> Mesh:
