@@ -59,3 +59,26 @@ def test_blender_import_check_judges_what_blender_made():
     bad = dict(good, triangles=99, uv_layers=0, normal_mapped=False, bbox=[[0.0, -3.0, 0.0], [1.0, 0.0, 2.1]])
     wrong = judge(bad)
     assert len(wrong) == 4 and "99 triangles" in wrong[0] and "bounds off by" in wrong[3]
+
+
+def test_decimate_bench_compares_lo_polys_across_scales_and_nudges_by_one_ulp():
+    import numpy as np
+
+    from lopoly.bench.bench_decimate import nudged_float32, same_mesh
+
+    p = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0]])
+    f = np.array([[0, 1, 2]])
+    assert same_mesh((100.0 * p, f), 100.0, (p, f)) == "yes, 0"
+    moved = 100.0 * p
+    moved[1, 0] += 100.0 * 3e-3 * np.sqrt(5.0)  # 0.3 % of the unit mesh's diagonal, at scale 100
+    assert same_mesh((moved, f), 100.0, (p, f)) == "yes, 0.3"
+    assert same_mesh((p, f[:, ::-1]), 1.0, (p, f)) == "no"
+    q = np.random.default_rng(3).normal(size=(50, 3))
+    q[:4] = 0.0  # a zero moves to the smallest subnormal either way, never to a NaN
+    n = nudged_float32(q)
+    x = q.astype(np.float32)
+    up, down = n > x, n < x
+    assert up.any() and down.any() and (~(up | down)).any() and np.isfinite(n).all() and n.dtype == np.float64
+    assert np.array_equal(n[up].astype(np.float32), np.nextafter(x[up], np.float32(np.inf)))
+    assert np.array_equal(n[down].astype(np.float32), np.nextafter(x[down], np.float32(-np.inf)))
+    assert np.array_equal(nudged_float32(q), nudged_float32(q))

@@ -18,9 +18,14 @@ scaled copies by ``scaled_ply``), each at every --scales factor, and the 5.24M b
   samples both ways (--samples each), max of the two maxima and mean of the two means, as
   fractions of the input's bbox diagonal, against the input file as written.
 - Scale invariance: per mesh, the spread of the max over the scales, max / min - 1 (goal <= 5 %
-  for ours; Blender's printed beside it).  The metric's own scatter is printed beside it: our
-  lo-poly at scale 1 measured a second time (new samples), the spread of the two maxima
-  (--no-noise skips it); a spread across scales within that scatter is not a scale effect.
+  for ours; Blender's printed beside it).  Two scatters are printed beside it (--no-noise skips
+  both): the metric's own, our lo-poly at scale 1 measured a second time (new samples), the
+  spread of the two maxima; and the input's rounding, our simplify of the scale-1 input with every
+  coordinate moved by -1, 0 or +1 float32 ulp (fixed seed; a scaled float32 file differs from the
+  unit one by such roundings), the spread of its max and the scale-1 max.  A spread across scales
+  within those is not a scale effect.  Also printed: whether our lo-poly at each other scale is
+  the scale-1 one (the same faces, and the largest distance between its vertices scaled back to
+  unit size and the scale-1 ones, % of the diagonal).
 
 Without a Python that imports bpy at --bpy-python the Blender side is skipped (said in the output).
 Results: printed table and benchmarks/results/bench_decimate.md.
@@ -53,7 +58,8 @@ class Run:
     scale: float
     path: Path
     triangles_in: int = 0
-    ours: dict = field(default_factory=dict)  # triangles, max, mean, seconds
+    ours: dict = field(default_factory=dict)  # triangles, max, mean, seconds (max_again, max_nudged)
+    lo: tuple | None = None  # our lo-poly (positions, faces), for the comparison across scales
     blender: dict = field(default_factory=dict)
 
     @property
@@ -97,8 +103,13 @@ def ours(run: Run, target: int, samples: int, noise: bool, log) -> None:
     ref = quality.read_mesh(run.path)
     err = quality.symmetric_hausdorff(ref, (lo.positions, lo.faces), samples)
     run.ours = dict(triangles=lo.n_triangles, seconds=seconds, **err)
+    run.lo = (lo.positions, lo.faces)
     if noise:
+        from pipeline.mesh import Mesh
+
         run.ours["max_again"] = quality.symmetric_hausdorff(ref, (lo.positions, lo.faces), samples)["max"]
+        nudged = simplify(Mesh(nudged_float32(hi.positions), hi.faces), DecimateOptions(target_triangles=target)).mesh
+        run.ours["max_nudged"] = quality.symmetric_hausdorff(ref, (nudged.positions, nudged.faces), samples)["max"]
     log(f"{run.key}: ours {hi.n_triangles} -> {lo.n_triangles} in {seconds:.2f} s, max {100 * err['max']:.3f} %")
 
 
@@ -118,6 +129,28 @@ def blender(runs: list[Run], bpy_python: str, target: int, samples: int, tmp: Pa
         log(f"{r.key}: Blender {job['triangles_in']} -> {len(lo[1])} in {r.blender['seconds']:.2f} s, "
             f"max {100 * err['max']:.3f} %")
     return result["version"]
+
+
+def nudged_float32(positions, seed: int = 0):
+    """``positions`` as float32 with every coordinate moved by -1, 0 or +1 ulp (fixed seed), as float64."""
+    import numpy as np
+
+    x = np.asarray(positions, dtype=np.float32)
+    step = np.random.default_rng(seed).integers(-1, 2, size=x.shape)
+    out = np.where(step > 0, np.nextafter(x, np.float32(np.inf)), x)
+    return np.where(step < 0, np.nextafter(x, np.float32(-np.inf)), out).astype(np.float64)
+
+
+def same_mesh(lo, scale: float, unit_lo) -> str:
+    """Whether lo (positions, faces) at ``scale`` is ``unit_lo`` scaled: "yes, <offset>" with the
+    largest vertex distance after scaling back, % of unit_lo's bbox diagonal, else "no"."""
+    import numpy as np
+
+    (p, f), (p1, f1) = lo, unit_lo
+    if f.shape != f1.shape or not np.array_equal(f, f1) or p.shape != p1.shape:
+        return "no"
+    diagonal = float(np.linalg.norm(p1.max(axis=0) - p1.min(axis=0))) or 1.0
+    return f"yes, {100 * float(np.linalg.norm(p / scale - p1, axis=1).max()) / diagonal:.1g}"
 
 
 # ====================================================================== report
@@ -149,15 +182,22 @@ def run_table(runs: list[Run]) -> list[str]:
 
 def spread_table(runs: list[Run]) -> list[str]:
     rows = [f"| mesh | scales | spread of ours max (goal <= {GOAL_SPREAD:.0%}) | spread of Blender max | "
-            "metric scatter: ours max measured twice at scale 1, spread |", "| --- | --- | --- | --- | --- |"]
+            "metric scatter: ours max measured twice at scale 1, spread | input rounding: ours max with the "
+            "scale-1 input nudged by 1 float32 ulp, spread | ours at the other scales the scale-1 lo-poly? "
+            "(max vertex offset, % of diagonal) |", "| --- | --- | --- | --- | --- | --- | --- |"]
     for mesh in dict.fromkeys(r.mesh for r in runs):
         mine = [r for r in runs if r.mesh == mesh]
         s_o = spread([r.ours["max"] for r in mine])
         s_b = spread([r.blender["max"] for r in mine if r.blender])
         verdict = "-" if s_o is None else f"{s_o:.2%} {'met' if s_o <= GOAL_SPREAD else 'MISSED'}"
         again = [spread([r.ours["max"], r.ours["max_again"]]) for r in mine if "max_again" in r.ours]
+        nudged = [spread([r.ours["max"], r.ours["max_nudged"]]) for r in mine if "max_nudged" in r.ours]
+        unit = next((r for r in mine if r.scale == 1.0 and r.lo is not None), None)
+        same = "-" if unit is None else "; ".join(f"x{r.scale:g}: {same_mesh(r.lo, r.scale, unit.lo)}"
+                                                   for r in mine if r is not unit and r.lo is not None) or "-"
         rows.append(f"| {mesh} | {', '.join(f'{r.scale:g}' for r in mine)} | {verdict} | {'-' if s_b is None else f'{s_b:.2%}'} | "
-                    f"{f'{again[0]:.2%}' if again and again[0] is not None else '-'} |")
+                    f"{f'{again[0]:.2%}' if again and again[0] is not None else '-'} | "
+                    f"{f'{nudged[0]:.2%}' if nudged and nudged[0] is not None else '-'} | {same} |")
     return rows
 
 
