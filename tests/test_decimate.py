@@ -368,3 +368,26 @@ def test_fandisk_is_as_close_as_blender_at_the_same_budget():
     rep = decimate(hi, DecimateOptions(target_triangles=5000, hausdorff_samples=300_000))[1]
     assert rep.output_triangles <= 5000
     assert rep.hausdorff_max <= 3.52e-5
+
+
+def test_collapses_challenging_a_sound_forstmann_result_start_from_a_coarse_intermediate(monkeypatch):
+    """fandisk (planar: MeshLab's two collapses are measured beside Forstmann's result) to 2000 faces:
+    Forstmann's result is sound, so the collapses start from a meshoptimizer intermediate of
+    cascade_ratio x the budget (cascade_size, with its 100k floor, gives none for 13k faces), and
+    Forstmann's still wins, as it does against collapses of the whole input."""
+    from pipeline.simplify import decimate as D
+
+    hi = _asset("fandisk")
+    target = 2000
+    assert D.coplanar_edge_fraction(hi) >= C.FORSTMANN_MAX_COPLANAR
+    options = DecimateOptions(target_triangles=target)
+    assert D.challenger_size(hi.n_triangles, target, options) == 4 * target
+    assert D.challenger_size(4 * target, target, options) is None and D.cascade_size(hi.n_triangles, target, options) is None
+    asked = []
+    real = D.fast_simplify
+    monkeypatch.setattr(D, "fast_simplify", lambda mesh, faces: asked.append(faces) or real(mesh, faces))
+    s = D.simplify(hi, options, True)
+    assert asked == [4 * target]
+    assert s.method == "forstmann" and s.trials == 3 and s.flipped == 0 and s.mesh.n_triangles <= target
+    whole = D.simplify(hi, DecimateOptions(target_triangles=target, cascade_ratio=0), True)  # no intermediate at all
+    assert whole.method == "forstmann" and whole.hausdorff == s.hausdorff

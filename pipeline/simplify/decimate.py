@@ -479,6 +479,16 @@ def cascade_size(n_input: int, target: int, options: DecimateOptions) -> int | N
     return size if n_input > size else None
 
 
+def challenger_size(n_input: int, target: int, options: DecimateOptions) -> int | None:
+    """Faces of the meshoptimizer intermediate the collapses of a planar surface start from when a
+    sound Forstmann result is already measured (cascade_ratio x the budget, without cascade_size's
+    floor of constants.CASCADE_MIN_FACES), None for none."""
+    if options.cascade_ratio <= 0:
+        return None
+    size = int(math.ceil(options.cascade_ratio * target))
+    return size if n_input > size else None
+
+
 def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = None,
              reference: Reference | None = None) -> Simplified:
     """Simplify ``hi`` to the budget, or to the smallest budget found that meets ``max_error``.
@@ -495,7 +505,10 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
     cascade_size() faces when the input is larger, then one quadric collapse to the budget, and
     for a planar surface a second one that keeps vertices in place (quadric_collapse, in_place);
     when a Forstmann result was refused or there are two collapses, every candidate is measured
-    and the one with fewer of the report's warnings, then the lower max, is kept (_rank).
+    and the one with fewer of the report's warnings, then the lower max, is kept (_rank). When a
+    sound Forstmann result of a planar surface is among them, the collapses start from
+    challenger_size() faces instead of cascade_size() (meshoptimizer keeps the input's vertices,
+    so the in-place collapse can still be exact on flats).
     With ``options.refit`` every decimated candidate first has its vertices refitted to ``hi``
     (refit.refit: faces unchanged) and is measured so; when that measure shows a flip or
     concentrated error, the unrefitted candidate is measured too and competes with it
@@ -594,7 +607,10 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
                 if sound and not flat:
                     return sound[0]
                 candidates.extend(fast)
-        size = cascade_size(n_in, target, options)
+        # with a sound Forstmann result in hand, MeshLab's collapses only challenge it: they start from
+        # a coarser intermediate, whose vertices are still the input's (what keeps the in-place one exact)
+        challenging = any(_sound(c.hausdorff, c.flipped) for c in candidates)
+        size = (challenger_size if challenging else cascade_size)(n_in, target, options)
         source = hi if size is None else intermediate(size)
         mid = None if source is hi else source.n_triangles
         slow = [Simplified(collapse(source, target), trials[0], None, mid)]
