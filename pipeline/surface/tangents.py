@@ -59,6 +59,7 @@ import numpy as np
 
 from .. import constants as C
 from ..errors import GeometryError
+from ..mesh.weld import equal_rows
 
 __all__ = [
     "mikktspace_tangents",
@@ -126,8 +127,6 @@ def weld_corners(corner_positions: np.ndarray, corner_normals: np.ndarray, corne
     attrs = np.concatenate(
         [corner_positions.reshape(-1, 3), corner_normals.reshape(-1, 3), corner_uvs.reshape(-1, 2)], axis=1
     )
-    from ..mesh.weld import equal_rows
-
     bits = np.ascontiguousarray(attrs, dtype=np.float64).view(np.uint64)  # (3m, 8)
     return equal_rows(bits)[0].reshape(m, 3)
 
