@@ -391,3 +391,23 @@ def test_collapses_challenging_a_sound_forstmann_result_start_from_a_coarse_inte
     assert s.method == "forstmann" and s.trials == 3 and s.flipped == 0 and s.mesh.n_triangles <= target
     whole = D.simplify(hi, DecimateOptions(target_triangles=target, cascade_ratio=0), True)  # no intermediate at all
     assert whole.method == "forstmann" and whole.hausdorff == s.hausdorff
+
+
+def test_max_error_search_collapses_its_own_intermediate_when_meshoptimizers_opens_the_mesh(sphere, monkeypatch):
+    """Max-error mode on an input above MAX_ERROR_CASCADE_FACES: when the meshoptimizer intermediate
+    cannot be kept closed, the search's trials start from one quadric collapse to that size (not from
+    the whole input each time), and the result still meets the bound and stays closed."""
+    from pipeline.simplify import decimate as D
+
+    monkeypatch.setattr(C, "MAX_ERROR_CASCADE_FACES", 4000)
+    real = D.fast_simplify
+    monkeypatch.setattr(D, "fast_simplify", lambda mesh, faces: (lambda m: Mesh(m.positions, m.faces[1:]))(real(mesh, faces)))
+    monkeypatch.setattr(D, "close_manifold", lambda mesh: mesh)  # the open intermediate stays open
+    sources = []
+    collapse = D.quadric_collapse
+    monkeypatch.setattr(D, "quadric_collapse", lambda source, *a, **k: sources.append(source.n_triangles) or collapse(source, *a, **k))
+    s = D.simplify(sphere, DecimateOptions(max_error=0.004, hausdorff_samples=30_000), True)
+    size = sphere.n_triangles // 4
+    assert sources[0] == sphere.n_triangles and all(n <= size for n in sources[1:]) and len(sources) >= 2
+    assert s.cascade is not None and s.cascade <= size
+    assert s.hausdorff[0] <= 0.004 and D.is_watertight(s.mesh.positions, s.mesh.faces)

@@ -456,7 +456,7 @@ class Simplified:
     mesh: Mesh
     trials: int  # decimations run (more than 1 in max-error mode or when Forstmann's was checked and refused)
     hausdorff: tuple[float, float] | None  # (max, mean) already measured (max-error search, Forstmann check)
-    cascade: int | None = None  # faces of the meshoptimizer intermediate, None when there was none
+    cascade: int | None = None  # faces of the intermediate the last collapse ran from (meshoptimizer's; see _search_budget), None when there was none
     flipped: int | None = None  # flipped faces already counted (Forstmann check), None when not
     method: str = "quadric_collapse"  # what made the mesh: "forstmann", "quadric_collapse", "quadric_collapse_in_place", "input" (no decimation)
     refit: bool = False  # its vertices were refitted to the hi-poly (simplify/refit.py)
@@ -654,12 +654,18 @@ def _quality(reference: Reference, lo: Mesh, samples: int) -> tuple[tuple[float,
 
 
 def _search_budget(hi: Mesh, hi_scene, options: DecimateOptions, collapse, intermediate):
-    """simplify()'s max-error mode (see there): (lo, its (max, mean) Hausdorff, the source it was collapsed from)."""
+    """simplify()'s max-error mode (see there): (lo, its (max, mean) Hausdorff, the source it was collapsed from).
+
+    Inputs above constants.MAX_ERROR_CASCADE_FACES are first simplified once to the source every
+    trial collapses from: meshoptimizer's intermediate, or (without a cascade, or where that one
+    could not be kept closed) one quadric collapse to the same size."""
     n_in = hi.n_triangles
     source = hi
     if n_in > C.MAX_ERROR_CASCADE_FACES:
         size = max(n_in // 4, C.MAX_ERROR_CASCADE_FACES)
-        source = intermediate(size) if options.cascade_ratio > 0 else collapse(hi, size)
+        source = intermediate(size) if options.cascade_ratio > 0 else hi
+        if source is hi:  # no meshoptimizer intermediate that stays closed: one collapse makes it
+            source = collapse(hi, size)
     bound = options.max_error
     n_src = source.n_triangles
     passing: tuple[int, Mesh, tuple[float, float]] | None = None
