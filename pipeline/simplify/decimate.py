@@ -523,9 +523,9 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
     1/faces, so each trial predicts the next budget from a power law fitted in
     log-log space (regula falsi between the best failing and passing budgets),
     which converges in 3-5 trials where bisection needed 9. Every trial is
-    measured against ``hi`` itself; large inputs are first simplified once (meshoptimizer)
-    to an intermediate mesh (4x finer than any budget tried) so that each trial
-    collapses fewer edges.
+    measured against ``hi`` itself; inputs above constants.MAX_ERROR_CASCADE_FACES are first
+    simplified once to an intermediate of a quarter of their faces (at least that many;
+    _search_budget says how), so that each trial collapses fewer edges.
     """
     n_in = hi.n_triangles
     trials = [0]
