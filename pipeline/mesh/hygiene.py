@@ -181,15 +181,11 @@ def _drop_flagged_and_duplicates(faces: np.ndarray, degenerate: np.ndarray, n_ve
                                  want_rows: bool = False) -> tuple[np.ndarray, int, int, np.ndarray | None]:
     """(kept faces, n_degenerate, n_duplicate, rows): rows, when ``want_rows``, the index in
     ``faces`` of each kept face (what carries per-face data along), else None."""
-    from .kernels import face_hashes, repeated_values
-
     kept = faces[~degenerate] if degenerate.any() else faces
     rows = (np.flatnonzero(~degenerate) if degenerate.any() else np.arange(faces.shape[0])) if want_rows else None
-    hashes = face_hashes(kept, int(n_vertices))
-    shared = repeated_values(np.sort(hashes))  # equal hashes: the only candidates for duplicates
+    candidates = _shared_vertex_sets(kept, n_vertices)
     n_duplicate = 0
-    if shared.shape[0]:
-        candidates = np.flatnonzero(np.isin(hashes, shared))
+    if candidates.shape[0]:
         sub = np.sort(kept[candidates], axis=1)
         _, first = np.unique(row_keys(sub, int(n_vertices)), return_index=True)
         duplicate = np.ones(candidates.shape[0], dtype=bool)
@@ -204,6 +200,16 @@ def _drop_flagged_and_duplicates(faces: np.ndarray, degenerate: np.ndarray, n_ve
     return kept, int(degenerate.sum()), n_duplicate, rows
 
 
+def _shared_vertex_sets(faces: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Indices of the faces whose vertex-set hash (kernels.face_hashes) another face shares: the
+    only candidates for faces on the same vertex set (hashes can collide: callers compare the sets)."""
+    from .kernels import face_hashes, repeated_values
+
+    hashes = face_hashes(faces, int(n_vertices))
+    shared = repeated_values(np.sort(hashes))
+    return np.flatnonzero(np.isin(hashes, shared)) if shared.shape[0] else np.zeros(0, dtype=np.int64)
+
+
 def back_to_back_faces(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     """(m,) bool: the faces of every vertex set that occurs exactly twice, once in each winding
     (both faces of such a pair are flagged).
@@ -211,15 +217,11 @@ def back_to_back_faces(faces: np.ndarray, n_vertices: int) -> np.ndarray:
     Such a pair is a sheet of zero thickness: a collapse that folds a thin fin leaves one, and
     dropping only one face of it (as drop_bad_faces does with duplicates) leaves a non-manifold
     edge and a hole. A face that repeats a vertex is never flagged."""
-    from .kernels import face_hashes, repeated_values
-
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     out = np.zeros(faces.shape[0], dtype=bool)
-    hashes = face_hashes(faces, int(n_vertices))
-    shared = repeated_values(np.sort(hashes))
-    if shared.shape[0] == 0:
+    candidates = _shared_vertex_sets(faces, n_vertices)
+    if candidates.shape[0] == 0:
         return out
-    candidates = np.flatnonzero(np.isin(hashes, shared))
     sub = faces[candidates]
     proper = (sub[:, 0] != sub[:, 1]) & (sub[:, 1] != sub[:, 2]) & (sub[:, 0] != sub[:, 2])
     candidates, sub = candidates[proper], sub[proper]

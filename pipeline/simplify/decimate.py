@@ -471,22 +471,19 @@ class Reference:
     scene: object
 
 
-def cascade_size(n_input: int, target: int, options: DecimateOptions) -> int | None:
-    """Faces of the meshoptimizer intermediate for a collapse to ``target``, None for no cascade."""
+def cascade_size(n_input: int, target: int, options: DecimateOptions, floor: int | None = None) -> int | None:
+    """Faces of the meshoptimizer intermediate for a collapse to ``target``: cascade_ratio x the
+    budget, at least ``floor`` (None: constants.CASCADE_MIN_FACES); None for no cascade."""
     if options.cascade_ratio <= 0:
         return None
-    size = max(int(math.ceil(options.cascade_ratio * target)), C.CASCADE_MIN_FACES)
+    size = max(int(math.ceil(options.cascade_ratio * target)), C.CASCADE_MIN_FACES if floor is None else floor)
     return size if n_input > size else None
 
 
 def challenger_size(n_input: int, target: int, options: DecimateOptions) -> int | None:
-    """Faces of the meshoptimizer intermediate the collapses of a planar surface start from when a
-    sound Forstmann result is already measured (cascade_ratio x the budget, without cascade_size's
-    floor of constants.CASCADE_MIN_FACES), None for none."""
-    if options.cascade_ratio <= 0:
-        return None
-    size = int(math.ceil(options.cascade_ratio * target))
-    return size if n_input > size else None
+    """cascade_size without its floor: the intermediate the collapses of a planar surface start
+    from when a sound Forstmann result is already measured."""
+    return cascade_size(n_input, target, options, floor=0)
 
 
 def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = None,
