@@ -1,6 +1,7 @@
 """The shared thread pool of pipeline/compute/parallel.py: every range once, errors after all ranges have
 ended, nested sections without deadlock, a usable pool in a forked child."""
 import multiprocessing
+import os
 import threading
 import time
 
@@ -8,7 +9,7 @@ import numpy as np
 import pytest
 
 from pipeline.compute import parallel
-from pipeline.compute.parallel import even_bounds, in_pool_thread, run_queue, run_ranges, start_beside
+from pipeline.compute.parallel import even_bounds, in_pool_thread, run_queue, run_ranges, start_beside, threads_on_this_cpu
 
 
 def test_run_ranges_covers_each_index_once_on_several_threads():
@@ -101,3 +102,25 @@ def test_guided_chunks_cover_the_range_and_shrink_to_the_smallest():
     assert guided_chunks(0, 2, 65_536, 8_192) == []
     # a 1 / (2 workers) share of what remains: 612k rays on 2 threads end in chunks of at most 8k
     assert [b - a for a, b in guided_chunks(612_152, 2, 65_536, 8_192)][-4:] == [8_192, 8_192, 8_192, 4_647]
+
+
+def test_threads_on_this_cpu_confines_the_caller_and_its_new_threads_then_restores():
+    before = os.sched_getaffinity(0)
+    seen = {}
+
+    def record():
+        seen["thread"] = os.sched_getaffinity(0)
+
+    with threads_on_this_cpu(1):
+        inside = os.sched_getaffinity(0)
+        t = threading.Thread(target=record)
+        t.start()
+        t.join()
+    assert os.sched_getaffinity(0) == before
+    if len(before) > 1:
+        assert len(inside) == 1 and inside <= before and seen["thread"] == inside
+    else:  # nothing to confine
+        assert inside == before == seen["thread"]
+    for cores in (None, 2):  # only a one-core budget confines
+        with threads_on_this_cpu(cores):
+            assert os.sched_getaffinity(0) == before

@@ -137,3 +137,15 @@ def test_own_layout_counts_overlaps_not_shared_edges():
     stacked = np.array([split[0], split[0]])
     _, report = own_layout(faces, stacked, *layout_coverage(stacked, 4), 4)
     assert report["overlap_fraction"] == 1.0 and report["charts"] == 2 and len(report["warnings"]) == 1
+
+
+def test_one_core_gives_the_same_layout():
+    """UVOptions.threads = 1 keeps xatlas's task threads on one CPU: the layout is the one it makes
+    on every core, chart for chart."""
+    hi, rep = load_mesh(ASSETS / "fandisk.off")
+    lo, _ = decimate(hi, DecimateOptions(target_triangles=2000, hausdorff_samples=10_000), rep.watertight)
+    cn = corner_normals(lo, NormalsOptions(40))
+    free = unwrap(lo.positions, lo.faces, cn.normals, UVOptions(512, 4), cn.face_region)
+    one = unwrap(lo.positions, lo.faces, cn.normals, UVOptions(512, 4, threads=1), cn.face_region)
+    assert np.array_equal(one.corner_uvs, free.corner_uvs)
+    assert np.array_equal(one.chart, free.chart) and one.n_charts == free.n_charts > 10

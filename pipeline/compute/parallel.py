@@ -13,6 +13,7 @@ waited for others could deadlock a full pool), and a forked child starts its own
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import os
 import threading
 
@@ -123,6 +124,37 @@ def start_beside(fn) -> cf.Future:
             done.set_exception(exc)
         return done
     return _shared_pool().submit(fn)
+
+
+@contextlib.contextmanager
+def threads_on_this_cpu(cores: int | None):
+    """With ``cores == 1`` (Linux): the calling thread, and every thread it starts meanwhile, is
+    kept on the CPU it runs on, and its former CPU set is restored after. For a library that
+    starts threads of its own (one per core, no setting to say how many) inside a process the
+    batch gave one core: its threads then share that core instead of spinning on another one
+    that a second asset is using. Other values of ``cores``, one-CPU processes and platforms
+    without sched_setaffinity: nothing changes. Threads started inside keep the one CPU."""
+    allowed = os.sched_getaffinity(0) if cores == 1 and hasattr(os, "sched_setaffinity") else set()
+    cpu = _current_cpu() if len(allowed) > 1 else None
+    if cpu not in allowed:
+        yield
+        return
+    os.sched_setaffinity(0, {cpu})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, allowed)
+
+
+def _current_cpu() -> int | None:
+    """The CPU the calling thread runs on (glibc's sched_getcpu), None where unknown."""
+    try:
+        import ctypes
+
+        cpu = int(ctypes.CDLL(None, use_errno=True).sched_getcpu())
+    except (OSError, AttributeError):
+        return None
+    return cpu if cpu >= 0 else None
 
 
 def guided_chunks(k: int, workers: int, largest: int, smallest: int) -> list[tuple[int, int]]:

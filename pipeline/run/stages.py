@@ -200,7 +200,7 @@ def uv(state: AssetState) -> dict:
     from ..surface.uv import UVOptions, own_layout, unwrap
 
     lo, n, s = state.lo, state.normals, state.settings
-    options = UVOptions(s.map_resolution, s.uv_padding)
+    options = UVOptions(s.map_resolution, s.uv_padding, threads=state.cores)
     if state.own_uvs is not None and not s.unwrap_low_poly:
         from ..bake.texels import layout_coverage
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import constants as C
+from ..compute.parallel import threads_on_this_cpu
 from ..errors import GeometryError
 from ..mesh.weld import weld_corners
 from ..schema import ASSET
@@ -36,6 +37,11 @@ class UVOptions:
     # packing costs far less. 1: pack on the map's own texel grid.
     pack_scale: int = C.UV_PACK_SCALE
     max_triangles: int = C.MAX_UV_TRIANGLES  # refuse larger meshes instead of hanging
+    # cores xatlas may use. It starts one task thread per core whatever it is given, and on a
+    # small layout they mostly wait (busily) on each other: with 1 they all stay on the calling
+    # thread's CPU (compute.parallel.threads_on_this_cpu), the same layout on one core, and a
+    # second asset's core left to it. None: one thread per core, on any core.
+    threads: int | None = None
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,13 @@ def unwrap(
     scale = XATLAS_DIAGONAL / extent if extent > 0 else 1.0
     corner_pos = ((positions - centre) * scale)[faces]
     hint = seam_hint_normals(positions, faces, corner_normals)
+    with threads_on_this_cpu(options.threads):  # the atlas starts its threads when it is made
+        return _xatlas_layout(xatlas, m, corner_pos, hint, face_region, options)
+
+
+def _xatlas_layout(xatlas, m: int, corner_pos: np.ndarray, hint: np.ndarray, face_region: np.ndarray,
+                   options: UVOptions) -> UVLayout:
+    """unwrap's xatlas call on its scaled copy (corner positions (m,3,3), seam-hint normals)."""
     atlas = xatlas.Atlas()
     # One xatlas mesh: xatlas's task scheduler can run a task from a queue that a later add_mesh
     # has just reallocated (it keeps a pointer to the task past its lock), which crashed the
