@@ -10,7 +10,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from . import numba_start
+
+numba_start.prepare()  # before numba's first compile or cache load (see numba_start)
+
+from numba import njit  # noqa: E402
 
 
 def kernel(**options):

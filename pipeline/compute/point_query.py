@@ -18,12 +18,14 @@ from __future__ import annotations
 import ctypes
 
 import numpy as np
-from llvmlite import ir
-from numba import carray, cfunc, types
-from numba.extending import intrinsic
 
-from .. import constants as C
-from .kernels import closest_point, kernel
+from .kernels import closest_point, kernel  # first: numba_start.prepare() before numba compiles
+
+from llvmlite import ir  # noqa: E402,I001
+from numba import carray, cfunc, types  # noqa: E402
+from numba.extending import intrinsic  # noqa: E402
+
+from .. import constants as C  # noqa: E402
 from .morton import morton_order
 
 

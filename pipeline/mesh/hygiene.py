@@ -139,12 +139,9 @@ def _weld(positions: np.ndarray, tolerance: float) -> tuple[np.ndarray, np.ndarr
         # the first vertices' cells again, from their positions (the same arithmetic, read in order)
         pairs = neighbour_pairs(grid_cells(welded, origin, float(tolerance)), welded - origin, tolerance ** 2)
         if pairs.shape[0]:
-            from scipy.sparse import coo_matrix
-            from scipy.sparse.csgraph import connected_components
+            from .topology import connected_labels
 
-            n = first.shape[0]
-            graph = coo_matrix((np.ones(pairs.shape[0], np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-            _, label = connected_components(graph, directed=False)
+            _, label = connected_labels(first.shape[0], pairs[:, 0], pairs[:, 1])
             # labels are numbered in order of first appearance, so each group keeps its first cell
             _, group_first = np.unique(label, return_index=True)
             first, inverse, welded = first[group_first], label[inverse], welded[group_first]

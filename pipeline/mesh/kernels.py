@@ -276,3 +276,27 @@ def edge_scan(sorted_keys, bits, n_vertices):
     for v in range(n_vertices):
         n_used += used[v]
     return boundary, non_manifold, inconsistent, n_used - unions, used
+
+
+@kernel()
+def component_labels(n, a, b):
+    """(count, labels (n,) int64) of the undirected graph on nodes 0..n-1 with edges (a[i], b[i]):
+    components numbered 0.. in order of their lowest node, as scipy's connected_components
+    numbers them (union-find: each root is its set's lowest node)."""
+    parent = np.arange(n)
+    for i in range(a.shape[0]):
+        x, y = _root(parent, a[i]), _root(parent, b[i])
+        if x < y:
+            parent[y] = x
+        elif y < x:
+            parent[x] = y
+    labels = np.empty(n, np.int64)
+    count = 0
+    for v in range(n):
+        r = _root(parent, v)
+        if r == v:
+            labels[v] = count
+            count += 1
+        else:
+            labels[v] = labels[r]
+    return count, labels

@@ -50,14 +50,27 @@ def edge_topology(faces: np.ndarray) -> EdgeTopology:
     return EdgeTopology(edges, valence, inverse.reshape(-1, 3), same_direction)
 
 
-def count_components(n_vertices: int, faces: np.ndarray) -> int:
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+def connected_labels(n: int, a: np.ndarray, b: np.ndarray) -> tuple[int, np.ndarray]:
+    """(count, labels (n,) int64): the connected components of the undirected graph on nodes
+    0..n-1 with the edges (a[i], b[i]), numbered 0.. in order of their lowest node — what
+    scipy.sparse.csgraph.connected_components(graph, directed=False) returns for that graph
+    (compiled, without scipy.sparse: a build worker no longer imports it)."""
+    from . import kernels
 
+    a = np.ascontiguousarray(a, dtype=np.int64).reshape(-1)
+    b = np.ascontiguousarray(b, dtype=np.int64).reshape(-1)
+    if a.shape != b.shape:
+        raise ValueError(f"connected_labels: {a.shape[0]} edge starts but {b.shape[0]} ends")
+    if a.size and (min(int(a.min()), int(b.min())) < 0 or max(int(a.max()), int(b.max())) >= n):
+        raise ValueError(f"connected_labels: an edge names a node outside 0..{n - 1}")
+    count, labels = kernels.component_labels(int(n), a, b)
+    return int(count), labels
+
+
+def count_components(n_vertices: int, faces: np.ndarray) -> int:
     ring = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
-    graph = coo_matrix((np.ones(ring.shape[0]), (ring[:, 0], ring[:, 1])), shape=(n_vertices, n_vertices))
     used = used_rows(n_vertices, faces)
-    n, labels = connected_components(graph, directed=False)
+    _, labels = connected_labels(n_vertices, ring[:, 0], ring[:, 1])
     return int(np.unique(labels[used]).shape[0])
 
 
@@ -142,9 +155,6 @@ def manifold_edges(faces: np.ndarray) -> Edges:
 def uv_charts(faces: np.ndarray, corner_uvs: np.ndarray, edges: Edges | None = None, tol: float = 1e-7
               ) -> np.ndarray:
     """(m,) chart id per face: faces joined across edges whose two corners have the same uvs on both sides."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     e = edges if edges is not None else manifold_edges(faces)
     uv = np.asarray(corner_uvs, np.float64)
     f0, f1 = e.faces[:, 0], e.faces[:, 1]
@@ -152,6 +162,4 @@ def uv_charts(faces: np.ndarray, corner_uvs: np.ndarray, edges: Edges | None = N
     for k in range(2):
         d = uv[f0, e.slots[:, 0, k]] - uv[f1, e.slots[:, 1, k]]
         same &= np.abs(d).max(axis=1) <= tol
-    m = np.asarray(faces).shape[0]
-    g = coo_matrix((np.ones(int(same.sum())), (f0[same], f1[same])), shape=(m, m))
-    return connected_components(g, directed=False)[1].astype(np.int64)
+    return connected_labels(np.asarray(faces).shape[0], f0[same], f1[same])[1]

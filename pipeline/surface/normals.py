@@ -134,18 +134,15 @@ def _join_corners(faces: np.ndarray, edges: np.ndarray, smooth: np.ndarray, f1: 
     """(smoothing group (3m,) of each corner, region (m,) of each face): corners joined across the
     ``smooth`` edges (``edges`` (e,2) their vertices, f1/f2 their two faces; corner id = face * 3 +
     slot), faces joined through them."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    from ..mesh.topology import connected_labels
 
     m = faces.shape[0]
     e = np.nonzero(smooth)[0]
     pairs = _edge_corners(faces, edges, f1, f2, e)
     rows, cols = np.concatenate([c1 for c1, _ in pairs]), np.concatenate([c2 for _, c2 in pairs])
-    graph = coo_matrix((np.ones(rows.shape[0]), (rows, cols)), shape=(3 * m, 3 * m))
-    _, group = connected_components(graph, directed=False)
-    face_graph = coo_matrix((np.ones(e.shape[0]), (f1[e], f2[e])), shape=(m, m))
-    _, region = connected_components(face_graph, directed=False)
-    return group, region.astype(np.int64)
+    _, group = connected_labels(3 * m, rows, cols)
+    _, region = connected_labels(m, f1[e], f2[e])
+    return group, region
 
 
 def _edge_corners(faces: np.ndarray, edges: np.ndarray, f1: np.ndarray, f2: np.ndarray,

@@ -28,7 +28,7 @@ that algorithm for triangles; the steps and their names follow the reference:
 
 How the vectorisation stays exact: step 5's recursion is, for triangles whose orientation is
 fixed, a connected-components problem over (corner, welded vertex, orientation) adjacency, solved
-with ``scipy.sparse.csgraph.connected_components``. Only ``GROUP_WITH_ANY`` triangles make the
+with ``mesh.topology.connected_labels``. Only ``GROUP_WITH_ANY`` triangles make the
 reference order dependent (their orientation is decided by whichever group reaches them first);
 those alone are resolved by a sequential walk that visits the components in the order
 ``Build4RuleGroups`` would seed them. Step 4's greedy pairing is vectorised for edges used by at
@@ -252,15 +252,13 @@ def _fixed_orientation_components(
     (3k,) int64 component of each good corner (-1 on ``GROUP_WITH_ANY`` corners) and (c,) bool
     orientation of each component.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    from ..mesh.topology import connected_labels
 
     n_c = 3 * orient.size
     good_c = ~np.repeat(group_with_any, 3)
     orient_c = np.repeat(orient, 3)
     keep = good_c[src] & good_c[dst] & (orient_c[src] == orient_c[dst])
-    graph = coo_matrix((np.ones(int(keep.sum()), dtype=np.int8), (src[keep], dst[keep])), shape=(n_c, n_c))
-    _, label = connected_components(graph, directed=False)
+    _, label = connected_labels(n_c, src[keep], dst[keep])
     comp = np.full(n_c, -1, dtype=np.int64)
     uniq, comp[good_c] = np.unique(label[good_c], return_inverse=True)
     comp_orient = np.zeros(uniq.size, dtype=bool)

@@ -112,8 +112,7 @@ class CreaseSplits(Detector):
         return None
 
     def check(self, ctx):
-        from scipy.sparse import coo_matrix
-        from scipy.sparse.csgraph import connected_components
+        from pipeline.mesh.topology import connected_labels
 
         cfg = ctx.config.crease_splits
         crease = float(ctx.settings.get("crease_angle", ASSET["crease_angle"].default))
@@ -134,8 +133,7 @@ class CreaseSplits(Detector):
         soft = np.flatnonzero(~hard)
         rows = np.concatenate([f0[soft] * 3 + e.slots[soft, 0, k] for k in range(2)])
         cols = np.concatenate([f1[soft] * 3 + e.slots[soft, 1, k] for k in range(2)])
-        g = coo_matrix((np.ones(rows.size), (rows, cols)), shape=(3 * m, 3 * m))
-        group = connected_components(g, directed=False)[1]
+        group = connected_labels(3 * m, rows, cols)[1]
         need = np.stack([group[f0 * 3 + e.slots[:, 0, k]] != group[f1 * 3 + e.slots[:, 1, k]] for k in range(2)], 1)
         need &= hard[:, None]
         missing = need & ~split

@@ -1,0 +1,62 @@
+"""numba's start-up in a fresh process without scipy.linalg's package import.
+
+On a process's first compile or cache load, numba imports its numpy support
+(``numba.np.arraymath``), which checks that BLAS is there by importing
+``scipy.linalg.cython_blas``; that import first runs the whole ``scipy.linalg``
+package (its array-API layer included), the largest part of a build worker's
+numba start-up, and no lopoly kernel uses BLAS. ``prepare()`` loads that one
+extension module by itself while it imports ``numba.np.arraymath``, so the check
+finds it (numba still has BLAS: ``np.dot`` in a kernel compiles as before), then
+takes it out of ``sys.modules`` again: a later ``import scipy.linalg`` runs in full
+and gets the same module object (an extension module is initialised once per
+process). Nothing is done when ``scipy.linalg`` or ``numba.np.arraymath`` is
+already imported, or when the module is not where scipy keeps it; any failure
+leaves the normal import to numba. The measurements are in this module's commit.
+"""
+from __future__ import annotations
+
+import importlib.machinery
+import importlib.util
+import os
+import sys
+
+BLAS_MODULE = "scipy.linalg.cython_blas"
+
+
+def prepare() -> bool:
+    """Import numba's numpy support with the BLAS module loaded on its own (see the module
+    docstring); True when it was done that way."""
+    if "scipy.linalg" in sys.modules or "numba.np.arraymath" in sys.modules:
+        return False
+    module = _load_alone(BLAS_MODULE)
+    if module is None:
+        return False
+    try:
+        import numba.np.arraymath  # noqa: F401  (its BLAS check finds the module loaded above)
+    finally:
+        if sys.modules.get(BLAS_MODULE) is module and "scipy.linalg" not in sys.modules:
+            del sys.modules[BLAS_MODULE]
+    return True
+
+
+def _load_alone(name: str):
+    """The extension module ``name`` loaded from its package's folder without importing the
+    package (it stays in sys.modules for the caller to take out), or None."""
+    package, _, leaf = name.rpartition(".")
+    try:
+        top = importlib.util.find_spec(package.split(".")[0])
+        if top is None or not top.submodule_search_locations:
+            return None
+        folder = os.path.join(next(iter(top.submodule_search_locations)), *package.split(".")[1:])
+        paths = [os.path.join(folder, leaf + suffix) for suffix in importlib.machinery.EXTENSION_SUFFIXES]
+        path = next((p for p in paths if os.path.isfile(p)), None)
+        if path is None:
+            return None
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+        return module
+    except Exception:  # anything unexpected: numba imports it the normal way
+        sys.modules.pop(name, None)
+        return None
