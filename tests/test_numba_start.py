@@ -32,6 +32,18 @@ def test_kernels_import_without_scipy_linalg_and_blas_still_works():
     assert out.splitlines() == ["False False True", "3.0", "[0.5, 0.5] scipy.linalg.cython_blas"]
 
 
+def test_the_module_loaded_alone_is_the_one_scipy_linalg_gets_later():
+    out = _run("""
+        import sys
+        from pipeline.compute import numba_start
+        alone = numba_start._load_alone(numba_start.BLAS_MODULE)
+        del sys.modules[numba_start.BLAS_MODULE]
+        import scipy.linalg.cython_blas as blas
+        print(blas is alone, "scipy.linalg" in sys.modules)
+    """)
+    assert out == "True True"
+
+
 def test_nothing_is_done_once_scipy_linalg_is_imported():
     out = _run("""
         import scipy.linalg

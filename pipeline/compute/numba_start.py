@@ -9,9 +9,10 @@ extension module by itself while it imports ``numba.np.arraymath``, so the check
 finds it (numba still has BLAS: ``np.dot`` in a kernel compiles as before), then
 takes it out of ``sys.modules`` again: a later ``import scipy.linalg`` runs in full
 and gets the same module object (an extension module is initialised once per
-process). Nothing is done when ``scipy.linalg`` or ``numba.np.arraymath`` is
-already imported, or when the module is not where scipy keeps it; any failure
-leaves the normal import to numba. The measurements are in this module's commit.
+process). Nothing is done when ``scipy.linalg``, that module or
+``numba.np.arraymath`` is already imported, or when the module is not where scipy
+keeps it; a failure to load it leaves the normal import to numba. The
+measurements are in this module's commit.
 """
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ BLAS_MODULE = "scipy.linalg.cython_blas"
 def prepare() -> bool:
     """Import numba's numpy support with the BLAS module loaded on its own (see the module
     docstring); True when it was done that way."""
-    if "scipy.linalg" in sys.modules or "numba.np.arraymath" in sys.modules:
+    if any(name in sys.modules for name in ("scipy.linalg", BLAS_MODULE, "numba.np.arraymath")):
         return False
     module = _load_alone(BLAS_MODULE)
     if module is None:
