@@ -82,3 +82,16 @@ def test_decimate_bench_compares_lo_polys_across_scales_and_nudges_by_one_ulp():
     assert np.array_equal(n[up].astype(np.float32), np.nextafter(x[up], np.float32(np.inf)))
     assert np.array_equal(n[down].astype(np.float32), np.nextafter(x[down], np.float32(-np.inf)))
     assert np.array_equal(nudged_float32(q), nudged_float32(q))
+
+
+def test_pipeline_results_file_keeps_earlier_runs_after_the_new_one(tmp_path, monkeypatch):
+    from lopoly.bench import bench_pipeline
+
+    history = tmp_path / "bench_pipeline.md"
+    monkeypatch.setattr(bench_pipeline, "RESULTS", history)
+    assert bench_pipeline.with_history("run 2\n", history) == "run 2\n"  # no file yet
+    history.write_text("run 1\n")
+    assert bench_pipeline.with_history("run 2\n", history) == "run 2\n\nrun 1\n"
+    other = tmp_path / "mine.md"
+    other.write_text("old\n")
+    assert bench_pipeline.with_history("run 2\n", other) == "run 2\n"  # --output: this run alone

@@ -25,7 +25,9 @@ and a USD file out.  Inputs (lopoly/bench/inputs.py, made on demand): (a) a libr
   metric (lopoly/bench/quality.py: pymeshlab symmetric Hausdorff, --samples per direction).
 
 Without a Python that imports bpy at --bpy-python, the Blender side is skipped (said in the output)
-and only our side is measured.  Results: printed tables and benchmarks/results/bench_pipeline.md (or --output).
+and only our side is measured.  Results: printed tables and benchmarks/results/bench_pipeline.md,
+the runs' history (each run is put in front of the earlier ones, so a --library-only run keeps the
+last --big-only one), or --output (written anew).
 """
 from __future__ import annotations
 
@@ -291,8 +293,16 @@ def write_report(args, cases, notes, seconds) -> str:
     text = "\n".join(lines) + "\n"
     out = Path(args.output)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text)
+    out.write_text(with_history(text, out))
     return text
+
+
+def with_history(text: str, out: Path) -> str:
+    """What to write to ``out``: the default results file keeps the earlier runs after this one;
+    any other file gets this run alone."""
+    if out.resolve() != RESULTS.resolve() or not out.is_file():
+        return text
+    return text + "\n" + out.read_text()
 
 
 # ====================================================================== main
