@@ -327,17 +327,25 @@ def surface_samples(mesh: Mesh, samples: int, seed: int = 0) -> np.ndarray:
     ``samples`` area-weighted uniform points on its faces, from a fixed seed."""
     from ..compute import kernels
 
+    pos, fac = _kernel_arrays(mesh.positions, mesh.faces)
     stride = max(1, -(-mesh.n_vertices // max(int(samples), 1)))
-    cdf = np.cumsum(_double_areas(mesh.positions, mesh.faces))
+    cdf = np.cumsum(_double_areas(pos, fac))
     rng = np.random.default_rng(seed)
     face = np.minimum(np.searchsorted(cdf, rng.random(int(samples)) * cdf[-1], side="right"), len(cdf) - 1)
     r1, r2 = np.sqrt(rng.random(int(samples))), rng.random(int(samples))
     corners = mesh.positions[::stride]
     out = np.empty((corners.shape[0] + face.shape[0], 3))
     out[:corners.shape[0]] = corners
-    kernels.triangle_points(np.ascontiguousarray(mesh.positions, dtype=np.float64), np.ascontiguousarray(mesh.faces),
-                            face, r1, r2, out[corners.shape[0]:])
+    kernels.triangle_points(pos, fac, face, r1, r2, out[corners.shape[0]:])
     return out
+
+
+def _kernel_arrays(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(positions float64, faces uint32), C-contiguous, as the sampling kernels take them: one
+    compiled signature each, whether the faces are the hi-poly scene's (uint32, used as they are)
+    or a lo-poly's (int64, copied); int64 is kept for a mesh of 2^32 vertices or more."""
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    return pos, np.ascontiguousarray(faces, dtype=np.uint32 if pos.shape[0] <= np.iinfo(np.uint32).max else np.int64)
 
 
 def _double_areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -347,8 +355,7 @@ def _double_areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
     from ..compute.parallel import even_bounds, run_ranges
     from ..compute.queries import default_workers
 
-    pos = np.ascontiguousarray(positions, dtype=np.float64)
-    fac = np.ascontiguousarray(faces)
+    pos, fac = _kernel_arrays(positions, faces)
     out = np.empty(fac.shape[0])
     run_ranges(lambda a, b: kernels.double_areas(pos, fac, a, b, out), even_bounds(fac.shape[0], default_workers()))
     return out
