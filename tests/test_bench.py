@@ -95,3 +95,34 @@ def test_pipeline_results_file_keeps_earlier_runs_after_the_new_one(tmp_path, mo
     other = tmp_path / "mine.md"
     other.write_text("old\n")
     assert bench_pipeline.with_history("run 2\n", other) == "run 2\n"  # --output: this run alone
+
+
+def test_pipeline_bench_alternates_blender_runs_with_our_warm_builds(tmp_path, monkeypatch):
+    """Cold build first, then Blender run i and our warm build i in turn; the pairs and their
+    median ratio come from those neighbours (a drifting machine moves both alike)."""
+    from types import SimpleNamespace
+
+    from lopoly.bench import bench_pipeline as bp
+
+    order, walls = [], iter([10.0, 4.0, 5.0, 5.5, 4.5])
+
+    def ours_build(case, config, out, jobs, force):
+        order.append("warm" if force else "cold")
+        return SimpleNamespace(wall=next(walls))
+
+    def blender_runs(case, bpy_python, repeat, tmp, log):
+        for wall in (20.0, 16.0)[:repeat]:
+            order.append("blender")
+            yield wall
+
+    monkeypatch.setattr(bp, "ours_build", ours_build)
+    monkeypatch.setattr(bp, "blender_runs", blender_runs)
+    monkeypatch.setattr(bp, "write_config", lambda path, n: path)
+    monkeypatch.setattr(bp, "asset_names", lambda out, files: {})
+    monkeypatch.setattr(bp, "manifest_stages", lambda out, names: {})
+    case = bp.Case("library", tmp_path, [])
+    bp.measure_case(case, SimpleNamespace(jobs=None, repeat=3, blender_repeat=2), "python", tmp_path, lambda m: None)
+    assert order == ["cold", "blender", "warm", "blender", "warm", "warm"]
+    assert case.pairs == [(20.0, 4.0), (16.0, 5.0)]
+    assert bp.paired_ratio(case) == pytest.approx((5.0 + 3.2) / 2)
+    assert [m.wall for m in case.ours_warm] == [4.0, 5.0, 5.5]

@@ -19,6 +19,10 @@ and a USD file out.  Inputs (lopoly/bench/inputs.py, made on demand): (a) a libr
   the pipeline's cage_distance x bbox diagonal, max ray distance twice it, margin = our uv_padding,
   crease angle = ours.  Its wall is the whole process's; its stages are timed inside the script;
   --blender-repeat runs of it, the fastest kept (min and median printed).
+- Order: our cold build, then each Blender run followed by one of our warm builds (then the warm
+  builds left), so that the machine's speed, which drifts by tens of percent over minutes on a
+  shared VM, moves both sides of a pair alike. "paired": the median over those pairs of Blender's
+  wall / our warm build's right after it; the goal's verdict is on it (min / min is printed too).
 - Both: wall of the command alone (runner.measured_run), CPU of all its processes, peak RSS of its
   largest process (getrusage) and of all its processes together (sampled every 0.2 s).
 - Error: both sides' shipped lo-polys (read back from their USD files) against the input, with one
@@ -77,6 +81,7 @@ class Case:
     ours_cold_stages: dict = field(default_factory=dict)
     blender: runner.Measured | None = None  # the fastest Blender run
     blender_walls: list = field(default_factory=list)
+    pairs: list = field(default_factory=list)  # (Blender wall, our next warm build's wall)
     blender_result: dict | None = None
     blender_stages: dict = field(default_factory=dict)
     ours_out: Path | None = None  # the OUT folder of our builds
@@ -158,26 +163,34 @@ def asset_names(out: Path, files: list[Path]) -> dict:
     return {f: by_input[f.resolve()] for f in files}
 
 
-def measure_ours(case: Case, args, tmp: Path, log) -> None:
-    """Cold build, then --repeat warm builds; the best warm run's stages."""
+def measure_case(case: Case, args, bpy_python: str | None, tmp: Path, log) -> None:
+    """Our cold build, then the Blender runs each followed by one of our --repeat warm builds (the
+    warm builds left after the last one); see the module docstring."""
     config = write_config(tmp / f"{case.name}_assets.toml", case.triangles)
     out = tmp / f"ours_{case.name}"
     case.ours_cold = ours_build(case, config, out, args.jobs, force=False)
     names = list(asset_names(out, case.files).values())
     case.ours_cold_stages = manifest_stages(out, names)
+    case.ours_out = out
     log(f"{case.name}: lopoly cold {case.ours_cold.wall:.2f} s")
+    blender = blender_runs(case, bpy_python, args.blender_repeat, tmp, log) if bpy_python else iter(())
     best = None
-    for i in range(args.repeat):
+    for i in range(max(args.repeat, args.blender_repeat if bpy_python else 0)):
+        b = next(blender, None)
+        if i >= args.repeat:
+            continue
         m = ours_build(case, config, out, args.jobs, force=True)
         case.ours_warm.append(m)
+        if b is not None:
+            case.pairs.append((b, m.wall))
         if best is None or m.wall < best:
             best, case.ours_stages = m.wall, manifest_stages(out, names)
         log(f"{case.name}: lopoly warm {i + 1}/{args.repeat} {m.wall:.2f} s")
-    case.ours_out = out
 
 
-def measure_blender(case: Case, bpy_python: str, repeat: int, tmp: Path, log) -> None:
-    """The Blender script over all of the case's files in one process, ``repeat`` times; the fastest run kept."""
+def blender_runs(case: Case, bpy_python: str, repeat: int, tmp: Path, log):
+    """The Blender script over all of the case's files in one process, ``repeat`` times, one run
+    per step of the iterator (which yields its wall); the fastest run kept."""
     s = job_settings()
     out = tmp / f"blender_{case.name}"
     out.mkdir(parents=True, exist_ok=True)
@@ -193,6 +206,7 @@ def measure_blender(case: Case, bpy_python: str, repeat: int, tmp: Path, log) ->
             case.blender, case.blender_result = m, result
             case.blender_stages = sum_stages([j["stages"] for j in result["jobs"]])
         log(f"{case.name}: Blender {i + 1}/{repeat} {m.wall:.2f} s")
+        yield m.wall
 
 
 def measure_error(case: Case, samples: int, log) -> None:
@@ -223,6 +237,11 @@ def warm_stats(case: Case) -> tuple[float | None, float | None]:
     return (min(walls), statistics.median(walls)) if walls else (None, None)
 
 
+def paired_ratio(case: Case) -> float | None:
+    """Median over the alternated pairs of Blender's wall / our warm build's wall; None without pairs."""
+    return statistics.median(b / o for b, o in case.pairs) if case.pairs else None
+
+
 def ratio(a: float | None, b: float | None) -> str:
     return "-" if a is None or b is None else f"{a / b:.2f}x"
 
@@ -234,19 +253,21 @@ def fmt_err(e: dict | None) -> str:
 def summary_table(cases: list[Case]) -> list[str]:
     """Markdown rows: walls, ratios, memory and error per case."""
     rows = ["| input | Blender wall min / median | lopoly cold | lopoly warm min / median | Blender / lopoly cold | "
-            "Blender / lopoly warm min (goal >= 3x) | CPU Blender / ours warm | peak RSS largest process "
+            "Blender / lopoly warm min | Blender / lopoly warm, paired (goal >= 3x) | CPU Blender / ours warm | peak RSS largest process "
             "Blender / ours | peak RSS all processes (sampled) Blender / ours | Hausdorff max / mean % of diag, "
             "Blender | ours |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for c in cases:
         wmin, wmed = warm_stats(c)
         b = c.blender.wall if c.blender else None
         best = min(c.ours_warm, key=lambda m: m.wall) if c.ours_warm else c.ours_cold
-        ok = "" if b is None or wmin is None else (" met" if b / wmin >= GOAL_SPEEDUP else " MISSED")
+        paired = paired_ratio(c)
+        ok = "" if paired is None else (" met" if paired >= GOAL_SPEEDUP else " MISSED")
         rows.append(
             f"| {c.name} ({len(c.files)} x {c.triangles // len(c.files):,} tri) | {fmt_s(b)} / "
             f"{fmt_s(statistics.median(c.blender_walls) if c.blender_walls else None)} | {fmt_s(c.ours_cold.wall)} | "
-            f"{fmt_s(wmin)} / {fmt_s(wmed)} | {ratio(b, c.ours_cold.wall)} | {ratio(b, wmin)}{ok} | "
+            f"{fmt_s(wmin)} / {fmt_s(wmed)} | {ratio(b, c.ours_cold.wall)} | {ratio(b, wmin)} | "
+            f"{'-' if paired is None else f'{paired:.2f}x ({len(c.pairs)} pairs)'}{ok} | "
             f"{fmt_s(c.blender.cpu if c.blender else None)} / {fmt_s(best.cpu)} | "
             f"{(f'{c.blender.rss_max_gb:.2f}' if c.blender else '-')} / {best.rss_max_gb:.2f} GB | "
             f"{(f'{c.blender.rss_sum_gb:.2f}' if c.blender else '-')} / {best.rss_sum_gb:.2f} GB | "
@@ -336,8 +357,9 @@ def main(argv=None) -> int:
     notes = [f"job: {TARGET_TRIANGLES} triangles, {MAP_RESOLUTION}^2 tangent-space normal map ({', '.join(MAPS)}), USD",
              f"lopoly --jobs: {args.jobs or 'CLI default (cores)'}; warm builds: {args.repeat}; Blender runs: {args.blender_repeat}; "
              f"Hausdorff samples: {args.samples}",
-             "ratios: Blender's fastest run over our cold build and over our fastest warm build; per-stage figures "
-             "from those same runs; CPU, RSS from the fastest runs",
+             "ratios: Blender's fastest run over our cold build and over our fastest warm build, and paired: the "
+             "median of Blender's wall over our warm build run right after it (runs alternate); per-stage figures "
+             "from the fastest runs; CPU, RSS from the fastest runs",
              "Hausdorff of a library: the worst file's max and the files' average mean (every file in its own table)"]
     if bpy_python is None:
         notes.append(f"Blender side SKIPPED: no Python importing bpy at {args.bpy_python} (pass --bpy-python)")
@@ -354,9 +376,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench_pipeline_") as tmp:
         tmp = Path(tmp)
         for case in cases:
-            if bpy_python:
-                measure_blender(case, bpy_python, args.blender_repeat, tmp, log)
-            measure_ours(case, args, tmp, log)
+            measure_case(case, args, bpy_python, tmp, log)
             measure_error(case, args.samples, log)
         if bpy_python:
             r = cases[0].blender_result
