@@ -6,8 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..compute.arrays import used_rows
-
 
 def row_keys(rows: np.ndarray, base: int) -> np.ndarray:
     """Encode rows of small non-negative ints as one int64 each (np.unique on 1-D keys avoids its slow axis=0 path).
@@ -65,13 +63,6 @@ def connected_labels(n: int, a: np.ndarray, b: np.ndarray) -> tuple[int, np.ndar
         raise ValueError(f"connected_labels: an edge names a node outside 0..{n - 1}")
     count, labels = kernels.component_labels(int(n), a, b)
     return int(count), labels
-
-
-def count_components(n_vertices: int, faces: np.ndarray) -> int:
-    ring = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
-    used = used_rows(n_vertices, faces)
-    _, labels = connected_labels(n_vertices, ring[:, 0], ring[:, 1])
-    return int(np.unique(labels[used]).shape[0])
 
 
 def is_watertight(positions: np.ndarray, faces: np.ndarray) -> bool:

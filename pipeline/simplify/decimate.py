@@ -348,14 +348,14 @@ def _kernel_arrays(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
     return pos, np.ascontiguousarray(faces, dtype=np.uint32 if pos.shape[0] <= np.iinfo(np.uint32).max else np.int64)
 
 
-def _double_areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """|cross(b - a, c - a)| of every face, (m,) float64 (compiled, on the process's threads: no
-    per-corner temporaries, which for a 20M-face mesh would take 1.5 GB)."""
+def _double_areas(pos: np.ndarray, fac: np.ndarray) -> np.ndarray:
+    """|cross(b - a, c - a)| of every face of (pos, fac) as _kernel_arrays gives them, (m,) float64
+    (compiled, on the process's threads: no per-corner temporaries, which for a 20M-face mesh would
+    take 1.5 GB)."""
     from ..compute import kernels
     from ..compute.parallel import even_bounds, run_ranges
     from ..compute.queries import default_workers
 
-    pos, fac = _kernel_arrays(positions, faces)
     out = np.empty(fac.shape[0])
     run_ranges(lambda a, b: kernels.double_areas(pos, fac, a, b, out), even_bounds(fac.shape[0], default_workers()))
     return out
