@@ -51,3 +51,66 @@ def test_nothing_is_done_once_scipy_linalg_is_imported():
         print(numba_start.prepare())
     """)
     assert out == "False"
+
+
+LEAN_MODULE = """
+import numpy as np
+from numba import njit, types
+from pipeline.compute import numba_start
+
+
+@numba_start.lean_cache
+@njit(cache=True)
+def inner(x):
+    return x * 2.0
+
+
+@numba_start.lean_cache
+@njit(cache=True)
+def scaled(a):
+    out = np.empty(a.shape[0])  # the native runtime allocates it
+    for i in range(a.shape[0]):
+        out[i] = inner(a[i]) + 1.0
+    return out
+
+
+@numba_start.cached_cfunc(types.float64(types.float64))
+def halve(x):
+    return x / 2.0
+"""
+
+LEAN_RUN = """
+import ctypes, sys
+import numpy as np
+import numba.core.base
+calls = []
+refresh = numba.core.base.BaseContext.refresh
+numba.core.base.BaseContext.refresh = lambda self: (calls.append(1), refresh(self))[1]
+sys.path.insert(0, sys.argv[1])
+import lean_mod
+print(type(lean_mod.scaled._cache).__name__, lean_mod.scaled(np.arange(3.0)).tolist(),
+      ctypes.CFUNCTYPE(ctypes.c_double, ctypes.c_double)(lean_mod.halve.address)(3.0))
+print(sum(lean_mod.scaled.stats.cache_hits.values()), len(calls))
+if sys.argv[2] == "miss":
+    print(lean_mod.scaled(np.arange(2, dtype=np.int32)).tolist(), len(calls) > 0)
+"""
+
+
+def test_lean_cache_loads_without_a_context_refresh_and_a_miss_still_compiles(tmp_path):
+    (tmp_path / "lean_mod.py").write_text(LEAN_MODULE)
+    (tmp_path / "run.py").write_text(LEAN_RUN)
+
+    def run(then: str = "") -> list[str]:
+        out = subprocess.run([sys.executable, str(tmp_path / "run.py"), str(tmp_path), then], capture_output=True,
+                             text=True, timeout=300)
+        assert out.returncode == 0, out.stderr
+        return out.stdout.split("\n")
+
+    first = run()  # compiles and caches
+    assert first[0] == "LeanFunctionCache [1.0, 3.0, 5.0] 1.5"
+    assert first[1].split()[0] == "0"
+    second = run("miss")  # a fresh process: both loaded from the cache, numba's contexts never refreshed
+    assert second[0] == first[0]
+    assert second[1] == "1 0"
+    # a signature the cache lacks compiles (numba's compiler refreshes the contexts itself)
+    assert second[2] == "[1.0, 3.0] True"

@@ -22,8 +22,10 @@ def kernel(**options):
     """numba's njit as every kernel here uses it: cached, GIL released, and numpy's error model:
     a float division by zero gives inf or NaN (as in numpy) instead of a check and a raise on
     every division. The kernels guard their divisions themselves, so the per-division checks
-    would be pure cost; the maps are bit-identical either way."""
-    return njit(cache=True, nogil=True, error_model="numpy", **options)
+    would be pure cost; the maps are bit-identical either way. Cache loads skip numba's
+    context refresh (numba_start.lean_cache)."""
+    compile_ = njit(cache=True, nogil=True, error_model="numpy", **options)
+    return lambda function: numba_start.lean_cache(compile_(function))
 
 
 @kernel()

@@ -13,6 +13,15 @@ process). Nothing is done when ``scipy.linalg``, that module or
 ``numba.np.arraymath`` is already imported, or when the module is not where scipy
 keeps it; a failure to load it leaves the normal import to numba. The
 measurements are in this module's commit.
+
+``lean_cache(dispatcher)`` makes a cached kernel's cache loads skip numba's target
+refresh. Before every cache load numba refreshes its typing and target contexts,
+which the first time in a process imports and installs every implementation
+registry numba has (its whole compiler's library of typed functions), although
+loading compiled code needs none of them: only the native runtime's symbols
+(``rtsys.initialize``, which the refresh would have done) and the code generator
+made with the context. A cache miss still compiles as before (numba's compiler
+refreshes the contexts itself), so only the loads change.
 """
 from __future__ import annotations
 
@@ -22,6 +31,7 @@ import os
 import sys
 
 BLAS_MODULE = "scipy.linalg.cython_blas"
+_LEAN_CACHE = None
 
 
 def prepare() -> bool:
@@ -61,3 +71,51 @@ def _load_alone(name: str):
     except Exception:  # anything unexpected: numba imports it the normal way
         sys.modules.pop(name, None)
         return None
+
+
+def lean_cache(dispatcher):
+    """``dispatcher`` (a numba ``njit(cache=True)`` dispatcher) with its cache loads not
+    refreshing numba's contexts (see the module docstring); returned as it is when its cache
+    is not numba's plain FunctionCache."""
+    from numba.core.caching import FunctionCache
+
+    cache = getattr(dispatcher, "_cache", None)
+    if type(cache) is FunctionCache:
+        cache.__class__ = _lean_cache_class()
+    return dispatcher
+
+
+def cached_cfunc(signature):
+    """numba's ``cfunc(signature, cache=True)`` decorator with lean_cache's loads: the callback
+    is loaded from the cache (or compiled and cached) at once, as that decorator does."""
+
+    def wrap(function):
+        from numba.core import sigutils
+        from numba.core.ccallback import CFunc
+
+        callback = CFunc(function, sigutils.normalize_signature(signature), locals={}, options={})
+        callback.enable_caching()
+        lean_cache(callback)
+        callback.compile()
+        return callback
+
+    return wrap
+
+
+def _lean_cache_class():
+    """The FunctionCache subclass lean_cache gives a kernel's cache (made once, on first use)."""
+    global _LEAN_CACHE
+    if _LEAN_CACHE is None:
+        from numba.core.caching import FunctionCache
+        from numba.core.runtime import nrt
+
+        class LeanFunctionCache(FunctionCache):
+            """FunctionCache whose loads initialise the native runtime instead of refreshing the contexts."""
+
+            def load_overload(self, sig, target_context):
+                nrt.rtsys.initialize(target_context)
+                with self._guard_against_spurious_io_errors():
+                    return self._load_overload(sig, target_context)
+
+        _LEAN_CACHE = LeanFunctionCache
+    return _LEAN_CACHE

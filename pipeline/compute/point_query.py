@@ -22,11 +22,12 @@ import numpy as np
 from .kernels import closest_point, kernel  # first: numba_start.prepare() before numba compiles
 
 from llvmlite import ir  # noqa: E402,I001
-from numba import carray, cfunc, types  # noqa: E402
+from numba import carray, types  # noqa: E402
 from numba.extending import intrinsic  # noqa: E402
 
 from .. import constants as C  # noqa: E402
 from .morton import morton_order
+from .numba_start import cached_cfunc
 
 
 def _address_as(target, source=types.uint64):
@@ -74,7 +75,7 @@ _MAX_INDEX = 1 << 40  # carray needs a length; the callback indexes only faces t
 _BOX_CULL_MARGIN = 1e-9  # relative, on squared distances: a triangle's box is culled only well beyond the best
 
 
-@cfunc(types.boolean(types.voidptr), cache=True)
+@cached_cfunc(types.boolean(types.voidptr))
 def _visit_triangle(args):
     head = carray(_u64_of_void(args), 3)
     query = carray(_f32_at(head[0]), 5)
