@@ -42,19 +42,17 @@ def tonemap(linear: np.ndarray) -> np.ndarray:
 
 
 def grow(mask: np.ndarray, px: int) -> np.ndarray:
-    if px <= 0:
-        return mask.copy()
-    from scipy import ndimage
+    """The pixels within ``px`` edge steps of ``mask`` (morphology.dilate)."""
+    from .morphology import dilate
 
-    return ndimage.binary_dilation(mask, iterations=int(px))
+    return dilate(mask, int(px))
 
 
 def erode(mask: np.ndarray, px: int) -> np.ndarray:
-    if px <= 0:
-        return mask.copy()
-    from scipy import ndimage
+    """The pixels of ``mask`` with all of ``mask`` within ``px`` edge steps (morphology.erode)."""
+    from .morphology import erode as eroded
 
-    return ndimage.binary_erosion(mask, iterations=int(px), border_value=0)
+    return eroded(mask, int(px))
 
 
 def nan_pixels(color: np.ndarray) -> int:

@@ -90,7 +90,7 @@ class Silhouette(_NeedsReference):
     artifacts = ("silhouette_mismatch", "silhouette_holes")
 
     def check(self, ctx):
-        from scipy import ndimage
+        from ..morphology import fill_holes
 
         cfg = ctx.config.silhouette
         out = []
@@ -104,7 +104,7 @@ class Silhouette(_NeedsReference):
             # (a silhouette that decimation moved by a few pixels is neither). Depth is not used:
             # at grazing views a lo-poly under a relief (drawn by parallax) is far "behind" the
             # hi-poly along the ray without being a hole; missing faces are judged by Topology.
-            enclosed = ndimage.binary_fill_holes(cand.mask)
+            enclosed = fill_holes(cand.mask)
             deep = erode(ref.mask, cfg.deep_factor * cfg.hole_erode_px)
             hole = inner & ~cand.mask & (enclosed | deep)
             frac = float(hole.sum() / max(inner.sum(), 1))
@@ -225,8 +225,7 @@ class Shadows(Detector):
         return None
 
     def check(self, ctx):
-        from scipy import ndimage
-
+        from ..morphology import dilate
         from ..render import world_positions
 
         cfg = ctx.config.shadows
@@ -266,8 +265,8 @@ class Shadows(Detector):
                 lit = np.zeros((h, w), bool)
                 lit.reshape(-1)[ridx] = ~hits.hit
                 shadowed = recv & ~lit
-                edge = (ndimage.binary_dilation(lit, iterations=1) & ndimage.binary_dilation(shadowed, iterations=1))
-                band = ndimage.binary_dilation(edge, iterations=max(cfg.shadow_edge_band_px, 1))
+                edge = dilate(lit, 1) & dilate(shadowed, 1)
+                band = dilate(edge, max(cfg.shadow_edge_band_px, 1))
                 judged_lit = lit & ~band & asset
                 judged_dark = shadowed & ~band
                 acne = judged_lit & (vis < 0.5)
@@ -320,10 +319,7 @@ class Displacement(_NeedsReference):
         return None
 
     def check(self, ctx):
-        from scipy import ndimage
-
-        def boundary(mask):
-            return mask & ~ndimage.binary_erosion(mask)
+        from ..morphology import boundary, distance_to
 
         cfg = ctx.config.displacement
         mesh, level = ctx.displaced_mesh
@@ -334,8 +330,8 @@ class Displacement(_NeedsReference):
             edge = boundary(ref)
             if not edge.any():
                 continue
-            d_lo = float(ndimage.distance_transform_edt(~boundary(lo))[edge].mean())
-            d_disp = float(ndimage.distance_transform_edt(~boundary(disp))[edge].mean())
+            d_lo = float(distance_to(boundary(lo))[edge].mean())
+            d_disp = float(distance_to(boundary(disp))[edge].mean())
             allowed = max(cfg.displacement_fraction * d_lo, cfg.displacement_floor_px)
             out.append(self.finding("displacement_silhouette", v.name, "mean distance from the reference outline to "
                                     "the displaced lo-poly's (px)", d_disp, allowed,

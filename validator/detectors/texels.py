@@ -382,13 +382,13 @@ class Padding(Detector):
         return None
 
     def check(self, ctx):
-        from scipy import ndimage
+        from ..morphology import dilate
 
         cfg = ctx.config.padding
         covered = ctx.uv_ids >= 0
         baked = ctx.uv_touched | covered
         res = covered.shape[0]
-        ring = ndimage.binary_dilation(covered, structure=np.ones((3, 3), bool)) & ~baked
+        ring = dilate(covered, 1, square=True) & ~baked
         rr, rc = np.nonzero(ring)
         if rr.size > cfg.max_texels:  # a fraction is judged: a uniform sample is as good
             pick = np.random.default_rng(3).choice(rr.size, size=cfg.max_texels, replace=False)
