@@ -18,7 +18,7 @@ fi
 # validator's shaders, by validating them (validator/warmup.py: the GL driver keeps them in its shader
 # cache), so the first real build and validation do not pay for them; again whenever the install, the
 # kernels, the shaders or the renderer change.
-if [ ! -f .venv/.warm ] || [ .venv/.installed -nt .venv/.warm ] || [ -n "$(find pipeline/compute pipeline/mesh shaders validator/render.py -newer .venv/.warm -name '*.py' -o -newer .venv/.warm -name '*.glsl' -o -newer .venv/.warm -name '*.vert' -o -newer .venv/.warm -name '*.frag')" ]; then
+if [ ! -f .venv/.warm ] || [ .venv/.installed -nt .venv/.warm ] || [ -n "$(find pipeline/compute pipeline/mesh shaders validator/render.py validator/morphology.py -newer .venv/.warm -name '*.py' -o -newer .venv/.warm -name '*.glsl' -o -newer .venv/.warm -name '*.vert' -o -newer .venv/.warm -name '*.frag')" ]; then
     .venv/bin/python -m validator.warmup
     touch .venv/.warm
 fi
