@@ -31,7 +31,7 @@ import os
 import sys
 
 BLAS_MODULE = "scipy.linalg.cython_blas"
-_LEAN_CACHE = None
+_LEAN_CACHE = None  # lean_cache's class once made; False when this numba cannot have it
 
 
 def prepare() -> bool:
@@ -80,8 +80,9 @@ def lean_cache(dispatcher):
     from numba.core.caching import FunctionCache
 
     cache = getattr(dispatcher, "_cache", None)
-    if type(cache) is FunctionCache:
-        cache.__class__ = _lean_cache_class()
+    lean = _lean_cache_class()
+    if type(cache) is FunctionCache and lean is not None:
+        cache.__class__ = lean
     return dispatcher
 
 
@@ -103,11 +104,17 @@ def cached_cfunc(signature):
 
 
 def _lean_cache_class():
-    """The FunctionCache subclass lean_cache gives a kernel's cache (made once, on first use)."""
+    """The FunctionCache subclass lean_cache gives a kernel's cache (made once, on first use), or
+    None when this numba lacks the internals it relies on (its loads are then left as they are)."""
     global _LEAN_CACHE
     if _LEAN_CACHE is None:
         from numba.core.caching import FunctionCache
         from numba.core.runtime import nrt
+
+        if not all(hasattr(FunctionCache, name) for name in ("_load_overload", "_guard_against_spurious_io_errors")) \
+                or not callable(getattr(getattr(nrt, "rtsys", None), "initialize", None)):
+            _LEAN_CACHE = False
+            return None
 
         class LeanFunctionCache(FunctionCache):
             """FunctionCache whose loads initialise the native runtime instead of refreshing the contexts."""
@@ -118,4 +125,4 @@ def _lean_cache_class():
                     return self._load_overload(sig, target_context)
 
         _LEAN_CACHE = LeanFunctionCache
-    return _LEAN_CACHE
+    return _LEAN_CACHE or None
