@@ -114,3 +114,20 @@ def test_lean_cache_loads_without_a_context_refresh_and_a_miss_still_compiles(tm
     assert second[1] == "1 0"
     # a signature the cache lacks compiles (numba's compiler refreshes the contexts itself)
     assert second[2] == "[1.0, 3.0] True"
+
+
+def test_lean_cache_leaves_numbas_loads_where_their_internals_are_missing(tmp_path):
+    (tmp_path / "plain_mod.py").write_text("def twice(x):\n    return 2 * x\n")
+    out = _run(f"""
+        import sys
+        from numba.core.runtime import nrt
+        nrt.rtsys.initialize = None  # a numba without the internal the lean loads call
+        from numba import njit
+        from pipeline.compute import numba_start
+        sys.path.insert(0, {str(tmp_path)!r})
+        import plain_mod
+
+        d = numba_start.lean_cache(njit(cache=True)(plain_mod.twice))
+        print(type(d._cache).__name__, numba_start._lean_cache_class())
+    """)
+    assert out == "FunctionCache None"
