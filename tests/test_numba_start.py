@@ -1,8 +1,10 @@
 """pipeline/compute/numba_start.py: numba's BLAS check without scipy.linalg's package import, in
 fresh interpreters (the only place where it does anything)."""
+import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 
 def _run(code: str) -> str:
@@ -131,3 +133,20 @@ def test_lean_cache_leaves_numbas_loads_where_their_internals_are_missing(tmp_pa
         print(type(d._cache).__name__, numba_start._lean_cache_class())
     """)
     assert out == "FunctionCache None"
+
+
+def test_yaml_is_kept_out_of_numbas_import_unless_it_has_a_config_file_to_read(tmp_path):
+    code = """
+        import sys
+        from pipeline.compute import kernels
+        import numba.core.config as config
+        print("yaml" in sys.modules, config._HAVE_YAML, config.DISABLE_JIT)
+        import yaml
+        print(yaml.safe_load("a: 1"))
+    """
+    assert _run(code) == "False False 0\n{'a': 1}"
+    (tmp_path / ".numba_config.yaml").write_text("disable_jit: 0\n")
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, timeout=300,
+                         cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split("\n")[0] == "True True 0"

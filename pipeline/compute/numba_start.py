@@ -12,7 +12,9 @@ and gets the same module object (an extension module is initialised once per
 process). Nothing is done when ``scipy.linalg``, that module or
 ``numba.np.arraymath`` is already imported, or when the module is not where scipy
 keeps it; a failure to load it leaves the normal import to numba. The
-measurements are in this module's commit.
+measurements are in this module's commit. During that import ``yaml`` is kept out
+unless numba has a config file to read with it (``.numba_config.yaml`` in the working
+folder), and can be imported normally after.
 
 ``lean_cache(dispatcher)`` makes a cached kernel's cache loads skip numba's target
 refresh. Before every cache load numba refreshes its typing and target contexts,
@@ -31,6 +33,7 @@ import os
 import sys
 
 BLAS_MODULE = "scipy.linalg.cython_blas"
+NUMBA_CONFIG_FILE = ".numba_config.yaml"  # numba.core.config reads it from the working folder
 _LEAN_CACHE = None  # lean_cache's class once made; False when this numba cannot have it
 
 
@@ -42,11 +45,18 @@ def prepare() -> bool:
     module = _load_alone(BLAS_MODULE)
     if module is None:
         return False
+    # numba's config imports yaml only to read a NUMBA_CONFIG_FILE in the working folder: with
+    # none there, the import is kept out (it then looks as if yaml were not installed)
+    hide_yaml = "yaml" not in sys.modules and not os.path.isfile(NUMBA_CONFIG_FILE)
+    if hide_yaml:
+        sys.modules["yaml"] = None
     try:
         import numba.np.arraymath  # noqa: F401  (its BLAS check finds the module loaded above)
     finally:
         if sys.modules.get(BLAS_MODULE) is module and "scipy.linalg" not in sys.modules:
             del sys.modules[BLAS_MODULE]
+        if hide_yaml and "yaml" in sys.modules and sys.modules["yaml"] is None:
+            del sys.modules["yaml"]
     return True
 
 
