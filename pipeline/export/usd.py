@@ -70,7 +70,7 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
 import numpy as np
-from pxr import Gf, Kind, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade, UsdValidation, Vt
+from pxr import Gf, Kind, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdValidation, Vt
 
 from .. import constants as C
 from ..errors import ExportError
@@ -456,6 +456,8 @@ def _author_stage(stage, asset: str, root_name: str, mesh_arrays, material: Mate
 
     # --- environment
     if material.environment_map is not None:
+        from pxr import UsdLux  # imported only where an asset has an environment
+
         dome = UsdLux.DomeLight.Define(stage, root_path.AppendChild(C.USD_DOME_LIGHT))
         dome.CreateTextureFileAttr(Sdf.AssetPath(_relative_asset_path(asset, material.environment_map)))
         dome.CreateTextureFormatAttr(UsdLux.Tokens.latlong)
@@ -644,6 +646,17 @@ def _connected_shader(inp):
     return UsdShade.Shader(src.source.GetPrim()), str(src.sourceName)
 
 
+def _dome_light_type():
+    """The TfType of UsdLux.DomeLight: declared by its plug-in, so it is found without importing
+    pxr.UsdLux (imported only where a stage has one), or through that import where not."""
+    found = Tf.Type.FindByName("UsdLuxDomeLight")
+    if found.isUnknown:
+        from pxr import UsdLux
+
+        found = Tf.Type.Find(UsdLux.DomeLight)
+    return found
+
+
 def read_asset_usd(path: Path) -> dict:
     """Read ``path`` back as an engine sees it (composed stage, bound material, resolved textures).
 
@@ -753,8 +766,11 @@ def read_asset_usd(path: Path) -> dict:
             out["height_scale"] = out["textures"]["height"]["scale"][0]
             out["height_bias"] = out["textures"]["height"]["bias"][0]
 
+    dome_type = _dome_light_type()
     for prim in Usd.PrimRange(top):
-        if prim.IsA(UsdLux.DomeLight):
+        if prim.IsA(dome_type):
+            from pxr import UsdLux
+
             dome = UsdLux.DomeLight(prim)
             tex = dome.GetTextureFileAttr().Get()
             out["environment"] = {
