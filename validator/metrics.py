@@ -41,20 +41,6 @@ def tonemap(linear: np.ndarray) -> np.ndarray:
     return srgb_encode(linear)
 
 
-def grow(mask: np.ndarray, px: int) -> np.ndarray:
-    """The pixels within ``px`` edge steps of ``mask`` (morphology.dilate)."""
-    from .morphology import dilate
-
-    return dilate(mask, int(px))
-
-
-def erode(mask: np.ndarray, px: int) -> np.ndarray:
-    """The pixels of ``mask`` with all of ``mask`` within ``px`` edge steps (morphology.erode)."""
-    from .morphology import erode as eroded
-
-    return eroded(mask, int(px))
-
-
 def nan_pixels(color: np.ndarray) -> int:
     """Pixels with any non-finite channel."""
     a = np.asarray(color)
@@ -79,6 +65,8 @@ def flip(ref_linear: np.ndarray, cand_linear: np.ndarray, asset_mask: np.ndarray
     """
     import flip_evaluator
 
+    from .morphology import dilate
+
     ref = tonemap(ref_linear)
     cand = tonemap(cand_linear)
     if ignore is not None and ignore.any():
@@ -87,7 +75,7 @@ def flip(ref_linear: np.ndarray, cand_linear: np.ndarray, asset_mask: np.ndarray
     h, w = asset_mask.shape
     err_map = np.zeros((h, w), np.float32)
     diff = np.abs(ref - cand).max(axis=-1) > DIFF_EPS
-    area = grow(asset_mask, MASK_GROW_PX)
+    area = dilate(asset_mask, MASK_GROW_PX)
     if diff.any():
         rows, cols = np.nonzero(diff)
         r0, r1 = max(rows.min() - FLIP_MARGIN_PX, 0), min(rows.max() + FLIP_MARGIN_PX + 1, h)

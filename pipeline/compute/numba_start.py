@@ -27,6 +27,7 @@ refreshes the contexts itself), so only the loads change.
 """
 from __future__ import annotations
 
+import functools
 import importlib.machinery
 import importlib.util
 import os
@@ -34,7 +35,6 @@ import sys
 
 BLAS_MODULE = "scipy.linalg.cython_blas"
 NUMBA_CONFIG_FILE = ".numba_config.yaml"  # numba.core.config reads it from the working folder
-_LEAN_CACHE = None  # lean_cache's class once made; False when this numba cannot have it
 
 
 def prepare() -> bool:
@@ -113,26 +113,23 @@ def cached_cfunc(signature):
     return wrap
 
 
+@functools.lru_cache(maxsize=1)
 def _lean_cache_class():
     """The FunctionCache subclass lean_cache gives a kernel's cache (made once, on first use), or
     None when this numba lacks the internals it relies on (its loads are then left as they are)."""
-    global _LEAN_CACHE
-    if _LEAN_CACHE is None:
-        from numba.core.caching import FunctionCache
-        from numba.core.runtime import nrt
+    from numba.core.caching import FunctionCache
+    from numba.core.runtime import nrt
 
-        if not all(hasattr(FunctionCache, name) for name in ("_load_overload", "_guard_against_spurious_io_errors")) \
-                or not callable(getattr(getattr(nrt, "rtsys", None), "initialize", None)):
-            _LEAN_CACHE = False
-            return None
+    if not all(hasattr(FunctionCache, name) for name in ("_load_overload", "_guard_against_spurious_io_errors")) \
+            or not callable(getattr(getattr(nrt, "rtsys", None), "initialize", None)):
+        return None
 
-        class LeanFunctionCache(FunctionCache):
-            """FunctionCache whose loads initialise the native runtime instead of refreshing the contexts."""
+    class LeanFunctionCache(FunctionCache):
+        """FunctionCache whose loads initialise the native runtime instead of refreshing the contexts."""
 
-            def load_overload(self, sig, target_context):
-                nrt.rtsys.initialize(target_context)
-                with self._guard_against_spurious_io_errors():
-                    return self._load_overload(sig, target_context)
+        def load_overload(self, sig, target_context):
+            nrt.rtsys.initialize(target_context)
+            with self._guard_against_spurious_io_errors():
+                return self._load_overload(sig, target_context)
 
-        _LEAN_CACHE = LeanFunctionCache
-    return _LEAN_CACHE or None
+    return LeanFunctionCache

@@ -348,7 +348,7 @@ class RenderedBaseColor(Detector):
         return ctx.why_no_colour
 
     def check(self, ctx):
-        from ..metrics import erode
+        from ..morphology import erode
 
         lim: RenderedBaseColorThresholds = ctx.config.rendered_base_color
         out = []

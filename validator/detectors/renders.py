@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .. import geometry as G
-from ..metrics import erode, flip, grow, nan_pixels, silhouette_iou
+from ..metrics import flip, nan_pixels, silhouette_iou
 from .base import Detector, table_key
 
 if TYPE_CHECKING:
@@ -90,7 +90,7 @@ class Silhouette(_NeedsReference):
     artifacts = ("silhouette_mismatch", "silhouette_holes")
 
     def check(self, ctx):
-        from ..morphology import fill_holes
+        from ..morphology import erode, fill_holes
 
         cfg = ctx.config.silhouette
         out = []
@@ -168,6 +168,8 @@ class ShadingNormals(_NeedsReference):
     artifacts = ("shading_normal_mismatch",)
 
     def check(self, ctx):
+        from ..morphology import erode
+
         cfg = ctx.config.shading_normals
         out = []
         for v in ctx.views:
@@ -225,7 +227,7 @@ class Shadows(Detector):
         return None
 
     def check(self, ctx):
-        from ..morphology import dilate
+        from ..morphology import dilate, erode
         from ..render import world_positions
 
         cfg = ctx.config.shadows
@@ -241,7 +243,7 @@ class Shadows(Detector):
                 res = ctx.render(v.name, f"cand_shadow{i}")
                 vis = res.color[..., 0]
                 asset = erode(res.mask, cfg.edge_erode_px)
-                ground = erode(res.ground >= 0.5, cfg.edge_erode_px) & ~grow(res.mask, cfg.edge_erode_px)
+                ground = erode(res.ground >= 0.5, cfg.edge_erode_px) & ~dilate(res.mask, cfg.edge_erode_px)
                 pos = world_positions(res.depth, cam)
                 h, w = vis.shape
                 n = np.zeros((h, w, 3))
@@ -374,6 +376,7 @@ class Parallax(Detector):
         return None
 
     def check(self, ctx):
+        from ..morphology import erode
         from ..render import world_positions
 
         cfg = ctx.config.parallax
