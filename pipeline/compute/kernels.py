@@ -1007,15 +1007,17 @@ def triangles_near_cells_blocked(pos, faces, boxes, block, max_cells, a, b, lo, 
 @kernel()
 def face_centroids(pos, faces, a, b, c, box):
     """Centroids (p0 + p1 + p2) / 3 of faces [a, b) into c, and their bbox (min xyz, max xyz)
-    into box (6,)."""
-    for k in range(3):
-        box[k], box[3 + k] = np.inf, -np.inf
+    into box (6,), written once at the end (threads fill neighbouring rows of one array)."""
+    x0, y0, z0, x1, y1, z1 = np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf
     for t in range(a, b):
-        for k in range(3):
-            x = (pos[faces[t, 0], k] + pos[faces[t, 1], k] + pos[faces[t, 2], k]) / 3.0
-            c[t, k] = x
-            box[k] = min(box[k], x)
-            box[3 + k] = max(box[3 + k], x)
+        i, j, k = faces[t, 0], faces[t, 1], faces[t, 2]
+        x = (pos[i, 0] + pos[j, 0] + pos[k, 0]) / 3.0
+        y = (pos[i, 1] + pos[j, 1] + pos[k, 1]) / 3.0
+        z = (pos[i, 2] + pos[j, 2] + pos[k, 2]) / 3.0
+        c[t, 0], c[t, 1], c[t, 2] = x, y, z
+        x0, y0, z0 = min(x0, x), min(y0, y), min(z0, z)
+        x1, y1, z1 = max(x1, x), max(y1, y), max(z1, z)
+    box[0], box[1], box[2], box[3], box[4], box[5] = x0, y0, z0, x1, y1, z1
 
 
 @kernel()
@@ -1107,28 +1109,35 @@ def fan_corner_normals(faces, unit, angles, off, corners, cos_limit, eps_sq, v0,
     nxt = np.empty(k_max, np.int64)
     prv = np.empty(k_max, np.int64)
     root = np.empty(k_max, np.int64)
+    face = np.empty(k_max, np.int64)  # per corner: its face and slot
+    slot = np.empty(k_max, np.int64)
     sums = np.empty((k_max, 3))
+    group_unit = np.empty((k_max, 3))  # per group root: its unit sum, unless ``short``
+    short = np.empty(k_max, np.bool_)  # per group root: the sum's squared length <= eps_sq
     for v in range(v0, v1):
         a, b = off[v], off[v + 1]
         k = b - a
         for i in range(k):
             c = corners[a + i]
-            t, j = c // 3, c % 3
-            nxt[i] = faces[t, (j + 1) % 3]
-            prv[i] = faces[t, (j + 2) % 3]
+            t = c // 3
+            j = c - 3 * t
+            face[i], slot[i] = t, j
+            nxt[i] = faces[t, j + 1 if j < 2 else 0]
+            prv[i] = faces[t, j - 1 if j > 0 else 2]
             root[i] = i
         for i in range(k):
             w = nxt[i]  # edge v -> w of corner i's face; its partner runs w -> v
             valence = 0
             partner = -1
             for q in range(k):
-                if nxt[q] == w or prv[q] == w:
+                if prv[q] == w:
                     valence += 1
-                    if prv[q] == w:
-                        partner = q
+                    partner = q
+                elif nxt[q] == w:
+                    valence += 1
             if valence != 2 or partner < 0:
                 continue
-            fi, fq = corners[a + i] // 3, corners[a + partner] // 3
+            fi, fq = face[i], face[partner]
             dot = unit[fi, 0] * unit[fq, 0] + unit[fi, 1] * unit[fq, 1] + unit[fi, 2] * unit[fq, 2]
             if dot >= cos_limit - 1e-12:
                 ri, rq = i, partner
@@ -1145,20 +1154,28 @@ def fan_corner_normals(faces, unit, angles, off, corners, cos_limit, eps_sq, v0,
             while root[r] != r:
                 r = root[r]
             root[i] = r
-            c = corners[a + i]
-            t, j = c // 3, c % 3
-            for d in range(3):
-                sums[r, d] += unit[t, d] * angles[t, j]
+            t, j = face[i], slot[i]
+            w = angles[t, j]
+            sums[r, 0] += unit[t, 0] * w
+            sums[r, 1] += unit[t, 1] * w
+            sums[r, 2] += unit[t, 2] * w
         for i in range(k):
-            c = corners[a + i]
-            t, j = c // 3, c % 3
+            if root[i] == i:
+                x, y, z = sums[i, 0], sums[i, 1], sums[i, 2]
+                short[i] = x * x + y * y + z * z <= eps_sq
+                if not short[i]:
+                    length = np.sqrt(x * x + y * y + z * z)
+                    group_unit[i, 0], group_unit[i, 1], group_unit[i, 2] = x / length, y / length, z / length
+        for i in range(k):
+            t, j = face[i], slot[i]
             r = root[i]
-            x, y, z = sums[r, 0], sums[r, 1], sums[r, 2]
-            if x * x + y * y + z * z <= eps_sq:
+            if not short[r]:
+                out[t, j, 0], out[t, j, 1], out[t, j, 2] = group_unit[r, 0], group_unit[r, 1], group_unit[r, 2]
+            else:
                 x, y, z = unit[t, 0], unit[t, 1], unit[t, 2]
-            length = np.sqrt(x * x + y * y + z * z)
-            if length == 0:
-                x, y, z, length = 0.0, 1.0, 0.0, 1.0
-            out[t, j, 0], out[t, j, 1], out[t, j, 2] = x / length, y / length, z / length
+                length = np.sqrt(x * x + y * y + z * z)
+                if length == 0:
+                    x, y, z, length = 0.0, 1.0, 0.0, 1.0
+                out[t, j, 0], out[t, j, 1], out[t, j, 2] = x / length, y / length, z / length
             if group.shape[0]:
                 group[t, j] = a + r
