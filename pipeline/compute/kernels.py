@@ -1051,7 +1051,9 @@ def gather_faces(faces, keys, mask, a, b, out):
 @kernel()
 def face_normals_angles(p, center, faces, a, b, unit, angles):
     """normals.face_normals_and_angles of faces [a, b) (p re-centred on ``center`` first): unit
-    face normals (zero where the cross product is) and corner angles atan2(|e1 x e2|, e1 . e2)."""
+    face normals (zero where the cross product is) and corner angles atan2(|e1 x e2|, e1 . e2),
+    the third as pi minus the other two (at least 0) where the face has an area: the same to
+    rounding (a few ulps of pi). A face without area has a zero normal: its angles weigh nothing."""
     q = np.empty((3, 3))
     for t in range(a, b):
         for j in range(3):
@@ -1065,18 +1067,23 @@ def face_normals_angles(p, center, faces, a, b, unit, angles):
             unit[t, 0], unit[t, 1], unit[t, 2] = nx / length, ny / length, nz / length
         else:
             unit[t, 0], unit[t, 1], unit[t, 2] = 0.0, 0.0, 0.0
-        for i in range(3):
+        total = 0.0
+        for i in range(2 if length > 0 else 3):
             i1, i2 = (i + 1) % 3, (i + 2) % 3
             ax, ay, az = q[i1, 0] - q[i, 0], q[i1, 1] - q[i, 1], q[i1, 2] - q[i, 2]
             bx, by, bz = q[i2, 0] - q[i, 0], q[i2, 1] - q[i, 1], q[i2, 2] - q[i, 2]
             cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
             angles[t, i] = np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
+            total += angles[t, i]
+        if length > 0:
+            angles[t, 2] = max(np.pi - total, 0.0)
 
 
 @kernel()
-def vertex_corners(faces, n_vertices):
-    """CSR of the corners (face * 3 + slot) around each vertex, in ascending corner order:
-    (offsets (n+1,), corners (3m,))."""
+def vertex_corners(faces, n_vertices, corners):
+    """CSR of the corners (face * 3 + slot) around each vertex, in ascending corner order: the
+    offsets (n+1,) returned, the corners written into ``corners`` (3m,) (any integer type that
+    holds 3m - 1)."""
     m = faces.shape[0]
     off = np.zeros(n_vertices + 1, np.int64)
     for t in range(m):
@@ -1085,13 +1092,12 @@ def vertex_corners(faces, n_vertices):
     for v in range(n_vertices):
         off[v + 1] += off[v]
     fill = off[:-1].copy()
-    corners = np.empty(3 * m, np.int64)
     for t in range(m):
         for j in range(3):
             v = faces[t, j]
             corners[fill[v]] = 3 * t + j
             fill[v] += 1
-    return off, corners
+    return off
 
 
 @kernel()
