@@ -132,3 +132,23 @@ def test_a_batch_after_the_callers_own_exr_writes_does_not_hang(tmp_path):
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout.splitlines()[-1]) == {"ball": "ok", "ball_two": "ok"}
     assert all((tmp_path / "out" / n / f"{n}_height.exr").is_file() for n in ("ball", "ball_two"))
+
+
+def test_largest_input_first_with_its_hand_made_lo_poly_and_ties_in_order(tmp_path):
+    """batch.largest_first: the workers take the largest input first, counting a hand-made
+    lo-poly with its hi-poly; equal sizes, missing files and refused jobs keep their order."""
+    from dataclasses import replace
+
+    from pipeline.config import AssetJob, AssetSettings
+
+    def job(name: str, size: int | None, **kw) -> AssetJob:
+        path = tmp_path / f"{name}.ply"
+        if size is not None:
+            path.write_bytes(b"x" * size)
+        return AssetJob(name, path, AssetSettings(), **kw)
+
+    (tmp_path / "lo.ply").write_bytes(b"x" * 250)
+    with_lo = replace(job("small_hi", 100), settings=replace(AssetSettings(), low_poly="lo.ply"))
+    jobs = [job("a", 200), job("gone", None), job("b", 300), job("refused", 10_000, error="outside the folder"),
+            job("c", 200), with_lo]
+    assert [j.name for j in batch.largest_first(jobs)] == ["small_hi", "b", "a", "c", "gone", "refused"]

@@ -114,6 +114,25 @@ def write_json_atomically(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
+def largest_first(jobs: list[AssetJob]) -> list[AssetJob]:
+    """``jobs`` in the order the workers take them: the largest input first, by the size on disk
+    of the hi-poly file and a hand-made lo-poly (ties, and files that cannot be read, keep their
+    order). Each worker takes the next job when it frees up, so a large asset taken last would
+    run alone at the end while the other workers idle (longest-processing-time-first
+    scheduling; the input's size is the estimate of its build time that needs no reading)."""
+
+    def size(job: AssetJob) -> int:
+        total = 0
+        for path in (job.input_path, job.low_poly_path()) if job.error is None else ():
+            try:
+                total += path.stat().st_size if path is not None else 0
+            except OSError:
+                pass
+        return total
+
+    return sorted(jobs, key=size, reverse=True)
+
+
 def read_manifest(out_root: Path) -> dict:
     path = out_root / MANIFEST
     if path.is_file():
@@ -285,6 +304,7 @@ def run_batch(
             notify("skipped", job.name, manifest["assets"][job.name])
         else:
             pending.append(job)
+    pending = largest_first(pending)
 
     def finish(name: str, entry: dict) -> None:
         entry["build_key"] = keys[name]
