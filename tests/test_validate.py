@@ -383,3 +383,13 @@ def test_magma_palette_is_matplotlibs_and_kept_for_fresh_processes(tmp_path, mon
     out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "XDG_CACHE_HOME": str(tmp_path)},
                          capture_output=True, text=True, check=True).stdout
     assert eval(out) == metrics.magma(np.linspace(0, 1, 9)[None]).tobytes()
+
+
+def test_workers_take_the_largest_hi_poly_first_ties_by_name():
+    """validate.largest_first: the workers' order, most hi-poly triangles first, ties (and entries
+    without a count, e.g. a failed build) by name."""
+    from validator.validate import largest_first
+
+    entries = {"b": {"triangles": {"input": 10}}, "a": {"triangles": {"input": 10}}, "z": {"triangles": {"input": 500}},
+               "failed": {"status": "failed"}, "c": {"triangles": {"input": None}}, "m": {"triangles": {"input": 60}}}
+    assert largest_first(entries) == ["z", "m", "a", "b", "c", "failed"]

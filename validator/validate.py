@@ -317,7 +317,7 @@ def _validate_in_workers(out_dir: Path, entries: dict, cfg: ValidateConfig, rdir
     done: dict[str, AssetReport] = {}
     with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_start_worker) as pool:
         futures = {pool.submit(_validate_one, out_dir, name, entries[name], cfg,
-                               (rdir / name) if rdir is not None else None): name for name in sorted(entries)}
+                               (rdir / name) if rdir is not None else None): name for name in largest_first(entries)}
         for future in cf.as_completed(futures):
             name = futures[future]
             try:
@@ -333,6 +333,18 @@ def _validate_in_workers(out_dir: Path, entries: dict, cfg: ValidateConfig, rdir
     for name in sorted(done):
         report.assets[name] = done[name]
     return info
+
+
+def largest_first(entries: dict) -> list[str]:
+    """The manifest's asset names in the order the workers take them: the most hi-poly triangles
+    first (the reference's renders and probes grow with them), ties by name, so that a large
+    asset is not the last one left running alone (longest-processing-time-first)."""
+
+    def triangles(name: str) -> int:
+        count = (entries[name].get("triangles") or {}).get("input")
+        return count if isinstance(count, int) else 0
+
+    return sorted(sorted(entries), key=triangles, reverse=True)
 
 
 __all__ = ["validate_build", "validate_asset", "ValidationReport", "AssetReport", "Failure"]
