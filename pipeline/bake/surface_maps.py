@@ -59,9 +59,10 @@ def base_color_values(appearance: Appearance, tri: np.ndarray, bary: np.ndarray,
     k = int(tri.shape[0])
     out = np.empty((3, k))
     args = _base_color_args(appearance, tri, bary)
-    none, sums = np.empty((0, 2), np.int32), np.zeros(3)
-    run_ranges(lambda a, b: surface_kernels.base_colors(*args, none, 0, a, b, out, _NO_MAP, sums),
-               even_bounds(k, _parts(k, threads)))
+    bounds = even_bounds(k, _parts(k, threads))
+    none, sums = np.empty((0, 2), np.int32), np.zeros((len(bounds) - 1, 3))  # a row per part: no shared writes
+    run_ranges(lambda a, b: surface_kernels.base_colors(*args, none, 0, a, b, out, _NO_MAP,
+                                                        sums[np.searchsorted(bounds, a)]), bounds)
     return out
 
 
