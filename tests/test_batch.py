@@ -149,6 +149,6 @@ def test_largest_input_first_with_its_hand_made_lo_poly_and_ties_in_order(tmp_pa
 
     (tmp_path / "lo.ply").write_bytes(b"x" * 250)
     with_lo = replace(job("small_hi", 100), settings=replace(AssetSettings(), low_poly="lo.ply"))
-    jobs = [job("a", 200), job("gone", None), job("b", 300), job("refused", 10_000, error="outside the folder"),
-            job("c", 200), with_lo]
+    jobs = [job("a", 200), job("gone", None), job("b", 300),
+            job("refused", 10_000, error="outside the folder"), job("c", 200), with_lo]
     assert [j.name for j in batch.largest_first(jobs)] == ["small_hi", "b", "a", "c", "gone", "refused"]

@@ -386,10 +386,10 @@ def test_magma_palette_is_matplotlibs_and_kept_for_fresh_processes(tmp_path, mon
 
 
 def test_workers_take_the_largest_hi_poly_first_ties_by_name():
-    """validate.largest_first: the workers' order, most hi-poly triangles first, ties (and entries
+    """validate.most_triangles_first: the workers' order, most hi-poly triangles first, ties (and entries
     without a count, e.g. a failed build) by name."""
-    from validator.validate import largest_first
+    from validator.validate import most_triangles_first
 
     entries = {"b": {"triangles": {"input": 10}}, "a": {"triangles": {"input": 10}}, "z": {"triangles": {"input": 500}},
                "failed": {"status": "failed"}, "c": {"triangles": {"input": None}}, "m": {"triangles": {"input": 60}}}
-    assert largest_first(entries) == ["z", "m", "a", "b", "c", "failed"]
+    assert most_triangles_first(entries) == ["z", "m", "a", "b", "c", "failed"]

@@ -317,7 +317,8 @@ def _validate_in_workers(out_dir: Path, entries: dict, cfg: ValidateConfig, rdir
     done: dict[str, AssetReport] = {}
     with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_start_worker) as pool:
         futures = {pool.submit(_validate_one, out_dir, name, entries[name], cfg,
-                               (rdir / name) if rdir is not None else None): name for name in largest_first(entries)}
+                               (rdir / name) if rdir is not None else None): name
+                   for name in most_triangles_first(entries)}
         for future in cf.as_completed(futures):
             name = futures[future]
             try:
@@ -335,7 +336,7 @@ def _validate_in_workers(out_dir: Path, entries: dict, cfg: ValidateConfig, rdir
     return info
 
 
-def largest_first(entries: dict) -> list[str]:
+def most_triangles_first(entries: dict) -> list[str]:
     """The manifest's asset names in the order the workers take them: the most hi-poly triangles
     first (the reference's renders and probes grow with them), ties by name, so that a large
     asset is not the last one left running alone (longest-processing-time-first)."""

@@ -1104,7 +1104,8 @@ def vertex_corners(faces, n_vertices, corners):
 def fan_corner_normals(faces, unit, angles, off, corners, cos_limit, eps_sq, v0, v1, out, group):
     """normals.corner_normals' normals for the corners around vertices [v0, v1), written into
     out (m,3,3), and, unless group is empty, each corner's smoothing group into group (m,3): the
-    position in ``corners`` of the group's first corner (equal ids: one group; ids are not dense). Around a vertex v, two corners are in one smoothing group when joined through
+    position in ``corners`` of the group's first corner (equal ids: one group; ids are not dense).
+    Around a vertex v, two corners are in one smoothing group when joined through
     edges {v, w} that are smooth: two faces (valence 2) winding it oppositely, their unit normals'
     dot >= cos_limit - 1e-12 (faces must not repeat a vertex). A group's normal is the sum of its
     corners' angle-weighted face normals in ascending corner order (as np.add.at sums them), its
