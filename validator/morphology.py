@@ -32,8 +32,10 @@ def erode(mask: np.ndarray, iterations: int = 1) -> np.ndarray:
     """``ndimage.binary_erosion(mask, iterations=iterations, border_value=0)``: the pixels whose
     every pixel within ``iterations`` edge steps is True, the outside of the image counting
     as False. iterations <= 0: a copy."""
-    return ~dilate(~np.pad(np.asarray(mask, dtype=bool), 1, constant_values=False), iterations)[1:-1, 1:-1] \
-        if iterations > 0 else np.array(mask, dtype=bool, copy=True)
+    if iterations <= 0:
+        return np.array(mask, dtype=bool, copy=True)
+    outside_false = np.pad(np.asarray(mask, dtype=bool), 1, constant_values=False)
+    return ~dilate(~outside_false, iterations)[1:-1, 1:-1]
 
 
 def boundary(mask: np.ndarray) -> np.ndarray:
@@ -120,6 +122,7 @@ def _squared_distances(features, out):
             if g[y, q] >= far:
                 continue  # no feature in this column
             f[q] = g[y, q] * g[y, q]
+            s = -np.inf  # where q's parabola starts to be the lowest (start[0] is -inf: the loop stops at k = 0)
             while k >= 0:
                 p = site[k]
                 s = ((f[q] + q * q) - (f[p] + p * p)) / (2.0 * (q - p))
@@ -128,8 +131,7 @@ def _squared_distances(features, out):
                 k -= 1
             k += 1
             site[k] = q
-            start[k] = -np.inf if k == 0 else ((f[q] + q * q) - (f[site[k - 1]] + site[k - 1] * site[k - 1])) / (
-                2.0 * (q - site[k - 1]))
+            start[k] = s
             start[k + 1] = np.inf
         j = 0
         for x in range(w):
