@@ -67,7 +67,7 @@ def _validate(args) -> int:
     from validator.validate import validate_build
 
     report = validate_build(Path(args.output), report_dir=args.report, config=args.config, only=args.only,
-                            jobs=args.jobs)
+                            jobs=args.jobs, spare_core=True)
     for failure in report.failures():
         print(failure.line())
     if not args.quiet:

@@ -393,3 +393,77 @@ def test_workers_take_the_largest_hi_poly_first_ties_by_name():
     entries = {"b": {"triangles": {"input": 10}}, "a": {"triangles": {"input": 10}}, "z": {"triangles": {"input": 500}},
                "failed": {"status": "failed"}, "c": {"triangles": {"input": None}}, "m": {"triangles": {"input": 60}}}
     assert most_triangles_first(entries) == ["z", "m", "a", "b", "c", "failed"]
+
+
+def test_spare_core_gives_the_same_findings(good_build, clean_report, tmp_path, monkeypatch):
+    """FLIP on the spare core's helper process (validate_build(spare_core=True), the command
+    line's way) judges every asset exactly as FLIP in this process does: the same findings,
+    values and report images."""
+    from validator import spare_core
+    from validator.validate import validate_build
+
+    monkeypatch.setattr(spare_core, "spare_core_free", lambda workers: True)  # whatever this machine has
+    submitted = []
+    real_submit = spare_core.SpareCore.submit
+    monkeypatch.setattr(spare_core.SpareCore, "submit",
+                        lambda self, fn, *args: submitted.append(fn.__name__) or real_submit(self, fn, *args))
+    report, report_dir = clean_report
+    helped = validate_build(good_build, tmp_path / "report", spare_core=True)
+    assert submitted and set(submitted) == {"flip_map"}
+    for name, rep in report.assets.items():
+        got = helped.assets[name]
+        assert got.verdict == rep.verdict and got.error is None
+        assert [(f.detector, f.artifact, f.view, f.measure, f.value) for f in got.findings] == \
+               [(f.detector, f.artifact, f.view, f.measure, f.value) for f in rep.findings]
+        for png in (report_dir / name).glob("*_flip.png"):
+            assert (tmp_path / "report" / name / png.name).read_bytes() == png.read_bytes()
+
+
+def _exit_in_helper(parent_pid: int) -> int:
+    """os._exit in any process but ``parent_pid`` (a helper that dies); the pid where it returns."""
+    if os.getpid() != parent_pid:
+        os._exit(3)
+    return os.getpid()
+
+
+def test_spare_core_computes_in_another_process_and_here_when_it_dies():
+    """SpareCore: a call's value comes from the helper process (another pid, the same array); a
+    helper that dies only moves the call, and every later one, into this process."""
+    from validator.metrics import flip_map
+    from validator.spare_core import Inline, SpareCore
+
+    rng = np.random.default_rng(3)
+    ref = rng.random((40, 56, 3), dtype=np.float32)
+    cand = np.clip(ref + rng.normal(0.0, 0.05, ref.shape).astype(np.float32), 0.0, 1.0)
+    with SpareCore() as helper:
+        assert helper.submit(os.getpid).value() != os.getpid()
+        assert np.array_equal(helper.submit(flip_map, ref, cand).value(), flip_map(ref, cand))
+        assert helper.submit(_exit_in_helper, os.getpid()).value() == os.getpid()  # died there: made here
+        assert helper.submit(os.getpid).value() == os.getpid()  # the pool is broken: here from now on
+    assert Inline().submit(flip_map, ref, cand).value().shape == (40, 56)
+
+
+def test_reference_cache_round_trip_and_unfinished_folder(tmp_path):
+    """load_reference's cache: the second load is the cached one, every array equal to the built
+    one's and read-only; a folder without its meta file (a writer stopped midway) is rebuilt."""
+    from validator.inputs import REFERENCE_META, load_reference
+
+    mesh = icosphere(2)
+    write_obj(tmp_path / "ball.obj", mesh)
+    cache = tmp_path / "cache"
+    built = load_reference(tmp_path / "ball.obj", "Y", 30.0, cache_dir=str(cache))
+    again = load_reference(tmp_path / "ball.obj", "Y", 30.0, cache_dir=str(cache))
+    assert not built.cached and again.cached
+    for name in ("positions", "faces", "corner_normals"):
+        assert np.array_equal(getattr(again, name), getattr(built, name))
+        assert not getattr(again, name).flags.writeable
+    for name in ("positions", "normals", "indices"):
+        assert np.array_equal(getattr(again.render, name), getattr(built.render, name))
+    assert again.render.translate == built.render.translate
+    assert (again.boundary_length, again.non_manifold, again.textured) == \
+           (built.boundary_length, built.non_manifold, built.textured)
+    (folder,) = [p for p in cache.iterdir() if p.is_dir()]
+    (folder / REFERENCE_META).unlink()
+    rebuilt = load_reference(tmp_path / "ball.obj", "Y", 30.0, cache_dir=str(cache))
+    assert not rebuilt.cached and np.array_equal(rebuilt.corner_normals, built.corner_normals)
+    assert (folder / REFERENCE_META).is_file() and not [p for p in cache.iterdir() if p.name.startswith(".")]

@@ -23,6 +23,7 @@ from .inputs import (AssetInputs, Reference, bbox_diagonal, candidate_material, 
                      render_mesh)
 from .scene import Camera, Effects, Light, Material, RenderMesh
 from .selection import EffectSelection, measure_cost, select_effects
+from .spare_core import Inline
 from .thresholds import ValidateConfig, ViewSpec
 
 if TYPE_CHECKING:  # pipeline.compute.queries loads the compiled kernels: imported where they are used
@@ -32,10 +33,14 @@ if TYPE_CHECKING:  # pipeline.compute.queries loads the compiled kernels: import
 class AssetContext:
     """Lazily derived data of one asset (see the module docstring). Not thread-safe."""
 
-    def __init__(self, inputs: AssetInputs, config: ValidateConfig, renderer, reference: Reference | None = None):
+    def __init__(self, inputs: AssetInputs, config: ValidateConfig, renderer, reference: Reference | None = None,
+                 helper=None):
+        """helper: where pure work may run beside this process (validator.spare_core: a SpareCore,
+        or Inline, the default)."""
         self.inputs = inputs
         self.config = config
         self.renderer = renderer
+        self.helper = helper if helper is not None else Inline()
         self.timings: dict[str, float] = {}
         self.notes: list[str] = []
         self._renders: dict = {}

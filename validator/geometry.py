@@ -25,9 +25,8 @@ def unit(v: np.ndarray, eps: float = 1e-20) -> tuple[np.ndarray, np.ndarray]:
     v = np.asarray(v, np.float64)
     n2 = np.einsum("...i,...i->...", v, v)
     ok = n2 > eps
-    out = np.zeros_like(v)
-    out[ok] = v[ok] / np.sqrt(n2[ok])[..., None]
-    return out, ok
+    # divided in place where ok (no gathered copies of the rows), zero elsewhere
+    return np.divide(v, np.sqrt(n2)[..., None], out=np.zeros_like(v), where=ok[..., None]), ok
 
 
 def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -306,7 +305,10 @@ def tessellate(corner_arrays: list[np.ndarray], level: int) -> tuple[list[np.nda
     out = []
     for a in corner_arrays:
         a = np.asarray(a, np.float64)
-        out.append(np.einsum("qj,mjk->mqk", bary, a).reshape(-1, a.shape[2]))
+        v = a[:, None, 0, :] * bary[None, :, 0, None]  # the corners' sum in order, as einsum takes it
+        v += a[:, None, 1, :] * bary[None, :, 1, None]
+        v += a[:, None, 2, :] * bary[None, :, 2, None]
+        out.append(v.reshape(-1, a.shape[2]))
     m = corner_arrays[0].shape[0]
     idx = (np.arange(m)[:, None, None] * q + tris[None]).reshape(-1, 3)
     return out, idx

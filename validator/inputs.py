@@ -22,7 +22,7 @@ from __future__ import annotations
 import hashlib
 import os
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +41,8 @@ _LEVEL_RE = re.compile(r"(?:mip|lod|level|glossy|m)[_-]?(\d+)", re.I)
 # 3: the hi-poly's vertex colours and texture (Reference.render.colors / uvs, texture);
 # 4: its normals from the bake's compiled hi_corner_normals
 # 5: several base-colour textures (Reference.textures, RenderMesh.parts)
-REFERENCE_CACHE_VERSION = 5
+# 6: a folder of memory-mapped .npy files instead of one .npz
+REFERENCE_CACHE_VERSION = 6
 
 
 @dataclass
@@ -304,8 +305,11 @@ def scene_from_entry(entry: dict, lo: np.ndarray, hi: np.ndarray) -> SceneSpec:
     return SceneSpec(tuple(lights), enabled, float(gy) if gy is not None else None, "manifest", notes)
 
 
-def load_asset(out_dir: Path, name: str, entry: dict) -> AssetInputs:
-    """Read everything of one built asset (never raises for a broken asset: errors are recorded)."""
+def load_asset(out_dir: Path, name: str, entry: dict, meanwhile=None) -> AssetInputs:
+    """Read everything of one built asset (never raises for a broken asset: errors are recorded).
+
+    meanwhile: a callable run once while the textures decode (on threads that release the GIL),
+    for work the caller needs anyway that can use the time (an error in it is ignored here)."""
     from pipeline.export.usd import read_asset_usd
 
     out_dir = Path(out_dir)
@@ -338,7 +342,13 @@ def load_asset(out_dir: Path, name: str, entry: dict) -> AssetInputs:
 
     kinds = TEXTURE_KINDS
     with cf.ThreadPoolExecutor(max_workers=len(kinds)) as pool:
-        read = list(pool.map(lambda kind: _read_texture(kind, inputs.usd["textures"].get(kind)), kinds))
+        reading = [pool.submit(_read_texture, kind, inputs.usd["textures"].get(kind)) for kind in kinds]
+        if meanwhile is not None:
+            try:
+                meanwhile()
+            except Exception:  # the caller meets it again where it needs the work
+                pass
+        read = [r.result() for r in reading]
     for kind, t in zip(kinds, read):
         if t is not None:
             inputs.textures[kind] = t
@@ -626,27 +636,13 @@ def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str
 
     t0 = time.perf_counter()
     root = _cache_root(cache_dir)
-    key = None
+    folder = None
     if root is not None:
         key = hashlib.sha256(f"{_file_hash(path)}|{up_axis}|{crease_angle!r}|{REFERENCE_CACHE_VERSION}".encode()).hexdigest()
-        f = root / f"{key[:32]}.npz"
-        if f.is_file():
-            try:
-                with np.load(f) as z:
-                    render = RenderMesh(positions=z["r_pos"], normals=z["r_nrm"],
-                                        uvs=z["r_uv"] if "r_uv" in z.files else None, tangents=None,
-                                        indices=z["r_idx"], translate=tuple(z["r_tr"]),
-                                        colors=z["r_col"] if "r_col" in z.files else None,
-                                        parts=z["r_parts"] if "r_parts" in z.files else None)
-                    drawn = tuple(SurfaceTexture(z[f"t_texels{i}"], tuple(float(x) for x in z[f"t_factor{i}"]),
-                                                 int(z[f"t_wrap{i}"][0]), int(z[f"t_wrap{i}"][1]))
-                                  for i in range(int(z["t_count"])))
-                    return Reference(z["positions"], z["faces"], z["corner_normals"], render,
-                                     time.perf_counter() - t0, True, float(z["boundary_length"]),
-                                     int(z["non_manifold"]), bool(z["textured"]),
-                                     drawn[0] if len(drawn) == 1 else None, drawn if len(drawn) > 1 else ())
-            except Exception:  # a truncated or foreign file: rebuild it
-                pass
+        folder = root / key[:32]
+        cached = _cached_reference(folder)
+        if cached is not None:
+            return replace(cached, load_s=time.perf_counter() - t0)
     from pipeline.bake.maps import hi_corner_normals
     from pipeline.compute.queries import default_workers
     from pipeline.mesh.load import load_mesh
@@ -669,27 +665,72 @@ def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str
         parts = np.concatenate([[0], np.cumsum(np.bincount(part, minlength=len(drawn)))])
     render = welded_render_mesh(mesh.positions, faces, normals, smooth_group, colors, uvs, corners, parts)
     boundary, non_manifold, _ = G.boundary_length(mesh.positions, mesh.faces)
-    if root is not None:
-        try:
-            root.mkdir(parents=True, exist_ok=True)
-            tmp = root / f".{key[:32]}.{os.getpid()}.npz"
-            extra = {} if render.colors is None else {"r_col": render.colors}
-            if drawn:
-                extra.update(r_uv=render.uvs)
-            if render.parts is not None:
-                extra.update(r_parts=render.parts)
-            for i, t in enumerate(drawn):
-                extra.update({f"t_texels{i}": t.texels, f"t_factor{i}": np.asarray(t.factor),
-                              f"t_wrap{i}": np.asarray([t.wrap_s, t.wrap_t])})
-            np.savez(tmp, positions=mesh.positions, faces=mesh.faces, corner_normals=normals32,
-                     r_pos=render.positions, r_nrm=render.normals, r_idx=render.indices.astype(np.int64),
-                     r_tr=np.asarray(render.translate), boundary_length=boundary, non_manifold=non_manifold,
-                     textured=textured, t_count=len(drawn), **extra)
-            os.replace(tmp, root / f"{key[:32]}.npz")
-        except OSError:
-            pass
-    return Reference(mesh.positions, mesh.faces, normals32, render, time.perf_counter() - t0, False, boundary,
-                     non_manifold, textured, drawn[0] if len(drawn) == 1 else None, drawn if len(drawn) > 1 else ())
+    ref = Reference(mesh.positions, mesh.faces, normals32, render, time.perf_counter() - t0, False, boundary,
+                    non_manifold, textured, drawn[0] if len(drawn) == 1 else None, drawn if len(drawn) > 1 else ())
+    if folder is not None:
+        _cache_reference(folder, ref, drawn)
+    return ref
+
+
+# A cached reference is a folder of .npy files (opened memory-mapped: a page is read when it is
+# used, from the page cache after the first run) and REFERENCE_META, written last: a folder
+# without it is unfinished and is rebuilt.
+REFERENCE_META = "meta.json"
+
+
+def _cached_reference(folder: Path) -> "Reference | None":
+    """The Reference cached in ``folder`` (arrays read-only, memory-mapped), or None when there is
+    none or it cannot be read."""
+    import json
+
+    try:
+        meta = json.loads((folder / REFERENCE_META).read_text())
+
+        def arr(name):
+            return np.load(folder / f"{name}.npy", mmap_mode="r") if name in meta["arrays"] else None
+
+        render = RenderMesh(positions=arr("r_pos"), normals=arr("r_nrm"), uvs=arr("r_uv"), tangents=None,
+                            indices=arr("r_idx"), translate=tuple(meta["translate"]), colors=arr("r_col"),
+                            parts=arr("r_parts"))
+        drawn = tuple(SurfaceTexture(arr(f"t_texels{i}"), tuple(t["factor"]), int(t["wrap"][0]), int(t["wrap"][1]))
+                      for i, t in enumerate(meta["textures"]))
+        return Reference(arr("positions"), arr("faces"), arr("corner_normals"), render, 0.0, True,
+                         float(meta["boundary_length"]), int(meta["non_manifold"]), bool(meta["textured"]),
+                         drawn[0] if len(drawn) == 1 else None, drawn if len(drawn) > 1 else ())
+    except (OSError, ValueError, KeyError, TypeError, IndexError):  # none, unfinished or foreign: rebuilt
+        return None
+
+
+def _cache_reference(folder: Path, ref: "Reference", drawn: tuple) -> None:
+    """Write ``ref`` to ``folder`` as _cached_reference reads it: into a private folder renamed into
+    place when complete (a concurrent writer's folder, if first, is kept). A cache that cannot be
+    written only costs the next run the rebuild."""
+    import json
+    import shutil
+
+    render = ref.render
+    arrays = {"positions": ref.positions, "faces": ref.faces, "corner_normals": ref.corner_normals,
+              "r_pos": render.positions, "r_nrm": render.normals, "r_idx": render.indices,
+              "r_uv": render.uvs, "r_col": render.colors, "r_parts": render.parts}
+    arrays.update({f"t_texels{i}": t.texels for i, t in enumerate(drawn)})
+    arrays = {k: v for k, v in arrays.items() if v is not None}
+    meta = {"arrays": sorted(arrays), "translate": [float(x) for x in render.translate],
+            "boundary_length": float(ref.boundary_length), "non_manifold": int(ref.non_manifold),
+            "textured": bool(ref.textured),
+            "textures": [{"factor": [float(x) for x in t.factor], "wrap": [int(t.wrap_s), int(t.wrap_t)]} for t in drawn]}
+    tmp = folder.with_name(f".{folder.name}.{os.getpid()}")
+    try:
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir(parents=True)
+        for name, a in arrays.items():
+            np.save(tmp / f"{name}.npy", np.ascontiguousarray(a))
+        (tmp / REFERENCE_META).write_text(json.dumps(meta))
+        shutil.rmtree(folder, ignore_errors=True)  # an unfinished folder of an earlier run
+        os.rename(tmp, folder)
+    except OSError:
+        pass
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def bbox_diagonal(points: np.ndarray) -> float:

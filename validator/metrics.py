@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import functools
 import os
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -56,15 +57,22 @@ def silhouette_iou(ref_mask: np.ndarray, cand_mask: np.ndarray) -> float:
     return float(np.logical_and(ref_mask, cand_mask).sum() / union)
 
 
-def flip(ref_linear: np.ndarray, cand_linear: np.ndarray, asset_mask: np.ndarray,
-         ignore: np.ndarray | None = None) -> dict:
-    """FLIP of tone-mapped images: {"mean_asset", "mean_frame", "p95_asset", "map" (h, w) float32, "crop"}.
+@dataclass(frozen=True)
+class FlipInputs:
+    """What FLIP compares in one view: the tone-mapped crop of each image (None when the images
+    do not differ), its [r0, r1, c0, c1] in the frame, the frame's (h, w) and the asset's pixels
+    the mean is taken over."""
 
-    ignore: (h, w) bool pixels taken from the reference in both images (e.g. where only one
-    render has ground: the receiver quad's extent follows the drawn mesh's bbox).
-    """
-    import flip_evaluator
+    ref: np.ndarray | None
+    cand: np.ndarray | None
+    crop: list[int] | None
+    shape: tuple[int, int]
+    area: np.ndarray
 
+
+def flip_inputs(ref_linear: np.ndarray, cand_linear: np.ndarray, asset_mask: np.ndarray,
+                ignore: np.ndarray | None = None) -> FlipInputs:
+    """The crops flip() hands to FLIP (see flip for the arguments)."""
     from .morphology import dilate
 
     ref = tonemap(ref_linear)
@@ -73,28 +81,53 @@ def flip(ref_linear: np.ndarray, cand_linear: np.ndarray, asset_mask: np.ndarray
         cand = cand.copy()
         cand[ignore] = ref[ignore]
     h, w = asset_mask.shape
-    err_map = np.zeros((h, w), np.float32)
-    diff = np.abs(ref - cand).max(axis=-1) > DIFF_EPS
     area = dilate(asset_mask, MASK_GROW_PX)
-    if diff.any():
-        rows, cols = np.nonzero(diff)
-        r0, r1 = max(rows.min() - FLIP_MARGIN_PX, 0), min(rows.max() + FLIP_MARGIN_PX + 1, h)
-        c0, c1 = max(cols.min() - FLIP_MARGIN_PX, 0), min(cols.max() + FLIP_MARGIN_PX + 1, w)
-        m, _, _ = flip_evaluator.evaluate(np.ascontiguousarray(ref[r0:r1, c0:c1]),
-                                          np.ascontiguousarray(cand[r0:r1, c0:c1]), "LDR",
-                                          inputsRGB=True, applyMagma=False, computeMeanError=False)
-        err_map[r0:r1, c0:c1] = np.asarray(m, np.float32).reshape(r1 - r0, c1 - c0)
-        crop = [int(r0), int(r1), int(c0), int(c1)]
-    else:
-        crop = None
-    vals = err_map[area]
+    diff = np.abs(ref - cand).max(axis=-1) > DIFF_EPS
+    if not diff.any():
+        return FlipInputs(None, None, None, (h, w), area)
+    rows, cols = np.nonzero(diff)
+    r0, r1 = max(rows.min() - FLIP_MARGIN_PX, 0), min(rows.max() + FLIP_MARGIN_PX + 1, h)
+    c0, c1 = max(cols.min() - FLIP_MARGIN_PX, 0), min(cols.max() + FLIP_MARGIN_PX + 1, w)
+    return FlipInputs(np.ascontiguousarray(ref[r0:r1, c0:c1]), np.ascontiguousarray(cand[r0:r1, c0:c1]),
+                      [int(r0), int(r1), int(c0), int(c1)], (h, w), area)
+
+
+def flip_map(ref: np.ndarray, cand: np.ndarray) -> np.ndarray:
+    """FLIP's LDR error map (h, w) float32 of two sRGB (h, w, 3) float32 images. A pure function
+    of its arrays, so a helper process (validator.spare_core) can compute it."""
+    import flip_evaluator
+
+    m, _, _ = flip_evaluator.evaluate(ref, cand, "LDR", inputsRGB=True, applyMagma=False, computeMeanError=False)
+    return np.asarray(m, np.float32).reshape(ref.shape[:2])
+
+
+def flip_summary(inputs: FlipInputs, crop_map: np.ndarray | None) -> dict:
+    """flip()'s dict from its inputs and flip_map of their crops (None when there is no crop)."""
+    err_map = np.zeros(inputs.shape, np.float32)
+    if inputs.crop is not None:
+        r0, r1, c0, c1 = inputs.crop
+        err_map[r0:r1, c0:c1] = crop_map
+    vals = err_map[inputs.area]
     return {
         "mean_asset": float(vals.mean()) if vals.size else 0.0,
         "p95_asset": float(np.percentile(vals, 95)) if vals.size else 0.0,
         "mean_frame": float(err_map.mean()),
         "map": err_map,
-        "crop": crop,
+        "crop": inputs.crop,
     }
+
+
+def flip(ref_linear: np.ndarray, cand_linear: np.ndarray, asset_mask: np.ndarray,
+         ignore: np.ndarray | None = None) -> dict:
+    """FLIP of tone-mapped images: {"mean_asset", "mean_frame", "p95_asset", "map" (h, w) float32, "crop"}.
+
+    ignore: (h, w) bool pixels taken from the reference in both images (e.g. where only one
+    render has ground: the receiver quad's extent follows the drawn mesh's bbox).
+    Computed here; flip_inputs, flip_map and flip_summary are its three steps, for a caller that
+    runs flip_map elsewhere.
+    """
+    inputs = flip_inputs(ref_linear, cand_linear, asset_mask, ignore)
+    return flip_summary(inputs, None if inputs.crop is None else flip_map(inputs.ref, inputs.cand))
 
 
 def magma(values: np.ndarray) -> np.ndarray:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import time
 import traceback
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -111,8 +112,10 @@ def _fail_finding(artifact: str, message: str) -> Finding:
 
 
 def validate_asset(out_dir: Path, name: str, entry: dict, renderer, config: ValidateConfig,
-                   image_dir: Path | None = None) -> AssetReport:
-    """Judge one manifest entry (never raises: problems become failed findings)."""
+                   image_dir: Path | None = None, helper=None) -> AssetReport:
+    """Judge one manifest entry (never raises: problems become failed findings). helper: a
+    validator.spare_core.SpareCore the detectors' prefetch may hand pure work to (None: all of
+    it here); the findings are the same either way."""
     rep = AssetReport(name)
     t0 = time.perf_counter()
     if entry.get("status") not in ("ok", "warning"):
@@ -120,7 +123,7 @@ def validate_asset(out_dir: Path, name: str, entry: dict, renderer, config: Vali
         rep.findings.append(_fail_finding("not_built", f"the build failed: {err}"))
         rep.error = err
         return rep
-    inputs = load_asset(out_dir, name, entry)
+    inputs = load_asset(out_dir, name, entry, meanwhile=_import_kernels)
     rep.scene = inputs.scene.as_dict() if inputs.scene is not None else {}
     if inputs.usd is None:
         rep.findings.append(_fail_finding("unreadable_usd", inputs.usd_error or "cannot read the USD"))
@@ -129,7 +132,7 @@ def validate_asset(out_dir: Path, name: str, entry: dict, renderer, config: Vali
     rep.notes += (inputs.scene.notes if inputs.scene else []) + inputs.notes
     if inputs.environment_note:
         rep.notes.append(inputs.environment_note)
-    ctx = AssetContext(inputs, config, renderer)
+    ctx = AssetContext(inputs, config, renderer, helper=helper)
     try:
         try:
             _ = ctx.mesh, ctx.material
@@ -140,7 +143,10 @@ def validate_asset(out_dir: Path, name: str, entry: dict, renderer, config: Vali
         rep.effects = ctx.selection.as_dict()
         if ctx.reference is None:
             rep.findings.append(_fail_finding("reference_missing", ctx.reference_error or "no hi-poly reference"))
-        for det in all_detectors():
+        detectors = all_detectors()
+        if ctx.helper.concurrent:
+            _prefetch(ctx, [d for d in detectors if d.name not in config.disabled_detectors])
+        for det in detectors:
             if det.name in config.disabled_detectors:
                 rep.skipped[det.name] = "disabled in the config"
                 continue
@@ -191,6 +197,27 @@ def validate_asset(out_dir: Path, name: str, entry: dict, renderer, config: Vali
     return rep
 
 
+def _import_kernels() -> None:
+    """Import the compiled kernels' module (numba's start-up), which the uv, texel and image
+    checks load anyway, while load_asset's threads decode the textures."""
+    import pipeline.compute.kernels  # noqa: F401
+
+
+def _prefetch(ctx: AssetContext, detectors: list) -> None:
+    """Each detector's prefetch (the ones that have one and apply), before any detector runs. An
+    error is left for the detector's check to meet again and report."""
+    from .detectors.base import Detector
+
+    for det in detectors:
+        if type(det).prefetch is Detector.prefetch:
+            continue
+        try:
+            if det.applies(ctx) is None:
+                det.prefetch(ctx)
+        except Exception:  # check() raises it again, and it becomes a detector_error finding there
+            pass
+
+
 def _write_images(ctx: AssetContext, image_dir: Path) -> dict:
     from .metrics import magma, tonemap
     from .report import write_png
@@ -214,7 +241,7 @@ def _write_images(ctx: AssetContext, image_dir: Path) -> dict:
 
 
 def validate_build(out_dir, report_dir=None, config=None, only: list[str] | None = None,
-                   on_asset=None, renderer=None, jobs: int = 1) -> "ValidationReport":
+                   on_asset=None, renderer=None, jobs: int = 1, spare_core: bool = False) -> "ValidationReport":
     """Validate every asset of ``out_dir``'s manifest (see the module docstring).
 
     out_dir: a build output folder (``OUT/manifest.json`` + ``OUT/<asset>/``). report_dir: where
@@ -226,6 +253,8 @@ def validate_build(out_dir, report_dir=None, config=None, only: list[str] | None
     jobs: assets validated at once, each worker a fresh interpreter with its own Renderer
     (_validate_in_workers); the findings are the same as one after the other. With a renderer
     given, or one asset, or jobs 1: in this process.
+    spare_core: when validating in this process on a machine with a core to spare, FLIP runs on
+    a helper process beside the renders (validator.spare_core; the same findings).
     Raises ConfigError for a bad config and LopolyError when there is no manifest.
     """
     from pipeline.errors import LopolyError
@@ -254,25 +283,26 @@ def validate_build(out_dir, report_dir=None, config=None, only: list[str] | None
     if renderer is None and workers > 1:
         report.renderer_info = _validate_in_workers(out_dir, entries, cfg, rdir, workers, report, on_asset)
         return _finish(report, rdir, t0)
-    own = renderer is None
-    r = Renderer() if own else renderer
-    # Make r's EGL context current for the whole run (and restore the previous one after): the
-    # Renderer does not do it per draw, so after another Renderer was created and released in this
-    # thread its draws would silently read back garbage.
-    r.ctx.__enter__()
-    try:
+    from .spare_core import SpareCore, spare_core_free
+
+    with ExitStack() as stack:  # left in reverse: the context, the renderer, the helper
+        helper = stack.enter_context(SpareCore()) if spare_core and spare_core_free(workers) else None
+        r = renderer
+        if r is None:
+            r = Renderer()
+            stack.callback(r.release)
+        # Make r's EGL context current for the whole run (and restore the previous one after): the
+        # Renderer does not do it per draw, so after another Renderer was created and released in
+        # this thread its draws would silently read back garbage.
+        stack.enter_context(r.ctx)
         info = r.info
         report.renderer_info = {k: info.get(k) for k in ("GL_RENDERER", "GL_VERSION", "GL_VENDOR")}
         for name in sorted(entries):
             rep = validate_asset(out_dir, name, entries[name], r, cfg,
-                                 image_dir=(rdir / name) if rdir is not None else None)
+                                 image_dir=(rdir / name) if rdir is not None else None, helper=helper)
             report.assets[name] = rep
             if on_asset is not None:
                 on_asset(name, rep)
-    finally:
-        r.ctx.__exit__(None, None, None)
-        if own:
-            r.release()
     return _finish(report, rdir, t0)
 
 

@@ -64,6 +64,11 @@ class Detector:
         """The findings on this asset (called only when ``applies`` returned None)."""
         raise NotImplementedError
 
+    def prefetch(self, ctx: AssetContext) -> None:
+        """Start, before any detector runs, the part of ``check``'s work that ctx.helper computes
+        beside this process (called only when it does, and ``applies`` returned None); what check
+        finds is the same with or without it. Nothing by default."""
+
     def finding(self, artifact: str, view, measure: str, value, threshold, op: str = "<=", message: str = "",
                 **details) -> Finding:
         """A Finding of this detector: ``value`` against ``threshold`` (``op`` "<=" or ">=" passes),

@@ -7,22 +7,36 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .. import geometry as G
-from ..metrics import flip, nan_pixels, silhouette_iou
+from ..metrics import flip_inputs, flip_map, flip_summary, nan_pixels, silhouette_iou
 from .base import Detector, table_key
 
 if TYPE_CHECKING:
     from ..context import AssetContext
 
 
+def request_flip(ctx: AssetContext, view: str) -> None:
+    """Render the view's reference and candidate (if not yet) and start their FLIP map on
+    ctx.helper (a spare core's process, or here when it is asked for); view_flip takes it."""
+    if ("flip", view) in ctx._renders or ("flip_pending", view) in ctx._renders:
+        return
+    ref, cand = ctx.render(view, "ref"), ctx.render(view, "cand")
+    with ctx.timed("flip"):
+        asset = ref.mask | cand.mask
+        ground_edge = ((ref.ground >= 0.5) != (cand.ground >= 0.5)) & ~asset
+        inputs = flip_inputs(ref.color, cand.color, asset, ignore=ground_edge)
+        pending = None if inputs.crop is None else ctx.helper.submit(flip_map, inputs.ref, inputs.cand)
+        ctx._renders[("flip_pending", view)] = (inputs, pending)
+
+
 def view_flip(ctx: AssetContext, view: str) -> dict:
-    """FLIP of (reference, candidate) in a view, memoised on the context (the report shows its map)."""
+    """FLIP of (reference, candidate) in a view (metrics.flip), memoised on the context (the
+    report shows its map)."""
     key = ("flip", view)
     if key not in ctx._renders:
-        ref, cand = ctx.render(view, "ref"), ctx.render(view, "cand")
+        request_flip(ctx, view)
+        inputs, pending = ctx._renders.pop(("flip_pending", view))
         with ctx.timed("flip"):
-            asset = ref.mask | cand.mask
-            ground_edge = ((ref.ground >= 0.5) != (cand.ground >= 0.5)) & ~asset
-            ctx._renders[key] = flip(ref.color, cand.color, asset, ignore=ground_edge)
+            ctx._renders[key] = flip_summary(inputs, None if pending is None else pending.value())
     return ctx._renders[key]
 
 
@@ -49,6 +63,12 @@ class ImageMetrics(_NeedsReference):
                    "tone-mapped sRGB images, and NaN / Inf pixels in either render. FLIP is not judged in a view "
                    "too coarse to judge (the asset's narrowest extent under min_resolved_px pixels).")
     artifacts = ("flip_error", "nan_pixels")
+
+    def prefetch(self, ctx):
+        # every judged view's FLIP starts on the spare core while the other detectors run
+        for v in ctx.views:
+            if not ctx.too_coarse(v.name):
+                request_flip(ctx, v.name)
 
     def check(self, ctx):
         cfg = ctx.config.image_metrics
