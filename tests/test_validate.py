@@ -467,3 +467,34 @@ def test_reference_cache_round_trip_and_unfinished_folder(tmp_path):
     rebuilt = load_reference(tmp_path / "ball.obj", "Y", 30.0, cache_dir=str(cache))
     assert not rebuilt.cached and np.array_equal(rebuilt.corner_normals, built.corner_normals)
     assert (folder / REFERENCE_META).is_file() and not [p for p in cache.iterdir() if p.name.startswith(".")]
+
+
+def test_drawing_order_keeps_every_triangle_in_its_part_and_the_image(renderer):
+    """inputs.in_drawing_order: the same triangles (each part's own, corners in their order), now in
+    Morton order of their centroids, drawn into the same image as the shuffled order they came in."""
+    from tests.conftest import draw
+    from validator.inputs import in_drawing_order
+    from validator.scene import Camera, Effects, Light, Material, RenderMesh
+
+    mesh = icosphere(5)
+    rng = np.random.default_rng(7)
+    faces = mesh.faces[rng.permutation(mesh.n_triangles)]
+    n = mesh.positions / np.linalg.norm(mesh.positions, axis=1, keepdims=True)
+    parts = np.array([0, 7000, faces.shape[0]])
+    given = RenderMesh(positions=mesh.positions, normals=n, uvs=None, tangents=None, indices=faces, parts=parts)
+    ordered = in_drawing_order(given)
+    for a, b in zip(parts[:-1], parts[1:]):
+        assert sorted(map(tuple, ordered.indices[a:b])) == sorted(map(tuple, given.indices[a:b]))
+    p = mesh.positions[ordered.indices].mean(axis=1)
+    from pipeline.compute.morton import morton_codes
+
+    codes = morton_codes(p)
+    assert all((np.diff(codes[a:b]) >= 0).all() for a, b in zip(parts[:-1], parts[1:]))
+    assert not np.array_equal(ordered.indices, given.indices)
+    cam = Camera(eye=(1.2, 1.6, 3.1), target=(0.0, 0.0, 0.0), fov_y_deg=40.0, near=0.5, far=10.0)
+    lights = (Light(direction=(0.3, 1.0, 0.5), casts_shadows=True),)
+    with renderer.ctx:  # this module's other tests made and released renderers of their own
+        images = [draw(renderer, m, Material(), cam, lights, Effects(shadows=True), size=(96, 96))
+                  for m in (given, ordered)]
+    assert np.array_equal(images[0].color, images[1].color) and np.array_equal(images[0].depth, images[1].depth)
+    assert images[0].coverage.sum() > 1000

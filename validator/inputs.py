@@ -42,7 +42,8 @@ _LEVEL_RE = re.compile(r"(?:mip|lod|level|glossy|m)[_-]?(\d+)", re.I)
 # 4: its normals from the bake's compiled hi_corner_normals
 # 5: several base-colour textures (Reference.textures, RenderMesh.parts)
 # 6: a folder of memory-mapped .npy files instead of one .npz
-REFERENCE_CACHE_VERSION = 6
+# 7: the render's triangles in drawing order (in_drawing_order)
+REFERENCE_CACHE_VERSION = 7
 
 
 @dataclass
@@ -586,6 +587,22 @@ def _file_hash(path: Path) -> str:
     return h.hexdigest()
 
 
+def in_drawing_order(render: RenderMesh) -> RenderMesh:
+    """``render`` with its triangles in the Morton order of their centroids (within each of its
+    parts), its vertices as they are. The same triangles, so the same image (a pixel two triangles
+    reach at exactly the same depth aside); GL's vertex stage (llvmpipe's draw module shades the
+    distinct vertices of each run of indices once) reuses far more of its shaded vertices when
+    neighbouring triangles come together than in a file's own order."""
+    from pipeline.compute.morton import morton_codes, stable_order
+
+    idx = render.indices
+    p = render.positions.astype(np.float64)
+    codes = morton_codes((p[idx[:, 0]] + p[idx[:, 1]] + p[idx[:, 2]]) / 3.0)
+    parts = render.parts if render.parts is not None else np.array([0, idx.shape[0]])
+    order = np.concatenate([a + stable_order(codes[a:b]) for a, b in zip(parts[:-1], parts[1:])])
+    return replace(render, indices=idx[order])
+
+
 def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals: np.ndarray,
                        smooth_group: np.ndarray, colors: np.ndarray | None = None, uvs: np.ndarray | None = None,
                        source_corners: np.ndarray | None = None, parts: np.ndarray | None = None) -> RenderMesh:
@@ -663,7 +680,8 @@ def load_reference(path: Path, up_axis: str, crease_angle: float, cache_dir: str
         order = np.argsort(part, kind="stable")
         faces, corners, normals, smooth_group = faces[order], corners[order], normals[order], smooth_group[order]
         parts = np.concatenate([[0], np.cumsum(np.bincount(part, minlength=len(drawn)))])
-    render = welded_render_mesh(mesh.positions, faces, normals, smooth_group, colors, uvs, corners, parts)
+    render = in_drawing_order(welded_render_mesh(mesh.positions, faces, normals, smooth_group, colors, uvs, corners,
+                                                 parts))
     boundary, non_manifold, _ = G.boundary_length(mesh.positions, mesh.faces)
     ref = Reference(mesh.positions, mesh.faces, normals32, render, time.perf_counter() - t0, False, boundary,
                     non_manifold, textured, drawn[0] if len(drawn) == 1 else None, drawn if len(drawn) > 1 else ())
