@@ -522,11 +522,11 @@ class TexelProbe:
     def build(cls, ctx: AssetContext) -> "TexelProbe":
         ids = ctx.uv_ids
         res = ids.shape[0]
-        r_all, c_all = np.nonzero(ids >= 0)
+        inside = np.flatnonzero(ids >= 0)  # row-major, as np.nonzero lists them; only the picks get (row, col)
         rng = np.random.default_rng(12345)
-        k = min(ctx.config.probe_texels, r_all.size)
-        pick = rng.choice(r_all.size, size=k, replace=False) if k < r_all.size else np.arange(r_all.size)
-        rows, cols = r_all[pick], c_all[pick]
+        k = min(ctx.config.probe_texels, inside.size)
+        pick = rng.choice(inside.size, size=k, replace=False) if k < inside.size else np.arange(inside.size)
+        rows, cols = np.divmod(inside[pick], ids.shape[1])
         tri = ids[rows, cols]
         uv = G.texel_uv(rows, cols, res, res)
         bary, _ = G.uv_barycentrics(ctx.corner("corner_uvs"), tri, uv)
