@@ -445,13 +445,17 @@ def test_spare_core_computes_in_another_process_and_here_when_it_dies():
 
 def test_reference_cache_round_trip_and_unfinished_folder(tmp_path):
     """load_reference's cache: the second load is the cached one, every array equal to the built
-    one's and read-only; a folder without its meta file (a writer stopped midway) is rebuilt."""
+    one's and read-only; a folder without its meta file (a writer stopped midway) is rebuilt; the
+    single-file entries of earlier cache versions go."""
     from validator.inputs import REFERENCE_META, load_reference
 
     mesh = icosphere(2)
     write_obj(tmp_path / "ball.obj", mesh)
     cache = tmp_path / "cache"
+    cache.mkdir()
+    (cache / "0123456789abcdef0123456789abcdef.npz").write_bytes(b"an entry of cache version 5")
     built = load_reference(tmp_path / "ball.obj", "Y", 30.0, cache_dir=str(cache))
+    assert not list(cache.glob("*.npz"))
     again = load_reference(tmp_path / "ball.obj", "Y", 30.0, cache_dir=str(cache))
     assert not built.cached and again.cached
     for name in ("positions", "faces", "corner_normals"):

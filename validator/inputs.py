@@ -721,8 +721,9 @@ def _cached_reference(folder: Path) -> "Reference | None":
 
 def _cache_reference(folder: Path, ref: "Reference", drawn: tuple) -> None:
     """Write ``ref`` to ``folder`` as _cached_reference reads it: into a private folder renamed into
-    place when complete (a concurrent writer's folder, if first, is kept). A cache that cannot be
-    written only costs the next run the rebuild."""
+    place when complete (a concurrent writer's folder, if first, is kept); the cache's .npz entries
+    of earlier versions are removed. A cache that cannot be written only costs the next run the
+    rebuild."""
     import json
     import shutil
 
@@ -745,6 +746,8 @@ def _cache_reference(folder: Path, ref: "Reference", drawn: tuple) -> None:
         (tmp / REFERENCE_META).write_text(json.dumps(meta))
         shutil.rmtree(folder, ignore_errors=True)  # an unfinished folder of an earlier run
         os.rename(tmp, folder)
+        for stale in folder.parent.glob("*.npz"):  # the single-file entries of cache versions before 6
+            stale.unlink(missing_ok=True)
     except OSError:
         pass
     finally:
