@@ -502,3 +502,19 @@ def test_drawing_order_keeps_every_triangle_in_its_part_and_the_image(renderer):
                   for m in (given, ordered)]
     assert np.array_equal(images[0].color, images[1].color) and np.array_equal(images[0].depth, images[1].depth)
     assert images[0].coverage.sum() > 1000
+
+
+def test_spare_core_that_cannot_start_computes_here(monkeypatch):
+    """A machine where no helper process can start (the first submit fails): the SpareCore says it
+    is not concurrent (no prefetch) and makes every call in this process."""
+    import concurrent.futures as cf
+
+    from validator.spare_core import SpareCore
+
+    def refuse(self, fn, *args, **kwargs):
+        raise OSError("no processes here")
+
+    monkeypatch.setattr(cf.ProcessPoolExecutor, "submit", refuse)
+    with SpareCore() as helper:
+        assert not helper.concurrent
+        assert helper.submit(os.getpid).value() == os.getpid()

@@ -51,25 +51,36 @@ class Inline:
 class SpareCore:
     """One helper process computing ``submit(fn, *args)`` beside this one (fn: a module-level
     function, picklable arguments). The process starts at construction, so its interpreter's
-    start-up runs while this process works; ``close()`` (or the context manager) ends it."""
-
-    concurrent = True
+    start-up runs while this process works (where none can start, ``concurrent`` is False and
+    every call is made here); ``close()`` (or the context manager) ends it."""
 
     def __init__(self):
         import concurrent.futures as cf
         import multiprocessing as mp
 
         self._pool = cf.ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"), initializer=_one_thread)
-        self._started = self._pool.submit(os.getpid)  # a pool starts its process at the first task
+        try:
+            self._pool.submit(os.getpid)  # a pool starts its process at the first task
+        except Exception:  # no process can start here: every call is made in this process
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+    @property
+    def concurrent(self) -> bool:
+        """Whether calls run beside this process (False when the helper could not start)."""
+        return self._pool is not None
 
     def submit(self, fn, *args) -> Pending:
+        if self._pool is None:
+            return Pending(fn, args)
         try:
             return Pending(fn, args, self._pool.submit(fn, *args))
         except Exception:  # a broken or shut-down pool: computed here
             return Pending(fn, args)
 
     def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
 
     def __enter__(self) -> "SpareCore":
         return self
