@@ -72,7 +72,13 @@ class FlipInputs:
 
 def flip_inputs(ref_linear: np.ndarray, cand_linear: np.ndarray, asset_mask: np.ndarray,
                 ignore: np.ndarray | None = None) -> FlipInputs:
-    """The crops flip() hands to FLIP (see flip for the arguments)."""
+    """FLIP of tone-mapped images, step 1 of 3: what flip_map compares (flip_map runs on the crops,
+    here or on a helper process; flip_summary makes the view's figures of its map).
+
+    asset_mask: (h, w) bool, the asset's pixels in either image. ignore: (h, w) bool pixels taken
+    from the reference in both images (e.g. where only one render has ground: the receiver quad's
+    extent follows the drawn mesh's bbox).
+    """
     from .morphology import dilate
 
     ref = tonemap(ref_linear)
@@ -102,7 +108,8 @@ def flip_map(ref: np.ndarray, cand: np.ndarray) -> np.ndarray:
 
 
 def flip_summary(inputs: FlipInputs, crop_map: np.ndarray | None) -> dict:
-    """flip()'s dict from its inputs and flip_map of their crops (None when there is no crop)."""
+    """{"mean_asset", "mean_frame", "p95_asset", "map" (h, w) float32, "crop"} of a view from its
+    flip_inputs and flip_map of their crops (None when there is no crop)."""
     err_map = np.zeros(inputs.shape, np.float32)
     if inputs.crop is not None:
         r0, r1, c0, c1 = inputs.crop
@@ -115,19 +122,6 @@ def flip_summary(inputs: FlipInputs, crop_map: np.ndarray | None) -> dict:
         "map": err_map,
         "crop": inputs.crop,
     }
-
-
-def flip(ref_linear: np.ndarray, cand_linear: np.ndarray, asset_mask: np.ndarray,
-         ignore: np.ndarray | None = None) -> dict:
-    """FLIP of tone-mapped images: {"mean_asset", "mean_frame", "p95_asset", "map" (h, w) float32, "crop"}.
-
-    ignore: (h, w) bool pixels taken from the reference in both images (e.g. where only one
-    render has ground: the receiver quad's extent follows the drawn mesh's bbox).
-    Computed here; flip_inputs, flip_map and flip_summary are its three steps, for a caller that
-    runs flip_map elsewhere.
-    """
-    inputs = flip_inputs(ref_linear, cand_linear, asset_mask, ignore)
-    return flip_summary(inputs, None if inputs.crop is None else flip_map(inputs.ref, inputs.cand))
 
 
 def magma(values: np.ndarray) -> np.ndarray:

@@ -29,8 +29,8 @@ def request_flip(ctx: AssetContext, view: str) -> None:
 
 
 def view_flip(ctx: AssetContext, view: str) -> dict:
-    """FLIP of (reference, candidate) in a view (metrics.flip), memoised on the context (the
-    report shows its map)."""
+    """FLIP of (reference, candidate) in a view (metrics.flip_summary's dict), memoised on the
+    context (the report shows its map)."""
     key = ("flip", view)
     if key not in ctx._renders:
         request_flip(ctx, view)
