@@ -152,5 +152,21 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INTERRUPTED
 
 
+def run() -> None:
+    """The console entry point (``lopoly``, ``python -m lopoly.cli``): main() in a process of its own.
+
+    When main() returns, every file it wrote is closed and every process it started has been
+    joined, so the process ends at once with main()'s exit code (``os._exit`` after flushing
+    stdout and stderr) instead of tearing down the interpreter: unloading pxr, numba's LLVM and
+    the GL driver costs a validation run a few tenths of a second and does nothing a user sees.
+    In-process callers (the tests) call main() and keep their interpreter."""
+    code = main()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    finally:
+        os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

@@ -494,3 +494,26 @@ def test_hand_made_low_poly_keeps_its_own_normals(tmp_path, capsys):
     entry = json.loads((out / "manifest.json").read_text())["assets"]["ball"]
     assert entry["metrics"]["normals_source"] == "crease_angle"
     assert entry["metrics"]["hard_edges"] == topo.edges.shape[0]  # every edge bends by more than 5 degrees
+
+
+def test_console_entry_ends_with_mains_code_and_every_line_written(library, tmp_path):
+    """``python -m lopoly.cli`` (lopoly.cli.run: main(), then os._exit without the interpreter's
+    teardown): the exit code is main()'s, what main() printed reaches the pipe whole, and the
+    manifest is complete."""
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "lopoly.cli", "build", str(library), "-o", str(out), "--only", "ball", "nan", "--jobs", "1"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1  # the nan asset fails, the ball builds
+    assert r.stderr.splitlines()[-1] == f"manifest: {out / 'manifest.json'}"  # the summary's last line
+    assert [line for line in r.stderr.splitlines() if line.startswith("error:")] == [
+        line for line in r.stderr.splitlines() if line.startswith("error: asset 'nan'")]
+    assert {n: e["status"] for n, e in json.loads((out / "manifest.json").read_text())["assets"].items()} == {
+        "ball": "ok", "nan": "failed"}
+    missing = subprocess.run([sys.executable, "-m", "lopoly.cli", "validate", str(tmp_path / "nowhere")],
+                             capture_output=True, text=True, timeout=120)
+    assert missing.returncode == 2
+    assert missing.stderr.strip() == f"error: {tmp_path / 'nowhere'} has no manifest.json (not a lopoly build output)"

@@ -49,7 +49,7 @@ def face_normals(corner_positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def interpolate(corner_values: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
     """Barycentric interpolation of (m, 3, k) corner values at (tri, bary) -> (n, k)."""
-    cv = np.asarray(corner_values, np.float64)[tri]
+    cv = np.asarray(corner_values)[tri].astype(np.float64, copy=False)  # only the rows used are converted
     return np.einsum("nj,njk->nk", bary, cv)
 
 
@@ -148,7 +148,7 @@ def texel_uv(rows: np.ndarray, cols: np.ndarray, h: int, w: int) -> np.ndarray:
 
 def uv_barycentrics(corner_uvs: np.ndarray, tri: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(bary (n, 3), ok): barycentrics of uv points in their triangles' uv corners (clamped, renormalised)."""
-    t = np.asarray(corner_uvs, np.float64)[tri]
+    t = np.asarray(corner_uvs)[tri].astype(np.float64, copy=False)
     a, b, c = t[:, 0], t[:, 1], t[:, 2]
     v0, v1, v2 = b - a, c - a, np.asarray(uv, np.float64) - a
     den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
