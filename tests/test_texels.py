@@ -368,3 +368,38 @@ def test_first_per_texel_keeps_one_sample_per_covered_texel_in_order(layout):
     assert all(getattr(got, a).dtype == getattr(s, a).dtype for a in ("pixel", "triangle", "bary", "sample_index", "snapped"))
     assert np.array_equal(coverage_mask(got), coverage_mask(s))
     assert first_per_texel(got) is got  # nothing left to drop
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.lists(st.lists(st.tuples(finite_or_not, finite_or_not), min_size=3, max_size=3), min_size=1, max_size=8),
+    st.booleans(),
+    st.sampled_from([1, 2]),
+)
+def test_uv_coverage_is_the_rasterisers_coverage(tris, conservative, threads):
+    """uv_coverage (the validator's padding mask, no samples made) is texel for texel the
+    coverage rasterize_uv gives, degenerate, non-finite and out-of-map triangles included."""
+    uv = np.array(tris, dtype=np.float64)
+    uv[::3, 2] = uv[::3, 1]
+    for res in (8, 33):
+        want = rasterize_uv(uv, res, 1, conservative=conservative).covered
+        got = T.uv_coverage(uv, res, conservative=conservative, threads=threads)
+        assert got.dtype == bool and got.shape == (res, res)
+        assert np.array_equal(got, want)
+
+
+def test_uv_coverage_of_a_real_layout_with_sliver_rims():
+    """A packed layout of many small charts (xatlas on a sphere): every border texel the
+    conservative pass adds is in uv_coverage, and nothing else is."""
+    from pipeline.surface.uv import UVOptions, unwrap
+    from tests.shapes import icosphere
+
+    m = icosphere(3)
+    tri = m.positions[m.faces]
+    flat = np.repeat(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])[:, None], 3, axis=1)
+    corner_uvs = unwrap(m.positions, m.faces, flat / np.linalg.norm(flat, axis=2, keepdims=True),
+                        UVOptions(resolution=256)).corner_uvs
+    want = rasterize_uv(corner_uvs, 256, 1, conservative=True)
+    got = T.uv_coverage(corner_uvs, 256, conservative=True)
+    assert want.snapped.any()  # the case has border texels
+    assert np.array_equal(got, want.covered)

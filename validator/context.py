@@ -445,15 +445,15 @@ class AssetContext:
     @cached_property
     def uv_touched(self) -> np.ndarray | None:
         """(res, res) bool texels whose square a uv triangle touches: the exact conservative coverage
-        of the exported uvs (pipeline.bake.texels.rasterize_uv, the baker's own rule for the texels it bakes).
+        of the exported uvs (pipeline.bake.texels.uv_coverage: rasterize_uv's, the baker's own rule for the texels it bakes).
         A texel-centre GL raster of grown triangles stood in for it and disagreed with what was baked
         along sliver-thin chart rims (clean texels judged as missing padding)."""
         if self.uv_ids is None:
             return None
-        from pipeline.bake.texels import rasterize_uv
+        from pipeline.bake.texels import uv_coverage
 
         with self.timed("uv_raster"):
-            return np.asarray(rasterize_uv(self.corner("corner_uvs"), self.uv_ids.shape[0], 1, conservative=True).covered)
+            return uv_coverage(self.corner("corner_uvs"), self.uv_ids.shape[0], conservative=True)
 
     @cached_property
     def texel_world(self) -> float:

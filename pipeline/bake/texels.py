@@ -173,6 +173,28 @@ def rasterize_uv(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int
 
     threads: the scan runs on this many threads; the result does not depend on it.
     """
+    uv, usable, res, n, ids, parts, args, counts, covered = _scan_counts(corner_uvs, resolution, samples_per_texel,
+                                                                          threads)
+    offsets = np.cumsum(counts) - counts
+    main = int(counts.sum())
+    extra = _border_samples(covered, uv, usable, res, n * n, threads) if conservative else None
+    total = main + (extra[0].size if extra is not None else 0)
+    out = (np.empty(total, np.int32), np.empty((total, 2), np.int32), np.empty(total, np.int32), np.empty((total, 3)))
+    run_ranges(lambda i, j: kernels.raster_fill(ids[i:j], offsets[i:j], *args, *out), parts)
+    snapped = np.zeros(total, dtype=bool)
+    if total > main:
+        for dst, src in zip(out, extra):
+            dst[main:] = src
+        snapped[main:] = True
+        covered[extra[1][:, 0], extra[1][:, 1]] = True  # the count pass marked the scan's texels
+    tri, pixel, sample_index, bary = out
+    return TexelSamples(pixel, tri, bary, sample_index, res, n * n, snapped, covered)
+
+
+def _scan_counts(corner_uvs, resolution: int, samples_per_texel: int, threads: int):
+    """rasterize_uv's set-up and count pass: (uv clipped to what is usable, usable (m,) mask, res,
+    grid side n, the triangles in scan order, their thread parts, the scan kernels' shared
+    arguments, samples per triangle, (res, res) texels with a covered sample)."""
     uv = np.asarray(corner_uvs, dtype=np.float64)
     if uv.ndim != 3 or uv.shape[1:] != (3, 2):
         raise BakeError(f"corner_uvs must be (m,3,2), got {uv.shape}")
@@ -199,20 +221,7 @@ def rasterize_uv(corner_uvs: np.ndarray, resolution: int, samples_per_texel: int
     covered = np.zeros((res, res), dtype=bool)
     args = (P, A, B, Cc, incl, float(N), n)
     run_ranges(lambda i, j: kernels.raster_count(ids[i:j], *args, counts[i:j], covered), parts)
-    offsets = np.cumsum(counts) - counts
-    main = int(counts.sum())
-    extra = _border_samples(covered, uv, usable, res, n * n, threads) if conservative else None
-    total = main + (extra[0].size if extra is not None else 0)
-    out = (np.empty(total, np.int32), np.empty((total, 2), np.int32), np.empty(total, np.int32), np.empty((total, 3)))
-    run_ranges(lambda i, j: kernels.raster_fill(ids[i:j], offsets[i:j], *args, *out), parts)
-    snapped = np.zeros(total, dtype=bool)
-    if total > main:
-        for dst, src in zip(out, extra):
-            dst[main:] = src
-        snapped[main:] = True
-        covered[extra[1][:, 0], extra[1][:, 1]] = True  # the count pass marked the scan's texels
-    tri, pixel, sample_index, bary = out
-    return TexelSamples(pixel, tri, bary, sample_index, res, n * n, snapped, covered)
+    return uv, usable, res, n, ids, parts, args, counts, covered
 
 
 def z_ordered(ids: np.ndarray, P: np.ndarray) -> np.ndarray:
@@ -255,6 +264,24 @@ def _border_samples(covered: np.ndarray, uv: np.ndarray, valid_uv: np.ndarray, r
         return np.empty(0, np.int32), np.empty((0, 2), np.int32), np.empty(0, np.int32), np.empty((0, 3))
     tri, rows, cols = (np.concatenate(c) for c in zip(*(parts[i] for i in sorted(parts))))
     return kernels.border_samples(T, tri, rows, cols, res, sample_offsets(spp), C.CLOSEST_DEGENERATE_REL)
+
+
+def uv_coverage(corner_uvs: np.ndarray, resolution: int, conservative: bool = False, threads: int = 2) -> np.ndarray:
+    """(res, res) bool, row 0 top: ``rasterize_uv(corner_uvs, resolution, 1, conservative, threads).covered``,
+    without making the samples (no triangle, barycentrics or pixel per texel): the count pass's
+    texels, plus with ``conservative`` every uncovered texel whose square a triangle touches (the
+    border pass's candidates, each of which gets samples there)."""
+    uv, usable, res, _, _, _, _, _, covered = _scan_counts(corner_uvs, resolution, 1, threads)
+    if conservative:
+        T = np.ascontiguousarray(uv_to_image(uv, res)[..., ::-1])
+        ids = np.flatnonzero(usable)
+        uncovered_bits = np.packbits(~covered, axis=1, bitorder="little")
+        found = []
+        run_ranges(lambda i, j: found.append(kernels.border_candidates(T, ids[i:j], uncovered_bits, res)),
+                   even_bounds(ids.size, threads))
+        for _, rows, cols in found:
+            covered[rows, cols] = True
+    return covered
 
 
 # ------------------------------------------------------------------ helpers
