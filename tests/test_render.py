@@ -697,6 +697,24 @@ def _texture_level(tex, level: int, shape: tuple) -> np.ndarray:
     return out
 
 
+def test_a_mip_chain_texture_is_deleted_with_its_release(renderer):
+    """_texture_2d's power-of-two textures are GL names of the renderer's own, wrapped as external
+    textures (which moderngl never deletes): their release() deletes the name, once."""
+    import ctypes
+
+    from validator.render import _GL, _texture_2d
+
+    gl = _GL.lib()
+    gl.glIsTexture.restype = ctypes.c_ubyte
+    tex = _texture_2d(renderer.ctx, np.ones((8, 8, 3), np.float32))
+    name = tex.glo
+    assert tex.size == (8, 8) and gl.glIsTexture(name) == 1
+    tex.release()
+    assert gl.glIsTexture(name) == 0
+    tex.release()  # a second release is a no-op
+    assert gl.glGetError() == 0
+
+
 @pytest.mark.parametrize("shape", [(64, 64, 3), (32, 128), (16, 4, 4)])
 def test_uploaded_mip_chain_is_the_one_gl_generates(renderer, shape):
     """Power-of-two textures get their mip levels from box_mip_chain instead of glGenerateMipmap:

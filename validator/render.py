@@ -55,6 +55,7 @@ permutations). Every define key is always present, so the key names the variant 
 from __future__ import annotations
 
 import ctypes
+import functools
 import re
 import time
 import weakref
@@ -110,6 +111,8 @@ _GL_TEXTURE_CUBE_MAP = 0x8513
 _GL_TEXTURE_MAX_LEVEL = 0x813D
 _GL_TEXTURE_CUBE_MAP_SEAMLESS = 0x884F
 _GL_TEXTURE_2D = 0x0DE1
+_GL_TEXTURE_MIN_FILTER = 0x2801
+_GL_LINEAR_MIPMAP_LINEAR = 0x2703
 # components -> (sized float internal format, pixel format) of a float32 texture level
 _GL_FLOAT_FORMATS = {1: (0x822E, 0x1903), 2: (0x8230, 0x8227), 3: (0x8815, _GL_RGB), 4: (0x8814, 0x1908)}
 
@@ -373,29 +376,69 @@ def _texture_2d(ctx, image: np.ndarray):
 
     Power-of-two sizes get their mip chain from box_mip_chain (each level the mean of 2 x 2
     texels of the one above, as glGenerateMipmap makes it for such sizes, to float rounding),
-    uploaded level by level; other sizes are left to glGenerateMipmap.
+    uploaded by _mip_chain_texture; other sizes are left to glGenerateMipmap.
     """
     import moderngl
 
     a = np.ascontiguousarray(gl_rows(np.asarray(image, np.float32)))
     comps = 1 if a.ndim == 2 else a.shape[2]
     h, w = a.shape[:2]
-    tex = ctx.texture((w, h), comps, a, dtype="f4")  # the array itself, not a bytes copy of it
-    tex.repeat_x = tex.repeat_y = False
     if _power_of_two(w) and _power_of_two(h):
-        gl = _GL.lib()
-        tex.use(location=_UNIT_NORMAL)  # bound for the uploads below; every draw binds its own textures
-        internal, fmt = _GL_FLOAT_FORMATS[comps]
-        for level, data in enumerate(box_mip_chain(a)[1:], start=1):
-            gl.glTexImage2D(_GL_TEXTURE_2D, level, internal, data.shape[1], data.shape[0], 0, fmt, _GL_FLOAT,
-                            data.ctypes.data)
-        err = gl.glGetError()
-        if err:
-            raise RenderError(f"uploading texture mip levels failed: GL error 0x{err:x}")
+        tex = _mip_chain_texture(ctx, box_mip_chain(a))
     else:
+        tex = ctx.texture((w, h), comps, a, dtype="f4")  # the array itself, not a bytes copy of it
         tex.build_mipmaps()
+    tex.repeat_x = tex.repeat_y = False
     tex.filter = (moderngl.LINEAR_MIPMAP_LINEAR, moderngl.LINEAR)
     return tex
+
+
+def _mip_chain_texture(ctx, levels: list[np.ndarray]):
+    """A float32 2D texture whose mip levels are ``levels`` (contiguous GL-row-order arrays, level
+    0 first, down to 1 x 1), as a moderngl Texture whose release() also deletes it.
+
+    Made with GL calls instead of ctx.texture, whose first image is level 0 under a non-mipmap
+    filter: Mesa then allocates storage for that level alone and reallocates (and copies level
+    0 into) a whole chain when level 1 arrives. Here the filter asks for mipmaps before any image
+    is given and the levels go in smallest first, so the driver allocates the chain once; the
+    texels are the same.
+    """
+    gl = _GL.lib()
+    h, w = levels[0].shape[:2]
+    comps = 1 if levels[0].ndim == 2 else levels[0].shape[2]
+    name = ctypes.c_uint(0)
+    gl.glGenTextures(1, ctypes.byref(name))
+    tex = ctx.external_texture(name.value, (w, h), comps, 0, "f4")
+    tex.__class__ = _owned_texture_class()
+    tex.use(location=_UNIT_NORMAL)  # bound for the uploads below; every draw binds its own textures
+    gl.glTexParameteri(_GL_TEXTURE_2D, _GL_TEXTURE_MIN_FILTER, _GL_LINEAR_MIPMAP_LINEAR)
+    internal, fmt = _GL_FLOAT_FORMATS[comps]
+    for level in range(len(levels) - 1, -1, -1):
+        data = levels[level]
+        gl.glTexImage2D(_GL_TEXTURE_2D, level, internal, data.shape[1], data.shape[0], 0, fmt, _GL_FLOAT,
+                        data.ctypes.data)
+    err = gl.glGetError()
+    if err:
+        tex.release()
+        raise RenderError(f"uploading texture mip levels failed: GL error 0x{err:x}")
+    return tex
+
+
+@functools.lru_cache(maxsize=1)
+def _owned_texture_class():
+    """moderngl.Texture whose release() also deletes its GL texture (which moderngl leaves to
+    whoever made the name of an external texture): the class of _mip_chain_texture's textures."""
+    import moderngl
+
+    class OwnedTexture(moderngl.Texture):
+        def release(self):
+            name = None if getattr(self, "_name_deleted", False) else self.glo
+            super().release()
+            if name is not None:
+                self._name_deleted = True
+                _GL.lib().glDeleteTextures(1, ctypes.byref(ctypes.c_uint(name)))
+
+    return OwnedTexture
 
 
 def _power_of_two(n: int) -> bool:
@@ -433,6 +476,8 @@ class _GL:
             lib.glTexImage2D.argtypes = [ctypes.c_uint, ctypes.c_int, ctypes.c_int, ctypes.c_int, ctypes.c_int,
                                          ctypes.c_int, ctypes.c_uint, ctypes.c_uint, ctypes.c_void_p]
             lib.glGetError.restype = ctypes.c_uint
+            lib.glGenTextures.argtypes = [ctypes.c_int, ctypes.POINTER(ctypes.c_uint)]
+            lib.glDeleteTextures.argtypes = [ctypes.c_int, ctypes.POINTER(ctypes.c_uint)]
             cls._lib = lib
         return cls._lib
 
