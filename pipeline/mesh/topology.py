@@ -69,8 +69,9 @@ def is_watertight(positions: np.ndarray, faces: np.ndarray) -> bool:
     """manifold3d's verdict: the mesh is a closed, oriented 2-manifold."""
     import manifold3d
 
+    centred = positions - positions.mean(axis=0) if len(positions) else positions  # no mean of nothing
     m = manifold3d.Mesh(
-        vert_properties=np.ascontiguousarray(positions - positions.mean(axis=0), dtype=np.float32),
+        vert_properties=np.ascontiguousarray(centred, dtype=np.float32),
         tri_verts=np.ascontiguousarray(faces, dtype=np.uint32),
     )
     try:
