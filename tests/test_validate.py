@@ -518,3 +518,17 @@ def test_spare_core_that_cannot_start_computes_here(monkeypatch):
     with SpareCore() as helper:
         assert not helper.concurrent
         assert helper.submit(os.getpid).value() == os.getpid()
+
+
+def test_fresh_process_bench_times_each_asset_in_its_own_lopoly_validate(good_build, broken_builds, capsys):
+    """`lopoly bench validate OUT --fresh N`: N wall times per asset, each from a fresh `lopoly
+    validate --only NAME` process, with that process's exit code (0 clean, 1 failed)."""
+    from lopoly.bench.bench_validate import fresh_process_times
+
+    dest, _ = broken_builds
+    rows = fresh_process_times(good_build, ["box"], 2)
+    assert [r["asset"] for r in rows] == ["box"] and len(rows[0]["walls_s"]) == 2
+    assert all(w > 0 for w in rows[0]["walls_s"]) and rows[0]["exit_codes"] == [0]
+    assert fresh_process_times(dest / "green_flipped", ["blob"], 1)[0]["exit_codes"] == [1]
+    out = capsys.readouterr().out
+    assert "fresh-process validation, 2 runs" in out and "fresh-process validation, 1 runs" in out

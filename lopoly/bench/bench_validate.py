@@ -1,7 +1,14 @@
 """Per-asset validation time on llvmpipe at 512² with each asset's effects, and what effect selection saves.
 
 Run: .venv/bin/lopoly bench validate OUT [--size 512] [--only NAME ...] [--no-cold]
+     .venv/bin/lopoly bench validate OUT --fresh N [--only NAME ...]
      (or .venv/bin/python -m lopoly.bench.bench_validate OUT ...)
+
+``--fresh N``: instead, each asset's wall time as a user meets it, ``lopoly validate OUT --only
+NAME -q`` in a fresh process (imports, GL context, compiled-kernel and shader-cache loads, the
+spare-core helper; the disk caches as they are), N rounds over the assets in turn so that a
+slower phase of the machine hits every asset alike; per asset min / median / max and how many
+runs took at most 3 s (the goal of a cold validation).
 
 For every asset of the build OUT, in one process with one Renderer:
 
@@ -24,7 +31,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
+import subprocess
+import sys
 import tempfile
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -40,11 +51,18 @@ def main(argv=None) -> None:
     ap.add_argument("--only", nargs="+", metavar="NAME")
     ap.add_argument("--no-cold", action="store_true", help="skip the cold run (use the existing reference cache)")
     ap.add_argument("--repeat", type=int, default=2, help="warm and all-on runs, alternated; the best of each")
+    ap.add_argument("--fresh", type=int, default=0, metavar="N",
+                    help="time N rounds of `lopoly validate OUT --only NAME -q`, each in a fresh process, instead")
     ap.add_argument("--json", type=Path, help="also write the figures here")
     a = ap.parse_args(argv)
 
     manifest = json.loads((a.out / "manifest.json").read_text())["assets"]
     names = sorted(n for n, e in manifest.items() if e.get("status") == "ok" and (not a.only or n in a.only))
+    if a.fresh > 0:
+        rows = fresh_process_times(a.out, names, a.fresh)
+        if a.json:
+            a.json.write_text(json.dumps(rows, indent=1))
+        return
     rows = []
     with tempfile.TemporaryDirectory() as cache, Renderer() as r:
         r.ctx.__enter__()
@@ -102,6 +120,34 @@ def main(argv=None) -> None:
           f"effect selection saved {sum(r_['saved_s'] for r_ in rows):.2f} s over {len(rows)} assets")
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1))
+
+
+COLD_GOAL_S = 3.0  # issue 16: a cold validation of one asset
+
+
+def fresh_process_times(out: Path, names: list[str], rounds: int) -> list[dict]:
+    """Wall seconds of ``lopoly validate OUT --only NAME -q`` per asset, each run a fresh process,
+    ``rounds`` rounds over ``names`` in turn; prints the table and returns its rows."""
+    walls: dict[str, list[float]] = {n: [] for n in names}
+    verdicts: dict[str, set[int]] = {n: set() for n in names}
+    for _ in range(rounds):
+        for name in names:
+            t0 = time.perf_counter()
+            done = subprocess.run([sys.executable, "-m", "lopoly.cli", "validate", str(out), "--only", name, "-q"],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            walls[name].append(time.perf_counter() - t0)
+            verdicts[name].add(done.returncode)
+    print(f"{'asset':11s} {'min s':>6s} {'median s':>8s} {'max s':>6s}  runs <= {COLD_GOAL_S:g} s  exit codes")
+    rows = []
+    for name in names:
+        w = walls[name]
+        rows.append({"asset": name, "walls_s": [round(x, 3) for x in w], "exit_codes": sorted(verdicts[name])})
+        print(f"{name:11s} {min(w):6.2f} {statistics.median(w):8.2f} {max(w):6.2f}  "
+              f"{sum(x <= COLD_GOAL_S for x in w):>3d} of {len(w):<3d}  {sorted(verdicts[name])}")
+    every = [x for n in names for x in walls[n]]
+    print(f"\nfresh-process validation, {len(every)} runs: median {statistics.median(every):.2f} s, "
+          f"{sum(x <= COLD_GOAL_S for x in every)} of {len(every)} at most {COLD_GOAL_S:g} s")
+    return rows
 
 
 if __name__ == "__main__":
