@@ -347,6 +347,39 @@ def test_validator_judges_every_lod_and_catches_a_moved_one(library, tmp_path, r
     assert all(view == "LOD2" for _, view in failed), failed
 
 
+def test_a_lod_whose_arrays_do_not_fit_is_a_finding_not_a_detector_error(library, tmp_path, renderer):
+    """Face indices written over the variants (as an editing tool writes LOD0's new faces into the
+    mesh prim itself): every other LOD composes those indices with its own, fewer points. Each such
+    LOD fails lod_unreadable, saying why; no detector raises."""
+    import shutil
+
+    from pxr import Usd, UsdGeom, Vt
+
+    from validator.validate import validate_build
+
+    out, _ = library
+    bad = tmp_path / "out"
+    shutil.copytree(out, bad)
+    stage = Usd.Stage.Open(str(bad / "crate" / "crate.usd"))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/crate/Mesh"))
+    primvars = UsdGeom.PrimvarsAPI(mesh)
+    # LOD0's first face deleted, with its corners' faceVarying normals, uvs and tangents (a valid LOD0)
+    corner_attrs = [mesh.GetFaceVertexIndicesAttr(), mesh.GetNormalsAttr(), primvars.GetPrimvar("st").GetAttr(),
+                    primvars.GetPrimvar("tangents").GetAttr()]
+    values = [np.asarray(a.Get())[3:] for a in corner_attrs]
+    counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get())[1:]
+    with Usd.EditContext(stage, stage.GetRootLayer()):  # outside the variant: stronger than every LOD's own
+        for attr, value, array in zip(corner_attrs, values, (Vt.IntArray, Vt.Vec3fArray, Vt.Vec2fArray,
+                                                             Vt.Vec4fArray)):
+            attr.Set(array.FromNumpy(value))
+        mesh.GetFaceVertexCountsAttr().Set(Vt.IntArray.FromNumpy(counts))
+    stage.GetRootLayer().Save()
+    rep = validate_build(bad, only=["crate"], renderer=renderer).assets["crate"]
+    got = {(f.artifact, f.view) for f in rep.failed_findings if f.detector == "lod_chain"}
+    assert {("lod_unreadable", v) for v in ("LOD1", "LOD2", "LOD3")} <= got, got
+    assert "detector_error" not in {f.artifact for f in rep.findings} and rep.verdict == "fail"
+
+
 # --------------------------------------------------------------------------- a LOD with its own layout
 
 OWN_LAYOUT_TOML = """

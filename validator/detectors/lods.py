@@ -90,8 +90,10 @@ class LodChain(Detector):
                    "'own') is instead bound to its own recorded material beside LOD0's, whose textures resolve, "
                    "are its recorded files and none of LOD0's (lod_material), and has every uv in [0, 1] "
                    "(lod_uvs), and its .glb embeds its recorded maps (lod_gltf); its error bound is checked as "
-                   "any LOD's.")
-    artifacts = ("lod_variants", "lod_error", "lod_triangles", "lod_extent", "lod_material", "lod_uvs", "lod_gltf")
+                   "any LOD's. A LOD whose composed mesh arrays do not fit together (indices beyond its points, "
+                   "counts that do not add up) is lod_unreadable.")
+    artifacts = ("lod_variants", "lod_error", "lod_triangles", "lod_extent", "lod_material", "lod_uvs", "lod_gltf",
+                 "lod_unreadable")
 
     def applies(self, ctx):
         lods = (ctx.inputs.stage or {}).get("lod_variants")
@@ -131,8 +133,13 @@ class LodChain(Detector):
             for variant in [v for v in want[1:] if v in have["names"]]:
                 k = int(variant[3:])
                 rec = records.get(k, {})
-                geometry, facts = read_composed(inputs.usd_path, _built_meters_per_unit(ctx.settings), st_name,
-                                                lod_variant=variant)
+                try:
+                    geometry, facts = read_composed(inputs.usd_path, _built_meters_per_unit(ctx.settings), st_name,
+                                                    lod_variant=variant)
+                except Exception as exc:  # what an engine cannot draw either: its mesh arrays do not fit
+                    out.append(self.finding("lod_unreadable", variant, "LOD variant the stage cannot compose into "
+                                            "a drawable mesh", 1, 0, message=f"{type(exc).__name__}: {exc}"))
+                    continue
                 if geometry is None:
                     out.append(self.finding("lod_triangles", variant, "LOD draws no triangle", 1, 0,
                                             message=facts.get("error", "")))
