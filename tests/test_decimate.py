@@ -165,6 +165,20 @@ def test_hausdorff_matches_an_independent_measure(sphere):
     assert d.mean() == pytest.approx(ref["mean"], rel=1e-5)
 
 
+def test_closest_points_are_the_same_on_any_number_of_threads(sphere):
+    """The measure's lo-poly scene queries on the reference's threads: every point's answer,
+    hence the Hausdorff figures, is exactly the one-thread answer."""
+    from pipeline.simplify.decimate import _scene, closest_hits, surface_samples
+
+    lo, _ = decimate(sphere, DecimateOptions(target_triangles=300, hausdorff_samples=5000))
+    points = surface_samples(sphere, 30_000)
+    one, two = closest_hits(lo, points, threads=1), closest_hits(lo, points, threads=2)
+    assert np.array_equal(one.triangle, two.triangle) and np.array_equal(one.distance, two.distance)
+    with _scene(sphere, threads=1) as single, _scene(sphere, threads=2) as double:
+        assert single.threads == 1 and double.threads == 2
+        assert hausdorff(sphere, lo, 30_000, single) == hausdorff(sphere, lo, 30_000, double)
+
+
 def test_cascade_mends_the_non_manifold_edges_meshoptimizer_leaves(monkeypatch):
     """meshoptimizer leaves a few non-manifold edges in a closed scan (armadillo at 10k faces);
     the cascade mends them (close_manifold) instead of collapsing the whole input."""

@@ -54,7 +54,7 @@ class DecimateOptions:
     hausdorff_samples: int = C.HAUSDORFF_SAMPLES  # sample points per direction
     cascade_ratio: float = C.CASCADE_RATIO  # meshoptimizer first, down to this x the budget (0: collapse only)
     forstmann_max_faces: int = C.FORSTMANN_MAX_FACES  # Forstmann's simplifier first up to this input size (0: never)
-    workers: int = 1  # processes Forstmann's slabs may run in at once, the refit's threads (the time only, never the result)
+    workers: int = 1  # processes Forstmann's slabs may run in at once, the refit's and the measure's threads (the time only, never the result)
     refit: bool = True  # refit every decimated lo-poly's vertices to the hi-poly (simplify/refit.py)
 
 
@@ -361,17 +361,24 @@ def _double_areas(pos: np.ndarray, fac: np.ndarray) -> np.ndarray:
     return out
 
 
-def _scene(mesh: Mesh):
-    """A closest-point scene of ``mesh`` in this process, on one thread (no worker processes)."""
+def _scene(mesh: Mesh, threads: int = 1):
+    """A closest-point scene of ``mesh`` in this process, its queries on ``threads`` threads (no
+    worker processes; each point's answer is the same on any number of threads)."""
     from ..compute.queries import HiPolyScene
 
-    return HiPolyScene(mesh.positions, mesh.faces, threads=1, processes=1)
+    return HiPolyScene(mesh.positions, mesh.faces, threads=max(1, int(threads)), processes=1)
 
 
-def closest_hits(scene_or_mesh, points: np.ndarray):
-    """queries.ClosestHits of points on a HiPolyScene, or on a Mesh (a scene built for the call)."""
+def _threads_of(scene) -> int:
+    """The threads a HiPolyScene's caller gave it: what a scene built beside it may use too."""
+    return int(getattr(scene, "threads", 1) or 1)
+
+
+def closest_hits(scene_or_mesh, points: np.ndarray, threads: int = 1):
+    """queries.ClosestHits of points on a HiPolyScene, or on a Mesh (a scene built for the call,
+    queried on ``threads`` threads)."""
     if isinstance(scene_or_mesh, Mesh):
-        with _scene(scene_or_mesh) as scene:
+        with _scene(scene_or_mesh, threads) as scene:
             return scene.closest(points)
     return scene_or_mesh.closest(points)
 
@@ -382,15 +389,17 @@ def hausdorff(hi: Mesh, lo: Mesh, samples: int = C.HAUSDORFF_SAMPLES, hi_scene=N
     Each direction measures the exact distance (Embree closest point, re-evaluated in float64)
     from surface_samples of one mesh (fixed seed: the same call gives the same figures) to the
     other surface. max: the larger of the two directions' maxima; mean: the mean of their means.
-    hi_scene: a queries.HiPolyScene of ``hi`` to reuse (built here when None).
+    hi_scene: a queries.HiPolyScene of ``hi`` to reuse (built here, on one thread, when None); the
+    lo-poly's scene queries on as many threads as it.
     """
     d_lo_hi = closest_hits(hi if hi_scene is None else hi_scene, surface_samples(lo, samples)).distance
-    return _symmetric(hi, lo, samples, d_lo_hi)
+    return _symmetric(hi, lo, samples, d_lo_hi, _threads_of(hi_scene))
 
 
-def _symmetric(hi: Mesh, lo: Mesh, samples: int, d_lo_hi: np.ndarray) -> tuple[float, float]:
-    """hausdorff() from the lo -> hi distances already measured: adds the hi -> lo direction."""
-    d_hi_lo = closest_hits(lo, surface_samples(hi, samples)).distance
+def _symmetric(hi: Mesh, lo: Mesh, samples: int, d_lo_hi: np.ndarray, threads: int = 1) -> tuple[float, float]:
+    """hausdorff() from the lo -> hi distances already measured: adds the hi -> lo direction (the
+    lo-poly's scene queried on ``threads`` threads)."""
+    d_hi_lo = closest_hits(lo, surface_samples(hi, samples), threads).distance
     diagonal = hi.bbox_diagonal()
     return (max(float(d_hi_lo.max()), float(d_lo_hi.max())) / diagonal,
             0.5 * (float(d_hi_lo.mean()) + float(d_lo_hi.mean())) / diagonal)
@@ -562,7 +571,7 @@ def simplify(hi: Mesh, options: DecimateOptions, watertight_in: bool | None = No
     def measured_against() -> Reference:
         nonlocal reference
         if reference is None:
-            reference = Reference(hi, stack.enter_context(_scene(hi)))
+            reference = Reference(hi, stack.enter_context(_scene(hi, options.workers)))
         return reference
 
     with stack:
@@ -654,7 +663,8 @@ def _quality(reference: Reference, lo: Mesh, samples: int) -> tuple[tuple[float,
     hits = reference.scene.closest(np.concatenate([lo_samples, centroids]))
     k = lo_samples.shape[0]
     at_centroids = ClosestHits(hits.valid[k:], hits.triangle[k:], hits.bary[k:], hits.point[k:], hits.distance[k:])
-    return _symmetric(reference.mesh, lo, samples, hits.distance[:k]), _flipped(reference.mesh, lo, at_centroids)
+    return (_symmetric(reference.mesh, lo, samples, hits.distance[:k], _threads_of(reference.scene)),
+            _flipped(reference.mesh, lo, at_centroids))
 
 
 def _search_budget(hi: Mesh, hi_scene, options: DecimateOptions, collapse, intermediate):
@@ -726,7 +736,7 @@ def measure(hi: Mesh, simplified: Simplified, watertight_in: bool, options: Deci
     if simplified.hausdorff is not None and simplified.flipped is not None:
         h, flips = simplified.hausdorff, simplified.flipped
     elif hi_scene is None:
-        with _scene(hi) as own:
+        with _scene(hi, options.workers) as own:
             return measure(hi, simplified, watertight_in, options, own)
     elif simplified.hausdorff is None:
         h, flips = _quality(Reference(hi, hi_scene), lo, options.hausdorff_samples)
