@@ -11,11 +11,12 @@ import trimesh
 
 from pipeline.errors import InputError
 from pipeline.mesh.load import read_mesh_file
-from pipeline.mesh.readers import read_binary_ply, read_binary_stl, read_fast
+from pipeline.mesh.readers import read_ascii_off, read_binary_ply, read_binary_stl, read_fast
 from tests.shapes import icosphere
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL_PLY = sorted((ROOT / "assets_in").glob("*.ply"))
+REAL_OFF = sorted((ROOT / "assets_in").glob("*.off"))
 
 
 def _trimesh(path):
@@ -72,6 +73,78 @@ def _polygons(rng, n_vertices, n):
 @pytest.mark.parametrize("path", REAL_PLY, ids=[p.name for p in REAL_PLY])
 def test_real_files_read_as_trimesh_reads_them(path):
     _same_as_trimesh(path)
+
+
+@pytest.mark.parametrize("path", REAL_OFF, ids=[p.name for p in REAL_OFF])
+def test_real_off_files_read_as_trimesh_reads_them(path):
+    assert REAL_OFF, "the demo set has OFF files"
+    _same_as_trimesh(path)
+
+
+def _off(path, vertices, faces, head="OFF\n", counts=None, after=""):
+    nv, nf = counts or (len(vertices), len(faces))
+    rows = [" ".join(repr(float(x)) for x in v) for v in vertices] + [f"{len(f)} " + " ".join(map(str, f)) for f in faces]
+    Path(path).write_text(f"{head}{nv} {nf} 0\n\n" + "\n".join(rows) + "\n" + after)
+    return path
+
+
+def test_plain_off_with_crlf_and_blank_lines_matches_trimesh(tmp_path):
+    s = icosphere(2)
+    path = _off(tmp_path / "a.off", s.positions, s.faces)
+    path.write_bytes(path.read_bytes().replace(b"\n", b"\r\n").replace(b"\r\n\r\n", b"\r\n  \r\n\t\r\n"))
+    v, f = _same_as_trimesh(path)
+    assert np.array_equal(v, s.positions) and np.array_equal(f, s.faces)
+
+
+@pytest.mark.parametrize("variant", ["comment", "coff_colours", "quads", "extra_line", "counts_on_header_line",
+                                     "fewer_vertices_declared", "ngon", "lone_cr"])
+def test_other_off_files_go_to_trimesh_and_read_as_before(tmp_path, variant):
+    """The fast reader declines every OFF it does not read exactly as trimesh; trimesh reads
+    those (or refuses them) as it did."""
+    s = icosphere(1)
+    v, f = s.positions, [list(x) for x in s.faces]
+    path = tmp_path / "b.off"
+    if variant == "comment":
+        _off(path, v, f, head="OFF\n# made by hand\n")
+    elif variant == "coff_colours":
+        _off(path, v, f, head="COFF\n")
+        text = path.read_text().splitlines()
+        text[3:3 + len(v)] = [line + " 255 0 0 255" for line in text[3:3 + len(v)]]
+        path.write_text("\n".join(text) + "\n")
+    elif variant == "quads":
+        _off(path, v, f[:-2] + [[f[-2][0], f[-2][1], f[-2][2], f[-1][0]]])
+    elif variant == "extra_line":
+        _off(path, v, f, after="3 0 1 2\n")
+    elif variant == "counts_on_header_line":
+        _off(path, v, f)
+        path.write_text(path.read_text().replace("OFF\n", "OFF ", 1))
+    elif variant == "fewer_vertices_declared":
+        _off(path, v, f, counts=(len(v) - 1, len(f)))
+    elif variant == "ngon":
+        _off(path, v, f + [[0, 1, 2, 3, 4]])
+    elif variant == "lone_cr":
+        _off(path, v, f)
+        path.write_bytes(path.read_bytes().replace(b"\n", b"\r", 3))
+    assert read_ascii_off(path) is None
+    try:
+        expected = _trimesh(path)
+    except Exception:
+        with pytest.raises(InputError) as err:
+            read_mesh_file(path)
+        assert "\n" not in str(err.value) and "b.off" in str(err.value)
+    else:
+        got = read_mesh_file(path)
+        assert np.array_equal(got[0], expected[0]) and np.array_equal(got[1], expected[1])
+
+
+def test_truncated_off_is_one_line(tmp_path):
+    s = icosphere(2)
+    path = _off(tmp_path / "t.off", s.positions, s.faces)
+    path.write_bytes(path.read_bytes()[:len(path.read_bytes()) // 2])
+    assert read_ascii_off(path) is None
+    with pytest.raises(InputError, match=r"^cannot read t\.off") as err:
+        read_mesh_file(path)
+    assert "\n" not in str(err.value)
 
 
 @pytest.mark.parametrize("order", ["<", ">"])

@@ -1,6 +1,8 @@
 """Fast readers for the bulk formats of scans: binary PLY (either byte order) and binary STL,
-read with numpy over the file's bytes. Anything else (OBJ, OFF, glTF, ASCII PLY/STL, a PLY with
-lists outside its faces) returns None and is read by trimesh, as before.
+read with numpy over the file's bytes, and the plain ASCII OFF of triangles that mesh datasets
+ship (no trimesh import for it). Anything else (OBJ, glTF, ASCII PLY/STL, a PLY with lists
+outside its faces, an OFF with comments, colours or polygons) returns None and is read by
+trimesh, as before.
 
 Contract: for every file a fast reader accepts it returns exactly what
 ``trimesh.load(path, force="mesh", process=False)`` gives — float64 vertices, int64 faces,
@@ -255,7 +257,67 @@ def read_fast_colored(path: Path, normals: bool = False):
     suffix = path.suffix.lower()
     if suffix == ".ply":
         return read_binary_ply_colored(path, normals)
-    if suffix == ".stl":
-        read = read_binary_stl(path)
+    if suffix in (".stl", ".off"):
+        read = read_binary_stl(path) if suffix == ".stl" else read_ascii_off(path)
         return None if read is None else (*read, None) + ((None,) if normals else ())
     return None
+
+
+_OFF_SPACE = np.zeros(256, dtype=bool)
+_OFF_SPACE[[ord(c) for c in " \t\r\n"]] = True
+# bytes str.splitlines() would also break a line at, and that no plain OFF holds
+_OFF_REFUSED = np.zeros(256, dtype=bool)
+_OFF_REFUSED[[0x0B, 0x0C, 0x1C, 0x1D, 0x1E, ord("#")] + list(range(0x80, 0x100))] = True
+
+
+def read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """(vertices, faces) of a plain ASCII OFF of triangles; None for any other file.
+
+    Plain: ``OFF`` alone on the first line, a count line ``nv nf [ne]``, then exactly nv lines of
+    three numbers and nf lines ``3 a b c`` with indices in [0, nv), blank lines anywhere, nothing
+    else (no comment, colour, polygon, extra value or line, no non-ASCII byte, no lone CR). For
+    such a file the arrays are trimesh's, value for value (the same correctly rounded decimal
+    parse). Whatever else, including a header whose counts the lines do not match, goes to
+    trimesh, which reads it or names what is wrong, as before; nothing here is allocated from the
+    declared counts, only from the lines the file holds."""
+    data = path.read_bytes()
+    b = np.frombuffer(data, dtype=np.uint8)
+    if b.size == 0 or _OFF_REFUSED[b].any() or data.count(b"\r") != data.count(b"\r\n"):
+        return None
+    space = _OFF_SPACE[b]
+    breaks = np.flatnonzero(b == 10)
+    token_start = np.flatnonzero(~space & np.concatenate(([True], space[:-1])))
+    per_line = np.bincount(np.searchsorted(breaks, token_start), minlength=breaks.size + 1)
+    lines = np.flatnonzero(per_line)  # the non-blank lines
+    if lines.size < 2 or per_line[lines[0]] != 1:
+        return None
+
+    def span(first: int, last: int) -> bytes:  # the bytes of lines first..last (line numbers)
+        return data[breaks[first - 1] + 1 if first else 0:breaks[last] if last < breaks.size else len(data)]
+
+    if span(lines[0], lines[0]).strip() != b"OFF" or per_line[lines[1]] not in (2, 3):
+        return None
+    try:
+        counts = [int(t) for t in span(lines[1], lines[1]).split()]
+    except ValueError:
+        return None
+    nv, nf = counts[0], counts[1]
+    if nv <= 0 or nf <= 0 or lines.size != 2 + nv + nf:
+        return None
+    v_lines, f_lines = lines[2:2 + nv], lines[2 + nv:]
+    if (per_line[v_lines] != 3).any() or (per_line[f_lines] != 4).any():
+        return None
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():  # a value numpy cannot parse ends its read early: a short array
+            warnings.simplefilter("ignore", DeprecationWarning)
+            vertices = np.fromstring(span(v_lines[0], v_lines[-1]), dtype=np.float64, sep=" ")
+            rows = np.fromstring(span(f_lines[0], f_lines[-1]), dtype=np.int64, sep=" ")
+    if vertices.size != 3 * nv or rows.size != 4 * nf:
+        return None
+    rows = rows.reshape(nf, 4)
+    faces = np.ascontiguousarray(rows[:, 1:])
+    if (rows[:, 0] != 3).any() or faces.min() < 0 or faces.max() >= nv:
+        return None
+    return vertices.reshape(nv, 3), faces
