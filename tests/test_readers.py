@@ -11,7 +11,7 @@ import trimesh
 
 from pipeline.errors import InputError
 from pipeline.mesh.load import read_mesh_file
-from pipeline.mesh.readers import read_ascii_off, read_binary_ply, read_binary_stl, read_fast
+from pipeline.mesh.readers import read_ascii_off, read_binary_ply, read_binary_stl, read_fast, read_plain_obj
 from tests.shapes import icosphere
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -81,6 +81,20 @@ def test_real_off_files_read_as_trimesh_reads_them(path):
     _same_as_trimesh(path)
 
 
+def _loads_as_trimesh_loads(path):
+    """read_mesh_file gives trimesh's arrays, or, where trimesh cannot read the file, a one-line
+    InputError naming it."""
+    try:
+        expected = _trimesh(path)
+    except Exception:
+        with pytest.raises(InputError) as err:
+            read_mesh_file(path)
+        assert "\n" not in str(err.value) and path.name in str(err.value)
+    else:
+        got = read_mesh_file(path)
+        assert np.array_equal(got[0], expected[0]) and np.array_equal(got[1], expected[1])
+
+
 def _off(path, vertices, faces, head="OFF\n", counts=None, after=""):
     nv, nf = counts or (len(vertices), len(faces))
     rows = [" ".join(repr(float(x)) for x in v) for v in vertices] + [f"{len(f)} " + " ".join(map(str, f)) for f in faces]
@@ -126,15 +140,7 @@ def test_other_off_files_go_to_trimesh_and_read_as_before(tmp_path, variant):
         _off(path, v, f)
         path.write_bytes(path.read_bytes().replace(b"\n", b"\r", 3))
     assert read_ascii_off(path) is None
-    try:
-        expected = _trimesh(path)
-    except Exception:
-        with pytest.raises(InputError) as err:
-            read_mesh_file(path)
-        assert "\n" not in str(err.value) and "b.off" in str(err.value)
-    else:
-        got = read_mesh_file(path)
-        assert np.array_equal(got[0], expected[0]) and np.array_equal(got[1], expected[1])
+    _loads_as_trimesh_loads(path)
 
 
 def test_truncated_off_is_one_line(tmp_path):
@@ -145,6 +151,128 @@ def test_truncated_off_is_one_line(tmp_path):
     with pytest.raises(InputError, match=r"^cannot read t\.off") as err:
         read_mesh_file(path)
     assert "\n" not in str(err.value)
+
+
+def _obj(path, vertices, faces, head="# made by test_readers\n", between="", inside_faces=""):
+    v = "".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in vertices.tolist())
+    rows = [f"f {' '.join(str(int(i) + 1) for i in f)}\n" for f in faces]
+    half = len(rows) // 2
+    Path(path).write_text(head + v + between + "".join(rows[:half]) + inside_faces + "".join(rows[half:]))
+    return path
+
+
+def _grid_quads(n=6):
+    x, z = np.meshgrid(np.arange(n, dtype=float), np.arange(n, dtype=float))
+    v = np.stack([x.ravel(), np.sin(x.ravel() + z.ravel()), z.ravel()], axis=1)
+    i = np.arange(n - 1)
+    a = (i[:, None] * n + i[None, :]).ravel()
+    return v, np.stack([a, a + 1, a + n + 1, a + n], axis=1)
+
+
+@pytest.mark.parametrize("case", ["triangles", "quads", "groups_and_comments", "unused_vertex", "crlf_blank_lines"])
+def test_plain_obj_matches_trimesh(tmp_path, case):
+    """A geometry-only OBJ gives trimesh's arrays exactly: the same vertices (parsed the same
+    way), quads split as trimesh splits them, unused vertices dropped and the rest renumbered."""
+    s = icosphere(2)
+    v, f = (s.positions, s.faces) if case != "quads" else _grid_quads()
+    path = tmp_path / "a.obj"
+    if case == "groups_and_comments":
+        _obj(path, v, f, head="# ZBrush-like\no sculpt\n", between="# faces\ns 1\ng part_a\n",
+             inside_faces="g part_b\ns off\n# half way\n")
+    elif case == "unused_vertex":
+        _obj(path, np.concatenate([v[:5], [[9.0, 9.0, 9.0]], v[5:]]), np.where(f >= 5, f + 1, f))
+    else:
+        _obj(path, v, f)
+    if case == "crlf_blank_lines":
+        path.write_bytes(path.read_bytes().replace(b"\n", b"\r\n").replace(b"\r\nv 0", b"\r\n\r\nv 0"))
+    got, want = read_plain_obj(path), _trimesh(path)
+    assert got is not None, "the fast reader declined"
+    assert got[0].dtype == np.float64 and got[1].dtype == np.int64
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    if case in ("triangles", "crlf_blank_lines"):
+        assert np.array_equal(got[0], s.positions) and np.array_equal(got[1], s.faces)
+    if case == "unused_vertex":
+        assert got[0].shape[0] == s.positions.shape[0]
+
+
+@pytest.mark.parametrize("variant", ["uvs", "normals", "slashes", "usemtl", "mtllib_in_comment", "negative_index",
+                                     "zero_index", "mixed_sizes", "colours", "two_vertex_blocks", "past_the_end",
+                                     "continuation", "tab", "lone_cr", "comment_in_vertices", "pentagons", "leading_space",
+                                     "no_faces"])
+def test_other_obj_files_go_to_trimesh_and_read_as_before(tmp_path, variant):
+    """Every OBJ the fast reader does not read exactly as trimesh goes to trimesh, which reads (or
+    refuses, in one line naming the file) what it did before."""
+    s = icosphere(1)
+    v, f = s.positions, s.faces
+    path = tmp_path / "b.obj"
+    _obj(path, v, f)
+    text = path.read_text()
+    lines = text.splitlines()
+    first_f = next(i for i, line in enumerate(lines) if line.startswith("f "))
+    if variant == "uvs":
+        text = text.replace("f ", "vt 0.5 0.5\nf ", 1)
+    elif variant == "normals":
+        text = text.replace("f ", "vn 0 0 1\nf ", 1)
+    elif variant == "slashes":
+        lines[first_f:] = ["f " + " ".join(t + "//1" for t in line.split()[1:]) for line in lines[first_f:]]
+        lines.insert(first_f, "vn 0 0 1")
+        text = "\n".join(lines) + "\n"
+    elif variant == "usemtl":
+        text = text.replace("f ", "usemtl red\nf ", 1)
+    elif variant == "mtllib_in_comment":
+        text = "# mtllib none.mtl\n" + text
+    elif variant == "negative_index":
+        lines.append("f -1 -2 -3")
+        text = "\n".join(lines) + "\n"
+    elif variant == "zero_index":
+        lines.append("f 0 1 2")
+        text = "\n".join(lines) + "\n"
+    elif variant == "mixed_sizes":
+        lines.append("f 1 2 3 4")
+        text = "\n".join(lines) + "\n"
+    elif variant == "colours":
+        text = "\n".join(line + " 1 0 0" if line.startswith("v ") else line for line in lines) + "\n"
+    elif variant == "two_vertex_blocks":
+        text = text + f"v 5 5 5\nv 6 5 5\nv 5 6 5\nf {len(v) + 1} {len(v) + 2} {len(v) + 3}\n"
+    elif variant == "past_the_end":
+        lines.append(f"f 1 2 {len(v) + 7}")
+        text = "\n".join(lines) + "\n"
+    elif variant == "continuation":
+        lines[first_f] = lines[first_f].rsplit(" ", 1)[0] + " \\\n" + lines[first_f].rsplit(" ", 1)[1]
+        text = "\n".join(lines) + "\n"
+    elif variant == "tab":
+        text = text.replace("v ", "v\t", 1)
+    elif variant == "lone_cr":
+        text = text.replace("\n", "\r", 2)
+    elif variant == "comment_in_vertices":
+        lines.insert(3, "# a note")
+        text = "\n".join(lines) + "\n"
+    elif variant == "pentagons":
+        text = "\n".join(line for line in lines if not line.startswith("f ")) + "\nf 1 2 3 4 5\nf 2 3 4 5 6\n"
+    elif variant == "leading_space":
+        text = text.replace("\nv ", "\n v ", 1)
+    elif variant == "no_faces":
+        text = "\n".join(line for line in lines if not line.startswith("f ")) + "\n"
+    path.write_text(text)
+    assert read_plain_obj(path) is None
+    _loads_as_trimesh_loads(path)
+
+
+def test_fast_obj_and_off_load_with_appearance_as_through_trimesh(tmp_path, monkeypatch):
+    """load_mesh with appearance gives the same mesh and no appearance for a geometry-only OBJ or
+    OFF whether the fast reader or trimesh reads it."""
+    import pipeline.mesh.readers as readers
+    from pipeline.mesh.load import load_mesh
+
+    s = icosphere(2)
+    paths = [_obj(tmp_path / "a.obj", s.positions, s.faces), _off(tmp_path / "a.off", s.positions, s.faces)]
+    fast = [load_mesh(p, appearance=True)[0] for p in paths]
+    monkeypatch.setattr(readers, "read_plain_obj", lambda path: None)
+    monkeypatch.setattr(readers, "read_ascii_off", lambda path: None)
+    slow = [load_mesh(p, appearance=True)[0] for p in paths]
+    for a, b in zip(fast, slow):
+        assert a.appearance is None and b.appearance is None
+        assert np.array_equal(a.positions, b.positions) and np.array_equal(a.faces, b.faces)
 
 
 @pytest.mark.parametrize("order", ["<", ">"])

@@ -57,7 +57,7 @@ def read_mesh_appearance(path: Path, appearance: bool = True,
     _check_readable(path)
     from .readers import read_fast_colored
 
-    fast = read_fast_colored(path, normals=appearance and normals)  # binary PLY / STL with numpy; None: trimesh
+    fast = read_fast_colored(path, normals=appearance and normals)  # binary PLY / STL, plain OFF / OBJ; None: trimesh
     if fast is not None:
         v, f, colors, *file_normals = fast
         look = None

@@ -1,7 +1,9 @@
 """Fast readers for the bulk formats of scans: binary PLY (either byte order) and binary STL,
-read with numpy over the file's bytes, and the plain ASCII OFF of triangles that mesh datasets
-ship (no trimesh import for it). Anything else (OBJ, glTF, ASCII PLY/STL, a PLY with lists
-outside its faces, an OFF with comments, colours or polygons) returns None and is read by
+read with numpy over the file's bytes, the plain ASCII OFF of triangles that mesh datasets
+ship, and the geometry-only OBJ of triangles or quads that sculpting and scanning tools write
+without UVs (no trimesh import for either). Anything else (glTF, ASCII PLY/STL, a PLY with lists
+outside its faces, an OFF with comments, colours or polygons, an OBJ with UVs, normals,
+materials, colours, negative indices or several vertex blocks) returns None and is read by
 trimesh, as before.
 
 Contract: for every file a fast reader accepts it returns exactly what
@@ -257,8 +259,8 @@ def read_fast_colored(path: Path, normals: bool = False):
     suffix = path.suffix.lower()
     if suffix == ".ply":
         return read_binary_ply_colored(path, normals)
-    if suffix in (".stl", ".off"):
-        read = read_binary_stl(path) if suffix == ".stl" else read_ascii_off(path)
+    if suffix in (".stl", ".off", ".obj"):
+        read = {".stl": read_binary_stl, ".off": read_ascii_off, ".obj": read_plain_obj}[suffix](path)
         return None if read is None else (*read, None) + ((None,) if normals else ())
     return None
 
@@ -321,3 +323,143 @@ def read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     if (rows[:, 0] != 3).any() or faces.min() < 0 or faces.max() >= nv:
         return None
     return vertices.reshape(nv, 3), faces
+
+
+_OBJ_LAYOUT_FIELDS = 7  # v_start, v_end, n_v, f_start, f_end, n_f, columns
+
+
+@kernel()
+def _obj_layout(b, out):
+    """Whether the bytes are a plain OBJ (see read_plain_obj) and, in out, where its parts are: the
+    byte range of its one block of ``v`` lines and their count, the byte range from its first to its
+    last ``f`` line and their count, and the corners of the first face line."""
+    n = b.shape[0]
+    state = 0  # 0: before the vertices, 1: in them, 2: between, 3: in the faces
+    v_start, v_end, n_v, f_start, f_end, n_f, columns = -1, -1, 0, -1, -1, 0, 0
+    i = 0
+    while i < n:
+        j = i
+        while j < n and b[j] != 10:
+            c = b[j]
+            if c == 13:
+                if j + 1 >= n or b[j + 1] != 10:
+                    return False
+            elif c < 32 or c > 126 or c == 92:  # control bytes, non-ASCII, line continuations
+                return False
+            j += 1
+        end = j - 1 if j > i and b[j - 1] == 13 else j
+        if end > i:
+            c0 = b[i]
+            second_space = end - i >= 2 and b[i + 1] == 32
+            if c0 == 118 and second_space:  # "v "
+                if state == 0:
+                    v_start = i
+                elif state != 1:
+                    return False
+                state, v_end, n_v = 1, end, n_v + 1
+            elif c0 == 102 and second_space:  # "f "
+                if state == 0:
+                    return False
+                if state != 3:
+                    f_start = i
+                    k, inside = 0, False
+                    for q in range(i + 1, end):
+                        if b[q] == 32:
+                            inside = False
+                        elif not inside:
+                            inside, k = True, k + 1
+                    columns = k
+                state, f_end, n_f = 3, end, n_f + 1
+            elif c0 == 35 or ((c0 == 111 or c0 == 103 or c0 == 115) and second_space):  # "#", "o ", "g ", "s "
+                if state == 1:
+                    state = 2
+            else:
+                return False
+        i = j + 1
+    out[0], out[1], out[2], out[3], out[4], out[5], out[6] = v_start, v_end, n_v, f_start, f_end, n_f, columns
+    return n_v > 0 and n_f > 0
+
+
+@kernel()
+def _obj_faces(b, start, end, columns, out):
+    """The ``f`` lines of b[start:end] (other lines skipped: the layout pass allowed only comments,
+    ``o``, ``g``, ``s`` and blank lines among them) as 0-based rows of ``columns`` indices into
+    out; False unless every face line has exactly ``columns`` positive decimal indices."""
+    i, row = start, 0
+    while i < end:
+        j = i
+        while j < end and b[j] != 10:
+            j += 1
+        if j - i >= 2 and b[i] == 102 and b[i + 1] == 32:
+            k, q = 0, i + 2
+            while q < j:
+                c = b[q]
+                if c == 32 or c == 13:
+                    q += 1
+                    continue
+                if c < 48 or c > 57 or k == columns:
+                    return False
+                value = 0
+                while q < j and 48 <= b[q] <= 57:
+                    value = value * 10 + (b[q] - 48)
+                    if value > (1 << 40):
+                        return False
+                    q += 1
+                if value == 0 or (q < j and b[q] != 32 and b[q] != 13):
+                    return False
+                out[row, k] = value - 1
+                k += 1
+            if k != columns:
+                return False
+            row += 1
+        i = j + 1
+    return row == out.shape[0]
+
+
+def read_plain_obj(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """(vertices, faces) of a geometry-only OBJ; None for any other file.
+
+    Plain: printable ASCII lines (CRLF allowed): one block of ``v x y z`` lines (blank lines
+    among them), then ``f`` lines of all triangles or all quads, each index a positive decimal
+    (no ``/``), with comments, blank, ``o``, ``g`` and ``s`` lines allowed outside the vertex
+    block; no ``vt``, ``vn``, ``usemtl``, ``mtllib`` (anywhere, even in a comment), colours, line
+    continuations or other statements. For such a file the arrays are trimesh's, value for value:
+    the same decimal parse of the vertices, quads split into all their (0, 1, 2) halves then all
+    their (2, 3, 0) halves, the vertices no face uses dropped and the rest renumbered in file
+    order. Anything else, including an index past the vertices, goes to trimesh, which reads it
+    or names what is wrong, as before; nothing is allocated from counts the file declares."""
+    data = path.read_bytes()
+    if b"usemtl" in data or b"mtllib" in data:
+        return None
+    b = np.frombuffer(data, dtype=np.uint8)
+    layout = np.zeros(_OBJ_LAYOUT_FIELDS, np.int64)
+    if b.size == 0 or not _obj_layout(b, layout):
+        return None
+    v_start, v_end, n_v, f_start, f_end, n_f, columns = (int(x) for x in layout)
+    block = data[v_start:v_end]
+    if columns not in (3, 4) or b"+e" in block or b"-e" in block:
+        return None
+    import threading
+    import warnings
+
+    rows = np.empty((n_f, columns), np.int64)
+    parsed = []  # the faces' compiled parse (GIL released) beside numpy's parse of the vertices
+    faces_thread = threading.Thread(target=lambda: parsed.append(_obj_faces(b, f_start, f_end, columns, rows)))
+    faces_thread.start()
+    try:
+        with warnings.catch_warnings():  # a value numpy cannot parse ends its read early: a short array
+            warnings.simplefilter("ignore", DeprecationWarning)
+            vertices = np.fromstring(block.replace(b"v", b" "), dtype=np.float64, sep=" ")
+    finally:
+        faces_thread.join()
+    del block
+    if vertices.size != 3 * n_v or parsed != [True] or int(rows.max()) >= n_v:
+        return None
+    faces = rows if columns == 3 else np.concatenate([rows[:, [0, 1, 2]], rows[:, [2, 3, 0]]])
+    vertices = vertices.reshape(n_v, 3)
+    used = np.zeros(n_v, dtype=bool)
+    used[faces] = True
+    if used.all():
+        return vertices, faces
+    renumber = np.cumsum(used) - 1
+    return vertices[used], renumber[faces]
