@@ -258,21 +258,75 @@ def test_other_obj_files_go_to_trimesh_and_read_as_before(tmp_path, variant):
     _loads_as_trimesh_loads(path)
 
 
-def test_fast_obj_and_off_load_with_appearance_as_through_trimesh(tmp_path, monkeypatch):
-    """load_mesh with appearance gives the same mesh and no appearance for a geometry-only OBJ or
-    OFF whether the fast reader or trimesh reads it."""
+def _obj_with_attributes(path, vertices, faces, form, head="mtllib skin.mtl\n", before_faces="usemtl skin\ns 1\n"):
+    """An OBJ whose corners carry UV and / or normal indices: one UV per vertex, with seams (the
+    first faces use UVs of their own, so trimesh splits their vertices), one normal per face."""
+    nv, nf = len(vertices), len(faces)
+    out = [head] + [f"v {x!r} {y!r} {z!r}\n" for x, y, z in vertices.tolist()]
+    out += [f"vt {u:.4f} {w:.4f}\n" for u, w in (vertices[:, :2] * 0.25 + 0.5).tolist()]
+    out += [f"vt 0.{k} 0.5\n" for k in range(1, 10)]
+    out += ["vn 0 0 1\n"] * nf
+    out.append(before_faces)
+    for t, face in enumerate(faces):
+        uv = [nv + 1 + (t % 9) if t < 20 else int(i) + 1 for i in face]
+        corner = {"tex": "{v}/{t}", "norm": "{v}//{n}", "tex_norm": "{v}/{t}/{n}"}[form]
+        out.append("f " + " ".join(corner.format(v=int(i) + 1, t=u, n=t + 1) for i, u in zip(face, uv)) + "\n")
+    Path(path).write_text("".join(out))
+    return path
+
+
+@pytest.mark.parametrize("form", ["tex", "norm", "tex_norm"])
+@pytest.mark.parametrize("shape", ["triangles", "quads"])
+def test_obj_with_uvs_and_normals_reads_as_trimesh_skipping_materials(tmp_path, form, shape):
+    """For a caller that needs no appearance, an OBJ with UVs, normals and one material gives the
+    arrays trimesh gives with skip_materials: its corners' indices split vertices the same way."""
+    s = icosphere(2)
+    v, f = (s.positions, s.faces) if shape == "triangles" else _grid_quads()
+    path = _obj_with_attributes(tmp_path / "t.obj", v, f, form)
+    assert read_plain_obj(path) is None  # not without ``attributes``
+    got, want = read_plain_obj(path, attributes=True), _trimesh(path)
+    assert got is not None, "the fast reader declined"
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    assert got[0].shape[0] > v.shape[0]  # the seams split vertices, as trimesh splits them
+
+
+@pytest.mark.parametrize("variant", ["two_materials", "usemtl_after_faces", "uv_after_faces", "mixed_forms",
+                                     "usemtl_in_comment"])
+def test_obj_attributes_the_reader_does_not_take_go_to_trimesh(tmp_path, variant):
+    s = icosphere(1)
+    before = {"two_materials": "usemtl a\nusemtl b\n", "usemtl_in_comment": "# usemtl b\nusemtl a\n"}
+    path = _obj_with_attributes(tmp_path / "c.obj", s.positions, s.faces, "tex",
+                                before_faces=before.get(variant, "usemtl skin\n"))
+    text = path.read_text()
+    if variant == "usemtl_after_faces":
+        text += "usemtl other\nf 1/1 2/2 3/3\n"
+    elif variant == "uv_after_faces":
+        text += "vt 0.5 0.5\n"
+    elif variant == "mixed_forms":
+        text += "f 1//1 2//1 3//1\n"
+    path.write_text(text)
+    assert read_plain_obj(path, attributes=True) is None
+    _loads_as_trimesh_loads(path)
+
+
+def test_fast_obj_and_off_load_as_through_trimesh(tmp_path, monkeypatch):
+    """load_mesh gives the same mesh, hygiene report and (no) appearance whether the fast reader or
+    trimesh reads the file: a geometry-only OBJ or OFF loaded with appearance, an OBJ with UVs and
+    normals without."""
     import pipeline.mesh.readers as readers
     from pipeline.mesh.load import load_mesh
 
     s = icosphere(2)
     paths = [_obj(tmp_path / "a.obj", s.positions, s.faces), _off(tmp_path / "a.off", s.positions, s.faces)]
-    fast = [load_mesh(p, appearance=True)[0] for p in paths]
-    monkeypatch.setattr(readers, "read_plain_obj", lambda path: None)
+    uvs = _obj_with_attributes(tmp_path / "uv.obj", s.positions, s.faces, "tex_norm")
+    fast = [load_mesh(p, appearance=True) for p in paths] + [load_mesh(uvs)]
+    monkeypatch.setattr(readers, "read_plain_obj", lambda path, attributes=False: None)
     monkeypatch.setattr(readers, "read_ascii_off", lambda path: None)
-    slow = [load_mesh(p, appearance=True)[0] for p in paths]
-    for a, b in zip(fast, slow):
+    slow = [load_mesh(p, appearance=True) for p in paths] + [load_mesh(uvs)]
+    for (a, report_a), (b, report_b) in zip(fast, slow):
         assert a.appearance is None and b.appearance is None
         assert np.array_equal(a.positions, b.positions) and np.array_equal(a.faces, b.faces)
+        assert report_a == report_b  # the hygiene (the weld of the seams' split vertices too) is the same
 
 
 @pytest.mark.parametrize("order", ["<", ">"])

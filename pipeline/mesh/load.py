@@ -57,7 +57,8 @@ def read_mesh_appearance(path: Path, appearance: bool = True,
     _check_readable(path)
     from .readers import read_fast_colored
 
-    fast = read_fast_colored(path, normals=appearance and normals)  # binary PLY / STL, plain OFF / OBJ; None: trimesh
+    # binary PLY / STL, plain OFF / OBJ; None: trimesh
+    fast = read_fast_colored(path, normals=appearance and normals, geometry_only=not appearance)
     if fast is not None:
         v, f, colors, *file_normals = fast
         look = None

@@ -251,16 +251,19 @@ def read_fast(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     return None if read is None else read[:2]
 
 
-def read_fast_colored(path: Path, normals: bool = False):
+def read_fast_colored(path: Path, normals: bool = False, geometry_only: bool = False):
     """read_fast's (vertices, faces) and the vertex colours the file has (binary PLY
-    ``red green blue [alpha]``, as ``_ply_colors``; None for STL and colourless PLY); with
+    ``red green blue [alpha]``, as ``_ply_colors``; None for STL, OFF, OBJ and colourless PLY); with
     ``normals``, a fourth item: the vertex normals (binary PLY ``nx ny nz``; None for STL, whose
-    facet normals are not vertex normals, and PLY without them)."""
+    facet normals are not vertex normals, and PLY without them). geometry_only: the caller reads
+    no appearance (trimesh would be asked to skip materials), so an OBJ with UVs, normals and
+    one material is read too (read_plain_obj's ``attributes``)."""
     suffix = path.suffix.lower()
     if suffix == ".ply":
         return read_binary_ply_colored(path, normals)
     if suffix in (".stl", ".off", ".obj"):
-        read = {".stl": read_binary_stl, ".off": read_ascii_off, ".obj": read_plain_obj}[suffix](path)
+        read = (read_binary_stl(path) if suffix == ".stl" else read_ascii_off(path) if suffix == ".off"
+                else read_plain_obj(path, attributes=geometry_only))
         return None if read is None else (*read, None) + ((None,) if normals else ())
     return None
 
@@ -325,17 +328,43 @@ def read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     return vertices.reshape(nv, 3), faces
 
 
-_OBJ_LAYOUT_FIELDS = 7  # v_start, v_end, n_v, f_start, f_end, n_f, columns
+_OBJ_LAYOUT_FIELDS = 10  # v_start, v_end, n_v, f_start, f_end, n_f, columns, pattern, n_vn, usemtl lines
+
+# The index forms of a face corner: "a", "a/b", "a//c", "a/b/c" (vertex / texture / normal).
+_OBJ_PLAIN, _OBJ_TEX, _OBJ_NORM, _OBJ_TEX_NORM = 0, 1, 2, 3
 
 
 @kernel()
-def _obj_layout(b, out):
-    """Whether the bytes are a plain OBJ (see read_plain_obj) and, in out, where its parts are: the
-    byte range of its one block of ``v`` lines and their count, the byte range from its first to its
-    last ``f`` line and their count, and the corners of the first face line."""
+def _obj_corner_form(b, q, end):
+    """(form, end) of the face corner token starting at b[q] (a digit): its _OBJ_* form by the
+    slashes it has, and the byte after it; form -1 for anything else."""
+    slashes, empty, last_slash = 0, False, False
+    while q < end and b[q] != 32 and b[q] != 13:
+        if b[q] == 47:
+            if last_slash:
+                empty = True
+            slashes += 1
+            last_slash = True
+        elif 48 <= b[q] <= 57:
+            last_slash = False
+        else:
+            return -1, q
+        q += 1
+    if last_slash or slashes > 2 or (empty and slashes != 2):
+        return -1, q
+    return (_OBJ_PLAIN if slashes == 0 else _OBJ_TEX if slashes == 1 else _OBJ_NORM if empty else _OBJ_TEX_NORM), q
+
+
+@kernel()
+def _obj_layout(b, attributes, out):
+    """Whether the bytes are an OBJ read_plain_obj reads (``attributes``: with ``vt``, ``vn``,
+    ``mtllib`` and one ``usemtl`` line before the faces) and, in out, where its parts are: the
+    byte range of its one block of ``v`` lines and their count, the byte range from its first to
+    its last ``f`` line and their count, the corners and the corner form of the first face line,
+    the ``vn`` lines and the ``usemtl`` lines."""
     n = b.shape[0]
-    state = 0  # 0: before the vertices, 1: in them, 2: between, 3: in the faces
-    v_start, v_end, n_v, f_start, f_end, n_f, columns = -1, -1, 0, -1, -1, 0, 0
+    state = 0  # 0: before the vertices, 1: in them, 2: after them, 3: in the faces
+    v_start, v_end, n_v, f_start, f_end, n_f, columns, form, n_vn, n_mtl = -1, -1, 0, -1, -1, 0, 0, -1, 0, 0
     i = 0
     while i < n:
         j = i
@@ -350,42 +379,63 @@ def _obj_layout(b, out):
         end = j - 1 if j > i and b[j - 1] == 13 else j
         if end > i:
             c0 = b[i]
-            second_space = end - i >= 2 and b[i + 1] == 32
-            if c0 == 118 and second_space:  # "v "
+            c1 = b[i + 1] if end - i >= 2 else 0
+            c2 = b[i + 2] if end - i >= 3 else 0
+            if c0 == 118 and c1 == 32:  # "v "
                 if state == 0:
                     v_start = i
                 elif state != 1:
                     return False
                 state, v_end, n_v = 1, end, n_v + 1
-            elif c0 == 102 and second_space:  # "f "
+            elif c0 == 102 and c1 == 32:  # "f "
                 if state == 0:
                     return False
                 if state != 3:
                     f_start = i
-                    k, inside = 0, False
-                    for q in range(i + 1, end):
-                        if b[q] == 32:
-                            inside = False
-                        elif not inside:
-                            inside, k = True, k + 1
-                    columns = k
+                    q = i + 2
+                    while q < end:
+                        if b[q] == 32 or b[q] == 13:
+                            q += 1
+                            continue
+                        if not 48 <= b[q] <= 57:
+                            return False
+                        kind, q = _obj_corner_form(b, q, end)
+                        if kind < 0 or (form >= 0 and kind != form):
+                            return False
+                        form, columns = kind, columns + 1
                 state, f_end, n_f = 3, end, n_f + 1
-            elif c0 == 35 or ((c0 == 111 or c0 == 103 or c0 == 115) and second_space):  # "#", "o ", "g ", "s "
+            elif c0 == 118 and (c1 == 116 or c1 == 110) and c2 == 32 and attributes and state != 3:  # "vt ", "vn "
+                if state == 1:
+                    state = 2
+                if c1 == 110:
+                    n_vn += 1
+            elif attributes and state != 3 and end - i > 7 and b[i + 6] == 32 and (
+                    (c0 == 117 and c1 == 115 and c2 == 101 and b[i + 3] == 109 and b[i + 4] == 116 and b[i + 5] == 108)
+                    or (c0 == 109 and c1 == 116 and c2 == 108 and b[i + 3] == 108 and b[i + 4] == 105 and b[i + 5] == 98)):
+                if state == 1:  # "usemtl ", "mtllib "
+                    state = 2
+                if c0 == 117:
+                    n_mtl += 1
+            elif c0 == 35 or ((c0 == 111 or c0 == 103 or c0 == 115) and c1 == 32):  # "#", "o ", "g ", "s "
                 if state == 1:
                     state = 2
             else:
                 return False
         i = j + 1
-    out[0], out[1], out[2], out[3], out[4], out[5], out[6] = v_start, v_end, n_v, f_start, f_end, n_f, columns
+    out[0], out[1], out[2], out[3], out[4] = v_start, v_end, n_v, f_start, f_end
+    out[5], out[6], out[7], out[8], out[9] = n_f, columns, form, n_vn, n_mtl
     return n_v > 0 and n_f > 0
 
 
 @kernel()
-def _obj_faces(b, start, end, columns, out):
+def _obj_faces(b, start, end, columns, form, faces, tex, norm):
     """The ``f`` lines of b[start:end] (other lines skipped: the layout pass allowed only comments,
-    ``o``, ``g``, ``s`` and blank lines among them) as 0-based rows of ``columns`` indices into
-    out; False unless every face line has exactly ``columns`` positive decimal indices."""
+    ``o``, ``g``, ``s`` and blank lines among them) as rows of ``columns`` corners: each corner's
+    vertex index 0-based into faces, and its texture and normal indices (0-based) into tex and
+    norm where they have rows. False unless every face line has exactly ``columns`` corners, each
+    of the corner form ``form`` (_obj_corner_form) with positive decimal indices."""
     i, row = start, 0
+    with_tex, with_norm = tex.shape[0] > 0, norm.shape[0] > 0
     while i < end:
         j = i
         while j < end and b[j] != 10:
@@ -393,58 +443,81 @@ def _obj_faces(b, start, end, columns, out):
         if j - i >= 2 and b[i] == 102 and b[i + 1] == 32:
             k, q = 0, i + 2
             while q < j:
-                c = b[q]
-                if c == 32 or c == 13:
+                if b[q] == 32 or b[q] == 13:
                     q += 1
                     continue
-                if c < 48 or c > 57 or k == columns:
+                if k == columns or not 48 <= b[q] <= 57:
                     return False
-                value = 0
-                while q < j and 48 <= b[q] <= 57:
-                    value = value * 10 + (b[q] - 48)
-                    if value > (1 << 40):
+                kind, stop = _obj_corner_form(b, q, j)
+                if kind != form:
+                    return False
+                part = 0
+                while q < stop:
+                    if b[q] == 47:
+                        part += 1
+                        q += 1
+                        continue
+                    value = 0
+                    while q < stop and 48 <= b[q] <= 57:
+                        value = value * 10 + (b[q] - 48)
+                        if value > (1 << 40):
+                            return False
+                        q += 1
+                    if value == 0:
                         return False
-                    q += 1
-                if value == 0 or (q < j and b[q] != 32 and b[q] != 13):
-                    return False
-                out[row, k] = value - 1
+                    if part == 0:
+                        faces[row, k] = value - 1
+                    elif part == 1 and with_tex:
+                        tex[row, k] = value - 1
+                    elif part == 2 and with_norm:
+                        norm[row, k] = value - 1
                 k += 1
             if k != columns:
                 return False
             row += 1
         i = j + 1
-    return row == out.shape[0]
+    return row == faces.shape[0]
 
 
-def read_plain_obj(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
-    """(vertices, faces) of a geometry-only OBJ; None for any other file.
+def read_plain_obj(path: Path, attributes: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
+    """(vertices, faces) of a geometry OBJ; None for any other file.
 
-    Plain: printable ASCII lines (CRLF allowed): one block of ``v x y z`` lines (blank lines
-    among them), then ``f`` lines of all triangles or all quads, each index a positive decimal
-    (no ``/``), with comments, blank, ``o``, ``g`` and ``s`` lines allowed outside the vertex
-    block; no ``vt``, ``vn``, ``usemtl``, ``mtllib`` (anywhere, even in a comment), colours, line
-    continuations or other statements. For such a file the arrays are trimesh's, value for value:
-    the same decimal parse of the vertices, quads split into all their (0, 1, 2) halves then all
-    their (2, 3, 0) halves, the vertices no face uses dropped and the rest renumbered in file
-    order. Anything else, including an index past the vertices, goes to trimesh, which reads it
-    or names what is wrong, as before; nothing is allocated from counts the file declares."""
+    Read: printable ASCII lines (CRLF allowed): one block of ``v x y z`` lines (blank lines among
+    them), then ``f`` lines of all triangles or all quads, every corner in one form (``a``, or
+    with ``attributes`` also ``a/b``, ``a//c`` or ``a/b/c``) with positive decimal indices (no
+    sign, no zero), comments, blank, ``o``, ``g`` and ``s`` lines allowed outside the vertex block.
+    Without ``attributes`` nothing else: no ``vt``, ``vn``, ``usemtl`` or ``mtllib`` (anywhere,
+    even in a comment). With ``attributes`` (for a caller that needs positions and faces only, as
+    trimesh reads them with ``skip_materials``): ``vt`` / ``vn`` lines and ``mtllib`` lines before
+    the faces, and at most one ``usemtl`` line, before the faces, with no other ``usemtl`` in the
+    file; the UV and normal values are not read, only the corners' indices, which split vertices
+    as trimesh splits them (its own ``unmerge_faces``). Never: colours, line continuations, other
+    statements. For such a file the arrays are trimesh's ``load(force="mesh", process=False,
+    skip_materials=True)``, value for value: the same decimal parse of the vertices, quads split
+    into all their (0, 1, 2) halves then all their (2, 3, 0) halves, the vertices no face uses
+    dropped and the rest renumbered in file order. Anything else, including an index past the
+    vertices, goes to trimesh, which reads it or names what is wrong, as before; nothing is
+    allocated from counts the file declares."""
     data = path.read_bytes()
-    if b"usemtl" in data or b"mtllib" in data:
+    mtl_lines = data.count(b"usemtl")
+    if not attributes and (mtl_lines or b"mtllib" in data):
         return None
     b = np.frombuffer(data, dtype=np.uint8)
     layout = np.zeros(_OBJ_LAYOUT_FIELDS, np.int64)
-    if b.size == 0 or not _obj_layout(b, layout):
+    if b.size == 0 or not _obj_layout(b, attributes, layout):
         return None
-    v_start, v_end, n_v, f_start, f_end, n_f, columns = (int(x) for x in layout)
+    v_start, v_end, n_v, f_start, f_end, n_f, columns, form, n_vn, n_mtl = (int(x) for x in layout)
     block = data[v_start:v_end]
-    if columns not in (3, 4) or b"+e" in block or b"-e" in block:
+    if columns not in (3, 4) or n_mtl != mtl_lines or n_mtl > 1 or b"+e" in block or b"-e" in block:
         return None
     import threading
     import warnings
 
     rows = np.empty((n_f, columns), np.int64)
+    tex = np.empty((n_f, columns) if form in (_OBJ_TEX, _OBJ_TEX_NORM) else (0, columns), np.int64)
+    norm = np.empty((n_f, columns) if form in (_OBJ_NORM, _OBJ_TEX_NORM) else (0, columns), np.int64)
     parsed = []  # the faces' compiled parse (GIL released) beside numpy's parse of the vertices
-    faces_thread = threading.Thread(target=lambda: parsed.append(_obj_faces(b, f_start, f_end, columns, rows)))
+    faces_thread = threading.Thread(target=lambda: parsed.append(_obj_faces(b, f_start, f_end, columns, form, rows, tex, norm)))
     faces_thread.start()
     try:
         with warnings.catch_warnings():  # a value numpy cannot parse ends its read early: a short array
@@ -455,8 +528,17 @@ def read_plain_obj(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     del block
     if vertices.size != 3 * n_v or parsed != [True] or int(rows.max()) >= n_v:
         return None
-    faces = rows if columns == 3 else np.concatenate([rows[:, [0, 1, 2]], rows[:, [2, 3, 0]]])
     vertices = vertices.reshape(n_v, 3)
+    # trimesh's choice of what splits a vertex (exchange/obj.py: UVs, then normals where the file has them)
+    split = (tex, norm) if tex.size and norm.size else (tex,) if tex.size else (norm,) if norm.size and n_vn else ()
+    if split:
+        from trimesh.visual.texture import unmerge_faces
+
+        rows, keep = unmerge_faces(rows, *split)[:2]
+        vertices = vertices[keep]
+    faces = rows if columns == 3 else np.concatenate([rows[:, [0, 1, 2]], rows[:, [2, 3, 0]]])
+    if split:
+        return vertices, faces
     used = np.zeros(n_v, dtype=bool)
     used[faces] = True
     if used.all():
