@@ -1,10 +1,11 @@
 """Fast readers for the bulk formats of scans: binary PLY (either byte order) and binary STL,
 read with numpy over the file's bytes, the plain ASCII OFF of triangles that mesh datasets
-ship, and the geometry-only OBJ of triangles or quads that sculpting and scanning tools write
-without UVs (no trimesh import for either). Anything else (glTF, ASCII PLY/STL, a PLY with lists
-outside its faces, an OFF with comments, colours or polygons, an OBJ with UVs, normals,
-materials, colours, negative indices or several vertex blocks) returns None and is read by
-trimesh, as before.
+ship, and the OBJ of triangles or quads that sculpting and scanning tools write (geometry only;
+or, when the caller needs no appearance, with UVs, normals and one material, whose indices split
+vertices as trimesh splits them). Anything else (glTF, ASCII PLY/STL, a PLY with lists outside
+its faces, an OFF with comments, colours or polygons, an OBJ with several materials, colours,
+negative indices or several vertex blocks, or with UVs when the appearance is read) returns None
+and is read by trimesh, as before.
 
 Contract: for every file a fast reader accepts it returns exactly what
 ``trimesh.load(path, force="mesh", process=False)`` gives — float64 vertices, int64 faces,
