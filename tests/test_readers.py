@@ -327,6 +327,11 @@ def test_fast_obj_and_off_load_as_through_trimesh(tmp_path, monkeypatch):
         assert a.appearance is None and b.appearance is None
         assert np.array_equal(a.positions, b.positions) and np.array_equal(a.faces, b.faces)
         assert report_a == report_b  # the hygiene (the weld of the seams' split vertices too) is the same
+    # what the validator relies on: the hi-poly read with its appearance (by trimesh) has the positions
+    # and faces the build read without it (by the fast reader)
+    monkeypatch.undo()
+    with_look = load_mesh(uvs, appearance=True)[0]
+    assert np.array_equal(with_look.positions, fast[2][0].positions) and np.array_equal(with_look.faces, fast[2][0].faces)
 
 
 @pytest.mark.parametrize("order", ["<", ">"])
