@@ -5,6 +5,7 @@ import importlib
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from lopoly import bench
@@ -126,3 +127,22 @@ def test_pipeline_bench_alternates_blender_runs_with_our_warm_builds(tmp_path, m
     assert case.pairs == [(20.0, 4.0), (16.0, 5.0)]
     assert bp.paired_ratio(case) == pytest.approx((5.0 + 3.2) / 2)
     assert [m.wall for m in case.ours_warm] == [4.0, 5.0, 5.5]
+
+
+def test_load_bench_writes_every_format_of_one_surface_and_compares_both_readers(tmp_path):
+    """bench_load's files (PLY, OFF, OBJ, OBJ with UVs and a seam) all load to one cleaned mesh,
+    and its fresh-process measurement gives the same digest with the fast readers and trimesh."""
+    from lopoly.bench.bench_load import run_child, write_obj, write_off
+    from lopoly.bench.inputs import write_ply
+    from pipeline.mesh.load import load_mesh
+    from tests.shapes import icosphere
+
+    s = icosphere(3)
+    paths = [write_ply(tmp_path / "s.ply", s.positions, s.faces), write_off(tmp_path / "s.off", s.positions, s.faces),
+             write_obj(tmp_path / "s.obj", s.positions, s.faces, uvs=False),
+             write_obj(tmp_path / "s_uv.obj", s.positions, s.faces, uvs=True)]
+    meshes = [load_mesh(p)[0] for p in paths]
+    for m in meshes[1:]:
+        assert np.allclose(m.positions, meshes[0].positions, atol=1e-6) and np.array_equal(m.faces, meshes[0].faces)
+    fast, slow = run_child(paths[3], "fast"), run_child(paths[3], "trimesh")
+    assert fast[2] == slow[2] and fast[3] == slow[3] == s.faces.shape[0]
