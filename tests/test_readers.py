@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import trimesh
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
 
 from pipeline.errors import InputError
 from pipeline.mesh.load import read_mesh_file
@@ -412,3 +414,34 @@ def test_truncated_ply_is_refused(tmp_path, cut, layout):
     with pytest.raises(InputError, match=r"^cannot read t\.ply: truncated") as err:
         read_mesh_file(path)
     assert "\n" not in str(err.value)
+
+
+_MUTATIONS = [b" ", b"\n", b"\r\n", b"/", b"//", b"#", b"-", b"+", b"0", b"9", b".", b"e", b"v ", b"f ", b"vt 0 0\n",
+              b"vn 0 0 1\n", b"g a\n", b"s 1\n", b"usemtl m\n", b"mtllib m.mtl\n", b"\t", b"\\\n", b"1e-3", b"nan",
+              b"3", b"\r", b"o x\n", b" v", b"f 1 2 3\n", b"f 1/1 2/2 3/3\n", b"f 1 2 3 4\n", b"\n\n", b"1_0", b"OFF\n",
+              b"3 0 1 2\n", b"4 0 1 2 3\n", b"0x1", b"+e", b"inf", b"\xc3\xa9", b"t", b"n"]
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(suffix=st.sampled_from([".obj", ".off"]), attributes=st.booleans(),
+       edits=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 3), st.sampled_from(_MUTATIONS)), min_size=1, max_size=4))
+def test_mutated_obj_and_off_files_read_as_trimesh_or_are_declined(tmp_path, suffix, attributes, edits):
+    """Any edit of a good file (bytes inserted, replaced or cut at random places): the fast reader
+    either declines it or gives exactly trimesh's arrays (skip_materials, as the loader asks)."""
+    s = icosphere(1)
+    path = tmp_path / f"m{suffix}"
+    if suffix == ".obj":
+        _obj_with_attributes(path, s.positions, s.faces, "tex_norm") if attributes else _obj(path, s.positions, s.faces)
+    else:
+        _off(path, s.positions, s.faces)
+    data = path.read_bytes()
+    for where, cut, insert in edits:
+        i = int(where * len(data))
+        data = data[:i] + insert + data[i + cut:]
+    path.write_bytes(data)
+    got = read_ascii_off(path) if suffix == ".off" else read_plain_obj(path, attributes=attributes)
+    event(f"{suffix} {'declined' if got is None else 'read'}")
+    if got is None:
+        return
+    want = _trimesh(path)
+    assert np.array_equal(got[0], want[0], equal_nan=True) and np.array_equal(got[1], want[1])

@@ -276,6 +276,20 @@ _OFF_REFUSED = np.zeros(256, dtype=bool)
 _OFF_REFUSED[[0x0B, 0x0C, 0x1C, 0x1D, 0x1E, ord("#")] + list(range(0x80, 0x100))] = True
 
 
+def _numbers(text: bytes, dtype) -> np.ndarray | None:
+    """The whitespace-separated numbers of ``text`` as numpy parses them (np.fromstring, the call
+    trimesh's text readers make: correctly rounded decimals), or None where numpy cannot parse
+    them to the end (it raises, or in older releases warns and stops early: a short array)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        try:
+            return np.fromstring(text, dtype=dtype, sep=" ")
+        except (ValueError, DeprecationWarning):
+            return None
+
+
 def read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     """(vertices, faces) of a plain ASCII OFF of triangles; None for any other file.
 
@@ -313,14 +327,9 @@ def read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     v_lines, f_lines = lines[2:2 + nv], lines[2 + nv:]
     if (per_line[v_lines] != 3).any() or (per_line[f_lines] != 4).any():
         return None
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():  # a value numpy cannot parse ends its read early: a short array
-            warnings.simplefilter("ignore", DeprecationWarning)
-            vertices = np.fromstring(span(v_lines[0], v_lines[-1]), dtype=np.float64, sep=" ")
-            rows = np.fromstring(span(f_lines[0], f_lines[-1]), dtype=np.int64, sep=" ")
-    if vertices.size != 3 * nv or rows.size != 4 * nf:
+    vertices = _numbers(span(v_lines[0], v_lines[-1]), np.float64)
+    rows = _numbers(span(f_lines[0], f_lines[-1]), np.int64)
+    if vertices is None or rows is None or vertices.size != 3 * nv or rows.size != 4 * nf:
         return None
     rows = rows.reshape(nf, 4)
     faces = np.ascontiguousarray(rows[:, 1:])
@@ -329,7 +338,11 @@ def read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     return vertices.reshape(nv, 3), faces
 
 
-_OBJ_LAYOUT_FIELDS = 10  # v_start, v_end, n_v, f_start, f_end, n_f, columns, pattern, n_vn, usemtl lines
+# out of _obj_layout: per vertex-data kind (v, vt, vn) its block's first byte, end byte, line count
+# and the values on its first line; then the faces' first byte, end byte, line count, corners per
+# face and corner form; then the usemtl lines
+_OBJ_LAYOUT_FIELDS = 18
+_OBJ_V, _OBJ_VT, _OBJ_VN = 0, 1, 2
 
 # The index forms of a face corner: "a", "a/b", "a//c", "a/b/c" (vertex / texture / normal).
 _OBJ_PLAIN, _OBJ_TEX, _OBJ_NORM, _OBJ_TEX_NORM = 0, 1, 2, 3
@@ -357,15 +370,32 @@ def _obj_corner_form(b, q, end):
 
 
 @kernel()
+def _tokens(b, i, end):
+    """Whitespace-separated tokens of b[i:end] (spaces; the line has no tabs)."""
+    k, inside = 0, False
+    for q in range(i, end):
+        if b[q] == 32:
+            inside = False
+        elif not inside:
+            inside, k = True, k + 1
+    return k
+
+
+@kernel()
 def _obj_layout(b, attributes, out):
     """Whether the bytes are an OBJ read_plain_obj reads (``attributes``: with ``vt``, ``vn``,
-    ``mtllib`` and one ``usemtl`` line before the faces) and, in out, where its parts are: the
-    byte range of its one block of ``v`` lines and their count, the byte range from its first to
-    its last ``f`` line and their count, the corners and the corner form of the first face line,
-    the ``vn`` lines and the ``usemtl`` lines."""
+    ``mtllib`` and one ``usemtl`` line before the faces) and, in out (_OBJ_LAYOUT_FIELDS), where
+    its parts are: each of its blocks of ``v``, ``vt`` and ``vn`` lines (one contiguous block per
+    kind, blank lines allowed inside, all before the faces), the byte range from its first to
+    its last ``f`` line, the corners and the corner form of the first face line, the ``usemtl``
+    lines."""
     n = b.shape[0]
-    state = 0  # 0: before the vertices, 1: in them, 2: after them, 3: in the faces
-    v_start, v_end, n_v, f_start, f_end, n_f, columns, form, n_vn, n_mtl = -1, -1, 0, -1, -1, 0, 0, -1, 0, 0
+    for k in range(_OBJ_LAYOUT_FIELDS):
+        out[k] = 0
+    for kind in range(3):
+        out[4 * kind] = -1
+    f_start, f_end, n_f, columns, form, n_mtl = -1, -1, 0, 0, -1, 0
+    current = -1  # the kind of the last non-blank line: 0-2 vertex data, 3 faces, -1 anything else
     i = 0
     while i < n:
         j = i
@@ -382,16 +412,28 @@ def _obj_layout(b, attributes, out):
             c0 = b[i]
             c1 = b[i + 1] if end - i >= 2 else 0
             c2 = b[i + 2] if end - i >= 3 else 0
+            kind = -1
             if c0 == 118 and c1 == 32:  # "v "
-                if state == 0:
-                    v_start = i
-                elif state != 1:
+                kind = _OBJ_V
+            elif c0 == 118 and c1 == 116 and c2 == 32 and attributes:  # "vt "
+                kind = _OBJ_VT
+            elif c0 == 118 and c1 == 110 and c2 == 32 and attributes:  # "vn "
+                kind = _OBJ_VN
+            if kind >= 0:
+                if n_f > 0:
                     return False
-                state, v_end, n_v = 1, end, n_v + 1
+                at = 4 * kind
+                if out[at + 2] == 0:
+                    out[at] = i
+                    out[at + 3] = _tokens(b, i + (2 if kind == _OBJ_V else 3), end)
+                elif current != kind:  # a second block of this kind
+                    return False
+                out[at + 1], out[at + 2] = end, out[at + 2] + 1
+                current = kind
             elif c0 == 102 and c1 == 32:  # "f "
-                if state == 0:
+                if out[2] == 0:
                     return False
-                if state != 3:
+                if n_f == 0:
                     f_start = i
                     q = i + 2
                     while q < end:
@@ -400,32 +442,24 @@ def _obj_layout(b, attributes, out):
                             continue
                         if not 48 <= b[q] <= 57:
                             return False
-                        kind, q = _obj_corner_form(b, q, end)
-                        if kind < 0 or (form >= 0 and kind != form):
+                        corner, q = _obj_corner_form(b, q, end)
+                        if corner < 0 or (form >= 0 and corner != form):
                             return False
-                        form, columns = kind, columns + 1
-                state, f_end, n_f = 3, end, n_f + 1
-            elif c0 == 118 and (c1 == 116 or c1 == 110) and c2 == 32 and attributes and state != 3:  # "vt ", "vn "
-                if state == 1:
-                    state = 2
-                if c1 == 110:
-                    n_vn += 1
-            elif attributes and state != 3 and end - i > 7 and b[i + 6] == 32 and (
+                        form, columns = corner, columns + 1
+                f_end, n_f, current = end, n_f + 1, 3
+            elif attributes and n_f == 0 and end - i > 7 and b[i + 6] == 32 and (
                     (c0 == 117 and c1 == 115 and c2 == 101 and b[i + 3] == 109 and b[i + 4] == 116 and b[i + 5] == 108)
                     or (c0 == 109 and c1 == 116 and c2 == 108 and b[i + 3] == 108 and b[i + 4] == 105 and b[i + 5] == 98)):
-                if state == 1:  # "usemtl ", "mtllib "
-                    state = 2
-                if c0 == 117:
+                if c0 == 117:  # "usemtl ", "mtllib "
                     n_mtl += 1
+                current = -1
             elif c0 == 35 or ((c0 == 111 or c0 == 103 or c0 == 115) and c1 == 32):  # "#", "o ", "g ", "s "
-                if state == 1:
-                    state = 2
+                current = -1
             else:
                 return False
         i = j + 1
-    out[0], out[1], out[2], out[3], out[4] = v_start, v_end, n_v, f_start, f_end
-    out[5], out[6], out[7], out[8], out[9] = n_f, columns, form, n_vn, n_mtl
-    return n_v > 0 and n_f > 0
+    out[12], out[13], out[14], out[15], out[16], out[17] = f_start, f_end, n_f, columns, form, n_mtl
+    return out[2] > 0 and n_f > 0
 
 
 @kernel()
@@ -507,12 +541,23 @@ def read_plain_obj(path: Path, attributes: bool = False) -> tuple[np.ndarray, np
     layout = np.zeros(_OBJ_LAYOUT_FIELDS, np.int64)
     if b.size == 0 or not _obj_layout(b, attributes, layout):
         return None
-    v_start, v_end, n_v, f_start, f_end, n_f, columns, form, n_vn, n_mtl = (int(x) for x in layout)
-    block = data[v_start:v_end]
-    if columns not in (3, 4) or n_mtl != mtl_lines or n_mtl > 1 or b"+e" in block or b"-e" in block:
+    blocks = [(int(layout[4 * k]), int(layout[4 * k + 1]), int(layout[4 * k + 2]), int(layout[4 * k + 3]))
+              for k in (_OBJ_V, _OBJ_VT, _OBJ_VN)]
+    f_start, f_end, n_f, columns, form, n_mtl = (int(x) for x in layout[12:])
+    (v_start, v_end, n_v, v_cols), n_vn = blocks[_OBJ_V], blocks[_OBJ_VN][2]
+    if columns not in (3, 4) or v_cols != 3 or n_mtl != mtl_lines or n_mtl > 1:
         return None
+    # each block's only "v" are its lines' keywords (the parse below blanks them all), and no "+e" /
+    # "-e", which trimesh's parse edits away (exchange/obj.py) and numpy's would not
+    if any(data.count(b"v", a, z) != count or b"+e" in data[a:z] or b"-e" in data[a:z] for a, z, count, _ in blocks
+           if count):
+        return None
+    for a, z, count, cols in blocks[1:]:  # UVs and normals: only checked to parse as trimesh's parse does
+        values = _numbers(data[a:z].replace(b"vt", b"  ").replace(b"vn", b"  "), np.float64) if count else None
+        if count and (values is None or cols == 0 or values.size != cols * count):
+            return None
+    block = data[v_start:v_end]
     import threading
-    import warnings
 
     rows = np.empty((n_f, columns), np.int64)
     tex = np.empty((n_f, columns) if form in (_OBJ_TEX, _OBJ_TEX_NORM) else (0, columns), np.int64)
@@ -521,13 +566,11 @@ def read_plain_obj(path: Path, attributes: bool = False) -> tuple[np.ndarray, np
     faces_thread = threading.Thread(target=lambda: parsed.append(_obj_faces(b, f_start, f_end, columns, form, rows, tex, norm)))
     faces_thread.start()
     try:
-        with warnings.catch_warnings():  # a value numpy cannot parse ends its read early: a short array
-            warnings.simplefilter("ignore", DeprecationWarning)
-            vertices = np.fromstring(block.replace(b"v", b" "), dtype=np.float64, sep=" ")
+        vertices = _numbers(block.replace(b"v", b" "), np.float64)
     finally:
         faces_thread.join()
     del block
-    if vertices.size != 3 * n_v or parsed != [True] or int(rows.max()) >= n_v:
+    if vertices is None or vertices.size != 3 * n_v or parsed != [True] or int(rows.max()) >= n_v:
         return None
     vertices = vertices.reshape(n_v, 3)
     # trimesh's choice of what splits a vertex (exchange/obj.py: UVs, then normals where the file has them)
