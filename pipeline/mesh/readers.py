@@ -523,11 +523,12 @@ def read_plain_obj(path: Path, attributes: bool = False) -> tuple[np.ndarray, np
     sign, no zero), comments, blank, ``o``, ``g`` and ``s`` lines allowed outside the vertex block.
     Without ``attributes`` nothing else: no ``vt``, ``vn``, ``usemtl`` or ``mtllib`` (anywhere,
     even in a comment). With ``attributes`` (for a caller that needs positions and faces only, as
-    trimesh reads them with ``skip_materials``): ``vt`` / ``vn`` lines and ``mtllib`` lines before
-    the faces, and at most one ``usemtl`` line, before the faces, with no other ``usemtl`` in the
-    file; the UV and normal values are not read, only the corners' indices, which split vertices
-    as trimesh splits them (its own ``unmerge_faces``). Never: colours, line continuations, other
-    statements. For such a file the arrays are trimesh's ``load(force="mesh", process=False,
+    trimesh reads them with ``skip_materials``): one block each of ``vt`` and ``vn`` lines and
+    ``mtllib`` lines before the faces, and at most one ``usemtl`` line, before the faces, with no
+    other ``usemtl`` in the file; the UV and normal values are parsed only to check that trimesh's
+    parse of them succeeds the same way (their values are not returned), and the corners' indices
+    split vertices as trimesh splits them (its own ``unmerge_faces``). Never: colours, line
+    continuations, other statements. For such a file the arrays are trimesh's ``load(force="mesh", process=False,
     skip_materials=True)``, value for value: the same decimal parse of the vertices, quads split
     into all their (0, 1, 2) halves then all their (2, 3, 0) halves, the vertices no face uses
     dropped and the rest renumbered in file order. Anything else, including an index past the
