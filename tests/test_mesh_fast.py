@@ -151,3 +151,36 @@ def test_memory_estimate_refuses_in_one_line(tmp_path, monkeypatch):
         load_mesh(path)
     monkeypatch.setattr(pipeline.mesh.load, "available_memory", lambda: None)  # unknown: not refused
     assert load_mesh(path)[0].n_triangles == 320
+
+
+def _edges_by_stable_sort(faces):
+    """boundary_and_other_edges' answer from topology._edge_runs (the stable sort of every corner
+    edge): the definition the compiled pass must reproduce."""
+    from pipeline.mesh.topology import _edge_runs
+
+    a, _, _, _, order, starts, counts = _edge_runs(faces)
+    two = starts[counts == 2]
+    consistent = a[order[two]] != a[order[two + 1]]
+    return np.sort(order[starts[counts == 1]]), int((counts > 2).sum() + (~consistent).sum())
+
+
+@settings(max_examples=200, deadline=None)
+@given(n=st.integers(1, 40), m=st.integers(1, 80), seed=st.integers(0, 2 ** 31), doubled=st.booleans())
+def test_compiled_boundary_edges_match_the_stable_sort(n, m, seed, doubled):
+    """Boundary corner edges and the count of non-manifold or mis-wound edges of random soups
+    (repeated vertices, faces given twice and reversed): exactly the stable sort's answer; and the
+    validator's boundary_length, whose area now comes from the compiled doubled areas, equals the
+    numpy computation it replaced, bit for bit."""
+    from pipeline.mesh.topology import boundary_and_other_edges
+    from validator import geometry as G
+
+    rng = np.random.default_rng(seed)
+    f = rng.integers(0, n, (m, 3)).astype(np.int64)
+    if doubled:
+        f = np.concatenate([f, f[:, ::-1], f[: m // 2]])
+    once, other = boundary_and_other_edges(f)
+    want_once, want_other = _edges_by_stable_sort(f)
+    assert np.array_equal(once, want_once) and other == want_other
+    p = rng.normal(size=(n, 3)) * 10.0 ** rng.integers(-3, 4)
+    _, area2 = G.face_normals(p[f])
+    assert G.boundary_length(p, f)[2] == float(area2.sum() / 2.0)

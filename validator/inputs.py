@@ -593,14 +593,19 @@ def in_drawing_order(render: RenderMesh) -> RenderMesh:
     reach at exactly the same depth aside); GL's vertex stage (llvmpipe's draw module shades the
     distinct vertices of each run of indices once) reuses far more of its shaded vertices when
     neighbouring triangles come together than in a file's own order."""
-    from pipeline.compute.morton import morton_codes, stable_order
+    from pipeline.compute.queries import default_workers
+    from pipeline.mesh.ordering import morton_face_keys
 
     idx = render.indices
-    p = render.positions.astype(np.float64)
-    codes = morton_codes((p[idx[:, 0]] + p[idx[:, 1]] + p[idx[:, 2]]) / 3.0)
+    if idx.shape[0] < 2:
+        return render
+    # the Morton codes of the centroids (compiled, on the process's threads), each with its face's
+    # number in the low bits: sorting each part's keys is the stable order of its codes
+    keys, shift = morton_face_keys(render.positions.astype(np.float64), idx.astype(np.int64), default_workers(), 1 << 15)
     parts = render.parts if render.parts is not None else np.array([0, idx.shape[0]])
-    order = np.concatenate([a + stable_order(codes[a:b]) for a, b in zip(parts[:-1], parts[1:])])
-    return replace(render, indices=idx[order])
+    for a, b in zip(parts[:-1], parts[1:]):
+        keys[a:b].sort()
+    return replace(render, indices=idx[keys & ((1 << shift) - 1)])
 
 
 def welded_render_mesh(positions: np.ndarray, faces: np.ndarray, corner_normals: np.ndarray,

@@ -112,18 +112,13 @@ def spatially_ordered_hi(positions: np.ndarray, faces: np.ndarray, threads: int 
     if m < 2:
         p, f = kernels.compact_vertices(pos, fac)
         return (p, f.astype(dtype), np.arange(m, dtype=np.int64)) if with_order else (p, f.astype(dtype))
+    from ..mesh.ordering import morton_face_keys
+
     shift = max(1, int(m - 1).bit_length())
     if 30 + shift > 62 or (np.iinfo(dtype).max < pos.shape[0]):
         raise BakeError(f"spatially_ordered_hi: {m} faces, {pos.shape[0]} vertices are too many")
     parts = even_bounds(m, max(1, int(threads)) if m >= MIN_SPLIT_SAMPLES else 1)
-    c = np.empty((m, 3))
-    boxes = np.empty((len(parts) - 1, 6))
-    run_ranges(lambda a, b: kernels.face_centroids(pos, fac, a, b, c, boxes[np.searchsorted(parts, a)]), parts)
-    lo, hi = boxes[:, :3].min(axis=0), boxes[:, 3:].max(axis=0)
-    span = float((hi - lo).max())
-    keys = np.empty(m, np.int64)
-    run_ranges(lambda a, b: kernels.morton_face_keys(c, lo, span, shift, a, b, keys), parts)
-    del c
+    keys, _ = morton_face_keys(pos, fac, threads, MIN_SPLIT_SAMPLES)
     keys.sort()
     ordered = np.empty((m, 3), dtype)
     run_ranges(lambda a, b: kernels.gather_faces(fac, keys, (1 << shift) - 1, a, b, ordered), parts)

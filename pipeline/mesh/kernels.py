@@ -229,6 +229,45 @@ def halfedge_keys(faces, bits):
 
 
 @kernel()
+def halfedge_corner_keys(faces, bits, corner_bits):
+    """One int64 per corner edge k (face k // 3, from its corner k % 3 to the next):
+    ((min(a, b) << bits | max(a, b)) << 1 | (a < b)) << corner_bits | k. Sorted, the corner edges
+    of one undirected edge are adjacent, their direction in bit ``corner_bits``, k below it."""
+    m = faces.shape[0]
+    out = np.empty(3 * m, np.int64)
+    for f in range(m):
+        for j in range(3):
+            a, b = faces[f, j], faces[f, (j + 1) % 3]
+            lo, hi, forward = (a, b, 1) if a < b else (b, a, 0)
+            out[3 * f + j] = ((((lo << bits) | hi) << 1 | forward) << corner_bits) | (3 * f + j)
+    return out
+
+
+@kernel()
+def boundary_corner_edges(sorted_keys, corner_bits, once):
+    """Over sorted halfedge_corner_keys: the corner edges of the edges only one face uses, written
+    into once (in key order; returns their count), and the count of edges used by more than two
+    faces or by two in the same direction (returned second)."""
+    corner_mask = (np.int64(1) << corner_bits) - 1
+    n = sorted_keys.shape[0]
+    n_once, other, i = 0, 0, 0
+    while i < n:
+        edge = sorted_keys[i] >> (corner_bits + 1)
+        j = i
+        while j < n and (sorted_keys[j] >> (corner_bits + 1)) == edge:
+            j += 1
+        if j - i == 1:
+            once[n_once] = sorted_keys[i] & corner_mask
+            n_once += 1
+        elif j - i > 2:
+            other += 1
+        elif ((sorted_keys[i] >> corner_bits) & 1) == ((sorted_keys[i + 1] >> corner_bits) & 1):
+            other += 1
+        i = j
+    return n_once, other
+
+
+@kernel()
 def _root(parent, v):
     while parent[v] != v:
         parent[v] = parent[parent[v]]

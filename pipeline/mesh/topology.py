@@ -116,8 +116,22 @@ def _edge_runs(faces: np.ndarray):
 
 def boundary_and_other_edges(faces: np.ndarray) -> tuple[np.ndarray, int]:
     """(the corner edges used by one face only, ascending (indices into faces.reshape(-1): edge k
-    runs from that corner to the next in its face), the count of edges manifold_edges calls ``other``)."""
-    a, _, _, _, order, starts, counts = _edge_runs(faces)
+    runs from that corner to the next in its face), the count of edges manifold_edges calls ``other``).
+
+    One sort of packed corner-edge keys and a compiled pass over them (mesh.kernels), where the
+    vertex and corner numbers fit one int64; else _edge_runs' stable sort. The same answer."""
+    f = np.ascontiguousarray(faces, np.int64)
+    bits = max(1, (int(f.max()) if f.size else 0).bit_length())
+    corner_bits = max(1, (3 * f.shape[0]).bit_length())
+    if f.size and f.min() >= 0 and 2 * bits + 1 + corner_bits <= 63:
+        from .kernels import boundary_corner_edges, halfedge_corner_keys
+
+        keys = halfedge_corner_keys(f, bits, corner_bits)
+        keys.sort()
+        once = np.empty(keys.shape[0], np.int64)
+        n_once, other = boundary_corner_edges(keys, corner_bits, once)
+        return np.sort(once[:n_once]), int(other)
+    a, _, _, _, order, starts, counts = _edge_runs(f)
     two = starts[counts == 2]
     consistent = a[order[two]] != a[order[two + 1]]
     return np.sort(order[starts[counts == 1]]), int((counts > 2).sum() + (~consistent).sum())
