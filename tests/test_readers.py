@@ -445,3 +445,19 @@ def test_mutated_obj_and_off_files_read_as_trimesh_or_are_declined(tmp_path, suf
         return
     want = _trimesh(path)
     assert np.array_equal(got[0], want[0], equal_nan=True) and np.array_equal(got[1], want[1])
+
+
+def test_a_blender_export_reads_as_trimesh_reads_it():
+    """tests/data/blender_suzanne.obj, as Blender 5's OBJ exporter writes a triangulated object
+    with UVs, normals, smoothing and one material: read by the fast reader for a geometry-only
+    load, to trimesh's arrays; with its appearance (trimesh) the same positions and faces."""
+    from pipeline.mesh.load import load_mesh
+
+    path = ROOT / "tests" / "data" / "blender_suzanne.obj"
+    assert read_plain_obj(path) is None  # it has UVs: not without ``attributes``
+    got, want = read_plain_obj(path, attributes=True), _trimesh(path)
+    assert got is not None and np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    assert got[1].shape == (967, 3) and got[0].shape[0] > 507  # the UV seams split Suzanne's 507 vertices
+    plain, with_look = load_mesh(path)[0], load_mesh(path, appearance=True)[0]
+    assert with_look.appearance is not None and with_look.appearance.uvs is not None
+    assert np.array_equal(plain.positions, with_look.positions) and np.array_equal(plain.faces, with_look.faces)
