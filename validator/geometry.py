@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.mesh.topology import Edges, boundary_and_other_edges, manifold_edges, uv_charts  # one implementation, the pipeline's
+from pipeline.mesh.topology import Edges, boundary_and_other_edges, double_areas, manifold_edges, uv_charts  # one implementation, the pipeline's
 
 
 # --------------------------------------------------------------------------- vectors
@@ -121,21 +121,6 @@ def boundary_length(points: np.ndarray, faces: np.ndarray) -> tuple[float, int, 
     p = np.asarray(points, np.float64)
     length = float(np.linalg.norm(p[a[once]] - p[b[once]], axis=1).sum())
     return length, other, float(double_areas(p, f).sum() / 2.0)
-
-
-def double_areas(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """|cross(p1 - p0, p2 - p0)| per face, (m,) float64: face_normals' doubled areas (the same
-    arithmetic, compiled, on the process's threads, without the (m, 3, 3) corner gather)."""
-    from pipeline.compute import kernels
-    from pipeline.compute.parallel import even_bounds, run_ranges
-    from pipeline.compute.queries import default_workers
-
-    pos = np.ascontiguousarray(points, np.float64)
-    fac = np.ascontiguousarray(faces, np.int64)
-    out = np.empty(fac.shape[0])
-    if fac.shape[0]:
-        run_ranges(lambda i, j: kernels.double_areas(pos, fac, i, j, out), even_bounds(fac.shape[0], default_workers()))
-    return out
 
 
 # --------------------------------------------------------------------------- texels

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from lopoly.bench import RESULTS
-from lopoly.bench.inputs import CACHE, SHARED, bumpy_sphere, loop_armadillo, read_off
+from lopoly.bench.inputs import CACHE, SHARED, bumpy_sphere, loop_armadillo, read_off, write_ply
 
 REPORT = RESULTS / "bench_load.md"
 
@@ -105,8 +105,6 @@ def inputs(skip_big: bool, log) -> list[tuple[str, str, Path]]:
             made.append(kind)
             CACHE.mkdir(parents=True, exist_ok=True)
             if kind.startswith("PLY"):
-                from lopoly.bench.inputs import write_ply
-
                 write_ply(path, v, f)
             elif kind == "OFF":
                 write_off(path, v, f)

@@ -97,6 +97,23 @@ class Edges:
     other: int
 
 
+def double_areas(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """|cross(p1 - p0, p2 - p0)| of every face (twice its area), (m,) float64: compiled, on the
+    process's threads, with no per-corner temporaries (which for a 20M-face mesh would take
+    1.5 GB). Positions are taken as float64, faces as uint32 (int64 for 2^32 vertices or more),
+    without a copy when they are given so."""
+    from ..compute import kernels
+    from ..compute.parallel import even_bounds, run_ranges
+    from ..compute.queries import default_workers
+
+    pos = np.ascontiguousarray(positions, dtype=np.float64)
+    fac = np.ascontiguousarray(faces, dtype=np.uint32 if pos.shape[0] <= np.iinfo(np.uint32).max else np.int64)
+    out = np.empty(fac.shape[0])
+    if fac.shape[0]:
+        run_ranges(lambda a, b: kernels.double_areas(pos, fac, a, b, out), even_bounds(fac.shape[0], default_workers()))
+    return out
+
+
 def _edge_runs(faces: np.ndarray):
     """The corner edges of a triangle mesh grouped by undirected edge: (a, b, lo, hi, order,
     starts, counts) with a / b (3m,) each corner edge's start and end vertex (face t's edges at

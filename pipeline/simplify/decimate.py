@@ -37,7 +37,7 @@ from ..compute.arrays import bounds, used_rows
 from ..errors import GeometryError
 from ..mesh import Mesh
 from ..mesh.hygiene import back_to_back_faces, drop_bad_faces, drop_unreferenced
-from ..mesh.topology import edge_topology, is_watertight
+from ..mesh.topology import double_areas, edge_topology, is_watertight
 from ..schema import ASSET
 
 
@@ -329,7 +329,7 @@ def surface_samples(mesh: Mesh, samples: int, seed: int = 0) -> np.ndarray:
 
     pos, fac = _kernel_arrays(mesh.positions, mesh.faces)
     stride = max(1, -(-mesh.n_vertices // max(int(samples), 1)))
-    cdf = np.cumsum(_double_areas(pos, fac))
+    cdf = np.cumsum(double_areas(pos, fac))
     rng = np.random.default_rng(seed)
     face = np.minimum(np.searchsorted(cdf, rng.random(int(samples)) * cdf[-1], side="right"), len(cdf) - 1)
     r1, r2 = np.sqrt(rng.random(int(samples))), rng.random(int(samples))
@@ -346,19 +346,6 @@ def _kernel_arrays(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray
     or a lo-poly's (int64, copied); int64 is kept for a mesh of 2^32 vertices or more."""
     pos = np.ascontiguousarray(positions, dtype=np.float64)
     return pos, np.ascontiguousarray(faces, dtype=np.uint32 if pos.shape[0] <= np.iinfo(np.uint32).max else np.int64)
-
-
-def _double_areas(pos: np.ndarray, fac: np.ndarray) -> np.ndarray:
-    """|cross(b - a, c - a)| of every face of (pos, fac) as _kernel_arrays gives them, (m,) float64
-    (compiled, on the process's threads: no per-corner temporaries, which for a 20M-face mesh would
-    take 1.5 GB)."""
-    from ..compute import kernels
-    from ..compute.parallel import even_bounds, run_ranges
-    from ..compute.queries import default_workers
-
-    out = np.empty(fac.shape[0])
-    run_ranges(lambda a, b: kernels.double_areas(pos, fac, a, b, out), even_bounds(fac.shape[0], default_workers()))
-    return out
 
 
 def _scene(mesh: Mesh, threads: int = 1):
