@@ -445,6 +445,15 @@ def test_mutated_obj_and_off_files_read_as_trimesh_or_are_declined(tmp_path, suf
         return
     want = _trimesh(path)
     assert np.array_equal(got[0], want[0], equal_nan=True) and np.array_equal(got[1], want[1])
+    if suffix == ".obj" and attributes:  # the UVs a load with appearance takes: trimesh's too
+        from pipeline.mesh.readers import read_obj_with_material
+
+        with_uv = read_obj_with_material(path)
+        if with_uv is not None:
+            parts = [g for g in trimesh.load_scene(str(path), process=False).dump() if isinstance(g, trimesh.Trimesh)]
+            uv = getattr(parts[0].visual, "uv", None) if len(parts) == 1 else "parts"
+            assert (with_uv[0].uv is None) == (uv is None)
+            assert uv is None or np.array_equal(with_uv[0].uv, uv, equal_nan=True)
 
 
 def test_a_blender_export_reads_as_trimesh_reads_it():
@@ -461,3 +470,100 @@ def test_a_blender_export_reads_as_trimesh_reads_it():
     plain, with_look = load_mesh(path)[0], load_mesh(path, appearance=True)[0]
     assert with_look.appearance is not None and with_look.appearance.uvs is not None
     assert np.array_equal(plain.positions, with_look.positions) and np.array_equal(plain.faces, with_look.faces)
+
+
+def _appearance_equal(a, b):
+    """Two Appearance values field for field (textures' texels, factors and wraps included)."""
+    if a is None or b is None:
+        return a is None and b is None
+    for name in ("corners", "colors", "uvs", "material", "normals"):
+        x, y = getattr(a, name, None), getattr(b, name, None)
+        if (x is None) != (y is None) or (x is not None and not (x.dtype == y.dtype and np.array_equal(x, y))):
+            return False
+    return len(a.textures) == len(b.textures) and all(
+        s.texels.shape == t.texels.shape and np.array_equal(s.texels, t.texels) and
+        (s.factor, s.wrap_s, s.wrap_t) == (t.factor, t.wrap_s, t.wrap_t) for s, t in zip(a.textures, b.textures))
+
+
+def _textured(tmp_path, variant):
+    """An OBJ with UVs and one material as scans arrive (mtllib + usemtl + map_Kd), and variants
+    of it: Kd only, a library that is missing, a material the library lacks, no usemtl, UVs of
+    three columns, corners with normals too, quads."""
+    from PIL import Image
+
+    s = icosphere(2)
+    v, f = (s.positions, s.faces) if variant != "quads" else _grid_quads()
+    form = {"normals_too": "tex_norm", "no_uvs": "norm"}.get(variant, "tex")
+    mtl = {"kd_only": "newmtl skin\nKd 0.8 0.5 0.2\n", "missing_library": None,
+           "other_material": "newmtl other\nKd 1 0 0\nmap_Kd skin.png\n"}.get(variant, "newmtl skin\nKd 1 1 1\nmap_Kd skin.png\n")
+    before = "s 1\n" if variant == "no_usemtl" else "usemtl skin\ns 1\n"
+    path = _obj_with_attributes(tmp_path / f"{variant}.obj", v, f, form, before_faces=before)
+    if variant == "uv3":
+        lines = path.read_text().splitlines(keepends=True)
+        path.write_text("".join(line[:-1] + " 0\n" if line.startswith("vt ") else line for line in lines))
+    if mtl is not None:
+        (tmp_path / "skin.mtl").write_text(mtl)
+    rng = np.random.default_rng(3)
+    Image.fromarray(rng.integers(0, 256, (16, 8, 3), dtype=np.uint8)).save(tmp_path / "skin.png")
+    return path
+
+
+@pytest.mark.parametrize("variant", ["texture", "kd_only", "missing_library", "other_material", "no_usemtl", "uv3",
+                                     "normals_too", "no_uvs", "quads"])
+def test_textured_obj_loads_with_trimesh_appearance(tmp_path, monkeypatch, variant):
+    """An OBJ with UVs and one material, loaded with its appearance: read by the fast reader (its
+    material through trimesh's own MTL parser), it gives the positions, faces, hygiene report and
+    Appearance (UVs, corners, texture texels, factor) that trimesh's load_scene gives."""
+    import pipeline.mesh.readers as readers
+    from pipeline.mesh.load import load_mesh, read_mesh_appearance
+
+    path = _textured(tmp_path, variant)
+    if variant == "uv3":
+        assert "vt 0.1 0.5 0\n" in path.read_text()
+    assert readers.read_obj_with_material(path) is not None, "the fast reader declined"
+    fast = load_mesh(path, appearance=True)
+    raw_fast = read_mesh_appearance(path)
+    monkeypatch.setattr(readers, "read_obj_with_material", lambda p: None)
+    slow = load_mesh(path, appearance=True)
+    raw_slow = read_mesh_appearance(path)
+    assert np.array_equal(raw_fast[0], raw_slow[0]) and np.array_equal(raw_fast[1], raw_slow[1])
+    assert _appearance_equal(raw_fast[2], raw_slow[2])
+    (a, report_a), (b, report_b) = fast, slow
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.faces, b.faces) and report_a == report_b
+    assert _appearance_equal(a.appearance, b.appearance)
+    textured = variant in ("texture", "uv3", "normals_too", "quads")
+    assert (a.appearance is not None and a.appearance.uvs is not None) == (variant != "no_uvs" or a.appearance is not None)
+    if textured:  # the map's texels came through (not a 1x1 white or Kd stand-in)
+        assert a.appearance.textures[0].texels.shape[:2] == (16, 8)
+
+
+def test_textured_obj_with_normals_asked_goes_to_trimesh(tmp_path, monkeypatch):
+    """A load that asks for the file's normals too is left to trimesh (the fast path reads none)."""
+    import pipeline.mesh.readers as readers
+    from pipeline.mesh.load import read_mesh_appearance
+
+    path = _textured(tmp_path, "normals_too")
+    calls = []
+    real = readers.read_obj_with_material
+    monkeypatch.setattr(readers, "read_obj_with_material", lambda p: calls.append(p) or real(p))
+    v, f, look = read_mesh_appearance(path, normals=True)
+    assert calls == [] and look is not None and look.normals is not None
+
+
+@settings(max_examples=300, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), corners=st.sampled_from([3, 4]), faces=st.integers(1, 150),
+       n_vertices=st.integers(1, 40), n_attributes=st.integers(1, 60), shared=st.booleans())
+def test_unmerge_faces_is_trimesh_s(seed, corners, faces, n_vertices, n_attributes, shared):
+    """readers.unmerge_faces gives trimesh's unmerge_faces arrays exactly (values, dtypes, the
+    order of a vertex's several pairs), also for long runs of corners sharing one UV."""
+    from trimesh.visual.texture import unmerge_faces as trimesh_unmerge
+
+    from pipeline.mesh.readers import unmerge_faces
+
+    rng = np.random.default_rng(seed)
+    f = rng.integers(0, n_vertices, (faces, corners))
+    t = np.full_like(f, int(rng.integers(0, n_attributes))) if shared else rng.integers(0, n_attributes, f.shape)
+    ours, theirs = unmerge_faces(f, t), trimesh_unmerge(f, t)
+    assert len(ours) == len(theirs) == 3
+    for a, b in zip(ours, theirs):
+        assert a.dtype == b.dtype and np.array_equal(a, b)

@@ -57,6 +57,13 @@ def read_mesh_appearance(path: Path, appearance: bool = True,
     _check_readable(path)
     from .readers import read_fast_colored
 
+    if appearance and not normals and path.suffix.lower() == ".obj":
+        from .readers import read_obj_with_material
+
+        obj = read_obj_with_material(path)  # UVs and one material; None: trimesh
+        if obj is not None:
+            read, usemtl, mtllib = obj
+            return read.vertices, read.faces, _obj_appearance(path, read.vertices, read.faces, read.uv, usemtl, mtllib)
     # binary PLY / STL, plain OFF / OBJ; None: trimesh
     fast = read_fast_colored(path, normals=appearance and normals, geometry_only=not appearance)
     if fast is not None:
@@ -94,6 +101,37 @@ def read_mesh_appearance(path: Path, appearance: bool = True,
             look = (look or Appearance(np.ascontiguousarray(faces, dtype=np.int64))).with_normals(
                 _unit(np.concatenate(part_normals)))
     return vertices, faces, look
+
+
+def _obj_appearance(path: Path, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None,
+                    usemtl: str | None, mtllib: str | None) -> Appearance | None:
+    """The Appearance trimesh's load_scene gives an OBJ of one part (readers.read_obj_with_material):
+    its material library parsed by trimesh's parse_mtl through the resolver trimesh would use (a
+    library that cannot be read gives no materials, as in trimesh), the part's TextureVisuals made
+    as trimesh's load_obj makes them, then appearance_of_parts as for trimesh's own parts."""
+    if uv is None and mtllib is None:  # trimesh would give the part no visual
+        return None
+    import trimesh
+    from trimesh.exchange.obj import parse_mtl
+    from trimesh.resolvers import FilePathResolver
+    from trimesh.visual import TextureVisuals
+    from trimesh.visual.material import SimpleMaterial
+
+    materials = {}
+    if mtllib is not None:
+        resolver = FilePathResolver(os.path.abspath(os.path.expanduser(str(path))))
+        try:
+            materials = {k: SimpleMaterial(**v) for k, v in parse_mtl(resolver[mtllib], resolver=resolver).items()}
+        except Exception:  # trimesh logs it and reads the mesh without materials
+            materials = {}
+    if usemtl in materials:
+        visual = TextureVisuals(uv=uv, material=materials[usemtl])
+    elif uv is not None and len(uv) == len(vertices):
+        visual = TextureVisuals(uv=uv)
+    else:
+        return None
+    part = trimesh.Trimesh(vertices=vertices, faces=faces, visual=visual, process=False)
+    return appearance_of_parts([part], np.asarray(faces, np.int64), linear_colors=False)
 
 
 def _scene_normals(scene) -> list:

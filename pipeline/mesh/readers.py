@@ -17,6 +17,7 @@ before anything of that size is allocated.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -527,14 +528,54 @@ def read_plain_obj(path: Path, attributes: bool = False) -> tuple[np.ndarray, np
     ``mtllib`` lines before the faces, and at most one ``usemtl`` line, before the faces, with no
     other ``usemtl`` in the file; the UV and normal values are parsed only to check that trimesh's
     parse of them succeeds the same way (their values are not returned), and the corners' indices
-    split vertices as trimesh splits them (its own ``unmerge_faces``). Never: colours, line
+    split vertices as trimesh splits them (unmerge_faces: its ``unmerge_faces``). Never: colours, line
     continuations, other statements. For such a file the arrays are trimesh's ``load(force="mesh", process=False,
     skip_materials=True)``, value for value: the same decimal parse of the vertices, quads split
     into all their (0, 1, 2) halves then all their (2, 3, 0) halves, the vertices no face uses
     dropped and the rest renumbered in file order. Anything else, including an index past the
     vertices, goes to trimesh, which reads it or names what is wrong, as before; nothing is
     allocated from counts the file declares."""
+    read = _read_obj(path.read_bytes(), attributes)
+    return None if read is None else (read.vertices, read.faces)
+
+
+def read_obj_with_material(path: Path) -> tuple["ObjRead", str | None, str | None] | None:
+    """An OBJ that read_plain_obj reads with ``attributes``, with its UVs (ObjRead.uv) and what
+    trimesh's load_obj finds of its material: the name on its ``usemtl`` line (None without one)
+    and the text after the file's first ``mtllib`` up to the end of that line, stripped (None
+    when the file has no ``mtllib``). None: declined (trimesh reads it), also for a ``usemtl``
+    not followed by a space (trimesh would not see it)."""
     data = path.read_bytes()
+    read = _read_obj(data, True)
+    if read is None:
+        return None
+    at = data.find(b"usemtl")
+    if at >= 0 and data[at + 6:at + 7] != b" ":
+        return None
+    return read, _rest_of_line(data, at, 6), _rest_of_line(data, data.find(b"mtllib"), 6)
+
+
+def _rest_of_line(data: bytes, at: int, skip: int) -> str | None:
+    """data from ``at + skip`` to the end of its line, stripped, as text (None when at < 0)."""
+    if at < 0:
+        return None
+    end = data.find(b"\n", at)
+    return data[at + skip:end if end >= 0 else len(data)].strip().decode("ascii")
+
+
+@dataclass(frozen=True)
+class ObjRead:
+    """What _read_obj read: trimesh's vertices and faces (see read_plain_obj), and for an OBJ
+    with UVs the ``vt`` rows each kept vertex takes (trimesh's ``vt[mask_vt]``, the first two
+    columns the file gave), else None."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray | None
+
+
+def _read_obj(data: bytes, attributes: bool) -> ObjRead | None:
+    """read_plain_obj's parse of the file's bytes ``data`` (None: declined, for trimesh)."""
     mtl_lines = data.count(b"usemtl")
     if not attributes and (mtl_lines or b"mtllib" in data):
         return None
@@ -553,10 +594,13 @@ def read_plain_obj(path: Path, attributes: bool = False) -> tuple[np.ndarray, np
     if any(data.count(b"v", a, z) != count or b"+e" in data[a:z] or b"-e" in data[a:z] for a, z, count, _ in blocks
            if count):
         return None
-    for a, z, count, cols in blocks[1:]:  # UVs and normals: only checked to parse as trimesh's parse does
+    vt = None
+    for k, (a, z, count, cols) in enumerate(blocks[1:], start=1):  # parsed as trimesh's parse does
         values = _numbers(data[a:z].replace(b"vt", b"  ").replace(b"vn", b"  "), np.float64) if count else None
         if count and (values is None or cols == 0 or values.size != cols * count):
             return None
+        if k == _OBJ_VT and count:
+            vt = values.reshape(count, cols)[:, :2]  # trimesh keeps u, v of UVW rows
     block = data[v_start:v_end]
     import threading
 
@@ -577,16 +621,91 @@ def read_plain_obj(path: Path, attributes: bool = False) -> tuple[np.ndarray, np
     # trimesh's choice of what splits a vertex (exchange/obj.py: UVs, then normals where the file has them)
     split = (tex, norm) if tex.size and norm.size else (tex,) if tex.size else (norm,) if norm.size and n_vn else ()
     if split:
-        from trimesh.visual.texture import unmerge_faces
-
-        rows, keep = unmerge_faces(rows, *split)[:2]
+        rows, keep, *masks = unmerge_faces(rows, *split)
         vertices = vertices[keep]
     faces = rows if columns == 3 else np.concatenate([rows[:, [0, 1, 2]], rows[:, [2, 3, 0]]])
     if split:
-        return vertices, faces
+        uv = None
+        if tex.size and vt is not None:  # trimesh's vt[mask_vt]; an index past the UVs: declined
+            if masks[0].size and int(masks[0].max()) >= vt.shape[0]:
+                return None
+            uv = vt[masks[0]]
+        return ObjRead(vertices, faces, uv)
     used = np.zeros(n_v, dtype=bool)
     used[faces] = True
     if used.all():
-        return vertices, faces
+        return ObjRead(vertices, faces, None)
     renumber = np.cumsum(used) - 1
-    return vertices[used], renumber[faces]
+    return ObjRead(vertices[used], renumber[faces], None)
+
+
+def unmerge_faces(faces: np.ndarray, *indices: np.ndarray) -> list[np.ndarray]:
+    """trimesh.visual.texture.unmerge_faces(faces, *indices), array for array: the faces over one
+    vertex per distinct (vertex, attribute index) pair, and each new vertex's vertex and attribute
+    index. With one attribute array of non-negative indices (UVs or normals) the distinct pairs
+    are found by a compiled bucket sort instead of trimesh's np.unique of packed row keys: the same
+    pairs in the same order (ascending attribute index, then vertex), each first seen at the same
+    corner; trimesh's own final argsort is then called on the same array, so its order of a
+    vertex's several pairs is kept too. Anything else goes to trimesh's function."""
+    from trimesh.visual.texture import unmerge_faces as trimesh_unmerge
+
+    v = np.ascontiguousarray(np.asarray(faces, np.int64).reshape(-1))
+    if len(indices) != 1 or v.size == 0:
+        return trimesh_unmerge(faces, *indices)
+    a = np.ascontiguousarray(np.asarray(indices[0], np.int64).reshape(-1))
+    low, high = min(int(v.min()), int(a.min())), max(int(v.max()), int(a.max()))
+    # trimesh packs a row into one uint64 (the attribute in the high half) only within this range
+    if a.shape != v.shape or low < 0 or high >= 2 ** 31 - 1 or int(a.max()) > 2 * a.size:
+        return trimesh_unmerge(faces, *indices)
+    first, inverse = np.empty(v.size, np.int64), np.empty(v.size, np.int64)
+    count = _distinct_pairs(v, a, int(a.max()) + 1, first, inverse)
+    pairs = np.column_stack([v[first[:count]], a[first[:count]]])
+    order = pairs[:, 0].argsort()  # trimesh's call on trimesh's array: the same order, ties too
+    pairs = pairs[order]
+    remap = np.zeros(len(order), dtype=np.int64)
+    remap[order] = np.arange(len(order))
+    return [remap[inverse].reshape((-1, np.shape(faces)[1])), *pairs.T]
+
+
+_SHORT_RUN = 32  # attribute buckets up to this size are sorted by insertion
+
+
+@kernel()
+def _distinct_pairs(v, a, n_a, first, inverse):
+    """The distinct (v[i], a[i]) pairs in ascending (a, v) order (np.unique's order of trimesh's
+    packed keys): their count k returned, first[:k] the lowest i of each, inverse[i] the rank of
+    i's pair. a in [0, n_a)."""
+    n = v.shape[0]
+    start = np.zeros(n_a + 1, np.int64)
+    for i in range(n):
+        start[a[i] + 1] += 1
+    for j in range(n_a):
+        start[j + 1] += start[j]
+    order = np.empty(n, np.int64)
+    fill = start[:-1].copy()
+    for i in range(n):  # stable: each bucket in ascending i
+        order[fill[a[i]]] = i
+        fill[a[i]] += 1
+    k = 0
+    for j in range(n_a):
+        s, e = start[j], start[j + 1]
+        if e - s > _SHORT_RUN:  # a long bucket: a stable sort by vertex
+            run = order[s:e].copy()
+            by_v = np.argsort(v[run], kind="mergesort")
+            for q in range(e - s):
+                order[s + q] = run[by_v[q]]
+        else:  # insertion sort by vertex, stable (equal vertices keep ascending i)
+            for q in range(s + 1, e):
+                x = order[q]
+                r = q - 1
+                while r >= s and v[order[r]] > v[x]:
+                    order[r + 1] = order[r]
+                    r -= 1
+                order[r + 1] = x
+        for q in range(s, e):
+            i = order[q]
+            if q == s or v[i] != v[order[q - 1]]:
+                first[k] = i
+                k += 1
+            inverse[i] = k - 1
+    return k
