@@ -291,9 +291,10 @@ class AssetContext:
 
         ref = self.reference
         with self.timed("embree"):
-            # A few batched casts per asset: one pyembree2 BVH per call costs less than building
-            # embreex's persistent scene once, for so few calls (see HiPolyScene).
-            return HiPolyScene(ref.positions, ref.faces, processes=1, persistent_rays=False)
+            # Embree's scene from the numpy buffers, its BVH built once on the process's threads:
+            # the bake's own ray path, and cheaper even for the probe's one batched cast than
+            # pyembree2's BVH per call (one thread) was
+            return HiPolyScene(ref.positions, ref.faces, processes=1)
 
     @cached_property
     def face_rays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float] | None:
@@ -309,7 +310,7 @@ class AssetContext:
     @cached_property
     def face_hits(self) -> tuple[RayHits, RayHits]:
         """(along +n, along -n): the nearest hi-poly hits of face_rays within their reach. Cast
-        with the probe's rays when it runs first (TexelProbe.truth: each cast builds a BVH)."""
+        with the probe's rays when it runs first (TexelProbe.truth: one batched cast)."""
         c, d, _, reach = self.face_rays
         with self.timed("embree"):
             both = self.hi_scene.cast(np.concatenate([c, c]), np.concatenate([d, -d]), reach)
@@ -558,7 +559,7 @@ class TexelProbe:
             bary = np.zeros((len(self.p), 3))
             height = np.zeros(len(self.p))
             missed = np.ones(len(self.p), bool)
-            # One cast for every ray set (each cast builds a BVH): the baker's cage ray (ray mode) and,
+            # One cast for every ray set: the baker's cage ray (ray mode) and,
             # for texels it misses (beyond the cage), the nearest surface along +n / -n within 4 cages
             # (and the face-winding check's rays, ctx.face_hits) ...
             sets = [(self.p, self.n, 4.0 * cage), (self.p, -self.n, 4.0 * cage)]
