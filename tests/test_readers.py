@@ -292,8 +292,7 @@ def test_obj_with_uvs_and_normals_reads_as_trimesh_skipping_materials(tmp_path, 
     assert got[0].shape[0] > v.shape[0]  # the seams split vertices, as trimesh splits them
 
 
-@pytest.mark.parametrize("variant", ["two_materials", "usemtl_after_faces", "uv_after_faces", "mixed_forms",
-                                     "usemtl_in_comment"])
+@pytest.mark.parametrize("variant", ["uv_after_faces", "mixed_forms", "usemtl_in_comment"])
 def test_obj_attributes_the_reader_does_not_take_go_to_trimesh(tmp_path, variant):
     s = icosphere(1)
     before = {"two_materials": "usemtl a\nusemtl b\n", "usemtl_in_comment": "# usemtl b\nusemtl a\n"}
@@ -423,14 +422,16 @@ _MUTATIONS = [b" ", b"\n", b"\r\n", b"/", b"//", b"#", b"-", b"+", b"0", b"9", b
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(suffix=st.sampled_from([".obj", ".off"]), attributes=st.booleans(),
+@given(suffix=st.sampled_from([".obj", ".off"]), attributes=st.booleans(), pages=st.booleans(),
        edits=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 3), st.sampled_from(_MUTATIONS)), min_size=1, max_size=4))
-def test_mutated_obj_and_off_files_read_as_trimesh_or_are_declined(tmp_path, suffix, attributes, edits):
+def test_mutated_obj_and_off_files_read_as_trimesh_or_are_declined(tmp_path, suffix, attributes, pages, edits):
     """Any edit of a good file (bytes inserted, replaced or cut at random places): the fast reader
     either declines it or gives exactly trimesh's arrays (skip_materials, as the loader asks)."""
     s = icosphere(1)
     path = tmp_path / f"m{suffix}"
-    if suffix == ".obj":
+    if suffix == ".obj" and attributes and pages:  # several materials among the faces
+        path = _multi_material(tmp_path, "pages", "tex_norm")
+    elif suffix == ".obj":
         _obj_with_attributes(path, s.positions, s.faces, "tex_norm") if attributes else _obj(path, s.positions, s.faces)
     else:
         _off(path, s.positions, s.faces)
@@ -451,9 +452,11 @@ def test_mutated_obj_and_off_files_read_as_trimesh_or_are_declined(tmp_path, suf
         with_uv = read_obj_with_material(path)
         if with_uv is not None:
             parts = [g for g in trimesh.load_scene(str(path), process=False).dump() if isinstance(g, trimesh.Trimesh)]
-            uv = getattr(parts[0].visual, "uv", None) if len(parts) == 1 else "parts"
-            assert (with_uv[0].uv is None) == (uv is None)
-            assert uv is None or np.array_equal(with_uv[0].uv, uv, equal_nan=True)
+            assert len(parts) == len(with_uv[0].parts)
+            for ours, theirs in zip(with_uv[0].parts, parts):
+                uv = getattr(theirs.visual, "uv", None)
+                assert (ours.uv is None) == (uv is None)
+                assert uv is None or np.array_equal(ours.uv, uv, equal_nan=True)
 
 
 def test_a_blender_export_reads_as_trimesh_reads_it():
@@ -567,3 +570,60 @@ def test_unmerge_faces_is_trimesh_s(seed, corners, faces, n_vertices, n_attribut
     assert len(ours) == len(theirs) == 3
     for a, b in zip(ours, theirs):
         assert a.dtype == b.dtype and np.array_equal(a, b)
+
+
+def _multi_material(tmp_path, variant, form="tex", quads=False):
+    """An OBJ whose faces switch material (photogrammetry's texture pages): ``usemtl`` lines
+    among the faces, a name coming back, faces before the first name; its library with one
+    map_Kd PNG per page."""
+    from PIL import Image
+
+    s = icosphere(2)
+    v, f = _grid_quads(8) if quads else (s.positions, s.faces)
+    path = _obj_with_attributes(tmp_path / f"{variant}.obj", v, f, form, before_faces="s 1\n")
+    lines = path.read_text().splitlines(keepends=True)
+    first = next(i for i, line in enumerate(lines) if line.startswith("f "))
+    n = len(lines) - first
+    cuts = {"pages": {0: "a", n // 4: "b", n // 2: "a", 3 * n // 4: "c"},
+            "faces_before_first": {n // 3: "a", 2 * n // 3: "b"},
+            "two_before": {0: "a\nusemtl b"},
+            "after_faces": {0: "a", n: "b"},
+            "unknown_page": {0: "a", n // 2: "zz"}}[variant]
+    for at in sorted(cuts, reverse=True):
+        lines.insert(first + at, f"usemtl {cuts[at]}\n")
+    if variant == "after_faces":
+        lines.append("f 1/1 2/2 3/3\n" if form == "tex" else "f 1/1/1 2/2/1 3/3/1\n" if form == "tex_norm" else "f 1//1 2//1 3//1\n")
+    path.write_text("mtllib pages.mtl\n" + "".join(lines))
+    rng = np.random.default_rng(7)
+    for k, name in enumerate("abc"):
+        Image.fromarray(rng.integers(0, 256, (4 + k, 8, 3), dtype=np.uint8)).save(tmp_path / f"{name}.png")
+    (tmp_path / "pages.mtl").write_text("".join(f"newmtl {m}\nKd 1 1 1\nmap_Kd {m}.png\n" for m in "abc"))
+    return path
+
+
+@pytest.mark.parametrize("form", ["tex", "tex_norm", "norm"])
+@pytest.mark.parametrize("variant", ["pages", "faces_before_first", "two_before", "after_faces", "unknown_page", "quads"])
+def test_multi_material_obj_reads_as_trimesh(tmp_path, monkeypatch, variant, form):
+    """An OBJ with several materials: read by the fast reader to trimesh's arrays (load(force=
+    "mesh", skip_materials): its parts concatenated in trimesh's order) and, loaded with its
+    appearance, to load_scene's parts: the same positions, faces, hygiene report and Appearance
+    (each page's texels, the per-vertex material index)."""
+    import pipeline.mesh.readers as readers
+    from pipeline.mesh.load import load_mesh, read_mesh_appearance
+
+    path = _multi_material(tmp_path, "pages" if variant == "quads" else variant, form, quads=variant == "quads")
+    got, want = read_plain_obj(path, attributes=True), _trimesh(path)
+    assert got is not None, "the fast reader declined"
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    read = readers.read_obj_with_material(path)
+    assert read is not None
+    fast, raw_fast = load_mesh(path, appearance=True), read_mesh_appearance(path)
+    monkeypatch.setattr(readers, "read_obj_with_material", lambda p: None)
+    slow, raw_slow = load_mesh(path, appearance=True), read_mesh_appearance(path)
+    assert np.array_equal(raw_fast[0], raw_slow[0]) and np.array_equal(raw_fast[1], raw_slow[1])
+    assert _appearance_equal(raw_fast[2], raw_slow[2])
+    (a, report_a), (b, report_b) = fast, slow
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.faces, b.faces) and report_a == report_b
+    assert _appearance_equal(a.appearance, b.appearance)
+    if variant in ("pages", "quads") and form != "norm":  # three pages, each its own texture
+        assert len(read[0].parts) == 3 and len(a.appearance.textures) == 3

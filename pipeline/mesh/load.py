@@ -60,10 +60,10 @@ def read_mesh_appearance(path: Path, appearance: bool = True,
     if appearance and not normals and path.suffix.lower() == ".obj":
         from .readers import read_obj_with_material
 
-        obj = read_obj_with_material(path)  # UVs and one material; None: trimesh
+        obj = read_obj_with_material(path)  # UVs and materials; None: trimesh
         if obj is not None:
-            read, usemtl, mtllib = obj
-            return read.vertices, read.faces, _obj_appearance(path, read.vertices, read.faces, read.uv, usemtl, mtllib)
+            read, mtllib = obj
+            return read.vertices, read.faces, _obj_appearance(path, read, mtllib)
     # binary PLY / STL, plain OFF / OBJ; None: trimesh
     fast = read_fast_colored(path, normals=appearance and normals, geometry_only=not appearance)
     if fast is not None:
@@ -103,13 +103,13 @@ def read_mesh_appearance(path: Path, appearance: bool = True,
     return vertices, faces, look
 
 
-def _obj_appearance(path: Path, vertices: np.ndarray, faces: np.ndarray, uv: np.ndarray | None,
-                    usemtl: str | None, mtllib: str | None) -> Appearance | None:
-    """The Appearance trimesh's load_scene gives an OBJ of one part (readers.read_obj_with_material):
-    its material library parsed by trimesh's parse_mtl through the resolver trimesh would use (a
-    library that cannot be read gives no materials, as in trimesh), the part's TextureVisuals made
-    as trimesh's load_obj makes them, then appearance_of_parts as for trimesh's own parts."""
-    if uv is None and mtllib is None:  # trimesh would give the part no visual
+def _obj_appearance(path: Path, read, mtllib: str | None) -> Appearance | None:
+    """The Appearance trimesh's load_scene gives an OBJ that readers.read_obj_with_material read
+    (``read``: its parts in trimesh's order): the material library parsed by trimesh's parse_mtl
+    through the resolver trimesh would use (one that cannot be read gives no materials, as in
+    trimesh), each part's TextureVisuals made as trimesh's load_obj makes them, then
+    appearance_of_parts as for trimesh's own parts."""
+    if mtllib is None and all(p.uv is None for p in read.parts):  # trimesh would give no part a visual
         return None
     import trimesh
     from trimesh.exchange.obj import parse_mtl
@@ -124,14 +124,18 @@ def _obj_appearance(path: Path, vertices: np.ndarray, faces: np.ndarray, uv: np.
             materials = {k: SimpleMaterial(**v) for k, v in parse_mtl(resolver[mtllib], resolver=resolver).items()}
         except Exception:  # trimesh logs it and reads the mesh without materials
             materials = {}
-    if usemtl in materials:
-        visual = TextureVisuals(uv=uv, material=materials[usemtl])
-    elif uv is not None and len(uv) == len(vertices):
-        visual = TextureVisuals(uv=uv)
-    else:
-        return None
-    part = trimesh.Trimesh(vertices=vertices, faces=faces, visual=visual, process=False)
-    return appearance_of_parts([part], np.asarray(faces, np.int64), linear_colors=False)
+    parts, v0, f0 = [], 0, 0
+    for p in read.parts:
+        vertices = read.vertices[v0:p.vertex_end]
+        visual = None
+        if p.material in materials:
+            visual = TextureVisuals(uv=p.uv, material=materials[p.material])
+        elif p.uv is not None and len(p.uv) == len(vertices):
+            visual = TextureVisuals(uv=p.uv)
+        parts.append(trimesh.Trimesh(vertices=vertices, faces=read.faces[f0:p.face_end] - v0, visual=visual,
+                                     process=False))
+        v0, f0 = p.vertex_end, p.face_end
+    return appearance_of_parts(parts, np.asarray(read.faces, np.int64), linear_colors=False)
 
 
 def _scene_normals(scene) -> list:

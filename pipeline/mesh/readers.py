@@ -383,13 +383,14 @@ def _tokens(b, i, end):
 
 
 @kernel()
-def _obj_layout(b, attributes, out):
-    """Whether the bytes are an OBJ read_plain_obj reads (``attributes``: with ``vt``, ``vn``,
-    ``mtllib`` and one ``usemtl`` line before the faces) and, in out (_OBJ_LAYOUT_FIELDS), where
-    its parts are: each of its blocks of ``v``, ``vt`` and ``vn`` lines (one contiguous block per
-    kind, blank lines allowed inside, all before the faces), the byte range from its first to
-    its last ``f`` line, the corners and the corner form of the first face line, the ``usemtl``
-    lines."""
+def _obj_layout(b, attributes, out, usemtl):
+    """Whether the bytes are an OBJ read_plain_obj reads (``attributes``: with ``vt``, ``vn`` and
+    ``mtllib`` lines before the faces, ``usemtl`` lines before and among them) and, in out
+    (_OBJ_LAYOUT_FIELDS), where its parts are: each of its blocks of ``v``, ``vt`` and ``vn``
+    lines (one contiguous block per kind, blank lines allowed inside, all before the faces), the
+    byte range from its first to its last ``f`` line, the corners and the corner form of the
+    first face line, the number of ``usemtl`` lines; usemtl (k, 2): the first byte of each of the
+    first k ``usemtl`` lines and the number of ``f`` lines before it."""
     n = b.shape[0]
     for k in range(_OBJ_LAYOUT_FIELDS):
         out[k] = 0
@@ -448,10 +449,13 @@ def _obj_layout(b, attributes, out):
                             return False
                         form, columns = corner, columns + 1
                 f_end, n_f, current = end, n_f + 1, 3
-            elif attributes and n_f == 0 and end - i > 7 and b[i + 6] == 32 and (
+            elif attributes and end - i > 7 and b[i + 6] == 32 and (
                     (c0 == 117 and c1 == 115 and c2 == 101 and b[i + 3] == 109 and b[i + 4] == 116 and b[i + 5] == 108)
-                    or (c0 == 109 and c1 == 116 and c2 == 108 and b[i + 3] == 108 and b[i + 4] == 105 and b[i + 5] == 98)):
-                if c0 == 117:  # "usemtl ", "mtllib "
+                    or (n_f == 0 and c0 == 109 and c1 == 116 and c2 == 108 and b[i + 3] == 108 and b[i + 4] == 105
+                        and b[i + 5] == 98)):
+                if c0 == 117:  # "usemtl " (also among the faces), "mtllib " (before them)
+                    if n_mtl < usemtl.shape[0]:
+                        usemtl[n_mtl, 0], usemtl[n_mtl, 1] = i, n_f
                     n_mtl += 1
                 current = -1
             elif c0 == 35 or ((c0 == 111 or c0 == 103 or c0 == 115) and c1 == 32):  # "#", "o ", "g ", "s "
@@ -525,34 +529,31 @@ def read_plain_obj(path: Path, attributes: bool = False) -> tuple[np.ndarray, np
     Without ``attributes`` nothing else: no ``vt``, ``vn``, ``usemtl`` or ``mtllib`` (anywhere,
     even in a comment). With ``attributes`` (for a caller that needs positions and faces only, as
     trimesh reads them with ``skip_materials``): one block each of ``vt`` and ``vn`` lines and
-    ``mtllib`` lines before the faces, and at most one ``usemtl`` line, before the faces, with no
-    other ``usemtl`` in the file; the UV and normal values are parsed only to check that trimesh's
-    parse of them succeeds the same way (their values are not returned), and the corners' indices
-    split vertices as trimesh splits them (unmerge_faces: its ``unmerge_faces``). Never: colours, line
-    continuations, other statements. For such a file the arrays are trimesh's ``load(force="mesh", process=False,
-    skip_materials=True)``, value for value: the same decimal parse of the vertices, quads split
-    into all their (0, 1, 2) halves then all their (2, 3, 0) halves, the vertices no face uses
-    dropped and the rest renumbered in file order. Anything else, including an index past the
+    ``mtllib`` lines before the faces, and ``usemtl`` lines before and among the faces, with no
+    other ``usemtl`` in the file (not even in a comment); the UV and normal values are parsed as
+    trimesh parses them, and the corners' indices split vertices as trimesh splits them
+    (unmerge_faces: its ``unmerge_faces``). Never: colours, line continuations, other statements.
+    For such a file the arrays are trimesh's ``load(force="mesh", process=False,
+    skip_materials=True)``, value for value: trimesh's meshes, one per ``usemtl`` name (ObjPart,
+    in trimesh's order), one after the other; in each, the same decimal parse of the vertices,
+    quads split into all their (0, 1, 2) halves then all their (2, 3, 0) halves, the vertices no
+    face uses dropped and the rest renumbered in file order. Anything else, including an index past the
     vertices, goes to trimesh, which reads it or names what is wrong, as before; nothing is
     allocated from counts the file declares."""
     read = _read_obj(path.read_bytes(), attributes)
     return None if read is None else (read.vertices, read.faces)
 
 
-def read_obj_with_material(path: Path) -> tuple["ObjRead", str | None, str | None] | None:
-    """An OBJ that read_plain_obj reads with ``attributes``, with its UVs (ObjRead.uv) and what
-    trimesh's load_obj finds of its material: the name on its ``usemtl`` line (None without one)
-    and the text after the file's first ``mtllib`` up to the end of that line, stripped (None
-    when the file has no ``mtllib``). None: declined (trimesh reads it), also for a ``usemtl``
-    not followed by a space (trimesh would not see it)."""
+def read_obj_with_material(path: Path) -> tuple["ObjRead", str | None] | None:
+    """An OBJ that read_plain_obj reads with ``attributes``, with its parts (ObjRead.parts: each
+    usemtl name's faces, its UVs) and what trimesh's load_obj takes for its material library:
+    the text after the file's first ``mtllib`` up to the end of that line, stripped (None when
+    the file has no ``mtllib``). None: declined (trimesh reads it)."""
     data = path.read_bytes()
     read = _read_obj(data, True)
     if read is None:
         return None
-    at = data.find(b"usemtl")
-    if at >= 0 and data[at + 6:at + 7] != b" ":
-        return None
-    return read, _rest_of_line(data, at, 6), _rest_of_line(data, data.find(b"mtllib"), 6)
+    return read, _rest_of_line(data, data.find(b"mtllib"), 6)
 
 
 def _rest_of_line(data: bytes, at: int, skip: int) -> str | None:
@@ -564,14 +565,41 @@ def _rest_of_line(data: bytes, at: int, skip: int) -> str | None:
 
 
 @dataclass(frozen=True)
+class ObjPart:
+    """One of the meshes trimesh's load_obj makes of an OBJ: the faces of one ``usemtl`` name
+    (None: faces before any), its vertices and faces the rows [previous part's end, vertex_end)
+    and [.., face_end) of ObjRead's arrays (faces numbered from the part's first vertex once the
+    part's offset is taken off); uv: the ``vt`` row each of its vertices takes (trimesh's
+    ``vt[mask_vt]``, the first two columns the file gave), None without UVs."""
+
+    material: str | None
+    vertex_end: int
+    face_end: int
+    uv: np.ndarray | None
+
+
+@dataclass(frozen=True)
 class ObjRead:
-    """What _read_obj read: trimesh's vertices and faces (see read_plain_obj), and for an OBJ
-    with UVs the ``vt`` rows each kept vertex takes (trimesh's ``vt[mask_vt]``, the first two
-    columns the file gave), else None."""
+    """What _read_obj read: trimesh's vertices and faces (see read_plain_obj: its parts, in
+    trimesh's order, one after the other) and the parts."""
 
     vertices: np.ndarray
     faces: np.ndarray
-    uv: np.ndarray | None
+    parts: tuple[ObjPart, ...]
+
+
+def _material_groups(data: bytes, usemtl: np.ndarray, n_f: int) -> list[tuple[str | None, np.ndarray]]:
+    """The face rows of each material, as trimesh's load_obj groups them: the faces are cut at
+    every ``usemtl`` line (usemtl: (line start, faces before it)), each run takes the name of the
+    line before it (None before the first), runs of one name are joined in file order, names in
+    order of first appearance; trimesh then builds its meshes from the last group to the first,
+    the order returned here."""
+    cuts = [(None, 0)] + [(_rest_of_line(data, int(at), 6), int(row)) for at, row in usemtl]
+    groups: dict = {}
+    for (name, a), (_, b) in zip(cuts, cuts[1:] + [(None, n_f)]):
+        if b > a:
+            groups.setdefault(name, []).append(np.arange(a, b))
+    return [(name, np.concatenate(runs)) for name, runs in reversed(list(groups.items()))]
 
 
 def _read_obj(data: bytes, attributes: bool) -> ObjRead | None:
@@ -581,13 +609,14 @@ def _read_obj(data: bytes, attributes: bool) -> ObjRead | None:
         return None
     b = np.frombuffer(data, dtype=np.uint8)
     layout = np.zeros(_OBJ_LAYOUT_FIELDS, np.int64)
-    if b.size == 0 or not _obj_layout(b, attributes, layout):
+    usemtl = np.zeros((mtl_lines, 2), np.int64)
+    if b.size == 0 or not _obj_layout(b, attributes, layout, usemtl):
         return None
     blocks = [(int(layout[4 * k]), int(layout[4 * k + 1]), int(layout[4 * k + 2]), int(layout[4 * k + 3]))
               for k in (_OBJ_V, _OBJ_VT, _OBJ_VN)]
     f_start, f_end, n_f, columns, form, n_mtl = (int(x) for x in layout[12:])
     (v_start, v_end, n_v, v_cols), n_vn = blocks[_OBJ_V], blocks[_OBJ_VN][2]
-    if columns not in (3, 4) or v_cols != 3 or n_mtl != mtl_lines or n_mtl > 1:
+    if columns not in (3, 4) or v_cols != 3 or n_mtl != mtl_lines:
         return None
     # each block's only "v" are its lines' keywords (the parse below blanks them all), and no "+e" /
     # "-e", which trimesh's parse edits away (exchange/obj.py) and numpy's would not
@@ -618,26 +647,48 @@ def _read_obj(data: bytes, attributes: bool) -> ObjRead | None:
     if vertices is None or vertices.size != 3 * n_v or parsed != [True] or int(rows.max()) >= n_v:
         return None
     vertices = vertices.reshape(n_v, 3)
-    # trimesh's choice of what splits a vertex (exchange/obj.py: UVs, then normals where the file has them)
+    groups = [(None if not usemtl.size else _rest_of_line(data, int(usemtl[0, 0]), 6), None)] \
+        if not usemtl.size or (n_mtl == 1 and usemtl[0, 1] == 0) else _material_groups(data, usemtl, n_f)
+    meshes = []
+    for name, which in groups:
+        part = _obj_part(vertices, vt, *(a if which is None or not a.size else a[which] for a in (rows, tex, norm)),
+                         n_vn, columns)
+        if part is None:
+            return None
+        meshes.append((name, *part))
+    if len(meshes) == 1:
+        name, v, f, uv = meshes[0]
+        return ObjRead(v, f, (ObjPart(name, v.shape[0], f.shape[0], uv),))
+    ends = np.cumsum([0] + [v.shape[0] for _, v, _, _ in meshes])
+    parts = tuple(ObjPart(name, int(ends[k + 1]), int(sum(m[2].shape[0] for m in meshes[:k + 1])), uv)
+                  for k, (name, _, _, uv) in enumerate(meshes))
+    return ObjRead(np.concatenate([v for _, v, _, _ in meshes]),
+                   np.concatenate([f + ends[k] for k, (_, _, f, _) in enumerate(meshes)]), parts)
+
+
+def _obj_part(vertices, vt, rows, tex, norm, n_vn, columns):
+    """(vertices, triangles, uv) of one of trimesh's OBJ meshes from its face rows (0-based
+    vertex, texture and normal indices): its vertices split by UVs, then normals where the file
+    has them (exchange/obj.py's choice, through unmerge_faces), or without either the vertices
+    its faces use, renumbered in file order; quads split into all their (0, 1, 2) halves then all
+    their (2, 3, 0) halves. None when a UV index is past the file's UVs."""
     split = (tex, norm) if tex.size and norm.size else (tex,) if tex.size else (norm,) if norm.size and n_vn else ()
+    uv = None
     if split:
         rows, keep, *masks = unmerge_faces(rows, *split)
         vertices = vertices[keep]
-    faces = rows if columns == 3 else np.concatenate([rows[:, [0, 1, 2]], rows[:, [2, 3, 0]]])
-    if split:
-        uv = None
         if tex.size and vt is not None:  # trimesh's vt[mask_vt]; an index past the UVs: declined
             if masks[0].size and int(masks[0].max()) >= vt.shape[0]:
                 return None
             uv = vt[masks[0]]
-        return ObjRead(vertices, faces, uv)
-    used = np.zeros(n_v, dtype=bool)
-    used[faces] = True
-    if used.all():
-        return ObjRead(vertices, faces, None)
-    renumber = np.cumsum(used) - 1
-    return ObjRead(vertices[used], renumber[faces], None)
-
+    else:
+        used = np.zeros(vertices.shape[0], dtype=bool)
+        used[rows] = True
+        if not used.all():
+            rows = (np.cumsum(used) - 1)[rows]
+            vertices = vertices[used]
+    faces = rows if columns == 3 else np.concatenate([rows[:, [0, 1, 2]], rows[:, [2, 3, 0]]])
+    return vertices, faces, uv
 
 def unmerge_faces(faces: np.ndarray, *indices: np.ndarray) -> list[np.ndarray]:
     """trimesh.visual.texture.unmerge_faces(faces, *indices), array for array: the faces over one
