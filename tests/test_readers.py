@@ -555,10 +555,13 @@ def test_textured_obj_with_normals_asked_goes_to_trimesh(tmp_path, monkeypatch):
 
 @settings(max_examples=300, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), corners=st.sampled_from([3, 4]), faces=st.integers(1, 150),
-       n_vertices=st.integers(1, 40), n_attributes=st.integers(1, 60), shared=st.booleans())
-def test_unmerge_faces_is_trimesh_s(seed, corners, faces, n_vertices, n_attributes, shared):
+       n_vertices=st.integers(1, 40), n_attributes=st.integers(1, 60), shared=st.booleans(),
+       normals=st.sampled_from([None, "small", "large"]))
+def test_unmerge_faces_is_trimesh_s(seed, corners, faces, n_vertices, n_attributes, shared, normals):
     """readers.unmerge_faces gives trimesh's unmerge_faces arrays exactly (values, dtypes, the
-    order of a vertex's several pairs), also for long runs of corners sharing one UV."""
+    order of a vertex's several rows), also for long runs of corners sharing one UV, and with
+    normal indices too: small (trimesh packs the rows into integers) or past 2**20 (it compares
+    the rows' bytes)."""
     from trimesh.visual.texture import unmerge_faces as trimesh_unmerge
 
     from pipeline.mesh.readers import unmerge_faces
@@ -566,8 +569,12 @@ def test_unmerge_faces_is_trimesh_s(seed, corners, faces, n_vertices, n_attribut
     rng = np.random.default_rng(seed)
     f = rng.integers(0, n_vertices, (faces, corners))
     t = np.full_like(f, int(rng.integers(0, n_attributes))) if shared else rng.integers(0, n_attributes, f.shape)
-    ours, theirs = unmerge_faces(f, t), trimesh_unmerge(f, t)
-    assert len(ours) == len(theirs) == 3
+    extra = []
+    if normals is not None:  # a few distinct indices, offset past 2**20 for "large"
+        n = rng.integers(0, max(2, n_vertices // 2), f.shape) + (0 if normals == "small" else 1_048_570)
+        extra = [n * int(rng.integers(1, 3)) if normals == "large" else n]
+    ours, theirs = unmerge_faces(f, t, *extra), trimesh_unmerge(f, t, *extra)
+    assert len(ours) == len(theirs) == 3 + len(extra)
     for a, b in zip(ours, theirs):
         assert a.dtype == b.dtype and np.array_equal(a, b)
 

@@ -620,30 +620,30 @@ def _read_obj(data: bytes, attributes: bool) -> ObjRead | None:
         return None
     # each block's only "v" are its lines' keywords (the parse below blanks them all), and no "+e" /
     # "-e", which trimesh's parse edits away (exchange/obj.py) and numpy's would not
-    if any(data.count(b"v", a, z) != count or b"+e" in data[a:z] or b"-e" in data[a:z] for a, z, count, _ in blocks
-           if count):
+    if any(data.count(b"v", a, z) != count or data.find(b"+e", a, z) >= 0 or data.find(b"-e", a, z) >= 0
+           for a, z, count, _ in blocks if count):
         return None
-    vt = None
-    for k, (a, z, count, cols) in enumerate(blocks[1:], start=1):  # parsed as trimesh's parse does
-        values = _numbers(data[a:z].replace(b"vt", b"  ").replace(b"vn", b"  "), np.float64) if count else None
-        if count and (values is None or cols == 0 or values.size != cols * count):
-            return None
-        if k == _OBJ_VT and count:
-            vt = values.reshape(count, cols)[:, :2]  # trimesh keeps u, v of UVW rows
-    block = data[v_start:v_end]
     import threading
 
     rows = np.empty((n_f, columns), np.int64)
     tex = np.empty((n_f, columns) if form in (_OBJ_TEX, _OBJ_TEX_NORM) else (0, columns), np.int64)
     norm = np.empty((n_f, columns) if form in (_OBJ_NORM, _OBJ_TEX_NORM) else (0, columns), np.int64)
-    parsed = []  # the faces' compiled parse (GIL released) beside numpy's parse of the vertices
+    parsed = []  # the faces' compiled parse (GIL released) beside numpy's parse of the numbers
     faces_thread = threading.Thread(target=lambda: parsed.append(_obj_faces(b, f_start, f_end, columns, form, rows, tex, norm)))
     faces_thread.start()
     try:
-        vertices = _numbers(block.replace(b"v", b" "), np.float64)
+        vt, numbers_ok = None, True
+        for k, (a, z, count, cols) in enumerate(blocks[1:], start=1):  # parsed as trimesh's parse does
+            values = _numbers(data[a:z].replace(b"vt", b"  ").replace(b"vn", b"  "), np.float64) if count else None
+            if count and (values is None or cols == 0 or values.size != cols * count):
+                numbers_ok = False
+                break
+            if k == _OBJ_VT and count:
+                vt = values.reshape(count, cols)[:, :2]  # trimesh keeps u, v of UVW rows
+            del values
+        vertices = _numbers(data[v_start:v_end].replace(b"v", b" "), np.float64) if numbers_ok else None
     finally:
         faces_thread.join()
-    del block
     if vertices is None or vertices.size != 3 * n_v or parsed != [True] or int(rows.max()) >= n_v:
         return None
     vertices = vertices.reshape(n_v, 3)
@@ -692,25 +692,41 @@ def _obj_part(vertices, vt, rows, tex, norm, n_vn, columns):
 
 def unmerge_faces(faces: np.ndarray, *indices: np.ndarray) -> list[np.ndarray]:
     """trimesh.visual.texture.unmerge_faces(faces, *indices), array for array: the faces over one
-    vertex per distinct (vertex, attribute index) pair, and each new vertex's vertex and attribute
-    index. With one attribute array of non-negative indices (UVs or normals) the distinct pairs
-    are found by a compiled bucket sort instead of trimesh's np.unique of packed row keys: the same
-    pairs in the same order (ascending attribute index, then vertex), each first seen at the same
-    corner; trimesh's own final argsort is then called on the same array, so its order of a
-    vertex's several pairs is kept too. Anything else goes to trimesh's function."""
+    vertex per distinct (vertex, attribute indices) row, and each new vertex's vertex and
+    attribute indices. With one or two attribute arrays (UVs and / or normals) of non-negative
+    indices, the distinct rows are found by a compiled bucket sort instead of trimesh's np.unique
+    of its hashable rows, in np.unique's order of those rows: packed into one integer (one array:
+    attribute, then vertex; two below 2**20 - 1: normal, texture, vertex), or else compared as raw
+    bytes (two arrays: each column's little-endian bytes, so the byte-swapped values in column
+    order); each row first seen at the same corner. trimesh's own final argsort is then called on
+    the same array, so its order of a vertex's several rows is kept too. Anything else goes to
+    trimesh's function."""
     from trimesh.visual.texture import unmerge_faces as trimesh_unmerge
 
     v = np.ascontiguousarray(np.asarray(faces, np.int64).reshape(-1))
-    if len(indices) != 1 or v.size == 0:
+    if not 1 <= len(indices) <= 2 or v.size == 0:
         return trimesh_unmerge(faces, *indices)
-    a = np.ascontiguousarray(np.asarray(indices[0], np.int64).reshape(-1))
-    low, high = min(int(v.min()), int(a.min())), max(int(v.max()), int(a.max()))
-    # trimesh packs a row into one uint64 (the attribute in the high half) only within this range
-    if a.shape != v.shape or low < 0 or high >= 2 ** 31 - 1 or int(a.max()) > 2 * a.size:
+    columns = [v] + [np.ascontiguousarray(np.asarray(a, np.int64).reshape(-1)) for a in indices]
+    if any(c.shape != v.shape for c in columns):
         return trimesh_unmerge(faces, *indices)
+    low, high = min(int(c.min()) for c in columns), max(int(c.max()) for c in columns)
+    if low < 0 or (len(indices) == 1 and high >= 2 ** 31 - 1):
+        return trimesh_unmerge(faces, *indices)
+    if len(indices) == 1:  # packed (vertex | attribute << 32): attribute, then vertex
+        primary, second, third, raw = columns[1], columns[0], np.zeros_like(v), False
+    elif high < 2 ** 20 - 1:  # packed in 21-bit fields: normal, texture, vertex
+        primary, second, third, raw = columns[2], columns[1], columns[0], False
+    else:  # np.unique of 24-byte rows: byte order, the columns' byte-swapped values in turn
+        primary, second, third, raw = columns[0], columns[1], columns[2], True
+    n_primary = int(primary.max()) + 1
+    if n_primary > 2 * v.size + 1:
+        return trimesh_unmerge(faces, *indices)
+    buckets = np.arange(n_primary, dtype=np.int64)
+    if raw:
+        buckets = buckets[np.argsort(buckets.byteswap().view(np.uint64))]
     first, inverse = np.empty(v.size, np.int64), np.empty(v.size, np.int64)
-    count = _distinct_pairs(v, a, int(a.max()) + 1, first, inverse)
-    pairs = np.column_stack([v[first[:count]], a[first[:count]]])
+    count = _distinct_rows(primary, second.view(np.uint64), third.view(np.uint64), buckets, raw, first, inverse)
+    pairs = np.column_stack([c[first[:count]] for c in columns])
     order = pairs[:, 0].argsort()  # trimesh's call on trimesh's array: the same order, ties too
     pairs = pairs[order]
     remap = np.zeros(len(order), dtype=np.int64)
@@ -718,44 +734,67 @@ def unmerge_faces(faces: np.ndarray, *indices: np.ndarray) -> list[np.ndarray]:
     return [remap[inverse].reshape((-1, np.shape(faces)[1])), *pairs.T]
 
 
-_SHORT_RUN = 32  # attribute buckets up to this size are sorted by insertion
+_SHORT_RUN = 32  # buckets up to this size are sorted by insertion
 
 
 @kernel()
-def _distinct_pairs(v, a, n_a, first, inverse):
-    """The distinct (v[i], a[i]) pairs in ascending (a, v) order (np.unique's order of trimesh's
-    packed keys): their count k returned, first[:k] the lowest i of each, inverse[i] the rank of
-    i's pair. a in [0, n_a)."""
-    n = v.shape[0]
-    start = np.zeros(n_a + 1, np.int64)
+def _byteswapped(x):
+    """The uint64 ``x`` with its bytes in reverse order."""
+    x = ((x & np.uint64(0x00FF00FF00FF00FF)) << np.uint64(8)) | ((x >> np.uint64(8)) & np.uint64(0x00FF00FF00FF00FF))
+    x = ((x & np.uint64(0x0000FFFF0000FFFF)) << np.uint64(16)) | ((x >> np.uint64(16)) & np.uint64(0x0000FFFF0000FFFF))
+    return (x << np.uint64(32)) | (x >> np.uint64(32))
+
+
+@kernel()
+def _distinct_rows(primary, second, third, buckets, raw, first, inverse):
+    """The distinct rows (primary[i], second[i], third[i]) in the order of ``buckets`` (the
+    primary values, each once, in output order), then ascending (second, third) as unsigned
+    keys (their bytes reversed first when ``raw``): their count k returned, first[:k] the lowest
+    i of each, inverse[i] the rank of i's row. primary in [0, len(buckets))."""
+    n = primary.shape[0]
+    n_b = buckets.shape[0]
+    start = np.zeros(n_b + 1, np.int64)
     for i in range(n):
-        start[a[i] + 1] += 1
-    for j in range(n_a):
+        start[primary[i] + 1] += 1
+    for j in range(n_b):
         start[j + 1] += start[j]
     order = np.empty(n, np.int64)
     fill = start[:-1].copy()
     for i in range(n):  # stable: each bucket in ascending i
-        order[fill[a[i]]] = i
-        fill[a[i]] += 1
+        order[fill[primary[i]]] = i
+        fill[primary[i]] += 1
     k = 0
-    for j in range(n_a):
+    for b in range(n_b):
+        j = buckets[b]
         s, e = start[j], start[j + 1]
-        if e - s > _SHORT_RUN:  # a long bucket: a stable sort by vertex
+        if e - s > _SHORT_RUN:  # a long bucket: stable sorts by the last key, then the first
             run = order[s:e].copy()
-            by_v = np.argsort(v[run], kind="mergesort")
+            k3, k2 = third[run].copy(), second[run].copy()
+            if raw:
+                for q in range(e - s):
+                    k3[q], k2[q] = _byteswapped(k3[q]), _byteswapped(k2[q])
+            by3 = np.argsort(k3, kind="mergesort")
+            run, k2 = run[by3], k2[by3]
+            run = run[np.argsort(k2, kind="mergesort")]
             for q in range(e - s):
-                order[s + q] = run[by_v[q]]
-        else:  # insertion sort by vertex, stable (equal vertices keep ascending i)
+                order[s + q] = run[q]
+        else:  # insertion sort by (second, third), stable (equal rows keep ascending i)
             for q in range(s + 1, e):
                 x = order[q]
+                x2 = _byteswapped(second[x]) if raw else second[x]
+                x3 = _byteswapped(third[x]) if raw else third[x]
                 r = q - 1
-                while r >= s and v[order[r]] > v[x]:
-                    order[r + 1] = order[r]
+                while r >= s:
+                    y = order[r]
+                    y2 = _byteswapped(second[y]) if raw else second[y]
+                    if y2 < x2 or (y2 == x2 and (_byteswapped(third[y]) if raw else third[y]) <= x3):
+                        break
+                    order[r + 1] = y
                     r -= 1
                 order[r + 1] = x
         for q in range(s, e):
             i = order[q]
-            if q == s or v[i] != v[order[q - 1]]:
+            if q == s or second[i] != second[order[q - 1]] or third[i] != third[order[q - 1]]:
                 first[k] = i
                 k += 1
             inverse[i] = k - 1
