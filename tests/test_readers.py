@@ -498,7 +498,9 @@ def _textured(tmp_path, variant):
     v, f = (s.positions, s.faces) if variant != "quads" else _grid_quads()
     form = {"normals_too": "tex_norm", "no_uvs": "norm"}.get(variant, "tex")
     mtl = {"kd_only": "newmtl skin\nKd 0.8 0.5 0.2\n", "missing_library": None,
-           "other_material": "newmtl other\nKd 1 0 0\nmap_Kd skin.png\n"}.get(variant, "newmtl skin\nKd 1 1 1\nmap_Kd skin.png\n")
+           "other_material": "newmtl other\nKd 1 0 0\nmap_Kd skin.png\n",
+           "missing_texture": "newmtl skin\nKd 1 1 1\nmap_Kd gone.png\n",
+           "corrupt_texture": "newmtl skin\nKd 1 1 1\nmap_Kd bad.png\n"}.get(variant, "newmtl skin\nKd 1 1 1\nmap_Kd skin.png\n")
     before = "s 1\n" if variant == "no_usemtl" else "usemtl skin\ns 1\n"
     path = _obj_with_attributes(tmp_path / f"{variant}.obj", v, f, form, before_faces=before)
     if variant == "uv3":
@@ -508,11 +510,12 @@ def _textured(tmp_path, variant):
         (tmp_path / "skin.mtl").write_text(mtl)
     rng = np.random.default_rng(3)
     Image.fromarray(rng.integers(0, 256, (16, 8, 3), dtype=np.uint8)).save(tmp_path / "skin.png")
+    (tmp_path / "bad.png").write_bytes((tmp_path / "skin.png").read_bytes()[:40])  # cut inside its header
     return path
 
 
 @pytest.mark.parametrize("variant", ["texture", "kd_only", "missing_library", "other_material", "no_usemtl", "uv3",
-                                     "normals_too", "no_uvs", "quads"])
+                                     "normals_too", "no_uvs", "quads", "missing_texture", "corrupt_texture"])
 def test_textured_obj_loads_with_trimesh_appearance(tmp_path, monkeypatch, variant):
     """An OBJ with UVs and one material, loaded with its appearance: read by the fast reader (its
     material through trimesh's own MTL parser), it gives the positions, faces, hygiene report and
