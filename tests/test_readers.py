@@ -637,3 +637,47 @@ def test_multi_material_obj_reads_as_trimesh(tmp_path, monkeypatch, variant, for
     assert _appearance_equal(a.appearance, b.appearance)
     if variant in ("pages", "quads") and form != "norm":  # three pages, each its own texture
         assert len(read[0].parts) == 3 and len(a.appearance.textures) == 3
+
+
+_TOKENS = st.one_of(
+    st.floats(allow_nan=False, allow_infinity=False).map(repr),
+    st.floats(-1e6, 1e6, allow_nan=False).map(lambda x: f"{x:.6f}"),
+    st.floats(-10, 10, allow_nan=False).map(lambda x: f"{x:.9g}"),
+    st.from_regex(r"[+-]?[0-9]{0,20}(\.[0-9]{0,20})?([eE][+-]?[0-9]{1,3})?", fullmatch=True),
+    st.sampled_from(["-0", "+0.0", "0e400", "1e22", "1e23", "9007199254740993", ".5", "5.", "-.5e-3", "1e", "--1", "nan",
+                     "inf", "1.5.3", "0x1"]))
+
+
+@settings(max_examples=500, deadline=None)
+@given(lines=st.lists(st.lists(_TOKENS, min_size=1, max_size=4), min_size=1, max_size=6), crlf=st.booleans(),
+       blank=st.booleans())
+def test_compiled_obj_numbers_are_numpy_s_or_declined(lines, crlf, blank):
+    """The compiled parse of a ``v`` block either declines or gives exactly numpy's values (the
+    parse trimesh makes), signed zeros included."""
+    from pipeline.mesh.readers import _keyword_numbers, _numbers
+
+    end = "\r\n" if crlf else "\n"
+    text = "".join("v " + " ".join(tokens) + end + (end if blank and k == 0 else "") for k, tokens in enumerate(lines))
+    data = text.encode()
+    out = np.empty(sum(len(t) for t in lines) + 2)
+    n = _keyword_numbers(np.frombuffer(data, np.uint8), 0, len(data), 2, out)
+    if n < 0:
+        return
+    want = _numbers(data.replace(b"v", b" "), np.float64)
+    assert want is not None and n == want.size
+    assert np.array_equal(out[:n].view(np.int64), want.view(np.int64))  # bit for bit
+
+
+def test_compiled_obj_numbers_take_the_usual_writers_numbers():
+    """What OBJ writers print (%.6f, %.9g, repr of short decimals, exponents) is parsed by the
+    compiled pass itself, to numpy's values; 17-digit reprs are left to numpy."""
+    from pipeline.mesh.readers import _keyword_numbers, _numbers
+
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=300) * 10.0 ** rng.integers(-8, 8, 300)
+    data = "".join(f"v {a:.6f} {b:.9g} {float(c)!r}\r\n" for a, b, c in zip(x, x[::-1], np.round(x, 4))).encode()
+    out = np.empty(900)
+    assert _keyword_numbers(np.frombuffer(data, np.uint8), 0, len(data), 2, out) == 900
+    assert np.array_equal(out.view(np.int64), _numbers(data.replace(b"v", b" "), np.float64).view(np.int64))
+    data = b"v 0.12345678901234567 1 2\n"
+    assert _keyword_numbers(np.frombuffer(data, np.uint8), 0, len(data), 2, np.empty(3)) == -1

@@ -339,6 +339,103 @@ def read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     return vertices.reshape(nv, 3), faces
 
 
+_POW10 = np.array([10.0 ** k for k in range(23)])  # exact in float64 up to 10**22
+_MAX_EXACT = 1 << 53
+
+
+@kernel()
+def _keyword_numbers(b, start, end, skip, out):
+    """The numbers of the lines of b[start:end] (blank lines allowed; each other line's first
+    ``skip`` bytes, its keyword, skipped; spaces between numbers, CR before LF allowed) into out,
+    their count returned; -1 when out is too small or a token is anything but
+    [+-]digits[.digits][(e|E)[+-]digits] with at most 2**53 in its digits and a power of ten of at
+    most 22 either way: for those, m * 10**e and m / 10**-e are one correctly rounded operation on
+    exact operands, the value a correctly rounded parse gives (numpy's, as trimesh parses)."""
+    n = 0
+    i = start
+    while i < end:
+        j = i
+        while j < end and b[j] != 10:
+            j += 1
+        stop = j - 1 if j > i and b[j - 1] == 13 else j
+        q = i + skip if stop > i else stop
+        if stop > i:  # a keyword line without a number: left to numpy's parse (it reads such text oddly)
+            r = q
+            while r < stop and b[r] == 32:
+                r += 1
+            if r == stop:
+                return -1
+        while q < stop:
+            if b[q] == 32:
+                q += 1
+                continue
+            negative = b[q] == 45
+            if b[q] == 45 or b[q] == 43:
+                q += 1
+            m, digits, scale = np.int64(0), 0, 0
+            while q < stop and 48 <= b[q] <= 57:
+                m = m * 10 + (b[q] - 48)
+                digits += 1
+                if m > _MAX_EXACT:
+                    return -1
+                q += 1
+            if q < stop and b[q] == 46:
+                q += 1
+                while q < stop and 48 <= b[q] <= 57:
+                    m = m * 10 + (b[q] - 48)
+                    digits += 1
+                    scale -= 1
+                    if m > _MAX_EXACT:
+                        return -1
+                    q += 1
+            if digits == 0:
+                return -1
+            if q < stop and (b[q] == 101 or b[q] == 69):
+                q += 1
+                sign = 1
+                if q < stop and (b[q] == 45 or b[q] == 43):
+                    sign = -1 if b[q] == 45 else 1
+                    q += 1
+                e, e_digits = 0, 0
+                while q < stop and 48 <= b[q] <= 57:
+                    e = e * 10 + (b[q] - 48)
+                    e_digits += 1
+                    if e > 1000:
+                        return -1
+                    q += 1
+                if e_digits == 0:
+                    return -1
+                scale += sign * e
+            if q < stop and b[q] != 32:
+                return -1
+            if m == 0:
+                value = 0.0
+            elif 0 <= scale <= 22:
+                value = np.float64(m) * _POW10[scale]
+            elif -22 <= scale < 0:
+                value = np.float64(m) / _POW10[-scale]
+            else:
+                return -1
+            if n >= out.shape[0]:
+                return -1
+            out[n] = -value if negative else value
+            n += 1
+        i = j + 1
+    return n
+
+
+def _block_numbers(data: bytes, b: np.ndarray, start: int, end: int, keyword: bytes, expected: int) -> np.ndarray | None:
+    """The numbers of a block of ``keyword`` lines (``v``, ``vt``, ``vn``) in data[start:end], as
+    _numbers parses the block with its keywords blanked: compiled where every token is a plain
+    decimal that rounds exactly (_keyword_numbers), else numpy's parse itself."""
+    out = np.empty(expected)
+    if _keyword_numbers(b, start, end, len(keyword) + 1, out) == expected:
+        return out
+    text = data[start:end]
+    text = text.replace(b"v", b" ") if keyword == b"v" else text.replace(b"vt", b"  ").replace(b"vn", b"  ")
+    return _numbers(text, np.float64)
+
+
 # out of _obj_layout: per vertex-data kind (v, vt, vn) its block's first byte, end byte, line count
 # and the values on its first line; then the faces' first byte, end byte, line count, corners per
 # face and corner form; then the usemtl lines
@@ -634,14 +731,15 @@ def _read_obj(data: bytes, attributes: bool) -> ObjRead | None:
     try:
         vt, numbers_ok = None, True
         for k, (a, z, count, cols) in enumerate(blocks[1:], start=1):  # parsed as trimesh's parse does
-            values = _numbers(data[a:z].replace(b"vt", b"  ").replace(b"vn", b"  "), np.float64) if count else None
+            key = b"vt" if k == _OBJ_VT else b"vn"
+            values = _block_numbers(data, b, a, z, key, cols * count) if count else None
             if count and (values is None or cols == 0 or values.size != cols * count):
                 numbers_ok = False
                 break
             if k == _OBJ_VT and count:
                 vt = values.reshape(count, cols)[:, :2]  # trimesh keeps u, v of UVW rows
             del values
-        vertices = _numbers(data[v_start:v_end].replace(b"v", b" "), np.float64) if numbers_ok else None
+        vertices = _block_numbers(data, b, v_start, v_end, b"v", 3 * n_v) if numbers_ok else None
     finally:
         faces_thread.join()
     if vertices is None or vertices.size != 3 * n_v or parsed != [True] or int(rows.max()) >= n_v:
