@@ -725,7 +725,7 @@ def _read_obj(data: bytes, attributes: bool) -> ObjRead | None:
     rows = np.empty((n_f, columns), np.int64)
     tex = np.empty((n_f, columns) if form in (_OBJ_TEX, _OBJ_TEX_NORM) else (0, columns), np.int64)
     norm = np.empty((n_f, columns) if form in (_OBJ_NORM, _OBJ_TEX_NORM) else (0, columns), np.int64)
-    parsed = []  # the faces' compiled parse (GIL released) beside numpy's parse of the numbers
+    parsed = []  # the faces' compiled parse (GIL released) beside the parse of the number blocks
     faces_thread = threading.Thread(target=lambda: parsed.append(_obj_faces(b, f_start, f_end, columns, form, rows, tex, norm)))
     faces_thread.start()
     try:
