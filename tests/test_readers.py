@@ -681,3 +681,20 @@ def test_compiled_obj_numbers_take_the_usual_writers_numbers():
     assert np.array_equal(out.view(np.int64), _numbers(data.replace(b"v", b" "), np.float64).view(np.int64))
     data = b"v 0.12345678901234567 1 2\n"
     assert _keyword_numbers(np.frombuffer(data, np.uint8), 0, len(data), 2, np.empty(3)) == -1
+
+
+@settings(max_examples=300, deadline=None)
+@given(lines=st.lists(st.lists(_TOKENS, min_size=1, max_size=4), min_size=1, max_size=6), blank=st.booleans())
+def test_compiled_off_numbers_are_numpy_s_or_declined(lines, blank):
+    """The compiled parse without keywords (an OFF's vertex block) either declines or gives
+    numpy's parse of the same text, bit for bit (an empty text aside: the reader never passes one)."""
+    from pipeline.mesh.readers import _keyword_numbers, _numbers
+
+    data = "".join(" ".join(tokens) + "\n" + ("\n" if blank and k == 0 else "") for k, tokens in enumerate(lines)).encode()
+    out = np.empty(sum(len(t) for t in lines) + 2)
+    n = _keyword_numbers(np.frombuffer(data, np.uint8), 0, len(data), 0, out)
+    if n <= 0:
+        return
+    want = _numbers(data, np.float64)
+    assert want is not None and n == want.size
+    assert np.array_equal(out[:n].view(np.int64), want.view(np.int64))

@@ -313,8 +313,12 @@ def read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     if lines.size < 2 or per_line[lines[0]] != 1:
         return None
 
-    def span(first: int, last: int) -> bytes:  # the bytes of lines first..last (line numbers)
-        return data[breaks[first - 1] + 1 if first else 0:breaks[last] if last < breaks.size else len(data)]
+    def bounds(first: int, last: int) -> tuple[int, int]:  # the byte range of lines first..last (line numbers)
+        return int(breaks[first - 1]) + 1 if first else 0, int(breaks[last]) if last < breaks.size else len(data)
+
+    def span(first: int, last: int) -> bytes:
+        a, z = bounds(first, last)
+        return data[a:z]
 
     if span(lines[0], lines[0]).strip() != b"OFF" or per_line[lines[1]] not in (2, 3):
         return None
@@ -328,8 +332,8 @@ def read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     v_lines, f_lines = lines[2:2 + nv], lines[2 + nv:]
     if (per_line[v_lines] != 3).any() or (per_line[f_lines] != 4).any():
         return None
-    vertices = _numbers(span(v_lines[0], v_lines[-1]), np.float64)
-    rows = _numbers(span(f_lines[0], f_lines[-1]), np.int64)
+    vertices = _span_numbers(data, b, bounds(v_lines[0], v_lines[-1]), 3 * nv)
+    rows = _numbers(span(f_lines[0], f_lines[-1]), np.int64)  # numpy's integer parse is the faster one
     if vertices is None or rows is None or vertices.size != 3 * nv or rows.size != 4 * nf:
         return None
     rows = rows.reshape(nf, 4)
@@ -348,9 +352,10 @@ def _keyword_numbers(b, start, end, skip, out):
     """The numbers of the lines of b[start:end] (blank lines allowed; each other line's first
     ``skip`` bytes, its keyword, skipped; spaces between numbers, CR before LF allowed) into out,
     their count returned; -1 when out is too small or a token is anything but
-    [+-]digits[.digits][(e|E)[+-]digits] with at most 2**53 in its digits and a power of ten of at
-    most 22 either way: for those, m * 10**e and m / 10**-e are one correctly rounded operation on
-    exact operands, the value a correctly rounded parse gives (numpy's, as trimesh parses)."""
+    [+-]digits[.digits][(e|E)[+-]digits] with at most 2**53 in its digits and a power of ten of
+    at most 22 either way: for those, m * 10**e and m / 10**-e are one correctly rounded
+    operation on exact operands, the value a correctly rounded parse gives (numpy's, as trimesh
+    parses)."""
     n = 0
     i = start
     while i < end:
@@ -422,6 +427,15 @@ def _keyword_numbers(b, start, end, skip, out):
             n += 1
         i = j + 1
     return n
+
+
+def _span_numbers(data: bytes, b: np.ndarray, span: tuple[int, int], expected: int) -> np.ndarray | None:
+    """The float64 numbers of data[span] as _numbers parses them: compiled where every token is a
+    plain decimal that rounds exactly (_keyword_numbers, no keywords), else numpy's parse itself."""
+    out = np.empty(expected)
+    if _keyword_numbers(b, span[0], span[1], 0, out) == expected:
+        return out
+    return _numbers(data[span[0]:span[1]], np.float64)
 
 
 def _block_numbers(data: bytes, b: np.ndarray, start: int, end: int, keyword: bytes, expected: int) -> np.ndarray | None:
