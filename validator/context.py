@@ -590,8 +590,8 @@ class TexelProbe:
                     tri[k], bary[k], height[k] = hits.triangle[sel_], hits.bary[sel_], sgn * hits.t[sel_]
                 missed[idx[use_up | use_down]] = False
             # ... else the closest point, as the baker falls back — unless there are only a few such
-            # texels: they are then left unjudged (pyembree2 builds a BVH per call, a cost a handful
-            # of texels does not justify).
+            # texels: they are then left unjudged (a rule from when each closest call built its own
+            # BVH; kept, so that the findings stay what they were).
             if missed.sum() > 0.002 * len(missed):
                 close = scene.closest(self.p[missed])
                 tri[missed] = close.triangle
