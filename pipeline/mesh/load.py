@@ -60,12 +60,14 @@ def read_mesh_appearance(path: Path, appearance: bool = True,
     if appearance and not normals and path.suffix.lower() == ".obj":
         from .readers import read_obj_with_material
 
-        obj = read_obj_with_material(path)  # UVs and materials; None: trimesh
+        # UVs and materials (a superset of what read_fast_colored takes of an OBJ); None: trimesh
+        obj = read_obj_with_material(path)
         if obj is not None:
             read, mtllib = obj
             return read.vertices, read.faces, _obj_appearance(path, read, mtllib)
-    # binary PLY / STL, plain OFF / OBJ; None: trimesh
-    fast = read_fast_colored(path, normals=appearance and normals, geometry_only=not appearance)
+        fast = None
+    else:  # binary PLY / STL, plain OFF / OBJ; None: trimesh
+        fast = read_fast_colored(path, normals=appearance and normals, geometry_only=not appearance)
     if fast is not None:
         v, f, colors, *file_normals = fast
         look = None

@@ -1,11 +1,10 @@
 """Fast readers for the bulk formats of scans: binary PLY (either byte order) and binary STL,
 read with numpy over the file's bytes, the plain ASCII OFF of triangles that mesh datasets
-ship, and the OBJ of triangles or quads that sculpting and scanning tools write (geometry only;
-or, when the caller needs no appearance, with UVs, normals and one material, whose indices split
+ship, and the OBJ of triangles or quads that sculpting and scanning tools write (geometry only,
+or with UVs, normals and materials, texture pages among the faces too, whose indices split
 vertices as trimesh splits them). Anything else (glTF, ASCII PLY/STL, a PLY with lists outside
-its faces, an OFF with comments, colours or polygons, an OBJ with several materials, colours,
-negative indices or several vertex blocks, or with UVs when the appearance is read) returns None
-and is read by trimesh, as before.
+its faces, an OFF with comments, colours or polygons, an OBJ with colours, negative indices,
+several vertex blocks or ``usemtl`` in a comment) returns None and is read by trimesh, as before.
 
 Contract: for every file a fast reader accepts it returns exactly what
 ``trimesh.load(path, force="mesh", process=False)`` gives — float64 vertices, int64 faces,
@@ -259,7 +258,7 @@ def read_fast_colored(path: Path, normals: bool = False, geometry_only: bool = F
     ``normals``, a fourth item: the vertex normals (binary PLY ``nx ny nz``; None for STL, whose
     facet normals are not vertex normals, and PLY without them). geometry_only: the caller reads
     no appearance (trimesh would be asked to skip materials), so an OBJ with UVs, normals and
-    one material is read too (read_plain_obj's ``attributes``)."""
+    materials is read too (read_plain_obj's ``attributes``)."""
     suffix = path.suffix.lower()
     if suffix == ".ply":
         return read_binary_ply_colored(path, normals)
@@ -332,7 +331,7 @@ def read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     v_lines, f_lines = lines[2:2 + nv], lines[2 + nv:]
     if (per_line[v_lines] != 3).any() or (per_line[f_lines] != 4).any():
         return None
-    vertices = _span_numbers(data, b, bounds(v_lines[0], v_lines[-1]), 3 * nv)
+    vertices = _block_numbers(data, b, *bounds(v_lines[0], v_lines[-1]), 3 * nv)
     rows = _numbers(span(f_lines[0], f_lines[-1]), np.int64)  # numpy's integer parse is the faster one
     if vertices is None or rows is None or vertices.size != 3 * nv or rows.size != 4 * nf:
         return None
@@ -429,24 +428,18 @@ def _keyword_numbers(b, start, end, skip, out):
     return n
 
 
-def _span_numbers(data: bytes, b: np.ndarray, span: tuple[int, int], expected: int) -> np.ndarray | None:
-    """The float64 numbers of data[span] as _numbers parses them: compiled where every token is a
-    plain decimal that rounds exactly (_keyword_numbers, no keywords), else numpy's parse itself."""
+def _block_numbers(data: bytes, b: np.ndarray, start: int, end: int, expected: int,
+                   keyword: bytes = b"") -> np.ndarray | None:
+    """The float64 numbers of a block of lines in data[start:end] (``keyword`` lines: ``v``,
+    ``vt``, ``vn``; none: an OFF's vertex lines), as _numbers parses the block with its keywords
+    blanked: compiled where every token is a plain decimal that rounds exactly
+    (_keyword_numbers), else numpy's parse itself."""
     out = np.empty(expected)
-    if _keyword_numbers(b, span[0], span[1], 0, out) == expected:
-        return out
-    return _numbers(data[span[0]:span[1]], np.float64)
-
-
-def _block_numbers(data: bytes, b: np.ndarray, start: int, end: int, keyword: bytes, expected: int) -> np.ndarray | None:
-    """The numbers of a block of ``keyword`` lines (``v``, ``vt``, ``vn``) in data[start:end], as
-    _numbers parses the block with its keywords blanked: compiled where every token is a plain
-    decimal that rounds exactly (_keyword_numbers), else numpy's parse itself."""
-    out = np.empty(expected)
-    if _keyword_numbers(b, start, end, len(keyword) + 1, out) == expected:
+    if _keyword_numbers(b, start, end, len(keyword) + 1 if keyword else 0, out) == expected:
         return out
     text = data[start:end]
-    text = text.replace(b"v", b" ") if keyword == b"v" else text.replace(b"vt", b"  ").replace(b"vn", b"  ")
+    if keyword:
+        text = text.replace(b"v", b" ") if keyword == b"v" else text.replace(b"vt", b"  ").replace(b"vn", b"  ")
     return _numbers(text, np.float64)
 
 
@@ -746,14 +739,14 @@ def _read_obj(data: bytes, attributes: bool) -> ObjRead | None:
         vt, numbers_ok = None, True
         for k, (a, z, count, cols) in enumerate(blocks[1:], start=1):  # parsed as trimesh's parse does
             key = b"vt" if k == _OBJ_VT else b"vn"
-            values = _block_numbers(data, b, a, z, key, cols * count) if count else None
+            values = _block_numbers(data, b, a, z, cols * count, key) if count else None
             if count and (values is None or cols == 0 or values.size != cols * count):
                 numbers_ok = False
                 break
             if k == _OBJ_VT and count:
                 vt = values.reshape(count, cols)[:, :2]  # trimesh keeps u, v of UVW rows
             del values
-        vertices = _block_numbers(data, b, v_start, v_end, b"v", 3 * n_v) if numbers_ok else None
+        vertices = _block_numbers(data, b, v_start, v_end, 3 * n_v, b"v") if numbers_ok else None
     finally:
         faces_thread.join()
     if vertices is None or vertices.size != 3 * n_v or parsed != [True] or int(rows.max()) >= n_v:
@@ -772,8 +765,8 @@ def _read_obj(data: bytes, attributes: bool) -> ObjRead | None:
         name, v, f, uv = meshes[0]
         return ObjRead(v, f, (ObjPart(name, v.shape[0], f.shape[0], uv),))
     ends = np.cumsum([0] + [v.shape[0] for _, v, _, _ in meshes])
-    parts = tuple(ObjPart(name, int(ends[k + 1]), int(sum(m[2].shape[0] for m in meshes[:k + 1])), uv)
-                  for k, (name, _, _, uv) in enumerate(meshes))
+    face_ends = np.cumsum([f.shape[0] for _, _, f, _ in meshes])
+    parts = tuple(ObjPart(name, int(ends[k + 1]), int(face_ends[k]), uv) for k, (name, _, _, uv) in enumerate(meshes))
     return ObjRead(np.concatenate([v for _, v, _, _ in meshes]),
                    np.concatenate([f + ends[k] for k, (_, _, f, _) in enumerate(meshes)]), parts)
 
