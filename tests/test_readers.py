@@ -3,6 +3,7 @@ refuse truncated files and lying headers with one line, before allocating what t
 from __future__ import annotations
 
 import resource
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,29 @@ def _same_as_trimesh(path):
     tv, tf = _trimesh(path)
     assert v.dtype == np.float64 and f.dtype == np.int64
     assert np.array_equal(v, tv) and np.array_equal(f, tf)
+    return v, f
+
+
+def _file_vertices_of(path, want=None):
+    """read_obj_geometry's arrays, asserted to be trimesh's (skip_materials) mesh over the file's own
+    vertices: every corner at trimesh's corner position, faces in trimesh's order, each vertex used
+    and its row a distinct ``v`` line of the file (none of trimesh's split copies)."""
+    from pipeline.mesh.readers import read_obj_geometry
+
+    got = read_obj_geometry(Path(path))
+    assert got is not None, "the fast reader declined"
+    v, f = got
+    tv, tf = _trimesh(path) if want is None else want
+    assert v.dtype == np.float64 and f.dtype == np.int64 and f.shape == tf.shape
+    assert np.array_equal(v[f], tv[tf], equal_nan=True)  # the same corner positions, face for face
+    assert np.bincount(f.ravel(), minlength=v.shape[0]).min() > 0
+    lines = [line.split()[1:4] for line in Path(path).read_text().splitlines() if line.startswith("v ")]
+    file_v = np.array(lines, dtype=np.float64).reshape(-1, 3)
+    row = 0  # the vertices are the file's used v lines, in file order: a subsequence of them
+    for line in file_v:
+        if row < v.shape[0] and np.array_equal(line, v[row]):
+            row += 1
+    assert row == v.shape[0]
     return v, f
 
 
@@ -290,6 +314,8 @@ def test_obj_with_uvs_and_normals_reads_as_trimesh_skipping_materials(tmp_path, 
     assert got is not None, "the fast reader declined"
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
     assert got[0].shape[0] > v.shape[0]  # the seams split vertices, as trimesh splits them
+    own, _ = _file_vertices_of(path, want)  # a geometry-only load's read: the file's vertices, not split
+    assert np.array_equal(own, v)
 
 
 @pytest.mark.parametrize("variant", ["uv_after_faces", "mixed_forms", "usemtl_in_comment"])
@@ -322,12 +348,19 @@ def test_fast_obj_and_off_load_as_through_trimesh(tmp_path, monkeypatch):
     uvs = _obj_with_attributes(tmp_path / "uv.obj", s.positions, s.faces, "tex_norm")
     fast = [load_mesh(p, appearance=True) for p in paths] + [load_mesh(uvs)]
     monkeypatch.setattr(readers, "read_plain_obj", lambda path, attributes=False: None)
+    monkeypatch.setattr(readers, "read_obj_geometry", lambda path: None)
     monkeypatch.setattr(readers, "read_ascii_off", lambda path: None)
     slow = [load_mesh(p, appearance=True) for p in paths] + [load_mesh(uvs)]
-    for (a, report_a), (b, report_b) in zip(fast, slow):
+    for k, ((a, report_a), (b, report_b)) in enumerate(zip(fast, slow)):
         assert a.appearance is None and b.appearance is None
         assert np.array_equal(a.positions, b.positions) and np.array_equal(a.faces, b.faces)
-        assert report_a == report_b  # the hygiene (the weld of the seams' split vertices too) is the same
+        if k < 2:
+            assert report_a == report_b
+        else:  # the same hygiene, but the file's vertices counted, not trimesh's copies split at seams
+            assert replace(report_a, input_vertices=0, welded_vertices=0) == replace(report_b, input_vertices=0,
+                                                                                    welded_vertices=0)
+            assert report_a.input_vertices == s.n_vertices and report_a.welded_vertices == 0
+            assert report_b.input_vertices > s.n_vertices and report_b.welded_vertices > 0
     # what the validator relies on: the hi-poly read with its appearance (by trimesh) has the positions
     # and faces the build read without it (by the fast reader)
     monkeypatch.undo()
@@ -446,6 +479,13 @@ def test_mutated_obj_and_off_files_read_as_trimesh_or_are_declined(tmp_path, suf
         return
     want = _trimesh(path)
     assert np.array_equal(got[0], want[0], equal_nan=True) and np.array_equal(got[1], want[1])
+    if suffix == ".obj" and attributes:  # a geometry-only load reads it too: the file's vertices under trimesh's faces
+        from pipeline.mesh.readers import read_obj_geometry
+
+        own = read_obj_geometry(path)
+        assert own is not None
+        assert np.array_equal(own[0][own[1]], want[0][want[1]], equal_nan=True)
+        assert np.bincount(own[1].ravel(), minlength=own[0].shape[0]).min() > 0
     if suffix == ".obj" and attributes:  # the UVs a load with appearance takes: trimesh's too
         from pipeline.mesh.readers import read_obj_with_material
 
@@ -470,6 +510,7 @@ def test_a_blender_export_reads_as_trimesh_reads_it():
     got, want = read_plain_obj(path, attributes=True), _trimesh(path)
     assert got is not None and np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
     assert got[1].shape == (967, 3) and got[0].shape[0] > 507  # the UV seams split Suzanne's 507 vertices
+    assert _file_vertices_of(path, want)[0].shape == (507, 3)  # a geometry-only load's read: not split
     plain, with_look = load_mesh(path)[0], load_mesh(path, appearance=True)[0]
     assert with_look.appearance is not None and with_look.appearance.uvs is not None
     assert np.array_equal(plain.positions, with_look.positions) and np.array_equal(plain.faces, with_look.faces)
@@ -625,6 +666,7 @@ def test_multi_material_obj_reads_as_trimesh(tmp_path, monkeypatch, variant, for
     got, want = read_plain_obj(path, attributes=True), _trimesh(path)
     assert got is not None, "the fast reader declined"
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    _file_vertices_of(path, want)
     read = readers.read_obj_with_material(path)
     assert read is not None
     fast, raw_fast = load_mesh(path, appearance=True), read_mesh_appearance(path)

@@ -49,9 +49,11 @@ def read_mesh_appearance(path: Path, appearance: bool = True,
                          normals: bool = False) -> tuple[np.ndarray, np.ndarray, Appearance | None]:
     """read_mesh_file's (positions, faces) and, when ``appearance``, the file's vertex colours,
     UVs and base-colour textures (mesh.appearance.Appearance, corners = these faces; None when it
-    has none). Positions and faces are the same either way: trimesh's scene parts concatenated
-    in the order ``trimesh.load(force="mesh")`` concatenates them, each part keeping its own
-    material's texture. normals (with appearance): also the file's vertex normals
+    has none). Positions and faces are trimesh's scene parts concatenated in the order
+    ``trimesh.load(force="mesh")`` concatenates them, each part keeping its own material's
+    texture; without appearance an OBJ's vertices are its own (readers.read_obj_geometry: not split
+    at UV or normal seams), the same faces over them, so that hygiene.clean_mesh makes the same
+    mesh of either read (the weld joins the split copies). normals (with appearance): also the file's vertex normals
     (Appearance.normals), when every part of it has them."""
     path = Path(path)
     _check_readable(path)

@@ -10,7 +10,9 @@ Contract: for every file a fast reader accepts it returns exactly what
 ``trimesh.load(path, force="mesh", process=False)`` gives — float64 vertices, int64 faces,
 polygons fan-triangulated in trimesh's order (triangles, then the quads' (0, 1, 2) halves, then
 their (2, 3, 0) halves, then the fans (0, i, i + 1) of larger polygons) — tests/test_readers.py
-compares them. ``read_fast_colored`` also hands over a binary PLY's vertex colours
+compares them. The one exception is read_obj_geometry, for loads without appearance: an OBJ's
+own vertices, not split at UV or normal seams as trimesh splits them (the mesh welding trimesh's
+arrays gives). ``read_fast_colored`` also hands over a binary PLY's vertex colours
 (``red green blue [alpha]``), for loading with appearance. A header whose counts need more bytes than the file holds raises InputError
 before anything of that size is allocated.
 """
@@ -257,14 +259,14 @@ def read_fast_colored(path: Path, normals: bool = False, geometry_only: bool = F
     ``red green blue [alpha]``, as ``_ply_colors``; None for STL, OFF, OBJ and colourless PLY); with
     ``normals``, a fourth item: the vertex normals (binary PLY ``nx ny nz``; None for STL, whose
     facet normals are not vertex normals, and PLY without them). geometry_only: the caller reads
-    no appearance (trimesh would be asked to skip materials), so an OBJ with UVs, normals and
-    materials is read too (read_plain_obj's ``attributes``)."""
+    no appearance, so an OBJ with UVs, normals and materials is read too, as read_obj_geometry
+    reads it (its own vertices, not split at UV or normal seams)."""
     suffix = path.suffix.lower()
     if suffix == ".ply":
         return read_binary_ply_colored(path, normals)
     if suffix in (".stl", ".off", ".obj"):
         read = (read_binary_stl(path) if suffix == ".stl" else read_ascii_off(path) if suffix == ".off"
-                else read_plain_obj(path, attributes=geometry_only))
+                else read_obj_geometry(path) if geometry_only else read_plain_obj(path))
         return None if read is None else (*read, None) + ((None,) if normals else ())
     return None
 
@@ -631,8 +633,8 @@ def read_plain_obj(path: Path, attributes: bool = False) -> tuple[np.ndarray, np
     with ``attributes`` also ``a/b``, ``a//c`` or ``a/b/c``) with positive decimal indices (no
     sign, no zero), comments, blank, ``o``, ``g`` and ``s`` lines allowed outside the vertex block.
     Without ``attributes`` nothing else: no ``vt``, ``vn``, ``usemtl`` or ``mtllib`` (anywhere,
-    even in a comment). With ``attributes`` (for a caller that needs positions and faces only, as
-    trimesh reads them with ``skip_materials``): one block each of ``vt`` and ``vn`` lines and
+    even in a comment). With ``attributes`` (trimesh's arrays with ``skip_materials``; a geometry-only
+    load reads such a file through read_obj_geometry): one block each of ``vt`` and ``vn`` lines and
     ``mtllib`` lines before the faces, and ``usemtl`` lines before and among the faces, with no
     other ``usemtl`` in the file (not even in a comment); the UV and normal values are parsed as
     trimesh parses them, and the corners' indices split vertices as trimesh splits them
@@ -645,6 +647,19 @@ def read_plain_obj(path: Path, attributes: bool = False) -> tuple[np.ndarray, np
     vertices, goes to trimesh, which reads it or names what is wrong, as before; nothing is
     allocated from counts the file declares."""
     read = _read_obj(path.read_bytes(), attributes)
+    return None if read is None else (read.vertices, read.faces)
+
+
+def read_obj_geometry(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """(vertices, faces) of an OBJ laid out as read_plain_obj reads it with ``attributes`` (its UV
+    and normal values are not read), for a caller that takes positions and faces only: the file's own vertices (each ``v`` line once, those no face
+    uses dropped and the rest renumbered in file order), not split where UVs or normals change;
+    the faces are read_plain_obj's, in its order (trimesh's parts one after the other, each
+    part's quads split as there), each corner on its ``v`` line's vertex. Welding read_plain_obj's
+    split vertices back together (hygiene.clean_mesh) gives this mesh; without the split there is
+    nothing to unmerge, no UV or normal value to parse. For an OBJ of positions alone the arrays
+    are read_plain_obj's. None: declined (trimesh reads it)."""
+    read = _read_obj(path.read_bytes(), True, file_vertices=True)
     return None if read is None else (read.vertices, read.faces)
 
 
@@ -706,8 +721,9 @@ def _material_groups(data: bytes, usemtl: np.ndarray, n_f: int) -> list[tuple[st
     return [(name, np.concatenate(runs)) for name, runs in reversed(list(groups.items()))]
 
 
-def _read_obj(data: bytes, attributes: bool) -> ObjRead | None:
-    """read_plain_obj's parse of the file's bytes ``data`` (None: declined, for trimesh)."""
+def _read_obj(data: bytes, attributes: bool, file_vertices: bool = False) -> ObjRead | None:
+    """read_plain_obj's parse of the file's bytes ``data`` (None: declined, for trimesh);
+    file_vertices: read_obj_geometry's instead (one part, no UVs)."""
     mtl_lines = data.count(b"usemtl")
     if not attributes and (mtl_lines or b"mtllib" in data):
         return None
@@ -730,14 +746,15 @@ def _read_obj(data: bytes, attributes: bool) -> ObjRead | None:
     import threading
 
     rows = np.empty((n_f, columns), np.int64)
-    tex = np.empty((n_f, columns) if form in (_OBJ_TEX, _OBJ_TEX_NORM) else (0, columns), np.int64)
-    norm = np.empty((n_f, columns) if form in (_OBJ_NORM, _OBJ_TEX_NORM) else (0, columns), np.int64)
+    # texture and normal indices only where they split vertices (zero rows: the parse skips them)
+    tex = np.empty((n_f, columns) if form in (_OBJ_TEX, _OBJ_TEX_NORM) and not file_vertices else (0, columns), np.int64)
+    norm = np.empty((n_f, columns) if form in (_OBJ_NORM, _OBJ_TEX_NORM) and not file_vertices else (0, columns), np.int64)
     parsed = []  # the faces' compiled parse (GIL released) beside the parse of the number blocks
     faces_thread = threading.Thread(target=lambda: parsed.append(_obj_faces(b, f_start, f_end, columns, form, rows, tex, norm)))
     faces_thread.start()
     try:
         vt, numbers_ok = None, True
-        for k, (a, z, count, cols) in enumerate(blocks[1:], start=1):  # parsed as trimesh's parse does
+        for k, (a, z, count, cols) in enumerate([] if file_vertices else blocks[1:], start=1):  # parsed as trimesh's parse does
             key = b"vt" if k == _OBJ_VT else b"vn"
             values = _block_numbers(data, b, a, z, cols * count, key) if count else None
             if count and (values is None or cols == 0 or values.size != cols * count):
@@ -754,6 +771,8 @@ def _read_obj(data: bytes, attributes: bool) -> ObjRead | None:
     vertices = vertices.reshape(n_v, 3)
     groups = [(None if not usemtl.size else _rest_of_line(data, int(usemtl[0, 0]), 6), None)] \
         if not usemtl.size or (n_mtl == 1 and usemtl[0, 1] == 0) else _material_groups(data, usemtl, n_f)
+    if file_vertices:
+        return _file_vertex_read(vertices, rows, [which for _, which in groups], columns)
     meshes = []
     for name, which in groups:
         part = _obj_part(vertices, vt, *(a if which is None or not a.size else a[which] for a in (rows, tex, norm)),
@@ -769,6 +788,22 @@ def _read_obj(data: bytes, attributes: bool) -> ObjRead | None:
     parts = tuple(ObjPart(name, int(ends[k + 1]), int(face_ends[k]), uv) for k, (name, _, _, uv) in enumerate(meshes))
     return ObjRead(np.concatenate([v for _, v, _, _ in meshes]),
                    np.concatenate([f + ends[k] for k, (_, _, f, _) in enumerate(meshes)]), parts)
+
+
+def _file_vertex_read(vertices, rows, groups, columns) -> ObjRead:
+    """read_obj_geometry's ObjRead: the face rows (0-based vertex indices) of each group in turn
+    (None: all of them), each group's quads split into all their (0, 1, 2) halves then all their
+    (2, 3, 0) halves, over the vertices they use, renumbered in file order."""
+    halves = [rows if which is None else rows[which] for which in groups]
+    if columns == 4:
+        halves = [h for g in halves for h in (g[:, [0, 1, 2]], g[:, [2, 3, 0]])]
+    faces = halves[0] if len(halves) == 1 else np.concatenate(halves)
+    used = np.zeros(vertices.shape[0], dtype=bool)
+    used[faces] = True
+    if not used.all():
+        faces = (np.cumsum(used) - 1)[faces]
+        vertices = vertices[used]
+    return ObjRead(vertices, faces, (ObjPart(None, vertices.shape[0], faces.shape[0], None),))
 
 
 def _obj_part(vertices, vt, rows, tex, norm, n_vn, columns):
