@@ -304,37 +304,15 @@ def read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     declared counts, only from the lines the file holds."""
     data = path.read_bytes()
     b = np.frombuffer(data, dtype=np.uint8)
-    if b.size == 0 or _OFF_REFUSED[b].any() or data.count(b"\r") != data.count(b"\r\n"):
+    header = _off_header(data)
+    if header is None:
         return None
-    space = _OFF_SPACE[b]
-    breaks = np.flatnonzero(b == 10)
-    token_start = np.flatnonzero(~space & np.concatenate(([True], space[:-1])))
-    per_line = np.bincount(np.searchsorted(breaks, token_start), minlength=breaks.size + 1)
-    lines = np.flatnonzero(per_line)  # the non-blank lines
-    if lines.size < 2 or per_line[lines[0]] != 1:
+    body, nv, nf = header
+    layout = np.zeros(4, np.int64)
+    if not _off_layout(b, body, nv, nf, _OFF_SPACE, _OFF_REFUSED, layout):
         return None
-
-    def bounds(first: int, last: int) -> tuple[int, int]:  # the byte range of lines first..last (line numbers)
-        return int(breaks[first - 1]) + 1 if first else 0, int(breaks[last]) if last < breaks.size else len(data)
-
-    def span(first: int, last: int) -> bytes:
-        a, z = bounds(first, last)
-        return data[a:z]
-
-    if span(lines[0], lines[0]).strip() != b"OFF" or per_line[lines[1]] not in (2, 3):
-        return None
-    try:
-        counts = [int(t) for t in span(lines[1], lines[1]).split()]
-    except ValueError:
-        return None
-    nv, nf = counts[0], counts[1]
-    if nv <= 0 or nf <= 0 or lines.size != 2 + nv + nf:
-        return None
-    v_lines, f_lines = lines[2:2 + nv], lines[2 + nv:]
-    if (per_line[v_lines] != 3).any() or (per_line[f_lines] != 4).any():
-        return None
-    vertices = _block_numbers(data, b, *bounds(v_lines[0], v_lines[-1]), 3 * nv)
-    rows = _numbers(span(f_lines[0], f_lines[-1]), np.int64)  # numpy's integer parse is the faster one
+    vertices = _block_numbers(data, b, int(layout[0]), int(layout[1]), 3 * nv)
+    rows = _numbers(data[int(layout[2]):int(layout[3])], np.int64)  # numpy's integer parse is the faster one
     if vertices is None or rows is None or vertices.size != 3 * nv or rows.size != 4 * nf:
         return None
     rows = rows.reshape(nf, 4)
@@ -342,6 +320,62 @@ def read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     if (rows[:, 0] != 3).any() or faces.min() < 0 or faces.max() >= nv:
         return None
     return vertices.reshape(nv, 3), faces
+
+
+def _off_header(data: bytes) -> tuple[int, int, int] | None:
+    """(first byte after the count line, nv, nf) of an OFF whose first two lines with a token are
+    ``OFF`` alone and ``nv nf [ne]`` (Python's int of each count, both > 0); None otherwise. The
+    rest of the file, these two lines' bytes included, is _off_layout's to check."""
+    found, at = [], 0
+    while len(found) < 2 and at <= len(data):
+        end = data.find(b"\n", at)
+        end = len(data) if end < 0 else end
+        tokens = data[at:end].split()
+        if tokens:
+            found.append(tokens)
+        at = end + 1
+    if len(found) < 2 or found[0] != [b"OFF"] or len(found[1]) not in (2, 3):
+        return None
+    try:
+        counts = [int(t) for t in found[1]]
+    except ValueError:
+        return None
+    if counts[0] <= 0 or counts[1] <= 0:
+        return None
+    return min(at, len(data)), counts[0], counts[1]
+
+
+@kernel()
+def _off_layout(b, body, nv, nf, space, refused, out):
+    """Whether the bytes hold no refused byte (_OFF_REFUSED) and no CR outside a CRLF, and from
+    byte ``body`` on exactly nv lines of three whitespace-separated tokens then nf lines of four
+    (lines of whitespace alone anywhere, ``space`` the whitespace bytes); out: the first byte of
+    the first vertex line, the end (its LF, or the file's end) of the last one, the same for the
+    face lines."""
+    n = b.shape[0]
+    for i in range(n):
+        c = b[i]
+        if refused[c] or (c == 13 and (i + 1 == n or b[i + 1] != 10)):
+            return False
+    line, i = 0, body
+    while i < n:
+        j, tokens, inside = i, 0, False
+        while j < n and b[j] != 10:
+            blank = space[b[j]]
+            if not blank and not inside:
+                tokens += 1
+            inside = not blank
+            j += 1
+        if tokens:
+            if line >= nv + nf or tokens != (3 if line < nv else 4):
+                return False
+            if line == 0 or line == nv:
+                out[0 if line == 0 else 2] = i
+            if line == nv - 1 or line == nv + nf - 1:
+                out[1 if line == nv - 1 else 3] = j
+            line += 1
+        i = j + 1
+    return line == nv + nf
 
 
 _POW10 = np.array([10.0 ** k for k in range(23)])  # exact in float64 up to 10**22
