@@ -455,11 +455,21 @@ _MUTATIONS = [b" ", b"\n", b"\r\n", b"/", b"//", b"#", b"-", b"+", b"0", b"9", b
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(suffix=st.sampled_from([".obj", ".off"]), attributes=st.booleans(), pages=st.booleans(),
+@given(suffix=st.sampled_from([".obj", ".off"]), attributes=st.booleans(), pages=st.booleans(), split=st.booleans(),
        edits=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 3), st.sampled_from(_MUTATIONS)), min_size=1, max_size=4))
-def test_mutated_obj_and_off_files_read_as_trimesh_or_are_declined(tmp_path, suffix, attributes, pages, edits):
+def test_mutated_obj_and_off_files_read_as_trimesh_or_are_declined(tmp_path, suffix, attributes, pages, split, edits):
     """Any edit of a good file (bytes inserted, replaced or cut at random places): the fast reader
-    either declines it or gives exactly trimesh's arrays (skip_materials, as the loader asks)."""
+    either declines it or gives exactly trimesh's arrays (skip_materials, as the loader asks);
+    ``split``: an OBJ's faces parsed in two halves whatever the file's size."""
+    import pipeline.mesh.readers as readers
+
+    with pytest.MonkeyPatch.context() as patch:
+        if split:
+            patch.setattr(readers, "_FACE_SPLIT_MIN_BYTES", 1)
+        _mutated_read_as_trimesh_or_declined(tmp_path, suffix, attributes, pages, edits)
+
+
+def _mutated_read_as_trimesh_or_declined(tmp_path, suffix, attributes, pages, edits):
     s = icosphere(1)
     path = tmp_path / f"m{suffix}"
     if suffix == ".obj" and attributes and pages:  # several materials among the faces
@@ -679,6 +689,37 @@ def test_multi_material_obj_reads_as_trimesh(tmp_path, monkeypatch, variant, for
     assert _appearance_equal(a.appearance, b.appearance)
     if variant in ("pages", "quads") and form != "norm":  # three pages, each its own texture
         assert len(read[0].parts) == 3 and len(a.appearance.textures) == 3
+
+
+@pytest.mark.parametrize("variant", ["plain", "tex_norm", "pages", "quads", "comments"])
+def test_obj_faces_parsed_in_two_halves_read_as_in_one(tmp_path, monkeypatch, variant):
+    """The face block is parsed in two halves on two threads (readers._face_halves) when it is
+    large: forced here at every size, the arrays are trimesh's, and the geometry-only read's too."""
+    import pipeline.mesh.readers as readers
+
+    s = icosphere(2)
+    if variant == "plain":
+        path = _obj(tmp_path / "p.obj", s.positions, s.faces)
+    elif variant == "tex_norm":
+        path = _obj_with_attributes(tmp_path / "t.obj", s.positions, s.faces, "tex_norm")
+    elif variant == "comments":  # comment, group and smoothing lines among the faces, the cut among them
+        path = _obj_with_attributes(tmp_path / "c.obj", s.positions, s.faces, "tex")
+        lines = path.read_text().splitlines(keepends=True)
+        first = next(i for i, line in enumerate(lines) if line.startswith("f "))
+        for at in range(len(lines) - 1, first, -7):
+            lines.insert(at, "# f 1 2 3\ng part\ns off\n\n")
+        path.write_text("".join(lines))
+    else:
+        path = _multi_material(tmp_path, "pages", "tex_norm", quads=variant == "quads")
+    want = _trimesh(path)
+    monkeypatch.setattr(readers, "_FACE_SPLIT_MIN_BYTES", 1)
+    data = path.read_bytes()
+    start = data.find(b"\nf ") + 1
+    halves = readers._face_halves(data, start, len(data), want[1].shape[0])
+    assert len(halves) == 2 and halves[0][1] == halves[1][0]  # really split, at a line start
+    got = read_plain_obj(path, attributes=variant != "plain")
+    assert got is not None and np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    _file_vertices_of(path, want)
 
 
 _TOKENS = st.one_of(

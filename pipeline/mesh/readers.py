@@ -613,7 +613,8 @@ def _obj_faces(b, start, end, columns, form, faces, tex, norm):
     ``o``, ``g``, ``s`` and blank lines among them) as rows of ``columns`` corners: each corner's
     vertex index 0-based into faces, and its texture and normal indices (0-based) into tex and
     norm where they have rows. False unless every face line has exactly ``columns`` corners, each
-    of the corner form ``form`` (_obj_corner_form) with positive decimal indices."""
+    of the corner form ``form`` (_obj_corner_form) with positive decimal indices, and there are as
+    many face lines as faces has rows (none is written past them)."""
     i, row = start, 0
     with_tex, with_norm = tex.shape[0] > 0, norm.shape[0] > 0
     while i < end:
@@ -621,6 +622,8 @@ def _obj_faces(b, start, end, columns, form, faces, tex, norm):
         while j < end and b[j] != 10:
             j += 1
         if j - i >= 2 and b[i] == 102 and b[i + 1] == 32:
+            if row == faces.shape[0]:  # more face lines than rows: never written past them
+                return False
             k, q = 0, i + 2
             while q < j:
                 if b[q] == 32 or b[q] == 13:
@@ -775,7 +778,7 @@ def _read_obj(data: bytes, attributes: bool, file_vertices: bool = False) -> Obj
     # each block's only "v" are its lines' keywords (the parse below blanks them all), and no "+e" /
     # "-e", which trimesh's parse edits away (exchange/obj.py) and numpy's would not
     if any(data.count(b"v", a, z) != count or data.find(b"+e", a, z) >= 0 or data.find(b"-e", a, z) >= 0
-           for a, z, count, _ in blocks if count):
+           for a, z, count, _ in (blocks[:1] if file_vertices else blocks) if count):  # the blocks parsed below
         return None
     import threading
 
@@ -783,9 +786,12 @@ def _read_obj(data: bytes, attributes: bool, file_vertices: bool = False) -> Obj
     # texture and normal indices only where they split vertices (zero rows: the parse skips them)
     tex = np.empty((n_f, columns) if form in (_OBJ_TEX, _OBJ_TEX_NORM) and not file_vertices else (0, columns), np.int64)
     norm = np.empty((n_f, columns) if form in (_OBJ_NORM, _OBJ_TEX_NORM) and not file_vertices else (0, columns), np.int64)
-    parsed = []  # the faces' compiled parse (GIL released) beside the parse of the number blocks
-    faces_thread = threading.Thread(target=lambda: parsed.append(_obj_faces(b, f_start, f_end, columns, form, rows, tex, norm)))
-    faces_thread.start()
+    parsed = []  # the faces' compiled parse (GIL released), in two halves, beside the parse of the number blocks
+    face_threads = [threading.Thread(target=lambda a=a, z=z, r=r: parsed.append(
+                        _obj_faces(b, a, z, columns, form, rows[r], tex[r] if tex.size else tex, norm[r] if norm.size else norm)))
+                    for a, z, r in _face_halves(data, f_start, f_end, n_f)]
+    for thread in face_threads:
+        thread.start()
     try:
         vt, numbers_ok = None, True
         for k, (a, z, count, cols) in enumerate([] if file_vertices else blocks[1:], start=1):  # parsed as trimesh's parse does
@@ -799,8 +805,9 @@ def _read_obj(data: bytes, attributes: bool, file_vertices: bool = False) -> Obj
             del values
         vertices = _block_numbers(data, b, v_start, v_end, 3 * n_v, b"v") if numbers_ok else None
     finally:
-        faces_thread.join()
-    if vertices is None or vertices.size != 3 * n_v or parsed != [True] or int(rows.max()) >= n_v:
+        for thread in face_threads:
+            thread.join()
+    if vertices is None or vertices.size != 3 * n_v or parsed != [True] * len(face_threads) or int(rows.max()) >= n_v:
         return None
     vertices = vertices.reshape(n_v, 3)
     groups = [(None if not usemtl.size else _rest_of_line(data, int(usemtl[0, 0]), 6), None)] \
@@ -822,6 +829,23 @@ def _read_obj(data: bytes, attributes: bool, file_vertices: bool = False) -> Obj
     parts = tuple(ObjPart(name, int(ends[k + 1]), int(face_ends[k]), uv) for k, (name, _, _, uv) in enumerate(meshes))
     return ObjRead(np.concatenate([v for _, v, _, _ in meshes]),
                    np.concatenate([f + ends[k] for k, (_, _, f, _) in enumerate(meshes)]), parts)
+
+
+_FACE_SPLIT_MIN_BYTES = 1 << 20  # face blocks below this are parsed in one piece
+
+
+def _face_halves(data: bytes, start: int, end: int, n_f: int) -> list[tuple[int, int, slice]]:
+    """(first byte, end byte, rows) of the parts the face lines in data[start:end] (n_f of them,
+    the first at ``start``) are parsed in: two, cut at the start of the first face line past the
+    middle, the rows of each the face lines before and after it; one for a small block."""
+    cut = data.find(b"\nf ", (start + end) // 2, end) + 1 if end - start >= _FACE_SPLIT_MIN_BYTES else 0
+    if cut <= start:
+        return [(start, end, slice(0, n_f))]
+    # a face line is one that starts with "f ": those before the cut, the first one's included
+    before = data.count(b"\nf ", start - 1, cut - 1) if start else 1 + data.count(b"\nf ", 0, cut - 1)
+    if not 0 < before < n_f:
+        return [(start, end, slice(0, n_f))]
+    return [(start, cut, slice(0, before)), (cut, end, slice(before, n_f))]
 
 
 def _file_vertex_read(vertices, rows, groups, columns) -> ObjRead:
