@@ -689,8 +689,9 @@ def read_plain_obj(path: Path, attributes: bool = False) -> tuple[np.ndarray, np
 
 def read_obj_geometry(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     """(vertices, faces) of an OBJ laid out as read_plain_obj reads it with ``attributes`` (its UV
-    and normal values are not read), for a caller that takes positions and faces only: the file's own vertices (each ``v`` line once, those no face
-    uses dropped and the rest renumbered in file order), not split where UVs or normals change;
+    and normal values are not read), for a caller that takes positions and faces only: the
+    file's own vertices (each ``v`` line once, those no face uses dropped and the rest renumbered
+    in file order), not split where UVs or normals change;
     the faces are read_plain_obj's, in its order (trimesh's parts one after the other, each
     part's quads split as there), each corner on its ``v`` line's vertex. Welding read_plain_obj's
     split vertices back together (hygiene.clean_mesh) gives this mesh; without the split there is
