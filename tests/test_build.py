@@ -195,21 +195,20 @@ def test_worker_does_not_outlive_a_killed_build(tmp_path):
     assert gone
 
 
-def test_interrupted_build_stops_its_workers_and_says_so(tmp_path):
+def test_interrupted_build_stops_its_workers_and_says_so(library, tmp_path):
     """Ctrl-C (SIGINT) during a build: exit code 130 with a one-line message, no worker left,
-    and the next build completes. The assets (default settings: 1024² maps) take seconds, so the
-    signal, sent once the first staging folder exists, lands while there is still work to do
-    (with the library's 256² maps of a ball and a box, the build could end in the few tens of
-    milliseconds before it arrived, and exit 0)."""
+    and the next build completes. The build runs as ``python -m lopoly.cli`` with Python's
+    KeyboardInterrupt handler installed, as a terminal's foreground job has it: under a shell's
+    background job (``cmd &``, nohup), which this test may run in, SIGINT starts ignored, a Python
+    started so installs no handler, and the signal would be dropped (the build ending with 0)."""
     import subprocess
     import sys
 
-    src = tmp_path / "in"
-    src.mkdir()
-    write_obj(src / "ball.obj", icosphere(4))
-    write_obj(src / "big ball.obj", icosphere(6))
     out = tmp_path / "out"
-    cmd = [sys.executable, "-m", "lopoly.cli", "build", str(src), "-o", str(out), "-q", "--jobs", "1", "--force"]
+    as_foreground = ("import runpy, signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                     "runpy.run_module('lopoly.cli', run_name='__main__', alter_sys=True)")
+    cmd = [sys.executable, "-c", as_foreground, "build", str(library), "-o", str(out), "-q", "--only", "ball", "box",
+           "--jobs", "1", "--force"]
     proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (out / ".staging").exists():
