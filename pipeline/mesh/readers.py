@@ -522,6 +522,14 @@ def _tokens(b, i, end):
     return k
 
 
+# each byte's class for _obj_layout's scan: 0 plain printable ASCII, LF, CR, or refused (the other
+# control bytes, non-ASCII bytes, and the backslash of line continuations)
+_OBJ_LF, _OBJ_CR, _OBJ_REFUSED = 1, 2, 3
+_OBJ_BYTE_CLASS = np.zeros(256, np.uint8)
+_OBJ_BYTE_CLASS[list(range(32)) + list(range(127, 256)) + [92]] = _OBJ_REFUSED
+_OBJ_BYTE_CLASS[10], _OBJ_BYTE_CLASS[13] = _OBJ_LF, _OBJ_CR
+
+
 @kernel()
 def _obj_layout(b, attributes, out, usemtl):
     """Whether the bytes are an OBJ read_plain_obj reads (``attributes``: with ``vt``, ``vn`` and
@@ -541,13 +549,13 @@ def _obj_layout(b, attributes, out, usemtl):
     i = 0
     while i < n:
         j = i
-        while j < n and b[j] != 10:
-            c = b[j]
-            if c == 13:
-                if j + 1 >= n or b[j + 1] != 10:
+        while j < n:  # to the line's LF: one table lookup per byte (_OBJ_BYTE_CLASS)
+            c = _OBJ_BYTE_CLASS[b[j]]
+            if c:
+                if c == _OBJ_LF:
+                    break
+                if c != _OBJ_CR or j + 1 >= n or b[j + 1] != 10:  # refused, or a CR not before an LF
                     return False
-            elif c < 32 or c > 126 or c == 92:  # control bytes, non-ASCII, line continuations
-                return False
             j += 1
         end = j - 1 if j > i and b[j - 1] == 13 else j
         if end > i:
