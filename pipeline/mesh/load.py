@@ -51,10 +51,10 @@ def read_mesh_appearance(path: Path, appearance: bool = True,
     UVs and base-colour textures (mesh.appearance.Appearance, corners = these faces; None when it
     has none). Positions and faces are trimesh's scene parts concatenated in the order
     ``trimesh.load(force="mesh")`` concatenates them, each part keeping its own material's
-    texture; without appearance an OBJ's vertices are its own (readers.read_obj_geometry: not split
-    at UV or normal seams), the same faces over them, so that hygiene.clean_mesh makes the same
-    mesh of either read (the weld joins the split copies). normals (with appearance): also the file's vertex normals
-    (Appearance.normals), when every part of it has them."""
+    texture; without appearance an OBJ's vertices are its own (readers.read_obj_geometry: not
+    split at UV or normal seams), the same faces over them, so that hygiene.clean_mesh makes the
+    same mesh of either read (the weld joins the split copies). normals (with appearance): also
+    the file's vertex normals (Appearance.normals), when every part of it has them."""
     path = Path(path)
     _check_readable(path)
     from .readers import read_fast_colored

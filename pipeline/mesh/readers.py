@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..compute.arrays import used_rows
 from ..compute.kernels import kernel
 from ..errors import InputError
 
@@ -312,7 +313,7 @@ def read_ascii_off(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     if not _off_layout(b, body, nv, nf, _OFF_SPACE, _OFF_REFUSED, layout):
         return None
     vertices = _block_numbers(data, b, int(layout[0]), int(layout[1]), 3 * nv)
-    rows = _numbers(data[int(layout[2]):int(layout[3])], np.int64)  # numpy's integer parse is the faster one
+    rows = _numbers(data[int(layout[2]):int(layout[3])], np.int64)  # numpy's integer parse (chosen over a compiled one: f15ac07)
     if vertices is None or rows is None or vertices.size != 3 * nv or rows.size != 4 * nf:
         return None
     rows = rows.reshape(nf, 4)
@@ -699,9 +700,9 @@ def read_obj_geometry(path: Path) -> tuple[np.ndarray, np.ndarray] | None:
     """(vertices, faces) of an OBJ laid out as read_plain_obj reads it with ``attributes`` (its UV
     and normal values are not read), for a caller that takes positions and faces only: the
     file's own vertices (each ``v`` line once, those no face uses dropped and the rest renumbered
-    in file order), not split where UVs or normals change;
-    the faces are read_plain_obj's, in its order (trimesh's parts one after the other, each
-    part's quads split as there), each corner on its ``v`` line's vertex. Welding read_plain_obj's
+    in file order), not split where UVs or normals change; the faces are read_plain_obj's, in its
+    order (trimesh's parts one after the other, each part's quads split as there), each corner on
+    its ``v`` line's vertex. Welding read_plain_obj's
     split vertices back together (hygiene.clean_mesh) gives this mesh; without the split there is
     nothing to unmerge, no UV or normal value to parse. For an OBJ of positions alone the arrays
     are read_plain_obj's. None: declined (trimesh reads it)."""
@@ -859,18 +860,26 @@ def _face_halves(data: bytes, start: int, end: int, n_f: int) -> list[tuple[int,
 
 def _file_vertex_read(vertices, rows, groups, columns) -> ObjRead:
     """read_obj_geometry's ObjRead: the face rows (0-based vertex indices) of each group in turn
-    (None: all of them), each group's quads split into all their (0, 1, 2) halves then all their
-    (2, 3, 0) halves, over the vertices they use, renumbered in file order."""
-    halves = [rows if which is None else rows[which] for which in groups]
-    if columns == 4:
-        halves = [h for g in halves for h in (g[:, [0, 1, 2]], g[:, [2, 3, 0]])]
-    faces = halves[0] if len(halves) == 1 else np.concatenate(halves)
-    used = np.zeros(vertices.shape[0], dtype=bool)
-    used[faces] = True
-    if not used.all():
-        faces = (np.cumsum(used) - 1)[faces]
-        vertices = vertices[used]
+    (None: all of them), each group's quads split (_triangles), over the vertices they use,
+    renumbered in file order."""
+    parts = [_triangles(rows if which is None else rows[which], columns) for which in groups]
+    vertices, faces = _used_vertices(vertices, parts[0] if len(parts) == 1 else np.concatenate(parts))
     return ObjRead(vertices, faces, (ObjPart(None, vertices.shape[0], faces.shape[0], None),))
+
+
+def _triangles(rows, columns):
+    """The faces of rows of ``columns`` corners: triangles as they are, quads split into all
+    their (0, 1, 2) halves then all their (2, 3, 0) halves (trimesh's order)."""
+    return rows if columns == 3 else np.concatenate([rows[:, [0, 1, 2]], rows[:, [2, 3, 0]]])
+
+
+def _used_vertices(vertices, faces):
+    """(vertices, faces) over the vertices the faces use only, renumbered in file order (the
+    arrays themselves when every vertex is used)."""
+    used = used_rows(vertices.shape[0], faces)
+    if used.all():
+        return vertices, faces
+    return vertices[used], (np.cumsum(used) - 1)[faces]
 
 
 def _obj_part(vertices, vt, rows, tex, norm, n_vn, columns):
@@ -889,13 +898,8 @@ def _obj_part(vertices, vt, rows, tex, norm, n_vn, columns):
                 return None
             uv = vt[masks[0]]
     else:
-        used = np.zeros(vertices.shape[0], dtype=bool)
-        used[rows] = True
-        if not used.all():
-            rows = (np.cumsum(used) - 1)[rows]
-            vertices = vertices[used]
-    faces = rows if columns == 3 else np.concatenate([rows[:, [0, 1, 2]], rows[:, [2, 3, 0]]])
-    return vertices, faces, uv
+        vertices, rows = _used_vertices(vertices, rows)
+    return vertices, _triangles(rows, columns), uv
 
 def unmerge_faces(faces: np.ndarray, *indices: np.ndarray) -> list[np.ndarray]:
     """trimesh.visual.texture.unmerge_faces(faces, *indices), array for array: the faces over one
