@@ -34,6 +34,10 @@ LOAD_BYTES_FIXED = 256 << 20
 # Below this squared length an accumulated normal is considered cancelled
 # (opposite faces) and the face normal is used instead of dividing by ~0.
 NORMAL_EPS_SQ = 1e-24
+# The hi-poly's corner normals take a vertex's whole fan as one group without walking it when each
+# face normal's cosine to the vertex normal exceeds cos(crease / 2) by this: far above the dots'
+# rounding (a few ulps), so any two such faces are within the crease angle (bake.maps).
+FAN_CONE_MARGIN = 1e-12
 # Two corner normals a file gives at one vertex are the same (the edge between their faces smooth)
 # above this cosine: about 0.08 degrees, above the rounding of normals written with 4-6 decimals.
 AUTHORED_NORMAL_COSINE = 1.0 - 1e-6

@@ -412,6 +412,86 @@ def test_compiled_hi_preparation_matches_the_mesh_and_normals_modules(name, crea
         assert len(pairs) == len(np.unique(cn.smooth_group)) == len(np.unique(group))
 
 
+def _walked_corner_normals(pos, faces, crease):
+    """fan_corner_normals walking every vertex's fan (what hi_corner_normals did before its
+    face-order shortcut), with its groups."""
+    from pipeline import constants as C
+    from pipeline.compute import kernels
+
+    pos, faces = np.ascontiguousarray(pos, np.float64), np.ascontiguousarray(faces)
+    m, n = faces.shape[0], pos.shape[0]
+    unit, angles = np.empty((m, 3)), np.empty((m, 3))
+    kernels.face_normals_angles(pos, pos.mean(axis=0), faces, 0, m, unit, angles)
+    corners, none = np.empty(3 * m, np.int64), np.empty(0, np.int64)
+    off = kernels.vertex_corners(faces, n, corners, none, none)
+    out, group = np.empty((m, 3, 3)), np.empty((m, 3), np.int64)
+    kernels.fan_corner_normals(faces, unit, angles, off, corners, float(np.cos(np.radians(crease))),
+                               C.NORMAL_EPS_SQ, none, 0, n, out, group)
+    return out, group
+
+
+def _stacked_fans():
+    """Two closed hexagonal fans around one vertex, nearly coplanar (all faces within a degree of
+    +z): every face is in the vertex's cone, yet its corners form two smoothing groups."""
+    ring = lambda phase, z: [[np.cos(a), np.sin(a), z] for a in np.linspace(0, 2 * np.pi, 7)[:-1] + phase]
+    p = np.array([[0.0, 0.0, 0.0]] + ring(0.0, 0.01) + ring(0.5, 0.012))
+    f = [[0, 1 + i, 1 + (i + 1) % 6] for i in range(6)] + [[0, 7 + i, 7 + (i + 1) % 6] for i in range(6)]
+    return p, np.array(f)
+
+
+@pytest.mark.parametrize("name", ["bumpy", "non_manifold", "open_boundary", "inconsistent_winding", "cube",
+                                  "stacked_fans", "grid"])
+@pytest.mark.parametrize("crease", [0.0, 1e-9, 30.0, 89.0, 180.0, 270.0])
+def test_hi_corner_normals_take_smooth_fans_in_face_order_with_the_walk_s_values(name, crease, monkeypatch):
+    # hi_corner_normals writes a vertex whose whole fan lies in a cone of half the crease angle
+    # and is one manifold cycle straight from its vertex normal; every other vertex walks its fan.
+    # Either way the normals and the groups are the walk's own, bit for bit.
+    from pipeline.bake.maps import hi_corner_normals
+    from pipeline.compute import kernels
+    from tests import hard_cases as H
+    from tests.shapes import cube
+
+    walked = []  # the vertices each call walks (None: all of them)
+    walk = kernels.fan_corner_normals
+
+    def recording(*args):
+        vertices, v0, v1 = args[7:10]
+        walked.append(None if not vertices.size else vertices[v0:v1].copy())
+        return walk(*args)
+
+    monkeypatch.setattr(kernels, "fan_corner_normals", recording)
+
+    if name == "bumpy":
+        p, f = H.bumpy_sphere(3)
+    elif name == "cube":
+        c = cube()
+        p, f = c.positions, c.faces
+    elif name == "stacked_fans":
+        p, f = _stacked_fans()
+    elif name == "grid":
+        p, f = H.grid(12, 1.0, H.wave)
+    else:
+        p, f = getattr(H, name)()
+    f = np.asarray(f, np.int64)
+    want, want_group = _walked_corner_normals(p, f, crease)
+    for threads in (1, 3):
+        walked.clear()
+        got, group = hi_corner_normals(p, f, crease, threads, groups=True)
+        assert np.array_equal(got, want), (name, crease, np.abs(got - want).max())
+        assert np.array_equal(group, want_group)
+        if not 0 < crease <= 180:
+            assert walked and all(w is None for w in walked)  # no cone: every fan walked
+        elif name == "bumpy" and crease >= 30:
+            assert walked == []  # smooth and closed: no fan walked
+        elif name == "stacked_fans":
+            assert 0 in np.concatenate(walked)  # in its cone, but two groups: walked
+        elif name in ("open_boundary", "grid"):
+            edges = np.sort(f[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+            pairs, count = np.unique(edges, axis=0, return_counts=True)
+            rim = np.unique(pairs[count == 1])
+            assert rim.size and set(rim.tolist()) <= set(np.concatenate(walked).tolist())  # open fans are walked
+
+
 def test_hi_corner_normals_of_faces_repeating_a_vertex_go_to_the_normals_module():
     from pipeline.bake.maps import hi_corner_normals
 

@@ -153,13 +153,41 @@ def hi_corner_normals(positions: np.ndarray, faces: np.ndarray, crease_angle_deg
     threads = max(1, int(threads))
     run_ranges(lambda a, b: kernels.face_normals_angles(pos, center, fac, a, b, unit, angles), even_bounds(m, threads))
     corners = np.empty(3 * m, np.int32 if 3 * m <= np.iinfo(np.int32).max else np.int64)
-    off = kernels.vertex_corners(fac, n, corners)
+    cone = 0.0 < crease_angle_deg <= 180.0  # else no cone of half the crease angle: every fan is walked
+    ids = np.int32 if n <= np.iinfo(np.int32).max else np.int64
+    nxt, prv = (np.empty(3 * m, ids), np.empty(3 * m, ids)) if cone else (_NONE, _NONE)
+    off = kernels.vertex_corners(fac, n, corners, nxt, prv)
     out = np.empty((m, 3, 3))
     group = np.empty((m, 3) if groups else (0, 3), np.int64)
+    hard = _NONE  # fan_corner_normals over every vertex
+    if cone:
+        hard = _smooth_fans_in_face_order(fac, unit, angles, off, nxt, prv, crease_angle_deg, threads, out, group)
+        del nxt, prv
+        if not hard.size:
+            return (out, group) if groups else out
     cos_limit = float(np.cos(np.radians(crease_angle_deg)))
     run_ranges(lambda a, b: kernels.fan_corner_normals(fac, unit, angles, off, corners, cos_limit, C.NORMAL_EPS_SQ,
-                                                       a, b, out, group), even_bounds(n, threads))
+                                                       hard, a, b, out, group), even_bounds(hard.size or n, threads))
     return (out, group) if groups else out
+
+
+_NONE = np.empty(0, np.int64)
+
+
+def _smooth_fans_in_face_order(fac, unit, angles, off, nxt, prv, crease_angle_deg, threads, out, group):
+    """Write the corner normals (and groups) of every vertex whose whole fan is one smooth group
+    (kernels.smooth_fans) as its vertex normal, face by face, and return the other vertices (int64,
+    ascending) for fan_corner_normals. The values are fan_corner_normals' own: the same sum in
+    the same order, normalised the same way; only the walk around each fan is saved."""
+    n, m = off.shape[0] - 1, fac.shape[0]
+    normal, low = np.zeros((n, 3)), np.empty(n)
+    kernels.vertex_normals(fac, unit, angles, C.NORMAL_EPS_SQ, normal, low)
+    cos_cone = float(np.cos(np.radians(crease_angle_deg) / 2.0)) + C.FAN_CONE_MARGIN
+    easy = np.empty(n, np.bool_)
+    run_ranges(lambda a, b: kernels.smooth_fans(off, nxt, prv, low, cos_cone, a, b, easy), even_bounds(n, threads))
+    run_ranges(lambda a, b: kernels.write_smooth_corners(fac, normal, easy, off, a, b, out, group),
+               even_bounds(m, threads))
+    return np.flatnonzero(~easy)
 
 
 @dataclass

@@ -1080,10 +1080,11 @@ def face_normals_angles(p, center, faces, a, b, unit, angles):
 
 
 @kernel()
-def vertex_corners(faces, n_vertices, corners):
+def vertex_corners(faces, n_vertices, corners, nxt, prv):
     """CSR of the corners (face * 3 + slot) around each vertex, in ascending corner order: the
     offsets (n+1,) returned, the corners written into ``corners`` (3m,) (any integer type that
-    holds 3m - 1)."""
+    holds 3m - 1). Unless nxt and prv are empty, each corner's next and previous vertex in its
+    face too, in the same CSR order (each vertex's fan in contiguous memory)."""
     m = faces.shape[0]
     off = np.zeros(n_vertices + 1, np.int64)
     for t in range(m):
@@ -1092,17 +1093,108 @@ def vertex_corners(faces, n_vertices, corners):
     for v in range(n_vertices):
         off[v + 1] += off[v]
     fill = off[:-1].copy()
+    neighbours = nxt.shape[0] > 0
     for t in range(m):
         for j in range(3):
             v = faces[t, j]
             corners[fill[v]] = 3 * t + j
+            if neighbours:
+                nxt[fill[v]] = faces[t, j + 1 if j < 2 else 0]
+                prv[fill[v]] = faces[t, j - 1 if j > 0 else 2]
             fill[v] += 1
     return off
 
 
 @kernel()
-def fan_corner_normals(faces, unit, angles, off, corners, cos_limit, eps_sq, v0, v1, out, group):
-    """normals.corner_normals' normals for the corners around vertices [v0, v1), written into
+def vertex_normals(faces, unit, angles, eps_sq, normal, low):
+    """Per vertex: ``normal`` (n,3), zeroed by the caller, becomes the unit sum of its corners'
+    angle-weighted face normals, summed in ascending corner order (face by face) and normalised
+    as fan_corner_normals normalises a group's sum; ``low`` (n,) the least cosine between the
+    unit normal and its faces' normals, -inf where the sum's squared length is <= eps_sq."""
+    m, n = faces.shape[0], normal.shape[0]
+    for t in range(m):
+        for j in range(3):
+            v = faces[t, j]
+            w = angles[t, j]
+            normal[v, 0] += unit[t, 0] * w
+            normal[v, 1] += unit[t, 1] * w
+            normal[v, 2] += unit[t, 2] * w
+    for v in range(n):
+        x, y, z = normal[v, 0], normal[v, 1], normal[v, 2]
+        if x * x + y * y + z * z <= eps_sq:
+            low[v] = -np.inf
+        else:
+            length = np.sqrt(x * x + y * y + z * z)
+            normal[v, 0], normal[v, 1], normal[v, 2] = x / length, y / length, z / length
+            low[v] = np.inf
+    for t in range(m):
+        for j in range(3):
+            v = faces[t, j]
+            d = unit[t, 0] * normal[v, 0] + unit[t, 1] * normal[v, 1] + unit[t, 2] * normal[v, 2]
+            low[v] = min(low[v], d)  # no branch to mispredict
+
+
+@kernel()
+def smooth_fans(off, nxt, prv, low, cos_cone, v0, v1, easy):
+    """easy[v] for vertices [v0, v1): whether fan_corner_normals would join all of v's corners
+    into one smoothing group whatever their dots, given low[v] >= cos_cone (vertex_normals: every
+    face within a cone of half the crease angle about the vertex normal, so any two within the
+    crease angle). That is: each corner's edge to its next vertex w is a manifold edge (exactly
+    one corner has w as its next vertex, exactly one other has it as its previous: the partner),
+    and the partner map is one cycle through all the corners (nxt, prv: vertex_corners)."""
+    k_max = 0
+    for v in range(v0, v1):
+        k_max = max(k_max, off[v + 1] - off[v])
+    partner = np.empty(k_max, np.int64)
+    for v in range(v0, v1):
+        easy[v] = False
+        if not low[v] >= cos_cone:
+            continue
+        a, b = off[v], off[v + 1]
+        k = b - a
+        manifold = True
+        for i in range(k):
+            w = nxt[a + i]
+            as_next = 0
+            as_prev = 0
+            at = 0
+            for q in range(k):
+                hit = prv[a + q] == w
+                as_prev += hit
+                at += q * hit
+                as_next += nxt[a + q] == w
+            if as_next != 1 or as_prev != 1:
+                manifold = False
+                break
+            partner[i] = at
+        if not manifold:
+            continue
+        steps, i = 1, partner[0]
+        while i != 0 and steps <= k:
+            i = partner[i]
+            steps += 1
+        easy[v] = steps == k
+
+
+@kernel()
+def write_smooth_corners(faces, normal, easy, first, a, b, out, group):
+    """For faces [a, b): each corner at an easy vertex (smooth_fans) gets its vertex's normal
+    (vertex_normals) in out (m,3,3) and, unless group is empty, first[v] (the vertex's first
+    position in the corner CSR, fan_corner_normals' group id) in group (m,3); the other corners
+    are left alone."""
+    for t in range(a, b):
+        for j in range(3):
+            v = faces[t, j]
+            if easy[v]:
+                out[t, j, 0], out[t, j, 1], out[t, j, 2] = normal[v, 0], normal[v, 1], normal[v, 2]
+                if group.shape[0]:
+                    group[t, j] = first[v]
+
+
+@kernel()
+def fan_corner_normals(faces, unit, angles, off, corners, cos_limit, eps_sq, vertices, v0, v1, out, group):
+    """normals.corner_normals' normals for the corners around vertices[v0:v1] (all of them, in
+    order, when ``vertices`` is empty: then [v0, v1) are the vertex ids themselves), written into
     out (m,3,3), and, unless group is empty, each corner's smoothing group into group (m,3): the
     position in ``corners`` of the group's first corner (equal ids: one group; ids are not dense).
     Around a vertex v, two corners are in one smoothing group when joined through
@@ -1110,8 +1202,10 @@ def fan_corner_normals(faces, unit, angles, off, corners, cos_limit, eps_sq, v0,
     dot >= cos_limit - 1e-12 (faces must not repeat a vertex). A group's normal is the sum of its
     corners' angle-weighted face normals in ascending corner order (as np.add.at sums them), its
     own face normal where that sum's squared length <= eps_sq, +Y where that is zero too."""
+    listed = vertices.shape[0] > 0
     k_max = 0
-    for v in range(v0, v1):
+    for x in range(v0, v1):
+        v = vertices[x] if listed else x
         k_max = max(k_max, off[v + 1] - off[v])
     nxt = np.empty(k_max, np.int64)
     prv = np.empty(k_max, np.int64)
@@ -1121,7 +1215,8 @@ def fan_corner_normals(faces, unit, angles, off, corners, cos_limit, eps_sq, v0,
     sums = np.empty((k_max, 3))
     group_unit = np.empty((k_max, 3))  # per group root: its unit sum, unless ``short``
     short = np.empty(k_max, np.bool_)  # per group root: the sum's squared length <= eps_sq
-    for v in range(v0, v1):
+    for x in range(v0, v1):
+        v = vertices[x] if listed else x
         a, b = off[v], off[v + 1]
         k = b - a
         for i in range(k):
