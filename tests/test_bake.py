@@ -412,16 +412,36 @@ def test_compiled_hi_preparation_matches_the_mesh_and_normals_modules(name, crea
         assert len(pairs) == len(np.unique(cn.smooth_group)) == len(np.unique(group))
 
 
+@pytest.mark.parametrize("name", ["bumpy", "zero_area_triangles", "needle_triangles", "huge_and_tiny"])
+def test_face_normals_angles_are_the_normals_module_s_to_rounding(name):
+    # the hi-poly's face terms: compiled, with numpy's arctan2 on threads; a face with an area
+    # takes pi minus its first two angles as its third, a face without keeps all three
+    from pipeline.bake.maps import face_normals_angles
+    from pipeline.surface.normals import face_normals_and_angles
+    from tests import hard_cases as H
+
+    p, f = H.bumpy_sphere(3) if name == "bumpy" else getattr(H, name)()
+    p, f = np.asarray(p, np.float64), np.asarray(f, np.int64)
+    want_unit, valid, want = face_normals_and_angles(p, f)
+    for threads in (1, 3):
+        unit, angles = face_normals_angles(p, f, threads)
+        assert np.abs(unit - want_unit).max() <= 1e-15 and np.array_equal(unit.any(axis=1), valid)
+        assert np.abs(angles[:, :2] - want[:, :2]).max() <= 1e-12
+        assert np.allclose(angles[valid].sum(axis=1), np.pi, rtol=0, atol=1e-15) or not valid.any()
+        assert np.abs(angles[~valid] - want[~valid]).max(initial=0) <= 1e-12
+        assert np.abs(angles[:, 2] - want[:, 2]).max() <= 1e-9
+
+
 def _walked_corner_normals(pos, faces, crease):
     """fan_corner_normals walking every vertex's fan (what hi_corner_normals did before its
     face-order shortcut), with its groups."""
     from pipeline import constants as C
+    from pipeline.bake.maps import face_normals_angles
     from pipeline.compute import kernels
 
     pos, faces = np.ascontiguousarray(pos, np.float64), np.ascontiguousarray(faces)
     m, n = faces.shape[0], pos.shape[0]
-    unit, angles = np.empty((m, 3)), np.empty((m, 3))
-    kernels.face_normals_angles(pos, pos.mean(axis=0), faces, 0, m, unit, angles)
+    unit, angles = face_normals_angles(pos, faces)
     corners, none = np.empty(3 * m, np.int64), np.empty(0, np.int64)
     off = kernels.vertex_corners(faces, n, corners, none, none)
     out, group = np.empty((m, 3, 3)), np.empty((m, 3), np.int64)

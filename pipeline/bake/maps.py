@@ -127,6 +127,22 @@ def spatially_ordered_hi(positions: np.ndarray, faces: np.ndarray, threads: int 
     return kernels.compact_vertices(pos, ordered)
 
 
+def face_normals_angles(pos: np.ndarray, fac: np.ndarray, threads: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(unit, angles), (m,3) each: normals.face_normals_and_angles' unit face normals (zero where
+    the cross product is) and corner angles atan2(|e1 x e2|, e1 . e2), the same to rounding (the
+    positions re-centred on their mean, the terms compiled, numpy's vectorised arctan2), except
+    that a face with an area has pi minus the other two as its third angle (at least 0). On
+    ``threads`` threads over face ranges."""
+    m = fac.shape[0]
+    center = pos.mean(axis=0)
+    unit, angles, x = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3))
+    bounds = even_bounds(m, threads)
+    run_ranges(lambda a, b: kernels.face_normals_corner_terms(pos, center, fac, a, b, unit, angles, x), bounds)
+    run_ranges(lambda a, b: np.arctan2(angles[a:b], x[a:b], out=angles[a:b]), bounds)
+    run_ranges(lambda a, b: kernels.third_corner_angles(unit, angles, a, b), bounds)
+    return unit, angles
+
+
 def hi_corner_normals(positions: np.ndarray, faces: np.ndarray, crease_angle_deg: float, threads: int = 1,
                       groups: bool = False):
     """normals.corner_normals(Mesh(positions, faces), NormalsOptions(crease_angle_deg)).normals,
@@ -148,10 +164,8 @@ def hi_corner_normals(positions: np.ndarray, faces: np.ndarray, crease_angle_deg
 
         cn = corner_normals(Mesh(pos, fac.astype(np.int64)), NormalsOptions(crease_angle_deg))
         return (cn.normals, cn.smooth_group) if groups else cn.normals
-    center = pos.mean(axis=0)
-    unit, angles = np.empty((m, 3)), np.empty((m, 3))
     threads = max(1, int(threads))
-    run_ranges(lambda a, b: kernels.face_normals_angles(pos, center, fac, a, b, unit, angles), even_bounds(m, threads))
+    unit, angles = face_normals_angles(pos, fac, threads)
     corners = np.empty(3 * m, np.int32 if 3 * m <= np.iinfo(np.int32).max else np.int64)
     cone = 0.0 < crease_angle_deg <= 180.0  # else no cone of half the crease angle: every fan is walked
     ids = np.int32 if n <= np.iinfo(np.int32).max else np.int64

@@ -1049,11 +1049,11 @@ def gather_faces(faces, keys, mask, a, b, out):
 
 
 @kernel()
-def face_normals_angles(p, center, faces, a, b, unit, angles):
-    """normals.face_normals_and_angles of faces [a, b) (p re-centred on ``center`` first): unit
-    face normals (zero where the cross product is) and corner angles atan2(|e1 x e2|, e1 . e2),
-    the third as pi minus the other two (at least 0) where the face has an area: the same to
-    rounding (a few ulps of pi). A face without area has a zero normal: its angles weigh nothing."""
+def face_normals_corner_terms(p, center, faces, a, b, unit, y, x):
+    """For faces [a, b) (p re-centred on ``center`` first): unit face normals (zero where the cross
+    product is) into unit (m,3), and each corner's angle as the terms of atan2(|e1 x e2|, e1 . e2)
+    into y and x (m,3), for numpy's arctan2 (normals.face_normals_and_angles' formula). Corner 0's
+    cross product is the face's own (the same operations), so its length is not taken twice."""
     q = np.empty((3, 3))
     for t in range(a, b):
         for j in range(3):
@@ -1067,16 +1067,23 @@ def face_normals_angles(p, center, faces, a, b, unit, angles):
             unit[t, 0], unit[t, 1], unit[t, 2] = nx / length, ny / length, nz / length
         else:
             unit[t, 0], unit[t, 1], unit[t, 2] = 0.0, 0.0, 0.0
-        total = 0.0
-        for i in range(2 if length > 0 else 3):
+        y[t, 0], x[t, 0] = length, ux * vx + uy * vy + uz * vz
+        for i in range(1, 3):
             i1, i2 = (i + 1) % 3, (i + 2) % 3
             ax, ay, az = q[i1, 0] - q[i, 0], q[i1, 1] - q[i, 1], q[i1, 2] - q[i, 2]
             bx, by, bz = q[i2, 0] - q[i, 0], q[i2, 1] - q[i, 1], q[i2, 2] - q[i, 2]
             cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-            angles[t, i] = np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz)
-            total += angles[t, i]
-        if length > 0:
-            angles[t, 2] = max(np.pi - total, 0.0)
+            y[t, i], x[t, i] = np.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz
+
+
+@kernel()
+def third_corner_angles(unit, angles, a, b):
+    """For faces [a, b) with an area (a non-zero unit normal): the third corner angle as pi minus
+    the other two (at least 0), so that a face's angles sum to pi; faces without area keep theirs
+    (their zero normal weighs nothing)."""
+    for t in range(a, b):
+        if unit[t, 0] != 0.0 or unit[t, 1] != 0.0 or unit[t, 2] != 0.0:
+            angles[t, 2] = max(np.pi - (angles[t, 0] + angles[t, 1]), 0.0)
 
 
 @kernel()
