@@ -38,6 +38,9 @@ NORMAL_EPS_SQ = 1e-24
 # face normal's cosine to the vertex normal exceeds cos(crease / 2) by this: far above the dots'
 # rounding (a few ulps), so any two such faces are within the crease angle (bake.maps).
 FAN_CONE_MARGIN = 1e-12
+# Faces per block of the hi-poly's face normals and angles (bake.maps.face_normals_angles): the
+# corners' atan2 terms of one block stay in cache for numpy's arctan2 instead of a whole-mesh array.
+FACE_TERMS_BLOCK = 1 << 15
 # Two corner normals a file gives at one vertex are the same (the edge between their faces smooth)
 # above this cosine: about 0.08 degrees, above the rounding of normals written with 4-6 decimals.
 AUTHORED_NORMAL_COSINE = 1.0 - 1e-6

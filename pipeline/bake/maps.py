@@ -132,14 +132,21 @@ def face_normals_angles(pos: np.ndarray, fac: np.ndarray, threads: int = 1) -> t
     the cross product is) and corner angles atan2(|e1 x e2|, e1 . e2), the same to rounding (the
     positions re-centred on their mean, the terms compiled, numpy's vectorised arctan2), except
     that a face with an area has pi minus the other two as its third angle (at least 0). On
-    ``threads`` threads over face ranges."""
+    ``threads`` threads over face ranges, each in blocks of constants.FACE_TERMS_BLOCK faces (the
+    arctan2's second operand stays in a block-sized scratch)."""
     m = fac.shape[0]
     center = pos.mean(axis=0)
-    unit, angles, x = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3))
-    bounds = even_bounds(m, threads)
-    run_ranges(lambda a, b: kernels.face_normals_corner_terms(pos, center, fac, a, b, unit, angles, x), bounds)
-    run_ranges(lambda a, b: np.arctan2(angles[a:b], x[a:b], out=angles[a:b]), bounds)
-    run_ranges(lambda a, b: kernels.third_corner_angles(unit, angles, a, b), bounds)
+    unit, angles = np.empty((m, 3)), np.empty((m, 3))
+
+    def faces_in(a: int, b: int) -> None:
+        x = np.empty((min(C.FACE_TERMS_BLOCK, b - a), 3))
+        for s in range(a, b, C.FACE_TERMS_BLOCK):
+            e = min(s + C.FACE_TERMS_BLOCK, b)
+            kernels.face_normals_corner_terms(pos, center, fac, s, e, unit, angles, x)
+            np.arctan2(angles[s:e], x[:e - s], out=angles[s:e])
+            kernels.third_corner_angles(unit, angles, s, e)
+
+    run_ranges(faces_in, even_bounds(m, threads))
     return unit, angles
 
 

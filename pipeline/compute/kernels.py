@@ -1052,8 +1052,9 @@ def gather_faces(faces, keys, mask, a, b, out):
 def face_normals_corner_terms(p, center, faces, a, b, unit, y, x):
     """For faces [a, b) (p re-centred on ``center`` first): unit face normals (zero where the cross
     product is) into unit (m,3), and each corner's angle as the terms of atan2(|e1 x e2|, e1 . e2)
-    into y and x (m,3), for numpy's arctan2 (normals.face_normals_and_angles' formula). Corner 0's
-    cross product is the face's own (the same operations), so its length is not taken twice."""
+    into y (m,3) and x (b - a, 3; row t - a for face t), for numpy's arctan2
+    (normals.face_normals_and_angles' formula). Corner 0's cross product is the face's own (the
+    same operations), so its length is not taken twice."""
     q = np.empty((3, 3))
     for t in range(a, b):
         for j in range(3):
@@ -1067,13 +1068,13 @@ def face_normals_corner_terms(p, center, faces, a, b, unit, y, x):
             unit[t, 0], unit[t, 1], unit[t, 2] = nx / length, ny / length, nz / length
         else:
             unit[t, 0], unit[t, 1], unit[t, 2] = 0.0, 0.0, 0.0
-        y[t, 0], x[t, 0] = length, ux * vx + uy * vy + uz * vz
+        y[t, 0], x[t - a, 0] = length, ux * vx + uy * vy + uz * vz
         for i in range(1, 3):
             i1, i2 = (i + 1) % 3, (i + 2) % 3
             ax, ay, az = q[i1, 0] - q[i, 0], q[i1, 1] - q[i, 1], q[i1, 2] - q[i, 2]
             bx, by, bz = q[i2, 0] - q[i, 0], q[i2, 1] - q[i, 1], q[i2, 2] - q[i, 2]
             cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-            y[t, i], x[t, i] = np.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz
+            y[t, i], x[t - a, i] = np.sqrt(cx * cx + cy * cy + cz * cz), ax * bx + ay * by + az * bz
 
 
 @kernel()
