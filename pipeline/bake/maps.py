@@ -182,8 +182,12 @@ def hi_corner_normals(positions: np.ndarray, faces: np.ndarray, crease_angle_deg
     group = np.empty((m, 3) if groups else (0, 3), np.int64)
     hard = _NONE  # fan_corner_normals over every vertex
     if cone:
-        hard = _smooth_fans_in_face_order(fac, unit, angles, off, nxt, prv, crease_angle_deg, threads, out, group)
-        del nxt, prv
+        normal, easy = _smooth_fans(fac, unit, angles, off, nxt, prv, crease_angle_deg, threads)
+        del nxt, prv  # before the writes below fill ``out``: the two are not held at once
+        run_ranges(lambda a, b: kernels.write_smooth_corners(fac, normal, easy, off, a, b, out, group),
+                   even_bounds(m, threads))
+        del normal
+        hard = np.flatnonzero(~easy)
         if not hard.size:
             return (out, group) if groups else out
     cos_limit = float(np.cos(np.radians(crease_angle_deg)))
@@ -195,20 +199,18 @@ def hi_corner_normals(positions: np.ndarray, faces: np.ndarray, crease_angle_deg
 _NONE = np.empty(0, np.int64)
 
 
-def _smooth_fans_in_face_order(fac, unit, angles, off, nxt, prv, crease_angle_deg, threads, out, group):
-    """Write the corner normals (and groups) of every vertex whose whole fan is one smooth group
-    (kernels.smooth_fans) as its vertex normal, face by face, and return the other vertices (int64,
-    ascending) for fan_corner_normals. The values are fan_corner_normals' own: the same sum in
-    the same order, normalised the same way; only the walk around each fan is saved."""
-    n, m = off.shape[0] - 1, fac.shape[0]
+def _smooth_fans(fac, unit, angles, off, nxt, prv, crease_angle_deg, threads) -> tuple[np.ndarray, np.ndarray]:
+    """(normal, easy): each vertex's unit normal (kernels.vertex_normals) and whether its whole fan
+    is one smooth group (kernels.smooth_fans), so that its corners take that normal, face by face:
+    fan_corner_normals' own values (the same sum in the same order, normalised the same way),
+    without the walk around the fan."""
+    n = off.shape[0] - 1
     normal, low = np.zeros((n, 3)), np.empty(n)
     kernels.vertex_normals(fac, unit, angles, C.NORMAL_EPS_SQ, normal, low)
     cos_cone = float(np.cos(np.radians(crease_angle_deg) / 2.0)) + C.FAN_CONE_MARGIN
     easy = np.empty(n, np.bool_)
     run_ranges(lambda a, b: kernels.smooth_fans(off, nxt, prv, low, cos_cone, a, b, easy), even_bounds(n, threads))
-    run_ranges(lambda a, b: kernels.write_smooth_corners(fac, normal, easy, off, a, b, out, group),
-               even_bounds(m, threads))
-    return np.flatnonzero(~easy)
+    return normal, easy
 
 
 @dataclass
