@@ -512,6 +512,31 @@ def test_hi_corner_normals_take_smooth_fans_in_face_order_with_the_walk_s_values
             assert rim.size and set(rim.tolist()) <= set(np.concatenate(walked).tolist())  # open fans are walked
 
 
+def test_hi_corner_normals_shortcut_matches_the_walk_on_random_tangles():
+    # random faces among a few nearly coplanar vertices: fans with duplicated neighbours, edges of
+    # three and more faces, both windings, several cycles around one vertex, all within the cone,
+    # so that only the shortcut's topology test tells them apart; normals and groups are the walk's
+    from pipeline.bake.maps import hi_corner_normals
+
+    rng = np.random.default_rng(5)
+    shortcut = 0
+    for trial in range(300):
+        n = int(rng.integers(4, 12))
+        p = np.concatenate([rng.random((n, 2)), 0.01 * rng.random((n, 1))], axis=1)
+        f = np.array([rng.choice(n, 3, replace=False) for _ in range(int(rng.integers(2, 30)))])
+        f = f[np.abs(np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])[:, 2]) > 1e-3]
+        if not len(f):
+            continue
+        up = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])[:, 2] > 0
+        flip = up != (rng.random(len(f)) < 0.9)  # nine in ten faces wound to face +z, the rest against it
+        f = np.where(flip[:, None], f[:, ::-1], f)
+        want, want_group = _walked_corner_normals(p, f, 170.0)
+        got, group = hi_corner_normals(p, f, 170.0, 1 + trial % 2, groups=True)
+        assert np.array_equal(got, want) and np.array_equal(group, want_group), trial
+        shortcut += int(np.unique(want_group).size < want_group.size)
+    assert shortcut > 50  # many meshes had fans of more than one corner in one group
+
+
 def test_hi_corner_normals_of_faces_repeating_a_vertex_go_to_the_normals_module():
     from pipeline.bake.maps import hi_corner_normals
 

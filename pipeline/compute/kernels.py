@@ -1149,39 +1149,31 @@ def smooth_fans(off, nxt, prv, low, cos_cone, v0, v1, easy):
     face within a cone of half the crease angle about the vertex normal, so any two within the
     crease angle). That is: each corner's edge to its next vertex w is a manifold edge (exactly
     one corner has w as its next vertex, exactly one other has it as its previous: the partner),
-    and the partner map is one cycle through all the corners (nxt, prv: vertex_corners)."""
-    k_max = 0
-    for v in range(v0, v1):
-        k_max = max(k_max, off[v + 1] - off[v])
-    partner = np.empty(k_max, np.int64)
+    and the partner map is one cycle through all the corners (nxt, prv: vertex_corners).
+
+    Tested by walking from the first corner to the first corner whose previous vertex is the
+    current corner's next one: the walk is back at the start after exactly k steps (k corners)
+    only then. (Visiting all k corners, each entered through the first match, leaves no second
+    corner with the same previous vertex, so the previous vertices are distinct, and so are the
+    next ones, which are the previous vertices of the corners they lead to.)"""
     for v in range(v0, v1):
         easy[v] = False
         if not low[v] >= cos_cone:
             continue
         a, b = off[v], off[v + 1]
-        k = b - a
-        manifold = True
-        for i in range(k):
-            w = nxt[a + i]
-            as_next = 0
-            as_prev = 0
-            at = 0
-            for q in range(k):
-                hit = prv[a + q] == w
-                as_prev += hit
-                at += q * hit
-                as_next += nxt[a + q] == w
-            if as_next != 1 or as_prev != 1:
-                manifold = False
+        i, steps = a, 0
+        while steps < b - a:
+            w = nxt[i]
+            q = a
+            while q < b and prv[q] != w:
+                q += 1
+            if q == b:
                 break
-            partner[i] = at
-        if not manifold:
-            continue
-        steps, i = 1, partner[0]
-        while i != 0 and steps <= k:
-            i = partner[i]
             steps += 1
-        easy[v] = steps == k
+            i = q
+            if i == a:
+                break
+        easy[v] = i == a and steps == b - a
 
 
 @kernel()
