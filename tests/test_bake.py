@@ -512,29 +512,66 @@ def test_hi_corner_normals_take_smooth_fans_in_face_order_with_the_walk_s_values
             assert rim.size and set(rim.tolist()) <= set(np.concatenate(walked).tolist())  # open fans are walked
 
 
-def test_hi_corner_normals_shortcut_matches_the_walk_on_random_tangles():
-    # random faces among a few nearly coplanar vertices: fans with duplicated neighbours, edges of
-    # three and more faces, both windings, several cycles around one vertex, all within the cone,
-    # so that only the shortcut's topology test tells them apart; normals and groups are the walk's
-    from pipeline.bake.maps import hi_corner_normals
+def _tangled_fan(rng):
+    """A closed fan of 3-8 faces around vertex 0, nearly flat (within a degree of +z), with up to two
+    random changes that keep it in vertex 0's cone but may break its topology: a chord face (two
+    corners sharing a next vertex), a face twice, a face removed (an open fan), a face across a
+    spoke (an edge of three faces), a second fan around vertex 0 (two cycles); the faces in a random
+    order, each with its corners rotated (the same winding)."""
+    k = int(rng.integers(3, 9))
+    ring = lambda k, phase, z0: [[np.cos(a), np.sin(a), z0 + 0.005 * rng.random()]
+                                 for a in np.linspace(0, 2 * np.pi, k + 1)[:-1] + phase]
+    p = [[0.0, 0.0, 0.0]] + ring(k, 0.0, 0.01)
+    f = [[0, 1 + i, 1 + (i + 1) % k] for i in range(k)]
+    for change in rng.choice(6, int(rng.integers(0, 3)), replace=False):
+        if change == 0 and k >= 4:  # chord: 0 -> i -> i + 2
+            i = int(rng.integers(k))
+            f.append([0, 1 + i, 1 + (i + 2) % k])
+        elif change == 1:
+            f.append(list(f[int(rng.integers(len(f)))]))
+        elif change == 2 and len(f) > 2:
+            f.pop(int(rng.integers(len(f))))
+        elif change == 3:  # a third face on the spoke 0 - 1, from a new vertex above the ring
+            p.append([0.5, -0.3, 0.02])
+            f.append([0, len(p) - 1, 1])
+        elif change == 4:  # a second closed fan around vertex 0
+            j = int(rng.integers(3, 7))
+            base = len(p)
+            p += ring(j, 0.3, 0.012)
+            f += [[0, base + i, base + (i + 1) % j] for i in range(j)]
+    f = np.array(f, np.int64)[rng.permutation(len(f))]  # any face order, each face's corners rotated
+    shift = rng.integers(0, 3, len(f))[:, None]
+    return np.array(p), np.take_along_axis(f, (np.arange(3)[None, :] + shift) % 3, axis=1)
 
+
+def test_hi_corner_normals_shortcut_matches_the_walk_on_tangled_fans(monkeypatch):
+    # fans in their vertex's cone, closed and manifold or tangled in the ways a scan's rare bad
+    # vertices are: the shortcut takes the first, the walk the others, and the normals and the
+    # groups are the walk's bit for bit either way
+    from pipeline.bake.maps import hi_corner_normals
+    from pipeline.compute import kernels
+
+    walked = []
+    walk = kernels.fan_corner_normals
+
+    def recording(*args):
+        vertices, v0, v1 = args[7:10]
+        walked.append(None if not vertices.size else vertices[v0:v1].copy())
+        return walk(*args)
+
+    monkeypatch.setattr(kernels, "fan_corner_normals", recording)
     rng = np.random.default_rng(5)
-    shortcut = 0
+    taken = left = 0
     for trial in range(300):
-        n = int(rng.integers(4, 12))
-        p = np.concatenate([rng.random((n, 2)), 0.01 * rng.random((n, 1))], axis=1)
-        f = np.array([rng.choice(n, 3, replace=False) for _ in range(int(rng.integers(2, 30)))])
-        f = f[np.abs(np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])[:, 2]) > 1e-3]
-        if not len(f):
-            continue
-        up = np.cross(p[f[:, 1]] - p[f[:, 0]], p[f[:, 2]] - p[f[:, 0]])[:, 2] > 0
-        flip = up != (rng.random(len(f)) < 0.9)  # nine in ten faces wound to face +z, the rest against it
-        f = np.where(flip[:, None], f[:, ::-1], f)
-        want, want_group = _walked_corner_normals(p, f, 170.0)
-        got, group = hi_corner_normals(p, f, 170.0, 1 + trial % 2, groups=True)
+        p, f = _tangled_fan(rng)
+        want, want_group = _walked_corner_normals(p, f, 30.0)
+        walked.clear()
+        got, group = hi_corner_normals(p, f, 30.0, 1 + trial % 2, groups=True)
         assert np.array_equal(got, want) and np.array_equal(group, want_group), trial
-        shortcut += int(np.unique(want_group).size < want_group.size)
-    assert shortcut > 50  # many meshes had fans of more than one corner in one group
+        centre_walked = any(w is None or 0 in w for w in walked)
+        taken += not centre_walked
+        left += centre_walked
+    assert taken > 50 and left > 50  # both paths were taken for the centre vertex, many times
 
 
 def test_hi_corner_normals_of_faces_repeating_a_vertex_go_to_the_normals_module():
