@@ -450,6 +450,23 @@ def _walked_corner_normals(pos, faces, crease):
     return out, group
 
 
+def _record_walks(monkeypatch) -> list:
+    """The vertices each fan_corner_normals call walks from now on (None: all of them), appended
+    to the returned list as hi_corner_normals calls it."""
+    from pipeline.compute import kernels
+
+    walked = []
+    walk = kernels.fan_corner_normals
+
+    def recording(*args):
+        vertices, v0, v1 = args[7:10]
+        walked.append(None if not vertices.size else vertices[v0:v1].copy())
+        return walk(*args)
+
+    monkeypatch.setattr(kernels, "fan_corner_normals", recording)
+    return walked
+
+
 def _stacked_fans():
     """Two closed hexagonal fans around one vertex, nearly coplanar (all faces within a degree of
     +z): every face is in the vertex's cone, yet its corners form two smoothing groups."""
@@ -467,19 +484,10 @@ def test_hi_corner_normals_take_smooth_fans_in_face_order_with_the_walk_s_values
     # and is one manifold cycle straight from its vertex normal; every other vertex walks its fan.
     # Either way the normals and the groups are the walk's own, bit for bit.
     from pipeline.bake.maps import hi_corner_normals
-    from pipeline.compute import kernels
     from tests import hard_cases as H
     from tests.shapes import cube
 
-    walked = []  # the vertices each call walks (None: all of them)
-    walk = kernels.fan_corner_normals
-
-    def recording(*args):
-        vertices, v0, v1 = args[7:10]
-        walked.append(None if not vertices.size else vertices[v0:v1].copy())
-        return walk(*args)
-
-    monkeypatch.setattr(kernels, "fan_corner_normals", recording)
+    walked = _record_walks(monkeypatch)
 
     if name == "bumpy":
         p, f = H.bumpy_sphere(3)
@@ -549,17 +557,8 @@ def test_hi_corner_normals_shortcut_matches_the_walk_on_tangled_fans(monkeypatch
     # vertices are: the shortcut takes the first, the walk the others, and the normals and the
     # groups are the walk's bit for bit either way
     from pipeline.bake.maps import hi_corner_normals
-    from pipeline.compute import kernels
 
-    walked = []
-    walk = kernels.fan_corner_normals
-
-    def recording(*args):
-        vertices, v0, v1 = args[7:10]
-        walked.append(None if not vertices.size else vertices[v0:v1].copy())
-        return walk(*args)
-
-    monkeypatch.setattr(kernels, "fan_corner_normals", recording)
+    walked = _record_walks(monkeypatch)
     rng = np.random.default_rng(5)
     taken = left = 0
     for trial in range(300):
