@@ -146,6 +146,20 @@ def test_sound_decimation_has_no_warnings(sphere):
     assert rep.warnings() == []
 
 
+def test_sample_faces_are_found_as_an_unsorted_search_finds_them():
+    """surface_samples picks each sample's face by a search in ascending key order: the same faces
+    as searchsorted over the keys as they come, with runs of zero-area faces (equal cdf entries)
+    and keys on the cdf's own values and ends."""
+    from pipeline.simplify.decimate import _sorted_search
+
+    rng = np.random.default_rng(1)
+    for m in (1, 2, 7, 5000):
+        cdf = np.cumsum(rng.random(m) * (rng.random(m) < 0.7))  # about 30 % zero-area faces
+        keys = np.concatenate([rng.random(2000) * cdf[-1], cdf[rng.integers(0, m, 50)], [0.0, cdf[-1]]])
+        want = np.minimum(np.searchsorted(cdf, keys, side="right"), m - 1)
+        assert np.array_equal(_sorted_search(cdf, keys), want)
+
+
 def test_hausdorff_matches_an_independent_measure(sphere):
     """Embree closest points give the distances pymeshlab measures from the same sample points."""
     import pymeshlab

@@ -331,13 +331,23 @@ def surface_samples(mesh: Mesh, samples: int, seed: int = 0) -> np.ndarray:
     stride = max(1, -(-mesh.n_vertices // max(int(samples), 1)))
     cdf = np.cumsum(double_areas(pos, fac))
     rng = np.random.default_rng(seed)
-    face = np.minimum(np.searchsorted(cdf, rng.random(int(samples)) * cdf[-1], side="right"), len(cdf) - 1)
+    face = _sorted_search(cdf, rng.random(int(samples)) * cdf[-1])
     r1, r2 = np.sqrt(rng.random(int(samples))), rng.random(int(samples))
     corners = mesh.positions[::stride]
     out = np.empty((corners.shape[0] + face.shape[0], 3))
     out[:corners.shape[0]] = corners
     kernels.triangle_points(pos, fac, face, r1, r2, out[corners.shape[0]:])
     return out
+
+
+def _sorted_search(cdf: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """min(searchsorted(cdf, keys, side="right"), len(cdf) - 1) for each key, found in ascending key
+    order (numpy's search narrows from the previous answer when the keys ascend) and put back in
+    the keys' order: the same indices."""
+    order = np.argsort(keys)
+    face = np.empty(keys.shape[0], np.int64)
+    face[order] = np.searchsorted(cdf, keys[order], side="right")
+    return np.minimum(face, len(cdf) - 1, out=face)
 
 
 def _kernel_arrays(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
