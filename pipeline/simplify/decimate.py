@@ -341,9 +341,9 @@ def surface_samples(mesh: Mesh, samples: int, seed: int = 0) -> np.ndarray:
 
 
 def _sorted_search(cdf: np.ndarray, keys: np.ndarray) -> np.ndarray:
-    """min(searchsorted(cdf, keys, side="right"), len(cdf) - 1) for each key, found in ascending key
-    order (numpy's search narrows from the previous answer when the keys ascend) and put back in
-    the keys' order: the same indices."""
+    """min(searchsorted(cdf, keys, side="right"), len(cdf) - 1) for each key, searched for the keys
+    in ascending order and put back in the keys' order: the same indices, found faster than for
+    the keys as drawn (the measurement is in this function's commit)."""
     order = np.argsort(keys)
     face = np.empty(keys.shape[0], np.int64)
     face[order] = np.searchsorted(cdf, keys[order], side="right")
