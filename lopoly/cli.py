@@ -6,8 +6,11 @@ import os
 import sys
 from pathlib import Path
 
-from pipeline import __version__
-from pipeline.errors import LopolyError
+from pipeline import __version__, one_blas_thread
+
+one_blas_thread()  # before anything loads numpy (and OpenBLAS with it)
+
+from pipeline.errors import LopolyError  # noqa: E402
 
 EXIT_OK, EXIT_ASSET_FAILED, EXIT_USAGE = 0, 1, 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report a command stopped by Ctrl-C

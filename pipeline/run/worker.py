@@ -11,6 +11,10 @@ import pickle
 import sys
 from pathlib import Path
 
+from .. import one_blas_thread
+
+one_blas_thread()  # before the job's unpickling imports numpy (and OpenBLAS with it)
+
 
 def main() -> None:
     job, out_root = pickle.loads(sys.stdin.buffer.read())
