@@ -5,7 +5,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from pipeline.errors import ExportError
-from pipeline.export.images import dilate, image_colorspace, read_image, write_image
+from pipeline.export import images as images_module
+from pipeline.export.images import dilate, image_colorspace, png_codes, read_image, write_image
 
 
 def png_chunks(path) -> list[str]:
@@ -45,6 +46,29 @@ def test_integer_files_read_as_openimageio_converts_them(tmp_path, bits):
     inp.close()
     ours = read_image(tmp_path / "all.png")
     assert ours.dtype == np.float32 and np.array_equal(ours.view(np.uint32), theirs.view(np.uint32))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.sampled_from([8, 16]), st.sampled_from([np.float32, np.float64]), st.integers(1, 4), st.integers(0, 2**32 - 1))
+def test_png_codes_are_the_clipped_rounded_scaled_values(bits, dtype, channels, seed):
+    """png_codes (a band of rows at a time, in place) gives exactly the codes of the plain formula
+    for values inside and outside [0, 1] and on the halfway points between two codes (half to
+    even), over images of several bands with a short last one."""
+    rng = np.random.default_rng(seed)
+    top = (1 << bits) - 1
+    width = 37
+    rows = 2 * (images_module.PNG_CODE_BAND_VALUES // (width * channels)) + 3
+    a = rng.uniform(-0.5, 1.5, (rows, width, channels))
+    flat = a.reshape(-1)
+    picks = rng.choice(flat.size, 400, replace=False)
+    flat[picks[:300]] = (rng.integers(0, top, 300) + 0.5) / top
+    flat[picks[300:]] = rng.choice([0.0, 1.0, -0.0, 1e-300, -1e-300, np.nextafter(1.0, 2.0), 0.5 / top], 100)
+    a = a.astype(dtype)
+    before = a.copy()
+    expected = np.rint(np.clip(a.astype(np.float64), 0.0, 1.0) * top).astype(np.uint8 if bits == 8 else np.uint16)
+    got = png_codes(a, bits)
+    assert got.dtype == expected.dtype and got.shape == a.shape and np.array_equal(got, expected)
+    assert np.array_equal(a, before)  # the caller's pixels are not touched
 
 
 def test_png8_and_clipping(tmp_path):

@@ -40,6 +40,8 @@ COLORSPACES = {
     "srgb": "srgb_rec709_scene",
 }
 PNG_BITS = (8, 16)
+# Values converted at a time by png_codes (a band of rows of at most this many, in float64: 1 MB).
+PNG_CODE_BAND_VALUES = 1 << 17
 REPRODUCIBLE_DATETIME = "1970:01:01 00:00:00"
 EXR_BITS = {16: "half", 32: "float"}
 # How PNGs are compressed (png_write_attributes; lossless whatever the choice). zlib level 1
@@ -114,6 +116,25 @@ def png_write_attributes(spec) -> None:
     spec.attribute("compression", PNG_ZLIB_STRATEGY)
 
 
+def png_codes(pixels: np.ndarray, bits: int) -> np.ndarray:
+    """The integer codes a ``bits``-bit PNG stores for (h, w, c) float pixels: each value clipped
+    to [0, 1] in float64, times 2^bits - 1, rounded to the nearest code (half to even), as uint8 /
+    uint16. Computed a band of rows at a time in one small float64 buffer: image-sized float64
+    temporaries would be fresh memory (page faults) for the first maps a worker writes and for
+    every map written from a new thread, as write_maps' encoding threads are."""
+    a = np.asarray(pixels)
+    out = np.empty(a.shape, np.uint8 if bits == 8 else np.uint16)
+    rows = max(1, PNG_CODE_BAND_VALUES // max(1, int(np.prod(a.shape[1:]))))
+    scale = float((1 << bits) - 1)
+    for r in range(0, a.shape[0], rows):
+        work = np.array(a[r:r + rows], dtype=np.float64)  # a copy, so the caller's pixels are left alone
+        np.clip(work, 0.0, 1.0, out=work)
+        work *= scale
+        np.rint(work, out=work)
+        out[r:r + rows] = work  # exact: whole numbers within the code range
+    return out
+
+
 def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw") -> None:
     """Write (h,w[,c]) float pixels, row 0 = top, to ``path`` (.png or .exr) atomically.
 
@@ -137,9 +158,7 @@ def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw
     if ext == ".png":
         if bits not in PNG_BITS:
             raise ExportError(f"{path.name}: PNG bits must be 8 or 16, got {bits}")
-        scale = (1 << bits) - 1
-        dtype = np.uint8 if bits == 8 else np.uint16
-        data = np.rint(np.clip(a.astype(np.float64), 0.0, 1.0) * scale).astype(dtype)
+        data = png_codes(a, bits)
         fmt = "uint8" if bits == 8 else "uint16"
     elif ext == ".exr":
         if bits not in EXR_BITS:
