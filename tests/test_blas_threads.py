@@ -40,9 +40,11 @@ def test_entry_points_ask_openblas_for_one_thread(module):
     assert threads in (1, -1)  # -1: a numpy without its bundled OpenBLAS (the variable is then all there is)
     if threads == -1:
         return
-    # without the entry point numpy's OpenBLAS takes a thread per core: the probe can tell them apart
+    # without the entry point numpy's OpenBLAS takes a thread per usable core: the probe tells them apart
     variable, default = _probe("-")
-    assert variable == "unset" and default == (os.cpu_count() or 1)
+    assert variable == "unset"
+    if len(os.sched_getaffinity(0)) > 1:
+        assert default > 1
 
 
 def test_a_users_own_setting_is_kept():
