@@ -8,8 +8,11 @@ each rule with a clean and a bad case.
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -254,6 +257,37 @@ def test_double_sided_is_drawn_both_ways(good_build, tmp_path):  # noqa: F811
     inputs = load_asset(out, "box", manifest_entry(out, "box"))
     double, notes = render_mesh(inputs)
     assert double.n_triangles == 2 * single.n_triangles and any("doubleSided" in n for n in notes)
+
+
+# A fresh interpreter loads one asset with every ThreadPoolExecutor recording, when it is made,
+# whether pxr's libraries are loaded yet: load_asset's texture decodes must start after them (see
+# the comment there: pxr's load-time initialisers and a decode thread's first OpenImageIO image
+# can deadlock on the GIL and the dynamic loader's lock).
+_DECODE_ORDER_PROBE = """
+import concurrent.futures as cf, json, sys
+from pathlib import Path
+seen = []
+class Recording(cf.ThreadPoolExecutor):
+    def __init__(self, *a, **k):
+        seen.append("pxr.Tf" in sys.modules)
+        super().__init__(*a, **k)
+cf.ThreadPoolExecutor = Recording
+from validator.inputs import load_asset
+out = Path(sys.argv[1])
+entry = json.loads((out / "manifest.json").read_text())["assets"]["box"]
+inputs = load_asset(out, "box", entry)
+print(json.dumps({"pools": seen, "decoded": sorted(k for k, t in inputs.textures.items() if t.ok)}))
+"""
+
+
+def test_textures_decode_after_pxr_is_loaded(good_build):  # noqa: F811
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, "-c", _DECODE_ORDER_PROBE, str(good_build)], capture_output=True, text=True,
+                       timeout=300, cwd=root, env={**os.environ, "PYTHONPATH": str(root)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = json.loads(r.stdout.strip().splitlines()[-1])
+    assert "normal" in got["decoded"], got  # the decodes ran, on the pools recorded
+    assert got["pools"] and all(got["pools"]), got
 
 
 # --------------------------------------------------------------------------- detectors on the test library

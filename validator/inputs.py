@@ -338,7 +338,12 @@ def load_asset(out_dir: Path, name: str, entry: dict, meanwhile=None) -> AssetIn
         inputs.usd, inputs.usd_error = None, f"{rel}: {inputs.stage['error']}"
         return inputs
     inputs.usd.update(geometry)  # what engines draw, in the hi-poly's frame (validator/composed.py)
-    # decoded on threads at once: OpenImageIO releases the GIL, so the decodes overlap
+    # decoded on threads at once: OpenImageIO releases the GIL, so the decodes overlap. Only now,
+    # with pxr loaded (read_asset_usd above): pxr's libraries drop and retake the GIL in their
+    # load-time initialisers, under the dynamic loader's lock, and a thread holding the GIL that
+    # frees its first OpenImageIO image asks for that lock (a thread-local destructor), so
+    # decodes started before pxr's import can deadlock the process with it
+    # (tests/test_stage.py::test_textures_decode_after_pxr_is_loaded)
     import concurrent.futures as cf
 
     kinds = TEXTURE_KINDS
