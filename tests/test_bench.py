@@ -47,6 +47,26 @@ def test_bench_runs_the_module_as_main_with_its_arguments(capsys, monkeypatch):
     assert "HiPolyScene build" in out and "rays hit: 1.000" in out
 
 
+def test_memory_bench_prints_a_rate_per_gap(capsys, monkeypatch, tmp_path):
+    """lopoly bench memory: per idle gap, the write rates of memory idle that long and of pages just freed."""
+    monkeypatch.delitem(sys.modules, "lopoly.bench.bench_memory", raising=False)
+    report = tmp_path / "memory.md"
+    for _ in range(2):
+        with pytest.raises(SystemExit) as stop:
+            main(["bench", "memory", "--mb", "8", "--gaps", "0,0.1", "--repeat", "2", "--out", str(report)])
+        assert stop.value.code == EXIT_OK
+    text = report.read_text()
+    assert text.count("# `lopoly bench memory`") == 1 and text.count("## ") == 2  # one title, both runs
+    lines = capsys.readouterr().out.splitlines()[-5:]  # the second run's table
+    assert lines[0].startswith("free page reporting: ")
+    rows = [line.split() for line in lines if line.strip().startswith(("0.0s", "0.1s"))]
+    assert [r[0] for r in rows] == ["0.0s", "0.1s"]
+    for r in rows:
+        rates = [float(x) for x in r[1:]]
+        assert len(rates) == 6 and all(x > 0 for x in rates)
+        assert rates[0] <= rates[1] <= rates[2] and rates[3] <= rates[4] <= rates[5]  # min <= median <= max
+
+
 def test_blender_import_check_judges_what_blender_made():
     """check_blender_import.judge: a file Blender imported as the build says passes; the bounds turned from Y up to
     Blender's Z up; wrong triangles, a missing UV layer, an unwired normal map and moved bounds are each named."""
