@@ -16,6 +16,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import json
+import time
 import shutil
 import sys
 from pathlib import Path
@@ -529,6 +530,10 @@ def test_fresh_process_bench_times_each_asset_in_its_own_lopoly_validate(good_bu
     rows = fresh_process_times(good_build, ["box"], 2)
     assert [r["asset"] for r in rows] == ["box"] and len(rows[0]["walls_s"]) == 2
     assert all(w > 0 for w in rows[0]["walls_s"]) and rows[0]["exit_codes"] == [0]
-    assert fresh_process_times(dest / "green_flipped", ["blob"], 1)[0]["exit_codes"] == [1]
+    t0 = time.perf_counter()
+    idle_row = fresh_process_times(dest / "green_flipped", ["blob"], 1, idle=0.5)[0]
+    elapsed = time.perf_counter() - t0
+    assert idle_row["exit_codes"] == [1]
+    assert 0 < idle_row["walls_s"][0] <= elapsed - 0.5 + 0.01  # the idle is slept before the run, not timed
     out = capsys.readouterr().out
-    assert "fresh-process validation, 2 runs" in out and "fresh-process validation, 1 runs" in out
+    assert "fresh-process validation, 2 runs:" in out and "fresh-process validation, 1 runs each after 0.5 s idle" in out

@@ -1,14 +1,18 @@
 """Per-asset validation time on llvmpipe at 512² with each asset's effects, and what effect selection saves.
 
 Run: .venv/bin/lopoly bench validate OUT [--size 512] [--only NAME ...] [--no-cold]
-     .venv/bin/lopoly bench validate OUT --fresh N [--only NAME ...]
+     .venv/bin/lopoly bench validate OUT --fresh N [--idle S] [--only NAME ...]
      (or .venv/bin/python -m lopoly.bench.bench_validate OUT ...)
 
 ``--fresh N``: instead, each asset's wall time as a user meets it, ``lopoly validate OUT --only
 NAME -q`` in a fresh process (imports, GL context, compiled-kernel and shader-cache loads, the
 spare-core helper; the disk caches as they are), N rounds over the assets in turn so that a
 slower phase of the machine hits every asset alike; per asset min / median / max and how many
-runs took at most 3 s (the goal of a cold validation).
+runs took at most 3 s (the goal of a cold validation). ``--idle S``: each run starts after S
+seconds with nothing running. On a VM that hands freed memory back to its host (README, "This
+machine's memory"; ``lopoly bench memory``) runs back to back (the default, 0) reuse the memory the
+run before freed, while S >= 3 gives every run the memory an otherwise idle machine has: the time
+of a validation started on its own.
 
 For every asset of the build OUT, in one process with one Renderer:
 
@@ -53,13 +57,15 @@ def main(argv=None) -> None:
     ap.add_argument("--repeat", type=int, default=2, help="warm and all-on runs, alternated; the best of each")
     ap.add_argument("--fresh", type=int, default=0, metavar="N",
                     help="time N rounds of `lopoly validate OUT --only NAME -q`, each in a fresh process, instead")
+    ap.add_argument("--idle", type=float, default=0.0, metavar="S",
+                    help="with --fresh: seconds of idle before each run (default 0: back to back)")
     ap.add_argument("--json", type=Path, help="also write the figures here")
     a = ap.parse_args(argv)
 
     manifest = json.loads((a.out / "manifest.json").read_text())["assets"]
     names = sorted(n for n, e in manifest.items() if e.get("status") == "ok" and (not a.only or n in a.only))
     if a.fresh > 0:
-        rows = fresh_process_times(a.out, names, a.fresh)
+        rows = fresh_process_times(a.out, names, a.fresh, a.idle)
         if a.json:
             a.json.write_text(json.dumps(rows, indent=1))
         return
@@ -125,13 +131,15 @@ def main(argv=None) -> None:
 COLD_GOAL_S = 3.0  # issue 16: a cold validation of one asset
 
 
-def fresh_process_times(out: Path, names: list[str], rounds: int) -> list[dict]:
-    """Wall seconds of ``lopoly validate OUT --only NAME -q`` per asset, each run a fresh process,
-    ``rounds`` rounds over ``names`` in turn; prints the table and returns its rows."""
+def fresh_process_times(out: Path, names: list[str], rounds: int, idle: float = 0.0) -> list[dict]:
+    """Wall seconds of ``lopoly validate OUT --only NAME -q`` per asset, each run a fresh process
+    started after ``idle`` seconds of sleep (not timed), ``rounds`` rounds over ``names`` in turn;
+    prints the table and returns its rows."""
     walls: dict[str, list[float]] = {n: [] for n in names}
     verdicts: dict[str, set[int]] = {n: set() for n in names}
     for _ in range(rounds):
         for name in names:
+            time.sleep(idle)
             t0 = time.perf_counter()
             done = subprocess.run([sys.executable, "-m", "lopoly.cli", "validate", str(out), "--only", name, "-q"],
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -145,8 +153,9 @@ def fresh_process_times(out: Path, names: list[str], rounds: int) -> list[dict]:
         print(f"{name:11s} {min(w):6.2f} {statistics.median(w):8.2f} {max(w):6.2f}  "
               f"{sum(x <= COLD_GOAL_S for x in w):>3d} of {len(w):<3d}  {sorted(verdicts[name])}")
     every = [x for n in names for x in walls[n]]
-    print(f"\nfresh-process validation, {len(every)} runs: median {statistics.median(every):.2f} s, "
-          f"{sum(x <= COLD_GOAL_S for x in every)} of {len(every)} at most {COLD_GOAL_S:g} s")
+    print(f"\nfresh-process validation, {len(every)} runs{f' each after {idle:g} s idle' if idle else ''}: "
+          f"median {statistics.median(every):.2f} s, {sum(x <= COLD_GOAL_S for x in every)} of {len(every)} "
+          f"at most {COLD_GOAL_S:g} s")
     return rows
 
 
