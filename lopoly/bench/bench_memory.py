@@ -8,8 +8,8 @@ A virtual machine whose guest reports free memory to its host (virtio free page 
 kernel hands blocks of 2^page_reporting_order pages back some time after they were freed) makes
 the first write to such a page a host fault: the page is backed again and zeroed by the host.
 Every stage, build worker and validation process writes hundreds of MB of fresh arrays, so their
-wall time depends on how long ago the machine's free memory was freed: that, more than other
-processes, is the run-to-run spread of this project's benchmarks on such a machine.
+wall time depends on how long ago the machine's free memory was freed: on such a machine, a large
+part of the run-to-run spread of this project's benchmarks.
 
 Each probe sleeps for the gap, maps ``--mb`` MiB of anonymous memory (asking for transparent huge
 pages, as numpy does for large arrays), writes every byte, unmaps it, then at once maps, writes
