@@ -195,6 +195,34 @@ def test_sphere_tangent_map_agrees_with_object_map(sphere_bake):
     assert c["mean_deg"] < 0.5 and c["p99_deg"] < 2.0
 
 
+def test_consistency_from_the_codes_written_is_the_read_back_files(sphere_bake, tmp_path):
+    """The images stage judges tangent against object map from the 16-bit codes it wrote
+    (textures.write_maps, scale png_code_scale), read in the kernel texel by texel: the same
+    figures, to the bit, as from the two files read back; the flags are not taken for each other."""
+    from pipeline.bake.maps import tangent_object_consistency
+    from pipeline.export.images import png_code_scale, read_image, write_image
+
+    surface, maps = sphere_bake
+    tc = write_image(tmp_path / "t.png", maps.normal_tangent, 16)
+    oc = write_image(tmp_path / "o.png", maps.normal_object, 16)
+    from_files = tangent_object_consistency(read_image(tmp_path / "t.png"), read_image(tmp_path / "o.png"), surface, 256)
+    from_codes = tangent_object_consistency(tc, oc, surface, 256, scale=png_code_scale(tc.dtype))
+    assert from_codes == from_files and from_files["max_deg"] > 0
+    # and the images stage's own figure, from the files it writes
+    import dataclasses
+
+    from pipeline.config import AssetSettings
+    from pipeline.export.textures import write_maps
+
+    s = dataclasses.replace(AssetSettings(), map_resolution=256, maps=("normal_tangent", "normal_object", "height"))
+    textures, metrics = write_maps(tmp_path / "stage", "sphere", maps, surface, s)
+    assert metrics["tangent_vs_object"] == tangent_object_consistency(
+        read_image(tmp_path / "stage" / textures["normal_map"]), read_image(tmp_path / "stage" / textures["object_normal_map"]),
+        surface, 256) == from_files
+    # codes read as if they were [0, 1] values would decode to nonsense: far off the real figures
+    assert tangent_object_consistency(tc.astype(np.float32), oc.astype(np.float32), surface, 256)["mean_deg"] > 1.0
+
+
 def test_padding_fills_rings_around_charts(sphere_bake):
     from scipy import ndimage
 
@@ -329,7 +357,7 @@ def test_compiled_consistency_angles_match_the_numpy_decode():
     tri = rng.integers(0, m, k).astype(np.int64)
     bary = rng.dirichlet([1, 1, 1], k)
     got = np.empty(k)
-    kernels.decode_angles(tmap, omap, pixel, corner_table_of(np.concatenate([lo_t, lo_n], 2)), tri, bary,
+    kernels.decode_angles(tmap, omap, False, 1.0, pixel, corner_table_of(np.concatenate([lo_t, lo_n], 2)), tri, bary,
                           C.BAKE_MIN_VECTOR_LENGTH, got)
     t_i = np.einsum("kc,kcj->kj", bary, lo_t[tri])
     n_i = np.einsum("kc,kcj->kj", bary, lo_n[tri])

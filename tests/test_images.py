@@ -6,7 +6,8 @@ from hypothesis import given, settings, strategies as st
 
 from pipeline.errors import ExportError
 from pipeline.export import images as images_module
-from pipeline.export.images import dilate, image_colorspace, png_codes, read_image, write_image
+from pipeline.export.images import (dilate, image_colorspace, png_code_scale, png_code_values, png_codes, read_image,
+                                    write_image)
 
 
 def png_chunks(path) -> list[str]:
@@ -69,6 +70,24 @@ def test_png_codes_are_the_clipped_rounded_scaled_values(bits, dtype, channels, 
     got = png_codes(a, bits)
     assert got.dtype == expected.dtype and got.shape == a.shape and np.array_equal(got, expected)
     assert np.array_equal(a, before)  # the caller's pixels are not touched
+
+
+@pytest.mark.parametrize("bits", [8, 16])
+def test_write_returns_the_codes_whose_values_read_image_reads_back(tmp_path, bits):
+    """write_image's PNG codes, decoded by png_code_values, are read_image's values of the file to
+    the bit (the images stage judges the maps from them instead of reading its files back); an
+    EXR returns None."""
+    rng = np.random.default_rng(bits)
+    a = rng.uniform(-0.2, 1.2, (9, 11, 3))
+    codes = write_image(tmp_path / "m.png", a, bits=bits)
+    assert codes.dtype == (np.uint8 if bits == 8 else np.uint16) and codes.shape == a.shape
+    assert np.array_equal(codes, png_codes(a, bits))
+    back = read_image(tmp_path / "m.png")
+    assert np.array_equal(png_code_values(codes).view(np.uint32), back.view(np.uint32))
+    assert png_code_scale(codes.dtype) == np.float32(1.0 / ((1 << bits) - 1))
+    assert write_image(tmp_path / "m.exr", a, bits=32) is None
+    with pytest.raises(ExportError, match="uint8 or uint16"):
+        png_code_values(np.zeros(3, np.int32))
 
 
 def test_png8_and_clipping(tmp_path):

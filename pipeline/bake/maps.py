@@ -729,18 +729,22 @@ def _tangent_space(directions: np.ndarray, lo: LoPolySurface, samples, threads: 
     return out
 
 
-def tangent_object_consistency(tangent_map: np.ndarray, object_map: np.ndarray, lo: LoPolySurface, resolution: int) -> dict:
+def tangent_object_consistency(tangent_map: np.ndarray, object_map: np.ndarray, lo: LoPolySurface, resolution: int,
+                               scale=None) -> dict:
     """Decode the tangent map with the lo-poly's tangent frames and compare with the object map, per texel.
 
-    Both maps are (res,res,3) encoded [0,1] as read back from the files. Evaluated
-    at texel centres inside charts (conservative border texels excluded: their
+    Both maps are (res,res,3): encoded [0,1] as read back from the files, or the files' integer
+    codes with ``scale`` the float32 step that decodes them as read_image does
+    (export.images.png_code_scale), read texel by texel (no decoded copy of either map).
+    Evaluated at texel centres inside charts (conservative border texels excluded: their
     frame is extrapolated). Returns mean, p99 and max angle in degrees.
     """
     samples = rasterize_uv(lo.corner_uvs, resolution, 1, conservative=False)
     frame = corner_table_of(np.concatenate([lo.corner_tangents, lo.corner_normals], axis=2))  # T xyz, sign, N xyz
     angle = np.empty(samples.count)
-    kernels.decode_angles(np.ascontiguousarray(tangent_map), np.ascontiguousarray(object_map),
-                          samples.pixel, frame, samples.triangle, samples.bary, C.BAKE_MIN_VECTOR_LENGTH, angle)
+    kernels.decode_angles(np.ascontiguousarray(tangent_map), np.ascontiguousarray(object_map), scale is not None,
+                          float(scale or 1.0), samples.pixel, frame, samples.triangle, samples.bary,
+                          C.BAKE_MIN_VECTOR_LENGTH, angle)
     return {"mean_deg": float(angle.mean()), "p99_deg": float(np.percentile(angle, 99)), "max_deg": float(angle.max())}
 
 

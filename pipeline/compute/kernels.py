@@ -866,11 +866,14 @@ def triangle_points(pos, faces, face, r1, r2, out):
 
 # ------------------------------------------------------------ tangent vs object map check (bake.py)
 @kernel()
-def decode_angles(tangent_map, object_map, pixel, frame, tri, bary, min_length, out):
+def decode_angles(tangent_map, object_map, codes, scale, pixel, frame, tri, bary, min_length, out):
     """out[i]: degrees between the object-space map and the tangent-space map decoded as a
     MikkTSpace shader does (normalize(t.x T + t.y B + t.z N), unnormalised interpolated T, N,
-    B = sign N x T; bake.decode_tangent_space) at sample i. Maps (res, res, 3) encoded [0, 1];
-    frame (m, 3, 7): T xyz, sign, N xyz per corner."""
+    B = sign N x T; bake.decode_tangent_space) at sample i. Maps (res, res, 3): encoded [0, 1]
+    floats (codes False, scale unused), or a PNG's integer codes (codes True) whose values are
+    code * scale rounded to float32 — the product is exact in float64 (16-bit code, 24-bit
+    float32 scale), so its one rounding gives numpy's float32 product, read_image's values, to
+    the bit; frame (m, 3, 7): T xyz, sign, N xyz per corner."""
     for i in range(pixel.shape[0]):
         r, c = pixel[i, 0], pixel[i, 1]
         T0, T1, T2, sg, N0, N1, N2 = _lerp_frame(frame, tri[i], bary, i)
@@ -878,14 +881,23 @@ def decode_angles(tangent_map, object_map, pixel, frame, tri, bary, min_length, 
         B0 = sign * (N1 * T2 - N2 * T1)
         B1 = sign * (N2 * T0 - N0 * T2)
         B2 = sign * (N0 * T1 - N1 * T0)
-        tx = tangent_map[r, c, 0] * 2.0 - 1.0
-        ty = tangent_map[r, c, 1] * 2.0 - 1.0
-        tz = tangent_map[r, c, 2] * 2.0 - 1.0
+        tx = _map_value(tangent_map[r, c, 0], codes, scale) * 2.0 - 1.0
+        ty = _map_value(tangent_map[r, c, 1], codes, scale) * 2.0 - 1.0
+        tz = _map_value(tangent_map[r, c, 2], codes, scale) * 2.0 - 1.0
         dx, dy, dz = _unit3(tx * T0 + ty * B0 + tz * N0, tx * T1 + ty * B1 + tz * N1, tx * T2 + ty * B2 + tz * N2,
                             min_length)
-        ox, oy, oz = _unit3(object_map[r, c, 0] * 2.0 - 1.0, object_map[r, c, 1] * 2.0 - 1.0,
-                            object_map[r, c, 2] * 2.0 - 1.0, min_length)
+        ox, oy, oz = _unit3(_map_value(object_map[r, c, 0], codes, scale) * 2.0 - 1.0,
+                            _map_value(object_map[r, c, 1], codes, scale) * 2.0 - 1.0,
+                            _map_value(object_map[r, c, 2], codes, scale) * 2.0 - 1.0, min_length)
         out[i] = math.degrees(math.acos(min(max(dx * ox + dy * oy + dz * oz, -1.0), 1.0)))
+
+
+@kernel()
+def _map_value(texel, codes, scale):
+    """decode_angles' encoded value of one texel (float64): the texel itself, or a code's value."""
+    if codes:
+        return np.float64(np.float32(texel * np.float64(scale)))
+    return np.float64(texel)
 
 
 # ------------------------------------------------------------------ closest-point candidates

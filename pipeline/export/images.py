@@ -135,11 +135,13 @@ def png_codes(pixels: np.ndarray, bits: int) -> np.ndarray:
     return out
 
 
-def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw") -> None:
+def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw") -> np.ndarray | None:
     """Write (h,w[,c]) float pixels, row 0 = top, to ``path`` (.png or .exr) atomically.
 
-    PNG: bits 8 or 16; values are clipped to [0, 1] and rounded to the nearest code.
-    EXR: bits 16 (half) or 32 (float); values are written as they are.
+    PNG: bits 8 or 16; values are clipped to [0, 1] and rounded to the nearest code. Returns the
+    (h, w, c) codes written (png_codes; png_code_values decodes them to what read_image reads
+    back), so a caller needs not read the file to know its values.
+    EXR: bits 16 (half) or 32 (float); values are written as they are. Returns None.
     colorspace: "raw" (default: normal/height data), "linear" or "srgb" — stored as
     ``oiio:ColorSpace`` (see the module comment for what each format keeps).
     Raises ExportError on NaN/Inf, a bad shape, extension, bit depth or colour
@@ -198,6 +200,7 @@ def write_image(path, pixels: np.ndarray, bits: int = 16, colorspace: str = "raw
         except FileNotFoundError:
             pass
         raise
+    return data if ext == ".png" else None
 
 
 def read_image(path) -> np.ndarray:
@@ -220,8 +223,25 @@ def read_image(path) -> np.ndarray:
         inp.close()
     shape = (spec.height, spec.width, spec.nchannels)
     if native:
-        return (np.asarray(data, dtype=native[0]).reshape(shape).astype(np.float32) * np.float32(1.0 / native[1]))
+        return png_code_values(np.asarray(data, dtype=native[0]).reshape(shape))
     return np.asarray(data, dtype=np.float32).reshape(shape)
+
+
+def png_code_values(codes: np.ndarray) -> np.ndarray:
+    """The float32 values read_image gives for a PNG's integer codes (uint8 or uint16, any shape):
+    code * png_code_scale, in float32, so values decoded from the codes png_codes made for a file
+    are those read_image reads back from it, bit for bit."""
+    c = np.asarray(codes)
+    return c.astype(np.float32) * png_code_scale(c.dtype)
+
+
+def png_code_scale(dtype) -> np.float32:
+    """float32(1 / (2^bits - 1)) for a PNG's codes of ``dtype`` (uint8 or uint16): the step
+    png_code_values (and so read_image) multiplies them by."""
+    top = {np.dtype(np.uint8): 255, np.dtype(np.uint16): 65535}.get(np.dtype(dtype))
+    if top is None:
+        raise ExportError(f"PNG codes must be uint8 or uint16, got {np.dtype(dtype)}")
+    return np.float32(1.0 / top)
 
 
 def image_colorspace(path) -> str | None:

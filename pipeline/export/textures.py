@@ -9,7 +9,7 @@ import numpy as np
 
 from ..bake.maps import tangent_object_consistency
 from ..mesh.appearance import linear_to_srgb
-from .images import read_image, write_image
+from .images import png_code_scale, write_image
 
 
 def write_maps(folder: Path, name: str, baked, surface, s, threads: int | None = None) -> tuple[dict, dict]:
@@ -17,8 +17,8 @@ def write_maps(folder: Path, name: str, baked, surface, s, threads: int | None =
 
     The files are encoded on ``threads`` threads at once (OpenImageIO releases the GIL while
     it compresses, so the encodes overlap). The
-    tangent/object consistency figure is computed from the files as written (16-bit
-    quantised), which is what an engine will decode.
+    tangent/object consistency figure is computed from the 16-bit codes written to the files
+    (what an engine decodes; the same values read_image reads back from them).
     """
     textures: dict = {}
     metrics = dict(baked.stats)
@@ -57,14 +57,17 @@ def write_maps(folder: Path, name: str, baked, surface, s, threads: int | None =
         files.append((textures["curvature_map"], baked.curvature, 8))
     if s.bake_mode == "ray":
         files.append((f"{name}_bake_miss.png", baked.miss.astype(np.float64), 8))
+    written = {}  # file name -> the PNG codes written, for the two normal maps
     with cf.ThreadPoolExecutor(max_workers=max(1, int(threads or os.cpu_count() or 1))) as pool:
-        for f in [pool.submit(write_image, folder / file, pixels, bits, *space) for file, pixels, bits, *space in files]:
-            f.result()
+        jobs = [(file, pool.submit(write_image, folder / file, pixels, bits, *space)) for file, pixels, bits, *space in files]
+        for file, job in jobs:
+            codes = job.result()
+            if file in (textures.get("normal_map"), textures.get("object_normal_map")):
+                written[file] = codes
     if baked.normal_tangent is not None and baked.normal_object is not None:
-        metrics["tangent_vs_object"] = tangent_object_consistency(
-            read_image(folder / textures["normal_map"]),
-            read_image(folder / textures["object_normal_map"]),
-            surface,
-            s.map_resolution,
-        )
+        # from the codes just written, decoded as read_image decodes the files: the same figures as
+        # reading the two files back, without decoding them
+        tangent_codes, object_codes = written[textures["normal_map"]], written[textures["object_normal_map"]]
+        metrics["tangent_vs_object"] = tangent_object_consistency(tangent_codes, object_codes, surface, s.map_resolution,
+                                                                  scale=png_code_scale(tangent_codes.dtype))
     return textures, metrics
