@@ -268,7 +268,7 @@ def _draw_uv_layout(ctx, vertex_shader: str, fragment_shader: str, resolution: i
 
 
 def uv_triangle_ids(ctx, corner_uvs: np.ndarray, resolution: int) -> np.ndarray:
-    """(res, res) int64 lo-poly triangle id whose uv triangle holds each texel centre, -1 elsewhere.
+    """(res, res) int32 lo-poly triangle id whose uv triangle holds each texel centre, -1 elsewhere.
 
     Drawn with the renderer's GL context (``gl_Position = uv * 2 - 1``, GL's top-left rule at
     texel centres), read back top row first. Overlapping charts: the last triangle drawn wins.
@@ -277,7 +277,9 @@ def uv_triangle_ids(ctx, corner_uvs: np.ndarray, resolution: int) -> np.ndarray:
     m = uv.shape[0] // 3
     ids = np.repeat(np.arange(m, dtype=np.float32) + 1.0, 3)  # exact in float32 below 2^24
     a = _draw_uv_layout(ctx, _UV_VS, _UV_FS, resolution, [(uv, "2f", "in_uv"), (ids, "1f", "in_id")])
-    return np.ascontiguousarray(a[::-1]).astype(np.int64) - 1
+    out = np.empty(a.shape, np.int32)  # one pass: flipped, shifted and cast (whole numbers: exact)
+    np.subtract(a[::-1], np.float32(1.0), out=out, casting="unsafe")
+    return out
 
 
 # --------------------------------------------------------------------------- displaced tessellation
