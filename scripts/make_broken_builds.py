@@ -57,6 +57,19 @@ USD-level corruptions (the stage an engine composes; arrays untouched):
   -> flipped_faces
 - catmull_clark: the mesh's subdivisionScheme set to catmullClark -> subdivided_mesh
 - mesh_proxy: the mesh's purpose set to proxy (a render delegate draws nothing) -> unreadable_usd
+- mesh_invisible: the mesh's visibility set to invisible (nothing drawn) -> unreadable_usd
+- meters_per_unit_changed: the stage's metersPerUnit authored as a hundredth of the build's (an
+  engine draws the asset a hundredth of its size) -> bounds_mismatch
+- up_axis_z: the stage's upAxis authored as Z (an engine turns the asset on its side) -> bounds_mismatch
+- stage_metrics_removed: metersPerUnit and upAxis cleared from the root layer (an engine guesses
+  them) -> stage_metrics_missing
+- default_prim_cleared: the root layer's defaultPrim cleared (a reference to the file without a prim
+  path brings nothing) -> no_default_prim
+- kind_invalid: the root prim's kind set to "mesh", not a model kind -> invalid_kind
+- texture_path_absolute: the tangent-space normal map's asset path made absolute (it resolves here,
+  not once the folder moves) -> texture_path
+- time_sampled: an xformOp:translate of zero on the mesh, authored as time samples at 0 and 1 beside
+  its default (nothing moves; an engine's timeline animates it) -> time_samples
 
 glTF (the .glb beside the USD; only assets that have one):
 
@@ -567,6 +580,87 @@ def mesh_proxy(d, name, usd, entry, rng):
     return "the mesh's purpose set to proxy"
 
 
+def mesh_invisible(d, name, usd, entry, rng):
+    from pxr import UsdGeom
+
+    _set_on_mesh(d, name, "CreateVisibilityAttr", UsdGeom.Tokens.invisible)
+    return "the mesh's visibility set to invisible"
+
+
+def _edit_stage(d, name, edit) -> None:
+    """``edit(stage)`` on the asset's composed stage (its root layer is the edit target), saved."""
+    e = UsdEdit(d / f"{name}.usd")
+    edit(e.stage)
+    e.save()
+
+
+def meters_per_unit_changed(d, name, usd, entry, rng, factor: float = 0.01):
+    from pxr import UsdGeom
+
+    e = UsdEdit(d / f"{name}.usd")
+    built = UsdGeom.GetStageMetersPerUnit(e.stage)
+    UsdGeom.SetStageMetersPerUnit(e.stage, built * factor)
+    e.save()
+    return f"stage metersPerUnit authored as {built * factor:g} (the build's {built:g})"
+
+
+def up_axis_z(d, name, usd, entry, rng):
+    from pxr import UsdGeom
+
+    _edit_stage(d, name, lambda stage: UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z))
+    return "stage upAxis authored as Z"
+
+
+def stage_metrics_removed(d, name, usd, entry, rng):
+    def clear(stage):
+        for key in ("metersPerUnit", "upAxis"):
+            stage.ClearMetadata(key)
+
+    _edit_stage(d, name, clear)
+    return "metersPerUnit and upAxis cleared from the root layer"
+
+
+def default_prim_cleared(d, name, usd, entry, rng):
+    _edit_stage(d, name, lambda stage: stage.ClearDefaultPrim())
+    return "the root layer's defaultPrim cleared"
+
+
+def kind_invalid(d, name, usd, entry, rng):
+    from pxr import Usd
+
+    _edit_stage(d, name, lambda stage: Usd.ModelAPI(stage.GetDefaultPrim()).SetKind("mesh"))
+    return 'the root prim\'s kind set to "mesh"'
+
+
+def texture_path_absolute(d, name, usd, entry, rng):
+    from pxr import Sdf
+
+    e = UsdEdit(d / f"{name}.usd")
+    for prim in e.stage.Traverse():
+        attr = prim.GetAttribute("inputs:file")
+        value = attr.Get() if attr else None
+        if value is not None and value.path and "normal" in value.path and "object" not in value.path:
+            absolute = (d / value.path).resolve()
+            attr.Set(Sdf.AssetPath(str(absolute)))
+            e.save()
+            return f"{prim.GetPath()}.inputs:file = @{absolute}@"
+    del e.stage
+    return None
+
+
+def time_sampled(d, name, usd, entry, rng):
+    from pxr import Gf, UsdGeom
+
+    e = UsdEdit(d / f"{name}.usd")
+    op = UsdGeom.Xformable(e.mesh).AddTranslateOp(UsdGeom.XformOp.PrecisionDouble, "corrupt")
+    zero = Gf.Vec3d(0.0, 0.0, 0.0)
+    op.Set(zero)
+    op.Set(zero, 0.0)
+    op.Set(zero, 1.0)
+    e.save()
+    return "xformOp:translate:corrupt of zero with time samples at 0 and 1 (and a default)"
+
+
 def gltf_scaled(d, name, usd, entry, rng, factor: float = 1.06):
     from pipeline.export.gltf import accessor_array, glb_bytes, parse_glb
 
@@ -613,6 +707,14 @@ CORRUPTIONS = {
     "orientation_left": (orientation_left, ["flipped_faces"]),
     "catmull_clark": (catmull_clark, ["subdivided_mesh"]),
     "mesh_proxy": (mesh_proxy, ["unreadable_usd"]),
+    "mesh_invisible": (mesh_invisible, ["unreadable_usd"]),
+    "meters_per_unit_changed": (meters_per_unit_changed, ["bounds_mismatch"]),
+    "up_axis_z": (up_axis_z, ["bounds_mismatch"]),
+    "stage_metrics_removed": (stage_metrics_removed, ["stage_metrics_missing"]),
+    "default_prim_cleared": (default_prim_cleared, ["no_default_prim"]),
+    "kind_invalid": (kind_invalid, ["invalid_kind"]),
+    "texture_path_absolute": (texture_path_absolute, ["texture_path"]),
+    "time_sampled": (time_sampled, ["time_samples"]),
     "gltf_scaled": (gltf_scaled, ["gltf_mismatch"]),
 }
 

@@ -266,6 +266,14 @@ CASES = {
     "orientation_left": "blob",
     "catmull_clark": "tile",
     "mesh_proxy": "tile",
+    "mesh_invisible": "tile",
+    "meters_per_unit_changed": "box",
+    "up_axis_z": "tile",
+    "stage_metrics_removed": "blob",
+    "default_prim_cleared": "blob",
+    "kind_invalid": "box",
+    "texture_path_absolute": "tile",
+    "time_sampled": "box",
     "gltf_scaled": "box",  # the .glb beside the USD (issue #18)
 }
 

@@ -421,10 +421,14 @@ class Parallax(Detector):
         seen_pom, ok = ctx.uv_to_surface(a.color[both][:, :2], displaced=True)
         d = np.where(ok, np.linalg.norm(seen_pom - seen_real, axis=1) / tw, np.inf)
         off = float((~ok).mean()) if ok.size else 0.0
-        p90 = float(np.percentile(d, 90)) if d.size else 0.0
+        with np.errstate(invalid="ignore"):  # numpy interpolates two off-chart (inf) pixels to inf - inf
+            p90 = float(np.percentile(d, 90)) if d.size else 0.0
+            median = float(np.median(d)) if d.size else 0.0
+        if np.isnan(p90):  # the 90th percentile lies among the pixels marched off every chart
+            p90 = float("inf")
         out.append(self.finding("parallax_swimming", v, "p90 distance from the point the march sees to the really "
                                 "displaced surface (texels)", p90, cfg.parallax_swim_texels,
-                                message=f"median {np.median(d) if d.size else 0:.2f} texels, {off:.1%} of pixels "
+                                message=f"median {median:.2f} texels, {off:.1%} of pixels "
                                 f"marched off every chart; tessellation level {level} ({mesh.n_triangles} triangles)",
                                 pixels=int(d.size), off_chart=off, texel_world=tw))
         return out
