@@ -70,6 +70,18 @@ USD-level corruptions (the stage an engine composes; arrays untouched):
   not once the folder moves) -> texture_path
 - time_sampled: an xformOp:translate of zero on the mesh, authored as time samples at 0 and 1 beside
   its default (nothing moves; an engine's timeline animates it) -> time_samples
+- parent_scaled: an xformOp:scale of 1.06 on the root prim, the mesh's parent -> bounds_mismatch
+- mesh_deactivated: the mesh prim deactivated (active = false: composed away) -> unreadable_usd
+- geometry_missing: the geometry layer behind the root prim's payload deleted -> unreadable_usd
+- material_rebound: the mesh bound to a new, empty Material beside the built one -> material_mismatch
+- normals_dropped: the mesh's normals interpolation set to vertex while they hold one value per
+  corner (an engine drops a primvar whose size does not fit) -> usd_contract
+- st_reader_renamed: the material's st primvar name (inputs:frame:stPrimvarName) set to one the mesh
+  does not have (an engine samples every map at the reader's fallback uv) -> missing_primvar
+- normal_unwired: the PreviewSurface's normal input disconnected (the map is baked and on disk; every
+  engine shades without it — on a smooth asset it can even look right) -> map_not_wired
+- normal_st_disconnected: the tangent-space normal texture's st input disconnected (an engine samples
+  the map at its fallback uv, one texel everywhere) -> map_not_wired
 
 glTF (the .glb beside the USD; only assets that have one):
 
@@ -477,15 +489,7 @@ def maps_swapped(d, name, usd, entry, rng):
 
 
 def occlusion_unwired(d, name, usd, entry, rng):
-    if "occlusion" not in usd["textures"]:
-        return None
-    from pxr import UsdShade
-
-    e = UsdEdit(d / f"{name}.usd")
-    surf = UsdShade.Shader(e.shader("PreviewSurface"))
-    surf.GetInput("occlusion").DisconnectSource()
-    e.save()
-    return "PreviewSurface.inputs:occlusion disconnected"
+    return _disconnect(d, name, "PreviewSurface", "occlusion") if "occlusion" in usd["textures"] else None
 
 
 def occlusion_inverted(d, name, usd, entry, rng):
@@ -661,6 +665,85 @@ def time_sampled(d, name, usd, entry, rng):
     return "xformOp:translate:corrupt of zero with time samples at 0 and 1 (and a default)"
 
 
+def parent_scaled(d, name, usd, entry, rng, factor: float = 1.06):
+    from pxr import Gf, UsdGeom
+
+    e = UsdEdit(d / f"{name}.usd")
+    root = e.stage.GetDefaultPrim()
+    UsdGeom.Xformable(root).AddScaleOp(UsdGeom.XformOp.PrecisionFloat, "corrupt").Set(Gf.Vec3f(factor, factor, factor))
+    e.save()
+    return f"xformOp:scale:corrupt of {factor} on {root.GetPath()}, the mesh's parent"
+
+
+def mesh_deactivated(d, name, usd, entry, rng):
+    e = UsdEdit(d / f"{name}.usd")
+    e.mesh.GetPrim().SetActive(False)
+    e.save()
+    return "the mesh prim deactivated"
+
+
+def geometry_missing(d, name, usd, entry, rng):
+    p = d / f"{name}_geometry.usd"
+    if not p.is_file():
+        return None
+    p.unlink()
+    return f"{p.name} (the root prim's payload) deleted"
+
+
+def material_rebound(d, name, usd, entry, rng):
+    from pxr import UsdShade
+
+    e = UsdEdit(d / f"{name}.usd")
+    plain = UsdShade.Material.Define(e.stage, e.material_prim().GetParent().GetPath().AppendChild("Plain"))
+    UsdShade.MaterialBindingAPI.Apply(e.mesh.GetPrim()).Bind(plain)
+    e.save()
+    return f"the mesh bound to an empty material {plain.GetPath()}"
+
+
+def normals_dropped(d, name, usd, entry, rng):
+    from pxr import UsdGeom
+
+    e = UsdEdit(d / f"{name}.usd")
+    e.mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
+    e.save()
+    return "normals interpolation vertex, one value per corner kept (the primvar no longer fits)"
+
+
+def st_reader_renamed(d, name, usd, entry, rng, primvar: str = "st_missing"):
+    e = UsdEdit(d / f"{name}.usd")
+    attr = e.material_prim().GetAttribute("inputs:frame:stPrimvarName")
+    if not attr:
+        del e.stage
+        return None
+    attr.Set(primvar)
+    e.save()
+    return f"the material's stPrimvarName set to {primvar!r}"
+
+
+def _disconnect(d, name, shader: str, input_name: str) -> str | None:
+    """Disconnect ``input_name`` of the asset material's shader ``shader`` (saved); what was done, or
+    None when that input has no connection."""
+    from pxr import UsdShade
+
+    e = UsdEdit(d / f"{name}.usd")
+    sh = e.shader(shader)
+    inp = sh.GetInput(input_name) if sh else None
+    if not inp or not inp.HasConnectedSource():
+        del e.stage
+        return None
+    UsdShade.ConnectableAPI.DisconnectSource(inp)
+    e.save()
+    return f"{sh.GetPath()}.inputs:{input_name} disconnected"
+
+
+def normal_unwired(d, name, usd, entry, rng):
+    return _disconnect(d, name, "PreviewSurface", "normal")
+
+
+def normal_st_disconnected(d, name, usd, entry, rng):
+    return _disconnect(d, name, "NormalTexture", "st")
+
+
 def gltf_scaled(d, name, usd, entry, rng, factor: float = 1.06):
     from pipeline.export.gltf import accessor_array, glb_bytes, parse_glb
 
@@ -715,6 +798,14 @@ CORRUPTIONS = {
     "kind_invalid": (kind_invalid, ["invalid_kind"]),
     "texture_path_absolute": (texture_path_absolute, ["texture_path"]),
     "time_sampled": (time_sampled, ["time_samples"]),
+    "parent_scaled": (parent_scaled, ["bounds_mismatch"]),
+    "mesh_deactivated": (mesh_deactivated, ["unreadable_usd"]),
+    "geometry_missing": (geometry_missing, ["unreadable_usd"]),
+    "material_rebound": (material_rebound, ["material_mismatch"]),
+    "normals_dropped": (normals_dropped, ["usd_contract"]),
+    "st_reader_renamed": (st_reader_renamed, ["missing_primvar"]),
+    "normal_unwired": (normal_unwired, ["map_not_wired"]),
+    "normal_st_disconnected": (normal_st_disconnected, ["map_not_wired"]),
     "gltf_scaled": (gltf_scaled, ["gltf_mismatch"]),
 }
 

@@ -280,7 +280,7 @@ def test_gltf_carries_the_colour_and_occlusion_maps(paint_build, paint_broken, r
 
 
 def test_detectors_skip_what_has_no_colour(paint_build, renderer, tmp_path):
-    """A build without these maps: the three detectors say why they do not apply."""
+    """A build without these maps: the colour detectors say why they do not apply."""
     out = tmp_path / "plain"
     shutil.copytree(paint_build, out)
     manifest = json.loads((out / "manifest.json").read_text())
@@ -293,8 +293,11 @@ def test_detectors_skip_what_has_no_colour(paint_build, renderer, tmp_path):
             inputs.textures.pop(kind)
 
     ctx = context(out, "paint", renderer, mutate=drop)
-    for det in (D.DeclaredMaps(), D.BaseColorTexels(), D.OcclusionTexels(), D.RenderedBaseColor()):
+    for det in (D.BaseColorTexels(), D.OcclusionTexels(), D.RenderedBaseColor()):
         assert det.applies(ctx) is not None
+    # the tangent-space map is still asked for, and wired: declared_maps judges that one, and passes
+    assert D.DeclaredMaps().applies(ctx) is None
+    assert [f.artifact for f in D.DeclaredMaps().check(ctx) if not f.failed] == ["map_not_wired"]
     # no colour compared: both sides draw the material's constant, with the colourless programs
     view = ctx.views[0].name
     for kind in ("cand", "ref"):

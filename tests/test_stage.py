@@ -371,6 +371,11 @@ def _unbound_second_mesh(stage, mesh):
     extra.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)  # the schema's fallback is catmullClark
 
 
+def _st_reader_renamed(stage, mesh):
+    mat = stage.GetPrimAtPath(f"{stage.GetDefaultPrim().GetPath()}/Materials/Material")
+    mat.GetAttribute("inputs:frame:stPrimvarName").Set("st_missing")
+
+
 STAGE_CASES = {
     "stale_extent": _stale_extent,
     "no_default_prim": _no_default_prim,
@@ -381,6 +386,7 @@ STAGE_CASES = {
     "hidden_faces": _holes,
     "subdivided_mesh": _catmull_clark,
     "material_binding": _unbound_second_mesh,
+    "missing_primvar": _st_reader_renamed,
 }
 
 

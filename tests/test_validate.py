@@ -274,6 +274,14 @@ CASES = {
     "kind_invalid": "box",
     "texture_path_absolute": "tile",
     "time_sampled": "box",
+    "parent_scaled": "tile",
+    "mesh_deactivated": "blob",
+    "geometry_missing": "blob",
+    "material_rebound": "box",
+    "normals_dropped": "tile",  # height map, parallax and displacement judged with the normals drawn
+    "st_reader_renamed": "box",
+    "normal_unwired": "blob",
+    "normal_st_disconnected": "tile",
     "gltf_scaled": "box",  # the .glb beside the USD (issue #18)
 }
 

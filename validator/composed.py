@@ -22,8 +22,9 @@ active (``Usd.PrimRange``'s default predicate), ``ComputeVisibility`` not invisi
 The drawn meshes are merged into one set of arrays (what validator/inputs.py gives the renderer and
 the detectors). ``stage_facts`` records, as plain data, what the stage-contract detector
 (validator/detectors/stage.py) judges: default prim, kind, authored metrics, every mesh's authored
-extent against its points, hidden faces and why, subdivision scheme, bound material, every
-asset-valued attribute (authored and resolved path) and every time-sampled attribute.
+extent against its points, hidden faces and why, subdivision scheme, bound material and the primvars
+it reads that the mesh lacks, every asset-valued attribute (authored and resolved path) and every
+time-sampled attribute.
 """
 from __future__ import annotations
 
@@ -153,6 +154,28 @@ def _primvar(mesh, pv_api, name: str):
     return None
 
 
+def material_primvars(material) -> list[str]:
+    """The primvar names a material's UsdPrimvarReader shaders read (their ``varname``, followed
+    through connections to the material's interface, as a renderer resolves it), sorted; [] for
+    no material."""
+    from pxr import Usd, UsdShade
+
+    names = set()
+    if not material:
+        return []
+    for p in Usd.PrimRange(material.GetPrim()):
+        if not p.IsA(UsdShade.Shader) or not str(UsdShade.Shader(p).GetIdAttr().Get() or "").startswith("UsdPrimvarReader"):
+            continue
+        varname = UsdShade.Shader(p).GetInput("varname")
+        if not varname:
+            continue
+        sources = varname.GetValueProducingAttributes()
+        value = sources[0].Get() if sources else varname.Get()
+        if value:
+            names.add(str(value))
+    return sorted(names)
+
+
 def _mesh_record(prim, drawn_reason: str | None) -> dict:
     from pxr import UsdGeom, UsdShade
 
@@ -163,7 +186,10 @@ def _mesh_record(prim, drawn_reason: str | None) -> dict:
     holes = np.unique(holes[(holes >= 0) & (holes < counts.size)])
     ext = mesh.GetExtentAttr().Get()
     material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+    pv_api = UsdGeom.PrimvarsAPI(prim)
+    missing = [n for n in material_primvars(material) if not (pv_api.GetPrimvar(n) and pv_api.GetPrimvar(n).HasAuthoredValue())]
     return {"path": str(prim.GetPath()), "not_drawn": drawn_reason, "faces": int(counts.size),
+            "primvars_missing": missing,
             "holes": int(holes.size), "hole_indices": holes, "counts": counts, "points": points,
             "extent": None if ext is None else np.asarray(ext, np.float64).reshape(-1, 3),
             "extent_error": extent_error(None if ext is None else np.asarray(ext, np.float64).reshape(-1, 3), points),
@@ -325,6 +351,6 @@ def relative_asset_path(authored: str) -> bool:
                 or ".." in text.split("/"))
 
 
-__all__ = ["read_composed", "lod_variant_set", "LOD_VARIANT_SET", "stage_facts",
+__all__ = ["read_composed", "lod_variant_set", "LOD_VARIANT_SET", "stage_facts", "material_primvars",
            "fan_triangles", "corner_values", "frame_matrix", "transform_corners",
            "extent_error", "relative_asset_path", "MODEL_KINDS", "BUILT_UP_AXIS"]

@@ -142,6 +142,14 @@ class AssetContext:
         return None if a is None else np.nan_to_num(np.asarray(a, np.float64))
 
     @cached_property
+    def drawn_corner_normals(self) -> np.ndarray:
+        """(m, 3, 3) the normals the asset is shaded with: the USD's corner normals, or, when it has
+        none an engine can use (none authored, or a primvar that does not fit the mesh), each face's
+        own unit normal on its three corners, as the renders draw it (inputs.render_mesh)."""
+        n = self.corner("corner_normals")
+        return n if n is not None else np.repeat(G.face_normals(self.corner_positions)[0][:, None], 3, 1)
+
+    @cached_property
     def diagonal(self) -> float:
         return bbox_diagonal(self.points)
 
@@ -332,7 +340,7 @@ class AssetContext:
             d = self.inputs.usd
             level = max(1, int(np.sqrt(self.config.parallax_max_triangles / max(self.faces.shape[0], 1))))
             (p, n, uv, t), idx = G.tessellate([self.corner_positions - np.asarray(d.get("translate", (0, 0, 0))),
-                                               self.corner("corner_normals"), self.corner("corner_uvs"),
+                                               self.drawn_corner_normals, self.corner("corner_uvs"),
                                                self.corner("corner_tangents")], level)
             mat = self.material
             h = G.bilinear(mat.height_map, uv) * mat.height_scale + mat.height_bias
@@ -482,7 +490,7 @@ class AssetContext:
             bary, _ = G.uv_barycentrics(self.corner("corner_uvs"), tri[ok], uv[ok])
             q = G.interpolate(self.corner_positions, tri[ok], bary)
             if displaced and self.material.height_map is not None:
-                n, _ = G.unit(G.interpolate(self.corner("corner_normals"), tri[ok], bary))
+                n, _ = G.unit(G.interpolate(self.drawn_corner_normals, tri[ok], bary))
                 h = G.bilinear(self.material.height_map, uv[ok]) * self.material.height_scale + self.material.height_bias
                 q = q + n * h[:, None]
             p[ok] = q
@@ -532,8 +540,7 @@ class TexelProbe:
         uv = G.texel_uv(rows, cols, res, res)
         bary, _ = G.uv_barycentrics(ctx.corner("corner_uvs"), tri, uv)
         p = G.interpolate(ctx.corner_positions, tri, bary)
-        n_interp = G.interpolate(ctx.corner("corner_normals") if ctx.corner("corner_normals") is not None
-                                 else np.repeat(G.face_normals(ctx.corner_positions)[0][:, None], 3, 1), tri, bary)
+        n_interp = G.interpolate(ctx.drawn_corner_normals, tri, bary)
         n, _ = G.unit(n_interp)
         tan = ctx.corner("corner_tangents")
         t_interp = sign = None

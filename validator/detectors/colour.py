@@ -33,8 +33,10 @@ from pipeline.schema import ASSET
 from .base import Detector, table_key
 from .texels import probe_texels
 
-# settings.maps entry -> the USD material's texture kind (pipeline.export.usd.read_asset_usd) wiring it
-WIRED_MAPS = {"base_color": "base_color", "ao": "occlusion"}
+# settings.maps entry -> the USD material's texture kind (pipeline.export.usd.read_asset_usd) wiring it:
+# the PreviewSurface input normal, displacement, diffuseColor, occlusion (the object-space map and the
+# other baked maps ride on their own texture prims, wired to no surface input)
+WIRED_MAPS = {"normal_tangent": "normal", "height": "height", "base_color": "base_color", "ao": "occlusion"}
 
 
 def _same_file(ctx, a: str, b: str) -> bool:
@@ -66,10 +68,11 @@ def _probe_hits(ctx):
 
 class DeclaredMaps(Detector):
     name = "declared_maps"
-    description = ("Each base-colour / ambient-occlusion map the manifest's settings.maps asks for — and the "
-                   "bake made (a hi-poly without colours bakes no base colour, and says so in its warnings) — "
-                   "is wired into the USD material (diffuseColor / occlusion through a UsdUVTexture). A map "
-                   "baked but not wired renders grey or unoccluded in every engine, with no error.")
+    description = ("Each tangent-space normal / height / base-colour / ambient-occlusion map the manifest's "
+                   "settings.maps asks for — and the bake made (a hi-poly without colours bakes no base colour, "
+                   "and says so in its warnings) — is wired into the USD material (normal / displacement / "
+                   "diffuseColor / occlusion through a UsdUVTexture whose st reads a primvar). A map baked but not wired renders flat, grey "
+                   "or unoccluded in every engine, with no error — on a smooth asset it may even look right.")
     artifacts = ("map_not_wired",)
 
     def _expected(self, ctx) -> list[str]:
@@ -78,17 +81,22 @@ class DeclaredMaps(Detector):
         return [m for m in WIRED_MAPS if m in maps and f"{m} not baked" not in warnings]
 
     def applies(self, ctx):
-        return None if self._expected(ctx) else "the settings ask for no base-colour or occlusion map"
+        return None if self._expected(ctx) else "the settings ask for no map a surface input wires"
 
     def check(self, ctx):
         out = []
         for m in self._expected(ctx):
             kind = WIRED_MAPS[m]
-            wired = kind in ctx.inputs.usd["textures"]
+            info = ctx.inputs.usd["textures"].get(kind)
+            if info is None:
+                wired, message = False, f"settings.maps has {m} but the material wires no {kind} texture"
+            elif not info.get("st_primvar"):  # its st input reads no primvar: sampled at its fallback uv
+                wired, message = False, (f"{m}: the {kind} texture's st input reads no primvar (an engine samples "
+                                         "it at one uv everywhere)")
+            else:
+                wired, message = True, f"{m}: wired as {kind}, read at primvar {info['st_primvar']}"
             out.append(self.finding("map_not_wired", None, f"{m} map asked for and not wired", 0 if wired else 1, 0,
-                                    message=f"{m}: wired as {kind}" if wired else
-                                    f"settings.maps has {m} but the material wires no {kind} texture",
-                                    map=m))
+                                    message=message, map=m))
         return out
 
 

@@ -45,7 +45,7 @@ class TangentFrames(Detector):
         P = ctx.corner_positions
         uv = ctx.corner("corner_uvs")
         tan = ctx.corner("corner_tangents")
-        N = ctx.corner("corner_normals")
+        N = ctx.drawn_corner_normals  # an engine pairs the tangents with the normals it shades with
         J, good = G.uv_jacobians(P, uv)
         dpdu, dpdv = J[..., 0], J[..., 1]
         _, area2 = G.face_normals(P)

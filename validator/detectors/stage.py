@@ -71,9 +71,11 @@ class StageContract(Detector):
                    "subcomponent), metersPerUnit and upAxis authored, every asset path resolving and relative, no "
                    "time samples (the build writes none), no faces hidden from an engine (holeIndices, invisible or "
                    "proxy / guide meshes), no subdivision scheme (an engine would draw a catmullClark mesh "
-                   "subdivided, not the cage judged here) and every drawn mesh bound to the material drawn.")
+                   "subdivided, not the cage judged here), every drawn mesh bound to the material drawn, and every "
+                   "primvar that material reads (its UsdPrimvarReaders' varname) authored on the mesh (without it an "
+                   "engine samples the textures at the reader's fallback).")
     artifacts = ("stale_extent", "no_default_prim", "invalid_kind", "stage_metrics_missing", "texture_path",
-                 "time_samples", "hidden_faces", "subdivided_mesh", "material_binding")
+                 "time_samples", "hidden_faces", "subdivided_mesh", "material_binding", "missing_primvar")
 
     def check(self, ctx):
         cfg = ctx.config.stage_contract
@@ -114,4 +116,9 @@ class StageContract(Detector):
         out.append(self.finding("material_binding", None, "drawn meshes not bound to the material drawn", len(other),
                                 0, message="; ".join(f"{m['path']} binds {m['material']}, drawn is {drawn_material}"
                                                      for m in other) or f"every drawn mesh binds {drawn_material}"))
+        lacking = [(m["path"], n) for m in facts["meshes"] if m["not_drawn"] is None for n in m["primvars_missing"]]
+        out.append(self.finding("missing_primvar", None, "primvars the bound material reads that the mesh lacks",
+                                len(lacking), 0, message="; ".join(f"{p} has no primvars:{n}, which its material reads"
+                                                                   for p, n in lacking[:5])
+                                or "every primvar the materials read is on the mesh"))
         return out

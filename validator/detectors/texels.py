@@ -326,7 +326,7 @@ class BumpVsNormalMap(Detector):
         # bump normal; with n_u = n_v = 0 and P's normal taken as n this is the classic n - grad h,
         # which leaves out the lo-poly's own facet-to-normal angles (large where the lo-poly follows
         # the relief with tilted triangles, which is not a disagreement of the maps).
-        Jn, _ = G.uv_jacobians(ctx.corner("corner_normals"), ctx.corner("corner_uvs"))
+        Jn, _ = G.uv_jacobians(ctx.drawn_corner_normals, ctx.corner("corner_uvs"))
         dn = Jn[tri] - n[:, :, None] * np.einsum("ki,kij->kj", n, Jn[tri])[:, None, :]  # d(unit n)/duv
         h = H(r, c)[:, None, None]
         dS = J[tri] + h * dn + n[:, :, None] * dh[:, None, :]
