@@ -164,9 +164,10 @@ def material_primvars(material) -> list[str]:
     if not material:
         return []
     for p in Usd.PrimRange(material.GetPrim()):
-        if not p.IsA(UsdShade.Shader) or not str(UsdShade.Shader(p).GetIdAttr().Get() or "").startswith("UsdPrimvarReader"):
+        shader = UsdShade.Shader(p) if p.IsA(UsdShade.Shader) else None
+        if shader is None or not str(shader.GetIdAttr().Get() or "").startswith("UsdPrimvarReader"):
             continue
-        varname = UsdShade.Shader(p).GetInput("varname")
+        varname = shader.GetInput("varname")
         if not varname:
             continue
         sources = varname.GetValueProducingAttributes()
@@ -187,7 +188,8 @@ def _mesh_record(prim, drawn_reason: str | None) -> dict:
     ext = mesh.GetExtentAttr().Get()
     material, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
     pv_api = UsdGeom.PrimvarsAPI(prim)
-    missing = [n for n in material_primvars(material) if not (pv_api.GetPrimvar(n) and pv_api.GetPrimvar(n).HasAuthoredValue())]
+    missing = [n for n in material_primvars(material)
+               if not (pv_api.GetPrimvar(n) and pv_api.GetPrimvar(n).HasAuthoredValue())]
     return {"path": str(prim.GetPath()), "not_drawn": drawn_reason, "faces": int(counts.size),
             "primvars_missing": missing,
             "holes": int(holes.size), "hole_indices": holes, "counts": counts, "points": points,

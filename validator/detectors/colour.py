@@ -71,8 +71,9 @@ class DeclaredMaps(Detector):
     description = ("Each tangent-space normal / height / base-colour / ambient-occlusion map the manifest's "
                    "settings.maps asks for — and the bake made (a hi-poly without colours bakes no base colour, "
                    "and says so in its warnings) — is wired into the USD material (normal / displacement / "
-                   "diffuseColor / occlusion through a UsdUVTexture whose st reads a primvar). A map baked but not wired renders flat, grey "
-                   "or unoccluded in every engine, with no error — on a smooth asset it may even look right.")
+                   "diffuseColor / occlusion through a UsdUVTexture whose st reads a primvar). A map baked but "
+                   "not wired renders flat, grey or unoccluded in every engine, with no error — on a smooth asset "
+                   "it may even look right.")
     artifacts = ("map_not_wired",)
 
     def _expected(self, ctx) -> list[str]:
