@@ -558,9 +558,7 @@ def extent_stale(d, name, usd, entry, rng):
 
 def _set_on_mesh(d, name, create: str, value) -> None:
     """Author one attribute of the asset's mesh: ``UsdGeom.Mesh.<create>().Set(value)``, saved."""
-    e = UsdEdit(d / f"{name}.usd")
-    getattr(e.mesh, create)().Set(value)
-    e.save()
+    _edited(d, name, lambda e: getattr(e.mesh, create)().Set(value))
 
 
 def orientation_left(d, name, usd, entry, rng):
@@ -591,48 +589,47 @@ def mesh_invisible(d, name, usd, entry, rng):
     return "the mesh's visibility set to invisible"
 
 
-def _edit_stage(d, name, edit) -> None:
-    """``edit(stage)`` on the asset's composed stage (its root layer is the edit target), saved."""
+def _edited(d, name, edit):
+    """``edit(e)`` on the asset's UsdEdit (the stage's root layer is the edit target), then saved;
+    returns what edit returned."""
     e = UsdEdit(d / f"{name}.usd")
-    edit(e.stage)
+    out = edit(e)
     e.save()
+    return out
 
 
 def meters_per_unit_changed(d, name, usd, entry, rng, factor: float = 0.01):
     from pxr import UsdGeom
 
-    e = UsdEdit(d / f"{name}.usd")
-    built = UsdGeom.GetStageMetersPerUnit(e.stage)
-    UsdGeom.SetStageMetersPerUnit(e.stage, built * factor)
-    e.save()
-    return f"stage metersPerUnit authored as {built * factor:g} (the build's {built:g})"
+    def scale(e):
+        built = UsdGeom.GetStageMetersPerUnit(e.stage)
+        UsdGeom.SetStageMetersPerUnit(e.stage, built * factor)
+        return f"stage metersPerUnit authored as {built * factor:g} (the build's {built:g})"
+
+    return _edited(d, name, scale)
 
 
 def up_axis_z(d, name, usd, entry, rng):
     from pxr import UsdGeom
 
-    _edit_stage(d, name, lambda stage: UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z))
+    _edited(d, name, lambda e: UsdGeom.SetStageUpAxis(e.stage, UsdGeom.Tokens.z))
     return "stage upAxis authored as Z"
 
 
 def stage_metrics_removed(d, name, usd, entry, rng):
-    def clear(stage):
-        for key in ("metersPerUnit", "upAxis"):
-            stage.ClearMetadata(key)
-
-    _edit_stage(d, name, clear)
+    _edited(d, name, lambda e: [e.stage.ClearMetadata(key) for key in ("metersPerUnit", "upAxis")])
     return "metersPerUnit and upAxis cleared from the root layer"
 
 
 def default_prim_cleared(d, name, usd, entry, rng):
-    _edit_stage(d, name, lambda stage: stage.ClearDefaultPrim())
+    _edited(d, name, lambda e: e.stage.ClearDefaultPrim())
     return "the root layer's defaultPrim cleared"
 
 
 def kind_invalid(d, name, usd, entry, rng):
     from pxr import Usd
 
-    _edit_stage(d, name, lambda stage: Usd.ModelAPI(stage.GetDefaultPrim()).SetKind("mesh"))
+    _edited(d, name, lambda e: Usd.ModelAPI(e.stage.GetDefaultPrim()).SetKind("mesh"))
     return 'the root prim\'s kind set to "mesh"'
 
 
@@ -655,30 +652,30 @@ def texture_path_absolute(d, name, usd, entry, rng):
 def time_sampled(d, name, usd, entry, rng):
     from pxr import Gf, UsdGeom
 
-    e = UsdEdit(d / f"{name}.usd")
-    op = UsdGeom.Xformable(e.mesh).AddTranslateOp(UsdGeom.XformOp.PrecisionDouble, "corrupt")
-    zero = Gf.Vec3d(0.0, 0.0, 0.0)
-    op.Set(zero)
-    op.Set(zero, 0.0)
-    op.Set(zero, 1.0)
-    e.save()
+    def animate(e):
+        op = UsdGeom.Xformable(e.mesh).AddTranslateOp(UsdGeom.XformOp.PrecisionDouble, "corrupt")
+        zero = Gf.Vec3d(0.0, 0.0, 0.0)
+        op.Set(zero)
+        op.Set(zero, 0.0)
+        op.Set(zero, 1.0)
+
+    _edited(d, name, animate)
     return "xformOp:translate:corrupt of zero with time samples at 0 and 1 (and a default)"
 
 
 def parent_scaled(d, name, usd, entry, rng, factor: float = 1.06):
     from pxr import Gf, UsdGeom
 
-    e = UsdEdit(d / f"{name}.usd")
-    root = e.stage.GetDefaultPrim()
-    UsdGeom.Xformable(root).AddScaleOp(UsdGeom.XformOp.PrecisionFloat, "corrupt").Set(Gf.Vec3f(factor, factor, factor))
-    e.save()
-    return f"xformOp:scale:corrupt of {factor} on {root.GetPath()}, the mesh's parent"
+    def scale(e):
+        root = e.stage.GetDefaultPrim()
+        UsdGeom.Xformable(root).AddScaleOp(UsdGeom.XformOp.PrecisionFloat, "corrupt").Set(Gf.Vec3f(factor, factor, factor))
+        return root.GetPath()
+
+    return f"xformOp:scale:corrupt of {factor} on {_edited(d, name, scale)}, the mesh's parent"
 
 
 def mesh_deactivated(d, name, usd, entry, rng):
-    e = UsdEdit(d / f"{name}.usd")
-    e.mesh.GetPrim().SetActive(False)
-    e.save()
+    _edited(d, name, lambda e: e.mesh.GetPrim().SetActive(False))
     return "the mesh prim deactivated"
 
 
@@ -693,19 +690,18 @@ def geometry_missing(d, name, usd, entry, rng):
 def material_rebound(d, name, usd, entry, rng):
     from pxr import UsdShade
 
-    e = UsdEdit(d / f"{name}.usd")
-    plain = UsdShade.Material.Define(e.stage, e.material_prim().GetParent().GetPath().AppendChild("Plain"))
-    UsdShade.MaterialBindingAPI.Apply(e.mesh.GetPrim()).Bind(plain)
-    e.save()
-    return f"the mesh bound to an empty material {plain.GetPath()}"
+    def rebind(e):
+        plain = UsdShade.Material.Define(e.stage, e.material_prim().GetParent().GetPath().AppendChild("Plain"))
+        UsdShade.MaterialBindingAPI.Apply(e.mesh.GetPrim()).Bind(plain)
+        return plain.GetPath()
+
+    return f"the mesh bound to an empty material {_edited(d, name, rebind)}"
 
 
 def normals_dropped(d, name, usd, entry, rng):
     from pxr import UsdGeom
 
-    e = UsdEdit(d / f"{name}.usd")
-    e.mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex)
-    e.save()
+    _edited(d, name, lambda e: e.mesh.SetNormalsInterpolation(UsdGeom.Tokens.vertex))
     return "normals interpolation vertex, one value per corner kept (the primvar no longer fits)"
 
 

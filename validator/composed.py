@@ -160,6 +160,8 @@ def material_primvars(material) -> list[str]:
     no material."""
     from pxr import Usd, UsdShade
 
+    from pipeline.export.usd import resolve_input_value
+
     names = set()
     if not material:
         return []
@@ -168,10 +170,7 @@ def material_primvars(material) -> list[str]:
         if shader is None or not str(shader.GetIdAttr().Get() or "").startswith("UsdPrimvarReader"):
             continue
         varname = shader.GetInput("varname")
-        if not varname:
-            continue
-        sources = varname.GetValueProducingAttributes()
-        value = sources[0].Get() if sources else varname.Get()
+        value = resolve_input_value(varname) if varname else None
         if value:
             names.add(str(value))
     return sorted(names)

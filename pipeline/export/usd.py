@@ -624,11 +624,11 @@ def _texture_info(shader) -> dict:
     if st and st.HasConnectedSource():
         reader = UsdShade.Shader(st.GetConnectedSources()[0][0].source.GetPrim())
         vn = reader.GetInput("varname")
-        info["st_primvar"] = _resolve_input_value(vn) if vn else None
+        info["st_primvar"] = resolve_input_value(vn) if vn else None
     return info
 
 
-def _resolve_input_value(inp):
+def resolve_input_value(inp):
     """Value of a shader input, following connections to Material / NodeGraph inputs."""
     vals = inp.GetValueProducingAttributes()
     if not vals:
